@@ -1,0 +1,502 @@
+//! Kernel benchmark: every conv shape of imagemanip-v1 (and the pixel heads) at one
+//! resolution, at 1 and 2 threads, on every ISA path this CPU has, next to the FMA
+//! peak measured by the same binary on the same threads and path.
+//!
+//! `cargo run --release -p imagemanip-kernels --bin kernel-bench -- --json`
+//! prints one JSON object per line; `--check` exits 1 if issue 2's bars are missed.
+
+use clap::Parser;
+use imagemanip_kernels::{
+    Act, ConvSpec, HeadAct, HeadWeights, Isa, Kernels, PackedConv, PackedPixelMlp, Shape,
+    SourceSpec, Tensor, ThreadPool,
+};
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(about = "Benchmark the imagemanip-v1 kernels against this machine's FMA peak")]
+struct Args {
+    /// Print one JSON object per line (else a table).
+    #[arg(long)]
+    json: bool,
+    /// Input resolution H (= W), a multiple of 32.
+    #[arg(long, default_value_t = 256)]
+    res: usize,
+    /// Thread counts to run.
+    #[arg(long, value_delimiter = ',', default_value = "1,2")]
+    threads: Vec<usize>,
+    /// ISA paths (default: every one this CPU has).
+    #[arg(long, value_delimiter = ',')]
+    isa: Vec<String>,
+    /// Only layers whose name contains this.
+    #[arg(long)]
+    filter: Option<String>,
+    /// Target seconds of timing per measurement.
+    #[arg(long, default_value_t = 0.5)]
+    seconds: f64,
+    /// Rounds per measurement, each after its own peak probe.
+    #[arg(long, default_value_t = 5)]
+    rounds: usize,
+    /// Force channel blocks per tile (experiments).
+    #[arg(long)]
+    nb: Option<usize>,
+    /// Exit 1 unless every 3x3 conv reaches 70% of peak on 1 thread (best path) and 2
+    /// threads give 1.8x on shapes at H/4 and larger.
+    #[arg(long)]
+    check: bool,
+}
+
+struct Layer {
+    name: String,
+    spec: ConvSpec,
+    /// Input size of each source.
+    inputs: Vec<(usize, usize)>,
+    residual: bool,
+    /// Output resolution divisor (for the scaling bar).
+    stride_level: usize,
+}
+
+fn conv(
+    name: &str,
+    ic: usize,
+    oc: usize,
+    k: usize,
+    s: usize,
+    hw: usize,
+    res: bool,
+    level: usize,
+) -> Layer {
+    Layer {
+        name: name.into(),
+        spec: ConvSpec::new(ic, oc, k, s, k / 2, Act::Relu),
+        inputs: vec![(hw, hw)],
+        residual: res,
+        stride_level: level,
+    }
+}
+
+/// The distinct conv shapes of imagemanip-v1 with the spec's default config.
+fn network(h: usize) -> Vec<Layer> {
+    let mut v = vec![
+        conv("enc.conv1 7x7s2", 3, 64, 7, 2, h, false, 2),
+        conv("enc.layer1 3x3", 64, 64, 3, 1, h / 4, true, 4),
+        conv("enc.layer2.0.conv1 3x3s2", 64, 128, 3, 2, h / 4, false, 8),
+        conv("enc.layer2 3x3", 128, 128, 3, 1, h / 8, true, 8),
+        conv(
+            "enc.layer2.0.downsample 1x1s2",
+            64,
+            128,
+            1,
+            2,
+            h / 4,
+            false,
+            8,
+        ),
+        conv("enc.layer3.0.conv1 3x3s2", 128, 256, 3, 2, h / 8, false, 16),
+        conv("enc.layer3 3x3", 256, 256, 3, 1, h / 16, true, 16),
+        conv(
+            "enc.layer3.0.downsample 1x1s2",
+            128,
+            256,
+            1,
+            2,
+            h / 8,
+            false,
+            16,
+        ),
+        conv(
+            "enc.layer4.0.conv1 3x3s2",
+            256,
+            512,
+            3,
+            2,
+            h / 16,
+            false,
+            32,
+        ),
+        conv("enc.layer4 3x3", 512, 512, 3, 1, h / 32, true, 32),
+        conv(
+            "enc.layer4.0.downsample 1x1s2",
+            256,
+            512,
+            1,
+            2,
+            h / 16,
+            false,
+            32,
+        ),
+    ];
+    let dec = [256, 128, 64, 32, 16];
+    let skips = [256, 128, 64, 64, 0];
+    let mut cin = 512;
+    for i in 0..5 {
+        let out_hw = h >> (4 - i);
+        let mut sources = vec![SourceSpec {
+            channels: cin,
+            upsample: true,
+        }];
+        let mut inputs = vec![(out_hw / 2, out_hw / 2)];
+        if skips[i] > 0 {
+            sources.push(SourceSpec {
+                channels: skips[i],
+                upsample: false,
+            });
+            inputs.push((out_hw, out_hw));
+        }
+        v.push(Layer {
+            name: format!("dec.blocks.{i}.conv1 up+cat 3x3"),
+            spec: ConvSpec {
+                sources,
+                out_channels: dec[i],
+                kernel: 3,
+                stride: 1,
+                pad: 1,
+                act: Act::Relu,
+            },
+            inputs,
+            residual: false,
+            stride_level: 1 << (4 - i),
+        });
+        v.push(conv(
+            &format!("dec.blocks.{i}.conv2 3x3"),
+            dec[i],
+            dec[i],
+            3,
+            1,
+            out_hw,
+            false,
+            1 << (4 - i),
+        ));
+        cin = dec[i];
+    }
+    v
+}
+
+/// Times `f` on every pool in `rounds` rounds that alternate between the pools, each
+/// run preceded by a short FMA-peak probe on the same threads, so that every thread
+/// count and its peak see the same machine load (the machine is shared and noisy).
+/// Per pool: (median seconds, best seconds, best peak GFLOP/s).
+fn time_vs_peak(
+    k: &Kernels,
+    pools: &[ThreadPool],
+    seconds: f64,
+    rounds: usize,
+    mut f: impl FnMut(&ThreadPool),
+) -> Vec<(f64, f64, f64)> {
+    let reps: Vec<usize> = pools
+        .iter()
+        .map(|p| {
+            f(p);
+            let start = Instant::now();
+            f(p);
+            let once = start.elapsed().as_secs_f64().max(1e-6);
+            ((seconds / (rounds * pools.len()) as f64 / once) as usize).clamp(3, 1000)
+        })
+        .collect();
+    let mut times = vec![Vec::new(); pools.len()];
+    let mut peaks = vec![0.0f64; pools.len()];
+    for _ in 0..rounds {
+        for (i, p) in pools.iter().enumerate() {
+            peaks[i] = peaks[i].max(k.peak_gflops(p, 1));
+            for _ in 0..reps[i] {
+                let s = Instant::now();
+                f(p);
+                times[i].push(s.elapsed().as_secs_f64());
+            }
+        }
+    }
+    times
+        .into_iter()
+        .zip(peaks)
+        .map(|(mut t, peak)| {
+            t.sort_by(f64::total_cmp);
+            (t[t.len() / 2], t[0], peak)
+        })
+        .collect()
+}
+
+fn rand_vec(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    (0..n)
+        .map(|_| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+        })
+        .collect()
+}
+
+struct Row {
+    name: String,
+    shape: String,
+    threads: usize,
+    isa: &'static str,
+    ms: f64,
+    ms_best: f64,
+    gflops: f64,
+    gflops_executed: f64,
+    /// Executed GFLOP/s of the best run over the best peak probe of the same rounds.
+    best_fraction: f64,
+    peak: f64,
+    level: usize,
+    is3x3: bool,
+}
+
+fn main() {
+    let a = Args::parse();
+    if a.res % 32 != 0 || a.res == 0 {
+        eprintln!("error: --res {} is not a positive multiple of 32", a.res);
+        std::process::exit(2);
+    }
+    let isas: Vec<Isa> = if a.isa.is_empty() {
+        Isa::available()
+    } else {
+        match a
+            .isa
+            .iter()
+            .map(|n| Isa::by_name(n))
+            .collect::<Result<Vec<_>, _>>()
+        {
+            Ok(v) => v,
+            Err(e) => {
+                eprintln!("error: {e}");
+                std::process::exit(2);
+            }
+        }
+    };
+    let layers: Vec<Layer> = network(a.res)
+        .into_iter()
+        .filter(|l| a.filter.as_ref().is_none_or(|f| l.name.contains(f)))
+        .collect();
+    let mut rows = Vec::new();
+    for &isa in &isas {
+        let k = Kernels::new(isa);
+        let pools: Vec<ThreadPool> = a.threads.iter().map(|&t| ThreadPool::new(t)).collect();
+        {
+            for l in &layers {
+                let spec = &l.spec;
+                let w = rand_vec(
+                    spec.out_channels * spec.in_channels() * spec.kernel * spec.kernel,
+                    1,
+                );
+                let b = rand_vec(spec.out_channels, 2);
+                let packed = match PackedConv::pack_with_blocks(isa, spec, &w, Some(&b), a.nb) {
+                    Ok(p) => p,
+                    Err(e) => {
+                        eprintln!("skip {} on {}: {e}", l.name, isa.name());
+                        continue;
+                    }
+                };
+                let ins: Vec<Tensor> = spec
+                    .sources
+                    .iter()
+                    .zip(&l.inputs)
+                    .enumerate()
+                    .map(|(i, (s, &(h, w)))| {
+                        let mut t = Tensor::zeros(Shape::new(s.channels, h, w, spec.pad.max(1)));
+                        let sh = t.shape();
+                        let r = rand_vec(sh.len(), 10 + i as u64);
+                        // Fill the interior only: the border must stay zero.
+                        for c in 0..s.channels {
+                            for y in 0..h {
+                                for x in 0..w {
+                                    let idx = sh.index(c, y, x);
+                                    t.data_mut()[idx] = r[idx];
+                                }
+                            }
+                        }
+                        t
+                    })
+                    .collect();
+                let (oh, ow) = if spec.has_upsample() {
+                    (l.inputs[0].0 * 2, l.inputs[0].1 * 2)
+                } else {
+                    spec.out_hw(l.inputs[0].0, l.inputs[0].1)
+                };
+                let mut out = Tensor::zeros(Shape::new(spec.out_channels, oh, ow, 1));
+                let resid = l
+                    .residual
+                    .then(|| Tensor::zeros(Shape::new(spec.out_channels, oh, ow, 1)));
+                let views: Vec<_> = ins.iter().map(|t| t.view()).collect();
+                let timings = time_vs_peak(&k, &pools, a.seconds, a.rounds, |pool| {
+                    k.conv2d(
+                        pool,
+                        &packed,
+                        &views,
+                        resid.as_ref().map(|r| r.view()),
+                        out.view_mut(),
+                    )
+                    .expect("benchmark conv failed");
+                });
+                let flops = 2.0 * spec.macs(oh, ow) as f64;
+                let exec = 2.0 * spec.executed_macs(oh, ow) as f64;
+                for (pool, (s, best, peak)) in pools.iter().zip(timings) {
+                    rows.push(Row {
+                        name: l.name.clone(),
+                        shape: format!(
+                            "{}->{}@{}x{} k{}s{} nb{} nw{}",
+                            spec.in_channels(),
+                            spec.out_channels,
+                            oh,
+                            ow,
+                            spec.kernel,
+                            spec.stride,
+                            packed.blocks_per_tile(),
+                            packed.tile_width(ow).unwrap_or(0)
+                        ),
+                        threads: pool.threads(),
+                        isa: isa.name(),
+                        ms: s * 1e3,
+                        ms_best: best * 1e3,
+                        gflops: flops / s / 1e9,
+                        gflops_executed: exec / s / 1e9,
+                        best_fraction: exec / best / 1e9 / peak,
+                        peak,
+                        level: l.stride_level,
+                        is3x3: spec.kernel == 3,
+                    });
+                }
+            }
+            if a.filter
+                .as_ref()
+                .is_none_or(|f| "heads".contains(f.as_str()))
+            {
+                rows.extend(bench_heads(&k, &pools, a.res, a.seconds, a.rounds));
+            }
+        }
+    }
+    for r in &rows {
+        if a.json {
+            println!(
+                "{}",
+                serde_json::json!({
+                    "name": r.name, "shape": r.shape, "threads": r.threads, "isa": r.isa,
+                    "ms": round3(r.ms), "ms_best": round3(r.ms_best), "gflops": round3(r.gflops),
+                    "gflops_executed": round3(r.gflops_executed), "peak_gflops": round3(r.peak),
+                    "fraction_of_peak": round3(r.best_fraction),
+                })
+            );
+        } else {
+            println!(
+                "{:<34} {:<34} t{} {:<8} {:>8.3} ms {:>7.1} GF/s ({:>6.1} exec, best {:>4.0}% of {:>5.1})",
+                r.name,
+                r.shape,
+                r.threads,
+                r.isa,
+                r.ms,
+                r.gflops,
+                r.gflops_executed,
+                100.0 * r.best_fraction,
+                r.peak
+            );
+        }
+    }
+    if a.check && !check(&rows, a.json) {
+        std::process::exit(1);
+    }
+}
+
+fn bench_heads(
+    k: &Kernels,
+    pools: &[ThreadPool],
+    res: usize,
+    seconds: f64,
+    rounds: usize,
+) -> Vec<Row> {
+    let (f, hid) = (16, 64);
+    let w1 = rand_vec(hid * f, 3);
+    let b1 = rand_vec(hid, 4);
+    let w2 = rand_vec(hid, 5);
+    let heads = [
+        HeadWeights {
+            w1: &w1,
+            b1: &b1,
+            w2: &w2,
+            b2: 0.1,
+            act: HeadAct::Softplus,
+        },
+        HeadWeights {
+            w1: &w1,
+            b1: &b1,
+            w2: &w2,
+            b2: -0.1,
+            act: HeadAct::Sigmoid,
+        },
+    ];
+    let mlp = PackedPixelMlp::pack(f, hid, 0.01, &heads).expect("head pack");
+    let p = Tensor::from_chw(&rand_vec(f * res * res, 6), f, res, res, 1).expect("head input");
+    let (mut d, mut aff) = (vec![0.0; res * res], vec![0.0; res * res]);
+    let timings = time_vs_peak(k, pools, seconds, rounds, |pool| {
+        k.pixel_mlp(pool, &mlp, p.view(), &mut [&mut d, &mut aff])
+            .expect("head failed");
+    });
+    let flops = 2.0 * (mlp.macs_per_pixel() * res * res) as f64;
+    pools
+        .iter()
+        .zip(timings)
+        .map(|(pool, (s, best, peak))| Row {
+            name: "heads depth+affordance (fused)".into(),
+            shape: format!("{f}->{hid}->1 x2 @{res}x{res}"),
+            threads: pool.threads(),
+            isa: k.isa().name(),
+            ms: s * 1e3,
+            ms_best: best * 1e3,
+            gflops: flops / s / 1e9,
+            gflops_executed: flops / s / 1e9,
+            best_fraction: flops / best / 1e9 / peak,
+            peak,
+            level: 1,
+            is3x3: false,
+        })
+        .collect()
+}
+
+fn round3(x: f64) -> f64 {
+    (x * 1000.0).round() / 1000.0
+}
+
+fn check(rows: &[Row], json: bool) -> bool {
+    let best = Isa::best().name();
+    let mut ok = true;
+    let mut report = |name: &str, what: String, pass: bool| {
+        ok &= pass;
+        if json {
+            println!(
+                "{}",
+                serde_json::json!({"check": name, "what": what, "pass": pass})
+            );
+        } else {
+            println!("{} {name}: {what}", if pass { "PASS" } else { "FAIL" });
+        }
+    };
+    for r in rows
+        .iter()
+        .filter(|r| r.isa == best && r.threads == 1 && r.is3x3)
+    {
+        let f = r.best_fraction;
+        report(
+            "70% of peak, 1 thread",
+            format!("{} {:.0}%", r.name, 100.0 * f),
+            f >= 0.70,
+        );
+    }
+    for r1 in rows
+        .iter()
+        .filter(|r| r.isa == best && r.threads == 1 && r.level <= 4)
+    {
+        if let Some(r2) = rows
+            .iter()
+            .find(|r| r.isa == best && r.threads == 2 && r.name == r1.name)
+        {
+            let s = r1.ms_best / r2.ms_best;
+            report(
+                "2 threads >= 1.8x",
+                format!("{} {:.2}x", r1.name, s),
+                s >= 1.8,
+            );
+        }
+    }
+    ok
+}

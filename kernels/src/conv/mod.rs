@@ -1,0 +1,486 @@
+//! 2-D convolution on blocked tensors: spec, weight packing (once, at load) and the
+//! parallel call.
+//!
+//! A conv reads one or more *sources* whose channels are concatenated in order (a
+//! U-Net skip concat costs nothing: no buffer is ever concatenated). A source may be
+//! read through a fused nearest x2 upsample. Bias (BatchNorm folded in), a residual
+//! add and the activation are applied in the epilogue, in that order.
+
+pub(crate) mod kernel;
+
+use crate::isa::{ConvRowFn, Isa};
+use crate::pool::ThreadPool;
+use crate::tensor::{AlignedBuf, View, ViewMut, BLOCK};
+use crate::{Act, KernelError};
+use kernel::{ConvRowArgs, SrcArgs, MAX_SOURCES, MAX_TAPS};
+
+/// One input of a convolution.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SourceSpec {
+    pub channels: usize,
+    /// Read through a nearest x2 upsample (the source is half the output size).
+    pub upsample: bool,
+}
+
+/// What a convolution computes. Weights are PyTorch OIHW over the concatenated sources.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ConvSpec {
+    pub sources: Vec<SourceSpec>,
+    pub out_channels: usize,
+    pub kernel: usize,
+    pub stride: usize,
+    pub pad: usize,
+    pub act: Act,
+}
+
+impl ConvSpec {
+    /// A single-source convolution.
+    pub fn new(
+        in_channels: usize,
+        out_channels: usize,
+        kernel: usize,
+        stride: usize,
+        pad: usize,
+        act: Act,
+    ) -> Self {
+        Self {
+            sources: vec![SourceSpec {
+                channels: in_channels,
+                upsample: false,
+            }],
+            out_channels,
+            kernel,
+            stride,
+            pad,
+            act,
+        }
+    }
+    pub fn in_channels(&self) -> usize {
+        self.sources.iter().map(|s| s.channels).sum()
+    }
+    pub fn has_upsample(&self) -> bool {
+        self.sources.iter().any(|s| s.upsample)
+    }
+    /// Output size for an input (or, with an upsampled source, output-resolution) size.
+    pub fn out_hw(&self, h: usize, w: usize) -> (usize, usize) {
+        (
+            (h + 2 * self.pad - self.kernel) / self.stride + 1,
+            (w + 2 * self.pad - self.kernel) / self.stride + 1,
+        )
+    }
+    /// Multiply-accumulates of the convolution as specified (what the network costs).
+    pub fn macs(&self, oh: usize, ow: usize) -> u64 {
+        (oh * ow * self.out_channels * self.in_channels() * self.kernel * self.kernel) as u64
+    }
+    /// Multiply-accumulates the kernel executes: 4 taps instead of 9 on upsampled sources.
+    pub fn executed_macs(&self, oh: usize, ow: usize) -> u64 {
+        let taps = |s: &SourceSpec| {
+            if s.upsample {
+                4
+            } else {
+                self.kernel * self.kernel
+            }
+        };
+        self.sources
+            .iter()
+            .map(|s| (oh * ow * self.out_channels * s.channels * taps(s)) as u64)
+            .sum()
+    }
+
+    fn validate(&self) -> Result<(), KernelError> {
+        let bad = |m: String| Err(KernelError::Spec(m));
+        if self.sources.is_empty() || self.sources.len() > MAX_SOURCES {
+            return bad(format!(
+                "a conv takes 1..={MAX_SOURCES} sources, got {}",
+                self.sources.len()
+            ));
+        }
+        if self.sources.iter().any(|s| s.channels == 0) || self.out_channels == 0 {
+            return bad("zero channels".into());
+        }
+        if self.kernel == 0
+            || self.kernel * self.kernel > MAX_TAPS
+            || self.stride == 0
+            || self.stride > 2
+        {
+            return bad(format!(
+                "unsupported kernel {} / stride {}",
+                self.kernel, self.stride
+            ));
+        }
+        if self.pad >= self.kernel {
+            return bad(format!("pad {} >= kernel {}", self.pad, self.kernel));
+        }
+        if self.has_upsample() && (self.kernel != 3 || self.stride != 1 || self.pad != 1) {
+            return bad("a fused upsample is supported for 3x3 stride-1 pad-1 convs".into());
+        }
+        if let Act::Leaky(s) = self.act {
+            if !(0.0..=1.0).contains(&s) {
+                return bad(format!("leaky slope {s} outside [0, 1]"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A convolution with its weights packed for one ISA path's micro-kernels.
+pub struct PackedConv {
+    spec: ConvSpec,
+    isa: Isa,
+    nb: usize,
+    groups: usize,
+    weights: AlignedBuf,
+    group_stride: usize,
+    bias: AlignedBuf,
+    /// Per source: weight offset inside a group, and (up sources) per-parity stride.
+    src_w: Vec<(usize, usize)>,
+}
+
+impl std::fmt::Debug for PackedConv {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PackedConv")
+            .field("spec", &self.spec)
+            .field("isa", &self.isa.name())
+            .field("nb", &self.nb)
+            .finish()
+    }
+}
+
+/// Row sets of the 2x2 window an upsampled 3x3 conv reduces to, for output parity d.
+const fn up_taps(d: usize, a: usize) -> &'static [usize] {
+    match (d, a) {
+        (0, 0) => &[0],
+        (0, _) => &[1, 2],
+        (_, 0) => &[0, 1],
+        _ => &[2],
+    }
+}
+
+impl PackedConv {
+    /// Pack OIHW `weights` (and `bias`, or zeros) for `isa`. Called once per layer by
+    /// the weights loader.
+    pub fn pack(
+        isa: Isa,
+        spec: &ConvSpec,
+        weights: &[f32],
+        bias: Option<&[f32]>,
+    ) -> Result<Self, KernelError> {
+        Self::pack_with_blocks(isa, spec, weights, bias, None)
+    }
+
+    /// As [`pack`](Self::pack), forcing `NB` output channel blocks per tile (benchmarks).
+    pub fn pack_with_blocks(
+        isa: Isa,
+        spec: &ConvSpec,
+        weights: &[f32],
+        bias: Option<&[f32]>,
+        nb: Option<usize>,
+    ) -> Result<Self, KernelError> {
+        spec.validate()?;
+        let (oc, ic, k) = (spec.out_channels, spec.in_channels(), spec.kernel);
+        if weights.len() != oc * ic * k * k {
+            return Err(KernelError::Spec(format!(
+                "conv weights have {} values, expected {oc}x{ic}x{k}x{k} = {}",
+                weights.len(),
+                oc * ic * k * k
+            )));
+        }
+        if let Some(b) = bias {
+            if b.len() != oc {
+                return Err(KernelError::Spec(format!(
+                    "conv bias has {} values, expected {oc}",
+                    b.len()
+                )));
+            }
+        }
+        let t = isa.table();
+        let menu = if spec.has_upsample() {
+            t.conv_up_menu
+        } else {
+            t.conv_menu
+        };
+        let ocb = oc.div_ceil(BLOCK);
+        let nb = match nb {
+            Some(nb) if ocb % nb == 0 && menu.iter().any(|m| m.0 == nb) => nb,
+            Some(nb) => {
+                return Err(KernelError::Spec(format!(
+                    "{} has no {nb}-block tile for {oc} channels",
+                    isa.name()
+                )))
+            }
+            None => preferred_blocks(menu, ocb),
+        };
+        let groups = ocb / nb;
+        let lanes = nb * BLOCK;
+
+        // Weights of one group, source by source.
+        let mut src_w = Vec::new();
+        let mut per_group = 0;
+        for s in &spec.sources {
+            let cb = s.channels.div_ceil(BLOCK);
+            let (len, dy_stride) = if s.upsample {
+                let per_dy = cb * 2 * 2 * BLOCK * 2 * lanes;
+                (2 * per_dy, per_dy)
+            } else {
+                (cb * k * k * BLOCK * lanes, 0)
+            };
+            src_w.push((per_group, dy_stride));
+            per_group += len;
+        }
+        let mut packed = AlignedBuf::zeroed(groups * per_group);
+        let dst = packed.as_mut_slice();
+        let w_at =
+            |o: usize, i: usize, kh: usize, kw: usize| weights[((o * ic + i) * k + kh) * k + kw];
+        for g in 0..groups {
+            let mut ic0 = 0;
+            for (s, &(off, dy_stride)) in spec.sources.iter().zip(&src_w) {
+                let base = g * per_group + off;
+                let cb_n = s.channels.div_ceil(BLOCK);
+                // Every (output lane, input channel) pair that exists; the rest stay zero.
+                let pairs = |cb: usize| {
+                    (0..BLOCK).flat_map(move |icl| {
+                        (0..lanes).map(move |lane| (icl, lane, g * lanes + lane, cb * BLOCK + icl))
+                    })
+                };
+                for cb in 0..cb_n {
+                    if s.upsample {
+                        // Layout [dy][cb][a][par][ic][b][lanes], matching `up_source`.
+                        for (dy, a, par, b) in
+                            (0..16).map(|x| (x >> 3, (x >> 2) & 1, (x >> 1) & 1, x & 1))
+                        {
+                            for (icl, lane, o, i) in pairs(cb) {
+                                if o >= oc || i >= s.channels {
+                                    continue;
+                                }
+                                let mut sum = 0.0;
+                                for &kh in up_taps(dy, a) {
+                                    for &kw in up_taps(par, b) {
+                                        sum += w_at(o, ic0 + i, kh, kw);
+                                    }
+                                }
+                                let idx = dy * dy_stride
+                                    + (((cb * 2 + a) * 2 + par) * BLOCK + icl) * 2 * lanes
+                                    + b * lanes
+                                    + lane;
+                                dst[base + idx] = sum;
+                            }
+                        }
+                    } else {
+                        // Layout [cb][kh][kw][ic][lanes], matching `normal_source`.
+                        for t in 0..k * k {
+                            for (icl, lane, o, i) in pairs(cb) {
+                                if o < oc && i < s.channels {
+                                    dst[base + ((cb * k * k + t) * BLOCK + icl) * lanes + lane] =
+                                        w_at(o, ic0 + i, t / k, t % k);
+                                }
+                            }
+                        }
+                    }
+                }
+                ic0 += s.channels;
+            }
+        }
+        let mut b = AlignedBuf::zeroed(groups * lanes);
+        if let Some(bias) = bias {
+            b.as_mut_slice()[..oc].copy_from_slice(bias);
+        }
+        Ok(Self {
+            spec: spec.clone(),
+            isa,
+            nb,
+            groups,
+            weights: packed,
+            group_stride: per_group,
+            bias: b,
+            src_w,
+        })
+    }
+
+    pub fn spec(&self) -> &ConvSpec {
+        &self.spec
+    }
+    pub fn isa(&self) -> Isa {
+        self.isa
+    }
+    /// Output channel blocks per tile.
+    pub fn blocks_per_tile(&self) -> usize {
+        self.nb
+    }
+    /// Bytes of packed weights and bias.
+    pub fn packed_bytes(&self) -> usize {
+        (self.weights.len() + self.bias.len()) * 4
+    }
+
+    /// The tile width this conv uses at output width `ow`, and its micro-kernel.
+    fn pick(&self, ow: usize) -> Option<(usize, ConvRowFn)> {
+        let t = self.isa.table();
+        let up = self.spec.has_upsample();
+        let menu = if up { t.conv_up_menu } else { t.conv_menu };
+        let r = t.regs_per_v;
+        let nb = self.nb;
+        menu.iter()
+            .filter(|&&(b, nw)| b == nb && nw <= ow)
+            .map(|&(_, nw)| {
+                let tiles = ow.div_ceil(nw);
+                // Per input channel and tap: NW*NB*R FMAs against NB*R + NW loads at
+                // 2 of each per cycle, plus a fixed cost per tile.
+                let cost = tiles * ((nw * nb * r).max(nb * r + nw) + 2);
+                (cost, std::cmp::Reverse(nw))
+            })
+            .min()
+            .map(|(_, std::cmp::Reverse(nw))| nw)
+            .and_then(|nw| (t.conv_fn)(nb, nw, self.spec.stride, up).map(|f| (nw, f)))
+    }
+
+    /// The tile width chosen at output width `ow` (for reports).
+    pub fn tile_width(&self, ow: usize) -> Option<usize> {
+        self.pick(ow).map(|p| p.0)
+    }
+}
+
+fn preferred_blocks(menu: &[(usize, usize)], ocb: usize) -> usize {
+    // Two blocks per tile measured best on AVX-512 (docs/PERFORMANCE.md); otherwise
+    // the widest the menu offers that divides the channel blocks.
+    let has = |nb: usize| menu.iter().any(|m| m.0 == nb) && ocb % nb == 0;
+    [2, 4, 1].into_iter().find(|&nb| has(nb)).unwrap_or(1)
+}
+
+impl crate::Kernels {
+    /// `out = act(conv(inputs) + bias [+ residual])`. `inputs` are the spec's sources
+    /// in order; each needs a zero border of at least the conv's padding (1 for an
+    /// upsampled source). No allocation; scratch: none.
+    pub fn conv2d(
+        &self,
+        pool: &ThreadPool,
+        conv: &PackedConv,
+        inputs: &[View<'_>],
+        residual: Option<View<'_>>,
+        out: ViewMut<'_>,
+    ) -> Result<(), KernelError> {
+        let spec = &conv.spec;
+        if conv.isa != self.isa() {
+            return Err(KernelError::Spec(format!(
+                "conv packed for {} called on {}",
+                conv.isa.name(),
+                self.isa().name()
+            )));
+        }
+        if inputs.len() != spec.sources.len() {
+            return Err(KernelError::Shape(format!(
+                "conv has {} sources, got {} inputs",
+                spec.sources.len(),
+                inputs.len()
+            )));
+        }
+        let os = out.shape();
+        if os.c != spec.out_channels {
+            return Err(KernelError::Shape(format!(
+                "output has {} channels, conv makes {}",
+                os.c, spec.out_channels
+            )));
+        }
+        let mut srcs = [SrcArgs {
+            base: std::ptr::null(),
+            block_stride: 0,
+            row_stride: 0,
+            cblocks: 0,
+            last_ic: 0,
+            up: false,
+            w_off: 0,
+            dy_stride: 0,
+            n_taps: 0,
+            taps: [0; MAX_TAPS],
+        }; MAX_SOURCES];
+        for (i, (v, s)) in inputs.iter().zip(&spec.sources).enumerate() {
+            let is = v.shape();
+            if is.c != s.channels {
+                return Err(KernelError::Shape(format!(
+                    "input {i} has {} channels, conv expects {}",
+                    is.c, s.channels
+                )));
+            }
+            let (need_pad, (eh, ew)) = if s.upsample {
+                (1, (is.h * 2, is.w * 2))
+            } else {
+                (spec.pad, spec.out_hw(is.h, is.w))
+            };
+            if (eh, ew) != (os.h, os.w) {
+                return Err(KernelError::Shape(format!(
+                    "input {i} ({}x{}) gives a {eh}x{ew} output, the output view is {}x{}",
+                    is.h, is.w, os.h, os.w
+                )));
+            }
+            if is.pad < need_pad {
+                return Err(KernelError::Shape(format!(
+                    "input {i} has a border of {}, the conv needs {need_pad}",
+                    is.pad
+                )));
+            }
+            let d = &mut srcs[i];
+            d.base = unsafe { v.ptr().add(is.origin()) };
+            d.block_stride = is.block_stride();
+            d.row_stride = is.row_stride();
+            d.cblocks = is.blocks();
+            d.last_ic = is.c - (is.blocks() - 1) * BLOCK;
+            d.up = s.upsample;
+            d.w_off = conv.src_w[i].0;
+            d.dy_stride = conv.src_w[i].1;
+            if !s.upsample {
+                let k = spec.kernel;
+                d.n_taps = k * k;
+                for kh in 0..k {
+                    for kw in 0..k {
+                        d.taps[kh * k + kw] = (kh as isize - spec.pad as isize)
+                            * is.row_stride() as isize
+                            + (kw as isize - spec.pad as isize) * BLOCK as isize;
+                    }
+                }
+            }
+        }
+        let (res, res_bs, res_rs) = match residual {
+            Some(r) => {
+                let rs = r.shape();
+                if (rs.c, rs.h, rs.w) != (os.c, os.h, os.w) {
+                    return Err(KernelError::Shape(format!(
+                        "residual {rs:?} does not match output {os:?}"
+                    )));
+                }
+                (
+                    unsafe { r.ptr().add(rs.origin()) },
+                    rs.block_stride(),
+                    rs.row_stride(),
+                )
+            }
+            None => (std::ptr::null(), 0, 0),
+        };
+        let (_, f) = conv.pick(os.w).ok_or_else(|| {
+            KernelError::Shape(format!(
+                "no {} tile fits an output {} pixels wide",
+                self.isa().name(),
+                os.w
+            ))
+        })?;
+        let (act, slope) = spec.act.code();
+        let args = ConvRowArgs {
+            srcs,
+            n_src: inputs.len(),
+            w: conv.weights.as_slice().as_ptr(),
+            group_stride: conv.group_stride,
+            bias: conv.bias.as_slice().as_ptr(),
+            out: unsafe { out.ptr().add(os.origin()) },
+            out_bs: os.block_stride(),
+            out_rs: os.row_stride(),
+            res,
+            res_bs,
+            res_rs,
+            oh: os.h,
+            ow: os.w,
+            act,
+            slope,
+        };
+        // SAFETY: every pointer and extent was checked above against its view; tasks
+        // write disjoint (row, group) pieces of `out`.
+        pool.run(conv.groups * os.h, &|task| unsafe { f(&args, task) });
+        Ok(())
+    }
+}

@@ -1,0 +1,231 @@
+//! Fused 1x1 pixel-MLP heads: F -> hidden (bias, leaky ReLU) -> 1 (bias, output
+//! activation), for one or two heads sharing the input, in one pass over the pixels.
+//!
+//! Vectorised over 16 pixels of a row: each channel of those pixels is gathered into
+//! one vector once, then every hidden unit is an FMA chain with broadcast weights,
+//! so the hidden layer never leaves registers and the final 64 -> 1 reduction costs
+//! no horizontal sum (ONNX Runtime runs that 64 -> 1 conv at about 4 GFLOP/s).
+
+use crate::pool::ThreadPool;
+use crate::simd::{math, Simd16};
+use crate::tensor::{AlignedBuf, View, BLOCK};
+use crate::{act, KernelError};
+
+/// Largest input feature width the head supports.
+pub const MAX_HEAD_IN: usize = 64;
+const MAX_HEADS: usize = 2;
+const HB: usize = 8;
+
+/// Output activation of a head.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum HeadAct {
+    Identity,
+    Sigmoid,
+    Softplus,
+}
+
+impl HeadAct {
+    fn code(self) -> u8 {
+        match self {
+            HeadAct::Identity => 0,
+            HeadAct::Sigmoid => act::SIGMOID,
+            HeadAct::Softplus => act::SOFTPLUS,
+        }
+    }
+}
+
+/// One head's weights in PyTorch layout: `w1` [hidden][F] (a 1x1 conv), `w2` [hidden].
+#[derive(Clone, Debug)]
+pub struct HeadWeights<'a> {
+    pub w1: &'a [f32],
+    pub b1: &'a [f32],
+    pub w2: &'a [f32],
+    pub b2: f32,
+    pub act: HeadAct,
+}
+
+pub struct PackedPixelMlp {
+    f_in: usize,
+    hidden: usize,
+    n_heads: usize,
+    slope: f32,
+    w1: AlignedBuf,
+    b1: AlignedBuf,
+    w2: AlignedBuf,
+    b2: [f32; MAX_HEADS],
+    acts: [u8; MAX_HEADS],
+}
+
+impl PackedPixelMlp {
+    pub fn pack(
+        f_in: usize,
+        hidden: usize,
+        slope: f32,
+        heads: &[HeadWeights<'_>],
+    ) -> Result<Self, KernelError> {
+        let bad = |m: String| Err(KernelError::Spec(m));
+        if f_in == 0 || f_in > MAX_HEAD_IN || hidden == 0 {
+            return bad(format!(
+                "pixel head F={f_in} hidden={hidden} (F must be 1..={MAX_HEAD_IN})"
+            ));
+        }
+        if heads.is_empty() || heads.len() > MAX_HEADS {
+            return bad(format!(
+                "1..={MAX_HEADS} heads per pass, got {}",
+                heads.len()
+            ));
+        }
+        if !(0.0..=1.0).contains(&slope) {
+            return bad(format!("leaky slope {slope} outside [0, 1]"));
+        }
+        // Hidden padded to a multiple of 8 with zero output weights: they add nothing.
+        let hp = hidden.div_ceil(HB) * HB;
+        let (mut w1, mut b1, mut w2) = (
+            AlignedBuf::zeroed(heads.len() * hp * f_in),
+            AlignedBuf::zeroed(heads.len() * hp),
+            AlignedBuf::zeroed(heads.len() * hp),
+        );
+        let (mut b2, mut acts) = ([0.0; MAX_HEADS], [0; MAX_HEADS]);
+        for (h, hw) in heads.iter().enumerate() {
+            if hw.w1.len() != hidden * f_in || hw.b1.len() != hidden || hw.w2.len() != hidden {
+                return bad(format!(
+                    "head {h}: w1 {} b1 {} w2 {} values, expected {} {hidden} {hidden}",
+                    hw.w1.len(),
+                    hw.b1.len(),
+                    hw.w2.len(),
+                    hidden * f_in
+                ));
+            }
+            w1.as_mut_slice()[h * hp * f_in..][..hidden * f_in].copy_from_slice(hw.w1);
+            b1.as_mut_slice()[h * hp..][..hidden].copy_from_slice(hw.b1);
+            w2.as_mut_slice()[h * hp..][..hidden].copy_from_slice(hw.w2);
+            b2[h] = hw.b2;
+            acts[h] = hw.act.code();
+        }
+        Ok(Self {
+            f_in,
+            hidden: hp,
+            n_heads: heads.len(),
+            slope,
+            w1,
+            b1,
+            w2,
+            b2,
+            acts,
+        })
+    }
+    pub fn heads(&self) -> usize {
+        self.n_heads
+    }
+    /// Multiply-accumulates per pixel, all heads.
+    pub fn macs_per_pixel(&self) -> usize {
+        self.n_heads * self.hidden * (self.f_in + 1)
+    }
+}
+
+pub(crate) struct MlpArgs {
+    inp: *const f32,
+    bs: usize,
+    rs: usize,
+    w: usize,
+    m: *const PackedPixelMlp,
+    outs: [*mut f32; MAX_HEADS],
+}
+unsafe impl Sync for MlpArgs {}
+
+/// Task = one row of the image.
+#[inline(always)]
+pub(crate) unsafe fn pixel_mlp_row<S: Simd16>(a: &MlpArgs, y: usize) {
+    let m = &*a.m;
+    let f = m.f_in;
+    let slope = S::splat(m.slope);
+    let mut x = [S::zero(); MAX_HEAD_IN];
+    let mut x0 = 0;
+    while x0 < a.w {
+        let n = (a.w - x0).min(16);
+        for (c, xc) in x.iter_mut().enumerate().take(f) {
+            let p = a
+                .inp
+                .add((c / BLOCK) * a.bs + y * a.rs + x0 * BLOCK + c % BLOCK);
+            *xc = if n == 16 {
+                S::gather(p, BLOCK)
+            } else {
+                let mut t = [0.0f32; 16];
+                for (i, v) in t.iter_mut().enumerate().take(n) {
+                    *v = *p.add(i * BLOCK);
+                }
+                S::load(t.as_ptr())
+            };
+        }
+        for h in 0..m.n_heads {
+            let w1 = m.w1.as_slice().as_ptr().add(h * m.hidden * f);
+            let b1 = m.b1.as_slice().as_ptr().add(h * m.hidden);
+            let w2 = m.w2.as_slice().as_ptr().add(h * m.hidden);
+            let mut out = S::splat(m.b2[h]);
+            for k0 in (0..m.hidden).step_by(HB) {
+                let mut hid = [S::zero(); HB];
+                for (kk, hv) in hid.iter_mut().enumerate() {
+                    *hv = S::bcast(b1.add(k0 + kk));
+                }
+                for (c, xc) in x.iter().enumerate().take(f) {
+                    for (kk, hv) in hid.iter_mut().enumerate() {
+                        *hv = S::fma(S::bcast(w1.add((k0 + kk) * f + c)), *xc, *hv);
+                    }
+                }
+                for (kk, hv) in hid.iter().enumerate() {
+                    out = S::fma(S::bcast(w2.add(k0 + kk)), math::leaky::<S>(*hv, slope), out);
+                }
+            }
+            let v = act::apply::<S>(out, m.acts[h], slope);
+            let dst = a.outs[h].add(y * a.w + x0);
+            if n == 16 {
+                S::store(dst, v);
+            } else {
+                let t = S::to_array(v);
+                std::ptr::copy_nonoverlapping(t.as_ptr(), dst, n);
+            }
+        }
+        x0 += n;
+    }
+}
+
+impl crate::Kernels {
+    /// Run the heads over every pixel of `input` (F channels); head h writes the plain
+    /// row-major H x W map `outs[h]`. No allocation; scratch: none.
+    pub fn pixel_mlp(
+        &self,
+        pool: &ThreadPool,
+        mlp: &PackedPixelMlp,
+        input: View<'_>,
+        outs: &mut [&mut [f32]],
+    ) -> Result<(), KernelError> {
+        let s = input.shape();
+        if s.c != mlp.f_in {
+            return Err(KernelError::Shape(format!(
+                "pixel head expects {} channels, input has {}",
+                mlp.f_in, s.c
+            )));
+        }
+        if outs.len() != mlp.n_heads || outs.iter().any(|o| o.len() != s.h * s.w) {
+            return Err(KernelError::Shape(format!(
+                "pixel head needs {} maps of {}x{}",
+                mlp.n_heads, s.h, s.w
+            )));
+        }
+        let mut ptrs = [std::ptr::null_mut(); MAX_HEADS];
+        for (p, o) in ptrs.iter_mut().zip(outs.iter_mut()) {
+            *p = o.as_mut_ptr();
+        }
+        let a = MlpArgs {
+            inp: unsafe { input.ptr().add(s.origin()) },
+            bs: s.block_stride(),
+            rs: s.row_stride(),
+            w: s.w,
+            m: mlp,
+            outs: ptrs,
+        };
+        let f = self.table().pixel_mlp;
+        pool.run(s.h, &|y| unsafe { f(&a, y) });
+        Ok(())
+    }
+}

@@ -1,0 +1,121 @@
+//! AVX2 + FMA: one channel block is a pair of ymm registers; 16 registers allow
+//! 12 ymm accumulators.
+#![cfg(target_arch = "x86_64")]
+
+use crate::simd::Simd16;
+use std::arch::x86_64::*;
+
+#[derive(Clone, Copy)]
+pub struct Avx2;
+
+#[derive(Clone, Copy)]
+pub struct Pair(__m256, __m256);
+
+impl Simd16 for Avx2 {
+    type V = Pair;
+    const NAME: &'static str = "avx2";
+    const REGS_PER_V: usize = 2;
+    const PROBE_CHAINS: usize = 6;
+
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> Pair {
+        Pair(_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8)))
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: Pair) {
+        _mm256_storeu_ps(p, v.0);
+        _mm256_storeu_ps(p.add(8), v.1);
+    }
+    #[inline(always)]
+    unsafe fn bcast(p: *const f32) -> Pair {
+        let b = _mm256_broadcast_ss(&*p);
+        Pair(b, b)
+    }
+    #[inline(always)]
+    unsafe fn gather(p: *const f32, stride: usize) -> Pair {
+        let s = stride as i32;
+        let lo = _mm256_mullo_epi32(
+            _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+            _mm256_set1_epi32(s),
+        );
+        let hi = _mm256_add_epi32(lo, _mm256_set1_epi32(8 * s));
+        Pair(
+            _mm256_i32gather_ps::<4>(p, lo),
+            _mm256_i32gather_ps::<4>(p, hi),
+        )
+    }
+    #[inline(always)]
+    fn splat(x: f32) -> Pair {
+        unsafe { Pair(_mm256_set1_ps(x), _mm256_set1_ps(x)) }
+    }
+    #[inline(always)]
+    fn zero() -> Pair {
+        unsafe { Pair(_mm256_setzero_ps(), _mm256_setzero_ps()) }
+    }
+    #[inline(always)]
+    fn add(a: Pair, b: Pair) -> Pair {
+        unsafe { Pair(_mm256_add_ps(a.0, b.0), _mm256_add_ps(a.1, b.1)) }
+    }
+    #[inline(always)]
+    fn sub(a: Pair, b: Pair) -> Pair {
+        unsafe { Pair(_mm256_sub_ps(a.0, b.0), _mm256_sub_ps(a.1, b.1)) }
+    }
+    #[inline(always)]
+    fn mul(a: Pair, b: Pair) -> Pair {
+        unsafe { Pair(_mm256_mul_ps(a.0, b.0), _mm256_mul_ps(a.1, b.1)) }
+    }
+    #[inline(always)]
+    fn div(a: Pair, b: Pair) -> Pair {
+        unsafe { Pair(_mm256_div_ps(a.0, b.0), _mm256_div_ps(a.1, b.1)) }
+    }
+    #[inline(always)]
+    fn max(a: Pair, b: Pair) -> Pair {
+        unsafe { Pair(_mm256_max_ps(a.0, b.0), _mm256_max_ps(a.1, b.1)) }
+    }
+    #[inline(always)]
+    fn min(a: Pair, b: Pair) -> Pair {
+        unsafe { Pair(_mm256_min_ps(a.0, b.0), _mm256_min_ps(a.1, b.1)) }
+    }
+    #[inline(always)]
+    fn fma(a: Pair, b: Pair, c: Pair) -> Pair {
+        unsafe {
+            Pair(
+                _mm256_fmadd_ps(a.0, b.0, c.0),
+                _mm256_fmadd_ps(a.1, b.1, c.1),
+            )
+        }
+    }
+    #[inline(always)]
+    fn round(a: Pair) -> Pair {
+        const R: i32 = _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC;
+        unsafe { Pair(_mm256_round_ps::<R>(a.0), _mm256_round_ps::<R>(a.1)) }
+    }
+    #[inline(always)]
+    fn pow2(n: Pair) -> Pair {
+        unsafe {
+            let f = |x: __m256| {
+                let i = _mm256_add_epi32(_mm256_cvtps_epi32(x), _mm256_set1_epi32(127));
+                _mm256_castsi256_ps(_mm256_slli_epi32::<23>(i))
+            };
+            Pair(f(n.0), f(n.1))
+        }
+    }
+    #[inline(always)]
+    fn to_array(a: Pair) -> [f32; 16] {
+        let mut o = [0.0; 16];
+        unsafe {
+            _mm256_storeu_ps(o.as_mut_ptr(), a.0);
+            _mm256_storeu_ps(o.as_mut_ptr().add(8), a.1);
+        }
+        o
+    }
+}
+
+crate::isa::entry_points!(
+    Avx2,
+    #[target_feature(enable = "avx2,fma")],
+    // Accumulators 2*NB*NW <= 12 of 16 ymm.
+    conv: [(2, 3), (2, 2), (2, 1), (1, 6), (1, 4), (1, 2), (1, 1)],
+    // Plus 4*NB weight ymm for the upsampling source.
+    conv_up: [(1, 4), (1, 2)]
+);

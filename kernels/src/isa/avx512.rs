@@ -1,0 +1,98 @@
+//! AVX-512F: one channel block is one zmm register; 32 registers allow 28-accumulator
+//! tiles, and the broadcast of an input value folds into the FMA.
+#![cfg(target_arch = "x86_64")]
+
+use crate::simd::Simd16;
+use std::arch::x86_64::*;
+
+#[derive(Clone, Copy)]
+pub struct Avx512;
+
+impl Simd16 for Avx512 {
+    type V = __m512;
+    const NAME: &'static str = "avx512";
+    const REGS_PER_V: usize = 1;
+    const PROBE_CHAINS: usize = 16;
+
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> __m512 {
+        _mm512_loadu_ps(p)
+    }
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: __m512) {
+        _mm512_storeu_ps(p, v)
+    }
+    #[inline(always)]
+    unsafe fn bcast(p: *const f32) -> __m512 {
+        _mm512_set1_ps(*p)
+    }
+    #[inline(always)]
+    unsafe fn gather(p: *const f32, stride: usize) -> __m512 {
+        let s = stride as i32;
+        let idx = _mm512_mullo_epi32(
+            _mm512_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15),
+            _mm512_set1_epi32(s),
+        );
+        _mm512_i32gather_ps::<4>(idx, p)
+    }
+    #[inline(always)]
+    fn splat(x: f32) -> __m512 {
+        unsafe { _mm512_set1_ps(x) }
+    }
+    #[inline(always)]
+    fn zero() -> __m512 {
+        unsafe { _mm512_setzero_ps() }
+    }
+    #[inline(always)]
+    fn add(a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_add_ps(a, b) }
+    }
+    #[inline(always)]
+    fn sub(a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_sub_ps(a, b) }
+    }
+    #[inline(always)]
+    fn mul(a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_mul_ps(a, b) }
+    }
+    #[inline(always)]
+    fn div(a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_div_ps(a, b) }
+    }
+    #[inline(always)]
+    fn max(a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_max_ps(a, b) }
+    }
+    #[inline(always)]
+    fn min(a: __m512, b: __m512) -> __m512 {
+        unsafe { _mm512_min_ps(a, b) }
+    }
+    #[inline(always)]
+    fn fma(a: __m512, b: __m512, c: __m512) -> __m512 {
+        unsafe { _mm512_fmadd_ps(a, b, c) }
+    }
+    #[inline(always)]
+    fn round(a: __m512) -> __m512 {
+        unsafe { _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(a) }
+    }
+    #[inline(always)]
+    fn pow2(n: __m512) -> __m512 {
+        unsafe { _mm512_scalef_ps(_mm512_set1_ps(1.0), n) }
+    }
+    #[inline(always)]
+    fn to_array(a: __m512) -> [f32; 16] {
+        let mut o = [0.0; 16];
+        unsafe { _mm512_storeu_ps(o.as_mut_ptr(), a) };
+        o
+    }
+}
+
+crate::isa::entry_points!(
+    Avx512,
+    #[target_feature(enable = "avx512f,avx2,fma")],
+    // (channel blocks per tile, pixels per tile): accumulators NB*NW <= 28 of 32 zmm.
+    conv: [(4, 6), (4, 4), (4, 2), (4, 1), (2, 14), (2, 12), (2, 8), (2, 4), (2, 2), (2, 1),
+           (1, 28), (1, 24), (1, 16), (1, 8), (1, 4), (1, 2), (1, 1)],
+    // The upsampling source keeps 2 * NB weight vectors live: NB*NW + 2*NB <= 30.
+    conv_up: [(4, 4), (4, 2), (2, 12), (2, 8), (2, 4), (2, 2), (1, 24), (1, 16), (1, 8), (1, 4), (1, 2)]
+);

@@ -1,0 +1,192 @@
+//! ISA paths, chosen once per process (or per plan), never per element.
+//!
+//! A path is one file: a [`Simd16`](crate::simd::Simd16) implementation plus one
+//! `entry_points!` line that instantiates every kernel family inside that ISA's
+//! `#[target_feature]` context; and one line in [`REGISTRY`] below.
+
+mod avx2;
+mod avx512;
+mod portable;
+
+use crate::KernelError;
+
+pub(crate) type ConvRowFn = unsafe fn(&crate::conv::kernel::ConvRowArgs, usize);
+pub(crate) type TaskFn<A> = unsafe fn(&A, usize);
+
+/// Every kernel family of one ISA path.
+pub(crate) struct Table {
+    pub regs_per_v: usize,
+    pub conv_menu: &'static [(usize, usize)],
+    pub conv_up_menu: &'static [(usize, usize)],
+    pub conv_fn: fn(usize, usize, usize, bool) -> Option<ConvRowFn>,
+    pub maxpool: TaskFn<crate::pool2d::PoolArgs>,
+    pub upsample: TaskFn<crate::pool2d::PoolArgs>,
+    pub avgpool: TaskFn<crate::pool2d::PoolArgs>,
+    pub pixel_mlp: TaskFn<crate::head::MlpArgs>,
+    pub linear: unsafe fn(&crate::linear::LinearArgs),
+    pub act: unsafe fn(*mut f32, usize, u8, f32),
+    pub fma_probe: unsafe fn(usize) -> f32,
+    pub probe_flops_per_iter: usize,
+}
+
+pub(crate) struct IsaEntry {
+    name: &'static str,
+    available: fn() -> bool,
+    table: &'static Table,
+}
+
+/// Best first. A new path: a file above and one line here.
+static REGISTRY: &[IsaEntry] = &[
+    #[cfg(target_arch = "x86_64")]
+    IsaEntry {
+        name: "avx512",
+        available: || {
+            std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma")
+        },
+        table: &avx512::entry::TABLE,
+    },
+    #[cfg(target_arch = "x86_64")]
+    IsaEntry {
+        name: "avx2",
+        available: || std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma"),
+        table: &avx2::entry::TABLE,
+    },
+    IsaEntry {
+        name: "portable",
+        available: || true,
+        table: &portable::entry::TABLE,
+    },
+];
+
+/// Environment variable that forces a path: `avx512`, `avx2` or `portable`.
+pub const ISA_ENV: &str = "IMAGEMANIP_ISA";
+
+/// An ISA path that this machine can run.
+#[derive(Clone, Copy)]
+pub struct Isa(&'static IsaEntry);
+
+impl PartialEq for Isa {
+    fn eq(&self, o: &Self) -> bool {
+        self.0.name == o.0.name
+    }
+}
+impl Eq for Isa {}
+
+impl std::fmt::Debug for Isa {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.0.name)
+    }
+}
+
+impl Isa {
+    /// Every path this build knows, available here or not.
+    pub fn known() -> impl Iterator<Item = &'static str> {
+        REGISTRY.iter().map(|e| e.name)
+    }
+    /// Every path this machine can run, best first.
+    pub fn available() -> Vec<Isa> {
+        REGISTRY
+            .iter()
+            .filter(|e| (e.available)())
+            .map(Isa)
+            .collect()
+    }
+    /// The best path this machine can run.
+    pub fn best() -> Isa {
+        Isa(REGISTRY
+            .iter()
+            .find(|e| (e.available)())
+            .expect("the portable path is always available"))
+    }
+    /// The named path, if this machine can run it.
+    pub fn by_name(name: &str) -> Result<Isa, KernelError> {
+        let e = REGISTRY.iter().find(|e| e.name == name).ok_or_else(|| {
+            KernelError::Isa(format!(
+                "unknown ISA path {name:?}; known: {}",
+                Isa::known().collect::<Vec<_>>().join(", ")
+            ))
+        })?;
+        if !(e.available)() {
+            return Err(KernelError::Isa(format!(
+                "ISA path {name:?} is not supported by this CPU"
+            )));
+        }
+        Ok(Isa(e))
+    }
+    /// `IMAGEMANIP_ISA` if set (an error if it names a path this CPU lacks), else the best.
+    pub fn from_env() -> Result<Isa, KernelError> {
+        match std::env::var(ISA_ENV) {
+            Ok(v) if !v.is_empty() => Isa::by_name(&v),
+            _ => Ok(Isa::best()),
+        }
+    }
+    pub fn name(self) -> &'static str {
+        self.0.name
+    }
+    pub(crate) fn table(self) -> &'static Table {
+        self.0.table
+    }
+}
+
+/// Instantiates every kernel family for one [`Simd16`](crate::simd::Simd16) type,
+/// under the given `#[target_feature]` attribute (none for the portable path), and
+/// builds its [`Table`]. The conv menus list the (channel blocks, pixels) tiles.
+macro_rules! entry_points {
+    ($S:ty, $(#[$attr:meta])?,
+     conv: [$(($nb:literal, $nw:literal)),* $(,)?],
+     conv_up: [$(($unb:literal, $unw:literal)),* $(,)?]) => {
+        pub(crate) mod entry {
+            #[allow(unused_imports)]
+            use super::*;
+            use crate::conv::kernel::{self as ck, ConvRowArgs};
+            use crate::isa::{ConvRowFn, Table};
+
+            $(#[$attr])?
+            unsafe fn conv_row<const NW: usize, const NB: usize, const ST: usize, const UP: bool>(a: &ConvRowArgs, t: usize) {
+                ck::conv_row::<$S, NW, NB, ST, UP>(a, t)
+            }
+
+            fn conv_fn(nb: usize, nw: usize, st: usize, up: bool) -> Option<ConvRowFn> {
+                match (nb, nw, st, up) {
+                    $(
+                        ($nb, $nw, 1, false) => Some(conv_row::<$nw, $nb, 1, false> as ConvRowFn),
+                        ($nb, $nw, 2, false) => Some(conv_row::<$nw, $nb, 2, false> as ConvRowFn),
+                    )*
+                    $( ($unb, $unw, 1, true) => Some(conv_row::<$unw, $unb, 1, true> as ConvRowFn), )*
+                    _ => None,
+                }
+            }
+
+            $(#[$attr])?
+            unsafe fn maxpool(a: &crate::pool2d::PoolArgs, t: usize) { crate::pool2d::maxpool_task::<$S>(a, t) }
+            $(#[$attr])?
+            unsafe fn upsample(a: &crate::pool2d::PoolArgs, t: usize) { crate::pool2d::upsample_task::<$S>(a, t) }
+            $(#[$attr])?
+            unsafe fn avgpool(a: &crate::pool2d::PoolArgs, t: usize) { crate::pool2d::avgpool_task::<$S>(a, t) }
+            $(#[$attr])?
+            unsafe fn pixel_mlp(a: &crate::head::MlpArgs, t: usize) { crate::head::pixel_mlp_row::<$S>(a, t) }
+            $(#[$attr])?
+            unsafe fn linear(a: &crate::linear::LinearArgs) { crate::linear::linear::<$S>(a) }
+            $(#[$attr])?
+            unsafe fn act(p: *mut f32, n: usize, kind: u8, slope: f32) { crate::act::act_slice::<$S>(p, n, kind, slope) }
+            $(#[$attr])?
+            unsafe fn fma_probe(iters: usize) -> f32 { crate::probe::fma_chains::<$S>(iters) }
+
+            pub(crate) static TABLE: Table = Table {
+                regs_per_v: <$S as crate::simd::Simd16>::REGS_PER_V,
+                conv_menu: &[$(($nb, $nw)),*],
+                conv_up_menu: &[$(($unb, $unw)),*],
+                conv_fn,
+                maxpool,
+                upsample,
+                avgpool,
+                pixel_mlp,
+                linear,
+                act,
+                fma_probe,
+                probe_flops_per_iter: <$S as crate::simd::Simd16>::PROBE_CHAINS * 16 * 2,
+            };
+        }
+    };
+}
+pub(crate) use entry_points;

@@ -1,0 +1,175 @@
+//! Batched small GEMM for the policy MLPs: `Y[m x n] = act(X[m x k] W^T + b)`, with W
+//! in PyTorch `Linear` layout [n][k], packed as 16-column panels [n/16][k][16].
+//! Micro-kernel: 4 rows x 2 panels (8 accumulators). Single-threaded: the largest
+//! call (100 proposals x 26 -> 128) is 0.3 M MAC, below any fork-join's worth.
+
+use crate::simd::Simd16;
+use crate::tensor::AlignedBuf;
+use crate::{act, KernelError};
+
+pub struct PackedLinear {
+    k: usize,
+    n: usize,
+    panels: usize,
+    w: AlignedBuf,
+    b: AlignedBuf,
+    act: u8,
+    slope: f32,
+}
+
+/// Activation of a linear layer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum LinearAct {
+    Identity,
+    Relu,
+    Leaky(f32),
+    Sigmoid,
+}
+
+impl PackedLinear {
+    pub fn pack(
+        in_features: usize,
+        out_features: usize,
+        w: &[f32],
+        b: &[f32],
+        act_: LinearAct,
+    ) -> Result<Self, KernelError> {
+        let (k, n) = (in_features, out_features);
+        if k == 0 || n == 0 || w.len() != k * n || b.len() != n {
+            return Err(KernelError::Spec(format!(
+                "linear {k} -> {n}: weight has {} values (expected {}), bias {} (expected {n})",
+                w.len(),
+                k * n,
+                b.len()
+            )));
+        }
+        let panels = n.div_ceil(16);
+        let mut pw = AlignedBuf::zeroed(panels * k * 16);
+        let d = pw.as_mut_slice();
+        for o in 0..n {
+            for i in 0..k {
+                d[((o / 16) * k + i) * 16 + o % 16] = w[o * k + i];
+            }
+        }
+        let mut pb = AlignedBuf::zeroed(panels * 16);
+        pb.as_mut_slice()[..n].copy_from_slice(b);
+        let (code, slope) = match act_ {
+            LinearAct::Identity => (0, 0.0),
+            LinearAct::Relu => (act::RELU, 0.0),
+            LinearAct::Leaky(s) => (act::LEAKY, s),
+            LinearAct::Sigmoid => (act::SIGMOID, 0.0),
+        };
+        Ok(Self {
+            k,
+            n,
+            panels,
+            w: pw,
+            b: pb,
+            act: code,
+            slope,
+        })
+    }
+    pub fn in_features(&self) -> usize {
+        self.k
+    }
+    pub fn out_features(&self) -> usize {
+        self.n
+    }
+}
+
+pub(crate) struct LinearArgs {
+    x: *const f32,
+    ldx: usize,
+    m: usize,
+    y: *mut f32,
+    ldy: usize,
+    l: *const PackedLinear,
+}
+
+#[inline(always)]
+unsafe fn rows<S: Simd16, const MR: usize>(a: &LinearArgs, l: &PackedLinear, r0: usize) {
+    let slope = S::splat(l.slope);
+    let mut p = 0;
+    while p < l.panels {
+        let np = if p + 2 <= l.panels { 2 } else { 1 };
+        let mut acc = [[S::zero(); 2]; MR];
+        for q in 0..np {
+            let b = S::load(l.b.as_slice().as_ptr().add((p + q) * 16));
+            for r in acc.iter_mut() {
+                r[q] = b;
+            }
+        }
+        let w0 = l.w.as_slice().as_ptr().add(p * l.k * 16);
+        for i in 0..l.k {
+            for q in 0..np {
+                let wv = S::load(w0.add((q * l.k + i) * 16));
+                for (r, accr) in acc.iter_mut().enumerate() {
+                    accr[q] = S::fma(S::bcast(a.x.add((r0 + r) * a.ldx + i)), wv, accr[q]);
+                }
+            }
+        }
+        for (r, accr) in acc.iter().enumerate() {
+            for q in 0..np {
+                let v = act::apply::<S>(accr[q], l.act, slope);
+                let col = (p + q) * 16;
+                let n = (l.n - col).min(16);
+                let dst = a.y.add((r0 + r) * a.ldy + col);
+                if n == 16 {
+                    S::store(dst, v);
+                } else {
+                    let t = S::to_array(v);
+                    std::ptr::copy_nonoverlapping(t.as_ptr(), dst, n);
+                }
+            }
+        }
+        p += np;
+    }
+}
+
+#[inline(always)]
+pub(crate) unsafe fn linear<S: Simd16>(a: &LinearArgs) {
+    let l = &*a.l;
+    let mut r = 0;
+    while r + 4 <= a.m {
+        rows::<S, 4>(a, l, r);
+        r += 4;
+    }
+    while r < a.m {
+        rows::<S, 1>(a, l, r);
+        r += 1;
+    }
+}
+
+impl crate::Kernels {
+    /// `y[r] = act(W x[r] + b)` for `m` rows; rows of x are `ldx` apart, of y `ldy`.
+    pub fn linear(
+        &self,
+        l: &PackedLinear,
+        x: &[f32],
+        ldx: usize,
+        m: usize,
+        y: &mut [f32],
+        ldy: usize,
+    ) -> Result<(), KernelError> {
+        let fits = |len: usize, ld: usize, w: usize| m == 0 || (ld >= w && len >= (m - 1) * ld + w);
+        if !fits(x.len(), ldx, l.k) || !fits(y.len(), ldy, l.n) {
+            return Err(KernelError::Shape(format!(
+                "linear {} -> {} over {m} rows: x has {} values (ld {ldx}), y has {} (ld {ldy})",
+                l.k,
+                l.n,
+                x.len(),
+                y.len()
+            )));
+        }
+        let a = LinearArgs {
+            x: x.as_ptr(),
+            ldx,
+            m,
+            y: y.as_mut_ptr(),
+            ldy,
+            l,
+        };
+        unsafe { (self.table().linear)(&a) };
+        Ok(())
+    }
+}

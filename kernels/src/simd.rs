@@ -1,0 +1,110 @@
+//! The one abstraction every ISA path implements: a vector of 16 f32 lanes, which is
+//! exactly one channel block of the NCHW16c layout.
+//!
+//! AVX-512 holds it in one zmm register, AVX2 in two ymm registers, the portable path
+//! in a `[f32; 16]` that LLVM lowers to four NEON or SSE registers. Kernels are written
+//! once, generic over [`Simd16`], and instantiated inside each ISA's
+//! `#[target_feature]` entry points (see `isa/mod.rs`), in the manner of faer/pulp:
+//! every method here is `#[inline(always)]` so that it is compiled with the features of
+//! the entry point it is inlined into.
+
+/// A 16-lane f32 vector. All pointer methods read or write 16 consecutive f32 unless
+/// said otherwise; callers guarantee the memory is valid.
+pub trait Simd16: Copy + Send + Sync + 'static {
+    type V: Copy;
+    /// The name used by `IMAGEMANIP_ISA`, the benchmarks and the docs.
+    const NAME: &'static str;
+    /// Machine registers one `V` occupies (1 for zmm, 2 for ymm pairs, 4 for NEON/SSE).
+    const REGS_PER_V: usize;
+    /// Independent FMA chains the peak probe runs (enough to cover FMA latency, few
+    /// enough to stay in registers).
+    const PROBE_CHAINS: usize;
+
+    unsafe fn load(p: *const f32) -> Self::V;
+    unsafe fn store(p: *mut f32, v: Self::V);
+    /// Broadcast `*p` to all lanes (folded into the FMA as an embedded broadcast on AVX-512).
+    unsafe fn bcast(p: *const f32) -> Self::V;
+    /// Lane i = `*p.add(i * stride)`.
+    unsafe fn gather(p: *const f32, stride: usize) -> Self::V;
+    fn splat(x: f32) -> Self::V;
+    fn zero() -> Self::V;
+    fn add(a: Self::V, b: Self::V) -> Self::V;
+    fn sub(a: Self::V, b: Self::V) -> Self::V;
+    fn mul(a: Self::V, b: Self::V) -> Self::V;
+    fn div(a: Self::V, b: Self::V) -> Self::V;
+    fn max(a: Self::V, b: Self::V) -> Self::V;
+    fn min(a: Self::V, b: Self::V) -> Self::V;
+    /// `a * b + c` (fused where the ISA has FMA).
+    fn fma(a: Self::V, b: Self::V, c: Self::V) -> Self::V;
+    /// Round to the nearest integer (ties to even), as f32.
+    fn round(a: Self::V) -> Self::V;
+    /// `2^n` for integral `n` in [-126, 127].
+    fn pow2(n: Self::V) -> Self::V;
+    fn to_array(a: Self::V) -> [f32; 16];
+}
+
+/// Vector math built only from [`Simd16`] primitives, so every ISA gets it for free.
+pub mod math {
+    use super::Simd16;
+
+    #[inline(always)]
+    pub fn abs<S: Simd16>(x: S::V) -> S::V {
+        S::max(x, S::sub(S::zero(), x))
+    }
+
+    /// exp(x), Cephes `expf` (relative error about 2e-7 on [-87, 88]); clamped outside.
+    #[inline(always)]
+    pub fn exp<S: Simd16>(x: S::V) -> S::V {
+        let x = S::min(S::max(x, S::splat(-87.3)), S::splat(88.7));
+        let n = S::round(S::mul(x, S::splat(std::f32::consts::LOG2_E)));
+        // Cody-Waite: ln 2 split so that n * C1 is exact.
+        let r = S::fma(n, S::splat(-0.693_359_4), x);
+        let r = S::fma(n, S::splat(2.121_944_4e-4), r);
+        let mut p = S::splat(1.987_569_1e-4);
+        p = S::fma(p, r, S::splat(1.398_199_9e-3));
+        p = S::fma(p, r, S::splat(8.333_452e-3));
+        p = S::fma(p, r, S::splat(4.166_579_6e-2));
+        p = S::fma(p, r, S::splat(1.666_666_5e-1));
+        p = S::fma(p, r, S::splat(5.000_000_1e-1));
+        let r2 = S::mul(r, r);
+        let y = S::add(S::fma(p, r2, r), S::splat(1.0));
+        S::mul(y, S::pow2(n))
+    }
+
+    /// log(1 + t) for t in [0, 1], as 2 atanh(s) with s = t / (2 + t) in [0, 1/3]:
+    /// exact for tiny t (no 1 + t cancellation) and needs no exponent bit tricks.
+    #[inline(always)]
+    pub fn log1p_unit<S: Simd16>(t: S::V) -> S::V {
+        let s = S::div(t, S::add(S::splat(2.0), t));
+        let s2 = S::mul(s, s);
+        // 2 (s + s^3/3 + ... + s^15/15): truncation below 1e-9 for s <= 1/3.
+        let mut p = S::splat(2.0 / 15.0);
+        p = S::fma(p, s2, S::splat(2.0 / 13.0));
+        p = S::fma(p, s2, S::splat(2.0 / 11.0));
+        p = S::fma(p, s2, S::splat(2.0 / 9.0));
+        p = S::fma(p, s2, S::splat(2.0 / 7.0));
+        p = S::fma(p, s2, S::splat(2.0 / 5.0));
+        p = S::fma(p, s2, S::splat(2.0 / 3.0));
+        p = S::fma(p, s2, S::splat(2.0));
+        S::mul(p, s)
+    }
+
+    #[inline(always)]
+    pub fn sigmoid<S: Simd16>(x: S::V) -> S::V {
+        let one = S::splat(1.0);
+        S::div(one, S::add(one, exp::<S>(S::sub(S::zero(), x))))
+    }
+
+    /// softplus(x) = max(x, 0) + log1p(exp(-|x|)), stable for all x.
+    #[inline(always)]
+    pub fn softplus<S: Simd16>(x: S::V) -> S::V {
+        let t = exp::<S>(S::sub(S::zero(), abs::<S>(x)));
+        S::add(S::max(x, S::zero()), log1p_unit::<S>(t))
+    }
+
+    /// leaky ReLU for slope in [0, 1]: max(x, slope x).
+    #[inline(always)]
+    pub fn leaky<S: Simd16>(x: S::V, slope: S::V) -> S::V {
+        S::max(x, S::mul(x, slope))
+    }
+}
