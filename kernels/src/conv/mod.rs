@@ -134,6 +134,8 @@ pub struct PackedConv {
     bias: AlignedBuf,
     /// Per source: weight offset inside a group, and (up sources) per-parity stride.
     src_w: Vec<(usize, usize)>,
+    /// A tile width fixed by [`with_tile_width`](Self::with_tile_width) (tests, benchmarks).
+    forced_nw: Option<usize>,
 }
 
 impl std::fmt::Debug for PackedConv {
@@ -293,7 +295,44 @@ impl PackedConv {
             group_stride: per_group,
             bias: b,
             src_w,
+            forced_nw: None,
         })
+    }
+
+    /// The (channel blocks, pixels) tiles `isa` has for convs with or without a fused upsample.
+    pub fn tile_menu(isa: Isa, upsample: bool) -> &'static [(usize, usize)] {
+        let t = isa.table();
+        if upsample {
+            t.conv_up_menu
+        } else {
+            t.conv_menu
+        }
+    }
+
+    /// Always use `nw`-pixel tiles (it must be on the menu for this conv's blocks per tile).
+    pub fn with_tile_width(mut self, nw: usize) -> Result<Self, KernelError> {
+        if !Self::tile_menu(self.isa, self.spec.has_upsample()).contains(&(self.nb, nw)) {
+            return Err(KernelError::Spec(format!(
+                "{} has no {}x{nw} tile",
+                self.isa.name(),
+                self.nb
+            )));
+        }
+        self.forced_nw = Some(nw);
+        Ok(self)
+    }
+
+    /// Every channel-block count per tile that `isa` offers for `spec` (tests cover each).
+    pub fn block_options(isa: Isa, spec: &ConvSpec) -> Vec<usize> {
+        let ocb = spec.out_channels.div_ceil(BLOCK);
+        let mut v: Vec<usize> = Self::tile_menu(isa, spec.has_upsample())
+            .iter()
+            .map(|m| m.0)
+            .filter(|&nb| ocb % nb == 0)
+            .collect();
+        v.sort_unstable();
+        v.dedup();
+        v
     }
 
     pub fn spec(&self) -> &ConvSpec {
@@ -315,11 +354,11 @@ impl PackedConv {
     fn pick(&self, ow: usize) -> Option<(usize, ConvRowFn)> {
         let t = self.isa.table();
         let up = self.spec.has_upsample();
-        let menu = if up { t.conv_up_menu } else { t.conv_menu };
+        let menu = Self::tile_menu(self.isa, up);
         let r = t.regs_per_v;
         let nb = self.nb;
         menu.iter()
-            .filter(|&&(b, nw)| b == nb && nw <= ow)
+            .filter(|&&(b, nw)| b == nb && nw <= ow && self.forced_nw.is_none_or(|f| f == nw))
             .map(|&(_, nw)| {
                 let tiles = ow.div_ceil(nw);
                 // Per input channel and tap: NW*NB*R FMAs against NB*R + NW loads at

@@ -1,0 +1,138 @@
+//! After set-up, kernel calls allocate and free nothing, on any thread (the pool's
+//! workers included). One test in this binary, so no other test's allocations count.
+
+use imagemanip_kernels::*;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering::SeqCst};
+
+struct Counting;
+static ON: AtomicBool = AtomicBool::new(false);
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+static FREES: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        if ON.load(SeqCst) {
+            ALLOCS.fetch_add(1, SeqCst);
+        }
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        if ON.load(SeqCst) {
+            FREES.fetch_add(1, SeqCst);
+        }
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        if ON.load(SeqCst) {
+            ALLOCS.fetch_add(1, SeqCst);
+        }
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static A: Counting = Counting;
+
+#[test]
+fn kernel_calls_allocate_nothing() {
+    for isa in Isa::available() {
+        let k = Kernels::new(isa);
+        let pool = ThreadPool::new(2);
+        let w = vec![0.01f32; 64 * 96 * 9];
+        let plain = PackedConv::pack(
+            isa,
+            &ConvSpec::new(64, 64, 3, 1, 1, Act::Relu),
+            &w[..64 * 64 * 9],
+            None,
+        )
+        .unwrap();
+        let up_spec = ConvSpec {
+            sources: vec![
+                SourceSpec {
+                    channels: 64,
+                    upsample: true,
+                },
+                SourceSpec {
+                    channels: 32,
+                    upsample: false,
+                },
+            ],
+            ..ConvSpec::new(96, 64, 3, 1, 1, Act::Relu)
+        };
+        let up = PackedConv::pack(isa, &up_spec, &w, None).unwrap();
+        let x = Tensor::zeros(Shape::new(64, 32, 32, 1));
+        let small = Tensor::zeros(Shape::new(64, 16, 16, 1));
+        let skip = Tensor::zeros(Shape::new(32, 32, 32, 1));
+        let mut y = Tensor::zeros(Shape::new(64, 32, 32, 1));
+        let mut cat = Tensor::zeros(Shape::new(128, 32, 32, 1));
+        let mut pooled = Tensor::zeros(Shape::new(64, 16, 16, 1));
+        let mut gap = vec![0.0; 64];
+        let (w1, b1, w2) = (vec![0.1; 64 * 16], vec![0.0; 64], vec![0.1; 64]);
+        let heads = [
+            HeadWeights {
+                w1: &w1,
+                b1: &b1,
+                w2: &w2,
+                b2: 0.0,
+                act: HeadAct::Softplus,
+            },
+            HeadWeights {
+                w1: &w1,
+                b1: &b1,
+                w2: &w2,
+                b2: 0.0,
+                act: HeadAct::Sigmoid,
+            },
+        ];
+        let mlp = PackedPixelMlp::pack(16, 64, 0.01, &heads).unwrap();
+        let p = Tensor::zeros(Shape::new(16, 32, 32, 1));
+        let (mut d, mut a) = (vec![0.0; 32 * 32], vec![0.0; 32 * 32]);
+        let lin = PackedLinear::pack(
+            26,
+            128,
+            &vec![0.01; 26 * 128],
+            &[0.0; 128],
+            LinearAct::Leaky(0.01),
+        )
+        .unwrap();
+        let xs = vec![0.5f32; 100 * 26];
+        let mut ys = vec![0.0f32; 100 * 128];
+        let six = vec![1.0f32, 0.0, 0.0, 0.0, 1.0, 0.0].repeat(100);
+        let mut rots = vec![0.0f32; 900];
+
+        let mut run = || {
+            k.conv2d(&pool, &plain, &[x.view()], Some(x.view()), y.view_mut())
+                .unwrap();
+            k.conv2d(
+                &pool,
+                &up,
+                &[small.view(), skip.view()],
+                None,
+                cat.view_mut().channels(64, 64).unwrap(),
+            )
+            .unwrap();
+            k.maxpool3x3s2(&pool, y.view(), pooled.view_mut()).unwrap();
+            k.upsample2x(&pool, pooled.view(), y.view_mut()).unwrap();
+            k.global_avg_pool(&pool, y.view(), &mut gap).unwrap();
+            k.pixel_mlp(&pool, &mlp, p.view(), &mut [&mut d, &mut a])
+                .unwrap();
+            k.linear(&lin, &xs, 26, 100, &mut ys, 128).unwrap();
+            k.sigmoid(&mut ys);
+            k.softplus(&mut d);
+            rotations_from_6d(&six, &mut rots).unwrap();
+        };
+        run(); // warm-up: first-touch, lazily initialised runtime state
+        ON.store(true, SeqCst);
+        for _ in 0..50 {
+            run();
+        }
+        ON.store(false, SeqCst);
+        assert_eq!(
+            (ALLOCS.load(SeqCst), FREES.load(SeqCst)),
+            (0, 0),
+            "{}: kernel calls allocated (allocs, frees)",
+            isa.name()
+        );
+    }
+}

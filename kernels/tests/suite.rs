@@ -1,0 +1,615 @@
+//! The shared kernel suite: every kernel family against the naive loops of
+//! `imagemanip_kernels::reference`, on every ISA path this CPU has, over random shapes
+//! (odd sizes, channel counts that are not multiples of 16, 1x1 maps, borders,
+//! channel sub-range views, every tile variant of the ISA's menu).
+//!
+//! Tolerances. The reference accumulates in f64, so its own error is negligible. An
+//! f32 sum of n terms, accumulated in any order with or without FMA, is within
+//! 2 n u sum|terms| of the exact sum (u = 2^-24; Higham, "Accuracy and Stability of
+//! Numerical Algorithms", 3.1; 2 n rather than n covers the portable path's separate
+//! multiply and add). The pre-summed weights of a fused upsample (up to 4 weights per
+//! tap) and the bias/residual/activation epilogue add a few roundings more, hence the
+//! `+ 8`. The bound is rigorous, so a failure is a bug, not bad luck.
+
+use imagemanip_kernels::reference::{self as r, Chw};
+use imagemanip_kernels::*;
+use proptest::prelude::*;
+
+const U: f64 = 1.0 / (1u64 << 24) as f64;
+
+fn isas() -> Vec<Isa> {
+    let v = Isa::available();
+    assert!(v.iter().any(|i| i.name() == "portable"));
+    v
+}
+
+fn data(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..n)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
+
+fn chw(c: usize, h: usize, w: usize, seed: u64) -> Chw {
+    Chw {
+        c,
+        h,
+        w,
+        data: data(c * h * w, seed),
+    }
+}
+
+#[derive(Clone, Debug)]
+struct ConvCase {
+    sources: Vec<(usize, bool)>,
+    oc: usize,
+    k: usize,
+    stride: usize,
+    h: usize,
+    w: usize,
+    residual: bool,
+    act: Act,
+    in_pad_extra: usize,
+    out_pad: usize,
+    out_offset_blocks: usize,
+    nb_pick: usize,
+    /// Force this tile width (must be on the menu) instead of the cost model's choice.
+    nw: Option<usize>,
+    seed: u64,
+}
+
+fn act_strategy() -> impl Strategy<Value = Act> {
+    prop_oneof![
+        Just(Act::None),
+        Just(Act::Relu),
+        (0.0f32..1.0).prop_map(Act::Leaky)
+    ]
+}
+
+fn conv_case() -> impl Strategy<Value = ConvCase> {
+    // (k, stride): the network's shapes and their stride variants.
+    let ks = prop_oneof![
+        Just((3, 1)),
+        Just((3, 2)),
+        Just((1, 1)),
+        Just((1, 2)),
+        Just((7, 2)),
+        Just((3, 1))
+    ];
+    (ks, 1usize..=3, any::<bool>()).prop_flat_map(|((k, stride), n_src, up)| {
+        // Fused upsample only on 3x3 stride-1 convs, on the first source (the decoder's shape).
+        let up = up && k == 3 && stride == 1;
+        let max_c = if k == 7 { 8 } else { 40 };
+        (
+            proptest::collection::vec(1usize..=max_c, n_src),
+            1usize..=70,
+            1usize..=if up { 9 } else { 18 },
+            1usize..=if up { 9 } else { 18 },
+            any::<bool>(),
+            act_strategy(),
+            0usize..=1,
+            0usize..=2,
+            0usize..=1,
+            0usize..8,
+            any::<u64>(),
+        )
+            .prop_map(
+                move |(
+                    chans,
+                    oc,
+                    h,
+                    w,
+                    residual,
+                    act,
+                    in_pad_extra,
+                    out_pad,
+                    off,
+                    nb_pick,
+                    seed,
+                )| ConvCase {
+                    sources: chans
+                        .iter()
+                        .enumerate()
+                        .map(|(i, &c)| (c, up && i == 0))
+                        .collect(),
+                    oc,
+                    k,
+                    stride,
+                    h,
+                    w,
+                    residual,
+                    act,
+                    in_pad_extra,
+                    out_pad,
+                    out_offset_blocks: off,
+                    nb_pick,
+                    nw: None,
+                    seed,
+                },
+            )
+    })
+}
+
+const SENTINEL: f32 = 12345.0;
+
+fn run_conv_case(case: &ConvCase, paths: &[Isa]) -> Result<(), TestCaseError> {
+    let pad = case.k / 2;
+    let up = case.sources.iter().any(|s| s.1);
+    // Output resolution: with an upsampled source it is twice that source's size.
+    let (oh, ow) = if up {
+        (2 * case.h, 2 * case.w)
+    } else {
+        (
+            (case.h + 2 * pad - case.k) / case.stride + 1,
+            (case.w + 2 * pad - case.k) / case.stride + 1,
+        )
+    };
+    // Inputs at their own resolution, and the reference's materialised concat.
+    let ins: Vec<Chw> = case
+        .sources
+        .iter()
+        .enumerate()
+        .map(|(i, &(c, u))| {
+            if u {
+                chw(c, case.h, case.w, case.seed + i as u64)
+            } else if up {
+                chw(c, oh, ow, case.seed + i as u64)
+            } else {
+                chw(c, case.h, case.w, case.seed + i as u64)
+            }
+        })
+        .collect();
+    let cat = r::concat(
+        &ins.iter()
+            .map(|x| {
+                if x.h == oh && x.w == ow && up {
+                    x.clone()
+                } else if up {
+                    r::upsample2x(x)
+                } else {
+                    x.clone()
+                }
+            })
+            .collect::<Vec<_>>(),
+    );
+    let spec = ConvSpec {
+        sources: case
+            .sources
+            .iter()
+            .map(|&(c, u)| SourceSpec {
+                channels: c,
+                upsample: u,
+            })
+            .collect(),
+        out_channels: case.oc,
+        kernel: case.k,
+        stride: case.stride,
+        pad,
+        act: case.act,
+    };
+    let ic = spec.in_channels();
+    let wts = data(case.oc * ic * case.k * case.k, case.seed ^ 0xabc);
+    let bias = data(case.oc, case.seed ^ 0xdef);
+    let res = case
+        .residual
+        .then(|| chw(case.oc, oh, ow, case.seed ^ 0x123));
+    let (want, mag) = r::conv2d(
+        &cat,
+        &wts,
+        Some(&bias),
+        case.oc,
+        case.k,
+        case.stride,
+        pad,
+        res.as_ref(),
+        case.act,
+    );
+    prop_assert_eq!((want.h, want.w), (oh, ow));
+    let terms = (ic * case.k * case.k + 2) as f64;
+
+    for &isa in paths {
+        let opts = PackedConv::block_options(isa, &spec);
+        let nb = opts[case.nb_pick % opts.len()];
+        let mut packed =
+            PackedConv::pack_with_blocks(isa, &spec, &wts, Some(&bias), Some(nb)).unwrap();
+        if let Some(nw) = case.nw {
+            packed = packed.with_tile_width(nw).unwrap();
+        }
+        let k = Kernels::new(isa);
+        let tensors: Vec<Tensor> = ins
+            .iter()
+            .zip(&case.sources)
+            .map(|(x, s)| {
+                Tensor::from_chw(
+                    &x.data,
+                    x.c,
+                    x.h,
+                    x.w,
+                    if s.1 { 1 } else { pad } + case.in_pad_extra,
+                )
+                .unwrap()
+            })
+            .collect();
+        let views: Vec<View> = tensors.iter().map(|t| t.view()).collect();
+        let res_t = res
+            .as_ref()
+            .map(|x| Tensor::from_chw(&x.data, x.c, oh, ow, 1).unwrap());
+        // The output is a channel sub-range of a larger, sentinel-filled buffer.
+        let off = case.out_offset_blocks * BLOCK;
+        let total = off + case.oc.div_ceil(BLOCK) * BLOCK + BLOCK;
+        let mut out = Tensor::zeros(Shape::new(total, oh, ow, case.out_pad));
+        out.data_mut().fill(SENTINEL);
+        for threads in [1, 2] {
+            let pool = ThreadPool::new(threads);
+            let view = out.view_mut().channels(off, case.oc).unwrap();
+            k.conv2d(
+                &pool,
+                &packed,
+                &views,
+                res_t.as_ref().map(|t| t.view()),
+                view,
+            )
+            .unwrap();
+            let s = out.shape();
+            for o in 0..case.oc {
+                for y in 0..oh {
+                    for x in 0..ow {
+                        let got = out.data()[s.index(off + o, y, x)] as f64;
+                        let i = (o * oh + y) * ow + x;
+                        let tol = (2.0 * terms + 8.0) * U * mag[i] + 1e-30;
+                        prop_assert!(
+                            (got - want.data[i] as f64).abs() <= tol,
+                            "{} nb{nb} t{threads}: out[{o},{y},{x}] = {got}, reference {} (tol {tol:e})",
+                            isa.name(),
+                            want.data[i]
+                        );
+                    }
+                }
+            }
+            // Nothing outside the view's interior was written; its padded lanes are zero.
+            let data = out.data();
+            let first = off / BLOCK;
+            let last = first + case.oc.div_ceil(BLOCK);
+            for (idx, &v) in data.iter().enumerate() {
+                let block = idx / s.block_stride();
+                let within = idx % s.block_stride();
+                let (py, px, lane) = (
+                    within / s.row_stride(),
+                    (within % s.row_stride()) / BLOCK,
+                    within % BLOCK,
+                );
+                let interior = py >= s.pad && py < s.pad + oh && px >= s.pad && px < s.pad + ow;
+                let in_view = block >= first && block < last && interior;
+                if !in_view {
+                    prop_assert_eq!(
+                        v,
+                        SENTINEL,
+                        "{} wrote outside its view at block {} ({},{})",
+                        isa.name(),
+                        block,
+                        py,
+                        px
+                    );
+                } else if (block - first) * BLOCK + lane >= case.oc {
+                    prop_assert_eq!(v, 0.0, "{} left a non-zero padded lane", isa.name());
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 160, ..ProptestConfig::default() })]
+
+    #[test]
+    fn conv2d_matches_reference(case in conv_case()) {
+        run_conv_case(&case, &isas())?;
+    }
+
+    #[test]
+    fn maxpool_is_exact(c in 1usize..40, h in 1usize..20, w in 1usize..20, pad in 0usize..2, seed in any::<u64>()) {
+        let x = chw(c, h, w, seed);
+        let want = r::maxpool3x3s2(&x);
+        for isa in isas() {
+            let k = Kernels::new(isa);
+            let t = Tensor::from_chw(&x.data, c, h, w, pad).unwrap();
+            let mut o = Tensor::zeros(Shape::new(c, want.h, want.w, 1));
+            k.maxpool3x3s2(&ThreadPool::new(2), t.view(), o.view_mut()).unwrap();
+            prop_assert_eq!(o.to_chw(), want.data.clone(), "{}", isa.name());
+        }
+    }
+
+    #[test]
+    fn upsample_is_exact(c in 1usize..40, h in 1usize..12, w in 1usize..12, seed in any::<u64>()) {
+        let x = chw(c, h, w, seed);
+        let want = r::upsample2x(&x);
+        for isa in isas() {
+            let t = Tensor::from_chw(&x.data, c, h, w, 0).unwrap();
+            let mut o = Tensor::zeros(Shape::new(c, 2 * h, 2 * w, 1));
+            Kernels::new(isa).upsample2x(&ThreadPool::new(2), t.view(), o.view_mut()).unwrap();
+            prop_assert_eq!(o.to_chw(), want.data.clone(), "{}", isa.name());
+        }
+    }
+
+    #[test]
+    fn global_avg_pool_matches(c in 1usize..70, h in 1usize..12, w in 1usize..12, seed in any::<u64>()) {
+        let x = chw(c, h, w, seed);
+        let want = r::global_avg_pool(&x);
+        for isa in isas() {
+            let t = Tensor::from_chw(&x.data, c, h, w, 1).unwrap();
+            let mut o = vec![0.0; c];
+            Kernels::new(isa).global_avg_pool(&ThreadPool::new(2), t.view(), &mut o).unwrap();
+            for (g, wv) in o.iter().zip(&want) {
+                // Mean of values in [-1, 1]: n terms of magnitude <= 1, divided by n.
+                prop_assert!((g - wv).abs() as f64 <= (2.0 * (h * w) as f64 + 4.0) * U, "{}: {g} vs {wv}", isa.name());
+            }
+        }
+    }
+
+    #[test]
+    fn pixel_mlp_matches(f in 1usize..40, hidden in 1usize..70, h in 1usize..6, w in 1usize..40,
+                         two in any::<bool>(), acts in (0usize..3, 0usize..3), seed in any::<u64>()) {
+        let x = chw(f, h, w, seed);
+        let pick = |a: usize| [HeadAct::Identity, HeadAct::Sigmoid, HeadAct::Softplus][a];
+        let ws: Vec<(Vec<f32>, Vec<f32>, Vec<f32>, f32, HeadAct)> = (0..if two { 2 } else { 1 })
+            .map(|i| (data(hidden * f, seed ^ (i + 1)), data(hidden, seed ^ (i + 7)), data(hidden, seed ^ (i + 13)), 0.25 - i as f32 * 0.5, pick(if i == 0 { acts.0 } else { acts.1 })))
+            .collect();
+        let heads: Vec<HeadWeights> = ws.iter().map(|(w1, b1, w2, b2, a)| HeadWeights { w1, b1, w2, b2: *b2, act: *a }).collect();
+        let slope = 0.01;
+        let mlp = PackedPixelMlp::pack(f, hidden, slope, &heads).unwrap();
+        for isa in isas() {
+            let t = Tensor::from_chw(&x.data, f, h, w, 1).unwrap();
+            let mut maps: Vec<Vec<f32>> = heads.iter().map(|_| vec![f32::NAN; h * w]).collect();
+            let mut refs: Vec<&mut [f32]> = maps.iter_mut().map(|m| m.as_mut_slice()).collect();
+            Kernels::new(isa).pixel_mlp(&ThreadPool::new(2), &mlp, t.view(), &mut refs).unwrap();
+            for (hw, map) in heads.iter().zip(&maps) {
+                for p in 0..h * w {
+                    let px: Vec<f32> = (0..f).map(|c| x.data[c * h * w + p]).collect();
+                    let (z, m) = r::pixel_head(&px, hw.w1, hw.b1, hw.w2, hw.b2, slope);
+                    let want = match hw.act { HeadAct::Identity => z, HeadAct::Sigmoid => r::sigmoid(z), HeadAct::Softplus => r::softplus(z) };
+                    // Two layers of sums (f + hidden + 4 roundings, 2u each), then a
+                    // 1-Lipschitz activation with its own ~2e-7 relative error.
+                    let tol = (2.0 * (f + hidden) as f64 + 8.0) * U * m + 2e-6 * want.abs().max(1.0);
+                    prop_assert!((map[p] as f64 - want).abs() <= tol, "{} pixel {p}: {} vs {want}", isa.name(), map[p]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn linear_matches(m in 1usize..12, kin in 1usize..60, n in 1usize..70, act in 0usize..4, seed in any::<u64>()) {
+        let x = data(m * kin, seed);
+        let w = data(n * kin, seed ^ 1);
+        let b = data(n, seed ^ 2);
+        let la = [LinearAct::Identity, LinearAct::Relu, LinearAct::Leaky(0.01), LinearAct::Sigmoid][act];
+        let l = PackedLinear::pack(kin, n, &w, &b, la).unwrap();
+        let (want, mag) = r::linear(&x, m, kin, &w, &b);
+        for isa in isas() {
+            // Output rows padded by 3 columns to exercise ldy; pad must stay untouched.
+            let ldy = n + 3;
+            let mut y = vec![SENTINEL; m * ldy];
+            Kernels::new(isa).linear(&l, &x, kin, m, &mut y, ldy).unwrap();
+            for row in 0..m {
+                for o in 0..n {
+                    let z = want[row * n + o];
+                    let v = match la { LinearAct::Identity => z, LinearAct::Relu => z.max(0.0), LinearAct::Leaky(s) => r::leaky(z, s as f64), LinearAct::Sigmoid => r::sigmoid(z) };
+                    let tol = (2.0 * kin as f64 + 8.0) * U * mag[row * n + o] + 2e-7;
+                    prop_assert!((y[row * ldy + o] as f64 - v).abs() <= tol, "{} y[{row},{o}] {} vs {v}", isa.name(), y[row * ldy + o]);
+                }
+                for o in n..ldy {
+                    prop_assert_eq!(y[row * ldy + o], SENTINEL);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn activations_match(xs in proptest::collection::vec(-100.0f32..100.0, 1..100)) {
+        for isa in isas() {
+            let k = Kernels::new(isa);
+            let (mut s, mut p, mut l) = (xs.clone(), xs.clone(), xs.clone());
+            k.sigmoid(&mut s);
+            k.softplus(&mut p);
+            k.leaky_relu(&mut l, 0.01);
+            for i in 0..xs.len() {
+                let x = xs[i] as f64;
+                let (ws, wp) = (r::sigmoid(x), r::softplus(x));
+                prop_assert!((s[i] as f64 - ws).abs() <= 1e-6 * ws + 1e-7, "{} sigmoid({x}) = {} vs {ws}", isa.name(), s[i]);
+                prop_assert!((p[i] as f64 - wp).abs() <= 2e-6 * wp + 1e-7, "{} softplus({x}) = {} vs {wp}", isa.name(), p[i]);
+                prop_assert_eq!(l[i], if xs[i] >= 0.0 { xs[i] } else { xs[i] * 0.01 });
+            }
+        }
+    }
+
+    #[test]
+    fn gram_schmidt_gives_a_rotation(a in proptest::array::uniform3(-1.0f32..1.0), b in proptest::array::uniform3(-1.0f32..1.0)) {
+        let dot = |x: [f32; 3], y: [f32; 3]| x[0] * y[0] + x[1] * y[1] + x[2] * y[2];
+        let na = dot(a, a).sqrt();
+        let cross_norm = {
+            let c = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+            dot(c, c).sqrt()
+        };
+        match rotation_from_6d(a, b) {
+            Ok([f, l, u]) => {
+                for (x, y, want) in [(f, f, 1.0), (l, l, 1.0), (u, u, 1.0), (f, l, 0.0), (f, u, 0.0), (l, u, 0.0)] {
+                    prop_assert!((dot(x, y) - want).abs() < 1e-5);
+                }
+                // Right-handed: forward x left = up; up is a's direction.
+                let c = [f[1] * l[2] - f[2] * l[1], f[2] * l[0] - f[0] * l[2], f[0] * l[1] - f[1] * l[0]];
+                prop_assert!((dot(c, u) - 1.0).abs() < 1e-5);
+                prop_assert!((dot(u, a) - na).abs() < 1e-4 * na.max(1.0));
+            }
+            Err(_) => prop_assert!(na <= 1e-5 || cross_norm <= 1e-5 * na.max(1e-3), "refused a well-conditioned pair"),
+        }
+    }
+}
+
+#[test]
+fn the_network_shapes_match_on_every_path() {
+    // A decoder block 0 and an encoder stride-2 conv at the default 256 input's sizes
+    // (16x16 output, 768 = 512 upsampled + 256 skip channels), beyond proptest's range.
+    for (sources, oc, k, s, h) in [
+        (vec![(512, true), (256, false)], 256, 3, 1, 8),
+        (vec![(256, false)], 512, 3, 2, 16),
+        (vec![(3, false)], 64, 7, 2, 32),
+        (vec![(32, true)], 16, 3, 1, 20),
+    ] {
+        let case = ConvCase {
+            sources,
+            oc,
+            k,
+            stride: s,
+            h,
+            w: h,
+            residual: true,
+            act: Act::Relu,
+            in_pad_extra: 0,
+            out_pad: 1,
+            out_offset_blocks: 0,
+            nb_pick: 0,
+            nw: None,
+            seed: 7,
+        };
+        run_conv_case(&case, &isas()).unwrap();
+    }
+}
+
+#[test]
+fn every_tile_of_every_menu_is_correct() {
+    // Each (blocks, pixels) micro-kernel, at a width of two full tiles plus a
+    // remainder (so the overlapping last tile runs), with stride 1 and 2.
+    for isa in isas() {
+        for up in [false, true] {
+            for &(nb, nw) in PackedConv::tile_menu(isa, up) {
+                for stride in if up { vec![1] } else { vec![1, 2] } {
+                    let ow = 2 * nw + if up { 2 } else { 1 };
+                    let (h, w) = if up {
+                        (2, ow / 2)
+                    } else {
+                        (3, (ow - 1) * stride + 1)
+                    };
+                    let case = ConvCase {
+                        sources: if up {
+                            vec![(20, true), (5, false)]
+                        } else {
+                            vec![(20, false)]
+                        },
+                        oc: 16 * nb,
+                        k: 3,
+                        stride,
+                        h,
+                        w,
+                        residual: true,
+                        act: Act::Leaky(0.1),
+                        in_pad_extra: 0,
+                        out_pad: 1,
+                        out_offset_blocks: 1,
+                        nb_pick: PackedConv::block_options(
+                            isa,
+                            &ConvSpec::new(20, 16 * nb, 3, 1, 1, Act::None),
+                        )
+                        .iter()
+                        .position(|&b| b == nb)
+                        .unwrap_or(0),
+                        nw: Some(nw),
+                        seed: (nb * 100 + nw) as u64,
+                    };
+                    run_conv_case(&case, &[isa]).unwrap_or_else(|e| {
+                        panic!("{} up={up} {nb}x{nw} s{stride}: {e}", isa.name())
+                    });
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn bad_calls_are_errors_not_panics() {
+    let isa = Isa::best();
+    let k = Kernels::new(isa);
+    let pool = ThreadPool::new(2);
+    let spec = ConvSpec::new(16, 16, 3, 1, 1, Act::Relu);
+    assert!(
+        PackedConv::pack(isa, &spec, &[0.0; 10], None).is_err(),
+        "short weights"
+    );
+    assert!(
+        PackedConv::pack(
+            isa,
+            &ConvSpec::new(16, 16, 3, 3, 1, Act::Relu),
+            &[0.0; 2304],
+            None
+        )
+        .is_err(),
+        "stride 3"
+    );
+    let up = ConvSpec {
+        sources: vec![SourceSpec {
+            channels: 16,
+            upsample: true,
+        }],
+        ..ConvSpec::new(16, 16, 1, 1, 0, Act::Relu)
+    };
+    assert!(
+        PackedConv::pack(isa, &up, &[0.0; 256], None).is_err(),
+        "upsample on a 1x1"
+    );
+    let p = PackedConv::pack(isa, &spec, &vec![0.0; 16 * 16 * 9], None).unwrap();
+    let a = Tensor::zeros(Shape::new(16, 8, 8, 1));
+    let no_pad = Tensor::zeros(Shape::new(16, 8, 8, 0));
+    let mut o = Tensor::zeros(Shape::new(16, 8, 8, 1));
+    let mut wrong = Tensor::zeros(Shape::new(16, 7, 8, 1));
+    assert!(
+        k.conv2d(&pool, &p, &[a.view()], None, wrong.view_mut())
+            .is_err(),
+        "output size"
+    );
+    assert!(
+        k.conv2d(&pool, &p, &[no_pad.view()], None, o.view_mut())
+            .is_err(),
+        "missing border"
+    );
+    assert!(
+        k.conv2d(&pool, &p, &[a.view(), a.view()], None, o.view_mut())
+            .is_err(),
+        "two inputs"
+    );
+    assert!(
+        k.conv2d(&pool, &p, &[a.view()], Some(wrong.view()), o.view_mut())
+            .is_err(),
+        "residual shape"
+    );
+    if let Some(other) = Isa::available().into_iter().find(|&i| i != isa) {
+        assert!(
+            Kernels::new(other)
+                .conv2d(&pool, &p, &[a.view()], None, o.view_mut())
+                .is_err(),
+            "ISA mismatch"
+        );
+    }
+    assert!(
+        o.view_mut().channels(8, 8).is_err(),
+        "unaligned channel range"
+    );
+    assert!(
+        View::new(&[0.0; 10], Shape::new(16, 8, 8, 1)).is_err(),
+        "short buffer"
+    );
+    assert!(Isa::by_name("sse9").is_err());
+    assert!(rotation_from_6d([0.0; 3], [1.0, 0.0, 0.0]).is_err());
+    assert!(rotation_from_6d([1.0, 0.0, 0.0], [2.0, 0.0, 0.0]).is_err());
+}
+
+#[test]
+fn every_isa_path_is_reachable_by_name() {
+    for isa in Isa::available() {
+        assert_eq!(Isa::by_name(isa.name()).unwrap(), isa);
+    }
+    assert!(Isa::known().any(|n| n == "portable"));
+}
