@@ -39,6 +39,9 @@ struct Args {
     /// Force channel blocks per tile (experiments).
     #[arg(long)]
     nb: Option<usize>,
+    /// Force pixels per tile (experiments; must be on the ISA's menu).
+    #[arg(long)]
+    nw: Option<usize>,
     /// Exit 1 unless every 3x3 conv reaches 70% of peak on 1 thread (best path) and 2
     /// threads give 1.8x on shapes at H/4 and larger.
     #[arg(long)]
@@ -282,7 +285,14 @@ fn main() {
                     1,
                 );
                 let b = rand_vec(spec.out_channels, 2);
-                let packed = match PackedConv::pack_with_blocks(isa, spec, &w, Some(&b), a.nb) {
+                let packed = match PackedConv::pack_with_blocks(isa, spec, &w, Some(&b), a.nb)
+                    .and_then(|p| {
+                        if let Some(nw) = a.nw {
+                            p.with_tile_width(nw)
+                        } else {
+                            Ok(p)
+                        }
+                    }) {
                     Ok(p) => p,
                     Err(e) => {
                         eprintln!("skip {} on {}: {e}", l.name, isa.name());

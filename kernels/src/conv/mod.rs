@@ -210,7 +210,12 @@ impl PackedConv {
                     isa.name()
                 )))
             }
-            None => preferred_blocks(menu, ocb),
+            None => t
+                .prefer_blocks
+                .iter()
+                .copied()
+                .find(|&nb| ocb % nb == 0 && menu.iter().any(|m| m.0 == nb))
+                .unwrap_or(1),
         };
         let groups = ocb / nb;
         let lanes = nb * BLOCK;
@@ -362,8 +367,8 @@ impl PackedConv {
             .map(|&(_, nw)| {
                 let tiles = ow.div_ceil(nw);
                 // Per input channel and tap: NW*NB*R FMAs against NB*R + NW loads at
-                // 2 of each per cycle, plus a fixed cost per tile.
-                let cost = tiles * ((nw * nb * r).max(nb * r + nw) + 2);
+                // 2 of each per cycle, plus the ISA's fixed cost per step.
+                let cost = tiles * ((nw * nb * r).max(nb * r + nw) + t.step_overhead);
                 (cost, std::cmp::Reverse(nw))
             })
             .min()
@@ -375,13 +380,6 @@ impl PackedConv {
     pub fn tile_width(&self, ow: usize) -> Option<usize> {
         self.pick(ow).map(|p| p.0)
     }
-}
-
-fn preferred_blocks(menu: &[(usize, usize)], ocb: usize) -> usize {
-    // Two blocks per tile measured best on AVX-512 (docs/PERFORMANCE.md); otherwise
-    // the widest the menu offers that divides the channel blocks.
-    let has = |nb: usize| menu.iter().any(|m| m.0 == nb) && ocb % nb == 0;
-    [2, 4, 1].into_iter().find(|&nb| has(nb)).unwrap_or(1)
 }
 
 impl crate::Kernels {

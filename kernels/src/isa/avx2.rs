@@ -117,5 +117,8 @@ crate::isa::entry_points!(
     // Accumulators 2*NB*NW <= 12 of 16 ymm.
     conv: [(2, 3), (2, 2), (2, 1), (1, 6), (1, 4), (1, 2), (1, 1)],
     // Plus 4*NB weight ymm for the upsampling source.
-    conv_up: [(1, 4), (1, 2)]
+    conv_up: [(1, 4), (1, 2)],
+    // 2x3 tiles need 17 ymm registers and spill; 1x6 measured best.
+    prefer: [1, 2],
+    overhead: 7
 );

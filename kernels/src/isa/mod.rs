@@ -18,6 +18,11 @@ pub(crate) struct Table {
     pub regs_per_v: usize,
     pub conv_menu: &'static [(usize, usize)],
     pub conv_up_menu: &'static [(usize, usize)],
+    /// Channel blocks per tile, in order of preference (measured per ISA).
+    pub prefer_blocks: &'static [usize],
+    /// Fixed cost of one (input channel, tap) step of a tile, in FMA instructions:
+    /// loads and loop overhead, fitted to kernel-bench runs.
+    pub step_overhead: usize,
     pub conv_fn: fn(usize, usize, usize, bool) -> Option<ConvRowFn>,
     pub maxpool: TaskFn<crate::pool2d::PoolArgs>,
     pub upsample: TaskFn<crate::pool2d::PoolArgs>,
@@ -134,7 +139,9 @@ impl Isa {
 macro_rules! entry_points {
     ($S:ty, $(#[$attr:meta])?,
      conv: [$(($nb:literal, $nw:literal)),* $(,)?],
-     conv_up: [$(($unb:literal, $unw:literal)),* $(,)?]) => {
+     conv_up: [$(($unb:literal, $unw:literal)),* $(,)?],
+     prefer: [$($pb:literal),*],
+     overhead: $ov:literal) => {
         pub(crate) mod entry {
             #[allow(unused_imports)]
             use super::*;
@@ -176,6 +183,8 @@ macro_rules! entry_points {
                 regs_per_v: <$S as crate::simd::Simd16>::REGS_PER_V,
                 conv_menu: &[$(($nb, $nw)),*],
                 conv_up_menu: &[$(($unb, $unw)),*],
+                prefer_blocks: &[$($pb),*],
+                step_overhead: $ov,
                 conv_fn,
                 maxpool,
                 upsample,

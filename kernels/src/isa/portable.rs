@@ -118,9 +118,24 @@ impl Simd16 for Portable {
     }
 }
 
+// NEON has 32 q-registers (a block is 4): tiles up to 24 registers of accumulators.
+#[cfg(target_arch = "aarch64")]
 crate::isa::entry_points!(
     Portable,
     ,
     conv: [(1, 6), (1, 4), (1, 2), (1, 1), (2, 3), (2, 2), (2, 1)],
-    conv_up: [(1, 4), (1, 2)]
+    conv_up: [(1, 4), (1, 2)],
+    prefer: [1, 2],
+    overhead: 4
+);
+
+// SSE2 has 16 xmm registers: larger tiles spill (measured: 1x4 runs at half of 1x2).
+#[cfg(not(target_arch = "aarch64"))]
+crate::isa::entry_points!(
+    Portable,
+    ,
+    conv: [(2, 1), (1, 2), (1, 1)],
+    conv_up: [(1, 2)],
+    prefer: [2, 1],
+    overhead: 4
 );
