@@ -3,8 +3,8 @@
 
 use crate::pool::ThreadPool;
 use crate::simd::Simd16;
-use std::sync::atomic::{AtomicU32, Ordering};
-use std::time::Instant;
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
 
 #[inline(always)]
 pub(crate) unsafe fn fma_chains<S: Simd16>(iters: usize) -> f32 {
@@ -28,21 +28,41 @@ pub(crate) unsafe fn fma_chains<S: Simd16>(iters: usize) -> f32 {
 
 impl crate::Kernels {
     /// Peak GFLOP/s of this ISA path on `pool`'s threads (best of `runs` runs of
-    /// about 5 ms each: the least disturbed one on a shared machine).
+    /// about 3 ms each: the least disturbed one on a shared machine). Every thread runs
+    /// one chain; a run in which one thread took two (a parked worker woke late) is
+    /// not counted.
     pub fn peak_gflops(&self, pool: &ThreadPool, runs: usize) -> f64 {
         let t = self.table();
         let iters = 500_000;
+        let n = pool.threads();
         let sink = AtomicU32::new(0);
         let mut best = 0.0f64;
-        for _ in 0..runs.max(1) {
+        let mut valid = 0;
+        for _ in 0..(4 * runs.max(1)) {
+            let started = AtomicUsize::new(0);
+            let all_started = AtomicBool::new(true);
             let start = Instant::now();
-            pool.run(pool.threads(), &|_| {
+            pool.run(n, &|_| {
+                started.fetch_add(1, Ordering::AcqRel);
+                let wait = Instant::now();
+                while started.load(Ordering::Acquire) < n {
+                    if wait.elapsed() > Duration::from_millis(20) {
+                        all_started.store(false, Ordering::Relaxed);
+                        break;
+                    }
+                    std::hint::spin_loop();
+                }
                 let v = unsafe { (t.fma_probe)(iters) };
                 sink.fetch_add(v.to_bits() & 1, Ordering::Relaxed);
             });
             let s = start.elapsed().as_secs_f64();
-            let flops = (iters * t.probe_flops_per_iter * pool.threads()) as f64;
-            best = best.max(flops / s / 1e9);
+            if all_started.load(Ordering::Relaxed) {
+                best = best.max((iters * t.probe_flops_per_iter * n) as f64 / s / 1e9);
+                valid += 1;
+                if valid == runs.max(1) {
+                    break;
+                }
+            }
         }
         std::hint::black_box(sink.load(Ordering::Relaxed));
         best

@@ -19,6 +19,10 @@ pub trait Simd16: Copy + Send + Sync + 'static {
     /// Independent FMA chains the peak probe runs (enough to cover FMA latency, few
     /// enough to stay in registers).
     const PROBE_CHAINS: usize;
+    /// Whether the upsampling conv path may keep four weight sets live and share each
+    /// broadcast between both output parities (needs about 2 * NB * NW + 4 * NB + 1
+    /// registers: only AVX-512's 32 zmm afford it).
+    const UP_SHARED_BROADCAST: bool;
 
     unsafe fn load(p: *const f32) -> Self::V;
     unsafe fn store(p: *mut f32, v: Self::V);

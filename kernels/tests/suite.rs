@@ -244,6 +244,7 @@ fn run_conv_case(case: &ConvCase, paths: &[Isa]) -> Result<(), TestCaseError> {
         let total = off + case.oc.div_ceil(BLOCK) * BLOCK + BLOCK;
         let mut out = Tensor::zeros(Shape::new(total, oh, ow, case.out_pad));
         out.data_mut().fill(SENTINEL);
+        let mut one_thread: Option<Vec<f32>> = None;
         for threads in [1, 2] {
             let pool = ThreadPool::new(threads);
             let view = out.view_mut().channels(off, case.oc).unwrap();
@@ -298,6 +299,16 @@ fn run_conv_case(case: &ConvCase, paths: &[Isa]) -> Result<(), TestCaseError> {
                 } else if (block - first) * BLOCK + lane >= case.oc {
                     prop_assert_eq!(v, 0.0, "{} left a non-zero padded lane", isa.name());
                 }
+            }
+            // Every output is computed by one task in a fixed order: the thread count
+            // cannot change a bit.
+            match &one_thread {
+                None => one_thread = Some(data.to_vec()),
+                Some(o) => prop_assert!(
+                    o.iter().zip(data).all(|(a, b)| a.to_bits() == b.to_bits()),
+                    "{} differs between 1 and 2 threads",
+                    isa.name()
+                ),
             }
         }
     }

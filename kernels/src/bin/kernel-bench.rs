@@ -199,7 +199,7 @@ fn time_vs_peak(
     let mut peaks = vec![0.0f64; pools.len()];
     for _ in 0..rounds {
         for (i, p) in pools.iter().enumerate() {
-            peaks[i] = peaks[i].max(k.peak_gflops(p, 1));
+            peaks[i] = peaks[i].max(k.peak_gflops(p, 3));
             for _ in 0..reps[i] {
                 let s = Instant::now();
                 f(p);

@@ -36,6 +36,12 @@ pub(crate) struct SrcArgs {
 }
 
 pub(crate) struct ConvRowArgs {
+    /// Output rows per task; tasks are (group, block of rows).
+    pub rows_per_task: usize,
+    /// Input channel blocks per pass when a task holds several rows: the pass's
+    /// weights stay in L1 across all the task's tiles, and partial sums wait in the
+    /// output. `usize::MAX`: every source in one pass (one row per task).
+    pub chunk_blocks: usize,
     pub srcs: [SrcArgs; MAX_SOURCES],
     pub n_src: usize,
     pub w: *const f32,
@@ -63,7 +69,7 @@ pub(crate) const ACT_NONE: u8 = 0;
 pub(crate) const ACT_RELU: u8 = 1;
 pub(crate) const ACT_LEAKY: u8 = 2;
 
-/// Entry point body: task = group * oh + row.
+/// Entry point body: task = group * row_tasks + row block.
 #[inline(always)]
 pub(crate) unsafe fn conv_row<
     S: Simd16,
@@ -75,17 +81,79 @@ pub(crate) unsafe fn conv_row<
     a: &ConvRowArgs,
     task: usize,
 ) {
-    let g = task / a.oh;
-    let oh = task % a.oh;
+    let row_tasks = a.oh.div_ceil(a.rows_per_task);
+    let g = task / row_tasks;
+    let r0 = (task % row_tasks) * a.rows_per_task;
+    let rows = r0..(r0 + a.rows_per_task).min(a.oh);
+    if a.chunk_blocks == usize::MAX {
+        for oh in rows {
+            row_tiles::<S, NW, NB, ST, UP>(
+                a,
+                g,
+                oh,
+                Pass {
+                    src: 0..a.n_src,
+                    cb: 0..usize::MAX,
+                    first: true,
+                    last: true,
+                },
+            );
+        }
+        return;
+    }
+    for si in 0..a.n_src {
+        let n = a.srcs[si].cblocks;
+        let mut cb0 = 0;
+        while cb0 < n {
+            let cb1 = (cb0 + a.chunk_blocks).min(n);
+            let pass = Pass {
+                src: si..si + 1,
+                cb: cb0..cb1,
+                first: si == 0 && cb0 == 0,
+                last: si + 1 == a.n_src && cb1 == n,
+            };
+            for oh in rows.clone() {
+                row_tiles::<S, NW, NB, ST, UP>(a, g, oh, pass.clone());
+            }
+            cb0 = cb1;
+        }
+    }
+}
+
+/// Which sources and channel blocks one pass over a tile accumulates.
+#[derive(Clone)]
+struct Pass {
+    src: std::ops::Range<usize>,
+    cb: std::ops::Range<usize>,
+    /// Start from zero (else from the partial sums in the output).
+    first: bool,
+    /// Apply bias, residual and activation (else store raw partial sums).
+    last: bool,
+}
+
+#[inline(always)]
+unsafe fn row_tiles<
+    S: Simd16,
+    const NW: usize,
+    const NB: usize,
+    const ST: usize,
+    const UP: bool,
+>(
+    a: &ConvRowArgs,
+    g: usize,
+    oh: usize,
+    pass: Pass,
+) {
     let mut ow0 = 0;
     while ow0 + NW <= a.ow {
-        tile::<S, NW, NB, ST, UP>(a, g, oh, ow0, 0);
+        tile::<S, NW, NB, ST, UP>(a, g, oh, ow0, 0, &pass);
         ow0 += NW;
     }
     if ow0 < a.ow {
-        // The last tile overlaps the previous one and stores only its new pixels.
+        // The last tile overlaps the previous one and stores only its new pixels (so
+        // neither outputs nor partial sums of the overlap are written twice).
         let start = a.ow - NW;
-        tile::<S, NW, NB, ST, UP>(a, g, oh, start, ow0 - start);
+        tile::<S, NW, NB, ST, UP>(a, g, oh, start, ow0 - start, &pass);
     }
 }
 
@@ -96,29 +164,55 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
     oh: usize,
     ow0: usize,
     skip: usize,
+    pass: &Pass,
 ) {
     let mut acc = [[S::zero(); NB]; NW];
-    let wg = a.w.add(g * a.group_stride);
-    for src in &a.srcs[..a.n_src] {
-        if UP && src.up {
-            up_source::<S, NW, NB>(&mut acc, src, wg.add(src.w_off), oh, ow0);
-        } else {
-            normal_source::<S, NW, NB, ST>(&mut acc, src, wg.add(src.w_off), oh, ow0);
+    if !pass.first {
+        for nb in 0..NB {
+            let out = a
+                .out
+                .add((g * NB + nb) * a.out_bs + oh * a.out_rs + ow0 * 16);
+            for j in skip..NW {
+                acc[j][nb] = S::load(out.add(j * 16));
+            }
         }
     }
-    epilogue::<S, NW, NB>(a, &acc, g, oh, ow0, skip);
+    let wg = a.w.add(g * a.group_stride);
+    for src in &a.srcs[pass.src.clone()] {
+        let cb = pass.cb.start..pass.cb.end.min(src.cblocks);
+        if UP && src.up {
+            up_source::<S, NW, NB>(&mut acc, src, wg.add(src.w_off), oh, ow0, cb);
+        } else {
+            normal_source::<S, NW, NB, ST>(&mut acc, src, wg.add(src.w_off), oh, ow0, cb);
+        }
+    }
+    if pass.last {
+        epilogue::<S, NW, NB>(a, &acc, g, oh, ow0, skip);
+    } else {
+        for nb in 0..NB {
+            let out = a
+                .out
+                .add((g * NB + nb) * a.out_bs + oh * a.out_rs + ow0 * 16);
+            for j in skip..NW {
+                S::store(out.add(j * 16), acc[j][nb]);
+            }
+        }
+    }
 }
 
 #[inline(always)]
 unsafe fn normal_source<S: Simd16, const NW: usize, const NB: usize, const ST: usize>(
     acc: &mut [[S::V; NB]; NW],
     src: &SrcArgs,
-    mut wp: *const f32,
+    wsrc: *const f32,
     oh: usize,
     ow0: usize,
+    cbs: std::ops::Range<usize>,
 ) {
     let pix = src.base.add(oh * ST * src.row_stride + ow0 * ST * 16);
-    for cb in 0..src.cblocks {
+    // Packed per block: [tap][ic 16][NB * 16].
+    let mut wp = wsrc.add(cbs.start * src.n_taps * 16 * NB * 16);
+    for cb in cbs {
         let icn = if cb + 1 == src.cblocks {
             src.last_ic
         } else {
@@ -152,13 +246,15 @@ unsafe fn up_source<S: Simd16, const NW: usize, const NB: usize>(
     wsrc: *const f32,
     oh: usize,
     ow0: usize,
+    cbs: std::ops::Range<usize>,
 ) {
     let dy = oh & 1;
     let i = (oh >> 1) as isize;
-    let mut wp = wsrc.add(dy * src.dy_stride);
+    // Packed per parity, per block: [a 2][ic 16][par 2][b 2][NB * 16].
+    let mut wp = wsrc.add(dy * src.dy_stride + cbs.start * 2 * 16 * 4 * NB * 16);
     // Small-image column k0 - 1, where k0 = ow0 / 2 (ow0 is even).
     let col = (ow0 / 2) as isize - 1;
-    for cb in 0..src.cblocks {
+    for cb in cbs {
         let icn = if cb + 1 == src.cblocks {
             src.last_ic
         } else {
@@ -170,27 +266,68 @@ unsafe fn up_source<S: Simd16, const NW: usize, const NB: usize>(
                 .base
                 .add(cb * src.block_stride)
                 .offset(r * src.row_stride as isize + col * 16);
-            wp = up_parity::<S, NW, NB, 0>(acc, row, wp, icn);
-            wp = up_parity::<S, NW, NB, 1>(acc, row, wp, icn);
+            if S::UP_SHARED_BROADCAST {
+                up_both::<S, NW, NB>(acc, row, wp, icn);
+            } else {
+                up_parity::<S, NW, NB, 0>(acc, row, wp, icn);
+                up_parity::<S, NW, NB, 1>(acc, row, wp, icn);
+            }
+            wp = wp.add(16 * 4 * NB * 16);
         }
     }
 }
 
-/// Output pixels 2k + PAR of the tile read small columns k + PAR and k + PAR + 1
+/// Both parities in one pass: small column c (relative to `row`, at k0 - 1) feeds even
+/// pixel 2c (tap 0) and 2c - 2 (tap 1), odd pixel 2c - 1 (tap 0) and 2c - 3 (tap 1).
+#[inline(always)]
+unsafe fn up_both<S: Simd16, const NW: usize, const NB: usize>(
+    acc: &mut [[S::V; NB]; NW],
+    row: *const f32,
+    wp: *const f32,
+    icn: usize,
+) {
+    for ic in 0..icn {
+        // w[par * 2 + b]
+        let mut w = [[S::zero(); NB]; 4];
+        for q in 0..4 {
+            for nb in 0..NB {
+                w[q][nb] = S::load(wp.add((ic * 4 + q) * NB * 16 + nb * 16));
+            }
+        }
+        for c in 0..NW / 2 + 2 {
+            let x = S::bcast(row.add(c * 16 + ic));
+            for nb in 0..NB {
+                if c < NW / 2 {
+                    acc[2 * c][nb] = S::fma(x, w[0][nb], acc[2 * c][nb]);
+                }
+                if c >= 1 && c - 1 < NW / 2 {
+                    acc[2 * c - 2][nb] = S::fma(x, w[1][nb], acc[2 * c - 2][nb]);
+                    acc[2 * c - 1][nb] = S::fma(x, w[2][nb], acc[2 * c - 1][nb]);
+                }
+                if c >= 2 {
+                    acc[2 * c - 3][nb] = S::fma(x, w[3][nb], acc[2 * c - 3][nb]);
+                }
+            }
+        }
+    }
+}
+
+/// One parity: output pixels 2k + PAR read small columns k + PAR and k + PAR + 1
 /// (relative to `row`, which points at column k0 - 1).
 #[inline(always)]
 unsafe fn up_parity<S: Simd16, const NW: usize, const NB: usize, const PAR: usize>(
     acc: &mut [[S::V; NB]; NW],
     row: *const f32,
-    mut wp: *const f32,
+    wp: *const f32,
     icn: usize,
-) -> *const f32 {
+) {
     for ic in 0..icn {
         let mut w0 = [S::zero(); NB];
         let mut w1 = [S::zero(); NB];
+        let wq = wp.add((ic * 4 + PAR * 2) * NB * 16);
         for nb in 0..NB {
-            w0[nb] = S::load(wp.add(nb * 16));
-            w1[nb] = S::load(wp.add((NB + nb) * 16));
+            w0[nb] = S::load(wq.add(nb * 16));
+            w1[nb] = S::load(wq.add((NB + nb) * 16));
         }
         for k in 0..NW / 2 {
             let x0 = S::bcast(row.add((k + PAR) * 16 + ic));
@@ -200,9 +337,7 @@ unsafe fn up_parity<S: Simd16, const NW: usize, const NB: usize, const PAR: usiz
                 acc[2 * k + PAR][nb] = S::fma(x1, w1[nb], acc[2 * k + PAR][nb]);
             }
         }
-        wp = wp.add(2 * NB * 16);
     }
-    wp.add((16 - icn) * 2 * NB * 16)
 }
 
 #[inline(always)]

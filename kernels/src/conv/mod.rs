@@ -251,7 +251,7 @@ impl PackedConv {
                 };
                 for cb in 0..cb_n {
                     if s.upsample {
-                        // Layout [dy][cb][a][par][ic][b][lanes], matching `up_source`.
+                        // Layout [dy][cb][a][ic][par][b][lanes], matching `up_source`.
                         for (dy, a, par, b) in
                             (0..16).map(|x| (x >> 3, (x >> 2) & 1, (x >> 1) & 1, x & 1))
                         {
@@ -266,8 +266,7 @@ impl PackedConv {
                                     }
                                 }
                                 let idx = dy * dy_stride
-                                    + (((cb * 2 + a) * 2 + par) * BLOCK + icl) * 2 * lanes
-                                    + b * lanes
+                                    + ((((cb * 2 + a) * BLOCK + icl) * 2 + par) * 2 + b) * lanes
                                     + lane;
                                 dst[base + idx] = sum;
                             }
@@ -374,6 +373,19 @@ impl PackedConv {
             .min()
             .map(|(_, std::cmp::Reverse(nw))| nw)
             .and_then(|nw| (t.conv_fn)(nb, nw, self.spec.stride, up).map(|f| (nw, f)))
+    }
+
+    /// Bytes of one group's weights for one input channel block (the largest over the
+    /// sources; an upsampled source counts both row parities, since a task's rows mix them).
+    fn weight_bytes_per_block(&self) -> usize {
+        let k2 = self.spec.kernel * self.spec.kernel;
+        let lanes = self.nb * BLOCK;
+        self.spec
+            .sources
+            .iter()
+            .map(|s| if s.upsample { 2 * 2 * 2 * BLOCK * 2 * lanes } else { k2 * BLOCK * lanes } * 4)
+            .max()
+            .unwrap_or(0)
     }
 
     /// The tile width chosen at output width `ow` (for reports).
@@ -490,15 +502,24 @@ impl crate::Kernels {
             }
             None => (std::ptr::null(), 0, 0),
         };
-        let (_, f) = conv.pick(os.w).ok_or_else(|| {
+        let (nw, f) = conv.pick(os.w).ok_or_else(|| {
             KernelError::Shape(format!(
                 "no {} tile fits an output {} pixels wide",
                 self.isa().name(),
                 os.w
             ))
         })?;
+        let (rows_per_task, chunk_blocks) = blocking(
+            os.h,
+            os.w.div_ceil(nw),
+            conv.groups,
+            pool.threads(),
+            conv.weight_bytes_per_block(),
+        );
         let (act, slope) = spec.act.code();
         let args = ConvRowArgs {
+            rows_per_task,
+            chunk_blocks,
             srcs,
             n_src: inputs.len(),
             w: conv.weights.as_slice().as_ptr(),
@@ -517,7 +538,35 @@ impl crate::Kernels {
         };
         // SAFETY: every pointer and extent was checked above against its view; tasks
         // write disjoint (row, group) pieces of `out`.
-        pool.run(conv.groups * os.h, &|task| unsafe { f(&args, task) });
+        pool.run(conv.groups * os.h.div_ceil(rows_per_task), &|task| unsafe {
+            f(&args, task)
+        });
         Ok(())
+    }
+}
+
+/// Rows per task and channel blocks per pass. Small maps have few tiles per row, so
+/// a task that computed one row would stream its whole weight group from L2 for a
+/// couple of tiles (the 16x16 and 8x8 layers were bound by that): instead a task
+/// takes enough rows for about 24 tiles and walks the input one channel block at a
+/// time (16-32 KB of weights, resident in L1 for all its tiles), keeping partial sums
+/// in the output. A pass holds as many blocks as fit in about 24 KB of weights (one
+/// for a 3x3 conv, a dozen for a 1x1). Still at least 4 tasks per thread, for balance.
+fn blocking(
+    oh: usize,
+    tiles_per_row: usize,
+    groups: usize,
+    threads: usize,
+    block_bytes: usize,
+) -> (usize, usize) {
+    const L1_WEIGHTS: usize = 24 * 1024;
+    let mut rows = 24usize.div_ceil(tiles_per_row).clamp(1, oh);
+    while rows > 1 && groups * oh.div_ceil(rows) < 4 * threads {
+        rows = rows.div_ceil(2);
+    }
+    if rows == 1 {
+        (1, usize::MAX)
+    } else {
+        (rows, (L1_WEIGHTS / block_bytes.max(1)).max(1))
     }
 }

@@ -15,6 +15,7 @@ impl Simd16 for Avx2 {
     type V = Pair;
     const NAME: &'static str = "avx2";
     const REGS_PER_V: usize = 2;
+    const UP_SHARED_BROADCAST: bool = false;
     const PROBE_CHAINS: usize = 6;
 
     #[inline(always)]

@@ -12,6 +12,7 @@ impl Simd16 for Avx512 {
     type V = __m512;
     const NAME: &'static str = "avx512";
     const REGS_PER_V: usize = 1;
+    const UP_SHARED_BROADCAST: bool = true;
     const PROBE_CHAINS: usize = 16;
 
     #[inline(always)]
@@ -93,8 +94,8 @@ crate::isa::entry_points!(
     // (channel blocks per tile, pixels per tile): accumulators NB*NW <= 28 of 32 zmm.
     conv: [(4, 6), (4, 4), (4, 2), (4, 1), (2, 14), (2, 12), (2, 8), (2, 4), (2, 2), (2, 1),
            (1, 28), (1, 24), (1, 16), (1, 8), (1, 4), (1, 2), (1, 1)],
-    // The upsampling source keeps 2 * NB weight vectors live: NB*NW + 2*NB <= 30.
-    conv_up: [(4, 4), (4, 2), (2, 12), (2, 8), (2, 4), (2, 2), (1, 24), (1, 16), (1, 8), (1, 4), (1, 2)],
+    // The upsampling source keeps 4 * NB weight vectors live: NB*NW + 4*NB <= 30.
+    conv_up: [(4, 2), (2, 10), (2, 8), (2, 4), (2, 2), (1, 24), (1, 16), (1, 8), (1, 4), (1, 2)],
     prefer: [2, 4, 1],
     overhead: 3
 );

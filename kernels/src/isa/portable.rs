@@ -24,6 +24,7 @@ impl Simd16 for Portable {
     type V = Lanes;
     const NAME: &'static str = "portable";
     const REGS_PER_V: usize = 4;
+    const UP_SHARED_BROADCAST: bool = false;
     const PROBE_CHAINS: usize = 4;
 
     #[inline(always)]
