@@ -57,23 +57,13 @@ pub struct PackedPixelMlp {
 }
 
 impl PackedPixelMlp {
-    pub fn pack(
-        f_in: usize,
-        hidden: usize,
-        slope: f32,
-        heads: &[HeadWeights<'_>],
-    ) -> Result<Self, KernelError> {
+    pub fn pack(f_in: usize, hidden: usize, slope: f32, heads: &[HeadWeights<'_>]) -> Result<Self, KernelError> {
         let bad = |m: String| Err(KernelError::Spec(m));
         if f_in == 0 || f_in > MAX_HEAD_IN || hidden == 0 {
-            return bad(format!(
-                "pixel head F={f_in} hidden={hidden} (F must be 1..={MAX_HEAD_IN})"
-            ));
+            return bad(format!("pixel head F={f_in} hidden={hidden} (F must be 1..={MAX_HEAD_IN})"));
         }
         if heads.is_empty() || heads.len() > MAX_HEADS {
-            return bad(format!(
-                "1..={MAX_HEADS} heads per pass, got {}",
-                heads.len()
-            ));
+            return bad(format!("1..={MAX_HEADS} heads per pass, got {}", heads.len()));
         }
         if !(0.0..=1.0).contains(&slope) {
             return bad(format!("leaky slope {slope} outside [0, 1]"));
@@ -102,17 +92,7 @@ impl PackedPixelMlp {
             b2[h] = hw.b2;
             acts[h] = hw.act.code();
         }
-        Ok(Self {
-            f_in,
-            hidden: hp,
-            n_heads: heads.len(),
-            slope,
-            w1,
-            b1,
-            w2,
-            b2,
-            acts,
-        })
+        Ok(Self { f_in, hidden: hp, n_heads: heads.len(), slope, w1, b1, w2, b2, acts })
     }
     pub fn heads(&self) -> usize {
         self.n_heads
@@ -144,9 +124,7 @@ pub(crate) unsafe fn pixel_mlp_row<S: Simd16>(a: &MlpArgs, y: usize) {
     while x0 < a.w {
         let n = (a.w - x0).min(16);
         for (c, xc) in x.iter_mut().enumerate().take(f) {
-            let p = a
-                .inp
-                .add((c / BLOCK) * a.bs + y * a.rs + x0 * BLOCK + c % BLOCK);
+            let p = a.inp.add((c / BLOCK) * a.bs + y * a.rs + x0 * BLOCK + c % BLOCK);
             *xc = if n == 16 {
                 S::gather(p, BLOCK)
             } else {
@@ -201,16 +179,10 @@ impl crate::Kernels {
     ) -> Result<(), KernelError> {
         let s = input.shape();
         if s.c != mlp.f_in {
-            return Err(KernelError::Shape(format!(
-                "pixel head expects {} channels, input has {}",
-                mlp.f_in, s.c
-            )));
+            return Err(KernelError::Shape(format!("pixel head expects {} channels, input has {}", mlp.f_in, s.c)));
         }
         if outs.len() != mlp.n_heads || outs.iter().any(|o| o.len() != s.h * s.w) {
-            return Err(KernelError::Shape(format!(
-                "pixel head needs {} maps of {}x{}",
-                mlp.n_heads, s.h, s.w
-            )));
+            return Err(KernelError::Shape(format!("pixel head needs {} maps of {}x{}", mlp.n_heads, s.h, s.w)));
         }
         let mut ptrs = [std::ptr::null_mut(); MAX_HEADS];
         for (p, o) in ptrs.iter_mut().zip(outs.iter_mut()) {

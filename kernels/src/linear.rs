@@ -59,15 +59,7 @@ impl PackedLinear {
             LinearAct::Leaky(s) => (act::LEAKY, s),
             LinearAct::Sigmoid => (act::SIGMOID, 0.0),
         };
-        Ok(Self {
-            k,
-            n,
-            panels,
-            w: pw,
-            b: pb,
-            act: code,
-            slope,
-        })
+        Ok(Self { k, n, panels, w: pw, b: pb, act: code, slope })
     }
     pub fn in_features(&self) -> usize {
         self.k
@@ -161,14 +153,7 @@ impl crate::Kernels {
                 y.len()
             )));
         }
-        let a = LinearArgs {
-            x: x.as_ptr(),
-            ldx,
-            m,
-            y: y.as_mut_ptr(),
-            ldy,
-            l,
-        };
+        let a = LinearArgs { x: x.as_ptr(), ldx, m, y: y.as_mut_ptr(), ldy, l };
         unsafe { (self.table().linear)(&a) };
         Ok(())
     }

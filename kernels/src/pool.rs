@@ -82,12 +82,7 @@ impl ThreadPool {
             handles.push(h);
         }
         let threads = handles.iter().map(|h| h.thread().clone()).collect();
-        Self {
-            shared,
-            threads,
-            handles,
-            busy: AtomicBool::new(false),
-        }
+        Self { shared, threads, handles, busy: AtomicBool::new(false) }
     }
 
     /// Threads in all, the caller included.
@@ -110,10 +105,7 @@ impl ThreadPool {
         // nobody reads `job` now. The 'static is a lie we make true by waiting below.
         unsafe {
             let f: *const (dyn Fn(usize) + Sync + '_) = f;
-            *s.job.get() = Job {
-                f: std::mem::transmute(f),
-                n,
-            };
+            *s.job.get() = Job { f: std::mem::transmute(f), n };
         }
         s.next.store(0, Relaxed);
         s.done.store(0, Relaxed);
@@ -223,10 +215,7 @@ mod tests {
                 pool.run(n, &|i| {
                     hits[i].fetch_add(1, Relaxed);
                 });
-                assert!(
-                    hits.iter().all(|h| h.load(Relaxed) == 1),
-                    "threads {threads} n {n}"
-                );
+                assert!(hits.iter().all(|h| h.load(Relaxed) == 1), "threads {threads} n {n}");
             }
         }
     }

@@ -21,14 +21,7 @@ pub(crate) struct PoolArgs {
 }
 unsafe impl Sync for PoolArgs {}
 
-fn args(
-    i: &View<'_>,
-    out: *mut f32,
-    out_bs: usize,
-    out_rs: usize,
-    h_out: usize,
-    w_out: usize,
-) -> PoolArgs {
+fn args(i: &View<'_>, out: *mut f32, out_bs: usize, out_rs: usize, h_out: usize, w_out: usize) -> PoolArgs {
     let s = i.shape();
     PoolArgs {
         inp: unsafe { i.ptr().add(s.origin()) },
@@ -93,71 +86,35 @@ pub(crate) unsafe fn avgpool_task<S: Simd16>(a: &PoolArgs, cb: usize) {
 
 impl crate::Kernels {
     /// Max pool 3x3, stride 2, pad 1 (padding never wins: it is -inf, not the zero border).
-    pub fn maxpool3x3s2(
-        &self,
-        pool: &ThreadPool,
-        input: View<'_>,
-        out: ViewMut<'_>,
-    ) -> Result<(), KernelError> {
+    pub fn maxpool3x3s2(&self, pool: &ThreadPool, input: View<'_>, out: ViewMut<'_>) -> Result<(), KernelError> {
         let (i, o) = (input.shape(), out.shape());
         let want = ((i.h - 1) / 2 + 1, (i.w - 1) / 2 + 1);
         if i.c != o.c || (o.h, o.w) != want || i.h == 0 || i.w == 0 {
-            return Err(KernelError::Shape(format!(
-                "maxpool 3x3 s2 p1 maps {i:?} to {want:?}, output is {o:?}"
-            )));
+            return Err(KernelError::Shape(format!("maxpool 3x3 s2 p1 maps {i:?} to {want:?}, output is {o:?}")));
         }
-        let a = args(
-            &input,
-            unsafe { out.ptr().add(o.origin()) },
-            o.block_stride(),
-            o.row_stride(),
-            o.h,
-            o.w,
-        );
+        let a = args(&input, unsafe { out.ptr().add(o.origin()) }, o.block_stride(), o.row_stride(), o.h, o.w);
         let f = self.table().maxpool;
         pool.run(o.blocks() * o.h, &|t| unsafe { f(&a, t) });
         Ok(())
     }
 
     /// Nearest-neighbour x2 upsample.
-    pub fn upsample2x(
-        &self,
-        pool: &ThreadPool,
-        input: View<'_>,
-        out: ViewMut<'_>,
-    ) -> Result<(), KernelError> {
+    pub fn upsample2x(&self, pool: &ThreadPool, input: View<'_>, out: ViewMut<'_>) -> Result<(), KernelError> {
         let (i, o) = (input.shape(), out.shape());
         if i.c != o.c || o.h != 2 * i.h || o.w != 2 * i.w {
-            return Err(KernelError::Shape(format!(
-                "upsample x2 of {i:?} cannot write {o:?}"
-            )));
+            return Err(KernelError::Shape(format!("upsample x2 of {i:?} cannot write {o:?}")));
         }
-        let a = args(
-            &input,
-            unsafe { out.ptr().add(o.origin()) },
-            o.block_stride(),
-            o.row_stride(),
-            o.h,
-            o.w,
-        );
+        let a = args(&input, unsafe { out.ptr().add(o.origin()) }, o.block_stride(), o.row_stride(), o.h, o.w);
         let f = self.table().upsample;
         pool.run(o.blocks() * o.h, &|t| unsafe { f(&a, t) });
         Ok(())
     }
 
     /// Mean over all pixels, per channel, into `out[..c]`.
-    pub fn global_avg_pool(
-        &self,
-        pool: &ThreadPool,
-        input: View<'_>,
-        out: &mut [f32],
-    ) -> Result<(), KernelError> {
+    pub fn global_avg_pool(&self, pool: &ThreadPool, input: View<'_>, out: &mut [f32]) -> Result<(), KernelError> {
         let i = input.shape();
         if out.len() < i.c || i.h * i.w == 0 {
-            return Err(KernelError::Shape(format!(
-                "global average pool of {i:?} into {} values",
-                out.len()
-            )));
+            return Err(KernelError::Shape(format!("global average pool of {i:?} into {} values", out.len())));
         }
         let a = args(&input, out.as_mut_ptr(), 0, 0, 1, 1);
         let f = self.table().avgpool;

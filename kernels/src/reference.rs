@@ -38,16 +38,8 @@ pub fn upsample2x(x: &Chw) -> Chw {
 
 pub fn concat(xs: &[Chw]) -> Chw {
     let (h, w) = (xs[0].h, xs[0].w);
-    assert!(
-        xs.iter().all(|x| x.h == h && x.w == w),
-        "concat of different sizes"
-    );
-    Chw {
-        c: xs.iter().map(|x| x.c).sum(),
-        h,
-        w,
-        data: xs.iter().flat_map(|x| x.data.iter().copied()).collect(),
-    }
+    assert!(xs.iter().all(|x| x.h == h && x.w == w), "concat of different sizes");
+    Chw { c: xs.iter().map(|x| x.c).sum(), h, w, data: xs.iter().flat_map(|x| x.data.iter().copied()).collect() }
 }
 
 fn activate(v: f64, act: Act) -> f64 {
@@ -112,15 +104,7 @@ pub fn conv2d(
             }
         }
     }
-    (
-        Chw {
-            c: oc,
-            h: oh,
-            w: ow,
-            data: out,
-        },
-        mag,
-    )
+    (Chw { c: oc, h: oh, w: ow, data: out }, mag)
 }
 
 pub fn maxpool3x3s2(x: &Chw) -> Chw {
@@ -143,21 +127,13 @@ pub fn maxpool3x3s2(x: &Chw) -> Chw {
             }
         }
     }
-    Chw {
-        c: x.c,
-        h: oh,
-        w: ow,
-        data,
-    }
+    Chw { c: x.c, h: oh, w: ow, data }
 }
 
 pub fn global_avg_pool(x: &Chw) -> Vec<f32> {
     (0..x.c)
         .map(|c| {
-            let s: f64 = x.data[c * x.h * x.w..(c + 1) * x.h * x.w]
-                .iter()
-                .map(|&v| v as f64)
-                .sum();
+            let s: f64 = x.data[c * x.h * x.w..(c + 1) * x.h * x.w].iter().map(|&v| v as f64).sum();
             (s / (x.h * x.w) as f64) as f32
         })
         .collect()
@@ -181,14 +157,7 @@ pub fn leaky(x: f64, slope: f64) -> f64 {
 
 /// One pixel head: `out_act(w2 . leaky(W1 x + b1) + b2)`; returns (value, pre-activation
 /// magnitude bound).
-pub fn pixel_head(
-    x: &[f32],
-    w1: &[f32],
-    b1: &[f32],
-    w2: &[f32],
-    b2: f32,
-    slope: f32,
-) -> (f64, f64) {
+pub fn pixel_head(x: &[f32], w1: &[f32], b1: &[f32], w2: &[f32], b2: f32, slope: f32) -> (f64, f64) {
     let f = x.len();
     let mut y = b2 as f64;
     let mut m = y.abs();

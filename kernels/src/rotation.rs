@@ -13,25 +13,17 @@ pub fn rotation_from_6d(a: [f32; 3], b: [f32; 3]) -> Result<[[f32; 3]; 3], Kerne
     let norm = |x: [f32; 3]| dot(x, x).sqrt();
     let na = norm(a);
     if !(na > MIN_NORM) {
-        return Err(KernelError::Degenerate(format!(
-            "approach vector {a:?} has norm {na}"
-        )));
+        return Err(KernelError::Degenerate(format!("approach vector {a:?} has norm {na}")));
     }
     let up = [a[0] / na, a[1] / na, a[2] / na];
     let d = dot(up, b);
     let f = [b[0] - d * up[0], b[1] - d * up[1], b[2] - d * up[2]];
     let nf = norm(f);
     if !(nf > MIN_NORM) {
-        return Err(KernelError::Degenerate(format!(
-            "forward vector {b:?} is parallel to approach {up:?}"
-        )));
+        return Err(KernelError::Degenerate(format!("forward vector {b:?} is parallel to approach {up:?}")));
     }
     let fwd = [f[0] / nf, f[1] / nf, f[2] / nf];
-    let left = [
-        up[1] * fwd[2] - up[2] * fwd[1],
-        up[2] * fwd[0] - up[0] * fwd[2],
-        up[0] * fwd[1] - up[1] * fwd[0],
-    ];
+    let left = [up[1] * fwd[2] - up[2] * fwd[1], up[2] * fwd[0] - up[0] * fwd[2], up[0] * fwd[1] - up[1] * fwd[0]];
     Ok([fwd, left, up])
 }
 
@@ -39,11 +31,7 @@ pub fn rotation_from_6d(a: [f32; 3], b: [f32; 3]) -> Result<[[f32; 3]; 3], Kerne
 /// (forward, left, up). A degenerate row is an error naming it.
 pub fn rotations_from_6d(six: &[f32], out: &mut [f32]) -> Result<(), KernelError> {
     if six.len() % 6 != 0 || out.len() != six.len() / 6 * 9 {
-        return Err(KernelError::Shape(format!(
-            "{} actor values and {} rotation values",
-            six.len(),
-            out.len()
-        )));
+        return Err(KernelError::Shape(format!("{} actor values and {} rotation values", six.len(), out.len())));
     }
     for (i, (s, o)) in six.chunks_exact(6).zip(out.chunks_exact_mut(9)).enumerate() {
         let r = rotation_from_6d([s[0], s[1], s[2]], [s[3], s[4], s[5]])

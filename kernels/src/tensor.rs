@@ -30,10 +30,7 @@ unsafe impl Sync for AlignedBuf {}
 impl AlignedBuf {
     pub fn zeroed(len: usize) -> Self {
         if len == 0 {
-            return Self {
-                ptr: NonNull::dangling(),
-                len: 0,
-            };
+            return Self { ptr: NonNull::dangling(), len: 0 };
         }
         let layout = Self::layout(len);
         // SAFETY: non-zero size.
@@ -115,10 +112,7 @@ impl Shape {
     }
     /// Offset of channel `c` at interior pixel (y, x).
     pub const fn index(&self, c: usize, y: usize, x: usize) -> usize {
-        (c / BLOCK) * self.block_stride()
-            + (y + self.pad) * self.row_stride()
-            + (x + self.pad) * BLOCK
-            + c % BLOCK
+        (c / BLOCK) * self.block_stride() + (y + self.pad) * self.row_stride() + (x + self.pad) * BLOCK + c % BLOCK
     }
 }
 
@@ -131,19 +125,10 @@ pub struct Tensor {
 
 impl Tensor {
     pub fn zeros(shape: Shape) -> Self {
-        Self {
-            shape,
-            buf: AlignedBuf::zeroed(shape.len()),
-        }
+        Self { shape, buf: AlignedBuf::zeroed(shape.len()) }
     }
     /// From a plain CHW array (the PyTorch layout of one image).
-    pub fn from_chw(
-        chw: &[f32],
-        c: usize,
-        h: usize,
-        w: usize,
-        pad: usize,
-    ) -> Result<Self, KernelError> {
+    pub fn from_chw(chw: &[f32], c: usize, h: usize, w: usize, pad: usize) -> Result<Self, KernelError> {
         if chw.len() != c * h * w {
             return Err(KernelError::Shape(format!(
                 "CHW data has {} values, expected {c}x{h}x{w} = {}",
@@ -173,18 +158,10 @@ impl Tensor {
         self.buf.as_mut_slice()
     }
     pub fn view(&self) -> View<'_> {
-        View {
-            shape: self.shape,
-            ptr: self.buf.as_slice().as_ptr(),
-            _m: PhantomData,
-        }
+        View { shape: self.shape, ptr: self.buf.as_slice().as_ptr(), _m: PhantomData }
     }
     pub fn view_mut(&mut self) -> ViewMut<'_> {
-        ViewMut {
-            shape: self.shape,
-            ptr: self.buf.as_mut_slice().as_mut_ptr(),
-            _m: PhantomData,
-        }
+        ViewMut { shape: self.shape, ptr: self.buf.as_mut_slice().as_mut_ptr(), _m: PhantomData }
     }
     /// Back to plain CHW (for tests, oracles and writing maps).
     pub fn to_chw(&self) -> Vec<f32> {
@@ -225,11 +202,7 @@ fn check_len(have: usize, shape: Shape) -> Result<(), KernelError> {
 }
 
 fn channel_range(shape: Shape, c0: usize, c: usize) -> Result<(Shape, usize), KernelError> {
-    if c0 % BLOCK != 0
-        || c == 0
-        || c0 + c > shape.blocks() * BLOCK
-        || (c0 + c).div_ceil(BLOCK) > shape.blocks()
-    {
+    if c0 % BLOCK != 0 || c == 0 || c0 + c > shape.blocks() * BLOCK || (c0 + c).div_ceil(BLOCK) > shape.blocks() {
         return Err(KernelError::Shape(format!(
             "channel range {c0}..{} is not block-aligned inside {} channels",
             c0 + c,
@@ -242,11 +215,7 @@ fn channel_range(shape: Shape, c0: usize, c: usize) -> Result<(Shape, usize), Ke
 impl<'a> View<'a> {
     pub fn new(data: &'a [f32], shape: Shape) -> Result<Self, KernelError> {
         check_len(data.len(), shape)?;
-        Ok(Self {
-            shape,
-            ptr: data.as_ptr(),
-            _m: PhantomData,
-        })
+        Ok(Self { shape, ptr: data.as_ptr(), _m: PhantomData })
     }
     pub fn shape(&self) -> Shape {
         self.shape
@@ -257,17 +226,10 @@ impl<'a> View<'a> {
     /// Channels `c0 .. c0 + c`; `c0` must be a multiple of 16.
     pub fn channels(&self, c0: usize, c: usize) -> Result<View<'a>, KernelError> {
         let (shape, off) = channel_range(self.shape, c0, c)?;
-        Ok(View {
-            shape,
-            ptr: unsafe { self.ptr.add(off) },
-            _m: PhantomData,
-        })
+        Ok(View { shape, ptr: unsafe { self.ptr.add(off) }, _m: PhantomData })
     }
     pub fn get(&self, c: usize, y: usize, x: usize) -> f32 {
-        assert!(
-            c < self.shape.c && y < self.shape.h && x < self.shape.w,
-            "index out of range"
-        );
+        assert!(c < self.shape.c && y < self.shape.h && x < self.shape.w, "index out of range");
         unsafe { *self.ptr.add(self.shape.index(c, y, x)) }
     }
     pub fn to_chw(&self) -> Vec<f32> {
@@ -287,11 +249,7 @@ impl<'a> View<'a> {
 impl<'a> ViewMut<'a> {
     pub fn new(data: &'a mut [f32], shape: Shape) -> Result<Self, KernelError> {
         check_len(data.len(), shape)?;
-        Ok(Self {
-            shape,
-            ptr: data.as_mut_ptr(),
-            _m: PhantomData,
-        })
+        Ok(Self { shape, ptr: data.as_mut_ptr(), _m: PhantomData })
     }
     pub fn shape(&self) -> Shape {
         self.shape
@@ -302,47 +260,25 @@ impl<'a> ViewMut<'a> {
     /// Channels `c0 .. c0 + c` of this view, consuming it.
     pub fn channels(self, c0: usize, c: usize) -> Result<ViewMut<'a>, KernelError> {
         let (shape, off) = channel_range(self.shape, c0, c)?;
-        Ok(ViewMut {
-            shape,
-            ptr: unsafe { self.ptr.add(off) },
-            _m: PhantomData,
-        })
+        Ok(ViewMut { shape, ptr: unsafe { self.ptr.add(off) }, _m: PhantomData })
     }
     /// Two disjoint writable channel ranges `0..c0` and `c0..` (c0 block-aligned).
     pub fn split_channels(self, c0: usize) -> Result<(ViewMut<'a>, ViewMut<'a>), KernelError> {
         let total = self.shape.c;
         if c0 == 0 || c0 >= total {
-            return Err(KernelError::Shape(format!(
-                "cannot split {total} channels at {c0}"
-            )));
+            return Err(KernelError::Shape(format!("cannot split {total} channels at {c0}")));
         }
         let (s1, _) = channel_range(self.shape, 0, c0)?;
         let (s2, off) = channel_range(self.shape, c0, total - c0)?;
         Ok((
-            ViewMut {
-                shape: s1,
-                ptr: self.ptr,
-                _m: PhantomData,
-            },
-            ViewMut {
-                shape: s2,
-                ptr: unsafe { self.ptr.add(off) },
-                _m: PhantomData,
-            },
+            ViewMut { shape: s1, ptr: self.ptr, _m: PhantomData },
+            ViewMut { shape: s2, ptr: unsafe { self.ptr.add(off) }, _m: PhantomData },
         ))
     }
     pub fn as_view(&self) -> View<'_> {
-        View {
-            shape: self.shape,
-            ptr: self.ptr,
-            _m: PhantomData,
-        }
+        View { shape: self.shape, ptr: self.ptr, _m: PhantomData }
     }
     pub fn reborrow(&mut self) -> ViewMut<'_> {
-        ViewMut {
-            shape: self.shape,
-            ptr: self.ptr,
-            _m: PhantomData,
-        }
+        ViewMut { shape: self.shape, ptr: self.ptr, _m: PhantomData }
     }
 }

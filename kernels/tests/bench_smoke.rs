@@ -7,29 +7,13 @@ use std::process::Command;
 #[test]
 fn kernel_bench_prints_one_json_object_per_shape() {
     let out = Command::new(env!("CARGO_BIN_EXE_kernel-bench"))
-        .args([
-            "--json",
-            "--res",
-            "64",
-            "--seconds",
-            "0.002",
-            "--rounds",
-            "1",
-            "--threads",
-            "1,2",
-        ])
+        .args(["--json", "--res", "64", "--seconds", "0.002", "--rounds", "1", "--threads", "1,2"])
         .output()
         .expect("run kernel-bench");
-    assert!(
-        out.status.success(),
-        "kernel-bench failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "kernel-bench failed: {}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8(out.stdout).unwrap();
-    let rows: Vec<serde_json::Value> = text
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}")))
-        .collect();
+    let rows: Vec<serde_json::Value> =
+        text.lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}"))).collect();
     let paths = imagemanip_kernels::Isa::available().len();
     // 21 conv shapes + the fused heads, per thread count, per ISA path.
     assert_eq!(rows.len(), 22 * 2 * paths, "{text}");
@@ -37,18 +21,8 @@ fn kernel_bench_prints_one_json_object_per_shape() {
         for f in ["name", "shape", "isa"] {
             assert!(r[f].is_string(), "{f} missing in {r}");
         }
-        for f in [
-            "threads",
-            "ms",
-            "ms_best",
-            "gflops",
-            "gflops_executed",
-            "peak_gflops",
-            "fraction_of_peak",
-        ] {
-            let v = r[f]
-                .as_f64()
-                .unwrap_or_else(|| panic!("{f} missing in {r}"));
+        for f in ["threads", "ms", "ms_best", "gflops", "gflops_executed", "peak_gflops", "fraction_of_peak"] {
+            let v = r[f].as_f64().unwrap_or_else(|| panic!("{f} missing in {r}"));
             assert!(v.is_finite() && v > 0.0, "{f} = {v} in {r}");
         }
     }
@@ -57,14 +31,8 @@ fn kernel_bench_prints_one_json_object_per_shape() {
 #[test]
 fn kernel_bench_refuses_bad_arguments() {
     for args in [&["--res", "100"][..], &["--isa", "nonsense"][..]] {
-        let out = Command::new(env!("CARGO_BIN_EXE_kernel-bench"))
-            .args(args)
-            .output()
-            .unwrap();
+        let out = Command::new(env!("CARGO_BIN_EXE_kernel-bench")).args(args).output().unwrap();
         assert_eq!(out.status.code(), Some(2), "{args:?}");
-        assert!(
-            String::from_utf8_lossy(&out.stderr).contains("error"),
-            "{args:?}"
-        );
+        assert!(String::from_utf8_lossy(&out.stderr).contains("error"), "{args:?}");
     }
 }

@@ -40,24 +40,9 @@ fn kernel_calls_allocate_nothing() {
         let k = Kernels::new(isa);
         let pool = ThreadPool::new(2);
         let w = vec![0.01f32; 64 * 96 * 9];
-        let plain = PackedConv::pack(
-            isa,
-            &ConvSpec::new(64, 64, 3, 1, 1, Act::Relu),
-            &w[..64 * 64 * 9],
-            None,
-        )
-        .unwrap();
+        let plain = PackedConv::pack(isa, &ConvSpec::new(64, 64, 3, 1, 1, Act::Relu), &w[..64 * 64 * 9], None).unwrap();
         let up_spec = ConvSpec {
-            sources: vec![
-                SourceSpec {
-                    channels: 64,
-                    upsample: true,
-                },
-                SourceSpec {
-                    channels: 32,
-                    upsample: false,
-                },
-            ],
+            sources: vec![SourceSpec { channels: 64, upsample: true }, SourceSpec { channels: 32, upsample: false }],
             ..ConvSpec::new(96, 64, 3, 1, 1, Act::Relu)
         };
         let up = PackedConv::pack(isa, &up_spec, &w, None).unwrap();
@@ -70,53 +55,25 @@ fn kernel_calls_allocate_nothing() {
         let mut gap = vec![0.0; 64];
         let (w1, b1, w2) = (vec![0.1; 64 * 16], vec![0.0; 64], vec![0.1; 64]);
         let heads = [
-            HeadWeights {
-                w1: &w1,
-                b1: &b1,
-                w2: &w2,
-                b2: 0.0,
-                act: HeadAct::Softplus,
-            },
-            HeadWeights {
-                w1: &w1,
-                b1: &b1,
-                w2: &w2,
-                b2: 0.0,
-                act: HeadAct::Sigmoid,
-            },
+            HeadWeights { w1: &w1, b1: &b1, w2: &w2, b2: 0.0, act: HeadAct::Softplus },
+            HeadWeights { w1: &w1, b1: &b1, w2: &w2, b2: 0.0, act: HeadAct::Sigmoid },
         ];
         let mlp = PackedPixelMlp::pack(16, 64, 0.01, &heads).unwrap();
         let p = Tensor::zeros(Shape::new(16, 32, 32, 1));
         let (mut d, mut a) = (vec![0.0; 32 * 32], vec![0.0; 32 * 32]);
-        let lin = PackedLinear::pack(
-            26,
-            128,
-            &vec![0.01; 26 * 128],
-            &[0.0; 128],
-            LinearAct::Leaky(0.01),
-        )
-        .unwrap();
+        let lin = PackedLinear::pack(26, 128, &vec![0.01; 26 * 128], &[0.0; 128], LinearAct::Leaky(0.01)).unwrap();
         let xs = vec![0.5f32; 100 * 26];
         let mut ys = vec![0.0f32; 100 * 128];
         let six = vec![1.0f32, 0.0, 0.0, 0.0, 1.0, 0.0].repeat(100);
         let mut rots = vec![0.0f32; 900];
 
         let mut run = || {
-            k.conv2d(&pool, &plain, &[x.view()], Some(x.view()), y.view_mut())
-                .unwrap();
-            k.conv2d(
-                &pool,
-                &up,
-                &[small.view(), skip.view()],
-                None,
-                cat.view_mut().channels(64, 64).unwrap(),
-            )
-            .unwrap();
+            k.conv2d(&pool, &plain, &[x.view()], Some(x.view()), y.view_mut()).unwrap();
+            k.conv2d(&pool, &up, &[small.view(), skip.view()], None, cat.view_mut().channels(64, 64).unwrap()).unwrap();
             k.maxpool3x3s2(&pool, y.view(), pooled.view_mut()).unwrap();
             k.upsample2x(&pool, pooled.view(), y.view_mut()).unwrap();
             k.global_avg_pool(&pool, y.view(), &mut gap).unwrap();
-            k.pixel_mlp(&pool, &mlp, p.view(), &mut [&mut d, &mut a])
-                .unwrap();
+            k.pixel_mlp(&pool, &mlp, p.view(), &mut [&mut d, &mut a]).unwrap();
             k.linear(&lin, &xs, 26, 100, &mut ys, 128).unwrap();
             k.sigmoid(&mut ys);
             k.softplus(&mut d);

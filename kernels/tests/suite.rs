@@ -36,12 +36,7 @@ fn data(n: usize, seed: u64) -> Vec<f32> {
 }
 
 fn chw(c: usize, h: usize, w: usize, seed: u64) -> Chw {
-    Chw {
-        c,
-        h,
-        w,
-        data: data(c * h * w, seed),
-    }
+    Chw { c, h, w, data: data(c * h * w, seed) }
 }
 
 #[derive(Clone, Debug)]
@@ -64,23 +59,12 @@ struct ConvCase {
 }
 
 fn act_strategy() -> impl Strategy<Value = Act> {
-    prop_oneof![
-        Just(Act::None),
-        Just(Act::Relu),
-        (0.0f32..1.0).prop_map(Act::Leaky)
-    ]
+    prop_oneof![Just(Act::None), Just(Act::Relu), (0.0f32..1.0).prop_map(Act::Leaky)]
 }
 
 fn conv_case() -> impl Strategy<Value = ConvCase> {
     // (k, stride): the network's shapes and their stride variants.
-    let ks = prop_oneof![
-        Just((3, 1)),
-        Just((3, 2)),
-        Just((1, 1)),
-        Just((1, 2)),
-        Just((7, 2)),
-        Just((3, 1))
-    ];
+    let ks = prop_oneof![Just((3, 1)), Just((3, 2)), Just((1, 1)), Just((1, 2)), Just((7, 2)), Just((3, 1))];
     (ks, 1usize..=3, any::<bool>()).prop_flat_map(|((k, stride), n_src, up)| {
         // Fused upsample only on 3x3 stride-1 convs, on the first source (the decoder's shape).
         let up = up && k == 3 && stride == 1;
@@ -98,25 +82,9 @@ fn conv_case() -> impl Strategy<Value = ConvCase> {
             0usize..8,
             any::<u64>(),
         )
-            .prop_map(
-                move |(
-                    chans,
-                    oc,
-                    h,
-                    w,
-                    residual,
-                    act,
-                    in_pad_extra,
-                    out_pad,
-                    off,
-                    nb_pick,
-                    seed,
-                )| ConvCase {
-                    sources: chans
-                        .iter()
-                        .enumerate()
-                        .map(|(i, &c)| (c, up && i == 0))
-                        .collect(),
+            .prop_map(move |(chans, oc, h, w, residual, act, in_pad_extra, out_pad, off, nb_pick, seed)| {
+                ConvCase {
+                    sources: chans.iter().enumerate().map(|(i, &c)| (c, up && i == 0)).collect(),
                     oc,
                     k,
                     stride,
@@ -130,8 +98,8 @@ fn conv_case() -> impl Strategy<Value = ConvCase> {
                     nb_pick,
                     nw: None,
                     seed,
-                },
-            )
+                }
+            })
     })
 }
 
@@ -144,10 +112,7 @@ fn run_conv_case(case: &ConvCase, paths: &[Isa]) -> Result<(), TestCaseError> {
     let (oh, ow) = if up {
         (2 * case.h, 2 * case.w)
     } else {
-        (
-            (case.h + 2 * pad - case.k) / case.stride + 1,
-            (case.w + 2 * pad - case.k) / case.stride + 1,
-        )
+        ((case.h + 2 * pad - case.k) / case.stride + 1, (case.w + 2 * pad - case.k) / case.stride + 1)
     };
     // Inputs at their own resolution, and the reference's materialised concat.
     let ins: Vec<Chw> = case
@@ -178,14 +143,7 @@ fn run_conv_case(case: &ConvCase, paths: &[Isa]) -> Result<(), TestCaseError> {
             .collect::<Vec<_>>(),
     );
     let spec = ConvSpec {
-        sources: case
-            .sources
-            .iter()
-            .map(|&(c, u)| SourceSpec {
-                channels: c,
-                upsample: u,
-            })
-            .collect(),
+        sources: case.sources.iter().map(|&(c, u)| SourceSpec { channels: c, upsample: u }).collect(),
         out_channels: case.oc,
         kernel: case.k,
         stride: case.stride,
@@ -195,28 +153,15 @@ fn run_conv_case(case: &ConvCase, paths: &[Isa]) -> Result<(), TestCaseError> {
     let ic = spec.in_channels();
     let wts = data(case.oc * ic * case.k * case.k, case.seed ^ 0xabc);
     let bias = data(case.oc, case.seed ^ 0xdef);
-    let res = case
-        .residual
-        .then(|| chw(case.oc, oh, ow, case.seed ^ 0x123));
-    let (want, mag) = r::conv2d(
-        &cat,
-        &wts,
-        Some(&bias),
-        case.oc,
-        case.k,
-        case.stride,
-        pad,
-        res.as_ref(),
-        case.act,
-    );
+    let res = case.residual.then(|| chw(case.oc, oh, ow, case.seed ^ 0x123));
+    let (want, mag) = r::conv2d(&cat, &wts, Some(&bias), case.oc, case.k, case.stride, pad, res.as_ref(), case.act);
     prop_assert_eq!((want.h, want.w), (oh, ow));
     let terms = (ic * case.k * case.k + 2) as f64;
 
     for &isa in paths {
         let opts = PackedConv::block_options(isa, &spec);
         let nb = opts[case.nb_pick % opts.len()];
-        let mut packed =
-            PackedConv::pack_with_blocks(isa, &spec, &wts, Some(&bias), Some(nb)).unwrap();
+        let mut packed = PackedConv::pack_with_blocks(isa, &spec, &wts, Some(&bias), Some(nb)).unwrap();
         if let Some(nw) = case.nw {
             packed = packed.with_tile_width(nw).unwrap();
         }
@@ -225,20 +170,11 @@ fn run_conv_case(case: &ConvCase, paths: &[Isa]) -> Result<(), TestCaseError> {
             .iter()
             .zip(&case.sources)
             .map(|(x, s)| {
-                Tensor::from_chw(
-                    &x.data,
-                    x.c,
-                    x.h,
-                    x.w,
-                    if s.1 { 1 } else { pad } + case.in_pad_extra,
-                )
-                .unwrap()
+                Tensor::from_chw(&x.data, x.c, x.h, x.w, if s.1 { 1 } else { pad } + case.in_pad_extra).unwrap()
             })
             .collect();
         let views: Vec<View> = tensors.iter().map(|t| t.view()).collect();
-        let res_t = res
-            .as_ref()
-            .map(|x| Tensor::from_chw(&x.data, x.c, oh, ow, 1).unwrap());
+        let res_t = res.as_ref().map(|x| Tensor::from_chw(&x.data, x.c, oh, ow, 1).unwrap());
         // The output is a channel sub-range of a larger, sentinel-filled buffer.
         let off = case.out_offset_blocks * BLOCK;
         let total = off + case.oc.div_ceil(BLOCK) * BLOCK + BLOCK;
@@ -248,14 +184,7 @@ fn run_conv_case(case: &ConvCase, paths: &[Isa]) -> Result<(), TestCaseError> {
         for threads in [1, 2] {
             let pool = ThreadPool::new(threads);
             let view = out.view_mut().channels(off, case.oc).unwrap();
-            k.conv2d(
-                &pool,
-                &packed,
-                &views,
-                res_t.as_ref().map(|t| t.view()),
-                view,
-            )
-            .unwrap();
+            k.conv2d(&pool, &packed, &views, res_t.as_ref().map(|t| t.view()), view).unwrap();
             let s = out.shape();
             for o in 0..case.oc {
                 for y in 0..oh {
@@ -279,11 +208,7 @@ fn run_conv_case(case: &ConvCase, paths: &[Isa]) -> Result<(), TestCaseError> {
             for (idx, &v) in data.iter().enumerate() {
                 let block = idx / s.block_stride();
                 let within = idx % s.block_stride();
-                let (py, px, lane) = (
-                    within / s.row_stride(),
-                    (within % s.row_stride()) / BLOCK,
-                    within % BLOCK,
-                );
+                let (py, px, lane) = (within / s.row_stride(), (within % s.row_stride()) / BLOCK, within % BLOCK);
                 let interior = py >= s.pad && py < s.pad + oh && px >= s.pad && px < s.pad + ow;
                 let in_view = block >= first && block < last && interior;
                 if !in_view {
@@ -500,17 +425,9 @@ fn every_tile_of_every_menu_is_correct() {
             for &(nb, nw) in PackedConv::tile_menu(isa, up) {
                 for stride in if up { vec![1] } else { vec![1, 2] } {
                     let ow = 2 * nw + if up { 2 } else { 1 };
-                    let (h, w) = if up {
-                        (2, ow / 2)
-                    } else {
-                        (3, (ow - 1) * stride + 1)
-                    };
+                    let (h, w) = if up { (2, ow / 2) } else { (3, (ow - 1) * stride + 1) };
                     let case = ConvCase {
-                        sources: if up {
-                            vec![(20, true), (5, false)]
-                        } else {
-                            vec![(20, false)]
-                        },
+                        sources: if up { vec![(20, true), (5, false)] } else { vec![(20, false)] },
                         oc: 16 * nb,
                         k: 3,
                         stride,
@@ -521,19 +438,15 @@ fn every_tile_of_every_menu_is_correct() {
                         in_pad_extra: 0,
                         out_pad: 1,
                         out_offset_blocks: 1,
-                        nb_pick: PackedConv::block_options(
-                            isa,
-                            &ConvSpec::new(20, 16 * nb, 3, 1, 1, Act::None),
-                        )
-                        .iter()
-                        .position(|&b| b == nb)
-                        .unwrap_or(0),
+                        nb_pick: PackedConv::block_options(isa, &ConvSpec::new(20, 16 * nb, 3, 1, 1, Act::None))
+                            .iter()
+                            .position(|&b| b == nb)
+                            .unwrap_or(0),
                         nw: Some(nw),
                         seed: (nb * 100 + nw) as u64,
                     };
-                    run_conv_case(&case, &[isa]).unwrap_or_else(|e| {
-                        panic!("{} up={up} {nb}x{nw} s{stride}: {e}", isa.name())
-                    });
+                    run_conv_case(&case, &[isa])
+                        .unwrap_or_else(|e| panic!("{} up={up} {nb}x{nw} s{stride}: {e}", isa.name()));
                 }
             }
         }
@@ -546,72 +459,27 @@ fn bad_calls_are_errors_not_panics() {
     let k = Kernels::new(isa);
     let pool = ThreadPool::new(2);
     let spec = ConvSpec::new(16, 16, 3, 1, 1, Act::Relu);
-    assert!(
-        PackedConv::pack(isa, &spec, &[0.0; 10], None).is_err(),
-        "short weights"
-    );
-    assert!(
-        PackedConv::pack(
-            isa,
-            &ConvSpec::new(16, 16, 3, 3, 1, Act::Relu),
-            &[0.0; 2304],
-            None
-        )
-        .is_err(),
-        "stride 3"
-    );
+    assert!(PackedConv::pack(isa, &spec, &[0.0; 10], None).is_err(), "short weights");
+    assert!(PackedConv::pack(isa, &ConvSpec::new(16, 16, 3, 3, 1, Act::Relu), &[0.0; 2304], None).is_err(), "stride 3");
     let up = ConvSpec {
-        sources: vec![SourceSpec {
-            channels: 16,
-            upsample: true,
-        }],
+        sources: vec![SourceSpec { channels: 16, upsample: true }],
         ..ConvSpec::new(16, 16, 1, 1, 0, Act::Relu)
     };
-    assert!(
-        PackedConv::pack(isa, &up, &[0.0; 256], None).is_err(),
-        "upsample on a 1x1"
-    );
+    assert!(PackedConv::pack(isa, &up, &[0.0; 256], None).is_err(), "upsample on a 1x1");
     let p = PackedConv::pack(isa, &spec, &vec![0.0; 16 * 16 * 9], None).unwrap();
     let a = Tensor::zeros(Shape::new(16, 8, 8, 1));
     let no_pad = Tensor::zeros(Shape::new(16, 8, 8, 0));
     let mut o = Tensor::zeros(Shape::new(16, 8, 8, 1));
     let mut wrong = Tensor::zeros(Shape::new(16, 7, 8, 1));
-    assert!(
-        k.conv2d(&pool, &p, &[a.view()], None, wrong.view_mut())
-            .is_err(),
-        "output size"
-    );
-    assert!(
-        k.conv2d(&pool, &p, &[no_pad.view()], None, o.view_mut())
-            .is_err(),
-        "missing border"
-    );
-    assert!(
-        k.conv2d(&pool, &p, &[a.view(), a.view()], None, o.view_mut())
-            .is_err(),
-        "two inputs"
-    );
-    assert!(
-        k.conv2d(&pool, &p, &[a.view()], Some(wrong.view()), o.view_mut())
-            .is_err(),
-        "residual shape"
-    );
+    assert!(k.conv2d(&pool, &p, &[a.view()], None, wrong.view_mut()).is_err(), "output size");
+    assert!(k.conv2d(&pool, &p, &[no_pad.view()], None, o.view_mut()).is_err(), "missing border");
+    assert!(k.conv2d(&pool, &p, &[a.view(), a.view()], None, o.view_mut()).is_err(), "two inputs");
+    assert!(k.conv2d(&pool, &p, &[a.view()], Some(wrong.view()), o.view_mut()).is_err(), "residual shape");
     if let Some(other) = Isa::available().into_iter().find(|&i| i != isa) {
-        assert!(
-            Kernels::new(other)
-                .conv2d(&pool, &p, &[a.view()], None, o.view_mut())
-                .is_err(),
-            "ISA mismatch"
-        );
+        assert!(Kernels::new(other).conv2d(&pool, &p, &[a.view()], None, o.view_mut()).is_err(), "ISA mismatch");
     }
-    assert!(
-        o.view_mut().channels(8, 8).is_err(),
-        "unaligned channel range"
-    );
-    assert!(
-        View::new(&[0.0; 10], Shape::new(16, 8, 8, 1)).is_err(),
-        "short buffer"
-    );
+    assert!(o.view_mut().channels(8, 8).is_err(), "unaligned channel range");
+    assert!(View::new(&[0.0; 10], Shape::new(16, 8, 8, 1)).is_err(), "short buffer");
     assert!(Isa::by_name("sse9").is_err());
     assert!(rotation_from_6d([0.0; 3], [1.0, 0.0, 0.0]).is_err());
     assert!(rotation_from_6d([1.0, 0.0, 0.0], [2.0, 0.0, 0.0]).is_err());

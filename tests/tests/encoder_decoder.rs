@@ -11,9 +11,7 @@ fn data(n: usize, seed: u64, scale: f32) -> Vec<f32> {
     let mut s = seed | 1;
     (0..n)
         .map(|_| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             (((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0) * scale
         })
         .collect()
@@ -27,13 +25,7 @@ struct Layer {
 
 fn layer(sources: &[(usize, bool)], oc: usize, k: usize, s: usize, act: Act, seed: u64) -> Layer {
     let spec = ConvSpec {
-        sources: sources
-            .iter()
-            .map(|&(c, u)| SourceSpec {
-                channels: c,
-                upsample: u,
-            })
-            .collect(),
+        sources: sources.iter().map(|&(c, u)| SourceSpec { channels: c, upsample: u }).collect(),
         out_channels: oc,
         kernel: k,
         stride: s,
@@ -49,40 +41,18 @@ fn layer(sources: &[(usize, bool)], oc: usize, k: usize, s: usize, act: Act, see
 
 fn reference(l: &Layer, x: &Chw, res: Option<&Chw>) -> Chw {
     let s = &l.spec;
-    r::conv2d(
-        x,
-        &l.w,
-        Some(&l.b),
-        s.out_channels,
-        s.kernel,
-        s.stride,
-        s.pad,
-        res,
-        s.act,
-    )
-    .0
+    r::conv2d(x, &l.w, Some(&l.b), s.out_channels, s.kernel, s.stride, s.pad, res, s.act).0
 }
 
 fn max_rel_err(got: &[f32], want: &[f32]) -> f64 {
-    let scale = want
-        .iter()
-        .fold(0.0f64, |m, v| m.max(v.abs() as f64))
-        .max(1e-12);
-    got.iter()
-        .zip(want)
-        .map(|(g, w)| (g - w).abs() as f64 / scale)
-        .fold(0.0, f64::max)
+    let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs() as f64)).max(1e-12);
+    got.iter().zip(want).map(|(g, w)| (g - w).abs() as f64 / scale).fold(0.0, f64::max)
 }
 
 #[test]
 fn mini_network_matches_the_reference_chain() {
     let (h, w) = (64, 96);
-    let img = Chw {
-        c: 3,
-        h,
-        w,
-        data: data(3 * h * w, 1, 1.0),
-    };
+    let img = Chw { c: 3, h, w, data: data(3 * h * w, 1, 1.0) };
     let stem = layer(&[(3, false)], 32, 7, 2, Act::Relu, 2);
     let b1a = layer(&[(32, false)], 32, 3, 1, Act::Relu, 3);
     let b1b = layer(&[(32, false)], 32, 3, 1, Act::Relu, 4);
@@ -117,15 +87,8 @@ fn mini_network_matches_the_reference_chain() {
         let k = Kernels::new(isa);
         let pool = ThreadPool::new(2);
         let pack = |l: &Layer| PackedConv::pack(isa, &l.spec, &l.w, Some(&l.b)).unwrap();
-        let (pstem, p1a, p1b, p2a, p2b, pds, pdec) = (
-            pack(&stem),
-            pack(&b1a),
-            pack(&b1b),
-            pack(&b2a),
-            pack(&b2b),
-            pack(&ds),
-            pack(&dec),
-        );
+        let (pstem, p1a, p1b, p2a, p2b, pds, pdec) =
+            (pack(&stem), pack(&b1a), pack(&b1b), pack(&b2a), pack(&b2b), pack(&ds), pack(&dec));
         let x = Tensor::from_chw(&img.data, 3, h, w, 3).unwrap();
         let mut t_s2 = Tensor::zeros(Shape::new(32, h / 2, w / 2, 1));
         let mut t_s4 = Tensor::zeros(Shape::new(32, h / 4, w / 4, 1));
@@ -135,59 +98,21 @@ fn mini_network_matches_the_reference_chain() {
         let mut t_tmp8 = Tensor::zeros(Shape::new(48, h / 8, w / 8, 1));
         let mut t_s8 = Tensor::zeros(Shape::new(48, h / 8, w / 8, 1));
         let mut t_p = Tensor::zeros(Shape::new(24, h / 4, w / 4, 1));
-        k.conv2d(&pool, &pstem, &[x.view()], None, t_s2.view_mut())
-            .unwrap();
+        k.conv2d(&pool, &pstem, &[x.view()], None, t_s2.view_mut()).unwrap();
         k.maxpool3x3s2(&pool, t_s2.view(), t_s4.view_mut()).unwrap();
-        k.conv2d(&pool, &p1a, &[t_s4.view()], None, t_tmp.view_mut())
-            .unwrap();
-        k.conv2d(
-            &pool,
-            &p1b,
-            &[t_tmp.view()],
-            Some(t_s4.view()),
-            t_s4b.view_mut(),
-        )
-        .unwrap();
-        k.conv2d(&pool, &pds, &[t_s4b.view()], None, t_idn.view_mut())
-            .unwrap();
-        k.conv2d(&pool, &p2a, &[t_s4b.view()], None, t_tmp8.view_mut())
-            .unwrap();
-        k.conv2d(
-            &pool,
-            &p2b,
-            &[t_tmp8.view()],
-            Some(t_idn.view()),
-            t_s8.view_mut(),
-        )
-        .unwrap();
-        k.conv2d(
-            &pool,
-            &pdec,
-            &[t_s8.view(), t_s4b.view()],
-            None,
-            t_p.view_mut(),
-        )
-        .unwrap();
+        k.conv2d(&pool, &p1a, &[t_s4.view()], None, t_tmp.view_mut()).unwrap();
+        k.conv2d(&pool, &p1b, &[t_tmp.view()], Some(t_s4.view()), t_s4b.view_mut()).unwrap();
+        k.conv2d(&pool, &pds, &[t_s4b.view()], None, t_idn.view_mut()).unwrap();
+        k.conv2d(&pool, &p2a, &[t_s4b.view()], None, t_tmp8.view_mut()).unwrap();
+        k.conv2d(&pool, &p2b, &[t_tmp8.view()], Some(t_idn.view()), t_s8.view_mut()).unwrap();
+        k.conv2d(&pool, &pdec, &[t_s8.view(), t_s4b.view()], None, t_p.view_mut()).unwrap();
         let heads = [
-            HeadWeights {
-                w1: &w1,
-                b1: &b1,
-                w2: &w2,
-                b2: 0.2,
-                act: HeadAct::Softplus,
-            },
-            HeadWeights {
-                w1: &v1,
-                b1: &c1,
-                w2: &v2,
-                b2: -0.2,
-                act: HeadAct::Sigmoid,
-            },
+            HeadWeights { w1: &w1, b1: &b1, w2: &w2, b2: 0.2, act: HeadAct::Softplus },
+            HeadWeights { w1: &v1, b1: &c1, w2: &v2, b2: -0.2, act: HeadAct::Sigmoid },
         ];
         let mlp = PackedPixelMlp::pack(24, 16, 0.01, &heads).unwrap();
         let (mut d, mut a) = (vec![0.0; p.h * p.w], vec![0.0; p.h * p.w]);
-        k.pixel_mlp(&pool, &mlp, t_p.view(), &mut [&mut d, &mut a])
-            .unwrap();
+        k.pixel_mlp(&pool, &mlp, t_p.view(), &mut [&mut d, &mut a]).unwrap();
 
         for (name, got, want) in [
             ("s4", t_s4b.to_chw(), s4b.data.clone()),
@@ -197,11 +122,7 @@ fn mini_network_matches_the_reference_chain() {
             ("affordance", a.clone(), want_aff.clone()),
         ] {
             let e = max_rel_err(&got, &want);
-            assert!(
-                e < 1e-5,
-                "{}: {name} differs by {e:e} of its scale",
-                isa.name()
-            );
+            assert!(e < 1e-5, "{}: {name} differs by {e:e} of its scale", isa.name());
         }
     }
 }

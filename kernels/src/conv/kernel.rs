@@ -71,13 +71,7 @@ pub(crate) const ACT_LEAKY: u8 = 2;
 
 /// Entry point body: task = group * row_tasks + row block.
 #[inline(always)]
-pub(crate) unsafe fn conv_row<
-    S: Simd16,
-    const NW: usize,
-    const NB: usize,
-    const ST: usize,
-    const UP: bool,
->(
+pub(crate) unsafe fn conv_row<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const UP: bool>(
     a: &ConvRowArgs,
     task: usize,
 ) {
@@ -91,12 +85,7 @@ pub(crate) unsafe fn conv_row<
                 a,
                 g,
                 oh,
-                Pass {
-                    src: 0..a.n_src,
-                    cb: 0..usize::MAX,
-                    first: true,
-                    last: true,
-                },
+                Pass { src: 0..a.n_src, cb: 0..usize::MAX, first: true, last: true },
             );
         }
         return;
@@ -106,12 +95,8 @@ pub(crate) unsafe fn conv_row<
         let mut cb0 = 0;
         while cb0 < n {
             let cb1 = (cb0 + a.chunk_blocks).min(n);
-            let pass = Pass {
-                src: si..si + 1,
-                cb: cb0..cb1,
-                first: si == 0 && cb0 == 0,
-                last: si + 1 == a.n_src && cb1 == n,
-            };
+            let pass =
+                Pass { src: si..si + 1, cb: cb0..cb1, first: si == 0 && cb0 == 0, last: si + 1 == a.n_src && cb1 == n };
             for oh in rows.clone() {
                 row_tiles::<S, NW, NB, ST, UP>(a, g, oh, pass.clone());
             }
@@ -132,13 +117,7 @@ struct Pass {
 }
 
 #[inline(always)]
-unsafe fn row_tiles<
-    S: Simd16,
-    const NW: usize,
-    const NB: usize,
-    const ST: usize,
-    const UP: bool,
->(
+unsafe fn row_tiles<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const UP: bool>(
     a: &ConvRowArgs,
     g: usize,
     oh: usize,
@@ -169,9 +148,7 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
     let mut acc = [[S::zero(); NB]; NW];
     if !pass.first {
         for nb in 0..NB {
-            let out = a
-                .out
-                .add((g * NB + nb) * a.out_bs + oh * a.out_rs + ow0 * 16);
+            let out = a.out.add((g * NB + nb) * a.out_bs + oh * a.out_rs + ow0 * 16);
             for j in skip..NW {
                 acc[j][nb] = S::load(out.add(j * 16));
             }
@@ -190,9 +167,7 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
         epilogue::<S, NW, NB>(a, &acc, g, oh, ow0, skip);
     } else {
         for nb in 0..NB {
-            let out = a
-                .out
-                .add((g * NB + nb) * a.out_bs + oh * a.out_rs + ow0 * 16);
+            let out = a.out.add((g * NB + nb) * a.out_bs + oh * a.out_rs + ow0 * 16);
             for j in skip..NW {
                 S::store(out.add(j * 16), acc[j][nb]);
             }
@@ -213,11 +188,7 @@ unsafe fn normal_source<S: Simd16, const NW: usize, const NB: usize, const ST: u
     // Packed per block: [tap][ic 16][NB * 16].
     let mut wp = wsrc.add(cbs.start * src.n_taps * 16 * NB * 16);
     for cb in cbs {
-        let icn = if cb + 1 == src.cblocks {
-            src.last_ic
-        } else {
-            16
-        };
+        let icn = if cb + 1 == src.cblocks { src.last_ic } else { 16 };
         let pb = pix.add(cb * src.block_stride);
         for t in 0..src.n_taps {
             let p = pb.offset(src.taps[t]);
@@ -255,17 +226,10 @@ unsafe fn up_source<S: Simd16, const NW: usize, const NB: usize>(
     // Small-image column k0 - 1, where k0 = ow0 / 2 (ow0 is even).
     let col = (ow0 / 2) as isize - 1;
     for cb in cbs {
-        let icn = if cb + 1 == src.cblocks {
-            src.last_ic
-        } else {
-            16
-        };
+        let icn = if cb + 1 == src.cblocks { src.last_ic } else { 16 };
         for a in 0..2isize {
             let r = i + dy as isize - 1 + a;
-            let row = src
-                .base
-                .add(cb * src.block_stride)
-                .offset(r * src.row_stride as isize + col * 16);
+            let row = src.base.add(cb * src.block_stride).offset(r * src.row_stride as isize + col * 16);
             if S::UP_SHARED_BROADCAST {
                 up_both::<S, NW, NB>(acc, row, wp, icn);
             } else {
@@ -357,11 +321,7 @@ unsafe fn epilogue<S: Simd16, const NW: usize, const NB: usize>(
     for nb in 0..NB {
         let ob = g * NB + nb;
         let out = a.out.add(ob * a.out_bs + oh * a.out_rs + ow0 * 16);
-        let res = if a.res.is_null() {
-            a.res
-        } else {
-            a.res.add(ob * a.res_bs + oh * a.res_rs + ow0 * 16)
-        };
+        let res = if a.res.is_null() { a.res } else { a.res.add(ob * a.res_bs + oh * a.res_rs + ow0 * 16) };
         for (j, accj) in acc.iter().enumerate() {
             if j < skip {
                 continue;

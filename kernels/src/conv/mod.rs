@@ -35,19 +35,9 @@ pub struct ConvSpec {
 
 impl ConvSpec {
     /// A single-source convolution.
-    pub fn new(
-        in_channels: usize,
-        out_channels: usize,
-        kernel: usize,
-        stride: usize,
-        pad: usize,
-        act: Act,
-    ) -> Self {
+    pub fn new(in_channels: usize, out_channels: usize, kernel: usize, stride: usize, pad: usize, act: Act) -> Self {
         Self {
-            sources: vec![SourceSpec {
-                channels: in_channels,
-                upsample: false,
-            }],
+            sources: vec![SourceSpec { channels: in_channels, upsample: false }],
             out_channels,
             kernel,
             stride,
@@ -63,10 +53,7 @@ impl ConvSpec {
     }
     /// Output size for an input (or, with an upsampled source, output-resolution) size.
     pub fn out_hw(&self, h: usize, w: usize) -> (usize, usize) {
-        (
-            (h + 2 * self.pad - self.kernel) / self.stride + 1,
-            (w + 2 * self.pad - self.kernel) / self.stride + 1,
-        )
+        ((h + 2 * self.pad - self.kernel) / self.stride + 1, (w + 2 * self.pad - self.kernel) / self.stride + 1)
     }
     /// Multiply-accumulates of the convolution as specified (what the network costs).
     pub fn macs(&self, oh: usize, ow: usize) -> u64 {
@@ -81,32 +68,19 @@ impl ConvSpec {
                 self.kernel * self.kernel
             }
         };
-        self.sources
-            .iter()
-            .map(|s| (oh * ow * self.out_channels * s.channels * taps(s)) as u64)
-            .sum()
+        self.sources.iter().map(|s| (oh * ow * self.out_channels * s.channels * taps(s)) as u64).sum()
     }
 
     fn validate(&self) -> Result<(), KernelError> {
         let bad = |m: String| Err(KernelError::Spec(m));
         if self.sources.is_empty() || self.sources.len() > MAX_SOURCES {
-            return bad(format!(
-                "a conv takes 1..={MAX_SOURCES} sources, got {}",
-                self.sources.len()
-            ));
+            return bad(format!("a conv takes 1..={MAX_SOURCES} sources, got {}", self.sources.len()));
         }
         if self.sources.iter().any(|s| s.channels == 0) || self.out_channels == 0 {
             return bad("zero channels".into());
         }
-        if self.kernel == 0
-            || self.kernel * self.kernel > MAX_TAPS
-            || self.stride == 0
-            || self.stride > 2
-        {
-            return bad(format!(
-                "unsupported kernel {} / stride {}",
-                self.kernel, self.stride
-            ));
+        if self.kernel == 0 || self.kernel * self.kernel > MAX_TAPS || self.stride == 0 || self.stride > 2 {
+            return bad(format!("unsupported kernel {} / stride {}", self.kernel, self.stride));
         }
         if self.pad >= self.kernel {
             return bad(format!("pad {} >= kernel {}", self.pad, self.kernel));
@@ -161,12 +135,7 @@ const fn up_taps(d: usize, a: usize) -> &'static [usize] {
 impl PackedConv {
     /// Pack OIHW `weights` (and `bias`, or zeros) for `isa`. Called once per layer by
     /// the weights loader.
-    pub fn pack(
-        isa: Isa,
-        spec: &ConvSpec,
-        weights: &[f32],
-        bias: Option<&[f32]>,
-    ) -> Result<Self, KernelError> {
+    pub fn pack(isa: Isa, spec: &ConvSpec, weights: &[f32], bias: Option<&[f32]>) -> Result<Self, KernelError> {
         Self::pack_with_blocks(isa, spec, weights, bias, None)
     }
 
@@ -189,33 +158,20 @@ impl PackedConv {
         }
         if let Some(b) = bias {
             if b.len() != oc {
-                return Err(KernelError::Spec(format!(
-                    "conv bias has {} values, expected {oc}",
-                    b.len()
-                )));
+                return Err(KernelError::Spec(format!("conv bias has {} values, expected {oc}", b.len())));
             }
         }
         let t = isa.table();
-        let menu = if spec.has_upsample() {
-            t.conv_up_menu
-        } else {
-            t.conv_menu
-        };
+        let menu = if spec.has_upsample() { t.conv_up_menu } else { t.conv_menu };
         let ocb = oc.div_ceil(BLOCK);
         let nb = match nb {
             Some(nb) if ocb % nb == 0 && menu.iter().any(|m| m.0 == nb) => nb,
             Some(nb) => {
-                return Err(KernelError::Spec(format!(
-                    "{} has no {nb}-block tile for {oc} channels",
-                    isa.name()
-                )))
+                return Err(KernelError::Spec(format!("{} has no {nb}-block tile for {oc} channels", isa.name())))
             }
-            None => t
-                .prefer_blocks
-                .iter()
-                .copied()
-                .find(|&nb| ocb % nb == 0 && menu.iter().any(|m| m.0 == nb))
-                .unwrap_or(1),
+            None => {
+                t.prefer_blocks.iter().copied().find(|&nb| ocb % nb == 0 && menu.iter().any(|m| m.0 == nb)).unwrap_or(1)
+            }
         };
         let groups = ocb / nb;
         let lanes = nb * BLOCK;
@@ -236,8 +192,7 @@ impl PackedConv {
         }
         let mut packed = AlignedBuf::zeroed(groups * per_group);
         let dst = packed.as_mut_slice();
-        let w_at =
-            |o: usize, i: usize, kh: usize, kw: usize| weights[((o * ic + i) * k + kh) * k + kw];
+        let w_at = |o: usize, i: usize, kh: usize, kw: usize| weights[((o * ic + i) * k + kh) * k + kw];
         for g in 0..groups {
             let mut ic0 = 0;
             for (s, &(off, dy_stride)) in spec.sources.iter().zip(&src_w) {
@@ -252,9 +207,7 @@ impl PackedConv {
                 for cb in 0..cb_n {
                     if s.upsample {
                         // Layout [dy][cb][a][ic][par][b][lanes], matching `up_source`.
-                        for (dy, a, par, b) in
-                            (0..16).map(|x| (x >> 3, (x >> 2) & 1, (x >> 1) & 1, x & 1))
-                        {
+                        for (dy, a, par, b) in (0..16).map(|x| (x >> 3, (x >> 2) & 1, (x >> 1) & 1, x & 1)) {
                             for (icl, lane, o, i) in pairs(cb) {
                                 if o >= oc || i >= s.channels {
                                     continue;
@@ -265,9 +218,8 @@ impl PackedConv {
                                         sum += w_at(o, ic0 + i, kh, kw);
                                     }
                                 }
-                                let idx = dy * dy_stride
-                                    + ((((cb * 2 + a) * BLOCK + icl) * 2 + par) * 2 + b) * lanes
-                                    + lane;
+                                let idx =
+                                    dy * dy_stride + ((((cb * 2 + a) * BLOCK + icl) * 2 + par) * 2 + b) * lanes + lane;
                                 dst[base + idx] = sum;
                             }
                         }
@@ -316,11 +268,7 @@ impl PackedConv {
     /// Always use `nw`-pixel tiles (it must be on the menu for this conv's blocks per tile).
     pub fn with_tile_width(mut self, nw: usize) -> Result<Self, KernelError> {
         if !Self::tile_menu(self.isa, self.spec.has_upsample()).contains(&(self.nb, nw)) {
-            return Err(KernelError::Spec(format!(
-                "{} has no {}x{nw} tile",
-                self.isa.name(),
-                self.nb
-            )));
+            return Err(KernelError::Spec(format!("{} has no {}x{nw} tile", self.isa.name(), self.nb)));
         }
         self.forced_nw = Some(nw);
         Ok(self)
@@ -329,11 +277,8 @@ impl PackedConv {
     /// Every channel-block count per tile that `isa` offers for `spec` (tests cover each).
     pub fn block_options(isa: Isa, spec: &ConvSpec) -> Vec<usize> {
         let ocb = spec.out_channels.div_ceil(BLOCK);
-        let mut v: Vec<usize> = Self::tile_menu(isa, spec.has_upsample())
-            .iter()
-            .map(|m| m.0)
-            .filter(|&nb| ocb % nb == 0)
-            .collect();
+        let mut v: Vec<usize> =
+            Self::tile_menu(isa, spec.has_upsample()).iter().map(|m| m.0).filter(|&nb| ocb % nb == 0).collect();
         v.sort_unstable();
         v.dedup();
         v
@@ -423,10 +368,7 @@ impl crate::Kernels {
         }
         let os = out.shape();
         if os.c != spec.out_channels {
-            return Err(KernelError::Shape(format!(
-                "output has {} channels, conv makes {}",
-                os.c, spec.out_channels
-            )));
+            return Err(KernelError::Shape(format!("output has {} channels, conv makes {}", os.c, spec.out_channels)));
         }
         let mut srcs = [SrcArgs {
             base: std::ptr::null(),
@@ -448,11 +390,8 @@ impl crate::Kernels {
                     is.c, s.channels
                 )));
             }
-            let (need_pad, (eh, ew)) = if s.upsample {
-                (1, (is.h * 2, is.w * 2))
-            } else {
-                (spec.pad, spec.out_hw(is.h, is.w))
-            };
+            let (need_pad, (eh, ew)) =
+                if s.upsample { (1, (is.h * 2, is.w * 2)) } else { (spec.pad, spec.out_hw(is.h, is.w)) };
             if (eh, ew) != (os.h, os.w) {
                 return Err(KernelError::Shape(format!(
                     "input {i} ({}x{}) gives a {eh}x{ew} output, the output view is {}x{}",
@@ -479,8 +418,7 @@ impl crate::Kernels {
                 d.n_taps = k * k;
                 for kh in 0..k {
                     for kw in 0..k {
-                        d.taps[kh * k + kw] = (kh as isize - spec.pad as isize)
-                            * is.row_stride() as isize
+                        d.taps[kh * k + kw] = (kh as isize - spec.pad as isize) * is.row_stride() as isize
                             + (kw as isize - spec.pad as isize) * BLOCK as isize;
                     }
                 }
@@ -490,32 +428,17 @@ impl crate::Kernels {
             Some(r) => {
                 let rs = r.shape();
                 if (rs.c, rs.h, rs.w) != (os.c, os.h, os.w) {
-                    return Err(KernelError::Shape(format!(
-                        "residual {rs:?} does not match output {os:?}"
-                    )));
+                    return Err(KernelError::Shape(format!("residual {rs:?} does not match output {os:?}")));
                 }
-                (
-                    unsafe { r.ptr().add(rs.origin()) },
-                    rs.block_stride(),
-                    rs.row_stride(),
-                )
+                (unsafe { r.ptr().add(rs.origin()) }, rs.block_stride(), rs.row_stride())
             }
             None => (std::ptr::null(), 0, 0),
         };
         let (nw, f) = conv.pick(os.w).ok_or_else(|| {
-            KernelError::Shape(format!(
-                "no {} tile fits an output {} pixels wide",
-                self.isa().name(),
-                os.w
-            ))
+            KernelError::Shape(format!("no {} tile fits an output {} pixels wide", self.isa().name(), os.w))
         })?;
-        let (rows_per_task, chunk_blocks) = blocking(
-            os.h,
-            os.w.div_ceil(nw),
-            conv.groups,
-            pool.threads(),
-            conv.weight_bytes_per_block(),
-        );
+        let (rows_per_task, chunk_blocks) =
+            blocking(os.h, os.w.div_ceil(nw), conv.groups, pool.threads(), conv.weight_bytes_per_block());
         let (act, slope) = spec.act.code();
         let args = ConvRowArgs {
             rows_per_task,
@@ -538,9 +461,7 @@ impl crate::Kernels {
         };
         // SAFETY: every pointer and extent was checked above against its view; tasks
         // write disjoint (row, group) pieces of `out`.
-        pool.run(conv.groups * os.h.div_ceil(rows_per_task), &|task| unsafe {
-            f(&args, task)
-        });
+        pool.run(conv.groups * os.h.div_ceil(rows_per_task), &|task| unsafe { f(&args, task) });
         Ok(())
     }
 }
@@ -552,15 +473,10 @@ impl crate::Kernels {
 /// time (16-32 KB of weights, resident in L1 for all its tiles), keeping partial sums
 /// in the output. A pass holds as many blocks as fit in about 24 KB of weights (one
 /// for a 3x3 conv, a dozen for a 1x1). Still at least 4 tasks per thread, for balance.
-fn blocking(
-    oh: usize,
-    tiles_per_row: usize,
-    groups: usize,
-    threads: usize,
-    block_bytes: usize,
-) -> (usize, usize) {
+fn blocking(oh: usize, tiles_per_row: usize, groups: usize, threads: usize, block_bytes: usize) -> (usize, usize) {
     const L1_WEIGHTS: usize = 24 * 1024;
-    let mut rows = 24usize.div_ceil(tiles_per_row).clamp(1, oh);
+    // With 8 or more tiles per row the weights are already reused enough.
+    let mut rows = if tiles_per_row >= 8 { 1 } else { 24usize.div_ceil(tiles_per_row).clamp(1, oh) };
     while rows > 1 && groups * oh.div_ceil(rows) < 4 * threads {
         rows = rows.div_ceil(2);
     }

@@ -35,15 +35,9 @@ impl Simd16 for Avx2 {
     #[inline(always)]
     unsafe fn gather(p: *const f32, stride: usize) -> Pair {
         let s = stride as i32;
-        let lo = _mm256_mullo_epi32(
-            _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
-            _mm256_set1_epi32(s),
-        );
+        let lo = _mm256_mullo_epi32(_mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), _mm256_set1_epi32(s));
         let hi = _mm256_add_epi32(lo, _mm256_set1_epi32(8 * s));
-        Pair(
-            _mm256_i32gather_ps::<4>(p, lo),
-            _mm256_i32gather_ps::<4>(p, hi),
-        )
+        Pair(_mm256_i32gather_ps::<4>(p, lo), _mm256_i32gather_ps::<4>(p, hi))
     }
     #[inline(always)]
     fn splat(x: f32) -> Pair {
@@ -79,12 +73,7 @@ impl Simd16 for Avx2 {
     }
     #[inline(always)]
     fn fma(a: Pair, b: Pair, c: Pair) -> Pair {
-        unsafe {
-            Pair(
-                _mm256_fmadd_ps(a.0, b.0, c.0),
-                _mm256_fmadd_ps(a.1, b.1, c.1),
-            )
-        }
+        unsafe { Pair(_mm256_fmadd_ps(a.0, b.0, c.0), _mm256_fmadd_ps(a.1, b.1, c.1)) }
     }
     #[inline(always)]
     fn round(a: Pair) -> Pair {

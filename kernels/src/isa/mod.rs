@@ -45,9 +45,7 @@ static REGISTRY: &[IsaEntry] = &[
     #[cfg(target_arch = "x86_64")]
     IsaEntry {
         name: "avx512",
-        available: || {
-            std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma")
-        },
+        available: || std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma"),
         table: &avx512::entry::TABLE,
     },
     #[cfg(target_arch = "x86_64")]
@@ -56,11 +54,7 @@ static REGISTRY: &[IsaEntry] = &[
         available: || std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma"),
         table: &avx2::entry::TABLE,
     },
-    IsaEntry {
-        name: "portable",
-        available: || true,
-        table: &portable::entry::TABLE,
-    },
+    IsaEntry { name: "portable", available: || true, table: &portable::entry::TABLE },
 ];
 
 /// Environment variable that forces a path: `avx512`, `avx2` or `portable`.
@@ -90,18 +84,11 @@ impl Isa {
     }
     /// Every path this machine can run, best first.
     pub fn available() -> Vec<Isa> {
-        REGISTRY
-            .iter()
-            .filter(|e| (e.available)())
-            .map(Isa)
-            .collect()
+        REGISTRY.iter().filter(|e| (e.available)()).map(Isa).collect()
     }
     /// The best path this machine can run.
     pub fn best() -> Isa {
-        Isa(REGISTRY
-            .iter()
-            .find(|e| (e.available)())
-            .expect("the portable path is always available"))
+        Isa(REGISTRY.iter().find(|e| (e.available)()).expect("the portable path is always available"))
     }
     /// The named path, if this machine can run it.
     pub fn by_name(name: &str) -> Result<Isa, KernelError> {
@@ -112,9 +99,7 @@ impl Isa {
             ))
         })?;
         if !(e.available)() {
-            return Err(KernelError::Isa(format!(
-                "ISA path {name:?} is not supported by this CPU"
-            )));
+            return Err(KernelError::Isa(format!("ISA path {name:?} is not supported by this CPU")));
         }
         Ok(Isa(e))
     }

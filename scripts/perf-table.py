@@ -1,0 +1,45 @@
+#!/usr/bin/env python3
+"""Turn `kernel-bench --json [--check]` output (stdin) into the Markdown tables of
+docs/PERFORMANCE.md. Standard library only."""
+import json
+import sys
+
+rows, checks = [], []
+for line in sys.stdin:
+    line = line.strip()
+    if not line.startswith("{"):
+        continue
+    o = json.loads(line)
+    (checks if "check" in o else rows).append(o)
+
+isas = list(dict.fromkeys(r["isa"] for r in rows))
+threads = sorted({r["threads"] for r in rows})
+for isa in isas:
+    print(f"\n### {isa}\n")
+    head = "| layer | shape (nb = channel blocks, nw = pixels per tile) |"
+    sep = "|---|---|"
+    for t in threads:
+        head += f" {t}T ms | {t}T GFLOP/s | {t}T % of peak |"
+        sep += "---:|---:|---:|"
+    print(head)
+    print(sep)
+    names = list(dict.fromkeys(r["name"] for r in rows if r["isa"] == isa))
+    for n in names:
+        line = None
+        for t in threads:
+            r = next((r for r in rows if r["isa"] == isa and r["name"] == n and r["threads"] == t), None)
+            if r is None:
+                continue
+            if line is None:
+                line = f"| {n} | {r['shape']} |"
+            line += f" {r['ms']:.3f} | {r['gflops']:.0f} | {100 * r['fraction_of_peak']:.0f}% |"
+        print(line)
+    peaks = {t: max(r["peak_gflops"] for r in rows if r["isa"] == isa and r["threads"] == t) for t in threads}
+    total = {t: sum(r["ms"] * r.get("count_per_view", 1) for r in rows if r["isa"] == isa and r["threads"] == t) for t in threads}
+    print("\nBest FMA peak seen: " + ", ".join(f"{t} thread(s) {p:.0f} GFLOP/s" for t, p in peaks.items())
+          + ". One view's convolutions and heads, each shape's median times its count in the network (max pool excluded): "
+          + ", ".join(f"{t}T {v:.1f} ms" for t, v in total.items()) + ".")
+if checks:
+    print("\n### Bars (`--check`)\n")
+    fails = [c for c in checks if not c["pass"]]
+    print(f"{len(checks) - len(fails)} of {len(checks)} pass." + ("" if not fails else " Failing: " + "; ".join(c["what"] for c in fails) + "."))
