@@ -12,4 +12,13 @@ else
 fi
 
 echo "== cargo test --workspace (profile ci: optimised, debug assertions on)"
-cargo test --workspace --profile ci
+log=$(mktemp)
+trap 'rm -f "$log"' EXIT
+set +e
+cargo test --workspace --profile ci 2>&1 | tee "$log"
+status=${PIPESTATUS[0]}
+set -e
+# cargo's own last line is the last crate's (often empty) doc-test block: close with
+# the workspace's totals instead.
+awk '/^test result:/ { p += $4; f += $6; i += $8 } END { printf "tests: %d passed, %d failed, %d skipped\n", p, f, i }' "$log"
+exit "$status"
