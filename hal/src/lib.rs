@@ -1,5 +1,19 @@
-//! Hardware abstraction for the Franka Emika Panda, its gripper and the wrist camera:
-//! small traits, the arm's model, impedance control and the force-feedback executor.
+//! Hardware abstraction for the Franka Emika Panda, its gripper and the wrist camera.
 //!
-//! Not built yet: issue 5. The crate exists so that the workspace has the layout the
-//! user fixed.
+//! * [`arm`]: the hardware as small traits (`Arm`, `Gripper`, `Camera`), in the shape
+//!   of libfranka's API; backends implement them, controllers depend only on them.
+//! * [`model`]: the arm's kinematics and dynamics from public parameters.
+//! * [`ik`], [`control`], [`executor`]: inverse kinematics, impedance controllers with
+//!   libfranka's torque shaping and limit checks, and the manipulation primitives with
+//!   the force-feedback loop (spec "Execution").
+//! * [`mock`]: a pure-Rust arm that integrates the model's dynamics at 1 kHz against a
+//!   simple world (a hinged door, a drawer), for fast in-process tests.
+
+pub mod arm;
+pub mod model;
+pub mod state;
+
+pub use arm::{Arm, ArmError, Camera, CollisionThresholds, Gripper, Torques};
+pub use model::kinematics::Frame;
+pub use model::{Panda, Vector7};
+pub use state::{Errors, RobotMode, RobotState};

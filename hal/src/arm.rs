@@ -1,0 +1,128 @@
+//! Hardware as small traits (embedded-hal style): backends implement them, the
+#![allow(non_snake_case)] // libfranka's field names (tau_J, O_T_EE)
+//! controllers and the executor depend only on them.
+
+use crate::state::{Errors, RobotState};
+use std::time::Duration;
+
+/// What a torque-control callback returns each tick: joint torques *without*
+/// gravity (the robot adds gravity and friction compensation), and whether this is
+/// the last tick of the motion.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Torques {
+    pub tau_J: [f64; 7],
+    pub finished: bool,
+}
+
+impl Torques {
+    pub fn new(tau_J: [f64; 7]) -> Self {
+        Self { tau_J, finished: false }
+    }
+    /// The last command of a motion (libfranka's `MotionFinished`).
+    pub fn finished(tau_J: [f64; 7]) -> Self {
+        Self { tau_J, finished: true }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ArmError {
+    /// The robot stopped the motion (a reflex or a limit), with the errors it reported.
+    #[error("control aborted by the robot: {errors} ({what})")]
+    Reflex { errors: Errors, what: String },
+    /// Our own controller refused to continue (a limit check, a stale state, ...).
+    #[error("controller stopped the motion: {0}")]
+    Controller(String),
+    #[error("arm backend: {0}")]
+    Backend(String),
+    #[error("the arm is in reflex mode; call automatic_error_recovery first")]
+    NeedsRecovery,
+}
+
+/// Joint and Cartesian contact/collision thresholds (libfranka `setCollisionBehavior`,
+/// one level for acceleration and nominal phases).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CollisionThresholds {
+    pub joint_torque: [f64; 7],
+    pub cartesian_force: [f64; 6],
+}
+
+impl Default for CollisionThresholds {
+    /// libfranka's examples' defaults.
+    fn default() -> Self {
+        Self {
+            joint_torque: [20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0],
+            cartesian_force: [20.0, 20.0, 20.0, 25.0, 25.0, 25.0],
+        }
+    }
+}
+
+/// The arm: libfranka's `Robot`, reduced to what this project uses.
+pub trait Arm {
+    /// One state, outside a control loop.
+    fn read_once(&mut self) -> Result<RobotState, ArmError>;
+
+    /// Run a 1 kHz torque loop: `callback(state, period since last tick)` returns the
+    /// torques of each tick until it returns `finished`. Returns when the motion ends,
+    /// or the error that ended it (the arm then holds or is in reflex).
+    fn control_torques(&mut self, callback: &mut dyn FnMut(&RobotState, Duration) -> Torques) -> Result<(), ArmError>;
+
+    fn set_collision_behavior(&mut self, thresholds: CollisionThresholds) -> Result<(), ArmError>;
+
+    /// Stop any motion (brakes stay open, the arm holds).
+    fn stop(&mut self) -> Result<(), ArmError>;
+
+    /// Clear a reflex so that motions can run again.
+    fn automatic_error_recovery(&mut self) -> Result<(), ArmError>;
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum GripperError {
+    #[error("gripper: {0}")]
+    Backend(String),
+    #[error("gripper width {0} m outside 0..={1} m")]
+    Width(f64, f64),
+}
+
+/// The Franka Hand.
+pub trait Gripper {
+    /// Move the fingers to `width` (m) at `speed` (m/s).
+    fn move_to(&mut self, width: f64, speed: f64) -> Result<(), GripperError>;
+    /// Close at `speed` with `force` (N); true if an object of `width +- epsilon` is held.
+    fn grasp(&mut self, width: f64, speed: f64, force: f64, epsilon: f64) -> Result<bool, GripperError>;
+    /// Current opening (m).
+    fn width(&mut self) -> Result<f64, GripperError>;
+}
+
+/// Pinhole intrinsics of a frame, in pixels, OpenCV convention.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Intrinsics {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// A camera frame's metadata; the pixels go into a caller's buffer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameInfo {
+    pub capture_time: Duration,
+    pub intrinsics: Intrinsics,
+    /// Camera pose in the base frame (OpenCV camera axes), column-major 4x4.
+    pub o_t_cam: [f64; 16],
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CameraError {
+    #[error("camera: {0}")]
+    Backend(String),
+    #[error("frame buffer of {have} bytes, the frame needs {need}")]
+    Buffer { have: usize, need: usize },
+}
+
+/// The eye-in-hand RGB camera.
+pub trait Camera {
+    /// Capture one u8 RGB frame (row-major, 3 bytes a pixel) into `rgb`.
+    fn capture(&mut self, rgb: &mut [u8]) -> Result<FrameInfo, CameraError>;
+}

@@ -1,0 +1,104 @@
+//! Forward kinematics (modified DH: T_i = RotX(alpha_{i-1}) TransX(a_{i-1}) RotZ(q_i)
+//! TransZ(d_i)) and the zero Jacobian (base frame, linear rows first, as libfranka).
+
+use super::params::{DH, FLANGE_D, HAND_YAW, N, TCP_D};
+use super::{Jacobian, Panda, Vector7};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+
+/// The frames a caller can ask for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Frame {
+    /// Joint frame i (1..=7) of the DH table.
+    Joint(usize),
+    Flange,
+    /// The Franka Hand's base.
+    Hand,
+    /// libfranka's EE frame with the hand: the TCP between the fingertips.
+    EndEffector,
+}
+
+/// Every frame's pose in the base frame for one configuration.
+#[derive(Clone, Copy, Debug)]
+pub struct Frames {
+    /// Joint frames 1..7.
+    pub joints: [Isometry3<f64>; N],
+    pub flange: Isometry3<f64>,
+    pub hand: Isometry3<f64>,
+    pub ee: Isometry3<f64>,
+}
+
+impl Frames {
+    pub fn get(&self, f: Frame) -> Isometry3<f64> {
+        match f {
+            Frame::Joint(i) => self.joints[i.clamp(1, N) - 1],
+            Frame::Flange => self.flange,
+            Frame::Hand => self.hand,
+            Frame::EndEffector => self.ee,
+        }
+    }
+}
+
+/// One modified-DH link transform.
+pub fn dh(a: f64, d: f64, alpha: f64, theta: f64) -> Isometry3<f64> {
+    let rx = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), alpha);
+    let rz = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta);
+    Isometry3::from_parts(Translation3::new(a, 0.0, 0.0), rx)
+        * Isometry3::from_parts(Translation3::identity(), rz)
+        * Isometry3::translation(0.0, 0.0, d)
+}
+
+impl Panda {
+    pub fn frames(&self, q: &Vector7) -> Frames {
+        let mut joints = [Isometry3::identity(); N];
+        let mut t = Isometry3::identity();
+        for i in 0..N {
+            let (a, d, alpha) = DH[i];
+            t *= dh(a, d, alpha, q[i]);
+            joints[i] = t;
+        }
+        let flange = t * Isometry3::translation(0.0, 0.0, FLANGE_D);
+        let hand = flange
+            * Isometry3::from_parts(
+                Translation3::identity(),
+                UnitQuaternion::from_axis_angle(&Vector3::z_axis(), HAND_YAW),
+            );
+        let ee = hand * Isometry3::translation(0.0, 0.0, TCP_D);
+        Frames { joints, flange, hand, ee }
+    }
+
+    /// O_T_EE: the EE (TCP) pose in the base frame.
+    pub fn o_t_ee(&self, q: &Vector7) -> Isometry3<f64> {
+        self.frames(q).ee
+    }
+
+    /// Zero Jacobian of a frame's origin: [v; w] = J dq, in the base frame.
+    pub fn zero_jacobian(&self, q: &Vector7, frame: Frame) -> Jacobian {
+        let f = self.frames(q);
+        let p = f.get(frame).translation.vector;
+        let last = match frame {
+            Frame::Joint(i) => i.clamp(1, N),
+            _ => N,
+        };
+        let mut j = Jacobian::zeros();
+        for i in 0..last {
+            let z = f.joints[i].rotation * Vector3::z();
+            let o = f.joints[i].translation.vector;
+            let v = z.cross(&(p - o));
+            j.fixed_view_mut::<3, 1>(0, i).copy_from(&v);
+            j.fixed_view_mut::<3, 1>(3, i).copy_from(&z);
+        }
+        j
+    }
+}
+
+/// Column-major 4x4 (libfranka's `O_T_EE` layout).
+pub fn to_column_major(t: &Isometry3<f64>) -> [f64; 16] {
+    let m = t.to_homogeneous();
+    let mut o = [0.0; 16];
+    for c in 0..4 {
+        for r in 0..4 {
+            o[c * 4 + r] = m[(r, c)];
+        }
+    }
+    o
+}
