@@ -1,6 +1,6 @@
 //! Hardware as small traits (embedded-hal style): backends implement them, the
-#![allow(non_snake_case)] // libfranka's field names (tau_J, O_T_EE)
 //! controllers and the executor depend only on them.
+#![allow(non_snake_case)] // libfranka's field names (tau_J, O_T_EE)
 
 use crate::state::{Errors, RobotState};
 use std::time::Duration;

@@ -10,6 +10,10 @@
 //!   simple world (a hinged door, a drawer), for fast in-process tests.
 
 pub mod arm;
+pub mod control;
+pub mod executor;
+pub mod ik;
+pub mod mock;
 pub mod model;
 pub mod state;
 

@@ -1,0 +1,350 @@
+//! The manipulation primitives (spec "Execution") and the long-horizon force-feedback
+//! loop ("Force-feedback loop"), on the `Arm` and `Gripper` traits only.
+//!
+//! 1. Free move to the pre-contact pose, hand at X - 0.10 m * up (IK + joint impedance
+//!    along a minimum-jerk trajectory).
+//! 2. Approach along `up` (Cartesian impedance, set-point advancing at constant speed)
+//!    until the estimated external force against `up` exceeds the contact threshold,
+//!    or 0.05 m past X: no contact is a miss, reported as such (self-correction).
+//! 3. Push: a further 0.05 m along up. Pull: grasp, then back along -up.
+//! 4. Long horizon: every tick the set-point is the current EE position advanced by
+//!    `lead` along the blend of the target direction and the observed motion direction
+//!    (current - previous), so a door's arc is followed without a model of its hinge.
+
+use crate::arm::{Arm, ArmError, Gripper, GripperError, Torques};
+use crate::control::{pose_of, q_dq, CartesianImpedance, JointImpedance, MinJerk};
+use crate::ik::{self, IkError, IkOptions};
+use crate::model::{Panda, Vector7};
+use crate::state::RobotState;
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use std::time::Duration;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Primitive {
+    Push,
+    Pull,
+}
+
+/// What the policy chose: where and how to touch.
+#[derive(Clone, Copy, Debug)]
+pub struct Action {
+    /// Contact point X in the base frame.
+    pub contact: Vector3<f64>,
+    /// Gripper rotation [forward, left, up] as columns; `up` is the approach axis.
+    pub rotation: Matrix3<f64>,
+    pub primitive: Primitive,
+    /// Long-horizon mode (force-feedback loop until `long_distance`).
+    pub long: bool,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub struct ExecConfig {
+    pub pre_contact: f64,
+    pub approach_past: f64,
+    pub approach_speed: f64,
+    /// Force against the approach direction that counts as contact (N).
+    pub contact_force: f64,
+    pub push_distance: f64,
+    pub pull_distance: f64,
+    /// EE path length of the long-horizon loop (m).
+    pub long_distance: f64,
+    /// How far ahead of the EE the long-horizon set-point leads (m).
+    pub lead: f64,
+    /// Weight of the target direction against the observed motion (0..1).
+    pub blend: f64,
+    pub grasp_force: f64,
+    /// Peak joint speed of free moves, as a fraction of each joint's limit.
+    pub free_speed: f64,
+    pub impedance: CartesianImpedance,
+    /// Longest any one phase may take.
+    pub phase_timeout: Duration,
+}
+
+impl Default for ExecConfig {
+    fn default() -> Self {
+        Self {
+            pre_contact: 0.10,
+            approach_past: 0.05,
+            approach_speed: 0.05,
+            contact_force: 5.0,
+            push_distance: 0.05,
+            pull_distance: 0.05,
+            long_distance: 0.25,
+            lead: 0.03,
+            blend: 0.5,
+            grasp_force: 20.0,
+            free_speed: 0.3,
+            impedance: CartesianImpedance {
+                k_t: 600.0,
+                k_r: 30.0,
+                k_null: 0.5,
+                q_null: Vector7::from(crate::model::params::Q_HOME),
+            },
+            phase_timeout: Duration::from_secs(20),
+        }
+    }
+}
+
+/// Why execution stopped.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Stop {
+    /// The primitive ran to its end.
+    Completed,
+    /// No contact within `approach_past` beyond X.
+    NoContact,
+    /// The grasp closed on nothing.
+    GraspFailed,
+    /// A phase ran past its timeout.
+    Timeout(&'static str),
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outcome {
+    pub contact: bool,
+    /// EE displacement from the contact position to the end (m).
+    pub moved: f64,
+    pub stop: Stop,
+    /// Control ticks run.
+    pub ticks: u64,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ExecError {
+    #[error("pre-contact pose: {0}")]
+    Unreachable(#[from] IkError),
+    #[error(transparent)]
+    Arm(#[from] ArmError),
+    #[error(transparent)]
+    Gripper(#[from] GripperError),
+    #[error("invalid action: {0}")]
+    Action(String),
+}
+
+pub struct Executor {
+    pub model: Panda,
+    pub config: ExecConfig,
+}
+
+fn pos(s: &RobotState) -> Vector3<f64> {
+    Vector3::new(s.O_T_EE[12], s.O_T_EE[13], s.O_T_EE[14])
+}
+
+fn force(s: &RobotState) -> Vector3<f64> {
+    Vector3::new(s.O_F_ext_hat_K[0], s.O_F_ext_hat_K[1], s.O_F_ext_hat_K[2])
+}
+
+impl Executor {
+    pub fn new(config: ExecConfig) -> Self {
+        Self { model: Panda::new(), config }
+    }
+
+    /// Run one action to its outcome. Errors are what prevented an attempt (an
+    /// unreachable pose, a reflex); a miss is an `Outcome`, not an error.
+    pub fn execute(&self, arm: &mut dyn Arm, gripper: &mut dyn Gripper, a: &Action) -> Result<Outcome, ExecError> {
+        let r = Rotation3::from_matrix(&a.rotation);
+        if !a.contact.iter().all(|v| v.is_finite()) || (r.matrix() - a.rotation).norm() > 1e-3 {
+            return Err(ExecError::Action("contact point not finite or rotation not orthonormal".into()));
+        }
+        let up: Vector3<f64> = a.rotation.column(2).into();
+        let q_now = q_dq(&arm.read_once()?).0;
+        let (rot, q_pre) = self.pre_contact_posture(&r, a.contact - up * self.config.pre_contact, &q_now)?;
+        let pre = Isometry3::from_parts(Translation3::from(a.contact - up * self.config.pre_contact), rot);
+        let mut ticks = 0u64;
+        gripper.move_to(crate::model::params::GRIPPER_MAX_WIDTH, 0.1)?;
+        self.move_to_joints(arm, &pre, q_pre, &mut ticks)?;
+
+        // Approach until contact or past X.
+        let start = pos(&arm.read_once()?);
+        let limit = self.config.pre_contact + self.config.approach_past;
+        let mut contact = None;
+        self.cartesian(arm, &mut ticks, "approach", |s, t| {
+            let travelled = (pos(s) - start).dot(&up);
+            if -force(s).dot(&up) > self.config.contact_force {
+                contact = Some(pos(s));
+                return None;
+            }
+            if travelled > limit {
+                return None;
+            }
+            let ahead = (self.config.approach_speed * t).min(limit + 0.02);
+            Some(Isometry3::from_parts(Translation3::from(start + up * ahead), rot))
+        })?;
+        let Some(touch) = contact else {
+            return Ok(Outcome { contact: false, moved: 0.0, stop: Stop::NoContact, ticks });
+        };
+
+        let dir = match a.primitive {
+            Primitive::Push => up,
+            Primitive::Pull => {
+                if !gripper.grasp(0.0, 0.05, self.config.grasp_force, 0.08)? {
+                    return Ok(Outcome { contact: true, moved: 0.0, stop: Stop::GraspFailed, ticks });
+                }
+                -up
+            }
+        };
+        let stop = if a.long {
+            self.force_feedback(arm, &mut ticks, dir, rot)?
+        } else {
+            self.straight(arm, &mut ticks, touch, dir, rot, a.primitive)?
+        };
+        let end = pos(&arm.read_once()?);
+        Ok(Outcome { contact: true, moved: (end - touch).norm(), stop, ticks })
+    }
+
+    /// A short push or pull: the set-point moves `distance` along `dir` from contact.
+    fn straight(
+        &self,
+        arm: &mut dyn Arm,
+        ticks: &mut u64,
+        touch: Vector3<f64>,
+        dir: Vector3<f64>,
+        rot: UnitQuaternion<f64>,
+        p: Primitive,
+    ) -> Result<Stop, ExecError> {
+        let distance = if p == Primitive::Push { self.config.push_distance } else { self.config.pull_distance };
+        let speed = self.config.approach_speed;
+        let settle = 0.5;
+        let timed_out = self.cartesian(arm, ticks, "primitive", |_, t| {
+            if t > distance / speed + settle {
+                return None;
+            }
+            Some(Isometry3::from_parts(Translation3::from(touch + dir * (speed * t).min(distance)), rot))
+        })?;
+        Ok(if timed_out { Stop::Timeout("primitive") } else { Stop::Completed })
+    }
+
+    /// The long-horizon loop: set-point = current + lead * normalise(blend * target +
+    /// (1 - blend) * observed motion), orientation following the EE's own.
+    fn force_feedback(
+        &self,
+        arm: &mut dyn Arm,
+        ticks: &mut u64,
+        target: Vector3<f64>,
+        rot: UnitQuaternion<f64>,
+    ) -> Result<Stop, ExecError> {
+        let c = self.config;
+        let mut prev = pos(&arm.read_once()?);
+        let mut motion = target;
+        let mut path = 0.0;
+        let mut last_sample = 0.0;
+        let mut orientation = rot;
+        let timed_out = self.cartesian(arm, ticks, "force-feedback loop", |s, t| {
+            let x = pos(s);
+            // Sample the motion direction every 20 ms: per-tick differences are noise.
+            if t - last_sample >= 0.02 {
+                let d = x - prev;
+                if d.norm() > 1e-4 {
+                    motion = d.normalize();
+                    path += d.norm();
+                }
+                prev = x;
+                last_sample = t;
+                // Let the hand turn with the part (a door's handle rotates).
+                orientation = pose_of(s).rotation;
+            }
+            if path >= c.long_distance {
+                return None;
+            }
+            let blend = target * c.blend + motion * (1.0 - c.blend);
+            let dir = if blend.norm() > 1e-6 { blend.normalize() } else { target };
+            Some(Isometry3::from_parts(Translation3::from(x + dir * c.lead), orientation))
+        })?;
+        Ok(if timed_out { Stop::Timeout("force-feedback loop") } else { Stop::Completed })
+    }
+
+    /// Run Cartesian impedance toward `setpoint(state, t)` until it returns None.
+    /// Returns whether the phase timed out.
+    fn cartesian(
+        &self,
+        arm: &mut dyn Arm,
+        ticks: &mut u64,
+        _phase: &'static str,
+        mut setpoint: impl FnMut(&RobotState, f64) -> Option<Isometry3<f64>>,
+    ) -> Result<bool, ExecError> {
+        let mut t = 0.0;
+        let mut timed_out = false;
+        let limit = self.config.phase_timeout.as_secs_f64();
+        let imp = self.config.impedance;
+        let model = &self.model;
+        arm.control_torques(&mut |s, period| {
+            t += period.as_secs_f64();
+            *ticks += 1;
+            let (q, dq) = q_dq(s);
+            let hold = || Torques::finished(model.coriolis(&q, &dq).into());
+            if t > limit {
+                timed_out = true;
+                return hold();
+            }
+            match setpoint(s, t) {
+                Some(target) => Torques::new(imp.torque(model, &q, &dq, &target).into()),
+                None => hold(),
+            }
+        })?;
+        Ok(timed_out)
+    }
+
+    /// The parallel gripper is symmetric about its approach axis: R and R Rz(pi) grasp
+    /// alike. Of the two, the one whose IK posture is nearer the comfortable posture.
+    fn pre_contact_posture(
+        &self,
+        r: &Rotation3<f64>,
+        at: Vector3<f64>,
+        q_now: &Vector7,
+    ) -> Result<(UnitQuaternion<f64>, Vector7), ExecError> {
+        let opt = IkOptions::default();
+        let flipped = r * Rotation3::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI);
+        let mut best: Option<(f64, UnitQuaternion<f64>, Vector7)> = None;
+        let mut err = None;
+        for rot in [r, &flipped].map(UnitQuaternion::from_rotation_matrix) {
+            match ik::solve(&self.model, &Isometry3::from_parts(Translation3::from(at), rot), q_now, &opt) {
+                Ok(q) => {
+                    let cost = (q - opt.posture).norm();
+                    if best.as_ref().is_none_or(|b| cost < b.0) {
+                        best = Some((cost, rot, q));
+                    }
+                }
+                Err(e) => err = Some(e),
+            }
+        }
+        match (best, err) {
+            (Some((_, rot, q)), _) => Ok((rot, q)),
+            (None, Some(e)) => Err(e.into()),
+            (None, None) => unreachable!("two attempts made"),
+        }
+    }
+
+    /// Free move: IK to `target`, then joint impedance along a min-jerk trajectory.
+    pub fn move_to(&self, arm: &mut dyn Arm, target: &Isometry3<f64>, ticks: &mut u64) -> Result<(), ExecError> {
+        let (q0, _) = q_dq(&arm.read_once()?);
+        let q1 = ik::solve(&self.model, target, &q0, &IkOptions::default())?;
+        self.move_to_joints(arm, target, q1, ticks)
+    }
+
+    fn move_to_joints(
+        &self,
+        arm: &mut dyn Arm,
+        _target: &Isometry3<f64>,
+        q1: Vector7,
+        ticks: &mut u64,
+    ) -> Result<(), ExecError> {
+        let (q0, _) = q_dq(&arm.read_once()?);
+        let traj = MinJerk::new(q0, q1, self.config.free_speed, 0.5);
+        let imp = JointImpedance::libfranka();
+        let model = &self.model;
+        let settle = traj.duration + 0.5;
+        let mut t = 0.0;
+        arm.control_torques(&mut |s, period| {
+            t += period.as_secs_f64();
+            *ticks += 1;
+            let (q, dq) = q_dq(s);
+            let (qd, dqd, ddqd) = traj.sample(t);
+            let tau = imp.torque(model, &q, &dq, &qd, &dqd, &ddqd);
+            if t >= settle {
+                Torques::finished(tau.into())
+            } else {
+                Torques::new(tau.into())
+            }
+        })?;
+        Ok(())
+    }
+}

@@ -1,0 +1,229 @@
+//! A pure-Rust arm for fast in-process tests: it integrates the model's own dynamics
+//! at 1 kHz (4 substeps) with the torques the real robot applies (the command, shaped
+//! as libfranka shapes it, plus gravity compensation, so gravity cancels), against a
+//! [`World`] that pushes back. The external-force estimate is what a torque-sensing
+//! robot would see: J^T F on the joints, low-pass filtered, and the wrench recovered
+//! from it.
+
+pub mod world;
+
+use crate::arm::{Arm, ArmError, CollisionThresholds, Gripper, GripperError, Torques};
+use crate::control::{LimitGuard, TorqueShaper};
+use crate::model::kinematics::{to_column_major, Frame};
+use crate::model::params::{GRIPPER_MAX_FORCE, GRIPPER_MAX_WIDTH, N};
+use crate::model::{Panda, Vector7};
+use crate::state::{Errors, RobotMode, RobotState};
+use nalgebra::{Matrix3, Vector3};
+use std::cell::RefCell;
+use std::rc::Rc;
+use std::time::Duration;
+pub use world::World;
+
+const DT: f64 = 1e-3;
+const SUBSTEPS: usize = 4;
+
+pub struct MockArm<W: World> {
+    model: Panda,
+    world: Rc<RefCell<W>>,
+    q: Vector7,
+    dq: Vector7,
+    time: f64,
+    tau_cmd: Vector7,
+    force: Vector3<f64>,
+    tau_ext: Vector7,
+    mode: RobotMode,
+    errors: Errors,
+    collision: CollisionThresholds,
+    shaper: TorqueShaper,
+    /// Viscous joint friction the robot does not compensate (Nm s/rad); 0 = ideal.
+    pub joint_damping: f64,
+}
+
+impl<W: World> MockArm<W> {
+    pub fn new(q: [f64; N], world: W) -> Self {
+        Self {
+            model: Panda::new(),
+            world: Rc::new(RefCell::new(world)),
+            q: Vector7::from(q),
+            dq: Vector7::zeros(),
+            time: 0.0,
+            tau_cmd: Vector7::zeros(),
+            force: Vector3::zeros(),
+            tau_ext: Vector7::zeros(),
+            mode: RobotMode::Idle,
+            errors: Errors::default(),
+            // Manipulation pushes and pulls: the mock's reflex sits above the task forces.
+            collision: CollisionThresholds { joint_torque: [60.0; 7], cartesian_force: [60.0; 6] },
+            shaper: TorqueShaper::libfranka(),
+            joint_damping: 0.0,
+        }
+    }
+
+    /// The Franka Hand on this arm's world.
+    pub fn gripper(&self) -> MockGripper<W> {
+        MockGripper { world: self.world.clone(), width: GRIPPER_MAX_WIDTH }
+    }
+
+    pub fn world(&self) -> std::cell::Ref<'_, W> {
+        self.world.borrow()
+    }
+
+    pub fn state(&self) -> RobotState {
+        let ee = self.model.o_t_ee(&self.q);
+        let r: Matrix3<f64> = *ee.rotation.to_rotation_matrix().matrix();
+        let tau_j = self.tau_cmd + self.model.gravity(&self.q);
+        let fk = r.transpose() * self.force;
+        RobotState {
+            q: self.q.into(),
+            dq: self.dq.into(),
+            tau_J: tau_j.into(),
+            tau_ext_hat_filtered: self.tau_ext.into(),
+            O_T_EE: to_column_major(&ee),
+            O_F_ext_hat_K: [self.force.x, self.force.y, self.force.z, 0.0, 0.0, 0.0],
+            K_F_ext_hat_K: [fk.x, fk.y, fk.z, 0.0, 0.0, 0.0],
+            time: Duration::from_secs_f64(self.time),
+            robot_mode: self.mode,
+            current_errors: self.errors,
+            control_command_success_rate: 1.0,
+        }
+    }
+
+    /// One 1 ms tick of physics with joint torques `tau` (gravity excluded).
+    fn step(&mut self, tau: &Vector7) {
+        let h = DT / SUBSTEPS as f64;
+        let mut world = self.world.borrow_mut();
+        for _ in 0..SUBSTEPS {
+            let ee = self.model.o_t_ee(&self.q);
+            let j = self.model.zero_jacobian(&self.q, Frame::EndEffector);
+            let jv = j.fixed_rows::<3>(0);
+            let v = jv * self.dq;
+            let f = world.step(&ee.translation.vector, &v, h);
+            let tau_env = jv.transpose() * f;
+            // M ddq + c + g = tau + g + J^T F - friction: the robot's gravity
+            // compensation cancels g.
+            let rhs = tau - self.model.coriolis(&self.q, &self.dq) + tau_env - self.dq * self.joint_damping;
+            let Some(chol) = self.model.mass_matrix(&self.q).cholesky() else { return };
+            let ddq = chol.solve(&rhs);
+            self.dq += ddq * h;
+            self.q += self.dq * h;
+            self.force = f;
+            // The robot's estimate: filtered joint torques from the external force.
+            self.tau_ext += (tau_env - self.tau_ext) * 0.2;
+        }
+        self.time += DT;
+    }
+
+    fn reflex(&mut self, e: Errors, what: String) -> ArmError {
+        self.mode = RobotMode::Reflex;
+        self.errors = e;
+        self.dq = Vector7::zeros();
+        ArmError::Reflex { errors: e, what }
+    }
+}
+
+impl<W: World> Arm for MockArm<W> {
+    fn read_once(&mut self) -> Result<RobotState, ArmError> {
+        Ok(self.state())
+    }
+
+    fn control_torques(&mut self, callback: &mut dyn FnMut(&RobotState, Duration) -> Torques) -> Result<(), ArmError> {
+        if self.mode == RobotMode::Reflex {
+            return Err(ArmError::NeedsRecovery);
+        }
+        self.mode = RobotMode::Move;
+        // libfranka shapes against the last commanded torque: zero when idle.
+        self.shaper.reset(Some([0.0; N]));
+        let guard = LimitGuard;
+        let mut period = Duration::ZERO;
+        loop {
+            let s = self.state();
+            let out = callback(&s, period);
+            let tau = self.shaper.shape(out.tau_J);
+            if let Err(e) = guard.check(&s, &tau) {
+                let errors = match &e {
+                    ArmError::Reflex { errors, .. } => *errors,
+                    _ => Errors::default(),
+                };
+                return Err(self.reflex(errors, e.to_string()));
+            }
+            for i in 0..3 {
+                if self.force[i].abs() > self.collision.cartesian_force[i] {
+                    let what = format!(
+                        "contact force {:.1} N along base axis {i} beyond {}",
+                        self.force[i], self.collision.cartesian_force[i]
+                    );
+                    return Err(self.reflex(Errors { cartesian_reflex: true, ..Errors::default() }, what));
+                }
+            }
+            for i in 0..N {
+                if self.tau_ext[i].abs() > self.collision.joint_torque[i] {
+                    let what = format!(
+                        "external torque {:.1} Nm on joint {} beyond {}",
+                        self.tau_ext[i],
+                        i + 1,
+                        self.collision.joint_torque[i]
+                    );
+                    return Err(self.reflex(Errors { joint_reflex: true, ..Errors::default() }, what));
+                }
+            }
+            self.tau_cmd = Vector7::from(tau);
+            let tau = self.tau_cmd;
+            self.step(&tau);
+            period = Duration::from_millis(1);
+            if out.finished {
+                self.mode = RobotMode::Idle;
+                return Ok(());
+            }
+        }
+    }
+
+    fn set_collision_behavior(&mut self, thresholds: CollisionThresholds) -> Result<(), ArmError> {
+        self.collision = thresholds;
+        Ok(())
+    }
+
+    fn stop(&mut self) -> Result<(), ArmError> {
+        if self.mode == RobotMode::Move {
+            self.mode = RobotMode::Idle;
+        }
+        self.dq = Vector7::zeros();
+        Ok(())
+    }
+
+    fn automatic_error_recovery(&mut self) -> Result<(), ArmError> {
+        self.mode = RobotMode::Idle;
+        self.errors = Errors::default();
+        Ok(())
+    }
+}
+
+/// The mock Franka Hand: closing attaches to a handle within reach.
+pub struct MockGripper<W: World> {
+    world: Rc<RefCell<W>>,
+    width: f64,
+}
+
+impl<W: World> Gripper for MockGripper<W> {
+    fn move_to(&mut self, width: f64, _speed: f64) -> Result<(), GripperError> {
+        if !(0.0..=GRIPPER_MAX_WIDTH).contains(&width) {
+            return Err(GripperError::Width(width, GRIPPER_MAX_WIDTH));
+        }
+        self.world.borrow_mut().release();
+        self.width = width;
+        Ok(())
+    }
+    fn grasp(&mut self, width: f64, _speed: f64, force: f64, _epsilon: f64) -> Result<bool, GripperError> {
+        if !(0.0..=GRIPPER_MAX_WIDTH).contains(&width) {
+            return Err(GripperError::Width(width, GRIPPER_MAX_WIDTH));
+        }
+        if !(0.0..=GRIPPER_MAX_FORCE).contains(&force) {
+            return Err(GripperError::Backend(format!("grasp force {force} N outside 0..={GRIPPER_MAX_FORCE}")));
+        }
+        let held = self.world.borrow_mut().grasp();
+        self.width = if held { 0.01 } else { 0.0 };
+        Ok(held)
+    }
+    fn width(&mut self) -> Result<f64, GripperError> {
+        Ok(self.width)
+    }
+}
