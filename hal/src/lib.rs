@@ -13,8 +13,10 @@ pub mod arm;
 pub mod control;
 pub mod executor;
 pub mod ik;
+pub mod instrument;
 pub mod mock;
 pub mod model;
+pub mod scenarios;
 pub mod state;
 
 pub use arm::{Arm, ArmError, Camera, CollisionThresholds, Gripper, Torques};

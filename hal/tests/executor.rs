@@ -6,26 +6,13 @@ use imagemanip_hal::arm::{Arm, ArmError, Torques};
 use imagemanip_hal::control::{LimitGuard, TorqueShaper};
 use imagemanip_hal::executor::{Action, ExecConfig, Executor, Primitive, Stop};
 use imagemanip_hal::ik::{self, IkError, IkOptions};
-use imagemanip_hal::mock::world::{Door, Drawer, Empty};
+use imagemanip_hal::mock::world::Empty;
 use imagemanip_hal::mock::MockArm;
 use imagemanip_hal::model::params::Q_HOME;
+use imagemanip_hal::scenarios::{door, drawer, facing_plus_x};
 use imagemanip_hal::{Panda, Vector7};
 use imagemanip_hal::{RobotMode, RobotState};
-use nalgebra::{Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
-
-/// Approach along +x (into a part facing the robot), fingers closing along y. The
-/// parts stand where a cabinet in front of a Panda would: 0.8-0.9 m out, handles at
-/// 0.6 m (a horizontal approach low and close to the base is outside joint 6's range).
-fn facing_plus_x() -> Matrix3<f64> {
-    let up = Vector3::x();
-    let forward = -Vector3::z();
-    let left = up.cross(&forward);
-    Matrix3::from_columns(&[forward, left, up])
-}
-
-fn door() -> Door {
-    Door::new(Vector3::new(0.85, -0.2, 0.4), 0.4, 0.4, 0.0)
-}
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 #[test]
 fn long_horizon_pull_opens_a_hinged_door() {
@@ -44,7 +31,7 @@ fn long_horizon_pull_opens_a_hinged_door() {
 
 #[test]
 fn push_moves_a_drawer() {
-    let mut arm = MockArm::new(Q_HOME, Drawer::new(Vector3::new(0.9, 0.0, 0.6), 0.1));
+    let mut arm = MockArm::new(Q_HOME, drawer(0.1));
     let mut gripper = arm.gripper();
     let ex = Executor::new(ExecConfig::default());
     let a = Action {
@@ -62,7 +49,7 @@ fn push_moves_a_drawer() {
 
 #[test]
 fn short_pull_opens_a_drawer() {
-    let mut arm = MockArm::new(Q_HOME, Drawer::new(Vector3::new(0.9, 0.0, 0.6), 0.05));
+    let mut arm = MockArm::new(Q_HOME, drawer(0.05));
     let mut gripper = arm.gripper();
     let handle = arm.world().handle_point();
     let mut cfg = ExecConfig::default();

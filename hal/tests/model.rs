@@ -4,7 +4,11 @@
 //! and energy conservation of an unforced, frictionless simulation.
 
 use imagemanip_hal::model::kinematics::to_column_major;
-use imagemanip_hal::model::params::{DH, FLANGE_D, HAND_YAW, Q_HOME, Q_MAX, Q_MIN, TCP_D};
+use imagemanip_hal::model::params::{Q_HOME, Q_MAX, Q_MIN};
+
+#[path = "../../tests/support/dh.rs"]
+mod dh;
+use dh::independent_fk;
 use imagemanip_hal::{Frame, Panda, Vector7};
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use proptest::prelude::*;
@@ -16,31 +20,6 @@ fn q_strategy() -> impl Strategy<Value = Vector7> {
 
 fn v_strategy(scale: f64) -> impl Strategy<Value = Vector7> {
     proptest::array::uniform7(-scale..scale).prop_map(Vector7::from)
-}
-
-/// Row-major 4x4 products straight from the DH formula, sharing nothing with the model.
-fn independent_fk(q: &[f64; 7]) -> [[f64; 4]; 4] {
-    fn mul(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
-        let mut o = [[0.0; 4]; 4];
-        for i in 0..4 {
-            for j in 0..4 {
-                o[i][j] = (0..4).map(|k| a[i][k] * b[k][j]).sum();
-            }
-        }
-        o
-    }
-    // Craig: [[ct, -st, 0, a], [st ca, ct ca, -sa, -sa d], [st sa, ct sa, ca, ca d], [0,0,0,1]]
-    let craig = |a: f64, d: f64, al: f64, th: f64| {
-        let (ct, st, ca, sa) = (th.cos(), th.sin(), al.cos(), al.sin());
-        [[ct, -st, 0.0, a], [st * ca, ct * ca, -sa, -sa * d], [st * sa, ct * sa, ca, ca * d], [0.0, 0.0, 0.0, 1.0]]
-    };
-    let mut t = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
-    for i in 0..7 {
-        t = mul(&t, &craig(DH[i].0, DH[i].1, DH[i].2, q[i]));
-    }
-    t = mul(&t, &craig(0.0, FLANGE_D, 0.0, 0.0));
-    t = mul(&t, &craig(0.0, TCP_D, 0.0, HAND_YAW));
-    t
 }
 
 #[test]

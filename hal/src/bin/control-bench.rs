@@ -1,1 +1,99 @@
-fn main() {}
+//! The 1 kHz control callback against the mock arm: 60 s of robot time (60 000 ticks)
+//! of real manipulation episodes (long-horizon door pull, drawer push and pull, a
+//! miss), every callback timed and its allocations counted.
+//!
+//! `cargo run --release -p imagemanip-hal --bin control-bench -- --json [--check]`
+//! `--check` exits 1 unless p99.9 <= 50 us and no callback allocated.
+
+use clap::Parser;
+use imagemanip_hal::executor::{ExecConfig, Executor};
+use imagemanip_hal::instrument::Instrumented;
+use imagemanip_hal::scenarios::Episode;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering::Relaxed};
+
+struct Counting;
+static ON: AtomicBool = AtomicBool::new(false);
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        if ON.load(Relaxed) {
+            ALLOCS.fetch_add(1, Relaxed);
+        }
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        if ON.load(Relaxed) {
+            ALLOCS.fetch_add(1, Relaxed);
+        }
+        unsafe { System.dealloc(p, l) }
+    }
+}
+
+#[global_allocator]
+static A: Counting = Counting;
+
+#[derive(Parser)]
+#[command(about = "Time the 1 kHz control callback against the mock arm")]
+struct Args {
+    /// Robot time to run, in seconds (1000 ticks each).
+    #[arg(long, default_value_t = 60.0)]
+    seconds: f64,
+    #[arg(long)]
+    json: bool,
+    /// Exit 1 unless p99.9 <= 50 us and the callback never allocated.
+    #[arg(long)]
+    check: bool,
+}
+
+fn main() {
+    let a = Args::parse();
+    if !(a.seconds > 0.0) {
+        eprintln!("error: --seconds must be positive");
+        std::process::exit(2);
+    }
+    let want = (a.seconds * 1000.0) as usize;
+    let ex = Executor::new(ExecConfig::default());
+    let mut all: Vec<u32> = Vec::with_capacity(want + 20_000);
+    let mut episodes = 0;
+    'outer: loop {
+        for ep in Episode::ALL {
+            let (arm, action) = ep.setup();
+            let mut gripper = arm.gripper();
+            let mut arm = Instrumented::new(arm, 30_000);
+            arm.enter = || ON.store(true, Relaxed);
+            arm.exit = || ON.store(false, Relaxed);
+            match ex.execute(&mut arm, &mut gripper, &action) {
+                Ok(out) if !a.json => println!("{}: {out:?}", ep.name()),
+                Ok(_) => {}
+                Err(e) => {
+                    eprintln!("error: episode {} failed: {e}", ep.name());
+                    std::process::exit(1);
+                }
+            }
+            episodes += 1;
+            all.extend_from_slice(&arm.ticks_ns);
+            if all.len() >= want {
+                break 'outer;
+            }
+        }
+    }
+    all.truncate(want);
+    all.sort_unstable();
+    let q = |p: f64| all[((all.len() - 1) as f64 * p).round() as usize] as f64 / 1e3;
+    let (p50, p99, p999, max) = (q(0.5), q(0.99), q(0.999), *all.last().unwrap() as f64 / 1e3);
+    let allocs = ALLOCS.load(Relaxed);
+    let json = format!(
+        "{{\"bench\":\"control_callback\",\"ticks\":{},\"episodes\":{episodes},\"p50_us\":{p50:.2},\"p99_us\":{p99:.2},\"p999_us\":{p999:.2},\"max_us\":{max:.2},\"allocations_in_callback\":{allocs}}}",
+        all.len()
+    );
+    println!("{json}");
+    if a.check {
+        let ok = p999 <= 50.0 && allocs == 0;
+        println!("{} p99.9 {p999:.2} us (bar 50), {allocs} allocations (bar 0)", if ok { "PASS" } else { "FAIL" });
+        if !ok {
+            std::process::exit(1);
+        }
+    }
+}

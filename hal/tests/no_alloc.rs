@@ -1,0 +1,77 @@
+//! The control tick allocates nothing: every episode of the executor on the mock arm,
+//! counting every allocation and free made anywhere inside `control_torques` (the
+//! controller callbacks and the mock backend's loop). One test in this binary.
+
+use imagemanip_hal::arm::{Arm, ArmError, CollisionThresholds, Torques};
+use imagemanip_hal::executor::{ExecConfig, Executor};
+use imagemanip_hal::scenarios::Episode;
+use imagemanip_hal::RobotState;
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering::SeqCst};
+use std::time::Duration;
+
+struct Counting;
+static ON: AtomicBool = AtomicBool::new(false);
+static COUNT: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        if ON.load(SeqCst) {
+            COUNT.fetch_add(1, SeqCst);
+        }
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        if ON.load(SeqCst) {
+            COUNT.fetch_add(1, SeqCst);
+        }
+        unsafe { System.dealloc(p, l) }
+    }
+}
+
+#[global_allocator]
+static A: Counting = Counting;
+
+/// Counts through each whole control loop.
+struct Counted<A: Arm>(A, usize);
+
+impl<A: Arm> Arm for Counted<A> {
+    fn read_once(&mut self) -> Result<RobotState, ArmError> {
+        self.0.read_once()
+    }
+    fn control_torques(&mut self, cb: &mut dyn FnMut(&RobotState, Duration) -> Torques) -> Result<(), ArmError> {
+        let mut ticks = 0;
+        ON.store(true, SeqCst);
+        let r = self.0.control_torques(&mut |s, p| {
+            ticks += 1;
+            cb(s, p)
+        });
+        ON.store(false, SeqCst);
+        self.1 += ticks;
+        r
+    }
+    fn set_collision_behavior(&mut self, t: CollisionThresholds) -> Result<(), ArmError> {
+        self.0.set_collision_behavior(t)
+    }
+    fn stop(&mut self) -> Result<(), ArmError> {
+        self.0.stop()
+    }
+    fn automatic_error_recovery(&mut self) -> Result<(), ArmError> {
+        self.0.automatic_error_recovery()
+    }
+}
+
+#[test]
+fn control_loops_allocate_nothing() {
+    let ex = Executor::new(ExecConfig::default());
+    let mut ticks = 0;
+    for ep in Episode::ALL {
+        let (arm, action) = ep.setup();
+        let mut gripper = arm.gripper();
+        let mut arm = Counted(arm, 0);
+        ex.execute(&mut arm, &mut gripper, &action).unwrap_or_else(|e| panic!("{}: {e}", ep.name()));
+        ticks += arm.1;
+    }
+    assert!(ticks > 30_000, "only {ticks} ticks ran");
+    assert_eq!(COUNT.load(SeqCst), 0, "allocations or frees inside control loops over {ticks} ticks");
+}

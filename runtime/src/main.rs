@@ -1,0 +1,35 @@
+//! `imagemanip`: the deployed binary. Subcommands so far: `robot fk` and
+//! `robot gravity`, the Panda model's numbers for checks against other tools.
+
+mod robot;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(name = "imagemanip", version, about = "ImageManip on a Franka Emika Panda")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// The Panda model (imagemanip-hal): forward kinematics, gravity torques.
+    #[command(subcommand)]
+    Robot(robot::RobotCommand),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let r = match cli.command {
+        Command::Robot(c) => robot::run(c),
+    };
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
