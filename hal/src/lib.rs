@@ -10,6 +10,7 @@
 //!   simple world (a hinged door, a drawer), for fast in-process tests.
 
 pub mod arm;
+pub mod camera;
 pub mod control;
 pub mod executor;
 pub mod ik;

@@ -1,6 +1,7 @@
 //! The control tick allocates nothing: every episode of the executor on the mock arm,
 //! counting every allocation and free made anywhere inside `control_torques` (the
-//! controller callbacks and the mock backend's loop). One test in this binary.
+//! controller callbacks and the mock backend's loop). Built with `harness = false`:
+//! no test harness threads exist in this process to allocate while the counter is on.
 
 use imagemanip_hal::arm::{Arm, ArmError, CollisionThresholds, Torques};
 use imagemanip_hal::executor::{ExecConfig, Executor};
@@ -61,7 +62,6 @@ impl<A: Arm> Arm for Counted<A> {
     }
 }
 
-#[test]
 fn control_loops_allocate_nothing() {
     let ex = Executor::new(ExecConfig::default());
     let mut ticks = 0;
@@ -74,4 +74,11 @@ fn control_loops_allocate_nothing() {
     }
     assert!(ticks > 30_000, "only {ticks} ticks ran");
     assert_eq!(COUNT.load(SeqCst), 0, "allocations or frees inside control loops over {ticks} ticks");
+}
+
+fn main() {
+    control_loops_allocate_nothing();
+    // The summary line in libtest's format, so that scripts/test.sh counts it.
+    println!("test control_loops_allocate_nothing ... ok");
+    println!("test result: ok. 1 passed; 0 failed; 0 ignored; 0 measured; 0 filtered out");
 }

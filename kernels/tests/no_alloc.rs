@@ -1,5 +1,6 @@
 //! After set-up, kernel calls allocate and free nothing, on any thread (the pool's
-//! workers included). One test in this binary, so no other test's allocations count.
+//! workers included). Built with `harness = false`: no test harness threads exist
+//! in this process to allocate while the counter is on.
 
 use imagemanip_kernels::*;
 use std::alloc::{GlobalAlloc, Layout, System};
@@ -34,7 +35,6 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static A: Counting = Counting;
 
-#[test]
 fn kernel_calls_allocate_nothing() {
     for isa in Isa::available() {
         let k = Kernels::new(isa);
@@ -92,4 +92,11 @@ fn kernel_calls_allocate_nothing() {
             isa.name()
         );
     }
+}
+
+fn main() {
+    kernel_calls_allocate_nothing();
+    // The summary line in libtest's format, so that scripts/test.sh counts it.
+    println!("test kernel_calls_allocate_nothing ... ok");
+    println!("test result: ok. 1 passed; 0 failed; 0 ignored; 0 measured; 0 filtered out");
 }

@@ -45,6 +45,9 @@ struct Args {
     /// Exit 1 unless p99.9 <= 50 us and the callback never allocated.
     #[arg(long)]
     check: bool,
+    /// Pace the mock to wall-clock 1 kHz (60 s take 60 s) instead of running flat out.
+    #[arg(long)]
+    realtime: bool,
 }
 
 fn main() {
@@ -59,7 +62,8 @@ fn main() {
     let mut episodes = 0;
     'outer: loop {
         for ep in Episode::ALL {
-            let (arm, action) = ep.setup();
+            let (mut arm, action) = ep.setup();
+            arm.realtime = a.realtime;
             let mut gripper = arm.gripper();
             let mut arm = Instrumented::new(arm, 30_000);
             arm.enter = || ON.store(true, Relaxed);
@@ -85,7 +89,8 @@ fn main() {
     let (p50, p99, p999, max) = (q(0.5), q(0.99), q(0.999), *all.last().unwrap() as f64 / 1e3);
     let allocs = ALLOCS.load(Relaxed);
     let json = format!(
-        "{{\"bench\":\"control_callback\",\"ticks\":{},\"episodes\":{episodes},\"p50_us\":{p50:.2},\"p99_us\":{p99:.2},\"p999_us\":{p999:.2},\"max_us\":{max:.2},\"allocations_in_callback\":{allocs}}}",
+        "{{\"bench\":\"control_callback\",\"realtime\":{},\"ticks\":{},\"episodes\":{episodes},\"p50_us\":{p50:.2},\"p99_us\":{p99:.2},\"p999_us\":{p999:.2},\"max_us\":{max:.2},\"allocations_in_callback\":{allocs}}}",
+        a.realtime,
         all.len()
     );
     println!("{json}");

@@ -37,6 +37,9 @@ pub struct MockArm<W: World> {
     shaper: TorqueShaper,
     /// Viscous joint friction the robot does not compensate (Nm s/rad); 0 = ideal.
     pub joint_damping: f64,
+    /// Pace the control loop to wall-clock 1 kHz, as the real robot does (else as
+    /// fast as it computes).
+    pub realtime: bool,
 }
 
 impl<W: World> MockArm<W> {
@@ -56,6 +59,7 @@ impl<W: World> MockArm<W> {
             collision: CollisionThresholds { joint_torque: [60.0; 7], cartesian_force: [60.0; 6] },
             shaper: TorqueShaper::libfranka(),
             joint_damping: 0.0,
+            realtime: false,
         }
     }
 
@@ -135,7 +139,19 @@ impl<W: World> Arm for MockArm<W> {
         self.shaper.reset(Some([0.0; N]));
         let guard = LimitGuard;
         let mut period = Duration::ZERO;
+        let mut deadline = std::time::Instant::now();
         loop {
+            if self.realtime {
+                // Sleep to just before the tick, then spin (sleep alone overshoots).
+                deadline += Duration::from_millis(1);
+                let now = std::time::Instant::now();
+                if deadline > now + Duration::from_micros(200) {
+                    std::thread::sleep(deadline - now - Duration::from_micros(150));
+                }
+                while std::time::Instant::now() < deadline {
+                    std::hint::spin_loop();
+                }
+            }
             let s = self.state();
             let out = callback(&s, period);
             let tau = self.shaper.shape(out.tau_J);
