@@ -22,7 +22,7 @@ fn long_horizon_pull_opens_a_hinged_door() {
     let ex = Executor::new(ExecConfig::default());
     let a = Action { contact: handle, rotation: facing_plus_x(), primitive: Primitive::Pull, long: true };
     let out = ex.execute(&mut arm, &mut gripper, &a).expect("execution");
-    let angle = arm.world().angle;
+    let angle = arm.world().angle();
     println!("door: {out:?}, angle {angle:.3} rad");
     assert!(out.contact, "{out:?}");
     assert_eq!(out.stop, Stop::Completed);
@@ -41,7 +41,7 @@ fn push_moves_a_drawer() {
         long: false,
     };
     let out = ex.execute(&mut arm, &mut gripper, &a).expect("execution");
-    let moved = 0.1 - arm.world().opening;
+    let moved = 0.1 - arm.world().opening();
     println!("drawer: {out:?}, pushed in {moved:.4} m");
     assert!(out.contact && out.stop == Stop::Completed, "{out:?}");
     assert!(moved >= 0.01, "drawer moved {moved} m");
@@ -58,7 +58,7 @@ fn short_pull_opens_a_drawer() {
     // Aim at the handle: contact comes from the face just behind it.
     let a = Action { contact: handle, rotation: facing_plus_x(), primitive: Primitive::Pull, long: false };
     let out = ex.execute(&mut arm, &mut gripper, &a).expect("execution");
-    let opened = arm.world().opening - 0.05;
+    let opened = arm.world().opening() - 0.05;
     println!("drawer pull: {out:?}, opened {opened:.4} m");
     assert!(out.contact && out.stop == Stop::Completed, "{out:?}");
     assert!(opened >= 0.01, "drawer opened {opened} m");

@@ -42,6 +42,44 @@ impl Default for Contact {
     }
 }
 
+/// A part's one joint (rad or m): inertia, viscous damping, Coulomb friction that
+/// holds it until the applied force exceeds it, and hard stops at its limits.
+#[derive(Clone, Copy, Debug)]
+pub struct PartJoint {
+    pub position: f64,
+    pub velocity: f64,
+    pub inertia: f64,
+    pub damping: f64,
+    pub friction: f64,
+    pub max: f64,
+}
+
+impl PartJoint {
+    fn step(&mut self, force: f64, dt: f64) {
+        let fric = if self.velocity.abs() > 1e-4 { self.friction * self.velocity.signum() } else { force.clamp(-self.friction, self.friction) };
+        self.velocity += (force - self.damping * self.velocity - fric) / self.inertia * dt;
+        self.position += self.velocity * dt;
+        if self.position <= 0.0 || self.position >= self.max {
+            self.position = self.position.clamp(0.0, self.max);
+            self.velocity = 0.0;
+        }
+    }
+}
+
+/// Whether the gripper holds the part's handle, and where the TCP last was.
+#[derive(Clone, Copy, Debug, Default)]
+struct Grip {
+    held: bool,
+    tcp: Vector3<f64>,
+}
+
+impl Grip {
+    fn close(&mut self, handle: &Vector3<f64>, reach: f64) -> bool {
+        self.held = (handle - self.tcp).norm() <= reach;
+        self.held
+    }
+}
+
 fn penalty(c: &Contact, gap: f64, closing_speed: f64) -> f64 {
     if gap >= c.tcp_radius {
         0.0
@@ -61,15 +99,10 @@ pub struct Door {
     /// Handle: distance from the hinge along the plate, height above the hinge point,
     /// and how far it stands off the plate.
     pub handle: (f64, f64, f64),
-    pub inertia: f64,
-    pub damping: f64,
-    pub friction: f64,
-    pub max_angle: f64,
-    pub angle: f64,
-    pub velocity: f64,
+    /// The hinge angle (0 = closed, growing toward the robot).
+    pub joint: PartJoint,
     pub contact: Contact,
-    held: bool,
-    last_p: Vector3<f64>,
+    grip: Grip,
 }
 
 impl Door {
@@ -81,24 +114,21 @@ impl Door {
             thickness: 0.02,
             // A bar handle: the fingertips close around it when they touch the plate.
             handle: (width - 0.05, height / 2.0, 0.015),
-            inertia: 0.3,
-            damping: 0.5,
-            friction: 0.2,
-            max_angle: 1.8,
-            angle,
-            velocity: 0.0,
+            joint: PartJoint { position: angle, velocity: 0.0, inertia: 0.3, damping: 0.5, friction: 0.2, max: 1.8 },
             contact: Contact::default(),
-            held: false,
-            last_p: Vector3::zeros(),
+            grip: Grip::default(),
         }
+    }
+    pub fn angle(&self) -> f64 {
+        self.joint.position
     }
     /// Along the plate, away from the hinge.
     fn u(&self) -> Vector3<f64> {
-        Vector3::new(-self.angle.sin(), self.angle.cos(), 0.0)
+        Vector3::new(-self.angle().sin(), self.angle().cos(), 0.0)
     }
     /// The plate's outward normal (toward the robot when closed).
     fn n(&self) -> Vector3<f64> {
-        Vector3::new(-self.angle.cos(), -self.angle.sin(), 0.0)
+        Vector3::new(-self.angle().cos(), -self.angle().sin(), 0.0)
     }
     /// The handle's grasp point in the base frame.
     pub fn handle_point(&self) -> Vector3<f64> {
@@ -106,13 +136,13 @@ impl Door {
         self.hinge + self.u() * a + self.n() * (self.thickness / 2.0 + off) + Vector3::z() * h
     }
     fn point_velocity(&self, p: &Vector3<f64>) -> Vector3<f64> {
-        Vector3::z().cross(&(p - self.hinge)) * self.velocity
+        Vector3::z().cross(&(p - self.hinge)) * self.joint.velocity
     }
 }
 
 impl World for Door {
     fn step(&mut self, p: &Vector3<f64>, v: &Vector3<f64>, dt: f64) -> Vector3<f64> {
-        self.last_p = *p;
+        self.grip.tcp = *p;
         let (u, n) = (self.u(), self.n());
         let rel = p - self.hinge;
         let mut f = Vector3::zeros();
@@ -124,35 +154,23 @@ impl World for Door {
             torque += rel.cross(&-fc).z;
             f += fc;
         }
-        if self.held {
+        if self.grip.held {
             let h = self.handle_point();
-            let fg =
-                (h - p) * self.contact.grasp_stiffness + (self.point_velocity(&h) - v) * self.contact.grasp_damping;
+            let fg = (h - p) * self.contact.grasp_stiffness + (self.point_velocity(&h) - v) * self.contact.grasp_damping;
             torque += (h - self.hinge).cross(&-fg).z;
             f += fg;
         }
-        let fric = if self.velocity.abs() > 1e-4 {
-            self.friction * self.velocity.signum()
-        } else {
-            torque.clamp(-self.friction, self.friction)
-        };
-        self.velocity += (torque - self.damping * self.velocity - fric) / self.inertia * dt;
-        self.angle += self.velocity * dt;
-        if self.angle <= 0.0 || self.angle >= self.max_angle {
-            self.angle = self.angle.clamp(0.0, self.max_angle);
-            self.velocity = 0.0;
-        }
+        self.joint.step(torque, dt);
         f
     }
     fn grasp(&mut self) -> bool {
-        self.held = (self.handle_point() - self.last_p).norm() <= self.contact.grasp_reach;
-        self.held
+        self.grip.close(&self.handle_point(), self.contact.grasp_reach)
     }
     fn release(&mut self) {
-        self.held = false;
+        self.grip.held = false;
     }
     fn joint_position(&self) -> f64 {
-        self.angle
+        self.angle()
     }
 }
 
@@ -164,15 +182,10 @@ pub struct Drawer {
     pub half_width: f64,
     pub half_height: f64,
     pub handle_offset: f64,
-    pub mass: f64,
-    pub damping: f64,
-    pub friction: f64,
-    pub max_opening: f64,
-    pub opening: f64,
-    pub velocity: f64,
+    /// The opening (0 = closed).
+    pub joint: PartJoint,
     pub contact: Contact,
-    held: bool,
-    last_p: Vector3<f64>,
+    grip: Grip,
 }
 
 impl Drawer {
@@ -182,22 +195,19 @@ impl Drawer {
             half_width: 0.15,
             half_height: 0.06,
             handle_offset: 0.015,
-            mass: 1.5,
             // A drawer on runners sticks: 8 N to start it (a free-sliding one would never
             // push back hard enough to register as contact).
-            damping: 10.0,
-            friction: 8.0,
-            max_opening: 0.3,
-            opening,
-            velocity: 0.0,
+            joint: PartJoint { position: opening, velocity: 0.0, inertia: 1.5, damping: 10.0, friction: 8.0, max: 0.3 },
             contact: Contact::default(),
-            held: false,
-            last_p: Vector3::zeros(),
+            grip: Grip::default(),
         }
+    }
+    pub fn opening(&self) -> f64 {
+        self.joint.position
     }
     const AXIS: Vector3<f64> = Vector3::new(-1.0, 0.0, 0.0);
     fn front(&self) -> Vector3<f64> {
-        self.front_closed + Self::AXIS * self.opening
+        self.front_closed + Self::AXIS * self.opening()
     }
     pub fn handle_point(&self) -> Vector3<f64> {
         self.front() + Self::AXIS * self.handle_offset
@@ -206,42 +216,30 @@ impl Drawer {
 
 impl World for Drawer {
     fn step(&mut self, p: &Vector3<f64>, v: &Vector3<f64>, dt: f64) -> Vector3<f64> {
-        self.last_p = *p;
+        self.grip.tcp = *p;
         let a = Self::AXIS;
         let rel = p - self.front();
         let mut f = Vector3::zeros();
         let gap = rel.dot(&a);
         if rel.y.abs() <= self.half_width && rel.z.abs() <= self.half_height && gap > -0.05 {
-            let closing = -(v - a * self.velocity).dot(&a);
+            let closing = -(v - a * self.joint.velocity).dot(&a);
             f += a * penalty(&self.contact, gap, closing);
         }
-        if self.held {
+        if self.grip.held {
             let h = self.handle_point();
-            f += (h - p) * self.contact.grasp_stiffness + (a * self.velocity - v) * self.contact.grasp_damping;
+            f += (h - p) * self.contact.grasp_stiffness + (a * self.joint.velocity - v) * self.contact.grasp_damping;
         }
-        let push = -f.dot(&a);
-        let fric = if self.velocity.abs() > 1e-4 {
-            self.friction * self.velocity.signum()
-        } else {
-            push.clamp(-self.friction, self.friction)
-        };
-        self.velocity += (push - self.damping * self.velocity - fric) / self.mass * dt;
-        self.opening += self.velocity * dt;
-        if self.opening <= 0.0 || self.opening >= self.max_opening {
-            self.opening = self.opening.clamp(0.0, self.max_opening);
-            self.velocity = 0.0;
-        }
+        self.joint.step(-f.dot(&a), dt);
         f
     }
     fn grasp(&mut self) -> bool {
-        self.held = (self.handle_point() - self.last_p).norm() <= self.contact.grasp_reach;
-        self.held
+        self.grip.close(&self.handle_point(), self.contact.grasp_reach)
     }
     fn release(&mut self) {
-        self.held = false;
+        self.grip.held = false;
     }
     fn joint_position(&self) -> f64 {
-        self.opening
+        self.opening()
     }
 }
 
