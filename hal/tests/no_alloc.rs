@@ -7,31 +7,11 @@ use imagemanip_hal::arm::{Arm, ArmError, CollisionThresholds, Torques};
 use imagemanip_hal::executor::{ExecConfig, Executor};
 use imagemanip_hal::scenarios::Episode;
 use imagemanip_hal::RobotState;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering::SeqCst};
+use imagemanip_tests::alloc_count::{self, CountingAlloc};
 use std::time::Duration;
 
-struct Counting;
-static ON: AtomicBool = AtomicBool::new(false);
-static COUNT: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if ON.load(SeqCst) {
-            COUNT.fetch_add(1, SeqCst);
-        }
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        if ON.load(SeqCst) {
-            COUNT.fetch_add(1, SeqCst);
-        }
-        unsafe { System.dealloc(p, l) }
-    }
-}
-
 #[global_allocator]
-static A: Counting = Counting;
+static A: CountingAlloc = CountingAlloc;
 
 /// Counts through each whole control loop.
 struct Counted<A: Arm>(A, usize);
@@ -42,12 +22,12 @@ impl<A: Arm> Arm for Counted<A> {
     }
     fn control_torques(&mut self, cb: &mut dyn FnMut(&RobotState, Duration) -> Torques) -> Result<(), ArmError> {
         let mut ticks = 0;
-        ON.store(true, SeqCst);
+        alloc_count::start();
         let r = self.0.control_torques(&mut |s, p| {
             ticks += 1;
             cb(s, p)
         });
-        ON.store(false, SeqCst);
+        alloc_count::stop();
         self.1 += ticks;
         r
     }
@@ -73,7 +53,7 @@ fn control_loops_allocate_nothing() {
         ticks += arm.1;
     }
     assert!(ticks > 30_000, "only {ticks} ticks ran");
-    assert_eq!(COUNT.load(SeqCst), 0, "allocations or frees inside control loops over {ticks} ticks");
+    assert_eq!(alloc_count::count(), 0, "allocations or frees inside control loops over {ticks} ticks");
 }
 
 fn main() {

@@ -3,37 +3,10 @@
 //! in this process to allocate while the counter is on.
 
 use imagemanip_kernels::*;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering::SeqCst};
-
-struct Counting;
-static ON: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-static FREES: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if ON.load(SeqCst) {
-            ALLOCS.fetch_add(1, SeqCst);
-        }
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        if ON.load(SeqCst) {
-            FREES.fetch_add(1, SeqCst);
-        }
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        if ON.load(SeqCst) {
-            ALLOCS.fetch_add(1, SeqCst);
-        }
-        unsafe { System.realloc(p, l, n) }
-    }
-}
+use imagemanip_tests::alloc_count::{self, CountingAlloc};
 
 #[global_allocator]
-static A: Counting = Counting;
+static A: CountingAlloc = CountingAlloc;
 
 fn kernel_calls_allocate_nothing() {
     for isa in Isa::available() {
@@ -80,17 +53,13 @@ fn kernel_calls_allocate_nothing() {
             rotations_from_6d(&six, &mut rots).unwrap();
         };
         run(); // warm-up: first-touch, lazily initialised runtime state
-        ON.store(true, SeqCst);
+        let before = alloc_count::count();
+        alloc_count::start();
         for _ in 0..50 {
             run();
         }
-        ON.store(false, SeqCst);
-        assert_eq!(
-            (ALLOCS.load(SeqCst), FREES.load(SeqCst)),
-            (0, 0),
-            "{}: kernel calls allocated (allocs, frees)",
-            isa.name()
-        );
+        alloc_count::stop();
+        assert_eq!(alloc_count::count() - before, 0, "{}: kernel calls allocated or freed", isa.name());
     }
 }
 

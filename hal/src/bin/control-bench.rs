@@ -9,30 +9,10 @@ use clap::Parser;
 use imagemanip_hal::executor::{ExecConfig, Executor};
 use imagemanip_hal::instrument::Instrumented;
 use imagemanip_hal::scenarios::Episode;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering::Relaxed};
-
-struct Counting;
-static ON: AtomicBool = AtomicBool::new(false);
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if ON.load(Relaxed) {
-            ALLOCS.fetch_add(1, Relaxed);
-        }
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        if ON.load(Relaxed) {
-            ALLOCS.fetch_add(1, Relaxed);
-        }
-        unsafe { System.dealloc(p, l) }
-    }
-}
+use imagemanip_tests::alloc_count::{self, CountingAlloc};
 
 #[global_allocator]
-static A: Counting = Counting;
+static A: CountingAlloc = CountingAlloc;
 
 #[derive(Parser)]
 #[command(about = "Time the 1 kHz control callback against the mock arm")]
@@ -66,8 +46,8 @@ fn main() {
             arm.realtime = a.realtime;
             let mut gripper = arm.gripper();
             let mut arm = Instrumented::new(arm, 30_000);
-            arm.enter = || ON.store(true, Relaxed);
-            arm.exit = || ON.store(false, Relaxed);
+            arm.enter = alloc_count::start;
+            arm.exit = alloc_count::stop;
             match ex.execute(&mut arm, &mut gripper, &action) {
                 Ok(out) if !a.json => println!("{}: {out:?}", ep.name()),
                 Ok(_) => {}
@@ -87,7 +67,7 @@ fn main() {
     all.sort_unstable();
     let q = |p: f64| all[((all.len() - 1) as f64 * p).round() as usize] as f64 / 1e3;
     let (p50, p99, p999, max) = (q(0.5), q(0.99), q(0.999), *all.last().unwrap() as f64 / 1e3);
-    let allocs = ALLOCS.load(Relaxed);
+    let allocs = alloc_count::count();
     let json = format!(
         "{{\"bench\":\"control_callback\",\"realtime\":{},\"ticks\":{},\"episodes\":{episodes},\"p50_us\":{p50:.2},\"p99_us\":{p99:.2},\"p999_us\":{p999:.2},\"max_us\":{max:.2},\"allocations_in_callback\":{allocs}}}",
         a.realtime,

@@ -56,7 +56,11 @@ pub struct PartJoint {
 
 impl PartJoint {
     fn step(&mut self, force: f64, dt: f64) {
-        let fric = if self.velocity.abs() > 1e-4 { self.friction * self.velocity.signum() } else { force.clamp(-self.friction, self.friction) };
+        let fric = if self.velocity.abs() > 1e-4 {
+            self.friction * self.velocity.signum()
+        } else {
+            force.clamp(-self.friction, self.friction)
+        };
         self.velocity += (force - self.damping * self.velocity - fric) / self.inertia * dt;
         self.position += self.velocity * dt;
         if self.position <= 0.0 || self.position >= self.max {
@@ -156,7 +160,8 @@ impl World for Door {
         }
         if self.grip.held {
             let h = self.handle_point();
-            let fg = (h - p) * self.contact.grasp_stiffness + (self.point_velocity(&h) - v) * self.contact.grasp_damping;
+            let fg =
+                (h - p) * self.contact.grasp_stiffness + (self.point_velocity(&h) - v) * self.contact.grasp_damping;
             torque += (h - self.hinge).cross(&-fg).z;
             f += fg;
         }
