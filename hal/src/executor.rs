@@ -148,16 +148,15 @@ impl Executor {
         let up: Vector3<f64> = a.rotation.column(2).into();
         let q_now = q_dq(&arm.read_once()?).0;
         let (rot, q_pre) = self.pre_contact_posture(&r, a.contact - up * self.config.pre_contact, &q_now)?;
-        let pre = Isometry3::from_parts(Translation3::from(a.contact - up * self.config.pre_contact), rot);
         let mut ticks = 0u64;
         gripper.move_to(crate::model::params::GRIPPER_MAX_WIDTH, 0.1)?;
-        self.move_to_joints(arm, &pre, q_pre, &mut ticks)?;
+        self.move_to_joints(arm, q_pre, &mut ticks)?;
 
         // Approach until contact or past X.
         let start = pos(&arm.read_once()?);
         let limit = self.config.pre_contact + self.config.approach_past;
         let mut contact = None;
-        self.cartesian(arm, &mut ticks, "approach", |s, t| {
+        self.cartesian(arm, &mut ticks, |s, t| {
             let travelled = (pos(s) - start).dot(&up);
             if -force(s).dot(&up) > self.config.contact_force {
                 contact = Some(pos(s));
@@ -204,7 +203,7 @@ impl Executor {
         let distance = if p == Primitive::Push { self.config.push_distance } else { self.config.pull_distance };
         let speed = self.config.approach_speed;
         let settle = 0.5;
-        let timed_out = self.cartesian(arm, ticks, "primitive", |_, t| {
+        let timed_out = self.cartesian(arm, ticks, |_, t| {
             if t > distance / speed + settle {
                 return None;
             }
@@ -228,7 +227,7 @@ impl Executor {
         let mut path = 0.0;
         let mut last_sample = 0.0;
         let mut orientation = rot;
-        let timed_out = self.cartesian(arm, ticks, "force-feedback loop", |s, t| {
+        let timed_out = self.cartesian(arm, ticks, |s, t| {
             let x = pos(s);
             // Sample the motion direction every 20 ms: per-tick differences are noise.
             if t - last_sample >= 0.02 {
@@ -258,7 +257,6 @@ impl Executor {
         &self,
         arm: &mut dyn Arm,
         ticks: &mut u64,
-        _phase: &'static str,
         mut setpoint: impl FnMut(&RobotState, f64) -> Option<Isometry3<f64>>,
     ) -> Result<bool, ExecError> {
         let mut t = 0.0;
@@ -317,16 +315,10 @@ impl Executor {
     pub fn move_to(&self, arm: &mut dyn Arm, target: &Isometry3<f64>, ticks: &mut u64) -> Result<(), ExecError> {
         let (q0, _) = q_dq(&arm.read_once()?);
         let q1 = ik::solve(&self.model, target, &q0, &IkOptions::default())?;
-        self.move_to_joints(arm, target, q1, ticks)
+        self.move_to_joints(arm, q1, ticks)
     }
 
-    fn move_to_joints(
-        &self,
-        arm: &mut dyn Arm,
-        _target: &Isometry3<f64>,
-        q1: Vector7,
-        ticks: &mut u64,
-    ) -> Result<(), ExecError> {
+    fn move_to_joints(&self, arm: &mut dyn Arm, q1: Vector7, ticks: &mut u64) -> Result<(), ExecError> {
         let (q0, _) = q_dq(&arm.read_once()?);
         let traj = MinJerk::new(q0, q1, self.config.free_speed, 0.5);
         let imp = JointImpedance::libfranka();

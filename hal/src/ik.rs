@@ -50,8 +50,7 @@ pub enum IkError {
 /// fails, from the comfortable posture.
 pub fn solve(model: &Panda, target: &Isometry3<f64>, q0: &Vector7, opt: &IkOptions) -> Result<Vector7, IkError> {
     match solve_from(model, target, q0, opt) {
-        Err(IkError::Unreachable { .. }) if (q0 - opt.posture).norm() > 1e-6 => {
-            let first = solve_from(model, target, q0, opt).unwrap_err();
+        Err(first @ IkError::Unreachable { .. }) if (q0 - opt.posture).norm() > 1e-6 => {
             solve_from(model, target, &opt.posture, opt).map_err(|second| match (&first, &second) {
                 (IkError::Unreachable { position: p1, .. }, IkError::Unreachable { position: p2, .. }) if p1 < p2 => {
                     first
