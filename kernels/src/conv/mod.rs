@@ -162,7 +162,7 @@ impl PackedConv {
             }
         }
         let t = isa.table();
-        let menu = if spec.has_upsample() { t.conv_up_menu } else { t.conv_menu };
+        let menu = Self::tile_menu(isa, spec.has_upsample());
         let ocb = oc.div_ceil(BLOCK);
         let nb = match nb {
             Some(nb) if ocb % nb == 0 && menu.iter().any(|m| m.0 == nb) => nb,
