@@ -1,7 +1,8 @@
-//! `imagemanip`: the deployed binary. Subcommands so far: `robot fk` and
-//! `robot gravity`, the Panda model's numbers for checks against other tools.
+//! `imagemanip`: the deployed binary. Subcommands so far: `weights init|inspect`,
+//! and `robot fk|gravity` (the Panda model's numbers for checks against other tools).
 
 mod robot;
+mod weights_cmd;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -18,12 +19,16 @@ enum Command {
     /// The Panda model (imagemanip-hal): forward kinematics, gravity torques.
     #[command(subcommand)]
     Robot(robot::RobotCommand),
+    /// Weights files: make, inspect.
+    #[command(subcommand)]
+    Weights(weights_cmd::WeightsCommand),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match cli.command {
         Command::Robot(c) => robot::run(c),
+        Command::Weights(c) => weights_cmd::run(c),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

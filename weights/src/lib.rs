@@ -1,6 +1,40 @@
-//! Weights for `imagemanip-v1`: loading what was trained elsewhere (safetensors,
-//! PyTorch checkpoints), the contract check against `shared/spec/model-v1.md`,
-//! BatchNorm folding, and prepacking through `imagemanip-kernels`.
+//! Weights for `imagemanip-v1` (`../shared/spec/model-v1.md`): what was trained
+//! elsewhere, loaded, checked against the contract and packed for the kernels.
 //!
-//! Not built yet: issue 3. The crate exists so that the workspace has the layout the
-//! user fixed.
+//! * [`config`]: the configuration every weights file carries.
+//! * [`contract`]: every tensor's PyTorch name and shape, from the config.
+//! * [`file`]: safetensors through mmap (f32, f16, bf16 -> f32), and writing.
+//! * [`check`]: all problems of a file at once, each naming its tensor.
+//! * [`pack`]: BatchNorm folding and prepacking into the kernels' layouts, once.
+//! * [`init`]: complete random initialisations (He-style, non-trivial BN statistics).
+//!
+//! Not yet built (issue 3): PyTorch checkpoints (zip + restricted pickle), `weights
+//! convert`, the Python reference and oracle, fixtures, fuzzing.
+
+pub mod check;
+pub mod config;
+pub mod contract;
+pub mod file;
+pub mod init;
+pub mod pack;
+
+pub use check::CheckedWeights;
+pub use config::Config;
+pub use pack::PackedModel;
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WeightsError {
+    #[error("{0}")]
+    Io(String),
+    #[error("not a readable weights file: {0}")]
+    Format(String),
+    #[error("{} problem(s): {}", .0.len(), .0.join("; "))]
+    Contract(Vec<String>),
+    #[error("packing: {0}")]
+    Kernel(String),
+}
+
+/// Read and check a safetensors weights file.
+pub fn load(path: &std::path::Path, allow_unexpected: bool) -> Result<CheckedWeights, WeightsError> {
+    check::check(file::read(path)?, allow_unexpected).map_err(WeightsError::Contract)
+}

@@ -1,0 +1,79 @@
+//! `imagemanip weights ...`: make, inspect and (issue 3) convert weights files.
+
+use clap::Subcommand;
+use imagemanip_weights::{contract, file, init, Config, WeightsError};
+use std::path::PathBuf;
+
+#[derive(Subcommand)]
+pub enum WeightsCommand {
+    /// A complete, randomly initialised imagemanip-v1 file (`trained: false`).
+    Init {
+        #[arg(long)]
+        seed: u64,
+        #[arg(long)]
+        out: PathBuf,
+        /// A JSON config (the spec's keys; missing keys take their defaults).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Store f16 instead of f32 (loaded as f32).
+        #[arg(long)]
+        f16: bool,
+    },
+    /// Config, version, trained or not, size and tensor table; exit 0 only if the file
+    /// passes the contract check, else every problem and exit 2.
+    Inspect {
+        file: PathBuf,
+        /// Accept tensors the contract does not name.
+        #[arg(long)]
+        allow_unexpected: bool,
+    },
+}
+
+pub fn run(c: WeightsCommand) -> Result<(), String> {
+    match c {
+        WeightsCommand::Init { seed, out, config, f16 } => {
+            let cfg = match config {
+                Some(p) => {
+                    let s = std::fs::read_to_string(&p).map_err(|e| format!("{}: {e}", p.display()))?;
+                    Config::from_json(&s).map_err(|e| format!("{}: {e}", p.display()))?
+                }
+                None => Config::default(),
+            };
+            let t = init::random(&cfg, seed);
+            let provenance = format!("imagemanip weights init --seed {seed} (He-style init, random BN statistics)");
+            file::write(&out, &cfg, false, &provenance, &t, f16).map_err(|e| e.to_string())?;
+            println!(
+                "wrote {} ({} parameters, {})",
+                out.display(),
+                contract::parameter_count(&cfg),
+                if f16 { "f16" } else { "f32" }
+            );
+            Ok(())
+        }
+        WeightsCommand::Inspect { file: path, allow_unexpected } => {
+            let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+            match imagemanip_weights::load(&path, allow_unexpected) {
+                Ok(w) => {
+                    println!("file: {} ({bytes} bytes)", path.display());
+                    println!("version: {}", w.config.version);
+                    println!("trained: {}", w.trained);
+                    println!("provenance: {}", w.provenance);
+                    println!("config: {}", w.config.to_json());
+                    println!("parameters: {}", contract::parameter_count(&w.config));
+                    println!("tensors: {}", w.tensors.len());
+                    for (n, t) in &w.tensors {
+                        println!("  {n} {:?}", t.shape);
+                    }
+                    Ok(())
+                }
+                // One line per problem, each naming the file and the tensor.
+                Err(WeightsError::Contract(problems)) => Err(problems
+                    .iter()
+                    .map(|p| format!("{}: {p}", path.display()))
+                    .collect::<Vec<_>>()
+                    .join("\nerror: ")),
+                Err(e) => Err(format!("{}: {e}", path.display())),
+            }
+        }
+    }
+}

@@ -1,0 +1,231 @@
+//! Loading, the contract check and folding, against files this test writes.
+
+use imagemanip_kernels::reference::{self as r, Chw};
+use imagemanip_kernels::{Act, Isa};
+use imagemanip_weights::file::{self, Tensor};
+use imagemanip_weights::pack::{fold, pack, BN_EPS};
+use imagemanip_weights::{contract, init, Config, WeightsError};
+use proptest::prelude::*;
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+/// A file in the temp dir, removed when dropped (a full ResNet-18 is ~45 MB).
+struct TmpFile(PathBuf);
+
+impl Drop for TmpFile {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.0);
+    }
+}
+
+impl AsRef<std::path::Path> for TmpFile {
+    fn as_ref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+impl std::ops::Deref for TmpFile {
+    type Target = std::path::Path;
+    fn deref(&self) -> &std::path::Path {
+        &self.0
+    }
+}
+
+fn tmp(name: &str) -> TmpFile {
+    let d = std::env::temp_dir().join(format!("imagemanip-weights-test-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    TmpFile(d.join(name))
+}
+
+/// A small config: input 64x64 and a narrow decoder (the encoder is always ResNet-18).
+fn small() -> Config {
+    Config {
+        input_hw: [64, 64],
+        decoder_channels: [32, 16, 16, 8, 8],
+        head_hidden: 16,
+        policy_hidden: 32,
+        ..Config::default()
+    }
+}
+
+fn write(name: &str, c: &Config, t: &BTreeMap<String, Tensor>) -> TmpFile {
+    let p = tmp(name);
+    file::write(&p, c, false, "test", t, false).unwrap();
+    p
+}
+
+fn problems(p: &std::path::Path) -> Vec<String> {
+    match imagemanip_weights::load(p, false) {
+        Err(WeightsError::Contract(v)) => v,
+        Err(e) => vec![e.to_string()],
+        Ok(_) => vec![],
+    }
+}
+
+#[test]
+fn the_default_network_has_the_anchored_parameter_count() {
+    // anchors.md: encoder + decoder + pixel heads = 14.3 M parameters.
+    let c = Config::default();
+    let n: usize = contract::expected(&c)
+        .iter()
+        .filter(|t| t.name.starts_with("encoder.") || t.name.starts_with("decoder.") || t.name.contains("_head."))
+        .map(|t| t.shape.iter().product::<usize>())
+        .sum();
+    assert!((14_200_000..14_400_000).contains(&n), "{n}");
+}
+
+#[test]
+fn init_then_load_round_trips_in_f32_and_f16() {
+    let c = small();
+    let t = init::random(&c, 7);
+    let p = write("ok.safetensors", &c, &t);
+    let w = imagemanip_weights::load(&p, false).unwrap();
+    assert_eq!(w.config, c);
+    assert!(!w.trained);
+    assert_eq!(w.tensors, t);
+    let h = tmp("half.safetensors");
+    file::write(&h, &c, true, "half", &t, true).unwrap();
+    let wh = imagemanip_weights::load(&h, false).unwrap();
+    assert!(wh.trained);
+    for (n, a) in &t {
+        for (x, y) in a.data.iter().zip(&wh.tensors[n].data) {
+            // f16 keeps 11 significant bits.
+            assert!((x - y).abs() <= x.abs() * 1e-3 + 1e-7, "{n}: {x} vs {y}");
+        }
+    }
+    assert!(std::fs::metadata(&h).unwrap().len() < std::fs::metadata(&p).unwrap().len() * 6 / 10);
+}
+
+#[test]
+fn each_defect_is_refused_with_a_message_naming_it() {
+    let c = small();
+    let good = init::random(&c, 1);
+    let mut cases: Vec<(&str, TmpFile, &str)> = Vec::new();
+
+    let mut t = good.clone();
+    t.remove("decoder.blocks.2.conv2.0.weight");
+    cases.push(("missing", write("missing.safetensors", &c, &t), "decoder.blocks.2.conv2.0.weight: missing"));
+
+    let mut t = good.clone();
+    t.insert("actor.2.weight".into(), Tensor { shape: vec![7, 32], data: vec![0.0; 224] });
+    cases.push(("shape", write("shape.safetensors", &c, &t), "actor.2.weight: shape [7, 32], expected [6, 32]"));
+
+    let mut t = good.clone();
+    t.get_mut("encoder.layer3.1.conv2.weight").unwrap().data[5] = f32::NAN;
+    cases.push(("nan", write("nan.safetensors", &c, &t), "encoder.layer3.1.conv2.weight: value NaN at index 5"));
+
+    let mut t = good.clone();
+    t.get_mut("encoder.bn1.running_var").unwrap().data[3] = 0.0;
+    cases.push(("var", write("var.safetensors", &c, &t), "encoder.bn1.running_var: variance 0 at index 3"));
+
+    let mut t = good.clone();
+    t.insert("encoder.fc.weight".into(), Tensor { shape: vec![2, 2], data: vec![0.0; 4] });
+    cases.push(("extra", write("extra.safetensors", &c, &t), "encoder.fc.weight: unexpected tensor"));
+
+    let v2 = Config { version: "imagemanip-v2".into(), ..c.clone() };
+    let p = tmp("version.safetensors");
+    // Write by hand: the writer's Config would refuse nothing, the reader must.
+    file::write(&p, &v2, false, "", &good, false).unwrap();
+    cases.push(("version", p, "version \"imagemanip-v2\" is not one this runtime knows (imagemanip-v1)"));
+
+    let ok = write("trunc-src.safetensors", &c, &good);
+    let bytes = std::fs::read(&ok).unwrap();
+    let tr = tmp("truncated.safetensors");
+    std::fs::write(&tr, &bytes[..bytes.len() / 2]).unwrap();
+    cases.push(("truncated", tr, "not a readable weights file"));
+
+    let rb = tmp("random.safetensors");
+    std::fs::write(&rb, (0..4096u32).map(|i| (i.wrapping_mul(2654435761) >> 13) as u8).collect::<Vec<_>>()).unwrap();
+    cases.push(("random bytes", rb, "not a readable weights file"));
+
+    for (what, path, want) in cases {
+        let p = problems(&path);
+        assert!(p.iter().any(|m| m.contains(want)), "{what}: {p:?}");
+    }
+}
+
+#[test]
+fn all_problems_are_reported_at_once() {
+    let c = small();
+    let mut t = init::random(&c, 2);
+    t.remove("critic.0.bias");
+    t.get_mut("view_scorer.0.weight").unwrap().data[0] = f32::INFINITY;
+    t.insert("junk".into(), Tensor { shape: vec![1], data: vec![1.0] });
+    let p = problems(&write("many.safetensors", &c, &t));
+    assert_eq!(p.len(), 3, "{p:?}");
+}
+
+#[test]
+fn pytorch_batchnorm_counters_are_accepted_and_dropped() {
+    let c = small();
+    let mut t = init::random(&c, 3);
+    t.insert("encoder.bn1.num_batches_tracked".into(), Tensor { shape: vec![], data: vec![100.0] });
+    let w = imagemanip_weights::load(&write("nbt.safetensors", &c, &t), false).unwrap();
+    assert!(!w.tensors.contains_key("encoder.bn1.num_batches_tracked"));
+}
+
+#[test]
+fn folding_equals_conv_then_batchnorm() {
+    let (oc, ic, k, h) = (5, 3, 3, 6);
+    let mut rng = init::SplitMix::new(9);
+    let mut v = |n: usize, a: f64, b: f64| (0..n).map(|_| (a + b * rng.uniform()) as f32).collect::<Vec<f32>>();
+    let w = Tensor { shape: vec![oc, ic, k, k], data: v(oc * ic * k * k, -1.0, 2.0) };
+    let (g, b, m, var) = (v(oc, 0.5, 1.0), v(oc, -0.3, 0.6), v(oc, -0.2, 0.4), v(oc, 0.3, 1.0));
+    let x = Chw { c: ic, h, w: h, data: v(ic * h * h, -1.0, 2.0) };
+    let (conv, _) = r::conv2d(&x, &w.data, None, oc, k, 1, 1, None, Act::None);
+    let f = fold(&w, &g, &b, &m, &var);
+    let (got, _) = r::conv2d(&x, &f.weight, Some(&f.bias), oc, k, 1, 1, None, Act::None);
+    for o in 0..oc {
+        for i in 0..h * h {
+            let y = conv.data[o * h * h + i];
+            let bn = (y - m[o]) / (var[o] + BN_EPS).sqrt() * g[o] + b[o];
+            assert!((got.data[o * h * h + i] - bn).abs() < 1e-5, "channel {o}");
+        }
+    }
+}
+
+#[test]
+fn the_whole_model_packs_on_every_path() {
+    let c = small();
+    let w = imagemanip_weights::load(&write("pack.safetensors", &c, &init::random(&c, 4)), false).unwrap();
+    for isa in Isa::available() {
+        let m = pack(&w, isa).unwrap();
+        // 20 encoder convs (incl. 3 downsamples), 10 decoder convs, 3 fusion convs.
+        assert_eq!(m.convs.len(), 20 + 10 + 3, "{}", isa.name());
+        assert_eq!(m.linears.len(), 7);
+        assert_eq!(m.heads.heads(), 2);
+        assert!(m.packed_bytes() > 4 * 11_000_000);
+    }
+}
+
+/// A small, valid safetensors image for the fuzzer (the parser path is the same).
+fn small_image() -> Vec<u8> {
+    let mut t = BTreeMap::new();
+    t.insert("a".to_string(), Tensor { shape: vec![2, 3], data: vec![1.0; 6] });
+    t.insert("encoder.bn1.running_var".to_string(), Tensor { shape: vec![4], data: vec![0.5; 4] });
+    let p = tmp("fuzz-seed.safetensors");
+    file::write(&p, &small(), false, "fuzz", &t, true).unwrap();
+    std::fs::read(p).unwrap()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
+
+    /// Mutated files: flipped bytes, truncation, lying lengths. Never a panic.
+    #[test]
+    fn mutated_files_are_errors_not_panics(flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..8), cut in any::<usize>(), len in any::<u64>(), lie in any::<bool>()) {
+        let mut b = small_image();
+        for (i, v) in flips {
+            let n = b.len();
+            b[i % n] ^= v;
+        }
+        if lie {
+            b[..8].copy_from_slice(&len.to_le_bytes());
+        }
+        let n = b.len();
+        b.truncate(cut % (n + 1));
+        if let Ok(raw) = file::parse(&b) {
+            let _ = imagemanip_weights::check::check(raw, false);
+        }
+    }
+}
