@@ -19,6 +19,23 @@ pub enum WeightsCommand {
         #[arg(long)]
         f16: bool,
     },
+    /// A PyTorch checkpoint (torch.save of a state_dict, or of a dict holding it under
+    /// `state_dict` / `model`) and its JSON config, checked, to the runtime's format.
+    Convert {
+        checkpoint: PathBuf,
+        #[arg(long)]
+        config: PathBuf,
+        #[arg(long)]
+        out: PathBuf,
+        /// Mark the weights as trained (the checkpoint itself cannot say).
+        #[arg(long)]
+        trained: bool,
+        /// Free-form provenance stored in the file (data, steps, commit, ...).
+        #[arg(long, default_value = "")]
+        provenance: String,
+        #[arg(long)]
+        f16: bool,
+    },
     /// Config, version, trained or not, size and tensor table; exit 0 only if the file
     /// passes the contract check, else every problem and exit 2.
     Inspect {
@@ -48,6 +65,18 @@ pub fn run(c: WeightsCommand) -> Result<(), String> {
                 contract::parameter_count(&cfg),
                 if f16 { "f16" } else { "f32" }
             );
+            Ok(())
+        }
+        WeightsCommand::Convert { checkpoint, config, out, trained, provenance, f16 } => {
+            let mut raw = imagemanip_weights::checkpoint::read(&checkpoint, &config)
+                .map_err(|e| format!("{}: {e}", checkpoint.display()))?;
+            raw.trained = Some(trained);
+            let w = imagemanip_weights::check::check(raw, false).map_err(|p| {
+                p.iter().map(|p| format!("{}: {p}", checkpoint.display())).collect::<Vec<_>>().join("\nerror: ")
+            })?;
+            let prov = format!("converted from {} by imagemanip weights convert; {provenance}", checkpoint.display());
+            file::write(&out, &w.config, trained, &prov, &w.tensors, f16).map_err(|e| e.to_string())?;
+            println!("wrote {} ({} tensors, trained: {trained})", out.display(), w.tensors.len());
             Ok(())
         }
         WeightsCommand::Inspect { file: path, allow_unexpected } => {

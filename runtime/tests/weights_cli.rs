@@ -36,3 +36,39 @@ fn init_then_inspect_the_default_config() {
     assert_eq!(code, 2, "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn convert_a_torch_checkpoint_then_inspect_it() {
+    let fx = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures");
+    let dir = std::env::temp_dir().join(format!("imagemanip-convert-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = dir.join("small.safetensors");
+    let (code, o, err) = run(&[
+        "weights",
+        "convert",
+        fx.join("small.pth").to_str().unwrap(),
+        "--config",
+        fx.join("small.config.json").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--provenance",
+        "fixture",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    assert!(o.contains("trained: false"), "{o}");
+    let (code, o, err) = run(&["weights", "inspect", out.to_str().unwrap()]);
+    assert_eq!(code, 0, "{err}");
+    assert!(o.contains("decoder.blocks.4.conv2.0.weight [8, 8, 3, 3]") && o.contains("fixture"), "{o}");
+    // The wrong config for the checkpoint: every mismatch named, exit 2.
+    let (code, _, err) = run(&[
+        "weights",
+        "convert",
+        fx.join("small.pth").to_str().unwrap(),
+        "--config",
+        dir.join("absent.json").to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

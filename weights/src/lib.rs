@@ -12,11 +12,13 @@
 //! convert`, the Python reference and oracle, fixtures, fuzzing.
 
 pub mod check;
+pub mod checkpoint;
 pub mod config;
 pub mod contract;
 pub mod file;
 pub mod init;
 pub mod pack;
+pub mod pickle;
 
 pub use check::CheckedWeights;
 pub use config::Config;
