@@ -11,6 +11,14 @@ else
     echo "== rustfmt not installed: formatting not checked"
 fi
 
+echo "== Python reference tests (weights/python/tests)"
+if "$IMAGEMANIP_PYTHON" -c "import torch" >/dev/null 2>&1; then
+    echo "torch found: the PyTorch model is tested against the oracle"
+else
+    echo "torch is not installed here: the PyTorch reference model's test is skipped (the oracle's are not)"
+fi
+(cd weights/python && "$IMAGEMANIP_PYTHON" -m unittest discover -s tests -v)
+
 echo "== cargo test --workspace (profile ci: optimised, debug assertions on)"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT

@@ -1,0 +1,139 @@
+//! The folded, packed network on the kernels against the ONNX Runtime oracle
+//! (weights/python/imagemanip_ref/oracle.py: BatchNorm unfolded, onnxruntime), on the
+//! weights of a real PyTorch checkpoint (weights/fixtures/small.pth): encoder levels,
+//! pixel features and both maps within 1e-4 of their scale, on every ISA path.
+//!
+//! Needs the oracle's venv, which `scripts/test.sh` sets up (`IMAGEMANIP_PYTHON`).
+
+use imagemanip_kernels::{Isa, Kernels, Shape, Tensor, ThreadPool, View};
+use imagemanip_weights::{check, checkpoint, file, PackedModel};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+fn python() -> PathBuf {
+    let p = std::env::var_os("IMAGEMANIP_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python"));
+    assert!(p.exists(), "the oracle's Python ({}) is missing: run ./scripts/test.sh, which sets it up", p.display());
+    p
+}
+
+fn write_npy(path: &Path, shape: &[usize], data: &[f32]) {
+    let dims = shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ");
+    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({dims},), }}");
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut b = b"\x93NUMPY\x01\x00".to_vec();
+    b.extend((header.len() as u16).to_le_bytes());
+    b.extend(header.as_bytes());
+    b.extend(data.iter().flat_map(|v| v.to_le_bytes()));
+    std::fs::write(path, b).unwrap();
+}
+
+/// One view through the packed network (what the runtime's plan will do without
+/// allocating; here every activation is a fresh tensor).
+fn forward(m: &PackedModel, k: &Kernels, pool: &ThreadPool, x: &Tensor) -> BTreeMap<&'static str, Vec<f32>> {
+    let conv = |name: &str, ins: &[View], res: Option<View>, c: usize, h: usize| {
+        let mut o = Tensor::zeros(Shape::new(c, h, h, 1));
+        k.conv2d(pool, &m.convs[name], ins, res, o.view_mut()).unwrap_or_else(|e| panic!("{name}: {e}"));
+        o
+    };
+    let h = m.config.input_hw[0];
+    let s2 = conv("encoder.conv1", &[x.view()], None, 64, h / 2);
+    let mut y = Tensor::zeros(Shape::new(64, h / 4, h / 4, 1));
+    k.maxpool3x3s2(pool, s2.view(), y.view_mut()).unwrap();
+    let mut levels = vec![s2];
+    let mut size = h / 4;
+    for (l, &ch) in [64usize, 128, 256, 512].iter().enumerate() {
+        for b in 0..2 {
+            let p = format!("encoder.layer{}.{b}", l + 1);
+            if b == 0 && l > 0 {
+                size /= 2;
+            }
+            let t = conv(&format!("{p}.conv1"), &[y.view()], None, ch, size);
+            let idn = (b == 0 && l > 0).then(|| conv(&format!("{p}.downsample.0"), &[y.view()], None, ch, size));
+            let res = idn.as_ref().map_or(y.view(), |t| t.view());
+            let out = conv(&format!("{p}.conv2"), &[t.view()], Some(res), ch, size);
+            y = out;
+        }
+        levels.push(Tensor::from_chw(&y.to_chw(), ch, size, size, 1).unwrap());
+    }
+    let mut d = Tensor::from_chw(&levels[4].to_chw(), 512, size, size, 1).unwrap();
+    for i in 0..5 {
+        let w = m.config.decoder_channels[i];
+        size *= 2;
+        let skip = [Some(3), Some(2), Some(1), Some(0), None][i];
+        let mut ins = vec![d.view()];
+        if let Some(s) = skip {
+            ins.push(levels[s].view());
+        }
+        let c1 = conv(&format!("decoder.blocks.{i}.conv1"), &ins, None, w, size);
+        d = conv(&format!("decoder.blocks.{i}.conv2"), &[c1.view()], None, w, size);
+    }
+    let (mut dm, mut am) = (vec![0.0; h * h], vec![0.0; h * h]);
+    k.pixel_mlp(pool, &m.heads, d.view(), &mut [&mut dm, &mut am]).unwrap();
+    let mut out = BTreeMap::new();
+    out.insert("D", dm);
+    out.insert("A", am);
+    out.insert("P", d.to_chw());
+    for (i, n) in ["s2", "s4", "s8", "s16", "s32"].into_iter().enumerate() {
+        out.insert(n, levels[i].to_chw());
+    }
+    out
+}
+
+#[test]
+fn packed_network_matches_the_onnx_runtime_oracle() {
+    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures");
+    let mut raw = checkpoint::read(&fx.join("small.pth"), &fx.join("small.config.json")).unwrap();
+    raw.trained = Some(false);
+    let w = check::check(raw, false).unwrap();
+    let dir = std::env::temp_dir().join(format!("imagemanip-oracle-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let wpath = dir.join("small.safetensors");
+    file::write(&wpath, &w.config, false, "fixture", &w.tensors, false).unwrap();
+    let h = w.config.input_hw[0];
+    // A smooth image with texture, normalised like a real frame (values in about [-2, 2]).
+    let img: Vec<f32> = (0..3 * h * h)
+        .map(|i| {
+            let (c, y, x) = (i / (h * h), (i / h) % h, i % h);
+            ((x as f32 * 0.21 + c as f32).sin() + (y as f32 * 0.13 - c as f32).cos())
+                + ((i * 2654435761) % 1000) as f32 * 1e-3
+                - 0.5
+        })
+        .collect();
+    let xin = dir.join("x.npy");
+    write_npy(&xin, &[3, h, h], &img);
+    let oout = dir.join("oracle.safetensors");
+    let st = std::process::Command::new(python())
+        .current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/python"))
+        .args(["-m", "imagemanip_ref.oracle", "single", "--weights"])
+        .arg(&wpath)
+        .arg("--input")
+        .arg(&xin)
+        .arg("--out")
+        .arg(&oout)
+        .output()
+        .unwrap();
+    assert!(st.status.success(), "oracle failed: {}", String::from_utf8_lossy(&st.stderr));
+    let bytes = std::fs::read(&oout).unwrap();
+    let oracle = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    for isa in Isa::available() {
+        let m = imagemanip_weights::pack::pack(&w, isa).unwrap();
+        let k = Kernels::new(isa);
+        let x = Tensor::from_chw(&img, 3, h, h, 3).unwrap();
+        let ours = forward(&m, &k, &ThreadPool::new(2), &x);
+        for (name, got) in &ours {
+            let t = oracle.tensor(name).unwrap();
+            let want: Vec<f32> = t.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();
+            assert_eq!(got.len(), want.len(), "{name}");
+            let scale = want.iter().fold(0.0f32, |a, v| a.max(v.abs())).max(1e-6);
+            let err = got.iter().zip(&want).fold(0.0f32, |a, (g, w)| a.max((g - w).abs()));
+            println!("{} {name}: max |ours - oracle| = {:.2e} of scale {scale:.3}", isa.name(), err);
+            assert!(err <= 1e-4 * scale, "{}: {name} differs by {err} (scale {scale})", isa.name());
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
