@@ -10,6 +10,8 @@ tensors. So every floating tensor of the state_dict is made a view into one shar
 f16 storage, which torch.save writes once: the file stays small, and the reader's
 offset/stride handling is exercised. BatchNorm variances are views too (of |x| + 0.5).
 
+Also tiny wrapped_*.pth for the reader's other paths (see `wrappers`).
+
   python weights/python/make_fixtures.py
 """
 
@@ -64,5 +66,20 @@ def main():
     print(f"{len(out)} tensors, {os.path.getsize(os.path.join(OUT, 'small.pth'))} bytes")
 
 
+def wrappers():
+    """Tiny checkpoints for the reader's other paths (not contract-complete):
+    the state_dict under `model` or `state_dict` next to optimizer-like values,
+    nn.Parameter values, and bf16 / f32 / int64 storages."""
+    torch.manual_seed(1)
+    a = torch.arange(6, dtype=torch.float32).reshape(2, 3) / 4
+    b = torch.tensor([1.5, -2.25], dtype=torch.bfloat16)
+    c = torch.tensor(7, dtype=torch.int64)
+    sd = {"a": a, "b": b, "c": c, "t": a.t()}  # `t` is a transposed (non-contiguous) view
+    torch.save({"epoch": 3, "lr": 1e-3, "best": None, "flags": [True, False], "model": sd}, os.path.join(OUT, "wrapped_model.pth"))
+    params = {k: torch.nn.Parameter(v.float()) for k, v in {"a": a, "b": b}.items()}
+    torch.save({"state_dict": params, "optimizer": {"state": {}, "param_groups": [{"lr": 0.1, "params": [0, 1]}]}}, os.path.join(OUT, "wrapped_params.pth"))
+
+
 if __name__ == "__main__":
     main()
+    wrappers()

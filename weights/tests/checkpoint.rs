@@ -143,3 +143,23 @@ proptest! {
         let _ = pickle::load(&pkl);
     }
 }
+
+#[test]
+fn state_dicts_under_model_or_state_dict_keys_parameters_and_dtypes() {
+    let read = |n: &str| checkpoint::parse(&std::fs::read(fixture(n)).unwrap(), Ok(Config::default())).unwrap().tensors;
+    // torch.save({"epoch": 3, "lr": 1e-3, "best": None, "flags": [...], "model": sd})
+    let t = read("wrapped_model.pth");
+    let a: Vec<f32> = (0..6).map(|i| i as f32 / 4.0).collect();
+    assert_eq!(t["a"].shape, vec![2, 3]);
+    assert_eq!(t["a"].data, a);
+    // `t` is a.t(): a non-contiguous view of a's storage.
+    assert_eq!(t["t"].shape, vec![3, 2]);
+    assert_eq!(t["t"].data, vec![a[0], a[3], a[1], a[4], a[2], a[5]]);
+    assert_eq!((t["b"].shape.clone(), t["b"].data.clone()), (vec![2], vec![1.5, -2.25])); // bf16
+    assert_eq!((t["c"].shape.clone(), t["c"].data.clone()), (vec![], vec![7.0])); // int64 scalar
+                                                                                  // {"state_dict": {k: nn.Parameter}, "optimizer": {...}}
+    let p = read("wrapped_params.pth");
+    assert_eq!(p["a"].data, a);
+    assert_eq!(p["b"].data, vec![1.5, -2.25]);
+    assert_eq!(p.len(), 2);
+}
