@@ -4,6 +4,7 @@ installed; the outputs are committed):
   weights/fixtures/small.pth            torch.save of ImageManipV1(small config).state_dict()
   weights/fixtures/small.config.json    its config (a checkpoint carries none)
   weights/fixtures/small.manifest.json  per tensor: shape, f64 sum, sum of squares, first values
+  weights/fixtures/small.safetensors    the same tensors through export_safetensors (f16)
 
 The encoder is always ResNet-18 (11.2 M parameters), too large to commit as separate
 tensors. So every floating tensor of the state_dict is made a view into one shared
@@ -22,7 +23,7 @@ import sys
 import torch
 
 sys.path.insert(0, os.path.dirname(__file__))
-from imagemanip_ref.model import ImageManipV1, config_with  # noqa: E402
+from imagemanip_ref.model import ImageManipV1, config_with, export_safetensors  # noqa: E402
 
 OUT = os.path.join(os.path.dirname(__file__), "..", "fixtures")
 SMALL = config_with(input_hw=[64, 64], decoder_channels=[32, 16, 16, 8, 8], head_hidden=16, policy_hidden=32)
@@ -55,6 +56,10 @@ def main():
             out[k] = src.as_strided(v.shape, [131] + strides, start)
     os.makedirs(OUT, exist_ok=True)
     torch.save(out, os.path.join(OUT, "small.pth"))
+    # The same tensors through the reference export (safetensors cannot share storage:
+    # this twin holds every value, 22 MB in f16).
+    model.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in out.items()})
+    export_safetensors(model, os.path.join(OUT, "small.safetensors"), trained=False, provenance="make_fixtures.py", half=True)
     with open(os.path.join(OUT, "small.config.json"), "w") as f:
         json.dump(SMALL, f, indent=1)
     manifest = {}

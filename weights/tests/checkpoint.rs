@@ -163,3 +163,15 @@ fn state_dicts_under_model_or_state_dict_keys_parameters_and_dtypes() {
     assert_eq!(p["b"].data, vec![1.5, -2.25]);
     assert_eq!(p.len(), 2);
 }
+
+#[test]
+fn the_checkpoint_and_the_reference_exports_safetensors_load_identically() {
+    let pth = load_fixture();
+    let st = imagemanip_weights::load(&fixture("small.safetensors"), false).unwrap();
+    assert_eq!(st.config, pth.config);
+    assert!(!st.trained);
+    assert_eq!(st.tensors.len(), pth.tensors.len());
+    for (n, t) in &pth.tensors {
+        assert_eq!(&st.tensors[n], t, "{n}");
+    }
+}
