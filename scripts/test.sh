@@ -15,7 +15,7 @@ echo "== Python reference tests (weights/python/tests)"
 if "$IMAGEMANIP_PYTHON" -c "import torch" >/dev/null 2>&1; then
     echo "torch found: the PyTorch model is tested against the oracle"
 else
-    echo "torch is not installed here: the PyTorch model's tests are skipped (the oracle itself is proved by runtime/tests/oracle_parity.rs)"
+    echo "torch is not installed here: the PyTorch model's tests are skipped (the oracle's geometry tests run; its networks are proved by runtime/tests/oracle_parity.rs)"
 fi
 (cd weights/python && "$IMAGEMANIP_PYTHON" -m unittest discover -s tests -v)
 

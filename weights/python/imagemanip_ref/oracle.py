@@ -69,9 +69,7 @@ class Graph:
         return self.op("Relu", [x], "relu")
 
 
-def build_single_view(config, weights):
-    g = Graph(weights)
-    x = "image"
+def _encoder(g, x):
     s2 = g.relu(g.bn(g.conv(x, "encoder.conv1", 2, 3), "encoder.bn1"))
     y = g.op("MaxPool", [s2], "maxpool", kernel_shape=[3, 3], strides=[2, 2], pads=[1, 1, 1, 1])
     levels = [s2]
@@ -86,9 +84,12 @@ def build_single_view(config, weights):
                 idn = g.bn(g.conv(y, f"{p}.downsample.0", 2, 0), f"{p}.downsample.1")
             y = g.relu(g.op("Add", [t, idn], "add"))
         levels.append(y)
+    return levels
+
+
+def _decoder(g, levels, config):
     s2, s4, s8, s16, s32 = levels
-    scales = numpy_helper.from_array(np.array([1, 1, 2, 2], dtype=np.float32), "up_scales")
-    g.inits.append(scales)
+    g.inits.append(numpy_helper.from_array(np.array([1, 1, 2, 2], dtype=np.float32), "up_scales"))
     d = s32
     for i, skip in enumerate([s16, s8, s4, s2, None]):
         # Nearest x2: output pixel (y, x) reads input (floor(y/2), floor(x/2)).
@@ -98,23 +99,44 @@ def build_single_view(config, weights):
         p = f"decoder.blocks.{i}"
         d = g.relu(g.bn(g.conv(d, f"{p}.conv1.0", 1, 1), f"{p}.conv1.1"))
         d = g.relu(g.bn(g.conv(d, f"{p}.conv2.0", 1, 1), f"{p}.conv2.1"))
-    pix = d
     heads = {}
     for name, act in [("depth_head", "Softplus"), ("affordance_head", "Sigmoid")]:
-        h = g.op("LeakyRelu", [g.conv(pix, f"{name}.0", 1, 0, bias=True)], "leaky", alpha=float(config["leaky_slope"]))
+        h = g.op("LeakyRelu", [g.conv(d, f"{name}.0", 1, 0, bias=True)], "leaky", alpha=float(config["leaky_slope"]))
         heads[name] = g.op(act, [g.conv(h, f"{name}.2", 1, 0, bias=True)], name)
-    outs = {"D": heads["depth_head"], "A": heads["affordance_head"], "P": pix, "s2": s2, "s4": s4, "s8": s8, "s16": s16, "s32": s32}
-    for k, v in outs.items():
-        g.nodes.append(helper.make_node("Identity", [v], [k]))
+    return d, heads["depth_head"], heads["affordance_head"]
+
+
+LEVELS = ["s2", "s4", "s8", "s16", "s32"]
+
+
+def _shapes(config):
     h, w = config["input_hw"]
     f = config["decoder_channels"][4]
-    shapes = {"D": [1, 1, h, w], "A": [1, 1, h, w], "P": [1, f, h, w]}
-    for i, lvl in enumerate(["s2", "s4", "s8", "s16", "s32"]):
+    shapes = {"image": [1, 3, h, w], "D": [1, 1, h, w], "A": [1, 1, h, w], "P": [1, f, h, w]}
+    for i, lvl in enumerate(LEVELS):
         shapes[lvl] = [1, ENCODER_CHANNELS[i], h >> (i + 1), w >> (i + 1)]
+    return shapes
+
+
+def build(config, weights, part="single"):
+    """An ONNX model of `part`: "single" (image -> D, A, P and the levels),
+    "encoder" (image -> levels) or "decoder" (levels -> P, D, A)."""
+    g = Graph(weights)
+    shapes = _shapes(config)
+    if part == "decoder":
+        inputs, levels = LEVELS, LEVELS
+    else:
+        inputs, levels = ["image"], _encoder(g, "image")
+    outs = dict(zip(LEVELS, levels)) if part != "decoder" else {}
+    if part != "encoder":
+        p, d, a = _decoder(g, levels, config)
+        outs.update({"D": d, "A": a, "P": p})
+    for k, v in outs.items():
+        g.nodes.append(helper.make_node("Identity", [v], [k]))
     graph = helper.make_graph(
         g.nodes,
-        "imagemanip_v1_single_view",
-        [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 3, h, w])],
+        f"imagemanip_v1_{part}",
+        [helper.make_tensor_value_info(k, TensorProto.FLOAT, shapes[k]) for k in inputs],
         [helper.make_tensor_value_info(k, TensorProto.FLOAT, shapes[k]) for k in outs],
         g.inits,
     )
@@ -123,14 +145,24 @@ def build_single_view(config, weights):
     return model
 
 
-def run_single_view(config, weights, image_chw, threads=1):
-    model = build_single_view(config, weights)
+def build_single_view(config, weights):
+    return build(config, weights, "single")
+
+
+def session(model, threads=1):
     so = ort.SessionOptions()
     so.intra_op_num_threads = threads
-    sess = ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
+    return ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
+
+
+def run(sess, feeds):
     names = [o.name for o in sess.get_outputs()]
-    res = sess.run(names, {"image": image_chw[None].astype(np.float32)})
+    res = sess.run(names, {k: v[None].astype(np.float32) for k, v in feeds.items()})
     return {n: r[0] for n, r in zip(names, res)}
+
+
+def run_single_view(config, weights, image_chw, threads=1):
+    return run(session(build(config, weights, "single"), threads), {"image": image_chw})
 
 
 def main():
