@@ -72,3 +72,77 @@ fn convert_a_torch_checkpoint_then_inspect_it() {
     assert_eq!(code, 2, "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Each defect the issue names: exit 2, one line naming it, never a panic.
+#[test]
+fn every_named_defect_is_one_line_and_exit_2() {
+    use imagemanip_weights::{file, init, Config};
+    let dir = std::env::temp_dir().join(format!("imagemanip-defects-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let c = Config {
+        input_hw: [64, 64],
+        decoder_channels: [32, 16, 16, 8, 8],
+        head_hidden: 16,
+        policy_hidden: 32,
+        ..Config::default()
+    };
+    let good = init::random(&c, 5);
+    let mut cases: Vec<(&str, std::path::PathBuf, &str)> = Vec::new();
+    let mut put =
+        |name: &'static str, cfg: &Config, t: &std::collections::BTreeMap<String, file::Tensor>, want: &'static str| {
+            let p = dir.join(format!("{name}.safetensors"));
+            file::write(&p, cfg, false, "", t, false).unwrap();
+            cases.push((name, p, want));
+        };
+    let mut t = good.clone();
+    t.remove("actor.0.weight");
+    put("missing", &c, &t, "actor.0.weight: missing");
+    let mut t = good.clone();
+    t.get_mut("critic.2.weight").unwrap().shape = vec![32, 1];
+    put("shape", &c, &t, "critic.2.weight: shape [32, 1], expected [1, 32]");
+    put("version", &Config { version: "imagemanip-v7".into(), ..c.clone() }, &good, "version \"imagemanip-v7\"");
+    let mut t = good.clone();
+    t.get_mut("encoder.conv1.weight").unwrap().data[0] = f32::NAN;
+    put("nan", &c, &t, "encoder.conv1.weight: value NaN");
+    let mut t = good.clone();
+    t.insert("extra.weight".into(), file::Tensor { shape: vec![1], data: vec![0.0] });
+    put("extra", &c, &t, "extra.weight: unexpected tensor");
+    let truncated = dir.join("truncated.safetensors");
+    std::fs::write(&truncated, &std::fs::read(&cases[0].1).unwrap()[..5000]).unwrap();
+    cases.push(("truncated", truncated, "not a readable weights file"));
+    let random = dir.join("random.safetensors");
+    std::fs::write(&random, (0..5000u32).map(|i| (i.wrapping_mul(2246822519) >> 11) as u8).collect::<Vec<u8>>())
+        .unwrap();
+    cases.push(("random bytes", random, "not a readable weights file"));
+    for (what, path, want) in &cases {
+        let (code, _, err) = run(&["weights", "inspect", path.to_str().unwrap()]);
+        assert_eq!(code, 2, "{what}: {err}");
+        assert_eq!(err.lines().count(), 1, "{what}: {err}");
+        assert!(err.contains(want) && !err.contains("panicked"), "{what}: {err}");
+    }
+    // A checkpoint whose pickle calls os.system.
+    let ckpt = dir.join("evil.pth");
+    {
+        use std::io::Write;
+        let mut z = zip::ZipWriter::new(std::fs::File::create(&ckpt).unwrap());
+        z.start_file("evil/data.pkl", zip::write::SimpleFileOptions::default()).unwrap();
+        z.write_all(b"\x80\x02cos\nsystem\nX\x02\x00\x00\x00ls\x85R.").unwrap();
+        z.finish().unwrap();
+    }
+    let cfg = dir.join("c.json");
+    std::fs::write(&cfg, c.to_json()).unwrap();
+    let out = dir.join("o.safetensors");
+    let (code, _, err) = run(&[
+        "weights",
+        "convert",
+        ckpt.to_str().unwrap(),
+        "--config",
+        cfg.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 2, "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(err.contains("global os.system") && err.contains("refused"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
