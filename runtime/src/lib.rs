@@ -1,6 +1,5 @@
-//! The `imagemanip-v1` pipeline on the kernels: global visual prior, next-view
-//! candidates, token-wise fusion, refined prior, actor/critic; allocation-free after
-//! load.
-//!
-//! Not built yet: issue 4. The crate exists so that the workspace has the layout the
-//! user fixed.
+//! The `imagemanip-v1` pipeline on the kernels. So far: the single-view network
+//! (encoder, decoder, pixel heads) as an allocation-free plan (`plan`). The global
+//! prior, candidates, fusion and the policy come with the rest of issue 4.
+
+pub mod plan;

@@ -1,6 +1,7 @@
 //! `imagemanip`: the deployed binary. Subcommands so far: `weights init|inspect`,
 //! and `robot fk|gravity` (the Panda model's numbers for checks against other tools).
 
+mod bench;
 mod robot;
 mod weights_cmd;
 
@@ -19,9 +20,11 @@ enum Command {
     /// The Panda model (imagemanip-hal): forward kinematics, gravity torques.
     #[command(subcommand)]
     Robot(robot::RobotCommand),
-    /// Weights files: make, inspect.
+    /// Weights files: make, inspect, convert.
     #[command(subcommand)]
     Weights(weights_cmd::WeightsCommand),
+    /// Latency of the single-view network, optionally against ONNX Runtime.
+    Bench(bench::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -29,6 +32,7 @@ fn main() -> ExitCode {
     let r = match cli.command {
         Command::Robot(c) => robot::run(c),
         Command::Weights(c) => weights_cmd::run(c),
+        Command::Bench(a) => bench::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,12 +1,13 @@
-//! The folded, packed network on the kernels against the ONNX Runtime oracle
+//! The single-view plan (folded, packed network on the kernels) against the ONNX Runtime oracle
 //! (weights/python/imagemanip_ref/oracle.py: BatchNorm unfolded, onnxruntime), on the
 //! weights of a real PyTorch checkpoint (weights/fixtures/small.pth): encoder levels,
 //! pixel features and both maps within 1e-4 of their scale, on every ISA path.
 //!
 //! Needs the oracle's venv, which `scripts/test.sh` sets up (`IMAGEMANIP_PYTHON`).
 
-use imagemanip_kernels::{Isa, Kernels, Shape, Tensor, ThreadPool, View};
-use imagemanip_weights::{check, checkpoint, file, PackedModel};
+use imagemanip_kernels::Isa;
+use imagemanip_runtime::plan::SingleViewPlan;
+use imagemanip_weights::{check, checkpoint, file};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -32,54 +33,16 @@ fn write_npy(path: &Path, shape: &[usize], data: &[f32]) {
     std::fs::write(path, b).unwrap();
 }
 
-/// One view through the packed network (what the runtime's plan will do without
-/// allocating; here every activation is a fresh tensor).
-fn forward(m: &PackedModel, k: &Kernels, pool: &ThreadPool, x: &Tensor) -> BTreeMap<&'static str, Vec<f32>> {
-    let conv = |name: &str, ins: &[View], res: Option<View>, c: usize, h: usize| {
-        let mut o = Tensor::zeros(Shape::new(c, h, h, 1));
-        k.conv2d(pool, &m.convs[name], ins, res, o.view_mut()).unwrap_or_else(|e| panic!("{name}: {e}"));
-        o
-    };
-    let h = m.config.input_hw[0];
-    let s2 = conv("encoder.conv1", &[x.view()], None, 64, h / 2);
-    let mut y = Tensor::zeros(Shape::new(64, h / 4, h / 4, 1));
-    k.maxpool3x3s2(pool, s2.view(), y.view_mut()).unwrap();
-    let mut levels = vec![s2];
-    let mut size = h / 4;
-    for (l, &ch) in [64usize, 128, 256, 512].iter().enumerate() {
-        for b in 0..2 {
-            let p = format!("encoder.layer{}.{b}", l + 1);
-            if b == 0 && l > 0 {
-                size /= 2;
-            }
-            let t = conv(&format!("{p}.conv1"), &[y.view()], None, ch, size);
-            let idn = (b == 0 && l > 0).then(|| conv(&format!("{p}.downsample.0"), &[y.view()], None, ch, size));
-            let res = idn.as_ref().map_or(y.view(), |t| t.view());
-            let out = conv(&format!("{p}.conv2"), &[t.view()], Some(res), ch, size);
-            y = out;
-        }
-        levels.push(Tensor::from_chw(&y.to_chw(), ch, size, size, 1).unwrap());
-    }
-    let mut d = Tensor::from_chw(&levels[4].to_chw(), 512, size, size, 1).unwrap();
-    for i in 0..5 {
-        let w = m.config.decoder_channels[i];
-        size *= 2;
-        let skip = [Some(3), Some(2), Some(1), Some(0), None][i];
-        let mut ins = vec![d.view()];
-        if let Some(s) = skip {
-            ins.push(levels[s].view());
-        }
-        let c1 = conv(&format!("decoder.blocks.{i}.conv1"), &ins, None, w, size);
-        d = conv(&format!("decoder.blocks.{i}.conv2"), &[c1.view()], None, w, size);
-    }
-    let (mut dm, mut am) = (vec![0.0; h * h], vec![0.0; h * h]);
-    k.pixel_mlp(pool, &m.heads, d.view(), &mut [&mut dm, &mut am]).unwrap();
+/// One view through the plan, with its outputs as CHW arrays by the oracle's names.
+fn forward(plan: &mut SingleViewPlan, img: &[f32]) -> BTreeMap<&'static str, Vec<f32>> {
+    plan.set_input(img).unwrap();
+    plan.forward().unwrap();
     let mut out = BTreeMap::new();
-    out.insert("D", dm);
-    out.insert("A", am);
-    out.insert("P", d.to_chw());
+    out.insert("D", plan.depth().to_vec());
+    out.insert("A", plan.affordance().to_vec());
+    out.insert("P", plan.features().to_chw());
     for (i, n) in ["s2", "s4", "s8", "s16", "s32"].into_iter().enumerate() {
-        out.insert(n, levels[i].to_chw());
+        out.insert(n, plan.level(i).to_chw());
     }
     out
 }
@@ -121,10 +84,10 @@ fn packed_network_matches_the_onnx_runtime_oracle() {
     let bytes = std::fs::read(&oout).unwrap();
     let oracle = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     for isa in Isa::available() {
-        let m = imagemanip_weights::pack::pack(&w, isa).unwrap();
-        let k = Kernels::new(isa);
-        let x = Tensor::from_chw(&img, 3, h, h, 3).unwrap();
-        let ours = forward(&m, &k, &ThreadPool::new(2), &x);
+        let mut plan = SingleViewPlan::new(&w, isa, 2).unwrap();
+        // Twice: a reused plan must give the same answer.
+        forward(&mut plan, &img);
+        let ours = forward(&mut plan, &img);
         for (name, got) in &ours {
             let t = oracle.tensor(name).unwrap();
             let want: Vec<f32> = t.data().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect();

@@ -1,0 +1,201 @@
+//! `imagemanip bench`: the single-view network after warm-up, per stage and in total,
+//! and with `--vs-ort` ONNX Runtime on the oracle's graph of the same weights in the
+//! same run, alternating one run of ours with one of theirs.
+
+use clap::Args;
+use imagemanip_kernels::Isa;
+use imagemanip_runtime::plan::{SingleViewPlan, Stage};
+use std::io::{BufRead, BufReader, Write};
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::Instant;
+
+#[derive(Args)]
+pub struct BenchArgs {
+    /// Worker threads (the robot computer has 2).
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// ISA path (default: IMAGEMANIP_ISA or the best this CPU has).
+    #[arg(long)]
+    isa: Option<String>,
+    /// Input resolution HxW (multiples of 32).
+    #[arg(long, default_value = "256x256")]
+    res: String,
+    /// Weights file (default: a random initialisation made for the run).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// Timed runs (after 5 warm-up runs).
+    #[arg(long, default_value_t = 40)]
+    runs: usize,
+    /// Also run ONNX Runtime (the oracle's graph, same weights), alternating.
+    #[arg(long)]
+    vs_ort: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+fn stats(mut v: Vec<f64>) -> serde_json::Value {
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    serde_json::json!({"median": r3(q(0.5)), "p90": r3(q(0.9)), "p99": r3(q(0.99)), "max": r3(*v.last().unwrap())})
+}
+
+fn r3(x: f64) -> f64 {
+    (x * 1000.0).round() / 1000.0
+}
+
+fn peak_rss() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok())
+        })
+        .map_or(0, |kb| kb * 1024)
+}
+
+fn median(v: &[f64]) -> f64 {
+    let mut v = v.to_vec();
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+struct Ort {
+    child: std::process::Child,
+    out: BufReader<std::process::ChildStdout>,
+}
+
+impl Ort {
+    fn ask(&mut self, cmd: &str) -> Result<String, String> {
+        let stdin = self.child.stdin.as_mut().ok_or("ort helper has no stdin")?;
+        writeln!(stdin, "{cmd}").map_err(|e| format!("ort helper: {e}"))?;
+        let mut line = String::new();
+        self.out.read_line(&mut line).map_err(|e| format!("ort helper: {e}"))?;
+        if line.is_empty() {
+            return Err("the ONNX Runtime helper exited".into());
+        }
+        Ok(line.trim().to_string())
+    }
+}
+
+pub fn run(a: BenchArgs) -> Result<(), String> {
+    let (h, w) = a
+        .res
+        .split_once('x')
+        .and_then(|(h, w)| Some((h.parse::<usize>().ok()?, w.parse::<usize>().ok()?)))
+        .ok_or(format!("--res {:?} is not HxW", a.res))?;
+    let isa = match &a.isa {
+        Some(n) => Isa::by_name(n).map_err(|e| e.to_string())?,
+        None => Isa::from_env().map_err(|e| e.to_string())?,
+    };
+    let tmp = std::env::temp_dir().join(format!("imagemanip-bench-{}", std::process::id()));
+    let path = match &a.weights {
+        Some(p) => p.clone(),
+        None => {
+            // Made by a child process, so that this one's peak RSS is load + run only.
+            std::fs::create_dir_all(&tmp).map_err(|e| e.to_string())?;
+            let cfg = tmp.join("config.json");
+            let c = imagemanip_weights::Config { input_hw: [h, w], ..Default::default() };
+            std::fs::write(&cfg, c.to_json()).map_err(|e| e.to_string())?;
+            let p = tmp.join("random.safetensors");
+            let st = Command::new(std::env::current_exe().map_err(|e| e.to_string())?)
+                .args(["weights", "init", "--seed", "1", "--config"])
+                .arg(&cfg)
+                .arg("--out")
+                .arg(&p)
+                .stdout(Stdio::null())
+                .status()
+                .map_err(|e| e.to_string())?;
+            if !st.success() {
+                return Err("could not make the benchmark's weights".into());
+            }
+            p
+        }
+    };
+    // Load, pack, and drop the unpacked weights before the arena exists: the peak is
+    // then one copy of the weights plus the packed model, not both plus the arena.
+    let model = {
+        let w8 = imagemanip_weights::load(&path, false).map_err(|e| format!("{}: {e}", path.display()))?;
+        if w8.config.input_hw != [h, w] {
+            return Err(format!("the weights are for {:?}, --res is {h}x{w}", w8.config.input_hw));
+        }
+        imagemanip_weights::pack::pack(&w8, isa).map_err(|e| e.to_string())?
+    };
+    let mut plan = SingleViewPlan::from_packed(model, a.threads)?;
+    let mut ort = if a.vs_ort {
+        let py = std::env::var_os("IMAGEMANIP_PYTHON")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| PathBuf::from(".venv/bin/python"));
+        let dir =
+            std::env::var_os("IMAGEMANIP_PYREF").map(PathBuf::from).unwrap_or_else(|| PathBuf::from("weights/python"));
+        let mut child = Command::new(&py)
+            .current_dir(&dir)
+            .args(["-m", "imagemanip_ref.ort_bench", "--threads", &a.threads.to_string(), "--weights"])
+            .arg(std::fs::canonicalize(&path).map_err(|e| e.to_string())?)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .spawn()
+            .map_err(|e| format!("{} (set IMAGEMANIP_PYTHON; ./scripts/test.sh makes .venv): {e}", py.display()))?;
+        let mut out = BufReader::new(child.stdout.take().ok_or("no stdout")?);
+        let mut ready = String::new();
+        out.read_line(&mut ready).map_err(|e| e.to_string())?;
+        if ready.trim() != "ready" {
+            return Err("the ONNX Runtime helper did not start (see its error above)".into());
+        }
+        Some(Ort { child, out })
+    } else {
+        None
+    };
+    let x: Vec<f32> = (0..3 * h * w).map(|i| ((i * 2654435761) % 2000) as f32 / 1000.0 - 1.0).collect();
+    plan.set_input(&x)?;
+    for _ in 0..5 {
+        plan.forward().map_err(|e| e.to_string())?;
+        if let Some(o) = ort.as_mut() {
+            o.ask("run")?;
+        }
+    }
+    let (mut enc, mut dec, mut heads, mut total, mut theirs) = (vec![], vec![], vec![], vec![], vec![]);
+    // Both thread pools spin for a while after a run (ours 200 us, ONNX Runtime's
+    // longer): back to back, each side's spinning workers would steal the other's
+    // cores. A pause before every timed run lets both park.
+    let settle = || std::thread::sleep(std::time::Duration::from_millis(if a.vs_ort { 30 } else { 0 }));
+    for _ in 0..a.runs {
+        settle();
+        let t0 = Instant::now();
+        plan.run_stage(Stage::Encoder).map_err(|e| e.to_string())?;
+        let t1 = Instant::now();
+        plan.run_stage(Stage::Decoder).map_err(|e| e.to_string())?;
+        let t2 = Instant::now();
+        plan.run_stage(Stage::Heads).map_err(|e| e.to_string())?;
+        let t3 = Instant::now();
+        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+        enc.push(ms(t0, t1));
+        dec.push(ms(t1, t2));
+        heads.push(ms(t2, t3));
+        total.push(ms(t0, t3));
+        if let Some(o) = ort.as_mut() {
+            settle();
+            theirs.push(o.ask("run")?.parse::<f64>().map_err(|e| e.to_string())?);
+        }
+    }
+    let mut report = serde_json::json!({
+        "bench": "single_view", "res": format!("{h}x{w}"), "threads": a.threads, "isa": isa.name(), "runs": a.runs,
+        "encoder_ms": stats(enc), "decoder_ms": stats(dec), "heads_ms": stats(heads), "total_ms": stats(total.clone()),
+        "arena_bytes": plan.arena_bytes(), "arena_slots": plan.slots(), "packed_weight_bytes": plan.packed_bytes(),
+        "peak_rss_bytes": peak_rss(),
+    });
+    if let Some(mut o) = ort {
+        let rss: u64 = o.ask("rss")?.parse().map_err(|e: std::num::ParseIntError| e.to_string())?;
+        let _ = o.ask("quit");
+        let _ = o.child.wait();
+        report["ort_ms"] = stats(theirs.clone());
+        report["ort_peak_rss_bytes"] = rss.into();
+        report["ratio_vs_ort"] = r3(median(&total) / median(&theirs)).into();
+    }
+    let _ = std::fs::remove_dir_all(&tmp);
+    if a.json {
+        println!("{report}");
+    } else {
+        println!("{}", serde_json::to_string_pretty(&report).unwrap());
+    }
+    Ok(())
+}

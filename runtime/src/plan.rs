@@ -1,0 +1,255 @@
+//! The single-view network as a plan built once: every activation a slot of an
+//! arena allocated at load, slots of the same layout reused by liveness, shapes
+//! checked when the plan is built. Running it allocates nothing.
+
+use imagemanip_kernels::{Isa, KernelError, Kernels, Shape, Tensor, ThreadPool};
+use imagemanip_weights::pack::conv_layers;
+use imagemanip_weights::{CheckedWeights, PackedModel};
+
+/// One step of the plan.
+#[derive(Clone, Debug)]
+enum Op {
+    Conv { conv: usize, inputs: Vec<usize>, residual: Option<usize>, out: usize },
+    MaxPool { input: usize, out: usize },
+}
+
+/// Stage boundaries for per-stage timing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stage {
+    Encoder,
+    Decoder,
+    Heads,
+}
+
+pub struct SingleViewPlan {
+    k: Kernels,
+    pool: ThreadPool,
+    model: PackedModel,
+    convs: Vec<String>,
+    ops: Vec<(Stage, Op)>,
+    arena: Vec<Tensor>,
+    input: usize,
+    /// Slots of s2, s4, s8, s16, s32 after the encoder (still live when the plan ends).
+    pub levels: [usize; 5],
+    features: usize,
+    depth: Vec<f32>,
+    affordance: Vec<f32>,
+    hw: (usize, usize),
+}
+
+/// Assigns slots: a value takes a free slot of its exact layout or a new one.
+struct Slots {
+    shapes: Vec<Shape>,
+    free: Vec<bool>,
+}
+
+impl Slots {
+    fn take(&mut self, s: Shape) -> usize {
+        if let Some(i) = (0..self.shapes.len()).find(|&i| self.free[i] && self.shapes[i] == s) {
+            self.free[i] = false;
+            return i;
+        }
+        self.shapes.push(s);
+        self.free.push(false);
+        self.shapes.len() - 1
+    }
+    fn release(&mut self, i: usize) {
+        self.free[i] = true;
+    }
+}
+
+impl SingleViewPlan {
+    pub fn new(w: &CheckedWeights, isa: Isa, threads: usize) -> Result<Self, String> {
+        let model = imagemanip_weights::pack::pack(w, isa).map_err(|e| e.to_string())?;
+        Self::from_packed(model, threads)
+    }
+
+    pub fn from_packed(model: PackedModel, threads: usize) -> Result<Self, String> {
+        let c = model.config.clone();
+        let (h, wd) = (c.input_hw[0], c.input_hw[1]);
+        let convs: Vec<String> = conv_layers(&c).into_iter().map(|(n, _, _)| n).collect();
+        let idx = |n: &str| convs.iter().position(|x| x == n).ok_or_else(|| format!("no conv {n}"));
+        let mut s = Slots { shapes: Vec::new(), free: Vec::new() };
+        let sh = |ch: usize, d: usize| Shape::new(ch, h / d, wd / d, 1);
+        let mut ops = Vec::new();
+        let input = s.take(Shape::new(3, h, wd, 3));
+        let s2 = s.take(sh(64, 2));
+        ops.push((
+            Stage::Encoder,
+            Op::Conv { conv: idx("encoder.conv1")?, inputs: vec![input], residual: None, out: s2 },
+        ));
+        s.release(input);
+        let mut y = s.take(sh(64, 4));
+        ops.push((Stage::Encoder, Op::MaxPool { input: s2, out: y }));
+        let mut levels = [s2, 0, 0, 0, 0];
+        let mut div = 4;
+        for (l, &ch) in [64usize, 128, 256, 512].iter().enumerate() {
+            for b in 0..2 {
+                let p = format!("encoder.layer{}.{b}", l + 1);
+                if b == 0 && l > 0 {
+                    div *= 2;
+                }
+                let t = s.take(sh(ch, div));
+                ops.push((
+                    Stage::Encoder,
+                    Op::Conv { conv: idx(&format!("{p}.conv1"))?, inputs: vec![y], residual: None, out: t },
+                ));
+                let idn = if b == 0 && l > 0 {
+                    let d = s.take(sh(ch, div));
+                    ops.push((
+                        Stage::Encoder,
+                        Op::Conv { conv: idx(&format!("{p}.downsample.0"))?, inputs: vec![y], residual: None, out: d },
+                    ));
+                    d
+                } else {
+                    y
+                };
+                let out = s.take(sh(ch, div));
+                ops.push((
+                    Stage::Encoder,
+                    Op::Conv { conv: idx(&format!("{p}.conv2"))?, inputs: vec![t], residual: Some(idn), out },
+                ));
+                s.release(t);
+                // The block's input dies here, unless it is a kept level (s4 .. s16).
+                if idn != y {
+                    s.release(idn);
+                }
+                if !levels.contains(&y) {
+                    s.release(y);
+                }
+                y = out;
+            }
+            levels[l + 1] = y;
+        }
+        let mut d = levels[4];
+        div = 32;
+        for i in 0..5 {
+            let wch = c.decoder_channels[i];
+            div /= 2;
+            let skip = [Some(3), Some(2), Some(1), Some(0), None][i];
+            let mut inputs = vec![d];
+            if let Some(k) = skip {
+                inputs.push(levels[k]);
+            }
+            let a = s.take(sh(wch, div));
+            ops.push((
+                Stage::Decoder,
+                Op::Conv { conv: idx(&format!("decoder.blocks.{i}.conv1"))?, inputs, residual: None, out: a },
+            ));
+            if !levels.contains(&d) {
+                s.release(d);
+            }
+            let b2 = s.take(sh(wch, div));
+            ops.push((
+                Stage::Decoder,
+                Op::Conv { conv: idx(&format!("decoder.blocks.{i}.conv2"))?, inputs: vec![a], residual: None, out: b2 },
+            ));
+            s.release(a);
+            d = b2;
+        }
+        let arena = s.shapes.iter().map(|&sh| Tensor::zeros(sh)).collect();
+        let k = Kernels::new(model.isa);
+        Ok(Self {
+            k,
+            pool: ThreadPool::new(threads),
+            model,
+            convs,
+            ops,
+            arena,
+            input,
+            levels,
+            features: d,
+            depth: vec![0.0; h * wd],
+            affordance: vec![0.0; h * wd],
+            hw: (h, wd),
+        })
+    }
+
+    /// Bytes of all activation slots.
+    pub fn arena_bytes(&self) -> usize {
+        self.arena.iter().map(|t| t.shape().len() * 4).sum()
+    }
+    pub fn slots(&self) -> usize {
+        self.arena.len()
+    }
+    pub fn packed_bytes(&self) -> usize {
+        self.model.packed_bytes()
+    }
+
+    /// Copy a normalised CHW input into the plan (no allocation).
+    pub fn set_input(&mut self, chw: &[f32]) -> Result<(), String> {
+        let (h, w) = self.hw;
+        if chw.len() != 3 * h * w {
+            return Err(format!("input has {} values, the plan needs 3x{h}x{w}", chw.len()));
+        }
+        let t = &mut self.arena[self.input];
+        let s = t.shape();
+        let d = t.data_mut();
+        for c in 0..3 {
+            for y in 0..h {
+                for x in 0..w {
+                    d[s.index(c, y, x)] = chw[(c * h + y) * w + x];
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Run the ops of `stages` (all: encoder, decoder, heads in order).
+    pub fn run_stage(&mut self, stage: Stage) -> Result<(), KernelError> {
+        if stage == Stage::Heads {
+            let t = &self.arena[self.features];
+            return self.k.pixel_mlp(
+                &self.pool,
+                &self.model.heads,
+                t.view(),
+                &mut [&mut self.depth, &mut self.affordance],
+            );
+        }
+        for (st, op) in &self.ops {
+            if *st != stage {
+                continue;
+            }
+            match op {
+                Op::Conv { conv, inputs, residual, out } => {
+                    // Take the output out of the arena so that inputs can be borrowed.
+                    let mut o = std::mem::replace(&mut self.arena[*out], Tensor::zeros(Shape::new(0, 0, 0, 0)));
+                    let r = {
+                        let views: [_; 2] = [self.arena[inputs[0]].view(), self.arena[*inputs.last().unwrap()].view()];
+                        let ins = &views[..inputs.len()];
+                        let res = residual.map(|i| self.arena[i].view());
+                        self.k.conv2d(&self.pool, &self.model.convs[&self.convs[*conv]], ins, res, o.view_mut())
+                    };
+                    self.arena[*out] = o;
+                    r?;
+                }
+                Op::MaxPool { input, out } => {
+                    let mut o = std::mem::replace(&mut self.arena[*out], Tensor::zeros(Shape::new(0, 0, 0, 0)));
+                    let r = self.k.maxpool3x3s2(&self.pool, self.arena[*input].view(), o.view_mut());
+                    self.arena[*out] = o;
+                    r?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    pub fn forward(&mut self) -> Result<(), KernelError> {
+        self.run_stage(Stage::Encoder)?;
+        self.run_stage(Stage::Decoder)?;
+        self.run_stage(Stage::Heads)
+    }
+
+    pub fn depth(&self) -> &[f32] {
+        &self.depth
+    }
+    pub fn affordance(&self) -> &[f32] {
+        &self.affordance
+    }
+    pub fn features(&self) -> &Tensor {
+        &self.arena[self.features]
+    }
+    pub fn level(&self, i: usize) -> &Tensor {
+        &self.arena[self.levels[i]]
+    }
+}

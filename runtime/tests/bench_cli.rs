@@ -1,0 +1,29 @@
+//! `imagemanip bench` runs and reports what it promises, with and without ONNX
+//! Runtime (no timing is judged here; that is the benchmark's job).
+
+use std::path::PathBuf;
+use std::process::Command;
+
+#[test]
+fn bench_reports_stages_memory_and_the_ratio_against_onnx_runtime() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let py = std::env::var_os("IMAGEMANIP_PYTHON").map(PathBuf::from).unwrap_or_else(|| root.join(".venv/bin/python"));
+    let out = Command::new(env!("CARGO_BIN_EXE_imagemanip"))
+        .current_dir(&root)
+        .env("IMAGEMANIP_PYTHON", &py)
+        .args(["bench", "--res", "64x64", "--runs", "3", "--threads", "2", "--vs-ort", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_str(String::from_utf8(out.stdout).unwrap().trim()).unwrap();
+    for k in ["encoder_ms", "decoder_ms", "heads_ms", "total_ms", "ort_ms"] {
+        for q in ["median", "p90", "p99", "max"] {
+            assert!(v[k][q].as_f64().unwrap() > 0.0, "{k}.{q} in {v}");
+        }
+    }
+    for k in ["ratio_vs_ort", "arena_bytes", "packed_weight_bytes", "peak_rss_bytes", "ort_peak_rss_bytes"] {
+        assert!(v[k].as_f64().unwrap() > 0.0, "{k} in {v}");
+    }
+    let bad = Command::new(env!("CARGO_BIN_EXE_imagemanip")).args(["bench", "--res", "64"]).output().unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+}
