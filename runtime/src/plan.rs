@@ -165,6 +165,16 @@ impl SingleViewPlan {
         })
     }
 
+    pub fn model(&self) -> &PackedModel {
+        &self.model
+    }
+    pub fn kernels(&self) -> Kernels {
+        self.k
+    }
+    pub fn pool(&self) -> &ThreadPool {
+        &self.pool
+    }
+
     /// Bytes of all activation slots.
     pub fn arena_bytes(&self) -> usize {
         self.arena.iter().map(|t| t.shape().len() * 4).sum()

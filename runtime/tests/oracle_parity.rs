@@ -9,29 +9,10 @@ use imagemanip_kernels::Isa;
 use imagemanip_runtime::plan::SingleViewPlan;
 use imagemanip_weights::{check, checkpoint, file};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-fn python() -> PathBuf {
-    let p = std::env::var_os("IMAGEMANIP_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python"));
-    assert!(p.exists(), "the oracle's Python ({}) is missing: run ./scripts/test.sh, which sets it up", p.display());
-    p
-}
-
-fn write_npy(path: &Path, shape: &[usize], data: &[f32]) {
-    let dims = shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ");
-    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({dims},), }}");
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut b = b"\x93NUMPY\x01\x00".to_vec();
-    b.extend((header.len() as u16).to_le_bytes());
-    b.extend(header.as_bytes());
-    b.extend(data.iter().flat_map(|v| v.to_le_bytes()));
-    std::fs::write(path, b).unwrap();
-}
+mod support;
+use support::{oracle, write_npy_f32};
 
 /// One view through the plan, with its outputs as CHW arrays by the oracle's names.
 fn forward(plan: &mut SingleViewPlan, img: &[f32]) -> BTreeMap<&'static str, Vec<f32>> {
@@ -68,19 +49,20 @@ fn packed_network_matches_the_onnx_runtime_oracle() {
         })
         .collect();
     let xin = dir.join("x.npy");
-    write_npy(&xin, &[3, h, h], &img);
+    write_npy_f32(&xin, &[3, h, h], &img);
     let oout = dir.join("oracle.safetensors");
-    let st = std::process::Command::new(python())
-        .current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/python"))
-        .args(["-m", "imagemanip_ref.oracle", "single", "--weights"])
-        .arg(&wpath)
-        .arg("--input")
-        .arg(&xin)
-        .arg("--out")
-        .arg(&oout)
-        .output()
-        .unwrap();
-    assert!(st.status.success(), "oracle failed: {}", String::from_utf8_lossy(&st.stderr));
+    oracle(
+        "oracle",
+        &[
+            "single".as_ref(),
+            "--weights".as_ref(),
+            wpath.as_os_str(),
+            "--input".as_ref(),
+            xin.as_os_str(),
+            "--out".as_ref(),
+            oout.as_os_str(),
+        ],
+    );
     let bytes = std::fs::read(&oout).unwrap();
     let oracle = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     for isa in Isa::available() {

@@ -1,0 +1,106 @@
+//! Pinhole geometry in the spec's conventions: OpenCV camera frames, depth along z,
+//! pixel (row v, column u) centred at (u + 0.5, v + 0.5).
+
+use nalgebra::{Matrix3, Vector3};
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Intrinsics {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+}
+
+impl Intrinsics {
+    pub fn scaled(&self, sx: f64, sy: f64) -> Self {
+        Self { fx: self.fx * sx, fy: self.fy * sy, cx: self.cx * sx, cy: self.cy * sy }
+    }
+    pub fn unproject(&self, v: usize, u: usize, d: f64) -> Vector3<f64> {
+        Vector3::new((u as f64 + 0.5 - self.cx) / self.fx * d, (v as f64 + 0.5 - self.cy) / self.fy * d, d)
+    }
+}
+
+/// Row-major argmax of `a` over pixels whose depth is finite and below `max_depth`;
+/// ties go to the lowest index. None if no pixel is valid.
+pub fn argmax_valid(a: &[f32], d: &[f32], w: usize, max_depth: f32) -> Option<(usize, usize)> {
+    let mut best: Option<(usize, f32)> = None;
+    for (i, (&ai, &di)) in a.iter().zip(d).enumerate() {
+        if di.is_finite() && di < max_depth && best.is_none_or(|(_, b)| ai > b) {
+            best = Some((i, ai));
+        }
+    }
+    best.map(|(i, _)| (i / w, i % w))
+}
+
+/// Surface normal at (v, u): cross product of the central differences of unprojected
+/// neighbours (+-1 px, clamped at the border), oriented towards the camera.
+pub fn normal_at(d: &[f32], w: usize, h: usize, k: &Intrinsics, v: usize, u: usize) -> Option<Vector3<f64>> {
+    let p = |vv: usize, uu: usize| k.unproject(vv, uu, d[vv * w + uu] as f64);
+    let du = p(v, (u + 1).min(w - 1)) - p(v, u.saturating_sub(1));
+    let dv = p((v + 1).min(h - 1), u) - p(v.saturating_sub(1), u);
+    let n = du.cross(&dv);
+    let norm = n.norm();
+    if !(norm > 1e-12) {
+        return None;
+    }
+    let n = n / norm;
+    Some(if n.dot(&p(v, u)) > 0.0 { -n } else { n })
+}
+
+/// A next-view candidate: camera pose (world from camera), its pose encoding e_c,
+/// and its cell's azimuth and altitude (rad).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Candidate {
+    pub rotation: Matrix3<f64>,
+    pub centre: Vector3<f64>,
+    pub encoding: [f64; 8],
+    pub azimuth: f64,
+    pub altitude: f64,
+    pub score: f32,
+}
+
+pub const WORLD_UP: Vector3<f64> = Vector3::new(0.0, 0.0, 1.0);
+
+fn cell(lo: f64, hi: f64, cells: usize, i: usize) -> f64 {
+    (lo + (i as f64 + 0.5) * (hi - lo) / cells as f64).to_radians()
+}
+
+/// The candidates around X1 (world) with normal n1 (world), view 1's camera rotation
+/// R1 (world from camera): row-major, altitude outer, azimuth inner, both ascending.
+pub fn candidates(
+    x1: &Vector3<f64>,
+    n1: &Vector3<f64>,
+    r1: &Matrix3<f64>,
+    g: &imagemanip_weights::config::ViewGrid,
+    out: &mut Vec<Candidate>,
+) {
+    out.clear();
+    let n = *n1;
+    let mut h = WORLD_UP.cross(&n);
+    if h.norm() < 1e-3 {
+        h = r1.column(0).into();
+    }
+    let h = h.normalize();
+    let v = n.cross(&h);
+    let d = 0.5 * (g.distance_m[0] + g.distance_m[1]);
+    for ai in 0..g.cells[1] {
+        let alt = cell(g.altitude_deg[0], g.altitude_deg[1], g.cells[1], ai);
+        for zi in 0..g.cells[0] {
+            let az = cell(g.azimuth_deg[0], g.azimuth_deg[1], g.cells[0], zi);
+            let dir = (n * az.cos() + h * az.sin()) * alt.cos() + v * alt.sin();
+            let c = x1 + dir * d;
+            let z = (x1 - c).normalize();
+            let y = (-WORLD_UP + z * WORLD_UP.dot(&z)).normalize();
+            let x = y.cross(&z);
+            let e = r1.transpose() * (c - x1) / d;
+            out.push(Candidate {
+                rotation: Matrix3::from_columns(&[x, y, z]),
+                centre: c,
+                encoding: [e.x, e.y, e.z, d, az.sin(), az.cos(), alt.sin(), alt.cos()],
+                azimuth: az,
+                altitude: alt,
+                score: 0.0,
+            });
+        }
+    }
+}

@@ -1,0 +1,92 @@
+//! Camera frames to network input: u8 RGB of any size and row stride, resized to
+//! `input_hw` bilinearly with pixel centres at integer + 0.5 (output centre i + 0.5
+//! samples input (i + 0.5) * in / out, clamped to the edge; the oracle does the same),
+//! scaled to [0, 1] and normalised with the config's mean and std. Intrinsics scale
+//! with the resize. Allocation-free: the sample tables are built once per frame size.
+
+use crate::geometry::Intrinsics;
+
+/// A borrowed u8 RGB frame.
+#[derive(Clone, Copy, Debug)]
+pub struct Frame<'a> {
+    pub rgb: &'a [u8],
+    pub width: usize,
+    pub height: usize,
+    /// Bytes from one row to the next (at least 3 * width).
+    pub stride: usize,
+}
+
+impl<'a> Frame<'a> {
+    pub fn new(rgb: &'a [u8], width: usize, height: usize, stride: usize) -> Result<Self, String> {
+        if width == 0 || height == 0 || stride < 3 * width || rgb.len() < (height - 1) * stride + 3 * width {
+            return Err(format!("frame of {} bytes cannot be {width}x{height} RGB with stride {stride}", rgb.len()));
+        }
+        Ok(Self { rgb, width, height, stride })
+    }
+}
+
+/// Per output coordinate: the two input indices and the weight of the second.
+#[derive(Clone, Copy, Debug, Default)]
+struct Tap {
+    i0: usize,
+    i1: usize,
+    f: f32,
+}
+
+fn taps(out: &mut Vec<Tap>, n_out: usize, n_in: usize) {
+    out.clear();
+    for i in 0..n_out {
+        let src = ((i as f64 + 0.5) * (n_in as f64 / n_out as f64) - 0.5).clamp(0.0, (n_in - 1) as f64);
+        let i0 = src.floor() as usize;
+        out.push(Tap { i0, i1: (i0 + 1).min(n_in - 1), f: (src - i0 as f64) as f32 });
+    }
+}
+
+pub struct Preprocess {
+    hw: (usize, usize),
+    mean: [f32; 3],
+    inv_std: [f32; 3],
+    src: (usize, usize),
+    xs: Vec<Tap>,
+    ys: Vec<Tap>,
+    /// The normalised image, CHW.
+    pub chw: Vec<f32>,
+}
+
+impl Preprocess {
+    pub fn new(hw: [usize; 2], mean: [f32; 3], std: [f32; 3]) -> Self {
+        Self {
+            hw: (hw[0], hw[1]),
+            mean,
+            inv_std: std.map(|s| 1.0 / s),
+            src: (0, 0),
+            xs: Vec::with_capacity(hw[1]),
+            ys: Vec::with_capacity(hw[0]),
+            chw: vec![0.0; 3 * hw[0] * hw[1]],
+        }
+    }
+
+    /// Resize and normalise `f` into `self.chw`; returns the intrinsics for the
+    /// network's size. (Tables are rebuilt only when the frame size changes; they
+    /// were sized for the network's size, so that allocates nothing.)
+    pub fn run(&mut self, f: &Frame<'_>, k: &Intrinsics) -> Intrinsics {
+        let (h, w) = self.hw;
+        if self.src != (f.height, f.width) {
+            taps(&mut self.xs, w, f.width);
+            taps(&mut self.ys, h, f.height);
+            self.src = (f.height, f.width);
+        }
+        let px = |y: usize, x: usize, c: usize| f.rgb[y * f.stride + 3 * x + c] as f32;
+        for (oy, ty) in self.ys.iter().enumerate() {
+            for (ox, tx) in self.xs.iter().enumerate() {
+                for c in 0..3 {
+                    let top = px(ty.i0, tx.i0, c) * (1.0 - tx.f) + px(ty.i0, tx.i1, c) * tx.f;
+                    let bot = px(ty.i1, tx.i0, c) * (1.0 - tx.f) + px(ty.i1, tx.i1, c) * tx.f;
+                    let v = (top * (1.0 - ty.f) + bot * ty.f) / 255.0;
+                    self.chw[(c * h + oy) * w + ox] = (v - self.mean[c]) * self.inv_std[c];
+                }
+            }
+        }
+        k.scaled(w as f64 / f.width as f64, h as f64 / f.height as f64)
+    }
+}

@@ -1,0 +1,143 @@
+//! The global visual prior and the next-view candidates (spec sections "Global visual
+//! prior" and "Next-view candidates and scorer"): view 1 through the network, the
+//! best valid pixel of A1, its 3D point and normal, the candidates around it and the
+//! scorer's verdict on each. Buffers are sized at construction: a call allocates
+//! nothing.
+
+use crate::geometry::{self, Candidate, Intrinsics};
+use crate::input::{Frame, Preprocess};
+use crate::plan::SingleViewPlan;
+use imagemanip_weights::contract::ENCODER_CHANNELS;
+use nalgebra::{Matrix4, Vector3};
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PriorError {
+    #[error("no valid pixel: every depth is non-finite or beyond {0} m")]
+    NoValidPixel(f32),
+    #[error("degenerate surface at the contact pixel ({0}, {1}): no normal")]
+    DegenerateNormal(usize, usize),
+    #[error("camera pose is not a rigid transform: {0}")]
+    BadPose(String),
+    #[error("{0}")]
+    Input(String),
+    #[error("kernel: {0}")]
+    Kernel(String),
+}
+
+/// What view 1 says (world frame unless named otherwise).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GlobalPrior {
+    /// Best valid pixel of A1 (row, column).
+    pub p1: (usize, usize),
+    pub x1_camera: Vector3<f64>,
+    pub x1: Vector3<f64>,
+    pub n1: Vector3<f64>,
+    /// Intrinsics at the network's input size.
+    pub k: Intrinsics,
+    /// Index of the best-scoring candidate.
+    pub best: usize,
+}
+
+pub struct Prior {
+    pub plan: SingleViewPlan,
+    pre: Preprocess,
+    pub max_depth: f32,
+    s32_mean: Vec<f32>,
+    scorer_in: Vec<f32>,
+    h1: Vec<f32>,
+    h2: Vec<f32>,
+    scores: Vec<f32>,
+    pub candidates: Vec<Candidate>,
+}
+
+/// Checks a 4x4 world-from-camera pose: a rotation and a translation, finite.
+pub fn check_pose(t: &Matrix4<f64>) -> Result<(), PriorError> {
+    let r = t.fixed_view::<3, 3>(0, 0);
+    let orth = (r.transpose() * r - nalgebra::Matrix3::identity()).norm();
+    if !t.iter().all(|v| v.is_finite())
+        || orth > 1e-6
+        || (r.determinant() - 1.0).abs() > 1e-6
+        || t.row(3).transpose() != nalgebra::Vector4::new(0.0, 0.0, 0.0, 1.0)
+    {
+        return Err(PriorError::BadPose(format!("{t}")));
+    }
+    Ok(())
+}
+
+impl Prior {
+    pub fn new(plan: SingleViewPlan, max_depth: f32) -> Self {
+        let c = plan.model().config.clone();
+        let n = c.view_grid.cells[0] * c.view_grid.cells[1];
+        let width = ENCODER_CHANNELS[4] + c.feature_dim() + 8;
+        Self {
+            pre: Preprocess::new(c.input_hw, c.mean, c.std),
+            max_depth,
+            s32_mean: vec![0.0; ENCODER_CHANNELS[4]],
+            scorer_in: vec![0.0; n * width],
+            h1: vec![0.0; n * c.policy_hidden],
+            h2: vec![0.0; n * (c.policy_hidden / 2)],
+            scores: vec![0.0; n],
+            candidates: Vec::with_capacity(n),
+            plan,
+        }
+    }
+
+    /// View 1 (`frame`, its intrinsics `k`, camera pose `pose1` = T_world_camera).
+    pub fn global_prior(
+        &mut self,
+        frame: &Frame<'_>,
+        k: &Intrinsics,
+        pose1: &Matrix4<f64>,
+    ) -> Result<GlobalPrior, PriorError> {
+        check_pose(pose1)?;
+        let kn = self.pre.run(frame, k);
+        self.plan.set_input(&self.pre.chw).map_err(PriorError::Input)?;
+        self.plan.forward().map_err(|e| PriorError::Kernel(e.to_string()))?;
+        let c = &self.plan.model().config;
+        let (h, w) = (c.input_hw[0], c.input_hw[1]);
+        let (d1, a1) = (self.plan.depth(), self.plan.affordance());
+        let (v, u) =
+            geometry::argmax_valid(a1, d1, w, self.max_depth).ok_or(PriorError::NoValidPixel(self.max_depth))?;
+        let x1c = kn.unproject(v, u, d1[v * w + u] as f64);
+        let n1c = geometry::normal_at(d1, w, h, &kn, v, u).ok_or(PriorError::DegenerateNormal(v, u))?;
+        let r1 = pose1.fixed_view::<3, 3>(0, 0).into_owned();
+        let t1: Vector3<f64> = pose1.fixed_view::<3, 1>(0, 3).into_owned();
+        let (x1, n1) = (r1 * x1c + t1, r1 * n1c);
+        geometry::candidates(&x1, &n1, &r1, &c.view_grid, &mut self.candidates);
+        self.score(v, u)?;
+        let best =
+            (0..self.candidates.len())
+                .fold(0, |b, i| if self.candidates[i].score > self.candidates[b].score { i } else { b });
+        Ok(GlobalPrior { p1: (v, u), x1_camera: x1c, x1, n1, k: kn, best })
+    }
+
+    /// Scorer input per candidate: [mean over s32 (512), P1 at p1 (F), e_c (8)].
+    fn score(&mut self, v: usize, u: usize) -> Result<(), PriorError> {
+        let k = self.plan.kernels();
+        let kerr = |e: imagemanip_kernels::KernelError| PriorError::Kernel(e.to_string());
+        k.global_avg_pool(self.plan.pool(), self.plan.level(4).view(), &mut self.s32_mean).map_err(kerr)?;
+        let f = self.plan.model().config.feature_dim();
+        let width = ENCODER_CHANNELS[4] + f + 8;
+        let p = self.plan.features().view();
+        for (i, cand) in self.candidates.iter().enumerate() {
+            let row = &mut self.scorer_in[i * width..(i + 1) * width];
+            row[..512].copy_from_slice(&self.s32_mean);
+            for ch in 0..f {
+                row[512 + ch] = p.get(ch, v, u);
+            }
+            for (j, e) in cand.encoding.iter().enumerate() {
+                row[512 + f + j] = *e as f32;
+            }
+        }
+        let n = self.candidates.len();
+        let m = self.plan.model();
+        let (l0, l2, l4) = (&m.linears["view_scorer.0"], &m.linears["view_scorer.2"], &m.linears["view_scorer.4"]);
+        k.linear(l0, &self.scorer_in, width, n, &mut self.h1, l0.out_features()).map_err(kerr)?;
+        k.linear(l2, &self.h1, l0.out_features(), n, &mut self.h2, l2.out_features()).map_err(kerr)?;
+        k.linear(l4, &self.h2, l2.out_features(), n, &mut self.scores, 1).map_err(kerr)?;
+        for (cand, s) in self.candidates.iter_mut().zip(&self.scores) {
+            cand.score = *s;
+        }
+        Ok(())
+    }
+}

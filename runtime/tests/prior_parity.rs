@@ -1,0 +1,124 @@
+//! The global prior and the candidates against the oracle's pipeline
+//! (weights/python/imagemanip_ref/pipeline.py) on u8 frames of another size than the
+//! network's: D1, A1 within 1e-4 of their scale; p1 exactly (when the oracle's margin
+//! between its best and second pixel exceeds the tolerance); X1, n1, every
+//! candidate's pose and encoding, the scores and the chosen view.
+
+use imagemanip_kernels::Isa;
+use imagemanip_runtime::geometry::Intrinsics;
+use imagemanip_runtime::input::Frame;
+use imagemanip_runtime::plan::SingleViewPlan;
+use imagemanip_runtime::prior::Prior;
+use nalgebra::Matrix4;
+use std::path::Path;
+
+mod support;
+use support::{oracle, read, write_npy_u8};
+
+#[test]
+fn global_prior_matches_the_oracle() {
+    let dir = std::env::temp_dir().join(format!("imagemanip-prior-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // The checkpoint fixture (small weights: nearly flat maps) and a He-style random
+    // initialisation of the same config (maps with structure, so argmax means something).
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures/small.safetensors");
+    let cfg = imagemanip_weights::load(&fixture, false).unwrap().config;
+    let random = dir.join("random.safetensors");
+    imagemanip_weights::file::write(&random, &cfg, false, "test", &imagemanip_weights::init::random(&cfg, 11), false)
+        .unwrap();
+    let mut compared = 0;
+    for wpath in [fixture, random] {
+        compared += case(&dir, &wpath);
+    }
+    println!("p1 compared exactly in {compared} of 6 runs (the rest were ties within tolerance)");
+    assert!(compared >= 3, "the random weights must give an argmax with a margin");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// One weights file on every ISA path; returns how many runs compared p1 exactly.
+fn case(dir: &Path, wpath: &Path) -> usize {
+    let w = imagemanip_weights::load(wpath, false).unwrap();
+    let mut compared = 0;
+    let (fw, fh) = (80usize, 48usize);
+    let img: Vec<u8> = (0..fw * fh * 3)
+        .map(|i| {
+            let (y, x, c) = (i / (3 * fw), (i / 3) % fw, i % 3);
+            (128.0 + 80.0 * ((x as f64 * 0.3 + c as f64).sin() * (y as f64 * 0.2).cos()) + ((i * 7919) % 37) as f64)
+                as u8
+        })
+        .collect();
+    let (i1, i2, out) = (dir.join("i1.npy"), dir.join("i2.npy"), dir.join("out.safetensors"));
+    write_npy_u8(&i1, &[fh, fw, 3], &img);
+    write_npy_u8(&i2, &[fh, fw, 3], &img);
+    let k = Intrinsics { fx: 70.0, fy: 70.0, cx: 40.0, cy: 24.0 };
+    // Camera looking along world +x from 0.5 m up.
+    let pose = [0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0];
+    let pose_s = pose.map(|v| v.to_string()).join(",");
+    oracle(
+        "pipeline",
+        &[
+            "--weights".as_ref(),
+            wpath.as_os_str(),
+            "--image1".as_ref(),
+            i1.as_os_str(),
+            "--image2".as_ref(),
+            i2.as_os_str(),
+            "--intrinsics".as_ref(),
+            "70,70,40,24".as_ref(),
+            "--pose1".as_ref(),
+            pose_s.as_ref(),
+            "--pose2".as_ref(),
+            pose_s.as_ref(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ],
+    );
+    let bytes = std::fs::read(&out).unwrap();
+    let o = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let pose1 = Matrix4::from_row_slice(&pose);
+    let frame = Frame::new(&img, fw, fh, 3 * fw).unwrap();
+    for isa in Isa::available() {
+        let mut prior = Prior::new(SingleViewPlan::new(&w, isa, 2).unwrap(), 5.0);
+        let g = prior.global_prior(&frame, &k, &pose1).unwrap();
+        let close = |name: &str, got: &[f64], tol: f64| {
+            let want = read(&o, name);
+            assert_eq!(got.len(), want.len(), "{name}");
+            let scale = want.iter().fold(0.0f64, |a, v| a.max(v.abs())).max(1e-9);
+            let err = got.iter().zip(&want).fold(0.0f64, |a, (g, w)| a.max((g - w).abs()));
+            println!("{} {name}: max error {err:.2e} (scale {scale:.3})", isa.name());
+            assert!(err <= tol * scale, "{}: {name} differs by {err:e} (scale {scale})", isa.name());
+        };
+        let f64s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
+        close("D1", &f64s(prior.plan.depth()), 1e-4);
+        close("A1", &f64s(prior.plan.affordance()), 1e-4);
+        // p1: exact whenever the oracle's best pixel wins by more than the tolerance.
+        let a1 = read(&o, "A1");
+        let mut sorted = a1.clone();
+        sorted.sort_by(|a, b| b.total_cmp(a));
+        let margin = sorted[0] - sorted[1];
+        let p1 = read(&o, "p1");
+        if margin > 1e-4 * sorted[0] {
+            assert_eq!((g.p1.0 as f64, g.p1.1 as f64), (p1[0], p1[1]), "{}: p1", isa.name());
+            compared += 1;
+        } else {
+            println!("{}: p1 margin {margin:e} below tolerance, p1 not compared", isa.name());
+        }
+        close("X1", g.x1.as_slice(), 1e-5);
+        close("n1", g.n1.as_slice(), 1e-4);
+        let poses: Vec<f64> = prior
+            .candidates
+            .iter()
+            .flat_map(|c| {
+                let mut m = Matrix4::identity();
+                m.fixed_view_mut::<3, 3>(0, 0).copy_from(&c.rotation);
+                m.fixed_view_mut::<3, 1>(0, 3).copy_from(&c.centre);
+                m.transpose().iter().copied().collect::<Vec<_>>()
+            })
+            .collect();
+        close("candidate_poses", &poses, 1e-4);
+        close("candidate_encodings", &prior.candidates.iter().flat_map(|c| c.encoding).collect::<Vec<_>>(), 1e-4);
+        close("candidate_scores", &prior.candidates.iter().map(|c| c.score as f64).collect::<Vec<_>>(), 1e-4);
+        assert_eq!(g.best as f64, read(&o, "best_view")[0], "{}: best view", isa.name());
+    }
+    compared
+}
