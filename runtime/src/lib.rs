@@ -4,11 +4,14 @@
 //! * [`plan`]: encoder, decoder and pixel heads as an allocation-free plan.
 //! * [`geometry`]: unprojection, normals, next-view candidates.
 //! * [`prior`]: the global visual prior and the scored candidates.
+//! * [`fusion`]: token-wise fusion of view 2 into view 1's encoder levels.
+//! * [`pipeline`]: the robot loop's calls: global prior, refine, act.
 //!
-//! Still to come (issue 4): token-wise fusion with view 2, the refined prior, the
-//! actor/critic and the action; `imagemanip infer`.
+//! Still to come (issue 4): `imagemanip infer` and the two-view benchmark.
 
+pub mod fusion;
 pub mod geometry;
 pub mod input;
+pub mod pipeline;
 pub mod plan;
 pub mod prior;

@@ -262,4 +262,12 @@ impl SingleViewPlan {
     pub fn level(&self, i: usize) -> &Tensor {
         &self.arena[self.levels[i]]
     }
+    /// Move level i out of the plan (an empty tensor stands in: no allocation) so that
+    /// it can be written while the plan's kernels and weights are borrowed.
+    pub fn take_level(&mut self, i: usize) -> Tensor {
+        std::mem::replace(&mut self.arena[self.levels[i]], Tensor::zeros(Shape::new(0, 0, 0, 0)))
+    }
+    pub fn put_level(&mut self, i: usize, t: Tensor) {
+        self.arena[self.levels[i]] = t;
+    }
 }

@@ -1,10 +1,16 @@
-//! After the plan is built, forward passes allocate and free nothing, on any thread
-//! (2 workers). Built with `harness = false`: no libtest threads allocate meanwhile.
+//! After the plan and the pipeline are built, forward passes and whole two-view
+//! pipeline runs (global prior, candidates, refine with fusion, act with 100
+//! proposals) allocate and free nothing, on any thread (2 workers). Built with
+//! `harness = false`: no libtest threads allocate meanwhile.
 
 use imagemanip_kernels::Isa;
+use imagemanip_runtime::geometry::Intrinsics;
+use imagemanip_runtime::input::Frame;
+use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::SingleViewPlan;
 use imagemanip_tests::alloc_count::{self, CountingAlloc};
 use imagemanip_weights::{check, checkpoint};
+use nalgebra::Matrix4;
 use std::path::Path;
 
 #[global_allocator]
@@ -31,6 +37,34 @@ fn main() {
         let n = alloc_count::count() - before;
         assert_eq!(n, 0, "{}: {n} allocations or frees in 20 forward passes", isa.name());
         println!("test single_view_plan_allocates_nothing[{}] ... ok", isa.name());
+
+        // The whole pipeline on u8 frames of another size, two poses.
+        let (fw, fh) = (96usize, 72usize);
+        let img: Vec<u8> = (0..fw * fh * 3).map(|i| ((i * 2654435761) >> 7) as u8).collect();
+        let img2: Vec<u8> = img.iter().rev().copied().collect();
+        let k = Intrinsics { fx: 80.0, fy: 80.0, cx: 48.0, cy: 36.0 };
+        let pose1 = Matrix4::new(0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0);
+        let mut pose2 = pose1;
+        pose2[(1, 3)] = 0.02;
+        let c = &w.config;
+        let z: Vec<f32> = (0..c.num_proposals * c.z_dim).map(|i| ((i % 7) as f32 - 3.0) * 0.3).collect();
+        let mut pipe = Pipeline::new(plan, 5.0);
+        let (f1, f2) = (Frame::new(&img, fw, fh, 3 * fw).unwrap(), Frame::new(&img2, fw, fh, 3 * fw).unwrap());
+        let run = |pipe: &mut Pipeline| {
+            pipe.global_prior(&f1, &k, &pose1).unwrap();
+            pipe.refine(&f2, &k, &pose2).unwrap();
+            pipe.act_with(&z).unwrap()
+        };
+        let first = run(&mut pipe);
+        let before = alloc_count::count();
+        alloc_count::start();
+        for _ in 0..5 {
+            assert_eq!(run(&mut pipe), first);
+        }
+        alloc_count::stop();
+        let n = alloc_count::count() - before;
+        assert_eq!(n, 0, "{}: {n} allocations or frees in 5 two-view pipeline runs", isa.name());
+        println!("test two_view_pipeline_allocates_nothing[{}] ... ok", isa.name());
     }
-    println!("test result: ok. 1 passed; 0 failed; 0 ignored; 0 measured; 0 filtered out");
+    println!("test result: ok. 2 passed; 0 failed; 0 ignored; 0 measured; 0 filtered out");
 }

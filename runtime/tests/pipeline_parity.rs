@@ -1,22 +1,24 @@
-//! The global prior and the candidates against the oracle's pipeline
-//! (weights/python/imagemanip_ref/pipeline.py) on u8 frames of another size than the
-//! network's: D1, A1 within 1e-4 of their scale; p1 exactly (when the oracle's margin
-//! between its best and second pixel exceeds the tolerance); X1, n1, every
-//! candidate's pose and encoding, the scores and the chosen view.
+//! The whole pipeline against the oracle's (weights/python/imagemanip_ref/pipeline.py)
+//! on u8 frames of another size than the network's, two views at different poses:
+//! D1, A1, D2, A2 within 1e-4 of their scale; p1 and p exactly (when the oracle's
+//! margin between its best and second pixel exceeds the tolerance); X1, n1, every
+//! candidate's pose, encoding and score, the chosen view; the token matches of every
+//! fused level; the contact point, every proposal's critic score, the chosen proposal
+//! and the action's rotation.
 
 use imagemanip_kernels::Isa;
 use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::input::Frame;
+use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::SingleViewPlan;
-use imagemanip_runtime::prior::Prior;
 use nalgebra::Matrix4;
 use std::path::Path;
 
 mod support;
-use support::{oracle, read, write_npy_u8};
+use support::{oracle, read, write_npy_f32, write_npy_u8};
 
 #[test]
-fn global_prior_matches_the_oracle() {
+fn pipeline_matches_the_oracle() {
     let dir = std::env::temp_dir().join(format!("imagemanip-prior-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     // The checkpoint fixture (small weights: nearly flat maps) and a He-style random
@@ -47,13 +49,24 @@ fn case(dir: &Path, wpath: &Path) -> usize {
                 as u8
         })
         .collect();
-    let (i1, i2, out) = (dir.join("i1.npy"), dir.join("i2.npy"), dir.join("out.safetensors"));
+    // View 2: the same scene shifted by 3 px (a different image), from a moved camera.
+    let img2: Vec<u8> = (0..fw * fh * 3).map(|i| img[(i + 9) % img.len()]).collect();
+    let (i1, i2, out, zf) = (dir.join("i1.npy"), dir.join("i2.npy"), dir.join("out.safetensors"), dir.join("z.npy"));
     write_npy_u8(&i1, &[fh, fw, 3], &img);
-    write_npy_u8(&i2, &[fh, fw, 3], &img);
+    write_npy_u8(&i2, &[fh, fw, 3], &img2);
+    let cfg = w.config.clone();
+    let mut rng = imagemanip_weights::init::SplitMix::new(5);
+    let z: Vec<f32> = (0..cfg.num_proposals * cfg.z_dim).map(|_| rng.normal() as f32).collect();
+    write_npy_f32(&zf, &[cfg.num_proposals, cfg.z_dim], &z);
     let k = Intrinsics { fx: 70.0, fy: 70.0, cx: 40.0, cy: 24.0 };
     // Camera looking along world +x from 0.5 m up.
     let pose = [0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0];
     let pose_s = pose.map(|v| v.to_string()).join(",");
+    // View 2: 3 cm to the side and turned 2 degrees about world z.
+    let (c, sn) = (2f64.to_radians().cos(), 2f64.to_radians().sin());
+    let rz = Matrix4::new(c, -sn, 0.0, 0.0, sn, c, 0.0, 0.03, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
+    let pose2 = rz * Matrix4::from_row_slice(&pose);
+    let pose2_s = pose2.transpose().iter().map(|v| v.to_string()).collect::<Vec<_>>().join(",");
     oracle(
         "pipeline",
         &[
@@ -68,7 +81,9 @@ fn case(dir: &Path, wpath: &Path) -> usize {
             "--pose1".as_ref(),
             pose_s.as_ref(),
             "--pose2".as_ref(),
-            pose_s.as_ref(),
+            pose2_s.as_ref(),
+            "--z".as_ref(),
+            zf.as_os_str(),
             "--out".as_ref(),
             out.as_os_str(),
         ],
@@ -77,9 +92,11 @@ fn case(dir: &Path, wpath: &Path) -> usize {
     let o = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     let pose1 = Matrix4::from_row_slice(&pose);
     let frame = Frame::new(&img, fw, fh, 3 * fw).unwrap();
+    let frame2 = Frame::new(&img2, fw, fh, 3 * fw).unwrap();
     for isa in Isa::available() {
-        let mut prior = Prior::new(SingleViewPlan::new(&w, isa, 2).unwrap(), 5.0);
-        let g = prior.global_prior(&frame, &k, &pose1).unwrap();
+        let mut pipe = Pipeline::new(SingleViewPlan::new(&w, isa, 2).unwrap(), 5.0);
+        let g = pipe.global_prior(&frame, &k, &pose1).unwrap();
+        let prior = &pipe.prior;
         let close = |name: &str, got: &[f64], tol: f64| {
             let want = read(&o, name);
             assert_eq!(got.len(), want.len(), "{name}");
@@ -119,6 +136,30 @@ fn case(dir: &Path, wpath: &Path) -> usize {
         close("candidate_encodings", &prior.candidates.iter().flat_map(|c| c.encoding).collect::<Vec<_>>(), 1e-4);
         close("candidate_scores", &prior.candidates.iter().map(|c| c.score as f64).collect::<Vec<_>>(), 1e-4);
         assert_eq!(g.best as f64, read(&o, "best_view")[0], "{}: best view", isa.name());
+
+        pipe.refine(&frame2, &k, &pose2).unwrap();
+        let mut fused_tokens = 0;
+        for (li, s) in cfg.fusion_strides.iter().enumerate() {
+            let want = read(&o, &format!("matches_s{s}"));
+            let got: Vec<f64> = pipe.fusion.matches[li].iter().map(|&m| m as f64).collect();
+            let differ = got.iter().zip(&want).filter(|(a, b)| a != b).count();
+            fused_tokens += got.iter().filter(|&&m| m >= 0.0).count();
+            println!("{} matches s{s}: {differ} of {} tokens differ", isa.name(), want.len());
+            assert_eq!(differ, 0, "{}: token matches at s{s}", isa.name());
+        }
+        assert!(fused_tokens > 0, "no token was fused: the test would not test fusion");
+        close("D2", &f64s(pipe.depth()), 1e-4);
+        close("A2", &f64s(pipe.affordance()), 1e-4);
+        let act = pipe.act_with(&z).unwrap();
+        close("X", act.point.as_slice(), 1e-4);
+        close("proposal_scores", &f64s(pipe.proposal_scores()), 1e-4);
+        let ps = read(&o, "proposal_scores");
+        let mut sorted = ps.clone();
+        sorted.sort_by(|a, b| b.total_cmp(a));
+        if sorted[0] - sorted[1] > 1e-4 {
+            assert_eq!(act.proposal as f64, read(&o, "best_proposal")[0], "{}: best proposal", isa.name());
+            close("action_rotation", &act.rotation.transpose().iter().copied().collect::<Vec<_>>(), 1e-4);
+        }
     }
     compared
 }

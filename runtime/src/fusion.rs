@@ -1,0 +1,147 @@
+//! Token-wise fusion (spec "Token-wise fusion"): every valid view-1 pixel is moved to
+//! view 2 through D1 and T_21 and votes for the view-2 token it lands in; a view-1
+//! token takes the token with most votes (ties: lowest index) if they reach
+//! `fusion_min_votes * s * s`; matched tokens become the 1x1 conv of [f1; f2], the
+//! others keep f1. All buffers are sized at construction.
+
+use crate::geometry::Intrinsics;
+use imagemanip_kernels::{Kernels, PackedConv, Shape, Tensor, ThreadPool, BLOCK};
+use nalgebra::Matrix4;
+
+pub struct Fusion {
+    h: usize,
+    w: usize,
+    /// Per view-1 pixel: its landing pixel in view 2 (continuous u2, v2), or NaN.
+    landing: Vec<(f64, f64)>,
+    scratch: Vec<u32>,
+    /// Per fused level: the match of each view-1 token (-1: none) and its votes.
+    pub matches: Vec<Vec<i32>>,
+    pub votes: Vec<Vec<u32>>,
+    gathered: Vec<Tensor>,
+    fused: Vec<Tensor>,
+}
+
+impl Fusion {
+    pub fn new(h: usize, w: usize, strides: &[usize], channels: &[usize]) -> Self {
+        let tokens = |s: usize| (h / s) * (w / s);
+        let shape = |s: usize, c: usize| Shape::new(c, h / s, w / s, 1);
+        Self {
+            h,
+            w,
+            landing: vec![(f64::NAN, f64::NAN); h * w],
+            scratch: Vec::with_capacity(strides.iter().map(|s| s * s).max().unwrap_or(0)),
+            matches: strides.iter().map(|&s| vec![-1; tokens(s)]).collect(),
+            votes: strides.iter().map(|&s| vec![0; tokens(s)]).collect(),
+            gathered: strides.iter().zip(channels).map(|(&s, &c)| Tensor::zeros(shape(s, c))).collect(),
+            fused: strides.iter().zip(channels).map(|(&s, &c)| Tensor::zeros(shape(s, c))).collect(),
+        }
+    }
+
+    /// Where each valid view-1 pixel lands in view 2 (valid: depth finite and below
+    /// `max_depth`; lands: in front of camera 2 and inside the image).
+    pub fn project(&mut self, d1: &[f32], max_depth: f32, k: &Intrinsics, t21: &Matrix4<f64>) {
+        let (h, w) = (self.h, self.w);
+        for v in 0..h {
+            for u in 0..w {
+                let d = d1[v * w + u];
+                let mut out = (f64::NAN, f64::NAN);
+                if d.is_finite() && d < max_depth {
+                    let x = k.unproject(v, u, d as f64);
+                    let x2 = t21.fixed_view::<3, 3>(0, 0) * x + t21.fixed_view::<3, 1>(0, 3);
+                    if x2.z > 0.0 {
+                        let u2 = k.fx * x2.x / x2.z + k.cx;
+                        let v2 = k.fy * x2.y / x2.z + k.cy;
+                        if u2 >= 0.0 && u2 < w as f64 && v2 >= 0.0 && v2 < h as f64 {
+                            out = (u2, v2);
+                        }
+                    }
+                }
+                self.landing[v * w + u] = out;
+            }
+        }
+    }
+
+    /// Matches at level index `li` of stride `s`.
+    pub fn match_level(&mut self, li: usize, s: usize, min_votes: f64) {
+        let (h, w) = (self.h, self.w);
+        let (th, tw) = (h / s, w / s);
+        for ty in 0..th {
+            for tx in 0..tw {
+                self.scratch.clear();
+                for v in ty * s..(ty + 1) * s {
+                    for u in tx * s..(tx + 1) * s {
+                        let (u2, v2) = self.landing[v * w + u];
+                        if !u2.is_nan() {
+                            // floor(v2 / s), floor(u2 / s), in f64 as the oracle does.
+                            let t2 = ((v2 / s as f64).floor() as usize) * tw + (u2 / s as f64).floor() as usize;
+                            self.scratch.push(t2 as u32);
+                        }
+                    }
+                }
+                self.scratch.sort_unstable();
+                let (mut best, mut best_n, mut i) = (0u32, 0usize, 0);
+                while i < self.scratch.len() {
+                    let mut j = i;
+                    while j < self.scratch.len() && self.scratch[j] == self.scratch[i] {
+                        j += 1;
+                    }
+                    if j - i > best_n {
+                        (best, best_n) = (self.scratch[i], j - i);
+                    }
+                    i = j;
+                }
+                let t1 = ty * tw + tx;
+                self.votes[li][t1] = best_n as u32;
+                self.matches[li][t1] =
+                    if best_n > 0 && best_n as f64 >= min_votes * (s * s) as f64 { best as i32 } else { -1 };
+            }
+        }
+    }
+
+    /// Fuse level `li`: `level` holds f2 on entry (view 2's encoder) and the fused
+    /// features on return; `f1` is view 1's.
+    pub fn fuse(
+        &mut self,
+        li: usize,
+        k: &Kernels,
+        pool: &ThreadPool,
+        conv: &PackedConv,
+        f1: &Tensor,
+        level: &mut Tensor,
+    ) -> Result<(), String> {
+        let s = f1.shape();
+        let tw = s.w;
+        let m = &self.matches[li];
+        // g2[:, t1] = f2[:, match[t1]] (unmatched: anything, overwritten below).
+        {
+            let g = &mut self.gathered[li];
+            let (gd, ld) = (g.data_mut().as_mut_ptr(), level.data());
+            for cb in 0..s.blocks() {
+                for (t1, &t2) in m.iter().enumerate() {
+                    if t2 < 0 {
+                        continue;
+                    }
+                    let (src, dst) = (
+                        s.index(cb * BLOCK, t2 as usize / tw, t2 as usize % tw),
+                        s.index(cb * BLOCK, t1 / tw, t1 % tw),
+                    );
+                    // SAFETY: both indices are inside tensors of shape `s`.
+                    unsafe { std::ptr::copy_nonoverlapping(ld.as_ptr().add(src), gd.add(dst), BLOCK) };
+                }
+            }
+        }
+        k.conv2d(pool, conv, &[f1.view(), self.gathered[li].view()], None, self.fused[li].view_mut())
+            .map_err(|e| e.to_string())?;
+        // Matched tokens take the fused value, the others keep f1.
+        let (fd, f1d) = (self.fused[li].data(), f1.data());
+        let ld = level.data_mut();
+        for cb in 0..s.blocks() {
+            for (t1, &t2) in m.iter().enumerate() {
+                let i = s.index(cb * BLOCK, t1 / tw, t1 % tw);
+                let src = if t2 >= 0 { &fd[i..i + BLOCK] } else { &f1d[i..i + BLOCK] };
+                ld[i..i + BLOCK].copy_from_slice(src);
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,233 @@
+//! The two-view pipeline for the robot loop: `global_prior` (view 1), `candidates`,
+//! `refine` (view 2 at the pose actually reached, token-wise fusion, the refined
+//! prior), `act` (the contact point, the actor's proposals, the critic's choice).
+//! Everything is allocated in `new`; the calls allocate nothing.
+
+use crate::fusion::Fusion;
+use crate::geometry::{self, Candidate, Intrinsics};
+use crate::input::{Frame, Preprocess};
+use crate::plan::{SingleViewPlan, Stage};
+use crate::prior::{check_pose, GlobalPrior, Prior, PriorError};
+use imagemanip_kernels::{rotation_from_6d, Tensor};
+use imagemanip_weights::contract::ENCODER_CHANNELS;
+use nalgebra::{Matrix3, Matrix4, Vector3};
+
+/// The chosen action: contact point and gripper rotation [forward, left, up] in the
+/// world frame, and the critic's score.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Action {
+    pub point: Vector3<f64>,
+    pub rotation: Matrix3<f64>,
+    pub score: f32,
+    pub proposal: usize,
+    /// The contact pixel p on A2.
+    pub pixel: (usize, usize),
+}
+
+pub struct Pipeline {
+    pub prior: Prior,
+    pub fusion: Fusion,
+    pre2: Preprocess,
+    view1: Vec<Tensor>,
+    d1: Vec<f32>,
+    pose1: Matrix4<f64>,
+    pose2: Matrix4<f64>,
+    /// View 1's intrinsics at the network's size.
+    kn: Intrinsics,
+    strides: Vec<usize>,
+    fusion_convs: Vec<String>,
+    /// num_proposals, feature dim F, z_dim, network input width.
+    dims: (usize, usize, usize, usize),
+    has_prior: bool,
+    refined: bool,
+    actor_in: Vec<f32>,
+    actor_h: Vec<f32>,
+    six: Vec<f32>,
+    critic_in: Vec<f32>,
+    critic_h: Vec<f32>,
+    scores: Vec<f32>,
+}
+
+impl Pipeline {
+    pub fn new(plan: SingleViewPlan, max_depth: f32) -> Self {
+        let c = plan.model().config.clone();
+        let (h, w) = (c.input_hw[0], c.input_hw[1]);
+        let chans: Vec<usize> =
+            c.fusion_strides.iter().map(|&s| ENCODER_CHANNELS[s.trailing_zeros() as usize - 1]).collect();
+        let view1 = (0..5).map(|i| Tensor::zeros(plan.level(i).shape())).collect();
+        let (n, f, ph) = (c.num_proposals, c.feature_dim(), c.policy_hidden);
+        Self {
+            fusion: Fusion::new(h, w, &c.fusion_strides, &chans),
+            pre2: Preprocess::new(c.input_hw, c.mean, c.std),
+            view1,
+            d1: vec![0.0; h * w],
+            pose1: Matrix4::identity(),
+            pose2: Matrix4::identity(),
+            kn: Intrinsics { fx: 1.0, fy: 1.0, cx: 0.0, cy: 0.0 },
+            strides: c.fusion_strides.clone(),
+            fusion_convs: c.fusion_strides.iter().map(|s| format!("fusion.s{s}")).collect(),
+            dims: (n, f, c.z_dim, w),
+            has_prior: false,
+            refined: false,
+            actor_in: vec![0.0; n * (f + c.z_dim)],
+            actor_h: vec![0.0; n * ph],
+            six: vec![0.0; n * 6],
+            critic_in: vec![0.0; n * (f + 6)],
+            critic_h: vec![0.0; n * ph],
+            scores: vec![0.0; n],
+            prior: Prior::new(plan, max_depth),
+        }
+    }
+
+    fn config(&self) -> &imagemanip_weights::Config {
+        &self.prior.plan.model().config
+    }
+
+    /// View 1: D1, A1, p1, X1, n1 and the scored candidates.
+    pub fn global_prior(
+        &mut self,
+        frame: &Frame<'_>,
+        k: &Intrinsics,
+        pose1: &Matrix4<f64>,
+    ) -> Result<GlobalPrior, PriorError> {
+        let g = self.prior.global_prior(frame, k, pose1)?;
+        for i in 0..5 {
+            self.view1[i].data_mut().copy_from_slice(self.prior.plan.level(i).data());
+        }
+        self.d1.copy_from_slice(self.prior.plan.depth());
+        self.pose1 = *pose1;
+        self.kn = g.k;
+        self.has_prior = true;
+        self.refined = false;
+        Ok(g)
+    }
+
+    pub fn candidates(&self) -> &[Candidate] {
+        &self.prior.candidates
+    }
+
+    /// View 2 (`frame`, intrinsics for its size, T_world_camera as measured): token-wise
+    /// fusion with view 1 and the refined D2, A2 (read them from `depth()`/`affordance()`).
+    pub fn refine(&mut self, frame: &Frame<'_>, k: &Intrinsics, pose2: &Matrix4<f64>) -> Result<(), PriorError> {
+        if !self.has_prior {
+            return Err(PriorError::Input("refine needs a global prior first".into()));
+        }
+        check_pose(pose2)?;
+        let kn = self.pre2.run(frame, k);
+        let kn1 = self.kn;
+        let off = |a: f64, b: f64| (a - b).abs() > 1e-9 * b.abs().max(1.0);
+        if off(kn.fx, kn1.fx) || off(kn.fy, kn1.fy) || off(kn.cx, kn1.cx) || off(kn.cy, kn1.cy) {
+            return Err(PriorError::Input(
+                "view 2's intrinsics at network size differ from view 1's (one camera, one size)".into(),
+            ));
+        }
+        let r2 = pose2.fixed_view::<3, 3>(0, 0);
+        let mut inv2 = Matrix4::identity();
+        inv2.fixed_view_mut::<3, 3>(0, 0).copy_from(&r2.transpose());
+        inv2.fixed_view_mut::<3, 1>(0, 3).copy_from(&(-(r2.transpose() * pose2.fixed_view::<3, 1>(0, 3))));
+        let t21 = inv2 * self.pose1;
+        let max_depth = self.prior.max_depth;
+        self.fusion.project(&self.d1, max_depth, &kn, &t21);
+        let min_votes = self.config().fusion_min_votes;
+        for (li, &s) in self.strides.iter().enumerate() {
+            self.fusion.match_level(li, s, min_votes);
+        }
+        let plan = &mut self.prior.plan;
+        plan.set_input(&self.pre2.chw).map_err(PriorError::Input)?;
+        plan.run_stage(Stage::Encoder).map_err(|e| PriorError::Kernel(e.to_string()))?;
+        for lvl in 0..5 {
+            let stride = 2usize << lvl;
+            let mut t = plan.take_level(lvl);
+            let r = match self.strides.iter().position(|&s| s == stride) {
+                Some(li) => {
+                    let conv = &plan.model().convs[&self.fusion_convs[li]];
+                    self.fusion.fuse(li, &plan.kernels(), plan.pool(), conv, &self.view1[lvl], &mut t)
+                }
+                None => {
+                    t.data_mut().copy_from_slice(self.view1[lvl].data());
+                    Ok(())
+                }
+            };
+            plan.put_level(lvl, t);
+            r.map_err(PriorError::Kernel)?;
+        }
+        plan.run_stage(Stage::Decoder).map_err(|e| PriorError::Kernel(e.to_string()))?;
+        plan.run_stage(Stage::Heads).map_err(|e| PriorError::Kernel(e.to_string()))?;
+        self.pose2 = *pose2;
+        self.refined = true;
+        Ok(())
+    }
+
+    /// D2 after `refine` (D1 before).
+    pub fn depth(&self) -> &[f32] {
+        self.prior.plan.depth()
+    }
+    pub fn affordance(&self) -> &[f32] {
+        self.prior.plan.affordance()
+    }
+
+    /// The action from the refined prior, with the actor's noise `z` given
+    /// (num_proposals x z_dim, row-major).
+    pub fn act_with(&mut self, z: &[f32]) -> Result<Action, PriorError> {
+        if !self.refined {
+            return Err(PriorError::Input("act needs refine first".into()));
+        }
+        let (n, f, zd, w) = self.dims;
+        if z.len() != n * zd || !z.iter().all(|v| v.is_finite()) {
+            return Err(PriorError::Input(format!("z has {} values, expected {n} x {zd} finite", z.len())));
+        }
+        let plan = &self.prior.plan;
+        let (d2, a2) = (plan.depth(), plan.affordance());
+        let (v, u) = geometry::argmax_valid(a2, d2, w, self.prior.max_depth)
+            .ok_or(PriorError::NoValidPixel(self.prior.max_depth))?;
+        let xc = self.kn.unproject(v, u, d2[v * w + u] as f64);
+        let r1 = self.pose1.fixed_view::<3, 3>(0, 0).into_owned();
+        let point = r1 * xc + self.pose1.fixed_view::<3, 1>(0, 3);
+        let p2 = plan.features().view();
+        for i in 0..n {
+            let row = &mut self.actor_in[i * (f + zd)..(i + 1) * (f + zd)];
+            for ch in 0..f {
+                row[ch] = p2.get(ch, v, u);
+            }
+            row[f..].copy_from_slice(&z[i * zd..(i + 1) * zd]);
+        }
+        let k = plan.kernels();
+        let m = plan.model();
+        let kerr = |e: imagemanip_kernels::KernelError| PriorError::Kernel(e.to_string());
+        let (a0, a2l, c0, c2) =
+            (&m.linears["actor.0"], &m.linears["actor.2"], &m.linears["critic.0"], &m.linears["critic.2"]);
+        k.linear(a0, &self.actor_in, f + zd, n, &mut self.actor_h, a0.out_features()).map_err(kerr)?;
+        k.linear(a2l, &self.actor_h, a0.out_features(), n, &mut self.six, 6).map_err(kerr)?;
+        for i in 0..n {
+            let s6 = &self.six[i * 6..(i + 1) * 6];
+            let [fwd, _, up] = rotation_from_6d([s6[0], s6[1], s6[2]], [s6[3], s6[4], s6[5]])
+                .map_err(|e| PriorError::Input(format!("proposal {i}: {e}")))?;
+            let row = &mut self.critic_in[i * (f + 6)..(i + 1) * (f + 6)];
+            for ch in 0..f {
+                row[ch] = p2.get(ch, v, u);
+            }
+            row[f..f + 3].copy_from_slice(&up);
+            row[f + 3..].copy_from_slice(&fwd);
+        }
+        k.linear(c0, &self.critic_in, f + 6, n, &mut self.critic_h, c0.out_features()).map_err(kerr)?;
+        k.linear(c2, &self.critic_h, c0.out_features(), n, &mut self.scores, 1).map_err(kerr)?;
+        let best = (0..n).fold(0, |b, i| if self.scores[i] > self.scores[b] { i } else { b });
+        let s6 = &self.six[best * 6..(best + 1) * 6];
+        let [fwd, left, up] = rotation_from_6d([s6[0], s6[1], s6[2]], [s6[3], s6[4], s6[5]])
+            .map_err(|e| PriorError::Input(e.to_string()))?;
+        let col = |a: [f32; 3]| Vector3::new(a[0] as f64, a[1] as f64, a[2] as f64);
+        // The orientation is in view 2's camera frame.
+        let r2 = self.pose2.fixed_view::<3, 3>(0, 0).into_owned();
+        let rotation = r2 * Matrix3::from_columns(&[col(fwd), col(left), col(up)]);
+        Ok(Action { point, rotation, score: self.scores[best], proposal: best, pixel: (v, u) })
+    }
+
+    /// The critic's score of every proposal of the last `act`.
+    pub fn proposal_scores(&self) -> &[f32] {
+        &self.scores
+    }
+    /// The actor's 6-D outputs of the last `act`.
+    pub fn proposals(&self) -> &[f32] {
+        &self.six
+    }
+}
