@@ -4,7 +4,11 @@
 
 use clap::Args;
 use imagemanip_kernels::Isa;
+use imagemanip_runtime::geometry::Intrinsics;
+use imagemanip_runtime::input::Frame;
+use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::{SingleViewPlan, Stage};
+use nalgebra::Matrix4;
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
@@ -177,10 +181,56 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
             theirs.push(o.ask("run")?.parse::<f64>().map_err(|e| e.to_string())?);
         }
     }
+    // The two-view pipeline (both views, fusion, the proposals) on camera-sized frames.
+    let cfg = plan.model().config.clone();
+    let mut pipe = Pipeline::new(plan, 5.0);
+    let (fw, fh) = (w, h);
+    // Random weights can put the contact pixel where depth underflows to 0 (no normal):
+    // take the first of a few seeded scenes the whole pipeline accepts.
+    let scene = |seed: usize| -> (Vec<u8>, Vec<u8>) {
+        let a: Vec<u8> = (0..fw * fh * 3).map(|i| (((i + seed * 7777) * 2654435761) >> 9) as u8).collect();
+        let b = (0..a.len()).map(|i| a[(i + 12) % a.len()]).collect();
+        (a, b)
+    };
+    let k = Intrinsics { fx: 0.9 * fw as f64, fy: 0.9 * fw as f64, cx: fw as f64 / 2.0, cy: fh as f64 / 2.0 };
+    let pose1 = Matrix4::new(0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0);
+    let mut pose2 = pose1;
+    pose2[(1, 3)] = 0.03;
+    let z: Vec<f32> = (0..cfg.num_proposals * cfg.z_dim).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
+    let (img1, img2) = (0..20)
+        .map(scene)
+        .find(|(a, b)| {
+            let (f1, f2) = (Frame::new(a, fw, fh, 3 * fw).unwrap(), Frame::new(b, fw, fh, 3 * fw).unwrap());
+            pipe.global_prior(&f1, &k, &pose1).is_ok()
+                && pipe.refine(&f2, &k, &pose2).is_ok()
+                && pipe.act_with(&z).is_ok()
+        })
+        .ok_or("no scene of 20 gave the random weights a valid contact point")?;
+    let (f1, f2) = (Frame::new(&img1, fw, fh, 3 * fw)?, Frame::new(&img2, fw, fh, 3 * fw)?);
+    let (mut prior_t, mut refine_t, mut act_t, mut two) = (vec![], vec![], vec![], vec![]);
+    for i in 0..(a.runs / 2).max(5) + 3 {
+        let t0 = Instant::now();
+        pipe.global_prior(&f1, &k, &pose1).map_err(|e| e.to_string())?;
+        let t1 = Instant::now();
+        pipe.refine(&f2, &k, &pose2).map_err(|e| e.to_string())?;
+        let t2 = Instant::now();
+        pipe.act_with(&z).map_err(|e| e.to_string())?;
+        let t3 = Instant::now();
+        if i >= 3 {
+            let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+            prior_t.push(ms(t0, t1));
+            refine_t.push(ms(t1, t2));
+            act_t.push(ms(t2, t3));
+            two.push(ms(t0, t3));
+        }
+    }
+    let plan = &pipe.prior.plan;
     let mut report = serde_json::json!({
         "bench": "single_view", "res": format!("{h}x{w}"), "threads": a.threads, "isa": isa.name(), "runs": a.runs,
         "encoder_ms": stats(enc), "decoder_ms": stats(dec), "heads_ms": stats(heads), "total_ms": stats(total.clone()),
         "arena_bytes": plan.arena_bytes(), "arena_slots": plan.slots(), "packed_weight_bytes": plan.packed_bytes(),
+        "two_view": {"prior_ms": stats(prior_t), "refine_ms": stats(refine_t), "act_ms": stats(act_t), "total_ms": stats(two.clone())},
+        "two_view_over_single": r3(median(&two) / median(&total)),
         "peak_rss_bytes": peak_rss(),
     });
     if let Some(mut o) = ort {

@@ -66,27 +66,34 @@ impl Preprocess {
         }
     }
 
-    /// Resize and normalise `f` into `self.chw`; returns the intrinsics for the
-    /// network's size. (Tables are rebuilt only when the frame size changes; they
-    /// were sized for the network's size, so that allocates nothing.)
-    pub fn run(&mut self, f: &Frame<'_>, k: &Intrinsics) -> Intrinsics {
+    /// Resize and normalise `f` into `self.chw`, rows spread over `pool`; returns the
+    /// intrinsics for the network's size. (Tables are rebuilt only when the frame size
+    /// changes; they were sized for the network's size, so that allocates nothing.)
+    pub fn run(&mut self, f: &Frame<'_>, k: &Intrinsics, pool: &imagemanip_kernels::ThreadPool) -> Intrinsics {
         let (h, w) = self.hw;
         if self.src != (f.height, f.width) {
             taps(&mut self.xs, w, f.width);
             taps(&mut self.ys, h, f.height);
             self.src = (f.height, f.width);
         }
+        struct Out(*mut f32);
+        // SAFETY: each task writes its own output row of each channel.
+        unsafe impl Sync for Out {}
+        let out = Out(self.chw.as_mut_ptr());
+        let (xs, ys, mean, inv_std) = (&self.xs, &self.ys, self.mean, self.inv_std);
         let px = |y: usize, x: usize, c: usize| f.rgb[y * f.stride + 3 * x + c] as f32;
-        for (oy, ty) in self.ys.iter().enumerate() {
-            for (ox, tx) in self.xs.iter().enumerate() {
+        pool.run(h, &|oy| {
+            let ty = ys[oy];
+            let out = &out;
+            for (ox, tx) in xs.iter().enumerate() {
                 for c in 0..3 {
                     let top = px(ty.i0, tx.i0, c) * (1.0 - tx.f) + px(ty.i0, tx.i1, c) * tx.f;
                     let bot = px(ty.i1, tx.i0, c) * (1.0 - tx.f) + px(ty.i1, tx.i1, c) * tx.f;
                     let v = (top * (1.0 - ty.f) + bot * ty.f) / 255.0;
-                    self.chw[(c * h + oy) * w + ox] = (v - self.mean[c]) * self.inv_std[c];
+                    unsafe { *out.0.add((c * h + oy) * w + ox) = (v - mean[c]) * inv_std[c] };
                 }
             }
-        }
+        });
         k.scaled(w as f64 / f.width as f64, h as f64 / f.height as f64)
     }
 }

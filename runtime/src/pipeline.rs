@@ -8,7 +8,7 @@ use crate::geometry::{self, Candidate, Intrinsics};
 use crate::input::{Frame, Preprocess};
 use crate::plan::{SingleViewPlan, Stage};
 use crate::prior::{check_pose, GlobalPrior, Prior, PriorError};
-use imagemanip_kernels::{rotation_from_6d, Tensor};
+use imagemanip_kernels::rotation_from_6d;
 use imagemanip_weights::contract::ENCODER_CHANNELS;
 use nalgebra::{Matrix3, Matrix4, Vector3};
 
@@ -28,7 +28,6 @@ pub struct Pipeline {
     pub prior: Prior,
     pub fusion: Fusion,
     pre2: Preprocess,
-    view1: Vec<Tensor>,
     d1: Vec<f32>,
     pose1: Matrix4<f64>,
     pose2: Matrix4<f64>,
@@ -54,12 +53,10 @@ impl Pipeline {
         let (h, w) = (c.input_hw[0], c.input_hw[1]);
         let chans: Vec<usize> =
             c.fusion_strides.iter().map(|&s| ENCODER_CHANNELS[s.trailing_zeros() as usize - 1]).collect();
-        let view1 = (0..5).map(|i| Tensor::zeros(plan.level(i).shape())).collect();
         let (n, f, ph) = (c.num_proposals, c.feature_dim(), c.policy_hidden);
         Self {
             fusion: Fusion::new(h, w, &c.fusion_strides, &chans),
             pre2: Preprocess::new(c.input_hw, c.mean, c.std),
-            view1,
             d1: vec![0.0; h * w],
             pose1: Matrix4::identity(),
             pose2: Matrix4::identity(),
@@ -91,9 +88,8 @@ impl Pipeline {
         pose1: &Matrix4<f64>,
     ) -> Result<GlobalPrior, PriorError> {
         let g = self.prior.global_prior(frame, k, pose1)?;
-        for i in 0..5 {
-            self.view1[i].data_mut().copy_from_slice(self.prior.plan.level(i).data());
-        }
+        // View 1's levels stay in their slots (view 2's encoder has its own); D1 is
+        // kept because the heads write D2 over it.
         self.d1.copy_from_slice(self.prior.plan.depth());
         self.pose1 = *pose1;
         self.kn = g.k;
@@ -113,7 +109,7 @@ impl Pipeline {
             return Err(PriorError::Input("refine needs a global prior first".into()));
         }
         check_pose(pose2)?;
-        let kn = self.pre2.run(frame, k);
+        let kn = self.pre2.run(frame, k, self.prior.plan.pool());
         let kn1 = self.kn;
         let off = |a: f64, b: f64| (a - b).abs() > 1e-9 * b.abs().max(1.0);
         if off(kn.fx, kn1.fx) || off(kn.fy, kn1.fy) || off(kn.cx, kn1.cx) || off(kn.cy, kn1.cy) {
@@ -134,25 +130,18 @@ impl Pipeline {
         }
         let plan = &mut self.prior.plan;
         plan.set_input(&self.pre2.chw).map_err(PriorError::Input)?;
-        plan.run_stage(Stage::Encoder).map_err(|e| PriorError::Kernel(e.to_string()))?;
-        for lvl in 0..5 {
-            let stride = 2usize << lvl;
-            let mut t = plan.take_level(lvl);
-            let r = match self.strides.iter().position(|&s| s == stride) {
-                Some(li) => {
-                    let conv = &plan.model().convs[&self.fusion_convs[li]];
-                    self.fusion.fuse(li, &plan.kernels(), plan.pool(), conv, &self.view1[lvl], &mut t)
-                }
-                None => {
-                    t.data_mut().copy_from_slice(self.view1[lvl].data());
-                    Ok(())
-                }
-            };
-            plan.put_level(lvl, t);
+        plan.run_stage(Stage::Encoder2).map_err(|e| PriorError::Kernel(e.to_string()))?;
+        // Fuse view 2's coarse levels in place; Decoder2 reads view 1's fine levels.
+        for (li, &stride) in self.strides.iter().enumerate() {
+            let lvl = stride.trailing_zeros() as usize - 1;
+            let mut t = plan.take_level2(lvl);
+            let conv = &plan.model().convs[&self.fusion_convs[li]];
+            let r = self.fusion.fuse(li, &plan.kernels(), plan.pool(), conv, plan.level(lvl), &mut t);
+            plan.put_level2(lvl, t);
             r.map_err(PriorError::Kernel)?;
         }
-        plan.run_stage(Stage::Decoder).map_err(|e| PriorError::Kernel(e.to_string()))?;
-        plan.run_stage(Stage::Heads).map_err(|e| PriorError::Kernel(e.to_string()))?;
+        plan.run_stage(Stage::Decoder2).map_err(|e| PriorError::Kernel(e.to_string()))?;
+        plan.run_stage(Stage::Heads2).map_err(|e| PriorError::Kernel(e.to_string()))?;
         self.pose2 = *pose2;
         self.refined = true;
         Ok(())
@@ -183,7 +172,7 @@ impl Pipeline {
         let xc = self.kn.unproject(v, u, d2[v * w + u] as f64);
         let r1 = self.pose1.fixed_view::<3, 3>(0, 0).into_owned();
         let point = r1 * xc + self.pose1.fixed_view::<3, 1>(0, 3);
-        let p2 = plan.features().view();
+        let p2 = plan.features2().view();
         for i in 0..n {
             let row = &mut self.actor_in[i * (f + zd)..(i + 1) * (f + zd)];
             for ch in 0..f {

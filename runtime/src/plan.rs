@@ -13,12 +13,17 @@ enum Op {
     MaxPool { input: usize, out: usize },
 }
 
-/// Stage boundaries for per-stage timing.
+/// Stages of the plan. View 1 runs Encoder, Decoder, Heads; view 2 runs Encoder2
+/// into its own level slots (view 1's stay intact for fusion), then Decoder2 over
+/// view 1's fine levels and view 2's (fused) coarse ones, then Heads2.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Stage {
     Encoder,
     Decoder,
     Heads,
+    Encoder2,
+    Decoder2,
+    Heads2,
 }
 
 pub struct SingleViewPlan {
@@ -31,7 +36,10 @@ pub struct SingleViewPlan {
     input: usize,
     /// Slots of s2, s4, s8, s16, s32 after the encoder (still live when the plan ends).
     pub levels: [usize; 5],
+    /// View 2's level slots (Encoder2).
+    pub levels2: [usize; 5],
     features: usize,
+    features2: usize,
     depth: Vec<f32>,
     affordance: Vec<f32>,
     hw: (usize, usize),
@@ -58,6 +66,93 @@ impl Slots {
     }
 }
 
+type Idx<'a> = dyn Fn(&str) -> Result<usize, String> + 'a;
+type Sh<'a> = dyn Fn(usize, usize) -> Shape + 'a;
+
+/// ResNet-18's ops from the input slot; returns the slots of s2 .. s32 (kept).
+fn encoder(
+    s: &mut Slots,
+    ops: &mut Vec<(Stage, Op)>,
+    st: Stage,
+    input: usize,
+    idx: &Idx<'_>,
+    sh: &Sh<'_>,
+) -> Result<[usize; 5], String> {
+    let s2 = s.take(sh(64, 2));
+    ops.push((st, Op::Conv { conv: idx("encoder.conv1")?, inputs: vec![input], residual: None, out: s2 }));
+    let mut y = s.take(sh(64, 4));
+    ops.push((st, Op::MaxPool { input: s2, out: y }));
+    let mut levels = [s2, 0, 0, 0, 0];
+    let mut div = 4;
+    for (l, &ch) in [64usize, 128, 256, 512].iter().enumerate() {
+        for b in 0..2 {
+            let p = format!("encoder.layer{}.{b}", l + 1);
+            if b == 0 && l > 0 {
+                div *= 2;
+            }
+            let t = s.take(sh(ch, div));
+            ops.push((st, Op::Conv { conv: idx(&format!("{p}.conv1"))?, inputs: vec![y], residual: None, out: t }));
+            let idn = if b == 0 && l > 0 {
+                let d = s.take(sh(ch, div));
+                ops.push((
+                    st,
+                    Op::Conv { conv: idx(&format!("{p}.downsample.0"))?, inputs: vec![y], residual: None, out: d },
+                ));
+                d
+            } else {
+                y
+            };
+            let out = s.take(sh(ch, div));
+            ops.push((st, Op::Conv { conv: idx(&format!("{p}.conv2"))?, inputs: vec![t], residual: Some(idn), out }));
+            s.release(t);
+            // The block's input dies here, unless it is a kept level (s4 .. s16).
+            if idn != y {
+                s.release(idn);
+            }
+            if !levels.contains(&y) {
+                s.release(y);
+            }
+            y = out;
+        }
+        levels[l + 1] = y;
+    }
+    Ok(levels)
+}
+
+/// The U-Net decoder over `levels`; returns the slot of the pixel features P.
+fn decoder(
+    s: &mut Slots,
+    ops: &mut Vec<(Stage, Op)>,
+    st: Stage,
+    levels: [usize; 5],
+    widths: &[usize; 5],
+    idx: &Idx<'_>,
+    sh: &Sh<'_>,
+) -> Result<usize, String> {
+    let mut d = levels[4];
+    let mut div = 32;
+    for (i, &wch) in widths.iter().enumerate() {
+        div /= 2;
+        let mut inputs = vec![d];
+        if let Some(k) = [Some(3), Some(2), Some(1), Some(0), None][i] {
+            inputs.push(levels[k]);
+        }
+        let a = s.take(sh(wch, div));
+        ops.push((st, Op::Conv { conv: idx(&format!("decoder.blocks.{i}.conv1"))?, inputs, residual: None, out: a }));
+        if !levels.contains(&d) {
+            s.release(d);
+        }
+        let b2 = s.take(sh(wch, div));
+        ops.push((
+            st,
+            Op::Conv { conv: idx(&format!("decoder.blocks.{i}.conv2"))?, inputs: vec![a], residual: None, out: b2 },
+        ));
+        s.release(a);
+        d = b2;
+    }
+    Ok(d)
+}
+
 impl SingleViewPlan {
     pub fn new(w: &CheckedWeights, isa: Isa, threads: usize) -> Result<Self, String> {
         let model = imagemanip_weights::pack::pack(w, isa).map_err(|e| e.to_string())?;
@@ -73,80 +168,19 @@ impl SingleViewPlan {
         let sh = |ch: usize, d: usize| Shape::new(ch, h / d, wd / d, 1);
         let mut ops = Vec::new();
         let input = s.take(Shape::new(3, h, wd, 3));
-        let s2 = s.take(sh(64, 2));
-        ops.push((
-            Stage::Encoder,
-            Op::Conv { conv: idx("encoder.conv1")?, inputs: vec![input], residual: None, out: s2 },
-        ));
-        s.release(input);
-        let mut y = s.take(sh(64, 4));
-        ops.push((Stage::Encoder, Op::MaxPool { input: s2, out: y }));
-        let mut levels = [s2, 0, 0, 0, 0];
-        let mut div = 4;
-        for (l, &ch) in [64usize, 128, 256, 512].iter().enumerate() {
-            for b in 0..2 {
-                let p = format!("encoder.layer{}.{b}", l + 1);
-                if b == 0 && l > 0 {
-                    div *= 2;
-                }
-                let t = s.take(sh(ch, div));
-                ops.push((
-                    Stage::Encoder,
-                    Op::Conv { conv: idx(&format!("{p}.conv1"))?, inputs: vec![y], residual: None, out: t },
-                ));
-                let idn = if b == 0 && l > 0 {
-                    let d = s.take(sh(ch, div));
-                    ops.push((
-                        Stage::Encoder,
-                        Op::Conv { conv: idx(&format!("{p}.downsample.0"))?, inputs: vec![y], residual: None, out: d },
-                    ));
-                    d
-                } else {
-                    y
-                };
-                let out = s.take(sh(ch, div));
-                ops.push((
-                    Stage::Encoder,
-                    Op::Conv { conv: idx(&format!("{p}.conv2"))?, inputs: vec![t], residual: Some(idn), out },
-                ));
-                s.release(t);
-                // The block's input dies here, unless it is a kept level (s4 .. s16).
-                if idn != y {
-                    s.release(idn);
-                }
-                if !levels.contains(&y) {
-                    s.release(y);
-                }
-                y = out;
+        let levels = encoder(&mut s, &mut ops, Stage::Encoder, input, &idx, &sh)?;
+        let features = decoder(&mut s, &mut ops, Stage::Decoder, levels, &c.decoder_channels, &idx, &sh)?;
+        // View 2 keeps view 1's levels alive: its encoder takes other slots.
+        let levels2 = encoder(&mut s, &mut ops, Stage::Encoder2, input, &idx, &sh)?;
+        s.release(features);
+        let mut mixed = levels;
+        for (i, m) in mixed.iter_mut().enumerate() {
+            if c.fusion_strides.contains(&(2usize << i)) {
+                *m = levels2[i];
             }
-            levels[l + 1] = y;
         }
-        let mut d = levels[4];
-        div = 32;
-        for i in 0..5 {
-            let wch = c.decoder_channels[i];
-            div /= 2;
-            let skip = [Some(3), Some(2), Some(1), Some(0), None][i];
-            let mut inputs = vec![d];
-            if let Some(k) = skip {
-                inputs.push(levels[k]);
-            }
-            let a = s.take(sh(wch, div));
-            ops.push((
-                Stage::Decoder,
-                Op::Conv { conv: idx(&format!("decoder.blocks.{i}.conv1"))?, inputs, residual: None, out: a },
-            ));
-            if !levels.contains(&d) {
-                s.release(d);
-            }
-            let b2 = s.take(sh(wch, div));
-            ops.push((
-                Stage::Decoder,
-                Op::Conv { conv: idx(&format!("decoder.blocks.{i}.conv2"))?, inputs: vec![a], residual: None, out: b2 },
-            ));
-            s.release(a);
-            d = b2;
-        }
+        let features2 = decoder(&mut s, &mut ops, Stage::Decoder2, mixed, &c.decoder_channels, &idx, &sh)?;
+        let d = features;
         let arena = s.shapes.iter().map(|&sh| Tensor::zeros(sh)).collect();
         let k = Kernels::new(model.isa);
         Ok(Self {
@@ -158,7 +192,9 @@ impl SingleViewPlan {
             arena,
             input,
             levels,
+            levels2,
             features: d,
+            features2,
             depth: vec![0.0; h * wd],
             affordance: vec![0.0; h * wd],
             hw: (h, wd),
@@ -173,6 +209,15 @@ impl SingleViewPlan {
     }
     pub fn pool(&self) -> &ThreadPool {
         &self.pool
+    }
+
+    /// The plan, one line per op (for debugging and docs).
+    pub fn describe(&self) -> String {
+        self.ops.iter().map(|(st, op)| format!("{st:?} {op:?}\n")).collect::<String>()
+            + &format!(
+                "levels {:?} levels2 {:?} features {} features2 {}\n",
+                self.levels, self.levels2, self.features, self.features2
+            )
     }
 
     /// Bytes of all activation slots.
@@ -207,8 +252,13 @@ impl SingleViewPlan {
 
     /// Run the ops of `stages` (all: encoder, decoder, heads in order).
     pub fn run_stage(&mut self, stage: Stage) -> Result<(), KernelError> {
-        if stage == Stage::Heads {
-            let t = &self.arena[self.features];
+        let heads_on = match stage {
+            Stage::Heads => Some(self.features),
+            Stage::Heads2 => Some(self.features2),
+            Stage::Encoder | Stage::Decoder | Stage::Encoder2 | Stage::Decoder2 => None,
+        };
+        if let Some(f) = heads_on {
+            let t = &self.arena[f];
             return self.k.pixel_mlp(
                 &self.pool,
                 &self.model.heads,
@@ -259,15 +309,29 @@ impl SingleViewPlan {
     pub fn features(&self) -> &Tensor {
         &self.arena[self.features]
     }
+    /// P2, after Decoder2.
+    pub fn features2(&self) -> &Tensor {
+        &self.arena[self.features2]
+    }
+    pub fn level2(&self, i: usize) -> &Tensor {
+        &self.arena[self.levels2[i]]
+    }
     pub fn level(&self, i: usize) -> &Tensor {
         &self.arena[self.levels[i]]
     }
-    /// Move level i out of the plan (an empty tensor stands in: no allocation) so that
-    /// it can be written while the plan's kernels and weights are borrowed.
+    /// Move view 2's level i out of the plan (an empty tensor stands in: no
+    /// allocation) so that it can be fused while view 1's levels and the weights are
+    /// borrowed.
+    pub fn take_level2(&mut self, i: usize) -> Tensor {
+        std::mem::replace(&mut self.arena[self.levels2[i]], Tensor::zeros(Shape::new(0, 0, 0, 0)))
+    }
     pub fn take_level(&mut self, i: usize) -> Tensor {
         std::mem::replace(&mut self.arena[self.levels[i]], Tensor::zeros(Shape::new(0, 0, 0, 0)))
     }
     pub fn put_level(&mut self, i: usize, t: Tensor) {
         self.arena[self.levels[i]] = t;
+    }
+    pub fn put_level2(&mut self, i: usize, t: Tensor) {
+        self.arena[self.levels2[i]] = t;
     }
 }

@@ -90,7 +90,7 @@ impl Prior {
         pose1: &Matrix4<f64>,
     ) -> Result<GlobalPrior, PriorError> {
         check_pose(pose1)?;
-        let kn = self.pre.run(frame, k);
+        let kn = self.pre.run(frame, k, self.plan.pool());
         self.plan.set_input(&self.pre.chw).map_err(PriorError::Input)?;
         self.plan.forward().map_err(|e| PriorError::Kernel(e.to_string()))?;
         let c = &self.plan.model().config;
