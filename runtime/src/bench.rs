@@ -124,7 +124,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         }
         imagemanip_weights::pack::pack(&w8, isa).map_err(|e| e.to_string())?
     };
-    let mut plan = SingleViewPlan::from_packed(model, a.threads)?;
+    let plan = SingleViewPlan::from_packed(model, a.threads)?;
     let mut ort = if a.vs_ort {
         let py = std::env::var_os("IMAGEMANIP_PYTHON")
             .map(PathBuf::from)
@@ -150,37 +150,6 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         None
     };
     let x: Vec<f32> = (0..3 * h * w).map(|i| ((i * 2654435761) % 2000) as f32 / 1000.0 - 1.0).collect();
-    plan.set_input(&x)?;
-    for _ in 0..5 {
-        plan.forward().map_err(|e| e.to_string())?;
-        if let Some(o) = ort.as_mut() {
-            o.ask("run")?;
-        }
-    }
-    let (mut enc, mut dec, mut heads, mut total, mut theirs) = (vec![], vec![], vec![], vec![], vec![]);
-    // Both thread pools spin for a while after a run (ours 200 us, ONNX Runtime's
-    // longer): back to back, each side's spinning workers would steal the other's
-    // cores. A pause before every timed run lets both park.
-    let settle = || std::thread::sleep(std::time::Duration::from_millis(if a.vs_ort { 30 } else { 0 }));
-    for _ in 0..a.runs {
-        settle();
-        let t0 = Instant::now();
-        plan.run_stage(Stage::Encoder).map_err(|e| e.to_string())?;
-        let t1 = Instant::now();
-        plan.run_stage(Stage::Decoder).map_err(|e| e.to_string())?;
-        let t2 = Instant::now();
-        plan.run_stage(Stage::Heads).map_err(|e| e.to_string())?;
-        let t3 = Instant::now();
-        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
-        enc.push(ms(t0, t1));
-        dec.push(ms(t1, t2));
-        heads.push(ms(t2, t3));
-        total.push(ms(t0, t3));
-        if let Some(o) = ort.as_mut() {
-            settle();
-            theirs.push(o.ask("run")?.parse::<f64>().map_err(|e| e.to_string())?);
-        }
-    }
     // The two-view pipeline (both views, fusion, the proposals) on camera-sized frames.
     let cfg = plan.model().config.clone();
     let mut pipe = Pipeline::new(plan, 5.0);
@@ -207,21 +176,51 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         })
         .ok_or("no scene of 20 gave the random weights a valid contact point")?;
     let (f1, f2) = (Frame::new(&img1, fw, fh, 3 * fw)?, Frame::new(&img2, fw, fh, 3 * fw)?);
+    let (mut enc, mut dec, mut heads, mut total, mut theirs) = (vec![], vec![], vec![], vec![], vec![]);
     let (mut prior_t, mut refine_t, mut act_t, mut two) = (vec![], vec![], vec![], vec![]);
-    for i in 0..(a.runs / 2).max(5) + 3 {
+    // Both thread pools spin for a while after a run (ours 200 us, ONNX Runtime's
+    // longer): back to back, each side's spinning workers would steal the other's
+    // cores. A pause before every timed run lets both park.
+    let settle = || std::thread::sleep(std::time::Duration::from_millis(if a.vs_ort { 30 } else { 0 }));
+    let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+    // Rounds alternate: one single view, one ONNX Runtime run, one two-view pipeline,
+    // so that all three see the same machine (it is shared and noisy).
+    for round in 0..a.runs + 5 {
+        let timed = round >= 5;
+        settle();
+        let plan = &mut pipe.prior.plan;
+        plan.set_input(&x)?;
         let t0 = Instant::now();
-        pipe.global_prior(&f1, &k, &pose1).map_err(|e| e.to_string())?;
+        plan.run_stage(Stage::Encoder).map_err(|e| e.to_string())?;
         let t1 = Instant::now();
-        pipe.refine(&f2, &k, &pose2).map_err(|e| e.to_string())?;
+        plan.run_stage(Stage::Decoder).map_err(|e| e.to_string())?;
         let t2 = Instant::now();
-        pipe.act_with(&z).map_err(|e| e.to_string())?;
+        plan.run_stage(Stage::Heads).map_err(|e| e.to_string())?;
         let t3 = Instant::now();
-        if i >= 3 {
-            let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
-            prior_t.push(ms(t0, t1));
-            refine_t.push(ms(t1, t2));
-            act_t.push(ms(t2, t3));
-            two.push(ms(t0, t3));
+        if let Some(o) = ort.as_mut() {
+            settle();
+            let t = o.ask("run")?.parse::<f64>().map_err(|e| e.to_string())?;
+            if timed {
+                theirs.push(t);
+            }
+        }
+        settle();
+        let p0 = Instant::now();
+        pipe.global_prior(&f1, &k, &pose1).map_err(|e| e.to_string())?;
+        let p1 = Instant::now();
+        pipe.refine(&f2, &k, &pose2).map_err(|e| e.to_string())?;
+        let p2 = Instant::now();
+        pipe.act_with(&z).map_err(|e| e.to_string())?;
+        let p3 = Instant::now();
+        if timed {
+            enc.push(ms(t0, t1));
+            dec.push(ms(t1, t2));
+            heads.push(ms(t2, t3));
+            total.push(ms(t0, t3));
+            prior_t.push(ms(p0, p1));
+            refine_t.push(ms(p1, p2));
+            act_t.push(ms(p2, p3));
+            two.push(ms(p0, p3));
         }
     }
     let plan = &pipe.prior.plan;

@@ -39,26 +39,31 @@ impl Fusion {
 
     /// Where each valid view-1 pixel lands in view 2 (valid: depth finite and below
     /// `max_depth`; lands: in front of camera 2 and inside the image).
-    pub fn project(&mut self, d1: &[f32], max_depth: f32, k: &Intrinsics, t21: &Matrix4<f64>) {
+    pub fn project(&mut self, d1: &[f32], max_depth: f32, k: &Intrinsics, t21: &Matrix4<f64>, pool: &ThreadPool) {
         let (h, w) = (self.h, self.w);
-        for v in 0..h {
+        struct Out(*mut (f64, f64));
+        // SAFETY: each task writes its own row.
+        unsafe impl Sync for Out {}
+        let out = Out(self.landing.as_mut_ptr());
+        let (r, t) = (t21.fixed_view::<3, 3>(0, 0).into_owned(), t21.fixed_view::<3, 1>(0, 3).into_owned());
+        pool.run(h, &|v| {
+            let out = &out;
             for u in 0..w {
                 let d = d1[v * w + u];
-                let mut out = (f64::NAN, f64::NAN);
+                let mut o = (f64::NAN, f64::NAN);
                 if d.is_finite() && d < max_depth {
-                    let x = k.unproject(v, u, d as f64);
-                    let x2 = t21.fixed_view::<3, 3>(0, 0) * x + t21.fixed_view::<3, 1>(0, 3);
+                    let x2 = r * k.unproject(v, u, d as f64) + t;
                     if x2.z > 0.0 {
                         let u2 = k.fx * x2.x / x2.z + k.cx;
                         let v2 = k.fy * x2.y / x2.z + k.cy;
                         if u2 >= 0.0 && u2 < w as f64 && v2 >= 0.0 && v2 < h as f64 {
-                            out = (u2, v2);
+                            o = (u2, v2);
                         }
                     }
                 }
-                self.landing[v * w + u] = out;
+                unsafe { *out.0.add(v * w + u) = o };
             }
-        }
+        });
     }
 
     /// Matches at level index `li` of stride `s`.

@@ -5,6 +5,7 @@
 //! with the resize. Allocation-free: the sample tables are built once per frame size.
 
 use crate::geometry::Intrinsics;
+use imagemanip_kernels::Tensor;
 
 /// A borrowed u8 RGB frame.
 #[derive(Clone, Copy, Debug)]
@@ -49,8 +50,6 @@ pub struct Preprocess {
     src: (usize, usize),
     xs: Vec<Tap>,
     ys: Vec<Tap>,
-    /// The normalised image, CHW.
-    pub chw: Vec<f32>,
 }
 
 impl Preprocess {
@@ -62,15 +61,23 @@ impl Preprocess {
             src: (0, 0),
             xs: Vec::with_capacity(hw[1]),
             ys: Vec::with_capacity(hw[0]),
-            chw: vec![0.0; 3 * hw[0] * hw[1]],
         }
     }
 
-    /// Resize and normalise `f` into `self.chw`, rows spread over `pool`; returns the
-    /// intrinsics for the network's size. (Tables are rebuilt only when the frame size
-    /// changes; they were sized for the network's size, so that allocates nothing.)
-    pub fn run(&mut self, f: &Frame<'_>, k: &Intrinsics, pool: &imagemanip_kernels::ThreadPool) -> Intrinsics {
+    /// Resize and normalise `f` straight into the network's blocked input tensor
+    /// `out` (3 x input_hw), rows spread over `pool`; returns the intrinsics for the
+    /// network's size. (Tables are rebuilt only when the frame size changes; they were
+    /// sized for the network's size, so that allocates nothing.)
+    pub fn run(
+        &mut self,
+        f: &Frame<'_>,
+        k: &Intrinsics,
+        pool: &imagemanip_kernels::ThreadPool,
+        out: &mut Tensor,
+    ) -> Intrinsics {
         let (h, w) = self.hw;
+        let shape = out.shape();
+        assert_eq!((shape.c, shape.h, shape.w), (3, h, w), "the plan's input tensor");
         if self.src != (f.height, f.width) {
             taps(&mut self.xs, w, f.width);
             taps(&mut self.ys, h, f.height);
@@ -79,7 +86,7 @@ impl Preprocess {
         struct Out(*mut f32);
         // SAFETY: each task writes its own output row of each channel.
         unsafe impl Sync for Out {}
-        let out = Out(self.chw.as_mut_ptr());
+        let out = Out(out.data_mut().as_mut_ptr());
         let (xs, ys, mean, inv_std) = (&self.xs, &self.ys, self.mean, self.inv_std);
         let px = |y: usize, x: usize, c: usize| f.rgb[y * f.stride + 3 * x + c] as f32;
         pool.run(h, &|oy| {
@@ -90,7 +97,7 @@ impl Preprocess {
                     let top = px(ty.i0, tx.i0, c) * (1.0 - tx.f) + px(ty.i0, tx.i1, c) * tx.f;
                     let bot = px(ty.i1, tx.i0, c) * (1.0 - tx.f) + px(ty.i1, tx.i1, c) * tx.f;
                     let v = (top * (1.0 - ty.f) + bot * ty.f) / 255.0;
-                    unsafe { *out.0.add((c * h + oy) * w + ox) = (v - mean[c]) * inv_std[c] };
+                    unsafe { *out.0.add(shape.index(c, oy, ox)) = (v - mean[c]) * inv_std[c] };
                 }
             }
         });

@@ -109,7 +109,9 @@ impl Pipeline {
             return Err(PriorError::Input("refine needs a global prior first".into()));
         }
         check_pose(pose2)?;
-        let kn = self.pre2.run(frame, k, self.prior.plan.pool());
+        let mut input = self.prior.plan.take_input();
+        let kn = self.pre2.run(frame, k, self.prior.plan.pool(), &mut input);
+        self.prior.plan.put_input(input);
         let kn1 = self.kn;
         let off = |a: f64, b: f64| (a - b).abs() > 1e-9 * b.abs().max(1.0);
         if off(kn.fx, kn1.fx) || off(kn.fy, kn1.fy) || off(kn.cx, kn1.cx) || off(kn.cy, kn1.cy) {
@@ -123,13 +125,12 @@ impl Pipeline {
         inv2.fixed_view_mut::<3, 1>(0, 3).copy_from(&(-(r2.transpose() * pose2.fixed_view::<3, 1>(0, 3))));
         let t21 = inv2 * self.pose1;
         let max_depth = self.prior.max_depth;
-        self.fusion.project(&self.d1, max_depth, &kn, &t21);
+        self.fusion.project(&self.d1, max_depth, &kn, &t21, self.prior.plan.pool());
         let min_votes = self.config().fusion_min_votes;
         for (li, &s) in self.strides.iter().enumerate() {
             self.fusion.match_level(li, s, min_votes);
         }
         let plan = &mut self.prior.plan;
-        plan.set_input(&self.pre2.chw).map_err(PriorError::Input)?;
         plan.run_stage(Stage::Encoder2).map_err(|e| PriorError::Kernel(e.to_string()))?;
         // Fuse view 2's coarse levels in place; Decoder2 reads view 1's fine levels.
         for (li, &stride) in self.strides.iter().enumerate() {

@@ -231,6 +231,15 @@ impl SingleViewPlan {
         self.model.packed_bytes()
     }
 
+    /// Move the input tensor out (an empty one stands in: no allocation), for a
+    /// preprocessing step to write it while the pool is borrowed.
+    pub fn take_input(&mut self) -> Tensor {
+        std::mem::replace(&mut self.arena[self.input], Tensor::zeros(Shape::new(0, 0, 0, 0)))
+    }
+    pub fn put_input(&mut self, t: Tensor) {
+        self.arena[self.input] = t;
+    }
+
     /// Copy a normalised CHW input into the plan (no allocation).
     pub fn set_input(&mut self, chw: &[f32]) -> Result<(), String> {
         let (h, w) = self.hw;

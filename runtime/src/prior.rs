@@ -90,8 +90,9 @@ impl Prior {
         pose1: &Matrix4<f64>,
     ) -> Result<GlobalPrior, PriorError> {
         check_pose(pose1)?;
-        let kn = self.pre.run(frame, k, self.plan.pool());
-        self.plan.set_input(&self.pre.chw).map_err(PriorError::Input)?;
+        let mut input = self.plan.take_input();
+        let kn = self.pre.run(frame, k, self.plan.pool(), &mut input);
+        self.plan.put_input(input);
         self.plan.forward().map_err(|e| PriorError::Kernel(e.to_string()))?;
         let c = &self.plan.model().config;
         let (h, w) = (c.input_hw[0], c.input_hw[1]);
