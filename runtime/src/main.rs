@@ -2,6 +2,7 @@
 //! and `robot fk|gravity` (the Panda model's numbers for checks against other tools).
 
 mod bench;
+mod infer;
 mod robot;
 mod weights_cmd;
 
@@ -23,8 +24,10 @@ enum Command {
     /// Weights files: make, inspect, convert.
     #[command(subcommand)]
     Weights(weights_cmd::WeightsCommand),
-    /// Latency of the single-view network, optionally against ONNX Runtime.
+    /// Latency of the single-view network and the two-view pipeline, optionally against ONNX Runtime.
     Bench(bench::BenchArgs),
+    /// The pipeline on image files: maps as .npy and PNG, candidates and action as JSON.
+    Infer(infer::InferArgs),
 }
 
 fn main() -> ExitCode {
@@ -33,6 +36,7 @@ fn main() -> ExitCode {
         Command::Robot(c) => robot::run(c),
         Command::Weights(c) => weights_cmd::run(c),
         Command::Bench(a) => bench::run(a),
+        Command::Infer(a) => infer::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

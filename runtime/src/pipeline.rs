@@ -45,6 +45,7 @@ pub struct Pipeline {
     critic_in: Vec<f32>,
     critic_h: Vec<f32>,
     scores: Vec<f32>,
+    z: Vec<f32>,
 }
 
 impl Pipeline {
@@ -72,6 +73,7 @@ impl Pipeline {
             critic_in: vec![0.0; n * (f + 6)],
             critic_h: vec![0.0; n * ph],
             scores: vec![0.0; n],
+            z: vec![0.0; n * c.z_dim],
             prior: Prior::new(plan, max_depth),
         }
     }
@@ -210,6 +212,17 @@ impl Pipeline {
         let r2 = self.pose2.fixed_view::<3, 3>(0, 0).into_owned();
         let rotation = r2 * Matrix3::from_columns(&[col(fwd), col(left), col(up)]);
         Ok(Action { point, rotation, score: self.scores[best], proposal: best, pixel: (v, u) })
+    }
+
+    /// The action with the actor's noise drawn from N(0, I) by a generator seeded with
+    /// `seed` (SplitMix64, Box-Muller: reproducible across machines).
+    pub fn act(&mut self, seed: u64) -> Result<Action, PriorError> {
+        let mut r = imagemanip_weights::init::SplitMix::new(seed);
+        let mut z = std::mem::take(&mut self.z);
+        z.iter_mut().for_each(|v| *v = r.normal() as f32);
+        let a = self.act_with(&z);
+        self.z = z;
+        a
     }
 
     /// The critic's score of every proposal of the last `act`.

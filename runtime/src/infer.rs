@@ -1,0 +1,180 @@
+//! `imagemanip infer`: the pipeline on image files, writing what a person looks at:
+//! D1, A1 (and D2, A2) as .npy and as colour-mapped PNG (depth normalised to its
+//! range, affordance as a heat map over the image, the chosen point marked), the
+//! candidates and the action as JSON.
+
+use clap::Args;
+use imagemanip_kernels::Isa;
+use imagemanip_runtime::geometry::Intrinsics;
+use imagemanip_runtime::input::Frame;
+use imagemanip_runtime::pipeline::Pipeline;
+use imagemanip_runtime::plan::SingleViewPlan;
+use nalgebra::Matrix4;
+use std::path::{Path, PathBuf};
+
+#[derive(Args)]
+pub struct InferArgs {
+    #[arg(long)]
+    weights: PathBuf,
+    /// View 1 (PNG or JPEG, any size).
+    #[arg(long)]
+    image: PathBuf,
+    /// View 2, taken from `--pose2`.
+    #[arg(long, requires = "pose2")]
+    image2: Option<PathBuf>,
+    /// fx,fy,cx,cy for the images' own size (default: 60 degrees horizontal field of view, centred).
+    #[arg(long, value_delimiter = ',')]
+    intrinsics: Vec<f64>,
+    /// T_world_camera of view 1, 16 numbers row-major (default: identity).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    pose1: Vec<f64>,
+    /// T_world_camera of view 2 as measured, 16 numbers row-major.
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    pose2: Vec<f64>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 5.0)]
+    max_depth: f32,
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    #[arg(long)]
+    out: PathBuf,
+}
+
+fn load_rgb(p: &Path) -> Result<image::RgbImage, String> {
+    Ok(image::open(p).map_err(|e| format!("{}: {e}", p.display()))?.to_rgb8())
+}
+
+fn pose(v: &[f64], what: &str) -> Result<Matrix4<f64>, String> {
+    match v.len() {
+        0 => Ok(Matrix4::identity()),
+        16 => Ok(Matrix4::from_row_slice(v)),
+        n => Err(format!("{what} needs 16 numbers, got {n}")),
+    }
+}
+
+fn write_npy(path: &Path, h: usize, w: usize, data: &[f32]) -> Result<(), String> {
+    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({h}, {w}), }}");
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut b = b"\x93NUMPY\x01\x00".to_vec();
+    b.extend((header.len() as u16).to_le_bytes());
+    b.extend(header.as_bytes());
+    b.extend(data.iter().flat_map(|v| v.to_le_bytes()));
+    std::fs::write(path, b).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// A perceptually ordered dark-blue -> teal -> yellow ramp (viridis-like), t in [0, 1].
+fn ramp(t: f32) -> [u8; 3] {
+    const STOPS: [[f32; 3]; 5] =
+        [[68.0, 1.0, 84.0], [59.0, 82.0, 139.0], [33.0, 145.0, 140.0], [94.0, 201.0, 98.0], [253.0, 231.0, 37.0]];
+    let x = t.clamp(0.0, 1.0) * 4.0;
+    let i = (x.floor() as usize).min(3);
+    let f = x - i as f32;
+    let c = |k: usize| (STOPS[i][k] * (1.0 - f) + STOPS[i + 1][k] * f) as u8;
+    [c(0), c(1), c(2)]
+}
+
+fn mark(img: &mut image::RgbImage, (v, u): (usize, usize)) {
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    for d in -4i64..=4 {
+        for (x, y) in [(u as i64 + d, v as i64), (u as i64, v as i64 + d)] {
+            if (0..w).contains(&x) && (0..h).contains(&y) {
+                img.put_pixel(x as u32, y as u32, image::Rgb([255, 0, 0]));
+            }
+        }
+    }
+}
+
+fn depth_png(d: &[f32], h: usize, w: usize, p: (usize, usize), path: &Path) -> Result<(), String> {
+    let finite = d.iter().filter(|v| v.is_finite());
+    let (lo, hi) = finite.fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+    let span = (hi - lo).max(1e-6);
+    let mut img = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
+        image::Rgb(ramp((d[y as usize * w + x as usize] - lo) / span))
+    });
+    mark(&mut img, p);
+    img.save(path).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// The affordance as a heat map blended over the (network-sized) image.
+fn affordance_png(a: &[f32], base: &image::RgbImage, p: (usize, usize), path: &Path) -> Result<(), String> {
+    let (w, h) = (base.width() as usize, base.height() as usize);
+    let mut img = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
+        let t = a[y as usize * w + x as usize];
+        let heat = ramp(t);
+        let g = base.get_pixel(x, y).0;
+        let alpha = 0.35 + 0.5 * t;
+        image::Rgb([0, 1, 2].map(|k| (g[k] as f32 * (1.0 - alpha) + heat[k] as f32 * alpha) as u8))
+    });
+    mark(&mut img, p);
+    img.save(path).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+pub fn run(a: InferArgs) -> Result<(), String> {
+    let w8 = imagemanip_weights::load(&a.weights, false).map_err(|e| format!("{}: {e}", a.weights.display()))?;
+    let [h, w] = w8.config.input_hw;
+    let plan = SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, a.threads)?;
+    drop(w8);
+    let mut pipe = Pipeline::new(plan, a.max_depth);
+    let img1 = load_rgb(&a.image)?;
+    let (fw, fh) = (img1.width() as usize, img1.height() as usize);
+    let k = match a.intrinsics.as_slice() {
+        [] => {
+            let f = fw as f64 / 2.0 / (30f64.to_radians()).tan();
+            Intrinsics { fx: f, fy: f, cx: fw as f64 / 2.0, cy: fh as f64 / 2.0 }
+        }
+        [fx, fy, cx, cy] => Intrinsics { fx: *fx, fy: *fy, cx: *cx, cy: *cy },
+        v => return Err(format!("--intrinsics needs fx,fy,cx,cy, got {} numbers", v.len())),
+    };
+    let pose1 = pose(&a.pose1, "--pose1")?;
+    std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
+    let f1 = Frame::new(img1.as_raw(), fw, fh, 3 * fw)?;
+    let g = pipe.global_prior(&f1, &k, &pose1).map_err(|e| e.to_string())?;
+    let small = image::imageops::resize(&img1, w as u32, h as u32, image::imageops::FilterType::Triangle);
+    write_npy(&a.out.join("D1.npy"), h, w, pipe.depth())?;
+    write_npy(&a.out.join("A1.npy"), h, w, pipe.affordance())?;
+    depth_png(pipe.depth(), h, w, g.p1, &a.out.join("D1.png"))?;
+    affordance_png(pipe.affordance(), &small, g.p1, &a.out.join("A1.png"))?;
+    let cands: Vec<serde_json::Value> = pipe
+        .candidates()
+        .iter()
+        .map(|c| {
+            serde_json::json!({"azimuth_deg": c.azimuth.to_degrees(), "altitude_deg": c.altitude.to_degrees(),
+                "score": c.score, "centre": c.centre.as_slice(),
+                "rotation_rows": (0..3).map(|r| c.rotation.row(r).iter().copied().collect::<Vec<_>>()).collect::<Vec<_>>()})
+        })
+        .collect();
+    let prior = serde_json::json!({"p1": [g.p1.0, g.p1.1], "x1": g.x1.as_slice(), "n1": g.n1.as_slice(), "best_view": g.best, "candidates": cands});
+    std::fs::write(a.out.join("prior.json"), serde_json::to_string_pretty(&prior).unwrap())
+        .map_err(|e| e.to_string())?;
+    println!("view 1: p1 = {:?}, X1 = {:.3?}, best next view {}", g.p1, g.x1.as_slice(), g.best);
+    if let Some(p2) = &a.image2 {
+        let img2 = load_rgb(p2)?;
+        if (img2.width(), img2.height()) != (img1.width(), img1.height()) {
+            return Err(format!(
+                "{} is {}x{}, view 1 is {fw}x{fh} (one camera)",
+                p2.display(),
+                img2.width(),
+                img2.height()
+            ));
+        }
+        let f2 = Frame::new(img2.as_raw(), fw, fh, 3 * fw)?;
+        pipe.refine(&f2, &k, &pose(&a.pose2, "--pose2")?).map_err(|e| e.to_string())?;
+        let act = pipe.act(a.seed).map_err(|e| e.to_string())?;
+        write_npy(&a.out.join("D2.npy"), h, w, pipe.depth())?;
+        write_npy(&a.out.join("A2.npy"), h, w, pipe.affordance())?;
+        depth_png(pipe.depth(), h, w, act.pixel, &a.out.join("D2.png"))?;
+        affordance_png(pipe.affordance(), &small, act.pixel, &a.out.join("A2.png"))?;
+        let j = serde_json::json!({"pixel": [act.pixel.0, act.pixel.1], "point": act.point.as_slice(),
+            "rotation_rows": (0..3).map(|r| act.rotation.row(r).iter().copied().collect::<Vec<_>>()).collect::<Vec<_>>(),
+            "score": act.score, "proposal": act.proposal, "seed": a.seed});
+        std::fs::write(a.out.join("action.json"), serde_json::to_string_pretty(&j).unwrap())
+            .map_err(|e| e.to_string())?;
+        println!("action: point {:.3?}, score {:.3}", act.point.as_slice(), act.score);
+    }
+    println!("wrote {}", a.out.display());
+    Ok(())
+}
