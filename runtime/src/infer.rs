@@ -54,16 +54,7 @@ fn pose(v: &[f64], what: &str) -> Result<Matrix4<f64>, String> {
 }
 
 fn write_npy(path: &Path, h: usize, w: usize, data: &[f32]) -> Result<(), String> {
-    let mut header = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({h}, {w}), }}");
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut b = b"\x93NUMPY\x01\x00".to_vec();
-    b.extend((header.len() as u16).to_le_bytes());
-    b.extend(header.as_bytes());
-    b.extend(data.iter().flat_map(|v| v.to_le_bytes()));
-    std::fs::write(path, b).map_err(|e| format!("{}: {e}", path.display()))
+    imagemanip_runtime::npy::write_f32(path, &[h, w], data).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 /// A perceptually ordered dark-blue -> teal -> yellow ramp (viridis-like), t in [0, 1].

@@ -12,6 +12,7 @@
 pub mod fusion;
 pub mod geometry;
 pub mod input;
+pub mod npy;
 pub mod pipeline;
 pub mod plan;
 pub mod prior;

@@ -23,26 +23,12 @@ pub fn oracle(module: &str, args: &[&std::ffi::OsStr]) {
     assert!(st.status.success(), "oracle failed: {}", String::from_utf8_lossy(&st.stderr));
 }
 
-fn npy(path: &Path, descr: &str, shape: &[usize], bytes: &[u8]) {
-    let dims = shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", ");
-    let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': ({dims},), }}");
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut b = b"\x93NUMPY\x01\x00".to_vec();
-    b.extend((header.len() as u16).to_le_bytes());
-    b.extend(header.as_bytes());
-    b.extend(bytes);
-    std::fs::write(path, b).unwrap();
-}
-
 pub fn write_npy_f32(path: &Path, shape: &[usize], data: &[f32]) {
-    npy(path, "<f4", shape, &data.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<_>>());
+    imagemanip_runtime::npy::write_f32(path, shape, data).unwrap();
 }
 
 pub fn write_npy_u8(path: &Path, shape: &[usize], data: &[u8]) {
-    npy(path, "|u1", shape, data);
+    imagemanip_runtime::npy::write_u8(path, shape, data).unwrap();
 }
 
 /// A tensor of an oracle output file as f64.
