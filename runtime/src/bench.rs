@@ -34,6 +34,9 @@ pub struct BenchArgs {
     /// Also run ONNX Runtime (the oracle's graph, same weights), alternating.
     #[arg(long)]
     vs_ort: bool,
+    /// Per-layer time and GFLOP/s of the single view (10 profiled runs, medians).
+    #[arg(long)]
+    profile: bool,
     #[arg(long)]
     json: bool,
 }
@@ -223,6 +226,24 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
             two.push(ms(p0, p3));
         }
     }
+    let mut profile = Vec::new();
+    if a.profile {
+        let mut runs: Vec<Vec<(String, f64, f64)>> = Vec::new();
+        for _ in 0..10 {
+            let mut v = Vec::new();
+            let plan = &mut pipe.prior.plan;
+            plan.set_input(&x)?;
+            for st in [Stage::Encoder, Stage::Decoder, Stage::Heads] {
+                plan.run_stage_profiled(st, &mut v).map_err(|e| e.to_string())?;
+            }
+            runs.push(v);
+        }
+        for i in 0..runs[0].len() {
+            let (name, flops, _) = runs[0][i].clone();
+            let ms = median(&runs.iter().map(|r| r[i].2 * 1e3).collect::<Vec<_>>());
+            profile.push(serde_json::json!({"op": name, "ms": r3(ms), "gflops": r3(flops / ms / 1e6)}));
+        }
+    }
     let plan = &pipe.prior.plan;
     let mut report = serde_json::json!({
         "bench": "single_view", "res": format!("{h}x{w}"), "threads": a.threads, "isa": isa.name(), "runs": a.runs,
@@ -232,6 +253,9 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         "two_view_over_single": r3(median(&two) / median(&total)),
         "peak_rss_bytes": peak_rss(),
     });
+    if a.profile {
+        report["profile"] = profile.into();
+    }
     if let Some(mut o) = ort {
         let rss: u64 = o.ask("rss")?.parse().map_err(|e: std::num::ParseIntError| e.to_string())?;
         let _ = o.ask("quit");

@@ -31,7 +31,8 @@ pub struct SingleViewPlan {
     pool: ThreadPool,
     model: PackedModel,
     convs: Vec<String>,
-    ops: Vec<(Stage, Op)>,
+    /// Immutable once built; shared so that running an op can borrow the plan mutably.
+    ops: std::sync::Arc<[(Stage, Op)]>,
     arena: Vec<Tensor>,
     input: usize,
     /// Slots of s2, s4, s8, s16, s32 after the encoder (still live when the plan ends).
@@ -188,7 +189,7 @@ impl SingleViewPlan {
             pool: ThreadPool::new(threads),
             model,
             convs,
-            ops,
+            ops: ops.into(),
             arena,
             input,
             levels,
@@ -218,6 +219,38 @@ impl SingleViewPlan {
                 "levels {:?} levels2 {:?} features {} features2 {}\n",
                 self.levels, self.levels2, self.features, self.features2
             )
+    }
+
+    /// Run `stage` timing every op: (op label, FLOPs as specified, seconds) appended to
+    /// `out` (which the caller sizes; profiling is not the hot path).
+    pub fn run_stage_profiled(&mut self, stage: Stage, out: &mut Vec<(String, f64, f64)>) -> Result<(), KernelError> {
+        if matches!(stage, Stage::Heads | Stage::Heads2) {
+            let t = std::time::Instant::now();
+            self.run_stage(stage)?;
+            let (h, w) = self.hw;
+            let flops = 2.0 * (self.model.heads.macs_per_pixel() * h * w) as f64;
+            out.push(("heads (depth + affordance)".into(), flops, t.elapsed().as_secs_f64()));
+            return Ok(());
+        }
+        let ops = self.ops.clone();
+        for (_, op) in ops.iter().filter(|(st, _)| *st == stage) {
+            let t = std::time::Instant::now();
+            let (label, flops) = match op {
+                Op::Conv { conv, out: o, .. } => {
+                    let name = self.convs[*conv].clone();
+                    let sh = self.arena[*o].shape();
+                    let f = 2.0 * self.model.convs[&name].spec().macs(sh.h, sh.w) as f64;
+                    self.run_op(op)?;
+                    (name, f)
+                }
+                Op::MaxPool { .. } => {
+                    self.run_op(op)?;
+                    ("encoder.maxpool".to_string(), 0.0)
+                }
+            };
+            out.push((label, flops, t.elapsed().as_secs_f64()));
+        }
+        Ok(())
     }
 
     /// Bytes of all activation slots.
@@ -275,32 +308,36 @@ impl SingleViewPlan {
                 &mut [&mut self.depth, &mut self.affordance],
             );
         }
-        for (st, op) in &self.ops {
-            if *st != stage {
-                continue;
-            }
-            match op {
-                Op::Conv { conv, inputs, residual, out } => {
-                    // Take the output out of the arena so that inputs can be borrowed.
-                    let mut o = std::mem::replace(&mut self.arena[*out], Tensor::zeros(Shape::new(0, 0, 0, 0)));
-                    let r = {
-                        let views: [_; 2] = [self.arena[inputs[0]].view(), self.arena[*inputs.last().unwrap()].view()];
-                        let ins = &views[..inputs.len()];
-                        let res = residual.map(|i| self.arena[i].view());
-                        self.k.conv2d(&self.pool, &self.model.convs[&self.convs[*conv]], ins, res, o.view_mut())
-                    };
-                    self.arena[*out] = o;
-                    r?;
-                }
-                Op::MaxPool { input, out } => {
-                    let mut o = std::mem::replace(&mut self.arena[*out], Tensor::zeros(Shape::new(0, 0, 0, 0)));
-                    let r = self.k.maxpool3x3s2(&self.pool, self.arena[*input].view(), o.view_mut());
-                    self.arena[*out] = o;
-                    r?;
-                }
+        let ops = self.ops.clone(); // a reference count, not an allocation
+        for (st, op) in ops.iter() {
+            if *st == stage {
+                self.run_op(op)?;
             }
         }
         Ok(())
+    }
+
+    fn run_op(&mut self, op: &Op) -> Result<(), KernelError> {
+        match op {
+            Op::Conv { conv, inputs, residual, out } => {
+                // Take the output out of the arena so that inputs can be borrowed.
+                let mut o = std::mem::replace(&mut self.arena[*out], Tensor::zeros(Shape::new(0, 0, 0, 0)));
+                let r = {
+                    let views: [_; 2] = [self.arena[inputs[0]].view(), self.arena[*inputs.last().unwrap()].view()];
+                    let ins = &views[..inputs.len()];
+                    let res = residual.map(|i| self.arena[i].view());
+                    self.k.conv2d(&self.pool, &self.model.convs[&self.convs[*conv]], ins, res, o.view_mut())
+                };
+                self.arena[*out] = o;
+                r
+            }
+            Op::MaxPool { input, out } => {
+                let mut o = std::mem::replace(&mut self.arena[*out], Tensor::zeros(Shape::new(0, 0, 0, 0)));
+                let r = self.k.maxpool3x3s2(&self.pool, self.arena[*input].view(), o.view_mut());
+                self.arena[*out] = o;
+                r
+            }
+        }
     }
 
     pub fn forward(&mut self) -> Result<(), KernelError> {
