@@ -6,8 +6,9 @@
 //! * [`prior`]: the global visual prior and the scored candidates.
 //! * [`fusion`]: token-wise fusion of view 2 into view 1's encoder levels.
 //! * [`pipeline`]: the robot loop's calls: global prior, refine, act.
+//! * [`npy`]: writing NumPy arrays (`imagemanip infer`, the oracle tests).
 //!
-//! Still to come (issue 4): `imagemanip infer` and the two-view benchmark.
+//! The `imagemanip` binary (`src/main.rs`) adds `infer`, `bench`, `weights` and `robot`.
 
 pub mod fusion;
 pub mod geometry;

@@ -212,15 +212,6 @@ impl SingleViewPlan {
         &self.pool
     }
 
-    /// The plan, one line per op (for debugging and docs).
-    pub fn describe(&self) -> String {
-        self.ops.iter().map(|(st, op)| format!("{st:?} {op:?}\n")).collect::<String>()
-            + &format!(
-                "levels {:?} levels2 {:?} features {} features2 {}\n",
-                self.levels, self.levels2, self.features, self.features2
-            )
-    }
-
     /// Run `stage` timing every op: (op label, FLOPs as specified, seconds) appended to
     /// `out` (which the caller sizes; profiling is not the hot path).
     pub fn run_stage_profiled(&mut self, stage: Stage, out: &mut Vec<(String, f64, f64)>) -> Result<(), KernelError> {

@@ -4,12 +4,14 @@
 //! * [`config`]: the configuration every weights file carries.
 //! * [`contract`]: every tensor's PyTorch name and shape, from the config.
 //! * [`file`]: safetensors through mmap (f32, f16, bf16 -> f32), and writing.
+//! * [`checkpoint`], [`pickle`]: PyTorch checkpoints as `torch.save` writes them, read
+//!   without Python by a restricted, bounded pickle machine.
 //! * [`check`]: all problems of a file at once, each naming its tensor.
 //! * [`pack`]: BatchNorm folding and prepacking into the kernels' layouts, once.
 //! * [`init`]: complete random initialisations (He-style, non-trivial BN statistics).
 //!
-//! Not yet built (issue 3): PyTorch checkpoints (zip + restricted pickle), `weights
-//! convert`, the Python reference and oracle, fixtures, fuzzing.
+//! The independent reference (the PyTorch model, the ONNX Runtime oracle, the numpy
+//! pipeline) is the Python package in `weights/python/`.
 
 pub mod check;
 pub mod checkpoint;
