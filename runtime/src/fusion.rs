@@ -13,7 +13,8 @@ pub struct Fusion {
     w: usize,
     /// Per view-1 pixel: its landing pixel in view 2 (continuous u2, v2), or NaN.
     landing: Vec<(f64, f64)>,
-    scratch: Vec<u32>,
+    /// One vote buffer per pool thread (tasks take bands of token rows).
+    scratch: Vec<std::sync::Mutex<Vec<u32>>>,
     /// Per fused level: the match of each view-1 token (-1: none) and its votes.
     pub matches: Vec<Vec<i32>>,
     pub votes: Vec<Vec<u32>>,
@@ -22,14 +23,16 @@ pub struct Fusion {
 }
 
 impl Fusion {
-    pub fn new(h: usize, w: usize, strides: &[usize], channels: &[usize]) -> Self {
+    pub fn new(h: usize, w: usize, strides: &[usize], channels: &[usize], threads: usize) -> Self {
         let tokens = |s: usize| (h / s) * (w / s);
         let shape = |s: usize, c: usize| Shape::new(c, h / s, w / s, 1);
         Self {
             h,
             w,
             landing: vec![(f64::NAN, f64::NAN); h * w],
-            scratch: Vec::with_capacity(strides.iter().map(|s| s * s).max().unwrap_or(0)),
+            scratch: (0..threads.max(1))
+                .map(|_| std::sync::Mutex::new(Vec::with_capacity(strides.iter().map(|s| s * s).max().unwrap_or(0))))
+                .collect(),
             matches: strides.iter().map(|&s| vec![-1; tokens(s)]).collect(),
             votes: strides.iter().map(|&s| vec![0; tokens(s)]).collect(),
             gathered: strides.iter().zip(channels).map(|(&s, &c)| Tensor::zeros(shape(s, c))).collect(),
@@ -66,41 +69,54 @@ impl Fusion {
         });
     }
 
-    /// Matches at level index `li` of stride `s`.
-    pub fn match_level(&mut self, li: usize, s: usize, min_votes: f64) {
-        let (h, w) = (self.h, self.w);
-        let (th, tw) = (h / s, w / s);
-        for ty in 0..th {
-            for tx in 0..tw {
-                self.scratch.clear();
-                for v in ty * s..(ty + 1) * s {
-                    for u in tx * s..(tx + 1) * s {
-                        let (u2, v2) = self.landing[v * w + u];
-                        if !u2.is_nan() {
-                            // floor(v2 / s), floor(u2 / s), in f64 as the oracle does.
-                            let t2 = ((v2 / s as f64).floor() as usize) * tw + (u2 / s as f64).floor() as usize;
-                            self.scratch.push(t2 as u32);
+    /// Matches at level index `li` of stride `s`, token rows in bands over `pool`.
+    pub fn match_level(&mut self, li: usize, s: usize, min_votes: f64, pool: &ThreadPool) {
+        let (w, th, tw) = (self.w, self.h / s, self.w / s);
+        struct Out(*mut i32, *mut u32);
+        // SAFETY: each task writes the tokens of its own band of rows.
+        unsafe impl Sync for Out {}
+        let out = Out(self.matches[li].as_mut_ptr(), self.votes[li].as_mut_ptr());
+        let (landing, scratch) = (&self.landing, &self.scratch);
+        let bands = scratch.len().min(th).max(1);
+        pool.run(bands, &|b| {
+            let out = &out;
+            let mut votes = scratch[b].lock().unwrap_or_else(|e| e.into_inner());
+            for ty in (b * th / bands)..((b + 1) * th / bands) {
+                for tx in 0..tw {
+                    votes.clear();
+                    for v in ty * s..(ty + 1) * s {
+                        for u in tx * s..(tx + 1) * s {
+                            let (u2, v2) = landing[v * w + u];
+                            if !u2.is_nan() {
+                                // floor(v2 / s), floor(u2 / s), in f64 as the oracle does.
+                                votes.push(
+                                    ((v2 / s as f64).floor() as usize * tw + (u2 / s as f64).floor() as usize) as u32,
+                                );
+                            }
                         }
                     }
-                }
-                self.scratch.sort_unstable();
-                let (mut best, mut best_n, mut i) = (0u32, 0usize, 0);
-                while i < self.scratch.len() {
-                    let mut j = i;
-                    while j < self.scratch.len() && self.scratch[j] == self.scratch[i] {
-                        j += 1;
+                    votes.sort_unstable();
+                    // The longest run of one target wins; the first (lowest) on ties.
+                    let (mut best, mut best_n, mut i) = (0u32, 0usize, 0);
+                    while i < votes.len() {
+                        let mut j = i;
+                        while j < votes.len() && votes[j] == votes[i] {
+                            j += 1;
+                        }
+                        if j - i > best_n {
+                            (best, best_n) = (votes[i], j - i);
+                        }
+                        i = j;
                     }
-                    if j - i > best_n {
-                        (best, best_n) = (self.scratch[i], j - i);
+                    let t1 = ty * tw + tx;
+                    let m = if best_n > 0 && best_n as f64 >= min_votes * (s * s) as f64 { best as i32 } else { -1 };
+                    unsafe {
+                        *out.0.add(t1) = m;
+                        *out.1.add(t1) = best_n as u32;
                     }
-                    i = j;
                 }
-                let t1 = ty * tw + tx;
-                self.votes[li][t1] = best_n as u32;
-                self.matches[li][t1] =
-                    if best_n > 0 && best_n as f64 >= min_votes * (s * s) as f64 { best as i32 } else { -1 };
             }
-        }
+        });
     }
 
     /// Fuse level `li`: `level` holds f2 on entry (view 2's encoder) and the fused

@@ -56,7 +56,7 @@ impl Pipeline {
             c.fusion_strides.iter().map(|&s| ENCODER_CHANNELS[s.trailing_zeros() as usize - 1]).collect();
         let (n, f, ph) = (c.num_proposals, c.feature_dim(), c.policy_hidden);
         Self {
-            fusion: Fusion::new(h, w, &c.fusion_strides, &chans),
+            fusion: Fusion::new(h, w, &c.fusion_strides, &chans, plan.pool().threads()),
             pre2: Preprocess::new(c.input_hw, c.mean, c.std),
             d1: vec![0.0; h * w],
             pose1: Matrix4::identity(),
@@ -130,7 +130,7 @@ impl Pipeline {
         self.fusion.project(&self.d1, max_depth, &kn, &t21, self.prior.plan.pool());
         let min_votes = self.config().fusion_min_votes;
         for (li, &s) in self.strides.iter().enumerate() {
-            self.fusion.match_level(li, s, min_votes);
+            self.fusion.match_level(li, s, min_votes, self.prior.plan.pool());
         }
         let plan = &mut self.prior.plan;
         plan.run_stage(Stage::Encoder2).map_err(|e| PriorError::Kernel(e.to_string()))?;
