@@ -6,10 +6,10 @@
 use crate::fusion::Fusion;
 use crate::geometry::{self, Candidate, Intrinsics};
 use crate::input::{Frame, Preprocess};
-use crate::plan::{SingleViewPlan, Stage};
+use crate::plan::{features_at, SingleViewPlan, Stage};
 use crate::prior::{check_pose, GlobalPrior, Prior, PriorError};
 use imagemanip_kernels::rotation_from_6d;
-use imagemanip_weights::contract::ENCODER_CHANNELS;
+use imagemanip_weights::contract::{level_of_stride, ENCODER_CHANNELS};
 use nalgebra::{Matrix3, Matrix4, Vector3};
 
 /// The chosen action: contact point and gripper rotation [forward, left, up] in the
@@ -46,14 +46,15 @@ pub struct Pipeline {
     critic_h: Vec<f32>,
     scores: Vec<f32>,
     z: Vec<f32>,
+    /// P2 at the contact pixel.
+    pix: Vec<f32>,
 }
 
 impl Pipeline {
     pub fn new(plan: SingleViewPlan, max_depth: f32) -> Self {
         let c = plan.model().config.clone();
         let (h, w) = (c.input_hw[0], c.input_hw[1]);
-        let chans: Vec<usize> =
-            c.fusion_strides.iter().map(|&s| ENCODER_CHANNELS[s.trailing_zeros() as usize - 1]).collect();
+        let chans: Vec<usize> = c.fusion_strides.iter().map(|&s| ENCODER_CHANNELS[level_of_stride(s)]).collect();
         let (n, f, ph) = (c.num_proposals, c.feature_dim(), c.policy_hidden);
         Self {
             fusion: Fusion::new(h, w, &c.fusion_strides, &chans, plan.pool().threads()),
@@ -74,6 +75,7 @@ impl Pipeline {
             critic_h: vec![0.0; n * ph],
             scores: vec![0.0; n],
             z: vec![0.0; n * c.z_dim],
+            pix: vec![0.0; f],
             prior: Prior::new(plan, max_depth),
         }
     }
@@ -136,7 +138,7 @@ impl Pipeline {
         plan.run_stage(Stage::Encoder2).map_err(|e| PriorError::Kernel(e.to_string()))?;
         // Fuse view 2's coarse levels in place; Decoder2 reads view 1's fine levels.
         for (li, &stride) in self.strides.iter().enumerate() {
-            let lvl = stride.trailing_zeros() as usize - 1;
+            let lvl = level_of_stride(stride);
             let mut t = plan.take_level2(lvl);
             let conv = &plan.model().convs[&self.fusion_convs[li]];
             let r = self.fusion.fuse(li, &plan.kernels(), plan.pool(), conv, plan.level(lvl), &mut t);
@@ -175,12 +177,10 @@ impl Pipeline {
         let xc = self.kn.unproject(v, u, d2[v * w + u] as f64);
         let r1 = self.pose1.fixed_view::<3, 3>(0, 0).into_owned();
         let point = r1 * xc + self.pose1.fixed_view::<3, 1>(0, 3);
-        let p2 = plan.features2().view();
+        features_at(plan.features2(), v, u, &mut self.pix);
         for i in 0..n {
             let row = &mut self.actor_in[i * (f + zd)..(i + 1) * (f + zd)];
-            for ch in 0..f {
-                row[ch] = p2.get(ch, v, u);
-            }
+            row[..f].copy_from_slice(&self.pix);
             row[f..].copy_from_slice(&z[i * zd..(i + 1) * zd]);
         }
         let k = plan.kernels();
@@ -195,9 +195,7 @@ impl Pipeline {
             let [fwd, _, up] = rotation_from_6d([s6[0], s6[1], s6[2]], [s6[3], s6[4], s6[5]])
                 .map_err(|e| PriorError::Input(format!("proposal {i}: {e}")))?;
             let row = &mut self.critic_in[i * (f + 6)..(i + 1) * (f + 6)];
-            for ch in 0..f {
-                row[ch] = p2.get(ch, v, u);
-            }
+            row[..f].copy_from_slice(&self.pix);
             row[f..f + 3].copy_from_slice(&up);
             row[f + 3..].copy_from_slice(&fwd);
         }

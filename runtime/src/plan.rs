@@ -46,6 +46,15 @@ pub struct SingleViewPlan {
     hw: (usize, usize),
 }
 
+/// The `out.len()` channels of a blocked tensor at pixel (v, u), gathered once (the
+/// scorer, actor and critic rows all take the same pixel's features).
+pub fn features_at(t: &Tensor, v: usize, u: usize, out: &mut [f32]) {
+    let view = t.view();
+    for (ch, o) in out.iter_mut().enumerate() {
+        *o = view.get(ch, v, u);
+    }
+}
+
 /// Assigns slots: a value takes a free slot of its exact layout or a new one.
 struct Slots {
     shapes: Vec<Shape>,

@@ -6,7 +6,7 @@
 
 use crate::geometry::{self, Candidate, Intrinsics};
 use crate::input::{Frame, Preprocess};
-use crate::plan::SingleViewPlan;
+use crate::plan::{features_at, SingleViewPlan};
 use imagemanip_weights::contract::ENCODER_CHANNELS;
 use nalgebra::{Matrix4, Vector3};
 
@@ -43,6 +43,8 @@ pub struct Prior {
     pre: Preprocess,
     pub max_depth: f32,
     s32_mean: Vec<f32>,
+    /// P1 at p1.
+    pix: Vec<f32>,
     scorer_in: Vec<f32>,
     h1: Vec<f32>,
     h2: Vec<f32>,
@@ -73,6 +75,7 @@ impl Prior {
             pre: Preprocess::new(c.input_hw, c.mean, c.std),
             max_depth,
             s32_mean: vec![0.0; ENCODER_CHANNELS[4]],
+            pix: vec![0.0; c.feature_dim()],
             scorer_in: vec![0.0; n * width],
             h1: vec![0.0; n * c.policy_hidden],
             h2: vec![0.0; n * (c.policy_hidden / 2)],
@@ -119,13 +122,11 @@ impl Prior {
         k.global_avg_pool(self.plan.pool(), self.plan.level(4).view(), &mut self.s32_mean).map_err(kerr)?;
         let f = self.plan.model().config.feature_dim();
         let width = ENCODER_CHANNELS[4] + f + 8;
-        let p = self.plan.features().view();
+        features_at(self.plan.features(), v, u, &mut self.pix);
         for (i, cand) in self.candidates.iter().enumerate() {
             let row = &mut self.scorer_in[i * width..(i + 1) * width];
             row[..512].copy_from_slice(&self.s32_mean);
-            for ch in 0..f {
-                row[512 + ch] = p.get(ch, v, u);
-            }
+            row[512..512 + f].copy_from_slice(&self.pix);
             for (j, e) in cand.encoding.iter().enumerate() {
                 row[512 + f + j] = *e as f32;
             }

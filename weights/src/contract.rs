@@ -48,6 +48,12 @@ impl Out {
     }
 }
 
+/// Index of the encoder level of stride `s` (2, 4, 8, 16, 32 -> 0 .. 4) in
+/// [`ENCODER_CHANNELS`] and in the runtime's level lists.
+pub fn level_of_stride(s: usize) -> usize {
+    s.trailing_zeros() as usize - 1
+}
+
 /// The decoder block i's input channels: upsampled input, then the skip.
 pub fn decoder_inputs(c: &Config, i: usize) -> (usize, usize) {
     let up = if i == 0 { ENCODER_CHANNELS[4] } else { c.decoder_channels[i - 1] };
@@ -95,7 +101,7 @@ pub fn expected(c: &Config) -> Vec<TensorSpec> {
     o.linear("view_scorer.2", ph / 2, ph);
     o.linear("view_scorer.4", 1, ph / 2);
     for &s in &c.fusion_strides {
-        let ch = ENCODER_CHANNELS[s.trailing_zeros() as usize - 1];
+        let ch = ENCODER_CHANNELS[level_of_stride(s)];
         o.conv1x1_bias(&format!("fusion.s{s}"), ch, 2 * ch);
     }
     o.linear("actor.0", ph, f + c.z_dim);

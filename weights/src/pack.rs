@@ -3,7 +3,7 @@
 
 use crate::check::CheckedWeights;
 use crate::config::Config;
-use crate::contract::{decoder_inputs, ENCODER_CHANNELS};
+use crate::contract::{decoder_inputs, level_of_stride, ENCODER_CHANNELS};
 use crate::file::Tensor;
 use crate::WeightsError;
 use imagemanip_kernels::{
@@ -102,7 +102,7 @@ pub fn conv_layers(c: &Config) -> Vec<(String, Option<String>, ConvSpec)> {
         v.push((format!("{p}.conv2"), Some(format!("{p}.conv2.1")), relu(w, w, 3, 1)));
     }
     for &s in &c.fusion_strides {
-        let ch = ENCODER_CHANNELS[s.trailing_zeros() as usize - 1];
+        let ch = ENCODER_CHANNELS[level_of_stride(s)];
         let src = SourceSpec { channels: ch, upsample: false };
         v.push((
             format!("fusion.s{s}"),
