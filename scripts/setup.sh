@@ -28,3 +28,38 @@ if ! "$venv/bin/python" -c "import numpy, onnx, onnxruntime, safetensors" >/dev/
 fi
 export IMAGEMANIP_PYTHON="$venv/bin/python"
 echo "oracle: $("$IMAGEMANIP_PYTHON" -c 'import onnxruntime, onnx, numpy; print("onnxruntime", onnxruntime.__version__, "onnx", onnx.__version__, "numpy", numpy.__version__)')"
+
+# MuJoCo 3.17.0 for the simulator (hal/sim, through mujoco-rs): the shared library
+# from the PyPI wheel, with the libmujoco.so link mujoco-rs links against.
+# .cargo/config.toml points the build at it; hal/sim/build.rs sets the run path.
+mj="$root/vendor/mujoco-3.17.0/lib"
+if [ ! -e "$mj/libmujoco.so" ]; then
+    echo "== unpacking MuJoCo 3.17.0 from the PyPI wheel into $mj"
+    tmp="$(mktemp -d)"
+    "$venv/bin/pip" download --quiet --disable-pip-version-check --no-deps mujoco==3.17.0 -d "$tmp"
+    mkdir -p "$mj"
+    "$venv/bin/python" - "$tmp" "$mj" <<'PY'
+import glob, shutil, sys, zipfile
+wheel = glob.glob(sys.argv[1] + "/mujoco-3.17.0-*.whl")[0]
+with zipfile.ZipFile(wheel) as z, z.open("mujoco/libmujoco.so.3.17.0") as src, \
+        open(sys.argv[2] + "/libmujoco.so.3.17.0", "wb") as dst:
+    shutil.copyfileobj(src, dst)
+PY
+    ln -sf libmujoco.so.3.17.0 "$mj/libmujoco.so"
+    rm -rf "$tmp"
+fi
+echo "mujoco: $(readlink -f "$mj/libmujoco.so")"
+
+# Offscreen rendering: EGL with Mesa's software rasteriser.
+egl_pkgs=(libegl1 libegl-mesa0 libgl1-mesa-dri)
+missing=()
+for p in "${egl_pkgs[@]}"; do
+    dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")
+done
+if [ ${#missing[@]} -gt 0 ]; then
+    echo "== installing ${missing[*]} (EGL + Mesa for the simulator's renderer)"
+    sudo_cmd=()
+    [ "$(id -u)" -ne 0 ] && sudo_cmd=(sudo)
+    "${sudo_cmd[@]}" apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive "${sudo_cmd[@]}" apt-get install -y -qq "${missing[@]}"
+fi

@@ -6,6 +6,8 @@
 //! * [`ik`], [`control`], [`executor`]: inverse kinematics, impedance controllers with
 //!   libfranka's torque shaping and limit checks, and the manipulation primitives with
 //!   the force-feedback loop (spec "Execution").
+//! * [`firmware`]: what the robot's controller does around a torque callback (shaping,
+//!   limits, reflexes, pacing), shared by the simulated backends.
 //! * [`mock`]: a pure-Rust arm that integrates the model's dynamics at 1 kHz against a
 //!   simple world (a hinged door, a drawer), for fast in-process tests.
 
@@ -13,6 +15,7 @@ pub mod arm;
 pub mod camera;
 pub mod control;
 pub mod executor;
+pub mod firmware;
 pub mod ik;
 pub mod instrument;
 pub mod mock;

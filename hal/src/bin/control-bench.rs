@@ -43,7 +43,7 @@ fn main() {
     'outer: loop {
         for ep in Episode::ALL {
             let (mut arm, action) = ep.setup();
-            arm.realtime = a.realtime;
+            arm.set_realtime(a.realtime);
             let mut gripper = arm.gripper();
             let mut arm = Instrumented::new(arm, 30_000);
             arm.enter = alloc_count::start;

@@ -8,11 +8,11 @@
 pub mod world;
 
 use crate::arm::{Arm, ArmError, CollisionThresholds, Gripper, GripperError, Torques};
-use crate::control::{LimitGuard, TorqueShaper};
+use crate::firmware::{Firmware, Plant};
 use crate::model::kinematics::{to_column_major, Frame};
 use crate::model::params::{GRIPPER_MAX_FORCE, GRIPPER_MAX_WIDTH, N};
 use crate::model::{Panda, Vector7};
-use crate::state::{Errors, RobotMode, RobotState};
+use crate::state::RobotState;
 use nalgebra::{Matrix3, Vector3};
 use std::cell::RefCell;
 use std::rc::Rc;
@@ -23,6 +23,12 @@ const DT: f64 = 1e-3;
 const SUBSTEPS: usize = 4;
 
 pub struct MockArm<W: World> {
+    plant: MockPlant<W>,
+    firmware: Firmware,
+}
+
+/// The mock's body: the model's dynamics against the world.
+struct MockPlant<W: World> {
     model: Panda,
     world: Rc<RefCell<W>>,
     q: Vector7,
@@ -31,48 +37,55 @@ pub struct MockArm<W: World> {
     tau_cmd: Vector7,
     force: Vector3<f64>,
     tau_ext: Vector7,
-    mode: RobotMode,
-    errors: Errors,
-    collision: CollisionThresholds,
-    shaper: TorqueShaper,
-    /// Viscous joint friction the robot does not compensate (Nm s/rad); 0 = ideal.
-    pub joint_damping: f64,
-    /// Pace the control loop to wall-clock 1 kHz, as the real robot does (else as
-    /// fast as it computes).
-    pub realtime: bool,
+    joint_damping: f64,
 }
 
 impl<W: World> MockArm<W> {
     pub fn new(q: [f64; N], world: W) -> Self {
         Self {
-            model: Panda::new(),
-            world: Rc::new(RefCell::new(world)),
-            q: Vector7::from(q),
-            dq: Vector7::zeros(),
-            time: 0.0,
-            tau_cmd: Vector7::zeros(),
-            force: Vector3::zeros(),
-            tau_ext: Vector7::zeros(),
-            mode: RobotMode::Idle,
-            errors: Errors::default(),
+            plant: MockPlant {
+                model: Panda::new(),
+                world: Rc::new(RefCell::new(world)),
+                q: Vector7::from(q),
+                dq: Vector7::zeros(),
+                time: 0.0,
+                tau_cmd: Vector7::zeros(),
+                force: Vector3::zeros(),
+                tau_ext: Vector7::zeros(),
+                joint_damping: 0.0,
+            },
             // Manipulation pushes and pulls: the mock's reflex sits above the task forces.
-            collision: CollisionThresholds { joint_torque: [60.0; 7], cartesian_force: [60.0; 6] },
-            shaper: TorqueShaper::libfranka(),
-            joint_damping: 0.0,
-            realtime: false,
+            firmware: Firmware::new(CollisionThresholds { joint_torque: [60.0; 7], cartesian_force: [60.0; 6] }),
         }
+    }
+
+    /// Viscous joint friction the robot does not compensate (Nm s/rad); 0 = ideal.
+    pub fn set_joint_damping(&mut self, d: f64) {
+        self.plant.joint_damping = d;
+    }
+
+    /// Pace the control loop to wall-clock 1 kHz, as the real robot does (else as
+    /// fast as it computes).
+    pub fn set_realtime(&mut self, on: bool) {
+        self.firmware.realtime = on;
     }
 
     /// The Franka Hand on this arm's world.
     pub fn gripper(&self) -> MockGripper<W> {
-        MockGripper { world: self.world.clone(), width: GRIPPER_MAX_WIDTH }
+        MockGripper { world: self.plant.world.clone(), width: GRIPPER_MAX_WIDTH }
     }
 
     pub fn world(&self) -> std::cell::Ref<'_, W> {
-        self.world.borrow()
+        self.plant.world.borrow()
     }
 
     pub fn state(&self) -> RobotState {
+        self.firmware.state(&self.plant)
+    }
+}
+
+impl<W: World> Plant for MockPlant<W> {
+    fn sense(&self) -> RobotState {
         let ee = self.model.o_t_ee(&self.q);
         let r: Matrix3<f64> = *ee.rotation.to_rotation_matrix().matrix();
         let tau_j = self.tau_cmd + self.model.gravity(&self.q);
@@ -86,14 +99,15 @@ impl<W: World> MockArm<W> {
             O_F_ext_hat_K: [self.force.x, self.force.y, self.force.z, 0.0, 0.0, 0.0],
             K_F_ext_hat_K: [fk.x, fk.y, fk.z, 0.0, 0.0, 0.0],
             time: Duration::from_secs_f64(self.time),
-            robot_mode: self.mode,
-            current_errors: self.errors,
             control_command_success_rate: 1.0,
+            ..RobotState::default()
         }
     }
 
     /// One 1 ms tick of physics with joint torques `tau` (gravity excluded).
-    fn step(&mut self, tau: &Vector7) {
+    fn actuate(&mut self, tau: &[f64; N]) {
+        let tau = Vector7::from(*tau);
+        self.tau_cmd = tau;
         let h = DT / SUBSTEPS as f64;
         let mut world = self.world.borrow_mut();
         for _ in 0..SUBSTEPS {
@@ -117,11 +131,8 @@ impl<W: World> MockArm<W> {
         self.time += DT;
     }
 
-    fn reflex(&mut self, e: Errors, what: String) -> ArmError {
-        self.mode = RobotMode::Reflex;
-        self.errors = e;
+    fn brake(&mut self) {
         self.dq = Vector7::zeros();
-        ArmError::Reflex { errors: e, what }
     }
 }
 
@@ -131,84 +142,21 @@ impl<W: World> Arm for MockArm<W> {
     }
 
     fn control_torques(&mut self, callback: &mut dyn FnMut(&RobotState, Duration) -> Torques) -> Result<(), ArmError> {
-        if self.mode == RobotMode::Reflex {
-            return Err(ArmError::NeedsRecovery);
-        }
-        self.mode = RobotMode::Move;
-        // libfranka shapes against the last commanded torque: zero when idle.
-        self.shaper.reset(Some([0.0; N]));
-        let guard = LimitGuard;
-        let mut period = Duration::ZERO;
-        let mut deadline = std::time::Instant::now();
-        loop {
-            if self.realtime {
-                // Sleep to just before the tick, then spin (sleep alone overshoots).
-                deadline += Duration::from_millis(1);
-                let now = std::time::Instant::now();
-                if deadline > now + Duration::from_micros(200) {
-                    std::thread::sleep(deadline - now - Duration::from_micros(150));
-                }
-                while std::time::Instant::now() < deadline {
-                    std::hint::spin_loop();
-                }
-            }
-            let s = self.state();
-            let out = callback(&s, period);
-            let tau = self.shaper.shape(out.tau_J);
-            if let Err(e) = guard.check(&s, &tau) {
-                let errors = match &e {
-                    ArmError::Reflex { errors, .. } => *errors,
-                    _ => Errors::default(),
-                };
-                return Err(self.reflex(errors, e.to_string()));
-            }
-            for i in 0..3 {
-                if self.force[i].abs() > self.collision.cartesian_force[i] {
-                    let what = format!(
-                        "contact force {:.1} N along base axis {i} beyond {}",
-                        self.force[i], self.collision.cartesian_force[i]
-                    );
-                    return Err(self.reflex(Errors { cartesian_reflex: true, ..Errors::default() }, what));
-                }
-            }
-            for i in 0..N {
-                if self.tau_ext[i].abs() > self.collision.joint_torque[i] {
-                    let what = format!(
-                        "external torque {:.1} Nm on joint {} beyond {}",
-                        self.tau_ext[i],
-                        i + 1,
-                        self.collision.joint_torque[i]
-                    );
-                    return Err(self.reflex(Errors { joint_reflex: true, ..Errors::default() }, what));
-                }
-            }
-            self.tau_cmd = Vector7::from(tau);
-            let tau = self.tau_cmd;
-            self.step(&tau);
-            period = Duration::from_millis(1);
-            if out.finished {
-                self.mode = RobotMode::Idle;
-                return Ok(());
-            }
-        }
+        self.firmware.control(&mut self.plant, callback)
     }
 
     fn set_collision_behavior(&mut self, thresholds: CollisionThresholds) -> Result<(), ArmError> {
-        self.collision = thresholds;
+        self.firmware.collision = thresholds;
         Ok(())
     }
 
     fn stop(&mut self) -> Result<(), ArmError> {
-        if self.mode == RobotMode::Move {
-            self.mode = RobotMode::Idle;
-        }
-        self.dq = Vector7::zeros();
+        self.firmware.stop(&mut self.plant);
         Ok(())
     }
 
     fn automatic_error_recovery(&mut self) -> Result<(), ArmError> {
-        self.mode = RobotMode::Idle;
-        self.errors = Errors::default();
+        self.firmware.recover();
         Ok(())
     }
 }

@@ -51,15 +51,22 @@ pub struct Load(pub Body);
 impl Load {
     /// The Franka Hand with both fingers, at zero opening.
     pub fn franka_hand() -> Self {
+        Self::franka_hand_opened(0.0)
+    }
+
+    /// The Franka Hand with its fingers `width` apart (each at +-width/2 along the
+    /// hand's y): the fingers' symmetric motion moves the inertia, not the mass centre.
+    pub fn franka_hand_opened(width: f64) -> Self {
         let (c, s) = (params::HAND_YAW.cos(), params::HAND_YAW.sin());
         let r = Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0);
         let hand = Body::from(&params::HAND);
-        let finger = Body {
+        let [ixx, iyy, izz] = params::FINGER_INERTIA;
+        let finger = |y: f64| Body {
             mass: params::FINGER_MASS,
-            com: Vector3::new(0.0, 0.0, params::FINGER_Z),
-            inertia: Matrix3::zeros(),
+            com: Vector3::new(0.0, y, params::FINGER_Z),
+            inertia: Matrix3::from_diagonal(&Vector3::new(ixx, iyy, izz)),
         };
-        let in_hand = hand.combined(&finger).combined(&finger);
+        let in_hand = hand.combined(&finger(width / 2.0)).combined(&finger(-width / 2.0));
         Load(Body { mass: in_hand.mass, com: r * in_hand.com, inertia: r * in_hand.inertia * r.transpose() })
     }
     pub fn none() -> Self {

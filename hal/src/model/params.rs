@@ -96,8 +96,11 @@ pub const LINKS: [Inertial; N] = [
 /// The Franka Hand body in the hand frame (franka_description).
 pub const HAND: Inertial =
     Inertial { mass: 0.73, com: [-0.01, 0.0, 0.03], inertia: [0.001, 0.0025, 0.0017, 0.0, 0.0, 0.0] };
-/// Each finger: mass, and its frame's offset in the hand frame (at zero opening).
+/// Each finger: mass, its inertia about its centre of mass (xx, yy, zz; franka_description),
+/// and its frame's offset in the hand frame (at zero opening). The fingers slide
+/// along the hand's y axis, symmetrically.
 pub const FINGER_MASS: f64 = 0.015;
+pub const FINGER_INERTIA: [f64; 3] = [2.375e-6, 2.375e-6, 7.5e-7];
 pub const FINGER_Z: f64 = 0.0584;
 /// Gripper opening range (m) and grasp force limit (N) of the Franka Hand.
 pub const GRIPPER_MAX_WIDTH: f64 = 0.08;

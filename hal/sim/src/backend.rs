@@ -1,0 +1,124 @@
+//! HAL backends on the world: the arm (the 1 kHz torque loop steps the physics in
+//! lock-step, under the same firmware as every simulated arm), the hand, the camera.
+
+use crate::camera::Capture;
+use crate::world::World;
+use imagemanip_hal::arm::{
+    Arm, ArmError, Camera, CameraError, CollisionThresholds, FrameInfo, Gripper, GripperError, Torques,
+};
+use imagemanip_hal::firmware::{Firmware, Plant};
+use imagemanip_hal::model::params::{GRIPPER_MAX_FORCE, GRIPPER_MAX_WIDTH, N};
+use imagemanip_hal::state::RobotState;
+use std::cell::RefCell;
+use std::rc::Rc;
+use std::time::Duration;
+
+pub type Shared = Rc<RefCell<World>>;
+
+struct WorldPlant(Shared);
+
+impl Plant for WorldPlant {
+    fn sense(&self) -> RobotState {
+        self.0.borrow().sense()
+    }
+    fn actuate(&mut self, tau: &[f64; N]) {
+        self.0.borrow_mut().step(tau);
+    }
+    fn brake(&mut self) {
+        // The brakes engage: hold where the arm is, a few ticks to come to rest.
+        let mut w = self.0.borrow_mut();
+        let q = w.q();
+        w.idle(&q, 20);
+    }
+}
+
+pub struct SimArm {
+    plant: WorldPlant,
+    firmware: Firmware,
+}
+
+impl SimArm {
+    pub fn new(world: Shared) -> Self {
+        // The manipulation forces stay below these; a jam trips them as on the robot.
+        let thresholds = CollisionThresholds { joint_torque: [40.0, 40.0, 36.0, 36.0, 24.0, 20.0, 16.0], cartesian_force: [60.0; 6] };
+        Self { plant: WorldPlant(world), firmware: Firmware::new(thresholds) }
+    }
+
+    pub fn set_realtime(&mut self, on: bool) {
+        self.firmware.realtime = on;
+    }
+}
+
+impl Arm for SimArm {
+    fn read_once(&mut self) -> Result<RobotState, ArmError> {
+        Ok(self.firmware.state(&self.plant))
+    }
+    fn control_torques(&mut self, callback: &mut dyn FnMut(&RobotState, Duration) -> Torques) -> Result<(), ArmError> {
+        self.firmware.control(&mut self.plant, callback)
+    }
+    fn set_collision_behavior(&mut self, thresholds: CollisionThresholds) -> Result<(), ArmError> {
+        self.firmware.collision = thresholds;
+        Ok(())
+    }
+    fn stop(&mut self) -> Result<(), ArmError> {
+        self.firmware.stop(&mut self.plant);
+        Ok(())
+    }
+    fn automatic_error_recovery(&mut self) -> Result<(), ArmError> {
+        self.firmware.recover();
+        Ok(())
+    }
+}
+
+pub struct SimGripper(pub Shared);
+
+impl Gripper for SimGripper {
+    fn move_to(&mut self, width: f64, _speed: f64) -> Result<(), GripperError> {
+        if !(0.0..=GRIPPER_MAX_WIDTH).contains(&width) {
+            return Err(GripperError::Width(width, GRIPPER_MAX_WIDTH));
+        }
+        self.0.borrow_mut().move_fingers(width, 20.0);
+        Ok(())
+    }
+    fn grasp(&mut self, width: f64, _speed: f64, force: f64, epsilon: f64) -> Result<bool, GripperError> {
+        if !(0.0..=GRIPPER_MAX_WIDTH).contains(&width) {
+            return Err(GripperError::Width(width, GRIPPER_MAX_WIDTH));
+        }
+        if !(0.0..=GRIPPER_MAX_FORCE).contains(&force) {
+            return Err(GripperError::Backend(format!("grasp force {force} N outside 0..={GRIPPER_MAX_FORCE}")));
+        }
+        let mut w = self.0.borrow_mut();
+        let held = w.grasp(force);
+        // libfranka: success when the final width is within epsilon of the target.
+        Ok(held && (w.finger_width() - width).abs() <= epsilon)
+    }
+    fn width(&mut self) -> Result<f64, GripperError> {
+        Ok(self.0.borrow().finger_width())
+    }
+}
+
+/// The wrist camera; the last capture's depth and labels stay readable for evaluation.
+pub struct SimCamera {
+    world: Shared,
+    pub last: Option<Capture>,
+}
+
+impl SimCamera {
+    pub fn new(world: Shared) -> Self {
+        Self { world, last: None }
+    }
+}
+
+impl Camera for SimCamera {
+    fn capture(&mut self, rgb: &mut [u8]) -> Result<FrameInfo, CameraError> {
+        let mut w = self.world.borrow_mut();
+        let c = w.capture().map_err(|e| CameraError::Backend(e.to_string()))?;
+        if rgb.len() < c.rgb.len() {
+            return Err(CameraError::Buffer { have: rgb.len(), need: c.rgb.len() });
+        }
+        rgb[..c.rgb.len()].copy_from_slice(&c.rgb);
+        let info = c.info;
+        self.last = Some(c);
+        Ok(info)
+    }
+}

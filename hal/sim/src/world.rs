@@ -1,0 +1,480 @@
+//! One episode's MuJoCo world: the model built from a [`SceneSpec`], its state, and
+//! what the robot's firmware and the hand would do around the physics: gravity
+//! compensation with the robot's own model, the momentum observer, the hand's
+//! force-limited finger controller, and the hold of an idle arm.
+
+use crate::objects::{Category, JointKind, ObjectSpec};
+use crate::observer::{wrench, MomentumObserver};
+use crate::scene::SceneSpec;
+use imagemanip_hal::camera::HandEye;
+use imagemanip_hal::model::kinematics::to_column_major;
+use imagemanip_hal::model::params::{GRIPPER_MAX_WIDTH, N, TCP_D};
+use imagemanip_hal::model::{Panda, Vector6, Vector7};
+use imagemanip_hal::state::RobotState;
+use mujoco_rs::prelude::*;
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use std::rc::Rc;
+use std::time::Duration;
+
+pub const DT: f64 = 1e-3;
+
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("MuJoCo rejected the generated model: {0}")]
+    Model(String),
+    #[error("the generated model lacks {0}")]
+    Missing(String),
+    #[error("renderer: {0}")]
+    Render(String),
+    #[error("this build has no renderer (feature `render` of imagemanip-sim is off)")]
+    NoRenderer,
+}
+
+/// Indices into MuJoCo's arrays, looked up once by name.
+#[derive(Clone, Debug)]
+struct Ids {
+    arm_qpos: [usize; N],
+    arm_dof: [usize; N],
+    arm_act: [usize; N],
+    finger_qpos: [usize; 2],
+    finger_dof: [usize; 2],
+    finger_act: [usize; 2],
+    part_qpos: usize,
+    hand_body: usize,
+    part_body: usize,
+    camera: usize,
+    pads: [usize; 2],
+    handle_geoms: Vec<usize>,
+    part_geoms: Vec<usize>,
+    carcass_geoms: Vec<usize>,
+    handle_site: Option<usize>,
+    part_front_site: usize,
+}
+
+/// A grasp: a stiff spring between the fingertip point and the point of the part it
+/// closed on, saturated at the friction the finger force allows (the part slips
+/// beyond it). Engaged only when both pads close on the handle.
+#[derive(Clone, Copy, Debug)]
+struct Grasp {
+    on_part: Vector3<f64>,
+    on_hand: Vector3<f64>,
+    limit: f64,
+    prev_gap: Option<Vector3<f64>>,
+}
+
+const GRASP_K: f64 = 3000.0;
+const GRASP_D: f64 = 60.0;
+const GRASP_MU: f64 = 1.0;
+/// A gap beyond this (m) means the handle slipped out of the fingers.
+const GRASP_LOST: f64 = 0.025;
+
+/// The hold of an idle arm (libfranka's joint impedance example gains).
+const HOLD_K: [f64; N] = [600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0];
+const HOLD_D: [f64; N] = [50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0];
+
+pub struct World {
+    pub spec: SceneSpec,
+    pub hand_eye: HandEye,
+    /// The robot's model of itself (gravity compensation, observer), as on the robot.
+    pub panda: Panda,
+    model: Rc<MjModel>,
+    data: MjData<Rc<MjModel>>,
+    ids: Ids,
+    observer: MomentumObserver,
+    tau_cmd: Vector7,
+    tau_j: Vector7,
+    wrench: Vector6,
+    finger_width: f64,
+    finger_force: f64,
+    grasp: Option<Grasp>,
+    part_initial: f64,
+    ticks: u64,
+    #[cfg(feature = "render")]
+    renderer: Option<mujoco_rs::renderer::MjRenderer>,
+}
+
+fn id(model: &MjModel, kind: MjtObjBase, name: &str) -> Result<usize, SimError> {
+    model.name_to_id(kind, name).ok_or_else(|| SimError::Missing(name.to_string()))
+}
+
+impl World {
+    pub fn new(spec: SceneSpec, hand_eye: HandEye) -> Result<Self, SimError> {
+        let xml = spec.mjcf(&hand_eye);
+        let model = Rc::new(MjModel::from_xml_string(&xml).map_err(|e| SimError::Model(e.to_string()))?);
+        let ids = Self::lookup(&model)?;
+        let data = MjData::new(model.clone());
+        let mut w = Self {
+            spec,
+            hand_eye,
+            panda: Panda::new(),
+            model,
+            data,
+            ids,
+            observer: MomentumObserver::new(100.0, DT),
+            tau_cmd: Vector7::zeros(),
+            tau_j: Vector7::zeros(),
+            wrench: Vector6::zeros(),
+            finger_width: GRIPPER_MAX_WIDTH,
+            finger_force: 20.0,
+            grasp: None,
+            part_initial: 0.0,
+            ticks: 0,
+            #[cfg(feature = "render")]
+            renderer: None,
+        };
+        let initial = w.spec.object.initial;
+        w.data.qpos_mut()[w.ids.part_qpos] = initial;
+        for k in 0..2 {
+            w.data.qpos_mut()[w.ids.finger_qpos[k]] = GRIPPER_MAX_WIDTH / 2.0;
+        }
+        w.part_initial = initial;
+        w.set_arm(imagemanip_hal::model::params::Q_HOME);
+        Ok(w)
+    }
+
+    fn lookup(model: &MjModel) -> Result<Ids, SimError> {
+        use mujoco_rs::mujoco_c::_mjtObjBase::*;
+        let joint = |name: &str| -> Result<(usize, usize), SimError> {
+            let j = id(model, mjOBJ_JOINT, name)?;
+            Ok((model.jnt_qposadr()[j] as usize, model.jnt_dofadr()[j] as usize))
+        };
+        let mut arm_qpos = [0; N];
+        let mut arm_dof = [0; N];
+        let mut arm_act = [0; N];
+        for i in 0..N {
+            (arm_qpos[i], arm_dof[i]) = joint(&format!("joint{}", i + 1))?;
+            arm_act[i] = id(model, mjOBJ_ACTUATOR, &format!("motor{}", i + 1))?;
+        }
+        let (l, ld) = joint("finger_left")?;
+        let (r, rd) = joint("finger_right")?;
+        let (part_qpos, _) = joint("part_joint")?;
+        let part_body = id(model, mjOBJ_BODY, "part")?;
+        let object_body = id(model, mjOBJ_BODY, "object")?;
+        let mut handle_geoms = Vec::new();
+        let mut part_geoms = Vec::new();
+        let mut carcass_geoms = Vec::new();
+        for g in 0..model.ffi().ngeom as usize {
+            let name = model.id_to_name(mjOBJ_GEOM, g).unwrap_or("");
+            let body = model.geom_bodyid()[g] as usize;
+            if name.starts_with("handle") {
+                handle_geoms.push(g);
+            } else if body == part_body {
+                part_geoms.push(g);
+            } else if body == object_body {
+                carcass_geoms.push(g);
+            }
+        }
+        Ok(Ids {
+            arm_qpos,
+            arm_dof,
+            arm_act,
+            finger_qpos: [l, r],
+            finger_dof: [ld, rd],
+            finger_act: [id(model, mjOBJ_ACTUATOR, "finger_left")?, id(model, mjOBJ_ACTUATOR, "finger_right")?],
+            part_qpos,
+            hand_body: id(model, mjOBJ_BODY, "hand")?,
+            part_body,
+            camera: id(model, mjOBJ_CAMERA, "wrist")?,
+            pads: [id(model, mjOBJ_GEOM, "finger_left_pad")?, id(model, mjOBJ_GEOM, "finger_right_pad")?],
+            handle_geoms,
+            part_geoms,
+            carcass_geoms,
+            handle_site: model.name_to_id(mjOBJ_SITE, "handle"),
+            part_front_site: id(model, mjOBJ_SITE, "part_front")?,
+        })
+    }
+
+    pub fn model(&self) -> &MjModel {
+        &self.model
+    }
+
+    pub fn data(&self) -> &MjData<Rc<MjModel>> {
+        &self.data
+    }
+
+    pub fn object(&self) -> &ObjectSpec {
+        &self.spec.object
+    }
+
+    /// Place the arm at `q` at rest (episode set-up only: a teleport, not a motion).
+    pub fn set_arm(&mut self, q: [f64; N]) {
+        for i in 0..N {
+            self.data.qpos_mut()[self.ids.arm_qpos[i]] = q[i];
+            self.data.qvel_mut()[self.ids.arm_dof[i]] = 0.0;
+        }
+        self.data.forward();
+        self.observer.reset();
+        self.tau_cmd = Vector7::zeros();
+        self.tau_j = self.panda.gravity(&Vector7::from(q));
+        self.wrench = Vector6::zeros();
+    }
+
+    pub fn q(&self) -> Vector7 {
+        Vector7::from_fn(|i, _| self.data.qpos()[self.ids.arm_qpos[i]])
+    }
+
+    pub fn dq(&self) -> Vector7 {
+        Vector7::from_fn(|i, _| self.data.qvel()[self.ids.arm_dof[i]])
+    }
+
+    pub fn time(&self) -> f64 {
+        self.ticks as f64 * DT
+    }
+
+    /// The arm's sensed state (mode and errors belong to the firmware).
+    pub fn sense(&self) -> RobotState {
+        let q = self.q();
+        let ee = self.panda.o_t_ee(&q);
+        let r: Matrix3<f64> = *ee.rotation.to_rotation_matrix().matrix();
+        let f = Vector3::new(self.wrench[0], self.wrench[1], self.wrench[2]);
+        let m = Vector3::new(self.wrench[3], self.wrench[4], self.wrench[5]);
+        let (fk, mk) = (r.transpose() * f, r.transpose() * m);
+        RobotState {
+            q: q.into(),
+            dq: self.dq().into(),
+            tau_J: self.tau_j.into(),
+            tau_ext_hat_filtered: self.observer.tau_ext().into(),
+            O_T_EE: to_column_major(&ee),
+            O_F_ext_hat_K: [f.x, f.y, f.z, m.x, m.y, m.z],
+            K_F_ext_hat_K: [fk.x, fk.y, fk.z, mk.x, mk.y, mk.z],
+            time: Duration::from_secs_f64(self.time()),
+            control_command_success_rate: 1.0,
+            ..RobotState::default()
+        }
+    }
+
+    /// One 1 ms tick: the motors apply `tau` plus the robot's gravity compensation.
+    pub fn step(&mut self, tau: &[f64; N]) {
+        let q = self.q();
+        let g = self.panda.gravity(&q);
+        self.tau_cmd = Vector7::from(*tau);
+        let applied = self.tau_cmd + g;
+        let ctrl = self.data.ctrl_mut();
+        for i in 0..N {
+            ctrl[self.ids.arm_act[i]] = applied[i];
+        }
+        self.fingers();
+        self.grasp_spring();
+        self.data.step();
+        self.ticks += 1;
+        // The joint torque sensors read what the motors gave (clamped at tau_max).
+        self.tau_j = Vector7::from_fn(|i, _| self.data.actuator_force()[self.ids.arm_act[i]]);
+        let (q, dq) = (self.q(), self.dq());
+        let tau_ext = self.observer.update(&self.panda, &q, &dq, &self.tau_j);
+        self.wrench = wrench(&self.panda, &q, &tau_ext);
+    }
+
+    /// `ticks` of an idle arm holding `q_hold` (the robot between motions).
+    pub fn idle(&mut self, q_hold: &Vector7, ticks: usize) {
+        for _ in 0..ticks {
+            let (q, dq) = (self.q(), self.dq());
+            let tau: [f64; N] = std::array::from_fn(|i| HOLD_K[i] * (q_hold[i] - q[i]) - HOLD_D[i] * dq[i]);
+            self.step(&tau);
+        }
+    }
+
+    /// The hand's own controller: each finger pushes toward half the target width
+    /// with at most half the set force.
+    fn fingers(&mut self) {
+        for k in 0..2 {
+            let x = self.data.qpos()[self.ids.finger_qpos[k]];
+            let v = self.data.qvel()[self.ids.finger_dof[k]];
+            let f = (2000.0 * (self.finger_width / 2.0 - x) - 40.0 * v).clamp(-self.finger_force / 2.0, self.finger_force / 2.0);
+            self.data.ctrl_mut()[self.ids.finger_act[k]] = f;
+        }
+    }
+
+    pub fn finger_width(&self) -> f64 {
+        self.data.qpos()[self.ids.finger_qpos[0]] + self.data.qpos()[self.ids.finger_qpos[1]]
+    }
+
+    /// Open or close the fingers toward `width` with `force`, holding the arm, until
+    /// they stop (or 1.5 s). Releases any grasp first when opening.
+    pub fn move_fingers(&mut self, width: f64, force: f64) {
+        if width > self.finger_width() {
+            self.grasp = None;
+        }
+        self.finger_width = width;
+        self.finger_force = force.max(2.0);
+        let hold = self.q();
+        let mut still = 0;
+        for _ in 0..1500 {
+            let w0 = self.finger_width();
+            self.idle(&hold, 10);
+            if (self.finger_width() - w0).abs() < 2e-5 {
+                still += 1;
+                if still >= 3 {
+                    break;
+                }
+            } else {
+                still = 0;
+            }
+            if self.finger_width() < 1e-3 && width < 1e-3 {
+                break;
+            }
+        }
+    }
+
+    /// Close on whatever is between the fingers; engage the grasp when both pads touch
+    /// the handle. Returns whether it holds.
+    pub fn grasp(&mut self, force: f64) -> bool {
+        self.move_fingers(0.0, force);
+        let mut touch = [false; 2];
+        for c in self.data.contact() {
+            let (a, b) = (c.geom[0] as usize, c.geom[1] as usize);
+            for k in 0..2 {
+                let other = if a == self.ids.pads[k] { b } else if b == self.ids.pads[k] { a } else { continue };
+                if self.ids.handle_geoms.contains(&other) || self.ids.part_geoms.contains(&other) {
+                    touch[k] = true;
+                }
+            }
+        }
+        if !(touch[0] && touch[1]) || self.finger_width() < 1e-3 {
+            return false;
+        }
+        let tcp = self.tcp();
+        let part = self.body_pose(self.ids.part_body);
+        let hand = self.body_pose(self.ids.hand_body);
+        self.grasp = Some(Grasp {
+            on_part: part.inverse_transform_point(&tcp.into()).coords,
+            on_hand: hand.inverse_transform_point(&tcp.into()).coords,
+            limit: 2.0 * GRASP_MU * force,
+            prev_gap: None,
+        });
+        true
+    }
+
+    pub fn holding(&self) -> bool {
+        self.grasp.is_some()
+    }
+
+    fn grasp_spring(&mut self) {
+        let (hb, pb) = (self.ids.hand_body, self.ids.part_body);
+        self.data.xfrc_applied_mut()[hb] = [0.0; 6];
+        self.data.xfrc_applied_mut()[pb] = [0.0; 6];
+        let Some(mut g) = self.grasp else { return };
+        let a_hand = self.body_pose(hb) * nalgebra::Point3::from(g.on_hand);
+        let a_part = self.body_pose(pb) * nalgebra::Point3::from(g.on_part);
+        let gap = a_part - a_hand;
+        if gap.norm() > GRASP_LOST {
+            self.grasp = None;
+            return;
+        }
+        let rate = g.prev_gap.map_or(Vector3::zeros(), |p| (gap - p) / DT);
+        g.prev_gap = Some(gap);
+        let mut force = gap * GRASP_K + rate * GRASP_D;
+        if force.norm() > g.limit {
+            force *= g.limit / force.norm();
+        }
+        self.grasp = Some(g);
+        for (body, point, f) in [(hb, a_hand, force), (pb, a_part, -force)] {
+            let com = Vector3::from(self.data.xipos()[body]);
+            let torque = (point.coords - com).cross(&f);
+            self.data.xfrc_applied_mut()[body] = [f.x, f.y, f.z, torque.x, torque.y, torque.z];
+        }
+    }
+
+    fn body_pose(&self, body: usize) -> Isometry3<f64> {
+        let p = self.data.xpos()[body];
+        let m = self.data.xmat()[body];
+        let r = Matrix3::new(m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8]);
+        Isometry3::from_parts(
+            Translation3::new(p[0], p[1], p[2]),
+            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+        )
+    }
+
+    /// The TCP in the base frame, from the simulator (for ground truth).
+    pub fn tcp(&self) -> Vector3<f64> {
+        let hand = self.body_pose(self.ids.hand_body);
+        (hand * nalgebra::Point3::new(0.0, 0.0, TCP_D)).coords
+    }
+
+    /// The part's joint position (rad or m; 0 = closed).
+    pub fn part_position(&self) -> f64 {
+        self.data.qpos()[self.ids.part_qpos]
+    }
+
+    /// How far the part's joint moved since the episode began.
+    pub fn part_displacement(&self) -> f64 {
+        self.part_position() - self.part_initial
+    }
+
+    pub fn truth(&self) -> Truth {
+        let site = |s: usize| Vector3::from(self.data.site_xpos()[s]);
+        let part = self.body_pose(self.ids.part_body);
+        Truth {
+            category: self.spec.object.category,
+            joint: self.spec.object.category.joint(),
+            part_front: site(self.ids.part_front_site),
+            part_normal: part.rotation * Vector3::x(),
+            part_pose: part,
+            handle: self.ids.handle_site.map(site),
+            width: self.spec.object.width,
+            height: self.spec.object.height,
+            hinge_side: self.spec.object.hinge_side,
+        }
+    }
+
+    /// Geoms by role, for segmentation.
+    pub(crate) fn geoms(&self) -> (&[usize], &[usize], &[usize]) {
+        (&self.ids.handle_geoms, &self.ids.part_geoms, &self.ids.carcass_geoms)
+    }
+
+    pub(crate) fn camera_id(&self) -> usize {
+        self.ids.camera
+    }
+
+    #[cfg(feature = "render")]
+    pub(crate) fn renderer_and_data(
+        &mut self,
+    ) -> Result<(&mut mujoco_rs::renderer::MjRenderer, &mut MjData<Rc<MjModel>>), SimError> {
+        if self.renderer.is_none() {
+            let size = self.spec.image;
+            let mut r = mujoco_rs::renderer::MjRenderer::builder()
+                .width(size)
+                .height(size)
+                .rgb(true)
+                .depth(true)
+                .camera(MjvCamera::new_fixed(self.ids.camera))
+                .build(&self.model)
+                .map_err(|e| SimError::Render(format!("{e} (EGL with Mesa: libegl1 libegl-mesa0 libgl1-mesa-dri)")))?;
+            r.opts_mut().geomgroup[crate::panda::HAND_GROUP as usize] = 0;
+            self.renderer = Some(r);
+        }
+        Ok((self.renderer.as_mut().expect("just made"), &mut self.data))
+    }
+}
+
+/// Ground truth about the object, for the oracle policy, evaluation and data.
+#[derive(Clone, Debug)]
+pub struct Truth {
+    pub category: Category,
+    pub joint: JointKind,
+    /// The part's front face centre and outward normal (base frame).
+    pub part_front: Vector3<f64>,
+    pub part_normal: Vector3<f64>,
+    pub part_pose: Isometry3<f64>,
+    /// The handle bar's centre, if there is one.
+    pub handle: Option<Vector3<f64>>,
+    pub width: f64,
+    pub height: f64,
+    pub hinge_side: f64,
+}
+
+impl World {
+    /// qfrc_bias on the arm's joints at (q, dq) with the fingers `width` apart at rest
+    /// (for checking the generated model against the HAL's).
+    pub fn bias_forces(&mut self, q: &[f64; N], dq: &[f64; N], width: f64) -> [f64; N] {
+        for i in 0..N {
+            self.data.qpos_mut()[self.ids.arm_qpos[i]] = q[i];
+            self.data.qvel_mut()[self.ids.arm_dof[i]] = dq[i];
+        }
+        for k in 0..2 {
+            self.data.qpos_mut()[self.ids.finger_qpos[k]] = width / 2.0;
+            self.data.qvel_mut()[self.ids.finger_dof[k]] = 0.0;
+        }
+        self.data.forward();
+        std::array::from_fn(|i| self.data.qfrc_bias()[self.ids.arm_dof[i]])
+    }
+}

@@ -1,0 +1,133 @@
+//! What the robot's controller does around a user's 1 kHz torque callback, shared by
+//! every simulated backend (the mock arm, the MuJoCo arm): libfranka's torque shaping,
+//! the per-tick limit guard, the collision reflexes on the estimated external torques
+//! and wrench, wall-clock pacing, and the robot mode. A backend supplies only its plant.
+
+use crate::arm::{ArmError, CollisionThresholds, Torques};
+use crate::control::{LimitGuard, TorqueShaper};
+use crate::model::params::N;
+use crate::state::{Errors, RobotMode, RobotState};
+use std::time::{Duration, Instant};
+
+/// A simulated robot body: it senses and it takes one tick of motor torques.
+pub trait Plant {
+    /// The sensed state; mode and errors are the firmware's and are overwritten.
+    fn sense(&self) -> RobotState;
+    /// One 1 ms tick with joint torques `tau` (gravity excluded: the plant adds the
+    /// robot's gravity compensation).
+    fn actuate(&mut self, tau: &[f64; N]);
+    /// The brakes after a reflex: the arm stops where it is.
+    fn brake(&mut self);
+}
+
+pub struct Firmware {
+    pub collision: CollisionThresholds,
+    /// Pace the control loop to wall-clock 1 kHz, as the real robot does.
+    pub realtime: bool,
+    shaper: TorqueShaper,
+    mode: RobotMode,
+    errors: Errors,
+}
+
+impl Firmware {
+    pub fn new(collision: CollisionThresholds) -> Self {
+        Self { collision, realtime: false, shaper: TorqueShaper::libfranka(), mode: RobotMode::Idle, errors: Errors::default() }
+    }
+
+    pub fn state(&self, plant: &dyn Plant) -> RobotState {
+        RobotState { robot_mode: self.mode, current_errors: self.errors, ..plant.sense() }
+    }
+
+    pub fn mode(&self) -> RobotMode {
+        self.mode
+    }
+
+    /// libfranka's `control(torque_callback)`: until the callback says finished or a
+    /// reflex ends the motion.
+    pub fn control(
+        &mut self,
+        plant: &mut dyn Plant,
+        callback: &mut dyn FnMut(&RobotState, Duration) -> Torques,
+    ) -> Result<(), ArmError> {
+        if self.mode == RobotMode::Reflex {
+            return Err(ArmError::NeedsRecovery);
+        }
+        self.mode = RobotMode::Move;
+        // libfranka shapes against the last commanded torque: zero when idle.
+        self.shaper.reset(Some([0.0; N]));
+        let guard = LimitGuard;
+        let mut period = Duration::ZERO;
+        let mut deadline = Instant::now();
+        loop {
+            if self.realtime {
+                // Sleep to just before the tick, then spin (sleep alone overshoots).
+                deadline += Duration::from_millis(1);
+                let now = Instant::now();
+                if deadline > now + Duration::from_micros(200) {
+                    std::thread::sleep(deadline - now - Duration::from_micros(150));
+                }
+                while Instant::now() < deadline {
+                    std::hint::spin_loop();
+                }
+            }
+            let s = self.state(plant);
+            let out = callback(&s, period);
+            let tau = self.shaper.shape(out.tau_J);
+            if let Err(e) = guard.check(&s, &tau) {
+                let errors = match &e {
+                    ArmError::Reflex { errors, .. } => *errors,
+                    _ => Errors::default(),
+                };
+                return Err(self.reflex(plant, errors, e.to_string()));
+            }
+            self.collision_reflex(plant, &s)?;
+            plant.actuate(&tau);
+            period = Duration::from_millis(1);
+            if out.finished {
+                self.mode = RobotMode::Idle;
+                return Ok(());
+            }
+        }
+    }
+
+    fn collision_reflex(&mut self, plant: &mut dyn Plant, s: &RobotState) -> Result<(), ArmError> {
+        for i in 0..3 {
+            let f = s.O_F_ext_hat_K[i];
+            if f.abs() > self.collision.cartesian_force[i] {
+                let what = format!(
+                    "contact force {f:.1} N along base axis {i} beyond {}",
+                    self.collision.cartesian_force[i]
+                );
+                return Err(self.reflex(plant, Errors { cartesian_reflex: true, ..Errors::default() }, what));
+            }
+        }
+        for i in 0..N {
+            let t = s.tau_ext_hat_filtered[i];
+            if t.abs() > self.collision.joint_torque[i] {
+                let what =
+                    format!("external torque {t:.1} Nm on joint {} beyond {}", i + 1, self.collision.joint_torque[i]);
+                return Err(self.reflex(plant, Errors { joint_reflex: true, ..Errors::default() }, what));
+            }
+        }
+        Ok(())
+    }
+
+    fn reflex(&mut self, plant: &mut dyn Plant, e: Errors, what: String) -> ArmError {
+        self.mode = RobotMode::Reflex;
+        self.errors = e;
+        plant.brake();
+        ArmError::Reflex { errors: e, what }
+    }
+
+    pub fn stop(&mut self, plant: &mut dyn Plant) {
+        if self.mode == RobotMode::Move {
+            self.mode = RobotMode::Idle;
+        }
+        plant.brake();
+    }
+
+    pub fn recover(&mut self) {
+        self.mode = RobotMode::Idle;
+        self.errors = Errors::default();
+    }
+}
