@@ -13,7 +13,7 @@
 
 use crate::arm::{Arm, ArmError, Gripper, GripperError, Torques};
 use crate::control::{pose_of, q_dq, CartesianImpedance, JointImpedance, MinJerk};
-use crate::ik::{self, IkError, IkOptions};
+use crate::ik::{self, IkError};
 use crate::model::{Panda, Vector7};
 use crate::state::RobotState;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
@@ -123,6 +123,9 @@ pub enum ExecError {
 pub struct Executor {
     pub model: Panda,
     pub config: ExecConfig,
+    /// The nullspace posture of the Cartesian phases: the pre-contact posture of the
+    /// action under way (the configured one until the first action).
+    q_null: std::cell::Cell<Vector7>,
 }
 
 fn pos(s: &RobotState) -> Vector3<f64> {
@@ -135,7 +138,7 @@ fn force(s: &RobotState) -> Vector3<f64> {
 
 impl Executor {
     pub fn new(config: ExecConfig) -> Self {
-        Self { model: Panda::new(), config }
+        Self { model: Panda::new(), q_null: std::cell::Cell::new(config.impedance.q_null), config }
     }
 
     /// Run one action to its outcome. Errors are what prevented an attempt (an
@@ -148,6 +151,7 @@ impl Executor {
         let up: Vector3<f64> = a.rotation.column(2).into();
         let q_now = q_dq(&arm.read_once()?).0;
         let (rot, q_pre) = self.pre_contact_posture(&r, a.contact - up * self.config.pre_contact, &q_now)?;
+        self.q_null.set(q_pre);
         let mut ticks = 0u64;
         gripper.move_to(crate::model::params::GRIPPER_MAX_WIDTH, 0.1)?;
         self.move_to_joints(arm, q_pre, &mut ticks)?;
@@ -262,7 +266,7 @@ impl Executor {
         let mut t = 0.0;
         let mut timed_out = false;
         let limit = self.config.phase_timeout.as_secs_f64();
-        let imp = self.config.impedance;
+        let imp = CartesianImpedance { q_null: self.q_null.get(), ..self.config.impedance };
         let model = &self.model;
         arm.control_torques(&mut |s, period| {
             t += period.as_secs_f64();
@@ -282,21 +286,20 @@ impl Executor {
     }
 
     /// The parallel gripper is symmetric about its approach axis: R and R Rz(pi) grasp
-    /// alike. Of the two, the one whose IK posture is nearer the comfortable posture.
+    /// alike. Of the two, the one whose IK posture keeps clear of the limits, nearest now.
     fn pre_contact_posture(
         &self,
         r: &Rotation3<f64>,
         at: Vector3<f64>,
         q_now: &Vector7,
     ) -> Result<(UnitQuaternion<f64>, Vector7), ExecError> {
-        let opt = IkOptions::default();
         let flipped = r * Rotation3::from_axis_angle(&Vector3::z_axis(), std::f64::consts::PI);
         let mut best: Option<(f64, UnitQuaternion<f64>, Vector7)> = None;
         let mut err = None;
         for rot in [r, &flipped].map(UnitQuaternion::from_rotation_matrix) {
-            match ik::solve(&self.model, &Isometry3::from_parts(Translation3::from(at), rot), q_now, &opt) {
+            match ik::solve_comfortable(&self.model, &Isometry3::from_parts(Translation3::from(at), rot), q_now) {
                 Ok(q) => {
-                    let cost = (q - opt.posture).norm();
+                    let cost = (q - q_now).norm() + 20.0 * ik::crowding(&q);
                     if best.as_ref().is_none_or(|b| cost < b.0) {
                         best = Some((cost, rot, q));
                     }
@@ -314,7 +317,7 @@ impl Executor {
     /// Free move: IK to `target`, then joint impedance along a min-jerk trajectory.
     pub fn move_to(&self, arm: &mut dyn Arm, target: &Isometry3<f64>, ticks: &mut u64) -> Result<(), ExecError> {
         let (q0, _) = q_dq(&arm.read_once()?);
-        let q1 = ik::solve(&self.model, target, &q0, &IkOptions::default())?;
+        let q1 = ik::solve_comfortable(&self.model, target, &q0)?;
         self.move_to_joints(arm, q1, ticks)
     }
 

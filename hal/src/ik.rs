@@ -4,7 +4,7 @@
 //! error that says how far off the best attempt is.
 
 use crate::model::kinematics::Frame;
-use crate::model::params::{N, Q_HOME, Q_MAX, Q_MIN};
+use crate::model::params::{N, Q_FORWARD, Q_HOME, Q_MAX, Q_MIN};
 use crate::model::{Panda, Vector6, Vector7};
 use nalgebra::{Isometry3, Matrix6, SMatrix};
 
@@ -44,6 +44,40 @@ pub enum IkError {
     Unreachable { position: f64, orientation: f64, iterations: usize },
     #[error("IK target is not finite")]
     NotFinite,
+}
+
+/// How uncomfortable a posture is: how far it reaches into the 0.3 rad band inside
+/// each joint limit, and into the 0.3 rad band around the shoulder singularity (q2 = 0,
+/// where q1 and q3 align and their counter-rotation is uncontrolled), summed.
+pub fn crowding(q: &Vector7) -> f64 {
+    let limits: f64 = (0..N).map(|i| (0.3 - (q[i] - Q_MIN[i]).min(Q_MAX[i] - q[i])).max(0.0)).sum();
+    limits + (0.3 - q[1].abs()).max(0.0)
+}
+
+/// The best of several IK solutions for `target`: from `q0` and from each of the
+/// comfortable postures (pulled toward that posture), the solution that keeps farthest
+/// from the joint limits and nearest `q0`. A posture at a limit leaves no room to move.
+pub fn solve_comfortable(model: &Panda, target: &Isometry3<f64>, q0: &Vector7) -> Result<Vector7, IkError> {
+    let seeds = [*q0, Vector7::from(Q_HOME), Vector7::from(Q_FORWARD)];
+    let mut best: Option<(f64, Vector7)> = None;
+    let mut err = None;
+    for (k, seed) in seeds.iter().enumerate() {
+        let opt = IkOptions { posture: if k == 0 { Vector7::from(Q_HOME) } else { *seed }, ..IkOptions::default() };
+        match solve_from(model, target, seed, &opt) {
+            Ok(q) => {
+                let cost = (q - q0).norm() + 20.0 * crowding(&q);
+                if best.as_ref().is_none_or(|b| cost < b.0) {
+                    best = Some((cost, q));
+                }
+            }
+            Err(e) => err = Some(e),
+        }
+    }
+    match (best, err) {
+        (Some((_, q)), _) => Ok(q),
+        (None, Some(e)) => Err(e),
+        (None, None) => unreachable!("three attempts made"),
+    }
 }
 
 /// Solve for joint angles that put the EE at `target`, starting from `q0` and, if that

@@ -11,9 +11,11 @@
 
 pub mod backend;
 pub mod camera;
+pub mod episode;
 pub mod objects;
 pub mod observer;
 pub mod panda;
+pub mod policy;
 pub mod scene;
 pub mod world;
 mod xml;

@@ -161,7 +161,7 @@ impl ObjectSpec {
         let _ = centre_z;
         let front_z = match category {
             Category::Fridge => height / 2.0 + 0.03,
-            _ => rng.random_range(0.38..0.58),
+            _ => rng.random_range(0.50..0.70),
         };
         let front = [rng.random_range(0.60..0.72), rng.random_range(-0.12..0.12), front_z];
         let yaw = rng.random_range(-0.30..0.30);

@@ -7,6 +7,7 @@
 //!   r = K_O (p - p0 - integral(tau_J + C^T dq - g + r) dt)  ->  tau_ext
 
 use imagemanip_hal::model::{Jacobian, Matrix7, Panda, Vector6, Vector7};
+use imagemanip_hal::model::params::ARMATURE;
 use imagemanip_hal::Frame;
 use nalgebra::Matrix6;
 
@@ -34,7 +35,8 @@ impl MomentumObserver {
 
     /// One tick: the state after it and the joint torques applied during it.
     pub fn update(&mut self, model: &Panda, q: &Vector7, dq: &Vector7, tau_j: &Vector7) -> Vector7 {
-        let m = model.mass_matrix(q);
+        // The drives' rotor inertia is part of the momentum the joints carry.
+        let m = model.mass_matrix(q) + Matrix7::from_diagonal(&Vector7::from(ARMATURE));
         let p = m * dq;
         let m_dot = self.m_prev.map_or(Matrix7::zeros(), |prev| (m - prev) / self.dt);
         self.m_prev = Some(m);

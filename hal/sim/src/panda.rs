@@ -7,7 +7,7 @@
 use crate::xml::{f, v3, quat};
 use imagemanip_hal::camera::HandEye;
 use imagemanip_hal::model::params::{
-    DH, FINGER_INERTIA, FINGER_MASS, FINGER_Z, FLANGE_D, GRIPPER_MAX_WIDTH, HAND, HAND_YAW, LINKS, N, Q_MAX, Q_MIN,
+    ARMATURE, DH, FINGER_INERTIA, FINGER_MASS, FINGER_Z, FLANGE_D, GRIPPER_MAX_WIDTH, HAND, HAND_YAW, LINKS, N, Q_MAX, Q_MIN,
     TAU_MAX, TCP_D,
 };
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
@@ -26,8 +26,8 @@ pub const HAND_GROUP: u32 = 3;
 
 /// Finger pad half-sizes (x along the hand's x, y = thickness, z along the finger) and
 /// the pad centre's height above the finger frame: the pads end at the TCP + 5 mm.
-const PAD: [f64; 3] = [0.0095, 0.006, 0.0125];
-const PAD_Z: f64 = TCP_D + 0.005 - FINGER_Z - 0.0125;
+const PAD: [f64; 3] = [0.0095, 0.006, 0.022];
+const PAD_Z: f64 = TCP_D + 0.005 - FINGER_Z - 0.022;
 
 /// The camera's field of view: a RealSense D415 colour stream's vertical 42.5 degrees,
 /// rendered square.
@@ -65,10 +65,11 @@ pub fn arm_body(hand_eye: &HandEye) -> String {
         writeln!(s, "<body name=\"link{}\" pos=\"{}\" quat=\"{}\">", i + 1, v3(&pos), quat(&q)).unwrap();
         writeln!(
             s,
-            "<joint name=\"joint{}\" type=\"hinge\" axis=\"0 0 1\" range=\"{} {}\" limited=\"true\" armature=\"0\" damping=\"0\" frictionloss=\"0\"/>",
+            "<joint name=\"joint{}\" type=\"hinge\" axis=\"0 0 1\" range=\"{} {}\" limited=\"true\" armature=\"{}\" damping=\"0\" frictionloss=\"0\"/>",
             i + 1,
             f(Q_MIN[i]),
-            f(Q_MAX[i])
+            f(Q_MAX[i]),
+            f(ARMATURE[i])
         )
         .unwrap();
         writeln!(

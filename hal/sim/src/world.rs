@@ -344,6 +344,18 @@ impl World {
         true
     }
 
+    /// Whether any robot geom touches the object now (ground truth).
+    pub fn touching_object(&self) -> bool {
+        let robot = |g: usize| self.model.geom_contype()[g] as u32 == crate::panda::ROBOT_CONTYPE;
+        let object = |g: usize| {
+            self.ids.handle_geoms.contains(&g) || self.ids.part_geoms.contains(&g) || self.ids.carcass_geoms.contains(&g)
+        };
+        self.data.contact().iter().any(|c| {
+            let (a, b) = (c.geom[0] as usize, c.geom[1] as usize);
+            (robot(a) && object(b)) || (robot(b) && object(a))
+        })
+    }
+
     pub fn holding(&self) -> bool {
         self.grasp.is_some()
     }

@@ -2,7 +2,9 @@
 //!     tau = J^T (-K e - D J dq) + c(q, dq) + tau_null
 //! with e the pose error (position; quaternion vector part for orientation), D = 2 sqrt(K)
 //! (critically damped), and franka_ros's nullspace posture term
-//!     tau_null = (I - J^T J^T+) (k_n (q_n - q) - 2 sqrt(k_n) dq).
+//!     tau_null = (I - J^T J^T+) (k_n (q_n - q) - 2 sqrt(k_n) dq),
+//! plus a soft joint-limit barrier (a spring pushing out of the last LIMIT_BAND rad
+//! of each range) so that a long motion does not end in the robot's position reflex.
 
 use crate::model::kinematics::Frame;
 use crate::model::{Panda, Vector6, Vector7};
@@ -51,10 +53,29 @@ impl CartesianImpedance {
         let wrench = -(k.component_mul(&e)) - d.component_mul(&v);
         let tau_task = j.transpose() * wrench;
         // J^T+ = (J J^T)^-1 J, damped slightly so that singular poses stay finite.
-        let jjt = j * j.transpose() + Matrix6::identity() * 1e-6;
+        let jjt = j * j.transpose() + Matrix6::identity() * 1e-4;
         let jt_pinv: SMatrix<f64, 6, 7> = jjt.try_inverse().unwrap_or_else(Matrix6::zeros) * j;
         let projector = SMatrix::<f64, 7, 7>::identity() - j.transpose() * jt_pinv;
         let tau_null = projector * ((self.q_null - q) * self.k_null - dq * (2.0 * self.k_null.sqrt()));
-        tau_task + tau_null + model.coriolis(q, dq)
+        // A little joint damping outside the projector: near the shoulder singularity the
+        // q1/q3 self-motion is otherwise damped only through an ill-conditioned projector.
+        tau_task + tau_null + limit_barrier(q) - dq * JOINT_DAMPING + model.coriolis(q, dq)
     }
+}
+
+/// Width of the band inside each joint limit where the barrier acts (rad), and its
+/// stiffness (Nm/rad): at the limit it gives 4 Nm, a third of the wrist's tau_max.
+pub const LIMIT_BAND: f64 = 0.2;
+/// Nms/rad on every joint.
+const JOINT_DAMPING: f64 = 1.0;
+const LIMIT_K: f64 = 20.0;
+
+/// Torques pushing each joint out of the band next to its limits.
+pub fn limit_barrier(q: &Vector7) -> Vector7 {
+    use crate::model::params::{Q_MAX, Q_MIN};
+    Vector7::from_fn(|i, _| {
+        let low = LIMIT_BAND - (q[i] - Q_MIN[i]);
+        let high = LIMIT_BAND - (Q_MAX[i] - q[i]);
+        LIMIT_K * (low.max(0.0) - high.max(0.0))
+    })
 }

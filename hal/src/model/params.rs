@@ -31,6 +31,10 @@ pub const DQ_MAX: [f64; N] = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61];
 pub const TAU_MAX: [f64; N] = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0];
 /// libfranka's torque-rate limit.
 pub const DTAU_MAX: f64 = 1000.0;
+/// Reflected rotor inertia of each joint's drive (kg m^2), as MuJoCo Menagerie's Panda
+/// models it. It adds to the mass matrix's diagonal, not to the bias forces. The rigid-
+/// body model (`Panda`) leaves it out; the simulator's arm has it, as the real one does.
+pub const ARMATURE: [f64; N] = [0.1; N];
 
 /// Home pose (libfranka's examples).
 pub const Q_HOME: [f64; N] = [
@@ -42,6 +46,11 @@ pub const Q_HOME: [f64; N] = [
     std::f64::consts::FRAC_PI_2,
     std::f64::consts::FRAC_PI_4,
 ];
+/// A posture with the hand pointing forward, level (EE at x 0.59 m, z 0.78 m), clear
+/// of the shoulder singularity (q2 = 0) and of q6's upper limit: the seed for
+/// approaches to vertical faces. (The EE's pitch from pointing down is q6 + q4 - q2.)
+pub const Q_FORWARD: [f64; N] = [0.0, -0.3, 0.0, -2.0, 0.0, 3.27, std::f64::consts::FRAC_PI_4];
+
 
 pub const GRAVITY: f64 = 9.81;
 

@@ -1,0 +1,180 @@
+//! One manipulation episode on the world: set-up at a global view, camera moves,
+//! captures, execution of an action, and the outcome by the spec's definition of
+//! success (Where2Act's: the part's joint moved more than 0.01, 0.1 in long-horizon
+//! mode; a pull also needs the contact point to move along -up).
+
+use crate::backend::{Shared, SimArm, SimCamera, SimGripper};
+use crate::camera::Capture;
+use crate::objects::{Category, Task};
+use crate::scene::{Rng, SceneSpec};
+use crate::world::{SimError, World};
+use imagemanip_hal::camera::HandEye;
+use imagemanip_hal::executor::{Action, ExecConfig, ExecError, Executor, Outcome, Primitive};
+use imagemanip_hal::ik;
+use imagemanip_hal::model::Vector7;
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use rand::{RngExt, SeedableRng};
+use serde::Serialize;
+use std::cell::RefCell;
+use std::rc::Rc;
+
+#[derive(Clone, Copy, Debug)]
+pub struct EpisodeSpec {
+    pub task: Task,
+    pub category: Category,
+    pub seed: u64,
+    pub long: bool,
+    /// Rendered image size (square).
+    pub image: u32,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct EpisodeResult {
+    pub success: bool,
+    /// The part joint's motion (rad or m).
+    pub displacement: f64,
+    pub contact: bool,
+    /// Control ticks (1 ms) the robot ran.
+    pub steps: u64,
+    pub stop: String,
+}
+
+pub struct Episode {
+    pub spec: EpisodeSpec,
+    pub world: Shared,
+    pub arm: SimArm,
+    pub gripper: SimGripper,
+    pub camera: SimCamera,
+    pub executor: Executor,
+    /// Control ticks spent on camera moves and the action.
+    pub steps: u64,
+}
+
+/// A camera pose looking at `target` from `eye` (OpenCV axes, image "down" = world
+/// down as far as the view direction allows).
+pub fn look_at(eye: &Vector3<f64>, target: &Vector3<f64>) -> Isometry3<f64> {
+    let z = (target - eye).normalize();
+    let up = Vector3::z();
+    let mut x = z.cross(&up);
+    if x.norm() < 1e-6 {
+        x = Vector3::y();
+    }
+    let x = x.normalize();
+    let y = z.cross(&x);
+    let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
+    Isometry3::from_parts(Translation3::from(*eye), UnitQuaternion::from_rotation_matrix(&r))
+}
+
+impl Episode {
+    pub fn new(spec: EpisodeSpec) -> Result<Self, EpisodeError> {
+        let scene = SceneSpec::generate(spec.category, spec.task, spec.seed, spec.image);
+        let hand_eye = HandEye::wrist_default();
+        let world = Rc::new(RefCell::new(World::new(scene, hand_eye)?));
+        let e = Self {
+            spec,
+            arm: SimArm::new(world.clone()),
+            gripper: SimGripper(world.clone()),
+            camera: SimCamera::new(world.clone()),
+            world,
+            executor: Executor::new(ExecConfig::default()),
+            steps: 0,
+        };
+        // A view the arm cannot reach is redrawn (deterministically from the seed).
+        let mut attempt = 0;
+        let q = loop {
+            match e.camera_ik(&e.global_view(attempt)) {
+                Ok(q) => break q,
+                Err(err) if attempt >= 8 => return Err(err),
+                Err(_) => attempt += 1,
+            }
+        };
+        e.world.borrow_mut().set_arm(q.into());
+        // Let the part and the hold settle before the first frame.
+        e.world.borrow_mut().idle(&q, 200);
+        Ok(e)
+    }
+
+    /// The global view: 0.55-0.65 m from the object's front, 15-30 degrees above it,
+    /// up to 15 degrees to either side (drawn from the episode's seed).
+    pub fn global_view(&self, attempt: u64) -> Isometry3<f64> {
+        let w = self.world.borrow();
+        let o = &w.spec.object;
+        let mut rng = Rng::seed_from_u64(self.spec.seed ^ 0x5EED_0F_F1E1D ^ attempt.wrapping_mul(0x9E37_79B9));
+        let dist = rng.random_range(0.55..0.65);
+        let el = rng.random_range(15f64..30.0).to_radians();
+        let az = rng.random_range(-15f64..15.0).to_radians() + o.yaw;
+        let target = Vector3::new(o.front[0], o.front[1], o.front[2]);
+        let dir = Vector3::new(-(az.cos()), -(az.sin()), 0.0) * el.cos() + Vector3::z() * el.sin();
+        look_at(&(target + dir * dist), &target)
+    }
+
+    /// Joint angles that put the camera at `cam`.
+    pub fn camera_ik(&self, cam: &Isometry3<f64>) -> Result<Vector7, EpisodeError> {
+        let w = self.world.borrow();
+        let ee = cam * w.hand_eye.0.inverse();
+        let q0 = w.q();
+        ik::solve_comfortable(&self.executor.model, &ee, &q0).map_err(|e| EpisodeError::Exec(e.into()))
+    }
+
+    /// Move the camera to `cam` with a real arm motion (IK + joint impedance).
+    pub fn move_camera(&mut self, cam: &Isometry3<f64>) -> Result<(), EpisodeError> {
+        let ee = cam * self.world.borrow().hand_eye.0.inverse();
+        let mut ticks = 0;
+        let r = self.executor.move_to(&mut self.arm, &ee, &mut ticks);
+        self.steps += ticks;
+        r.map_err(EpisodeError::Exec)
+    }
+
+    pub fn capture(&mut self) -> Result<Capture, EpisodeError> {
+        Ok(self.world.borrow_mut().capture()?)
+    }
+
+    /// Execute `action` and judge it.
+    pub fn execute(&mut self, action: &Action) -> Result<(Option<Outcome>, EpisodeResult), EpisodeError> {
+        // The contact point as a point of the part, to follow it as the part moves.
+        let part_start = self.world.borrow().truth().part_pose;
+        let on_part = part_start.inverse_transform_point(&action.contact.into());
+        let outcome = match self.executor.execute(&mut self.arm, &mut self.gripper, action) {
+            Ok(o) => o,
+            Err(ExecError::Arm(e)) => {
+                // A reflex ends the attempt as a failure; the robot recovers for the next.
+                let _ = imagemanip_hal::Arm::automatic_error_recovery(&mut self.arm);
+                let w = self.world.borrow();
+                let result = EpisodeResult {
+                    success: false,
+                    displacement: w.part_displacement(),
+                    contact: w.touching_object(),
+                    steps: self.steps,
+                    stop: format!("reflex: {e}"),
+                };
+                return Ok((None, result));
+            }
+            Err(e) => return Err(EpisodeError::Exec(e)),
+        };
+        self.steps += outcome.ticks;
+        let w = self.world.borrow();
+        let displacement = w.part_displacement();
+        let threshold = if action.long { 0.1 } else { 0.01 };
+        let up: Vector3<f64> = action.rotation.column(2).into();
+        let part_end = w.truth().part_pose;
+        let pulled_back = (part_end * on_part - part_start * on_part).dot(&-up) > 0.0;
+        let moved = displacement.abs() > threshold;
+        let success = moved && (action.primitive == Primitive::Push || pulled_back);
+        let result = EpisodeResult {
+            success,
+            displacement,
+            contact: outcome.contact,
+            steps: self.steps,
+            stop: format!("{:?}", outcome.stop),
+        };
+        Ok((Some(outcome), result))
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum EpisodeError {
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error("execution: {0}")]
+    Exec(ExecError),
+}
