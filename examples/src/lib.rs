@@ -1,3 +1,15 @@
-//! Examples and mock-hardware loops (`mock_loop`), issue 7.
+//! The simulator's command line (`imagemanip-sim`) and, with issue 7, the mock-hardware
+//! loops.
 //!
-//! Not built yet; the crate exists so that the workspace has the layout the user fixed.
+//! * [`run`]: one episode with a policy (oracle, random, or the model through the
+//!   runtime's pipeline), its report, its pictures.
+//! * [`model_policy`]: the pipeline driven on simulated frames.
+//! * [`eval`]: many seeds, the success table per category and split.
+//! * [`collect`]: training data (docs/DATA.md).
+//! * [`images`]: PNG and NPY output.
+
+pub mod collect;
+pub mod eval;
+pub mod images;
+pub mod model_policy;
+pub mod run;

@@ -1,11 +1,13 @@
-//! Binaries and tests of this crate find libmujoco.so through their run path, so
-//! that nothing needs LD_LIBRARY_PATH. The folder is filled by scripts/setup.sh.
+//! Binaries and tests find libmujoco.so through their run path, so that nothing needs
+//! LD_LIBRARY_PATH. The folder (vendor/mujoco-3.17.0/lib at the workspace root) is
+//! filled by scripts/setup.sh. Shared by every crate whose binaries link MuJoCo.
 fn main() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../vendor/mujoco-3.17.0/lib");
+    let here = std::path::PathBuf::from(std::env::var("CARGO_MANIFEST_DIR").expect("cargo sets it"));
+    let lib = here.ancestors().map(|a| a.join("vendor/mujoco-3.17.0/lib")).find(|d| d.join("libmujoco.so").exists());
     println!("cargo::rerun-if-changed=build.rs");
-    if !dir.join("libmujoco.so").exists() {
-        panic!("{} has no libmujoco.so: run ./scripts/setup.sh (it unpacks the PyPI wheel mujoco==3.17.0)", dir.display());
-    }
+    let Some(dir) = lib else {
+        panic!("no vendor/mujoco-3.17.0/lib/libmujoco.so above {}: run ./scripts/setup.sh", here.display());
+    };
     let dir = dir.canonicalize().expect("vendor folder");
     println!("cargo::rustc-link-arg=-Wl,-rpath,{}", dir.display());
 }

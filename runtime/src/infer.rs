@@ -9,6 +9,7 @@ use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::SingleViewPlan;
+use imagemanip_runtime::viz::{affordance_png, depth_png};
 use nalgebra::Matrix4;
 use std::path::{Path, PathBuf};
 
@@ -55,53 +56,6 @@ fn pose(v: &[f64], what: &str) -> Result<Matrix4<f64>, String> {
 
 fn write_npy(path: &Path, h: usize, w: usize, data: &[f32]) -> Result<(), String> {
     imagemanip_runtime::npy::write_f32(path, &[h, w], data).map_err(|e| format!("{}: {e}", path.display()))
-}
-
-/// A perceptually ordered dark-blue -> teal -> yellow ramp (viridis-like), t in [0, 1].
-fn ramp(t: f32) -> [u8; 3] {
-    const STOPS: [[f32; 3]; 5] =
-        [[68.0, 1.0, 84.0], [59.0, 82.0, 139.0], [33.0, 145.0, 140.0], [94.0, 201.0, 98.0], [253.0, 231.0, 37.0]];
-    let x = t.clamp(0.0, 1.0) * 4.0;
-    let i = (x.floor() as usize).min(3);
-    let f = x - i as f32;
-    let c = |k: usize| (STOPS[i][k] * (1.0 - f) + STOPS[i + 1][k] * f) as u8;
-    [c(0), c(1), c(2)]
-}
-
-fn mark(img: &mut image::RgbImage, (v, u): (usize, usize)) {
-    let (w, h) = (img.width() as i64, img.height() as i64);
-    for d in -4i64..=4 {
-        for (x, y) in [(u as i64 + d, v as i64), (u as i64, v as i64 + d)] {
-            if (0..w).contains(&x) && (0..h).contains(&y) {
-                img.put_pixel(x as u32, y as u32, image::Rgb([255, 0, 0]));
-            }
-        }
-    }
-}
-
-fn depth_png(d: &[f32], h: usize, w: usize, p: (usize, usize), path: &Path) -> Result<(), String> {
-    let finite = d.iter().filter(|v| v.is_finite());
-    let (lo, hi) = finite.fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
-    let span = (hi - lo).max(1e-6);
-    let mut img = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
-        image::Rgb(ramp((d[y as usize * w + x as usize] - lo) / span))
-    });
-    mark(&mut img, p);
-    img.save(path).map_err(|e| format!("{}: {e}", path.display()))
-}
-
-/// The affordance as a heat map blended over the (network-sized) image.
-fn affordance_png(a: &[f32], base: &image::RgbImage, p: (usize, usize), path: &Path) -> Result<(), String> {
-    let (w, h) = (base.width() as usize, base.height() as usize);
-    let mut img = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
-        let t = a[y as usize * w + x as usize];
-        let heat = ramp(t);
-        let g = base.get_pixel(x, y).0;
-        let alpha = 0.35 + 0.5 * t;
-        image::Rgb([0, 1, 2].map(|k| (g[k] as f32 * (1.0 - alpha) + heat[k] as f32 * alpha) as u8))
-    });
-    mark(&mut img, p);
-    img.save(path).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 pub fn run(a: InferArgs) -> Result<(), String> {

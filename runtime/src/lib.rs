@@ -17,3 +17,4 @@ pub mod npy;
 pub mod pipeline;
 pub mod plan;
 pub mod prior;
+pub mod viz;

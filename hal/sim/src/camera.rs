@@ -46,9 +46,19 @@ impl World {
         )
     }
 
-    /// Render the wrist camera's view now into `capture` (buffers reused).
-    #[cfg(feature = "render")]
+    /// Render the wrist camera's view now into `capture` (buffers reused), with labels.
     pub fn capture_into(&mut self, c: &mut Capture) -> Result<(), SimError> {
+        self.render_into(c)?;
+        let pose = self.camera_pose();
+        let mut labels = std::mem::take(&mut c.labels);
+        self.label(&c.depth, &pose, &c.info.intrinsics, &mut labels);
+        c.labels = labels;
+        Ok(())
+    }
+
+    /// RGB and depth only (what a camera gives; the labels stay as they were).
+    #[cfg(feature = "render")]
+    pub fn render_into(&mut self, c: &mut Capture) -> Result<(), SimError> {
         let size = self.spec.image as usize;
         let time = Duration::from_secs_f64(self.time());
         let pose = self.camera_pose();
@@ -64,12 +74,11 @@ impl World {
         c.depth.extend(depth.iter().map(|&d| if d >= 9.9 { 0.0 } else { d }));
         debug_assert_eq!(c.depth.len(), size * size);
         c.info = FrameInfo { capture_time: time, intrinsics: intrinsics(size as u32), o_t_cam: to_column_major(&pose) };
-        self.label(&c.depth, &pose, &c.info.intrinsics, &mut c.labels);
         Ok(())
     }
 
     #[cfg(not(feature = "render"))]
-    pub fn capture_into(&mut self, _c: &mut Capture) -> Result<(), SimError> {
+    pub fn render_into(&mut self, _c: &mut Capture) -> Result<(), SimError> {
         Err(SimError::NoRenderer)
     }
 

@@ -84,7 +84,10 @@ impl Episode {
         let q = loop {
             match e.camera_ik(&e.global_view(attempt)) {
                 Ok(q) => break q,
-                Err(err) if attempt >= 8 => return Err(err),
+                Err(EpisodeError::Exec(ExecError::Unreachable(err))) if attempt >= 16 => {
+                    return Err(EpisodeError::NoGlobalView(err))
+                }
+                Err(err) if attempt >= 16 => return Err(err),
                 Err(_) => attempt += 1,
             }
         };
@@ -122,6 +125,10 @@ impl Episode {
         let mut ticks = 0;
         let r = self.executor.move_to(&mut self.arm, &ee, &mut ticks);
         self.steps += ticks;
+        if let Err(ExecError::Arm(_)) = &r {
+            // A reflex stops the move where it is; recover so that the episode goes on.
+            let _ = imagemanip_hal::Arm::automatic_error_recovery(&mut self.arm);
+        }
         r.map_err(EpisodeError::Exec)
     }
 
@@ -136,20 +143,22 @@ impl Episode {
         let on_part = part_start.inverse_transform_point(&action.contact.into());
         let outcome = match self.executor.execute(&mut self.arm, &mut self.gripper, action) {
             Ok(o) => o,
-            Err(ExecError::Arm(e)) => {
-                // A reflex ends the attempt as a failure; the robot recovers for the next.
-                let _ = imagemanip_hal::Arm::automatic_error_recovery(&mut self.arm);
+            Err(e) => {
+                // What stopped the attempt (a reflex, an unreachable pre-contact pose, an
+                // invalid action) makes it a failed one; after a reflex the robot recovers.
+                if let ExecError::Arm(_) = e {
+                    let _ = imagemanip_hal::Arm::automatic_error_recovery(&mut self.arm);
+                }
                 let w = self.world.borrow();
                 let result = EpisodeResult {
                     success: false,
                     displacement: w.part_displacement(),
                     contact: w.touching_object(),
                     steps: self.steps,
-                    stop: format!("reflex: {e}"),
+                    stop: e.to_string(),
                 };
                 return Ok((None, result));
             }
-            Err(e) => return Err(EpisodeError::Exec(e)),
         };
         self.steps += outcome.ticks;
         let w = self.world.borrow();
@@ -177,4 +186,6 @@ pub enum EpisodeError {
     Sim(#[from] SimError),
     #[error("execution: {0}")]
     Exec(ExecError),
+    #[error("no global view the arm can reach after 17 draws: {0}")]
+    NoGlobalView(imagemanip_hal::ik::IkError),
 }

@@ -210,7 +210,9 @@ impl ObjectSpec {
         let initial: f64 = match (task, category.joint()) {
             (Task::Push, JointKind::Revolute) => rng.random_range(0.35..0.75),
             (Task::Push, JointKind::Prismatic) => rng.random_range(0.10..0.22),
-            (Task::Pull, _) if rng.random_bool(0.3) => rng.random_range(0.0..0.05),
+            // A door to pull may stand ajar; a drawer to pull starts closed (an ajar one
+            // slides shut under the approach before the contact force registers).
+            (Task::Pull, JointKind::Revolute) if rng.random_bool(0.3) => rng.random_range(0.0..0.05),
             (Task::Pull, _) => 0.0,
         };
         let texture = match rng.random_range(0..3) {

@@ -1,0 +1,264 @@
+//! imagemanip-sim: the simulated robot's command line.
+//!   episode  one episode with a policy; one JSON object; views and maps as PNG
+//!   eval     many seeds: success per category and split (the paper's Tables I, II)
+//!   collect  training data (docs/DATA.md)
+//!   bench    render time and physics speed against the bars
+
+use clap::{Parser, Subcommand};
+use imagemanip_examples::collect::{self, CollectConfig};
+use imagemanip_examples::eval::{self, EvalConfig};
+use imagemanip_examples::model_policy::ModelPolicy;
+use imagemanip_examples::run::{self, NextView, PolicyKind};
+use imagemanip_sim::episode::{Episode, EpisodeSpec};
+use imagemanip_sim::{policy, Category, Task};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+#[derive(Parser)]
+#[command(name = "imagemanip-sim", about = "The simulated Panda with generated articulated objects")]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+fn parse_category(s: &str) -> Result<Category, String> {
+    Category::parse(s).ok_or_else(|| {
+        format!("unknown category '{s}' (one of: {})", Category::ALL.map(|c| c.name()).join(", "))
+    })
+}
+
+fn parse_task(s: &str) -> Result<Task, String> {
+    match s {
+        "push" => Ok(Task::Push),
+        "pull" => Ok(Task::Pull),
+        _ => Err(format!("unknown task '{s}' (push or pull)")),
+    }
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// One episode; prints one JSON object (success, displacement, contact, steps, ...).
+    Episode {
+        #[arg(long, value_parser = parse_task)]
+        task: Task,
+        /// Long-horizon mode (force-feedback loop; success needs 0.1 of motion).
+        #[arg(long)]
+        long: bool,
+        #[arg(long, value_parser = parse_category)]
+        category: Category,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, value_enum, default_value = "oracle")]
+        policy: PolicyKind,
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "selected")]
+        next_view: NextView,
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Folder for the views and maps (PNG); default runs/<category>-<task>-<seed>.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        #[arg(long, default_value_t = 256)]
+        image: u32,
+        /// Print the JSON object only (this is the default output; kept for scripts).
+        #[arg(long)]
+        json: bool,
+    },
+    /// Many seeds per category and task; a success table per category and split.
+    Eval {
+        #[arg(long, value_enum, default_value = "oracle")]
+        policy: PolicyKind,
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        #[arg(long, value_enum, default_value = "selected")]
+        next_view: NextView,
+        /// Episodes per category and task.
+        #[arg(long, default_value_t = 20)]
+        episodes: u64,
+        /// First seed (collection uses 0.. by default; evaluation is held out above).
+        #[arg(long, default_value_t = 1_000_000)]
+        seed_base: u64,
+        #[arg(long, default_value_t = 2)]
+        jobs: usize,
+        #[arg(long, value_parser = parse_category, value_delimiter = ',')]
+        categories: Vec<Category>,
+        #[arg(long, value_parser = parse_task, value_delimiter = ',')]
+        tasks: Vec<Task>,
+        #[arg(long)]
+        long: bool,
+        #[arg(long, default_value_t = 256)]
+        image: u32,
+        #[arg(long)]
+        json: bool,
+        /// Print each failed episode's report on stderr.
+        #[arg(long)]
+        failures: bool,
+    },
+    /// Training data: views, ground-truth depth, poses, actions, outcomes.
+    Collect {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        episodes: u64,
+        #[arg(long, default_value_t = 0)]
+        seed_base: u64,
+        /// Categories to collect on (default: the seen ones).
+        #[arg(long, value_parser = parse_category, value_delimiter = ',')]
+        categories: Vec<Category>,
+        #[arg(long, default_value_t = 0.3)]
+        oracle_mix: f64,
+        #[arg(long, default_value_t = 2)]
+        jobs: usize,
+        #[arg(long, default_value_t = 256)]
+        image: u32,
+    },
+    /// Render time of a frame and physics speed in contact; JSON; --check applies the bars.
+    Bench {
+        #[arg(long, default_value_t = 200)]
+        frames: usize,
+        #[arg(long, default_value_t = 5)]
+        episodes: u64,
+        #[arg(long, default_value_t = 256)]
+        image: u32,
+        #[arg(long)]
+        check: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    match run_cli(Cli::parse()) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run_cli(cli: Cli) -> Result<ExitCode, String> {
+    match cli.cmd {
+        Cmd::Episode { task, long, category, seed, policy, weights, next_view, threads, out, image, json: _ } => {
+            let mut model = match (policy, &weights) {
+                (PolicyKind::Model, Some(w)) => Some(ModelPolicy::load(w, threads)?),
+                (PolicyKind::Model, None) => return Err("--policy model needs --weights".into()),
+                _ => None,
+            };
+            let image = model.as_ref().map_or(image, |m| m.size);
+            let out = out.unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-{seed}", category.name(), task.name())));
+            let spec = EpisodeSpec { task, category, seed, long, image };
+            let r = run::episode(spec, policy, next_view, model.as_mut(), Some(&out))?;
+            let mut v = serde_json::to_value(&r).map_err(|e| e.to_string())?;
+            v["out"] = serde_json::json!(out.display().to_string());
+            println!("{v}");
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Eval { policy, weights, next_view, episodes, seed_base, jobs, categories, tasks, long, image, json, failures } => {
+            let image = match (&weights, policy) {
+                (Some(w), PolicyKind::Model) => ModelPolicy::load(w, 1)?.size,
+                _ => image,
+            };
+            let cfg = EvalConfig {
+                policy,
+                next_view,
+                weights,
+                episodes,
+                seed_base,
+                jobs,
+                categories: if categories.is_empty() { Category::ALL.to_vec() } else { categories },
+                tasks: if tasks.is_empty() { vec![Task::Push, Task::Pull] } else { tasks },
+                long,
+                image,
+                show_failures: failures,
+            };
+            let t = eval::run(&cfg)?;
+            if json {
+                println!("{}", serde_json::to_string(&t).map_err(|e| e.to_string())?);
+            } else {
+                print!("{}", eval::format(&t));
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Collect { out, episodes, seed_base, categories, oracle_mix, jobs, image } => {
+            if !(0.0..=1.0).contains(&oracle_mix) {
+                return Err(format!("--oracle-mix {oracle_mix} outside 0..=1"));
+            }
+            let categories = if categories.is_empty() {
+                Category::ALL.into_iter().filter(|c| c.split() == imagemanip_sim::Split::Seen).collect()
+            } else {
+                categories
+            };
+            let cfg = CollectConfig { out: out.clone(), episodes, seed_base, categories, oracle_mix, jobs, image };
+            let t = Instant::now();
+            let (n, ok) = collect::run(&cfg)?;
+            collect::manifest(&out.join("manifest.json"), &cfg, n)?;
+            println!(
+                "{}",
+                serde_json::json!({"out": out.display().to_string(), "interactions": n, "successes": ok,
+                                   "seconds": t.elapsed().as_secs_f64()})
+            );
+            Ok(if n as u64 == episodes { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
+        Cmd::Bench { frames, episodes, image, check } => bench(frames, episodes, image, check),
+    }
+}
+
+fn percentile(v: &mut [f64], p: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+/// Render: `frames` RGB + depth frames of the global view (after 10 warm-up frames).
+/// Physics: oracle long pulls on doors, simulated time over wall time of execution,
+/// which is the arm in contact (approach, grasp, the force-feedback pull) with the
+/// controller and the observer in the loop.
+fn bench(frames: usize, episodes: u64, image: u32, check: bool) -> Result<ExitCode, String> {
+    let spec = EpisodeSpec { task: Task::Pull, category: Category::Door, seed: 0, long: true, image };
+    let mut e = Episode::new(spec).map_err(|e| e.to_string())?;
+    for _ in 0..10 {
+        e.capture().map_err(|e| e.to_string())?;
+    }
+    let mut c = e.capture().map_err(|e| e.to_string())?;
+    let mut render = Vec::with_capacity(frames);
+    let mut world = e.world.borrow_mut();
+    for _ in 0..frames {
+        let t = Instant::now();
+        world.render_into(&mut c).map_err(|e| e.to_string())?;
+        render.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    let mut labelled = Vec::with_capacity(frames / 4);
+    for _ in 0..frames / 4 {
+        let t = Instant::now();
+        world.capture_into(&mut c).map_err(|e| e.to_string())?;
+        labelled.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    drop(world);
+    let (mut sim_s, mut wall_s, mut ok) = (0.0, 0.0, 0);
+    for seed in 0..episodes {
+        let spec = EpisodeSpec { seed, ..spec };
+        let mut e = Episode::new(spec).map_err(|e| e.to_string())?;
+        let a = policy::oracle(&e.world.borrow().truth(), Task::Pull, true);
+        let steps0 = e.steps;
+        let t = Instant::now();
+        let (_, r) = e.execute(&a).map_err(|e| e.to_string())?;
+        wall_s += t.elapsed().as_secs_f64();
+        sim_s += (r.steps - steps0) as f64 * 1e-3;
+        ok += r.success as u32;
+    }
+    let rtf = sim_s / wall_s;
+    let r50 = percentile(&mut render, 0.5);
+    let r99 = percentile(&mut render, 0.99);
+    let l50 = percentile(&mut labelled, 0.5);
+    let pass_render = r50 <= 20.0;
+    let pass_rtf = rtf >= 20.0;
+    let out = serde_json::json!({
+        "bench": "sim", "image": image,
+        "render_rgb_depth_ms": {"p50": r50, "p99": r99, "frames": frames, "bar_p50_max": 20.0, "pass": pass_render},
+        "capture_with_labels_ms": {"p50": l50},
+        "physics": {"episodes": episodes, "simulated_s": sim_s, "wall_s": wall_s, "real_time_factor": rtf,
+                     "bar_min": 20.0, "pass": pass_rtf, "oracle_successes": ok},
+    });
+    println!("{out}");
+    Ok(if check && !(pass_render && pass_rtf) { ExitCode::from(1) } else { ExitCode::SUCCESS })
+}

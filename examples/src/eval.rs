@@ -1,0 +1,173 @@
+//! Many seeds per category and task: the success table per category and split (the
+//! paper's Tables I and II), and the depth AbsRel of D1 and D2 when a model runs.
+
+use crate::model_policy::ModelPolicy;
+use crate::run::{episode, NextView, PolicyKind, Report};
+use imagemanip_sim::episode::EpisodeSpec;
+use imagemanip_sim::{Category, Split, Task};
+use serde::Serialize;
+use std::path::PathBuf;
+
+#[derive(Clone, Debug)]
+pub struct EvalConfig {
+    pub policy: PolicyKind,
+    pub next_view: NextView,
+    pub weights: Option<PathBuf>,
+    pub episodes: u64,
+    /// First seed; evaluation seeds are held out from collection's by default.
+    pub seed_base: u64,
+    pub jobs: usize,
+    pub categories: Vec<Category>,
+    pub tasks: Vec<Task>,
+    pub long: bool,
+    pub image: u32,
+    /// Print each failed episode's report (JSON) on stderr.
+    pub show_failures: bool,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Row {
+    pub category: &'static str,
+    pub split: Split,
+    pub task: &'static str,
+    pub episodes: usize,
+    pub successes: usize,
+    pub success_rate: f64,
+    pub errors: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub absrel_d1: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub absrel_d2: Option<f64>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Table {
+    pub policy: PolicyKind,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub next_view: Option<NextView>,
+    pub rows: Vec<Row>,
+    /// Success rate per split and task, over its categories' episodes.
+    pub splits: Vec<Row>,
+    pub seconds: f64,
+}
+
+type Outcome = (Category, Task, Result<Report, String>);
+
+pub fn run(cfg: &EvalConfig) -> Result<Table, String> {
+    let t0 = std::time::Instant::now();
+    let mut work: Vec<(Category, Task, u64)> = Vec::new();
+    for &c in &cfg.categories {
+        for &task in &cfg.tasks {
+            for s in 0..cfg.episodes {
+                work.push((c, task, cfg.seed_base + s));
+            }
+        }
+    }
+    let jobs = cfg.jobs.max(1);
+    let outcomes: Vec<Outcome> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..jobs)
+            .map(|j| {
+                let mine: Vec<_> = work.iter().copied().skip(j).step_by(jobs).collect();
+                scope.spawn(move || -> Result<Vec<Outcome>, String> {
+                    let mut model = match (cfg.policy, &cfg.weights) {
+                        (PolicyKind::Model, Some(w)) => Some(ModelPolicy::load(w, 1)?),
+                        (PolicyKind::Model, None) => return Err("the model policy needs --weights".into()),
+                        _ => None,
+                    };
+                    Ok(mine
+                        .into_iter()
+                        .map(|(category, task, seed)| {
+                            let spec = EpisodeSpec { task, category, seed, long: cfg.long, image: cfg.image };
+                            (category, task, episode(spec, cfg.policy, cfg.next_view, model.as_mut(), None))
+                        })
+                        .collect())
+                })
+            })
+            .collect();
+        let mut all = Vec::new();
+        for h in handles {
+            all.extend(h.join().map_err(|_| "an evaluation job panicked".to_string())??);
+        }
+        Ok::<_, String>(all)
+    })?;
+    let row = |category: &'static str, split: Split, task: Task, picked: &[&Outcome]| {
+        let ok: Vec<&Report> = picked.iter().filter_map(|o| o.2.as_ref().ok()).collect();
+        let successes = ok.iter().filter(|r| r.success).count();
+        let mean = |f: &dyn Fn(&Report) -> Option<f64>| {
+            let v: Vec<f64> = ok.iter().filter_map(|r| f(r)).collect();
+            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        };
+        Row {
+            category,
+            split,
+            task: task.name(),
+            episodes: picked.len(),
+            successes,
+            success_rate: successes as f64 / picked.len().max(1) as f64,
+            errors: picked.len() - ok.len(),
+            absrel_d1: mean(&|r| r.absrel_d1),
+            absrel_d2: mean(&|r| r.absrel_d2),
+        }
+    };
+    let mut rows = Vec::new();
+    for &c in &cfg.categories {
+        for &task in &cfg.tasks {
+            let picked: Vec<&Outcome> = outcomes.iter().filter(|o| o.0 == c && o.1 == task).collect();
+            rows.push(row(c.name(), c.split(), task, &picked));
+        }
+    }
+    let mut splits = Vec::new();
+    for split in [Split::Seen, Split::Unseen] {
+        for &task in &cfg.tasks {
+            let picked: Vec<&Outcome> = outcomes.iter().filter(|o| o.0.split() == split && o.1 == task).collect();
+            if !picked.is_empty() {
+                splits.push(row("all", split, task, &picked));
+            }
+        }
+    }
+    for o in &outcomes {
+        match &o.2 {
+            Err(e) => eprintln!("warning: {} {} episode failed to run: {e}", o.0.name(), o.1.name()),
+            Ok(r) if cfg.show_failures && !r.success => {
+                eprintln!("failed: {}", serde_json::to_string(r).unwrap_or_default())
+            }
+            Ok(_) => {}
+        }
+    }
+    Ok(Table {
+        policy: cfg.policy,
+        next_view: (cfg.policy == PolicyKind::Model).then_some(cfg.next_view),
+        rows,
+        splits,
+        seconds: t0.elapsed().as_secs_f64(),
+    })
+}
+
+/// The table as text: one line per category and split, push and pull side by side.
+pub fn format(t: &Table) -> String {
+    let mut s = format!("policy: {:?}", t.policy);
+    if let Some(n) = t.next_view {
+        s += &format!(" (next view: {n:?})");
+    }
+    s += &format!("  [{:.0} s]\n", t.seconds);
+    s += &format!("{:<10} {:<7} {:<5} {:>8} {:>9} {:>7} {:>9} {:>9}\n", "category", "split", "task", "episodes", "success", "errors", "AbsRel1", "AbsRel2");
+    let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3}"));
+    for r in t.rows.iter().chain(&t.splits) {
+        let split = match r.split {
+            Split::Seen => "seen",
+            Split::Unseen => "unseen",
+        };
+        s += &format!(
+            "{:<10} {:<7} {:<5} {:>8} {:>9.3} {:>7} {:>9} {:>9}\n",
+            r.category,
+            split,
+            r.task,
+            r.episodes,
+            r.success_rate,
+            r.errors,
+            f(r.absrel_d1),
+            f(r.absrel_d2)
+        );
+    }
+    s
+}

@@ -1,0 +1,73 @@
+//! The learned policy: the runtime's two-view pipeline on the simulated wrist camera.
+
+use imagemanip_kernels::Isa;
+use imagemanip_runtime::geometry::{Candidate, Intrinsics};
+use imagemanip_runtime::input::Frame;
+use imagemanip_runtime::pipeline::{Action, Pipeline};
+use imagemanip_runtime::plan::SingleViewPlan;
+use imagemanip_runtime::prior::GlobalPrior;
+use imagemanip_sim::camera::Capture;
+use nalgebra::Matrix4;
+use std::path::Path;
+
+pub struct ModelPolicy {
+    pub pipe: Pipeline,
+    /// Network input size (square).
+    pub size: u32,
+    pub trained: bool,
+}
+
+pub fn intrinsics(c: &Capture) -> Intrinsics {
+    let k = c.info.intrinsics;
+    Intrinsics { fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy }
+}
+
+pub fn pose(c: &Capture) -> Matrix4<f64> {
+    Matrix4::from_column_slice(&c.info.o_t_cam)
+}
+
+impl ModelPolicy {
+    pub fn load(path: &Path, threads: usize) -> Result<Self, String> {
+        let w8 = imagemanip_weights::load(path, false).map_err(|e| format!("{}: {e}", path.display()))?;
+        let [h, w] = w8.config.input_hw;
+        if h != w {
+            return Err(format!(
+                "{}: input_hw {h}x{w}; the simulated camera renders square images",
+                path.display()
+            ));
+        }
+        let trained = w8.trained;
+        let plan = SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, threads)?;
+        Ok(Self { pipe: Pipeline::new(plan, 5.0), size: h as u32, trained })
+    }
+
+    fn frame(c: &Capture) -> Result<Frame<'_>, String> {
+        let k = c.info.intrinsics;
+        Frame::new(&c.rgb, k.width as usize, k.height as usize, 3 * k.width as usize)
+    }
+
+    pub fn global(&mut self, c: &Capture) -> Result<GlobalPrior, String> {
+        self.pipe.global_prior(&Self::frame(c)?, &intrinsics(c), &pose(c)).map_err(|e| e.to_string())
+    }
+
+    pub fn candidates(&self) -> &[Candidate] {
+        self.pipe.candidates()
+    }
+
+    pub fn refine_and_act(&mut self, c: &Capture, seed: u64) -> Result<Action, String> {
+        self.pipe.refine(&Self::frame(c)?, &intrinsics(c), &pose(c)).map_err(|e| e.to_string())?;
+        self.pipe.act(seed).map_err(|e| e.to_string())
+    }
+}
+
+/// Mean |d - gt| / gt over pixels with ground truth (gt > 0).
+pub fn absrel(d: &[f32], gt: &[f32]) -> Option<f64> {
+    let (mut sum, mut n) = (0.0f64, 0usize);
+    for (&a, &g) in d.iter().zip(gt) {
+        if g > 0.0 && a.is_finite() {
+            sum += ((a - g).abs() / g) as f64;
+            n += 1;
+        }
+    }
+    (n > 0).then(|| sum / n as f64)
+}

@@ -1,0 +1,225 @@
+//! One episode end to end: the global view, the policy's choice (for the model: next
+//! view, second view, refine, act), execution, the outcome by the spec's success, and
+//! what each stage took.
+
+use crate::images;
+use crate::model_policy::{absrel, ModelPolicy};
+use imagemanip_hal::executor::Action;
+use imagemanip_sim::episode::{Episode, EpisodeSpec};
+use imagemanip_sim::policy;
+use imagemanip_sim::scene::Rng;
+use imagemanip_sim::Split;
+use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion};
+use rand::{RngExt, SeedableRng};
+use serde::Serialize;
+use std::path::Path;
+use std::time::Instant;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PolicyKind {
+    /// Ground truth: the handle, the part's face and joint.
+    Oracle,
+    /// A random pixel on the object, a random approach in the surface's hemisphere.
+    Random,
+    /// The network through the runtime's pipeline.
+    Model,
+}
+
+/// Which second view the model takes (the ablations of the paper's Table I).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum NextView {
+    /// The view scorer's best reachable candidate.
+    Selected,
+    /// A random reachable candidate.
+    Random,
+    /// None: view 1 again (the global view only).
+    None,
+}
+
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct StageMs {
+    pub setup: f64,
+    pub global_view: f64,
+    pub prior: f64,
+    pub camera_move: f64,
+    pub refine_act: f64,
+    pub execute: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub category: &'static str,
+    pub split: Split,
+    pub task: &'static str,
+    pub seed: u64,
+    pub long: bool,
+    pub policy: PolicyKind,
+    pub success: bool,
+    pub displacement: f64,
+    pub contact: bool,
+    pub steps: u64,
+    pub stop: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub next_view: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub absrel_d1: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub absrel_d2: Option<f64>,
+    /// Candidate views the arm could not take, and why.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub view_errors: Vec<String>,
+    pub ms: StageMs,
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Run one episode. `out`: a folder for the views and maps (PNG).
+pub fn episode(
+    spec: EpisodeSpec,
+    kind: PolicyKind,
+    next: NextView,
+    model: Option<&mut ModelPolicy>,
+    out: Option<&Path>,
+) -> Result<Report, String> {
+    let mut st = StageMs::default();
+    let t = Instant::now();
+    let mut e = Episode::new(spec).map_err(|e| e.to_string())?;
+    st.setup = ms(t);
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    }
+    let t = Instant::now();
+    let view1 = e.capture().map_err(|e| e.to_string())?;
+    st.global_view = ms(t);
+    if let Some(dir) = out {
+        let k = view1.info.intrinsics;
+        images::rgb_png(&dir.join("view1.png"), &view1.rgb, k.width, k.height)?;
+        images::labels_png(&dir.join("labels1.png"), &view1.labels, k.width, k.height)?;
+    }
+    let mut rng = Rng::seed_from_u64(spec.seed ^ 0xAC7_10F);
+    let (mut next_view, mut absrel_d1, mut absrel_d2) = (None, None, None);
+    let mut view_errors = Vec::new();
+    let action: Option<Action> = match kind {
+        PolicyKind::Oracle => Some(policy::oracle(&e.world.borrow().truth(), spec.task, spec.long)),
+        PolicyKind::Random => policy::random(&view1, spec.task, spec.long, &mut rng),
+        PolicyKind::Model => {
+            let m = model.ok_or("the model policy needs --weights")?;
+            if m.size != spec.image {
+                return Err(format!("the camera renders {0}x{0}, the network takes {1}x{1}", spec.image, m.size));
+            }
+            let t = Instant::now();
+            let g = m.global(&view1)?;
+            absrel_d1 = absrel(m.pipe.depth(), &view1.depth);
+            st.prior = ms(t);
+            if let Some(dir) = out {
+                maps(dir, "1", m, &view1, g.p1)?;
+            }
+            let t = Instant::now();
+            let view2 = match next {
+                NextView::None => None,
+                NextView::Selected | NextView::Random => {
+                    let mut order: Vec<usize> = (0..m.candidates().len()).collect();
+                    if next == NextView::Selected {
+                        order.sort_by(|&a, &b| m.candidates()[b].score.total_cmp(&m.candidates()[a].score));
+                    } else {
+                        for i in (1..order.len()).rev() {
+                            order.swap(i, rng.random_range(0..=i));
+                        }
+                    }
+                    // The first candidate the arm can reach.
+                    let mut moved = None;
+                    for &i in &order {
+                        let c = m.candidates()[i];
+                        let cam = Isometry3::from_parts(
+                            Translation3::from(c.centre),
+                            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(c.rotation)),
+                        );
+                        match e.move_camera(&cam) {
+                            Ok(()) => {
+                                moved = Some(i);
+                                break;
+                            }
+                            Err(err) => view_errors.push(format!("candidate {i}: {err}")),
+                        }
+                    }
+                    next_view = moved;
+                    match moved {
+                        Some(_) => Some(e.capture().map_err(|e| e.to_string())?),
+                        None => None,
+                    }
+                }
+            };
+            st.camera_move = ms(t);
+            let t = Instant::now();
+            let v2 = view2.as_ref().unwrap_or(&view1);
+            let act = m.refine_and_act(v2, spec.seed)?;
+            absrel_d2 = absrel(m.pipe.depth(), &v2.depth);
+            st.refine_act = ms(t);
+            if let Some(dir) = out {
+                let k = v2.info.intrinsics;
+                images::rgb_png(&dir.join("view2.png"), &v2.rgb, k.width, k.height)?;
+                maps(dir, "2", m, v2, act.pixel)?;
+            }
+            Some(Action {
+                contact: act.point,
+                rotation: act.rotation,
+                primitive: policy::primitive(spec.task),
+                long: spec.long,
+            })
+        }
+    };
+    let t = Instant::now();
+    let result = match action {
+        Some(a) => e.execute(&a).map_err(|e| e.to_string())?.1,
+        None => imagemanip_sim::episode::EpisodeResult {
+            success: false,
+            displacement: 0.0,
+            contact: false,
+            steps: e.steps,
+            stop: "no action (nothing on the object to choose)".into(),
+        },
+    };
+    st.execute = ms(t);
+    Ok(Report {
+        category: spec.category.name(),
+        split: spec.category.split(),
+        task: spec.task.name(),
+        seed: spec.seed,
+        long: spec.long,
+        policy: kind,
+        success: result.success,
+        displacement: result.displacement,
+        contact: result.contact,
+        steps: result.steps,
+        stop: result.stop,
+        next_view,
+        absrel_d1,
+        absrel_d2,
+        view_errors,
+        ms: st,
+    })
+}
+
+/// D and A of view `n` as pictures, the chosen pixel marked.
+fn maps(
+    dir: &Path,
+    n: &str,
+    m: &ModelPolicy,
+    view: &imagemanip_sim::camera::Capture,
+    p: (usize, usize),
+) -> Result<(), String> {
+    let s = m.size as usize;
+    let k = view.info.intrinsics;
+    let base = image::RgbImage::from_raw(k.width, k.height, view.rgb.clone()).ok_or("view size")?;
+    let base = if k.width as usize == s {
+        base
+    } else {
+        image::imageops::resize(&base, s as u32, s as u32, image::imageops::FilterType::Triangle)
+    };
+    imagemanip_runtime::viz::depth_png(m.pipe.depth(), s, s, p, &dir.join(format!("d{n}.png")))?;
+    imagemanip_runtime::viz::affordance_png(m.pipe.affordance(), &base, p, &dir.join(format!("a{n}.png")))
+}
