@@ -156,9 +156,7 @@ pub fn run(cfg: &CollectConfig) -> Result<(usize, usize), String> {
     let lines: Vec<(u64, Result<serde_json::Value, String>)> = std::thread::scope(|s| {
         let hs: Vec<_> = (0..jobs)
             .map(|j| {
-                s.spawn(move || {
-                    (j..cfg.episodes).step_by(jobs as usize).map(|i| (i, one(cfg, i))).collect::<Vec<_>>()
-                })
+                s.spawn(move || (j..cfg.episodes).step_by(jobs as usize).map(|i| (i, one(cfg, i))).collect::<Vec<_>>())
             })
             .collect();
         let mut all: Vec<_> = hs.into_iter().flat_map(|h| h.join().expect("collect job")).collect();

@@ -150,7 +150,10 @@ pub fn format(t: &Table) -> String {
         s += &format!(" (next view: {n:?})");
     }
     s += &format!("  [{:.0} s]\n", t.seconds);
-    s += &format!("{:<10} {:<7} {:<5} {:>8} {:>9} {:>7} {:>9} {:>9}\n", "category", "split", "task", "episodes", "success", "errors", "AbsRel1", "AbsRel2");
+    s += &format!(
+        "{:<10} {:<7} {:<5} {:>8} {:>9} {:>7} {:>9} {:>9}\n",
+        "category", "split", "task", "episodes", "success", "errors", "AbsRel1", "AbsRel2"
+    );
     let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3}"));
     for r in t.rows.iter().chain(&t.splits) {
         let split = match r.split {

@@ -3,20 +3,29 @@
 use imagemanip_sim::camera::Capture;
 use std::path::Path;
 
-pub fn rgb_png(path: &Path, rgb: &[u8], w: u32, h: u32) -> Result<(), String> {
-    image::RgbImage::from_raw(w, h, rgb.to_vec())
-        .ok_or_else(|| format!("{}: {} bytes is not {w}x{h} RGB", path.display(), rgb.len()))?
-        .save(path)
+/// PNG without row filters: a reader with numpy and zlib alone decodes it at array
+/// speed (docs/DATA.md); the files are a little larger.
+fn png(path: &Path, px: &[u8], w: u32, h: u32, colour: image::ExtendedColorType) -> Result<(), String> {
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    use image::ImageEncoder;
+    let channels = if colour == image::ExtendedColorType::Rgb8 { 3 } else { 1 };
+    if px.len() != (w * h) as usize * channels {
+        return Err(format!("{}: {} bytes is not a {w}x{h} image", path.display(), px.len()));
+    }
+    let f = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    PngEncoder::new_with_quality(std::io::BufWriter::new(f), CompressionType::Fast, FilterType::NoFilter)
+        .write_image(px, w, h, colour)
         .map_err(|e| format!("{}: {e}", path.display()))
+}
+
+pub fn rgb_png(path: &Path, rgb: &[u8], w: u32, h: u32) -> Result<(), String> {
+    png(path, rgb, w, h, image::ExtendedColorType::Rgb8)
 }
 
 /// Labels as a grey image (0 background .. 3 handle, scaled to be visible).
 pub fn labels_png(path: &Path, labels: &[u8], w: u32, h: u32) -> Result<(), String> {
     let grey: Vec<u8> = labels.iter().map(|&l| l.saturating_mul(80)).collect();
-    image::GrayImage::from_raw(w, h, grey)
-        .ok_or_else(|| format!("{}: label buffer size", path.display()))?
-        .save(path)
-        .map_err(|e| format!("{}: {e}", path.display()))
+    png(path, &grey, w, h, image::ExtendedColorType::L8)
 }
 
 pub fn npy_f32(path: &Path, shape: &[usize], data: &[f32]) -> Result<(), String> {

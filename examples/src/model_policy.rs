@@ -31,10 +31,7 @@ impl ModelPolicy {
         let w8 = imagemanip_weights::load(path, false).map_err(|e| format!("{}: {e}", path.display()))?;
         let [h, w] = w8.config.input_hw;
         if h != w {
-            return Err(format!(
-                "{}: input_hw {h}x{w}; the simulated camera renders square images",
-                path.display()
-            ));
+            return Err(format!("{}: input_hw {h}x{w}; the simulated camera renders square images", path.display()));
         }
         let trained = w8.trained;
         let plan = SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, threads)?;

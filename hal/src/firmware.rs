@@ -31,7 +31,13 @@ pub struct Firmware {
 
 impl Firmware {
     pub fn new(collision: CollisionThresholds) -> Self {
-        Self { collision, realtime: false, shaper: TorqueShaper::libfranka(), mode: RobotMode::Idle, errors: Errors::default() }
+        Self {
+            collision,
+            realtime: false,
+            shaper: TorqueShaper::libfranka(),
+            mode: RobotMode::Idle,
+            errors: Errors::default(),
+        }
     }
 
     pub fn state(&self, plant: &dyn Plant) -> RobotState {
@@ -94,10 +100,8 @@ impl Firmware {
         for i in 0..3 {
             let f = s.O_F_ext_hat_K[i];
             if f.abs() > self.collision.cartesian_force[i] {
-                let what = format!(
-                    "contact force {f:.1} N along base axis {i} beyond {}",
-                    self.collision.cartesian_force[i]
-                );
+                let what =
+                    format!("contact force {f:.1} N along base axis {i} beyond {}", self.collision.cartesian_force[i]);
                 return Err(self.reflex(plant, Errors { cartesian_reflex: true, ..Errors::default() }, what));
             }
         }

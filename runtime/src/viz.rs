@@ -49,4 +49,3 @@ pub fn affordance_png(a: &[f32], base: &image::RgbImage, p: (usize, usize), path
     mark(&mut img, p);
     img.save(path).map_err(|e| format!("{}: {e}", path.display()))
 }
-

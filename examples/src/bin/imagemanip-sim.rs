@@ -23,9 +23,8 @@ struct Cli {
 }
 
 fn parse_category(s: &str) -> Result<Category, String> {
-    Category::parse(s).ok_or_else(|| {
-        format!("unknown category '{s}' (one of: {})", Category::ALL.map(|c| c.name()).join(", "))
-    })
+    Category::parse(s)
+        .ok_or_else(|| format!("unknown category '{s}' (one of: {})", Category::ALL.map(|c| c.name()).join(", ")))
 }
 
 fn parse_task(s: &str) -> Result<Task, String> {
@@ -154,7 +153,20 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
             println!("{v}");
             Ok(ExitCode::SUCCESS)
         }
-        Cmd::Eval { policy, weights, next_view, episodes, seed_base, jobs, categories, tasks, long, image, json, failures } => {
+        Cmd::Eval {
+            policy,
+            weights,
+            next_view,
+            episodes,
+            seed_base,
+            jobs,
+            categories,
+            tasks,
+            long,
+            image,
+            json,
+            failures,
+        } => {
             let image = match (&weights, policy) {
                 (Some(w), PolicyKind::Model) => ModelPolicy::load(w, 1)?.size,
                 _ => image,

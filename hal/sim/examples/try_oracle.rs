@@ -11,21 +11,36 @@ fn main() {
         let t = std::time::Instant::now();
         let mut e = match Episode::new(EpisodeSpec { task, category: cat, seed, long, image: 256 }) {
             Ok(e) => e,
-            Err(err) => { println!("seed {seed}: setup {err}"); continue; }
+            Err(err) => {
+                println!("seed {seed}: setup {err}");
+                continue;
+            }
         };
         if seed == 0 {
             let c = e.capture().unwrap();
-            std::fs::write("/tmp/view.ppm", [format!("P6 256 256 255\n").into_bytes(), c.rgb.clone()].concat()).unwrap();
+            std::fs::write("/tmp/view.ppm", [format!("P6 256 256 255\n").into_bytes(), c.rgb.clone()].concat())
+                .unwrap();
             let lab: Vec<u8> = c.labels.iter().flat_map(|&l| [l * 80, l * 80, l * 80]).collect();
             std::fs::write("/tmp/labels.ppm", [format!("P6 256 256 255\n").into_bytes(), lab].concat()).unwrap();
         }
         let truth = e.world.borrow().truth();
-        if std::env::var("DBG").is_ok() { println!("q0 {:?}", e.world.borrow().q().as_slice()); }
+        if std::env::var("DBG").is_ok() {
+            println!("q0 {:?}", e.world.borrow().q().as_slice());
+        }
         let a = policy::oracle(&truth, task, long);
         match e.execute(&a) {
             Ok((_o, r)) => {
                 ok += r.success as u32;
-                println!("seed {seed}: {} disp {:.4} contact {} stop {} steps {} ({:.2?}) handle {:?}", r.success, r.displacement, r.contact, r.stop, r.steps, t.elapsed(), truth.handle.is_some());
+                println!(
+                    "seed {seed}: {} disp {:.4} contact {} stop {} steps {} ({:.2?}) handle {:?}",
+                    r.success,
+                    r.displacement,
+                    r.contact,
+                    r.stop,
+                    r.steps,
+                    t.elapsed(),
+                    truth.handle.is_some()
+                );
             }
             Err(err) => println!("seed {seed}: exec {err}"),
         }

@@ -40,7 +40,10 @@ pub struct SimArm {
 impl SimArm {
     pub fn new(world: Shared) -> Self {
         // The manipulation forces stay below these; a jam trips them as on the robot.
-        let thresholds = CollisionThresholds { joint_torque: [40.0, 40.0, 36.0, 36.0, 24.0, 20.0, 16.0], cartesian_force: [60.0; 6] };
+        let thresholds = CollisionThresholds {
+            joint_torque: [40.0, 40.0, 36.0, 36.0, 24.0, 20.0, 16.0],
+            cartesian_force: [60.0; 6],
+        };
         Self { plant: WorldPlant(world), firmware: Firmware::new(thresholds) }
     }
 

@@ -84,7 +84,11 @@ impl World {
 
     pub fn capture(&mut self) -> Result<Capture, SimError> {
         let mut c = Capture {
-            info: FrameInfo { capture_time: Duration::ZERO, intrinsics: intrinsics(self.spec.image), o_t_cam: [0.0; 16] },
+            info: FrameInfo {
+                capture_time: Duration::ZERO,
+                intrinsics: intrinsics(self.spec.image),
+                o_t_cam: [0.0; 16],
+            },
             rgb: Vec::new(),
             depth: Vec::new(),
             labels: Vec::new(),

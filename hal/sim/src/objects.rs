@@ -269,8 +269,11 @@ impl ObjectSpec {
             c2[2]
         )
         .unwrap();
-        writeln!(assets, "<material name=\"mat_carcass\" texture=\"tex_carcass\" texrepeat=\"3 3\" texuniform=\"true\"/>")
-            .unwrap();
+        writeln!(
+            assets,
+            "<material name=\"mat_carcass\" texture=\"tex_carcass\" texrepeat=\"3 3\" texuniform=\"true\"/>"
+        )
+        .unwrap();
         let p = self.pose();
         let q = p.rotation.quaternion();
         let world = format!("contype=\"{WORLD_CONTYPE}\" conaffinity=\"{WORLD_CONAFFINITY}\" condim=\"3\"");
@@ -331,18 +334,16 @@ impl ObjectSpec {
                 // Hinge on a vertical edge; opening swings the free edge out (+x).
                 let y = self.hinge_side * w / 2.0;
                 let axis = self.hinge_side;
-                (
-                    [0.0, y, 0.0],
-                    format!("type=\"hinge\" axis=\"0 0 {axis}\" pos=\"0 0 0\""),
-                    [PANEL / 2.0, -y, 0.0],
-                )
+                ([0.0, y, 0.0], format!("type=\"hinge\" axis=\"0 0 {axis}\" pos=\"0 0 0\""), [PANEL / 2.0, -y, 0.0])
             }
             Category::Oven => (
                 [0.0, 0.0, -h / 2.0],
                 "type=\"hinge\" axis=\"0 1 0\" pos=\"0 0 0\"".to_string(),
                 [PANEL / 2.0, 0.0, h / 2.0],
             ),
-            Category::Drawer => ([0.0, 0.0, 0.0], "type=\"slide\" axis=\"1 0 0\" pos=\"0 0 0\"".to_string(), [PANEL / 2.0, 0.0, 0.0]),
+            Category::Drawer => {
+                ([0.0, 0.0, 0.0], "type=\"slide\" axis=\"1 0 0\" pos=\"0 0 0\"".to_string(), [PANEL / 2.0, 0.0, 0.0])
+            }
         };
         writeln!(s, "<body name=\"part\" pos=\"{} {} {}\">", f(pos[0]), f(pos[1]), f(pos[2])).unwrap();
         writeln!(
@@ -393,8 +394,14 @@ impl ObjectSpec {
                 .unwrap();
             }
         }
-        writeln!(s, "<site name=\"part_front\" pos=\"{} {} {}\" size=\"0.005\" rgba=\"0 0 0 0\"/>", f(PANEL), f(py), f(pz))
-            .unwrap();
+        writeln!(
+            s,
+            "<site name=\"part_front\" pos=\"{} {} {}\" size=\"0.005\" rgba=\"0 0 0 0\"/>",
+            f(PANEL),
+            f(py),
+            f(pz)
+        )
+        .unwrap();
         if let Some(hd) = &self.handle {
             let hr = rgba(self.colour_handle, 1.0);
             let c = [PANEL + hd.standoff, py + hd.at[0], pz + hd.at[1]];
@@ -412,7 +419,11 @@ impl ObjectSpec {
             .unwrap();
             // Two posts from the face to the bar's ends.
             for (i, e) in [a, b].iter().enumerate() {
-                let inset = if hd.vertical { [0.0, 0.0, if i == 0 { 0.01 } else { -0.01 }] } else { [0.0, if i == 0 { 0.01 } else { -0.01 }, 0.0] };
+                let inset = if hd.vertical {
+                    [0.0, 0.0, if i == 0 { 0.01 } else { -0.01 }]
+                } else {
+                    [0.0, if i == 0 { 0.01 } else { -0.01 }, 0.0]
+                };
                 writeln!(
                     s,
                     "<geom name=\"handle_post{i}\" type=\"capsule\" fromto=\"{} {} {} {} {} {}\" size=\"{}\" rgba=\"{hr}\" density=\"800\" {world}/>",
@@ -420,8 +431,14 @@ impl ObjectSpec {
                 )
                 .unwrap();
             }
-            writeln!(s, "<site name=\"handle\" pos=\"{} {} {}\" size=\"0.005\" rgba=\"0 0 0 0\"/>", f(c[0]), f(c[1]), f(c[2]))
-                .unwrap();
+            writeln!(
+                s,
+                "<site name=\"handle\" pos=\"{} {} {}\" size=\"0.005\" rgba=\"0 0 0 0\"/>",
+                f(c[0]),
+                f(c[1]),
+                f(c[2])
+            )
+            .unwrap();
         }
         s.push_str("</body>\n");
         s

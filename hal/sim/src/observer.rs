@@ -6,8 +6,8 @@
 //!   p = M(q) dq,  dp/dt = tau_J + tau_ext + C^T(q, dq) dq - g(q)
 //!   r = K_O (p - p0 - integral(tau_J + C^T dq - g + r) dt)  ->  tau_ext
 
-use imagemanip_hal::model::{Jacobian, Matrix7, Panda, Vector6, Vector7};
 use imagemanip_hal::model::params::ARMATURE;
+use imagemanip_hal::model::{Jacobian, Matrix7, Panda, Vector6, Vector7};
 use imagemanip_hal::Frame;
 use nalgebra::Matrix6;
 
@@ -57,7 +57,7 @@ impl MomentumObserver {
 /// The wrench on the EE (force, torque; base frame) that explains `tau_ext`.
 pub fn wrench(model: &Panda, q: &Vector7, tau_ext: &Vector7) -> Vector6 {
     let j: Jacobian = model.zero_jacobian(q, Frame::EndEffector);
-    let jjt: Matrix6<f64> = j * j.transpose() + Matrix6::identity() * 1e-4;
+    let jjt: Matrix6<f64> = j * j.transpose() + Matrix6::identity() * 1e-8;
     match jjt.cholesky() {
         Some(c) => c.solve(&(j * tau_ext)),
         None => Vector6::zeros(),

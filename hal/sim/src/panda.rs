@@ -4,11 +4,11 @@
 //! adds gravity as the robot does), two slide fingers driven by the simulated hand's
 //! own force-limited controller, and the eye-in-hand camera at the hand-eye transform.
 
-use crate::xml::{f, v3, quat};
+use crate::xml::{f, quat, v3};
 use imagemanip_hal::camera::HandEye;
 use imagemanip_hal::model::params::{
-    ARMATURE, DH, FINGER_INERTIA, FINGER_MASS, FINGER_Z, FLANGE_D, GRIPPER_MAX_WIDTH, HAND, HAND_YAW, LINKS, N, Q_MAX, Q_MIN,
-    TAU_MAX, TCP_D,
+    ARMATURE, DH, FINGER_INERTIA, FINGER_MASS, FINGER_Z, FLANGE_D, GRIPPER_MAX_WIDTH, HAND, HAND_YAW, LINKS, N, Q_MAX,
+    Q_MIN, TAU_MAX, TCP_D,
 };
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use std::fmt::Write;
@@ -146,7 +146,7 @@ fn hand(hand_eye: &HandEye) -> String {
         writeln!(s, "<body name=\"{name}\" pos=\"0 0 {}\">", f(FINGER_Z)).unwrap();
         writeln!(
             s,
-            "<joint name=\"{name}\" type=\"slide\" axis=\"0 {sign} 0\" range=\"0 {}\" limited=\"true\" damping=\"2\" armature=\"0\"/>",
+            "<joint name=\"{name}\" type=\"slide\" axis=\"0 {sign} 0\" range=\"0 {}\" limited=\"true\" damping=\"2\" armature=\"0.05\"/>",
             f(GRIPPER_MAX_WIDTH / 2.0)
         )
         .unwrap();

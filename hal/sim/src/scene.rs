@@ -71,6 +71,10 @@ impl SceneSpec {
         s.push_str(
             "<option timestep=\"0.001\" integrator=\"implicitfast\" cone=\"elliptic\" gravity=\"0 0 -9.81\"/>\n",
         );
+        // Contacts with a stiffness in N/m rather than a time constant: MuJoCo's default
+        // scales stiffness with the effective mass, and a light finger would sink
+        // centimetres into a handle under a 10 N squeeze.
+        s.push_str("<default><geom solref=\"-30000 -300\"/></default>\n");
         // A fixed extent fixes the depth clip planes: 0.02 m to 10 m.
         s.push_str("<statistic extent=\"2\" center=\"0.5 0 0.5\"/>\n");
         writeln!(
@@ -109,8 +113,11 @@ impl SceneSpec {
         s.push_str("</asset>\n<worldbody>\n");
         let world = format!("contype=\"{}\" conaffinity=\"{}\"", panda::WORLD_CONTYPE, panda::WORLD_CONAFFINITY);
         writeln!(s, "<geom name=\"floor\" type=\"plane\" size=\"3 3 0.1\" material=\"mat_floor\" {world}/>").unwrap();
-        writeln!(s, "<geom name=\"wall\" type=\"box\" pos=\"1.6 0 1.2\" size=\"0.02 3 1.2\" material=\"mat_wall\" {world}/>")
-            .unwrap();
+        writeln!(
+            s,
+            "<geom name=\"wall\" type=\"box\" pos=\"1.6 0 1.2\" size=\"0.02 3 1.2\" material=\"mat_wall\" {world}/>"
+        )
+        .unwrap();
         for (i, l) in self.lights.iter().enumerate() {
             writeln!(
                 s,

@@ -89,6 +89,9 @@ pub struct World {
     grasp: Option<Grasp>,
     part_initial: f64,
     ticks: u64,
+    /// A force (base frame) applied at the TCP every tick: for tests of the estimate
+    /// and for fault injection.
+    pub tcp_force: Vector3<f64>,
     #[cfg(feature = "render")]
     renderer: Option<mujoco_rs::renderer::MjRenderer>,
 }
@@ -119,6 +122,7 @@ impl World {
             grasp: None,
             part_initial: 0.0,
             ticks: 0,
+            tcp_force: Vector3::zeros(),
             #[cfg(feature = "render")]
             renderer: None,
         };
@@ -273,13 +277,39 @@ impl World {
         }
     }
 
+    /// Cast a ray (base frame) against the world's geoms, robot excluded: the distance
+    /// to the first hit and the geom, if any.
+    pub fn ray(&mut self, from: &Vector3<f64>, dir: &Vector3<f64>) -> Option<(f64, usize)> {
+        // Group 3 holds the hand, which the wrist camera does not see either.
+        let groups = [1, 1, 1, 0, 1, 1];
+        let (geom, d) =
+            self.data.ray(&[from.x, from.y, from.z], &[dir.x, dir.y, dir.z], Some(&groups), true, None, None);
+        geom.filter(|_| d >= 0.0).map(|g| (d, g))
+    }
+
+    /// The segmentation label of a geom (background for anything not the object).
+    pub fn label_of(&self, geom: usize) -> u8 {
+        let (handle, part, carcass) = self.geoms();
+        if handle.contains(&geom) {
+            crate::camera::HANDLE
+        } else if part.contains(&geom) {
+            crate::camera::PART
+        } else if carcass.contains(&geom) {
+            crate::camera::CARCASS
+        } else {
+            crate::camera::BACKGROUND
+        }
+    }
+
     /// The hand's own controller: each finger pushes toward half the target width
-    /// with at most half the set force.
+    /// with at most half the set force. The gains keep the explicit damping stable on
+    /// the finger's mass plus its drive's armature (0.065 kg at 1 ms).
     fn fingers(&mut self) {
         for k in 0..2 {
             let x = self.data.qpos()[self.ids.finger_qpos[k]];
             let v = self.data.qvel()[self.ids.finger_dof[k]];
-            let f = (2000.0 * (self.finger_width / 2.0 - x) - 40.0 * v).clamp(-self.finger_force / 2.0, self.finger_force / 2.0);
+            let f = (1000.0 * (self.finger_width / 2.0 - x) - 10.0 * v)
+                .clamp(-self.finger_force / 2.0, self.finger_force / 2.0);
             self.data.ctrl_mut()[self.ids.finger_act[k]] = f;
         }
     }
@@ -323,7 +353,13 @@ impl World {
         for c in self.data.contact() {
             let (a, b) = (c.geom[0] as usize, c.geom[1] as usize);
             for k in 0..2 {
-                let other = if a == self.ids.pads[k] { b } else if b == self.ids.pads[k] { a } else { continue };
+                let other = if a == self.ids.pads[k] {
+                    b
+                } else if b == self.ids.pads[k] {
+                    a
+                } else {
+                    continue;
+                };
                 if self.ids.handle_geoms.contains(&other) || self.ids.part_geoms.contains(&other) {
                     touch[k] = true;
                 }
@@ -348,7 +384,9 @@ impl World {
     pub fn touching_object(&self) -> bool {
         let robot = |g: usize| self.model.geom_contype()[g] as u32 == crate::panda::ROBOT_CONTYPE;
         let object = |g: usize| {
-            self.ids.handle_geoms.contains(&g) || self.ids.part_geoms.contains(&g) || self.ids.carcass_geoms.contains(&g)
+            self.ids.handle_geoms.contains(&g)
+                || self.ids.part_geoms.contains(&g)
+                || self.ids.carcass_geoms.contains(&g)
         };
         self.data.contact().iter().any(|c| {
             let (a, b) = (c.geom[0] as usize, c.geom[1] as usize);
@@ -364,6 +402,12 @@ impl World {
         let (hb, pb) = (self.ids.hand_body, self.ids.part_body);
         self.data.xfrc_applied_mut()[hb] = [0.0; 6];
         self.data.xfrc_applied_mut()[pb] = [0.0; 6];
+        if self.tcp_force != Vector3::zeros() {
+            let f = self.tcp_force;
+            let com = Vector3::from(self.data.xipos()[hb]);
+            let t = (self.tcp() - com).cross(&f);
+            self.data.xfrc_applied_mut()[hb] = [f.x, f.y, f.z, t.x, t.y, t.z];
+        }
         let Some(mut g) = self.grasp else { return };
         let a_hand = self.body_pose(hb) * nalgebra::Point3::from(g.on_hand);
         let a_part = self.body_pose(pb) * nalgebra::Point3::from(g.on_part);
@@ -382,7 +426,10 @@ impl World {
         for (body, point, f) in [(hb, a_hand, force), (pb, a_part, -force)] {
             let com = Vector3::from(self.data.xipos()[body]);
             let torque = (point.coords - com).cross(&f);
-            self.data.xfrc_applied_mut()[body] = [f.x, f.y, f.z, torque.x, torque.y, torque.z];
+            let w = &mut self.data.xfrc_applied_mut()[body];
+            for (k, v) in [f.x, f.y, f.z, torque.x, torque.y, torque.z].into_iter().enumerate() {
+                w[k] += v;
+            }
         }
     }
 

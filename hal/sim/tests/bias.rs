@@ -2,10 +2,10 @@
 //! Panda against the HAL model's RNEA, on random states: the two are built from one
 //! parameter source, so they must agree to rounding.
 
+use imagemanip_hal::camera::HandEye;
 use imagemanip_hal::model::params::{Q_MAX, Q_MIN};
 use imagemanip_hal::model::{Load, Panda, Vector7};
 use imagemanip_sim::{Category, SceneSpec, Task, World};
-use imagemanip_hal::camera::HandEye;
 use proptest::prelude::*;
 
 fn world() -> World {

@@ -51,7 +51,6 @@ pub const Q_HOME: [f64; N] = [
 /// approaches to vertical faces. (The EE's pitch from pointing down is q6 + q4 - q2.)
 pub const Q_FORWARD: [f64; N] = [0.0, -0.3, 0.0, -2.0, 0.0, 3.27, std::f64::consts::FRAC_PI_4];
 
-
 pub const GRAVITY: f64 = 9.81;
 
 /// A rigid body in its link frame: mass, centre of mass, inertia about the centre of

@@ -1,0 +1,131 @@
+//! The world against independent references: rendered depth and labels against
+//! MuJoCo's ray caster, the external-force estimate against a known applied force,
+//! the generator's determinism, and the oracle succeeding on every category.
+
+use imagemanip_hal::camera::HandEye;
+use imagemanip_sim::camera::BACKGROUND;
+use imagemanip_sim::episode::{Episode, EpisodeSpec};
+use imagemanip_sim::{policy, Category, SceneSpec, Task, World};
+use nalgebra::{Point3, Vector3};
+
+fn spec(category: Category, task: Task, seed: u64) -> EpisodeSpec {
+    EpisodeSpec { task, category, seed, long: false, image: 128 }
+}
+
+#[test]
+fn depth_and_labels_agree_with_ray_casts() {
+    for (c, seed) in [(Category::Door, 1), (Category::Drawer, 2), (Category::Oven, 3)] {
+        let e = Episode::new(spec(c, Task::Pull, seed)).unwrap();
+        let mut w = e.world.borrow_mut();
+        let cap = w.capture().unwrap();
+        let k = cap.info.intrinsics;
+        let pose = w.camera_pose();
+        let (mut checked, mut on_object) = (0, 0);
+        for v in (4..k.height as usize).step_by(9) {
+            for u in (4..k.width as usize).step_by(9) {
+                let i = v * k.width as usize + u;
+                let dir_cam = Vector3::new((u as f64 + 0.5 - k.cx) / k.fx, (v as f64 + 0.5 - k.cy) / k.fy, 1.0);
+                let dir = pose.rotation * dir_cam;
+                let Some((t, geom)) = w.ray(&pose.translation.vector, &dir) else { continue };
+                // mj_ray's t is along dir (z component 1 in the camera): t is the z-depth.
+                let d = cap.depth[i] as f64;
+                if (d - t).abs() > 2e-3 + 2e-3 * t {
+                    // Pixel edges: the rasteriser and the ray may hit different faces.
+                    let near_edge = [(0i64, 1i64), (1, 0), (0, -1), (-1, 0)].iter().any(|(dv, du)| {
+                        let j = ((v as i64 + dv) * k.width as i64 + u as i64 + du) as usize;
+                        (cap.depth[j] as f64 - t).abs() < 5e-3
+                    });
+                    assert!(near_edge, "{c:?} pixel ({v},{u}): rendered depth {d:.4} vs ray {t:.4}");
+                    continue;
+                }
+                checked += 1;
+                let label = w.label_of(geom);
+                if label != BACKGROUND {
+                    on_object += 1;
+                    assert_eq!(
+                        cap.labels[i], label,
+                        "{c:?} pixel ({v},{u}) labelled {} but the ray hits geom {geom}",
+                        cap.labels[i]
+                    );
+                }
+            }
+        }
+        assert!(checked > 150 && on_object > 50, "{c:?}: {checked} pixels checked, {on_object} on the object");
+    }
+}
+
+#[test]
+fn the_external_force_estimate_finds_a_force_applied_at_the_tcp() {
+    let mut w = World::new(SceneSpec::generate(Category::Door, Task::Push, 0, 64), HandEye::wrist_default()).unwrap();
+    let q = w.q();
+    w.idle(&q, 300);
+    let applied = Vector3::new(4.0, -3.0, 6.0);
+    w.tcp_force = applied;
+    w.idle(&q, 800);
+    let s = w.sense();
+    let est = Vector3::new(s.O_F_ext_hat_K[0], s.O_F_ext_hat_K[1], s.O_F_ext_hat_K[2]);
+    assert!((est - applied).norm() < 0.05 * applied.norm(), "applied {applied:?}, estimated {est:?}");
+    w.tcp_force = Vector3::zeros();
+    w.idle(&q, 800);
+    let s = w.sense();
+    let est = Vector3::new(s.O_F_ext_hat_K[0], s.O_F_ext_hat_K[1], s.O_F_ext_hat_K[2]);
+    assert!(est.norm() < 0.2, "force gone, estimate still {est:?}");
+}
+
+#[test]
+fn a_seed_fixes_the_episode() {
+    let a = SceneSpec::generate(Category::Drawer, Task::Pull, 42, 64);
+    let b = SceneSpec::generate(Category::Drawer, Task::Pull, 42, 64);
+    assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&b).unwrap());
+    let c = SceneSpec::generate(Category::Drawer, Task::Pull, 43, 64);
+    assert_ne!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&c).unwrap());
+    let run = || {
+        let mut e = Episode::new(spec(Category::Door, Task::Pull, 5)).unwrap();
+        let a = policy::oracle(&e.world.borrow().truth(), Task::Pull, false);
+        e.execute(&a).unwrap().1.displacement
+    };
+    assert_eq!(run(), run());
+}
+
+#[test]
+fn the_oracle_moves_every_category() {
+    let mut failures = Vec::new();
+    let mut n = 0;
+    for c in Category::ALL {
+        for task in [Task::Push, Task::Pull] {
+            for seed in 0..3 {
+                n += 1;
+                let mut e = Episode::new(spec(c, task, seed)).unwrap();
+                let a = policy::oracle(&e.world.borrow().truth(), task, false);
+                let (_, r) = e.execute(&a).unwrap();
+                // Success is the part's own joint, and it moved the way the task says.
+                let opened = r.displacement > 0.0;
+                if !r.success || opened != (task == Task::Pull) {
+                    failures.push(format!("{c:?} {task:?} seed {seed}: {r:?}"));
+                }
+            }
+        }
+    }
+    assert!(failures.len() <= 1, "{} of {n} oracle episodes failed:\n{}", failures.len(), failures.join("\n"));
+}
+
+#[test]
+fn the_oracle_pulls_a_door_open_in_long_horizon_mode() {
+    let mut e = Episode::new(EpisodeSpec { long: true, ..spec(Category::Door, Task::Pull, 7) }).unwrap();
+    let a = policy::oracle(&e.world.borrow().truth(), Task::Pull, true);
+    let (_, r) = e.execute(&a).unwrap();
+    assert!(r.success && r.displacement > 0.1, "{r:?}");
+}
+
+#[test]
+fn the_camera_pose_is_the_arms_pose_times_the_hand_eye_transform() {
+    let e = Episode::new(spec(Category::Fridge, Task::Push, 0)).unwrap();
+    let w = e.world.borrow();
+    let from_arm = imagemanip_hal::camera::camera_pose(&w.sense(), &w.hand_eye);
+    let from_sim = w.camera_pose();
+    assert!((from_arm.translation.vector - from_sim.translation.vector).norm() < 1e-9);
+    assert!(from_arm.rotation.angle_to(&from_sim.rotation) < 1e-9);
+    // And the global view looks at the object: its front centre projects inside the image.
+    let p = from_sim.inverse_transform_point(&Point3::from(Vector3::from(w.spec.object.front)));
+    assert!(p.z > 0.3 && (p.x / p.z).abs() < 0.35 && (p.y / p.z).abs() < 0.35, "{p:?}");
+}
