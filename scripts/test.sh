@@ -19,6 +19,9 @@ else
 fi
 (cd weights/python && "$IMAGEMANIP_PYTHON" -m unittest discover -s tests -v)
 
+echo "== the simulator without its renderer (physics only) still builds"
+cargo check -p imagemanip-sim --no-default-features --profile ci --quiet
+
 echo "== cargo test --workspace (profile ci: optimised, debug assertions on)"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT

@@ -8,7 +8,6 @@
 
 use crate::world::{SimError, World};
 use imagemanip_hal::arm::{FrameInfo, Intrinsics};
-use imagemanip_hal::model::kinematics::to_column_major;
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use std::time::Duration;
 
@@ -73,7 +72,11 @@ impl World {
         // Beyond the far plane (5 m x extent) nothing was hit.
         c.depth.extend(depth.iter().map(|&d| if d >= 9.9 { 0.0 } else { d }));
         debug_assert_eq!(c.depth.len(), size * size);
-        c.info = FrameInfo { capture_time: time, intrinsics: intrinsics(size as u32), o_t_cam: to_column_major(&pose) };
+        c.info = FrameInfo {
+            capture_time: time,
+            intrinsics: intrinsics(size as u32),
+            o_t_cam: imagemanip_hal::model::kinematics::to_column_major(&pose),
+        };
         Ok(())
     }
 

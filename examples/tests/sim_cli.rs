@@ -1,0 +1,151 @@
+//! imagemanip-sim's commands as a user runs them: outputs, files, and refusals.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn sim() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_imagemanip-sim"))
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("imagemanip-sim-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn json_of(out: &std::process::Output) -> serde_json::Value {
+    assert!(out.status.success(), "failed: {}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(text.lines().last().expect("a line")).unwrap_or_else(|e| panic!("{e}: {text}"))
+}
+
+#[test]
+fn an_oracle_episode_prints_its_outcome_and_writes_its_views() {
+    let out = tmp("episode");
+    let o = sim()
+        .args(["episode", "--task", "pull", "--category", "drawer", "--seed", "3", "--policy", "oracle", "--json"])
+        .args(["--image", "96", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let v = json_of(&o);
+    assert_eq!(v["success"], true, "{v}");
+    assert!(v["displacement"].as_f64().unwrap() > 0.01);
+    assert_eq!(v["contact"], true);
+    assert!(v["steps"].as_u64().unwrap() > 1000);
+    for f in ["view1.png", "labels1.png"] {
+        let img = image::open(out.join(f)).unwrap();
+        assert_eq!((img.width(), img.height()), (96, 96));
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn the_model_policy_runs_the_pipeline_and_measures_depth() {
+    let out = tmp("model");
+    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures/small.safetensors");
+    let o = sim()
+        .args(["episode", "--task", "push", "--category", "door", "--seed", "1", "--policy", "model"])
+        .arg("--weights")
+        .arg(&weights)
+        .args(["--threads", "1", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let v = json_of(&o);
+    // Untrained weights: the outcome is whatever it is, but every stage ran.
+    for k in ["absrel_d1", "absrel_d2"] {
+        let a = v[k].as_f64().unwrap_or_else(|| panic!("{k} missing: {v}"));
+        assert!(a.is_finite() && a >= 0.0, "{k} {a}");
+    }
+    assert!(v["ms"]["prior"].as_f64().unwrap() > 0.0 && v["ms"]["refine_act"].as_f64().unwrap() > 0.0);
+    for f in ["view1.png", "d1.png", "a1.png", "view2.png", "d2.png", "a2.png"] {
+        assert!(out.join(f).exists(), "{f} missing");
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn collect_output_loads_in_python_with_numpy_alone() {
+    let out = tmp("collect");
+    let o = sim().args(["collect", "--episodes", "3", "--image", "64", "--out"]).arg(&out).output().unwrap();
+    let v = json_of(&o);
+    assert_eq!(v["interactions"], 3);
+    let py = std::env::var_os("IMAGEMANIP_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python"));
+    let check = r#"
+import sys, numpy as np
+from imagemanip_ref import data
+m, recs = data.load(sys.argv[1])
+assert m["episodes"] == 3 and len(recs) == 3, m
+for r in recs:
+    v = r["view1_arrays"]
+    assert v["rgb"].shape == (64, 64, 3) and v["rgb"].dtype == np.uint8
+    assert v["depth"].shape == (64, 64) and v["depth"].dtype == np.float32
+    assert (v["depth"] > 0).mean() > 0.9, "depth mostly empty"
+    assert v["labels"].max() >= 2, "no part pixel labelled"
+    R = v["pose"][:3, :3]
+    assert np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.allclose(v["pose"][3], [0, 0, 0, 1])
+    fx, fy, cx, cy = r["intrinsics"]
+    if r["contact_pixel"] is not None:
+        # The contact point projects to the recorded pixel.
+        row, col = r["contact_pixel"]
+        X = np.linalg.inv(v["pose"]) @ np.append(r["contact_point"], 1.0)
+        assert int(fx * X[0] / X[2] + cx) == col and int(fy * X[1] / X[2] + cy) == row, (row, col, X)
+    up = np.asarray(r["action"]["up"])
+    assert abs(np.linalg.norm(up) - 1) < 1e-9
+    assert r["outcome"]["success"] in (True, False)
+print("ok")
+"#;
+    let o = Command::new(&py)
+        .current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/python"))
+        .args(["-c", check])
+        .arg(&out)
+        .output()
+        .unwrap_or_else(|e| panic!("{} (run ./scripts/test.sh, which sets up .venv): {e}", py.display()));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn eval_prints_a_row_per_category_and_task_and_one_per_split() {
+    let o = sim()
+        .args(["eval", "--policy", "random", "--episodes", "2", "--categories", "door,oven", "--tasks", "push"])
+        .args(["--image", "64", "--json"])
+        .output()
+        .unwrap();
+    let v = json_of(&o);
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[0]["category"], "door");
+    assert_eq!(rows[0]["split"], "seen");
+    assert_eq!(rows[1]["split"], "unseen");
+    assert_eq!(rows[0]["episodes"], 2);
+    assert_eq!(v["splits"].as_array().unwrap().len(), 2);
+}
+
+#[test]
+fn bench_reports_render_and_physics_figures() {
+    let o = sim().args(["bench", "--frames", "10", "--episodes", "1", "--image", "64"]).output().unwrap();
+    let v = json_of(&o);
+    assert!(v["render_rgb_depth_ms"]["p50"].as_f64().unwrap() > 0.0);
+    assert!(v["physics"]["real_time_factor"].as_f64().unwrap() > 0.0);
+    assert_eq!(v["physics"]["oracle_successes"], 1);
+}
+
+#[test]
+fn bad_arguments_are_refused_with_a_reason() {
+    let cases: [(&[&str], &str); 4] = [
+        (&["episode", "--task", "pull", "--category", "sofa"], "unknown category 'sofa'"),
+        (&["episode", "--task", "twist", "--category", "door"], "unknown task 'twist'"),
+        (&["episode", "--task", "pull", "--category", "door", "--policy", "model"], "needs --weights"),
+        (&["collect", "--out", "/tmp/x", "--episodes", "1", "--oracle-mix", "1.5"], "--oracle-mix 1.5 outside"),
+    ];
+    for (args, why) in cases {
+        let o = sim().args(args).output().unwrap();
+        assert!(!o.status.success(), "{args:?} succeeded");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(why), "{args:?}: {err}");
+    }
+}
