@@ -1,21 +1,34 @@
 #!/usr/bin/env bash
-# The main job end to end on its embedded default. Until the simulator and the
-# process links land (issues 6, 7), that is the two halves as they exist:
+# The main job end to end on its embedded default. Until the process links land
+# (issue 7), that is the three parts as they exist:
 #   1. perception: the imagemanip-v1 pipeline (view 1, next-view candidates, view 2
 #      with token-wise fusion, 100 actor proposals, the critic's action) on a weights
 #      file it makes, timed per stage, next to ONNX Runtime on the same network in the
 #      same run (`imagemanip bench --vs-ort`);
 #   2. actuation: the manipulation executor on the mock Panda (long-horizon door pull,
 #      drawer push and pull, a miss) for 60 s of 1 kHz control, with the control
-#      callback's latency (`control-bench`).
+#      callback's latency (`control-bench`);
+#   3. the simulated robot: oracle and random baselines on every category, one
+#      episode driven by the pipeline (views and maps in runs/), and the simulator's
+#      render and physics benchmark (`imagemanip-sim`).
 # Extra arguments go to `imagemanip bench` (--threads 1, --res 224x224, --profile, ...).
 # The per-kernel table: cargo run --release -p imagemanip-kernels --bin kernel-bench.
 # Idempotent.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
-cargo build --release -p imagemanip-runtime --bin imagemanip -p imagemanip-hal --bin control-bench
+cargo build --release -p imagemanip-runtime --bin imagemanip -p imagemanip-hal --bin control-bench \
+    -p imagemanip-examples --bin imagemanip-sim
 echo "== 1. the pipeline against ONNX Runtime (imagemanip bench --vs-ort)"
 ./target/release/imagemanip bench --threads 2 --vs-ort "$@"
 echo "== 2. manipulation on the mock arm (control-bench)"
 ./target/release/control-bench
+echo "== 3. the simulated robot (imagemanip-sim)"
+./target/release/imagemanip-sim eval --policy oracle --episodes 5
+./target/release/imagemanip-sim eval --policy random --episodes 5
+mkdir -p runs
+weights=runs/random-init.safetensors
+[ -f "$weights" ] || ./target/release/imagemanip weights init --seed 1 --out "$weights" >/dev/null
+./target/release/imagemanip-sim episode --task pull --category door --seed 1 --policy model --weights "$weights" \
+    --out runs/model-door-pull-1
+./target/release/imagemanip-sim bench
