@@ -35,7 +35,8 @@ pub struct SceneSpec {
 impl SceneSpec {
     pub fn generate(category: Category, task: Task, seed: u64, image: u32) -> Self {
         // Mix the category and task into the seed: seed N of two categories differ.
-        let salt = (category as u64 + 1) * 0x9E37_79B9_7F4A_7C15 ^ (task as u64 + 1) * 0xC2B2_AE3D_27D4_EB4F;
+        let salt = (category as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ (task as u64 + 1).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
         let mut rng = Rng::seed_from_u64(seed ^ salt);
         let object = ObjectSpec::generate(category, task, &mut rng);
         let n = rng.random_range(1..=3);
