@@ -3,7 +3,7 @@
 //! the per-tick limit guard, the collision reflexes on the estimated external torques
 //! and wrench, wall-clock pacing, and the robot mode. A backend supplies only its plant.
 
-use crate::arm::{ArmError, CollisionThresholds, Torques};
+use crate::arm::{Arm, ArmError, CollisionThresholds, Torques};
 use crate::control::{LimitGuard, TorqueShaper};
 use crate::model::params::N;
 use crate::state::{Errors, RobotMode, RobotState};
@@ -133,5 +133,42 @@ impl Firmware {
     pub fn recover(&mut self) {
         self.mode = RobotMode::Idle;
         self.errors = Errors::default();
+    }
+}
+
+/// A simulated arm: a plant under the firmware, as the `Arm` trait sees a robot.
+pub struct SimulatedArm<P: Plant> {
+    pub plant: P,
+    pub firmware: Firmware,
+}
+
+impl<P: Plant> SimulatedArm<P> {
+    pub fn state(&self) -> RobotState {
+        self.firmware.state(&self.plant)
+    }
+}
+
+impl<P: Plant> Arm for SimulatedArm<P> {
+    fn read_once(&mut self) -> Result<RobotState, ArmError> {
+        Ok(self.state())
+    }
+
+    fn control_torques(&mut self, callback: &mut dyn FnMut(&RobotState, Duration) -> Torques) -> Result<(), ArmError> {
+        self.firmware.control(&mut self.plant, callback)
+    }
+
+    fn set_collision_behavior(&mut self, thresholds: CollisionThresholds) -> Result<(), ArmError> {
+        self.firmware.collision = thresholds;
+        Ok(())
+    }
+
+    fn stop(&mut self) -> Result<(), ArmError> {
+        self.firmware.stop(&mut self.plant);
+        Ok(())
+    }
+
+    fn automatic_error_recovery(&mut self) -> Result<(), ArmError> {
+        self.firmware.recover();
+        Ok(())
     }
 }

@@ -3,19 +3,16 @@
 
 use crate::camera::Capture;
 use crate::world::World;
-use imagemanip_hal::arm::{
-    Arm, ArmError, Camera, CameraError, CollisionThresholds, FrameInfo, Gripper, GripperError, Torques,
-};
-use imagemanip_hal::firmware::{Firmware, Plant};
+use imagemanip_hal::arm::{Camera, CameraError, CollisionThresholds, FrameInfo, Gripper, GripperError};
+use imagemanip_hal::firmware::{Firmware, Plant, SimulatedArm};
 use imagemanip_hal::model::params::{GRIPPER_MAX_FORCE, GRIPPER_MAX_WIDTH, N};
 use imagemanip_hal::state::RobotState;
 use std::cell::RefCell;
 use std::rc::Rc;
-use std::time::Duration;
 
 pub type Shared = Rc<RefCell<World>>;
 
-struct WorldPlant(Shared);
+pub struct WorldPlant(Shared);
 
 impl Plant for WorldPlant {
     fn sense(&self) -> RobotState {
@@ -32,45 +29,14 @@ impl Plant for WorldPlant {
     }
 }
 
-pub struct SimArm {
-    plant: WorldPlant,
-    firmware: Firmware,
-}
+pub type SimArm = SimulatedArm<WorldPlant>;
 
-impl SimArm {
-    pub fn new(world: Shared) -> Self {
-        // The manipulation forces stay below these; a jam trips them as on the robot.
-        let thresholds = CollisionThresholds {
-            joint_torque: [40.0, 40.0, 36.0, 36.0, 24.0, 20.0, 16.0],
-            cartesian_force: [60.0; 6],
-        };
-        Self { plant: WorldPlant(world), firmware: Firmware::new(thresholds) }
-    }
-
-    pub fn set_realtime(&mut self, on: bool) {
-        self.firmware.realtime = on;
-    }
-}
-
-impl Arm for SimArm {
-    fn read_once(&mut self) -> Result<RobotState, ArmError> {
-        Ok(self.firmware.state(&self.plant))
-    }
-    fn control_torques(&mut self, callback: &mut dyn FnMut(&RobotState, Duration) -> Torques) -> Result<(), ArmError> {
-        self.firmware.control(&mut self.plant, callback)
-    }
-    fn set_collision_behavior(&mut self, thresholds: CollisionThresholds) -> Result<(), ArmError> {
-        self.firmware.collision = thresholds;
-        Ok(())
-    }
-    fn stop(&mut self) -> Result<(), ArmError> {
-        self.firmware.stop(&mut self.plant);
-        Ok(())
-    }
-    fn automatic_error_recovery(&mut self) -> Result<(), ArmError> {
-        self.firmware.recover();
-        Ok(())
-    }
+/// The arm on the world, with the collision thresholds it runs under: above the
+/// manipulation forces, so that a jam trips them as on the robot.
+pub fn sim_arm(world: Shared) -> SimArm {
+    let thresholds =
+        CollisionThresholds { joint_torque: [40.0, 40.0, 36.0, 36.0, 24.0, 20.0, 16.0], cartesian_force: [60.0; 6] };
+    SimulatedArm { plant: WorldPlant(world), firmware: Firmware::new(thresholds) }
 }
 
 pub struct SimGripper(pub Shared);

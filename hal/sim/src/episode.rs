@@ -3,7 +3,7 @@
 //! success (Where2Act's: the part's joint moved more than 0.01, 0.1 in long-horizon
 //! mode; a pull also needs the contact point to move along -up).
 
-use crate::backend::{Shared, SimArm, SimCamera, SimGripper};
+use crate::backend::{sim_arm, Shared, SimArm, SimCamera, SimGripper};
 use crate::camera::Capture;
 use crate::objects::{Category, Task};
 use crate::scene::{Rng, SceneSpec};
@@ -72,7 +72,7 @@ impl Episode {
         let world = Rc::new(RefCell::new(World::new(scene, hand_eye)?));
         let e = Self {
             spec,
-            arm: SimArm::new(world.clone()),
+            arm: sim_arm(world.clone()),
             gripper: SimGripper(world.clone()),
             camera: SimCamera::new(world.clone()),
             world,

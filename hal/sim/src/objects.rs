@@ -135,6 +135,13 @@ pub enum Texture {
 pub const PANEL: f64 = 0.018;
 const WALL: f64 = 0.015;
 
+/// A box geom centred at `c` with half-sizes `hs`, and further attributes.
+fn box_geom(name: &str, c: &[f64; 3], hs: &[f64; 3], extra: &str) -> String {
+    let [x, y, z] = c.map(f);
+    let [a, b, d] = hs.map(f);
+    format!("<geom name=\"{name}\" type=\"box\" pos=\"{x} {y} {z}\" size=\"{a} {b} {d}\" {extra}/>\n")
+}
+
 fn colour(rng: &mut impl RngExt) -> [f64; 3] {
     [rng.random_range(0.1..0.95), rng.random_range(0.1..0.95), rng.random_range(0.1..0.95)]
 }
@@ -307,17 +314,7 @@ impl ObjectSpec {
             ));
         }
         for (i, (c, hs)) in boxes.iter().enumerate() {
-            writeln!(
-                s,
-                "<geom name=\"carcass{i}\" type=\"box\" pos=\"{} {} {}\" size=\"{} {} {}\" material=\"mat_carcass\" {world}/>",
-                f(c[0]),
-                f(c[1]),
-                f(c[2]),
-                f(hs[0]),
-                f(hs[1]),
-                f(hs[2])
-            )
-            .unwrap();
+            s.push_str(&box_geom(&format!("carcass{i}"), c, hs, &format!("material=\"mat_carcass\" {world}")));
         }
         s.push_str(&self.part(&world));
         s.push_str("</body>\n");
@@ -381,17 +378,8 @@ impl ObjectSpec {
             .iter()
             .enumerate()
             {
-                writeln!(
-                    s,
-                    "<geom name=\"drawer_box{i}\" type=\"box\" pos=\"{} {} {}\" size=\"{} {} {}\" rgba=\"{part_rgba}\" density=\"300\" {world}/>",
-                    f(c[0]),
-                    f(c[1]),
-                    f(c[2]),
-                    f(hs[0]),
-                    f(hs[1]),
-                    f(hs[2])
-                )
-                .unwrap();
+                let extra = format!("rgba=\"{part_rgba}\" density=\"300\" {world}");
+                s.push_str(&box_geom(&format!("drawer_box{i}"), c, hs, &extra));
             }
         }
         writeln!(

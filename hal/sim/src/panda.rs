@@ -7,8 +7,8 @@
 use crate::xml::{f, quat, v3};
 use imagemanip_hal::camera::HandEye;
 use imagemanip_hal::model::params::{
-    ARMATURE, DH, FINGER_INERTIA, FINGER_MASS, FINGER_Z, FLANGE_D, GRIPPER_MAX_WIDTH, HAND, HAND_YAW, LINKS, N, Q_MAX,
-    Q_MIN, TAU_MAX, TCP_D,
+    Inertial, ARMATURE, DH, FINGER_INERTIA, FINGER_MASS, FINGER_Z, FLANGE_D, GRIPPER_MAX_WIDTH, HAND, HAND_YAW, LINKS,
+    N, Q_MAX, Q_MIN, TAU_MAX, TCP_D,
 };
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use std::fmt::Write;
@@ -47,6 +47,13 @@ fn link_capsules(i: usize) -> &'static [([f64; 3], [f64; 3], f64)] {
     }
 }
 
+/// An `<inertial>` from the HAL's parameters (inertia about the centre of mass).
+fn inertial(p: &Inertial) -> String {
+    let [xx, yy, zz, xy, xz, yz] = p.inertia.map(f);
+    let [x, y, z] = p.com.map(f);
+    format!("<inertial pos=\"{x} {y} {z}\" mass=\"{}\" fullinertia=\"{xx} {yy} {zz} {xy} {xz} {yz}\"/>\n", f(p.mass))
+}
+
 /// The arm's `<body>` tree, rooted at the base on the world origin.
 pub fn arm_body(hand_eye: &HandEye) -> String {
     let mut s = String::new();
@@ -61,7 +68,6 @@ pub fn arm_body(hand_eye: &HandEye) -> String {
         let pos = Vector3::new(a, -d * alpha.sin(), d * alpha.cos());
         let q = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), alpha);
         let l = LINKS[i];
-        let [xx, yy, zz, xy, xz, yz] = l.inertia;
         writeln!(s, "<body name=\"link{}\" pos=\"{}\" quat=\"{}\">", i + 1, v3(&pos), quat(&q)).unwrap();
         writeln!(
             s,
@@ -72,21 +78,7 @@ pub fn arm_body(hand_eye: &HandEye) -> String {
             f(ARMATURE[i])
         )
         .unwrap();
-        writeln!(
-            s,
-            "<inertial pos=\"{} {} {}\" mass=\"{}\" fullinertia=\"{} {} {} {} {} {}\"/>",
-            f(l.com[0]),
-            f(l.com[1]),
-            f(l.com[2]),
-            f(l.mass),
-            f(xx),
-            f(yy),
-            f(zz),
-            f(xy),
-            f(xz),
-            f(yz)
-        )
-        .unwrap();
+        s.push_str(&inertial(&l));
         for (from, to, r) in link_capsules(i) {
             writeln!(
                 s,
@@ -110,23 +102,8 @@ fn hand(hand_eye: &HandEye) -> String {
     let hand_class = format!(
         "contype=\"{ROBOT_CONTYPE}\" conaffinity=\"{ROBOT_CONAFFINITY}\" group=\"{HAND_GROUP}\" rgba=\"0.9 0.9 0.9 1\""
     );
-    let [xx, yy, zz, xy, xz, yz] = HAND.inertia;
     writeln!(s, "<body name=\"hand\" pos=\"0 0 {}\" quat=\"{}\">", f(FLANGE_D), quat(&q)).unwrap();
-    writeln!(
-        s,
-        "<inertial pos=\"{} {} {}\" mass=\"{}\" fullinertia=\"{} {} {} {} {} {}\"/>",
-        f(HAND.com[0]),
-        f(HAND.com[1]),
-        f(HAND.com[2]),
-        f(HAND.mass),
-        f(xx),
-        f(yy),
-        f(zz),
-        f(xy),
-        f(xz),
-        f(yz)
-    )
-    .unwrap();
+    s.push_str(&inertial(&HAND));
     writeln!(s, "<geom name=\"palm\" type=\"box\" size=\"0.02 0.1 0.025\" pos=\"0 0 0.035\" {hand_class}/>").unwrap();
     writeln!(s, "<site name=\"tcp\" pos=\"0 0 {}\" size=\"0.004\" rgba=\"1 0 0 0\"/>", f(TCP_D)).unwrap();
     // The wrist camera: EE_T_cam in OpenCV axes; MuJoCo's camera looks along -z, y up.

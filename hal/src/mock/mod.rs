@@ -7,8 +7,8 @@
 
 pub mod world;
 
-use crate::arm::{Arm, ArmError, CollisionThresholds, Gripper, GripperError, Torques};
-use crate::firmware::{Firmware, Plant};
+use crate::arm::{CollisionThresholds, Gripper, GripperError};
+use crate::firmware::{Firmware, Plant, SimulatedArm};
 use crate::model::kinematics::{to_column_major, Frame};
 use crate::model::params::{GRIPPER_MAX_FORCE, GRIPPER_MAX_WIDTH, N};
 use crate::model::{Panda, Vector7};
@@ -22,13 +22,10 @@ pub use world::World;
 const DT: f64 = 1e-3;
 const SUBSTEPS: usize = 4;
 
-pub struct MockArm<W: World> {
-    plant: MockPlant<W>,
-    firmware: Firmware,
-}
+pub type MockArm<W> = SimulatedArm<MockPlant<W>>;
 
 /// The mock's body: the model's dynamics against the world.
-struct MockPlant<W: World> {
+pub struct MockPlant<W: World> {
     model: Panda,
     world: Rc<RefCell<W>>,
     q: Vector7,
@@ -40,7 +37,7 @@ struct MockPlant<W: World> {
     joint_damping: f64,
 }
 
-impl<W: World> MockArm<W> {
+impl<W: World> SimulatedArm<MockPlant<W>> {
     pub fn new(q: [f64; N], world: W) -> Self {
         Self {
             plant: MockPlant {
@@ -77,10 +74,6 @@ impl<W: World> MockArm<W> {
 
     pub fn world(&self) -> std::cell::Ref<'_, W> {
         self.plant.world.borrow()
-    }
-
-    pub fn state(&self) -> RobotState {
-        self.firmware.state(&self.plant)
     }
 }
 
@@ -133,31 +126,6 @@ impl<W: World> Plant for MockPlant<W> {
 
     fn brake(&mut self) {
         self.dq = Vector7::zeros();
-    }
-}
-
-impl<W: World> Arm for MockArm<W> {
-    fn read_once(&mut self) -> Result<RobotState, ArmError> {
-        Ok(self.state())
-    }
-
-    fn control_torques(&mut self, callback: &mut dyn FnMut(&RobotState, Duration) -> Torques) -> Result<(), ArmError> {
-        self.firmware.control(&mut self.plant, callback)
-    }
-
-    fn set_collision_behavior(&mut self, thresholds: CollisionThresholds) -> Result<(), ArmError> {
-        self.firmware.collision = thresholds;
-        Ok(())
-    }
-
-    fn stop(&mut self) -> Result<(), ArmError> {
-        self.firmware.stop(&mut self.plant);
-        Ok(())
-    }
-
-    fn automatic_error_recovery(&mut self) -> Result<(), ArmError> {
-        self.firmware.recover();
-        Ok(())
     }
 }
 
