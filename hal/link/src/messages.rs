@@ -1,0 +1,229 @@
+//! The messages every process exchanges, in one place. Each is `#[repr(C)]`, holds no
+//! pointers, has an explicit iceoryx2 type name with the layout version in it (a peer
+//! built against another layout cannot open the service), and a `layout` field checked
+//! on receipt. Times are CLOCK_MONOTONIC nanoseconds: one clock for every process on
+//! the robot computer.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Bumped with any change of any message's layout.
+pub const LAYOUT: u32 = 1;
+
+/// CLOCK_MONOTONIC now, in nanoseconds.
+pub fn now_ns() -> u64 {
+    let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes the timespec it is given; CLOCK_MONOTONIC exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut t) };
+    t.tv_sec as u64 * 1_000_000_000 + t.tv_nsec as u64
+}
+
+pub const PIXEL_RGB8: u32 = 1;
+
+/// The user header of a camera frame; the pixels are the sample's `[u8]` payload, which
+/// the driver writes in place (row-major, `stride` bytes per row).
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("imagemanip/FrameHeader/1")]
+#[repr(C)]
+pub struct FrameHeader {
+    pub layout: u32,
+    pub pixel_format: u32,
+    pub sequence: u64,
+    pub capture_ns: u64,
+    pub width: u32,
+    pub height: u32,
+    pub stride: u32,
+    pub _pad: u32,
+    /// fx, fy, cx, cy in pixels.
+    pub intrinsics: [f64; 4],
+    /// World (robot base) from camera, column-major 4x4, OpenCV camera axes.
+    pub o_t_cam: [f64; 16],
+}
+
+impl Default for FrameHeader {
+    fn default() -> Self {
+        Self {
+            layout: LAYOUT,
+            pixel_format: PIXEL_RGB8,
+            sequence: 0,
+            capture_ns: 0,
+            width: 0,
+            height: 0,
+            stride: 0,
+            _pad: 0,
+            intrinsics: [0.0; 4],
+            o_t_cam: [0.0; 16],
+        }
+    }
+}
+
+/// The arm's state at 1 kHz (libfranka's names).
+#[allow(non_snake_case)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("imagemanip/RobotStateMsg/1")]
+#[repr(C)]
+pub struct RobotStateMsg {
+    pub layout: u32,
+    pub robot_mode: u32,
+    pub sequence: u64,
+    pub stamp_ns: u64,
+    pub q: [f64; 7],
+    pub dq: [f64; 7],
+    pub tau_J: [f64; 7],
+    pub tau_ext_hat_filtered: [f64; 7],
+    pub O_T_EE: [f64; 16],
+    pub O_F_ext_hat_K: [f64; 6],
+    /// `Errors` as bits, in the order of its fields.
+    pub errors: u32,
+    pub _pad: u32,
+}
+
+impl Default for RobotStateMsg {
+    fn default() -> Self {
+        Self {
+            layout: LAYOUT,
+            robot_mode: 0,
+            sequence: 0,
+            stamp_ns: 0,
+            q: [0.0; 7],
+            dq: [0.0; 7],
+            tau_J: [0.0; 7],
+            tau_ext_hat_filtered: [0.0; 7],
+            O_T_EE: [0.0; 16],
+            O_F_ext_hat_K: [0.0; 6],
+            errors: 0,
+            _pad: 0,
+        }
+    }
+}
+
+pub const GOAL_MOVE_CAMERA: u32 = 1;
+pub const GOAL_EXECUTE: u32 = 2;
+pub const GOAL_HOLD: u32 = 3;
+pub const GOAL_STOP: u32 = 4;
+
+pub const PRIMITIVE_PUSH: u32 = 1;
+pub const PRIMITIVE_PULL: u32 = 2;
+
+/// What the runtime asks of the arm.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("imagemanip/ArmGoal/1")]
+#[repr(C)]
+pub struct ArmGoal {
+    pub layout: u32,
+    pub kind: u32,
+    pub id: u64,
+    pub stamp_ns: u64,
+    /// MoveCamera: O_T_cam wanted, column-major 4x4.
+    pub pose: [f64; 16],
+    /// Execute: contact point (base frame), rotation [forward, left, up] column-major.
+    pub contact: [f64; 3],
+    pub rotation: [f64; 9],
+    pub primitive: u32,
+    pub long_horizon: u32,
+}
+
+impl Default for ArmGoal {
+    fn default() -> Self {
+        Self {
+            layout: LAYOUT,
+            kind: 0,
+            id: 0,
+            stamp_ns: 0,
+            pose: [0.0; 16],
+            contact: [0.0; 3],
+            rotation: [0.0; 9],
+            primitive: 0,
+            long_horizon: 0,
+        }
+    }
+}
+
+pub const STATUS_ACCEPTED: u32 = 1;
+pub const STATUS_RUNNING: u32 = 2;
+pub const STATUS_DONE: u32 = 3;
+pub const STATUS_REFUSED: u32 = 4;
+pub const STATUS_FAILED: u32 = 5;
+pub const STATUS_HOLDING: u32 = 6;
+pub const STATUS_STOPPED: u32 = 7;
+
+/// What the arm says about a goal; `reason` is UTF-8, NUL-padded.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("imagemanip/ArmStatus/1")]
+#[repr(C)]
+pub struct ArmStatus {
+    pub layout: u32,
+    pub state: u32,
+    pub goal_id: u64,
+    pub stamp_ns: u64,
+    pub progress: f64,
+    pub contact: u32,
+    pub success: u32,
+    pub moved: f64,
+    pub reason: [u8; 160],
+}
+
+impl Default for ArmStatus {
+    fn default() -> Self {
+        Self {
+            layout: LAYOUT,
+            state: 0,
+            goal_id: 0,
+            stamp_ns: 0,
+            progress: 0.0,
+            contact: 0,
+            success: 0,
+            moved: 0.0,
+            reason: [0; 160],
+        }
+    }
+}
+
+impl ArmStatus {
+    /// Store `text`, cut at a character boundary to fit.
+    pub fn set_reason(&mut self, text: &str) {
+        let mut n = text.len().min(self.reason.len());
+        while !text.is_char_boundary(n) {
+            n -= 1;
+        }
+        self.reason = [0; 160];
+        self.reason[..n].copy_from_slice(&text.as_bytes()[..n]);
+    }
+    pub fn reason(&self) -> &str {
+        let n = self.reason.iter().position(|&b| b == 0).unwrap_or(self.reason.len());
+        std::str::from_utf8(&self.reason[..n]).unwrap_or("(reason not UTF-8)")
+    }
+}
+
+/// The runtime's decisions of one episode, for monitoring.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("imagemanip/Decision/1")]
+#[repr(C)]
+pub struct Decision {
+    pub layout: u32,
+    pub chosen_view: u32,
+    pub frame_sequence: u64,
+    pub capture_ns: u64,
+    pub decided_ns: u64,
+    pub candidate_scores: [f32; 9],
+    pub action_score: f32,
+    pub contact_pixel: [u32; 2],
+    pub contact: [f64; 3],
+    pub rotation: [f64; 9],
+}
+
+impl Default for Decision {
+    fn default() -> Self {
+        Self {
+            layout: LAYOUT,
+            chosen_view: 0,
+            frame_sequence: 0,
+            capture_ns: 0,
+            decided_ns: 0,
+            candidate_scores: [0.0; 9],
+            action_score: 0.0,
+            contact_pixel: [0; 2],
+            contact: [0.0; 3],
+            rotation: [0.0; 9],
+        }
+    }
+}
