@@ -7,9 +7,13 @@
 //! * [`eval`]: many seeds, the success table per category and split.
 //! * [`collect`]: training data (docs/DATA.md).
 //! * [`images`]: PNG and NPY output.
+//! * [`processes`]: the deployed processes started against the simulator.
+//! * [`serve`]: the simulated world as hardware for the deployed processes.
 
 pub mod collect;
 pub mod eval;
 pub mod images;
 pub mod model_policy;
+pub mod processes;
 pub mod run;
+pub mod serve;

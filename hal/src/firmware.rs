@@ -18,6 +18,11 @@ pub trait Plant {
     fn actuate(&mut self, tau: &[f64; N]);
     /// The brakes after a reflex: the arm stops where it is.
     fn brake(&mut self);
+    /// A fault of the plant itself (for a remote one: the link lost), which ends a
+    /// motion like the robot's own reflexes do.
+    fn fault(&self) -> Option<(Errors, String)> {
+        None
+    }
 }
 
 pub struct Firmware {
@@ -87,6 +92,9 @@ impl Firmware {
                 return Err(self.reflex(plant, errors, e.to_string()));
             }
             self.collision_reflex(plant, &s)?;
+            if let Some((errors, what)) = plant.fault() {
+                return Err(self.reflex(plant, errors, what));
+            }
             plant.actuate(&tau);
             period = Duration::from_millis(1);
             if out.finished {

@@ -1,9 +1,10 @@
-//! `imagemanip`: the deployed binary. Subcommands so far: `weights init|inspect`,
-//! and `robot fk|gravity` (the Panda model's numbers for checks against other tools).
+//! `imagemanip`: the deployed binary: `run` (the runtime process), `infer`, `bench`,
+//! `weights init|inspect|convert`, and `robot fk|gravity` (the Panda model's numbers).
 
 mod bench;
 mod infer;
 mod robot;
+mod run_cmd;
 mod weights_cmd;
 
 use clap::{Parser, Subcommand};
@@ -28,6 +29,8 @@ enum Command {
     Bench(bench::BenchArgs),
     /// The pipeline on image files: maps as .npy and PNG, candidates and action as JSON.
     Infer(infer::InferArgs),
+    /// The runtime process: frames in, camera moves and actions out (iceoryx2 links).
+    Run(run_cmd::RunArgs),
 }
 
 fn main() -> ExitCode {
@@ -37,6 +40,7 @@ fn main() -> ExitCode {
         Command::Weights(c) => weights_cmd::run(c),
         Command::Bench(a) => bench::run(a),
         Command::Infer(a) => infer::run(a),
+        Command::Run(a) => run_cmd::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

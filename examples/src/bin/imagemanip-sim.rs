@@ -113,6 +113,16 @@ enum Cmd {
         #[arg(long, default_value_t = 256)]
         image: u32,
     },
+    /// Serve the world as hardware (arm state and commands, hand, camera) on the links.
+    Serve {
+        /// Service-name prefix of this instance (the deployed processes use the same).
+        #[arg(long, default_value = "imagemanip")]
+        prefix: String,
+        #[arg(long, default_value_t = 256)]
+        image: u32,
+        #[arg(long, default_value_t = 30.0)]
+        frame_hz: f64,
+    },
     /// Render time of a frame and physics speed in contact; JSON; --check applies the bars.
     Bench {
         #[arg(long, default_value_t = 200)]
@@ -213,6 +223,10 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
             Ok(if n as u64 == episodes { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
         Cmd::Bench { frames, episodes, image, check } => bench(frames, episodes, image, check),
+        Cmd::Serve { prefix, image, frame_hz } => {
+            imagemanip_examples::serve::serve(&prefix, image, frame_hz)?;
+            Ok(ExitCode::SUCCESS)
+        }
     }
 }
 

@@ -4,8 +4,18 @@
 //! * [`messages`]: every message type, `#[repr(C)]`, with its type name and layout.
 //! * [`services`]: the streams (each paired with an event service), their sizes, the
 //!   instance prefix, and receivers with deadlines.
+//! * [`arm_process`]: `imagemanip-arm`, the arm controller process.
+//! * [`camera_process`]: `imagemanip-camera`, the camera driver process.
+//! * [`config`]: the one TOML file of the deployed processes, validated.
+//! * [`convert`]: the HAL's `RobotState` to and from its message.
+//! * [`sim_hw`]: the simulator as the arm's and hand's hardware, over the links.
 
+pub mod arm_process;
+pub mod camera_process;
+pub mod config;
+pub mod convert;
 pub mod messages;
 pub mod services;
+pub mod sim_hw;
 
 pub use services::{LinkError, Links, Wait};

@@ -4,6 +4,8 @@
 //! on receipt. Times are CLOCK_MONOTONIC nanoseconds: one clock for every process on
 //! the robot computer.
 
+#![allow(non_snake_case)] // libfranka's field names (tau_J, O_T_EE)
+
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped with any change of any message's layout.
@@ -57,7 +59,6 @@ impl Default for FrameHeader {
 }
 
 /// The arm's state at 1 kHz (libfranka's names).
-#[allow(non_snake_case)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("imagemanip/RobotStateMsg/1")]
 #[repr(C)]
@@ -226,4 +227,92 @@ impl Default for Decision {
             rotation: [0.0; 9],
         }
     }
+}
+
+/// The simulator as hardware (`imagemanip-sim serve`): what libfranka's UDP command
+/// packet carries, one per 1 ms tick of a control loop. The simulator steps its
+/// physics once per command (lock-step) and holds the arm between control loops.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("imagemanip/TorqueCommand/1")]
+#[repr(C)]
+pub struct TorqueCommand {
+    pub layout: u32,
+    pub _pad: u32,
+    /// The state sequence this command answers.
+    pub answers: u64,
+    pub tau_J: [f64; 7],
+}
+
+impl Default for TorqueCommand {
+    fn default() -> Self {
+        Self { layout: LAYOUT, _pad: 0, answers: 0, tau_J: [0.0; 7] }
+    }
+}
+
+pub const GRIPPER_MOVE: u32 = 1;
+pub const GRIPPER_GRASP: u32 = 2;
+
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("imagemanip/GripperCommand/1")]
+#[repr(C)]
+pub struct GripperCommand {
+    pub layout: u32,
+    pub kind: u32,
+    pub id: u64,
+    pub width: f64,
+    pub force: f64,
+}
+
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("imagemanip/GripperStatus/1")]
+#[repr(C)]
+pub struct GripperStatus {
+    pub layout: u32,
+    pub held: u32,
+    pub id: u64,
+    pub width: f64,
+}
+
+pub const SIM_RESET: u32 = 1;
+
+/// Simulator control (episodes), for the mock loop only; hardware has none.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("imagemanip/SimControl/1")]
+#[repr(C)]
+pub struct SimControl {
+    pub layout: u32,
+    pub kind: u32,
+    pub episode: u64,
+    pub seed: u64,
+    /// Index into `imagemanip_sim::Category::ALL`; task 1 push, 2 pull.
+    pub category: u32,
+    pub task: u32,
+    pub long_horizon: u32,
+    pub _pad: u32,
+}
+
+/// The simulator's ground truth at 10 Hz: the episode, and its part's joint and pose.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("imagemanip/SimReport/1")]
+#[repr(C)]
+pub struct SimReport {
+    pub layout: u32,
+    pub ready: u32,
+    pub episode: u64,
+    pub stamp_ns: u64,
+    pub sim_time: f64,
+    pub displacement: f64,
+    /// The part's pose now and at the episode's start, column-major 4x4.
+    pub part_pose: [f64; 16],
+    pub part_pose_start: [f64; 16],
+}
+
+/// The runtime's liveness, at 20 Hz: the arm ends a motion and holds without it.
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("imagemanip/Heartbeat/1")]
+#[repr(C)]
+pub struct Heartbeat {
+    pub layout: u32,
+    pub pid: u32,
+    pub stamp_ns: u64,
 }

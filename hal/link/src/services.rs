@@ -42,9 +42,26 @@ pub struct StreamSpec {
 }
 
 pub const FRAMES: StreamSpec = StreamSpec { name: "camera/frames", subscribers: 2, buffer: 2, history: 0, borrowed: 1 };
+/// The simulated camera device, which the camera process's `sim` backend reads.
+pub const SIM_FRAMES: StreamSpec =
+    StreamSpec { name: "sim/camera/frames", subscribers: 1, buffer: 2, history: 0, borrowed: 1 };
 pub const STATE: StreamSpec = StreamSpec { name: "arm/state", subscribers: 4, buffer: 8, history: 1, borrowed: 2 };
 pub const GOALS: StreamSpec = StreamSpec { name: "arm/goals", subscribers: 2, buffer: 8, history: 0, borrowed: 2 };
 pub const STATUS: StreamSpec = StreamSpec { name: "arm/status", subscribers: 4, buffer: 16, history: 1, borrowed: 2 };
+pub const SIM_STATE: StreamSpec =
+    StreamSpec { name: "sim/robot/state", subscribers: 2, buffer: 4, history: 1, borrowed: 2 };
+pub const SIM_COMMAND: StreamSpec =
+    StreamSpec { name: "sim/robot/command", subscribers: 1, buffer: 4, history: 0, borrowed: 2 };
+pub const SIM_GRIPPER: StreamSpec =
+    StreamSpec { name: "sim/gripper/command", subscribers: 1, buffer: 4, history: 0, borrowed: 2 };
+pub const SIM_GRIPPER_STATUS: StreamSpec =
+    StreamSpec { name: "sim/gripper/status", subscribers: 2, buffer: 4, history: 1, borrowed: 2 };
+pub const SIM_CONTROL: StreamSpec =
+    StreamSpec { name: "sim/control", subscribers: 1, buffer: 4, history: 0, borrowed: 2 };
+pub const SIM_REPORT: StreamSpec =
+    StreamSpec { name: "sim/report", subscribers: 4, buffer: 4, history: 1, borrowed: 2 };
+pub const HEARTBEAT: StreamSpec =
+    StreamSpec { name: "runtime/heartbeat", subscribers: 2, buffer: 4, history: 1, borrowed: 2 };
 pub const DECISIONS: StreamSpec =
     StreamSpec { name: "runtime/decisions", subscribers: 4, buffer: 8, history: 0, borrowed: 2 };
 
@@ -128,45 +145,54 @@ impl Links {
 
     fn frames(
         &self,
+        spec: &StreamSpec,
     ) -> Result<
         (iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], FrameHeader>, ServiceName),
         LinkError,
     > {
-        let (data, event) = self.names(&FRAMES)?;
+        let (data, event) = self.names(spec)?;
         let svc = self
             .node
             .service_builder(&data)
             .publish_subscribe::<[u8]>()
             .user_header::<FrameHeader>()
             .max_publishers(1)
-            .max_subscribers(FRAMES.subscribers)
-            .subscriber_max_buffer_size(FRAMES.buffer)
-            .history_size(FRAMES.history)
-            .subscriber_max_borrowed_samples(FRAMES.borrowed)
+            .max_subscribers(spec.subscribers)
+            .subscriber_max_buffer_size(spec.buffer)
+            .history_size(spec.history)
+            .subscriber_max_borrowed_samples(spec.borrowed)
             .enable_safe_overflow(true)
             .open_or_create()
-            .map_err(|e| err(FRAMES.name, e))?;
+            .map_err(|e| err(spec.name, e))?;
         Ok((svc, event))
     }
 
-    /// The camera's side: frames of at most `max_bytes` pixels.
+    /// The camera's side: frames of at most `max_bytes` pixels on `camera/frames`.
     pub fn frame_sender(&self, max_bytes: usize) -> Result<FrameSender, LinkError> {
-        let (svc, event) = self.frames()?;
+        self.frame_sender_on(&FRAMES, max_bytes)
+    }
+
+    pub fn frame_receiver(&self) -> Result<FrameReceiver, LinkError> {
+        self.frame_receiver_on(&FRAMES)
+    }
+
+    pub fn frame_sender_on(&self, spec: &StreamSpec, max_bytes: usize) -> Result<FrameSender, LinkError> {
+        let (svc, event) = self.frames(spec)?;
         let publisher = svc
             .publisher_builder()
             .initial_max_slice_len(max_bytes)
             .max_loaned_samples(1)
             .create()
-            .map_err(|e| err(FRAMES.name, e))?;
-        let notifier = self.event(&event)?.notifier_builder().create().map_err(|e| err(FRAMES.name, e))?;
-        Ok(FrameSender { publisher, notifier, sequence: 0 })
+            .map_err(|e| err(spec.name, e))?;
+        let notifier = self.event(&event)?.notifier_builder().create().map_err(|e| err(spec.name, e))?;
+        Ok(FrameSender { publisher, notifier, sequence: 0, name: spec.name })
     }
 
-    pub fn frame_receiver(&self) -> Result<FrameReceiver, LinkError> {
-        let (svc, event) = self.frames()?;
-        let subscriber = svc.subscriber_builder().create().map_err(|e| err(FRAMES.name, e))?;
-        let listener = self.event(&event)?.listener_builder().create().map_err(|e| err(FRAMES.name, e))?;
-        Ok(FrameReceiver { subscriber, listener, last: Instant::now() })
+    pub fn frame_receiver_on(&self, spec: &StreamSpec) -> Result<FrameReceiver, LinkError> {
+        let (svc, event) = self.frames(spec)?;
+        let subscriber = svc.subscriber_builder().create().map_err(|e| err(spec.name, e))?;
+        let listener = self.event(&event)?.listener_builder().create().map_err(|e| err(spec.name, e))?;
+        Ok(FrameReceiver { subscriber, listener, last: Instant::now(), name: spec.name })
     }
 }
 
@@ -237,7 +263,12 @@ impl<T: Debug + Copy + ZeroCopySend + Default + 'static> Receiver<T> {
         if let Some(m) = self.next()? {
             return Ok(Wait::Message(m));
         }
-        self.listener.timed_wait(|_| {}, timeout).map_err(|e| err(self.name, e))?;
+        // A zero timeout polls (iceoryx2's timed_wait would not return at once).
+        if timeout.is_zero() {
+            self.listener.try_wait(|_| {}).map_err(|e| err(self.name, e))?;
+        } else {
+            self.listener.timed_wait(|_| {}, timeout).map_err(|e| err(self.name, e))?;
+        }
         match self.next()? {
             Some(m) => Ok(Wait::Message(m)),
             None if self.last.elapsed() > deadline => Ok(Wait::Silent(self.last.elapsed())),
@@ -250,21 +281,22 @@ pub struct FrameSender {
     publisher: Publisher<Svc, [u8], FrameHeader>,
     notifier: Notifier<Svc>,
     sequence: u64,
+    name: &'static str,
 }
 
 impl FrameSender {
     /// Loan a frame of `len` bytes, let `fill` write the header and the pixels in
     /// place (no copy from a driver buffer), send it and wake the receivers.
     pub fn send_with(&mut self, len: usize, fill: impl FnOnce(&mut FrameHeader, &mut [u8])) -> Result<u64, LinkError> {
-        let sample = self.publisher.loan_slice_uninit(len).map_err(|e| err(FRAMES.name, e))?;
+        let sample = self.publisher.loan_slice_uninit(len).map_err(|e| err(self.name, e))?;
         let mut sample = sample.write_from_fn(|_| 0u8);
         self.sequence += 1;
         let mut header = FrameHeader { sequence: self.sequence, ..FrameHeader::default() };
         fill(&mut header, sample.payload_mut());
         header.layout = LAYOUT;
         *sample.user_header_mut() = header;
-        sample.send().map_err(|e| err(FRAMES.name, e))?;
-        self.notifier.notify().map_err(|e| err(FRAMES.name, e))?;
+        sample.send().map_err(|e| err(self.name, e))?;
+        self.notifier.notify().map_err(|e| err(self.name, e))?;
         Ok(self.sequence)
     }
 }
@@ -273,6 +305,7 @@ pub struct FrameReceiver {
     subscriber: Subscriber<Svc, [u8], FrameHeader>,
     listener: Listener<Svc>,
     last: Instant,
+    name: &'static str,
 }
 
 impl FrameReceiver {
@@ -284,10 +317,10 @@ impl FrameReceiver {
         deadline: Duration,
         use_frame: impl FnOnce(&FrameHeader, &[u8]) -> R,
     ) -> Result<Wait<R>, LinkError> {
-        let mut sample = self.subscriber.receive().map_err(|e| err(FRAMES.name, e))?;
-        if sample.is_none() {
-            self.listener.timed_wait(|_| {}, timeout).map_err(|e| err(FRAMES.name, e))?;
-            sample = self.subscriber.receive().map_err(|e| err(FRAMES.name, e))?;
+        let mut sample = self.subscriber.receive().map_err(|e| err(self.name, e))?;
+        if sample.is_none() && !timeout.is_zero() {
+            self.listener.timed_wait(|_| {}, timeout).map_err(|e| err(self.name, e))?;
+            sample = self.subscriber.receive().map_err(|e| err(self.name, e))?;
         }
         let Some(s) = sample else {
             return Ok(if self.last.elapsed() > deadline { Wait::Silent(self.last.elapsed()) } else { Wait::Nothing });
@@ -295,13 +328,13 @@ impl FrameReceiver {
         self.last = Instant::now();
         let h = *s.user_header();
         if h.layout != LAYOUT {
-            return Err(LinkError::Layout { service: FRAMES.name.into(), got: h.layout });
+            return Err(LinkError::Layout { service: self.name.into(), got: h.layout });
         }
         let px = s.payload();
         let need = (h.stride as usize) * (h.height.saturating_sub(1) as usize) + 3 * h.width as usize;
         if h.width == 0 || h.height == 0 || (h.stride as usize) < 3 * h.width as usize || px.len() < need {
             return Err(LinkError::Frame {
-                service: FRAMES.name.into(),
+                service: self.name.into(),
                 len: px.len(),
                 width: h.width,
                 height: h.height,

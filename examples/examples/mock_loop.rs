@@ -1,0 +1,162 @@
+//! mock_loop: the deployed processes against the simulated robot, for N episodes.
+//!
+//! Starts `imagemanip-sim serve` (the hardware), `imagemanip-arm`, `imagemanip-camera`
+//! and, per episode, `imagemanip run`, all on one service prefix; resets the simulator
+//! to each episode's object; prints one JSON object per episode (success by the spec,
+//! displacement, the arm's outcome, per-stage milliseconds) and a summary. The
+//! in-process variant, for debugging, is `imagemanip-sim episode --policy model`.
+//!
+//!   cargo run --release -p imagemanip-examples --example mock_loop -- --episodes 5 --json
+
+use imagemanip_examples::processes::{binary, start, SimHandle};
+use imagemanip_link::Links;
+use imagemanip_sim::{Category, Split, Task};
+use nalgebra::{Matrix4, Point3, Vector3};
+use std::path::PathBuf;
+use std::process::{Command, ExitCode};
+use std::time::{Duration, Instant};
+
+struct Args {
+    episodes: u64,
+    json: bool,
+    seed_base: u64,
+    config: Option<String>,
+    logs: PathBuf,
+}
+
+fn args() -> Result<Args, String> {
+    let mut a =
+        Args { episodes: 5, json: false, seed_base: 2_000_000, config: None, logs: PathBuf::from("runs/mock_loop") };
+    let mut it = std::env::args().skip(1);
+    while let Some(k) = it.next() {
+        let mut val = || it.next().ok_or_else(|| format!("{k} needs a value"));
+        match k.as_str() {
+            "--episodes" => a.episodes = val()?.parse().map_err(|e| format!("--episodes: {e}"))?,
+            "--seed-base" => a.seed_base = val()?.parse().map_err(|e| format!("--seed-base: {e}"))?,
+            "--config" => a.config = Some(val()?),
+            "--logs" => a.logs = PathBuf::from(val()?),
+            "--json" => a.json = true,
+            "-h" | "--help" => {
+                println!("mock_loop [--episodes N] [--json] [--seed-base S] [--config FILE] [--logs DIR]");
+                std::process::exit(0);
+            }
+            other => return Err(format!("unknown argument {other}")),
+        }
+    }
+    Ok(a)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(true) => ExitCode::SUCCESS,
+        Ok(false) => ExitCode::from(1),
+        Err(e) => {
+            eprintln!("mock_loop: error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run() -> Result<bool, String> {
+    let a = args()?;
+    let prefix = format!("mockloop-{}", std::process::id());
+    let mut common = vec!["--prefix".to_string(), prefix.clone()];
+    if let Some(c) = &a.config {
+        common.extend(["--config".to_string(), c.clone()]);
+    }
+    let common: Vec<&str> = common.iter().map(String::as_str).collect();
+    let _sim = start("sim", "imagemanip-sim", &["serve", "--prefix", &prefix], &a.logs)?;
+    let links = Links::new(&prefix, "mock-loop").map_err(|e| e.to_string())?;
+    let mut sim = SimHandle::connect(&links)?;
+    sim.wait_for(Duration::from_secs(20), |r| r.ready == 1)?;
+    let _arm = start("arm", "imagemanip-arm", &common, &a.logs)?;
+    let _camera = start("camera", "imagemanip-camera", &common, &a.logs)?;
+    let seen: Vec<Category> = Category::ALL.into_iter().filter(|c| c.split() == Split::Seen).collect();
+    let mut successes = 0;
+    let mut stages: std::collections::BTreeMap<String, Vec<f64>> = Default::default();
+    let t0 = Instant::now();
+    let mut failures_to_run = 0;
+    for ep in 0..a.episodes {
+        let category = seen[(ep as usize / 2) % seen.len()];
+        let task = if ep % 2 == 0 { Task::Pull } else { Task::Push };
+        let seed = a.seed_base + ep;
+        let cat_index = Category::ALL.iter().position(|&c| c == category).expect("listed") as u32;
+        let start_report = sim.reset(ep + 1, seed, cat_index, if task == Task::Push { 1 } else { 2 }, false)?;
+        let mut run_args: Vec<&str> = vec!["run", "--episodes", "1", "--task", task.name()];
+        run_args.extend(&common);
+        let out =
+            Command::new(binary("imagemanip")?).args(&run_args).output().map_err(|e| format!("imagemanip run: {e}"))?;
+        let text = String::from_utf8_lossy(&out.stdout);
+        let report: Option<serde_json::Value> = text.lines().last().and_then(|l| serde_json::from_str(l).ok());
+        // Ground truth after the arm is done: the part's joint, and for a pull the
+        // contact point's motion along -up (the spec's success).
+        std::thread::sleep(Duration::from_millis(250));
+        let end =
+            sim.wait_for(Duration::from_secs(5), |r| r.episode == ep + 1 && r.stamp_ns > start_report.stamp_ns)?;
+        let mut line = serde_json::json!({"episode": ep, "category": category.name(), "task": task.name(), "seed": seed,
+                                          "displacement": end.displacement});
+        let success = match &report {
+            Some(r) => {
+                let point =
+                    Vector3::from_iterator(r["point"].as_array().into_iter().flatten().filter_map(|v| v.as_f64()));
+                let up = Vector3::from_iterator(r["up"].as_array().into_iter().flatten().filter_map(|v| v.as_f64()));
+                let p0 = Matrix4::from_column_slice(&end.part_pose_start);
+                let p1 = Matrix4::from_column_slice(&end.part_pose);
+                let local = p0.try_inverse().unwrap_or_else(Matrix4::identity).transform_point(&Point3::from(point));
+                let moved = p1.transform_point(&local) - p0.transform_point(&local);
+                let pulled_back = moved.dot(&-up) > 0.0;
+                // Only an executed action can succeed (a camera move that bumps a part does not count).
+                let executed = r["arm"] == "done";
+                let ok = executed && end.displacement.abs() > 0.01 && (task == Task::Push || pulled_back);
+                for (k, v) in r["ms"].as_object().into_iter().flatten() {
+                    if let Some(x) = v.as_f64() {
+                        stages.entry(k.clone()).or_default().push(x);
+                    }
+                }
+                line["arm"] = r["arm"].clone();
+                line["reason"] = r["reason"].clone();
+                line["contact"] = r["contact"].clone();
+                line["view"] = r["view"].clone();
+                line["ms"] = r["ms"].clone();
+                ok
+            }
+            None => {
+                failures_to_run += 1;
+                line["error"] = serde_json::json!(String::from_utf8_lossy(&out.stderr).trim().to_string());
+                false
+            }
+        };
+        line["success"] = serde_json::json!(success);
+        successes += success as u64;
+        if a.json {
+            println!("{line}");
+        } else {
+            println!(
+                "episode {ep}: {} {} seed {seed}: {} (displacement {:.4}) {}",
+                category.name(),
+                task.name(),
+                if success { "success" } else { "failure" },
+                end.displacement,
+                line.get("reason").and_then(|r| r.as_str()).unwrap_or("")
+            );
+        }
+    }
+    let summary = serde_json::json!({
+        "summary": {"episodes": a.episodes, "successes": successes,
+                    "success_rate": successes as f64 / a.episodes.max(1) as f64,
+                    "episodes_that_failed_to_run": failures_to_run,
+                    "seconds": t0.elapsed().as_secs_f64(),
+                    "median_ms": stages.into_iter().map(|(k, v)| (k, serde_json::json!(median(v)))).collect::<serde_json::Map<_, _>>(),
+                    "weights_trained": false, "logs": a.logs.display().to_string()}
+    });
+    println!("{summary}");
+    Ok(failures_to_run == 0)
+}

@@ -1,0 +1,112 @@
+//! Starting the deployed processes against the simulator, for the mock loop and the
+//! fault tests: the same binaries as on the robot (`imagemanip-arm`,
+//! `imagemanip-camera`, `imagemanip run`) plus `imagemanip-sim serve` as the hardware.
+
+use imagemanip_link::messages::{SimControl, SimReport, LAYOUT, SIM_RESET};
+use imagemanip_link::services::{Receiver, Sender, SIM_CONTROL, SIM_REPORT};
+use imagemanip_link::{Links, Wait};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// The folder of the workspace's binaries for this build profile.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("own path");
+    let mut d = exe.parent().expect("folder").to_path_buf();
+    // Examples and tests live one level below the profile folder.
+    if d.ends_with("examples") || d.ends_with("deps") {
+        d.pop();
+    }
+    d
+}
+
+pub fn binary(name: &str) -> Result<PathBuf, String> {
+    let p = bin_dir().join(name);
+    if p.exists() {
+        Ok(p)
+    } else {
+        Err(format!(
+            "{} is not built: cargo build --release -p imagemanip-link -p imagemanip-runtime -p imagemanip-examples",
+            p.display()
+        ))
+    }
+}
+
+pub struct Proc {
+    pub name: &'static str,
+    pub child: Child,
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Start `name` with `args`, its stderr into `log_dir/<name>.log`.
+pub fn start(name: &'static str, bin: &str, args: &[&str], log_dir: &Path) -> Result<Proc, String> {
+    std::fs::create_dir_all(log_dir).map_err(|e| format!("{}: {e}", log_dir.display()))?;
+    let log = std::fs::File::create(log_dir.join(format!("{name}.log"))).map_err(|e| e.to_string())?;
+    let child = Command::new(binary(bin)?)
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .map_err(|e| format!("{bin}: {e}"))?;
+    Ok(Proc { name, child })
+}
+
+/// The mock loop's handle on the simulator: resets and ground truth.
+pub struct SimHandle {
+    pub control: Sender<SimControl>,
+    pub report: Receiver<SimReport>,
+    pub last: Option<SimReport>,
+}
+
+impl SimHandle {
+    pub fn connect(links: &Links) -> Result<Self, String> {
+        Ok(Self {
+            control: links.sender(&SIM_CONTROL).map_err(|e| e.to_string())?,
+            report: links.receiver(&SIM_REPORT).map_err(|e| e.to_string())?,
+            last: None,
+        })
+    }
+
+    /// The newest report, waiting up to `timeout` for one matching `pred`.
+    pub fn wait_for(&mut self, timeout: Duration, pred: impl Fn(&SimReport) -> bool) -> Result<SimReport, String> {
+        let t = Instant::now();
+        while t.elapsed() < timeout {
+            if let Wait::Message(r) = self.report.wait(Duration::from_millis(50), timeout).map_err(|e| e.to_string())? {
+                self.last = Some(r);
+                if pred(&r) {
+                    return Ok(r);
+                }
+            }
+        }
+        Err(format!("no simulator report as expected within {timeout:?} (last: {:?})", self.last.map(|r| r.episode)))
+    }
+
+    pub fn reset(
+        &mut self,
+        episode: u64,
+        seed: u64,
+        category: u32,
+        task: u32,
+        long: bool,
+    ) -> Result<SimReport, String> {
+        self.control
+            .send(SimControl {
+                layout: LAYOUT,
+                kind: SIM_RESET,
+                episode,
+                seed,
+                category,
+                task,
+                long_horizon: long as u32,
+                _pad: 0,
+            })
+            .map_err(|e| e.to_string())?;
+        self.wait_for(Duration::from_secs(20), |r| r.episode == episode)
+    }
+}

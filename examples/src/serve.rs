@@ -1,0 +1,147 @@
+//! `imagemanip-sim serve`: the simulated world as hardware for the deployed processes.
+//! It serves what a Panda and a camera would: the arm's sensed state at 1 kHz (a step
+//! of physics per torque command while a control loop runs, lock-step; the robot's
+//! idle hold at wall-clock 1 kHz between loops), the hand, and camera frames at a set
+//! rate. `imagemanip-arm` and `imagemanip-camera` use it through their `sim` backends;
+//! the mock loop resets episodes through `sim/control` and reads the ground truth on
+//! `sim/report`.
+
+use imagemanip_hal::model::kinematics::to_column_major;
+use imagemanip_hal::model::Vector7;
+use imagemanip_link::convert::to_msg;
+use imagemanip_link::messages::*;
+use imagemanip_link::services::*;
+use imagemanip_link::{Links, Wait};
+use imagemanip_sim::episode::{Episode, EpisodeSpec};
+use imagemanip_sim::{Category, Task};
+use std::time::{Duration, Instant};
+
+fn spec_of(c: &SimControl, image: u32) -> Result<EpisodeSpec, String> {
+    let category = *Category::ALL
+        .get(c.category as usize)
+        .ok_or_else(|| format!("sim/control: category index {} (0..{})", c.category, Category::ALL.len()))?;
+    let task = match c.task {
+        1 => Task::Push,
+        2 => Task::Pull,
+        t => return Err(format!("sim/control: task {t} (1 push, 2 pull)")),
+    };
+    Ok(EpisodeSpec { task, category, seed: c.seed, long: c.long_horizon != 0, image })
+}
+
+pub fn serve(prefix: &str, image: u32, frame_hz: f64) -> Result<(), String> {
+    let e = |x: imagemanip_link::LinkError| x.to_string();
+    let links = Links::new(prefix, "sim").map_err(e)?;
+    let state_tx = links.sender::<RobotStateMsg>(&SIM_STATE).map_err(e)?;
+    let mut cmd_rx = links.receiver::<TorqueCommand>(&SIM_COMMAND).map_err(e)?;
+    let mut grip_rx = links.receiver::<GripperCommand>(&SIM_GRIPPER).map_err(e)?;
+    let grip_tx = links.sender::<GripperStatus>(&SIM_GRIPPER_STATUS).map_err(e)?;
+    let mut ctl_rx = links.receiver::<SimControl>(&SIM_CONTROL).map_err(e)?;
+    let report_tx = links.sender::<SimReport>(&SIM_REPORT).map_err(e)?;
+    let px = (image * image * 3) as usize;
+    let mut frames = links.frame_sender_on(&SIM_FRAMES, px).map_err(e)?;
+
+    let first = SimControl { category: 0, task: 2, ..SimControl::default() };
+    let mut ep = Episode::new(spec_of(&first, image)?).map_err(|x| x.to_string())?;
+    let mut episode = 0u64;
+    let mut part_start = ep.world.borrow().truth().part_pose;
+    let mut hold: Vector7 = ep.world.borrow().q();
+    let mut seq = 0u64;
+    let mut last_command = Instant::now() - Duration::from_secs(1);
+    let mut next_tick = Instant::now();
+    let mut next_frame = Instant::now();
+    let mut next_report = Instant::now();
+    let frame_period = Duration::from_secs_f64(1.0 / frame_hz.max(0.1));
+    let mut cap = ep.world.borrow_mut().capture().map_err(|x| x.to_string())?;
+    let publish = |w: &imagemanip_sim::World, seq: u64| state_tx.send(to_msg(&w.sense(), seq));
+    publish(&ep.world.borrow(), seq).map_err(e)?;
+    eprintln!("imagemanip-sim serve: prefix {prefix}, {image}x{image} frames at {frame_hz} Hz");
+    loop {
+        while let Some(c) = ctl_rx.next().map_err(e)? {
+            if c.kind == SIM_RESET {
+                match spec_of(&c, image).and_then(|s| Episode::new(s).map_err(|x| x.to_string())) {
+                    Ok(new) => {
+                        ep = new;
+                        episode = c.episode;
+                        part_start = ep.world.borrow().truth().part_pose;
+                        hold = ep.world.borrow().q();
+                    }
+                    Err(why) => eprintln!("sim: reset refused: {why}"),
+                }
+                next_report = Instant::now();
+            }
+        }
+        while let Some(g) = grip_rx.next().map_err(e)? {
+            let mut w = ep.world.borrow_mut();
+            let held = match g.kind {
+                GRIPPER_GRASP => w.grasp(g.force),
+                _ => {
+                    w.move_fingers(g.width, g.force);
+                    false
+                }
+            };
+            hold = w.q();
+            grip_tx
+                .send(GripperStatus { layout: LAYOUT, held: held as u32, id: g.id, width: w.finger_width() })
+                .map_err(e)?;
+        }
+        // A command answering the latest state steps the physics now (lock-step).
+        let wait = next_tick.saturating_duration_since(Instant::now()).min(Duration::from_millis(1));
+        let stepped = match cmd_rx.wait(wait, Duration::from_secs(3600)).map_err(e)? {
+            Wait::Message(c) if c.answers == seq && c.layout == LAYOUT => {
+                ep.world.borrow_mut().step(&c.tau_J);
+                last_command = Instant::now();
+                true
+            }
+            _ => false,
+        };
+        let idle = !stepped && Instant::now() >= next_tick;
+        if idle {
+            let mut w = ep.world.borrow_mut();
+            // Commands stopped: the robot holds where the last loop left it.
+            if last_command.elapsed() < Duration::from_millis(5) {
+                hold = w.q();
+            }
+            w.idle(&hold, 1);
+        }
+        if stepped || idle {
+            seq += 1;
+            publish(&ep.world.borrow(), seq).map_err(e)?;
+            next_tick = Instant::now() + Duration::from_millis(1);
+        }
+        if Instant::now() >= next_frame {
+            next_frame += frame_period;
+            // A camera gives RGB: render without the ground-truth labels.
+            ep.world.borrow_mut().render_into(&mut cap).map_err(|x| x.to_string())?;
+            let c = &cap;
+            let k = c.info.intrinsics;
+            frames
+                .send_with(c.rgb.len(), |h, out| {
+                    out.copy_from_slice(&c.rgb);
+                    h.width = k.width;
+                    h.height = k.height;
+                    h.stride = 3 * k.width;
+                    h.capture_ns = now_ns();
+                    h.intrinsics = [k.fx, k.fy, k.cx, k.cy];
+                    h.o_t_cam = c.info.o_t_cam;
+                })
+                .map_err(e)?;
+        }
+        if Instant::now() >= next_report {
+            next_report += Duration::from_millis(100);
+            let w = ep.world.borrow();
+            let truth = w.truth();
+            report_tx
+                .send(SimReport {
+                    layout: LAYOUT,
+                    ready: 1,
+                    episode,
+                    stamp_ns: now_ns(),
+                    sim_time: w.time(),
+                    displacement: w.part_displacement(),
+                    part_pose: to_column_major(&truth.part_pose),
+                    part_pose_start: to_column_major(&part_start),
+                })
+                .map_err(e)?;
+        }
+    }
+}

@@ -1,0 +1,108 @@
+//! The deployed processes against the simulator, as separate processes: an episode
+//! runs end to end; SIGKILL of the camera mid-motion makes the arm hold within 100 ms
+//! of the camera's deadline; after a restart of the camera the next episode runs; a
+//! second instance under another prefix runs beside the first.
+
+use imagemanip_examples::processes::{binary, start, SimHandle};
+use imagemanip_link::messages::{ArmStatus, GOAL_MOVE_CAMERA, STATUS_HOLDING, STATUS_RUNNING};
+use imagemanip_link::services::STATUS;
+use imagemanip_link::{Links, Wait};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+fn logs(name: &str) -> std::path::PathBuf {
+    std::env::temp_dir().join(format!("imagemanip-proc-{name}-{}", std::process::id()))
+}
+
+fn runtime(prefix: &str) -> std::process::Child {
+    Command::new(binary("imagemanip").unwrap())
+        .args(["run", "--episodes", "1", "--task", "push", "--prefix", prefix])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+#[test]
+fn camera_killed_mid_motion_the_arm_holds_and_a_restart_recovers() {
+    let prefix = format!("proctest-{}", std::process::id());
+    let dir = logs("kill");
+    let p = ["--prefix", prefix.as_str()];
+    let _sim = start("sim", "imagemanip-sim", &["serve", "--prefix", &prefix], &dir).unwrap();
+    let links = Links::new(&prefix, "test").unwrap();
+    let mut sim = SimHandle::connect(&links).unwrap();
+    sim.wait_for(Duration::from_secs(20), |r| r.ready == 1).unwrap();
+    let _arm = start("arm", "imagemanip-arm", &p, &dir).unwrap();
+    let mut camera = start("camera", "imagemanip-camera", &p, &dir).unwrap();
+    let mut status = links.receiver::<ArmStatus>(&STATUS).unwrap();
+    sim.reset(1, 7, 0, 1, false).unwrap();
+
+    // An episode end to end first.
+    let out = runtime(&prefix).wait_with_output().unwrap();
+    assert!(out.status.success(), "episode: {}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
+    assert!(v["ms"]["decision_latency"].as_f64().unwrap() > 0.0, "{v}");
+
+    // Kill the camera while the arm moves it to the next view.
+    sim.reset(2, 8, 0, 1, false).unwrap();
+    while status.next().unwrap().is_some() {} // the first episode's statuses
+    let rt = runtime(&prefix);
+    let t = Instant::now();
+    loop {
+        assert!(t.elapsed() < Duration::from_secs(30), "no camera move seen");
+        if let Wait::Message(s) = status.wait(Duration::from_millis(5), Duration::from_secs(60)).unwrap() {
+            if s.state == STATUS_RUNNING {
+                // Into the move: let it get under way.
+                std::thread::sleep(Duration::from_millis(100));
+                break;
+            }
+        }
+    }
+    let _ = GOAL_MOVE_CAMERA;
+    camera.child.kill().unwrap();
+    camera.child.wait().unwrap();
+    let killed = Instant::now();
+    let held = loop {
+        assert!(killed.elapsed() < Duration::from_secs(5), "the arm never reported holding");
+        if let Wait::Message(s) = status.wait(Duration::from_millis(2), Duration::from_secs(60)).unwrap() {
+            // The HOLD the runtime sends when the camera's deadline passes, ending the move.
+            if s.state == STATUS_HOLDING && s.reason().contains("HOLD") {
+                break (killed.elapsed(), s.reason().to_string());
+            }
+        }
+    };
+    // The camera's deadline is 200 ms (bundled config); the arm holds within 100 ms of it.
+    eprintln!("camera killed: the arm held {:?} later ({})", held.0, held.1);
+    assert!(held.0 < Duration::from_millis(300), "held {:?} after the kill: {}", held.0, held.1);
+    assert!(held.1.contains("motion ended"), "the HOLD should end the camera move: {}", held.1);
+    let out = rt.wait_with_output().unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("camera silent"), "{}", String::from_utf8_lossy(&out.stderr));
+
+    // A restarted camera: the next episode runs, no manual clean-up.
+    let _camera = start("camera2", "imagemanip-camera", &p, &dir).unwrap();
+    sim.reset(3, 9, 1, 1, false).unwrap();
+    let out = runtime(&prefix).wait_with_output().unwrap();
+    assert!(out.status.success(), "after restart: {}", String::from_utf8_lossy(&out.stderr));
+}
+
+#[test]
+fn two_instances_run_side_by_side() {
+    let dir = logs("two");
+    let mut procs = Vec::new();
+    let prefixes = [format!("proctwo-a-{}", std::process::id()), format!("proctwo-b-{}", std::process::id())];
+    for prefix in &prefixes {
+        let p = ["--prefix", prefix.as_str()];
+        procs.push(start("sim", "imagemanip-sim", &["serve", "--prefix", prefix], &dir.join(prefix)).unwrap());
+        let links = Links::new(prefix, "test").unwrap();
+        SimHandle::connect(&links).unwrap().wait_for(Duration::from_secs(20), |r| r.ready == 1).unwrap();
+        procs.push(start("arm", "imagemanip-arm", &p, &dir.join(prefix)).unwrap());
+        procs.push(start("camera", "imagemanip-camera", &p, &dir.join(prefix)).unwrap());
+    }
+    let runs: Vec<_> = prefixes.iter().map(|p| runtime(p)).collect();
+    for r in runs {
+        let out = r.wait_with_output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    }
+}

@@ -1,0 +1,267 @@
+//! `imagemanip-arm`: owns the arm backend and the 1 kHz loop; executes goals with the
+//! HAL's executor; publishes state and status. Whatever a goal says, the HAL's limits
+//! apply, and a goal outside the configured workspace or the arm's reach is refused
+//! with a reason. A runtime that goes silent (no heartbeat within its deadline), a
+//! HOLD or a STOP end the motion under way within a few ticks: the arm holds (the
+//! robot's own hold between control loops) and says why. The arm is never left without
+//! a controller: either a control loop runs or the robot holds.
+
+use crate::config::Config;
+use crate::convert::to_msg;
+use crate::messages::*;
+use crate::services::{Receiver, Sender, GOALS, HEARTBEAT, STATE, STATUS};
+use crate::sim_hw::{link_arm, LinkArm, LinkGripper};
+use crate::{LinkError, Links};
+use imagemanip_hal::arm::{Arm, ArmError, CollisionThresholds, Torques};
+use imagemanip_hal::executor::{Action, ExecConfig, Executor, Primitive};
+use imagemanip_hal::state::RobotState;
+use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
+use std::time::{Duration, Instant};
+
+/// Why a motion was ended from outside.
+#[derive(Clone, Debug, PartialEq)]
+enum Abort {
+    Hold(String),
+    Stop(String),
+}
+
+/// What the arm watches on every tick of a motion: it publishes the state, reads the
+/// goal stream (HOLD, STOP) and the runtime's heartbeat; an abort ends the loop.
+struct Watch<'a> {
+    state_tx: &'a Sender<RobotStateMsg>,
+    goals: &'a mut Receiver<ArmGoal>,
+    heartbeat: &'a mut Receiver<Heartbeat>,
+    last_beat: &'a mut Instant,
+    runtime_deadline: Duration,
+    seq: &'a mut u64,
+    abort: Option<Abort>,
+    tick: u64,
+}
+
+impl Watch<'_> {
+    fn tick(&mut self, s: &RobotState) {
+        *self.seq += 1;
+        let _ = self.state_tx.send(to_msg(s, *self.seq));
+        self.tick += 1;
+        // Every 5 ms: an abort takes effect within a few ticks, the loop stays cheap.
+        if self.tick % 5 != 0 || self.abort.is_some() {
+            return;
+        }
+        if let Ok(Some(_)) = self.heartbeat.latest() {
+            *self.last_beat = Instant::now();
+        }
+        if self.last_beat.elapsed() > self.runtime_deadline {
+            self.abort = Some(Abort::Hold(format!("runtime silent for {:?}", self.last_beat.elapsed())));
+        }
+        while let Ok(Some(g)) = self.goals.next() {
+            match g.kind {
+                GOAL_HOLD => self.abort = Some(Abort::Hold(format!("HOLD (goal {})", g.id))),
+                GOAL_STOP => self.abort = Some(Abort::Stop(format!("STOP (goal {})", g.id))),
+                _ => {} // one goal at a time: others while busy are dropped (the runtime waits for status)
+            }
+        }
+    }
+}
+
+/// The arm as the executor sees it: the link arm under the watch. After an abort every
+/// later control loop is refused, so the executor's remaining phases end at once.
+struct Supervised<'a> {
+    arm: &'a mut LinkArm,
+    watch: Watch<'a>,
+}
+
+impl Arm for Supervised<'_> {
+    fn read_once(&mut self) -> Result<RobotState, ArmError> {
+        self.arm.plant.refresh();
+        self.arm.read_once()
+    }
+    fn control_torques(&mut self, callback: &mut dyn FnMut(&RobotState, Duration) -> Torques) -> Result<(), ArmError> {
+        if let Some(a) = &self.watch.abort {
+            return Err(ArmError::Controller(format!("{a:?}")));
+        }
+        let watch = &mut self.watch;
+        self.arm.control_torques(&mut |s, dt| {
+            watch.tick(s);
+            if watch.abort.is_some() {
+                return Torques::finished([0.0; 7]);
+            }
+            callback(s, dt)
+        })?;
+        match &self.watch.abort {
+            Some(a) => Err(ArmError::Controller(format!("{a:?}"))),
+            None => Ok(()),
+        }
+    }
+    fn set_collision_behavior(&mut self, t: CollisionThresholds) -> Result<(), ArmError> {
+        self.arm.set_collision_behavior(t)
+    }
+    fn stop(&mut self) -> Result<(), ArmError> {
+        self.arm.stop()
+    }
+    fn automatic_error_recovery(&mut self) -> Result<(), ArmError> {
+        self.arm.automatic_error_recovery()
+    }
+}
+
+fn pose_of(m: &[f64; 16]) -> Option<Isometry3<f64>> {
+    let t = Matrix4::from_column_slice(m);
+    let r: Matrix3<f64> = t.fixed_view::<3, 3>(0, 0).into();
+    if !m.iter().all(|v| v.is_finite())
+        || (r.transpose() * r - Matrix3::identity()).norm() > 1e-6
+        || r.determinant() < 0.0
+    {
+        return None;
+    }
+    Some(Isometry3::from_parts(
+        Translation3::new(t[(0, 3)], t[(1, 3)], t[(2, 3)]),
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
+    ))
+}
+
+pub fn run(config: &Config) -> Result<(), String> {
+    let e = |x: LinkError| x.to_string();
+    for w in crate::config::realtime(config.arm.cpu, config.arm.priority) {
+        eprintln!("imagemanip-arm: warning: {w}");
+    }
+    let links = Links::new(&config.prefix, "arm").map_err(e)?;
+    let thresholds =
+        CollisionThresholds { joint_torque: [40.0, 40.0, 36.0, 36.0, 24.0, 20.0, 16.0], cartesian_force: [60.0; 6] };
+    let mut arm = link_arm(&links, thresholds).map_err(e)?;
+    // The robot's 1 kHz: the loop is paced to wall-clock time (the simulator steps in lock-step).
+    arm.firmware.realtime = true;
+    let mut gripper = LinkGripper::connect(&links).map_err(e)?;
+    let state_tx = links.sender::<RobotStateMsg>(&STATE).map_err(e)?;
+    let status_tx = links.sender::<ArmStatus>(&STATUS).map_err(e)?;
+    let mut goals = links.receiver::<ArmGoal>(&GOALS).map_err(e)?;
+    let mut heartbeat = links.receiver::<Heartbeat>(&HEARTBEAT).map_err(e)?;
+    let executor = Executor::new(ExecConfig::default());
+    let hand_eye = Matrix4::from_row_slice(&config.camera.hand_eye);
+    let deadline = Duration::from_millis(config.arm.runtime_deadline_ms);
+    let mut seq = 0u64;
+    let mut last_beat = Instant::now() - deadline * 2;
+    let mut runtime_alive = false;
+    let status = |state: u32, id: u64, reason: &str, f: &dyn Fn(&mut ArmStatus)| {
+        let mut s = ArmStatus { state, goal_id: id, stamp_ns: now_ns(), ..ArmStatus::default() };
+        s.set_reason(reason);
+        f(&mut s);
+        let _ = status_tx.send(s);
+    };
+    eprintln!("imagemanip-arm: prefix {}, backend {:?}", config.prefix, config.arm.backend);
+    loop {
+        // Idle: the robot holds; publish its state at 1 kHz.
+        arm.plant.refresh();
+        seq += 1;
+        state_tx.send(to_msg(&arm.state(), seq)).map_err(e)?;
+        if let Some(_) = heartbeat.latest().map_err(e)? {
+            last_beat = Instant::now();
+            if !runtime_alive {
+                runtime_alive = true;
+                status(STATUS_HOLDING, 0, "runtime connected", &|_| {});
+            }
+        }
+        if runtime_alive && last_beat.elapsed() > deadline {
+            runtime_alive = false;
+            status(STATUS_HOLDING, 0, &format!("runtime silent for {:?}: holding", last_beat.elapsed()), &|_| {});
+        }
+        let Some(g) = goals.next().map_err(e)? else {
+            std::thread::sleep(Duration::from_millis(1));
+            continue;
+        };
+        if g.layout != LAYOUT {
+            status(STATUS_REFUSED, g.id, &format!("goal layout {}, this arm speaks {LAYOUT}", g.layout), &|_| {});
+            continue;
+        }
+        match g.kind {
+            GOAL_HOLD => {
+                status(STATUS_HOLDING, g.id, "holding", &|_| {});
+                continue;
+            }
+            GOAL_STOP => {
+                let _ = arm.stop();
+                status(STATUS_STOPPED, g.id, "stopped", &|_| {});
+                continue;
+            }
+            _ => {}
+        }
+        // Validate before anything moves.
+        let refused = match g.kind {
+            GOAL_MOVE_CAMERA => match pose_of(&g.pose) {
+                None => Some("camera pose is not a finite rigid transform".to_string()),
+                Some(p) if !config.in_workspace(&p.translation.vector.into()) => {
+                    Some(format!("camera position {:.3?} outside the workspace", p.translation.vector.as_slice()))
+                }
+                _ => None,
+            },
+            GOAL_EXECUTE => {
+                let r = Matrix3::from_column_slice(&g.rotation);
+                if !g.contact.iter().chain(&g.rotation).all(|v| v.is_finite())
+                    || (r.transpose() * r - Matrix3::identity()).norm() > 1e-3
+                {
+                    Some("contact point not finite or rotation not orthonormal".to_string())
+                } else if !config.in_workspace(&g.contact) {
+                    Some(format!("contact point {:.3?} outside the workspace", g.contact))
+                } else if ![PRIMITIVE_PUSH, PRIMITIVE_PULL].contains(&g.primitive) {
+                    Some(format!("primitive {} (1 push, 2 pull)", g.primitive))
+                } else {
+                    None
+                }
+            }
+            k => Some(format!("unknown goal kind {k}")),
+        };
+        if let Some(why) = refused {
+            status(STATUS_REFUSED, g.id, &why, &|_| {});
+            continue;
+        }
+        status(STATUS_RUNNING, g.id, "", &|_| {});
+        let mut sup = Supervised {
+            arm: &mut arm,
+            watch: Watch {
+                state_tx: &state_tx,
+                goals: &mut goals,
+                heartbeat: &mut heartbeat,
+                last_beat: &mut last_beat,
+                runtime_deadline: deadline,
+                seq: &mut seq,
+                abort: None,
+                tick: 0,
+            },
+        };
+        let mut ticks = 0;
+        let result = match g.kind {
+            GOAL_MOVE_CAMERA => {
+                let cam = Matrix4::from_column_slice(&g.pose);
+                let ee_m = cam * hand_eye.try_inverse().unwrap_or(Matrix4::identity());
+                let ee = pose_of(ee_m.as_slice().try_into().expect("16 numbers")).expect("validated above");
+                executor.move_to(&mut sup, &ee, &mut ticks).map(|_| (false, 0.0))
+            }
+            _ => {
+                let a = Action {
+                    contact: Vector3::from(g.contact),
+                    rotation: Matrix3::from_column_slice(&g.rotation),
+                    primitive: if g.primitive == PRIMITIVE_PUSH { Primitive::Push } else { Primitive::Pull },
+                    long: g.long_horizon != 0,
+                };
+                executor.execute(&mut sup, &mut gripper, &a).map(|o| (o.contact, o.moved))
+            }
+        };
+        let abort = sup.watch.abort.clone();
+        match (result, abort) {
+            (_, Some(Abort::Hold(why))) => status(STATUS_HOLDING, g.id, &format!("motion ended: {why}"), &|_| {}),
+            (_, Some(Abort::Stop(why))) => {
+                let _ = arm.stop();
+                status(STATUS_STOPPED, g.id, &format!("motion ended: {why}"), &|_| {})
+            }
+            (Ok((contact, moved)), None) => status(STATUS_DONE, g.id, "", &|s| {
+                s.contact = contact as u32;
+                s.moved = moved;
+                s.progress = 1.0;
+            }),
+            (Err(err), None) => {
+                if arm.state().robot_mode == imagemanip_hal::RobotMode::Reflex {
+                    let _ = arm.automatic_error_recovery();
+                }
+                status(STATUS_FAILED, g.id, &err.to_string(), &|_| {})
+            }
+        }
+    }
+}

@@ -1,0 +1,201 @@
+//! The deployed processes' configuration: one TOML file, validated at start with
+//! errors that name the key. The bundled default (`config/default.toml`) runs against
+//! the simulator.
+
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+pub const DEFAULT: &str = include_str!("../config/default.toml");
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub prefix: String,
+    pub camera: CameraConfig,
+    pub arm: ArmConfig,
+    pub runtime: RuntimeConfig,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CameraBackend {
+    Sim,
+    Folder,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    pub backend: CameraBackend,
+    pub folder: PathBuf,
+    pub rate_hz: f64,
+    pub deadline_ms: u64,
+    pub hand_eye: [f64; 16],
+    pub intrinsics: [f64; 4],
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ArmBackend {
+    Sim,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ArmConfig {
+    pub backend: ArmBackend,
+    pub runtime_deadline_ms: u64,
+    pub workspace_min: [f64; 3],
+    pub workspace_max: [f64; 3],
+    pub cpu: i32,
+    pub priority: i32,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RuntimeConfig {
+    pub weights: PathBuf,
+    pub threads: usize,
+    pub seed: u64,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{file}: {what}")]
+    Parse { file: String, what: String },
+    #[error("{file}: {key}: {what}")]
+    Invalid { file: String, key: &'static str, what: String },
+}
+
+impl Config {
+    /// `path`, or the bundled default.
+    pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
+        let (file, text) = match path {
+            Some(p) => (
+                p.display().to_string(),
+                std::fs::read_to_string(p)
+                    .map_err(|e| ConfigError::Parse { file: p.display().to_string(), what: e.to_string() })?,
+            ),
+            None => ("(bundled default)".to_string(), DEFAULT.to_string()),
+        };
+        Self::parse(&file, &text)
+    }
+
+    pub fn parse(file: &str, text: &str) -> Result<Self, ConfigError> {
+        let c: Config =
+            toml::from_str(text).map_err(|e| ConfigError::Parse { file: file.into(), what: e.to_string() })?;
+        let bad = |key, what: String| Err(ConfigError::Invalid { file: file.into(), key, what });
+        if c.prefix.is_empty() || !c.prefix.chars().all(|ch| ch.is_ascii_alphanumeric() || "-_".contains(ch)) {
+            return bad("prefix", format!("{:?}: letters, digits, '-' and '_' only, not empty", c.prefix));
+        }
+        if !(c.camera.rate_hz > 0.0 && c.camera.rate_hz <= 120.0) {
+            return bad("camera.rate_hz", format!("{} outside (0, 120]", c.camera.rate_hz));
+        }
+        if !(10..=10_000).contains(&c.camera.deadline_ms) {
+            return bad("camera.deadline_ms", format!("{} outside 10..=10000", c.camera.deadline_ms));
+        }
+        let he = c.camera.hand_eye;
+        let r = nalgebra::Matrix3::new(he[0], he[1], he[2], he[4], he[5], he[6], he[8], he[9], he[10]);
+        if !he.iter().all(|v| v.is_finite())
+            || (r.transpose() * r - nalgebra::Matrix3::identity()).norm() > 1e-6
+            || (r.determinant() - 1.0).abs() > 1e-6
+            || he[12..] != [0.0, 0.0, 0.0, 1.0]
+        {
+            return bad(
+                "camera.hand_eye",
+                "not a rigid transform (rotation block orthonormal, last row 0 0 0 1)".into(),
+            );
+        }
+        if c.camera.backend == CameraBackend::Folder {
+            if !c.camera.folder.is_dir() {
+                return bad("camera.folder", format!("{} is not a folder", c.camera.folder.display()));
+            }
+            if !c.camera.intrinsics.iter().all(|v| v.is_finite() && *v > 0.0) {
+                return bad("camera.intrinsics", "the folder backend needs fx, fy, cx, cy > 0".into());
+            }
+        }
+        if !(10..=10_000).contains(&c.arm.runtime_deadline_ms) {
+            return bad("arm.runtime_deadline_ms", format!("{} outside 10..=10000", c.arm.runtime_deadline_ms));
+        }
+        if (0..3).any(|i| !(c.arm.workspace_min[i] < c.arm.workspace_max[i])) {
+            return bad("arm.workspace_min", "each entry must be below workspace_max's".into());
+        }
+        if !(0..=99).contains(&c.arm.priority) {
+            return bad("arm.priority", format!("{} outside 0..=99 (SCHED_FIFO)", c.arm.priority));
+        }
+        if c.runtime.threads == 0 || c.runtime.threads > 64 {
+            return bad("runtime.threads", format!("{} outside 1..=64", c.runtime.threads));
+        }
+        Ok(c)
+    }
+
+    /// A relative path of the config: against the working directory, else against the
+    /// folders above the running binary (so that a checkout's bundled default works
+    /// from any folder in it).
+    pub fn resolve(&self, p: &Path) -> PathBuf {
+        if p.is_absolute() || p.exists() {
+            return p.to_path_buf();
+        }
+        let exe = std::env::current_exe().unwrap_or_default();
+        exe.ancestors().map(|a| a.join(p)).find(|c| c.exists()).unwrap_or_else(|| p.to_path_buf())
+    }
+
+    /// Whether a point (base frame) lies in the arm's allowed workspace.
+    pub fn in_workspace(&self, p: &[f64; 3]) -> bool {
+        (0..3).all(|i| (self.arm.workspace_min[i]..=self.arm.workspace_max[i]).contains(&p[i]))
+    }
+}
+
+/// Pin this thread to `cpu` and run it at SCHED_FIFO `priority` (0: leave as is).
+/// Failing (no permission) is reported, not fatal: the loop still runs, less strictly.
+pub fn realtime(cpu: i32, priority: i32) -> Vec<String> {
+    let mut warnings = Vec::new();
+    if cpu >= 0 {
+        // SAFETY: a zeroed cpu_set_t is valid; CPU_SET writes inside it.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu as usize, &mut set);
+            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                warnings.push(format!("arm.cpu {cpu}: {}", std::io::Error::last_os_error()));
+            }
+        }
+    }
+    if priority > 0 {
+        let p = libc::sched_param { sched_priority: priority };
+        // SAFETY: sched_setscheduler reads the param it is given.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &p) } != 0 {
+            warnings.push(format!("arm.priority {priority}: {}", std::io::Error::last_os_error()));
+        }
+    }
+    warnings
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_bundled_default_is_valid() {
+        let c = Config::load(None).unwrap();
+        assert_eq!(c.camera.backend, CameraBackend::Sim);
+        assert_eq!(c.prefix, "imagemanip");
+    }
+
+    #[test]
+    fn bad_values_are_refused_by_key() {
+        let cases = [
+            ("rate_hz = 30.0", "rate_hz = -1.0", "camera.rate_hz"),
+            ("prefix = \"imagemanip\"", "prefix = \"a/b\"", "prefix"),
+            ("priority = 0", "priority = 120", "arm.priority"),
+            ("hand_eye = [0.0, 1.0,", "hand_eye = [0.0, 2.0,", "camera.hand_eye"),
+            ("threads = 2", "threads = 0", "runtime.threads"),
+            ("backend = \"sim\"\nfolder", "backend = \"webcam\"\nfolder", "unknown variant `webcam`"),
+            ("seed = 0", "seed = 0\ncolour = 3", "unknown field `colour`"),
+        ];
+        for (from, to, key) in cases {
+            assert!(DEFAULT.contains(from), "{from}");
+            let err = Config::parse("t.toml", &DEFAULT.replacen(from, to, 1)).unwrap_err().to_string();
+            assert!(err.contains(key) && err.starts_with("t.toml"), "{to}: {err}");
+        }
+    }
+}

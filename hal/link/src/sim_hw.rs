@@ -1,0 +1,161 @@
+//! The simulator as the arm's and hand's hardware, over the links (as libfranka talks
+//! to the robot over UDP): each control tick sends one torque command answering the
+//! latest state and waits for the next state. The firmware (shaping, limits, reflexes)
+//! runs here, on the client, as libfranka's does; the simulator holds the arm between
+//! control loops as the robot does.
+
+use crate::convert::from_msg;
+use crate::messages::{GripperCommand, GripperStatus, RobotStateMsg, TorqueCommand, GRIPPER_GRASP, GRIPPER_MOVE};
+use crate::services::{Receiver, Sender, SIM_COMMAND, SIM_GRIPPER, SIM_GRIPPER_STATUS, SIM_STATE};
+use crate::{LinkError, Links, Wait};
+use imagemanip_hal::arm::{CollisionThresholds, Gripper, GripperError};
+use imagemanip_hal::firmware::{Firmware, Plant, SimulatedArm};
+use imagemanip_hal::model::params::{GRIPPER_MAX_FORCE, GRIPPER_MAX_WIDTH, N};
+use imagemanip_hal::state::{Errors, RobotState};
+use std::time::{Duration, Instant};
+
+/// How long a tick may wait for the simulator's state before the link counts as lost
+/// (libfranka: 20 lost packets in a row stop the robot).
+const TICK_TIMEOUT: Duration = Duration::from_millis(20);
+
+pub struct LinkPlant {
+    state: Receiver<RobotStateMsg>,
+    command: Sender<TorqueCommand>,
+    last: RobotStateMsg,
+    t0: Instant,
+    lost: Option<String>,
+}
+
+impl LinkPlant {
+    pub fn connect(links: &Links, wait: Duration) -> Result<Self, LinkError> {
+        let mut state = links.receiver::<RobotStateMsg>(&SIM_STATE)?;
+        let command = links.sender::<TorqueCommand>(&SIM_COMMAND)?;
+        let t = Instant::now();
+        let last = loop {
+            match state.wait(Duration::from_millis(50), wait)? {
+                Wait::Message(m) => break m,
+                _ if t.elapsed() > wait => {
+                    return Err(LinkError::Iceoryx {
+                        service: SIM_STATE.name.into(),
+                        what: format!(
+                            "no state from the simulator within {wait:?} (is `imagemanip-sim serve` running?)"
+                        ),
+                    })
+                }
+                _ => {}
+            }
+        };
+        Ok(Self { state, command, last, t0: Instant::now(), lost: None })
+    }
+
+    /// Take the newest state (between control loops, when nothing waits for it).
+    pub fn refresh(&mut self) {
+        if let Ok(Some(m)) = self.state.latest() {
+            self.last = m;
+        }
+    }
+}
+
+impl Plant for LinkPlant {
+    fn sense(&self) -> RobotState {
+        from_msg(&self.last, self.t0.elapsed())
+    }
+
+    fn actuate(&mut self, tau: &[f64; N]) {
+        let answered = self.last.sequence;
+        let cmd = TorqueCommand { answers: answered, tau_J: *tau, ..TorqueCommand::default() };
+        if let Err(e) = self.command.send(cmd) {
+            self.lost = Some(e.to_string());
+            return;
+        }
+        let t = Instant::now();
+        while t.elapsed() < TICK_TIMEOUT {
+            match self.state.wait(Duration::from_millis(2), TICK_TIMEOUT) {
+                Ok(Wait::Message(m)) if m.sequence > answered => {
+                    self.last = m;
+                    return;
+                }
+                Ok(_) => {}
+                Err(e) => {
+                    self.lost = Some(e.to_string());
+                    return;
+                }
+            }
+        }
+        self.lost = Some(format!("no state from the simulator for {TICK_TIMEOUT:?} after a command"));
+    }
+
+    fn brake(&mut self) {
+        // The simulator holds the arm when commands stop.
+    }
+
+    fn fault(&self) -> Option<(Errors, String)> {
+        self.lost.clone().map(|w| (Errors { communication_constraints_violation: true, ..Errors::default() }, w))
+    }
+}
+
+pub type LinkArm = SimulatedArm<LinkPlant>;
+
+pub fn link_arm(links: &Links, thresholds: CollisionThresholds) -> Result<LinkArm, LinkError> {
+    Ok(SimulatedArm { plant: LinkPlant::connect(links, Duration::from_secs(10))?, firmware: Firmware::new(thresholds) })
+}
+
+pub struct LinkGripper {
+    command: Sender<GripperCommand>,
+    status: Receiver<GripperStatus>,
+    id: u64,
+    width: f64,
+}
+
+impl LinkGripper {
+    pub fn connect(links: &Links) -> Result<Self, LinkError> {
+        Ok(Self {
+            command: links.sender(&SIM_GRIPPER)?,
+            status: links.receiver(&SIM_GRIPPER_STATUS)?,
+            id: 0,
+            width: GRIPPER_MAX_WIDTH,
+        })
+    }
+
+    fn request(&mut self, kind: u32, width: f64, force: f64) -> Result<GripperStatus, GripperError> {
+        self.id += 1;
+        let id = self.id;
+        self.command
+            .send(GripperCommand { kind, id, width, force, ..GripperCommand::default() })
+            .map_err(|e| GripperError::Backend(e.to_string()))?;
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_secs(5) {
+            match self.status.wait(Duration::from_millis(20), Duration::from_secs(5)) {
+                Ok(Wait::Message(s)) if s.id == id => {
+                    self.width = s.width;
+                    return Ok(s);
+                }
+                Ok(_) => {}
+                Err(e) => return Err(GripperError::Backend(e.to_string())),
+            }
+        }
+        Err(GripperError::Backend("the simulated hand did not answer within 5 s".into()))
+    }
+}
+
+impl Gripper for LinkGripper {
+    fn move_to(&mut self, width: f64, _speed: f64) -> Result<(), GripperError> {
+        if !(0.0..=GRIPPER_MAX_WIDTH).contains(&width) {
+            return Err(GripperError::Width(width, GRIPPER_MAX_WIDTH));
+        }
+        self.request(GRIPPER_MOVE, width, 20.0).map(|_| ())
+    }
+    fn grasp(&mut self, width: f64, _speed: f64, force: f64, epsilon: f64) -> Result<bool, GripperError> {
+        if !(0.0..=GRIPPER_MAX_WIDTH).contains(&width) {
+            return Err(GripperError::Width(width, GRIPPER_MAX_WIDTH));
+        }
+        if !(0.0..=GRIPPER_MAX_FORCE).contains(&force) {
+            return Err(GripperError::Backend(format!("grasp force {force} N outside 0..={GRIPPER_MAX_FORCE}")));
+        }
+        let s = self.request(GRIPPER_GRASP, width, force)?;
+        Ok(s.held != 0 && (s.width - width).abs() <= epsilon)
+    }
+    fn width(&mut self) -> Result<f64, GripperError> {
+        Ok(self.width)
+    }
+}

@@ -1,0 +1,241 @@
+//! `imagemanip run`: the runtime process. Per episode: the global view from
+//! `camera/frames` (used in shared memory, no copy), the prior and the next-view
+//! candidates, a MoveCamera goal for the best the arm accepts, the second view, refine
+//! and act, an Execute goal; every decision is published on `runtime/decisions` and
+//! printed as one JSON line with what each stage took. A camera silent past its
+//! deadline makes the runtime send HOLD and end the episode as failed; its heartbeat
+//! lets the arm notice when the runtime itself dies.
+
+use clap::Args;
+use imagemanip_kernels::Isa;
+use imagemanip_link::config::Config;
+use imagemanip_link::messages::*;
+use imagemanip_link::services::{Receiver, Sender, DECISIONS, GOALS, HEARTBEAT, STATUS};
+use imagemanip_link::{LinkError, Links, Wait};
+use imagemanip_runtime::geometry::Intrinsics;
+use imagemanip_runtime::input::Frame;
+use imagemanip_runtime::pipeline::Pipeline;
+use imagemanip_runtime::plan::SingleViewPlan;
+use nalgebra::{Matrix4, Vector3};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[derive(Args)]
+pub struct RunArgs {
+    /// The deployed processes' TOML file (default: the bundled one, against the simulator).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    prefix: Option<String>,
+    /// Episodes to run (each: two views, one action).
+    #[arg(long, default_value_t = 1)]
+    episodes: u64,
+    /// Push or pull.
+    #[arg(long, default_value = "pull")]
+    task: String,
+    #[arg(long)]
+    long: bool,
+}
+
+struct Io {
+    frames: imagemanip_link::services::FrameReceiver,
+    goals: Sender<ArmGoal>,
+    status: Receiver<ArmStatus>,
+    heartbeat: Sender<Heartbeat>,
+    decisions: Sender<Decision>,
+    last_beat: Instant,
+    goal_id: u64,
+    camera_deadline: Duration,
+}
+
+impl Io {
+    fn beat(&mut self) {
+        if self.last_beat.elapsed() >= Duration::from_millis(50) {
+            let _ = self.heartbeat.send(Heartbeat { layout: LAYOUT, pid: std::process::id(), stamp_ns: now_ns() });
+            self.last_beat = Instant::now();
+        }
+    }
+
+    /// A frame captured after `after_ns`, handed to `f` in shared memory.
+    fn frame<R>(&mut self, after_ns: u64, mut f: impl FnMut(&FrameHeader, &[u8]) -> R) -> Result<R, String> {
+        loop {
+            self.beat();
+            let got = self
+                .frames
+                .wait_with(Duration::from_millis(20), self.camera_deadline, |h, px| {
+                    (h.capture_ns > after_ns).then(|| f(h, px))
+                })
+                .map_err(|e| e.to_string())?;
+            match got {
+                Wait::Message(Some(r)) => return Ok(r),
+                Wait::Message(None) | Wait::Nothing => {}
+                Wait::Silent(d) => {
+                    // The robot must not act on a world it cannot see: hold.
+                    let id = self.send(ArmGoal { kind: GOAL_HOLD, ..ArmGoal::default() });
+                    return Err(format!("camera silent for {d:?}: HOLD sent to the arm (goal {id})"));
+                }
+            }
+        }
+    }
+
+    fn send(&mut self, mut g: ArmGoal) -> u64 {
+        self.goal_id += 1;
+        g.id = self.goal_id;
+        g.layout = LAYOUT;
+        g.stamp_ns = now_ns();
+        let _ = self.goals.send(g);
+        g.id
+    }
+
+    /// The arm's final status for goal `id`. Meanwhile the camera must stay alive: a
+    /// camera silent past its deadline during a motion makes the runtime HOLD the arm.
+    fn outcome(&mut self, id: u64, timeout: Duration) -> Result<ArmStatus, String> {
+        let t = Instant::now();
+        while t.elapsed() < timeout {
+            self.beat();
+            let seen =
+                self.frames.wait_with(Duration::ZERO, self.camera_deadline, |_, _| ()).map_err(|e| e.to_string())?;
+            if let Wait::Silent(d) = seen {
+                let hold = self.send(ArmGoal { kind: GOAL_HOLD, ..ArmGoal::default() });
+                return Err(format!("camera silent for {d:?} during goal {id}: HOLD sent to the arm (goal {hold})"));
+            }
+            if let Wait::Message(s) = self.status.wait(Duration::from_millis(20), timeout).map_err(|e| e.to_string())? {
+                if s.goal_id == id && s.state != STATUS_RUNNING && s.state != STATUS_ACCEPTED {
+                    return Ok(s);
+                }
+            }
+        }
+        Err(format!("no final status for goal {id} within {timeout:?}"))
+    }
+}
+
+/// The frame as the pipeline takes it: pixels in place, intrinsics, O_T_cam.
+fn frame_of<'a>(h: &FrameHeader, px: &'a [u8]) -> Result<(Intrinsics, Matrix4<f64>, Frame<'a>), String> {
+    let [fx, fy, cx, cy] = h.intrinsics;
+    let f = Frame::new(px, h.width as usize, h.height as usize, h.stride as usize)?;
+    Ok((Intrinsics { fx, fy, cx, cy }, Matrix4::from_column_slice(&h.o_t_cam), f))
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+pub fn run(a: RunArgs) -> Result<(), String> {
+    let mut config = Config::load(a.config.as_deref()).map_err(|e| e.to_string())?;
+    if let Some(p) = a.prefix {
+        config.prefix = p;
+    }
+    let primitive = match a.task.as_str() {
+        "push" => PRIMITIVE_PUSH,
+        "pull" => PRIMITIVE_PULL,
+        t => return Err(format!("--task {t}: push or pull")),
+    };
+    let weights = config.resolve(&config.runtime.weights);
+    let w8 = imagemanip_weights::load(&weights, false).map_err(|e| format!("{}: {e}", weights.display()))?;
+    let plan = SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, config.runtime.threads)?;
+    drop(w8);
+    let mut pipe = Pipeline::new(plan, 5.0);
+    let e = |x: LinkError| x.to_string();
+    let links = Links::new(&config.prefix, "runtime").map_err(e)?;
+    let mut io = Io {
+        frames: links.frame_receiver().map_err(e)?,
+        goals: links.sender(&GOALS).map_err(e)?,
+        status: links.receiver(&STATUS).map_err(e)?,
+        heartbeat: links.sender(&HEARTBEAT).map_err(e)?,
+        decisions: links.sender(&DECISIONS).map_err(e)?,
+        last_beat: Instant::now() - Duration::from_secs(1),
+        goal_id: now_ns() % 1_000_000_000,
+        camera_deadline: Duration::from_millis(config.camera.deadline_ms),
+    };
+    for episode in 0..a.episodes {
+        let started = now_ns();
+        let t = Instant::now();
+        // View 1 and the prior, on the frame in shared memory.
+        let (g, capture1) = io.frame(started, |h, px| {
+            let (k, pose, f) = frame_of(h, px)?;
+            pipe.global_prior(&f, &k, &pose).map(|g| (g, h.capture_ns)).map_err(|e| e.to_string())
+        })??;
+        let prior_ms = ms(t);
+        let capture_age_ms = (now_ns().saturating_sub(capture1)) as f64 / 1e6;
+        let t = Instant::now();
+        let mut order: Vec<usize> = (0..pipe.candidates().len()).collect();
+        order.sort_by(|&x, &y| pipe.candidates()[y].score.total_cmp(&pipe.candidates()[x].score));
+        let select_ms = ms(t);
+        let t = Instant::now();
+        let mut chosen = None;
+        let mut refusals = Vec::new();
+        for &i in &order {
+            let c = pipe.candidates()[i];
+            let mut pose = [0.0; 16];
+            let mut m = Matrix4::identity();
+            m.fixed_view_mut::<3, 3>(0, 0).copy_from(&c.rotation);
+            m.fixed_view_mut::<3, 1>(0, 3).copy_from(&c.centre);
+            pose.copy_from_slice(m.as_slice());
+            let id = io.send(ArmGoal { kind: GOAL_MOVE_CAMERA, pose, ..ArmGoal::default() });
+            let s = io.outcome(id, Duration::from_secs(30))?;
+            match s.state {
+                STATUS_DONE => {
+                    chosen = Some((i, s.stamp_ns));
+                    break;
+                }
+                STATUS_REFUSED | STATUS_FAILED => refusals.push(format!("candidate {i}: {}", s.reason())),
+                _ => return Err(format!("episode {episode}: the arm stopped the camera move: {}", s.reason())),
+            }
+        }
+        let move_ms = ms(t);
+        let Some((view, moved_at)) = chosen else {
+            return Err(format!("episode {episode}: no candidate view the arm could take: {}", refusals.join("; ")));
+        };
+        // View 2 (captured after the move), refine, act.
+        let t = Instant::now();
+        let (act, capture2) = io.frame(moved_at, |h, px| {
+            let (k, pose, f) = frame_of(h, px)?;
+            pipe.refine(&f, &k, &pose).map_err(|e| e.to_string())?;
+            pipe.act(config.runtime.seed + episode).map(|a| (a, h.capture_ns)).map_err(|e| e.to_string())
+        })??;
+        let refine_act_ms = ms(t);
+        let mut rotation = [0.0; 9];
+        rotation.copy_from_slice(act.rotation.as_slice());
+        let id = io.send(ArmGoal {
+            kind: GOAL_EXECUTE,
+            contact: act.point.into(),
+            rotation,
+            primitive,
+            long_horizon: a.long as u32,
+            ..ArmGoal::default()
+        });
+        let decided = now_ns();
+        let mut scores = [0.0f32; 9];
+        for (s, c) in scores.iter_mut().zip(pipe.candidates()) {
+            *s = c.score;
+        }
+        let _ = io.decisions.send(Decision {
+            layout: LAYOUT,
+            chosen_view: view as u32,
+            frame_sequence: 0,
+            capture_ns: capture2,
+            decided_ns: decided,
+            candidate_scores: scores,
+            action_score: act.score,
+            contact_pixel: [act.pixel.0 as u32, act.pixel.1 as u32],
+            contact: act.point.into(),
+            rotation,
+        });
+        let t = Instant::now();
+        let s = io.outcome(id, Duration::from_secs(90))?;
+        let up: Vector3<f64> = act.rotation.column(2).into();
+        let report = serde_json::json!({
+            "episode": episode, "arm": match s.state { STATUS_DONE => "done", STATUS_FAILED => "failed",
+                STATUS_REFUSED => "refused", STATUS_HOLDING => "holding", _ => "stopped" },
+            "reason": s.reason(), "contact": s.contact != 0, "moved": s.moved,
+            "view": view, "p1": [g.p1.0, g.p1.1], "pixel": [act.pixel.0, act.pixel.1],
+            "point": act.point.as_slice(), "up": up.as_slice(), "score": act.score,
+            "refused_views": refusals,
+            "ms": {"capture_to_prior": prior_ms, "frame_age_at_prior": capture_age_ms,
+                   "view_selection": select_ms, "camera_move": move_ms, "refine_act": refine_act_ms,
+                   "execute": ms(t), "decision_latency": (decided - capture2) as f64 / 1e6},
+        });
+        println!("{report}");
+    }
+    Ok(())
+}
