@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# The main job end to end on its embedded default. Until the process links land
-# (issue 7), that is the three parts as they exist:
+# The main job end to end on its embedded default: the deployed processes
+# (imagemanip-arm, imagemanip-camera, imagemanip run) against the simulated robot
+# (imagemanip-sim serve), linked by iceoryx2, for 5 episodes on the bundled
+# configuration (`mock_loop`). Then the figures behind it:
 #   1. perception: the imagemanip-v1 pipeline (view 1, next-view candidates, view 2
 #      with token-wise fusion, 100 actor proposals, the critic's action) on a weights
 #      file it makes, timed per stage, next to ONNX Runtime on the same network in the
@@ -18,7 +20,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/setup.sh
 cargo build --release -p imagemanip-runtime --bin imagemanip -p imagemanip-hal --bin control-bench \
-    -p imagemanip-examples --bin imagemanip-sim
+    -p imagemanip-examples --bin imagemanip-sim --example mock_loop -p imagemanip-link --bins
+echo "== the deployed processes against the simulated robot (mock_loop, 5 episodes)"
+./target/release/examples/mock_loop --episodes 5 --json
 echo "== 1. the pipeline against ONNX Runtime (imagemanip bench --vs-ort)"
 ./target/release/imagemanip bench --threads 2 --vs-ort "$@"
 echo "== 2. manipulation on the mock arm (control-bench)"

@@ -8,7 +8,7 @@
 //!
 //!   cargo run --release -p imagemanip-examples --example mock_loop -- --episodes 5 --json
 
-use imagemanip_examples::processes::{binary, start, SimHandle};
+use imagemanip_examples::processes::{binary, ensure_built, start, SimHandle};
 use imagemanip_link::Links;
 use imagemanip_sim::{Category, Split, Task};
 use nalgebra::{Matrix4, Point3, Vector3};
@@ -67,6 +67,7 @@ fn main() -> ExitCode {
 
 fn run() -> Result<bool, String> {
     let a = args()?;
+    ensure_built()?;
     let prefix = format!("mockloop-{}", std::process::id());
     let mut common = vec!["--prefix".to_string(), prefix.clone()];
     if let Some(c) = &a.config {
@@ -105,17 +106,24 @@ fn run() -> Result<bool, String> {
                                           "displacement": end.displacement});
         let success = match &report {
             Some(r) => {
-                let point =
-                    Vector3::from_iterator(r["point"].as_array().into_iter().flatten().filter_map(|v| v.as_f64()));
-                let up = Vector3::from_iterator(r["up"].as_array().into_iter().flatten().filter_map(|v| v.as_f64()));
-                let p0 = Matrix4::from_column_slice(&end.part_pose_start);
-                let p1 = Matrix4::from_column_slice(&end.part_pose);
-                let local = p0.try_inverse().unwrap_or_else(Matrix4::identity).transform_point(&Point3::from(point));
-                let moved = p1.transform_point(&local) - p0.transform_point(&local);
-                let pulled_back = moved.dot(&-up) > 0.0;
                 // Only an executed action can succeed (a camera move that bumps a part does not count).
-                let executed = r["arm"] == "done";
-                let ok = executed && end.displacement.abs() > 0.01 && (task == Task::Push || pulled_back);
+                let ok = r["arm"] == "done" && {
+                    let v3 = |k: &str| {
+                        let a: Vec<f64> = r[k].as_array().into_iter().flatten().filter_map(|v| v.as_f64()).collect();
+                        (a.len() == 3).then(|| Vector3::new(a[0], a[1], a[2]))
+                    };
+                    match (v3("point"), v3("up")) {
+                        (Some(point), Some(up)) => {
+                            let p0 = Matrix4::from_column_slice(&end.part_pose_start);
+                            let p1 = Matrix4::from_column_slice(&end.part_pose);
+                            let inv = p0.try_inverse().unwrap_or_else(Matrix4::identity);
+                            let local = inv.transform_point(&Point3::from(point));
+                            let moved = p1.transform_point(&local) - p0.transform_point(&local);
+                            end.displacement.abs() > 0.01 && (task == Task::Push || moved.dot(&-up) > 0.0)
+                        }
+                        _ => false,
+                    }
+                };
                 for (k, v) in r["ms"].as_object().into_iter().flatten() {
                     if let Some(x) = v.as_f64() {
                         stages.entry(k.clone()).or_default().push(x);

@@ -20,6 +20,27 @@ pub fn bin_dir() -> PathBuf {
     d
 }
 
+/// The processes' binaries, built with this build's profile if any is missing (as
+/// `cargo run --example mock_loop` builds only the example).
+pub fn ensure_built() -> Result<(), String> {
+    let names = ["imagemanip", "imagemanip-arm", "imagemanip-camera", "imagemanip-sim"];
+    if names.iter().all(|n| bin_dir().join(n).exists()) {
+        return Ok(());
+    }
+    let profile = bin_dir().file_name().and_then(|n| n.to_str()).unwrap_or("release").to_string();
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    eprintln!("building the processes' binaries (profile {profile})");
+    let st = Command::new(cargo)
+        .args(["build", "--profile", if profile == "debug" { "dev" } else { &profile }])
+        .args(["-p", "imagemanip-link", "-p", "imagemanip-runtime", "-p", "imagemanip-examples", "--bins"])
+        .status()
+        .map_err(|e| format!("cargo build: {e}"))?;
+    if !st.success() {
+        return Err(format!("cargo build of the processes failed ({st})"));
+    }
+    Ok(())
+}
+
 pub fn binary(name: &str) -> Result<PathBuf, String> {
     let p = bin_dir().join(name);
     if p.exists() {

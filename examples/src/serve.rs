@@ -61,6 +61,8 @@ pub fn serve(prefix: &str, image: u32, frame_hz: f64) -> Result<(), String> {
                 match spec_of(&c, image).and_then(|s| Episode::new(s).map_err(|x| x.to_string())) {
                     Ok(new) => {
                         ep = new;
+                        // The new world's renderer starts now, not in the middle of a motion.
+                        ep.world.borrow_mut().render_into(&mut cap).map_err(|x| x.to_string())?;
                         episode = c.episode;
                         part_start = ep.world.borrow().truth().part_pose;
                         hold = ep.world.borrow().q();

@@ -110,7 +110,7 @@ pub struct Outcome {
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ExecError {
-    #[error("pre-contact pose: {0}")]
+    #[error("target pose: {0}")]
     Unreachable(#[from] IkError),
     #[error(transparent)]
     Arm(#[from] ArmError),

@@ -184,7 +184,13 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         }
         let move_ms = ms(t);
         let Some((view, moved_at)) = chosen else {
-            return Err(format!("episode {episode}: no candidate view the arm could take: {}", refusals.join("; ")));
+            // The model chose nothing the arm can reach: a failed episode, not a failed run.
+            let report = serde_json::json!({"episode": episode, "arm": "no-view",
+                "reason": format!("no candidate view the arm could take: {}", refusals.join("; ")),
+                "contact": false, "moved": 0.0, "p1": [g.p1.0, g.p1.1], "refused_views": refusals,
+                "ms": {"capture_to_prior": prior_ms, "view_selection": select_ms, "camera_move": move_ms}});
+            println!("{report}");
+            continue;
         };
         // View 2 (captured after the move), refine, act.
         let t = Instant::now();
