@@ -106,3 +106,44 @@ fn two_instances_run_side_by_side() {
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     }
 }
+
+#[test]
+fn arm_killed_mid_motion_the_runtime_notices_and_a_restarted_arm_runs_the_next_episode() {
+    let prefix = format!("procarm-{}", std::process::id());
+    let dir = logs("arm");
+    let p = ["--prefix", prefix.as_str()];
+    let _sim = start("sim", "imagemanip-sim", &["serve", "--prefix", &prefix], &dir).unwrap();
+    let links = Links::new(&prefix, "test").unwrap();
+    let mut sim = SimHandle::connect(&links).unwrap();
+    sim.wait_for(Duration::from_secs(20), |r| r.ready == 1).unwrap();
+    let mut arm = start("arm", "imagemanip-arm", &p, &dir).unwrap();
+    let _camera = start("camera", "imagemanip-camera", &p, &dir).unwrap();
+    let mut status = links.receiver::<ArmStatus>(&STATUS).unwrap();
+    sim.reset(1, 11, 0, 1, false).unwrap();
+    let rt = runtime(&prefix);
+    let t = Instant::now();
+    loop {
+        assert!(t.elapsed() < Duration::from_secs(30), "no camera move seen");
+        if let Wait::Message(s) = status.wait(Duration::from_millis(5), Duration::from_secs(60)).unwrap() {
+            if s.state == STATUS_RUNNING {
+                std::thread::sleep(Duration::from_millis(100));
+                break;
+            }
+        }
+    }
+    arm.child.kill().unwrap();
+    arm.child.wait().unwrap();
+    let killed = Instant::now();
+    let out = rt.wait_with_output().unwrap();
+    let noticed = killed.elapsed();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("arm silent"), "{err}");
+    // The runtime's arm deadline is 100 ms (bundled config); it exits soon after.
+    assert!(noticed < Duration::from_millis(600), "runtime noticed after {noticed:?}");
+    eprintln!("arm killed: the runtime ended the episode {noticed:?} later");
+
+    let _arm = start("arm2", "imagemanip-arm", &p, &dir).unwrap();
+    sim.reset(2, 12, 0, 1, false).unwrap();
+    let out = runtime(&prefix).wait_with_output().unwrap();
+    assert!(out.status.success(), "after the arm's restart: {}", String::from_utf8_lossy(&out.stderr));
+}

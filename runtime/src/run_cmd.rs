@@ -10,7 +10,7 @@ use clap::Args;
 use imagemanip_kernels::Isa;
 use imagemanip_link::config::Config;
 use imagemanip_link::messages::*;
-use imagemanip_link::services::{Receiver, Sender, DECISIONS, GOALS, HEARTBEAT, STATUS};
+use imagemanip_link::services::{Receiver, Sender, DECISIONS, GOALS, HEARTBEAT, STATE, STATUS};
 use imagemanip_link::{LinkError, Links, Wait};
 use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::input::Frame;
@@ -43,9 +43,12 @@ struct Io {
     status: Receiver<ArmStatus>,
     heartbeat: Sender<Heartbeat>,
     decisions: Sender<Decision>,
+    arm_state: Receiver<RobotStateMsg>,
+    last_arm: Instant,
     last_beat: Instant,
     goal_id: u64,
     camera_deadline: Duration,
+    arm_deadline: Duration,
 }
 
 impl Io {
@@ -99,6 +102,12 @@ impl Io {
                 let hold = self.send(ArmGoal { kind: GOAL_HOLD, ..ArmGoal::default() });
                 return Err(format!("camera silent for {d:?} during goal {id}: HOLD sent to the arm (goal {hold})"));
             }
+            // The arm publishes its state at 1 kHz, idle or moving: silence means it is gone.
+            if self.arm_state.latest().map_err(|e| e.to_string())?.is_some() {
+                self.last_arm = Instant::now();
+            } else if self.last_arm.elapsed() > self.arm_deadline {
+                return Err(format!("arm silent for {:?} during goal {id}", self.last_arm.elapsed()));
+            }
             if let Wait::Message(s) = self.status.wait(Duration::from_millis(20), timeout).map_err(|e| e.to_string())? {
                 if s.goal_id == id && s.state != STATUS_RUNNING && s.state != STATUS_ACCEPTED {
                     return Ok(s);
@@ -143,9 +152,12 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         status: links.receiver(&STATUS).map_err(e)?,
         heartbeat: links.sender(&HEARTBEAT).map_err(e)?,
         decisions: links.sender(&DECISIONS).map_err(e)?,
+        arm_state: links.receiver(&STATE).map_err(e)?,
+        last_arm: Instant::now(),
         last_beat: Instant::now() - Duration::from_secs(1),
         goal_id: now_ns() % 1_000_000_000,
         camera_deadline: Duration::from_millis(config.camera.deadline_ms),
+        arm_deadline: Duration::from_millis(config.runtime.arm_deadline_ms),
     };
     for episode in 0..a.episodes {
         let started = now_ns();

@@ -57,6 +57,8 @@ pub struct RuntimeConfig {
     pub weights: PathBuf,
     pub threads: usize,
     pub seed: u64,
+    /// An arm whose state stops this long is gone: the runtime ends the episode.
+    pub arm_deadline_ms: u64,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -122,6 +124,9 @@ impl Config {
         }
         if !(0..=99).contains(&c.arm.priority) {
             return bad("arm.priority", format!("{} outside 0..=99 (SCHED_FIFO)", c.arm.priority));
+        }
+        if !(10..=10_000).contains(&c.runtime.arm_deadline_ms) {
+            return bad("runtime.arm_deadline_ms", format!("{} outside 10..=10000", c.runtime.arm_deadline_ms));
         }
         if c.runtime.threads == 0 || c.runtime.threads > 64 {
             return bad("runtime.threads", format!("{} outside 1..=64", c.runtime.threads));
