@@ -4,14 +4,48 @@
 //! second instance under another prefix runs beside the first.
 
 use imagemanip_examples::processes::{binary, start, SimHandle};
-use imagemanip_link::messages::{ArmStatus, GOAL_MOVE_CAMERA, STATUS_HOLDING, STATUS_RUNNING};
+use imagemanip_link::messages::{ArmStatus, STATUS_HOLDING, STATUS_RUNNING};
 use imagemanip_link::services::STATUS;
 use imagemanip_link::{Links, Wait};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+/// One stack of processes at a time: three at once on two cores would measure the
+/// machine, not the links.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn logs(name: &str) -> std::path::PathBuf {
     std::env::temp_dir().join(format!("imagemanip-proc-{name}-{}", std::process::id()))
+}
+
+/// The simulator, the arm and the camera under `prefix`, the simulator ready.
+fn stack(prefix: &str, dir: &std::path::Path) -> (Vec<imagemanip_examples::processes::Proc>, SimHandle, Links) {
+    let p = ["--prefix", prefix];
+    let sim = start("sim", "imagemanip-sim", &["serve", "--prefix", prefix], dir).unwrap();
+    let links = Links::new(prefix, "test").unwrap();
+    let mut handle = SimHandle::connect(&links).unwrap();
+    handle.wait_for(Duration::from_secs(20), |r| r.ready == 1).unwrap();
+    let arm = start("arm", "imagemanip-arm", &p, dir).unwrap();
+    let camera = start("camera", "imagemanip-camera", &p, dir).unwrap();
+    (vec![sim, arm, camera], handle, links)
+}
+
+/// Wait for the arm to start a motion, then let it get under way.
+fn into_a_motion(status: &mut imagemanip_link::services::Receiver<ArmStatus>) {
+    let t = Instant::now();
+    loop {
+        assert!(t.elapsed() < Duration::from_secs(30), "no motion seen");
+        if let Wait::Message(s) = status.wait(Duration::from_millis(5), Duration::from_secs(60)).unwrap() {
+            if s.state == STATUS_RUNNING {
+                std::thread::sleep(Duration::from_millis(100));
+                return;
+            }
+        }
+    }
 }
 
 fn runtime(prefix: &str) -> std::process::Child {
@@ -25,15 +59,11 @@ fn runtime(prefix: &str) -> std::process::Child {
 
 #[test]
 fn camera_killed_mid_motion_the_arm_holds_and_a_restart_recovers() {
+    let _one = serial();
     let prefix = format!("proctest-{}", std::process::id());
     let dir = logs("kill");
     let p = ["--prefix", prefix.as_str()];
-    let _sim = start("sim", "imagemanip-sim", &["serve", "--prefix", &prefix], &dir).unwrap();
-    let links = Links::new(&prefix, "test").unwrap();
-    let mut sim = SimHandle::connect(&links).unwrap();
-    sim.wait_for(Duration::from_secs(20), |r| r.ready == 1).unwrap();
-    let _arm = start("arm", "imagemanip-arm", &p, &dir).unwrap();
-    let mut camera = start("camera", "imagemanip-camera", &p, &dir).unwrap();
+    let (mut procs, mut sim, links) = stack(&prefix, &dir);
     let mut status = links.receiver::<ArmStatus>(&STATUS).unwrap();
     sim.reset(1, 7, 0, 1, false).unwrap();
 
@@ -48,20 +78,10 @@ fn camera_killed_mid_motion_the_arm_holds_and_a_restart_recovers() {
     sim.reset(2, 8, 0, 1, false).unwrap();
     while status.next().unwrap().is_some() {} // the first episode's statuses
     let rt = runtime(&prefix);
-    let t = Instant::now();
-    loop {
-        assert!(t.elapsed() < Duration::from_secs(30), "no camera move seen");
-        if let Wait::Message(s) = status.wait(Duration::from_millis(5), Duration::from_secs(60)).unwrap() {
-            if s.state == STATUS_RUNNING {
-                // Into the move: let it get under way.
-                std::thread::sleep(Duration::from_millis(100));
-                break;
-            }
-        }
-    }
-    let _ = GOAL_MOVE_CAMERA;
-    camera.child.kill().unwrap();
-    camera.child.wait().unwrap();
+    into_a_motion(&mut status);
+    let camera = &mut procs[2].child;
+    camera.kill().unwrap();
+    camera.wait().unwrap();
     let killed = Instant::now();
     let held = loop {
         assert!(killed.elapsed() < Duration::from_secs(5), "the arm never reported holding");
@@ -89,16 +109,12 @@ fn camera_killed_mid_motion_the_arm_holds_and_a_restart_recovers() {
 
 #[test]
 fn two_instances_run_side_by_side() {
+    let _one = serial();
     let dir = logs("two");
     let mut procs = Vec::new();
     let prefixes = [format!("proctwo-a-{}", std::process::id()), format!("proctwo-b-{}", std::process::id())];
     for prefix in &prefixes {
-        let p = ["--prefix", prefix.as_str()];
-        procs.push(start("sim", "imagemanip-sim", &["serve", "--prefix", prefix], &dir.join(prefix)).unwrap());
-        let links = Links::new(prefix, "test").unwrap();
-        SimHandle::connect(&links).unwrap().wait_for(Duration::from_secs(20), |r| r.ready == 1).unwrap();
-        procs.push(start("arm", "imagemanip-arm", &p, &dir.join(prefix)).unwrap());
-        procs.push(start("camera", "imagemanip-camera", &p, &dir.join(prefix)).unwrap());
+        procs.push(stack(prefix, &dir.join(prefix)));
     }
     let runs: Vec<_> = prefixes.iter().map(|p| runtime(p)).collect();
     for r in runs {
@@ -109,30 +125,18 @@ fn two_instances_run_side_by_side() {
 
 #[test]
 fn arm_killed_mid_motion_the_runtime_notices_and_a_restarted_arm_runs_the_next_episode() {
+    let _one = serial();
     let prefix = format!("procarm-{}", std::process::id());
     let dir = logs("arm");
     let p = ["--prefix", prefix.as_str()];
-    let _sim = start("sim", "imagemanip-sim", &["serve", "--prefix", &prefix], &dir).unwrap();
-    let links = Links::new(&prefix, "test").unwrap();
-    let mut sim = SimHandle::connect(&links).unwrap();
-    sim.wait_for(Duration::from_secs(20), |r| r.ready == 1).unwrap();
-    let mut arm = start("arm", "imagemanip-arm", &p, &dir).unwrap();
-    let _camera = start("camera", "imagemanip-camera", &p, &dir).unwrap();
+    let (mut procs, mut sim, links) = stack(&prefix, &dir);
     let mut status = links.receiver::<ArmStatus>(&STATUS).unwrap();
     sim.reset(1, 11, 0, 1, false).unwrap();
     let rt = runtime(&prefix);
-    let t = Instant::now();
-    loop {
-        assert!(t.elapsed() < Duration::from_secs(30), "no camera move seen");
-        if let Wait::Message(s) = status.wait(Duration::from_millis(5), Duration::from_secs(60)).unwrap() {
-            if s.state == STATUS_RUNNING {
-                std::thread::sleep(Duration::from_millis(100));
-                break;
-            }
-        }
-    }
-    arm.child.kill().unwrap();
-    arm.child.wait().unwrap();
+    into_a_motion(&mut status);
+    let arm = &mut procs[1].child;
+    arm.kill().unwrap();
+    arm.wait().unwrap();
     let killed = Instant::now();
     let out = rt.wait_with_output().unwrap();
     let noticed = killed.elapsed();

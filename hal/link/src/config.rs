@@ -151,6 +151,30 @@ impl Config {
     }
 }
 
+/// A deployed process's main: load the config (`--config`, else the bundled default),
+/// apply `--prefix`, run, and turn an error into a message naming the process and a
+/// non-zero exit.
+pub fn process_main(
+    name: &str,
+    config: Option<&Path>,
+    prefix: Option<String>,
+    run: impl FnOnce(&Config) -> Result<(), String>,
+) -> std::process::ExitCode {
+    let r = Config::load(config).map_err(|e| e.to_string()).and_then(|mut c| {
+        if let Some(p) = prefix {
+            c.prefix = p;
+        }
+        run(&c)
+    });
+    match r {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{name}: error: {e}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}
+
 /// Pin this thread to `cpu` and run it at SCHED_FIFO `priority` (0: leave as is).
 /// Failing (no permission) is reported, not fatal: the loop still runs, less strictly.
 pub fn realtime(cpu: i32, priority: i32) -> Vec<String> {

@@ -1,4 +1,4 @@
-//! imagemanip-arm: the arm controller process (see `imagemanip_link::arm_process`).
+//! imagemanip-arm: see `imagemanip_link::arm_process`.
 
 use clap::Parser;
 use std::path::PathBuf;
@@ -17,17 +17,10 @@ struct Args {
 
 fn main() -> ExitCode {
     let a = Args::parse();
-    let r = imagemanip_link::config::Config::load(a.config.as_deref()).map_err(|e| e.to_string()).and_then(|mut c| {
-        if let Some(p) = a.prefix {
-            c.prefix = p;
-        }
-        imagemanip_link::arm_process::run(&c)
-    });
-    match r {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("imagemanip-arm: error: {e}");
-            ExitCode::from(2)
-        }
-    }
+    imagemanip_link::config::process_main(
+        "imagemanip-arm",
+        a.config.as_deref(),
+        a.prefix,
+        imagemanip_link::arm_process::run,
+    )
 }
