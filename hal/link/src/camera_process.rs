@@ -33,15 +33,32 @@ pub fn run(config: &Config) -> Result<(), String> {
             let mut out: Option<crate::services::FrameSender> = None;
             // The device's frame is copied once, into a buffer kept across frames.
             let mut px: Vec<u8> = Vec::new();
+            let deadline = Duration::from_millis(config.camera.deadline_ms);
+            let mut silent = false;
             loop {
                 let frame = device
-                    .wait_with(period * 2, Duration::from_secs(3600), |h, src| {
+                    .wait_with(period * 2, deadline, |h, src| {
                         px.clear();
                         px.extend_from_slice(src);
                         *h
                     })
                     .map_err(e)?;
-                let Wait::Message(h) = frame else { continue };
+                let h = match frame {
+                    Wait::Message(h) => h,
+                    Wait::Nothing => continue,
+                    // No frames to pass on: the subscribers' own deadlines fire; say why once.
+                    Wait::Silent(d) => {
+                        if !silent {
+                            eprintln!("imagemanip-camera: the camera device has been silent for {d:?}");
+                            silent = true;
+                        }
+                        continue;
+                    }
+                };
+                if silent {
+                    eprintln!("imagemanip-camera: the camera device is back");
+                    silent = false;
+                }
                 if let Some(s) = state.latest().map_err(e)? {
                     last_state = Some(s);
                 }
