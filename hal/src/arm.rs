@@ -84,6 +84,24 @@ pub enum GripperError {
 }
 
 /// The Franka Hand.
+/// The Franka Hand's limits, as every backend checks them before acting.
+pub fn check_width(width: f64) -> Result<(), GripperError> {
+    use crate::model::params::GRIPPER_MAX_WIDTH;
+    if !(0.0..=GRIPPER_MAX_WIDTH).contains(&width) {
+        return Err(GripperError::Width(width, GRIPPER_MAX_WIDTH));
+    }
+    Ok(())
+}
+
+pub fn check_grasp(width: f64, force: f64) -> Result<(), GripperError> {
+    use crate::model::params::GRIPPER_MAX_FORCE;
+    check_width(width)?;
+    if !(0.0..=GRIPPER_MAX_FORCE).contains(&force) {
+        return Err(GripperError::Backend(format!("grasp force {force} N outside 0..={GRIPPER_MAX_FORCE}")));
+    }
+    Ok(())
+}
+
 pub trait Gripper {
     /// Move the fingers to `width` (m) at `speed` (m/s).
     fn move_to(&mut self, width: f64, speed: f64) -> Result<(), GripperError>;

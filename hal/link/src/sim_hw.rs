@@ -10,7 +10,7 @@ use crate::services::{Receiver, Sender, SIM_COMMAND, SIM_GRIPPER, SIM_GRIPPER_ST
 use crate::{LinkError, Links, Wait};
 use imagemanip_hal::arm::{CollisionThresholds, Gripper, GripperError};
 use imagemanip_hal::firmware::{Firmware, Plant, SimulatedArm};
-use imagemanip_hal::model::params::{GRIPPER_MAX_FORCE, GRIPPER_MAX_WIDTH, N};
+use imagemanip_hal::model::params::{GRIPPER_MAX_WIDTH, N};
 use imagemanip_hal::state::{Errors, RobotState};
 use std::time::{Duration, Instant};
 
@@ -140,18 +140,11 @@ impl LinkGripper {
 
 impl Gripper for LinkGripper {
     fn move_to(&mut self, width: f64, _speed: f64) -> Result<(), GripperError> {
-        if !(0.0..=GRIPPER_MAX_WIDTH).contains(&width) {
-            return Err(GripperError::Width(width, GRIPPER_MAX_WIDTH));
-        }
+        imagemanip_hal::arm::check_width(width)?;
         self.request(GRIPPER_MOVE, width, 20.0).map(|_| ())
     }
     fn grasp(&mut self, width: f64, _speed: f64, force: f64, epsilon: f64) -> Result<bool, GripperError> {
-        if !(0.0..=GRIPPER_MAX_WIDTH).contains(&width) {
-            return Err(GripperError::Width(width, GRIPPER_MAX_WIDTH));
-        }
-        if !(0.0..=GRIPPER_MAX_FORCE).contains(&force) {
-            return Err(GripperError::Backend(format!("grasp force {force} N outside 0..={GRIPPER_MAX_FORCE}")));
-        }
+        imagemanip_hal::arm::check_grasp(width, force)?;
         let s = self.request(GRIPPER_GRASP, width, force)?;
         Ok(s.held != 0 && (s.width - width).abs() <= epsilon)
     }

@@ -5,7 +5,7 @@ use crate::camera::Capture;
 use crate::world::World;
 use imagemanip_hal::arm::{Camera, CameraError, CollisionThresholds, FrameInfo, Gripper, GripperError};
 use imagemanip_hal::firmware::{Firmware, Plant, SimulatedArm};
-use imagemanip_hal::model::params::{GRIPPER_MAX_FORCE, GRIPPER_MAX_WIDTH, N};
+use imagemanip_hal::model::params::N;
 use imagemanip_hal::state::RobotState;
 use std::cell::RefCell;
 use std::rc::Rc;
@@ -43,19 +43,12 @@ pub struct SimGripper(pub Shared);
 
 impl Gripper for SimGripper {
     fn move_to(&mut self, width: f64, _speed: f64) -> Result<(), GripperError> {
-        if !(0.0..=GRIPPER_MAX_WIDTH).contains(&width) {
-            return Err(GripperError::Width(width, GRIPPER_MAX_WIDTH));
-        }
+        imagemanip_hal::arm::check_width(width)?;
         self.0.borrow_mut().move_fingers(width, 20.0);
         Ok(())
     }
     fn grasp(&mut self, width: f64, _speed: f64, force: f64, epsilon: f64) -> Result<bool, GripperError> {
-        if !(0.0..=GRIPPER_MAX_WIDTH).contains(&width) {
-            return Err(GripperError::Width(width, GRIPPER_MAX_WIDTH));
-        }
-        if !(0.0..=GRIPPER_MAX_FORCE).contains(&force) {
-            return Err(GripperError::Backend(format!("grasp force {force} N outside 0..={GRIPPER_MAX_FORCE}")));
-        }
+        imagemanip_hal::arm::check_grasp(width, force)?;
         let mut w = self.0.borrow_mut();
         let held = w.grasp(force);
         // libfranka: success when the final width is within epsilon of the target.

@@ -10,7 +10,7 @@ pub mod world;
 use crate::arm::{CollisionThresholds, Gripper, GripperError};
 use crate::firmware::{Firmware, Plant, SimulatedArm};
 use crate::model::kinematics::{to_column_major, Frame};
-use crate::model::params::{GRIPPER_MAX_FORCE, GRIPPER_MAX_WIDTH, N};
+use crate::model::params::{GRIPPER_MAX_WIDTH, N};
 use crate::model::{Panda, Vector7};
 use crate::state::RobotState;
 use nalgebra::{Matrix3, Vector3};
@@ -137,20 +137,13 @@ pub struct MockGripper<W: World> {
 
 impl<W: World> Gripper for MockGripper<W> {
     fn move_to(&mut self, width: f64, _speed: f64) -> Result<(), GripperError> {
-        if !(0.0..=GRIPPER_MAX_WIDTH).contains(&width) {
-            return Err(GripperError::Width(width, GRIPPER_MAX_WIDTH));
-        }
+        crate::arm::check_width(width)?;
         self.world.borrow_mut().release();
         self.width = width;
         Ok(())
     }
     fn grasp(&mut self, width: f64, _speed: f64, force: f64, _epsilon: f64) -> Result<bool, GripperError> {
-        if !(0.0..=GRIPPER_MAX_WIDTH).contains(&width) {
-            return Err(GripperError::Width(width, GRIPPER_MAX_WIDTH));
-        }
-        if !(0.0..=GRIPPER_MAX_FORCE).contains(&force) {
-            return Err(GripperError::Backend(format!("grasp force {force} N outside 0..={GRIPPER_MAX_FORCE}")));
-        }
+        crate::arm::check_grasp(width, force)?;
         let held = self.world.borrow_mut().grasp();
         self.width = if held { 0.01 } else { 0.0 };
         Ok(held)
