@@ -1,0 +1,121 @@
+"""The training recipe against the spec's reference (runs where torch is installed):
+its batched token matching and fusion equal weights/python/imagemanip_ref/pipeline.py,
+the one the runtime is tested against; one optimiser step on collected-like data is
+finite and lowers the loss on that batch."""
+
+import os
+import sys
+import unittest
+
+import numpy as np
+
+HERE = os.path.dirname(__file__)
+sys.path.insert(0, os.path.join(HERE, ".."))
+
+try:
+    import torch
+except ImportError:  # the test command says so plainly
+    torch = None
+
+
+def random_pose(rng, around=None):
+    """A camera 0.6-0.9 m in front of the origin looking at it (OpenCV axes)."""
+    c = rng.uniform([-0.2, -0.8, 0.3], [0.2, -0.6, 0.6]) if around is None else around
+    z = -c / np.linalg.norm(c)
+    up = np.array([0.0, 0.0, 1.0])
+    y = -up + (up @ z) * z
+    y /= np.linalg.norm(y)
+    x = np.cross(y, z)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, z], 1)
+    T[:3, 3] = c
+    return T
+
+
+@unittest.skipIf(torch is None, "torch is not installed: the training recipe is not tested")
+class TrainingRecipe(unittest.TestCase):
+    def test_token_matches_equal_the_reference(self):
+        import train
+        from imagemanip_ref import pipeline
+
+        rng = np.random.default_rng(3)
+        h = w = 64
+        K = (60.0, 60.0, 32.0, 32.0)
+        depths, t21s, refs = [], [], {s: [] for s in (8, 16, 32)}
+        for b in range(3):
+            D = rng.uniform(0.5, 1.2, (h, w)).astype(np.float32)
+            D[rng.random((h, w)) < 0.1] = 0.0 if b % 2 else np.inf  # no depth, both spellings
+            p1 = random_pose(rng)
+            p2 = random_pose(rng, p1[:3, 3] + rng.normal(0, 0.08, 3))
+            t21 = np.linalg.inv(p2) @ p1
+            for s in refs:
+                valid = np.isfinite(D) & (D > 0) & (D < train.MAX_DEPTH)
+                refs[s].append(pipeline.token_matches(np.where(valid, D, 0), valid, K, t21, s, 0.25)[0])
+            depths.append(np.where(np.isfinite(D), D, 0.0))
+            t21s.append(t21)
+        depth = torch.tensor(np.stack(depths))
+        Kb = torch.tensor([K] * 3, dtype=torch.float64)
+        t21 = torch.tensor(np.stack(t21s))
+        for s, ref in refs.items():
+            got = train.token_matches(depth, Kb, t21, s, 0.25).numpy()
+            np.testing.assert_array_equal(got, np.stack(ref), err_msg=f"stride {s}")
+            self.assertGreater((got >= 0).mean(), 0.2, "a test that matches nothing proves nothing")
+
+    def test_fusion_equals_the_reference(self):
+        import train
+        from imagemanip_ref import pipeline
+
+        rng = np.random.default_rng(4)
+        c, th, tw = 16, 4, 4
+        conv = torch.nn.Conv2d(2 * c, c, 1)
+        f1, f2 = rng.normal(size=(c, th, tw)).astype(np.float32), rng.normal(size=(c, th, tw)).astype(np.float32)
+        match = rng.integers(-1, th * tw, th * tw)
+        weights = {"fusion.s8.weight": conv.weight.detach().numpy(), "fusion.s8.bias": conv.bias.detach().numpy()}
+        want = pipeline.fuse(f1, f2, match, weights, 8)
+        got = train.fuse_level(conv, torch.tensor(f1)[None], torch.tensor(f2)[None], torch.tensor(match)[None])
+        np.testing.assert_allclose(got[0].detach().numpy(), want, rtol=1e-5, atol=1e-5)
+
+    def test_a_step_is_finite_and_learns(self):
+        import train
+        from imagemanip_ref.model import ImageManipV1, config_with
+
+        torch.manual_seed(0)
+        rng = np.random.default_rng(5)
+        cfg = config_with(input_hw=[64, 64], decoder_channels=[32, 16, 16, 8, 8], head_hidden=16, policy_hidden=32, num_proposals=8)
+        model = ImageManipV1(cfg)
+        b, h, w = 4, 64, 64
+        p1 = random_pose(rng)
+        p2 = random_pose(rng, p1[:3, 3] + np.array([0.05, 0.0, 0.05]))
+        labels = np.zeros((b, h, w), np.int64)
+        labels[:, 16:48, 16:48] = 2
+        up = torch.nn.functional.normalize(torch.randn(b, 3), dim=1)
+        fwd = torch.nn.functional.normalize(torch.cross(up, torch.randn(b, 3), dim=1), dim=1)
+        batch = {
+            "rgb1": torch.randint(0, 255, (b, 3, h, w), dtype=torch.uint8),
+            "rgb2": torch.randint(0, 255, (b, 3, h, w), dtype=torch.uint8),
+            "depth1": torch.full((b, h, w), 0.8),
+            "labels1": torch.tensor(labels),
+            "K": torch.tensor([[60.0, 60.0, 32.0, 32.0]] * b, dtype=torch.float64),
+            "t21": torch.tensor(np.stack([np.linalg.inv(p2) @ p1] * b)),
+            "contact": torch.tensor([[32, 32], [20, 40], [-1, -1], [40, 20]]),
+            "success": torch.tensor([1.0, 0.0, 0.0, 1.0]),
+            "up": up,
+            "forward": fwd,
+            "encoding": torch.randn(b, 8),
+            "real_view2": torch.tensor([True, True, False, True]),
+        }
+        opt = torch.optim.Adam(model.parameters(), lr=1e-3)
+        gen = torch.Generator().manual_seed(0)
+        losses = []
+        for step in range(6):
+            loss, stats = train.forward_losses(model, batch, cfg, gen, match_with_truth=step < 3, train=False)
+            self.assertTrue(all(np.isfinite(v) for v in stats.values()), stats)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            losses.append(float(loss))
+        self.assertLess(losses[-1], losses[0])
+
+
+if __name__ == "__main__":
+    unittest.main()

@@ -1,0 +1,445 @@
+"""Train imagemanip-v1 (weights/python/imagemanip_ref/model.py) on `imagemanip-sim
+collect` folders with the paper's objective, and export it in the runtime's format.
+
+    L = (L_a1 + L_a2) + L_r + 100 L_s + (L_d1 + L_d2) + L_v   (+ L_c, see below)
+
+What each term is, and where we deviate from the paper, is in docs/TRAINING.md. The
+same script runs on a 2-core CPU (the bundled default) and on a GPU (--device cuda,
+larger --batch, --workers): nothing else changes.
+
+    .venv-torch/bin/python weights/python/train.py --data data/train-128 --out runs/v1-128 --minutes 80
+"""
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from imagemanip_ref import data as collect_data  # noqa: E402
+from imagemanip_ref.model import ImageManipV1, config_with, export_safetensors  # noqa: E402
+
+MAX_DEPTH = 5.0  # the runtime's max_depth: pixels beyond are not valid
+BACKGROUND, CARCASS = 0, 1  # collect's labels: 2 = moving part, 3 = handle
+
+
+# --- Data ----------------------------------------------------------------------------
+
+class Interactions(torch.utils.data.Dataset):
+    """One sample per collected interaction: both views, ground-truth depth, the
+    contact pixel in view 1, the outcome, the executed rotation in view 2's camera
+    frame, and the candidate's pose encoding. With probability `self_pair` (and always
+    when view 2 is missing) view 2 is view 1 again: the runtime's "no next view"."""
+
+    def __init__(self, recs, root_of, image, self_pair, seed):
+        self.recs, self.root_of, self.image, self.self_pair = recs, root_of, image, self_pair
+        self.rng = np.random.default_rng(seed)
+        # Decoded once: PNG decoding in Python is slow, and the set fits in memory.
+        self.views = [self._views(r) for r in recs]
+
+    def _views(self, r):
+        root = self.root_of[id(r)]
+        out = []
+        for key in ("view1", "view2"):
+            v = r.get(key)
+            if not v:
+                out.append(None)
+                continue
+            rgb = collect_data.read_png(os.path.join(root, v["rgb"]))
+            if rgb.shape[:2] != (self.image, self.image):
+                raise ValueError(f"{root}: interaction {r['index']} {key} is {rgb.shape[:2]}, "
+                                 f"the network takes {self.image}x{self.image} (collect with --image {self.image})")
+            out.append({
+                "rgb": rgb,
+                "depth": np.load(os.path.join(root, v["depth"])).astype(np.float32),
+                "labels": np.load(os.path.join(root, v["labels"])),
+                "pose": np.asarray(v["pose"], np.float64).reshape(4, 4),
+            })
+        return out
+
+    def __len__(self):
+        return len(self.recs)
+
+    def __getitem__(self, i):
+        r = self.recs[i]
+        v1, v2 = self.views[i]
+        same = v2 is None or self.rng.random() < self.self_pair
+        if same:
+            v2 = v1
+        t21 = np.linalg.inv(v2["pose"]) @ v1["pose"]
+        rot_world = np.asarray(r["action"]["rotation_rows"], np.float64).reshape(3, 3)
+        rot_cam2 = v2["pose"][:3, :3].T @ rot_world  # the actor's frame: view 2's camera
+        cp = r["contact_pixel"]
+        enc = r["view2"]["encoding"] if r.get("view2") else [0.0] * 8
+        return {
+            "rgb1": torch.from_numpy(v1["rgb"]).permute(2, 0, 1).contiguous(),
+            "rgb2": torch.from_numpy(v2["rgb"]).permute(2, 0, 1).contiguous(),
+            "depth1": torch.from_numpy(v1["depth"]),
+            "labels1": torch.from_numpy(v1["labels"].astype(np.int64)),
+            "K": torch.tensor(r["intrinsics"], dtype=torch.float64),
+            "t21": torch.from_numpy(t21),
+            "contact": torch.tensor(cp if cp is not None else [-1, -1], dtype=torch.int64),
+            "success": torch.tensor(float(r["outcome"]["success"])),
+            "up": torch.from_numpy(rot_cam2[:, 2].astype(np.float32)),
+            "forward": torch.from_numpy(rot_cam2[:, 0].astype(np.float32)),
+            "encoding": torch.tensor(enc, dtype=torch.float32),
+            "real_view2": torch.tensor(not same),
+        }
+
+
+def load_sets(dirs, val_frac, seed):
+    recs, root_of, manifests = [], {}, []
+    for d in dirs:
+        manifest, rs = collect_data.load(d, with_images=False)
+        manifests.append({"dir": d, **manifest})
+        for r in rs:
+            root_of[id(r)] = d
+        recs += rs
+    if not recs:
+        raise SystemExit(f"no interactions in {dirs}")
+    # Hold out whole seeds (one object each), the last fraction in seed order.
+    recs.sort(key=lambda r: (r["seed"], r["index"]))
+    n_val = max(1, int(len(recs) * val_frac))
+    return recs[:-n_val], recs[-n_val:], root_of, manifests
+
+
+# --- Augmentation and normalisation -------------------------------------------------
+
+def augment(rgb, gen):
+    """Colour jitter (brightness, contrast, saturation, per image) and pixel noise, on
+    u8 [B, 3, H, W] -> float [0, 1]. Geometry is left alone: poses and intrinsics must
+    stay true for the fusion."""
+    x = rgb.float() / 255.0
+    b = x.shape[0]
+
+    def u(lo, hi):
+        return torch.empty(b, 1, 1, 1, device=x.device).uniform_(lo, hi, generator=gen)
+
+    x = x * u(0.7, 1.3)
+    mean = x.mean(dim=(1, 2, 3), keepdim=True)
+    x = (x - mean) * u(0.7, 1.3) + mean
+    grey = x.mean(dim=1, keepdim=True)
+    x = (x - grey) * u(0.6, 1.4) + grey
+    x = x + 0.02 * torch.randn(x.shape, generator=gen, device=x.device)
+    return x.clamp(0.0, 1.0)
+
+
+def normalise(x01, config):
+    mean = torch.tensor(config["mean"], device=x01.device).view(1, 3, 1, 1)
+    std = torch.tensor(config["std"], device=x01.device).view(1, 3, 1, 1)
+    return (x01 - mean) / std
+
+
+# --- The spec's token-wise fusion, batched --------------------------------------------
+
+@torch.no_grad()
+def token_matches(depth, K, t21, s, min_votes):
+    """As weights/python/imagemanip_ref/pipeline.py token_matches (the spec), for a
+    batch: depth [B, H, W] (metres, invalid where <= 0 or >= MAX_DEPTH), K [B, 4],
+    t21 [B, 4, 4] -> match [B, T] (view-2 token per view-1 token, -1 if none)."""
+    b, h, w = depth.shape
+    dev = depth.device
+    d = depth.double()
+    vv, uu = torch.meshgrid(torch.arange(h, device=dev), torch.arange(w, device=dev), indexing="ij")
+    fx, fy, cx, cy = (K[:, i].view(b, 1, 1) for i in range(4))
+    X = torch.stack([(uu + 0.5 - cx) / fx * d, (vv + 0.5 - cy) / fy * d, d], -1)  # B H W 3
+    R, t = t21[:, :3, :3], t21[:, :3, 3]
+    X2 = torch.einsum("bij,bhwj->bhwi", R, X) + t.view(b, 1, 1, 3)
+    z = X2[..., 2]
+    u2 = fx * X2[..., 0] / z + cx
+    v2 = fy * X2[..., 1] / z + cy
+    ok = (d > 0) & (d < MAX_DEPTH) & (z > 0) & (u2 >= 0) & (u2 < w) & (v2 >= 0) & (v2 < h)
+    th, tw = h // s, w // s
+    n_tok = th * tw
+    t1 = ((vv // s) * tw + (uu // s)).expand(b, h, w)
+    t2 = torch.where(ok, torch.floor(v2.clamp(0, h - 1) / s).long() * tw + torch.floor(u2.clamp(0, w - 1) / s).long(), 0)
+    key = torch.arange(b, device=dev).view(b, 1, 1) * n_tok * n_tok + t1 * n_tok + t2
+    counts = torch.bincount(key[ok], minlength=b * n_tok * n_tok).view(b, n_tok, n_tok)
+    votes, best = counts.max(dim=2)  # first maximum: ties go to the lowest index
+    return torch.where(votes >= min_votes * s * s, best, torch.full_like(best, -1))
+
+
+def fuse_level(conv, f1, f2, match):
+    b, c, th, tw = f1.shape
+    a1, a2 = f1.flatten(2), f2.flatten(2)
+    g2 = torch.gather(a2, 2, match.clamp(min=0).unsqueeze(1).expand(b, c, -1))
+    fused = conv(torch.cat([a1, g2], 1).view(b, 2 * c, th, tw)).flatten(2)
+    return torch.where((match >= 0).unsqueeze(1), fused, a1).view(b, c, th, tw)
+
+
+# --- Rotations ------------------------------------------------------------------------
+
+def gram_schmidt(six):
+    up = F.normalize(six[..., :3], dim=-1)
+    b = six[..., 3:]
+    fwd = F.normalize(b - (up * b).sum(-1, keepdim=True) * up, dim=-1)
+    return up, fwd
+
+
+# --- One step -------------------------------------------------------------------------
+
+def pick(maps, contact):
+    """maps [B, C, H, W] at contact [B, 2] (row, col) -> [B, C]."""
+    b = maps.shape[0]
+    return maps[torch.arange(b, device=maps.device), :, contact[:, 0], contact[:, 1]]
+
+
+def patch(maps, contact, r=1):
+    """The (2r+1)^2 pixels around each contact, [B, (2r+1)^2] (clamped at the edge)."""
+    b, _, h, w = maps.shape
+    offs = torch.arange(-r, r + 1, device=maps.device)
+    rows = (contact[:, 0:1] + offs.repeat_interleave(2 * r + 1)).clamp(0, h - 1)
+    cols = (contact[:, 1:2] + offs.repeat(2 * r + 1)).clamp(0, w - 1)
+    return maps[torch.arange(b, device=maps.device).unsqueeze(1), 0, rows, cols]
+
+
+def forward_losses(model, batch, config, gen, match_with_truth, train):
+    dev = batch["rgb1"].device
+    x1 = normalise(augment(batch["rgb1"], gen) if train else batch["rgb1"].float() / 255.0, config)
+    x2 = normalise(augment(batch["rgb2"], gen) if train else batch["rgb2"].float() / 255.0, config)
+    gt1 = batch["depth1"]
+    feats1 = model.encoder(x1)
+    P1 = model.decoder(feats1)
+    D1 = F.softplus(model.depth_head(P1))
+    logit_a1 = model.affordance_head(P1)
+
+    feats2 = model.encoder(x2)
+    match_depth = gt1 if match_with_truth else D1.detach()[:, 0]
+    fused = list(feats1)
+    for s in config["fusion_strides"]:
+        lvl = {8: 2, 16: 3, 32: 4}[s]
+        match = token_matches(match_depth, batch["K"], batch["t21"], s, config["fusion_min_votes"])
+        fused[lvl] = fuse_level(model.fusion[f"s{s}"], feats1[lvl], feats2[lvl], match)
+    P2 = model.decoder(fused)
+    D2 = F.softplus(model.depth_head(P2))
+    logit_a2 = model.affordance_head(P2)
+
+    L = {}
+    valid = (gt1 > 0) & (gt1 < MAX_DEPTH)
+    for name, D in (("d1", D1), ("d2", D2)):
+        L[name] = (D[:, 0] - gt1).abs()[valid].mean()
+
+    # Affordance: the interaction's outcome at its contact (3x3 pixels), and the
+    # certain failures: pixels of geometry that cannot move (background, carcass).
+    has_cp = batch["contact"][:, 0] >= 0
+    cp = batch["contact"].clamp(min=0)
+    y = batch["success"]
+    labels = batch["labels1"]
+    fixed = (labels == BACKGROUND) | (labels == CARCASS)
+    for name, logit in (("a1", logit_a1), ("a2", logit_a2)):
+        pl = patch(logit, cp)
+        inter = F.binary_cross_entropy_with_logits(pl, y.unsqueeze(1).expand_as(pl), reduction="none").mean(1)
+        inter = (inter * has_cp).sum() / has_cp.sum().clamp(min=1)
+        neg = F.binary_cross_entropy_with_logits(logit[:, 0][fixed], torch.zeros_like(logit[:, 0][fixed])) if fixed.any() else 0.0
+        L[name] = inter + 0.5 * neg
+
+    # Actor: one of the proposals should match the executed rotation (successes only);
+    # a two-finger hand is the same turned half a turn about its approach axis.
+    f2 = pick(P2, cp)
+    n = config["num_proposals"]
+    z = torch.randn(f2.shape[0], n, config["z_dim"], generator=gen, device=dev)
+    six = model.actor(torch.cat([f2.unsqueeze(1).expand(-1, n, -1), z], -1))
+    up, fwd = gram_schmidt(six)
+    up_gt, fwd_gt = batch["up"].unsqueeze(1), batch["forward"].unsqueeze(1)
+    du = (up - up_gt).pow(2).sum(-1)
+    dist = du + torch.minimum((fwd - fwd_gt).pow(2).sum(-1), (fwd + fwd_gt).pow(2).sum(-1))
+    pos = (y > 0.5) & has_cp
+    L["r"] = dist.min(1).values[pos].mean() if pos.any() else dist.sum() * 0.0
+
+    # Critic: the executed (p, R) against its outcome (Where2Act), and the paper's L_s:
+    # the mean score over the proposals against the affordance at p.
+    c_exec = model.critic(torch.cat([f2, batch["up"], batch["forward"]], -1))[:, 0]
+    L["c"] = (F.binary_cross_entropy_with_logits(c_exec, y, reduction="none") * has_cp).sum() / has_cp.sum().clamp(min=1)
+    c_prop = torch.sigmoid(model.critic(torch.cat([f2.unsqueeze(1).expand(-1, n, -1), up.detach(), fwd.detach()], -1))[..., 0])
+    a2_at = torch.sigmoid(pick(logit_a2, cp)[:, 0]).detach()
+    L["s"] = ((c_prop.mean(1) - a2_at).pow(2) * has_cp).sum() / has_cp.sum().clamp(min=1)
+
+    # View scorer: was view 2 worth it? 1 when the affordance's confidence |a - 0.5|
+    # rose on more than half of the valid pixels (the paper's label).
+    real = batch["real_view2"]
+    with torch.no_grad():
+        c1 = (torch.sigmoid(logit_a1[:, 0]) - 0.5).abs()
+        c2 = (torch.sigmoid(logit_a2[:, 0]) - 0.5).abs()
+        sign = torch.where(c2 > c1, 1.0, -1.0) * valid
+        good = ((sign.sum((1, 2)) / valid.sum((1, 2)).clamp(min=1)) > 0).float()
+    sc_in = torch.cat([feats1[4].mean((2, 3)), pick(P1, cp), batch["encoding"]], -1).detach()
+    v_logit = model.view_scorer(sc_in)[:, 0]
+    L["v"] = (F.binary_cross_entropy_with_logits(v_logit, good, reduction="none") * real).sum() / real.sum().clamp(min=1)
+
+    total = (L["a1"] + L["a2"]) + L["r"] + 100.0 * L["s"] + (L["d1"] + L["d2"]) + L["v"] + L["c"]
+    stats = {k: float(v.detach()) if torch.is_tensor(v) else float(v) for k, v in L.items()}
+    with torch.no_grad():
+        for name, D in (("absrel_d1", D1), ("absrel_d2", D2)):
+            stats[name] = float(((D[:, 0] - gt1).abs() / gt1.clamp(min=1e-6))[valid].mean())
+        stats["view_good"] = float((good * real).sum() / real.sum().clamp(min=1))
+    return total, stats
+
+
+# --- Main -----------------------------------------------------------------------------
+
+def git_commit():
+    try:
+        here = os.path.dirname(os.path.abspath(__file__))
+        out = subprocess.run(["git", "-C", here, "rev-parse", "HEAD"], capture_output=True, text=True, check=True)
+        dirty = subprocess.run(["git", "-C", here, "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True).stdout
+        return out.stdout.strip() + ("-dirty" if dirty.strip() else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def collate(samples):
+    return {k: torch.stack([s[k] for s in samples]) for k in samples[0]}
+
+
+def to(batch, dev):
+    return {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
+
+
+def evaluate(model, loader, config, dev):
+    model.eval()
+    sums, n = {}, 0
+    gen = torch.Generator(device=dev).manual_seed(0)
+    with torch.no_grad():
+        for batch in loader:
+            _, st = forward_losses(model, to(batch, dev), config, gen, match_with_truth=False, train=False)
+            for k, v in st.items():
+                sums[k] = sums.get(k, 0.0) + v
+            n += 1
+    model.train()
+    return {k: v / max(n, 1) for k, v in sums.items()}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", nargs="+", required=True, help="collect folders (docs/DATA.md)")
+    ap.add_argument("--out", required=True, help="run folder: checkpoints, losses.jsonl, the export")
+    ap.add_argument("--image", type=int, default=128, help="network input (square; the data must be collected at it)")
+    ap.add_argument("--batch", type=int, default=12)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--steps", type=int, default=100000, help="upper bound on optimiser steps")
+    ap.add_argument("--minutes", type=float, default=0.0, help="stop after this wall time (0: no limit)")
+    ap.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N")
+    ap.add_argument("--threads", type=int, default=0, help="CPU threads for torch (0: all cores)")
+    ap.add_argument("--workers", type=int, default=0, help="data-loader processes (0 on a 2-core CPU)")
+    ap.add_argument("--self-pair", type=float, default=0.1, help="fraction of samples with view 2 = view 1")
+    ap.add_argument("--truth-match-steps", type=float, default=0.2, help="fraction of steps matching tokens with true depth")
+    ap.add_argument("--val-frac", type=float, default=0.05)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--log-every", type=int, default=20)
+    ap.add_argument("--eval-every", type=int, default=500)
+    ap.add_argument("--ckpt-every", type=int, default=500)
+    ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    ap.add_argument("--export", default=None, help="write the f16 safetensors here too (default OUT/imagemanip-v1.safetensors)")
+    args = ap.parse_args()
+
+    if args.image % 32:
+        raise SystemExit(f"--image {args.image}: the network needs a multiple of 32")
+    dev = torch.device(("cuda" if torch.cuda.is_available() else "cpu") if args.device == "auto" else args.device)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    os.makedirs(args.out, exist_ok=True)
+
+    train_recs, val_recs, root_of, manifests = load_sets(args.data, args.val_frac, args.seed)
+    t0 = time.time()
+    train_set = Interactions(train_recs, root_of, args.image, args.self_pair, args.seed)
+    val_set = Interactions(val_recs, root_of, args.image, 0.0, args.seed + 1)
+    print(json.dumps({"event": "data", "train": len(train_set), "val": len(val_set), "load_s": round(time.time() - t0, 1),
+                      "device": str(dev), "threads": torch.get_num_threads()}), flush=True)
+    loader = torch.utils.data.DataLoader(train_set, batch_size=args.batch, shuffle=True, drop_last=True,
+                                         num_workers=args.workers, collate_fn=collate, pin_memory=dev.type == "cuda")
+    val_loader = torch.utils.data.DataLoader(val_set, batch_size=args.batch, collate_fn=collate)
+
+    config = config_with(input_hw=[args.image, args.image])
+    model = ImageManipV1(config).to(dev)
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
+    step, elapsed0 = 0, 0.0
+    last = os.path.join(args.out, "last.pt")
+    if args.resume and os.path.exists(last):
+        ck = torch.load(last, map_location=dev, weights_only=True)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["opt"])
+        step, elapsed0 = ck["step"], ck["elapsed_s"]
+    # The horizon of the cosine schedule: the step bound, or the steps the time allows
+    # (re-estimated as training goes).
+    gen = torch.Generator(device=dev).manual_seed(args.seed + step)
+    log = open(os.path.join(args.out, "losses.jsonl"), "a")
+    start = time.time() - elapsed0
+    horizon = args.steps
+    model.train()
+
+    def save(path):
+        torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step,
+                    "elapsed_s": time.time() - start, "config": config, "args": vars(args)}, path + ".tmp")
+        os.replace(path + ".tmp", path)
+
+    done = False
+    while not done:
+        for batch in loader:
+            elapsed = time.time() - start
+            if args.minutes and step > 20:
+                horizon = min(args.steps, int(step / elapsed * args.minutes * 60))
+            if step >= horizon or (args.minutes and elapsed > args.minutes * 60):
+                done = True
+                break
+            lr = args.lr * 0.5 * (1 + math.cos(math.pi * min(step / max(horizon, 1), 1.0)))
+            for g in opt.param_groups:
+                g["lr"] = lr
+            truth = step < args.truth_match_steps * horizon
+            loss, st = forward_losses(model, to(batch, dev), config, gen, truth, train=True)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+            opt.step()
+            step += 1
+            if step % args.log_every == 0:
+                rec = {"step": step, "wall_s": round(time.time() - start, 1), "lr": lr, "loss": float(loss), **st}
+                log.write(json.dumps(rec) + "\n")
+                log.flush()
+                print(json.dumps(rec), flush=True)
+            if step % args.eval_every == 0:
+                ev = evaluate(model, val_loader, config, dev)
+                rec = {"step": step, "val": ev}
+                log.write(json.dumps(rec) + "\n")
+                log.flush()
+                print(json.dumps(rec), flush=True)
+            if step % args.ckpt_every == 0:
+                save(last)
+    save(last)
+    ev = evaluate(model, val_loader, config, dev)
+    log.write(json.dumps({"step": step, "val": ev, "final": True}) + "\n")
+    log.close()
+
+    provenance = {
+        "recipe": "weights/python/train.py",
+        "git_commit": git_commit(),
+        "data": [{k: m.get(k) for k in ("dir", "episodes", "seed_base", "categories", "oracle_mix", "image")} for m in manifests],
+        "train_interactions": len(train_set),
+        "val_interactions": len(val_set),
+        "steps": step,
+        "batch": args.batch,
+        "lr": args.lr,
+        "seed": args.seed,
+        "self_pair": args.self_pair,
+        "device": str(dev),
+        "torch": torch.__version__,
+        "wall_s": round(time.time() - start, 1),
+        "val": {k: round(v, 4) for k, v in ev.items()},
+        "date": time.strftime("%Y-%m-%d"),
+    }
+    out = args.export or os.path.join(args.out, "imagemanip-v1.safetensors")
+    model.eval()
+    export_safetensors(model.cpu(), out, trained=True, provenance=json.dumps(provenance), half=True)
+    print(json.dumps({"event": "exported", "path": out, **provenance}), flush=True)
+
+
+if __name__ == "__main__":
+    main()
