@@ -2,7 +2,7 @@
 //! paper's Tables I and II), and the depth AbsRel of D1 and D2 when a model runs.
 
 use crate::model_policy::ModelPolicy;
-use crate::run::{episode, NextView, PolicyKind, Report};
+use crate::run::{episode, ModelOptions, PolicyKind, Report};
 use imagemanip_sim::episode::EpisodeSpec;
 use imagemanip_sim::{Category, Split, Task};
 use serde::Serialize;
@@ -11,7 +11,7 @@ use std::path::PathBuf;
 #[derive(Clone, Debug)]
 pub struct EvalConfig {
     pub policy: PolicyKind,
-    pub next_view: NextView,
+    pub model: ModelOptions,
     pub weights: Option<PathBuf>,
     pub episodes: u64,
     /// First seed; evaluation seeds are held out from collection's by default.
@@ -44,7 +44,7 @@ pub struct Row {
 pub struct Table {
     pub policy: PolicyKind,
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub next_view: Option<NextView>,
+    pub model: Option<ModelOptions>,
     pub rows: Vec<Row>,
     /// Success rate per split and task, over its categories' episodes.
     pub splits: Vec<Row>,
@@ -78,7 +78,7 @@ pub fn run(cfg: &EvalConfig) -> Result<Table, String> {
                         .into_iter()
                         .map(|(category, task, seed)| {
                             let spec = EpisodeSpec { task, category, seed, long: cfg.long, image: cfg.image };
-                            (category, task, episode(spec, cfg.policy, cfg.next_view, model.as_mut(), None))
+                            (category, task, episode(spec, cfg.policy, cfg.model, model.as_mut(), None))
                         })
                         .collect())
                 })
@@ -136,7 +136,7 @@ pub fn run(cfg: &EvalConfig) -> Result<Table, String> {
     }
     Ok(Table {
         policy: cfg.policy,
-        next_view: (cfg.policy == PolicyKind::Model).then_some(cfg.next_view),
+        model: (cfg.policy == PolicyKind::Model).then_some(cfg.model),
         rows,
         splits,
         seconds: t0.elapsed().as_secs_f64(),
@@ -146,8 +146,8 @@ pub fn run(cfg: &EvalConfig) -> Result<Table, String> {
 /// The table as text: one line per category and split, push and pull side by side.
 pub fn format(t: &Table) -> String {
     let mut s = format!("policy: {:?}", t.policy);
-    if let Some(n) = t.next_view {
-        s += &format!(" (next view: {n:?})");
+    if let Some(m) = t.model {
+        s += &format!(" (next view: {:?}, depth: {:?})", m.next_view, m.depth);
     }
     s += &format!("  [{:.0} s]\n", t.seconds);
     s += &format!(

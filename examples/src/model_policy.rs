@@ -43,16 +43,18 @@ impl ModelPolicy {
         Frame::new(&c.rgb, k.width as usize, k.height as usize, 3 * k.width as usize)
     }
 
-    pub fn global(&mut self, c: &Capture) -> Result<GlobalPrior, String> {
-        self.pipe.global_prior(&Self::frame(c)?, &intrinsics(c), &pose(c)).map_err(|e| e.to_string())
+    /// View 1's prior; `depth`: a known depth map of view 1 in place of D1.
+    pub fn global(&mut self, c: &Capture, depth: Option<&[f32]>) -> Result<GlobalPrior, String> {
+        self.pipe.global_prior_with_depth(&Self::frame(c)?, &intrinsics(c), &pose(c), depth).map_err(|e| e.to_string())
     }
 
     pub fn candidates(&self) -> &[Candidate] {
         self.pipe.candidates()
     }
 
-    pub fn refine_and_act(&mut self, c: &Capture, seed: u64) -> Result<Action, String> {
-        self.pipe.refine(&Self::frame(c)?, &intrinsics(c), &pose(c)).map_err(|e| e.to_string())?;
+    /// `depth`: a known depth map of view 1 in place of D2.
+    pub fn refine_and_act(&mut self, c: &Capture, seed: u64, depth: Option<&[f32]>) -> Result<Action, String> {
+        self.pipe.refine_with_depth(&Self::frame(c)?, &intrinsics(c), &pose(c), depth).map_err(|e| e.to_string())?;
         self.pipe.act(seed).map_err(|e| e.to_string())
     }
 }

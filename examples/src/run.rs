@@ -38,6 +38,31 @@ pub enum NextView {
     None,
 }
 
+/// Where the model's geometry (lifting, candidates, fusion, the contact point) gets
+/// its depth.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DepthSource {
+    /// The network's D1 and D2.
+    Network,
+    /// The simulator's ground truth of view 1 in place of D1 and D2 (the paper's
+    /// "w/ depth GT" row).
+    Truth,
+}
+
+/// The model's ablations: which next view, which depth.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct ModelOptions {
+    pub next_view: NextView,
+    pub depth: DepthSource,
+}
+
+impl Default for ModelOptions {
+    fn default() -> Self {
+        Self { next_view: NextView::Selected, depth: DepthSource::Network }
+    }
+}
+
 #[derive(Clone, Copy, Debug, Default, Serialize)]
 pub struct StageMs {
     pub setup: f64,
@@ -81,7 +106,7 @@ fn ms(t: Instant) -> f64 {
 pub fn episode(
     spec: EpisodeSpec,
     kind: PolicyKind,
-    next: NextView,
+    opts: ModelOptions,
     model: Option<&mut ModelPolicy>,
     out: Option<&Path>,
 ) -> Result<Report, String> {
@@ -111,14 +136,16 @@ pub fn episode(
             if m.size != spec.image {
                 return Err(format!("the camera renders {0}x{0}, the network takes {1}x{1}", spec.image, m.size));
             }
+            let truth = (opts.depth == DepthSource::Truth).then_some(&view1.depth[..]);
             let t = Instant::now();
-            let g = m.global(&view1)?;
+            let g = m.global(&view1, truth)?;
             absrel_d1 = absrel(m.pipe.depth(), &view1.depth);
             st.prior = ms(t);
             if let Some(dir) = out {
                 maps(dir, "1", m, &view1, g.p1)?;
             }
             let t = Instant::now();
+            let next = opts.next_view;
             let view2 = match next {
                 NextView::None => None,
                 NextView::Selected | NextView::Random => {
@@ -156,8 +183,9 @@ pub fn episode(
             st.camera_move = ms(t);
             let t = Instant::now();
             let v2 = view2.as_ref().unwrap_or(&view1);
-            let act = m.refine_and_act(v2, spec.seed)?;
-            absrel_d2 = absrel(m.pipe.depth(), &v2.depth);
+            let act = m.refine_and_act(v2, spec.seed, truth)?;
+            // D2 is a map of view 1 (fusion keeps view 1's tokens).
+            absrel_d2 = absrel(m.pipe.depth(), &view1.depth);
             st.refine_act = ms(t);
             if let Some(dir) = out {
                 let k = v2.info.intrinsics;

@@ -89,6 +89,12 @@ pub fn serve(prefix: &str, image: u32, frame_hz: f64) -> Result<(), String> {
         // A command answering the latest state steps the physics now (lock-step).
         let wait = next_tick.saturating_duration_since(Instant::now()).min(Duration::from_millis(1));
         let stepped = match cmd_rx.wait(wait, Duration::from_secs(3600)).map_err(e)? {
+            Wait::Message(c) if c.brake != 0 && c.layout == LAYOUT => {
+                // Brakes: the arm stays where it is now, whatever the last loop did.
+                hold = ep.world.borrow().q();
+                last_command = Instant::now() - Duration::from_secs(1);
+                false
+            }
             Wait::Message(c) if c.answers == seq && c.layout == LAYOUT => {
                 ep.world.borrow_mut().step(&c.tau_J);
                 last_command = Instant::now();

@@ -1,10 +1,10 @@
 //! The deployed processes against the simulator, as separate processes: an episode
-//! runs end to end; SIGKILL of the camera mid-motion makes the arm hold within 100 ms
+//! runs end to end; SIGKILL of the camera mid-motion makes the arm hold, then stop, within 100 ms
 //! of the camera's deadline; after a restart of the camera the next episode runs; a
 //! second instance under another prefix runs beside the first.
 
 use imagemanip_examples::processes::{binary, start, SimHandle};
-use imagemanip_link::messages::{ArmStatus, STATUS_HOLDING, STATUS_RUNNING};
+use imagemanip_link::messages::{ArmStatus, STATUS_HOLDING, STATUS_RUNNING, STATUS_STOPPED};
 use imagemanip_link::services::STATUS;
 use imagemanip_link::{Links, Wait};
 use std::process::Command;
@@ -58,7 +58,7 @@ fn runtime(prefix: &str) -> std::process::Child {
 }
 
 #[test]
-fn camera_killed_mid_motion_the_arm_holds_and_a_restart_recovers() {
+fn camera_or_runtime_killed_mid_motion_the_arm_safe_stops_and_a_restart_recovers() {
     let _one = serial();
     let prefix = format!("proctest-{}", std::process::id());
     let dir = logs("kill");
@@ -83,19 +83,27 @@ fn camera_killed_mid_motion_the_arm_holds_and_a_restart_recovers() {
     camera.kill().unwrap();
     camera.wait().unwrap();
     let killed = Instant::now();
-    let held = loop {
-        assert!(killed.elapsed() < Duration::from_secs(5), "the arm never reported holding");
+    // The STOP the runtime sends when the camera's deadline passes ends the move: the
+    // arm holds, then stops (brakes).
+    let (mut held, mut stopped) = (None, None);
+    while stopped.is_none() {
+        assert!(killed.elapsed() < Duration::from_secs(5), "the arm never reported a safe stop (held: {held:?})");
         if let Wait::Message(s) = status.wait(Duration::from_millis(2), Duration::from_secs(60)).unwrap() {
-            // The HOLD the runtime sends when the camera's deadline passes, ending the move.
-            if s.state == STATUS_HOLDING && s.reason().contains("HOLD") {
-                break (killed.elapsed(), s.reason().to_string());
+            let seen = Some((killed.elapsed(), s.reason().to_string()));
+            match s.state {
+                STATUS_HOLDING if s.reason().contains("STOP") => held = seen,
+                STATUS_STOPPED if s.reason().contains("STOP") => stopped = seen,
+                _ => {}
             }
         }
-    };
-    // The camera's deadline is 200 ms (bundled config); the arm holds within 100 ms of it.
-    eprintln!("camera killed: the arm held {:?} later ({})", held.0, held.1);
-    assert!(held.0 < Duration::from_millis(300), "held {:?} after the kill: {}", held.0, held.1);
-    assert!(held.1.contains("motion ended"), "the HOLD should end the camera move: {}", held.1);
+    }
+    let (held, stopped) = (held.expect("the hold is reported before the stop"), stopped.unwrap());
+    // The camera's deadline is 200 ms (bundled config); the safe stop (hold, then
+    // brakes) is complete within 100 ms of it.
+    eprintln!("camera killed: the arm held {:?} and stopped {:?} later ({})", held.0, stopped.0, stopped.1);
+    assert!(stopped.0 < Duration::from_millis(300), "stopped {:?} after the kill: {}", stopped.0, stopped.1);
+    assert!(held.1.contains("motion ended"), "the STOP should end the camera move: {}", held.1);
+    assert!(stopped.1.contains("safe stop"), "{}", stopped.1);
     let out = rt.wait_with_output().unwrap();
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("camera silent"), "{}", String::from_utf8_lossy(&out.stderr));
@@ -105,6 +113,27 @@ fn camera_killed_mid_motion_the_arm_holds_and_a_restart_recovers() {
     sim.reset(3, 9, 1, 1, false).unwrap();
     let out = runtime(&prefix).wait_with_output().unwrap();
     assert!(out.status.success(), "after restart: {}", String::from_utf8_lossy(&out.stderr));
+
+    // The runtime killed mid-motion: its heartbeat stops; past the arm's deadline for
+    // it (300 ms, bundled config) the arm safe-stops within 100 ms.
+    sim.reset(4, 10, 0, 1, false).unwrap();
+    while status.next().unwrap().is_some() {}
+    let mut rt = runtime(&prefix);
+    into_a_motion(&mut status);
+    rt.kill().unwrap();
+    rt.wait().unwrap();
+    let killed = Instant::now();
+    let stopped = loop {
+        assert!(killed.elapsed() < Duration::from_secs(5), "the arm never safe-stopped after the runtime died");
+        if let Wait::Message(s) = status.wait(Duration::from_millis(2), Duration::from_secs(60)).unwrap() {
+            if s.state == STATUS_STOPPED && s.reason().contains("runtime silent") {
+                break (killed.elapsed(), s.reason().to_string());
+            }
+        }
+    };
+    eprintln!("runtime killed: the arm stopped {:?} later ({})", stopped.0, stopped.1);
+    assert!(stopped.0 < Duration::from_millis(400), "stopped {:?} after the kill: {}", stopped.0, stopped.1);
+    assert!(stopped.1.contains("safe stop"), "{}", stopped.1);
 }
 
 #[test]

@@ -91,7 +91,18 @@ impl Pipeline {
         k: &Intrinsics,
         pose1: &Matrix4<f64>,
     ) -> Result<GlobalPrior, PriorError> {
-        let g = self.prior.global_prior(frame, k, pose1)?;
+        self.global_prior_with_depth(frame, k, pose1, None)
+    }
+
+    /// As `global_prior` with a known depth map for D1 (`Prior::global_prior_with_depth`).
+    pub fn global_prior_with_depth(
+        &mut self,
+        frame: &Frame<'_>,
+        k: &Intrinsics,
+        pose1: &Matrix4<f64>,
+        depth: Option<&[f32]>,
+    ) -> Result<GlobalPrior, PriorError> {
+        let g = self.prior.global_prior_with_depth(frame, k, pose1, depth)?;
         // View 1's levels stay in their slots (view 2's encoder has its own); D1 is
         // kept because the heads write D2 over it.
         self.d1.copy_from_slice(self.prior.plan.depth());
@@ -109,6 +120,18 @@ impl Pipeline {
     /// View 2 (`frame`, intrinsics for its size, T_world_camera as measured): token-wise
     /// fusion with view 1 and the refined D2, A2 (read them from `depth()`/`affordance()`).
     pub fn refine(&mut self, frame: &Frame<'_>, k: &Intrinsics, pose2: &Matrix4<f64>) -> Result<(), PriorError> {
+        self.refine_with_depth(frame, k, pose2, None)
+    }
+
+    /// As `refine`, with D2 replaced by a known depth map of view 1 at the network's
+    /// size (the contact point is lifted with it).
+    pub fn refine_with_depth(
+        &mut self,
+        frame: &Frame<'_>,
+        k: &Intrinsics,
+        pose2: &Matrix4<f64>,
+        depth: Option<&[f32]>,
+    ) -> Result<(), PriorError> {
         if !self.has_prior {
             return Err(PriorError::Input("refine needs a global prior first".into()));
         }
@@ -147,6 +170,9 @@ impl Pipeline {
         }
         plan.run_stage(Stage::Decoder2).map_err(|e| PriorError::Kernel(e.to_string()))?;
         plan.run_stage(Stage::Heads2).map_err(|e| PriorError::Kernel(e.to_string()))?;
+        if let Some(d) = depth {
+            crate::prior::overwrite_depth(plan.depth_mut(), d)?;
+        }
         self.pose2 = *pose2;
         self.refined = true;
         Ok(())

@@ -349,6 +349,11 @@ impl SingleViewPlan {
     pub fn depth(&self) -> &[f32] {
         &self.depth
     }
+    /// The depth map in place: the "ground-truth depth" ablation writes a known map
+    /// over the network's.
+    pub fn depth_mut(&mut self) -> &mut [f32] {
+        &mut self.depth
+    }
     pub fn affordance(&self) -> &[f32] {
         &self.affordance
     }

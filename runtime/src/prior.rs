@@ -92,11 +92,26 @@ impl Prior {
         k: &Intrinsics,
         pose1: &Matrix4<f64>,
     ) -> Result<GlobalPrior, PriorError> {
+        self.global_prior_with_depth(frame, k, pose1, None)
+    }
+
+    /// As `global_prior`, with D1 replaced by a known depth map at the network's size
+    /// (the paper's "w/ depth GT" ablation); `None` keeps the network's D1.
+    pub fn global_prior_with_depth(
+        &mut self,
+        frame: &Frame<'_>,
+        k: &Intrinsics,
+        pose1: &Matrix4<f64>,
+        depth: Option<&[f32]>,
+    ) -> Result<GlobalPrior, PriorError> {
         check_pose(pose1)?;
         let mut input = self.plan.take_input();
         let kn = self.pre.run(frame, k, self.plan.pool(), &mut input);
         self.plan.put_input(input);
         self.plan.forward().map_err(|e| PriorError::Kernel(e.to_string()))?;
+        if let Some(d) = depth {
+            overwrite_depth(self.plan.depth_mut(), d)?;
+        }
         let c = &self.plan.model().config;
         let (h, w) = (c.input_hw[0], c.input_hw[1]);
         let (d1, a1) = (self.plan.depth(), self.plan.affordance());
@@ -142,4 +157,20 @@ impl Prior {
         }
         Ok(())
     }
+}
+
+/// Write a known depth map over the network's (same size; 0 or non-finite = no depth,
+/// stored as infinity so that the pixel is not valid).
+pub fn overwrite_depth(dst: &mut [f32], src: &[f32]) -> Result<(), PriorError> {
+    if src.len() != dst.len() {
+        return Err(PriorError::Input(format!(
+            "the given depth map has {} pixels, the network's has {}",
+            src.len(),
+            dst.len()
+        )));
+    }
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d = if s.is_finite() && s > 0.0 { s } else { f32::INFINITY };
+    }
+    Ok(())
 }

@@ -3,7 +3,7 @@
 //! candidates, a MoveCamera goal for the best the arm accepts, the second view, refine
 //! and act, an Execute goal; every decision is published on `runtime/decisions` and
 //! printed as one JSON line with what each stage took. A camera silent past its
-//! deadline makes the runtime send HOLD and end the episode as failed; its heartbeat
+//! deadline makes the runtime send STOP (the arm safe-stops) and end the episode as failed; its heartbeat
 //! lets the arm notice when the runtime itself dies.
 
 use clap::Args;
@@ -73,9 +73,9 @@ impl Io {
                 Wait::Message(Some(r)) => return Ok(r),
                 Wait::Message(None) | Wait::Nothing => {}
                 Wait::Silent(d) => {
-                    // The robot must not act on a world it cannot see: hold.
-                    let id = self.send(ArmGoal { kind: GOAL_HOLD, ..ArmGoal::default() });
-                    return Err(format!("camera silent for {d:?}: HOLD sent to the arm (goal {id})"));
+                    // The robot must not act on a world it cannot see: safe stop.
+                    let id = self.send(ArmGoal { kind: GOAL_STOP, ..ArmGoal::default() });
+                    return Err(format!("camera silent for {d:?}: STOP sent to the arm (goal {id})"));
                 }
             }
         }
@@ -91,7 +91,7 @@ impl Io {
     }
 
     /// The arm's final status for goal `id`. Meanwhile the camera must stay alive: a
-    /// camera silent past its deadline during a motion makes the runtime HOLD the arm.
+    /// camera silent past its deadline during a motion makes the runtime safe-stop the arm.
     fn outcome(&mut self, id: u64, timeout: Duration) -> Result<ArmStatus, String> {
         let t = Instant::now();
         while t.elapsed() < timeout {
@@ -99,8 +99,8 @@ impl Io {
             let seen =
                 self.frames.wait_with(Duration::ZERO, self.camera_deadline, |_, _| ()).map_err(|e| e.to_string())?;
             if let Wait::Silent(d) = seen {
-                let hold = self.send(ArmGoal { kind: GOAL_HOLD, ..ArmGoal::default() });
-                return Err(format!("camera silent for {d:?} during goal {id}: HOLD sent to the arm (goal {hold})"));
+                let stop = self.send(ArmGoal { kind: GOAL_STOP, ..ArmGoal::default() });
+                return Err(format!("camera silent for {d:?} during goal {id}: STOP sent to the arm (goal {stop})"));
             }
             // The arm publishes its state at 1 kHz, idle or moving: silence means it is gone.
             if self.arm_state.latest().map_err(|e| e.to_string())?.is_some() {

@@ -8,7 +8,7 @@ use clap::{Parser, Subcommand};
 use imagemanip_examples::collect::{self, CollectConfig};
 use imagemanip_examples::eval::{self, EvalConfig};
 use imagemanip_examples::model_policy::ModelPolicy;
-use imagemanip_examples::run::{self, NextView, PolicyKind};
+use imagemanip_examples::run::{self, DepthSource, ModelOptions, NextView, PolicyKind};
 use imagemanip_sim::episode::{Episode, EpisodeSpec};
 use imagemanip_sim::{policy, Category, Task};
 use std::path::PathBuf;
@@ -54,6 +54,9 @@ enum Cmd {
         weights: Option<PathBuf>,
         #[arg(long, value_enum, default_value = "selected")]
         next_view: NextView,
+        /// The model's depth: the network's, or the simulator's ground truth.
+        #[arg(long, value_enum, default_value = "network")]
+        depth: DepthSource,
         #[arg(long, default_value_t = 2)]
         threads: usize,
         /// Folder for the views and maps (PNG); default runs/<category>-<task>-<seed>.
@@ -73,6 +76,9 @@ enum Cmd {
         weights: Option<PathBuf>,
         #[arg(long, value_enum, default_value = "selected")]
         next_view: NextView,
+        /// The model's depth: the network's, or the simulator's ground truth.
+        #[arg(long, value_enum, default_value = "network")]
+        depth: DepthSource,
         /// Episodes per category and task.
         #[arg(long, default_value_t = 20)]
         episodes: u64,
@@ -148,7 +154,20 @@ fn main() -> ExitCode {
 
 fn run_cli(cli: Cli) -> Result<ExitCode, String> {
     match cli.cmd {
-        Cmd::Episode { task, long, category, seed, policy, weights, next_view, threads, out, image, json: _ } => {
+        Cmd::Episode {
+            task,
+            long,
+            category,
+            seed,
+            policy,
+            weights,
+            next_view,
+            depth,
+            threads,
+            out,
+            image,
+            json: _,
+        } => {
             let mut model = match (policy, &weights) {
                 (PolicyKind::Model, Some(w)) => Some(ModelPolicy::load(w, threads)?),
                 (PolicyKind::Model, None) => return Err("--policy model needs --weights".into()),
@@ -157,7 +176,7 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
             let image = model.as_ref().map_or(image, |m| m.size);
             let out = out.unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-{seed}", category.name(), task.name())));
             let spec = EpisodeSpec { task, category, seed, long, image };
-            let r = run::episode(spec, policy, next_view, model.as_mut(), Some(&out))?;
+            let r = run::episode(spec, policy, ModelOptions { next_view, depth }, model.as_mut(), Some(&out))?;
             let mut v = serde_json::to_value(&r).map_err(|e| e.to_string())?;
             v["out"] = serde_json::json!(out.display().to_string());
             println!("{v}");
@@ -167,6 +186,7 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
             policy,
             weights,
             next_view,
+            depth,
             episodes,
             seed_base,
             jobs,
@@ -183,7 +203,7 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
             };
             let cfg = EvalConfig {
                 policy,
-                next_view,
+                model: ModelOptions { next_view, depth },
                 weights,
                 episodes,
                 seed_base,
