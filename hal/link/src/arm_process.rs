@@ -1,10 +1,12 @@
 //! `imagemanip-arm`: owns the arm backend and the 1 kHz loop; executes goals with the
 //! HAL's executor; publishes state and status. Whatever a goal says, the HAL's limits
 //! apply, and a goal outside the configured workspace or the arm's reach is refused
-//! with a reason. A runtime that goes silent (no heartbeat within its deadline), a
-//! HOLD or a STOP end the motion under way within a few ticks: the arm holds (the
-//! robot's own hold between control loops) and says why. The arm is never left without
-//! a controller: either a control loop runs or the robot holds.
+//! with a reason. A HOLD ends the motion under way within a few ticks and the arm holds
+//! (the robot's own hold between control loops). A STOP, or a runtime gone silent (no
+//! heartbeat within its deadline), safe-stops it: the motion ends, the arm holds until
+//! it is at rest (at most `SAFE_STOP_HOLD`), then stops (brakes), and says why and how
+//! long each took. The arm is never left without a controller: either a control loop
+//! runs, the robot holds, or the brakes are on.
 
 use crate::config::Config;
 use crate::convert::to_msg;
@@ -17,6 +19,11 @@ use imagemanip_hal::executor::{Action, ExecConfig, Executor, Primitive};
 use imagemanip_hal::state::RobotState;
 use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
 use std::time::{Duration, Instant};
+
+/// A safe stop holds at most this long to bring the arm to rest before the brakes.
+const SAFE_STOP_HOLD: Duration = Duration::from_millis(40);
+/// At rest: every joint slower than this (rad/s).
+const AT_REST: f64 = 0.02;
 
 /// Why a motion was ended from outside.
 #[derive(Clone, Debug, PartialEq)]
@@ -51,7 +58,7 @@ impl Watch<'_> {
             *self.last_beat = Instant::now();
         }
         if self.last_beat.elapsed() > self.runtime_deadline {
-            self.abort = Some(Abort::Hold(format!("runtime silent for {:?}", self.last_beat.elapsed())));
+            self.abort = Some(Abort::Stop(format!("runtime silent for {:?}", self.last_beat.elapsed())));
         }
         while let Ok(Some(g)) = self.goals.next() {
             match g.kind {
@@ -118,6 +125,34 @@ fn pose_of(m: &[f64; 16]) -> Option<Isometry3<f64>> {
     ))
 }
 
+/// The second half of a safe stop, after the motion has ended: hold (the robot's own
+/// hold, state still published at 1 kHz) until at rest or `SAFE_STOP_HOLD`, then stop.
+/// Says how long it held and the fastest joint speed at its start and at the stop.
+fn hold_then_stop(arm: &mut LinkArm, state_tx: &Sender<RobotStateMsg>, seq: &mut u64) -> String {
+    let t = Instant::now();
+    let fastest = |s: &RobotState| s.dq.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let mut first = None;
+    let last = loop {
+        arm.plant.refresh();
+        let s = arm.state();
+        *seq += 1;
+        let _ = state_tx.send(to_msg(&s, *seq));
+        let v = fastest(&s);
+        first.get_or_insert(v);
+        if v < AT_REST || t.elapsed() >= SAFE_STOP_HOLD {
+            break v;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    let held = t.elapsed();
+    let _ = arm.stop();
+    format!(
+        "safe stop: held {:.1} ms (fastest joint {:.3} -> {last:.3} rad/s), then stopped",
+        held.as_secs_f64() * 1e3,
+        first.unwrap_or(last)
+    )
+}
+
 pub fn run(config: &Config) -> Result<(), String> {
     let e = |x: LinkError| x.to_string();
     for w in crate::config::realtime(config.arm.cpu, config.arm.priority) {
@@ -161,7 +196,9 @@ pub fn run(config: &Config) -> Result<(), String> {
         }
         if runtime_alive && last_beat.elapsed() > deadline {
             runtime_alive = false;
-            status(STATUS_HOLDING, 0, &format!("runtime silent for {:?}: holding", last_beat.elapsed()), &|_| {});
+            let silent = last_beat.elapsed();
+            let how = hold_then_stop(&mut arm, &state_tx, &mut seq);
+            status(STATUS_STOPPED, 0, &format!("runtime silent for {silent:?}: {how}"), &|_| {});
         }
         let Some(g) = goals.next().map_err(e)? else {
             std::thread::sleep(Duration::from_millis(1));
@@ -177,8 +214,8 @@ pub fn run(config: &Config) -> Result<(), String> {
                 continue;
             }
             GOAL_STOP => {
-                let _ = arm.stop();
-                status(STATUS_STOPPED, g.id, "stopped", &|_| {});
+                let how = hold_then_stop(&mut arm, &state_tx, &mut seq);
+                status(STATUS_STOPPED, g.id, &how, &|_| {});
                 continue;
             }
             _ => {}
@@ -245,11 +282,16 @@ pub fn run(config: &Config) -> Result<(), String> {
             }
         };
         let abort = sup.watch.abort.clone();
+        if last_beat.elapsed() > deadline {
+            runtime_alive = false; // the safe stop below is the one for this silence
+        }
         match (result, abort) {
             (_, Some(Abort::Hold(why))) => status(STATUS_HOLDING, g.id, &format!("motion ended: {why}"), &|_| {}),
             (_, Some(Abort::Stop(why))) => {
-                let _ = arm.stop();
-                status(STATUS_STOPPED, g.id, &format!("motion ended: {why}"), &|_| {})
+                // Said at once, so that a watcher sees the hold begin; the stop follows.
+                status(STATUS_HOLDING, g.id, &format!("motion ended: {why}: holding"), &|_| {});
+                let how = hold_then_stop(&mut arm, &state_tx, &mut seq);
+                status(STATUS_STOPPED, g.id, &format!("motion ended: {why}: {how}"), &|_| {})
             }
             (Ok((contact, moved)), None) => status(STATUS_DONE, g.id, "", &|s| {
                 s.contact = contact as u32;

@@ -237,7 +237,9 @@ impl Default for Decision {
 #[repr(C)]
 pub struct TorqueCommand {
     pub layout: u32,
-    pub _pad: u32,
+    /// 1: the brakes engage (the arm stops where it is; `tau_J` is ignored) until the
+    /// next torque command. 0 before the field had a meaning, so old peers agree.
+    pub brake: u32,
     /// The state sequence this command answers.
     pub answers: u64,
     pub tau_J: [f64; 7],
@@ -245,7 +247,7 @@ pub struct TorqueCommand {
 
 impl Default for TorqueCommand {
     fn default() -> Self {
-        Self { layout: LAYOUT, _pad: 0, answers: 0, tau_J: [0.0; 7] }
+        Self { layout: LAYOUT, brake: 0, answers: 0, tau_J: [0.0; 7] }
     }
 }
 

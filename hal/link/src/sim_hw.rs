@@ -86,7 +86,10 @@ impl Plant for LinkPlant {
     }
 
     fn brake(&mut self) {
-        // The simulator holds the arm when commands stop.
+        let cmd = TorqueCommand { answers: self.last.sequence, brake: 1, ..TorqueCommand::default() };
+        if let Err(e) = self.command.send(cmd) {
+            self.lost = Some(e.to_string());
+        }
     }
 
     fn fault(&self) -> Option<(Errors, String)> {
