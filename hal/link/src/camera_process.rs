@@ -1,9 +1,9 @@
 //! `imagemanip-camera`: publishes frames on `camera/frames` from a backend, each with
 //! its intrinsics and its pose, O_T_cam = O_T_EE (the arm's state at capture) times
 //! the configured hand-eye transform, as on the robot. Backends: `sim` (the simulator's
-//! camera device, `sim/camera/frames`) and `folder` (PNG files in name order, at the
-//! configured rate). A V4L2 backend for the RealSense colour stream is not built: there
-//! is no device here to test it against.
+//! camera device, `sim/camera/frames`), `folder` (PNG files in name order, at the
+//! configured rate) and `v4l2` (a V4L2 device such as the RealSense colour node,
+//! converted into the loaned frame in place; `v4l2.rs`).
 
 use crate::config::{CameraBackend, Config};
 use crate::messages::{now_ns, RobotStateMsg, PIXEL_RGB8};
@@ -116,6 +116,55 @@ pub fn run(config: &Config) -> Result<(), String> {
                 .map_err(e)?;
             }
             Ok(())
+        }
+        CameraBackend::V4l2 => {
+            let (w, h) = (config.camera.width, config.camera.height);
+            let mut cam = crate::v4l2::V4l2Camera::open(&config.camera.device, w, h)?;
+            eprintln!("imagemanip-camera: {} streaming {w}x{h} {:?}", config.camera.device.display(), cam.layout);
+            let mut tx = links.frame_sender((w * h * 3) as usize).map_err(e)?;
+            let deadline = Duration::from_millis(config.camera.deadline_ms);
+            let mut last_frame = Instant::now();
+            let mut silent = false;
+            loop {
+                if let Some(s) = state.latest().map_err(e)? {
+                    last_state = Some(s);
+                }
+                let o_t_cam = pose(&last_state, &hand_eye);
+                let mut failed = None;
+                let sent = tx
+                    .send_if((w * h * 3) as usize, |hd, dst| match cam.next_into(period * 2, dst) {
+                        Ok(got) => {
+                            hd.width = w;
+                            hd.height = h;
+                            hd.stride = 3 * w;
+                            hd.capture_ns = now_ns();
+                            hd.intrinsics = config.camera.intrinsics;
+                            hd.o_t_cam = o_t_cam;
+                            got
+                        }
+                        Err(why) => {
+                            failed = Some(why);
+                            false
+                        }
+                    })
+                    .map_err(e)?;
+                if let Some(why) = failed {
+                    // A device that errors is gone: exit, so that a supervisor restarts us
+                    // and the subscribers' deadlines fire meanwhile.
+                    return Err(why);
+                }
+                if sent.is_some() {
+                    last_frame = Instant::now();
+                    if silent {
+                        eprintln!("imagemanip-camera: the device is back");
+                        silent = false;
+                    }
+                } else if last_frame.elapsed() > deadline && !silent {
+                    // The subscribers' own deadlines fire; say why once.
+                    eprintln!("imagemanip-camera: the device has been silent for {:?}", last_frame.elapsed());
+                    silent = true;
+                }
+            }
         }
     }
 }

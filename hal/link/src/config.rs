@@ -21,6 +21,7 @@ pub struct Config {
 pub enum CameraBackend {
     Sim,
     Folder,
+    V4l2,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -32,6 +33,13 @@ pub struct CameraConfig {
     pub deadline_ms: u64,
     pub hand_eye: [f64; 16],
     pub intrinsics: [f64; 4],
+    /// v4l2 backend: the device node and the size to capture (its intrinsics above).
+    #[serde(default)]
+    pub device: PathBuf,
+    #[serde(default)]
+    pub width: u32,
+    #[serde(default)]
+    pub height: u32,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -108,13 +116,25 @@ impl Config {
                 "not a rigid transform (rotation block orthonormal, last row 0 0 0 1)".into(),
             );
         }
-        if c.camera.backend == CameraBackend::Folder {
-            if !c.camera.folder.is_dir() {
-                return bad("camera.folder", format!("{} is not a folder", c.camera.folder.display()));
+        if c.camera.backend == CameraBackend::Folder && !c.camera.folder.is_dir() {
+            return bad("camera.folder", format!("{} is not a folder", c.camera.folder.display()));
+        }
+        if c.camera.backend == CameraBackend::V4l2 {
+            if c.camera.device.as_os_str().is_empty() {
+                return bad("camera.device", "the v4l2 backend needs a device node (for example /dev/video4)".into());
             }
-            if !c.camera.intrinsics.iter().all(|v| v.is_finite() && *v > 0.0) {
-                return bad("camera.intrinsics", "the folder backend needs fx, fy, cx, cy > 0".into());
+            if !(2..=8192).contains(&c.camera.width)
+                || c.camera.width % 2 != 0
+                || !(1..=8192).contains(&c.camera.height)
+            {
+                return bad(
+                    "camera.width",
+                    format!("{}x{}: an even width and a height within 8192", c.camera.width, c.camera.height),
+                );
             }
+        }
+        if c.camera.backend != CameraBackend::Sim && !c.camera.intrinsics.iter().all(|v| v.is_finite() && *v > 0.0) {
+            return bad("camera.intrinsics", "the folder and v4l2 backends need fx, fy, cx, cy > 0".into());
         }
         if !(10..=10_000).contains(&c.arm.runtime_deadline_ms) {
             return bad("arm.runtime_deadline_ms", format!("{} outside 10..=10000", c.arm.runtime_deadline_ms));
@@ -211,6 +231,19 @@ mod tests {
     }
 
     #[test]
+    fn a_v4l2_camera_needs_an_even_size() {
+        let v4l2 = DEFAULT.replacen("backend = \"sim\"\nfolder", "backend = \"v4l2\"\nfolder", 1).replacen(
+            "intrinsics = [0.0, 0.0, 0.0, 0.0]",
+            "intrinsics = [615.0, 615.0, 320.0, 240.0]",
+            1,
+        );
+        assert_eq!(Config::parse("t.toml", &v4l2).unwrap().camera.backend, CameraBackend::V4l2);
+        let odd = v4l2.replacen("width = 640", "width = 641", 1);
+        let err = Config::parse("t.toml", &odd).unwrap_err().to_string();
+        assert!(err.contains("camera.width") && err.contains("641x480"), "{err}");
+    }
+
+    #[test]
     fn bad_values_are_refused_by_key() {
         let cases = [
             ("rate_hz = 30.0", "rate_hz = -1.0", "camera.rate_hz"),
@@ -220,6 +253,9 @@ mod tests {
             ("threads = 2", "threads = 0", "runtime.threads"),
             ("backend = \"sim\"\nfolder", "backend = \"webcam\"\nfolder", "unknown variant `webcam`"),
             ("seed = 0", "seed = 0\ncolour = 3", "unknown field `colour`"),
+            // The v4l2 backend needs the camera's intrinsics at its size, and a size it can stream.
+            ("backend = \"sim\"\nfolder", "backend = \"v4l2\"\nfolder", "camera.intrinsics"),
+            ("backend = \"sim\"\nfolder", "backend = \"v4l2\"\nfolder", "v4l2"),
         ];
         for (from, to, key) in cases {
             assert!(DEFAULT.contains(from), "{from}");

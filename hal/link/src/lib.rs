@@ -9,6 +9,7 @@
 //! * [`config`]: the one TOML file of the deployed processes, validated.
 //! * [`convert`]: the HAL's `RobotState` to and from its message.
 //! * [`sim_hw`]: the simulator as the arm's and hand's hardware, over the links.
+//! * [`v4l2`]: the camera process's V4L2 device (RealSense colour, UVC cameras).
 
 pub mod arm_process;
 pub mod camera_process;
@@ -17,5 +18,6 @@ pub mod convert;
 pub mod messages;
 pub mod services;
 pub mod sim_hw;
+pub mod v4l2;
 
 pub use services::{LinkError, Links, Wait};

@@ -288,16 +288,32 @@ impl FrameSender {
     /// Loan a frame of `len` bytes, let `fill` write the header and the pixels in
     /// place (no copy from a driver buffer), send it and wake the receivers.
     pub fn send_with(&mut self, len: usize, fill: impl FnOnce(&mut FrameHeader, &mut [u8])) -> Result<u64, LinkError> {
+        let sent = self.send_if(len, |h, px| {
+            fill(h, px);
+            true
+        })?;
+        Ok(sent.expect("fill said send"))
+    }
+
+    /// As `send_with`, but `fill` may decline (a driver whose frame failed): the loaned
+    /// sample goes back unsent and `None` is returned.
+    pub fn send_if(
+        &mut self,
+        len: usize,
+        fill: impl FnOnce(&mut FrameHeader, &mut [u8]) -> bool,
+    ) -> Result<Option<u64>, LinkError> {
         let sample = self.publisher.loan_slice_uninit(len).map_err(|e| err(self.name, e))?;
         let mut sample = sample.write_from_fn(|_| 0u8);
+        let mut header = FrameHeader { sequence: self.sequence + 1, ..FrameHeader::default() };
+        if !fill(&mut header, sample.payload_mut()) {
+            return Ok(None);
+        }
         self.sequence += 1;
-        let mut header = FrameHeader { sequence: self.sequence, ..FrameHeader::default() };
-        fill(&mut header, sample.payload_mut());
         header.layout = LAYOUT;
         *sample.user_header_mut() = header;
         sample.send().map_err(|e| err(self.name, e))?;
         self.notifier.notify().map_err(|e| err(self.name, e))?;
-        Ok(self.sequence)
+        Ok(Some(self.sequence))
     }
 }
 
