@@ -14,7 +14,7 @@ use imagemanip_sim::episode::{Episode, EpisodeSpec};
 use imagemanip_sim::policy;
 use imagemanip_sim::scene::Rng;
 use imagemanip_sim::{Category, Task};
-use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rand::{RngExt, SeedableRng};
 use serde_json::json;
 use std::io::Write;
@@ -37,11 +37,8 @@ fn row_major(t: &[f64; 16]) -> Vec<f64> {
 }
 
 fn camera(c: &Capture) -> Isometry3<f64> {
-    let m = Matrix3::from_fn(|r, k| c.info.o_t_cam[k * 4 + r]);
-    Isometry3::from_parts(
-        Translation3::new(c.info.o_t_cam[12], c.info.o_t_cam[13], c.info.o_t_cam[14]),
-        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m)),
-    )
+    // The simulator builds the pose from an isometry: it is rigid.
+    imagemanip_hal::model::kinematics::from_column_major(&c.info.o_t_cam).expect("a rigid camera pose")
 }
 
 /// The pixel (row, col) where the world point `x` projects in view `c`.

@@ -16,8 +16,9 @@ use crate::sim_hw::{link_arm, LinkArm, LinkGripper};
 use crate::{LinkError, Links};
 use imagemanip_hal::arm::{Arm, ArmError, CollisionThresholds, Torques};
 use imagemanip_hal::executor::{Action, ExecConfig, Executor, Primitive};
+use imagemanip_hal::model::kinematics::from_column_major;
 use imagemanip_hal::state::RobotState;
-use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Matrix4, Vector3};
 use std::time::{Duration, Instant};
 
 /// A safe stop holds at most this long to bring the arm to rest before the brakes.
@@ -110,21 +111,6 @@ impl Arm for Supervised<'_> {
     }
 }
 
-fn pose_of(m: &[f64; 16]) -> Option<Isometry3<f64>> {
-    let t = Matrix4::from_column_slice(m);
-    let r: Matrix3<f64> = t.fixed_view::<3, 3>(0, 0).into();
-    if !m.iter().all(|v| v.is_finite())
-        || (r.transpose() * r - Matrix3::identity()).norm() > 1e-6
-        || r.determinant() < 0.0
-    {
-        return None;
-    }
-    Some(Isometry3::from_parts(
-        Translation3::new(t[(0, 3)], t[(1, 3)], t[(2, 3)]),
-        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
-    ))
-}
-
 /// The second half of a safe stop, after the motion has ended: hold (the robot's own
 /// hold, state still published at 1 kHz) until at rest or `SAFE_STOP_HOLD`, then stop.
 /// Says how long it held and the fastest joint speed at its start and at the stop.
@@ -170,7 +156,9 @@ pub fn run(config: &Config) -> Result<(), String> {
     let mut goals = links.receiver::<ArmGoal>(&GOALS).map_err(e)?;
     let mut heartbeat = links.receiver::<Heartbeat>(&HEARTBEAT).map_err(e)?;
     let executor = Executor::new(ExecConfig::default());
-    let hand_eye = Matrix4::from_row_slice(&config.camera.hand_eye);
+    // Config::parse checked it is rigid.
+    let hand_eye = from_column_major(Matrix4::from_row_slice(&config.camera.hand_eye).as_slice().try_into().expect("16"))
+        .ok_or("camera.hand_eye is not a rigid transform")?;
     let deadline = Duration::from_millis(config.arm.runtime_deadline_ms);
     let mut seq = 0u64;
     let mut last_beat = Instant::now() - deadline * 2;
@@ -222,7 +210,7 @@ pub fn run(config: &Config) -> Result<(), String> {
         }
         // Validate before anything moves.
         let refused = match g.kind {
-            GOAL_MOVE_CAMERA => match pose_of(&g.pose) {
+            GOAL_MOVE_CAMERA => match from_column_major(&g.pose) {
                 None => Some("camera pose is not a finite rigid transform".to_string()),
                 Some(p) if !config.in_workspace(&p.translation.vector.into()) => {
                     Some(format!("camera position {:.3?} outside the workspace", p.translation.vector.as_slice()))
@@ -266,9 +254,8 @@ pub fn run(config: &Config) -> Result<(), String> {
         let mut ticks = 0;
         let result = match g.kind {
             GOAL_MOVE_CAMERA => {
-                let cam = Matrix4::from_column_slice(&g.pose);
-                let ee_m = cam * hand_eye.try_inverse().unwrap_or(Matrix4::identity());
-                let ee = pose_of(ee_m.as_slice().try_into().expect("16 numbers")).expect("validated above");
+                let cam = from_column_major(&g.pose).expect("validated above");
+                let ee = cam * hand_eye.inverse();
                 executor.move_to(&mut sup, &ee, &mut ticks).map(|_| (false, 0.0))
             }
             _ => {

@@ -75,10 +75,7 @@ pub fn random(capture: &Capture, task: Task, long: bool, rng: &mut impl RngExt) 
         return None;
     }
     let i = on_object[rng.random_range(0..on_object.len())];
-    let pose = nalgebra::Isometry3::from_parts(
-        nalgebra::Translation3::new(capture.info.o_t_cam[12], capture.info.o_t_cam[13], capture.info.o_t_cam[14]),
-        nalgebra::UnitQuaternion::from_matrix(&Matrix3::from_fn(|r, c| capture.info.o_t_cam[c * 4 + r])),
-    );
+    let pose = imagemanip_hal::model::kinematics::from_column_major(&capture.info.o_t_cam)?;
     let lift = |j: usize| {
         let (u, v) = ((j % w) as f64 + 0.5, (j / w) as f64 + 0.5);
         let z = capture.depth[j] as f64;

@@ -91,6 +91,24 @@ impl Panda {
     }
 }
 
+/// A column-major 4x4 (libfranka's `O_T_EE` layout) as a rigid transform; `None` when
+/// it is not one (non-finite, rotation block not orthonormal within 1e-6, a reflection,
+/// or a last row other than 0 0 0 1).
+pub fn from_column_major(m: &[f64; 16]) -> Option<Isometry3<f64>> {
+    let r = nalgebra::Matrix3::from_fn(|row, col| m[col * 4 + row]);
+    if !m.iter().all(|v| v.is_finite())
+        || (r.transpose() * r - nalgebra::Matrix3::identity()).norm() > 1e-6
+        || r.determinant() < 0.0
+        || [m[3], m[7], m[11], m[15]] != [0.0, 0.0, 0.0, 1.0]
+    {
+        return None;
+    }
+    Some(Isometry3::from_parts(
+        nalgebra::Translation3::new(m[12], m[13], m[14]),
+        nalgebra::UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(r)),
+    ))
+}
+
 /// Column-major 4x4 (libfranka's `O_T_EE` layout).
 pub fn to_column_major(t: &Isometry3<f64>) -> [f64; 16] {
     let m = t.to_homogeneous();
@@ -101,4 +119,33 @@ pub fn to_column_major(t: &Isometry3<f64>) -> [f64; 16] {
         }
     }
     o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn column_major_round_trips_and_refuses_what_is_not_rigid() {
+        let t = Isometry3::from_parts(
+            Translation3::new(0.3, -0.2, 0.5),
+            UnitQuaternion::from_euler_angles(0.3, -1.1, 2.0),
+        );
+        let m = to_column_major(&t);
+        let back = from_column_major(&m).unwrap();
+        assert!((back.to_homogeneous() - t.to_homogeneous()).norm() < 1e-12);
+        assert_eq!(m[12..15], [0.3, -0.2, 0.5]);
+        let mut bad = m;
+        bad[0] *= 2.0; // scaled
+        assert!(from_column_major(&bad).is_none());
+        let mut bad = m;
+        bad[3] = 0.1; // last row
+        assert!(from_column_major(&bad).is_none());
+        let mut bad = m;
+        bad[13] = f64::NAN;
+        assert!(from_column_major(&bad).is_none());
+        let mut refl = m;
+        refl[0..3].iter_mut().for_each(|v| *v = -*v); // a mirror
+        assert!(from_column_major(&refl).is_none());
+    }
 }
