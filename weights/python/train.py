@@ -338,6 +338,7 @@ def main():
     ap.add_argument("--ckpt-every", type=int, default=500)
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     ap.add_argument("--export", default=None, help="write the f16 safetensors here too (default OUT/imagemanip-v1.safetensors)")
+    ap.add_argument("--export-only", action="store_true", help="no training: export OUT/last.pt (validated again)")
     args = ap.parse_args()
 
     if args.image % 32:
@@ -363,7 +364,9 @@ def main():
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     step, elapsed0 = 0, 0.0
     last = os.path.join(args.out, "last.pt")
-    if args.resume and os.path.exists(last):
+    if args.export_only and not os.path.exists(last):
+        raise SystemExit(f"--export-only: no checkpoint {last}")
+    if (args.resume or args.export_only) and os.path.exists(last):
         ck = torch.load(last, map_location=dev, weights_only=True)
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["opt"])
@@ -381,7 +384,7 @@ def main():
                     "elapsed_s": time.time() - start, "config": config, "args": vars(args)}, path + ".tmp")
         os.replace(path + ".tmp", path)
 
-    done = False
+    done = args.export_only
     while not done:
         for batch in loader:
             elapsed = time.time() - start
@@ -413,7 +416,8 @@ def main():
                 print(json.dumps(rec), flush=True)
             if step % args.ckpt_every == 0:
                 save(last)
-    save(last)
+    if not args.export_only:
+        save(last)
     ev = evaluate(model, val_loader, config, dev)
     log.write(json.dumps({"step": step, "val": ev, "final": True}) + "\n")
     log.close()
@@ -431,7 +435,7 @@ def main():
         "self_pair": args.self_pair,
         "device": str(dev),
         "torch": torch.__version__,
-        "wall_s": round(time.time() - start, 1),
+        "wall_s": round(elapsed0 if args.export_only else time.time() - start, 1),
         "val": {k: round(v, 4) for k, v in ev.items()},
         "date": time.strftime("%Y-%m-%d"),
     }

@@ -138,14 +138,28 @@ class ImageManipV1(nn.Module):
         return depth, affordance
 
 
+F32_IN_HALF = (".running_mean", ".running_var")
+
+
 def export_safetensors(model, path, trained, provenance, half=False):
     """The runtime's format: the state_dict (BatchNorm counters dropped) with the
-    config, `trained` and provenance in the metadata."""
+    config, `trained` and provenance in the metadata. `half`: f16, except BatchNorm's
+    running statistics, which stay f32 (a trained variance can exceed f16's 65504, and
+    the runtime folds them into the convs); a value that f16 cannot hold is an error."""
     from safetensors.torch import save_file
 
     sd = {k: v.detach().contiguous() for k, v in model.state_dict().items() if not k.endswith(".num_batches_tracked")}
     if half:
-        sd = {k: v.half() for k, v in sd.items()}
+        out = {}
+        for k, v in sd.items():
+            if k.endswith(F32_IN_HALF):
+                out[k] = v.float()
+                continue
+            h = v.half()
+            if not torch.isfinite(h).all():
+                raise ValueError(f"{k}: values up to {v.abs().max().item():.4g} do not fit in f16")
+            out[k] = h
+        sd = out
     meta = {
         "imagemanip.config": json.dumps(model.config),
         "imagemanip.trained": "true" if trained else "false",
