@@ -68,6 +68,11 @@ fn main() -> ExitCode {
 fn run() -> Result<bool, String> {
     let a = args()?;
     ensure_built()?;
+    // What the runtime will load: the summary says whether it has learned anything.
+    let config = imagemanip_link::config::Config::load(a.config.as_deref().map(std::path::Path::new))
+        .map_err(|e| e.to_string())?;
+    let weights = config.resolve(&config.runtime.weights);
+    let trained = imagemanip_weights::load(&weights, false).map_err(|e| format!("{}: {e}", weights.display()))?.trained;
     let prefix = format!("mockloop-{}", std::process::id());
     let mut common = vec!["--prefix".to_string(), prefix.clone()];
     if let Some(c) = &a.config {
@@ -163,7 +168,7 @@ fn run() -> Result<bool, String> {
                     "episodes_that_failed_to_run": failures_to_run,
                     "seconds": t0.elapsed().as_secs_f64(),
                     "median_ms": stages.into_iter().map(|(k, v)| (k, serde_json::json!(median(v)))).collect::<serde_json::Map<_, _>>(),
-                    "weights_trained": false, "logs": a.logs.display().to_string()}
+                    "weights": weights.display().to_string(), "weights_trained": trained, "logs": a.logs.display().to_string()}
     });
     println!("{summary}");
     Ok(failures_to_run == 0)
