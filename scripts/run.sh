@@ -2,7 +2,7 @@
 # The main job end to end on its embedded default: the deployed processes
 # (imagemanip-arm, imagemanip-camera, imagemanip run) against the simulated robot
 # (imagemanip-sim serve), linked by iceoryx2, for 5 episodes on the bundled
-# configuration (`mock_loop`). Then the figures behind it:
+# configuration and trained weights (`mock_loop`). Then the figures behind it:
 #   1. perception: the imagemanip-v1 pipeline (view 1, next-view candidates, view 2
 #      with token-wise fusion, 100 actor proposals, the critic's action) on a weights
 #      file it makes, timed per stage, next to ONNX Runtime on the same network in the
@@ -10,9 +10,9 @@
 #   2. actuation: the manipulation executor on the mock Panda (long-horizon door pull,
 #      drawer push and pull, a miss) for 60 s of 1 kHz control, with the control
 #      callback's latency (`control-bench`);
-#   3. the simulated robot: oracle and random baselines on every category, one
-#      episode driven by the pipeline (views and maps in runs/), and the simulator's
-#      render and physics benchmark (`imagemanip-sim`).
+#   3. the simulated robot: oracle and random baselines on every category, the
+#      trained model on every category, one episode driven by it (views and maps in
+#      runs/), and the simulator's render and physics benchmark (`imagemanip-sim`).
 # Extra arguments go to `imagemanip bench` (--threads 1, --res 224x224, --profile, ...).
 # The per-kernel table: cargo run --release -p imagemanip-kernels --bin kernel-bench.
 # Idempotent.
@@ -30,9 +30,9 @@ echo "== 2. manipulation on the mock arm (control-bench)"
 echo "== 3. the simulated robot (imagemanip-sim)"
 ./target/release/imagemanip-sim eval --policy oracle --episodes 5
 ./target/release/imagemanip-sim eval --policy random --episodes 5
-mkdir -p runs
-weights=runs/random-init.safetensors
-[ -f "$weights" ] || ./target/release/imagemanip weights init --seed 1 --out "$weights" >/dev/null
-./target/release/imagemanip-sim episode --task pull --category door --seed 1 --policy model --weights "$weights" \
-    --out runs/model-door-pull-1
+weights=weights/trained/imagemanip-v1-128.safetensors
+./target/release/imagemanip weights inspect "$weights"
+./target/release/imagemanip-sim eval --policy model --weights "$weights" --episodes 5
+./target/release/imagemanip-sim episode --task push --category door --seed 1000000 --policy model --weights "$weights" \
+    --out runs/model-door-push-1000000
 ./target/release/imagemanip-sim bench

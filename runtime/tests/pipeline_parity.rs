@@ -1,5 +1,5 @@
-//! The whole pipeline against the oracle's (weights/python/imagemanip_ref/pipeline.py)
-//! on u8 frames of another size than the network's, two views at different poses:
+//! The whole pipeline against the oracle's (weights/python/imagemanip_ref/pipeline.py),
+//! on the checkpoint fixture, random weights and the bundled trained weights, on u8 frames of another size than the network's, two views at different poses:
 //! D1, A1, D2, A2 within 1e-4 of their scale; p1 and p exactly (when the oracle's
 //! margin between its best and second pixel exceeds the tolerance); X1, n1, every
 //! candidate's pose, encoding and score, the chosen view; the token matches of every
@@ -28,11 +28,15 @@ fn pipeline_matches_the_oracle() {
     let random = dir.join("random.safetensors");
     imagemanip_weights::file::write(&random, &cfg, false, "test", &imagemanip_weights::init::random(&cfg, 11), false)
         .unwrap();
+    // And the bundled trained weights (docs/TRAINING.md), f16 on disk, f32 in memory.
+    let trained = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/trained/imagemanip-v1-128.safetensors");
+    assert!(imagemanip_weights::load(&trained, false).unwrap().trained, "{}: not marked trained", trained.display());
     let mut compared = 0;
-    for wpath in [fixture, random] {
+    for wpath in [fixture, random, trained] {
         compared += case(&dir, &wpath);
     }
-    println!("p1 compared exactly in {compared} of 6 runs (the rest were ties within tolerance)");
+    let runs = 3 * Isa::available().len();
+    println!("p1 compared exactly in {compared} of {runs} runs (the rest were ties within tolerance)");
     assert!(compared >= 3, "the random weights must give an argmax with a margin");
     std::fs::remove_dir_all(&dir).unwrap();
 }
