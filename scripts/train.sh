@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Reproduce the bundled weights (docs/TRAINING.md): set-up, collect, train, export,
-# check. Idempotent: an existing data folder is reused, a finished run is not redone.
+# check. Idempotent: an existing data folder is reused, an existing run continues from
+# its checkpoint (a finished one is only exported again).
 #
 #   ./scripts/train.sh                          # the bundled default: 2 CPU cores, ~80 min
 #   DEVICE=cuda BATCH=64 WORKERS=8 MINUTES=0 STEPS=20000 ./scripts/train.sh
@@ -18,7 +19,7 @@ data=${DATA:-data/train-$image}
 run=${RUN:-runs/train-$image}
 export_to=${EXPORT:-weights/trained/imagemanip-v1-$image.safetensors}
 
-./scripts/setup.sh
+source scripts/setup.sh
 # PyTorch from PyPI (it brings its CUDA libraries, several GB, also for CPU training).
 venv=.venv-torch
 if ! "$venv/bin/python" -c "import torch, numpy, safetensors" >/dev/null 2>&1; then
@@ -35,8 +36,11 @@ if [ ! -f "$data/manifest.json" ]; then
 fi
 mkdir -p "$(dirname "$export_to")"
 echo "== training into $run (log: $run/losses.jsonl)"
+# An existing run continues from its checkpoint; a finished one only exports again.
+resume=()
+[ -f "$run/last.pt" ] && resume=(--resume)
 "$venv/bin/python" weights/python/train.py --data "$data" --out "$run" --image "$image" --minutes "$minutes" \
-    --steps "$steps" --batch "$batch" --workers "$workers" --device "$device" --export "$export_to"
+    --steps "$steps" --batch "$batch" --workers "$workers" --device "$device" --export "$export_to" "${resume[@]}"
 ./target/release/imagemanip weights inspect "$export_to"
-echo "== the runtime against the oracle on the export"
-IMAGEMANIP_TRAINED_WEIGHTS="$export_to" cargo test --release -p imagemanip-runtime --test oracle_parity -- trained
+echo "== the runtime against the reference on weights/trained/imagemanip-v1-128.safetensors"
+cargo test --release -p imagemanip-runtime --test pipeline_parity
