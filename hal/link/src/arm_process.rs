@@ -157,8 +157,9 @@ pub fn run(config: &Config) -> Result<(), String> {
     let mut heartbeat = links.receiver::<Heartbeat>(&HEARTBEAT).map_err(e)?;
     let executor = Executor::new(ExecConfig::default());
     // Config::parse checked it is rigid.
-    let hand_eye = from_column_major(Matrix4::from_row_slice(&config.camera.hand_eye).as_slice().try_into().expect("16"))
-        .ok_or("camera.hand_eye is not a rigid transform")?;
+    let hand_eye =
+        from_column_major(Matrix4::from_row_slice(&config.camera.hand_eye).as_slice().try_into().expect("16"))
+            .ok_or("camera.hand_eye is not a rigid transform")?;
     let deadline = Duration::from_millis(config.arm.runtime_deadline_ms);
     let mut seq = 0u64;
     let mut last_beat = Instant::now() - deadline * 2;

@@ -127,10 +127,8 @@ mod tests {
 
     #[test]
     fn column_major_round_trips_and_refuses_what_is_not_rigid() {
-        let t = Isometry3::from_parts(
-            Translation3::new(0.3, -0.2, 0.5),
-            UnitQuaternion::from_euler_angles(0.3, -1.1, 2.0),
-        );
+        let t =
+            Isometry3::from_parts(Translation3::new(0.3, -0.2, 0.5), UnitQuaternion::from_euler_angles(0.3, -1.1, 2.0));
         let m = to_column_major(&t);
         let back = from_column_major(&m).unwrap();
         assert!((back.to_homogeneous() - t.to_homogeneous()).norm() < 1e-12);
