@@ -66,6 +66,30 @@ fn the_model_policy_runs_the_pipeline_and_measures_depth() {
 }
 
 #[test]
+fn the_ground_truth_depth_ablation_replaces_d1_and_d2() {
+    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures/small.safetensors");
+    let run = |depth: &str| {
+        let out = tmp(&format!("depth-{depth}"));
+        let o = sim()
+            .args(["episode", "--task", "push", "--category", "drawer", "--seed", "2", "--policy", "model"])
+            .arg("--weights")
+            .arg(&weights)
+            .args(["--next-view", "none", "--depth", depth, "--threads", "1", "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        let _ = std::fs::remove_dir_all(&out);
+        json_of(&o)
+    };
+    let (net, truth) = (run("network"), run("truth"));
+    // The maps the geometry used are the simulator's: no error against it at all.
+    assert_eq!(truth["absrel_d1"].as_f64(), Some(0.0), "{truth}");
+    assert_eq!(truth["absrel_d2"].as_f64(), Some(0.0), "{truth}");
+    assert!(net["absrel_d1"].as_f64().unwrap() > 0.01, "the network's depth is not the truth: {net}");
+    assert!(net.get("next_view").is_none() && truth.get("next_view").is_none(), "no next view was asked for");
+}
+
+#[test]
 fn collect_output_loads_in_python_with_numpy_alone() {
     let out = tmp("collect");
     let o = sim().args(["collect", "--episodes", "3", "--image", "64", "--out"]).arg(&out).output().unwrap();
