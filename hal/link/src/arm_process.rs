@@ -185,9 +185,10 @@ pub fn run(config: &Config) -> Result<(), String> {
         }
         if runtime_alive && last_beat.elapsed() > deadline {
             runtime_alive = false;
-            let silent = last_beat.elapsed();
+            let why = format!("runtime silent for {:?}", last_beat.elapsed());
+            status(STATUS_HOLDING, 0, &format!("{why}: holding"), &|_| {});
             let how = hold_then_stop(&mut arm, &state_tx, &mut seq);
-            status(STATUS_STOPPED, 0, &format!("runtime silent for {silent:?}: {how}"), &|_| {});
+            status(STATUS_STOPPED, 0, &format!("{why}: {how}"), &|_| {});
         }
         let Some(g) = goals.next().map_err(e)? else {
             std::thread::sleep(Duration::from_millis(1));
@@ -203,8 +204,9 @@ pub fn run(config: &Config) -> Result<(), String> {
                 continue;
             }
             GOAL_STOP => {
+                status(STATUS_HOLDING, g.id, &format!("STOP (goal {}): holding", g.id), &|_| {});
                 let how = hold_then_stop(&mut arm, &state_tx, &mut seq);
-                status(STATUS_STOPPED, g.id, &how, &|_| {});
+                status(STATUS_STOPPED, g.id, &format!("STOP (goal {}): {how}", g.id), &|_| {});
                 continue;
             }
             _ => {}
