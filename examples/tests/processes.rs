@@ -34,18 +34,43 @@ fn stack(prefix: &str, dir: &std::path::Path) -> (Vec<imagemanip_examples::proce
     (vec![sim, arm, camera], handle, links)
 }
 
-/// Wait for the arm to start a motion, then let it get under way.
-fn into_a_motion(status: &mut imagemanip_link::services::Receiver<ArmStatus>) {
-    let t = Instant::now();
-    loop {
-        assert!(t.elapsed() < Duration::from_secs(30), "no motion seen");
-        if let Wait::Message(s) = status.wait(Duration::from_millis(5), Duration::from_secs(60)).unwrap() {
-            if s.state == STATUS_RUNNING {
-                std::thread::sleep(Duration::from_millis(100));
-                return;
+/// Start a runtime on episodes from `seed` on until one has the arm in a motion that is
+/// still running 100 ms after it began (the model's next view may be out of reach, or a
+/// refused goal's RUNNING be followed at once by FAILED); returns that runtime.
+fn runtime_in_a_motion(
+    prefix: &str,
+    sim: &mut SimHandle,
+    status: &mut imagemanip_link::services::Receiver<ArmStatus>,
+    episode: u64,
+    seed: u64,
+) -> std::process::Child {
+    for s in seed..seed + 8 {
+        sim.reset(episode, s, 0, 1, false).unwrap();
+        while status.next().unwrap().is_some() {} // earlier episodes' statuses
+        let mut rt = runtime(prefix);
+        let t = Instant::now();
+        let mut running: Option<(u64, Instant)> = None;
+        while t.elapsed() < Duration::from_secs(30) {
+            if let Some((_, since)) = running {
+                if since.elapsed() >= Duration::from_millis(100) {
+                    return rt;
+                }
+            }
+            if let Wait::Message(m) = status.wait(Duration::from_millis(2), Duration::from_secs(60)).unwrap() {
+                match (m.state, running) {
+                    (STATUS_RUNNING, _) => running = Some((m.goal_id, Instant::now())),
+                    (_, Some((id, _))) if m.goal_id == id => running = None, // it ended at once
+                    _ => {}
+                }
+            }
+            if running.is_none() && rt.try_wait().unwrap().is_some() {
+                break; // the episode ended without a lasting motion
             }
         }
+        let _ = rt.kill();
+        let _ = rt.wait();
     }
+    panic!("no episode with a lasting motion in seeds {seed}..{}", seed + 8);
 }
 
 fn runtime(prefix: &str) -> std::process::Child {
@@ -75,10 +100,7 @@ fn camera_or_runtime_killed_mid_motion_the_arm_safe_stops_and_a_restart_recovers
     assert!(v["ms"]["decision_latency"].as_f64().unwrap() > 0.0, "{v}");
 
     // Kill the camera while the arm moves it to the next view.
-    sim.reset(2, 8, 0, 1, false).unwrap();
-    while status.next().unwrap().is_some() {} // the first episode's statuses
-    let rt = runtime(&prefix);
-    into_a_motion(&mut status);
+    let rt = runtime_in_a_motion(&prefix, &mut sim, &mut status, 2, 8);
     let camera = &mut procs[2].child;
     camera.kill().unwrap();
     camera.wait().unwrap();
@@ -118,10 +140,7 @@ fn camera_or_runtime_killed_mid_motion_the_arm_safe_stops_and_a_restart_recovers
 
     // The runtime killed mid-motion: its heartbeat stops; past the arm's deadline for
     // it (300 ms, bundled config) the arm safe-stops within 100 ms.
-    sim.reset(4, 10, 0, 1, false).unwrap();
-    while status.next().unwrap().is_some() {}
-    let mut rt = runtime(&prefix);
-    into_a_motion(&mut status);
+    let mut rt = runtime_in_a_motion(&prefix, &mut sim, &mut status, 4, 20);
     rt.kill().unwrap();
     rt.wait().unwrap();
     let killed = Instant::now();
@@ -162,9 +181,7 @@ fn arm_killed_mid_motion_the_runtime_notices_and_a_restarted_arm_runs_the_next_e
     let p = ["--prefix", prefix.as_str()];
     let (mut procs, mut sim, links) = stack(&prefix, &dir);
     let mut status = links.receiver::<ArmStatus>(&STATUS).unwrap();
-    sim.reset(1, 11, 0, 1, false).unwrap();
-    let rt = runtime(&prefix);
-    into_a_motion(&mut status);
+    let rt = runtime_in_a_motion(&prefix, &mut sim, &mut status, 1, 30);
     let arm = &mut procs[1].child;
     arm.kill().unwrap();
     arm.wait().unwrap();
