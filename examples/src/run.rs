@@ -57,12 +57,6 @@ pub struct ModelOptions {
     pub depth: DepthSource,
 }
 
-impl Default for ModelOptions {
-    fn default() -> Self {
-        Self { next_view: NextView::Selected, depth: DepthSource::Network }
-    }
-}
-
 #[derive(Clone, Copy, Debug, Default, Serialize)]
 pub struct StageMs {
     pub setup: f64,

@@ -111,10 +111,18 @@ impl Arm for Supervised<'_> {
     }
 }
 
-/// The second half of a safe stop, after the motion has ended: hold (the robot's own
-/// hold, state still published at 1 kHz) until at rest or `SAFE_STOP_HOLD`, then stop.
-/// Says how long it held and the fastest joint speed at its start and at the stop.
-fn hold_then_stop(arm: &mut LinkArm, state_tx: &Sender<RobotStateMsg>, seq: &mut u64) -> String {
+/// A safe stop for `why`, once any motion has ended: say so (HOLDING), hold (the
+/// robot's own hold, state still published at 1 kHz) until at rest or `SAFE_STOP_HOLD`,
+/// then stop, and say how long it held and the fastest joint speed at its start and at
+/// the stop (STOPPED). `report(state, reason)` publishes a status.
+fn safe_stop(
+    arm: &mut LinkArm,
+    state_tx: &Sender<RobotStateMsg>,
+    seq: &mut u64,
+    why: &str,
+    report: &dyn Fn(u32, &str),
+) {
+    report(STATUS_HOLDING, &format!("{why}: holding"));
     let t = Instant::now();
     let fastest = |s: &RobotState| s.dq.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     let mut first = None;
@@ -132,11 +140,14 @@ fn hold_then_stop(arm: &mut LinkArm, state_tx: &Sender<RobotStateMsg>, seq: &mut
     };
     let held = t.elapsed();
     let _ = arm.stop();
-    format!(
-        "safe stop: held {:.1} ms (fastest joint {:.3} -> {last:.3} rad/s), then stopped",
-        held.as_secs_f64() * 1e3,
-        first.unwrap_or(last)
-    )
+    report(
+        STATUS_STOPPED,
+        &format!(
+            "{why}: safe stop: held {:.1} ms (fastest joint {:.3} -> {last:.3} rad/s), then stopped",
+            held.as_secs_f64() * 1e3,
+            first.unwrap_or(last)
+        ),
+    );
 }
 
 pub fn run(config: &Config) -> Result<(), String> {
@@ -186,9 +197,7 @@ pub fn run(config: &Config) -> Result<(), String> {
         if runtime_alive && last_beat.elapsed() > deadline {
             runtime_alive = false;
             let why = format!("runtime silent for {:?}", last_beat.elapsed());
-            status(STATUS_HOLDING, 0, &format!("{why}: holding"), &|_| {});
-            let how = hold_then_stop(&mut arm, &state_tx, &mut seq);
-            status(STATUS_STOPPED, 0, &format!("{why}: {how}"), &|_| {});
+            safe_stop(&mut arm, &state_tx, &mut seq, &why, &|state, r| status(state, 0, r, &|_| {}));
         }
         let Some(g) = goals.next().map_err(e)? else {
             std::thread::sleep(Duration::from_millis(1));
@@ -204,9 +213,8 @@ pub fn run(config: &Config) -> Result<(), String> {
                 continue;
             }
             GOAL_STOP => {
-                status(STATUS_HOLDING, g.id, &format!("STOP (goal {}): holding", g.id), &|_| {});
-                let how = hold_then_stop(&mut arm, &state_tx, &mut seq);
-                status(STATUS_STOPPED, g.id, &format!("STOP (goal {}): {how}", g.id), &|_| {});
+                let why = format!("STOP (goal {})", g.id);
+                safe_stop(&mut arm, &state_tx, &mut seq, &why, &|state, r| status(state, g.id, r, &|_| {}));
                 continue;
             }
             _ => {}
@@ -278,10 +286,8 @@ pub fn run(config: &Config) -> Result<(), String> {
         match (result, abort) {
             (_, Some(Abort::Hold(why))) => status(STATUS_HOLDING, g.id, &format!("motion ended: {why}"), &|_| {}),
             (_, Some(Abort::Stop(why))) => {
-                // Said at once, so that a watcher sees the hold begin; the stop follows.
-                status(STATUS_HOLDING, g.id, &format!("motion ended: {why}: holding"), &|_| {});
-                let how = hold_then_stop(&mut arm, &state_tx, &mut seq);
-                status(STATUS_STOPPED, g.id, &format!("motion ended: {why}: {how}"), &|_| {})
+                let why = format!("motion ended: {why}");
+                safe_stop(&mut arm, &state_tx, &mut seq, &why, &|state, r| status(state, g.id, r, &|_| {}))
             }
             (Ok((contact, moved)), None) => status(STATUS_DONE, g.id, "", &|s| {
                 s.contact = contact as u32;
