@@ -44,12 +44,14 @@ fn runtime_in_a_motion(
     episode: u64,
     seed: u64,
 ) -> std::process::Child {
+    let mut tried = Vec::new();
     for s in seed..seed + 8 {
         sim.reset(episode, s, 0, 1, false).unwrap();
         while status.next().unwrap().is_some() {} // earlier episodes' statuses
         let mut rt = runtime(prefix);
         let t = Instant::now();
         let mut running: Option<(u64, Instant)> = None;
+        let mut seen = Vec::new();
         while t.elapsed() < Duration::from_secs(30) {
             if let Some((_, since)) = running {
                 if since.elapsed() >= Duration::from_millis(100) {
@@ -57,6 +59,7 @@ fn runtime_in_a_motion(
                 }
             }
             if let Wait::Message(m) = status.wait(Duration::from_millis(2), Duration::from_secs(60)).unwrap() {
+                seen.push(format!("{:.0?} goal {} state {} {}", t.elapsed(), m.goal_id, m.state, m.reason()));
                 match (m.state, running) {
                     (STATUS_RUNNING, _) => running = Some((m.goal_id, Instant::now())),
                     (_, Some((id, _))) if m.goal_id == id => running = None, // it ended at once
@@ -68,9 +71,19 @@ fn runtime_in_a_motion(
             }
         }
         let _ = rt.kill();
-        let _ = rt.wait();
+        let out = rt.wait_with_output().unwrap();
+        // Why this seed gave no lasting motion, for the message below.
+        tried.push(format!(
+            "seed {s}: runtime {} after {:.0?}; arm said [{}]; runtime stdout {:?}; stderr {:?}",
+            out.status,
+            t.elapsed(),
+            seen.join(" | "),
+            String::from_utf8_lossy(&out.stdout).trim(),
+            String::from_utf8_lossy(&out.stderr).trim()
+        ));
+        eprintln!("no lasting motion: {}", tried.last().unwrap());
     }
-    panic!("no episode with a lasting motion in seeds {seed}..{}", seed + 8);
+    panic!("no episode with a lasting motion in seeds {seed}..{}:\n{}", seed + 8, tried.join("\n"));
 }
 
 fn runtime(prefix: &str) -> std::process::Child {

@@ -1,6 +1,7 @@
 //! `imagemanip run`: the runtime process. Per episode: the global view from
 //! `camera/frames` (used in shared memory, no copy), the prior and the next-view
-//! candidates, a MoveCamera goal for the best the arm accepts, the second view, refine
+//! candidates, a MoveCamera goal for the best the arm accepts (none: view 1 again, as
+//! the evaluation does), the second view, refine
 //! and act, an Execute goal; every decision is published on `runtime/decisions` and
 //! printed as one JSON line with what each stage took. A camera silent past its
 //! deadline makes the runtime send STOP (the arm safe-stops) and end the episode as failed; its heartbeat
@@ -195,18 +196,16 @@ pub fn run(a: RunArgs) -> Result<(), String> {
             }
         }
         let move_ms = ms(t);
-        let Some((view, moved_at)) = chosen else {
-            // The model chose nothing the arm can reach: a failed episode, not a failed run.
-            let report = serde_json::json!({"episode": episode, "arm": "no-view",
-                "reason": format!("no candidate view the arm could take: {}", refusals.join("; ")),
-                "contact": false, "moved": 0.0, "p1": [g.p1.0, g.p1.1], "refused_views": refusals,
-                "ms": {"capture_to_prior": prior_ms, "view_selection": select_ms, "camera_move": move_ms}});
-            println!("{report}");
-            continue;
+        // No candidate the arm can take: view 2 is view 1 again (a fresh frame from where
+        // the camera still is), as `imagemanip-sim eval` does; the pipeline then runs
+        // as the model without a next view.
+        let (view, after) = match chosen {
+            Some((i, moved_at)) => (Some(i), moved_at),
+            None => (None, now_ns()),
         };
         // View 2 (captured after the move), refine, act.
         let t = Instant::now();
-        let (act, capture2) = io.frame(moved_at, |h, px| {
+        let (act, capture2) = io.frame(after, |h, px| {
             let (k, pose, f) = frame_of(h, px)?;
             pipe.refine(&f, &k, &pose).map_err(|e| e.to_string())?;
             pipe.act(config.runtime.seed + episode).map(|a| (a, h.capture_ns)).map_err(|e| e.to_string())
@@ -229,7 +228,7 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         }
         let _ = io.decisions.send(Decision {
             layout: LAYOUT,
-            chosen_view: view as u32,
+            chosen_view: view.map_or(NO_VIEW, |v| v as u32),
             frame_sequence: 0,
             capture_ns: capture2,
             decided_ns: decided,

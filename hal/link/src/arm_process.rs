@@ -203,6 +203,11 @@ pub fn run(config: &Config) -> Result<(), String> {
             std::thread::sleep(Duration::from_millis(1));
             continue;
         };
+        // A goal is the runtime alive: its first motion must not be aborted for a
+        // silence that ended with this goal (a runtime whose prior took longer than
+        // the deadline after its last heartbeat).
+        last_beat = Instant::now();
+        runtime_alive = true;
         if g.layout != LAYOUT {
             status(STATUS_REFUSED, g.id, &format!("goal layout {}, this arm speaks {LAYOUT}", g.layout), &|_| {});
             continue;

@@ -195,12 +195,16 @@ impl ArmStatus {
     }
 }
 
+/// `Decision::chosen_view` when no candidate view was reachable (view 1 was used again).
+pub const NO_VIEW: u32 = u32::MAX;
+
 /// The runtime's decisions of one episode, for monitoring.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("imagemanip/Decision/1")]
 #[repr(C)]
 pub struct Decision {
     pub layout: u32,
+    /// The candidate view taken (0..9), or `NO_VIEW`.
     pub chosen_view: u32,
     pub frame_sequence: u64,
     pub capture_ns: u64,
