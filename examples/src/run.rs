@@ -5,11 +5,12 @@
 use crate::images;
 use crate::model_policy::{absrel, ModelPolicy};
 use imagemanip_hal::executor::Action;
+use imagemanip_hal::model::kinematics::from_column_major;
 use imagemanip_sim::episode::{Episode, EpisodeSpec};
 use imagemanip_sim::policy;
 use imagemanip_sim::scene::Rng;
 use imagemanip_sim::Split;
-use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Matrix4, Rotation3, Translation3, UnitQuaternion};
 use rand::{RngExt, SeedableRng};
 use serde::Serialize;
 use std::path::Path;
@@ -64,6 +65,8 @@ pub struct StageMs {
     pub prior: f64,
     pub camera_move: f64,
     pub refine_act: f64,
+    /// Back to the global view's pose after the second view.
+    pub retreat: f64,
     pub execute: f64,
 }
 
@@ -89,6 +92,13 @@ pub struct Report {
     /// Candidate views the arm could not take, and why.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub view_errors: Vec<String>,
+    /// The move back to the global view's pose before the approach, when it failed
+    /// (the approach then starts where the arm is).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub retreat_error: Option<String>,
+    /// The camera's distance from the global view's pose when the approach began (m).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub approach_offset_m: Option<f64>,
     pub ms: StageMs,
 }
 
@@ -122,6 +132,7 @@ pub fn episode(
     let mut rng = Rng::seed_from_u64(spec.seed ^ 0xAC7_10F);
     let (mut next_view, mut absrel_d1, mut absrel_d2) = (None, None, None);
     let mut view_errors = Vec::new();
+    let mut retreat_error = None;
     let action: Option<Action> = match kind {
         PolicyKind::Oracle => Some(policy::oracle(&e.world.borrow().truth(), spec.task, spec.long)),
         PolicyKind::Random => policy::random(&view1, spec.task, spec.long, &mut rng),
@@ -186,6 +197,16 @@ pub fn episode(
                 images::rgb_png(&dir.join("view2.png"), &v2.rgb, k.width, k.height)?;
                 maps(dir, "2", m, v2, act.pixel)?;
             }
+            if view2.is_some() {
+                // The approach starts from the global view's pose whatever the second
+                // view was: from a close-up pose it can sweep the arm into the object.
+                let t = Instant::now();
+                let cam1 = from_column_major(&view1.info.o_t_cam).ok_or("view 1's camera pose is not rigid")?;
+                if let Err(err) = e.move_camera(&cam1) {
+                    retreat_error = Some(format!("back to the global view: {err}"));
+                }
+                st.retreat = ms(t);
+            }
             Some(Action {
                 contact: act.point,
                 rotation: act.rotation,
@@ -194,6 +215,11 @@ pub fn episode(
             })
         }
     };
+    // How far the camera is from the global view's pose as the approach starts.
+    let approach_offset_m = (kind == PolicyKind::Model).then(|| {
+        let cam1 = Matrix4::from_column_slice(&view1.info.o_t_cam);
+        (e.camera_pose().translation.vector - cam1.fixed_view::<3, 1>(0, 3)).norm()
+    });
     let t = Instant::now();
     let result = match action {
         Some(a) => e.execute(&a).map_err(|e| e.to_string())?.1,
@@ -222,6 +248,8 @@ pub fn episode(
         absrel_d1,
         absrel_d2,
         view_errors,
+        retreat_error,
+        approach_offset_m,
         ms: st,
     })
 }

@@ -1,11 +1,11 @@
 //! `imagemanip run`: the runtime process. Per episode: the global view from
 //! `camera/frames` (used in shared memory, no copy), the prior and the next-view
 //! candidates, a MoveCamera goal for the best the arm accepts (none: view 1 again, as
-//! the evaluation does), the second view, refine
-//! and act, an Execute goal; every decision is published on `runtime/decisions` and
-//! printed as one JSON line with what each stage took. A camera silent past its
-//! deadline makes the runtime send STOP (the arm safe-stops) and end the episode as failed; its heartbeat
-//! lets the arm notice when the runtime itself dies.
+//! the evaluation does), the second view, refine and act (the decision, published on
+//! `runtime/decisions`), a MoveCamera goal back to the global view's pose, an Execute
+//! goal; one JSON line per episode with what each stage took. A camera silent past its
+//! deadline makes the runtime send STOP (the arm safe-stops) and end the episode as
+//! failed; its heartbeat lets the arm notice when the runtime itself dies.
 
 use clap::Args;
 use imagemanip_kernels::Isa;
@@ -164,9 +164,9 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         let started = now_ns();
         let t = Instant::now();
         // View 1 and the prior, on the frame in shared memory.
-        let (g, capture1) = io.frame(started, |h, px| {
+        let (g, capture1, view1_pose) = io.frame(started, |h, px| {
             let (k, pose, f) = frame_of(h, px)?;
-            pipe.global_prior(&f, &k, &pose).map(|g| (g, h.capture_ns)).map_err(|e| e.to_string())
+            pipe.global_prior(&f, &k, &pose).map(|g| (g, h.capture_ns, h.o_t_cam)).map_err(|e| e.to_string())
         })??;
         let prior_ms = ms(t);
         let capture_age_ms = (now_ns().saturating_sub(capture1)) as f64 / 1e6;
@@ -211,17 +211,9 @@ pub fn run(a: RunArgs) -> Result<(), String> {
             pipe.act(config.runtime.seed + episode).map(|a| (a, h.capture_ns)).map_err(|e| e.to_string())
         })??;
         let refine_act_ms = ms(t);
+        let decided = now_ns();
         let mut rotation = [0.0; 9];
         rotation.copy_from_slice(act.rotation.as_slice());
-        let id = io.send(ArmGoal {
-            kind: GOAL_EXECUTE,
-            contact: act.point.into(),
-            rotation,
-            primitive,
-            long_horizon: a.long as u32,
-            ..ArmGoal::default()
-        });
-        let decided = now_ns();
         let mut scores = [0.0f32; 9];
         for (s, c) in scores.iter_mut().zip(pipe.candidates()) {
             *s = c.score;
@@ -238,6 +230,29 @@ pub fn run(a: RunArgs) -> Result<(), String> {
             contact: act.point.into(),
             rotation,
         });
+        // The approach starts from the global view's pose whatever the second view was:
+        // from a close-up pose it can sweep the arm into the object. A failed move back
+        // leaves the approach to start where the arm is.
+        let t = Instant::now();
+        let mut retreat_error = None;
+        if view.is_some() {
+            let id = io.send(ArmGoal { kind: GOAL_MOVE_CAMERA, pose: view1_pose, ..ArmGoal::default() });
+            let s = io.outcome(id, Duration::from_secs(30))?;
+            match s.state {
+                STATUS_DONE => {}
+                STATUS_REFUSED | STATUS_FAILED => retreat_error = Some(s.reason().to_string()),
+                _ => return Err(format!("episode {episode}: the arm stopped the move back: {}", s.reason())),
+            }
+        }
+        let retreat_ms = ms(t);
+        let id = io.send(ArmGoal {
+            kind: GOAL_EXECUTE,
+            contact: act.point.into(),
+            rotation,
+            primitive,
+            long_horizon: a.long as u32,
+            ..ArmGoal::default()
+        });
         let t = Instant::now();
         let s = io.outcome(id, Duration::from_secs(90))?;
         let up: Vector3<f64> = act.rotation.column(2).into();
@@ -247,10 +262,10 @@ pub fn run(a: RunArgs) -> Result<(), String> {
             "reason": s.reason(), "contact": s.contact != 0, "moved": s.moved,
             "view": view, "p1": [g.p1.0, g.p1.1], "pixel": [act.pixel.0, act.pixel.1],
             "point": act.point.as_slice(), "up": up.as_slice(), "score": act.score,
-            "refused_views": refusals,
+            "refused_views": refusals, "retreat_error": retreat_error,
             "ms": {"capture_to_prior": prior_ms, "frame_age_at_prior": capture_age_ms,
                    "view_selection": select_ms, "camera_move": move_ms, "refine_act": refine_act_ms,
-                   "execute": ms(t), "decision_latency": (decided - capture2) as f64 / 1e6},
+                   "retreat": retreat_ms, "execute": ms(t), "decision_latency": (decided - capture2) as f64 / 1e6},
         });
         println!("{report}");
     }

@@ -337,6 +337,7 @@ def main():
     ap.add_argument("--eval-every", type=int, default=500)
     ap.add_argument("--ckpt-every", type=int, default=500)
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    ap.add_argument("--init", default=None, help="start from this checkpoint's weights (a fresh optimiser and schedule: fine-tuning)")
     ap.add_argument("--export", default=None, help="write the f16 safetensors here too (default OUT/imagemanip-v1.safetensors)")
     ap.add_argument("--export-only", action="store_true", help="no training: export OUT/last.pt (validated again)")
     args = ap.parse_args()
@@ -366,11 +367,18 @@ def main():
     last = os.path.join(args.out, "last.pt")
     if args.export_only and not os.path.exists(last):
         raise SystemExit(f"--export-only: no checkpoint {last}")
+    init = None
+    if args.init and not ((args.resume or args.export_only) and os.path.exists(last)):
+        ck = torch.load(args.init, map_location=dev, weights_only=True)
+        model.load_state_dict(ck["model"])
+        init = {"checkpoint": args.init, "steps": ck["step"], "wall_s": round(ck["elapsed_s"], 1),
+                "data": ck["args"]["data"], "batch": ck["args"]["batch"]}
     if (args.resume or args.export_only) and os.path.exists(last):
         ck = torch.load(last, map_location=dev, weights_only=True)
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["opt"])
         step, elapsed0 = ck["step"], ck["elapsed_s"]
+        init = ck.get("init")
     # The horizon of the cosine schedule: the step bound, or the steps the time allows
     # (re-estimated as training goes).
     gen = torch.Generator(device=dev).manual_seed(args.seed + step)
@@ -381,7 +389,7 @@ def main():
 
     def save(path):
         torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step,
-                    "elapsed_s": time.time() - start, "config": config, "args": vars(args)}, path + ".tmp")
+                    "elapsed_s": time.time() - start, "config": config, "args": vars(args), "init": init}, path + ".tmp")
         os.replace(path + ".tmp", path)
 
     done = args.export_only
@@ -429,6 +437,7 @@ def main():
         "train_interactions": len(train_set),
         "val_interactions": len(val_set),
         "steps": step,
+        "init": init,
         "batch": args.batch,
         "lr": args.lr,
         "seed": args.seed,

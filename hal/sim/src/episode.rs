@@ -111,6 +111,13 @@ impl Episode {
         look_at(&(target + dir * dist), &target)
     }
 
+    /// Where the camera is now (base frame): the arm's forward kinematics at its measured
+    /// joints, through the hand-eye mount.
+    pub fn camera_pose(&self) -> Isometry3<f64> {
+        let w = self.world.borrow();
+        self.executor.model.o_t_ee(&w.q()) * w.hand_eye.0
+    }
+
     /// Joint angles that put the camera at `cam`.
     pub fn camera_ik(&self, cam: &Isometry3<f64>) -> Result<Vector7, EpisodeError> {
         let w = self.world.borrow();
