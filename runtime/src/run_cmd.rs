@@ -73,13 +73,16 @@ impl Io {
             match got {
                 Wait::Message(Some(r)) => return Ok(r),
                 Wait::Message(None) | Wait::Nothing => {}
-                Wait::Silent(d) => {
-                    // The robot must not act on a world it cannot see: safe stop.
-                    let id = self.send(ArmGoal { kind: GOAL_STOP, ..ArmGoal::default() });
-                    return Err(format!("camera silent for {d:?}: STOP sent to the arm (goal {id})"));
-                }
+                Wait::Silent(d) => return Err(self.stop_for_silent_camera(d, "")),
             }
         }
+    }
+
+    /// The robot must not act on a world it cannot see: STOP (the arm safe-stops), and
+    /// the episode's error.
+    fn stop_for_silent_camera(&mut self, silent: Duration, during: &str) -> String {
+        let id = self.send(ArmGoal { kind: GOAL_STOP, ..ArmGoal::default() });
+        format!("camera silent for {silent:?}{during}: STOP sent to the arm (goal {id})")
     }
 
     fn send(&mut self, mut g: ArmGoal) -> u64 {
@@ -100,8 +103,7 @@ impl Io {
             let seen =
                 self.frames.wait_with(Duration::ZERO, self.camera_deadline, |_, _| ()).map_err(|e| e.to_string())?;
             if let Wait::Silent(d) = seen {
-                let stop = self.send(ArmGoal { kind: GOAL_STOP, ..ArmGoal::default() });
-                return Err(format!("camera silent for {d:?} during goal {id}: STOP sent to the arm (goal {stop})"));
+                return Err(self.stop_for_silent_camera(d, &format!(" during goal {id}")));
             }
             // The arm publishes its state at 1 kHz, idle or moving: silence means it is gone.
             if self.arm_state.latest().map_err(|e| e.to_string())?.is_some() {

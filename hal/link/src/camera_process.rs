@@ -34,7 +34,7 @@ pub fn run(config: &Config) -> Result<(), String> {
             // The device's frame is copied once, into a buffer kept across frames.
             let mut px: Vec<u8> = Vec::new();
             let deadline = Duration::from_millis(config.camera.deadline_ms);
-            let mut silent = false;
+            let mut silence = Silence::default();
             loop {
                 let frame = device
                     .wait_with(period * 2, deadline, |h, src| {
@@ -48,17 +48,11 @@ pub fn run(config: &Config) -> Result<(), String> {
                     Wait::Nothing => continue,
                     // No frames to pass on: the subscribers' own deadlines fire; say why once.
                     Wait::Silent(d) => {
-                        if !silent {
-                            eprintln!("imagemanip-camera: the camera device has been silent for {d:?}");
-                            silent = true;
-                        }
+                        silence.silent(d);
                         continue;
                     }
                 };
-                if silent {
-                    eprintln!("imagemanip-camera: the camera device is back");
-                    silent = false;
-                }
+                silence.frame();
                 if let Some(s) = state.latest().map_err(e)? {
                     last_state = Some(s);
                 }
@@ -124,7 +118,7 @@ pub fn run(config: &Config) -> Result<(), String> {
             let mut tx = links.frame_sender((w * h * 3) as usize).map_err(e)?;
             let deadline = Duration::from_millis(config.camera.deadline_ms);
             let mut last_frame = Instant::now();
-            let mut silent = false;
+            let mut silence = Silence::default();
             loop {
                 if let Some(s) = state.latest().map_err(e)? {
                     last_state = Some(s);
@@ -155,16 +149,33 @@ pub fn run(config: &Config) -> Result<(), String> {
                 }
                 if sent.is_some() {
                     last_frame = Instant::now();
-                    if silent {
-                        eprintln!("imagemanip-camera: the device is back");
-                        silent = false;
-                    }
-                } else if last_frame.elapsed() > deadline && !silent {
-                    // The subscribers' own deadlines fire; say why once.
-                    eprintln!("imagemanip-camera: the device has been silent for {:?}", last_frame.elapsed());
-                    silent = true;
+                    silence.frame();
+                } else if last_frame.elapsed() > deadline {
+                    silence.silent(last_frame.elapsed());
                 }
             }
+        }
+    }
+}
+
+/// A device without frames: the subscribers' own deadlines fire; the log says why, once
+/// per silence, and says when it is back.
+#[derive(Default)]
+struct Silence {
+    silent: bool,
+}
+
+impl Silence {
+    fn silent(&mut self, for_: Duration) {
+        if !self.silent {
+            eprintln!("imagemanip-camera: the camera device has been silent for {for_:?}");
+            self.silent = true;
+        }
+    }
+    fn frame(&mut self) {
+        if self.silent {
+            eprintln!("imagemanip-camera: the camera device is back");
+            self.silent = false;
         }
     }
 }
