@@ -34,6 +34,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    imagemanip_link::config::end_quietly_on_closed_stdout();
     let cli = Cli::parse();
     let r = match cli.command {
         Command::Robot(c) => robot::run(c),

@@ -146,3 +146,25 @@ fn every_named_defect_is_one_line_and_exit_2() {
     assert!(err.contains("global os.system") && err.contains("refused"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn a_reader_that_closes_stdout_ends_the_command_quietly() {
+    use std::io::Read;
+    use std::os::unix::process::ExitStatusExt;
+    let w = concat!(env!("CARGO_MANIFEST_DIR"), "/../weights/trained/imagemanip-v1-128.safetensors");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_imagemanip"))
+        .args(["weights", "inspect", w])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // The reader hangs up before the first line (as `| head -0`): the process has not
+    // even loaded the file yet.
+    drop(child.stdout.take());
+    let mut err = String::new();
+    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    let status = child.wait().unwrap();
+    assert!(!err.contains("panicked"), "{err}");
+    // Ended by SIGPIPE (13 on Linux), as a C tool is.
+    assert_eq!(status.signal(), Some(13), "{status:?}: {err}");
+}

@@ -143,6 +143,7 @@ enum Cmd {
 }
 
 fn main() -> ExitCode {
+    imagemanip_link::config::end_quietly_on_closed_stdout();
     match run_cli(Cli::parse()) {
         Ok(code) => code,
         Err(e) => {

@@ -195,6 +195,16 @@ pub fn process_main(
     }
 }
 
+/// A reader that closes our stdout (`| head`) ends the process quietly, as it does a C
+/// tool, instead of a panic in `println!` (Rust ignores SIGPIPE by default).
+pub fn end_quietly_on_closed_stdout() {
+    // SAFETY: sets one signal's disposition to its default at start-up, before any
+    // thread exists; no handler code runs.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 /// Pin this thread to `cpu` and run it at SCHED_FIFO `priority` (0: leave as is).
 /// Failing (no permission) is reported, not fatal: the loop still runs, less strictly.
 pub fn realtime(cpu: i32, priority: i32) -> Vec<String> {

@@ -35,6 +35,7 @@ struct Args {
 const STOP: u64 = u64::MAX;
 
 fn main() -> ExitCode {
+    imagemanip_link::config::end_quietly_on_closed_stdout();
     let a = Args::parse();
     let r = match a.role.as_deref() {
         Some("receiver") => receiver(a.stream.as_deref().unwrap_or(""), a.prefix.as_deref().unwrap_or("")),
