@@ -34,6 +34,10 @@ pub struct Row {
     pub successes: usize,
     pub success_rate: f64,
     pub errors: usize,
+    /// Episodes that took a second view (the others used view 1 again).
+    pub second_views: usize,
+    /// Episodes whose action the robot ended (a collision reflex or a limit).
+    pub robot_aborts: usize,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub absrel_d1: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -105,6 +109,8 @@ pub fn run(cfg: &EvalConfig) -> Result<Table, String> {
             successes,
             success_rate: successes as f64 / picked.len().max(1) as f64,
             errors: picked.len() - ok.len(),
+            second_views: ok.iter().filter(|r| r.next_view.is_some()).count(),
+            robot_aborts: ok.iter().filter(|r| r.robot_abort).count(),
             absrel_d1: mean(&|r| r.absrel_d1),
             absrel_d2: mean(&|r| r.absrel_d2),
         }
@@ -151,8 +157,8 @@ pub fn format(t: &Table) -> String {
     }
     s += &format!("  [{:.0} s]\n", t.seconds);
     s += &format!(
-        "{:<10} {:<7} {:<5} {:>8} {:>9} {:>7} {:>9} {:>9}\n",
-        "category", "split", "task", "episodes", "success", "errors", "AbsRel1", "AbsRel2"
+        "{:<10} {:<7} {:<5} {:>8} {:>9} {:>7} {:>7} {:>7} {:>9} {:>9}\n",
+        "category", "split", "task", "episodes", "success", "errors", "view 2", "aborts", "AbsRel1", "AbsRel2"
     );
     let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3}"));
     for r in t.rows.iter().chain(&t.splits) {
@@ -161,13 +167,15 @@ pub fn format(t: &Table) -> String {
             Split::Unseen => "unseen",
         };
         s += &format!(
-            "{:<10} {:<7} {:<5} {:>8} {:>9.3} {:>7} {:>9} {:>9}\n",
+            "{:<10} {:<7} {:<5} {:>8} {:>9.3} {:>7} {:>7} {:>7} {:>9} {:>9}\n",
             r.category,
             split,
             r.task,
             r.episodes,
             r.success_rate,
             r.errors,
+            r.second_views,
+            r.robot_aborts,
             f(r.absrel_d1),
             f(r.absrel_d2)
         );

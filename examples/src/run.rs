@@ -83,6 +83,8 @@ pub struct Report {
     pub contact: bool,
     pub steps: u64,
     pub stop: String,
+    /// The robot ended the action (a collision reflex or a limit).
+    pub robot_abort: bool,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub next_view: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -229,6 +231,7 @@ pub fn episode(
             contact: false,
             steps: e.steps,
             stop: "no action (nothing on the object to choose)".into(),
+            robot_abort: false,
         },
     };
     st.execute = ms(t);
@@ -244,6 +247,7 @@ pub fn episode(
         contact: result.contact,
         steps: result.steps,
         stop: result.stop,
+        robot_abort: result.robot_abort,
         next_view,
         absrel_d1,
         absrel_d2,

@@ -151,6 +151,11 @@ fn eval_prints_a_row_per_category_and_task_and_one_per_split() {
     assert_eq!(rows[0]["split"], "seen");
     assert_eq!(rows[1]["split"], "unseen");
     assert_eq!(rows[0]["episodes"], 2);
+    // The random policy never takes a second view; aborts are counted, at most one per episode.
+    for r in rows {
+        assert_eq!(r["second_views"], 0, "{r}");
+        assert!(r["robot_aborts"].as_u64().unwrap() <= 2, "{r}");
+    }
     assert_eq!(v["splits"].as_array().unwrap().len(), 2);
 }
 

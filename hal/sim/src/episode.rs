@@ -37,6 +37,8 @@ pub struct EpisodeResult {
     /// Control ticks (1 ms) the robot ran.
     pub steps: u64,
     pub stop: String,
+    /// The robot itself ended the action: a collision reflex or a limit.
+    pub robot_abort: bool,
 }
 
 pub struct Episode {
@@ -163,6 +165,7 @@ impl Episode {
                     contact: w.touching_object(),
                     steps: self.steps,
                     stop: e.to_string(),
+                    robot_abort: matches!(e, ExecError::Arm(imagemanip_hal::ArmError::Reflex { .. })),
                 };
                 return Ok((None, result));
             }
@@ -182,6 +185,7 @@ impl Episode {
             contact: outcome.contact,
             steps: self.steps,
             stop: format!("{:?}", outcome.stop),
+            robot_abort: false,
         };
         Ok((Some(outcome), result))
     }
