@@ -27,6 +27,7 @@ import json, sys
 t = json.load(open(sys.argv[1]))
 for r in t["splits"]:
     print(f'  {r["split"]:6} {r["task"]:4} success {r["success_rate"]:.3f} of {r["episodes"]}'
+          f'  second views {r["second_views"]}  robot aborts {r["robot_aborts"]}'
           + (f'  AbsRel D1 {r["absrel_d1"]:.3f} D2 {r["absrel_d2"]:.3f}' if r.get("absrel_d1") is not None else ''))
 print(f'  [{t["seconds"]:.0f} s]')
 PY
