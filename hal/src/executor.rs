@@ -40,6 +40,9 @@ pub struct Action {
 #[derive(Clone, Copy, Debug)]
 pub struct ExecConfig {
     pub pre_contact: f64,
+    /// How far past X the guarded approach may go looking for contact (m). X comes from
+    /// a depth network whose error at 0.6 m is about 0.1-0.2 m (AbsRel 0.2-0.3): at
+    /// 0.05 m most misses were approaches that stopped short of the surface.
     pub approach_past: f64,
     pub approach_speed: f64,
     /// Force against the approach direction that counts as contact (N).
@@ -64,7 +67,7 @@ impl Default for ExecConfig {
     fn default() -> Self {
         Self {
             pre_contact: 0.10,
-            approach_past: 0.05,
+            approach_past: 0.15,
             approach_speed: 0.05,
             contact_force: 5.0,
             push_distance: 0.05,
