@@ -3,8 +3,8 @@
 # check. Idempotent: an existing data folder is reused, an existing run continues from
 # its checkpoint (a finished one is only exported again).
 #
-#   ./scripts/train.sh                          # the bundled default: 2 CPU cores, ~80 min
-#   DEVICE=cuda BATCH=64 WORKERS=8 MINUTES=0 STEPS=20000 ./scripts/train.sh
+#   ./scripts/train.sh            # the bundled default: 2 CPU cores, ~3 h (two stages, docs/TRAINING.md)
+#   DEVICE=cuda BATCH=64 WORKERS=8 MINUTES=0 STEPS=20000 MORE_EPISODES=0 ./scripts/train.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 

@@ -138,6 +138,7 @@ fn run() -> Result<bool, String> {
                 line["reason"] = r["reason"].clone();
                 line["contact"] = r["contact"].clone();
                 line["view"] = r["view"].clone();
+                line["retreat_error"] = r["retreat_error"].clone();
                 line["ms"] = r["ms"].clone();
                 ok
             }
