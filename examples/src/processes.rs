@@ -20,16 +20,13 @@ pub fn bin_dir() -> PathBuf {
     d
 }
 
-/// The processes' binaries, built with this build's profile if any is missing (as
-/// `cargo run --example mock_loop` builds only the example).
+/// The processes' binaries, brought up to date with this build's profile (`cargo run
+/// --example mock_loop` builds only the example).
 pub fn ensure_built() -> Result<(), String> {
-    let names = ["imagemanip", "imagemanip-arm", "imagemanip-camera", "imagemanip-sim"];
-    if names.iter().all(|n| bin_dir().join(n).exists()) {
-        return Ok(());
-    }
+    // Always through cargo, which knows what is stale: binaries that merely exist may be
+    // older than the code (a mock_loop once ran an arm built before the latest change).
     let profile = bin_dir().file_name().and_then(|n| n.to_str()).unwrap_or("release").to_string();
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    eprintln!("building the processes' binaries (profile {profile})");
     let st = Command::new(cargo)
         .args(["build", "--profile", if profile == "debug" { "dev" } else { &profile }])
         .args(["-p", "imagemanip-link", "-p", "imagemanip-runtime", "-p", "imagemanip-examples", "--bins"])
