@@ -52,6 +52,9 @@ impl LinkPlant {
     pub fn refresh(&mut self) {
         if let Ok(Some(m)) = self.state.latest() {
             self.last = m;
+            // States flow again: a loss ended the motion it happened in (a reflex the
+            // arm recovers from), not every later one.
+            self.lost = None;
         }
     }
 }
