@@ -371,10 +371,13 @@ proptest! {
             let c = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
             dot(c, c).sqrt()
         };
+        // f32 Gram-Schmidt loses orthogonality in proportion to the pair's conditioning
+        // |b| / |b's part normal to a| (a near-parallel pair once failed a flat 1e-5).
+        let kappa = (dot(b, b).sqrt() * na / cross_norm.max(f32::MIN_POSITIVE)).max(1.0);
         match rotation_from_6d(a, b) {
             Ok([f, l, u]) => {
                 for (x, y, want) in [(f, f, 1.0), (l, l, 1.0), (u, u, 1.0), (f, l, 0.0), (f, u, 0.0), (l, u, 0.0)] {
-                    prop_assert!((dot(x, y) - want).abs() < 1e-5);
+                    prop_assert!((dot(x, y) - want).abs() < 1e-5 * kappa, "{x:?} . {y:?}, kappa {kappa}");
                 }
                 // Right-handed: forward x left = up; up is a's direction.
                 let c = [f[1] * l[2] - f[2] * l[1], f[2] * l[0] - f[0] * l[2], f[0] * l[1] - f[1] * l[0]];
