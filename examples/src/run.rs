@@ -10,7 +10,7 @@ use imagemanip_sim::episode::{Episode, EpisodeSpec};
 use imagemanip_sim::policy;
 use imagemanip_sim::scene::Rng;
 use imagemanip_sim::Split;
-use nalgebra::{Isometry3, Matrix4, Rotation3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion};
 use rand::{RngExt, SeedableRng};
 use serde::Serialize;
 use std::path::Path;
@@ -132,6 +132,7 @@ pub fn episode(
         images::labels_png(&dir.join("labels1.png"), &view1.labels, k.width, k.height)?;
     }
     let mut rng = Rng::seed_from_u64(spec.seed ^ 0xAC7_10F);
+    let cam1 = from_column_major(&view1.info.o_t_cam).ok_or("view 1's camera pose is not rigid")?;
     let (mut next_view, mut absrel_d1, mut absrel_d2) = (None, None, None);
     let mut view_errors = Vec::new();
     let mut retreat_error = None;
@@ -203,7 +204,6 @@ pub fn episode(
                 // The approach starts from the global view's pose whatever the second
                 // view was: from a close-up pose it can sweep the arm into the object.
                 let t = Instant::now();
-                let cam1 = from_column_major(&view1.info.o_t_cam).ok_or("view 1's camera pose is not rigid")?;
                 if let Err(err) = e.move_camera(&cam1) {
                     retreat_error = Some(format!("back to the global view: {err}"));
                 }
@@ -218,10 +218,8 @@ pub fn episode(
         }
     };
     // How far the camera is from the global view's pose as the approach starts.
-    let approach_offset_m = (kind == PolicyKind::Model).then(|| {
-        let cam1 = Matrix4::from_column_slice(&view1.info.o_t_cam);
-        (e.camera_pose().translation.vector - cam1.fixed_view::<3, 1>(0, 3)).norm()
-    });
+    let approach_offset_m =
+        (kind == PolicyKind::Model).then(|| (e.camera_pose().translation.vector - cam1.translation.vector).norm());
     let t = Instant::now();
     let result = match action {
         Some(a) => e.execute(&a).map_err(|e| e.to_string())?.1,

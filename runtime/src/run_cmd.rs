@@ -85,6 +85,19 @@ impl Io {
         format!("camera silent for {silent:?}{during}: STOP sent to the arm (goal {id})")
     }
 
+    /// Move the camera to `pose` (column-major O_T_cam): `Ok(Ok(when done, ns))`;
+    /// `Ok(Err(why))` when the arm refused or failed it (the episode goes on); `Err`
+    /// when the arm stopped (a safe stop: the episode ends).
+    fn move_camera(&mut self, pose: [f64; 16], episode: u64, what: &str) -> Result<Result<u64, String>, String> {
+        let id = self.send(ArmGoal { kind: GOAL_MOVE_CAMERA, pose, ..ArmGoal::default() });
+        let s = self.outcome(id, Duration::from_secs(30))?;
+        match s.state {
+            STATUS_DONE => Ok(Ok(s.stamp_ns)),
+            STATUS_REFUSED | STATUS_FAILED => Ok(Err(s.reason().to_string())),
+            _ => Err(format!("episode {episode}: the arm stopped {what}: {}", s.reason())),
+        }
+    }
+
     fn send(&mut self, mut g: ArmGoal) -> u64 {
         self.goal_id += 1;
         g.id = self.goal_id;
@@ -186,15 +199,12 @@ pub fn run(a: RunArgs) -> Result<(), String> {
             m.fixed_view_mut::<3, 3>(0, 0).copy_from(&c.rotation);
             m.fixed_view_mut::<3, 1>(0, 3).copy_from(&c.centre);
             pose.copy_from_slice(m.as_slice());
-            let id = io.send(ArmGoal { kind: GOAL_MOVE_CAMERA, pose, ..ArmGoal::default() });
-            let s = io.outcome(id, Duration::from_secs(30))?;
-            match s.state {
-                STATUS_DONE => {
-                    chosen = Some((i, s.stamp_ns));
+            match io.move_camera(pose, episode, "the camera move")? {
+                Ok(done_ns) => {
+                    chosen = Some((i, done_ns));
                     break;
                 }
-                STATUS_REFUSED | STATUS_FAILED => refusals.push(format!("candidate {i}: {}", s.reason())),
-                _ => return Err(format!("episode {episode}: the arm stopped the camera move: {}", s.reason())),
+                Err(why) => refusals.push(format!("candidate {i}: {why}")),
             }
         }
         let move_ms = ms(t);
@@ -238,13 +248,7 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         let t = Instant::now();
         let mut retreat_error = None;
         if view.is_some() {
-            let id = io.send(ArmGoal { kind: GOAL_MOVE_CAMERA, pose: view1_pose, ..ArmGoal::default() });
-            let s = io.outcome(id, Duration::from_secs(30))?;
-            match s.state {
-                STATUS_DONE => {}
-                STATUS_REFUSED | STATUS_FAILED => retreat_error = Some(s.reason().to_string()),
-                _ => return Err(format!("episode {episode}: the arm stopped the move back: {}", s.reason())),
-            }
+            retreat_error = io.move_camera(view1_pose, episode, "the move back")?.err();
         }
         let retreat_ms = ms(t);
         let id = io.send(ArmGoal {

@@ -367,13 +367,14 @@ def main():
     last = os.path.join(args.out, "last.pt")
     if args.export_only and not os.path.exists(last):
         raise SystemExit(f"--export-only: no checkpoint {last}")
+    resuming = (args.resume or args.export_only) and os.path.exists(last)
     init = None
-    if args.init and not ((args.resume or args.export_only) and os.path.exists(last)):
+    if args.init and not resuming:
         ck = torch.load(args.init, map_location=dev, weights_only=True)
         model.load_state_dict(ck["model"])
         init = {"checkpoint": args.init, "steps": ck["step"], "wall_s": round(ck["elapsed_s"], 1),
                 "data": ck["args"]["data"], "batch": ck["args"]["batch"]}
-    if (args.resume or args.export_only) and os.path.exists(last):
+    if resuming:
         ck = torch.load(last, map_location=dev, weights_only=True)
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["opt"])
