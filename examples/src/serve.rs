@@ -46,7 +46,12 @@ pub fn serve(prefix: &str, image: u32, frame_hz: f64) -> Result<(), String> {
     let mut part_start = ep.world.borrow().truth().part_pose;
     let mut hold: Vector7 = ep.world.borrow().q();
     let mut seq = 0u64;
-    let mut last_command = Instant::now() - Duration::from_secs(1);
+    // A command stepped the physics since the last idle tick: the next idle tick takes
+    // the hold where the arm is then. Not a wall-clock window: a simulator descheduled
+    // for a few ms after a loop's last command held a stale pose, and the hold dragged
+    // the arm back toward it at ~1 rad/s (the next motion then started moving and hit
+    // joint 6's torque limit in its first ticks).
+    let mut commanded = false;
     let mut next_tick = Instant::now();
     let mut next_frame = Instant::now();
     let mut next_report = Instant::now();
@@ -92,12 +97,12 @@ pub fn serve(prefix: &str, image: u32, frame_hz: f64) -> Result<(), String> {
             Wait::Message(c) if c.brake != 0 && c.layout == LAYOUT => {
                 // Brakes: the arm stays where it is now, whatever the last loop did.
                 hold = ep.world.borrow().q();
-                last_command = Instant::now() - Duration::from_secs(1);
+                commanded = false;
                 false
             }
             Wait::Message(c) if c.answers == seq && c.layout == LAYOUT => {
                 ep.world.borrow_mut().step(&c.tau_J);
-                last_command = Instant::now();
+                commanded = true;
                 true
             }
             _ => false,
@@ -106,7 +111,7 @@ pub fn serve(prefix: &str, image: u32, frame_hz: f64) -> Result<(), String> {
         if idle {
             let mut w = ep.world.borrow_mut();
             // Commands stopped: the robot holds where the last loop left it.
-            if last_command.elapsed() < Duration::from_millis(5) {
+            if std::mem::take(&mut commanded) {
                 hold = w.q();
             }
             w.idle(&hold, 1);
