@@ -5,11 +5,14 @@
 //!    along a minimum-jerk trajectory).
 //! 2. Approach along `up` (Cartesian impedance, set-point advancing at constant speed)
 //!    until the estimated external force against `up` exceeds the contact threshold,
-//!    or 0.05 m past X: no contact is a miss, reported as such (self-correction).
+//!    or `approach_past` (0.15 m) past X: no contact is a miss, reported as such
+//!    (self-correction).
 //! 3. Push: a further 0.05 m along up. Pull: grasp, then back along -up.
-//! 4. Long horizon: every tick the set-point is the current EE position advanced by
-//!    `lead` along the blend of the target direction and the observed motion direction
-//!    (current - previous), so a door's arc is followed without a model of its hinge.
+//! 4. Long horizon: every tick the set-point advances by at most `long_speed * dt`
+//!    along the blend of the target direction and the observed motion direction
+//!    (current - previous), at most `lead` ahead of the hand, so a door's arc is
+//!    followed without a model of its hinge; it ends after `long_distance` of path, or
+//!    when the part stops moving or pushes back beyond `stall_force` (at its stop).
 
 use crate::arm::{Arm, ArmError, Gripper, GripperError, Torques};
 use crate::control::{pose_of, q_dq, CartesianImpedance, JointImpedance, MinJerk};
@@ -51,8 +54,20 @@ pub struct ExecConfig {
     pub pull_distance: f64,
     /// EE path length of the long-horizon loop (m).
     pub long_distance: f64,
-    /// How far ahead of the EE the long-horizon set-point leads (m).
+    /// How far ahead of the EE the long-horizon set-point may lead (m): the most force
+    /// the loop asks for when the part is blocked is `k_t * lead`.
     pub lead: f64,
+    /// Fastest the long-horizon set-point advances (m/s). A set-point always `lead`
+    /// ahead of the hand accelerates it to ~0.4 m/s, and a part slammed into its stop
+    /// at that speed tripped the 60 N reflex.
+    pub long_speed: f64,
+    /// The long-horizon loop ends when the hand has moved less than `stall_distance` in
+    /// the last `stall_time`: the part is at its limit or blocked.
+    pub stall_distance: f64,
+    pub stall_time: Duration,
+    /// It also ends when the part resists harder than this (N): it has hit its stop.
+    /// Below the collision reflex (60 N), which would otherwise end the motion.
+    pub stall_force: f64,
     /// Weight of the target direction against the observed motion (0..1).
     pub blend: f64,
     pub grasp_force: f64,
@@ -74,6 +89,10 @@ impl Default for ExecConfig {
             pull_distance: 0.05,
             long_distance: 0.25,
             lead: 0.03,
+            long_speed: 0.05,
+            stall_distance: 0.002,
+            stall_time: Duration::from_millis(500),
+            stall_force: 40.0,
             blend: 0.5,
             grasp_force: 20.0,
             free_speed: 0.3,
@@ -99,6 +118,9 @@ pub enum Stop {
     GraspFailed,
     /// A phase ran past its timeout.
     Timeout(&'static str),
+    /// The long-horizon loop stopped making progress before its distance: the part is
+    /// at its limit or blocked (the hand stops instead of pressing on to a reflex).
+    Stalled,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -219,8 +241,10 @@ impl Executor {
         Ok(if timed_out { Stop::Timeout("primitive") } else { Stop::Completed })
     }
 
-    /// The long-horizon loop: set-point = current + lead * normalise(blend * target +
-    /// (1 - blend) * observed motion), orientation following the EE's own.
+    /// The long-horizon loop: the set-point advances at most `long_speed * dt` along
+    /// normalise(blend * target + (1 - blend) * observed motion), never more than `lead`
+    /// ahead of the hand; orientation following the EE's own; until `long_distance` of
+    /// path or a stall.
     fn force_feedback(
         &self,
         arm: &mut dyn Arm,
@@ -230,12 +254,17 @@ impl Executor {
     ) -> Result<Stop, ExecError> {
         let c = self.config;
         let mut prev = pos(&arm.read_once()?);
+        let mut set_point = prev;
         let mut motion = target;
         let mut path = 0.0;
-        let mut last_sample = 0.0;
+        let (mut last_sample, mut last_t) = (0.0, 0.0);
+        let (mut progress_path, mut progress_t) = (0.0, 0.0);
+        let mut stalled = false;
         let mut orientation = rot;
         let timed_out = self.cartesian(arm, ticks, |s, t| {
             let x = pos(s);
+            let dt = t - last_t;
+            last_t = t;
             // Sample the motion direction every 20 ms: per-tick differences are noise.
             if t - last_sample >= 0.02 {
                 let d = x - prev;
@@ -251,11 +280,24 @@ impl Executor {
             if path >= c.long_distance {
                 return None;
             }
+            if path - progress_path >= c.stall_distance {
+                (progress_path, progress_t) = (path, t);
+            }
+            if t - progress_t >= c.stall_time.as_secs_f64() || -force(s).dot(&target) > c.stall_force {
+                stalled = true;
+                return None;
+            }
             let blend = target * c.blend + motion * (1.0 - c.blend);
             let dir = if blend.norm() > 1e-6 { blend.normalize() } else { target };
-            Some(Isometry3::from_parts(Translation3::from(x + dir * c.lead), orientation))
+            let ahead = set_point + dir * (c.long_speed * dt) - x;
+            set_point = x + ahead * (c.lead / ahead.norm().max(c.lead));
+            Some(Isometry3::from_parts(Translation3::from(set_point), orientation))
         })?;
-        Ok(if timed_out { Stop::Timeout("force-feedback loop") } else { Stop::Completed })
+        Ok(match (timed_out, stalled) {
+            (true, _) => Stop::Timeout("force-feedback loop"),
+            (false, true) => Stop::Stalled,
+            (false, false) => Stop::Completed,
+        })
     }
 
     /// Run Cartesian impedance toward `setpoint(state, t)` until it returns None.

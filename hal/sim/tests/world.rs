@@ -118,6 +118,22 @@ fn the_oracle_pulls_a_door_open_in_long_horizon_mode() {
 }
 
 #[test]
+fn long_horizon_pushes_end_at_the_parts_stop_not_in_a_reflex() {
+    // Drawers pushed shut and fridge doors pushed closed: the loop pressed on at ~0.4
+    // m/s and the part's stop tripped the 60 N reflex in about half of these seeds.
+    let mut failures = Vec::new();
+    for (c, seed) in (1_000_000..1_000_006).flat_map(|s| [(Category::Drawer, s), (Category::Fridge, s)]) {
+        let mut e = Episode::new(EpisodeSpec { long: true, ..spec(c, Task::Push, seed) }).unwrap();
+        let a = policy::oracle(&e.world.borrow().truth(), Task::Push, true);
+        let (_, r) = e.execute(&a).unwrap();
+        if !r.success || r.robot_abort {
+            failures.push(format!("{c:?} {seed}: {r:?}"));
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+#[test]
 fn the_camera_pose_is_the_arms_pose_times_the_hand_eye_transform() {
     let e = Episode::new(spec(Category::Fridge, Task::Push, 0)).unwrap();
     let w = e.world.borrow();
