@@ -1,17 +1,22 @@
 #!/usr/bin/env bash
 # The paper's Tables I and II in our world (docs/RESULTS.md): success per category and
-# split for push and pull, for the random policy and the model without a next view,
-# with a random next view, with the selected next view, and with ground-truth depth;
-# AbsRel of D1 and D2. Held-out seeds from 1 000 000; every category (door and drawer
-# seen in training, fridge and oven not). One JSON per row into $OUT.
+# split for push and pull, for the random policy, the model without a next view, with a
+# random next view, with the selected next view, and with ground-truth depth, and the
+# oracle; AbsRel of D1 and D2; and the paired comparison of the selected next view with
+# none (the same seeds, McNemar's exact test). Held-out seeds from 1 000 000; every
+# category (door and drawer seen in training, fridge and oven not). One JSON per row,
+# and each row's failed episodes, into $OUT.
 #
-#   ./scripts/eval-model.sh                 # 50 episodes per category and task
-#   EPISODES=100 WEIGHTS=w.safetensors OUT=runs/eval ./scripts/eval-model.sh
+#   ./scripts/eval-model.sh                 # 200 episodes per category and task (~25 min)
+#   LONG=1 OUT=runs/eval-long ./scripts/eval-model.sh     # long-horizon mode
+#   EPISODES=50 WEIGHTS=w.safetensors OUT=runs/eval ./scripts/eval-model.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
-episodes=${EPISODES:-50}
+episodes=${EPISODES:-200}
 weights=${WEIGHTS:-weights/trained/imagemanip-v1-128.safetensors}
 out=${OUT:-runs/eval}
+long=()
+if [ -n "${LONG:-}" ]; then long=(--long); fi
 # The random policy renders at the model's input size, so that both see the same images.
 size=${IMAGE:-128}
 mkdir -p "$out"
@@ -21,7 +26,7 @@ sim=./target/release/imagemanip-sim
 run() { # name, then eval arguments
     local name=$1; shift
     echo "== $name"
-    "$sim" eval --episodes "$episodes" --json "$@" > "$out/$name.json"
+    "$sim" eval --episodes "$episodes" --json --failures ${long[@]+"${long[@]}"} "$@" > "$out/$name.json" 2> "$out/$name.failures"
     python3 - "$out/$name.json" <<'PY'
 import json, sys
 t = json.load(open(sys.argv[1]))
@@ -37,3 +42,23 @@ run model-no-view --policy model --weights "$weights" --next-view none
 run model-random-view --policy model --weights "$weights" --next-view random
 run model-selected-view --policy model --weights "$weights" --next-view selected
 run model-depth-truth --policy model --weights "$weights" --next-view selected --depth truth
+run oracle --policy oracle --image "$size"
+echo "== selected next view against none, paired by seed"
+python3 - "$out" <<'PY'
+import json, math, sys
+def failed(name):
+    out = set()
+    for line in open(f"{sys.argv[1]}/{name}.failures"):
+        if line.startswith("failed: "):
+            e = json.loads(line[len("failed: "):])
+            out.add((e["split"], e["task"], e["category"], e["seed"]))
+    return out
+none, sel = failed("model-no-view"), failed("model-selected-view")
+keys = sorted({k[:3] for k in none | sel})
+for split, task, cat in [(s, t, None) for s, t in sorted({k[:2] for k in keys})] + keys:
+    m = lambda f: {k for k in f if k[:2] == (split, task) and cat in (None, k[2])}
+    a, b = len(m(none) - m(sel)), len(m(sel) - m(none))  # fixed by the view, broken by it
+    n, k = a + b, min(a, b)
+    p = min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2 ** n) if n else 1.0
+    print(f"  {split:6} {task:4} {cat or 'all':6} the view fixes {a:3}, breaks {b:3}: McNemar exact p = {p:.2g}")
+PY
