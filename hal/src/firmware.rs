@@ -23,6 +23,14 @@ pub trait Plant {
     fn fault(&self) -> Option<(Errors, String)> {
         None
     }
+    /// One 1 ms tick of the robot's own hold at `q` (between motions the robot holds
+    /// position): a joint PD through the motors.
+    fn hold(&mut self, q: &[f64; N]) {
+        use crate::model::params::{HOLD_D, HOLD_K};
+        let s = self.sense();
+        let tau: [f64; N] = std::array::from_fn(|i| HOLD_K[i] * (q[i] - s.q[i]) - HOLD_D[i] * s.dq[i]);
+        self.actuate(&tau);
+    }
 }
 
 pub struct Firmware {
@@ -60,13 +68,9 @@ impl Firmware {
         plant: &mut dyn Plant,
         callback: &mut dyn FnMut(&RobotState, Duration) -> Torques,
     ) -> Result<(), ArmError> {
-        if self.mode == RobotMode::Reflex {
-            return Err(ArmError::NeedsRecovery);
-        }
-        self.mode = RobotMode::Move;
+        self.begin_motion()?;
         // libfranka shapes against the last commanded torque: zero when idle.
         self.shaper.reset(Some([0.0; N]));
-        let guard = LimitGuard;
         let mut period = Duration::ZERO;
         let mut deadline = Instant::now();
         loop {
@@ -84,24 +88,54 @@ impl Firmware {
             let s = self.state(plant);
             let out = callback(&s, period);
             let tau = self.shaper.shape(out.tau_J);
-            if let Err(e) = guard.check(&s, &tau) {
-                let errors = match &e {
-                    ArmError::Reflex { errors, .. } => *errors,
-                    _ => Errors::default(),
-                };
-                return Err(self.reflex(plant, errors, e.to_string()));
-            }
-            self.collision_reflex(plant, &s)?;
-            if let Some((errors, what)) = plant.fault() {
-                return Err(self.reflex(plant, errors, what));
-            }
-            plant.actuate(&tau);
+            self.tick(plant, &s, &tau)?;
             period = Duration::from_millis(1);
             if out.finished {
-                self.mode = RobotMode::Idle;
+                self.finish_motion();
                 return Ok(());
             }
         }
+    }
+
+    /// A motion starts (the robot's Move): refused while a reflex stands.
+    pub fn begin_motion(&mut self) -> Result<(), ArmError> {
+        if self.mode == RobotMode::Reflex {
+            return Err(ArmError::NeedsRecovery);
+        }
+        self.mode = RobotMode::Move;
+        Ok(())
+    }
+
+    /// The motion ended as asked: the robot is idle (and holds).
+    pub fn finish_motion(&mut self) {
+        if self.mode == RobotMode::Move {
+            self.mode = RobotMode::Idle;
+        }
+    }
+
+    /// The robot's side of one tick under a user's torque `tau` (already shaped): the
+    /// limit guard on the state `s` and on `tau`, the collision reflexes, the plant's
+    /// own fault; then the plant actuates. A trip ends the motion in Reflex, braked.
+    pub fn tick(&mut self, plant: &mut dyn Plant, s: &RobotState, tau: &[f64; N]) -> Result<(), ArmError> {
+        if let Err(e) = LimitGuard.check(s, tau) {
+            let errors = match &e {
+                ArmError::Reflex { errors, .. } => *errors,
+                _ => Errors::default(),
+            };
+            return Err(self.reflex(plant, errors, e.to_string()));
+        }
+        self.collision_reflex(plant, s)?;
+        if let Some((errors, what)) = plant.fault() {
+            return Err(self.reflex(plant, errors, what));
+        }
+        plant.actuate(tau);
+        Ok(())
+    }
+
+    /// A reflex raised from outside the tick (the FCI emulator's communication
+    /// constraints): Reflex mode, brakes, the error.
+    pub fn trip(&mut self, plant: &mut dyn Plant, errors: Errors, what: String) -> ArmError {
+        self.reflex(plant, errors, what)
     }
 
     fn collision_reflex(&mut self, plant: &mut dyn Plant, s: &RobotState) -> Result<(), ArmError> {

@@ -27,6 +27,9 @@ pub struct Errors {
     pub joint_reflex: bool,
     pub communication_constraints_violation: bool,
     pub unreachable_target: bool,
+    /// A robot error the HAL has no name for; the backend's message names it (FCI:
+    /// libfranka's name of the bit).
+    pub other: bool,
 }
 
 impl Errors {
@@ -46,6 +49,7 @@ impl std::fmt::Display for Errors {
             (self.joint_reflex, "joint_reflex"),
             (self.communication_constraints_violation, "communication_constraints_violation"),
             (self.unreachable_target, "unreachable_target"),
+            (self.other, "other"),
         ];
         let mut first = true;
         for (on, n) in names {

@@ -24,6 +24,7 @@ fn error_bits(e: &Errors) -> u32 {
         e.joint_reflex,
         e.communication_constraints_violation,
         e.unreachable_target,
+        e.other,
     ]
     .iter()
     .enumerate()
@@ -42,6 +43,7 @@ fn errors_of(bits: u32) -> Errors {
         joint_reflex: b(5),
         communication_constraints_violation: b(6),
         unreachable_target: b(7),
+        other: b(8),
     }
 }
 

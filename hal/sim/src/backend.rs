@@ -12,7 +12,7 @@ use std::rc::Rc;
 
 pub type Shared = Rc<RefCell<World>>;
 
-pub struct WorldPlant(Shared);
+pub struct WorldPlant(pub Shared);
 
 impl Plant for WorldPlant {
     fn sense(&self) -> RobotState {
@@ -26,6 +26,9 @@ impl Plant for WorldPlant {
         let mut w = self.0.borrow_mut();
         let q = w.q();
         w.idle(&q, 20);
+    }
+    fn hold(&mut self, q: &[f64; N]) {
+        self.0.borrow_mut().idle(&(*q).into(), 1);
     }
 }
 

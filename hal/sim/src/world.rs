@@ -8,7 +8,7 @@ use crate::observer::{wrench, MomentumObserver};
 use crate::scene::SceneSpec;
 use imagemanip_hal::camera::HandEye;
 use imagemanip_hal::model::kinematics::to_column_major;
-use imagemanip_hal::model::params::{GRIPPER_MAX_WIDTH, N, TCP_D};
+use imagemanip_hal::model::params::{GRIPPER_MAX_WIDTH, HOLD_D, HOLD_K, N, TCP_D};
 use imagemanip_hal::model::{Panda, Vector6, Vector7};
 use imagemanip_hal::state::RobotState;
 use mujoco_rs::prelude::*;
@@ -67,10 +67,6 @@ const GRASP_D: f64 = 60.0;
 const GRASP_MU: f64 = 1.0;
 /// A gap beyond this (m) means the handle slipped out of the fingers.
 const GRASP_LOST: f64 = 0.025;
-
-/// The hold of an idle arm (libfranka's joint impedance example gains).
-const HOLD_K: [f64; N] = [600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0];
-const HOLD_D: [f64; N] = [50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0];
 
 pub struct World {
     pub spec: SceneSpec,

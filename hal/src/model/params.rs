@@ -31,6 +31,10 @@ pub const DQ_MAX: [f64; N] = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61];
 pub const TAU_MAX: [f64; N] = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0];
 /// libfranka's torque-rate limit.
 pub const DTAU_MAX: f64 = 1000.0;
+/// The robot's own position hold between motions (joint PD, Nm/rad and Nm s/rad;
+/// libfranka's joint impedance example gains).
+pub const HOLD_K: [f64; N] = [600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0];
+pub const HOLD_D: [f64; N] = [50.0, 50.0, 50.0, 50.0, 30.0, 25.0, 15.0];
 /// Reflected rotor inertia of each joint's drive (kg m^2), as MuJoCo Menagerie's Panda
 /// models it. It adds to the mass matrix's diagonal, not to the bias forces. The rigid-
 /// body model (`Panda`) leaves it out; the simulator's arm has it, as the real one does.

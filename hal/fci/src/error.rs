@@ -1,0 +1,31 @@
+//! What can go wrong between this client and a robot, by kind.
+
+use crate::protocol::WireError;
+
+#[derive(Debug, thiserror::Error)]
+pub enum FciError {
+    #[error("{what}: {source}")]
+    Network { what: String, source: std::io::Error },
+    #[error("FCI protocol: {0}")]
+    Protocol(#[from] WireError),
+    /// The robot answered Connect with another protocol version.
+    #[error("the {server} speaks FCI protocol version {robot}, this build speaks {ours}")]
+    Version { server: &'static str, robot: u16, ours: u16 },
+    #[error("{command} refused by the robot: {status}")]
+    Refused { command: &'static str, status: String },
+    #[error("{0}")]
+    Timeout(String),
+    #[error("the robot closed the command connection")]
+    Closed,
+    #[error("real time: {0}")]
+    Realtime(String),
+    #[error("{0}")]
+    Usage(String),
+}
+
+impl FciError {
+    pub fn network(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> FciError {
+        let what = what.into();
+        move |source| FciError::Network { what, source }
+    }
+}
