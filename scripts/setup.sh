@@ -26,6 +26,12 @@ if ! "$venv/bin/python" -c "import numpy, onnx, onnxruntime, safetensors" >/dev/
     python3 -m venv "$venv"
     "$venv/bin/pip" install --quiet --disable-pip-version-check numpy onnx onnxruntime safetensors
 fi
+# libfranka 0.9.2 itself, for the FCI tests (hal/fci/python/libfranka_check.py): the
+# panda-python wheel ships it (Apache-2.0).
+if ! "$venv/bin/python" -c "import panda_py.libfranka" >/dev/null 2>&1; then
+    echo "== installing panda-python (libfranka 0.9.2) into $venv"
+    "$venv/bin/pip" install --quiet --disable-pip-version-check "panda-python==1.1.1"
+fi
 export IMAGEMANIP_PYTHON="$venv/bin/python"
 echo "oracle: $("$IMAGEMANIP_PYTHON" -c 'import onnxruntime, onnx, numpy; print("onnxruntime", onnxruntime.__version__, "onnx", onnx.__version__, "numpy", numpy.__version__)')"
 

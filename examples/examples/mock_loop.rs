@@ -22,11 +22,19 @@ struct Args {
     seed_base: u64,
     config: Option<String>,
     logs: PathBuf,
+    /// The arm's link to the simulated robot: iceoryx2 (`sim`) or FCI version 5 (`fci`).
+    arm: String,
 }
 
 fn args() -> Result<Args, String> {
-    let mut a =
-        Args { episodes: 5, json: false, seed_base: 2_000_000, config: None, logs: PathBuf::from("runs/mock_loop") };
+    let mut a = Args {
+        episodes: 5,
+        json: false,
+        seed_base: 2_000_000,
+        config: None,
+        logs: PathBuf::from("runs/mock_loop"),
+        arm: "sim".into(),
+    };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
         let mut val = || it.next().ok_or_else(|| format!("{k} needs a value"));
@@ -35,9 +43,17 @@ fn args() -> Result<Args, String> {
             "--seed-base" => a.seed_base = val()?.parse().map_err(|e| format!("--seed-base: {e}"))?,
             "--config" => a.config = Some(val()?),
             "--logs" => a.logs = PathBuf::from(val()?),
+            "--arm" => {
+                a.arm = val()?;
+                if a.arm != "sim" && a.arm != "fci" {
+                    return Err(format!("--arm {}: sim or fci", a.arm));
+                }
+            }
             "--json" => a.json = true,
             "-h" | "--help" => {
-                println!("mock_loop [--episodes N] [--json] [--seed-base S] [--config FILE] [--logs DIR]");
+                println!(
+                    "mock_loop [--episodes N] [--json] [--seed-base S] [--config FILE] [--logs DIR] [--arm sim|fci]"
+                );
                 std::process::exit(0);
             }
             other => return Err(format!("unknown argument {other}")),
@@ -78,12 +94,24 @@ fn run() -> Result<bool, String> {
     if let Some(c) = &a.config {
         common.extend(["--config".to_string(), c.clone()]);
     }
+    // Over FCI the robot listens on port 1337 of a loopback address of this run's own,
+    // so that two runs (or tests) side by side do not meet.
+    let pid = std::process::id();
+    let host = format!("127.0.{}.{}", 1 + (pid >> 8) % 250, 1 + pid % 250);
+    let mut sim_args = vec!["serve".to_string(), "--prefix".into(), prefix.clone()];
+    let mut arm_args = common.clone();
+    if a.arm == "fci" {
+        sim_args.extend(["--fci".into(), host.clone()]);
+        arm_args.extend(["--robot".into(), host.clone()]);
+    }
     let common: Vec<&str> = common.iter().map(String::as_str).collect();
-    let _sim = start("sim", "imagemanip-sim", &["serve", "--prefix", &prefix], &a.logs)?;
+    let sim_args: Vec<&str> = sim_args.iter().map(String::as_str).collect();
+    let arm_args: Vec<&str> = arm_args.iter().map(String::as_str).collect();
+    let _sim = start("sim", "imagemanip-sim", &sim_args, &a.logs)?;
     let links = Links::new(&prefix, "mock-loop").map_err(|e| e.to_string())?;
     let mut sim = SimHandle::connect(&links)?;
     sim.wait_for(Duration::from_secs(20), |r| r.ready == 1)?;
-    let _arm = start("arm", "imagemanip-arm", &common, &a.logs)?;
+    let _arm = start("arm", "imagemanip-arm", &arm_args, &a.logs)?;
     let _camera = start("camera", "imagemanip-camera", &common, &a.logs)?;
     let seen: Vec<Category> = Category::ALL.into_iter().filter(|c| c.split() == Split::Seen).collect();
     let mut successes = 0;
@@ -169,6 +197,7 @@ fn run() -> Result<bool, String> {
                     "episodes_that_failed_to_run": failures_to_run,
                     "seconds": t0.elapsed().as_secs_f64(),
                     "median_ms": stages.into_iter().map(|(k, v)| (k, serde_json::json!(median(v)))).collect::<serde_json::Map<_, _>>(),
+                    "arm_link": if a.arm == "fci" { format!("FCI v5 at {host}") } else { "iceoryx2".to_string() },
                     "weights": weights.display().to_string(), "weights_trained": trained, "logs": a.logs.display().to_string()}
     });
     println!("{summary}");

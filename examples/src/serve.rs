@@ -1,19 +1,26 @@
 //! `imagemanip-sim serve`: the simulated world as hardware for the deployed processes.
-//! It serves what a Panda and a camera would: the arm's sensed state at 1 kHz (a step
-//! of physics per torque command while a control loop runs, lock-step; the robot's
-//! idle hold at wall-clock 1 kHz between loops), the hand, and camera frames at a set
-//! rate. `imagemanip-arm` and `imagemanip-camera` use it through their `sim` backends;
-//! the mock loop resets episodes through `sim/control` and reads the ground truth on
+//! It serves what a Panda and a camera would: the arm and the hand, and camera frames at
+//! a set rate over iceoryx2. The arm and hand are served one of two ways:
+//! * over the links (`imagemanip-arm --backend sim`): the sensed state at 1 kHz, a step
+//!   of physics per torque command while a control loop runs (lock-step), the robot's
+//!   idle hold at wall-clock 1 kHz between loops;
+//! * over FCI version 5 (`--fci HOST`, `imagemanip-arm --backend fci`): the robot on
+//!   HOST:1337 and the hand on HOST:1338, a clocked 1 kHz state stream, the robot's
+//!   mode machine, deadline accounting and firmware (`imagemanip_fci::emulator`).
+//! The mock loop resets episodes through `sim/control` and reads the ground truth on
 //! `sim/report`.
 
+use imagemanip_fci::emulator::{Capture, Clock, Faults, GripperServer, RobotServer};
 use imagemanip_hal::model::kinematics::to_column_major;
 use imagemanip_hal::model::Vector7;
 use imagemanip_link::convert::to_msg;
 use imagemanip_link::messages::*;
 use imagemanip_link::services::*;
 use imagemanip_link::{Links, Wait};
+use imagemanip_sim::backend::{SimGripper, WorldPlant};
 use imagemanip_sim::episode::{Episode, EpisodeSpec};
 use imagemanip_sim::{Category, Task};
+use std::net::IpAddr;
 use std::time::{Duration, Instant};
 
 fn spec_of(c: &SimControl, image: u32) -> Result<EpisodeSpec, String> {
@@ -28,13 +35,148 @@ fn spec_of(c: &SimControl, image: u32) -> Result<EpisodeSpec, String> {
     Ok(EpisodeSpec { task, category, seed: c.seed, long: c.long_horizon != 0, image })
 }
 
-pub fn serve(prefix: &str, image: u32, frame_hz: f64) -> Result<(), String> {
+/// Serving the arm and the hand over FCI instead of the links.
+pub struct FciOptions {
+    pub host: IpAddr,
+    /// The protocol version the emulated robot speaks (5; another to test refusal).
+    pub version: u16,
+    pub faults: Faults,
+    pub capture: Option<std::path::PathBuf>,
+}
+
+/// The arm and the hand as `serve` offers them.
+enum Hardware {
+    Links(LinkHardware),
+    Fci { robot: RobotServer, hand: GripperServer, clock: Clock },
+}
+
+/// The lock-step link hardware: state out, a torque command in, one step of physics.
+struct LinkHardware {
+    state_tx: Sender<RobotStateMsg>,
+    cmd_rx: Receiver<TorqueCommand>,
+    grip_rx: Receiver<GripperCommand>,
+    grip_tx: Sender<GripperStatus>,
+    hold: Vector7,
+    seq: u64,
+    // A command stepped the physics since the last idle tick: the next idle tick takes
+    // the hold where the arm is then. Not a wall-clock window: a simulator descheduled
+    // for a few ms after a loop's last command held a stale pose, and the hold dragged
+    // the arm back toward it at ~1 rad/s (the next motion then started moving and hit
+    // joint 6's torque limit in its first ticks).
+    commanded: bool,
+    next_tick: Instant,
+}
+
+impl LinkHardware {
+    fn new(links: &Links, ep: &Episode) -> Result<Self, String> {
+        let e = |x: imagemanip_link::LinkError| x.to_string();
+        let hw = Self {
+            state_tx: links.sender::<RobotStateMsg>(&SIM_STATE).map_err(e)?,
+            cmd_rx: links.receiver::<TorqueCommand>(&SIM_COMMAND).map_err(e)?,
+            grip_rx: links.receiver::<GripperCommand>(&SIM_GRIPPER).map_err(e)?,
+            grip_tx: links.sender::<GripperStatus>(&SIM_GRIPPER_STATUS).map_err(e)?,
+            hold: ep.world.borrow().q(),
+            seq: 0,
+            commanded: false,
+            next_tick: Instant::now(),
+        };
+        hw.state_tx.send(to_msg(&ep.world.borrow().sense(), 0)).map_err(e)?;
+        Ok(hw)
+    }
+
+    fn step(&mut self, ep: &Episode) -> Result<(), String> {
+        let e = |x: imagemanip_link::LinkError| x.to_string();
+        while let Some(g) = self.grip_rx.next().map_err(e)? {
+            let mut w = ep.world.borrow_mut();
+            let held = match g.kind {
+                GRIPPER_GRASP => w.grasp(g.force),
+                _ => {
+                    w.move_fingers(g.width, g.force);
+                    false
+                }
+            };
+            self.hold = w.q();
+            let status = GripperStatus { layout: LAYOUT, held: held as u32, id: g.id, width: w.finger_width() };
+            self.grip_tx.send(status).map_err(e)?;
+        }
+        // A command answering the latest state steps the physics now (lock-step).
+        let wait = self.next_tick.saturating_duration_since(Instant::now()).min(Duration::from_millis(1));
+        let stepped = match self.cmd_rx.wait(wait, Duration::from_secs(3600)).map_err(e)? {
+            Wait::Message(c) if c.brake != 0 && c.layout == LAYOUT => {
+                // Brakes: the arm stays where it is now, whatever the last loop did.
+                self.hold = ep.world.borrow().q();
+                self.commanded = false;
+                false
+            }
+            Wait::Message(c) if c.answers == self.seq && c.layout == LAYOUT => {
+                ep.world.borrow_mut().step(&c.tau_J);
+                self.commanded = true;
+                true
+            }
+            _ => false,
+        };
+        let idle = !stepped && Instant::now() >= self.next_tick;
+        if idle {
+            let mut w = ep.world.borrow_mut();
+            // Commands stopped: the robot holds where the last loop left it.
+            if std::mem::take(&mut self.commanded) {
+                self.hold = w.q();
+            }
+            w.idle(&self.hold, 1);
+        }
+        if stepped || idle {
+            self.seq += 1;
+            self.state_tx.send(to_msg(&ep.world.borrow().sense(), self.seq)).map_err(e)?;
+            self.next_tick = Instant::now() + Duration::from_millis(1);
+        }
+        Ok(())
+    }
+}
+
+impl Hardware {
+    fn new(links: &Links, ep: &Episode, fci: Option<FciOptions>) -> Result<Self, String> {
+        let Some(o) = fci else { return Ok(Hardware::Links(LinkHardware::new(links, ep)?)) };
+        let capture = |suffix: &str| -> Result<Option<Capture>, String> {
+            o.capture
+                .as_ref()
+                .map(|p| {
+                    let p = p.with_extension(suffix);
+                    Capture::create(&p).map_err(|e| format!("{}: {e}", p.display()))
+                })
+                .transpose()
+        };
+        let mut robot =
+            RobotServer::bind(o.host, o.version, o.faults, capture("robot.log")?).map_err(|e| e.to_string())?;
+        // The simulator's reflexes sit above the manipulation forces until a client sets its own.
+        robot.set_collision(imagemanip_sim::backend::COLLISION);
+        let hand = GripperServer::bind(o.host, imagemanip_fci::protocol::gripper::VERSION, capture("gripper.log")?)
+            .map_err(|e| e.to_string())?;
+        Ok(Hardware::Fci { robot, hand, clock: Clock::new() })
+    }
+
+    /// The new episode's arm is held where it starts.
+    fn reset(&mut self, ep: &Episode) {
+        match self {
+            Hardware::Links(l) => l.hold = ep.world.borrow().q(),
+            Hardware::Fci { robot, .. } => robot.reset_hold(),
+        }
+    }
+
+    fn step(&mut self, ep: &Episode) -> Result<(), String> {
+        match self {
+            Hardware::Links(l) => l.step(ep),
+            Hardware::Fci { robot, hand, clock } => {
+                clock.wait();
+                robot.cycle(&mut WorldPlant(ep.world.clone())).map_err(|e| e.to_string())?;
+                hand.cycle(&mut SimGripper(ep.world.clone())).map_err(|e| e.to_string())
+            }
+        }
+    }
+}
+
+pub fn serve(prefix: &str, image: u32, frame_hz: f64, fci: Option<FciOptions>) -> Result<(), String> {
     let e = |x: imagemanip_link::LinkError| x.to_string();
     let links = Links::new(prefix, "sim").map_err(e)?;
-    let state_tx = links.sender::<RobotStateMsg>(&SIM_STATE).map_err(e)?;
-    let mut cmd_rx = links.receiver::<TorqueCommand>(&SIM_COMMAND).map_err(e)?;
-    let mut grip_rx = links.receiver::<GripperCommand>(&SIM_GRIPPER).map_err(e)?;
-    let grip_tx = links.sender::<GripperStatus>(&SIM_GRIPPER_STATUS).map_err(e)?;
     let mut ctl_rx = links.receiver::<SimControl>(&SIM_CONTROL).map_err(e)?;
     let report_tx = links.sender::<SimReport>(&SIM_REPORT).map_err(e)?;
     let px = (image * image * 3) as usize;
@@ -44,22 +186,15 @@ pub fn serve(prefix: &str, image: u32, frame_hz: f64) -> Result<(), String> {
     let mut ep = Episode::new(spec_of(&first, image)?).map_err(|x| x.to_string())?;
     let mut episode = 0u64;
     let mut part_start = ep.world.borrow().truth().part_pose;
-    let mut hold: Vector7 = ep.world.borrow().q();
-    let mut seq = 0u64;
-    // A command stepped the physics since the last idle tick: the next idle tick takes
-    // the hold where the arm is then. Not a wall-clock window: a simulator descheduled
-    // for a few ms after a loop's last command held a stale pose, and the hold dragged
-    // the arm back toward it at ~1 rad/s (the next motion then started moving and hit
-    // joint 6's torque limit in its first ticks).
-    let mut commanded = false;
-    let mut next_tick = Instant::now();
+    let over = fci.as_ref().map_or("the links".to_string(), |o| format!("FCI on {}:1337 (hand :1338)", o.host));
+    let mut hw = Hardware::new(&links, &ep, fci)?;
     let mut next_frame = Instant::now();
     let mut next_report = Instant::now();
     let frame_period = Duration::from_secs_f64(1.0 / frame_hz.max(0.1));
     let mut cap = ep.world.borrow_mut().capture().map_err(|x| x.to_string())?;
-    let publish = |w: &imagemanip_sim::World, seq: u64| state_tx.send(to_msg(&w.sense(), seq));
-    publish(&ep.world.borrow(), seq).map_err(e)?;
-    eprintln!("imagemanip-sim serve: prefix {prefix}, {image}x{image} frames at {frame_hz} Hz");
+    eprintln!(
+        "imagemanip-sim serve: prefix {prefix}, arm and hand over {over}, {image}x{image} frames at {frame_hz} Hz"
+    );
     loop {
         while let Some(c) = ctl_rx.next().map_err(e)? {
             if c.kind == SIM_RESET {
@@ -70,57 +205,14 @@ pub fn serve(prefix: &str, image: u32, frame_hz: f64) -> Result<(), String> {
                         ep.world.borrow_mut().render_into(&mut cap).map_err(|x| x.to_string())?;
                         episode = c.episode;
                         part_start = ep.world.borrow().truth().part_pose;
-                        hold = ep.world.borrow().q();
+                        hw.reset(&ep);
                     }
                     Err(why) => eprintln!("sim: reset refused: {why}"),
                 }
                 next_report = Instant::now();
             }
         }
-        while let Some(g) = grip_rx.next().map_err(e)? {
-            let mut w = ep.world.borrow_mut();
-            let held = match g.kind {
-                GRIPPER_GRASP => w.grasp(g.force),
-                _ => {
-                    w.move_fingers(g.width, g.force);
-                    false
-                }
-            };
-            hold = w.q();
-            grip_tx
-                .send(GripperStatus { layout: LAYOUT, held: held as u32, id: g.id, width: w.finger_width() })
-                .map_err(e)?;
-        }
-        // A command answering the latest state steps the physics now (lock-step).
-        let wait = next_tick.saturating_duration_since(Instant::now()).min(Duration::from_millis(1));
-        let stepped = match cmd_rx.wait(wait, Duration::from_secs(3600)).map_err(e)? {
-            Wait::Message(c) if c.brake != 0 && c.layout == LAYOUT => {
-                // Brakes: the arm stays where it is now, whatever the last loop did.
-                hold = ep.world.borrow().q();
-                commanded = false;
-                false
-            }
-            Wait::Message(c) if c.answers == seq && c.layout == LAYOUT => {
-                ep.world.borrow_mut().step(&c.tau_J);
-                commanded = true;
-                true
-            }
-            _ => false,
-        };
-        let idle = !stepped && Instant::now() >= next_tick;
-        if idle {
-            let mut w = ep.world.borrow_mut();
-            // Commands stopped: the robot holds where the last loop left it.
-            if std::mem::take(&mut commanded) {
-                hold = w.q();
-            }
-            w.idle(&hold, 1);
-        }
-        if stepped || idle {
-            seq += 1;
-            publish(&ep.world.borrow(), seq).map_err(e)?;
-            next_tick = Instant::now() + Duration::from_millis(1);
-        }
+        hw.step(&ep)?;
         if Instant::now() >= next_frame {
             next_frame += frame_period;
             // A camera gives RGB: render without the ground-truth labels.

@@ -128,6 +128,20 @@ enum Cmd {
         image: u32,
         #[arg(long, default_value_t = 30.0)]
         frame_hz: f64,
+        /// Serve the arm and the hand over FCI version 5 on HOST:1337 and HOST:1338 (any
+        /// loopback address, so that instances run side by side) instead of the links.
+        #[arg(long, value_name = "HOST")]
+        fci: Option<std::net::IpAddr>,
+        /// The FCI protocol version the emulated robot claims (a test of refusal).
+        #[arg(long, default_value_t = 5, requires = "fci")]
+        fci_version: u16,
+        /// Inject a fault: drop-share=S, drop-run=AT:COUNT, delay-us=US, close-tcp=CYCLE,
+        /// garbage=EVERY (repeatable).
+        #[arg(long, requires = "fci")]
+        fault: Vec<String>,
+        /// Log what the robot and hand servers receive (FILE.robot.log, FILE.gripper.log).
+        #[arg(long, value_name = "FILE", requires = "fci")]
+        fci_capture: Option<PathBuf>,
     },
     /// Render time of a frame and physics speed in contact; JSON; --check applies the bars.
     Bench {
@@ -244,8 +258,23 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
             Ok(if n as u64 == episodes { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
         Cmd::Bench { frames, episodes, image, check } => bench(frames, episodes, image, check),
-        Cmd::Serve { prefix, image, frame_hz } => {
-            imagemanip_examples::serve::serve(&prefix, image, frame_hz)?;
+        Cmd::Serve { prefix, image, frame_hz, fci, fci_version, fault, fci_capture } => {
+            let fci = match fci {
+                Some(host) => {
+                    let mut faults = imagemanip_fci::emulator::Faults::default();
+                    for f in &fault {
+                        faults.add(f)?;
+                    }
+                    Some(imagemanip_examples::serve::FciOptions {
+                        host,
+                        version: fci_version,
+                        faults,
+                        capture: fci_capture,
+                    })
+                }
+                None => None,
+            };
+            imagemanip_examples::serve::serve(&prefix, image, frame_hz, fci)?;
             Ok(ExitCode::SUCCESS)
         }
     }

@@ -8,12 +8,15 @@
 //! long each took. The arm is never left without a controller: either a control loop
 //! runs, the robot holds, or the brakes are on.
 
-use crate::config::Config;
+use crate::config::{ArmBackend, Config, FciConfig, Realtime};
 use crate::convert::to_msg;
 use crate::messages::*;
 use crate::services::{Receiver, Sender, GOALS, HEARTBEAT, STATE, STATUS};
 use crate::sim_hw::{link_arm, LinkArm, LinkGripper};
 use crate::{LinkError, Links};
+use imagemanip_fci::realtime::{RealtimeConfig, RealtimePolicy};
+use imagemanip_fci::{FciArm, FciGripper, Setup};
+use imagemanip_hal::arm::Gripper;
 use imagemanip_hal::arm::{Arm, ArmError, CollisionThresholds, Torques};
 use imagemanip_hal::executor::{Action, ExecConfig, Executor, Primitive};
 use imagemanip_hal::model::kinematics::from_column_major;
@@ -25,6 +28,57 @@ use std::time::{Duration, Instant};
 const SAFE_STOP_HOLD: Duration = Duration::from_millis(40);
 /// At rest: every joint slower than this (rad/s).
 const AT_REST: f64 = 0.02;
+
+/// The arm process's backend: the HAL's `Arm`, plus the newest state without waiting
+/// (between motions the process republishes it at 1 kHz).
+pub trait Backend: Arm {
+    /// Take the states that have arrived; an error means the robot is gone.
+    fn refresh(&mut self) -> Result<(), String>;
+    fn state(&self) -> RobotState;
+}
+
+impl Backend for LinkArm {
+    fn refresh(&mut self) -> Result<(), String> {
+        self.plant.refresh();
+        Ok(())
+    }
+    fn state(&self) -> RobotState {
+        LinkArm::state(self)
+    }
+}
+
+impl Backend for FciArm {
+    fn refresh(&mut self) -> Result<(), String> {
+        self.poll().map_err(|e| e.to_string())
+    }
+    fn state(&self) -> RobotState {
+        FciArm::state(self)
+    }
+}
+
+/// What `[arm.fci]` sets on the robot (the TOML is row-major, the wire column-major).
+pub fn fci_setup(f: &FciConfig) -> Setup {
+    use imagemanip_fci::protocol::robot::{CollisionBehavior, Load};
+    let col = |t: &[f64; 16]| -> [f64; 16] { std::array::from_fn(|i| t[(i % 4) * 4 + i / 4]) };
+    let col3 = |t: &[f64; 9]| -> [f64; 9] { std::array::from_fn(|i| t[(i % 3) * 3 + i / 3]) };
+    Setup {
+        collision: CollisionBehavior {
+            lower_torque_thresholds_acceleration: f.lower_torque_thresholds,
+            upper_torque_thresholds_acceleration: f.upper_torque_thresholds,
+            lower_torque_thresholds_nominal: f.lower_torque_thresholds,
+            upper_torque_thresholds_nominal: f.upper_torque_thresholds,
+            lower_force_thresholds_acceleration: f.lower_force_thresholds,
+            upper_force_thresholds_acceleration: f.upper_force_thresholds,
+            lower_force_thresholds_nominal: f.lower_force_thresholds,
+            upper_force_thresholds_nominal: f.upper_force_thresholds,
+        },
+        joint_impedance: f.joint_impedance,
+        cartesian_impedance: f.cartesian_impedance,
+        NE_T_EE: col(&f.ne_t_ee),
+        EE_T_K: col(&f.ee_t_k),
+        load: Load { m_load: f.load_mass, F_x_Cload: f.load_com, I_load: col3(&f.load_inertia) },
+    }
+}
 
 /// Why a motion was ended from outside.
 #[derive(Clone, Debug, PartialEq)]
@@ -73,15 +127,15 @@ impl Watch<'_> {
 
 /// The arm as the executor sees it: the link arm under the watch. After an abort every
 /// later control loop is refused, so the executor's remaining phases end at once.
-struct Supervised<'a> {
-    arm: &'a mut LinkArm,
+struct Supervised<'a, B: Backend> {
+    arm: &'a mut B,
     watch: Watch<'a>,
 }
 
-impl Arm for Supervised<'_> {
+impl<B: Backend> Arm for Supervised<'_, B> {
     fn read_once(&mut self) -> Result<RobotState, ArmError> {
-        self.arm.plant.refresh();
-        self.arm.read_once()
+        self.arm.refresh().map_err(ArmError::Backend)?;
+        Ok(self.arm.state())
     }
     fn control_torques(&mut self, callback: &mut dyn FnMut(&RobotState, Duration) -> Torques) -> Result<(), ArmError> {
         if let Some(a) = &self.watch.abort {
@@ -115,8 +169,8 @@ impl Arm for Supervised<'_> {
 /// robot's own hold, state still published at 1 kHz) until at rest or `SAFE_STOP_HOLD`,
 /// then stop, and say how long it held and the fastest joint speed at its start and at
 /// the stop (STOPPED). `report(state, reason)` publishes a status.
-fn safe_stop(
-    arm: &mut LinkArm,
+fn safe_stop<B: Backend>(
+    arm: &mut B,
     state_tx: &Sender<RobotStateMsg>,
     seq: &mut u64,
     why: &str,
@@ -127,7 +181,7 @@ fn safe_stop(
     let fastest = |s: &RobotState| s.dq.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     let mut first = None;
     let last = loop {
-        arm.plant.refresh();
+        let _ = arm.refresh();
         let s = arm.state();
         *seq += 1;
         let _ = state_tx.send(to_msg(&s, *seq));
@@ -156,12 +210,44 @@ pub fn run(config: &Config) -> Result<(), String> {
         eprintln!("imagemanip-arm: warning: {w}");
     }
     let links = Links::new(&config.prefix, "arm").map_err(e)?;
-    let thresholds =
-        CollisionThresholds { joint_torque: [40.0, 40.0, 36.0, 36.0, 24.0, 20.0, 16.0], cartesian_force: [60.0; 6] };
-    let mut arm = link_arm(&links, thresholds).map_err(e)?;
-    // The robot's 1 kHz: the loop is paced to wall-clock time (the simulator steps in lock-step).
-    arm.firmware.realtime = true;
-    let mut gripper = LinkGripper::connect(&links).map_err(e)?;
+    let f = &config.arm.fci;
+    match config.arm.backend {
+        ArmBackend::Sim => {
+            let thresholds = CollisionThresholds {
+                joint_torque: f.upper_torque_thresholds,
+                cartesian_force: f.upper_force_thresholds,
+            };
+            let mut arm = link_arm(&links, thresholds).map_err(e)?;
+            // The robot's 1 kHz: the loop is paced to wall-clock time (the simulator steps in lock-step).
+            arm.firmware.realtime = true;
+            let gripper = LinkGripper::connect(&links).map_err(e)?;
+            serve(config, &links, arm, gripper)
+        }
+        ArmBackend::Fci => {
+            let robot = &config.arm.robot;
+            let mut arm = FciArm::connect(robot).map_err(|x| format!("robot {robot}: {x}"))?;
+            arm.apply(&fci_setup(f)).map_err(|x| format!("robot {robot}: {x}"))?;
+            arm.realtime = RealtimeConfig {
+                policy: match config.arm.realtime {
+                    Realtime::Enforce => RealtimePolicy::Enforce,
+                    Realtime::Ignore => RealtimePolicy::Ignore,
+                },
+                cpu: usize::try_from(config.arm.cpu).ok(),
+            };
+            let gripper = FciGripper::connect(robot).map_err(|x| format!("robot {robot}: {x}"))?;
+            eprintln!(
+                "imagemanip-arm: FCI robot {robot}: protocol {}, hand protocol {}",
+                arm.server_version(),
+                gripper.server_version()
+            );
+            serve(config, &links, arm, gripper)
+        }
+    }
+}
+
+/// The process's loop on its backend: idle publishing, goals validated and executed.
+fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut gripper: G) -> Result<(), String> {
+    let e = |x: LinkError| x.to_string();
     let state_tx = links.sender::<RobotStateMsg>(&STATE).map_err(e)?;
     let status_tx = links.sender::<ArmStatus>(&STATUS).map_err(e)?;
     let mut goals = links.receiver::<ArmGoal>(&GOALS).map_err(e)?;
@@ -184,7 +270,10 @@ pub fn run(config: &Config) -> Result<(), String> {
     eprintln!("imagemanip-arm: prefix {}, backend {:?}", config.prefix, config.arm.backend);
     loop {
         // Idle: the robot holds; publish its state at 1 kHz.
-        arm.plant.refresh();
+        if let Err(why) = arm.refresh() {
+            status(STATUS_STOPPED, 0, &format!("robot lost: {why}"), &|_| {});
+            return Err(format!("robot lost: {why}"));
+        }
         seq += 1;
         state_tx.send(to_msg(&arm.state(), seq)).map_err(e)?;
         if let Some(_) = heartbeat.latest().map_err(e)? {

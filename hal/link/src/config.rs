@@ -45,13 +45,77 @@ pub struct CameraConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ArmBackend {
+    /// The simulator's arm and hand over the links (`imagemanip-sim serve`).
     Sim,
+    /// A Panda (or `imagemanip-sim serve --fci`) over FCI version 5 at `arm.robot`.
+    Fci,
+}
+
+/// libfranka's `RealtimeConfig`: `enforce` refuses to run a control loop without
+/// SCHED_FIFO and locked memory; `ignore` runs it anyway and says so.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Realtime {
+    Enforce,
+    #[default]
+    Ignore,
+}
+
+/// What the arm process sets on an FCI robot after connecting (`[arm.fci]`); every
+/// key optional, libfranka's examples' values by default.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FciConfig {
+    /// Contact (lower) and collision (upper) thresholds: joint torques (Nm), then the
+    /// Cartesian wrench (N, Nm), one level for the acceleration and nominal phases.
+    pub lower_torque_thresholds: [f64; 7],
+    pub upper_torque_thresholds: [f64; 7],
+    pub lower_force_thresholds: [f64; 6],
+    pub upper_force_thresholds: [f64; 6],
+    pub joint_impedance: [f64; 7],
+    pub cartesian_impedance: [f64; 6],
+    /// NE_T_EE and EE_T_K, row-major 4x4 (identity: the Franka Hand's TCP).
+    pub ne_t_ee: [f64; 16],
+    pub ee_t_k: [f64; 16],
+    /// The payload: mass (kg), centre of mass in the flange frame (m), inertia (kg m^2,
+    /// row-major 3x3).
+    pub load_mass: f64,
+    pub load_com: [f64; 3],
+    pub load_inertia: [f64; 9],
+}
+
+const IDENTITY: [f64; 16] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+
+impl Default for FciConfig {
+    fn default() -> Self {
+        Self {
+            lower_torque_thresholds: [20.0, 20.0, 18.0, 18.0, 16.0, 14.0, 12.0],
+            upper_torque_thresholds: [40.0, 40.0, 36.0, 36.0, 24.0, 20.0, 16.0],
+            lower_force_thresholds: [20.0, 20.0, 20.0, 25.0, 25.0, 25.0],
+            upper_force_thresholds: [60.0; 6],
+            joint_impedance: [3000.0, 3000.0, 3000.0, 2500.0, 2500.0, 2000.0, 2000.0],
+            cartesian_impedance: [3000.0, 3000.0, 3000.0, 300.0, 300.0, 300.0],
+            ne_t_ee: IDENTITY,
+            ee_t_k: IDENTITY,
+            load_mass: 0.0,
+            load_com: [0.0; 3],
+            load_inertia: [0.0; 9],
+        }
+    }
 }
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ArmConfig {
     pub backend: ArmBackend,
+    /// The robot's address (the `fci` backend): its FCI host, or the loopback address
+    /// of `imagemanip-sim serve --fci`.
+    #[serde(default)]
+    pub robot: String,
+    #[serde(default)]
+    pub realtime: Realtime,
+    #[serde(default)]
+    pub fci: FciConfig,
     pub runtime_deadline_ms: u64,
     pub workspace_min: [f64; 3],
     pub workspace_max: [f64; 3],
@@ -142,6 +206,12 @@ impl Config {
         if (0..3).any(|i| !(c.arm.workspace_min[i] < c.arm.workspace_max[i])) {
             return bad("arm.workspace_min", "each entry must be below workspace_max's".into());
         }
+        if c.arm.backend == ArmBackend::Fci && c.arm.robot.trim().is_empty() {
+            return bad("arm.robot", "the fci backend needs the robot's address (for example 172.16.0.2)".into());
+        }
+        if let Err((key, what)) = check_fci(&c.arm.fci) {
+            return bad(key, what);
+        }
         if !(0..=99).contains(&c.arm.priority) {
             return bad("arm.priority", format!("{} outside 0..=99 (SCHED_FIFO)", c.arm.priority));
         }
@@ -152,6 +222,16 @@ impl Config {
             return bad("runtime.threads", format!("{} outside 1..=64", c.runtime.threads));
         }
         Ok(c)
+    }
+
+    /// A config that runs the arm over FCI at `robot` (the command lines' `--robot`).
+    pub fn with_fci_robot(mut self, robot: &str) -> Result<Self, ConfigError> {
+        self.arm.backend = ArmBackend::Fci;
+        self.arm.robot = robot.to_string();
+        if robot.trim().is_empty() {
+            return Err(ConfigError::Invalid { file: "--robot".into(), key: "arm.robot", what: "empty".into() });
+        }
+        Ok(self)
     }
 
     /// A relative path of the config: against the working directory, else against the
@@ -169,6 +249,49 @@ impl Config {
     pub fn in_workspace(&self, p: &[f64; 3]) -> bool {
         (0..3).all(|i| (self.arm.workspace_min[i]..=self.arm.workspace_max[i]).contains(&p[i]))
     }
+}
+
+fn rigid_row_major(t: &[f64; 16]) -> bool {
+    let r = nalgebra::Matrix3::new(t[0], t[1], t[2], t[4], t[5], t[6], t[8], t[9], t[10]);
+    t.iter().all(|v| v.is_finite())
+        && (r.transpose() * r - nalgebra::Matrix3::identity()).norm() < 1e-6
+        && (r.determinant() - 1.0).abs() < 1e-6
+        && t[12..] == [0.0, 0.0, 0.0, 1.0]
+}
+
+fn check_fci(f: &FciConfig) -> Result<(), (&'static str, String)> {
+    let thresholds: [(&'static str, &[f64]); 4] = [
+        ("arm.fci.lower_torque_thresholds", &f.lower_torque_thresholds),
+        ("arm.fci.upper_torque_thresholds", &f.upper_torque_thresholds),
+        ("arm.fci.lower_force_thresholds", &f.lower_force_thresholds),
+        ("arm.fci.upper_force_thresholds", &f.upper_force_thresholds),
+    ];
+    for (key, v) in thresholds.into_iter().chain([
+        ("arm.fci.joint_impedance", &f.joint_impedance[..]),
+        ("arm.fci.cartesian_impedance", &f.cartesian_impedance[..]),
+    ]) {
+        if !v.iter().all(|x| x.is_finite() && *x >= 0.0) {
+            return Err((key, format!("{v:?}: finite and >= 0")));
+        }
+    }
+    let lower_below_upper = (0..7).all(|i| f.lower_torque_thresholds[i] <= f.upper_torque_thresholds[i])
+        && (0..6).all(|i| f.lower_force_thresholds[i] <= f.upper_force_thresholds[i]);
+    if !lower_below_upper {
+        return Err((
+            "arm.fci.lower_torque_thresholds",
+            "each contact threshold at most its collision threshold".into(),
+        ));
+    }
+    for (key, t) in [("arm.fci.ne_t_ee", &f.ne_t_ee), ("arm.fci.ee_t_k", &f.ee_t_k)] {
+        if !rigid_row_major(t) {
+            return Err((key, "not a rigid transform (rotation block orthonormal, last row 0 0 0 1)".into()));
+        }
+    }
+    // The Panda's rated payload is 3 kg.
+    if !(0.0..=3.0).contains(&f.load_mass) || !f.load_com.iter().chain(&f.load_inertia).all(|v| v.is_finite()) {
+        return Err(("arm.fci.load_mass", format!("{} kg: 0..=3 kg, with a finite centre and inertia", f.load_mass)));
+    }
+    Ok(())
 }
 
 /// A deployed process's main: load the config (`--config`, else the bundled default),

@@ -37,10 +37,13 @@ pub type SimArm = SimulatedArm<WorldPlant>;
 /// The arm on the world, with the collision thresholds it runs under: above the
 /// manipulation forces, so that a jam trips them as on the robot.
 pub fn sim_arm(world: Shared) -> SimArm {
-    let thresholds =
-        CollisionThresholds { joint_torque: [40.0, 40.0, 36.0, 36.0, 24.0, 20.0, 16.0], cartesian_force: [60.0; 6] };
-    SimulatedArm { plant: WorldPlant(world), firmware: Firmware::new(thresholds) }
+    SimulatedArm { plant: WorldPlant(world), firmware: Firmware::new(COLLISION) }
 }
+
+/// The collision thresholds of the simulated arm: above the manipulation forces, so
+/// that a jam trips them as on the robot.
+pub const COLLISION: CollisionThresholds =
+    CollisionThresholds { joint_torque: [40.0, 40.0, 36.0, 36.0, 24.0, 20.0, 16.0], cartesian_force: [60.0; 6] };
 
 pub struct SimGripper(pub Shared);
 

@@ -82,6 +82,7 @@ pub struct FciArm {
     /// Responses read while waiting for another (a Move's end arrives any time).
     pending: [Option<Response>; 8],
     state: RobotState,
+    state_at: Instant,
     out: [u8; ROBOT_COMMAND_SIZE],
     request: [u8; MAX_REQUEST],
     server_version: u16,
@@ -89,6 +90,7 @@ pub struct FciArm {
     pub limit_rate: bool,
     pub cutoff_hz: f64,
     pub realtime: RealtimeConfig,
+    realtime_entered: bool,
     pub stats: LoopStats,
 }
 
@@ -116,12 +118,14 @@ impl FciArm {
             next_id: 0,
             pending: [None; 8],
             state: RobotState::default(),
+            state_at: Instant::now(),
             out: [0; ROBOT_COMMAND_SIZE],
             request: [0; MAX_REQUEST],
             server_version: 0,
             limit_rate: true,
             cutoff_hz: 100.0,
             realtime: RealtimeConfig::default(),
+            realtime_entered: false,
             stats: LoopStats::new(),
         };
         let id = arm.send(Request::Connect(ConnectRequest { version: VERSION, udp_port }))?;
@@ -217,6 +221,7 @@ impl FciArm {
                 Some((n, from)) => match RobotState::decode(&self.udp.buf[..n]) {
                     Ok(s) if s.message_id > self.state.message_id => {
                         self.state = s;
+                        self.state_at = Instant::now();
                         self.robot_udp = from;
                     }
                     Ok(_) => {}
@@ -232,6 +237,28 @@ impl FciArm {
                 wait = Duration::ZERO;
             }
         }
+    }
+
+    /// Take the states that have arrived, without waiting (between motions, where
+    /// nothing waits for them). A robot silent for 100 ms, or a closed connection, is
+    /// an error: the robot is gone.
+    pub fn poll(&mut self) -> Result<(), FciError> {
+        if self.tcp.closed() {
+            return Err(FciError::Closed);
+        }
+        match self.receive_state(Duration::ZERO) {
+            Ok(()) => Ok(()),
+            Err(FciError::Timeout(_)) if self.state_at.elapsed() < STATE_TIMEOUT => Ok(()),
+            Err(FciError::Timeout(_)) => {
+                Err(FciError::Timeout(format!("no robot state for {:?}", self.state_at.elapsed())))
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// The newest state, in the HAL's terms.
+    pub fn state(&self) -> HalState {
+        to_hal(&self.state)
     }
 
     fn running(&self) -> bool {
@@ -424,8 +451,12 @@ impl Arm for FciArm {
     }
 
     fn control_torques(&mut self, callback: &mut dyn FnMut(&HalState, Duration) -> Torques) -> Result<(), ArmError> {
-        for w in realtime::enter(&self.realtime)? {
-            eprintln!("fci: real time not fully set up: {w}");
+        // Once, on the thread that runs the loops (libfranka does it per loop).
+        if !self.realtime_entered {
+            for w in realtime::enter(&self.realtime)? {
+                eprintln!("fci: real time not fully set up: {w}");
+            }
+            self.realtime_entered = true;
         }
         self.receive_state(STATE_TIMEOUT)?;
         let id = self.start_motion()?;

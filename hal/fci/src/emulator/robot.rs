@@ -125,6 +125,11 @@ impl RobotServer {
         self.collision = crate::client::arm::collision_behavior(&t, &t);
     }
 
+    /// The plant was replaced (a new episode): hold it where it is now.
+    pub fn reset_hold(&mut self) {
+        self.hold = None;
+    }
+
     pub fn connected(&self) -> bool {
         self.session.as_ref().is_some_and(|s| s.udp.is_some())
     }
@@ -171,6 +176,10 @@ impl RobotServer {
                         c.record("tcp", frame);
                     }
                     Request::decode(frame)
+                }
+                Err(FciError::Closed) => {
+                    self.lost_client(plant, "the client closed the connection");
+                    return;
                 }
                 Err(e) => {
                     self.lost_client(plant, &e.to_string());

@@ -1,6 +1,7 @@
 //! imagemanip-arm: see `imagemanip_link::arm_process`.
 
 use clap::Parser;
+use imagemanip_link::config::ArmBackend;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -13,14 +14,29 @@ struct Args {
     /// Override the config's service-name prefix.
     #[arg(long)]
     prefix: Option<String>,
+    /// Override `arm.backend`: sim (the simulator over the links) or fci (a Panda over FCI).
+    #[arg(long, value_parser = ["sim", "fci"])]
+    backend: Option<String>,
+    /// Override `arm.robot`, the FCI robot's address (implies --backend fci).
+    #[arg(long)]
+    robot: Option<String>,
 }
 
 fn main() -> ExitCode {
     let a = Args::parse();
-    imagemanip_link::config::process_main(
-        "imagemanip-arm",
-        a.config.as_deref(),
-        a.prefix,
-        imagemanip_link::arm_process::run,
-    )
+    imagemanip_link::config::process_main("imagemanip-arm", a.config.as_deref(), a.prefix, |c| {
+        let mut c = c.clone();
+        if a.backend.as_deref() == Some("sim") {
+            c.arm.backend = ArmBackend::Sim;
+        }
+        if let Some(r) = &a.robot {
+            c = c.with_fci_robot(r).map_err(|e| e.to_string())?;
+        } else if a.backend.as_deref() == Some("fci") {
+            c.arm.backend = ArmBackend::Fci;
+            if c.arm.robot.trim().is_empty() {
+                return Err("--backend fci needs --robot HOST or arm.robot in the config".into());
+            }
+        }
+        imagemanip_link::arm_process::run(&c)
+    })
 }
