@@ -24,8 +24,9 @@ pub enum FciError {
 }
 
 impl FciError {
-    pub fn network(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> FciError {
-        let what = what.into();
-        move |source| FciError::Network { what, source }
+    /// `map_err(FciError::network("what"))`: the text becomes a String only on error
+    /// (the hot paths use it, and must not allocate).
+    pub fn network<W: Into<String>>(what: W) -> impl FnOnce(std::io::Error) -> FciError {
+        move |source| FciError::Network { what: what.into(), source }
     }
 }

@@ -106,21 +106,31 @@ impl Frames {
 pub struct Datagrams<const B: usize> {
     pub socket: UdpSocket,
     pub buf: [u8; B],
+    /// The socket's current wait (None: non-blocking), to set it only when it changes.
+    wait: Option<Duration>,
 }
 
 impl<const B: usize> Datagrams<B> {
     pub fn bind(addr: SocketAddr) -> Result<Self, FciError> {
         let socket = UdpSocket::bind(addr).map_err(FciError::network(format!("UDP bind {addr}")))?;
-        Ok(Self { socket, buf: [0; B] })
+        socket.set_nonblocking(true).map_err(FciError::network("UDP"))?;
+        Ok(Self { socket, buf: [0; B], wait: None })
     }
 
     /// One datagram within `wait` (zero: only one already there): its length and sender.
     pub fn recv(&mut self, wait: Duration) -> Result<Option<(usize, SocketAddr)>, FciError> {
-        if wait.is_zero() {
-            self.socket.set_nonblocking(true).map_err(FciError::network("UDP"))?;
-        } else {
-            self.socket.set_nonblocking(false).map_err(FciError::network("UDP"))?;
-            self.socket.set_read_timeout(Some(wait)).map_err(FciError::network("UDP"))?;
+        let want = (!wait.is_zero()).then_some(wait);
+        if want != self.wait {
+            match want {
+                None => self.socket.set_nonblocking(true).map_err(FciError::network("UDP"))?,
+                Some(w) => {
+                    if self.wait.is_none() {
+                        self.socket.set_nonblocking(false).map_err(FciError::network("UDP"))?;
+                    }
+                    self.socket.set_read_timeout(Some(w)).map_err(FciError::network("UDP"))?;
+                }
+            }
+            self.wait = want;
         }
         match self.socket.recv_from(&mut self.buf) {
             Ok((n, from)) => Ok(Some((n, from))),

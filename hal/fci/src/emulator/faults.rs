@@ -5,13 +5,14 @@ use std::time::Duration;
 
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Faults {
-    /// This share of a motion's commands is lost (a fixed pseudo-random sequence).
+    /// This share of the commands is lost (a fixed pseudo-random sequence).
     pub drop_share: f64,
-    /// From this motion cycle on, this many commands in a row are lost.
+    /// From this motion cycle on (counted over all motions since the start), this many
+    /// commands in a row are lost.
     pub drop_run: Option<(u64, u64)>,
     /// Each state leaves this late (the client's window shrinks by as much).
     pub delay: Option<Duration>,
-    /// The TCP connection is closed at this cycle of a motion.
+    /// The TCP connection is closed at this motion cycle (counted over all motions).
     pub close_tcp_at: Option<u64>,
     /// Every this many cycles a malformed datagram goes out before the state: in turn
     /// short, oversize, one byte off, NaN in `dq`, Inf in `O_T_EE`, a bool of 2.
@@ -54,7 +55,7 @@ impl Faults {
         Ok(())
     }
 
-    /// Whether the command of motion cycle `tick` is lost.
+    /// Whether the command of motion cycle `tick` (over all motions) is lost.
     pub fn drops(&self, tick: u64) -> bool {
         if let Some((at, n)) = self.drop_run {
             if (at..at + n).contains(&tick) {

@@ -368,11 +368,16 @@ impl RobotServer {
             }
         }
         let m = self.motion.as_ref()?;
-        if found.is_some() && self.faults.drops(m.ticks) {
+        if found.is_some() && m.shown && self.faults.drops(self.motion_cycles() + 1) {
             self.stats.dropped += 1;
             return None;
         }
         found
+    }
+
+    /// Motion cycles since the emulator started, over all motions (where faults count).
+    fn motion_cycles(&self) -> u64 {
+        self.stats.on_time + self.stats.missed
     }
 
     fn step(&mut self, plant: &mut dyn Plant, command: Option<RobotCommand>) {
@@ -420,7 +425,7 @@ impl RobotServer {
             }
         }
         let tau = m.tau;
-        if self.faults.close_tcp_at == Some(m.ticks) {
+        if self.faults.close_tcp_at == Some(self.stats.on_time + self.stats.missed) {
             self.lost_client(plant, "fault injection: TCP closed");
             return;
         }
