@@ -1,8 +1,12 @@
 #!/usr/bin/env bash
 # The main job end to end on its embedded default: the deployed processes
-# (imagemanip-arm, imagemanip-camera, imagemanip run) against the simulated robot
-# (imagemanip-sim serve), linked by iceoryx2, for 5 episodes on the bundled
-# configuration and trained weights (`mock_loop`). Then the figures behind it:
+# (imagemanip-arm, imagemanip-camera, imagemanip run), linked by iceoryx2, against the
+# simulated robot, for 5 episodes on the bundled configuration and trained weights
+# (`mock_loop --arm fci`): the arm process drives the robot over FCI version 5, as it
+# would a Panda, with `imagemanip-sim serve --fci` as the robot. Then the figures
+# behind it:
+#   0. the FCI link: our client against the emulator for 10 s of 1 kHz torque control
+#      (commands on time, turnaround; `imagemanip-sim fci-bench`);
 #   1. perception: the imagemanip-v1 pipeline (view 1, next-view candidates, view 2
 #      with token-wise fusion, 100 actor proposals, the critic's action) on a weights
 #      file it makes, timed per stage, next to ONNX Runtime on the same network in the
@@ -21,8 +25,10 @@ cd "$(dirname "$0")/.."
 source scripts/setup.sh
 cargo build --release -p imagemanip-runtime --bin imagemanip -p imagemanip-hal --bin control-bench \
     -p imagemanip-examples --bin imagemanip-sim --example mock_loop -p imagemanip-link --bins
-echo "== the deployed processes against the simulated robot (mock_loop, 5 episodes)"
-./target/release/examples/mock_loop --episodes 5 --json
+echo "== the deployed processes against the simulated robot over FCI (mock_loop --arm fci, 5 episodes)"
+./target/release/examples/mock_loop --episodes 5 --arm fci --json
+echo "== 0. the FCI link (imagemanip-sim fci-bench, 10 s of torque control)"
+./target/release/imagemanip-sim fci-bench --seconds 10
 echo "== 1. the pipeline against ONNX Runtime (imagemanip bench --vs-ort)"
 ./target/release/imagemanip bench --threads 2 --vs-ort "$@"
 echo "== 2. manipulation on the mock arm (control-bench)"

@@ -12,6 +12,7 @@
 
 pub mod collect;
 pub mod eval;
+pub mod fci_bench;
 pub mod images;
 pub mod model_policy;
 pub mod processes;

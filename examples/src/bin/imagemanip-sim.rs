@@ -143,6 +143,21 @@ enum Cmd {
         #[arg(long, value_name = "FILE", requires = "fci")]
         fci_capture: Option<PathBuf>,
     },
+    /// Our FCI client against the emulator for N s of 1 kHz torque control: commands on
+    /// time, lost states, turnaround; JSON; --check applies the bars.
+    FciBench {
+        #[arg(long, default_value_t = 10)]
+        seconds: u64,
+        #[arg(long, default_value_t = 1)]
+        runs: usize,
+        #[arg(long, default_value = "127.0.6.1")]
+        host: std::net::IpAddr,
+        /// Alternate with libfranka 0.9.2 through this Python (with panda-python).
+        #[arg(long, value_name = "PYTHON")]
+        vs_libfranka: Option<PathBuf>,
+        #[arg(long)]
+        check: bool,
+    },
     /// Render time of a frame and physics speed in contact; JSON; --check applies the bars.
     Bench {
         #[arg(long, default_value_t = 200)]
@@ -258,6 +273,10 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
             Ok(if n as u64 == episodes { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
         Cmd::Bench { frames, episodes, image, check } => bench(frames, episodes, image, check),
+        Cmd::FciBench { seconds, runs, host, vs_libfranka, check } => {
+            let ok = imagemanip_examples::fci_bench::run(seconds, runs, host, vs_libfranka, check)?;
+            Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
         Cmd::Serve { prefix, image, frame_hz, fci, fci_version, fault, fci_capture } => {
             let fci = match fci {
                 Some(host) => {

@@ -185,6 +185,59 @@ fn malformed_datagrams_are_dropped_and_counted() {
 }
 
 #[test]
+fn the_user_stop_ends_the_motion_and_refuses_the_next_while_pressed() {
+    let faults = Faults { user_stop: Some((200, 300)), ..Faults::default() };
+    let emu = support::start("127.0.2.12", 5, faults);
+    let mut arm = FciArm::connect(&emu.host).unwrap();
+    let q = arm.read_once().unwrap().q;
+    let mut law = hold(q);
+    let e = arm.control_torques(&mut |s, _| Torques::new(law(s))).unwrap_err().to_string();
+    assert!(e.contains("User Stop pressed"), "{e}");
+    assert_eq!(arm.read_once().unwrap().robot_mode, RobotMode::UserStopped);
+    let e = arm.control_torques(&mut |s, _| Torques::finished(law(s))).unwrap_err().to_string();
+    assert!(e.contains("CommandNotPossibleRejected") && e.contains("UserStopped"), "{e}");
+    std::thread::sleep(Duration::from_millis(400));
+    arm.control_torques(&mut |s, _| Torques::finished(law(s))).unwrap();
+}
+
+#[test]
+fn states_from_another_address_are_not_the_robot() {
+    let emu = support::start("127.0.2.11", 5, Faults::default());
+    let mut arm = FciArm::connect(&emu.host).unwrap();
+    let port = arm.udp_port();
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let s2 = stop.clone();
+    // A well-formed state with a far newer id, from an address that is not the robot's.
+    let spoofer = std::thread::spawn(move || {
+        use imagemanip_fci::protocol::{robot::RobotState, Field};
+        let sock = std::net::UdpSocket::bind("127.0.2.99:0").unwrap();
+        let mut b = [0u8; 2373];
+        let s = RobotState { message_id: 1 << 40, ..RobotState::default() };
+        s.put(&mut b);
+        while !s2.load(std::sync::atomic::Ordering::Relaxed) {
+            let _ = sock.send_to(&b, ("127.0.0.1", port));
+            std::thread::sleep(Duration::from_millis(3));
+        }
+    });
+    let q = arm.read_once().unwrap().q;
+    let mut law = hold(q);
+    let mut n = 0;
+    arm.control_torques(&mut |s, _| {
+        n += 1;
+        if n < 500 {
+            Torques::new(law(s))
+        } else {
+            Torques::finished(law(s))
+        }
+    })
+    .unwrap();
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    spoofer.join().unwrap();
+    assert!(arm.stats.foreign > 50, "{:?}", arm.stats);
+    assert!(arm.wire_state().message_id < 1 << 40);
+}
+
+#[test]
 fn nan_from_the_controller_ends_the_motion_and_the_robot_holds() {
     let emu = support::start("127.0.2.9", 5, Faults::default());
     let mut arm = FciArm::connect(&emu.host).unwrap();

@@ -144,6 +144,11 @@ impl FciArm {
         self.server_version
     }
 
+    /// The local UDP port the robot sends states to.
+    pub fn udp_port(&self) -> u16 {
+        self.udp.socket.local_addr().map(|a| a.port()).unwrap_or(0)
+    }
+
     /// The newest state as the robot sent it (every field of version 5).
     pub fn wire_state(&self) -> &RobotState {
         &self.state
@@ -218,6 +223,8 @@ impl FciArm {
         let mut wait = Duration::ZERO;
         loop {
             match self.udp.recv(wait)? {
+                // Only the robot's address speaks for the robot.
+                Some((_, from)) if from.ip() != self.robot_udp.ip() => self.stats.foreign += 1,
                 Some((n, from)) => match RobotState::decode(&self.udp.buf[..n]) {
                     Ok(s) if s.message_id > self.state.message_id => {
                         self.state = s;
@@ -287,6 +294,7 @@ impl FciArm {
                 what: format!("Move command aborted: motion aborted by reflex! {}", Names(&self.state.reflex_reason)),
             },
             Ok(MoveStatus::Success) => ArmError::Backend("the robot ended the motion unasked (Move: Success)".into()),
+            Ok(MoveStatus::EmergencyAborted) => ArmError::Backend("Move command aborted: User Stop pressed!".into()),
             Ok(s) => ArmError::Backend(format!("Move: {s:?} (robot mode {:?})", self.state.robot_mode)),
             Err(e) => FciError::from(e).into(),
         }

@@ -14,6 +14,8 @@ pub struct LoopStats {
     pub lost_states: u64,
     /// Datagrams dropped as malformed (size, codes, bools, NaN or Inf).
     pub malformed: u64,
+    /// Datagrams from another address than the robot's, dropped.
+    pub foreign: u64,
     /// The robot's `control_command_success_rate`: the newest and the lowest seen.
     pub last_success_rate: f64,
     pub min_success_rate: f64,
@@ -26,6 +28,7 @@ impl LoopStats {
             ticks: 0,
             lost_states: 0,
             malformed: 0,
+            foreign: 0,
             last_success_rate: 1.0,
             min_success_rate: 1.0,
             turnaround_us: Box::new([0; BUCKETS]),
@@ -64,6 +67,7 @@ impl LoopStats {
         self.ticks = 0;
         self.lost_states = 0;
         self.malformed = 0;
+        self.foreign = 0;
         self.last_success_rate = 1.0;
         self.min_success_rate = 1.0;
         self.turnaround_us.fill(0);

@@ -17,11 +17,13 @@ pub struct Faults {
     /// Every this many cycles a malformed datagram goes out before the state: in turn
     /// short, oversize, one byte off, NaN in `dq`, Inf in `O_T_EE`, a bool of 2.
     pub garbage_every: Option<u64>,
+    /// The user stop is pressed at this motion cycle and released this many cycles later.
+    pub user_stop: Option<(u64, u64)>,
 }
 
 impl Faults {
     /// Parse one `--fault` value: `drop-share=0.02`, `drop-run=AT:COUNT`,
-    /// `delay-us=300`, `close-tcp=CYCLE`, `garbage=EVERY`.
+    /// `delay-us=300`, `close-tcp=CYCLE`, `garbage=EVERY`, `user-stop=AT:CYCLES`.
     pub fn add(&mut self, spec: &str) -> Result<(), String> {
         let (k, v) = spec.split_once('=').ok_or_else(|| format!("--fault {spec}: expected KEY=VALUE"))?;
         let num = |s: &str| s.parse::<u64>().map_err(|e| format!("--fault {spec}: {e}"));
@@ -46,9 +48,13 @@ impl Faults {
             }
             "close-tcp" => self.close_tcp_at = Some(num(v)?),
             "garbage" => self.garbage_every = Some(num(v)?.max(1)),
+            "user-stop" => {
+                let (at, n) = v.split_once(':').ok_or_else(|| format!("--fault {spec}: expected AT:CYCLES"))?;
+                self.user_stop = Some((num(at)?, num(n)?));
+            }
             _ => {
                 return Err(format!(
-                    "--fault {spec}: unknown fault {k} (drop-share, drop-run, delay-us, close-tcp, garbage)"
+                    "--fault {spec}: unknown fault {k} (drop-share, drop-run, delay-us, close-tcp, garbage, user-stop)"
                 ))
             }
         }

@@ -71,6 +71,8 @@ pub struct RobotServer {
     errors: [bool; errors::COUNT],
     reflex_reason: [bool; errors::COUNT],
     recovering: u32,
+    /// Cycles the user stop stays pressed (UserStopped: motions refused).
+    user_stopped: u64,
     hold: Option<[f64; N]>,
     message_id: u64,
     window: [bool; 100],
@@ -104,6 +106,7 @@ impl RobotServer {
             errors: [false; errors::COUNT],
             reflex_reason: [false; errors::COUNT],
             recovering: 0,
+            user_stopped: 0,
             hold: None,
             message_id: 0,
             window: [true; 100],
@@ -330,7 +333,7 @@ impl RobotServer {
         let deviations_ok = [m.maximum_path_deviation, m.maximum_goal_pose_deviation]
             .iter()
             .all(|d| d.check_finite().is_ok() && d.translation > 0.0 && d.rotation > 0.0 && d.elbow > 0.0);
-        let status = if self.motion.is_some() || self.firmware.begin_motion().is_err() {
+        let status = if self.motion.is_some() || self.user_stopped > 0 || self.firmware.begin_motion().is_err() {
             MoveStatus::CommandNotPossibleRejected
         } else if m.controller_mode != MoveControllerMode::ExternalController || !deviations_ok {
             // The emulator runs the torque interface only (any generator, commands ignored).
@@ -385,6 +388,7 @@ impl RobotServer {
             let q = *self.hold.get_or_insert_with(|| plant.sense().q);
             plant.hold(&q);
             self.recovering = self.recovering.saturating_sub(1);
+            self.user_stopped = self.user_stopped.saturating_sub(1);
             return;
         };
         if !m.shown {
@@ -425,7 +429,18 @@ impl RobotServer {
             }
         }
         let tau = m.tau;
-        if self.faults.close_tcp_at == Some(self.stats.on_time + self.stats.missed) {
+        let cycle = self.stats.on_time + self.stats.missed;
+        if let Some((_, cycles)) = self.faults.user_stop.filter(|(at, _)| *at == cycle) {
+            // The user stop: the motion ends at once, the robot holds, Move says why.
+            let id = m.id;
+            self.motion = None;
+            self.firmware.finish_motion();
+            self.user_stopped = cycles.max(1);
+            self.hold = Some(plant.sense().q);
+            let _ = self.respond(Command::Move, id, MoveStatus::EmergencyAborted as u8, ResponseBody::None);
+            return;
+        }
+        if self.faults.close_tcp_at == Some(cycle) {
             self.lost_client(plant, "fault injection: TCP closed");
             return;
         }
@@ -504,6 +519,7 @@ impl RobotServer {
         let f_t_ne = flange_to_ne();
         let (mode, generator, controller) = match &self.motion {
             Some(m) => (RobotMode::Move, m.generator, ControllerMode::ExternalController),
+            None if self.user_stopped > 0 => (RobotMode::UserStopped, MotionGeneratorMode::Idle, ControllerMode::Other),
             None if self.recovering > 0 => {
                 (RobotMode::AutomaticErrorRecovery, MotionGeneratorMode::Idle, ControllerMode::JointImpedance)
             }
