@@ -161,9 +161,49 @@ fn force(s: &RobotState) -> Vector3<f64> {
     Vector3::new(s.O_F_ext_hat_K[0], s.O_F_ext_hat_K[1], s.O_F_ext_hat_K[2])
 }
 
+/// Where the hand may go while an action executes: the segment along `up` from the
+/// farthest back it retreats to the farthest forward it pushes, and for a long-horizon
+/// action the path length it may then cover from anywhere on it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Envelope {
+    /// (what, point): the pre-contact pose's hand, the pull's farthest retreat, the
+    /// approach's and the push's farthest reach.
+    pub points: [(&'static str, Vector3<f64>); 4],
+    /// The long-horizon loop's path length (0 for a short action).
+    pub radius: f64,
+}
+
+impl Envelope {
+    /// The first point (with the ball of `radius` around it) that leaves the box
+    /// `min..max`, by name; every comparison fails on NaN.
+    pub fn outside(&self, min: &[f64; 3], max: &[f64; 3]) -> Option<(&'static str, Vector3<f64>)> {
+        let r = self.radius;
+        self.points.iter().copied().find(|(_, p)| !(0..3).all(|i| p[i] - r >= min[i] && p[i] + r <= max[i]))
+    }
+}
+
 impl Executor {
     pub fn new(config: ExecConfig) -> Self {
         Self { model: Panda::new(), q_null: std::cell::Cell::new(config.impedance.q_null), config }
+    }
+
+    /// Every hand position executing `a` may command, for a whole-motion workspace check
+    /// before anything moves. The contact can come anywhere from the pre-contact pose to
+    /// `approach_past` beyond X; a pull then retreats `pull_distance` from there, a push
+    /// advances `push_distance`, and a long-horizon loop covers `long_distance` more.
+    pub fn envelope(&self, a: &Action) -> Envelope {
+        let c = &self.config;
+        let up: Vector3<f64> = a.rotation.column(2).into();
+        let x = a.contact;
+        Envelope {
+            points: [
+                ("pre-contact pose", x - up * c.pre_contact),
+                ("pull's retreat", x - up * (c.pre_contact + c.pull_distance)),
+                ("approach's end", x + up * c.approach_past),
+                ("push's end", x + up * (c.approach_past + c.push_distance)),
+            ],
+            radius: if a.long { c.long_distance } else { 0.0 },
+        }
     }
 
     /// Run one action to its outcome. Errors are what prevented an attempt (an

@@ -138,18 +138,22 @@ impl Firmware {
         self.reflex(plant, errors, what)
     }
 
+    /// The wrench (all six components: forces, then moments) and the joint torques
+    /// against their thresholds. Written `!(x <= limit)`: NaN is a trip, never a pass.
     fn collision_reflex(&mut self, plant: &mut dyn Plant, s: &RobotState) -> Result<(), ArmError> {
-        for i in 0..3 {
+        const AXES: [&str; 6] = ["force x", "force y", "force z", "moment x", "moment y", "moment z"];
+        for (i, axis) in AXES.iter().enumerate() {
             let f = s.O_F_ext_hat_K[i];
-            if f.abs() > self.collision.cartesian_force[i] {
+            if !(f.abs() <= self.collision.cartesian_force[i]) {
+                let unit = if i < 3 { "N" } else { "Nm" };
                 let what =
-                    format!("contact force {f:.1} N along base axis {i} beyond {}", self.collision.cartesian_force[i]);
+                    format!("contact {axis} {f:.1} {unit} (base frame) beyond {}", self.collision.cartesian_force[i]);
                 return Err(self.reflex(plant, Errors { cartesian_reflex: true, ..Errors::default() }, what));
             }
         }
         for i in 0..N {
             let t = s.tau_ext_hat_filtered[i];
-            if t.abs() > self.collision.joint_torque[i] {
+            if !(t.abs() <= self.collision.joint_torque[i]) {
                 let what =
                     format!("external torque {t:.1} Nm on joint {} beyond {}", i + 1, self.collision.joint_torque[i]);
                 return Err(self.reflex(plant, Errors { joint_reflex: true, ..Errors::default() }, what));

@@ -68,6 +68,7 @@ fn main() {
     let _ = child.wait();
     assert_eq!(ticks, 2000);
     assert_eq!(alloc_count::count(), 0, "allocations or frees in the FCI loop over {} ticks", ticks - 2);
+    // The summary line in libtest's format, so that scripts/test.sh counts it.
     println!("test fci_torque_loop_allocates_nothing ... ok");
-    println!("1 passed, 0 failed");
+    println!("test result: ok. 1 passed; 0 failed; 0 ignored; 0 measured; 0 filtered out");
 }

@@ -80,6 +80,16 @@ pub fn fci_setup(f: &FciConfig) -> Setup {
     }
 }
 
+/// An Execute goal as the executor's action (validated before).
+fn action_of(g: &ArmGoal) -> Action {
+    Action {
+        contact: Vector3::from(g.contact),
+        rotation: Matrix3::from_column_slice(&g.rotation),
+        primitive: if g.primitive == PRIMITIVE_PUSH { Primitive::Push } else { Primitive::Pull },
+        long: g.long_horizon != 0,
+    }
+}
+
 /// Why a motion was ended from outside.
 #[derive(Clone, Debug, PartialEq)]
 enum Abort {
@@ -96,6 +106,8 @@ struct Watch<'a> {
     last_beat: &'a mut Instant,
     runtime_deadline: Duration,
     seq: &'a mut u64,
+    /// The configured workspace: the hand leaving it ends the motion (virtual walls).
+    workspace: ([f64; 3], [f64; 3]),
     abort: Option<Abort>,
     tick: u64,
 }
@@ -105,6 +117,15 @@ impl Watch<'_> {
         *self.seq += 1;
         let _ = self.state_tx.send(to_msg(s, *self.seq));
         self.tick += 1;
+        // Every tick: the hand inside the workspace (NaN is outside).
+        let hand = [s.O_T_EE[12], s.O_T_EE[13], s.O_T_EE[14]];
+        let (min, max) = &self.workspace;
+        if self.abort.is_none() && !(0..3).all(|i| hand[i] >= min[i] && hand[i] <= max[i]) {
+            self.abort = Some(Abort::Stop(format!("hand at {hand:.3?} left the workspace")));
+        }
+        if let (None, Some(sig)) = (&self.abort, crate::shutdown::requested()) {
+            self.abort = Some(Abort::Stop(format!("{sig}: shutting down")));
+        }
         // Every 5 ms: an abort takes effect within a few ticks, the loop stays cheap.
         if self.tick % 5 != 0 || self.abort.is_some() {
             return;
@@ -125,7 +146,7 @@ impl Watch<'_> {
     }
 }
 
-/// The arm as the executor sees it: the link arm under the watch. After an abort every
+/// The arm as the executor sees it: the backend under the watch. After an abort every
 /// later control loop is refused, so the executor's remaining phases end at once.
 struct Supervised<'a, B: Backend> {
     arm: &'a mut B,
@@ -205,6 +226,7 @@ fn safe_stop<B: Backend>(
 }
 
 pub fn run(config: &Config) -> Result<(), String> {
+    crate::shutdown::install();
     let e = |x: LinkError| x.to_string();
     for w in crate::config::realtime(config.arm.cpu, config.arm.priority) {
         eprintln!("imagemanip-arm: warning: {w}");
@@ -269,6 +291,12 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
     };
     eprintln!("imagemanip-arm: prefix {}, backend {:?}", config.prefix, config.arm.backend);
     loop {
+        if let Some(sig) = crate::shutdown::requested() {
+            let why = format!("{sig}: shutting down");
+            safe_stop(&mut arm, &state_tx, &mut seq, &why, &|state, r| status(state, 0, r, &|_| {}));
+            eprintln!("imagemanip-arm: {why}: held, stopped");
+            return Ok(());
+        }
         // Idle: the robot holds; publish its state at 1 kHz.
         if let Err(why) = arm.refresh() {
             status(STATUS_STOPPED, 0, &format!("robot lost: {why}"), &|_| {});
@@ -320,20 +348,29 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
                 Some(p) if !config.in_workspace(&p.translation.vector.into()) => {
                     Some(format!("camera position {:.3?} outside the workspace", p.translation.vector.as_slice()))
                 }
+                Some(p) if !config.in_workspace(&(p * hand_eye.inverse()).translation.vector.into()) => Some(format!(
+                    "hand position {:.3?} for that camera pose outside the workspace",
+                    (p * hand_eye.inverse()).translation.vector.as_slice()
+                )),
                 _ => None,
             },
             GOAL_EXECUTE => {
                 let r = Matrix3::from_column_slice(&g.rotation);
                 if !g.contact.iter().chain(&g.rotation).all(|v| v.is_finite())
                     || (r.transpose() * r - Matrix3::identity()).norm() > 1e-3
+                    || !((r.determinant() - 1.0).abs() < 1e-3)
                 {
-                    Some("contact point not finite or rotation not orthonormal".to_string())
-                } else if !config.in_workspace(&g.contact) {
-                    Some(format!("contact point {:.3?} outside the workspace", g.contact))
+                    Some("contact point not finite or rotation not a rotation (orthonormal, det 1)".to_string())
                 } else if ![PRIMITIVE_PUSH, PRIMITIVE_PULL].contains(&g.primitive) {
                     Some(format!("primitive {} (1 push, 2 pull)", g.primitive))
                 } else {
-                    None
+                    // The whole motion, not only X: every pose the executor will command.
+                    executor.envelope(&action_of(&g)).outside(&config.arm.workspace_min, &config.arm.workspace_max).map(
+                        |(what, p)| {
+                            let long = if g.long_horizon != 0 { " (with the long-horizon path around it)" } else { "" };
+                            format!("{what} {:.3?}{long} outside the workspace", p.as_slice())
+                        },
+                    )
                 }
             }
             k => Some(format!("unknown goal kind {k}")),
@@ -352,6 +389,7 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
                 last_beat: &mut last_beat,
                 runtime_deadline: deadline,
                 seq: &mut seq,
+                workspace: (config.arm.workspace_min, config.arm.workspace_max),
                 abort: None,
                 tick: 0,
             },
@@ -363,15 +401,7 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
                 let ee = cam * hand_eye.inverse();
                 executor.move_to(&mut sup, &ee, &mut ticks).map(|_| (false, 0.0))
             }
-            _ => {
-                let a = Action {
-                    contact: Vector3::from(g.contact),
-                    rotation: Matrix3::from_column_slice(&g.rotation),
-                    primitive: if g.primitive == PRIMITIVE_PUSH { Primitive::Push } else { Primitive::Pull },
-                    long: g.long_horizon != 0,
-                };
-                executor.execute(&mut sup, &mut gripper, &a).map(|o| (o.contact, o.moved))
-            }
+            _ => executor.execute(&mut sup, &mut gripper, &action_of(&g)).map(|o| (o.contact, o.moved)),
         };
         let abort = sup.watch.abort.clone();
         if last_beat.elapsed() > deadline {

@@ -50,7 +50,8 @@ impl TorqueShaper {
 pub struct LimitGuard;
 
 impl LimitGuard {
-    /// Ok, or the reflex the robot would raise, naming the joint and the value.
+    /// Ok, or the reflex the robot would raise, naming the joint and the value. Every
+    /// comparison is written so that NaN trips it (`contains`, `!(x <= limit)`).
     pub fn check(&self, s: &RobotState, tau: &[f64; N]) -> Result<(), ArmError> {
         let mut e = Errors::default();
         let mut what = String::new();
@@ -58,7 +59,7 @@ impl LimitGuard {
             if !(Q_MIN[i]..=Q_MAX[i]).contains(&s.q[i]) {
                 e.joint_position_limits_violation = true;
                 what = format!("joint {} at {:.4} rad outside [{}, {}]", i + 1, s.q[i], Q_MIN[i], Q_MAX[i]);
-            } else if s.dq[i].abs() > DQ_MAX[i] {
+            } else if !(s.dq[i].abs() <= DQ_MAX[i]) {
                 e.joint_velocity_violation = true;
                 what = format!("joint {} at {:.3} rad/s beyond {}", i + 1, s.dq[i], DQ_MAX[i]);
             } else if !tau[i].is_finite() || tau[i].abs() > TAU_MAX[i] {

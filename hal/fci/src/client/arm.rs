@@ -22,6 +22,9 @@ use std::time::{Duration, Instant};
 /// A motion's states come every millisecond: this long without one, the robot is gone
 /// (it stops itself after 20 missed commands).
 const STATE_TIMEOUT: Duration = Duration::from_millis(100);
+/// Between motions, how long the robot may be silent before it counts as gone
+/// (libfranka's UDP receive timeout).
+const IDLE_STATE_TIMEOUT: Duration = Duration::from_secs(1);
 /// How long a command's response may take (libfranka waits for TCP up to 60 s; the
 /// robot answers setters within milliseconds).
 const RESPONSE_TIMEOUT: Duration = Duration::from_secs(5);
@@ -247,15 +250,15 @@ impl FciArm {
     }
 
     /// Take the states that have arrived, without waiting (between motions, where
-    /// nothing waits for them). A robot silent for 100 ms, or a closed connection, is
-    /// an error: the robot is gone.
+    /// nothing waits for them). A robot silent for 1 s (libfranka's UDP timeout), or a
+    /// closed connection, is an error: the robot is gone.
     pub fn poll(&mut self) -> Result<(), FciError> {
         if self.tcp.closed() {
             return Err(FciError::Closed);
         }
         match self.receive_state(Duration::ZERO) {
             Ok(()) => Ok(()),
-            Err(FciError::Timeout(_)) if self.state_at.elapsed() < STATE_TIMEOUT => Ok(()),
+            Err(FciError::Timeout(_)) if self.state_at.elapsed() < IDLE_STATE_TIMEOUT => Ok(()),
             Err(FciError::Timeout(_)) => {
                 Err(FciError::Timeout(format!("no robot state for {:?}", self.state_at.elapsed())))
             }

@@ -1,0 +1,109 @@
+//! The deployed arm process over FCI against the emulator, driven as the runtime
+//! would drive it: goals and heartbeats in, statuses and states out (iceoryx2).
+#![allow(dead_code)]
+
+use imagemanip_examples::processes::{start, Proc};
+use imagemanip_link::config::Config;
+use imagemanip_link::messages::*;
+use imagemanip_link::services::{Receiver, Sender, GOALS, HEARTBEAT, STATE, STATUS};
+use imagemanip_link::{Links, Wait};
+use nalgebra::Matrix4;
+use std::time::{Duration, Instant};
+
+pub struct Stack {
+    _procs: Vec<Proc>,
+    pub goals: Sender<ArmGoal>,
+    pub beat: Sender<Heartbeat>,
+    pub status: Receiver<ArmStatus>,
+    pub state: Receiver<RobotStateMsg>,
+    pub arm: Option<Proc>,
+}
+
+pub fn stack(name: &str, host: &str, faults: &[&str]) -> Stack {
+    let prefix = format!("fcifault-{name}-{}", std::process::id());
+    let dir = std::env::temp_dir().join(&prefix);
+    let mut args = vec!["serve", "--prefix", &prefix, "--image", "64", "--fci", host];
+    for f in faults {
+        args.extend(["--fault", f]);
+    }
+    let sim = start("sim", "imagemanip-sim", &args, &dir).unwrap();
+    let t = Instant::now();
+    while std::net::TcpStream::connect((host, 1338)).is_err() {
+        assert!(t.elapsed() < Duration::from_secs(30), "no emulator on {host}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let arm = start("arm", "imagemanip-arm", &["--prefix", &prefix, "--robot", host], &dir).unwrap();
+    let links = Links::new(&prefix, "test").unwrap();
+    let mut s = Stack {
+        _procs: vec![sim],
+        goals: links.sender(&GOALS).unwrap(),
+        beat: links.sender(&HEARTBEAT).unwrap(),
+        status: links.receiver(&STATUS).unwrap(),
+        state: links.receiver(&STATE).unwrap(),
+        arm: Some(arm),
+    };
+    // The arm process is up (and subscribed to its goals) once its state flows.
+    s.state();
+    s
+}
+
+impl Stack {
+    pub fn state(&mut self) -> RobotStateMsg {
+        let t = Instant::now();
+        loop {
+            if let Wait::Message(m) = self.state.wait(Duration::from_millis(50), Duration::from_secs(30)).unwrap() {
+                return m;
+            }
+            assert!(t.elapsed() < Duration::from_secs(30), "no arm state");
+        }
+    }
+
+    /// A camera move 8 cm up from where the camera is: long enough (~1 s) for a fault.
+    pub fn camera_up(&mut self, id: u64) -> ArmGoal {
+        let s = self.state();
+        let he = Config::load(None).unwrap().camera.hand_eye;
+        let mut cam = Matrix4::from_column_slice(&s.O_T_EE) * Matrix4::from_row_slice(&he);
+        cam[(2, 3)] += 0.08;
+        let mut pose = [0.0; 16];
+        pose.copy_from_slice(cam.as_slice());
+        ArmGoal { kind: GOAL_MOVE_CAMERA, id, stamp_ns: now_ns(), pose, ..ArmGoal::default() }
+    }
+
+    /// Wait up to `timeout` for the arm process to exit; its exit code.
+    pub fn arm_exit(&mut self, timeout: Duration) -> Option<i32> {
+        let t = Instant::now();
+        let arm = self.arm.as_mut().unwrap();
+        loop {
+            if let Some(c) = arm.child.try_wait().unwrap() {
+                return c.code();
+            }
+            assert!(t.elapsed() < timeout, "imagemanip-arm still runs after {timeout:?}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Send `goal`, beat at 20 Hz, and collect statuses until one of `until` for it.
+    pub fn run(&mut self, goal: ArmGoal, until: &[u32]) -> Vec<ArmStatus> {
+        self.goals.send(goal).unwrap();
+        let mut seen = Vec::new();
+        let t = Instant::now();
+        let mut beat = Instant::now() - Duration::from_secs(1);
+        while t.elapsed() < Duration::from_secs(20) {
+            if beat.elapsed() > Duration::from_millis(50) {
+                let _ = self.beat.send(Heartbeat { layout: LAYOUT, pid: std::process::id(), stamp_ns: now_ns() });
+                beat = Instant::now();
+            }
+            if let Wait::Message(s) = self.status.wait(Duration::from_millis(10), Duration::from_secs(60)).unwrap() {
+                seen.push(s);
+                if s.goal_id == goal.id && until.contains(&s.state) {
+                    return seen;
+                }
+            }
+        }
+        panic!(
+            "no status {until:?} for goal {}: {:?}",
+            goal.id,
+            seen.iter().map(|s| (s.state, s.reason().to_string())).collect::<Vec<_>>()
+        );
+    }
+}
