@@ -1,7 +1,9 @@
 //! The arm process refuses what it must not obey and ends safely when asked to end,
 //! driven over iceoryx2 as the runtime drives it (the arm over FCI to the emulator):
 //! a contact inside the workspace whose pre-contact pose or approach is not, NaN and
-//! Inf in a goal, a reflection for a rotation; SIGTERM mid-motion and while idle.
+//! Inf in a goal, a reflection for a rotation, a stale or future goal, a second motion
+//! goal while one runs, heartbeats from a process it does not serve; SIGTERM mid-motion
+//! and while idle.
 
 mod support;
 
@@ -105,4 +107,45 @@ fn sigint_while_idle_exits_zero() {
     // SAFETY: a signal to our own child.
     unsafe { libc::kill(pid, libc::SIGINT) };
     assert_eq!(s.arm_exit(Duration::from_secs(5)), Some(0));
+}
+
+#[test]
+fn stale_and_future_goals_are_refused_and_a_goal_during_a_motion_is_answered_busy() {
+    let mut s = stack("liveness", "127.0.5.6", &[]);
+    let mut g = s.camera_up(1);
+    g.stamp_ns -= 2_000_000_000;
+    let seen = s.run(g, &[STATUS_REFUSED, STATUS_RUNNING]);
+    assert!(seen.last().unwrap().reason().contains("stale goal"), "{}", seen.last().unwrap().reason());
+    let mut g = s.camera_up(2);
+    g.stamp_ns += 1_000_000_000;
+    let seen = s.run(g, &[STATUS_REFUSED, STATUS_RUNNING]);
+    assert!(seen.last().unwrap().reason().contains("in the future"), "{}", seen.last().unwrap().reason());
+    // A motion under way, a second motion goal: answered, not dropped.
+    let g = s.camera_up(3);
+    s.run(g, &[STATUS_RUNNING]);
+    let second = s.camera_up(4);
+    let seen = s.run(second, &[STATUS_REFUSED]);
+    assert!(seen.last().unwrap().reason().contains("busy with goal 3"), "{}", seen.last().unwrap().reason());
+}
+
+#[test]
+fn heartbeats_from_another_process_do_not_keep_the_arm_alive() {
+    let mut s = stack("foreign", "127.0.5.7", &[]);
+    let g = s.camera_up(1);
+    s.goals.send(g).unwrap();
+    // Only a foreign process beats: the served runtime (the goal's sender) is silent.
+    let t = std::time::Instant::now();
+    let mut seen = Vec::new();
+    while t.elapsed() < Duration::from_secs(5) {
+        let _ = s.beat.send(Heartbeat { layout: LAYOUT, pid: 1, stamp_ns: now_ns() });
+        if let imagemanip_link::Wait::Message(st) =
+            s.status.wait(Duration::from_millis(20), Duration::from_secs(10)).unwrap()
+        {
+            seen.push((st.state, st.reason().to_string()));
+            if st.state == STATUS_STOPPED {
+                break;
+            }
+        }
+    }
+    assert!(seen.iter().any(|(k, r)| *k == STATUS_STOPPED && r.contains("runtime silent")), "{seen:?}");
 }

@@ -103,6 +103,7 @@ impl Io {
         g.id = self.goal_id;
         g.layout = LAYOUT;
         g.stamp_ns = now_ns();
+        g.pid = std::process::id();
         let _ = self.goals.send(g);
         g.id
     }

@@ -97,13 +97,72 @@ enum Abort {
     Stop(String),
 }
 
+/// A motion goal older than this is refused: the world it was computed for has moved on.
+const GOAL_MAX_AGE: Duration = Duration::from_secs(1);
+
+/// The runtime this arm serves: the sender of the last goal (or, before any goal, of
+/// the first heartbeat). Beats from any other process do not keep the arm alive.
+struct Served {
+    pid: Option<u32>,
+    last_beat: Instant,
+    foreign: u64,
+}
+
+impl Served {
+    /// Take the heartbeats that have arrived; true if one came from the served runtime.
+    fn beat(&mut self, rx: &mut Receiver<Heartbeat>) -> bool {
+        let mut ours = false;
+        while let Ok(Some(h)) = rx.next() {
+            if h.layout != LAYOUT {
+                self.foreign += 1;
+                continue;
+            }
+            match self.pid {
+                None => self.pid = Some(h.pid),
+                Some(p) if p != h.pid => {
+                    self.foreign += 1;
+                    continue;
+                }
+                _ => {}
+            }
+            self.last_beat = Instant::now();
+            ours = true;
+        }
+        ours
+    }
+
+    /// The served runtime went silent: the next runtime to beat is served.
+    fn lost(&mut self) {
+        self.pid = None;
+    }
+
+    /// A goal's sender is the runtime served from now on; its goal counts as a beat.
+    fn goal_from(&mut self, pid: u32) {
+        self.pid = Some(pid);
+        self.last_beat = Instant::now();
+    }
+}
+
+/// Why a motion goal is too old or from the future to obey, if it is.
+fn stale(g: &ArmGoal) -> Option<String> {
+    let now = now_ns();
+    if g.stamp_ns > now + 10_000_000 {
+        return Some(format!("goal stamped {:.1} ms in the future", (g.stamp_ns - now) as f64 / 1e6));
+    }
+    let age = Duration::from_nanos(now.saturating_sub(g.stamp_ns));
+    (age > GOAL_MAX_AGE).then(|| format!("stale goal: {:.3} s old (at most {GOAL_MAX_AGE:?})", age.as_secs_f64()))
+}
+
 /// What the arm watches on every tick of a motion: it publishes the state, reads the
-/// goal stream (HOLD, STOP) and the runtime's heartbeat; an abort ends the loop.
+/// goal stream (HOLD, STOP; any other goal is answered busy) and the served runtime's
+/// heartbeat; an abort ends the loop.
 struct Watch<'a> {
     state_tx: &'a Sender<RobotStateMsg>,
+    status_tx: &'a Sender<ArmStatus>,
+    busy_with: u64,
     goals: &'a mut Receiver<ArmGoal>,
     heartbeat: &'a mut Receiver<Heartbeat>,
-    last_beat: &'a mut Instant,
+    runtime: &'a mut Served,
     runtime_deadline: Duration,
     seq: &'a mut u64,
     /// The configured workspace: the hand leaving it ends the motion (virtual walls).
@@ -130,17 +189,22 @@ impl Watch<'_> {
         if self.tick % 5 != 0 || self.abort.is_some() {
             return;
         }
-        if let Ok(Some(_)) = self.heartbeat.latest() {
-            *self.last_beat = Instant::now();
-        }
-        if self.last_beat.elapsed() > self.runtime_deadline {
-            self.abort = Some(Abort::Stop(format!("runtime silent for {:?}", self.last_beat.elapsed())));
+        self.runtime.beat(self.heartbeat);
+        let silent = self.runtime.last_beat.elapsed();
+        if silent > self.runtime_deadline {
+            self.abort = Some(Abort::Stop(format!("runtime silent for {silent:?}")));
         }
         while let Ok(Some(g)) = self.goals.next() {
             match g.kind {
                 GOAL_HOLD => self.abort = Some(Abort::Hold(format!("HOLD (goal {})", g.id))),
                 GOAL_STOP => self.abort = Some(Abort::Stop(format!("STOP (goal {})", g.id))),
-                _ => {} // one goal at a time: others while busy are dropped (the runtime waits for status)
+                // One motion at a time: another is answered, not dropped.
+                _ => {
+                    let mut st =
+                        ArmStatus { state: STATUS_REFUSED, goal_id: g.id, stamp_ns: now_ns(), ..ArmStatus::default() };
+                    st.set_reason(&format!("busy with goal {}", self.busy_with));
+                    let _ = self.status_tx.send(st);
+                }
             }
         }
     }
@@ -281,7 +345,7 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
             .ok_or("camera.hand_eye is not a rigid transform")?;
     let deadline = Duration::from_millis(config.arm.runtime_deadline_ms);
     let mut seq = 0u64;
-    let mut last_beat = Instant::now() - deadline * 2;
+    let mut runtime = Served { pid: None, last_beat: Instant::now() - deadline * 2, foreign: 0 };
     let mut runtime_alive = false;
     let status = |state: u32, id: u64, reason: &str, f: &dyn Fn(&mut ArmStatus)| {
         let mut s = ArmStatus { state, goal_id: id, stamp_ns: now_ns(), ..ArmStatus::default() };
@@ -304,31 +368,31 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
         }
         seq += 1;
         state_tx.send(to_msg(&arm.state(), seq)).map_err(e)?;
-        if let Some(_) = heartbeat.latest().map_err(e)? {
-            last_beat = Instant::now();
+        if runtime.beat(&mut heartbeat) {
             if !runtime_alive {
                 runtime_alive = true;
                 status(STATUS_HOLDING, 0, "runtime connected", &|_| {});
             }
         }
-        if runtime_alive && last_beat.elapsed() > deadline {
+        if runtime_alive && runtime.last_beat.elapsed() > deadline {
             runtime_alive = false;
-            let why = format!("runtime silent for {:?}", last_beat.elapsed());
+            runtime.lost();
+            let why = format!("runtime silent for {:?}", runtime.last_beat.elapsed());
             safe_stop(&mut arm, &state_tx, &mut seq, &why, &|state, r| status(state, 0, r, &|_| {}));
         }
         let Some(g) = goals.next().map_err(e)? else {
             std::thread::sleep(Duration::from_millis(1));
             continue;
         };
-        // A goal is the runtime alive: its first motion must not be aborted for a
-        // silence that ended with this goal (a runtime whose prior took longer than
-        // the deadline after its last heartbeat).
-        last_beat = Instant::now();
-        runtime_alive = true;
         if g.layout != LAYOUT {
             status(STATUS_REFUSED, g.id, &format!("goal layout {}, this arm speaks {LAYOUT}", g.layout), &|_| {});
             continue;
         }
+        // A goal is its runtime alive, and the runtime served: its first motion must not
+        // be aborted for a silence that ended with this goal (a runtime whose prior took
+        // longer than the deadline after its last heartbeat).
+        runtime.goal_from(g.pid);
+        runtime_alive = true;
         match g.kind {
             GOAL_HOLD => {
                 status(STATUS_HOLDING, g.id, "holding", &|_| {});
@@ -374,7 +438,8 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
                 }
             }
             k => Some(format!("unknown goal kind {k}")),
-        };
+        }
+        .or_else(|| stale(&g));
         if let Some(why) = refused {
             status(STATUS_REFUSED, g.id, &why, &|_| {});
             continue;
@@ -384,9 +449,11 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
             arm: &mut arm,
             watch: Watch {
                 state_tx: &state_tx,
+                status_tx: &status_tx,
+                busy_with: g.id,
                 goals: &mut goals,
                 heartbeat: &mut heartbeat,
-                last_beat: &mut last_beat,
+                runtime: &mut runtime,
                 runtime_deadline: deadline,
                 seq: &mut seq,
                 workspace: (config.arm.workspace_min, config.arm.workspace_max),
@@ -404,8 +471,9 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
             _ => executor.execute(&mut sup, &mut gripper, &action_of(&g)).map(|o| (o.contact, o.moved)),
         };
         let abort = sup.watch.abort.clone();
-        if last_beat.elapsed() > deadline {
+        if runtime.last_beat.elapsed() > deadline {
             runtime_alive = false; // the safe stop below is the one for this silence
+            runtime.lost();
         }
         match (result, abort) {
             (_, Some(Abort::Hold(why))) => status(STATUS_HOLDING, g.id, &format!("motion ended: {why}"), &|_| {}),

@@ -107,7 +107,7 @@ pub const PRIMITIVE_PULL: u32 = 2;
 
 /// What the runtime asks of the arm.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("imagemanip/ArmGoal/1")]
+#[type_name("imagemanip/ArmGoal/2")]
 #[repr(C)]
 pub struct ArmGoal {
     pub layout: u32,
@@ -121,6 +121,9 @@ pub struct ArmGoal {
     pub rotation: [f64; 9],
     pub primitive: u32,
     pub long_horizon: u32,
+    /// The sending process: the runtime the arm then serves (only its heartbeats count).
+    pub pid: u32,
+    pub _pad: u32,
 }
 
 impl Default for ArmGoal {
@@ -135,6 +138,8 @@ impl Default for ArmGoal {
             rotation: [0.0; 9],
             primitive: 0,
             long_horizon: 0,
+            pid: std::process::id(),
+            _pad: 0,
         }
     }
 }
