@@ -1,6 +1,7 @@
 //! The deployed processes against the simulator, as separate processes: an episode
-//! runs end to end; SIGKILL of the camera mid-motion makes the arm hold, then stop, within 100 ms
-//! of the camera's deadline; after a restart of the camera the next episode runs; a
+//! runs end to end; SIGKILL of the camera or of the runtime mid-motion makes the arm
+//! hold within 50 ms (the runtime watches the camera's process, the arm the runtime's),
+//! then stop; after a restart of the camera the next episode runs; a
 //! second instance under another prefix runs beside the first.
 
 use imagemanip_examples::processes::{binary, start, SimHandle};
@@ -133,9 +134,10 @@ fn camera_or_runtime_killed_mid_motion_the_arm_safe_stops_and_a_restart_recovers
         }
     }
     let (held, stopped) = (held.expect("the hold is reported before the stop"), stopped.unwrap());
-    // The camera's deadline is 200 ms (bundled config); the safe stop (hold, then
-    // brakes) is complete within 100 ms of it.
+    // The runtime watches the camera's process (a pidfd): its death is noticed at once,
+    // not when the camera's 200 ms deadline passes, and the arm holds within 50 ms.
     eprintln!("camera killed: the arm held {:?} and stopped {:?} later ({})", held.0, stopped.0, stopped.1);
+    assert!(held.0 < Duration::from_millis(50), "held {:?} after the kill: {}", held.0, held.1);
     assert!(stopped.0 < Duration::from_millis(300), "stopped {:?} after the kill: {}", stopped.0, stopped.1);
     // A short camera move may have ended before the deadline: then the STOP finds the
     // arm idle, and the safe stop is the same.
@@ -151,21 +153,28 @@ fn camera_or_runtime_killed_mid_motion_the_arm_safe_stops_and_a_restart_recovers
     let out = runtime(&prefix).wait_with_output().unwrap();
     assert!(out.status.success(), "after restart: {}", String::from_utf8_lossy(&out.stderr));
 
-    // The runtime killed mid-motion: its heartbeat stops; past the arm's deadline for
-    // it (300 ms, bundled config) the arm safe-stops within 100 ms.
+    // The runtime killed mid-motion: the arm watches the process it serves (a pidfd),
+    // so it holds within 50 ms, not when its 300 ms heartbeat deadline passes.
     let mut rt = runtime_in_a_motion(&prefix, &mut sim, &mut status, 4, 20);
     rt.kill().unwrap();
     rt.wait().unwrap();
     let killed = Instant::now();
+    let mut held = None;
     let stopped = loop {
         assert!(killed.elapsed() < Duration::from_secs(5), "the arm never safe-stopped after the runtime died");
         if let Wait::Message(s) = status.wait(Duration::from_millis(2), Duration::from_secs(60)).unwrap() {
-            if s.state == STATUS_STOPPED && s.reason().contains("runtime silent") {
+            if s.state == STATUS_HOLDING && s.reason().contains("runtime") {
+                held.get_or_insert((killed.elapsed(), s.reason().to_string()));
+            }
+            if s.state == STATUS_STOPPED && s.reason().contains("runtime") {
                 break (killed.elapsed(), s.reason().to_string());
             }
         }
     };
-    eprintln!("runtime killed: the arm stopped {:?} later ({})", stopped.0, stopped.1);
+    let held = held.expect("the hold is reported before the stop");
+    eprintln!("runtime killed: the arm held {:?} and stopped {:?} later ({})", held.0, stopped.0, stopped.1);
+    assert!(held.0 < Duration::from_millis(50), "held {:?} after the kill: {}", held.0, held.1);
+    assert!(held.1.contains("exited"), "noticed by the pidfd, not the deadline: {}", held.1);
     assert!(stopped.0 < Duration::from_millis(400), "stopped {:?} after the kill: {}", stopped.0, stopped.1);
     assert!(stopped.1.contains("safe stop"), "{}", stopped.1);
 }

@@ -50,6 +50,8 @@ struct Io {
     goal_id: u64,
     camera_deadline: Duration,
     arm_deadline: Duration,
+    /// The camera process (from its frames' header), to notice its death at once.
+    camera: Option<imagemanip_link::process_watch::ProcessWatch>,
 }
 
 impl Io {
@@ -60,16 +62,37 @@ impl Io {
         }
     }
 
+    /// Watch the process that sends the frames (a new camera process: a new watch).
+    fn watch_camera(&mut self, pid: u32) {
+        if pid != 0 && self.camera.as_ref().map(|c| c.pid) != Some(pid) {
+            self.camera = imagemanip_link::process_watch::ProcessWatch::open(pid).ok();
+        }
+    }
+
+    /// The camera process has exited: as a silent camera, at once.
+    fn camera_died(&mut self, during: &str) -> Option<String> {
+        let pid = self.camera.as_ref().filter(|c| c.exited())?.pid;
+        self.camera = None;
+        let id = self.send(ArmGoal { kind: GOAL_STOP, ..ArmGoal::default() });
+        Some(format!("camera silent: its process (pid {pid}) exited{during}: STOP sent to the arm (goal {id})"))
+    }
+
     /// A frame captured after `after_ns`, handed to `f` in shared memory.
     fn frame<R>(&mut self, after_ns: u64, mut f: impl FnMut(&FrameHeader, &[u8]) -> R) -> Result<R, String> {
         loop {
             self.beat();
+            if let Some(e) = self.camera_died("") {
+                return Err(e);
+            }
+            let mut sender = 0;
             let got = self
                 .frames
                 .wait_with(Duration::from_millis(20), self.camera_deadline, |h, px| {
+                    sender = h.pid;
                     (h.capture_ns > after_ns).then(|| f(h, px))
                 })
                 .map_err(|e| e.to_string())?;
+            self.watch_camera(sender);
             match got {
                 Wait::Message(Some(r)) => return Ok(r),
                 Wait::Message(None) | Wait::Nothing => {}
@@ -119,13 +142,17 @@ impl Io {
             if let Wait::Silent(d) = seen {
                 return Err(self.stop_for_silent_camera(d, &format!(" during goal {id}")));
             }
+            if let Some(e) = self.camera_died(&format!(" during goal {id}")) {
+                return Err(e);
+            }
             // The arm publishes its state at 1 kHz, idle or moving: silence means it is gone.
             if self.arm_state.latest().map_err(|e| e.to_string())?.is_some() {
                 self.last_arm = Instant::now();
             } else if self.last_arm.elapsed() > self.arm_deadline {
                 return Err(format!("arm silent for {:?} during goal {id}", self.last_arm.elapsed()));
             }
-            if let Wait::Message(s) = self.status.wait(Duration::from_millis(20), timeout).map_err(|e| e.to_string())? {
+            // 5 ms: a dead camera is noticed (and the arm stopped) within a few ms.
+            if let Wait::Message(s) = self.status.wait(Duration::from_millis(5), timeout).map_err(|e| e.to_string())? {
                 if s.goal_id == id && s.state != STATUS_RUNNING && s.state != STATUS_ACCEPTED {
                     return Ok(s);
                 }
@@ -175,6 +202,7 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         goal_id: now_ns() % 1_000_000_000,
         camera_deadline: Duration::from_millis(config.camera.deadline_ms),
         arm_deadline: Duration::from_millis(config.runtime.arm_deadline_ms),
+        camera: None,
     };
     for episode in 0..a.episodes {
         let started = now_ns();

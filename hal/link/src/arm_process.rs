@@ -104,6 +104,8 @@ const GOAL_MAX_AGE: Duration = Duration::from_secs(1);
 /// the first heartbeat). Beats from any other process do not keep the arm alive.
 struct Served {
     pid: Option<u32>,
+    /// The served runtime's process, to notice its death at once (SIGKILL included).
+    process: Option<crate::process_watch::ProcessWatch>,
     last_beat: Instant,
     foreign: u64,
 }
@@ -134,12 +136,21 @@ impl Served {
     /// The served runtime went silent: the next runtime to beat is served.
     fn lost(&mut self) {
         self.pid = None;
+        self.process = None;
     }
 
     /// A goal's sender is the runtime served from now on; its goal counts as a beat.
     fn goal_from(&mut self, pid: u32) {
+        if self.process.as_ref().map(|p| p.pid) != Some(pid) {
+            self.process = crate::process_watch::ProcessWatch::open(pid).ok();
+        }
         self.pid = Some(pid);
         self.last_beat = Instant::now();
+    }
+
+    /// The served runtime's process has exited, by its pid.
+    fn died(&self) -> Option<u32> {
+        self.process.as_ref().filter(|p| p.exited()).map(|p| p.pid)
     }
 }
 
@@ -191,7 +202,9 @@ impl Watch<'_> {
         }
         self.runtime.beat(self.heartbeat);
         let silent = self.runtime.last_beat.elapsed();
-        if silent > self.runtime_deadline {
+        if let Some(pid) = self.runtime.died() {
+            self.abort = Some(Abort::Stop(format!("runtime (pid {pid}) exited")));
+        } else if silent > self.runtime_deadline {
             self.abort = Some(Abort::Stop(format!("runtime silent for {silent:?}")));
         }
         while let Ok(Some(g)) = self.goals.next() {
@@ -345,7 +358,7 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
             .ok_or("camera.hand_eye is not a rigid transform")?;
     let deadline = Duration::from_millis(config.arm.runtime_deadline_ms);
     let mut seq = 0u64;
-    let mut runtime = Served { pid: None, last_beat: Instant::now() - deadline * 2, foreign: 0 };
+    let mut runtime = Served { pid: None, process: None, last_beat: Instant::now() - deadline * 2, foreign: 0 };
     let mut runtime_alive = false;
     let status = |state: u32, id: u64, reason: &str, f: &dyn Fn(&mut ArmStatus)| {
         let mut s = ArmStatus { state, goal_id: id, stamp_ns: now_ns(), ..ArmStatus::default() };
@@ -374,10 +387,14 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
                 status(STATUS_HOLDING, 0, "runtime connected", &|_| {});
             }
         }
-        if runtime_alive && runtime.last_beat.elapsed() > deadline {
+        let died = runtime.died();
+        if runtime_alive && (died.is_some() || runtime.last_beat.elapsed() > deadline) {
             runtime_alive = false;
             runtime.lost();
-            let why = format!("runtime silent for {:?}", runtime.last_beat.elapsed());
+            let why = match died {
+                Some(pid) => format!("runtime (pid {pid}) exited"),
+                None => format!("runtime silent for {:?}", runtime.last_beat.elapsed()),
+            };
             safe_stop(&mut arm, &state_tx, &mut seq, &why, &|state, r| status(state, 0, r, &|_| {}));
         }
         let Some(g) = goals.next().map_err(e)? else {
@@ -471,7 +488,7 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
             _ => executor.execute(&mut sup, &mut gripper, &action_of(&g)).map(|o| (o.contact, o.moved)),
         };
         let abort = sup.watch.abort.clone();
-        if runtime.last_beat.elapsed() > deadline {
+        if runtime.last_beat.elapsed() > deadline || runtime.died().is_some() {
             runtime_alive = false; // the safe stop below is the one for this silence
             runtime.lost();
         }

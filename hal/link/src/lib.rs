@@ -2,6 +2,7 @@
 //! simulator): iceoryx2 shared memory.
 //!
 //! * [`messages`]: every message type, `#[repr(C)]`, with its type name and layout.
+//! * [`process_watch`]: a peer's death noticed at once (pidfd).
 //! * [`services`]: the streams (each paired with an event service), their sizes, the
 //!   instance prefix, and receivers with deadlines.
 //! * [`arm_process`]: `imagemanip-arm`, the arm controller process.
@@ -17,6 +18,7 @@ pub mod camera_process;
 pub mod config;
 pub mod convert;
 pub mod messages;
+pub mod process_watch;
 pub mod services;
 pub mod shutdown;
 pub mod sim_hw;

@@ -24,7 +24,7 @@ pub const PIXEL_RGB8: u32 = 1;
 /// The user header of a camera frame; the pixels are the sample's `[u8]` payload, which
 /// the driver writes in place (row-major, `stride` bytes per row).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("imagemanip/FrameHeader/1")]
+#[type_name("imagemanip/FrameHeader/2")]
 #[repr(C)]
 pub struct FrameHeader {
     pub layout: u32,
@@ -34,7 +34,8 @@ pub struct FrameHeader {
     pub width: u32,
     pub height: u32,
     pub stride: u32,
-    pub _pad: u32,
+    /// The sending process (its death is noticed through a pidfd, not a deadline).
+    pub pid: u32,
     /// fx, fy, cx, cy in pixels.
     pub intrinsics: [f64; 4],
     /// World (robot base) from camera, column-major 4x4, OpenCV camera axes.
@@ -51,7 +52,7 @@ impl Default for FrameHeader {
             width: 0,
             height: 0,
             stride: 0,
-            _pad: 0,
+            pid: 0,
             intrinsics: [0.0; 4],
             o_t_cam: [0.0; 16],
         }

@@ -310,6 +310,7 @@ impl FrameSender {
         }
         self.sequence += 1;
         header.layout = LAYOUT;
+        header.pid = std::process::id();
         *sample.user_header_mut() = header;
         sample.send().map_err(|e| err(self.name, e))?;
         self.notifier.notify().map_err(|e| err(self.name, e))?;
