@@ -101,7 +101,10 @@ fn run() -> Result<bool, String> {
     let mut sim_args = vec!["serve".to_string(), "--prefix".into(), prefix.clone()];
     let mut arm_args = common.clone();
     if a.arm == "fci" {
-        sim_args.extend(["--fci".into(), host.clone()]);
+        // The robot's virtual walls: the configured workspace, as Desk would set them.
+        let (lo, hi) = (config.arm.workspace_min, config.arm.workspace_max);
+        let walls = format!("{},{},{},{},{},{}", lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]);
+        sim_args.extend(["--fci".into(), host.clone(), "--walls".into(), walls]);
         arm_args.extend(["--robot".into(), host.clone()]);
     }
     let common: Vec<&str> = common.iter().map(String::as_str).collect();

@@ -42,6 +42,8 @@ pub struct FciOptions {
     pub version: u16,
     pub faults: Faults,
     pub capture: Option<std::path::PathBuf>,
+    /// Virtual walls the robot enforces every tick (a Panda's are set in Desk).
+    pub walls: Option<([f64; 3], [f64; 3])>,
 }
 
 /// The arm and the hand as `serve` offers them.
@@ -149,6 +151,7 @@ impl Hardware {
             RobotServer::bind(o.host, o.version, o.faults, capture("robot.log")?).map_err(|e| e.to_string())?;
         // The simulator's reflexes sit above the manipulation forces until a client sets its own.
         robot.set_collision(imagemanip_sim::backend::COLLISION);
+        robot.firmware.walls = o.walls;
         let hand = GripperServer::bind(o.host, imagemanip_fci::protocol::gripper::VERSION, capture("gripper.log")?)
             .map_err(|e| e.to_string())?;
         Ok(Hardware::Fci { robot, hand, clock: Clock::new() })

@@ -35,6 +35,9 @@ pub trait Plant {
 
 pub struct Firmware {
     pub collision: CollisionThresholds,
+    /// Virtual walls: the box (base frame, min and max corners) the hand must stay in,
+    /// checked every tick; None: no walls.
+    pub walls: Option<([f64; 3], [f64; 3])>,
     /// Pace the control loop to wall-clock 1 kHz, as the real robot does.
     pub realtime: bool,
     shaper: TorqueShaper,
@@ -46,6 +49,7 @@ impl Firmware {
     pub fn new(collision: CollisionThresholds) -> Self {
         Self {
             collision,
+            walls: None,
             realtime: false,
             shaper: TorqueShaper::libfranka(),
             mode: RobotMode::Idle,
@@ -125,6 +129,14 @@ impl Firmware {
             return Err(self.reflex(plant, errors, e.to_string()));
         }
         self.collision_reflex(plant, s)?;
+        if let Some((min, max)) = self.walls {
+            let hand = [s.O_T_EE[12], s.O_T_EE[13], s.O_T_EE[14]];
+            if !(0..3).all(|i| hand[i] >= min[i] && hand[i] <= max[i]) {
+                let what = format!("hand at {hand:.3?} outside the virtual walls {min:?}..{max:?}");
+                let e = Errors { cartesian_position_limits_violation: true, ..Errors::default() };
+                return Err(self.reflex(plant, e, what));
+            }
+        }
         if let Some((errors, what)) = plant.fault() {
             return Err(self.reflex(plant, errors, what));
         }

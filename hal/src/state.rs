@@ -27,6 +27,8 @@ pub struct Errors {
     pub joint_reflex: bool,
     pub communication_constraints_violation: bool,
     pub unreachable_target: bool,
+    /// The hand left the virtual walls (a Cartesian box the robot enforces every tick).
+    pub cartesian_position_limits_violation: bool,
     /// A robot error the HAL has no name for; the backend's message names it (FCI:
     /// libfranka's name of the bit).
     pub other: bool,
@@ -49,6 +51,7 @@ impl std::fmt::Display for Errors {
             (self.joint_reflex, "joint_reflex"),
             (self.communication_constraints_violation, "communication_constraints_violation"),
             (self.unreachable_target, "unreachable_target"),
+            (self.cartesian_position_limits_violation, "cartesian_position_limits_violation"),
             (self.other, "other"),
         ];
         let mut first = true;

@@ -1,6 +1,6 @@
 //! The robot-side checks of every simulated arm (and of the FCI emulator): a state or a
 //! command that is not finite trips a reflex, never passes; each of the six wrench
-//! components has its threshold.
+//! components has its threshold; the hand outside the virtual walls trips.
 
 use imagemanip_hal::arm::{ArmError, CollisionThresholds};
 use imagemanip_hal::firmware::{Firmware, Plant};
@@ -37,7 +37,8 @@ fn tick(state: RobotState, tau: [f64; N]) -> (Result<(), ArmError>, Scripted, Ro
 }
 
 fn home() -> RobotState {
-    RobotState { q: Q_HOME, ..RobotState::default() }
+    let ee = imagemanip_hal::Panda::new().o_t_ee(&imagemanip_hal::Vector7::from(Q_HOME));
+    RobotState { q: Q_HOME, O_T_EE: imagemanip_hal::model::kinematics::to_column_major(&ee), ..RobotState::default() }
 }
 
 fn tripped(r: &Result<(), ArmError>) -> Errors {
@@ -95,5 +96,27 @@ fn each_of_the_six_wrench_components_has_its_threshold() {
         assert!(tripped(&r).cartesian_reflex, "axis {axis}");
         let what = r.unwrap_err().to_string();
         assert!(what.contains(if axis < 3 { "force" } else { "moment" }), "{what}");
+    }
+}
+
+#[test]
+fn the_hand_outside_the_virtual_walls_trips_every_tick() {
+    let mut fw = Firmware::new(CollisionThresholds::default());
+    fw.walls = Some(([0.2, -0.5, 0.1], [0.8, 0.5, 1.0]));
+    let mut p = Scripted { state: home(), actuated: 0, braked: false };
+    fw.begin_motion().unwrap();
+    let s = fw.state(&p);
+    assert!(fw.tick(&mut p, &s, &[0.0; N]).is_ok(), "home's hand is inside");
+    for (axis, v) in [(12, 0.1), (13, 0.6), (14, 0.05), (14, f64::NAN)] {
+        let mut fw = Firmware::new(CollisionThresholds::default());
+        fw.walls = Some(([0.2, -0.5, 0.1], [0.8, 0.5, 1.0]));
+        let mut state = home();
+        state.O_T_EE[axis] = v;
+        let mut p = Scripted { state, actuated: 0, braked: false };
+        fw.begin_motion().unwrap();
+        let s = fw.state(&p);
+        let r = fw.tick(&mut p, &s, &[0.0; N]);
+        assert!(tripped(&r).cartesian_position_limits_violation, "O_T_EE[{axis}] = {v}");
+        assert_eq!(p.actuated, 0);
     }
 }

@@ -142,6 +142,9 @@ enum Cmd {
         /// Log what the robot and hand servers receive (FILE.robot.log, FILE.gripper.log).
         #[arg(long, value_name = "FILE", requires = "fci")]
         fci_capture: Option<PathBuf>,
+        /// Virtual walls the robot enforces every tick: the box's min and max corners (m).
+        #[arg(long, value_name = "X0,Y0,Z0,X1,Y1,Z1", value_delimiter = ',', num_args = 6, requires = "fci")]
+        walls: Option<Vec<f64>>,
     },
     /// Our FCI client against the emulator for N s of 1 kHz torque control: commands on
     /// time, lost states, turnaround; JSON; --check applies the bars.
@@ -277,7 +280,14 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
             let ok = imagemanip_examples::fci_bench::run(seconds, runs, host, vs_libfranka, check)?;
             Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
-        Cmd::Serve { prefix, image, frame_hz, fci, fci_version, fault, fci_capture } => {
+        Cmd::Serve { prefix, image, frame_hz, fci, fci_version, fault, fci_capture, walls } => {
+            let walls = match walls.as_deref() {
+                Some(&[x0, y0, z0, x1, y1, z1]) if [x0 < x1, y0 < y1, z0 < z1].iter().all(|&b| b) => {
+                    Some(([x0, y0, z0], [x1, y1, z1]))
+                }
+                Some(w) => return Err(format!("--walls {w:?}: six numbers, each min below its max")),
+                None => None,
+            };
             let fci = match fci {
                 Some(host) => {
                     let mut faults = imagemanip_fci::emulator::Faults::default();
@@ -289,6 +299,7 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
                         version: fci_version,
                         faults,
                         capture: fci_capture,
+                        walls,
                     })
                 }
                 None => None,

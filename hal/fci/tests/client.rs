@@ -201,6 +201,25 @@ fn the_user_stop_ends_the_motion_and_refuses_the_next_while_pressed() {
 }
 
 #[test]
+fn the_virtual_walls_end_a_motion_that_leaves_them_by_name() {
+    let emu = support::start_with("127.0.2.13", 5, Faults::default(), |robot| {
+        // A box 2 cm around the home hand (x 0.307, z 0.487).
+        robot.firmware.walls = Some(([0.287, -0.02, 0.467], [0.327, 0.02, 0.507]));
+    });
+    let mut arm = FciArm::connect(&emu.host).unwrap();
+    // Joint 1 turned: the hand swings sideways out of the box.
+    let e =
+        arm.control_torques(&mut |s, _| Torques::new([3.0 - 5.0 * s.dq[0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])).unwrap_err();
+    match &e {
+        ArmError::Reflex { errors, what } => {
+            assert!(errors.cartesian_position_limits_violation, "{e}");
+            assert!(what.contains("\"cartesian_position_limits_violation\""), "{what}");
+        }
+        _ => panic!("{e}"),
+    }
+}
+
+#[test]
 fn states_from_another_address_are_not_the_robot() {
     let emu = support::start("127.0.2.11", 5, Faults::default());
     let mut arm = FciArm::connect(&emu.host).unwrap();

@@ -319,6 +319,8 @@ pub fn run(config: &Config) -> Result<(), String> {
             let mut arm = link_arm(&links, thresholds).map_err(e)?;
             // The robot's 1 kHz: the loop is paced to wall-clock time (the simulator steps in lock-step).
             arm.firmware.realtime = true;
+            // This arm's firmware is ours: the workspace is its virtual walls too.
+            arm.firmware.walls = Some((config.arm.workspace_min, config.arm.workspace_max));
             let gripper = LinkGripper::connect(&links).map_err(e)?;
             serve(config, &links, arm, gripper)
         }

@@ -25,6 +25,7 @@ fn error_bits(e: &Errors) -> u32 {
         e.communication_constraints_violation,
         e.unreachable_target,
         e.other,
+        e.cartesian_position_limits_violation,
     ]
     .iter()
     .enumerate()
@@ -44,6 +45,7 @@ fn errors_of(bits: u32) -> Errors {
         communication_constraints_violation: b(6),
         unreachable_target: b(7),
         other: b(8),
+        cartesian_position_limits_violation: b(9),
     }
 }
 

@@ -51,6 +51,7 @@ pub const NAMES: [&str; COUNT] = [
 ];
 
 pub const JOINT_POSITION_LIMITS_VIOLATION: usize = 0;
+pub const CARTESIAN_POSITION_LIMITS_VIOLATION: usize = 1;
 pub const JOINT_VELOCITY_VIOLATION: usize = 3;
 pub const JOINT_REFLEX: usize = 6;
 pub const CARTESIAN_REFLEX: usize = 7;
@@ -71,9 +72,11 @@ pub fn to_hal(bits: &[bool; COUNT]) -> Errors {
         joint_reflex: bits[JOINT_REFLEX],
         communication_constraints_violation: bits[COMMUNICATION_CONSTRAINTS_VIOLATION],
         unreachable_target: false,
+        cartesian_position_limits_violation: bits[CARTESIAN_POSITION_LIMITS_VIOLATION],
         other: bits.iter().enumerate().any(|(i, &b)| {
             b && ![
                 JOINT_POSITION_LIMITS_VIOLATION,
+                CARTESIAN_POSITION_LIMITS_VIOLATION,
                 JOINT_VELOCITY_VIOLATION,
                 TAU_J_RANGE_VIOLATION,
                 POWER_LIMIT_VIOLATION,
@@ -91,6 +94,7 @@ pub fn to_hal(bits: &[bool; COUNT]) -> Errors {
 pub fn from_hal(e: &Errors) -> [bool; COUNT] {
     let mut b = [false; COUNT];
     b[JOINT_POSITION_LIMITS_VIOLATION] = e.joint_position_limits_violation;
+    b[CARTESIAN_POSITION_LIMITS_VIOLATION] = e.cartesian_position_limits_violation;
     b[JOINT_VELOCITY_VIOLATION] = e.joint_velocity_violation;
     b[TAU_J_RANGE_VIOLATION] = e.joint_torque_limits_violation;
     b[CONTROLLER_TORQUE_DISCONTINUITY] = e.torque_rate_limits_violation;

@@ -15,6 +15,11 @@ pub struct Emulated {
 }
 
 pub fn start(host: &str, version: u16, faults: Faults) -> Emulated {
+    start_with(host, version, faults, |_| {})
+}
+
+/// As `start`, with `setup` applied to the robot server before it serves.
+pub fn start_with(host: &str, version: u16, faults: Faults, setup: fn(&mut RobotServer)) -> Emulated {
     let stop = Arc::new(AtomicBool::new(false));
     let (tx, rx) = mpsc::channel();
     let (h, s) = (host.parse().unwrap(), stop.clone());
@@ -22,6 +27,7 @@ pub fn start(host: &str, version: u16, faults: Faults) -> Emulated {
         let mut arm = MockArm::new(Q_HOME, Empty);
         let mut hand = arm.gripper();
         let mut robot = RobotServer::bind(h, version, faults, None).unwrap();
+        setup(&mut robot);
         let mut gripper = GripperServer::bind(h, 3, None).unwrap();
         tx.send(()).unwrap();
         let mut clock = Clock::new();
