@@ -127,7 +127,9 @@ fn run() -> Result<bool, String> {
         let seed = a.seed_base + ep;
         let cat_index = Category::ALL.iter().position(|&c| c == category).expect("listed") as u32;
         let start_report = sim.reset(ep + 1, seed, cat_index, if task == Task::Push { 1 } else { 2 }, false)?;
-        let mut run_args: Vec<&str> = vec!["run", "--episodes", "1", "--task", task.name()];
+        // Each episode starts from a recovered arm: an earlier episode's reflex is cleared
+        // here, explicitly (the arm itself never recovers on its own).
+        let mut run_args: Vec<&str> = vec!["run", "--episodes", "1", "--recover", "--task", task.name()];
         run_args.extend(&common);
         let out =
             Command::new(binary("imagemanip")?).args(&run_args).output().map_err(|e| format!("imagemanip run: {e}"))?;

@@ -1,8 +1,8 @@
 //! The deployed arm process over FCI (`imagemanip-arm --robot HOST` against
 //! `imagemanip-sim serve --fci HOST`), with faults injected at the emulator in the
 //! middle of a camera move: 25 lost commands end the motion with
-//! `communication_constraints_violation` by name, the arm recovers and takes the next
-//! goal; a TCP connection closed mid-motion is a clear error, and the process stops
+//! `communication_constraints_violation` by name, the arm refuses motions until an
+//! explicit RECOVER, then takes the next goal; a TCP connection closed mid-motion is a clear error, and the process stops
 //! safely (it reports STOPPED and exits non-zero) instead of running on without a robot.
 
 mod support;
@@ -19,8 +19,17 @@ fn twenty_five_lost_commands_end_the_motion_by_name_and_the_arm_goes_on() {
     let last = seen.last().unwrap();
     assert_eq!(last.state, STATUS_FAILED, "{}", last.reason());
     assert!(last.reason().contains("communication_constraints_violation"), "{}", last.reason());
-    // Recovered: the next goal (the run of lost commands is over) runs to the end.
+    // The reflex stands: a motion is refused until an explicit RECOVER.
     let g = s.camera_up(2);
+    let seen = s.run(g, &[STATUS_DONE, STATUS_FAILED, STATUS_REFUSED]);
+    let last = seen.last().unwrap();
+    assert_eq!(last.state, STATUS_REFUSED, "{}", last.reason());
+    assert!(last.reason().contains("send RECOVER"), "{}", last.reason());
+    let recover = ArmGoal { kind: GOAL_RECOVER, id: 3, stamp_ns: now_ns(), ..ArmGoal::default() };
+    let seen = s.run(recover, &[STATUS_DONE, STATUS_FAILED]);
+    assert_eq!(seen.last().unwrap().state, STATUS_DONE, "{}", seen.last().unwrap().reason());
+    // Recovered: the next goal (the run of lost commands is over) runs to the end.
+    let g = s.camera_up(4);
     let seen = s.run(g, &[STATUS_DONE, STATUS_FAILED, STATUS_REFUSED]);
     let last = seen.last().unwrap();
     assert_eq!(last.state, STATUS_DONE, "{}", last.reason());

@@ -89,7 +89,7 @@ fn runtime_in_a_motion(
 
 fn runtime(prefix: &str) -> std::process::Child {
     Command::new(binary("imagemanip").unwrap())
-        .args(["run", "--episodes", "1", "--task", "push", "--prefix", prefix])
+        .args(["run", "--episodes", "1", "--recover", "--task", "push", "--prefix", prefix])
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()

@@ -36,6 +36,10 @@ pub struct RunArgs {
     task: String,
     #[arg(long)]
     long: bool,
+    /// Before the first episode, clear a standing reflex of the arm (a RECOVER goal):
+    /// after a reflex the arm refuses motions until someone decides this.
+    #[arg(long)]
+    recover: bool,
 }
 
 struct Io {
@@ -204,6 +208,14 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         arm_deadline: Duration::from_millis(config.runtime.arm_deadline_ms),
         camera: None,
     };
+    if a.recover {
+        let id = io.send(ArmGoal { kind: GOAL_RECOVER, ..ArmGoal::default() });
+        let s = io.outcome(id, Duration::from_secs(10))?;
+        if s.state != STATUS_DONE {
+            return Err(format!("--recover: the arm did not recover: {}", s.reason()));
+        }
+        eprintln!("imagemanip run: {}", s.reason());
+    }
     for episode in 0..a.episodes {
         let started = now_ns();
         let t = Instant::now();

@@ -422,7 +422,21 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
                 safe_stop(&mut arm, &state_tx, &mut seq, &why, &|state, r| status(state, g.id, r, &|_| {}));
                 continue;
             }
+            GOAL_RECOVER => {
+                let was = arm.state().current_errors;
+                match arm.automatic_error_recovery() {
+                    Ok(()) => status(STATUS_DONE, g.id, &format!("recovered (errors were: {was})"), &|_| {}),
+                    Err(e) => status(STATUS_FAILED, g.id, &format!("recovery: {e}"), &|_| {}),
+                }
+                continue;
+            }
             _ => {}
+        }
+        // After a reflex nothing moves until someone decides to recover.
+        if arm.state().robot_mode == imagemanip_hal::RobotMode::Reflex {
+            let why = format!("the robot is in reflex ({}): send RECOVER first", arm.state().current_errors);
+            status(STATUS_REFUSED, g.id, &why, &|_| {});
+            continue;
         }
         // Validate before anything moves.
         let refused = match g.kind {
@@ -505,12 +519,8 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
                 s.moved = moved;
                 s.progress = 1.0;
             }),
-            (Err(err), None) => {
-                if arm.state().robot_mode == imagemanip_hal::RobotMode::Reflex {
-                    let _ = arm.automatic_error_recovery();
-                }
-                status(STATUS_FAILED, g.id, &err.to_string(), &|_| {})
-            }
+            // A reflex stays until a RECOVER goal (as libfranka's recovery is an explicit call).
+            (Err(err), None) => status(STATUS_FAILED, g.id, &err.to_string(), &|_| {}),
         }
     }
 }

@@ -102,6 +102,9 @@ pub const GOAL_MOVE_CAMERA: u32 = 1;
 pub const GOAL_EXECUTE: u32 = 2;
 pub const GOAL_HOLD: u32 = 3;
 pub const GOAL_STOP: u32 = 4;
+/// Clear a reflex (libfranka's automatic error recovery): after a reflex the arm refuses
+/// motions until it is asked for this explicitly.
+pub const GOAL_RECOVER: u32 = 5;
 
 pub const PRIMITIVE_PUSH: u32 = 1;
 pub const PRIMITIVE_PULL: u32 = 2;
