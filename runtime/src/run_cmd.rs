@@ -56,6 +56,32 @@ struct Io {
     arm_deadline: Duration,
     /// The camera process (from its frames' header), to notice its death at once.
     camera: Option<imagemanip_link::process_watch::ProcessWatch>,
+    /// Bad frames in a row (dropped).
+    bad_frames: u32,
+}
+
+/// A second of bad frames at 30 Hz ends the episode.
+const MAX_BAD_FRAMES: u32 = 30;
+
+/// What the pipeline relies on in a frame's header, checked before it is used: the
+/// pixel format, intrinsics finite and positive with the principal point inside,
+/// a capture time not in the future, a finite rigid camera pose.
+fn check_frame(h: &FrameHeader) -> Result<(), String> {
+    if h.pixel_format != PIXEL_RGB8 {
+        return Err(format!("pixel format {} (this runtime takes RGB8 = {PIXEL_RGB8})", h.pixel_format));
+    }
+    let [fx, fy, cx, cy] = h.intrinsics;
+    let inside = |c: f64, n: u32| (0.0..=n as f64).contains(&c);
+    if !(fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0 && inside(cx, h.width) && inside(cy, h.height)) {
+        return Err(format!("intrinsics {:?} for {}x{}", h.intrinsics, h.width, h.height));
+    }
+    if h.capture_ns > now_ns() + 1_000_000 {
+        return Err(format!("captured {:.1} ms in the future", (h.capture_ns - now_ns()) as f64 / 1e6));
+    }
+    if imagemanip_hal::model::kinematics::from_column_major(&h.o_t_cam).is_none() {
+        return Err("camera pose not a finite rigid transform".into());
+    }
+    Ok(())
 }
 
 impl Io {
@@ -89,18 +115,38 @@ impl Io {
                 return Err(e);
             }
             let mut sender = 0;
-            let got = self
-                .frames
-                .wait_with(Duration::from_millis(20), self.camera_deadline, |h, px| {
-                    sender = h.pid;
-                    (h.capture_ns > after_ns).then(|| f(h, px))
-                })
-                .map_err(|e| e.to_string())?;
+            let got = self.frames.wait_with(Duration::from_millis(20), self.camera_deadline, |h, px| {
+                sender = h.pid;
+                match check_frame(h) {
+                    Err(why) => Err(why),
+                    Ok(()) => Ok((h.capture_ns > after_ns).then(|| f(h, px))),
+                }
+            });
             self.watch_camera(sender);
-            match got {
-                Wait::Message(Some(r)) => return Ok(r),
-                Wait::Message(None) | Wait::Nothing => {}
-                Wait::Silent(d) => return Err(self.stop_for_silent_camera(d, "")),
+            let a_frame = matches!(got, Ok(Wait::Message(_)));
+            let bad = match got {
+                Ok(Wait::Message(Ok(Some(r)))) => return Ok(r),
+                Ok(Wait::Message(Ok(None)) | Wait::Nothing) => None,
+                Ok(Wait::Silent(d)) => return Err(self.stop_for_silent_camera(d, "")),
+                Ok(Wait::Message(Err(why))) => Some(why),
+                // A frame whose layout or size does not fit its header.
+                Err(e @ (LinkError::Frame { .. } | LinkError::Layout { .. })) => Some(e.to_string()),
+                Err(e) => return Err(e.to_string()),
+            };
+            // A bad frame is dropped, counted and reported; a stream of them ends the
+            // episode as a silent camera would, not the process.
+            if let Some(why) = bad {
+                self.bad_frames += 1;
+                eprintln!("imagemanip run: frame dropped ({} in a row): {why}", self.bad_frames);
+                if self.bad_frames >= MAX_BAD_FRAMES {
+                    self.bad_frames = 0;
+                    let id = self.send(ArmGoal { kind: GOAL_STOP, ..ArmGoal::default() });
+                    return Err(format!(
+                        "{MAX_BAD_FRAMES} bad frames in a row ({why}): STOP sent to the arm (goal {id})"
+                    ));
+                }
+            } else if a_frame {
+                self.bad_frames = 0;
             }
         }
     }
@@ -141,8 +187,12 @@ impl Io {
         let t = Instant::now();
         while t.elapsed() < timeout {
             self.beat();
-            let seen =
-                self.frames.wait_with(Duration::ZERO, self.camera_deadline, |_, _| ()).map_err(|e| e.to_string())?;
+            // Only the camera's liveness matters here; a malformed frame is not silence.
+            let seen = match self.frames.wait_with(Duration::ZERO, self.camera_deadline, |_, _| ()) {
+                Ok(w) => w,
+                Err(LinkError::Frame { .. } | LinkError::Layout { .. }) => Wait::Nothing,
+                Err(e) => return Err(e.to_string()),
+            };
             if let Wait::Silent(d) = seen {
                 return Err(self.stop_for_silent_camera(d, &format!(" during goal {id}")));
             }
@@ -207,6 +257,7 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         camera_deadline: Duration::from_millis(config.camera.deadline_ms),
         arm_deadline: Duration::from_millis(config.runtime.arm_deadline_ms),
         camera: None,
+        bad_frames: 0,
     };
     if a.recover {
         let id = io.send(ArmGoal { kind: GOAL_RECOVER, ..ArmGoal::default() });
@@ -317,4 +368,45 @@ pub fn run(a: RunArgs) -> Result<(), String> {
         println!("{report}");
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn good() -> FrameHeader {
+        let mut o_t_cam = [0.0; 16];
+        for i in 0..4 {
+            o_t_cam[i * 5] = 1.0;
+        }
+        FrameHeader {
+            width: 128,
+            height: 128,
+            stride: 384,
+            intrinsics: [120.0, 120.0, 64.0, 64.0],
+            o_t_cam,
+            capture_ns: now_ns(),
+            ..FrameHeader::default()
+        }
+    }
+
+    #[test]
+    fn a_frame_header_is_checked_before_its_pixels_are_used() {
+        assert_eq!(check_frame(&good()), Ok(()));
+        let cases: [(&str, fn(&mut FrameHeader)); 7] = [
+            ("pixel format", |h| h.pixel_format = 2),
+            ("intrinsics", |h| h.intrinsics[0] = f64::NAN),
+            ("intrinsics", |h| h.intrinsics[1] = -1.0),
+            ("intrinsics", |h| h.intrinsics[2] = 500.0),
+            ("in the future", |h| h.capture_ns = now_ns() + 5_000_000_000),
+            ("camera pose", |h| h.o_t_cam[12] = f64::INFINITY),
+            ("camera pose", |h| h.o_t_cam[0] = 2.0),
+        ];
+        for (what, spoil) in cases {
+            let mut h = good();
+            spoil(&mut h);
+            let e = check_frame(&h).unwrap_err();
+            assert!(e.contains(what), "{what}: {e}");
+        }
+    }
 }
