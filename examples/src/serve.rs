@@ -7,6 +7,7 @@
 //! * over FCI version 5 (`--fci HOST`, `imagemanip-arm --backend fci`): the robot on
 //!   HOST:1337 and the hand on HOST:1338, a clocked 1 kHz state stream, the robot's
 //!   mode machine, deadline accounting and firmware (`imagemanip_fci::emulator`).
+//!
 //! The mock loop resets episodes through `sim/control` and reads the ground truth on
 //! `sim/report`.
 

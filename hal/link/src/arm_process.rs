@@ -1,12 +1,14 @@
-//! `imagemanip-arm`: owns the arm backend and the 1 kHz loop; executes goals with the
-//! HAL's executor; publishes state and status. Whatever a goal says, the HAL's limits
-//! apply, and a goal outside the configured workspace or the arm's reach is refused
-//! with a reason. A HOLD ends the motion under way within a few ticks and the arm holds
-//! (the robot's own hold between control loops). A STOP, or a runtime gone silent (no
-//! heartbeat within its deadline), safe-stops it: the motion ends, the arm holds until
-//! it is at rest (at most `SAFE_STOP_HOLD`), then stops (brakes), and says why and how
-//! long each took. The arm is never left without a controller: either a control loop
-//! runs, the robot holds, or the brakes are on.
+//! `imagemanip-arm`: owns the arm backend (the simulator over the links, or a Panda over
+//! FCI) and the 1 kHz loop; executes goals with the HAL's executor; publishes state and
+//! status. Whatever a goal says, the HAL's limits apply, and a goal whose motion would
+//! leave the configured workspace, stale, or sent while another runs is refused with a
+//! reason; after a reflex, motions wait for an explicit RECOVER. A HOLD ends the motion
+//! under way within a few ticks and the arm holds (the robot's own hold between control
+//! loops). A STOP, the hand leaving the workspace, SIGTERM/SIGINT, or the served runtime
+//! gone (its process exited, or no heartbeat within its deadline) safe-stops it: the
+//! motion ends, the arm holds until it is at rest (at most `SAFE_STOP_HOLD`), then stops
+//! (brakes), and says why and how long each took. The arm is never left without a
+//! controller: either a control loop runs, the robot holds, or the brakes are on.
 
 use crate::config::{ArmBackend, Config, FciConfig, Realtime};
 use crate::convert::to_msg;
@@ -383,11 +385,9 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
         }
         seq += 1;
         state_tx.send(to_msg(&arm.state(), seq)).map_err(e)?;
-        if runtime.beat(&mut heartbeat) {
-            if !runtime_alive {
-                runtime_alive = true;
-                status(STATUS_HOLDING, 0, "runtime connected", &|_| {});
-            }
+        if runtime.beat(&mut heartbeat) && !runtime_alive {
+            runtime_alive = true;
+            status(STATUS_HOLDING, 0, "runtime connected", &|_| {});
         }
         let died = runtime.died();
         if runtime_alive && (died.is_some() || runtime.last_beat.elapsed() > deadline) {
