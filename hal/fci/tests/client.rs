@@ -20,6 +20,20 @@ fn hold(q0: [f64; 7]) -> impl FnMut(&RobotState) -> [f64; 7] {
     move |s| std::array::from_fn(|i| k[i] * (q0[i] - s.q[i]) - d[i] * s.dq[i])
 }
 
+/// `ticks` of torque control holding `q0`, the last one finishing the motion.
+fn hold_for(arm: &mut FciArm, q0: [f64; 7], ticks: u32) -> Result<(), ArmError> {
+    let mut law = hold(q0);
+    let mut n = 0;
+    arm.control_torques(&mut |s, _| {
+        n += 1;
+        if n < ticks {
+            Torques::new(law(s))
+        } else {
+            Torques::finished(law(s))
+        }
+    })
+}
+
 #[test]
 fn handshake_state_setters_and_two_seconds_of_torque_control() {
     let emu = support::start("127.0.2.1", 5, Faults::default());
@@ -88,17 +102,7 @@ fn a_reflex_ends_the_motion_by_name_and_needs_recovery() {
     }
     assert_eq!(s.robot_mode, RobotMode::Idle);
     assert!(!s.current_errors.any());
-    let mut law = hold(s.q);
-    let mut n = 0;
-    arm.control_torques(&mut |s, _| {
-        n += 1;
-        if n < 200 {
-            Torques::new(law(s))
-        } else {
-            Torques::finished(law(s))
-        }
-    })
-    .unwrap();
+    hold_for(&mut arm, s.q, 200).unwrap();
 }
 
 #[test]
@@ -135,17 +139,7 @@ fn a_share_of_lost_commands_is_survived_and_reported() {
     let emu = support::start("127.0.2.6", 5, faults);
     let mut arm = FciArm::connect(&emu.host).unwrap();
     let s = arm.read_once().unwrap();
-    let mut law = hold(s.q);
-    let mut n = 0;
-    arm.control_torques(&mut |s, _| {
-        n += 1;
-        if n < 1000 {
-            Torques::new(law(s))
-        } else {
-            Torques::finished(law(s))
-        }
-    })
-    .unwrap();
+    hold_for(&mut arm, s.q, 1000).unwrap();
     assert!(arm.stats.min_success_rate < 0.99 && arm.stats.min_success_rate > 0.8, "{:?}", arm.stats);
     let stats = emu.stop();
     assert!(stats.dropped > 20 && stats.dropped < 100, "{stats:?}");
@@ -239,17 +233,7 @@ fn states_from_another_address_are_not_the_robot() {
         }
     });
     let q = arm.read_once().unwrap().q;
-    let mut law = hold(q);
-    let mut n = 0;
-    arm.control_torques(&mut |s, _| {
-        n += 1;
-        if n < 500 {
-            Torques::new(law(s))
-        } else {
-            Torques::finished(law(s))
-        }
-    })
-    .unwrap();
+    hold_for(&mut arm, q, 500).unwrap();
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     spoofer.join().unwrap();
     assert!(arm.stats.foreign > 50, "{:?}", arm.stats);
