@@ -43,7 +43,7 @@ pub struct InferArgs {
 }
 
 fn load_rgb(p: &Path) -> Result<image::RgbImage, String> {
-    Ok(image::open(p).map_err(|e| format!("{}: {e}", p.display()))?.to_rgb8())
+    imagemanip_link::images::load_rgb(p)
 }
 
 fn pose(v: &[f64], what: &str) -> Result<Matrix4<f64>, String> {

@@ -26,6 +26,10 @@ pub enum Stage {
     Heads2,
 }
 
+/// The most activation memory a plan may take (33 MiB at 256x256; 1 GiB is about
+/// 1440x1440).
+pub const MAX_ARENA_BYTES: usize = 1 << 30;
+
 pub struct SingleViewPlan {
     k: Kernels,
     pool: ThreadPool,
@@ -191,6 +195,17 @@ impl SingleViewPlan {
         }
         let features2 = decoder(&mut s, &mut ops, Stage::Decoder2, mixed, &c.decoder_channels, &idx, &sh)?;
         let d = features;
+        // The arena is the plan's memory: bounded before it is allocated, so that a
+        // config's input size cannot make a robot computer (and its 1 kHz arm process
+        // beside it) run out of memory.
+        let bytes: usize = s.shapes.iter().map(|sh| sh.len() * 4).sum();
+        if bytes > MAX_ARENA_BYTES {
+            return Err(format!(
+                "input_hw {h}x{wd}: the plan needs {:.0} MiB of activations, more than the {} MiB allowed",
+                bytes as f64 / (1 << 20) as f64,
+                MAX_ARENA_BYTES >> 20
+            ));
+        }
         let arena = s.shapes.iter().map(|&sh| Tensor::zeros(sh)).collect();
         let k = Kernels::new(model.isa);
         Ok(Self {

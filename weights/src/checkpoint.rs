@@ -1,8 +1,8 @@
 //! PyTorch checkpoints as `torch.save` writes them: a zip archive holding `data.pkl`
 //! and one entry per storage under `data/`. The state_dict may be the pickled value
 //! itself or sit under a `state_dict` or `model` key. Read without Python; no entry
-//! may inflate beyond the archive's own size, and no tensor view may reach outside
-//! its storage.
+//! may inflate beyond the archive's own size (nor all of them together), and no tensor
+//! view may reach outside its storage.
 
 use crate::file::{RawWeights, Tensor};
 use crate::pickle::{self, StorageDtype, TensorRef, Value};
@@ -15,14 +15,22 @@ fn fmt_err(m: impl std::fmt::Display) -> WeightsError {
     WeightsError::Format(format!("PyTorch checkpoint: {m}"))
 }
 
-/// Read one entry, refusing to inflate past `limit` bytes.
-fn entry(z: &mut zip::ZipArchive<std::io::Cursor<&[u8]>>, name: &str, limit: usize) -> Result<Vec<u8>, WeightsError> {
+/// Read one entry, refusing to inflate past `limit` bytes, and charge what it inflated
+/// to; the entries together may not inflate beyond the archive's size either.
+fn entry(
+    z: &mut zip::ZipArchive<std::io::Cursor<&[u8]>>,
+    name: &str,
+    limit: &mut usize,
+) -> Result<Vec<u8>, WeightsError> {
     let mut f = z.by_name(name).map_err(|e| fmt_err(format!("entry {name}: {e}")))?;
     let mut out = Vec::new();
-    (&mut f).take(limit as u64 + 1).read_to_end(&mut out).map_err(|e| fmt_err(format!("entry {name}: {e}")))?;
-    if out.len() > limit {
-        return Err(fmt_err(format!("entry {name} inflates beyond the archive's size (a zip bomb?)")));
+    (&mut f).take(*limit as u64 + 1).read_to_end(&mut out).map_err(|e| fmt_err(format!("entry {name}: {e}")))?;
+    if out.len() > *limit {
+        return Err(fmt_err(format!(
+            "entry {name} inflates beyond the archive's size, alone or with the entries before it (a zip bomb?)"
+        )));
     }
+    *limit -= out.len();
     Ok(out)
 }
 
@@ -111,7 +119,10 @@ pub fn parse(bytes: &[u8], config: Result<Config, String>) -> Result<RawWeights,
         .find(|n| n == "data.pkl" || n.ends_with("/data.pkl"))
         .ok_or_else(|| fmt_err("no data.pkl in the archive"))?;
     let prefix = pkl.trim_end_matches("data.pkl").to_string();
-    let value = pickle::load(&entry(&mut z, &pkl, bytes.len())?).map_err(fmt_err)?;
+    // What all entries together may inflate to: torch.save stores them uncompressed, so
+    // the archive's own size (plus slack for a compressed pickle).
+    let mut inflate = bytes.len() + (1 << 20);
+    let value = pickle::load(&entry(&mut z, &pkl, &mut inflate)?).map_err(fmt_err)?;
     let mut storages: HashMap<String, Vec<u8>> = HashMap::new();
     let mut tensors = BTreeMap::new();
     // Views may share a storage (tied weights), so the tensors can hold more elements
@@ -123,7 +134,7 @@ pub fn parse(bytes: &[u8], config: Result<Config, String>) -> Result<RawWeights,
         let Value::Str(name) = k else { return Err(fmt_err(format!("state_dict key {k:?} is not a string"))) };
         let Value::Tensor(t) = v else { return Err(fmt_err(format!("{name}: value is not a tensor"))) };
         if !storages.contains_key(&t.key) {
-            let s = entry(&mut z, &format!("{prefix}data/{}", t.key), bytes.len())?;
+            let s = entry(&mut z, &format!("{prefix}data/{}", t.key), &mut inflate)?;
             storages.insert(t.key.clone(), s);
         }
         let numel = t.size.iter().try_fold(1usize, |a, &s| a.checked_mul(s)).unwrap_or(usize::MAX);

@@ -267,7 +267,9 @@ impl Stack {
     }
 }
 
-/// Nodes in a value, counting at most `cap` (depth is bounded, so recursion is too).
+/// What copying a value costs, counting at most `cap`: one per node, and one per 8
+/// bytes of its strings and byte strings (a 1 MB byte string copied is not one node).
+/// Depth is bounded, so the recursion is too.
 fn nodes(v: &Value, cap: usize) -> usize {
     let mut n = 1;
     let add = |c: &Value, n: &mut usize| {
@@ -281,9 +283,23 @@ fn nodes(v: &Value, cap: usize) -> usize {
             add(a, &mut n);
             add(b, &mut n)
         }),
+        Value::Str(x) => n += x.len() / 8,
+        Value::Bytes(x) => n += x.len() / 8,
+        Value::Storage { key, .. } => n += key.len() / 8,
+        Value::Tensor(t) => n += t.key.len() / 8 + t.size.len() + t.stride.len(),
         _ => {}
     }
     n
+}
+
+/// Charge a copy of `v` to `budget`, or refuse it.
+fn charge(v: &Value, budget: &mut usize) -> Result<(), String> {
+    let n = nodes(v, *budget);
+    if n > *budget {
+        return Err("pickle expands far beyond its own size (memo copies); refused".into());
+    }
+    *budget -= n;
+    Ok(())
 }
 
 /// Run the restricted pickle machine over `bytes` and return the top value.
@@ -291,8 +307,9 @@ pub fn load(bytes: &[u8]) -> Result<Value, String> {
     let mut r = Reader { b: bytes, pos: 0 };
     let mut st = Stack::default();
     let mut memo: HashMap<u32, (Value, usize)> = HashMap::new();
-    // Memo fetches copy values: a pickle that fetches the same container again and
-    // again (a "billion laughs") may copy only a few nodes per byte of its own size.
+    // Memo puts and fetches copy values: a pickle that stores or fetches the same
+    // container again and again (a "billion laughs") may copy only a few nodes per byte
+    // of its own size, in memory and in time.
     let mut copy_budget = 16 * bytes.len() + 1024;
     loop {
         let at = r.pos;
@@ -377,16 +394,13 @@ pub fn load(bytes: &[u8]) -> Result<Value, String> {
                     return Err("pickle memo too large".into());
                 }
                 let (v, d) = st.top()?;
+                charge(v, &mut copy_budget)?;
                 memo.insert(k, (v.clone(), d));
             }
             b'h' | b'j' => {
                 let k = if op == b'h' { r.u8()? as u32 } else { r.u32()? };
                 let (v, d) = memo.get(&k).ok_or_else(|| format!("pickle memo {k} is not set"))?;
-                let n = nodes(v, copy_budget);
-                if n > copy_budget {
-                    return Err("pickle expands far beyond its own size (memo copies); refused".into());
-                }
-                copy_budget -= n;
+                charge(v, &mut copy_budget)?;
                 st.push(v.clone(), *d)?;
             }
             b't' => {

@@ -175,3 +175,59 @@ fn the_checkpoint_and_the_reference_exports_safetensors_load_identically() {
         assert_eq!(&st.tensors[n], t, "{n}");
     }
 }
+
+#[test]
+fn memo_puts_and_large_byte_strings_are_charged_to_the_copy_budget() {
+    // A 1000-element list memoised 100 000 times: each PUT copies the list.
+    let mut puts = b"\x80\x02](".to_vec();
+    for _ in 0..1000 {
+        puts.extend(b"K\x01");
+    }
+    puts.push(b'e');
+    for _ in 0..100_000 {
+        puts.extend(b"q\x00");
+    }
+    puts.push(b'.');
+    let t = std::time::Instant::now();
+    let e = pickle::load(&puts).unwrap_err();
+    assert!(e.contains("expands far beyond"), "{e}");
+    assert!(t.elapsed() < std::time::Duration::from_secs(5), "refused, but only after {:?}", t.elapsed());
+    // A 1 MB byte string fetched 1000 times: a gigabyte, were a byte string one node.
+    let mut gets = b"\x80\x02B".to_vec();
+    gets.extend((1u32 << 20).to_le_bytes());
+    gets.extend(vec![0u8; 1 << 20]);
+    gets.extend(b"q\x00");
+    for _ in 0..1000 {
+        gets.extend(b"h\x00");
+    }
+    gets.push(b'.');
+    let e = pickle::load(&gets).unwrap_err();
+    assert!(e.contains("expands far beyond"), "{e}");
+}
+
+#[test]
+fn entries_that_together_inflate_beyond_the_archive_are_refused() {
+    use std::io::Read;
+    let real = std::fs::read(fixture("small.pth")).unwrap();
+    let mut z = zip::ZipArchive::new(std::io::Cursor::new(&real[..])).unwrap();
+    let mut entries = Vec::new();
+    for i in 0..z.len() {
+        let mut f = z.by_index(i).unwrap();
+        let name = f.name().unwrap().to_string();
+        let mut b = Vec::new();
+        f.read_to_end(&mut b).unwrap();
+        // Each storage padded with zeros (views stay inside): compressed, almost free.
+        if name.contains("/data/") {
+            b.resize(b.len().max(3 << 20), 0);
+        }
+        entries.push((name, b));
+    }
+    let refs: Vec<(&str, &[u8])> = entries.iter().map(|(n, b)| (n.as_str(), b.as_slice())).collect();
+    let bomb = zip_with(&refs, true);
+    let largest = entries.iter().map(|(_, b)| b.len()).max().unwrap();
+    assert!(largest < bomb.len(), "each entry alone inflates to less than the archive ({largest} < {})", bomb.len());
+    let total: usize = entries.iter().map(|(_, b)| b.len()).sum();
+    assert!(total > 10 * bomb.len());
+    let e = err(&bomb);
+    assert!(e.contains("inflates beyond the archive") && e.contains("with the entries before it"), "{e}");
+}

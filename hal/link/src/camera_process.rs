@@ -84,10 +84,8 @@ pub fn run(config: &Config) -> Result<(), String> {
             if files.is_empty() {
                 return Err(format!("{}: no PNG files", config.camera.folder.display()));
             }
-            let images: Vec<image::RgbImage> = files
-                .iter()
-                .map(|p| image::open(p).map(|i| i.to_rgb8()).map_err(|x| format!("{}: {x}", p.display())))
-                .collect::<Result<_, _>>()?;
+            let images: Vec<image::RgbImage> =
+                files.iter().map(|p| crate::images::load_rgb(p)).collect::<Result<_, _>>()?;
             let max = images.iter().map(|i| i.as_raw().len()).max().unwrap_or(0);
             let mut tx = links.frame_sender(max).map_err(e)?;
             let mut next = Instant::now();

@@ -9,6 +9,7 @@
 //! * [`camera_process`]: `imagemanip-camera`, the camera driver process.
 //! * [`config`]: the one TOML file of the deployed processes, validated.
 //! * [`convert`]: the HAL's `RobotState` to and from its message.
+//! * [`images`]: image files read with a pixel budget checked before decoding.
 //! * [`shutdown`]: SIGTERM and SIGINT as a request to end safely.
 //! * [`sim_hw`]: the simulator as the arm's and hand's hardware, over the links.
 //! * [`v4l2`]: the camera process's V4L2 device (RealSense colour, UVC cameras).
@@ -17,6 +18,7 @@ pub mod arm_process;
 pub mod camera_process;
 pub mod config;
 pub mod convert;
+pub mod images;
 pub mod messages;
 pub mod process_watch;
 pub mod services;

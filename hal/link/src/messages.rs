@@ -9,7 +9,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped with any change of any message's layout.
-pub const LAYOUT: u32 = 1;
+pub const LAYOUT: u32 = 2;
 
 /// CLOCK_MONOTONIC now, in nanoseconds.
 pub fn now_ns() -> u64 {
@@ -61,7 +61,7 @@ impl Default for FrameHeader {
 
 /// The arm's state at 1 kHz (libfranka's names).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("imagemanip/RobotStateMsg/1")]
+#[type_name("imagemanip/RobotStateMsg/2")]
 #[repr(C)]
 pub struct RobotStateMsg {
     pub layout: u32,
@@ -158,7 +158,7 @@ pub const STATUS_STOPPED: u32 = 7;
 
 /// What the arm says about a goal; `reason` is UTF-8, NUL-padded.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("imagemanip/ArmStatus/1")]
+#[type_name("imagemanip/ArmStatus/2")]
 #[repr(C)]
 pub struct ArmStatus {
     pub layout: u32,
@@ -209,7 +209,7 @@ pub const NO_VIEW: u32 = u32::MAX;
 
 /// The runtime's decisions of one episode, for monitoring.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("imagemanip/Decision/1")]
+#[type_name("imagemanip/Decision/2")]
 #[repr(C)]
 pub struct Decision {
     pub layout: u32,
@@ -246,7 +246,7 @@ impl Default for Decision {
 /// packet carries, one per 1 ms tick of a control loop. The simulator steps its
 /// physics once per command (lock-step) and holds the arm between control loops.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("imagemanip/TorqueCommand/1")]
+#[type_name("imagemanip/TorqueCommand/2")]
 #[repr(C)]
 pub struct TorqueCommand {
     pub layout: u32,
@@ -268,7 +268,7 @@ pub const GRIPPER_MOVE: u32 = 1;
 pub const GRIPPER_GRASP: u32 = 2;
 
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("imagemanip/GripperCommand/1")]
+#[type_name("imagemanip/GripperCommand/2")]
 #[repr(C)]
 pub struct GripperCommand {
     pub layout: u32,
@@ -279,7 +279,7 @@ pub struct GripperCommand {
 }
 
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("imagemanip/GripperStatus/1")]
+#[type_name("imagemanip/GripperStatus/2")]
 #[repr(C)]
 pub struct GripperStatus {
     pub layout: u32,
@@ -292,7 +292,7 @@ pub const SIM_RESET: u32 = 1;
 
 /// Simulator control (episodes), for the mock loop only; hardware has none.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("imagemanip/SimControl/1")]
+#[type_name("imagemanip/SimControl/2")]
 #[repr(C)]
 pub struct SimControl {
     pub layout: u32,
@@ -308,7 +308,7 @@ pub struct SimControl {
 
 /// The simulator's ground truth at 10 Hz: the episode, and its part's joint and pose.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("imagemanip/SimReport/1")]
+#[type_name("imagemanip/SimReport/2")]
 #[repr(C)]
 pub struct SimReport {
     pub layout: u32,
@@ -324,7 +324,7 @@ pub struct SimReport {
 
 /// The runtime's liveness, at 20 Hz: the arm ends a motion and holds without it.
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("imagemanip/Heartbeat/1")]
+#[type_name("imagemanip/Heartbeat/2")]
 #[repr(C)]
 pub struct Heartbeat {
     pub layout: u32,

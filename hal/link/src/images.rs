@@ -1,0 +1,70 @@
+//! Reading a camera image file with a pixel budget checked before decoding: a PNG's
+//! header may claim any size, and decoding it first would allocate what it claims.
+
+use std::path::Path;
+
+/// The largest image side accepted (a RealSense colour stream is 1920 wide).
+pub const MAX_SIDE: u32 = 8192;
+/// What decoding may allocate (an 8192x8192 RGBA frame is 256 MiB).
+pub const MAX_DECODE_BYTES: u64 = 512 << 20;
+
+/// The image at `p` as 8-bit RGB, refused by name if larger than `MAX_SIDE` a side.
+pub fn load_rgb(p: &Path) -> Result<image::RgbImage, String> {
+    let fail = |e: &dyn std::fmt::Display| format!("{}: {e}", p.display());
+    let mut r = image::ImageReader::open(p).map_err(|e| fail(&e))?.with_guessed_format().map_err(|e| fail(&e))?;
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(MAX_SIDE);
+    limits.max_image_height = Some(MAX_SIDE);
+    limits.max_alloc = Some(MAX_DECODE_BYTES);
+    r.limits(limits);
+    let img = r.decode().map_err(|e| format!("{} (images up to {MAX_SIDE}x{MAX_SIDE})", fail(&e)))?;
+    Ok(img.to_rgb8())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn crc32(bytes: &[u8]) -> u32 {
+        let mut c = !0u32;
+        for &b in bytes {
+            c ^= b as u32;
+            for _ in 0..8 {
+                c = if c & 1 != 0 { (c >> 1) ^ 0xEDB8_8320 } else { c >> 1 };
+            }
+        }
+        !c
+    }
+
+    /// A PNG whose header claims `w` x `h` and holds no pixels.
+    fn claiming(w: u32, h: u32) -> Vec<u8> {
+        let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
+        let mut ihdr = b"IHDR".to_vec();
+        ihdr.extend(w.to_be_bytes());
+        ihdr.extend(h.to_be_bytes());
+        ihdr.extend([8, 2, 0, 0, 0]);
+        png.extend(13u32.to_be_bytes());
+        png.extend(&ihdr);
+        png.extend(crc32(&ihdr).to_be_bytes());
+        png.extend(0u32.to_be_bytes());
+        png.extend(b"IEND");
+        png.extend(crc32(b"IEND").to_be_bytes());
+        png
+    }
+
+    #[test]
+    fn an_image_claiming_more_than_the_budget_is_refused_before_decoding() {
+        let dir = std::env::temp_dir().join(format!("imagemanip-images-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let big = dir.join("big.png");
+        std::fs::write(&big, claiming(100_000, 100_000)).unwrap();
+        let t = std::time::Instant::now();
+        let e = load_rgb(&big).unwrap_err();
+        assert!(e.contains("big.png") && e.contains("8192x8192"), "{e}");
+        assert!(t.elapsed() < std::time::Duration::from_secs(1));
+        let ok = dir.join("ok.png");
+        image::RgbImage::from_pixel(4, 3, image::Rgb([1, 2, 3])).save(&ok).unwrap();
+        assert_eq!(load_rgb(&ok).unwrap().dimensions(), (4, 3));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
