@@ -57,8 +57,12 @@ pub mod math {
     }
 
     /// exp(x), Cephes `expf` (relative error about 2e-7 on [-87, 88]); clamped outside.
+    /// A non-finite x gives NaN on every path (the clamp's max/min would turn NaN into a
+    /// bound on some ISAs, and sigmoid(NaN) into a confident 1): `x * 0` is 0 for every
+    /// finite x and NaN otherwise, and is added to the result.
     #[inline(always)]
     pub fn exp<S: Simd16>(x: S::V) -> S::V {
+        let poison = S::mul(x, S::zero());
         let x = S::min(S::max(x, S::splat(-87.3)), S::splat(88.7));
         let n = S::round(S::mul(x, S::splat(std::f32::consts::LOG2_E)));
         // Cody-Waite: ln 2 split so that n * C1 is exact.
@@ -72,7 +76,7 @@ pub mod math {
         p = S::fma(p, r, S::splat(5.000_000_1e-1));
         let r2 = S::mul(r, r);
         let y = S::add(S::fma(p, r2, r), S::splat(1.0));
-        S::mul(y, S::pow2(n))
+        S::add(S::mul(y, S::pow2(n)), poison)
     }
 
     /// log(1 + t) for t in [0, 1], as 2 atanh(s) with s = t / (2 + t) in [0, 1/3]:
@@ -99,7 +103,8 @@ pub mod math {
         S::div(one, S::add(one, exp::<S>(S::sub(S::zero(), x))))
     }
 
-    /// softplus(x) = max(x, 0) + log1p(exp(-|x|)), stable for all x.
+    /// softplus(x) = max(x, 0) + log1p(exp(-|x|)), stable for all finite x; NaN for a
+    /// non-finite one (through `exp`).
     #[inline(always)]
     pub fn softplus<S: Simd16>(x: S::V) -> S::V {
         let t = exp::<S>(S::sub(S::zero(), abs::<S>(x)));

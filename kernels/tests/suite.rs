@@ -319,6 +319,27 @@ proptest! {
     }
 
     #[test]
+    fn pixel_mlp_turns_a_non_finite_input_into_nan_never_a_confident_value(f in 1usize..20, w in 2usize..20, bad in 0usize..3, seed in any::<u64>()) {
+        let x = chw(f, 1, w, seed);
+        let mut data_in = x.data.clone();
+        data_in[w / 2] = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY][bad];
+        let (w1, b1, w2) = (data(8 * f, seed ^ 3), data(8, seed ^ 5), data(8, seed ^ 9));
+        let heads = [HeadWeights { w1: &w1, b1: &b1, w2: &w2, b2: 0.1, act: HeadAct::Sigmoid },
+                     HeadWeights { w1: &w1, b1: &b1, w2: &w2, b2: 0.1, act: HeadAct::Softplus }];
+        let mlp = PackedPixelMlp::pack(f, 8, 0.01, &heads).unwrap();
+        for isa in isas() {
+            let t = Tensor::from_chw(&data_in, f, 1, w, 1).unwrap();
+            let mut maps = vec![vec![0.0f32; w]; 2];
+            let mut refs: Vec<&mut [f32]> = maps.iter_mut().map(|m| m.as_mut_slice()).collect();
+            Kernels::new(isa).pixel_mlp(&ThreadPool::new(1), &mlp, t.view(), &mut refs).unwrap();
+            for (k, map) in maps.iter().enumerate() {
+                prop_assert!(map[w / 2].is_nan(), "{} head {k}: {} from a non-finite input", isa.name(), map[w / 2]);
+                prop_assert!(map.iter().enumerate().all(|(p, v)| p == w / 2 || v.is_finite()), "{}", isa.name());
+            }
+        }
+    }
+
+    #[test]
     fn linear_matches(m in 1usize..12, kin in 1usize..60, n in 1usize..70, act in 0usize..4, seed in any::<u64>()) {
         let x = data(m * kin, seed);
         let w = data(n * kin, seed ^ 1);

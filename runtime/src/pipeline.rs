@@ -198,6 +198,7 @@ impl Pipeline {
         }
         let plan = &self.prior.plan;
         let (d2, a2) = (plan.depth(), plan.affordance());
+        crate::prior::finite_map("affordance map A2", a2)?;
         let (v, u) = geometry::argmax_valid(a2, d2, w, self.prior.max_depth)
             .ok_or(PriorError::NoValidPixel(self.prior.max_depth))?;
         let xc = self.kn.unproject(v, u, d2[v * w + u] as f64);

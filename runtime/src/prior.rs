@@ -22,6 +22,20 @@ pub enum PriorError {
     Input(String),
     #[error("kernel: {0}")]
     Kernel(String),
+    /// NaN or Inf in a map the network produced (the SIMD math propagates them): the map
+    /// is not read, so no argmax of a broken map becomes a confident contact.
+    #[error("the network's {map} has {count} non-finite values of {total}: not used")]
+    NonFinite { map: &'static str, count: usize, total: usize },
+}
+
+/// A map the pipeline reads, refused if any value is NaN or Inf (depth beyond range is
+/// an invalid pixel; a non-finite one is a broken network).
+pub fn finite_map(map: &'static str, values: &[f32]) -> Result<(), PriorError> {
+    let count = values.iter().filter(|v| !v.is_finite()).count();
+    if count > 0 {
+        return Err(PriorError::NonFinite { map, count, total: values.len() });
+    }
+    Ok(())
 }
 
 /// What view 1 says (world frame unless named otherwise).
@@ -115,6 +129,10 @@ impl Prior {
         let c = &self.plan.model().config;
         let (h, w) = (c.input_hw[0], c.input_hw[1]);
         let (d1, a1) = (self.plan.depth(), self.plan.affordance());
+        finite_map("affordance map A1", a1)?;
+        if depth.is_none() {
+            finite_map("depth map D1", d1)?;
+        }
         let (v, u) =
             geometry::argmax_valid(a1, d1, w, self.max_depth).ok_or(PriorError::NoValidPixel(self.max_depth))?;
         let x1c = kn.unproject(v, u, d1[v * w + u] as f64);

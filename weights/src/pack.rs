@@ -58,9 +58,18 @@ fn t<'a>(w: &'a CheckedWeights, name: &str) -> Result<&'a Tensor, WeightsError> 
     w.tensors.get(name).ok_or_else(|| WeightsError::Contract(vec![format!("{name}: missing")]))
 }
 
+/// A conv with its BatchNorm folded in, checked finite: finite weights and statistics
+/// can still overflow when folded (a large gamma over a tiny variance).
 fn folded(w: &CheckedWeights, conv: &str, bn: &str) -> Result<FoldedConv, WeightsError> {
     let g = |p: &str| t(w, &format!("{bn}.{p}")).map(|x| x.data.as_slice());
-    Ok(fold(t(w, &format!("{conv}.weight"))?, g("weight")?, g("bias")?, g("running_mean")?, g("running_var")?))
+    let f = fold(t(w, &format!("{conv}.weight"))?, g("weight")?, g("bias")?, g("running_mean")?, g("running_var")?);
+    if let Some(i) = f.weight.iter().chain(&f.bias).position(|v| !v.is_finite()) {
+        let what = if i < f.weight.len() { format!("weight[{i}]") } else { format!("bias[{}]", i - f.weight.len()) };
+        return Err(WeightsError::Contract(vec![format!(
+            "{conv}.weight folded with {bn}: {what} is not finite (gamma / sqrt(running_var + eps) overflows f32)"
+        )]));
+    }
+    Ok(f)
 }
 
 /// The conv specs of the network, by name, with the BatchNorm each is folded with.

@@ -229,3 +229,17 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn finite_weights_that_overflow_when_folded_are_refused_naming_the_tensor() {
+    let c = small();
+    let mut t = init::random(&c, 7);
+    // Finite and positive, so the contract check passes; folded, gamma / sqrt(var + eps)
+    // is 3e38 / 3.2e-3, past f32.
+    t.get_mut("encoder.bn1.weight").unwrap().data[0] = 3.0e38;
+    t.get_mut("encoder.bn1.running_var").unwrap().data[0] = 1e-30;
+    let p = write("overflow.safetensors", &c, &t);
+    let w = imagemanip_weights::load(&p, false).expect("each value is finite: the contract passes it");
+    let e = pack(&w, Isa::from_env().unwrap()).err().expect("refused").to_string();
+    assert!(e.contains("encoder.conv1.weight folded with encoder.bn1") && e.contains("not finite"), "{e}");
+}

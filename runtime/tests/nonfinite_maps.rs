@@ -1,0 +1,43 @@
+//! A network whose finite weights overflow in the forward pass gives NaN maps (the
+//! SIMD math propagates them on every path), and the pipeline refuses a NaN map by
+//! name instead of taking its argmax as a confident contact.
+
+use imagemanip_kernels::Isa;
+use imagemanip_runtime::geometry::Intrinsics;
+use imagemanip_runtime::input::Frame;
+use imagemanip_runtime::pipeline::Pipeline;
+use imagemanip_runtime::plan::SingleViewPlan;
+use imagemanip_runtime::prior::PriorError;
+use imagemanip_weights::{check, checkpoint};
+use nalgebra::Matrix4;
+use std::path::Path;
+
+#[test]
+fn an_overflowing_affordance_head_is_a_named_error_not_a_contact() {
+    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures");
+    let mut raw = checkpoint::read(&fx.join("small.pth"), &fx.join("small.config.json")).unwrap();
+    raw.trained = Some(false);
+    let mut w = check::check(raw, false).unwrap();
+    // Finite, so every file check passes; the hidden layer and then the logit overflow
+    // to +-inf (or NaN).
+    for (name, big) in [("affordance_head.0.weight", 1.0e30f32), ("affordance_head.2.weight", 3.0e38)] {
+        for v in &mut w.tensors.get_mut(name).unwrap().data {
+            *v = big;
+        }
+    }
+    let [h, wd] = w.config.input_hw;
+    let img: Vec<u8> = (0..h * wd * 3).map(|i| (i * 37 % 251) as u8).collect();
+    let frame = Frame::new(&img, wd, h, 3 * wd).unwrap();
+    let k = Intrinsics { fx: 70.0, fy: 70.0, cx: wd as f64 / 2.0, cy: h as f64 / 2.0 };
+    let pose = Matrix4::new(0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0);
+    for isa in Isa::available() {
+        let mut pipe = Pipeline::new(SingleViewPlan::new(&w, isa, 1).unwrap(), 5.0);
+        match pipe.global_prior(&frame, &k, &pose) {
+            Err(PriorError::NonFinite { map, count, .. }) => {
+                assert_eq!(map, "affordance map A1", "{}", isa.name());
+                assert!(count > 0);
+            }
+            other => panic!("{}: {other:?}", isa.name()),
+        }
+    }
+}
