@@ -17,7 +17,6 @@ use imagemanip_sim::{Category, Task};
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rand::{RngExt, SeedableRng};
 use serde_json::json;
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 #[derive(Clone, Debug)]
@@ -161,18 +160,21 @@ pub fn run(cfg: &CollectConfig) -> Result<(usize, usize), String> {
         all
     });
     let path = cfg.out.join("interactions.jsonl");
-    let mut f = std::fs::File::create(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     let (mut n, mut ok) = (0, 0);
+    let mut text = String::new();
     for (i, l) in lines {
         match l {
             Ok(v) => {
                 ok += v["outcome"]["success"].as_bool().unwrap_or(false) as usize;
-                writeln!(f, "{v}").map_err(|e| format!("{}: {e}", path.display()))?;
+                text.push_str(&v.to_string());
+                text.push('\n');
                 n += 1;
             }
             Err(e) => eprintln!("warning: interaction {i} skipped: {e}"),
         }
     }
+    // Replaced whole (not truncated first), and a full disk is an error.
+    imagemanip_weights::atomic::write(&path, text.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))?;
     Ok((n, ok))
 }
 
@@ -180,5 +182,6 @@ pub fn manifest(path: &Path, cfg: &CollectConfig, written: usize) -> Result<(), 
     let m = json!({"format": "imagemanip-collect-v1", "episodes": written, "seed_base": cfg.seed_base,
                    "categories": cfg.categories.iter().map(|c| c.name()).collect::<Vec<_>>(),
                    "oracle_mix": cfg.oracle_mix, "image": cfg.image});
-    std::fs::write(path, serde_json::to_string_pretty(&m).unwrap()).map_err(|e| format!("{}: {e}", path.display()))
+    imagemanip_weights::atomic::write(path, serde_json::to_string_pretty(&m).unwrap().as_bytes())
+        .map_err(|e| format!("{}: {e}", path.display()))
 }

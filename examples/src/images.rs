@@ -12,10 +12,12 @@ fn png(path: &Path, px: &[u8], w: u32, h: u32, colour: image::ExtendedColorType)
     if px.len() != (w * h) as usize * channels {
         return Err(format!("{}: {} bytes is not a {w}x{h} image", path.display(), px.len()));
     }
-    let f = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    PngEncoder::new_with_quality(std::io::BufWriter::new(f), CompressionType::Fast, FilterType::NoFilter)
+    // Encoded in memory, then written whole or not at all (a full disk is an error).
+    let mut buf = Vec::new();
+    PngEncoder::new_with_quality(&mut buf, CompressionType::Fast, FilterType::NoFilter)
         .write_image(px, w, h, colour)
-        .map_err(|e| format!("{}: {e}", path.display()))
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    imagemanip_weights::atomic::write(path, &buf).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 pub fn rgb_png(path: &Path, rgb: &[u8], w: u32, h: u32) -> Result<(), String> {

@@ -93,8 +93,11 @@ pub fn run(a: InferArgs) -> Result<(), String> {
         })
         .collect();
     let prior = serde_json::json!({"p1": [g.p1.0, g.p1.1], "x1": g.x1.as_slice(), "n1": g.n1.as_slice(), "best_view": g.best, "candidates": cands});
-    std::fs::write(a.out.join("prior.json"), serde_json::to_string_pretty(&prior).unwrap())
-        .map_err(|e| e.to_string())?;
+    imagemanip_weights::atomic::write(
+        &a.out.join("prior.json"),
+        serde_json::to_string_pretty(&prior).unwrap().as_bytes(),
+    )
+    .map_err(|e| e.to_string())?;
     println!("view 1: p1 = {:?}, X1 = {:.3?}, best next view {}", g.p1, g.x1.as_slice(), g.best);
     if let Some(p2) = &a.image2 {
         let img2 = load_rgb(p2)?;
@@ -116,8 +119,11 @@ pub fn run(a: InferArgs) -> Result<(), String> {
         let j = serde_json::json!({"pixel": [act.pixel.0, act.pixel.1], "point": act.point.as_slice(),
             "rotation_rows": (0..3).map(|r| act.rotation.row(r).iter().copied().collect::<Vec<_>>()).collect::<Vec<_>>(),
             "score": act.score, "proposal": act.proposal, "seed": a.seed});
-        std::fs::write(a.out.join("action.json"), serde_json::to_string_pretty(&j).unwrap())
-            .map_err(|e| e.to_string())?;
+        imagemanip_weights::atomic::write(
+            &a.out.join("action.json"),
+            serde_json::to_string_pretty(&j).unwrap().as_bytes(),
+        )
+        .map_err(|e| e.to_string())?;
         println!("action: point {:.3?}, score {:.3}", act.point.as_slice(), act.score);
     }
     println!("wrote {}", a.out.display());

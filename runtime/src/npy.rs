@@ -15,7 +15,7 @@ pub fn write(path: &Path, descr: &str, shape: &[usize], bytes: &[u8]) -> std::io
     b.extend((header.len() as u16).to_le_bytes());
     b.extend(header.as_bytes());
     b.extend(bytes);
-    std::fs::write(path, b)
+    imagemanip_weights::atomic::write(path, &b)
 }
 
 pub fn write_f32(path: &Path, shape: &[usize], data: &[f32]) -> std::io::Result<()> {

@@ -33,7 +33,14 @@ pub fn depth_png(d: &[f32], h: usize, w: usize, p: (usize, usize), path: &Path) 
         image::Rgb(ramp((d[y as usize * w + x as usize] - lo) / span))
     });
     mark(&mut img, p);
-    img.save(path).map_err(|e| format!("{}: {e}", path.display()))
+    save_png(&img, path)
+}
+
+/// A PNG written whole or not at all.
+pub fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), String> {
+    let mut buf = std::io::Cursor::new(Vec::new());
+    img.write_to(&mut buf, image::ImageFormat::Png).map_err(|e| format!("{}: {e}", path.display()))?;
+    imagemanip_weights::atomic::write(path, buf.get_ref()).map_err(|e| format!("{}: {e}", path.display()))
 }
 
 /// The affordance as a heat map blended over the (network-sized) image.
@@ -47,5 +54,5 @@ pub fn affordance_png(a: &[f32], base: &image::RgbImage, p: (usize, usize), path
         image::Rgb([0, 1, 2].map(|k| (g[k] as f32 * (1.0 - alpha) + heat[k] as f32 * alpha) as u8))
     });
     mark(&mut img, p);
-    img.save(path).map_err(|e| format!("{}: {e}", path.display()))
+    save_png(&img, path)
 }

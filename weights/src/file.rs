@@ -122,5 +122,5 @@ pub fn write(
         (KEY_PROVENANCE.to_string(), provenance.to_string()),
     ]);
     let out = safetensors::serialize(views, Some(md)).map_err(|e| WeightsError::Format(format!("serialise: {e}")))?;
-    std::fs::write(path, out).map_err(|e| WeightsError::Io(format!("{}: {e}", path.display())))
+    crate::atomic::write(path, &out).map_err(|e| WeightsError::Io(format!("{}: {e}", path.display())))
 }

@@ -13,6 +13,7 @@
 //! The independent reference (the PyTorch model, the ONNX Runtime oracle, the numpy
 //! pipeline) is the Python package in `weights/python/`.
 
+pub mod atomic;
 pub mod check;
 pub mod checkpoint;
 pub mod config;
