@@ -7,7 +7,7 @@ mod support;
 use imagemanip_fci::emulator::Faults;
 use imagemanip_fci::{FciArm, FciGripper, Setup};
 use imagemanip_hal::arm::{Arm, ArmError, Gripper, Torques};
-use imagemanip_hal::model::kinematics::{from_column_major, to_column_major};
+use imagemanip_hal::model::kinematics::from_column_major;
 use imagemanip_hal::model::params::Q_HOME;
 use imagemanip_hal::model::{Panda, Vector7};
 use imagemanip_hal::state::{RobotMode, RobotState};
@@ -254,7 +254,6 @@ fn nan_from_the_controller_ends_the_motion_and_the_robot_holds() {
     assert!(e.to_string().contains("is NaN"), "{e}");
     let s = arm.read_once().unwrap();
     assert_eq!(s.robot_mode, RobotMode::Idle, "cancelled with StopMove, not a reflex");
-    let _ = to_column_major;
 }
 
 #[test]
