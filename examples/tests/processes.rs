@@ -221,3 +221,46 @@ fn arm_killed_mid_motion_the_runtime_notices_and_a_restarted_arm_runs_the_next_e
     let out = runtime(&prefix).wait_with_output().unwrap();
     assert!(out.status.success(), "after the arm's restart: {}", String::from_utf8_lossy(&out.stderr));
 }
+
+#[test]
+fn sigterm_to_the_runtime_mid_motion_stops_the_arm_and_every_process_exits_zero() {
+    let _one = serial();
+    let prefix = format!("proctest-term-{}", std::process::id());
+    let dir = logs("term");
+    let (mut procs, mut sim, links) = stack(&prefix, &dir);
+    let mut status = links.receiver::<ArmStatus>(&STATUS).unwrap();
+    let rt = runtime_in_a_motion(&prefix, &mut sim, &mut status, 1, 30);
+    let term = |pid: u32| {
+        // SAFETY: a signal to our own child.
+        unsafe { libc::kill(pid as i32, libc::SIGTERM) };
+    };
+    term(rt.id());
+    let signalled = Instant::now();
+    // The runtime sends STOP: the arm holds and stops, as for any STOP.
+    let stopped = loop {
+        assert!(signalled.elapsed() < Duration::from_secs(5), "no safe stop after the runtime's SIGTERM");
+        if let Wait::Message(s) = status.wait(Duration::from_millis(2), Duration::from_secs(60)).unwrap() {
+            if s.state == STATUS_STOPPED && s.reason().contains("STOP") {
+                break s.reason().to_string();
+            }
+        }
+    };
+    let out = rt.wait_with_output().unwrap();
+    assert!(out.status.success(), "runtime: {:?} {}", out.status, String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("SIGTERM"), "{}", String::from_utf8_lossy(&out.stderr));
+    eprintln!("runtime SIGTERM: {stopped}");
+    // The camera and the arm end with 0 on SIGTERM too.
+    for i in [2, 1] {
+        let child = &mut procs[i].child;
+        term(child.id());
+        let t = Instant::now();
+        let code = loop {
+            if let Some(c) = child.try_wait().unwrap() {
+                break c;
+            }
+            assert!(t.elapsed() < Duration::from_secs(5), "process {i} still runs after SIGTERM");
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        assert!(code.success(), "process {i}: {code:?}");
+    }
+}

@@ -99,6 +99,14 @@ impl Io {
         }
     }
 
+    /// SIGTERM/SIGINT: the arm is sent STOP (it holds, then stops) and the episode ends;
+    /// `run` then exits 0.
+    fn shutdown(&mut self, during: &str) -> Option<String> {
+        let sig = imagemanip_link::shutdown::requested()?;
+        let id = self.send(ArmGoal { kind: GOAL_STOP, ..ArmGoal::default() });
+        Some(format!("{sig}{during}: STOP sent to the arm (goal {id}), shutting down"))
+    }
+
     /// The camera process has exited: as a silent camera, at once.
     fn camera_died(&mut self, during: &str) -> Option<String> {
         let pid = self.camera.as_ref().filter(|c| c.exited())?.pid;
@@ -112,6 +120,9 @@ impl Io {
         loop {
             self.beat();
             if let Some(e) = self.camera_died("") {
+                return Err(e);
+            }
+            if let Some(e) = self.shutdown("") {
                 return Err(e);
             }
             let mut sender = 0;
@@ -199,6 +210,9 @@ impl Io {
             if let Some(e) = self.camera_died(&format!(" during goal {id}")) {
                 return Err(e);
             }
+            if let Some(e) = self.shutdown(&format!(" during goal {id}")) {
+                return Err(e);
+            }
             // The arm publishes its state at 1 kHz, idle or moving: silence means it is gone.
             if self.arm_state.latest().map_err(|e| e.to_string())?.is_some() {
                 self.last_arm = Instant::now();
@@ -227,7 +241,19 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
+/// `imagemanip run`: SIGTERM/SIGINT end it with 0 once the arm has been sent STOP.
 pub fn run(a: RunArgs) -> Result<(), String> {
+    imagemanip_link::shutdown::install();
+    match run_episodes(a) {
+        Err(e) if imagemanip_link::shutdown::requested().is_some() => {
+            eprintln!("imagemanip run: {e}");
+            Ok(())
+        }
+        r => r,
+    }
+}
+
+fn run_episodes(a: RunArgs) -> Result<(), String> {
     let mut config = Config::load(a.config.as_deref()).map_err(|e| e.to_string())?;
     if let Some(p) = a.prefix {
         config.prefix = p;

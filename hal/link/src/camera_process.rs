@@ -19,7 +19,20 @@ fn pose(state: &Option<RobotStateMsg>, hand_eye: &Matrix4<f64>) -> [f64; 16] {
     out
 }
 
+/// SIGTERM/SIGINT end the frame loop and the process with 0 (the runtime's own deadline
+/// and process watch stop the arm); a wait the signal interrupted is that, not an error.
 pub fn run(config: &Config) -> Result<(), String> {
+    crate::shutdown::install();
+    match serve(config) {
+        Err(e) if crate::shutdown::requested().is_some() => {
+            eprintln!("imagemanip-camera: stopping ({e})");
+            Ok(())
+        }
+        r => r,
+    }
+}
+
+fn serve(config: &Config) -> Result<(), String> {
     let e = |x: LinkError| x.to_string();
     let links = Links::new(&config.prefix, "camera").map_err(e)?;
     let mut state = links.receiver::<RobotStateMsg>(&STATE).map_err(e)?;
@@ -36,6 +49,10 @@ pub fn run(config: &Config) -> Result<(), String> {
             let deadline = Duration::from_millis(config.camera.deadline_ms);
             let mut silence = Silence::default();
             loop {
+                if let Some(sig) = crate::shutdown::requested() {
+                    eprintln!("imagemanip-camera: {sig}: stopping");
+                    return Ok(());
+                }
                 let frame = device
                     .wait_with(period * 2, deadline, |h, src| {
                         px.clear();
@@ -90,6 +107,10 @@ pub fn run(config: &Config) -> Result<(), String> {
             let mut tx = links.frame_sender(max).map_err(e)?;
             let mut next = Instant::now();
             for img in images.iter().cycle() {
+                if let Some(sig) = crate::shutdown::requested() {
+                    eprintln!("imagemanip-camera: {sig}: stopping");
+                    return Ok(());
+                }
                 next += period;
                 std::thread::sleep(next.saturating_duration_since(Instant::now()));
                 if let Some(s) = state.latest().map_err(e)? {
@@ -118,6 +139,10 @@ pub fn run(config: &Config) -> Result<(), String> {
             let mut last_frame = Instant::now();
             let mut silence = Silence::default();
             loop {
+                if let Some(sig) = crate::shutdown::requested() {
+                    eprintln!("imagemanip-camera: {sig}: stopping");
+                    return Ok(());
+                }
                 if let Some(s) = state.latest().map_err(e)? {
                     last_state = Some(s);
                 }
