@@ -83,7 +83,7 @@ impl LinkHardware {
             commanded: false,
             next_tick: Instant::now(),
         };
-        hw.state_tx.send(to_msg(&ep.world.borrow().sense(), 0)).map_err(e)?;
+        hw.state_tx.send(to_msg(&ep.world.borrow().sense(), 0, now_ns())).map_err(e)?;
         Ok(hw)
     }
 
@@ -129,7 +129,7 @@ impl LinkHardware {
         }
         if stepped || idle {
             self.seq += 1;
-            self.state_tx.send(to_msg(&ep.world.borrow().sense(), self.seq)).map_err(e)?;
+            self.state_tx.send(to_msg(&ep.world.borrow().sense(), self.seq, now_ns())).map_err(e)?;
             self.next_tick = Instant::now() + Duration::from_millis(1);
         }
         Ok(())
@@ -220,6 +220,8 @@ pub fn serve(prefix: &str, image: u32, frame_hz: f64, fci: Option<FciOptions>) -
         if Instant::now() >= next_frame {
             next_frame += frame_period;
             // A camera gives RGB: render without the ground-truth labels.
+            // The frame shows the world as it is now; the render takes a while after.
+            let capture_ns = now_ns();
             ep.world.borrow_mut().render_into(&mut cap).map_err(|x| x.to_string())?;
             let c = &cap;
             let k = c.info.intrinsics;
@@ -229,7 +231,7 @@ pub fn serve(prefix: &str, image: u32, frame_hz: f64, fci: Option<FciOptions>) -
                     h.width = k.width;
                     h.height = k.height;
                     h.stride = 3 * k.width;
-                    h.capture_ns = now_ns();
+                    h.capture_ns = capture_ns;
                     h.intrinsics = [k.fx, k.fy, k.cx, k.cy];
                     h.o_t_cam = c.info.o_t_cam;
                 })

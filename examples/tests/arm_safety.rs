@@ -57,7 +57,7 @@ fn goals_that_would_leave_the_workspace_or_are_not_finite_are_refused_by_name() 
         let mut g = s.camera_up(6);
         g.pose[13] = bad;
         let r = refused(&mut s, g);
-        assert!(r.contains("not a finite rigid transform"), "{r}");
+        assert!(r.contains("camera pose not finite"), "{r}");
     }
     // A reflection (det -1) is orthonormal but no rotation.
     let mirror = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0];

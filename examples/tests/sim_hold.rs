@@ -24,7 +24,7 @@ fn the_arm_stays_where_a_loop_left_it_when_the_simulator_is_late() {
     arm.firmware.realtime = true;
 
     // A wrist turn and a little shoulder: clear of the object in front of the arm.
-    arm.plant.refresh();
+    arm.plant.refresh().unwrap();
     let (q0, _) = q_dq(&arm.read_once().unwrap());
     let mut q1 = q0;
     q1[0] += 0.10;
@@ -51,7 +51,7 @@ fn the_arm_stays_where_a_loop_left_it_when_the_simulator_is_late() {
     unsafe { libc::kill(pid, libc::SIGSTOP) };
     std::thread::sleep(Duration::from_millis(30));
     unsafe { libc::kill(pid, libc::SIGCONT) };
-    arm.plant.refresh();
+    arm.plant.refresh().unwrap();
     let (q_end, _) = q_dq(&arm.read_once().unwrap());
     assert!((q_end - q1).amax() < 0.02, "the loop did not reach its goal: {:?}", (q_end - q1).as_slice());
 
@@ -60,7 +60,7 @@ fn the_arm_stays_where_a_loop_left_it_when_the_simulator_is_late() {
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_millis(300) {
         std::thread::sleep(Duration::from_millis(5));
-        arm.plant.refresh();
+        arm.plant.refresh().unwrap();
         let (q, dq) = q_dq(&arm.read_once().unwrap());
         drift = drift.max((q - q_end).amax());
         speed = speed.max(dq.amax());

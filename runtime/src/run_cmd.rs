@@ -49,7 +49,10 @@ struct Io {
     heartbeat: Sender<Heartbeat>,
     decisions: Sender<Decision>,
     arm_state: Receiver<RobotStateMsg>,
+    /// When an arm state last arrived (the arm process alive), and when the newest was
+    /// measured (its robot alive: a republished state keeps its age).
     last_arm: Instant,
+    arm_measured_ns: u64,
     last_beat: Instant,
     goal_id: u64,
     camera_deadline: Duration,
@@ -60,29 +63,12 @@ struct Io {
     bad_frames: u32,
 }
 
+/// The arm process ends a motion when its robot's states stop for 20 ms, and stops
+/// when they stop for 1 s between motions: a state older than this means it did not.
+const ARM_STATE_MAX_AGE: Duration = Duration::from_millis(1500);
+
 /// A second of bad frames at 30 Hz ends the episode.
 const MAX_BAD_FRAMES: u32 = 30;
-
-/// What the pipeline relies on in a frame's header, checked before it is used: the
-/// pixel format, intrinsics finite and positive with the principal point inside,
-/// a capture time not in the future, a finite rigid camera pose.
-fn check_frame(h: &FrameHeader) -> Result<(), String> {
-    if h.pixel_format != PIXEL_RGB8 {
-        return Err(format!("pixel format {} (this runtime takes RGB8 = {PIXEL_RGB8})", h.pixel_format));
-    }
-    let [fx, fy, cx, cy] = h.intrinsics;
-    let inside = |c: f64, n: u32| (0.0..=n as f64).contains(&c);
-    if !(fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0 && inside(cx, h.width) && inside(cy, h.height)) {
-        return Err(format!("intrinsics {:?} for {}x{}", h.intrinsics, h.width, h.height));
-    }
-    if h.capture_ns > now_ns() + 1_000_000 {
-        return Err(format!("captured {:.1} ms in the future", (h.capture_ns - now_ns()) as f64 / 1e6));
-    }
-    if imagemanip_hal::model::kinematics::from_column_major(&h.o_t_cam).is_none() {
-        return Err("camera pose not a finite rigid transform".into());
-    }
-    Ok(())
-}
 
 impl Io {
     fn beat(&mut self) {
@@ -126,22 +112,18 @@ impl Io {
                 return Err(e);
             }
             let mut sender = 0;
+            // The header was checked on receipt (`FrameHeader::check`).
             let got = self.frames.wait_with(Duration::from_millis(20), self.camera_deadline, |h, px| {
                 sender = h.pid;
-                match check_frame(h) {
-                    Err(why) => Err(why),
-                    Ok(()) => Ok((h.capture_ns > after_ns).then(|| f(h, px))),
-                }
+                (h.capture_ns > after_ns).then(|| f(h, px))
             });
             self.watch_camera(sender);
             let a_frame = matches!(got, Ok(Wait::Message(_)));
             let bad = match got {
-                Ok(Wait::Message(Ok(Some(r)))) => return Ok(r),
-                Ok(Wait::Message(Ok(None)) | Wait::Nothing) => None,
+                Ok(Wait::Message(Some(r))) => return Ok(r),
+                Ok(Wait::Message(None) | Wait::Nothing) => None,
                 Ok(Wait::Silent(d)) => return Err(self.stop_for_silent_camera(d, "")),
-                Ok(Wait::Message(Err(why))) => Some(why),
-                // A frame whose layout or size does not fit its header.
-                Err(e @ (LinkError::Frame { .. } | LinkError::Layout { .. })) => Some(e.to_string()),
+                Err(e @ LinkError::Malformed { .. }) => Some(e.to_string()),
                 Err(e) => return Err(e.to_string()),
             };
             // A bad frame is dropped, counted and reported; a stream of them ends the
@@ -201,7 +183,7 @@ impl Io {
             // Only the camera's liveness matters here; a malformed frame is not silence.
             let seen = match self.frames.wait_with(Duration::ZERO, self.camera_deadline, |_, _| ()) {
                 Ok(w) => w,
-                Err(LinkError::Frame { .. } | LinkError::Layout { .. }) => Wait::Nothing,
+                Err(LinkError::Malformed { .. }) => Wait::Nothing,
                 Err(e) => return Err(e.to_string()),
             };
             if let Wait::Silent(d) = seen {
@@ -213,11 +195,22 @@ impl Io {
             if let Some(e) = self.shutdown(&format!(" during goal {id}")) {
                 return Err(e);
             }
-            // The arm publishes its state at 1 kHz, idle or moving: silence means it is gone.
-            if self.arm_state.latest().map_err(|e| e.to_string())?.is_some() {
+            // The arm publishes its state at 1 kHz, idle or moving, stamped when measured:
+            // silence means the arm process is gone; only old states, that its robot is
+            // and the arm process did not say so.
+            if let Some(s) = self.arm_state.latest().map_err(|e| e.to_string())? {
                 self.last_arm = Instant::now();
+                self.arm_measured_ns = self.arm_measured_ns.max(s.stamp_ns);
             } else if self.last_arm.elapsed() > self.arm_deadline {
-                return Err(format!("arm silent for {:?} during goal {id}", self.last_arm.elapsed()));
+                let dropped = match self.arm_state.rejected() {
+                    Some((_, why)) => format!(" ({} malformed states dropped: {why})", self.arm_state.malformed()),
+                    None => String::new(),
+                };
+                return Err(format!("arm silent for {:?} during goal {id}{dropped}", self.last_arm.elapsed()));
+            }
+            let age = Duration::from_nanos(now_ns().saturating_sub(self.arm_measured_ns));
+            if age > ARM_STATE_MAX_AGE {
+                return Err(format!("the arm's newest state is {age:?} old during goal {id}: its robot is silent"));
             }
             // 5 ms: a dead camera is noticed (and the arm stopped) within a few ms.
             if let Wait::Message(s) = self.status.wait(Duration::from_millis(5), timeout).map_err(|e| e.to_string())? {
@@ -278,6 +271,7 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
         decisions: links.sender(&DECISIONS).map_err(e)?,
         arm_state: links.receiver(&STATE).map_err(e)?,
         last_arm: Instant::now(),
+        arm_measured_ns: now_ns(),
         last_beat: Instant::now() - Duration::from_secs(1),
         goal_id: now_ns() % 1_000_000_000,
         camera_deadline: Duration::from_millis(config.camera.deadline_ms),
@@ -394,45 +388,4 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
         println!("{report}");
     }
     Ok(())
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn good() -> FrameHeader {
-        let mut o_t_cam = [0.0; 16];
-        for i in 0..4 {
-            o_t_cam[i * 5] = 1.0;
-        }
-        FrameHeader {
-            width: 128,
-            height: 128,
-            stride: 384,
-            intrinsics: [120.0, 120.0, 64.0, 64.0],
-            o_t_cam,
-            capture_ns: now_ns(),
-            ..FrameHeader::default()
-        }
-    }
-
-    #[test]
-    fn a_frame_header_is_checked_before_its_pixels_are_used() {
-        assert_eq!(check_frame(&good()), Ok(()));
-        let cases: [(&str, fn(&mut FrameHeader)); 7] = [
-            ("pixel format", |h| h.pixel_format = 2),
-            ("intrinsics", |h| h.intrinsics[0] = f64::NAN),
-            ("intrinsics", |h| h.intrinsics[1] = -1.0),
-            ("intrinsics", |h| h.intrinsics[2] = 500.0),
-            ("in the future", |h| h.capture_ns = now_ns() + 5_000_000_000),
-            ("camera pose", |h| h.o_t_cam[12] = f64::INFINITY),
-            ("camera pose", |h| h.o_t_cam[0] = 2.0),
-        ];
-        for (what, spoil) in cases {
-            let mut h = good();
-            spoil(&mut h);
-            let e = check_frame(&h).unwrap_err();
-            assert!(e.contains(what), "{what}: {e}");
-        }
-    }
 }

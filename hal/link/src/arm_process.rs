@@ -37,15 +37,19 @@ pub trait Backend: Arm {
     /// Take the states that have arrived; an error means the robot is gone.
     fn refresh(&mut self) -> Result<(), String>;
     fn state(&self) -> RobotState;
+    /// When `state` was measured (`now_ns`'s clock): published states carry their age.
+    fn measured_ns(&self) -> u64;
 }
 
 impl Backend for LinkArm {
     fn refresh(&mut self) -> Result<(), String> {
-        self.plant.refresh();
-        Ok(())
+        self.plant.refresh()
     }
     fn state(&self) -> RobotState {
         LinkArm::state(self)
+    }
+    fn measured_ns(&self) -> u64 {
+        self.plant.measured_ns()
     }
 }
 
@@ -55,6 +59,9 @@ impl Backend for FciArm {
     }
     fn state(&self) -> RobotState {
         FciArm::state(self)
+    }
+    fn measured_ns(&self) -> u64 {
+        now_ns().saturating_sub(self.state_age().as_nanos() as u64)
     }
 }
 
@@ -156,13 +163,10 @@ impl Served {
     }
 }
 
-/// Why a motion goal is too old or from the future to obey, if it is.
+/// Why a motion goal is too old to obey, if it is (one from the future was dropped on
+/// receipt).
 fn stale(g: &ArmGoal) -> Option<String> {
-    let now = now_ns();
-    if g.stamp_ns > now + 10_000_000 {
-        return Some(format!("goal stamped {:.1} ms in the future", (g.stamp_ns - now) as f64 / 1e6));
-    }
-    let age = Duration::from_nanos(now.saturating_sub(g.stamp_ns));
+    let age = Duration::from_nanos(now_ns().saturating_sub(g.stamp_ns));
     (age > GOAL_MAX_AGE).then(|| format!("stale goal: {:.3} s old (at most {GOAL_MAX_AGE:?})", age.as_secs_f64()))
 }
 
@@ -187,7 +191,8 @@ struct Watch<'a> {
 impl Watch<'_> {
     fn tick(&mut self, s: &RobotState) {
         *self.seq += 1;
-        let _ = self.state_tx.send(to_msg(s, *self.seq));
+        // A control callback runs on a state that has just arrived.
+        let _ = self.state_tx.send(to_msg(s, *self.seq, now_ns()));
         self.tick += 1;
         // Every tick: the hand inside the workspace (NaN is outside).
         let hand = [s.O_T_EE[12], s.O_T_EE[13], s.O_T_EE[14]];
@@ -221,6 +226,12 @@ impl Watch<'_> {
                     let _ = self.status_tx.send(st);
                 }
             }
+        }
+        if let Some((bad, why)) = self.goals.rejected() {
+            let mut st =
+                ArmStatus { state: STATUS_REFUSED, goal_id: bad.id, stamp_ns: now_ns(), ..ArmStatus::default() };
+            st.set_reason(&format!("malformed goal dropped: {why}"));
+            let _ = self.status_tx.send(st);
         }
     }
 }
@@ -284,7 +295,7 @@ fn safe_stop<B: Backend>(
         let _ = arm.refresh();
         let s = arm.state();
         *seq += 1;
-        let _ = state_tx.send(to_msg(&s, *seq));
+        let _ = state_tx.send(to_msg(&s, *seq, arm.measured_ns()));
         let v = fastest(&s);
         first.get_or_insert(v);
         if v < AT_REST || t.elapsed() >= SAFE_STOP_HOLD {
@@ -380,11 +391,15 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
         }
         // Idle: the robot holds; publish its state at 1 kHz.
         if let Err(why) = arm.refresh() {
+            let _ = arm.stop();
             status(STATUS_STOPPED, 0, &format!("robot lost: {why}"), &|_| {});
+            // A status goes with its publisher: give subscribers polling at 20 Hz or
+            // faster the time to take it.
+            std::thread::sleep(Duration::from_millis(100));
             return Err(format!("robot lost: {why}"));
         }
         seq += 1;
-        state_tx.send(to_msg(&arm.state(), seq)).map_err(e)?;
+        state_tx.send(to_msg(&arm.state(), seq, arm.measured_ns())).map_err(e)?;
         if runtime.beat(&mut heartbeat) && !runtime_alive {
             runtime_alive = true;
             status(STATUS_HOLDING, 0, "runtime connected", &|_| {});
@@ -399,14 +414,14 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
             };
             safe_stop(&mut arm, &state_tx, &mut seq, &why, &|state, r| status(state, 0, r, &|_| {}));
         }
-        let Some(g) = goals.next().map_err(e)? else {
+        let next = goals.next().map_err(e)?;
+        if let Some((bad, why)) = goals.rejected() {
+            status(STATUS_REFUSED, bad.id, &format!("malformed goal dropped: {why}"), &|_| {});
+        }
+        let Some(g) = next else {
             std::thread::sleep(Duration::from_millis(1));
             continue;
         };
-        if g.layout != LAYOUT {
-            status(STATUS_REFUSED, g.id, &format!("goal layout {}, this arm speaks {LAYOUT}", g.layout), &|_| {});
-            continue;
-        }
         // A goal is its runtime alive, and the runtime served: its first motion must not
         // be aborted for a silence that ended with this goal (a runtime whose prior took
         // longer than the deadline after its last heartbeat).
@@ -438,39 +453,29 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
             status(STATUS_REFUSED, g.id, &why, &|_| {});
             continue;
         }
-        // Validate before anything moves.
+        // Its form was checked on receipt (`received`); here: where the motion goes.
         let refused = match g.kind {
-            GOAL_MOVE_CAMERA => match from_column_major(&g.pose) {
-                None => Some("camera pose is not a finite rigid transform".to_string()),
-                Some(p) if !config.in_workspace(&p.translation.vector.into()) => {
+            GOAL_MOVE_CAMERA => {
+                let p = from_column_major(&g.pose).expect("checked on receipt");
+                let hand = p * hand_eye.inverse();
+                if !config.in_workspace(&p.translation.vector.into()) {
                     Some(format!("camera position {:.3?} outside the workspace", p.translation.vector.as_slice()))
-                }
-                Some(p) if !config.in_workspace(&(p * hand_eye.inverse()).translation.vector.into()) => Some(format!(
-                    "hand position {:.3?} for that camera pose outside the workspace",
-                    (p * hand_eye.inverse()).translation.vector.as_slice()
-                )),
-                _ => None,
-            },
-            GOAL_EXECUTE => {
-                let r = Matrix3::from_column_slice(&g.rotation);
-                if !g.contact.iter().chain(&g.rotation).all(|v| v.is_finite())
-                    || (r.transpose() * r - Matrix3::identity()).norm() > 1e-3
-                    || !((r.determinant() - 1.0).abs() < 1e-3)
-                {
-                    Some("contact point not finite or rotation not a rotation (orthonormal, det 1)".to_string())
-                } else if ![PRIMITIVE_PUSH, PRIMITIVE_PULL].contains(&g.primitive) {
-                    Some(format!("primitive {} (1 push, 2 pull)", g.primitive))
+                } else if !config.in_workspace(&hand.translation.vector.into()) {
+                    Some(format!(
+                        "hand position {:.3?} for that camera pose outside the workspace",
+                        hand.translation.vector.as_slice()
+                    ))
                 } else {
-                    // The whole motion, not only X: every pose the executor will command.
-                    executor.envelope(&action_of(&g)).outside(&config.arm.workspace_min, &config.arm.workspace_max).map(
-                        |(what, p)| {
-                            let long = if g.long_horizon != 0 { " (with the long-horizon path around it)" } else { "" };
-                            format!("{what} {:.3?}{long} outside the workspace", p.as_slice())
-                        },
-                    )
+                    None
                 }
             }
-            k => Some(format!("unknown goal kind {k}")),
+            // The whole motion, not only X: every pose the executor will command.
+            _ => executor.envelope(&action_of(&g)).outside(&config.arm.workspace_min, &config.arm.workspace_max).map(
+                |(what, p)| {
+                    let long = if g.long_horizon != 0 { " (with the long-horizon path around it)" } else { "" };
+                    format!("{what} {:.3?}{long} outside the workspace", p.as_slice())
+                },
+            ),
         }
         .or_else(|| stale(&g));
         if let Some(why) = refused {

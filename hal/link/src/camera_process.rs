@@ -12,11 +12,60 @@ use crate::{LinkError, Links, Wait};
 use nalgebra::Matrix4;
 use std::time::{Duration, Instant};
 
-fn pose(state: &Option<RobotStateMsg>, hand_eye: &Matrix4<f64>) -> [f64; 16] {
-    let ee = state.map_or(Matrix4::identity(), |s| Matrix4::from_column_slice(&s.O_T_EE));
-    let mut out = [0.0; 16];
-    out.copy_from_slice((ee * hand_eye).as_slice());
-    out
+/// A state measured this long before (or after) a capture does not give its pose: the
+/// arm publishes at 1 kHz, so this means the arm process or its robot stalled. The
+/// runtime uses frames captured after a move has ended, with the arm at rest.
+const POSE_MAX_SKEW: Duration = Duration::from_millis(100);
+
+/// States kept to find the one nearest a capture (a simulated camera's frame arrives
+/// after its render, the states measured meanwhile behind it).
+const RECENT: usize = 16;
+
+/// O_T_cam at a capture: the arm's state then, times the hand-eye transform.
+struct ArmPose {
+    state: crate::services::Receiver<RobotStateMsg>,
+    recent: [Option<RobotStateMsg>; RECENT],
+    next: usize,
+    hand_eye: Matrix4<f64>,
+    /// Frames are being withheld for want of a pose (said once per stretch).
+    withholding: bool,
+}
+
+impl ArmPose {
+    fn new(state: crate::services::Receiver<RobotStateMsg>, hand_eye: Matrix4<f64>) -> Self {
+        Self { state, recent: [None; RECENT], next: 0, hand_eye, withholding: false }
+    }
+
+    /// The camera's pose at `capture_ns` from the state measured nearest it, or `None`
+    /// (the frame is withheld, and why is logged once) when none is within
+    /// `POSE_MAX_SKEW` of it.
+    fn at(&mut self, capture_ns: u64) -> Result<Option<[f64; 16]>, LinkError> {
+        while let Some(s) = self.state.next()? {
+            self.recent[self.next] = Some(s);
+            self.next = (self.next + 1) % RECENT;
+        }
+        let nearest = self.recent.iter().flatten().min_by_key(|s| capture_ns.abs_diff(s.stamp_ns)).copied();
+        let skew = nearest.map(|s| Duration::from_nanos(capture_ns.abs_diff(s.stamp_ns)));
+        match (nearest, skew) {
+            (Some(s), Some(d)) if d <= POSE_MAX_SKEW => {
+                if std::mem::take(&mut self.withholding) {
+                    eprintln!("imagemanip-camera: arm states are fresh again: frames flow");
+                }
+                let mut out = [0.0; 16];
+                out.copy_from_slice((Matrix4::from_column_slice(&s.O_T_EE) * self.hand_eye).as_slice());
+                Ok(Some(out))
+            }
+            _ => {
+                if !std::mem::replace(&mut self.withholding, true) {
+                    let why = skew.map_or("no arm state yet".to_string(), |d| {
+                        format!("the nearest arm state was measured {d:?} from the capture")
+                    });
+                    eprintln!("imagemanip-camera: frames withheld: their pose is not known ({why})");
+                }
+                Ok(None)
+            }
+        }
+    }
 }
 
 /// SIGTERM/SIGINT end the frame loop and the process with 0 (the runtime's own deadline
@@ -35,9 +84,10 @@ pub fn run(config: &Config) -> Result<(), String> {
 fn serve(config: &Config) -> Result<(), String> {
     let e = |x: LinkError| x.to_string();
     let links = Links::new(&config.prefix, "camera").map_err(e)?;
-    let mut state = links.receiver::<RobotStateMsg>(&STATE).map_err(e)?;
-    let hand_eye = Matrix4::from_row_slice(&config.camera.hand_eye);
-    let mut last_state = None;
+    let mut pose = ArmPose::new(
+        links.receiver::<RobotStateMsg>(&STATE).map_err(e)?,
+        Matrix4::from_row_slice(&config.camera.hand_eye),
+    );
     let period = Duration::from_secs_f64(1.0 / config.camera.rate_hz);
     eprintln!("imagemanip-camera: prefix {}, backend {:?}", config.prefix, config.camera.backend);
     match config.camera.backend {
@@ -70,14 +120,11 @@ fn serve(config: &Config) -> Result<(), String> {
                     }
                 };
                 silence.frame();
-                if let Some(s) = state.latest().map_err(e)? {
-                    last_state = Some(s);
-                }
+                let Some(o_t_cam) = pose.at(h.capture_ns).map_err(e)? else { continue };
                 let tx = match &mut out {
                     Some(tx) => tx,
                     None => out.insert(links.frame_sender(px.len()).map_err(e)?),
                 };
-                let o_t_cam = pose(&last_state, &hand_eye);
                 tx.send_with(px.len(), |hd, dst| {
                     dst.copy_from_slice(&px);
                     hd.width = h.width;
@@ -113,16 +160,14 @@ fn serve(config: &Config) -> Result<(), String> {
                 }
                 next += period;
                 std::thread::sleep(next.saturating_duration_since(Instant::now()));
-                if let Some(s) = state.latest().map_err(e)? {
-                    last_state = Some(s);
-                }
-                let o_t_cam = pose(&last_state, &hand_eye);
+                let capture_ns = now_ns();
+                let Some(o_t_cam) = pose.at(capture_ns).map_err(e)? else { continue };
                 tx.send_with(img.as_raw().len(), |hd, dst| {
                     dst.copy_from_slice(img.as_raw());
                     hd.width = img.width();
                     hd.height = img.height();
                     hd.stride = 3 * img.width();
-                    hd.capture_ns = now_ns();
+                    hd.capture_ns = capture_ns;
                     hd.intrinsics = config.camera.intrinsics;
                     hd.o_t_cam = o_t_cam;
                 })
@@ -143,11 +188,8 @@ fn serve(config: &Config) -> Result<(), String> {
                     eprintln!("imagemanip-camera: {sig}: stopping");
                     return Ok(());
                 }
-                if let Some(s) = state.latest().map_err(e)? {
-                    last_state = Some(s);
-                }
-                let o_t_cam = pose(&last_state, &hand_eye);
                 let mut failed = None;
+                let mut pose_error = None;
                 let sent = tx
                     .send_if((w * h * 3) as usize, |hd, dst| match cam.next_into(period * 2, dst) {
                         Ok(got) => {
@@ -156,7 +198,14 @@ fn serve(config: &Config) -> Result<(), String> {
                             hd.stride = 3 * w;
                             hd.capture_ns = now_ns();
                             hd.intrinsics = config.camera.intrinsics;
-                            hd.o_t_cam = o_t_cam;
+                            match pose.at(hd.capture_ns) {
+                                Ok(Some(o_t_cam)) => hd.o_t_cam = o_t_cam,
+                                Ok(None) => return false,
+                                Err(x) => {
+                                    pose_error = Some(x);
+                                    return false;
+                                }
+                            }
                             got
                         }
                         Err(why) => {
@@ -165,6 +214,9 @@ fn serve(config: &Config) -> Result<(), String> {
                         }
                     })
                     .map_err(e)?;
+                if let Some(x) = pose_error {
+                    return Err(e(x));
+                }
                 if let Some(why) = failed {
                     // A device that errors is gone: exit, so that a supervisor restarts us
                     // and the subscribers' deadlines fire meanwhile.

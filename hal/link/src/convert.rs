@@ -1,6 +1,6 @@
 //! RobotState (the HAL's, libfranka's names) to and from its message.
 
-use crate::messages::{now_ns, RobotStateMsg, LAYOUT};
+use crate::messages::{RobotStateMsg, LAYOUT};
 use imagemanip_hal::state::{Errors, RobotMode, RobotState};
 use std::time::Duration;
 
@@ -49,12 +49,14 @@ fn errors_of(bits: u32) -> Errors {
     }
 }
 
-pub fn to_msg(s: &RobotState, sequence: u64) -> RobotStateMsg {
+/// The state as its message, stamped with when it was measured (`messages::now_ns`'s
+/// clock), not when it is sent: a republished state keeps its age.
+pub fn to_msg(s: &RobotState, sequence: u64, measured_ns: u64) -> RobotStateMsg {
     RobotStateMsg {
         layout: LAYOUT,
         robot_mode: MODES.iter().position(|&m| m == s.robot_mode).unwrap_or(0) as u32,
         sequence,
-        stamp_ns: now_ns(),
+        stamp_ns: measured_ns,
         q: s.q,
         dq: s.dq,
         tau_J: s.tau_J,
@@ -94,7 +96,7 @@ mod tests {
             current_errors: Errors { cartesian_reflex: true, unreachable_target: true, ..Errors::default() },
             ..RobotState::default()
         };
-        let back = from_msg(&to_msg(&s, 3), s.time);
+        let back = from_msg(&to_msg(&s, 3, 0), s.time);
         assert_eq!(back.q, s.q);
         assert_eq!(back.robot_mode, RobotMode::Reflex);
         assert_eq!(back.current_errors, s.current_errors);

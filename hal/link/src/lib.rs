@@ -3,6 +3,7 @@
 //!
 //! * [`messages`]: every message type, `#[repr(C)]`, with its type name and layout.
 //! * [`process_watch`]: a peer's death noticed at once (pidfd).
+//! * [`received`]: what each message must be on receipt (a malformed one is dropped).
 //! * [`services`]: the streams (each paired with an event service), their sizes, the
 //!   instance prefix, and receivers with deadlines.
 //! * [`arm_process`]: `imagemanip-arm`, the arm controller process.
@@ -21,6 +22,7 @@ pub mod convert;
 pub mod images;
 pub mod messages;
 pub mod process_watch;
+pub mod received;
 pub mod services;
 pub mod shutdown;
 pub mod sim_hw;

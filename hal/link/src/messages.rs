@@ -21,6 +21,9 @@ pub fn now_ns() -> u64 {
 
 pub const PIXEL_RGB8: u32 = 1;
 
+/// The identity transform, column-major: a default pose that is a pose.
+pub const IDENTITY: [f64; 16] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+
 /// The user header of a camera frame; the pixels are the sample's `[u8]` payload, which
 /// the driver writes in place (row-major, `stride` bytes per row).
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
@@ -54,7 +57,7 @@ impl Default for FrameHeader {
             stride: 0,
             pid: 0,
             intrinsics: [0.0; 4],
-            o_t_cam: [0.0; 16],
+            o_t_cam: IDENTITY,
         }
     }
 }
@@ -67,6 +70,7 @@ pub struct RobotStateMsg {
     pub layout: u32,
     pub robot_mode: u32,
     pub sequence: u64,
+    /// When the state was measured (a republished state keeps it): its true age.
     pub stamp_ns: u64,
     pub q: [f64; 7],
     pub dq: [f64; 7],
@@ -90,7 +94,7 @@ impl Default for RobotStateMsg {
             dq: [0.0; 7],
             tau_J: [0.0; 7],
             tau_ext_hat_filtered: [0.0; 7],
-            O_T_EE: [0.0; 16],
+            O_T_EE: IDENTITY,
             O_F_ext_hat_K: [0.0; 6],
             errors: 0,
             _pad: 0,
@@ -267,7 +271,7 @@ impl Default for TorqueCommand {
 pub const GRIPPER_MOVE: u32 = 1;
 pub const GRIPPER_GRASP: u32 = 2;
 
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("imagemanip/GripperCommand/2")]
 #[repr(C)]
 pub struct GripperCommand {
@@ -278,7 +282,13 @@ pub struct GripperCommand {
     pub force: f64,
 }
 
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+impl Default for GripperCommand {
+    fn default() -> Self {
+        Self { layout: LAYOUT, kind: 0, id: 0, width: 0.0, force: 0.0 }
+    }
+}
+
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("imagemanip/GripperStatus/2")]
 #[repr(C)]
 pub struct GripperStatus {
@@ -288,10 +298,16 @@ pub struct GripperStatus {
     pub width: f64,
 }
 
+impl Default for GripperStatus {
+    fn default() -> Self {
+        Self { layout: LAYOUT, held: 0, id: 0, width: 0.0 }
+    }
+}
+
 pub const SIM_RESET: u32 = 1;
 
 /// Simulator control (episodes), for the mock loop only; hardware has none.
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("imagemanip/SimControl/2")]
 #[repr(C)]
 pub struct SimControl {
@@ -306,8 +322,14 @@ pub struct SimControl {
     pub _pad: u32,
 }
 
+impl Default for SimControl {
+    fn default() -> Self {
+        Self { layout: LAYOUT, kind: 0, episode: 0, seed: 0, category: 0, task: 0, long_horizon: 0, _pad: 0 }
+    }
+}
+
 /// The simulator's ground truth at 10 Hz: the episode, and its part's joint and pose.
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("imagemanip/SimReport/2")]
 #[repr(C)]
 pub struct SimReport {
@@ -322,12 +344,33 @@ pub struct SimReport {
     pub part_pose_start: [f64; 16],
 }
 
+impl Default for SimReport {
+    fn default() -> Self {
+        Self {
+            layout: LAYOUT,
+            ready: 0,
+            episode: 0,
+            stamp_ns: 0,
+            sim_time: 0.0,
+            displacement: 0.0,
+            part_pose: IDENTITY,
+            part_pose_start: IDENTITY,
+        }
+    }
+}
+
 /// The runtime's liveness, at 20 Hz: the arm ends a motion and holds without it.
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("imagemanip/Heartbeat/2")]
 #[repr(C)]
 pub struct Heartbeat {
     pub layout: u32,
     pub pid: u32,
     pub stamp_ns: u64,
+}
+
+impl Default for Heartbeat {
+    fn default() -> Self {
+        Self { layout: LAYOUT, pid: 0, stamp_ns: 0 }
+    }
 }

@@ -4,6 +4,7 @@
 //! A receiver has a deadline: no sample within it means the peer is silent.
 
 use crate::messages::{FrameHeader, LAYOUT};
+use crate::received::{Checked, Malformed};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -18,10 +19,8 @@ pub type Svc = ipc::Service;
 pub enum LinkError {
     #[error("link {service}: {what}")]
     Iceoryx { service: String, what: String },
-    #[error("link {service}: message layout {got}, this build speaks {LAYOUT}")]
-    Layout { service: String, got: u32 },
-    #[error("link {service}: frame of {len} bytes does not hold {width}x{height} with stride {stride}")]
-    Frame { service: String, len: usize, width: u32, height: u32, stride: u32 },
+    #[error("link {service}: malformed message dropped: {why}")]
+    Malformed { service: String, why: Malformed },
 }
 
 fn err(service: &str, e: impl Debug) -> LinkError {
@@ -117,12 +116,15 @@ impl Links {
         Ok(Sender { publisher, notifier, name: s.name })
     }
 
-    pub fn receiver<T: Debug + Copy + ZeroCopySend + Default>(&self, s: &StreamSpec) -> Result<Receiver<T>, LinkError> {
+    pub fn receiver<T: Debug + Copy + ZeroCopySend + Default + Checked>(
+        &self,
+        s: &StreamSpec,
+    ) -> Result<Receiver<T>, LinkError> {
         let (data, event) = self.names(s)?;
         let svc = self.pubsub::<T>(s, &data)?;
         let subscriber = svc.subscriber_builder().create().map_err(|e| err(s.name, e))?;
         let listener = self.event(&event)?.listener_builder().create().map_err(|e| err(s.name, e))?;
-        Ok(Receiver { subscriber, listener, name: s.name, last: Instant::now() })
+        Ok(Receiver { subscriber, listener, name: s.name, last: Instant::now(), malformed: 0, rejected: None })
     }
 
     fn pubsub<T: Debug + Copy + ZeroCopySend>(
@@ -229,33 +231,55 @@ pub enum Wait<T> {
     Silent(Duration),
 }
 
+/// A stream's receiving end. Each message is checked on receipt (`Checked`): a
+/// malformed one is dropped, counted, and kept with its reason for the owner to report;
+/// only well-formed messages count as the peer alive.
 pub struct Receiver<T: Debug + Copy + ZeroCopySend + 'static> {
     subscriber: Subscriber<Svc, T, ()>,
     listener: Listener<Svc>,
     name: &'static str,
     last: Instant,
+    malformed: u64,
+    rejected: Option<(T, Malformed)>,
 }
 
-impl<T: Debug + Copy + ZeroCopySend + Default + 'static> Receiver<T> {
-    /// The newest queued message, if any (older ones are dropped: state is a stream).
+impl<T: Debug + Copy + ZeroCopySend + Default + Checked + 'static> Receiver<T> {
+    /// The newest well-formed queued message, if any (older ones are dropped: state is a
+    /// stream).
     pub fn latest(&mut self) -> Result<Option<T>, LinkError> {
         let mut out = None;
-        while let Some(s) = self.subscriber.receive().map_err(|e| err(self.name, e))? {
-            out = Some(*s.payload());
-        }
-        if out.is_some() {
-            self.last = Instant::now();
+        while let Some(m) = self.next()? {
+            out = Some(m);
         }
         Ok(out)
     }
 
-    /// The next queued message in order, if any.
+    /// The next well-formed queued message in order, if any.
     pub fn next(&mut self) -> Result<Option<T>, LinkError> {
-        let m = self.subscriber.receive().map_err(|e| err(self.name, e))?.map(|s| *s.payload());
-        if m.is_some() {
-            self.last = Instant::now();
+        while let Some(s) = self.subscriber.receive().map_err(|e| err(self.name, e))? {
+            let m = *s.payload();
+            match m.check() {
+                Ok(()) => {
+                    self.last = Instant::now();
+                    return Ok(Some(m));
+                }
+                Err(why) => {
+                    self.malformed += 1;
+                    self.rejected = Some((m, why));
+                }
+            }
         }
-        Ok(m)
+        Ok(None)
+    }
+
+    /// How many malformed messages were dropped so far.
+    pub fn malformed(&self) -> u64 {
+        self.malformed
+    }
+
+    /// The last malformed message dropped since this was last asked, and why.
+    pub fn rejected(&mut self) -> Option<(T, Malformed)> {
+        self.rejected.take()
     }
 
     /// Sleep until a message comes or `timeout` passes; then judge silence by `deadline`.
@@ -327,7 +351,8 @@ pub struct FrameReceiver {
 
 impl FrameReceiver {
     /// Wait up to `timeout` for a frame and hand it to `use_frame` (the pixels stay in
-    /// shared memory). Frames are checked: layout, and size against width, height, stride.
+    /// shared memory). A malformed frame (`FrameHeader::check`) is an error the caller
+    /// counts: a camera that sends them is not silent, and its frames are not used.
     pub fn wait_with<R>(
         &mut self,
         timeout: Duration,
@@ -344,19 +369,9 @@ impl FrameReceiver {
         };
         self.last = Instant::now();
         let h = *s.user_header();
-        if h.layout != LAYOUT {
-            return Err(LinkError::Layout { service: self.name.into(), got: h.layout });
-        }
         let px = s.payload();
-        let need = (h.stride as usize) * (h.height.saturating_sub(1) as usize) + 3 * h.width as usize;
-        if h.width == 0 || h.height == 0 || (h.stride as usize) < 3 * h.width as usize || px.len() < need {
-            return Err(LinkError::Frame {
-                service: self.name.into(),
-                len: px.len(),
-                width: h.width,
-                height: h.height,
-                stride: h.stride,
-            });
+        if let Err(why) = h.check(px.len()) {
+            return Err(LinkError::Malformed { service: self.name.into(), why });
         }
         Ok(Wait::Message(use_frame(&h, px)))
     }

@@ -17,13 +17,20 @@ use std::time::{Duration, Instant};
 /// How long a tick may wait for the simulator's state before the link counts as lost
 /// (libfranka: 20 lost packets in a row stop the robot).
 const TICK_TIMEOUT: Duration = Duration::from_millis(20);
+/// Between control loops the simulator publishes at 1 kHz; silent this long, it is gone
+/// (libfranka's UDP receive timeout).
+const IDLE_STATE_TIMEOUT: Duration = Duration::from_secs(1);
 
 pub struct LinkPlant {
     state: Receiver<RobotStateMsg>,
     command: Sender<TorqueCommand>,
     last: RobotStateMsg,
+    /// When `last` arrived.
+    last_at: Instant,
     t0: Instant,
     lost: Option<String>,
+    /// The last malformed state dropped, for the reason a loss gives.
+    malformed: Option<crate::received::Malformed>,
 }
 
 impl LinkPlant {
@@ -45,16 +52,46 @@ impl LinkPlant {
                 _ => {}
             }
         };
-        Ok(Self { state, command, last, t0: Instant::now(), lost: None })
+        Ok(Self { state, command, last, last_at: Instant::now(), t0: Instant::now(), lost: None, malformed: None })
     }
 
-    /// Take the newest state (between control loops, when nothing waits for it).
-    pub fn refresh(&mut self) {
-        if let Ok(Some(m)) = self.state.latest() {
-            self.last = m;
+    /// Take the newest state (between control loops, when nothing waits for it); an
+    /// error when none came for `IDLE_STATE_TIMEOUT`: the simulator is gone.
+    pub fn refresh(&mut self) -> Result<(), String> {
+        let newest = self.state.latest().map_err(|e| e.to_string())?;
+        self.note_malformed();
+        if let Some(m) = newest {
+            self.take(m);
             // States flow again: a loss ended the motion it happened in (a reflex the
             // arm recovers from), not every later one.
             self.lost = None;
+        } else if self.last_at.elapsed() > IDLE_STATE_TIMEOUT {
+            return Err(format!("no simulator state for {:?}{}", self.last_at.elapsed(), self.dropped()));
+        }
+        Ok(())
+    }
+
+    /// When the newest state was measured (the simulator's stamp).
+    pub fn measured_ns(&self) -> u64 {
+        self.last.stamp_ns
+    }
+
+    fn take(&mut self, m: RobotStateMsg) {
+        self.last = m;
+        self.last_at = Instant::now();
+    }
+
+    fn note_malformed(&mut self) {
+        if let Some((_, why)) = self.state.rejected() {
+            self.malformed = Some(why);
+        }
+    }
+
+    /// What a loss report adds about malformed states dropped meanwhile.
+    fn dropped(&self) -> String {
+        match &self.malformed {
+            Some(why) => format!(" ({} malformed dropped: {why})", self.state.malformed()),
+            None => String::new(),
         }
     }
 }
@@ -73,9 +110,11 @@ impl Plant for LinkPlant {
         }
         let t = Instant::now();
         while t.elapsed() < TICK_TIMEOUT {
-            match self.state.wait(Duration::from_millis(2), TICK_TIMEOUT) {
+            let got = self.state.wait(Duration::from_millis(2), TICK_TIMEOUT);
+            self.note_malformed();
+            match got {
                 Ok(Wait::Message(m)) if m.sequence > answered => {
-                    self.last = m;
+                    self.take(m);
                     return;
                 }
                 Ok(_) => {}
@@ -85,7 +124,7 @@ impl Plant for LinkPlant {
                 }
             }
         }
-        self.lost = Some(format!("no state from the simulator for {TICK_TIMEOUT:?} after a command"));
+        self.lost = Some(format!("no simulator state for {TICK_TIMEOUT:?} after a command{}", self.dropped()));
     }
 
     fn brake(&mut self) {

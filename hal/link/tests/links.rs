@@ -4,6 +4,7 @@
 //! of another layout is refused by name.
 
 use imagemanip_link::messages::{now_ns, RobotStateMsg, LAYOUT};
+use imagemanip_link::received::Malformed;
 use imagemanip_link::services::{FRAMES, STATE};
 use imagemanip_link::{LinkError, Links, Wait};
 use std::io::{BufRead, BufReader};
@@ -97,7 +98,9 @@ fn a_frame_is_checked_before_use() {
     })
     .unwrap();
     match rx.wait_with(Duration::from_millis(100), Duration::from_secs(1), |_, _| ()) {
-        Err(LinkError::Frame { len, width: 64, height: 48, .. }) => assert_eq!(len, 64 * 3 * 10),
+        Err(LinkError::Malformed { why: Malformed::Size { len, width: 64, height: 48, .. }, .. }) => {
+            assert_eq!(len, 64 * 3 * 10)
+        }
         other => panic!("expected a frame error, got {other:?}"),
     }
     // A good one arrives with its pixels as written, and its header.

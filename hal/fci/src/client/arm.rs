@@ -252,6 +252,11 @@ impl FciArm {
     /// Take the states that have arrived, without waiting (between motions, where
     /// nothing waits for them). A robot silent for 1 s (libfranka's UDP timeout), or a
     /// closed connection, is an error: the robot is gone.
+    /// How long ago the newest state arrived: the age of what `state` says.
+    pub fn state_age(&self) -> Duration {
+        self.state_at.elapsed()
+    }
+
     pub fn poll(&mut self) -> Result<(), FciError> {
         if self.tcp.closed() {
             return Err(FciError::Closed);

@@ -187,6 +187,7 @@ fn run_stream(stream: &str, seconds: f64) -> Result<serde_json::Value, String> {
                         height: h,
                         stride: w * 3,
                         capture_ns: now_ns(),
+                        intrinsics: [500.0, 500.0, 320.0, 240.0],
                         ..*hd
                     };
                 })
@@ -231,6 +232,7 @@ fn stop_frames(tx: &mut imagemanip_link::services::FrameSender) -> Result<(), St
             height: 1,
             stride: 640 * 3,
             capture_ns: now_ns(),
+            intrinsics: [500.0, 500.0, 320.0, 0.5],
             ..*hd
         };
     })
