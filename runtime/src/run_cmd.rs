@@ -248,8 +248,8 @@ pub fn run(a: RunArgs) -> Result<(), String> {
 
 fn run_episodes(a: RunArgs) -> Result<(), String> {
     let mut config = Config::load(a.config.as_deref()).map_err(|e| e.to_string())?;
-    if let Some(p) = a.prefix {
-        config.prefix = p;
+    if let Some(p) = &a.prefix {
+        config.prefix = p.clone();
     }
     let primitive = match a.task.as_str() {
         "push" => PRIMITIVE_PUSH,
@@ -287,105 +287,132 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
         }
         eprintln!("imagemanip run: {}", s.reason());
     }
+    // An episode the arm or the camera ended early (a safe stop, bad frames, a silent
+    // peer) is reported, and the next one runs; the process ends only on a signal.
+    let mut ended = Vec::new();
     for episode in 0..a.episodes {
-        let started = now_ns();
-        let t = Instant::now();
-        // View 1 and the prior, on the frame in shared memory.
-        let (g, capture1, view1_pose) = io.frame(started, |h, px| {
-            let (k, pose, f) = frame_of(h, px)?;
-            pipe.global_prior(&f, &k, &pose).map(|g| (g, h.capture_ns, h.o_t_cam)).map_err(|e| e.to_string())
-        })??;
-        let prior_ms = ms(t);
-        let capture_age_ms = (now_ns().saturating_sub(capture1)) as f64 / 1e6;
-        let t = Instant::now();
-        let mut order: Vec<usize> = (0..pipe.candidates().len()).collect();
-        order.sort_by(|&x, &y| pipe.candidates()[y].score.total_cmp(&pipe.candidates()[x].score));
-        let select_ms = ms(t);
-        let t = Instant::now();
-        let mut chosen = None;
-        let mut refusals = Vec::new();
-        for &i in &order {
-            let c = pipe.candidates()[i];
-            let mut pose = [0.0; 16];
-            let mut m = Matrix4::identity();
-            m.fixed_view_mut::<3, 3>(0, 0).copy_from(&c.rotation);
-            m.fixed_view_mut::<3, 1>(0, 3).copy_from(&c.centre);
-            pose.copy_from_slice(m.as_slice());
-            match io.move_camera(pose, episode, "the camera move")? {
-                Ok(done_ns) => {
-                    chosen = Some((i, done_ns));
-                    break;
-                }
-                Err(why) => refusals.push(format!("candidate {i}: {why}")),
+        match run_episode(&mut io, &mut pipe, &config, &a, primitive, episode) {
+            Ok(report) => println!("{report}"),
+            Err(why) if imagemanip_link::shutdown::requested().is_some() => return Err(why),
+            Err(why) => {
+                eprintln!("imagemanip run: episode {episode} ended early: {why}");
+                println!("{}", serde_json::json!({"episode": episode, "arm": "ended", "reason": why}));
+                ended.push(why);
             }
         }
-        let move_ms = ms(t);
-        // No candidate the arm can take: view 2 is view 1 again (a fresh frame from where
-        // the camera still is), as `imagemanip-sim eval` does; the pipeline then runs
-        // as the model without a next view.
-        let (view, after) = match chosen {
-            Some((i, moved_at)) => (Some(i), moved_at),
-            None => (None, now_ns()),
-        };
-        // View 2 (captured after the move), refine, act.
-        let t = Instant::now();
-        let (act, capture2) = io.frame(after, |h, px| {
-            let (k, pose, f) = frame_of(h, px)?;
-            pipe.refine(&f, &k, &pose).map_err(|e| e.to_string())?;
-            pipe.act(config.runtime.seed + episode).map(|a| (a, h.capture_ns)).map_err(|e| e.to_string())
-        })??;
-        let refine_act_ms = ms(t);
-        let decided = now_ns();
-        let mut rotation = [0.0; 9];
-        rotation.copy_from_slice(act.rotation.as_slice());
-        let mut scores = [0.0f32; 9];
-        for (s, c) in scores.iter_mut().zip(pipe.candidates()) {
-            *s = c.score;
-        }
-        let _ = io.decisions.send(Decision {
-            layout: LAYOUT,
-            chosen_view: view.map_or(NO_VIEW, |v| v as u32),
-            frame_sequence: 0,
-            capture_ns: capture2,
-            decided_ns: decided,
-            candidate_scores: scores,
-            action_score: act.score,
-            contact_pixel: [act.pixel.0 as u32, act.pixel.1 as u32],
-            contact: act.point.into(),
-            rotation,
-        });
-        // The approach starts from the global view's pose whatever the second view was:
-        // from a close-up pose it can sweep the arm into the object. A failed move back
-        // leaves the approach to start where the arm is.
-        let t = Instant::now();
-        let mut retreat_error = None;
-        if view.is_some() {
-            retreat_error = io.move_camera(view1_pose, episode, "the move back")?.err();
-        }
-        let retreat_ms = ms(t);
-        let id = io.send(ArmGoal {
-            kind: GOAL_EXECUTE,
-            contact: act.point.into(),
-            rotation,
-            primitive,
-            long_horizon: a.long as u32,
-            ..ArmGoal::default()
-        });
-        let t = Instant::now();
-        let s = io.outcome(id, Duration::from_secs(90))?;
-        let up: Vector3<f64> = act.rotation.column(2).into();
-        let report = serde_json::json!({
-            "episode": episode, "arm": match s.state { STATUS_DONE => "done", STATUS_FAILED => "failed",
-                STATUS_REFUSED => "refused", STATUS_HOLDING => "holding", _ => "stopped" },
-            "reason": s.reason(), "contact": s.contact != 0, "moved": s.moved,
-            "view": view, "p1": [g.p1.0, g.p1.1], "pixel": [act.pixel.0, act.pixel.1],
-            "point": act.point.as_slice(), "up": up.as_slice(), "score": act.score,
-            "refused_views": refusals, "retreat_error": retreat_error,
-            "ms": {"capture_to_prior": prior_ms, "frame_age_at_prior": capture_age_ms,
-                   "view_selection": select_ms, "camera_move": move_ms, "refine_act": refine_act_ms,
-                   "retreat": retreat_ms, "execute": ms(t), "decision_latency": (decided - capture2) as f64 / 1e6},
-        });
-        println!("{report}");
     }
-    Ok(())
+    match ended.last() {
+        None => Ok(()),
+        Some(last) => Err(format!("{} of {} episodes ended early (the last: {last})", ended.len(), a.episodes)),
+    }
+}
+
+/// One episode of the paper (view 1, the next view, refine, act, execute) over the
+/// processes; its report, or why it ended early.
+fn run_episode(
+    io: &mut Io,
+    pipe: &mut Pipeline,
+    config: &Config,
+    a: &RunArgs,
+    primitive: u32,
+    episode: u64,
+) -> Result<serde_json::Value, String> {
+    let started = now_ns();
+    let t = Instant::now();
+    // View 1 and the prior, on the frame in shared memory.
+    let (g, capture1, view1_pose) = io.frame(started, |h, px| {
+        let (k, pose, f) = frame_of(h, px)?;
+        pipe.global_prior(&f, &k, &pose).map(|g| (g, h.capture_ns, h.o_t_cam)).map_err(|e| e.to_string())
+    })??;
+    let prior_ms = ms(t);
+    let capture_age_ms = (now_ns().saturating_sub(capture1)) as f64 / 1e6;
+    let t = Instant::now();
+    let mut order: Vec<usize> = (0..pipe.candidates().len()).collect();
+    order.sort_by(|&x, &y| pipe.candidates()[y].score.total_cmp(&pipe.candidates()[x].score));
+    let select_ms = ms(t);
+    let t = Instant::now();
+    let mut chosen = None;
+    let mut refusals = Vec::new();
+    for &i in &order {
+        let c = pipe.candidates()[i];
+        let mut pose = [0.0; 16];
+        let mut m = Matrix4::identity();
+        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&c.rotation);
+        m.fixed_view_mut::<3, 1>(0, 3).copy_from(&c.centre);
+        pose.copy_from_slice(m.as_slice());
+        match io.move_camera(pose, episode, "the camera move")? {
+            Ok(done_ns) => {
+                chosen = Some((i, done_ns));
+                break;
+            }
+            Err(why) => refusals.push(format!("candidate {i}: {why}")),
+        }
+    }
+    let move_ms = ms(t);
+    // No candidate the arm can take: view 2 is view 1 again (a fresh frame from where
+    // the camera still is), as `imagemanip-sim eval` does; the pipeline then runs
+    // as the model without a next view.
+    let (view, after) = match chosen {
+        Some((i, moved_at)) => (Some(i), moved_at),
+        None => (None, now_ns()),
+    };
+    // View 2 (captured after the move), refine, act.
+    let t = Instant::now();
+    let (act, capture2) = io.frame(after, |h, px| {
+        let (k, pose, f) = frame_of(h, px)?;
+        pipe.refine(&f, &k, &pose).map_err(|e| e.to_string())?;
+        pipe.act(config.runtime.seed + episode).map(|a| (a, h.capture_ns)).map_err(|e| e.to_string())
+    })??;
+    let refine_act_ms = ms(t);
+    let decided = now_ns();
+    let mut rotation = [0.0; 9];
+    rotation.copy_from_slice(act.rotation.as_slice());
+    let mut scores = [0.0f32; 9];
+    for (s, c) in scores.iter_mut().zip(pipe.candidates()) {
+        *s = c.score;
+    }
+    let _ = io.decisions.send(Decision {
+        layout: LAYOUT,
+        chosen_view: view.map_or(NO_VIEW, |v| v as u32),
+        frame_sequence: 0,
+        capture_ns: capture2,
+        decided_ns: decided,
+        candidate_scores: scores,
+        action_score: act.score,
+        contact_pixel: [act.pixel.0 as u32, act.pixel.1 as u32],
+        contact: act.point.into(),
+        rotation,
+    });
+    // The approach starts from the global view's pose whatever the second view was:
+    // from a close-up pose it can sweep the arm into the object. A failed move back
+    // leaves the approach to start where the arm is.
+    let t = Instant::now();
+    let mut retreat_error = None;
+    if view.is_some() {
+        retreat_error = io.move_camera(view1_pose, episode, "the move back")?.err();
+    }
+    let retreat_ms = ms(t);
+    let id = io.send(ArmGoal {
+        kind: GOAL_EXECUTE,
+        contact: act.point.into(),
+        rotation,
+        primitive,
+        long_horizon: a.long as u32,
+        ..ArmGoal::default()
+    });
+    let t = Instant::now();
+    let s = io.outcome(id, Duration::from_secs(90))?;
+    let up: Vector3<f64> = act.rotation.column(2).into();
+    let report = serde_json::json!({
+        "episode": episode, "arm": match s.state { STATUS_DONE => "done", STATUS_FAILED => "failed",
+            STATUS_REFUSED => "refused", STATUS_HOLDING => "holding", _ => "stopped" },
+        "reason": s.reason(), "contact": s.contact != 0, "moved": s.moved,
+        "view": view, "p1": [g.p1.0, g.p1.1], "pixel": [act.pixel.0, act.pixel.1],
+        "point": act.point.as_slice(), "up": up.as_slice(), "score": act.score,
+        "refused_views": refusals, "retreat_error": retreat_error,
+        "ms": {"capture_to_prior": prior_ms, "frame_age_at_prior": capture_age_ms,
+               "view_selection": select_ms, "camera_move": move_ms, "refine_act": refine_act_ms,
+               "retreat": retreat_ms, "execute": ms(t), "decision_latency": (decided - capture2) as f64 / 1e6},
+    });
+    Ok(report)
 }
