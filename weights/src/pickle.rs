@@ -86,6 +86,9 @@ pub enum Value {
 pub const MAX_DEPTH: usize = 64;
 const MAX_STACK: usize = 1 << 20;
 const MAX_MEMO: usize = 1 << 20;
+/// The largest pickle read. Every opcode takes at least one byte, so this bounds the
+/// opcode count too (a ResNet-18 state_dict's pickle is about 30 KB).
+pub const MAX_PICKLE_BYTES: usize = 16 << 20;
 
 struct Reader<'a> {
     b: &'a [u8],
@@ -304,6 +307,12 @@ fn charge(v: &Value, budget: &mut usize) -> Result<(), String> {
 
 /// Run the restricted pickle machine over `bytes` and return the top value.
 pub fn load(bytes: &[u8]) -> Result<Value, String> {
+    if bytes.len() > MAX_PICKLE_BYTES {
+        return Err(format!(
+            "pickle of {} bytes (at most {MAX_PICKLE_BYTES}: a state_dict needs far less)",
+            bytes.len()
+        ));
+    }
     let mut r = Reader { b: bytes, pos: 0 };
     let mut st = Stack::default();
     let mut memo: HashMap<u32, (Value, usize)> = HashMap::new();

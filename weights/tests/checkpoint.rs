@@ -206,6 +206,15 @@ fn memo_puts_and_large_byte_strings_are_charged_to_the_copy_budget() {
 }
 
 #[test]
+fn a_pickle_past_the_size_bound_is_refused_before_its_opcodes_run() {
+    // Every opcode is at least a byte: the size bound is the opcode bound.
+    let mut ops = b"\x80\x02".to_vec();
+    ops.resize(pickle::MAX_PICKLE_BYTES + 1, b'N'); // NONE, pushed again and again
+    let e = pickle::load(&ops).unwrap_err();
+    assert!(e.contains("at most") && e.contains(&pickle::MAX_PICKLE_BYTES.to_string()), "{e}");
+}
+
+#[test]
 fn entries_that_together_inflate_beyond_the_archive_are_refused() {
     use std::io::Read;
     let real = std::fs::read(fixture("small.pth")).unwrap();

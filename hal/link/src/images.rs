@@ -11,13 +11,25 @@ pub const MAX_DECODE_BYTES: u64 = 512 << 20;
 /// The image at `p` as 8-bit RGB, refused by name if larger than `MAX_SIDE` a side.
 pub fn load_rgb(p: &Path) -> Result<image::RgbImage, String> {
     let fail = |e: &dyn std::fmt::Display| format!("{}: {e}", p.display());
-    let mut r = image::ImageReader::open(p).map_err(|e| fail(&e))?.with_guessed_format().map_err(|e| fail(&e))?;
+    // An encoded image is no bigger than what it decodes to.
+    let len = std::fs::metadata(p).map_err(|e| fail(&e))?.len();
+    if len > MAX_DECODE_BYTES {
+        return Err(fail(&format!("a file of {len} bytes (images up to {MAX_DECODE_BYTES})")));
+    }
+    let bytes = std::fs::read(p).map_err(|e| fail(&e))?;
+    decode_rgb(&bytes).map_err(|e| fail(&e))
+}
+
+/// An image file's bytes as 8-bit RGB, with the budget checked before decoding.
+pub fn decode_rgb(bytes: &[u8]) -> Result<image::RgbImage, String> {
+    let mut r =
+        image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format().map_err(|e| e.to_string())?;
     let mut limits = image::Limits::default();
     limits.max_image_width = Some(MAX_SIDE);
     limits.max_image_height = Some(MAX_SIDE);
     limits.max_alloc = Some(MAX_DECODE_BYTES);
     r.limits(limits);
-    let img = r.decode().map_err(|e| format!("{} (images up to {MAX_SIDE}x{MAX_SIDE})", fail(&e)))?;
+    let img = r.decode().map_err(|e| format!("{e} (images up to {MAX_SIDE}x{MAX_SIDE})"))?;
     Ok(img.to_rgb8())
 }
 
