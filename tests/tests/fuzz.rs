@@ -62,6 +62,10 @@ fn run_child(mode: &str) -> (Option<i32>, Option<i32>) {
     let exe = std::env::current_exe().unwrap();
     let mut cmd = Command::new(exe);
     cmd.env(CHILD, mode);
+    if mode != "fuzz" {
+        // The self-tests' failures are expected: keep their messages out of the log.
+        cmd.stderr(std::process::Stdio::null());
+    }
     // SAFETY: setrlimit is async-signal-safe; nothing else runs between fork and exec.
     unsafe {
         cmd.pre_exec(|| {
