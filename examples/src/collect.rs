@@ -145,43 +145,179 @@ pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, String>
     }))
 }
 
-/// Collect `episodes` interactions into `out`, `jobs` at a time; returns (written, successes).
+/// Collect `episodes` interactions into `out`, `jobs` at a time; returns (records,
+/// successes) of the whole folder. Each finished interaction's files are written whole
+/// first, then its record is appended to `interactions.jsonl` and synced (write, flush,
+/// fsync), so a run killed at any point keeps every finished interaction; run again,
+/// it keeps the records whose files check out and collects the rest.
 pub fn run(cfg: &CollectConfig) -> Result<(usize, usize), String> {
     std::fs::create_dir_all(&cfg.out).map_err(|e| format!("{}: {e}", cfg.out.display()))?;
-    let jobs = cfg.jobs.max(1) as u64;
-    let lines: Vec<(u64, Result<serde_json::Value, String>)> = std::thread::scope(|s| {
-        let hs: Vec<_> = (0..jobs)
-            .map(|j| {
-                s.spawn(move || (j..cfg.episodes).step_by(jobs as usize).map(|i| (i, one(cfg, i))).collect::<Vec<_>>())
-            })
-            .collect();
-        let mut all: Vec<_> = hs.into_iter().flat_map(|h| h.join().expect("collect job")).collect();
-        all.sort_by_key(|x| x.0);
-        all
-    });
+    same_collection(&cfg.out.join("manifest.json"), cfg)?;
     let path = cfg.out.join("interactions.jsonl");
-    let (mut n, mut ok) = (0, 0);
-    let mut text = String::new();
-    for (i, l) in lines {
-        match l {
-            Ok(v) => {
-                ok += v["outcome"]["success"].as_bool().unwrap_or(false) as usize;
-                text.push_str(&v.to_string());
-                text.push('\n');
-                n += 1;
+    let kept = resume(&path, cfg)?;
+    // Said before the first record, so that a resumed run knows what it continues.
+    manifest(&cfg.out.join("manifest.json"), cfg, kept.len())?;
+    let (mut n, mut ok) = (kept.len(), kept.values().filter(|v| succeeded(v)).count());
+    if n > 0 {
+        eprintln!("collect: resuming {}: {n} interactions kept", cfg.out.display());
+    }
+    let todo: Vec<u64> = (0..cfg.episodes).filter(|i| !kept.contains_key(i)).collect();
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&path)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    let jobs = cfg.jobs.max(1);
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let (tx, rx) = std::sync::mpsc::channel();
+    let failed = std::thread::scope(|s| {
+        for j in 0..jobs {
+            let (tx, todo, stop) = (tx.clone(), &todo, &stop);
+            s.spawn(move || {
+                for &i in todo.iter().skip(j).step_by(jobs) {
+                    if stop.load(std::sync::atomic::Ordering::Relaxed) || tx.send((i, one(cfg, i))).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+        for (i, r) in rx {
+            match r {
+                Ok(v) => {
+                    if let Err(e) = append(&mut file, &v) {
+                        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                        return Some(format!("{}: {e}", path.display()));
+                    }
+                    ok += succeeded(&v) as usize;
+                    n += 1;
+                }
+                Err(e) => eprintln!("warning: interaction {i} skipped: {e}"),
             }
-            Err(e) => eprintln!("warning: interaction {i} skipped: {e}"),
+        }
+        None
+    });
+    match failed {
+        Some(e) => Err(e),
+        None => Ok((n, ok)),
+    }
+}
+
+fn succeeded(v: &serde_json::Value) -> bool {
+    v["outcome"]["success"].as_bool().unwrap_or(false)
+}
+
+/// One record, one line, on disk before the next.
+fn append(f: &mut std::fs::File, v: &serde_json::Value) -> std::io::Result<()> {
+    use std::io::Write;
+    let mut line = v.to_string();
+    line.push('\n');
+    f.write_all(line.as_bytes())?;
+    f.flush()?;
+    f.sync_data()
+}
+
+/// A folder that already holds a collection must hold this one (the same seeds and
+/// draws), or resuming would mix two.
+fn same_collection(manifest: &Path, cfg: &CollectConfig) -> Result<(), String> {
+    let Ok(text) = std::fs::read_to_string(manifest) else { return Ok(()) };
+    let m: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", manifest.display()))?;
+    let want = manifest_json(cfg, 0);
+    for k in ["format", "seed_base", "categories", "oracle_mix", "image"] {
+        if m[k] != want[k] {
+            return Err(format!(
+                "{} holds a collection with {k} {} (this run: {}): use another --out",
+                manifest.display(),
+                m[k],
+                want[k]
+            ));
         }
     }
-    // Replaced whole (not truncated first), and a full disk is an error.
-    imagemanip_weights::atomic::write(&path, text.as_bytes()).map_err(|e| format!("{}: {e}", path.display()))?;
-    Ok((n, ok))
+    Ok(())
+}
+
+/// The records of an earlier run worth keeping, by index: complete lines (a kill may
+/// have cut the last) of this collection's seeds whose files are there and of the
+/// recorded size. If any were dropped the file is rewritten (whole) without them.
+/// Kept lines are written back as they were read (a float's text does not round-trip
+/// through serde_json's parser exactly).
+fn resume(path: &Path, cfg: &CollectConfig) -> Result<std::collections::BTreeMap<u64, serde_json::Value>, String> {
+    let mut kept = std::collections::BTreeMap::new();
+    let text = match std::fs::read(path) {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(kept),
+        Err(e) => return Err(format!("{}: {e}", path.display())),
+    };
+    let complete = text.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+    let mut dropped = (complete < text.len()) as usize;
+    let mut lines = Vec::new();
+    for line in text[..complete].split(|&b| b == b'\n').filter(|l| !l.is_empty()) {
+        let checked = serde_json::from_slice::<serde_json::Value>(line)
+            .map_err(|e| e.to_string())
+            .and_then(|v| record_problem(&cfg.out, cfg, &v).map_or(Ok(v), Err));
+        match checked {
+            Ok(v) if !kept.contains_key(&v["index"].as_u64().unwrap_or(u64::MAX)) => {
+                kept.insert(v["index"].as_u64().expect("checked"), v);
+                lines.push(line);
+            }
+            Ok(_) => dropped += 1,
+            Err(why) => {
+                eprintln!("collect: a record of {} dropped (collected again): {why}", path.display());
+                dropped += 1;
+            }
+        }
+    }
+    if dropped > 0 {
+        let mut out = Vec::new();
+        for l in lines {
+            out.extend_from_slice(l);
+            out.push(b'\n');
+        }
+        imagemanip_weights::atomic::write(path, &out).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    Ok(kept)
+}
+
+/// Why a record cannot be kept: not of this collection, or its files missing or of
+/// another size than it says.
+fn record_problem(dir: &Path, cfg: &CollectConfig, v: &serde_json::Value) -> Option<String> {
+    let Some(index) = v["index"].as_u64() else { return Some("no index".into()) };
+    if v["seed"].as_u64() != Some(cfg.seed_base + index) {
+        return Some(format!("interaction {index}: seed {} is not this collection's", v["seed"]));
+    }
+    let hw: Vec<u64> = v["image"].as_array().into_iter().flatten().filter_map(|x| x.as_u64()).collect();
+    let [h, w] = hw[..] else { return Some(format!("interaction {index}: image {}", v["image"])) };
+    for view in ["view1", "view2"] {
+        let rec = &v[view];
+        if rec.is_null() && view == "view2" {
+            continue;
+        }
+        let file = |k: &str| rec[k].as_str().map(|f| dir.join(f));
+        match file("rgb").map(|p| image::image_dimensions(&p).map_err(|e| format!("{}: {e}", p.display()))) {
+            Some(Ok(d)) if d == (w as u32, h as u32) => {}
+            Some(Ok(d)) => return Some(format!("interaction {index}: {view}.png is {d:?}, the record says {w}x{h}")),
+            Some(Err(e)) => return Some(format!("interaction {index}: {e}")),
+            None => return Some(format!("interaction {index}: no {view}.rgb")),
+        }
+        for (k, bytes) in [("depth", 4), ("labels", 1)] {
+            let Some(p) = file(k) else { return Some(format!("interaction {index}: no {view}.{k}")) };
+            let len = std::fs::metadata(&p).map(|m| m.len()).unwrap_or(0);
+            if len < h * w * bytes {
+                return Some(format!("interaction {index}: {} holds {len} bytes, under {h}x{w}", p.display()));
+            }
+        }
+    }
+    None
+}
+
+fn manifest_json(cfg: &CollectConfig, written: usize) -> serde_json::Value {
+    json!({"format": "imagemanip-collect-v1", "episodes": written, "seed_base": cfg.seed_base,
+           "categories": cfg.categories.iter().map(|c| c.name()).collect::<Vec<_>>(),
+           "oracle_mix": cfg.oracle_mix, "image": cfg.image})
 }
 
 pub fn manifest(path: &Path, cfg: &CollectConfig, written: usize) -> Result<(), String> {
-    let m = json!({"format": "imagemanip-collect-v1", "episodes": written, "seed_base": cfg.seed_base,
-                   "categories": cfg.categories.iter().map(|c| c.name()).collect::<Vec<_>>(),
-                   "oracle_mix": cfg.oracle_mix, "image": cfg.image});
+    let m = manifest_json(cfg, written);
     imagemanip_weights::atomic::write(path, serde_json::to_string_pretty(&m).unwrap().as_bytes())
         .map_err(|e| format!("{}: {e}", path.display()))
 }

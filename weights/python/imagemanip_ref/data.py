@@ -102,4 +102,5 @@ def load(root, with_images=True):
                 if rec.get("view2"):
                     rec["view2_arrays"] = _view(root, rec["view2"])
             out.append(rec)
+    out.sort(key=lambda r: r["index"])
     return manifest, out
