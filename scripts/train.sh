@@ -50,16 +50,27 @@ train() { # run folder, minutes, export, then train.py's other arguments
         --steps "$steps" --batch "$batch" --workers "$workers" --device "$device" --export "$exp" "${resume[@]}" "$@"
 }
 mkdir -p "$(dirname "$export_to")"
+# The last stage exports into its run folder; the bundled file is replaced only by a
+# complete export that loads, passes the contract and matches the reference.
 collect "$data" "$episodes" 0
 if [ "$more_episodes" -gt 0 ]; then
     # Stage 1 from scratch on the first data; stage 2 fine-tunes it on both folders
     # (a fresh cosine schedule, no true-depth matching: its D1 is already usable).
     train "$run" "$minutes" "$run/imagemanip-v1.safetensors" --data "$data"
     collect "$more_data" "$more_episodes" "$episodes"
-    train "$ft_run" "$ft_minutes" "$export_to" --data "$data" "$more_data" --init "$run/last.pt" --truth-match-steps 0
+    staged=$ft_run/imagemanip-v1.safetensors
+    train "$ft_run" "$ft_minutes" "$staged" --data "$data" "$more_data" --init "$run/last.pt" --truth-match-steps 0
 else
-    train "$run" "$minutes" "$export_to" --data "$data"
+    staged=$run/imagemanip-v1.safetensors
+    train "$run" "$minutes" "$staged" --data "$data"
 fi
-./target/release/imagemanip weights inspect "$export_to"
-echo "== the runtime against the reference on $export_to"
-cargo test --release -p imagemanip-runtime --test pipeline_parity
+echo "== checking the export $staged before it replaces $export_to"
+./target/release/imagemanip weights inspect "$staged"
+IMAGEMANIP_TRAINED_WEIGHTS=$PWD/$staged cargo test --release -p imagemanip-runtime --test pipeline_parity
+# Copied beside the target, synced, then renamed over it: whole or not at all.
+tmp="$export_to.tmp-$$"
+trap 'rm -f "$tmp"' EXIT
+cp "$staged" "$tmp"
+sync "$tmp"
+mv -f "$tmp" "$export_to"
+echo "== $export_to replaced by $staged"

@@ -29,7 +29,10 @@ fn pipeline_matches_the_oracle() {
     imagemanip_weights::file::write(&random, &cfg, false, "test", &imagemanip_weights::init::random(&cfg, 11), false)
         .unwrap();
     // And the bundled trained weights (docs/TRAINING.md), f16 on disk, f32 in memory.
-    let trained = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/trained/imagemanip-v1-128.safetensors");
+    // train.sh checks a new export here before it replaces the bundled file.
+    let trained = std::env::var_os("IMAGEMANIP_TRAINED_WEIGHTS").map(std::path::PathBuf::from).unwrap_or_else(|| {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/trained/imagemanip-v1-128.safetensors")
+    });
     assert!(imagemanip_weights::load(&trained, false).unwrap().trained, "{}: not marked trained", trained.display());
     let mut compared = 0;
     for wpath in [fixture, random, trained] {
