@@ -183,3 +183,38 @@ fn bad_arguments_are_refused_with_a_reason() {
         assert!(err.contains(why), "{args:?}: {err}");
     }
 }
+
+/// Counts of zero, durations of inf, rates of NaN, prefixes that name nothing: each
+/// command line refuses them with exit 2 and the argument's name, never a panic.
+#[test]
+fn extreme_values_are_refused_by_name_with_exit_2() {
+    let cases: &[(&str, &[&str], &str)] = &[
+        ("imagemanip-sim", &["bench", "--frames", "0"], "--frames"),
+        ("imagemanip-sim", &["eval", "--jobs", "0"], "--jobs"),
+        ("imagemanip-sim", &["eval", "--episodes", "0"], "--episodes"),
+        ("imagemanip-sim", &["collect", "--out", "/tmp/x", "--episodes", "0"], "--episodes"),
+        ("imagemanip-sim", &["episode", "--task", "push", "--category", "door", "--threads", "0"], "--threads"),
+        ("imagemanip-sim", &["serve", "--frame-hz", "nan"], "--frame-hz"),
+        ("imagemanip-sim", &["serve", "--prefix", ""], "--prefix"),
+        ("imagemanip-sim", &["fci-bench", "--seconds", "0"], "--seconds"),
+        ("imagemanip", &["bench", "--runs", "0"], "--runs"),
+        ("imagemanip", &["bench", "--threads", "0"], "--threads"),
+        ("imagemanip", &["run", "--episodes", "0"], "--episodes"),
+        ("imagemanip", &["run", "--prefix", "a/b"], "--prefix"),
+        ("imagemanip", &["infer", "--max-depth=-1"], "--max-depth"),
+        ("imagemanip-arm", &["--prefix", ""], "--prefix"),
+        ("imagemanip-camera", &["--prefix", "x".repeat(65).leak()], "--prefix"),
+        ("control-bench", &["--seconds", "inf"], "--seconds"),
+        ("kernel-bench", &["--rounds", "0"], "--rounds"),
+        ("kernel-bench", &["--nb", "0"], "--nb"),
+        ("kernel-bench", &["--res", "100"], "--res"),
+        ("link-bench", &["--seconds", "nan"], "--seconds"),
+    ];
+    for (bin, args, name) in cases {
+        let exe = imagemanip_examples::processes::binary(bin).unwrap();
+        let o = std::process::Command::new(exe).args(*args).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{bin} {args:?}: {err}");
+        assert!(err.contains(name) && !err.contains("panicked"), "{bin} {args:?}: {err}");
+    }
+}

@@ -29,7 +29,7 @@ pub struct RunArgs {
     #[arg(long)]
     prefix: Option<String>,
     /// Episodes to run (each: two views, one action).
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, value_parser = crate::between::<u64>(1, 1_000_000))]
     episodes: u64,
     /// Push or pull.
     #[arg(long, default_value = "pull")]
@@ -249,6 +249,7 @@ pub fn run(a: RunArgs) -> Result<(), String> {
 fn run_episodes(a: RunArgs) -> Result<(), String> {
     let mut config = Config::load(a.config.as_deref()).map_err(|e| e.to_string())?;
     if let Some(p) = &a.prefix {
+        imagemanip_link::config::check_prefix(p).map_err(|e| format!("--prefix {e}"))?;
         config.prefix = p.clone();
     }
     let primitive = match a.task.as_str() {

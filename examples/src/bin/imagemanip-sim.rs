@@ -57,7 +57,7 @@ enum Cmd {
         /// The model's depth: the network's, or the simulator's ground truth.
         #[arg(long, value_enum, default_value = "network")]
         depth: DepthSource,
-        #[arg(long, default_value_t = 2)]
+        #[arg(long, default_value_t = 2, value_parser = between::<usize>(1, 64))]
         threads: usize,
         /// Folder for the views and maps (PNG); default runs/<category>-<task>-<seed>.
         #[arg(long)]
@@ -80,12 +80,12 @@ enum Cmd {
         #[arg(long, value_enum, default_value = "network")]
         depth: DepthSource,
         /// Episodes per category and task.
-        #[arg(long, default_value_t = 20)]
+        #[arg(long, default_value_t = 20, value_parser = between::<u64>(1, 1_000_000))]
         episodes: u64,
         /// First seed (collection uses 0.. by default; evaluation is held out above).
         #[arg(long, default_value_t = 1_000_000)]
         seed_base: u64,
-        #[arg(long, default_value_t = 2)]
+        #[arg(long, default_value_t = 2, value_parser = between::<usize>(1, 64))]
         jobs: usize,
         #[arg(long, value_parser = parse_category, value_delimiter = ',')]
         categories: Vec<Category>,
@@ -105,7 +105,7 @@ enum Cmd {
     Collect {
         #[arg(long)]
         out: PathBuf,
-        #[arg(long)]
+        #[arg(long, value_parser = between::<u64>(1, 10_000_000))]
         episodes: u64,
         #[arg(long, default_value_t = 0)]
         seed_base: u64,
@@ -114,7 +114,7 @@ enum Cmd {
         categories: Vec<Category>,
         #[arg(long, default_value_t = 0.3)]
         oracle_mix: f64,
-        #[arg(long, default_value_t = 2)]
+        #[arg(long, default_value_t = 2, value_parser = between::<usize>(1, 64))]
         jobs: usize,
         #[arg(long, default_value_t = 256)]
         image: u32,
@@ -126,7 +126,7 @@ enum Cmd {
         prefix: String,
         #[arg(long, default_value_t = 256)]
         image: u32,
-        #[arg(long, default_value_t = 30.0)]
+        #[arg(long, default_value_t = 30.0, value_parser = frame_rate)]
         frame_hz: f64,
         /// Serve the arm and the hand over FCI version 5 on HOST:1337 and HOST:1338 (any
         /// loopback address, so that instances run side by side) instead of the links.
@@ -149,9 +149,9 @@ enum Cmd {
     /// Our FCI client against the emulator for N s of 1 kHz torque control: commands on
     /// time, lost states, turnaround; JSON; --check applies the bars.
     FciBench {
-        #[arg(long, default_value_t = 10)]
+        #[arg(long, default_value_t = 10, value_parser = between::<u64>(1, 3600))]
         seconds: u64,
-        #[arg(long, default_value_t = 1)]
+        #[arg(long, default_value_t = 1, value_parser = between::<usize>(1, 100))]
         runs: usize,
         #[arg(long, default_value = "127.0.6.1")]
         host: std::net::IpAddr,
@@ -163,15 +163,34 @@ enum Cmd {
     },
     /// Render time of a frame and physics speed in contact; JSON; --check applies the bars.
     Bench {
-        #[arg(long, default_value_t = 200)]
+        #[arg(long, default_value_t = 200, value_parser = between::<usize>(1, 1_000_000))]
         frames: usize,
-        #[arg(long, default_value_t = 5)]
+        #[arg(long, default_value_t = 5, value_parser = between::<u64>(1, 100_000))]
         episodes: u64,
         #[arg(long, default_value_t = 256)]
         image: u32,
         #[arg(long)]
         check: bool,
     },
+}
+
+/// A count within `min..=max`: clap refuses anything else, naming the argument (exit 2).
+fn between<T: TryFrom<u64> + Clone + Send + Sync + 'static>(
+    min: u64,
+    max: u64,
+) -> clap::builder::RangedU64ValueParser<T>
+where
+    <T as TryFrom<u64>>::Error: std::fmt::Display,
+{
+    clap::builder::RangedU64ValueParser::<T>::new().range(min..=max)
+}
+
+fn frame_rate(s: &str) -> Result<f64, String> {
+    let hz: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    if !(hz > 0.0 && hz <= 240.0) {
+        return Err(format!("{hz} Hz: a rate in (0, 240]"));
+    }
+    Ok(hz)
 }
 
 fn main() -> ExitCode {
@@ -281,6 +300,7 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
             Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
         Cmd::Serve { prefix, image, frame_hz, fci, fci_version, fault, fci_capture, walls } => {
+            imagemanip_link::config::check_prefix(&prefix).map_err(|e| format!("--prefix {e}"))?;
             let walls = match walls.as_deref() {
                 Some(&[x0, y0, z0, x1, y1, z1]) if [x0 < x1, y0 < y1, z0 < z1].iter().all(|&b| b) => {
                     Some(([x0, y0, z0], [x1, y1, z1]))

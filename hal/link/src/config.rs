@@ -159,8 +159,8 @@ impl Config {
         let c: Config =
             toml::from_str(text).map_err(|e| ConfigError::Parse { file: file.into(), what: e.to_string() })?;
         let bad = |key, what: String| Err(ConfigError::Invalid { file: file.into(), key, what });
-        if c.prefix.is_empty() || !c.prefix.chars().all(|ch| ch.is_ascii_alphanumeric() || "-_".contains(ch)) {
-            return bad("prefix", format!("{:?}: letters, digits, '-' and '_' only, not empty", c.prefix));
+        if let Err(what) = check_prefix(&c.prefix) {
+            return bad("prefix", what);
         }
         if !(c.camera.rate_hz > 0.0 && c.camera.rate_hz <= 120.0) {
             return bad("camera.rate_hz", format!("{} outside (0, 120]", c.camera.rate_hz));
@@ -203,8 +203,9 @@ impl Config {
         if !(10..=10_000).contains(&c.arm.runtime_deadline_ms) {
             return bad("arm.runtime_deadline_ms", format!("{} outside 10..=10000", c.arm.runtime_deadline_ms));
         }
-        if (0..3).any(|i| !(c.arm.workspace_min[i] < c.arm.workspace_max[i])) {
-            return bad("arm.workspace_min", "each entry must be below workspace_max's".into());
+        let finite = c.arm.workspace_min.iter().chain(&c.arm.workspace_max).all(|v| v.is_finite());
+        if !finite || (0..3).any(|i| !(c.arm.workspace_min[i] < c.arm.workspace_max[i])) {
+            return bad("arm.workspace_min", "finite, each entry below workspace_max's".into());
         }
         if c.arm.backend == ArmBackend::Fci && c.arm.robot.trim().is_empty() {
             return bad("arm.robot", "the fci backend needs the robot's address (for example 172.16.0.2)".into());
@@ -249,6 +250,15 @@ impl Config {
     pub fn in_workspace(&self, p: &[f64; 3]) -> bool {
         (0..3).all(|i| (self.arm.workspace_min[i]..=self.arm.workspace_max[i]).contains(&p[i]))
     }
+}
+
+/// A service-name prefix: 1 to 64 letters, digits, '-' and '_' (iceoryx2 names are
+/// bounded, and the prefix is a path component of each).
+pub fn check_prefix(p: &str) -> Result<(), String> {
+    if p.is_empty() || p.len() > 64 || !p.chars().all(|ch| ch.is_ascii_alphanumeric() || "-_".contains(ch)) {
+        return Err(format!("{p:?}: 1 to 64 letters, digits, '-' and '_'"));
+    }
+    Ok(())
 }
 
 fn rigid_row_major(t: &[f64; 16]) -> bool {
@@ -305,6 +315,7 @@ pub fn process_main(
 ) -> std::process::ExitCode {
     let r = Config::load(config).map_err(|e| e.to_string()).and_then(|mut c| {
         if let Some(p) = prefix {
+            check_prefix(&p).map_err(|e| format!("--prefix {e}"))?;
             c.prefix = p;
         }
         run(&c)

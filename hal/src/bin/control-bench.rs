@@ -18,7 +18,7 @@ static A: CountingAlloc = CountingAlloc;
 #[command(about = "Time the 1 kHz control callback against the mock arm")]
 struct Args {
     /// Robot time to run, in seconds (1000 ticks each).
-    #[arg(long, default_value_t = 60.0)]
+    #[arg(long, default_value_t = 60.0, value_parser = seconds)]
     seconds: f64,
     #[arg(long)]
     json: bool,
@@ -28,6 +28,15 @@ struct Args {
     /// Pace the mock to wall-clock 1 kHz (60 s take 60 s) instead of running flat out.
     #[arg(long)]
     realtime: bool,
+}
+
+/// A duration in seconds within (0, 3600]: clap refuses anything else (exit 2).
+fn seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    if !(v > 0.0 && v <= 3600.0) {
+        return Err(format!("{v} s: within (0, 3600]"));
+    }
+    Ok(v)
 }
 
 fn main() {

@@ -19,10 +19,10 @@ struct Args {
     #[arg(long)]
     json: bool,
     /// Input resolution H (= W), a multiple of 32.
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = 256, value_parser = resolution)]
     res: usize,
     /// Thread counts to run.
-    #[arg(long, value_delimiter = ',', default_value = "1,2")]
+    #[arg(long, value_delimiter = ',', default_value = "1,2", value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=64))]
     threads: Vec<usize>,
     /// ISA paths (default: every one this CPU has).
     #[arg(long, value_delimiter = ',')]
@@ -31,16 +31,16 @@ struct Args {
     #[arg(long)]
     filter: Option<String>,
     /// Target seconds of timing per measurement.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = 0.5, value_parser = seconds)]
     seconds: f64,
     /// Rounds per measurement, each after its own peak probe.
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = 5, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=1000))]
     rounds: usize,
     /// Force channel blocks per tile (experiments).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=64))]
     nb: Option<usize>,
     /// Force pixels per tile (experiments; must be on the ISA's menu).
-    #[arg(long)]
+    #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=64))]
     nw: Option<usize>,
     /// Exit 1 unless every 3x3 conv reaches 70% of peak on 1 thread (best path) and 2
     /// threads give 1.8x on shapes at H/4 and larger.
@@ -190,6 +190,24 @@ struct Row {
     level: usize,
     is3x3: bool,
     count: usize,
+}
+
+/// A duration in seconds within (0, 600]: clap refuses anything else (exit 2).
+fn seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    if !(v > 0.0 && v <= 600.0) {
+        return Err(format!("{v} s: within (0, 600]"));
+    }
+    Ok(v)
+}
+
+/// The network's input side: a multiple of 32 (the encoder's stride) up to 1024.
+fn resolution(s: &str) -> Result<usize, String> {
+    let v: usize = s.parse().map_err(|e| format!("{e}"))?;
+    if !(32..=1024).contains(&v) || v % 32 != 0 {
+        return Err(format!("{v}: a multiple of 32 in 32..=1024"));
+    }
+    Ok(v)
 }
 
 fn main() {

@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 #[derive(Parser)]
 struct Args {
     /// Seconds per stream.
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = seconds)]
     seconds: f64,
     #[arg(long)]
     check: bool,
@@ -33,6 +33,15 @@ struct Args {
 }
 
 const STOP: u64 = u64::MAX;
+
+/// A duration in seconds within (0, 3600]: clap refuses anything else (exit 2).
+fn seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    if !(v > 0.0 && v <= 3600.0) {
+        return Err(format!("{v} s: within (0, 3600]"));
+    }
+    Ok(v)
+}
 
 fn main() -> ExitCode {
     imagemanip_link::config::end_quietly_on_closed_stdout();
