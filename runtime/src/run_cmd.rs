@@ -67,6 +67,10 @@ struct Io {
 /// when they stop for 1 s between motions: a state older than this means it did not.
 const ARM_STATE_MAX_AGE: Duration = Duration::from_millis(1500);
 
+/// How long a shutting-down runtime waits for the arm to confirm its STOP (a safe stop
+/// holds at most 40 ms).
+const STOP_CONFIRM: Duration = Duration::from_secs(1);
+
 /// A second of bad frames at 30 Hz ends the episode.
 const MAX_BAD_FRAMES: u32 = 30;
 
@@ -86,11 +90,22 @@ impl Io {
     }
 
     /// SIGTERM/SIGINT: the arm is sent STOP (it holds, then stops) and the episode ends;
-    /// `run` then exits 0.
+    /// `run` then exits 0. The stop is awaited (at most `STOP_CONFIRM`) before the
+    /// process ends: a sample leaves with its publisher, so a goal sent just before exit
+    /// might never be read.
     fn shutdown(&mut self, during: &str) -> Option<String> {
         let sig = imagemanip_link::shutdown::requested()?;
         let id = self.send(ArmGoal { kind: GOAL_STOP, ..ArmGoal::default() });
-        Some(format!("{sig}{during}: STOP sent to the arm (goal {id}), shutting down"))
+        let t = Instant::now();
+        let answer = loop {
+            match self.status.wait(Duration::from_millis(5), Duration::from_secs(60)) {
+                // Mid-motion the arm names the motion's goal: any stop is the one asked for.
+                Ok(Wait::Message(s)) if s.state == STATUS_STOPPED => break "the arm stopped",
+                Ok(_) if t.elapsed() < STOP_CONFIRM => {}
+                _ => break "no answer from the arm",
+            }
+        };
+        Some(format!("{sig}{during}: STOP sent to the arm (goal {id}), {answer}; shutting down"))
     }
 
     /// The camera process has exited: as a silent camera, at once.

@@ -121,11 +121,12 @@ struct Served {
 
 impl Served {
     /// Take the heartbeats that have arrived; true if one came from the served runtime.
-    fn beat(&mut self, rx: &mut Receiver<Heartbeat>) -> bool {
+    /// A beat older than `deadline` (the stream's history, kept for late subscribers,
+    /// may hold one of a runtime long gone) says nothing about now.
+    fn beat(&mut self, rx: &mut Receiver<Heartbeat>, deadline: Duration) -> bool {
         let mut ours = false;
         while let Ok(Some(h)) = rx.next() {
-            if h.layout != LAYOUT {
-                self.foreign += 1;
+            if Duration::from_nanos(now_ns().saturating_sub(h.stamp_ns)) > deadline {
                 continue;
             }
             match self.pid {
@@ -207,7 +208,7 @@ impl Watch<'_> {
         if self.tick % 5 != 0 || self.abort.is_some() {
             return;
         }
-        self.runtime.beat(self.heartbeat);
+        self.runtime.beat(self.heartbeat, self.runtime_deadline);
         let silent = self.runtime.last_beat.elapsed();
         if let Some(pid) = self.runtime.died() {
             self.abort = Some(Abort::Stop(format!("runtime (pid {pid}) exited")));
@@ -400,7 +401,7 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
         }
         seq += 1;
         state_tx.send(to_msg(&arm.state(), seq, arm.measured_ns())).map_err(e)?;
-        if runtime.beat(&mut heartbeat) && !runtime_alive {
+        if runtime.beat(&mut heartbeat, deadline) && !runtime_alive {
             runtime_alive = true;
             status(STATUS_HOLDING, 0, "runtime connected", &|_| {});
         }
