@@ -170,6 +170,7 @@ pub fn run(cfg: &CollectConfig) -> Result<(usize, usize), String> {
     let jobs = cfg.jobs.max(1);
     let stop = std::sync::atomic::AtomicBool::new(false);
     let (tx, rx) = std::sync::mpsc::channel();
+    let bar = crate::progress::bar(todo.len() as u64, "collect interactions");
     let failed = std::thread::scope(|s| {
         for j in 0..jobs {
             let (tx, todo, stop) = (tx.clone(), &todo, &stop);
@@ -183,6 +184,7 @@ pub fn run(cfg: &CollectConfig) -> Result<(usize, usize), String> {
         }
         drop(tx);
         for (i, r) in rx {
+            bar.inc(1);
             match r {
                 Ok(v) => {
                     if let Err(e) = append(&mut file, &v) {
@@ -192,11 +194,12 @@ pub fn run(cfg: &CollectConfig) -> Result<(usize, usize), String> {
                     ok += succeeded(&v) as usize;
                     n += 1;
                 }
-                Err(e) => eprintln!("warning: interaction {i} skipped: {e}"),
+                Err(e) => bar.suspend(|| eprintln!("warning: interaction {i} skipped: {e}")),
             }
         }
         None
     });
+    bar.finish_and_clear();
     match failed {
         Some(e) => Err(e),
         None => Ok((n, ok)),

@@ -68,10 +68,12 @@ pub fn run(cfg: &EvalConfig) -> Result<Table, String> {
         }
     }
     let jobs = cfg.jobs.max(1);
+    let bar = crate::progress::bar(work.len() as u64, "eval episodes");
     let outcomes: Vec<Outcome> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..jobs)
             .map(|j| {
                 let mine: Vec<_> = work.iter().copied().skip(j).step_by(jobs).collect();
+                let bar = &bar;
                 scope.spawn(move || -> Result<Vec<Outcome>, String> {
                     let mut model = match (cfg.policy, &cfg.weights) {
                         (PolicyKind::Model, Some(w)) => Some(ModelPolicy::load(w, 1)?),
@@ -82,7 +84,9 @@ pub fn run(cfg: &EvalConfig) -> Result<Table, String> {
                         .into_iter()
                         .map(|(category, task, seed)| {
                             let spec = EpisodeSpec { task, category, seed, long: cfg.long, image: cfg.image };
-                            (category, task, episode(spec, cfg.policy, cfg.model, model.as_mut(), None))
+                            let r = episode(spec, cfg.policy, cfg.model, model.as_mut(), None);
+                            bar.inc(1);
+                            (category, task, r)
                         })
                         .collect())
                 })
@@ -94,6 +98,7 @@ pub fn run(cfg: &EvalConfig) -> Result<Table, String> {
         }
         Ok::<_, String>(all)
     })?;
+    bar.finish_and_clear();
     let row = |category: &'static str, split: Split, task: Task, picked: &[&Outcome]| {
         let ok: Vec<&Report> = picked.iter().filter_map(|o| o.2.as_ref().ok()).collect();
         let successes = ok.iter().filter(|r| r.success).count();

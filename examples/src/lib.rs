@@ -8,6 +8,7 @@
 //! * [`collect`]: training data (docs/DATA.md).
 //! * [`images`]: PNG and NPY output.
 //! * [`processes`]: the deployed processes started against the simulator.
+//! * [`progress`]: a progress bar for long work, on a terminal only.
 //! * [`serve`]: the simulated world as hardware for the deployed processes.
 
 pub mod collect;
@@ -16,5 +17,6 @@ pub mod fci_bench;
 pub mod images;
 pub mod model_policy;
 pub mod processes;
+pub mod progress;
 pub mod run;
 pub mod serve;

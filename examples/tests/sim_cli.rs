@@ -218,3 +218,22 @@ fn extreme_values_are_refused_by_name_with_exit_2() {
         assert!(err.contains(name) && !err.contains("panicked"), "{bin} {args:?}: {err}");
     }
 }
+
+/// On a terminal, long work shows a bar with its rate and time left; piped, there is
+/// none, and `--json` output is one JSON document.
+#[test]
+fn long_work_shows_progress_on_a_terminal_and_keeps_json_pure_elsewhere() {
+    let args = ["eval", "--policy", "random", "--episodes", "3", "--categories", "door", "--tasks", "push"];
+    let args = [&args[..], &["--image", "64", "--jobs", "1", "--json"]].concat();
+    // `script` runs the command on a pseudo-terminal (stdout and stderr both go to it).
+    let line = format!("{} {}", env!("CARGO_BIN_EXE_imagemanip-sim"), args.join(" "));
+    let o = Command::new("script").args(["-qec", &line, "/dev/null"]).output().unwrap();
+    let tty = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{tty}");
+    assert!(tty.contains("eval episodes") && tty.contains("ETA"), "no progress on a terminal: {tty}");
+    let o = sim().args(&args).output().unwrap();
+    assert!(o.status.success());
+    assert!(!String::from_utf8_lossy(&o.stderr).contains("ETA"), "a bar on a pipe");
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("stdout is one JSON document");
+    assert_eq!(v["rows"][0]["episodes"], 3);
+}

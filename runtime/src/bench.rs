@@ -47,6 +47,20 @@ fn stats(mut v: Vec<f64>) -> serde_json::Value {
     serde_json::json!({"median": r3(q(0.5)), "p90": r3(q(0.9)), "p99": r3(q(0.99)), "max": r3(*v.last().unwrap())})
 }
 
+/// A relative path as an absolute one: against the working directory if it is there,
+/// else against the folders above this binary (a checkout's `.venv` from any folder in
+/// it). Not canonicalised: a venv's interpreter is a symlink that must stay one.
+fn located(p: PathBuf) -> PathBuf {
+    if p.is_absolute() {
+        return p;
+    }
+    if p.exists() {
+        return std::path::absolute(&p).unwrap_or(p);
+    }
+    let exe = std::env::current_exe().unwrap_or_default();
+    exe.ancestors().map(|a| a.join(&p)).find(|c| c.exists()).unwrap_or(p)
+}
+
 fn r3(x: f64) -> f64 {
     (x * 1000.0).round() / 1000.0
 }
@@ -129,11 +143,8 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
     };
     let plan = SingleViewPlan::from_packed(model, a.threads)?;
     let mut ort = if a.vs_ort {
-        let py = std::env::var_os("IMAGEMANIP_PYTHON")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| PathBuf::from(".venv/bin/python"));
-        let dir =
-            std::env::var_os("IMAGEMANIP_PYREF").map(PathBuf::from).unwrap_or_else(|| PathBuf::from("weights/python"));
+        let py = located(std::env::var_os("IMAGEMANIP_PYTHON").map_or(".venv/bin/python".into(), PathBuf::from));
+        let dir = located(std::env::var_os("IMAGEMANIP_PYREF").map_or("weights/python".into(), PathBuf::from));
         let mut child = Command::new(&py)
             .current_dir(&dir)
             .args(["-m", "imagemanip_ref.ort_bench", "--threads", &a.threads.to_string(), "--weights"])

@@ -24,6 +24,15 @@ fn bench_reports_stages_memory_and_the_ratio_against_onnx_runtime() {
     for k in ["ratio_vs_ort", "arena_bytes", "packed_weight_bytes", "peak_rss_bytes", "ort_peak_rss_bytes"] {
         assert!(v[k].as_f64().unwrap() > 0.0, "{k} in {v}");
     }
+    // As the README has it: from the repository root, IMAGEMANIP_PYTHON unset, the
+    // default interpreter .venv/bin/python (a relative path) is found.
+    let out = Command::new(env!("CARGO_BIN_EXE_imagemanip"))
+        .current_dir(&root)
+        .env_remove("IMAGEMANIP_PYTHON")
+        .args(["bench", "--res", "64x64", "--runs", "1", "--vs-ort", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let bad = Command::new(env!("CARGO_BIN_EXE_imagemanip")).args(["bench", "--res", "64"]).output().unwrap();
     assert_eq!(bad.status.code(), Some(2));
 }
