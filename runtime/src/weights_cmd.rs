@@ -43,6 +43,9 @@ pub enum WeightsCommand {
         /// Accept tensors the contract does not name.
         #[arg(long)]
         allow_unexpected: bool,
+        /// List every tensor with its shape (178 of them in the full network).
+        #[arg(long)]
+        tensors: bool,
     },
 }
 
@@ -79,7 +82,7 @@ pub fn run(c: WeightsCommand) -> Result<(), String> {
             println!("wrote {} ({} tensors, trained: {trained})", out.display(), w.tensors.len());
             Ok(())
         }
-        WeightsCommand::Inspect { file: path, allow_unexpected } => {
+        WeightsCommand::Inspect { file: path, allow_unexpected, tensors } => {
             let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
             match imagemanip_weights::load(&path, allow_unexpected) {
                 Ok(w) => {
@@ -89,8 +92,8 @@ pub fn run(c: WeightsCommand) -> Result<(), String> {
                     println!("provenance: {}", w.provenance);
                     println!("config: {}", w.config.to_json());
                     println!("parameters: {}", contract::parameter_count(&w.config));
-                    println!("tensors: {}", w.tensors.len());
-                    for (n, t) in &w.tensors {
+                    println!("tensors: {} (the contract's, checked; --tensors lists them)", w.tensors.len());
+                    for (n, t) in w.tensors.iter().filter(|_| tensors) {
                         println!("  {n} {:?}", t.shape);
                     }
                     Ok(())

@@ -20,6 +20,10 @@ fn init_then_inspect_the_default_config() {
     let (code, out, err) = run(&["weights", "inspect", fs]);
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("trained: false") && out.contains("version: imagemanip-v1"), "{out}");
+    // A summary to read; the tensors only when asked.
+    assert!(out.lines().count() < 10 && !out.contains("encoder.layer4.1.conv2.weight"), "{out}");
+    let (code, out, err) = run(&["weights", "inspect", "--tensors", fs]);
+    assert_eq!(code, 0, "{err}");
     assert!(out.contains("encoder.layer4.1.conv2.weight [512, 512, 3, 3]"), "{out}");
 
     // A truncated copy: exit 2, one line naming the problem, no panic.
@@ -56,7 +60,7 @@ fn convert_a_torch_checkpoint_then_inspect_it() {
     ]);
     assert_eq!(code, 0, "{err}");
     assert!(o.contains("trained: false"), "{o}");
-    let (code, o, err) = run(&["weights", "inspect", out.to_str().unwrap()]);
+    let (code, o, err) = run(&["weights", "inspect", "--tensors", out.to_str().unwrap()]);
     assert_eq!(code, 0, "{err}");
     assert!(o.contains("decoder.blocks.4.conv2.0.weight [8, 8, 3, 3]") && o.contains("fixture"), "{o}");
     // The wrong config for the checkpoint: every mismatch named, exit 2.
