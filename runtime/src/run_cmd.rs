@@ -61,6 +61,8 @@ struct Io {
     camera: Option<imagemanip_link::process_watch::ProcessWatch>,
     /// Bad frames in a row (dropped).
     bad_frames: u32,
+    /// A STOP was sent for SIGTERM/SIGINT.
+    stopped_for_signal: bool,
 }
 
 /// The arm process ends a motion when its robot's states stop for 20 ms, and stops
@@ -89,31 +91,35 @@ impl Io {
         }
     }
 
-    /// SIGTERM/SIGINT: the arm is sent STOP (it holds, then stops) and the episode ends;
-    /// `run` then exits 0. The stop is awaited (at most `STOP_CONFIRM`) before the
-    /// process ends: a sample leaves with its publisher, so a goal sent just before exit
-    /// might never be read.
+    /// SIGTERM/SIGINT: the arm is stopped and the episode ends; `run` then exits 0.
     fn shutdown(&mut self, during: &str) -> Option<String> {
         let sig = imagemanip_link::shutdown::requested()?;
+        self.stopped_for_signal = true;
+        Some(format!("{sig}{during}: {}; shutting down", self.stop_arm()))
+    }
+
+    /// Send STOP (the arm holds, then stops) and await the arm's word that it stopped
+    /// (at most `STOP_CONFIRM`): the episode ends here, and the process may end next,
+    /// and a sample leaves with its publisher, so an unconfirmed goal may never be read.
+    fn stop_arm(&mut self) -> String {
         let id = self.send(ArmGoal { kind: GOAL_STOP, ..ArmGoal::default() });
         let t = Instant::now();
         let answer = loop {
             match self.status.wait(Duration::from_millis(5), Duration::from_secs(60)) {
                 // Mid-motion the arm names the motion's goal: any stop is the one asked for.
-                Ok(Wait::Message(s)) if s.state == STATUS_STOPPED => break "the arm stopped",
+                Ok(Wait::Message(s)) if s.state == STATUS_STOPPED => break "the arm stopped".to_string(),
                 Ok(_) if t.elapsed() < STOP_CONFIRM => {}
-                _ => break "no answer from the arm",
+                _ => break format!("no answer from the arm within {STOP_CONFIRM:?}"),
             }
         };
-        Some(format!("{sig}{during}: STOP sent to the arm (goal {id}), {answer}; shutting down"))
+        format!("STOP sent to the arm (goal {id}): {answer}")
     }
 
     /// The camera process has exited: as a silent camera, at once.
     fn camera_died(&mut self, during: &str) -> Option<String> {
         let pid = self.camera.as_ref().filter(|c| c.exited())?.pid;
         self.camera = None;
-        let id = self.send(ArmGoal { kind: GOAL_STOP, ..ArmGoal::default() });
-        Some(format!("camera silent: its process (pid {pid}) exited{during}: STOP sent to the arm (goal {id})"))
+        Some(format!("camera silent: its process (pid {pid}) exited{during}: {}", self.stop_arm()))
     }
 
     /// A frame captured after `after_ns`, handed to `f` in shared memory.
@@ -148,10 +154,7 @@ impl Io {
                 eprintln!("imagemanip run: frame dropped ({} in a row): {why}", self.bad_frames);
                 if self.bad_frames >= MAX_BAD_FRAMES {
                     self.bad_frames = 0;
-                    let id = self.send(ArmGoal { kind: GOAL_STOP, ..ArmGoal::default() });
-                    return Err(format!(
-                        "{MAX_BAD_FRAMES} bad frames in a row ({why}): STOP sent to the arm (goal {id})"
-                    ));
+                    return Err(format!("{MAX_BAD_FRAMES} bad frames in a row ({why}): {}", self.stop_arm()));
                 }
             } else if a_frame {
                 self.bad_frames = 0;
@@ -162,8 +165,7 @@ impl Io {
     /// The robot must not act on a world it cannot see: STOP (the arm safe-stops), and
     /// the episode's error.
     fn stop_for_silent_camera(&mut self, silent: Duration, during: &str) -> String {
-        let id = self.send(ArmGoal { kind: GOAL_STOP, ..ArmGoal::default() });
-        format!("camera silent for {silent:?}{during}: STOP sent to the arm (goal {id})")
+        format!("camera silent for {silent:?}{during}: {}", self.stop_arm())
     }
 
     /// Move the camera to `pose` (column-major O_T_cam): `Ok(Ok(when done, ns))`;
@@ -294,6 +296,7 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
         arm_deadline: Duration::from_millis(config.runtime.arm_deadline_ms),
         camera: None,
         bad_frames: 0,
+        stopped_for_signal: false,
     };
     if a.recover {
         let id = io.send(ArmGoal { kind: GOAL_RECOVER, ..ArmGoal::default() });
@@ -309,7 +312,14 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
     for episode in 0..a.episodes {
         match run_episode(&mut io, &mut pipe, &config, &a, primitive, episode) {
             Ok(report) => println!("{report}"),
-            Err(why) if imagemanip_link::shutdown::requested().is_some() => return Err(why),
+            // The signal may have ended a wait with an error before any check saw it:
+            // then the arm is stopped here.
+            Err(why) if imagemanip_link::shutdown::requested().is_some() => {
+                if io.stopped_for_signal {
+                    return Err(why);
+                }
+                return Err(format!("{why}; {}", io.shutdown("").unwrap_or_default()));
+            }
             Err(why) => {
                 eprintln!("imagemanip run: episode {episode} ended early: {why}");
                 println!("{}", serde_json::json!({"episode": episode, "arm": "ended", "reason": why}));

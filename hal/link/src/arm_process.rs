@@ -23,7 +23,7 @@ use imagemanip_hal::arm::{Arm, ArmError, CollisionThresholds, Torques};
 use imagemanip_hal::executor::{Action, ExecConfig, Executor, Primitive};
 use imagemanip_hal::model::kinematics::from_column_major;
 use imagemanip_hal::state::RobotState;
-use nalgebra::{Matrix3, Matrix4, Vector3};
+use nalgebra::{Isometry3, Matrix3, Matrix4, Vector3};
 use std::time::{Duration, Instant};
 
 /// A safe stop holds at most this long to bring the arm to rest before the brakes.
@@ -220,21 +220,25 @@ impl Watch<'_> {
                 GOAL_HOLD => self.abort = Some(Abort::Hold(format!("HOLD (goal {})", g.id))),
                 GOAL_STOP => self.abort = Some(Abort::Stop(format!("STOP (goal {})", g.id))),
                 // One motion at a time: another is answered, not dropped.
-                _ => {
-                    let mut st =
-                        ArmStatus { state: STATUS_REFUSED, goal_id: g.id, stamp_ns: now_ns(), ..ArmStatus::default() };
-                    st.set_reason(&format!("busy with goal {}", self.busy_with));
-                    let _ = self.status_tx.send(st);
-                }
+                _ => send_status(self.status_tx, STATUS_REFUSED, g.id, &format!("busy with goal {}", self.busy_with)),
             }
         }
         if let Some((bad, why)) = self.goals.rejected() {
-            let mut st =
-                ArmStatus { state: STATUS_REFUSED, goal_id: bad.id, stamp_ns: now_ns(), ..ArmStatus::default() };
-            st.set_reason(&format!("malformed goal dropped: {why}"));
-            let _ = self.status_tx.send(st);
+            send_status(self.status_tx, STATUS_REFUSED, bad.id, &format!("malformed goal dropped: {why}"));
         }
     }
+}
+
+fn status_of(state: u32, goal_id: u64, reason: &str) -> ArmStatus {
+    let mut s = ArmStatus { state, goal_id, stamp_ns: now_ns(), ..ArmStatus::default() };
+    s.set_reason(reason);
+    s
+}
+
+/// Say `state` of goal `id` with `reason`. A failed send is not an error: what the arm
+/// does never waits on its statuses being read.
+fn send_status(tx: &Sender<ArmStatus>, state: u32, id: u64, reason: &str) {
+    let _ = tx.send(status_of(state, id, reason));
 }
 
 /// The arm as the executor sees it: the backend under the watch. After an abort every
@@ -360,6 +364,44 @@ pub fn run(config: &Config) -> Result<(), String> {
     }
 }
 
+/// Why motion goal `g` must not run, if it must not (its form was checked on receipt):
+/// the robot in reflex (nothing moves until a RECOVER), a pose of the motion outside the
+/// workspace, or the goal too old.
+fn refusal(
+    config: &Config,
+    executor: &Executor,
+    hand_eye: &Isometry3<f64>,
+    now: &RobotState,
+    g: &ArmGoal,
+) -> Option<String> {
+    if now.robot_mode == imagemanip_hal::RobotMode::Reflex {
+        return Some(format!("the robot is in reflex ({}): send RECOVER first", now.current_errors));
+    }
+    let (min, max) = (&config.arm.workspace_min, &config.arm.workspace_max);
+    let outside = match g.kind {
+        GOAL_MOVE_CAMERA => {
+            let camera = from_column_major(&g.pose).expect("checked on receipt");
+            let hand = camera * hand_eye.inverse();
+            if !config.in_workspace(&camera.translation.vector.into()) {
+                Some(format!("camera position {:.3?} outside the workspace", camera.translation.vector.as_slice()))
+            } else if !config.in_workspace(&hand.translation.vector.into()) {
+                Some(format!(
+                    "hand position {:.3?} for that camera pose outside the workspace",
+                    hand.translation.vector.as_slice()
+                ))
+            } else {
+                None
+            }
+        }
+        // The whole motion, not only X: every pose the executor will command.
+        _ => executor.envelope(&action_of(g)).outside(min, max).map(|(what, p)| {
+            let long = if g.long_horizon != 0 { " (with the long-horizon path around it)" } else { "" };
+            format!("{what} {:.3?}{long} outside the workspace", p.as_slice())
+        }),
+    };
+    outside.or_else(|| stale(g))
+}
+
 /// The process's loop on its backend: idle publishing, goals validated and executed.
 fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut gripper: G) -> Result<(), String> {
     let e = |x: LinkError| x.to_string();
@@ -377,8 +419,7 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
     let mut runtime = Served { pid: None, process: None, last_beat: Instant::now() - deadline * 2, foreign: 0 };
     let mut runtime_alive = false;
     let status = |state: u32, id: u64, reason: &str, f: &dyn Fn(&mut ArmStatus)| {
-        let mut s = ArmStatus { state, goal_id: id, stamp_ns: now_ns(), ..ArmStatus::default() };
-        s.set_reason(reason);
+        let mut s = status_of(state, id, reason);
         f(&mut s);
         let _ = status_tx.send(s);
     };
@@ -448,37 +489,7 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
             }
             _ => {}
         }
-        // After a reflex nothing moves until someone decides to recover.
-        if arm.state().robot_mode == imagemanip_hal::RobotMode::Reflex {
-            let why = format!("the robot is in reflex ({}): send RECOVER first", arm.state().current_errors);
-            status(STATUS_REFUSED, g.id, &why, &|_| {});
-            continue;
-        }
-        // Its form was checked on receipt (`received`); here: where the motion goes.
-        let refused = match g.kind {
-            GOAL_MOVE_CAMERA => {
-                let p = from_column_major(&g.pose).expect("checked on receipt");
-                let hand = p * hand_eye.inverse();
-                if !config.in_workspace(&p.translation.vector.into()) {
-                    Some(format!("camera position {:.3?} outside the workspace", p.translation.vector.as_slice()))
-                } else if !config.in_workspace(&hand.translation.vector.into()) {
-                    Some(format!(
-                        "hand position {:.3?} for that camera pose outside the workspace",
-                        hand.translation.vector.as_slice()
-                    ))
-                } else {
-                    None
-                }
-            }
-            // The whole motion, not only X: every pose the executor will command.
-            _ => executor.envelope(&action_of(&g)).outside(&config.arm.workspace_min, &config.arm.workspace_max).map(
-                |(what, p)| {
-                    let long = if g.long_horizon != 0 { " (with the long-horizon path around it)" } else { "" };
-                    format!("{what} {:.3?}{long} outside the workspace", p.as_slice())
-                },
-            ),
-        }
-        .or_else(|| stale(&g));
+        let refused = refusal(config, &executor, &hand_eye, &arm.state(), &g);
         if let Some(why) = refused {
             status(STATUS_REFUSED, g.id, &why, &|_| {});
             continue;
