@@ -242,11 +242,19 @@ fn weights() -> Vec<Report> {
         fuzz("pickle", &[pkl], 4096, 20_000, &|b| {
             let _ = pickle::load(b);
         }),
-        fuzz("torch-zip", &[pth.clone(), wrapped[0].clone(), wrapped[1].clone()], 4096, 2_000, &|b| {
-            if let Ok(raw) = checkpoint::parse(b, Ok(Config::default())) {
-                let _ = check::check(raw, false);
-            }
-        }),
+        // The real 4 MB checkpoint one pick in nine: each of its cases inflates megabytes,
+        // the two small torch.save files' cases take microseconds.
+        fuzz(
+            "torch-zip",
+            &[&wrapped[..], &wrapped[..], &wrapped[..], &wrapped[..], &[pth]].concat(),
+            4096,
+            20_000,
+            &|b| {
+                if let Ok(raw) = checkpoint::parse(b, Ok(Config::default())) {
+                    let _ = check::check(raw, false);
+                }
+            },
+        ),
         fuzz("safetensors", &[small_st], header, 20_000, &|b| {
             if let Ok(raw) = file::parse(b) {
                 let _ = check::check(raw, false);
