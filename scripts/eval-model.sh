@@ -22,10 +22,15 @@ size=${IMAGE:-128}
 mkdir -p "$out"
 source scripts/setup.sh >/dev/null
 cargo build --release -p imagemanip-examples --bin imagemanip-sim
+SECONDS=0
 sim=./target/release/imagemanip-sim
+rows=6 done=0
 run() { # name, then eval arguments
     local name=$1; shift
-    echo "== $name"
+    # Where the run stands: rows done, and the time left at the pace so far.
+    local left=""
+    if [ "$done" -gt 0 ]; then left=", about $(( SECONDS * (rows - done) / done / 60 + 1 )) min left"; fi
+    echo "== $name (row $((done + 1)) of $rows, ${SECONDS} s so far$left)"
     "$sim" eval --episodes "$episodes" --json --failures ${long[@]+"${long[@]}"} "$@" > "$out/$name.json" 2> "$out/$name.failures"
     python3 - "$out/$name.json" <<'PY'
 import json, sys
@@ -36,6 +41,7 @@ for r in t["splits"]:
           + (f'  AbsRel D1 {r["absrel_d1"]:.3f} D2 {r["absrel_d2"]:.3f}' if r.get("absrel_d1") is not None else ''))
 print(f'  [{t["seconds"]:.0f} s]')
 PY
+    done=$((done + 1))
 }
 run random --policy random --image "$size"
 run model-no-view --policy model --weights "$weights" --next-view none
