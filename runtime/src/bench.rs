@@ -17,7 +17,7 @@ use std::time::Instant;
 #[derive(Args)]
 pub struct BenchArgs {
     /// Worker threads (the robot computer has 2).
-    #[arg(long, default_value_t = 2, value_parser = crate::between::<usize>(1, 64))]
+    #[arg(long, default_value_t = 2, value_parser = imagemanip_runtime::cli::between::<usize>(1, 64))]
     threads: usize,
     /// ISA path (default: IMAGEMANIP_ISA or the best this CPU has).
     #[arg(long)]
@@ -29,7 +29,7 @@ pub struct BenchArgs {
     #[arg(long)]
     weights: Option<PathBuf>,
     /// Timed runs (after 5 warm-up runs).
-    #[arg(long, default_value_t = 40, value_parser = crate::between::<usize>(1, 100_000))]
+    #[arg(long, default_value_t = 40, value_parser = imagemanip_runtime::cli::between::<usize>(1, 100_000))]
     runs: usize,
     /// Also run ONNX Runtime (the oracle's graph, same weights), alternating.
     #[arg(long)]

@@ -36,7 +36,7 @@ pub struct InferArgs {
     seed: u64,
     #[arg(long, default_value_t = 5.0, value_parser = depth_bound)]
     max_depth: f32,
-    #[arg(long, default_value_t = 2, value_parser = crate::between::<usize>(1, 64))]
+    #[arg(long, default_value_t = 2, value_parser = imagemanip_runtime::cli::between::<usize>(1, 64))]
     threads: usize,
     #[arg(long)]
     out: PathBuf,

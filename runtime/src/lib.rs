@@ -6,10 +6,12 @@
 //! * [`prior`]: the global visual prior and the scored candidates.
 //! * [`fusion`]: token-wise fusion of view 2 into view 1's encoder levels.
 //! * [`pipeline`]: the robot loop's calls: global prior, refine, act.
+//! * [`cli`]: value parsers the command lines share.
 //! * [`npy`]: writing NumPy arrays (`imagemanip infer`, the oracle tests).
 //!
 //! The `imagemanip` binary (`src/main.rs`) adds `infer`, `bench`, `weights` and `robot`.
 
+pub mod cli;
 pub mod fusion;
 pub mod geometry;
 pub mod input;

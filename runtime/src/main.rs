@@ -33,17 +33,6 @@ enum Command {
     Run(run_cmd::RunArgs),
 }
 
-/// A count within `min..=max`: clap refuses anything else, naming the argument (exit 2).
-pub fn between<T: TryFrom<u64> + Clone + Send + Sync + 'static>(
-    min: u64,
-    max: u64,
-) -> clap::builder::RangedU64ValueParser<T>
-where
-    <T as TryFrom<u64>>::Error: std::fmt::Display,
-{
-    clap::builder::RangedU64ValueParser::<T>::new().range(min..=max)
-}
-
 fn main() -> ExitCode {
     imagemanip_link::config::end_quietly_on_closed_stdout();
     let cli = Cli::parse();

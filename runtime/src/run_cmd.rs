@@ -29,7 +29,7 @@ pub struct RunArgs {
     #[arg(long)]
     prefix: Option<String>,
     /// Episodes to run (each: two views, one action).
-    #[arg(long, default_value_t = 1, value_parser = crate::between::<u64>(1, 1_000_000))]
+    #[arg(long, default_value_t = 1, value_parser = imagemanip_runtime::cli::between::<u64>(1, 1_000_000))]
     episodes: u64,
     /// Push or pull.
     #[arg(long, default_value = "pull")]

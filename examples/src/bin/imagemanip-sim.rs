@@ -57,7 +57,7 @@ enum Cmd {
         /// The model's depth: the network's, or the simulator's ground truth.
         #[arg(long, value_enum, default_value = "network")]
         depth: DepthSource,
-        #[arg(long, default_value_t = 2, value_parser = between::<usize>(1, 64))]
+        #[arg(long, default_value_t = 2, value_parser = imagemanip_runtime::cli::between::<usize>(1, 64))]
         threads: usize,
         /// Folder for the views and maps (PNG); default runs/<category>-<task>-<seed>.
         #[arg(long)]
@@ -80,12 +80,12 @@ enum Cmd {
         #[arg(long, value_enum, default_value = "network")]
         depth: DepthSource,
         /// Episodes per category and task.
-        #[arg(long, default_value_t = 20, value_parser = between::<u64>(1, 1_000_000))]
+        #[arg(long, default_value_t = 20, value_parser = imagemanip_runtime::cli::between::<u64>(1, 1_000_000))]
         episodes: u64,
         /// First seed (collection uses 0.. by default; evaluation is held out above).
         #[arg(long, default_value_t = 1_000_000)]
         seed_base: u64,
-        #[arg(long, default_value_t = 2, value_parser = between::<usize>(1, 64))]
+        #[arg(long, default_value_t = 2, value_parser = imagemanip_runtime::cli::between::<usize>(1, 64))]
         jobs: usize,
         #[arg(long, value_parser = parse_category, value_delimiter = ',')]
         categories: Vec<Category>,
@@ -105,7 +105,7 @@ enum Cmd {
     Collect {
         #[arg(long)]
         out: PathBuf,
-        #[arg(long, value_parser = between::<u64>(1, 10_000_000))]
+        #[arg(long, value_parser = imagemanip_runtime::cli::between::<u64>(1, 10_000_000))]
         episodes: u64,
         #[arg(long, default_value_t = 0)]
         seed_base: u64,
@@ -114,7 +114,7 @@ enum Cmd {
         categories: Vec<Category>,
         #[arg(long, default_value_t = 0.3)]
         oracle_mix: f64,
-        #[arg(long, default_value_t = 2, value_parser = between::<usize>(1, 64))]
+        #[arg(long, default_value_t = 2, value_parser = imagemanip_runtime::cli::between::<usize>(1, 64))]
         jobs: usize,
         #[arg(long, default_value_t = 256)]
         image: u32,
@@ -149,9 +149,9 @@ enum Cmd {
     /// Our FCI client against the emulator for N s of 1 kHz torque control: commands on
     /// time, lost states, turnaround; JSON; --check applies the bars.
     FciBench {
-        #[arg(long, default_value_t = 10, value_parser = between::<u64>(1, 3600))]
+        #[arg(long, default_value_t = 10, value_parser = imagemanip_runtime::cli::between::<u64>(1, 3600))]
         seconds: u64,
-        #[arg(long, default_value_t = 1, value_parser = between::<usize>(1, 100))]
+        #[arg(long, default_value_t = 1, value_parser = imagemanip_runtime::cli::between::<usize>(1, 100))]
         runs: usize,
         #[arg(long, default_value = "127.0.6.1")]
         host: std::net::IpAddr,
@@ -163,26 +163,15 @@ enum Cmd {
     },
     /// Render time of a frame and physics speed in contact; JSON; --check applies the bars.
     Bench {
-        #[arg(long, default_value_t = 200, value_parser = between::<usize>(1, 1_000_000))]
+        #[arg(long, default_value_t = 200, value_parser = imagemanip_runtime::cli::between::<usize>(1, 1_000_000))]
         frames: usize,
-        #[arg(long, default_value_t = 5, value_parser = between::<u64>(1, 100_000))]
+        #[arg(long, default_value_t = 5, value_parser = imagemanip_runtime::cli::between::<u64>(1, 100_000))]
         episodes: u64,
         #[arg(long, default_value_t = 256)]
         image: u32,
         #[arg(long)]
         check: bool,
     },
-}
-
-/// A count within `min..=max`: clap refuses anything else, naming the argument (exit 2).
-fn between<T: TryFrom<u64> + Clone + Send + Sync + 'static>(
-    min: u64,
-    max: u64,
-) -> clap::builder::RangedU64ValueParser<T>
-where
-    <T as TryFrom<u64>>::Error: std::fmt::Display,
-{
-    clap::builder::RangedU64ValueParser::<T>::new().range(min..=max)
 }
 
 fn frame_rate(s: &str) -> Result<f64, String> {
