@@ -253,14 +253,7 @@ fn ms(t: Instant) -> f64 {
 
 /// `imagemanip run`: SIGTERM/SIGINT end it with 0 once the arm has been sent STOP.
 pub fn run(a: RunArgs) -> Result<(), String> {
-    imagemanip_link::shutdown::install();
-    match run_episodes(a) {
-        Err(e) if imagemanip_link::shutdown::requested().is_some() => {
-            eprintln!("imagemanip run: {e}");
-            Ok(())
-        }
-        r => r,
-    }
+    imagemanip_link::shutdown::until_signal("imagemanip run", || run_episodes(a))
 }
 
 fn run_episodes(a: RunArgs) -> Result<(), String> {
