@@ -71,14 +71,7 @@ impl ArmPose {
 /// SIGTERM/SIGINT end the frame loop and the process with 0 (the runtime's own deadline
 /// and process watch stop the arm); a wait the signal interrupted is that, not an error.
 pub fn run(config: &Config) -> Result<(), String> {
-    crate::shutdown::install();
-    match serve(config) {
-        Err(e) if crate::shutdown::requested().is_some() => {
-            eprintln!("imagemanip-camera: stopping ({e})");
-            Ok(())
-        }
-        r => r,
-    }
+    crate::shutdown::until_signal("imagemanip-camera", || serve(config))
 }
 
 fn serve(config: &Config) -> Result<(), String> {
@@ -91,144 +84,155 @@ fn serve(config: &Config) -> Result<(), String> {
     let period = Duration::from_secs_f64(1.0 / config.camera.rate_hz);
     eprintln!("imagemanip-camera: prefix {}, backend {:?}", config.prefix, config.camera.backend);
     match config.camera.backend {
-        CameraBackend::Sim => {
-            let mut device = links.frame_receiver_on(&SIM_FRAMES).map_err(e)?;
-            let mut out: Option<crate::services::FrameSender> = None;
-            // The device's frame is copied once, into a buffer kept across frames.
-            let mut px: Vec<u8> = Vec::new();
-            let deadline = Duration::from_millis(config.camera.deadline_ms);
-            let mut silence = Silence::default();
-            loop {
-                if let Some(sig) = crate::shutdown::requested() {
-                    eprintln!("imagemanip-camera: {sig}: stopping");
-                    return Ok(());
-                }
-                let frame = device
-                    .wait_with(period * 2, deadline, |h, src| {
-                        px.clear();
-                        px.extend_from_slice(src);
-                        *h
-                    })
-                    .map_err(e)?;
-                let h = match frame {
-                    Wait::Message(h) => h,
-                    Wait::Nothing => continue,
-                    // No frames to pass on: the subscribers' own deadlines fire; say why once.
-                    Wait::Silent(d) => {
-                        silence.silent(d);
-                        continue;
-                    }
-                };
-                silence.frame();
-                let Some(o_t_cam) = pose.at(h.capture_ns).map_err(e)? else { continue };
-                let tx = match &mut out {
-                    Some(tx) => tx,
-                    None => out.insert(links.frame_sender(px.len()).map_err(e)?),
-                };
-                tx.send_with(px.len(), |hd, dst| {
-                    dst.copy_from_slice(&px);
-                    hd.width = h.width;
-                    hd.height = h.height;
-                    hd.stride = h.stride;
-                    hd.pixel_format = PIXEL_RGB8;
-                    hd.capture_ns = h.capture_ns;
-                    hd.intrinsics = h.intrinsics;
-                    hd.o_t_cam = o_t_cam;
-                })
-                .map_err(e)?;
-            }
+        CameraBackend::Sim => from_sim(config, &links, &mut pose, period),
+        CameraBackend::Folder => from_folder(config, &links, &mut pose, period),
+        CameraBackend::V4l2 => from_v4l2(config, &links, &mut pose, period),
+    }
+}
+
+/// The simulator's camera device (`sim/camera/frames`), each frame copied once.
+fn from_sim(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration) -> Result<(), String> {
+    let e = |x: LinkError| x.to_string();
+    let mut device = links.frame_receiver_on(&SIM_FRAMES).map_err(e)?;
+    let mut out: Option<crate::services::FrameSender> = None;
+    // The device's frame is copied once, into a buffer kept across frames.
+    let mut px: Vec<u8> = Vec::new();
+    let deadline = Duration::from_millis(config.camera.deadline_ms);
+    let mut silence = Silence::default();
+    loop {
+        if let Some(sig) = crate::shutdown::requested() {
+            eprintln!("imagemanip-camera: {sig}: stopping");
+            return Ok(());
         }
-        CameraBackend::Folder => {
-            let mut files: Vec<_> = std::fs::read_dir(&config.camera.folder)
-                .map_err(|x| format!("{}: {x}", config.camera.folder.display()))?
-                .filter_map(|d| d.ok().map(|d| d.path()))
-                .filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png")))
-                .collect();
-            files.sort();
-            if files.is_empty() {
-                return Err(format!("{}: no PNG files", config.camera.folder.display()));
+        let frame = device
+            .wait_with(period * 2, deadline, |h, src| {
+                px.clear();
+                px.extend_from_slice(src);
+                *h
+            })
+            .map_err(e)?;
+        let h = match frame {
+            Wait::Message(h) => h,
+            Wait::Nothing => continue,
+            // No frames to pass on: the subscribers' own deadlines fire; say why once.
+            Wait::Silent(d) => {
+                silence.silent(d);
+                continue;
             }
-            let images: Vec<image::RgbImage> =
-                files.iter().map(|p| crate::images::load_rgb(p)).collect::<Result<_, _>>()?;
-            let max = images.iter().map(|i| i.as_raw().len()).max().unwrap_or(0);
-            let mut tx = links.frame_sender(max).map_err(e)?;
-            let mut next = Instant::now();
-            for img in images.iter().cycle() {
-                if let Some(sig) = crate::shutdown::requested() {
-                    eprintln!("imagemanip-camera: {sig}: stopping");
-                    return Ok(());
-                }
-                next += period;
-                std::thread::sleep(next.saturating_duration_since(Instant::now()));
-                let capture_ns = now_ns();
-                let Some(o_t_cam) = pose.at(capture_ns).map_err(e)? else { continue };
-                tx.send_with(img.as_raw().len(), |hd, dst| {
-                    dst.copy_from_slice(img.as_raw());
-                    hd.width = img.width();
-                    hd.height = img.height();
-                    hd.stride = 3 * img.width();
-                    hd.capture_ns = capture_ns;
+        };
+        silence.frame();
+        let Some(o_t_cam) = pose.at(h.capture_ns).map_err(e)? else { continue };
+        let tx = match &mut out {
+            Some(tx) => tx,
+            None => out.insert(links.frame_sender(px.len()).map_err(e)?),
+        };
+        tx.send_with(px.len(), |hd, dst| {
+            dst.copy_from_slice(&px);
+            hd.width = h.width;
+            hd.height = h.height;
+            hd.stride = h.stride;
+            hd.pixel_format = PIXEL_RGB8;
+            hd.capture_ns = h.capture_ns;
+            hd.intrinsics = h.intrinsics;
+            hd.o_t_cam = o_t_cam;
+        })
+        .map_err(e)?;
+    }
+}
+
+/// PNG files in name order, looped at the configured rate.
+fn from_folder(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration) -> Result<(), String> {
+    let e = |x: LinkError| x.to_string();
+    let mut files: Vec<_> = std::fs::read_dir(&config.camera.folder)
+        .map_err(|x| format!("{}: {x}", config.camera.folder.display()))?
+        .filter_map(|d| d.ok().map(|d| d.path()))
+        .filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png")))
+        .collect();
+    files.sort();
+    if files.is_empty() {
+        return Err(format!("{}: no PNG files", config.camera.folder.display()));
+    }
+    let images: Vec<image::RgbImage> = files.iter().map(|p| crate::images::load_rgb(p)).collect::<Result<_, _>>()?;
+    let max = images.iter().map(|i| i.as_raw().len()).max().unwrap_or(0);
+    let mut tx = links.frame_sender(max).map_err(e)?;
+    let mut next = Instant::now();
+    for img in images.iter().cycle() {
+        if let Some(sig) = crate::shutdown::requested() {
+            eprintln!("imagemanip-camera: {sig}: stopping");
+            return Ok(());
+        }
+        next += period;
+        std::thread::sleep(next.saturating_duration_since(Instant::now()));
+        let capture_ns = now_ns();
+        let Some(o_t_cam) = pose.at(capture_ns).map_err(e)? else { continue };
+        tx.send_with(img.as_raw().len(), |hd, dst| {
+            dst.copy_from_slice(img.as_raw());
+            hd.width = img.width();
+            hd.height = img.height();
+            hd.stride = 3 * img.width();
+            hd.capture_ns = capture_ns;
+            hd.intrinsics = config.camera.intrinsics;
+            hd.o_t_cam = o_t_cam;
+        })
+        .map_err(e)?;
+    }
+    Ok(())
+}
+
+/// A V4L2 device, converted into the loaned frame in place.
+fn from_v4l2(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration) -> Result<(), String> {
+    let e = |x: LinkError| x.to_string();
+    let (w, h) = (config.camera.width, config.camera.height);
+    let mut cam = crate::v4l2::V4l2Camera::open(&config.camera.device, w, h)?;
+    eprintln!("imagemanip-camera: {} streaming {w}x{h} {:?}", config.camera.device.display(), cam.layout);
+    let mut tx = links.frame_sender((w * h * 3) as usize).map_err(e)?;
+    let deadline = Duration::from_millis(config.camera.deadline_ms);
+    let mut last_frame = Instant::now();
+    let mut silence = Silence::default();
+    loop {
+        if let Some(sig) = crate::shutdown::requested() {
+            eprintln!("imagemanip-camera: {sig}: stopping");
+            return Ok(());
+        }
+        let mut failed = None;
+        let mut pose_error = None;
+        let sent = tx
+            .send_if((w * h * 3) as usize, |hd, dst| match cam.next_into(period * 2, dst) {
+                Ok(got) => {
+                    hd.width = w;
+                    hd.height = h;
+                    hd.stride = 3 * w;
+                    hd.capture_ns = now_ns();
                     hd.intrinsics = config.camera.intrinsics;
-                    hd.o_t_cam = o_t_cam;
-                })
-                .map_err(e)?;
-            }
-            Ok(())
+                    match pose.at(hd.capture_ns) {
+                        Ok(Some(o_t_cam)) => hd.o_t_cam = o_t_cam,
+                        Ok(None) => return false,
+                        Err(x) => {
+                            pose_error = Some(x);
+                            return false;
+                        }
+                    }
+                    got
+                }
+                Err(why) => {
+                    failed = Some(why);
+                    false
+                }
+            })
+            .map_err(e)?;
+        if let Some(x) = pose_error {
+            return Err(e(x));
         }
-        CameraBackend::V4l2 => {
-            let (w, h) = (config.camera.width, config.camera.height);
-            let mut cam = crate::v4l2::V4l2Camera::open(&config.camera.device, w, h)?;
-            eprintln!("imagemanip-camera: {} streaming {w}x{h} {:?}", config.camera.device.display(), cam.layout);
-            let mut tx = links.frame_sender((w * h * 3) as usize).map_err(e)?;
-            let deadline = Duration::from_millis(config.camera.deadline_ms);
-            let mut last_frame = Instant::now();
-            let mut silence = Silence::default();
-            loop {
-                if let Some(sig) = crate::shutdown::requested() {
-                    eprintln!("imagemanip-camera: {sig}: stopping");
-                    return Ok(());
-                }
-                let mut failed = None;
-                let mut pose_error = None;
-                let sent = tx
-                    .send_if((w * h * 3) as usize, |hd, dst| match cam.next_into(period * 2, dst) {
-                        Ok(got) => {
-                            hd.width = w;
-                            hd.height = h;
-                            hd.stride = 3 * w;
-                            hd.capture_ns = now_ns();
-                            hd.intrinsics = config.camera.intrinsics;
-                            match pose.at(hd.capture_ns) {
-                                Ok(Some(o_t_cam)) => hd.o_t_cam = o_t_cam,
-                                Ok(None) => return false,
-                                Err(x) => {
-                                    pose_error = Some(x);
-                                    return false;
-                                }
-                            }
-                            got
-                        }
-                        Err(why) => {
-                            failed = Some(why);
-                            false
-                        }
-                    })
-                    .map_err(e)?;
-                if let Some(x) = pose_error {
-                    return Err(e(x));
-                }
-                if let Some(why) = failed {
-                    // A device that errors is gone: exit, so that a supervisor restarts us
-                    // and the subscribers' deadlines fire meanwhile.
-                    return Err(why);
-                }
-                if sent.is_some() {
-                    last_frame = Instant::now();
-                    silence.frame();
-                } else if last_frame.elapsed() > deadline {
-                    silence.silent(last_frame.elapsed());
-                }
-            }
+        if let Some(why) = failed {
+            // A device that errors is gone: exit, so that a supervisor restarts us
+            // and the subscribers' deadlines fire meanwhile.
+            return Err(why);
+        }
+        if sent.is_some() {
+            last_frame = Instant::now();
+            silence.frame();
+        } else if last_frame.elapsed() > deadline {
+            silence.silent(last_frame.elapsed());
         }
     }
 }
