@@ -3,24 +3,20 @@
 //! proposals) allocate and free nothing, on any thread (2 workers). Built with
 //! `harness = false`: no libtest threads allocate meanwhile.
 
+mod support;
 use imagemanip_kernels::Isa;
 use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::SingleViewPlan;
 use imagemanip_tests::alloc_count::{self, CountingAlloc};
-use imagemanip_weights::{check, checkpoint};
 use nalgebra::Matrix4;
-use std::path::Path;
 
 #[global_allocator]
 static A: CountingAlloc = CountingAlloc;
 
 fn main() {
-    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures");
-    let mut raw = checkpoint::read(&fx.join("small.pth"), &fx.join("small.config.json")).unwrap();
-    raw.trained = Some(false);
-    let w = check::check(raw, false).unwrap();
+    let w = support::fixture_weights();
     let h = w.config.input_hw[0];
     let x: Vec<f32> = (0..3 * h * h).map(|i| (i % 17) as f32 / 17.0 - 0.5).collect();
     for isa in Isa::available() {

@@ -2,22 +2,18 @@
 //! SIMD math propagates them on every path), and the pipeline refuses a NaN map by
 //! name instead of taking its argmax as a confident contact.
 
+mod support;
 use imagemanip_kernels::Isa;
 use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::SingleViewPlan;
 use imagemanip_runtime::prior::PriorError;
-use imagemanip_weights::{check, checkpoint};
 use nalgebra::Matrix4;
-use std::path::Path;
 
 #[test]
 fn an_overflowing_affordance_head_is_a_named_error_not_a_contact() {
-    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures");
-    let mut raw = checkpoint::read(&fx.join("small.pth"), &fx.join("small.config.json")).unwrap();
-    raw.trained = Some(false);
-    let mut w = check::check(raw, false).unwrap();
+    let mut w = support::fixture_weights();
     // Finite, so every file check passes; the hidden layer and then the logit overflow
     // to +-inf (or NaN).
     for (name, big) in [("affordance_head.0.weight", 1.0e30f32), ("affordance_head.2.weight", 3.0e38)] {

@@ -7,9 +7,8 @@
 
 use imagemanip_kernels::Isa;
 use imagemanip_runtime::plan::SingleViewPlan;
-use imagemanip_weights::{check, checkpoint, file};
+use imagemanip_weights::file;
 use std::collections::BTreeMap;
-use std::path::Path;
 
 mod support;
 use support::{oracle, write_npy_f32};
@@ -30,10 +29,7 @@ fn forward(plan: &mut SingleViewPlan, img: &[f32]) -> BTreeMap<&'static str, Vec
 
 #[test]
 fn packed_network_matches_the_onnx_runtime_oracle() {
-    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures");
-    let mut raw = checkpoint::read(&fx.join("small.pth"), &fx.join("small.config.json")).unwrap();
-    raw.trained = Some(false);
-    let w = check::check(raw, false).unwrap();
+    let w = support::fixture_weights();
     let dir = std::env::temp_dir().join(format!("imagemanip-oracle-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let wpath = dir.join("small.safetensors");

@@ -2,17 +2,13 @@
 //! the memory it would need, before anything is allocated (a 4096x4096 input would
 //! otherwise take ~8 GiB beside the 1 kHz arm process).
 
+mod support;
 use imagemanip_kernels::Isa;
 use imagemanip_runtime::plan::SingleViewPlan;
-use imagemanip_weights::{check, checkpoint};
-use std::path::Path;
 
 #[test]
 fn an_input_size_whose_plan_exceeds_the_memory_bound_is_refused_with_its_memory() {
-    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures");
-    let mut raw = checkpoint::read(&fx.join("small.pth"), &fx.join("small.config.json")).unwrap();
-    raw.trained = Some(false);
-    let mut w = check::check(raw, false).unwrap();
+    let mut w = support::fixture_weights();
     let isa = Isa::from_env().unwrap();
     assert!(SingleViewPlan::new(&w, isa, 1).is_ok(), "the fixture's own size plans");
     w.config.input_hw = [4096, 4096];

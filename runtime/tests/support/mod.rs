@@ -1,7 +1,16 @@
-//! Shared by the oracle tests: the oracle's Python and .npy files for it.
+//! Shared by the runtime's tests: the checkpoint fixture, the oracle's Python and .npy
+//! files for it.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
+
+/// weights/fixtures/small.pth (real `torch.save` output) with its config, checked.
+pub fn fixture_weights() -> imagemanip_weights::CheckedWeights {
+    let fx = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures");
+    let mut raw = imagemanip_weights::checkpoint::read(&fx.join("small.pth"), &fx.join("small.config.json")).unwrap();
+    raw.trained = Some(false);
+    imagemanip_weights::check::check(raw, false).unwrap()
+}
 
 pub fn python() -> PathBuf {
     let p = std::env::var_os("IMAGEMANIP_PYTHON")
