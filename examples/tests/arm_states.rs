@@ -5,15 +5,15 @@
 //! ended safely with the reason, no torque it sends is non-finite, and the states it
 //! publishes carry their true age.
 
+mod support;
+
 use imagemanip_examples::processes::{start, Proc};
 use imagemanip_hal::model::kinematics::to_column_major;
 use imagemanip_hal::model::params::Q_HOME;
 use imagemanip_hal::{Panda, Vector7};
-use imagemanip_link::config::Config;
 use imagemanip_link::messages::*;
 use imagemanip_link::services::*;
 use imagemanip_link::{Links, Wait};
-use nalgebra::Matrix4;
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -123,51 +123,19 @@ fn harness(name: &str) -> Harness {
 
 impl Harness {
     fn arm_state(&mut self) -> RobotStateMsg {
-        let t = Instant::now();
-        loop {
-            if let Wait::Message(m) = self.state.wait(Duration::from_millis(50), Duration::from_secs(30)).unwrap() {
-                return m;
-            }
-            assert!(t.elapsed() < Duration::from_secs(30), "no state from the arm process");
-        }
+        support::next_state(&mut self.state)
     }
 
     /// A camera move 8 cm up: the fake robot never gets there, so it runs until a fault.
     fn camera_up(&mut self, id: u64) -> ArmGoal {
-        let s = self.arm_state();
-        let he = Config::load(None).unwrap().camera.hand_eye;
-        let mut cam = Matrix4::from_column_slice(&s.O_T_EE) * Matrix4::from_row_slice(&he);
-        cam[(2, 3)] += 0.08;
-        let mut pose = [0.0; 16];
-        pose.copy_from_slice(cam.as_slice());
-        ArmGoal { kind: GOAL_MOVE_CAMERA, id, stamp_ns: now_ns(), pose, ..ArmGoal::default() }
+        support::camera_up(&self.arm_state(), id)
     }
 
-    /// Send `goal`, beat at 20 Hz, and collect statuses until one of `until` for it;
-    /// `during(elapsed)` runs on every pass (to inject a fault mid-motion).
+    /// Send `goal` as its runtime and collect statuses until one of `until` for it;
+    /// `during(sim, seen)` runs on every pass (to inject a fault mid-motion).
     fn run(&mut self, goal: ArmGoal, until: &[u32], during: &mut dyn FnMut(&FakeSim, &[ArmStatus])) -> Vec<ArmStatus> {
-        self.goals.send(goal).unwrap();
-        let mut seen = Vec::new();
-        let t = Instant::now();
-        let mut beat = Instant::now() - Duration::from_secs(1);
-        while t.elapsed() < Duration::from_secs(20) {
-            if beat.elapsed() > Duration::from_millis(50) {
-                let _ = self.beat.send(Heartbeat { layout: LAYOUT, pid: std::process::id(), stamp_ns: now_ns() });
-                beat = Instant::now();
-            }
-            during(&self.sim, &seen);
-            if let Wait::Message(s) = self.status.wait(Duration::from_millis(5), Duration::from_secs(60)).unwrap() {
-                seen.push(s);
-                if s.goal_id == goal.id && until.contains(&s.state) {
-                    return seen;
-                }
-            }
-        }
-        panic!(
-            "no status in {until:?} for goal {}: {:?}",
-            goal.id,
-            seen.iter().map(|s| (s.state, s.reason().to_string())).collect::<Vec<_>>()
-        );
+        let sim = &self.sim;
+        support::run_goal(&self.goals, &self.beat, &mut self.status, goal, until, &mut |seen| during(sim, seen))
     }
 
     /// Once a motion runs, switch the fake robot to `mode` after `after`.

@@ -1,5 +1,6 @@
-//! The deployed arm process over FCI against the emulator, driven as the runtime
-//! would drive it: goals and heartbeats in, statuses and states out (iceoryx2).
+//! The deployed arm process driven as the runtime would drive it: goals and heartbeats
+//! in, statuses and states out (iceoryx2); `stack` runs it over FCI against the
+//! emulator.
 #![allow(dead_code)]
 
 use imagemanip_examples::processes::{start, Proc};
@@ -47,26 +48,68 @@ pub fn stack(name: &str, host: &str, faults: &[&str]) -> Stack {
     s
 }
 
-impl Stack {
-    pub fn state(&mut self) -> RobotStateMsg {
-        let t = Instant::now();
-        loop {
-            if let Wait::Message(m) = self.state.wait(Duration::from_millis(50), Duration::from_secs(30)).unwrap() {
-                return m;
+/// The next state the arm process publishes (panics after 30 s without one).
+pub fn next_state(rx: &mut Receiver<RobotStateMsg>) -> RobotStateMsg {
+    let t = Instant::now();
+    loop {
+        if let Wait::Message(m) = rx.wait(Duration::from_millis(50), Duration::from_secs(30)).unwrap() {
+            return m;
+        }
+        assert!(t.elapsed() < Duration::from_secs(30), "no arm state");
+    }
+}
+
+/// A camera move 8 cm up from where the camera is in `s`: long enough (~1 s) for a fault.
+pub fn camera_up(s: &RobotStateMsg, id: u64) -> ArmGoal {
+    let he = Config::load(None).unwrap().camera.hand_eye;
+    let mut cam = Matrix4::from_column_slice(&s.O_T_EE) * Matrix4::from_row_slice(&he);
+    cam[(2, 3)] += 0.08;
+    let mut pose = [0.0; 16];
+    pose.copy_from_slice(cam.as_slice());
+    ArmGoal { kind: GOAL_MOVE_CAMERA, id, stamp_ns: now_ns(), pose, ..ArmGoal::default() }
+}
+
+/// Send `goal`, beat at 20 Hz as its runtime, and collect statuses until one of `until`
+/// for it; `during(seen)` runs on every pass (to inject a fault mid-motion).
+pub fn run_goal(
+    goals: &Sender<ArmGoal>,
+    beat: &Sender<Heartbeat>,
+    status: &mut Receiver<ArmStatus>,
+    goal: ArmGoal,
+    until: &[u32],
+    during: &mut dyn FnMut(&[ArmStatus]),
+) -> Vec<ArmStatus> {
+    goals.send(goal).unwrap();
+    let mut seen = Vec::new();
+    let t = Instant::now();
+    let mut last_beat = Instant::now() - Duration::from_secs(1);
+    while t.elapsed() < Duration::from_secs(20) {
+        if last_beat.elapsed() > Duration::from_millis(50) {
+            let _ = beat.send(Heartbeat { layout: LAYOUT, pid: std::process::id(), stamp_ns: now_ns() });
+            last_beat = Instant::now();
+        }
+        during(&seen);
+        if let Wait::Message(s) = status.wait(Duration::from_millis(5), Duration::from_secs(60)).unwrap() {
+            seen.push(s);
+            if s.goal_id == goal.id && until.contains(&s.state) {
+                return seen;
             }
-            assert!(t.elapsed() < Duration::from_secs(30), "no arm state");
         }
     }
+    panic!(
+        "no status {until:?} for goal {}: {:?}",
+        goal.id,
+        seen.iter().map(|s| (s.state, s.reason().to_string())).collect::<Vec<_>>()
+    );
+}
 
-    /// A camera move 8 cm up from where the camera is: long enough (~1 s) for a fault.
+impl Stack {
+    pub fn state(&mut self) -> RobotStateMsg {
+        next_state(&mut self.state)
+    }
+
     pub fn camera_up(&mut self, id: u64) -> ArmGoal {
-        let s = self.state();
-        let he = Config::load(None).unwrap().camera.hand_eye;
-        let mut cam = Matrix4::from_column_slice(&s.O_T_EE) * Matrix4::from_row_slice(&he);
-        cam[(2, 3)] += 0.08;
-        let mut pose = [0.0; 16];
-        pose.copy_from_slice(cam.as_slice());
-        ArmGoal { kind: GOAL_MOVE_CAMERA, id, stamp_ns: now_ns(), pose, ..ArmGoal::default() }
+        camera_up(&self.state(), id)
     }
 
     /// Wait up to `timeout` for the arm process to exit; its exit code.
@@ -84,26 +127,6 @@ impl Stack {
 
     /// Send `goal`, beat at 20 Hz, and collect statuses until one of `until` for it.
     pub fn run(&mut self, goal: ArmGoal, until: &[u32]) -> Vec<ArmStatus> {
-        self.goals.send(goal).unwrap();
-        let mut seen = Vec::new();
-        let t = Instant::now();
-        let mut beat = Instant::now() - Duration::from_secs(1);
-        while t.elapsed() < Duration::from_secs(20) {
-            if beat.elapsed() > Duration::from_millis(50) {
-                let _ = self.beat.send(Heartbeat { layout: LAYOUT, pid: std::process::id(), stamp_ns: now_ns() });
-                beat = Instant::now();
-            }
-            if let Wait::Message(s) = self.status.wait(Duration::from_millis(10), Duration::from_secs(60)).unwrap() {
-                seen.push(s);
-                if s.goal_id == goal.id && until.contains(&s.state) {
-                    return seen;
-                }
-            }
-        }
-        panic!(
-            "no status {until:?} for goal {}: {:?}",
-            goal.id,
-            seen.iter().map(|s| (s.state, s.reason().to_string())).collect::<Vec<_>>()
-        );
+        run_goal(&self.goals, &self.beat, &mut self.status, goal, until, &mut |_| {})
     }
 }
