@@ -285,6 +285,33 @@ def forward_losses(model, batch, config, gen, match_with_truth, train):
 
 # --- Main -----------------------------------------------------------------------------
 
+class Progress:
+    """One status line on stderr, rewritten in place, only when stderr is a terminal:
+    the JSON lines on stdout stay the machine-readable record either way."""
+
+    def __init__(self, step0):
+        self.on = sys.stderr.isatty()
+        self.step0, self.t0, self.shown = step0, time.time(), 0.0
+
+    def update(self, step, horizon, wall_s, loss, limit_s):
+        now = time.time()
+        if not self.on or now - self.shown < 0.5:
+            return
+        self.shown = now
+        rate = (step - self.step0) / max(now - self.t0, 1e-9)  # this run's steps per second
+        left = (horizon - step) / rate if rate > 0 else float("inf")
+        if limit_s:
+            left = min(left, max(limit_s - wall_s, 0.0))
+        eta = "?" if math.isinf(left) else f"{int(left // 60)} min {int(left % 60):02d} s"
+        sys.stderr.write(f"\rstep {step}/{horizon} ({100 * step / max(horizon, 1):.0f}%), loss {loss:.3f}, "
+                         f"{wall_s / 60:.1f} min so far, {eta} left  ")
+        sys.stderr.flush()
+
+    def close(self):
+        if self.on:
+            sys.stderr.write("\n")
+
+
 def git_commit():
     try:
         here = os.path.dirname(os.path.abspath(__file__))
@@ -394,6 +421,7 @@ def main():
         os.replace(path + ".tmp", path)
 
     done = args.export_only
+    progress = Progress(step)
     while not done:
         for batch in loader:
             elapsed = time.time() - start
@@ -412,6 +440,7 @@ def main():
             nn.utils.clip_grad_norm_(model.parameters(), 5.0)
             opt.step()
             step += 1
+            progress.update(step, horizon, time.time() - start, float(loss), args.minutes * 60)
             if step % args.log_every == 0:
                 rec = {"step": step, "wall_s": round(time.time() - start, 1), "lr": lr, "loss": float(loss), **st}
                 log.write(json.dumps(rec) + "\n")
@@ -425,6 +454,7 @@ def main():
                 print(json.dumps(rec), flush=True)
             if step % args.ckpt_every == 0:
                 save(last)
+    progress.close()
     if not args.export_only:
         save(last)
     ev = evaluate(model, val_loader, config, dev)
