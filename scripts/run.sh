@@ -17,28 +17,49 @@
 #   3. the simulated robot: oracle and random baselines on every category, the
 #      trained model on every category, one episode driven by it (views and maps in
 #      runs/), and the simulator's render and physics benchmark (`imagemanip-sim`).
-# Extra arguments go to `imagemanip bench` (--threads 1, --res 224x224, --profile, ...).
+# It ends with a table of the episodes and the headline figures (`imagemanip-sim
+# summary runs/main`); each step's JSON report is kept in runs/main/. With --json the
+# reports go to stdout as well. Other arguments go to `imagemanip bench` (--threads 1,
+# --res 224x224, --profile, ...).
 # The per-kernel table: cargo run --release -p imagemanip-kernels --bin kernel-bench.
 # Idempotent.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+json=0
+bench_args=()
+for a in "$@"; do
+    if [ "$a" = --json ]; then json=1; else bench_args+=("$a"); fi
+done
 source scripts/setup.sh
-cargo build --release -p imagemanip-runtime --bin imagemanip -p imagemanip-hal --bin control-bench \
-    -p imagemanip-examples --bin imagemanip-sim --example mock_loop -p imagemanip-link --bins
+# One invocation for everything this script runs, the same set mock_loop checks
+# (examples/src/processes.rs BUILD_SET), so that neither compiles what the other did.
+cargo build --release --workspace --bins --examples
+out=runs/main
+mkdir -p "$out"
+report() { # file, command...: the command's stdout into runs/main/FILE, whole or not at all
+    local file=$out/$1
+    shift
+    "$@" >"$file.tmp"
+    mv -f "$file.tmp" "$file"
+    if [ "$json" = 1 ]; then cat "$file"; fi
+}
+bin=./target/release
 echo "== the deployed processes against the simulated robot over FCI (mock_loop --arm fci, 5 episodes)"
-./target/release/examples/mock_loop --episodes 5 --arm fci --json
+report episodes.jsonl "$bin/examples/mock_loop" --episodes 5 --arm fci --json
 echo "== 0. the FCI link (imagemanip-sim fci-bench, 10 s of torque control)"
-./target/release/imagemanip-sim fci-bench --seconds 10
+report fci.json "$bin/imagemanip-sim" fci-bench --seconds 10
 echo "== 1. the pipeline against ONNX Runtime (imagemanip bench --vs-ort)"
-./target/release/imagemanip bench --threads 2 --vs-ort "$@"
+report bench.json "$bin/imagemanip" bench --threads 2 --vs-ort --json "${bench_args[@]}"
 echo "== 2. manipulation on the mock arm (control-bench)"
-./target/release/control-bench
+report control.json "$bin/control-bench" --json
 echo "== 3. the simulated robot (imagemanip-sim)"
-./target/release/imagemanip-sim eval --policy oracle --episodes 5
-./target/release/imagemanip-sim eval --policy random --episodes 5
+"$bin/imagemanip-sim" eval --policy oracle --episodes 5
+"$bin/imagemanip-sim" eval --policy random --episodes 5
 weights=weights/trained/imagemanip-v1-128.safetensors
-./target/release/imagemanip weights inspect "$weights"
-./target/release/imagemanip-sim eval --policy model --weights "$weights" --episodes 5
-./target/release/imagemanip-sim episode --task push --category door --seed 1000000 --policy model --weights "$weights" \
+"$bin/imagemanip" weights inspect "$weights"
+report eval-model.json "$bin/imagemanip-sim" eval --policy model --weights "$weights" --episodes 5 --json
+"$bin/imagemanip-sim" episode --task push --category door --seed 1000000 --policy model --weights "$weights" \
     --out runs/model-door-push-1000000
-./target/release/imagemanip-sim bench
+report sim-bench.json "$bin/imagemanip-sim" bench
+echo "== summary (imagemanip-sim summary $out; the JSON reports are in $out/)"
+"$bin/imagemanip-sim" summary "$out"

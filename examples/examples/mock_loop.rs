@@ -5,10 +5,12 @@
 //! to each episode's object; prints one JSON object per episode (success by the spec,
 //! displacement, the arm's outcome, per-stage milliseconds) and a summary. The
 //! in-process variant, for debugging, is `imagemanip-sim episode --policy model`.
+//! Without `--json` it ends with a table of the episodes.
 //!
 //!   cargo run --release -p imagemanip-examples --example mock_loop -- --episodes 5 --json
 
 use imagemanip_examples::processes::{binary, ensure_built, start, SimHandle};
+use imagemanip_examples::summary::{self, EpisodeLine};
 use imagemanip_link::Links;
 use imagemanip_sim::{Category, Split, Task};
 use nalgebra::{Matrix4, Point3, Vector3};
@@ -24,6 +26,9 @@ struct Args {
     logs: PathBuf,
     /// The arm's link to the simulated robot: iceoryx2 (`sim`) or FCI version 5 (`fci`).
     arm: String,
+    /// Run the binaries as they are (a test, after cargo has built them) instead of
+    /// bringing them up to date first.
+    no_build: bool,
 }
 
 fn args() -> Result<Args, String> {
@@ -34,6 +39,7 @@ fn args() -> Result<Args, String> {
         config: None,
         logs: PathBuf::from("runs/mock_loop"),
         arm: "sim".into(),
+        no_build: false,
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -50,9 +56,10 @@ fn args() -> Result<Args, String> {
                 }
             }
             "--json" => a.json = true,
+            "--no-build" => a.no_build = true,
             "-h" | "--help" => {
                 println!(
-                    "mock_loop [--episodes N] [--json] [--seed-base S] [--config FILE] [--logs DIR] [--arm sim|fci]"
+                    "mock_loop [--episodes N] [--json] [--seed-base S] [--config FILE] [--logs DIR] [--arm sim|fci] [--no-build]"
                 );
                 std::process::exit(0);
             }
@@ -83,7 +90,9 @@ fn main() -> ExitCode {
 
 fn run() -> Result<bool, String> {
     let a = args()?;
-    ensure_built()?;
+    if !a.no_build {
+        ensure_built()?;
+    }
     // What the runtime will load: the summary says whether it has learned anything.
     let config = imagemanip_link::config::Config::load(a.config.as_deref().map(std::path::Path::new))
         .map_err(|e| e.to_string())?;
@@ -104,7 +113,7 @@ fn run() -> Result<bool, String> {
         // The robot's virtual walls: the configured workspace, as Desk would set them.
         let (lo, hi) = (config.arm.workspace_min, config.arm.workspace_max);
         let walls = format!("{},{},{},{},{},{}", lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]);
-        sim_args.extend(["--fci".into(), host.clone(), "--walls".into(), walls]);
+        sim_args.extend(["--fci".into(), host.clone(), format!("--walls={walls}")]);
         arm_args.extend(["--robot".into(), host.clone()]);
     }
     let common: Vec<&str> = common.iter().map(String::as_str).collect();
@@ -121,6 +130,7 @@ fn run() -> Result<bool, String> {
     let mut stages: std::collections::BTreeMap<String, Vec<f64>> = Default::default();
     let t0 = Instant::now();
     let mut failures_to_run = 0;
+    let mut lines = Vec::new();
     for ep in 0..a.episodes {
         let category = seen[(ep as usize / 2) % seen.len()];
         let task = if ep % 2 == 0 { Task::Pull } else { Task::Push };
@@ -140,9 +150,15 @@ fn run() -> Result<bool, String> {
         std::thread::sleep(Duration::from_millis(250));
         let end =
             sim.wait_for(Duration::from_secs(5), |r| r.episode == ep + 1 && r.stamp_ns > start_report.stamp_ns)?;
-        let mut line = serde_json::json!({"episode": ep, "category": category.name(), "task": task.name(), "seed": seed,
-                                          "displacement": end.displacement});
-        let success = match &report {
+        let mut line = EpisodeLine {
+            episode: ep,
+            category: category.name().into(),
+            task: task.name().into(),
+            seed,
+            displacement: end.displacement,
+            ..Default::default()
+        };
+        line.success = match &report {
             Some(r) => {
                 // Only an executed action can succeed (a camera move that bumps a part does not count).
                 let ok = r["arm"] == "done" && {
@@ -162,39 +178,41 @@ fn run() -> Result<bool, String> {
                         _ => false,
                     }
                 };
-                for (k, v) in r["ms"].as_object().into_iter().flatten() {
-                    if let Some(x) = v.as_f64() {
-                        stages.entry(k.clone()).or_default().push(x);
-                    }
+                let text = |k: &str| r[k].as_str().map(str::to_string);
+                line.arm = text("arm");
+                line.reason = text("reason");
+                line.contact = r["contact"].as_bool();
+                line.view = r["view"].as_u64().map(|v| v as u32);
+                line.retreat_error = text("retreat_error");
+                line.ms = r["ms"]
+                    .as_object()
+                    .into_iter()
+                    .flatten()
+                    .filter_map(|(k, v)| Some((k.clone(), v.as_f64()?)))
+                    .collect();
+                for (k, v) in &line.ms {
+                    stages.entry(k.clone()).or_default().push(*v);
                 }
-                line["arm"] = r["arm"].clone();
-                line["reason"] = r["reason"].clone();
-                line["contact"] = r["contact"].clone();
-                line["view"] = r["view"].clone();
-                line["retreat_error"] = r["retreat_error"].clone();
-                line["ms"] = r["ms"].clone();
                 ok
             }
             None => {
                 failures_to_run += 1;
-                line["error"] = serde_json::json!(String::from_utf8_lossy(&out.stderr).trim().to_string());
+                line.error = Some(String::from_utf8_lossy(&out.stderr).trim().to_string());
                 false
             }
         };
-        line["success"] = serde_json::json!(success);
-        successes += success as u64;
+        successes += line.success as u64;
         if a.json {
-            println!("{line}");
+            println!("{}", serde_json::to_string(&line).map_err(|e| e.to_string())?);
         } else {
-            println!(
-                "episode {ep}: {} {} seed {seed}: {} (displacement {:.4}) {}",
+            eprintln!(
+                "episode {ep}: {} {} seed {seed}: {}",
                 category.name(),
                 task.name(),
-                if success { "success" } else { "failure" },
-                end.displacement,
-                line.get("reason").and_then(|r| r.as_str()).unwrap_or("")
+                if line.success { "success" } else { "failure" }
             );
         }
+        lines.push(line);
     }
     let summary = serde_json::json!({
         "summary": {"episodes": a.episodes, "successes": successes,
@@ -205,6 +223,19 @@ fn run() -> Result<bool, String> {
                     "arm_link": if a.arm == "fci" { format!("FCI v5 at {host}") } else { "iceoryx2".to_string() },
                     "weights": weights.display().to_string(), "weights_trained": trained, "logs": a.logs.display().to_string()}
     });
-    println!("{summary}");
+    if a.json {
+        println!("{summary}");
+    } else {
+        print!("{}", summary::episode_table(&lines));
+        let s = &summary["summary"];
+        println!(
+            "{:.0} s; arm link {}; weights {}{}; logs in {}",
+            s["seconds"].as_f64().unwrap_or(0.0),
+            s["arm_link"].as_str().unwrap_or(""),
+            s["weights"].as_str().unwrap_or(""),
+            if trained { "" } else { " (untrained)" },
+            a.logs.display()
+        );
+    }
     Ok(failures_to_run == 0)
 }

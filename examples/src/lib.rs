@@ -10,6 +10,7 @@
 //! * [`processes`]: the deployed processes started against the simulator.
 //! * [`progress`]: a progress bar for long work, on a terminal only.
 //! * [`serve`]: the simulated world as hardware for the deployed processes.
+//! * [`summary`]: the main job's table and headline figures, for a person.
 
 pub mod collect;
 pub mod eval;
@@ -20,3 +21,4 @@ pub mod processes;
 pub mod progress;
 pub mod run;
 pub mod serve;
+pub mod summary;

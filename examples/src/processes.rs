@@ -22,6 +22,10 @@ pub fn bin_dir() -> PathBuf {
 
 /// The processes' binaries, brought up to date with this build's profile (`cargo run
 /// --example mock_loop` builds only the example).
+/// What `scripts/run.sh` builds, in one invocation: the same package and target set, so
+/// that cargo's feature unification is the same and this build compiles nothing after it.
+pub const BUILD_SET: [&str; 3] = ["--workspace", "--bins", "--examples"];
+
 pub fn ensure_built() -> Result<(), String> {
     // Always through cargo, which knows what is stale: binaries that merely exist may be
     // older than the code (a mock_loop once ran an arm built before the latest change).
@@ -29,7 +33,7 @@ pub fn ensure_built() -> Result<(), String> {
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let st = Command::new(cargo)
         .args(["build", "--profile", if profile == "debug" { "dev" } else { &profile }])
-        .args(["-p", "imagemanip-link", "-p", "imagemanip-runtime", "-p", "imagemanip-examples", "--bins"])
+        .args(BUILD_SET)
         .status()
         .map_err(|e| format!("cargo build: {e}"))?;
     if !st.success() {
@@ -43,10 +47,7 @@ pub fn binary(name: &str) -> Result<PathBuf, String> {
     if p.exists() {
         Ok(p)
     } else {
-        Err(format!(
-            "{} is not built: cargo build --release -p imagemanip-link -p imagemanip-runtime -p imagemanip-examples",
-            p.display()
-        ))
+        Err(format!("{} is not built: cargo build --release --workspace --bins --examples", p.display()))
     }
 }
 

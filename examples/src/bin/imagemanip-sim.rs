@@ -3,6 +3,7 @@
 //!   eval     many seeds: success per category and split (the paper's Tables I, II)
 //!   collect  training data (docs/DATA.md)
 //!   bench    render time and physics speed against the bars
+//!   summary  the main job's table and headline figures, from its report folder
 
 use clap::{Parser, Subcommand};
 use imagemanip_examples::collect::{self, CollectConfig};
@@ -143,8 +144,8 @@ enum Cmd {
         #[arg(long, value_name = "FILE", requires = "fci")]
         fci_capture: Option<PathBuf>,
         /// Virtual walls the robot enforces every tick: the box's min and max corners (m).
-        #[arg(long, value_name = "X0,Y0,Z0,X1,Y1,Z1", value_delimiter = ',', num_args = 6, requires = "fci")]
-        walls: Option<Vec<f64>>,
+        #[arg(long, value_name = "X0,Y0,Z0,X1,Y1,Z1", value_parser = walls, allow_hyphen_values = true, requires = "fci")]
+        walls: Option<([f64; 3], [f64; 3])>,
     },
     /// Our FCI client against the emulator for N s of 1 kHz torque control: commands on
     /// time, lost states, turnaround; JSON; --check applies the bars.
@@ -161,6 +162,12 @@ enum Cmd {
         #[arg(long)]
         check: bool,
     },
+    /// The main job's summary for a person: one row per episode of `DIR/episodes.jsonl`
+    /// (`mock_loop --json`) and the headline figures of the reports beside it.
+    Summary {
+        #[arg(value_name = "DIR")]
+        dir: PathBuf,
+    },
     /// Render time of a frame and physics speed in contact; JSON; --check applies the bars.
     Bench {
         #[arg(long, default_value_t = 200, value_parser = imagemanip_runtime::cli::between::<usize>(1, 1_000_000))]
@@ -172,6 +179,18 @@ enum Cmd {
         #[arg(long)]
         check: bool,
     },
+}
+
+/// The box of `--walls`: six finite numbers, each min below its max.
+fn walls(s: &str) -> Result<([f64; 3], [f64; 3]), String> {
+    let v: Vec<f64> =
+        s.split(',').map(|x| x.trim().parse::<f64>().map_err(|e| format!("'{x}': {e}"))).collect::<Result<_, _>>()?;
+    match v[..] {
+        [x0, y0, z0, x1, y1, z1] if v.iter().all(|x| x.is_finite()) && x0 < x1 && y0 < y1 && z0 < z1 => {
+            Ok(([x0, y0, z0], [x1, y1, z1]))
+        }
+        _ => Err(format!("{s}: six finite numbers X0,Y0,Z0,X1,Y1,Z1, each min below its max")),
+    }
 }
 
 fn frame_rate(s: &str) -> Result<f64, String> {
@@ -284,19 +303,21 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
             Ok(if n as u64 == episodes { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
         Cmd::Bench { frames, episodes, image, check } => bench(frames, episodes, image, check),
+        Cmd::Summary { dir } => {
+            use imagemanip_examples::summary;
+            let log = dir.join("episodes.jsonl");
+            if log.is_file() {
+                print!("{}", summary::episode_table(&summary::episodes(&log)?));
+            }
+            print!("{}", summary::headline(&dir)?);
+            Ok(ExitCode::SUCCESS)
+        }
         Cmd::FciBench { seconds, runs, host, vs_libfranka, check } => {
             let ok = imagemanip_examples::fci_bench::run(seconds, runs, host, vs_libfranka, check)?;
             Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
         Cmd::Serve { prefix, image, frame_hz, fci, fci_version, fault, fci_capture, walls } => {
             imagemanip_link::config::check_prefix(&prefix).map_err(|e| format!("--prefix {e}"))?;
-            let walls = match walls.as_deref() {
-                Some(&[x0, y0, z0, x1, y1, z1]) if [x0 < x1, y0 < y1, z0 < z1].iter().all(|&b| b) => {
-                    Some(([x0, y0, z0], [x1, y1, z1]))
-                }
-                Some(w) => return Err(format!("--walls {w:?}: six numbers, each min below its max")),
-                None => None,
-            };
             let fci = match fci {
                 Some(host) => {
                     let mut faults = imagemanip_fci::emulator::Faults::default();

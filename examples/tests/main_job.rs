@@ -1,0 +1,42 @@
+//! The main job as `scripts/run.sh` runs it: `mock_loop --arm fci` (the deployed
+//! processes, the arm over FCI version 5 against the simulated robot with its virtual
+//! walls), its JSON lines read back as the summary's type, and the summary printed.
+
+use imagemanip_examples::processes::bin_dir;
+use imagemanip_examples::summary;
+use std::process::Command;
+
+#[test]
+fn mock_loop_over_fci_reports_every_episode_and_the_summary_reads_them() {
+    let dir = std::env::temp_dir().join(format!("main-job-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let o = Command::new(bin_dir().join("examples").join("mock_loop"))
+        .args(["--episodes", "2", "--arm", "fci", "--json", "--no-build", "--logs"])
+        .arg(dir.join("logs"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(o.status.code(), Some(0), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::write(dir.join("episodes.jsonl"), stdout.as_bytes()).unwrap();
+    let episodes = summary::episodes(&dir.join("episodes.jsonl")).unwrap();
+    assert_eq!(episodes.len(), 2, "{stdout}");
+    for e in &episodes {
+        // Every episode ran to an arm outcome, with its decision timed.
+        assert!(e.error.is_none() && e.arm.is_some(), "{e:?}");
+        assert!(e.ms.get("decision_latency").is_some_and(|&v| v > 0.0), "{e:?}");
+    }
+    assert_eq!((episodes[0].task.as_str(), episodes[1].task.as_str()), ("pull", "push"));
+    let last: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    assert_eq!(last["summary"]["episodes"], 2, "{last}");
+    assert!(last["summary"]["arm_link"].as_str().unwrap().starts_with("FCI v5"), "{last}");
+
+    let o = Command::new(env!("CARGO_BIN_EXE_imagemanip-sim")).arg("summary").arg(&dir).output().unwrap();
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{table}{}", String::from_utf8_lossy(&o.stderr));
+    let rows: Vec<&str> = table.lines().collect();
+    assert_eq!(rows.len(), 4, "{table}");
+    assert!(rows[0].contains("decision ms") && rows[0].contains("what the arm did"), "{table}");
+    assert!(rows[1].contains("pull") && rows[2].contains("push"), "{table}");
+    assert!(rows[3].ends_with("of 2 episodes succeeded"), "{table}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
