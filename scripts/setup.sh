@@ -32,6 +32,13 @@ if ! "$venv/bin/python" -c "import panda_py.libfranka" >/dev/null 2>&1; then
     echo "== installing panda-python (libfranka 0.9.2) into $venv"
     "$venv/bin/pip" install --quiet --disable-pip-version-check "panda-python==1.1.1"
 fi
+# rerun-sdk at the rerun crate's version (Cargo.toml): its dataframe API (with
+# datafusion) reads episode recordings back in the tests, and its wheel carries the viewer.
+rerun_version=0.36.3
+if ! "$venv/bin/python" -c "import rerun, datafusion, sys; sys.exit(rerun.__version__ != '$rerun_version')" >/dev/null 2>&1; then
+    echo "== installing rerun-sdk $rerun_version (the recording reader and viewer) into $venv"
+    "$venv/bin/pip" install --quiet --disable-pip-version-check "rerun-sdk[datafusion]==$rerun_version"
+fi
 export IMAGEMANIP_PYTHON="$venv/bin/python"
 echo "oracle: $("$IMAGEMANIP_PYTHON" -c 'import onnxruntime, onnx, numpy; print("onnxruntime", onnxruntime.__version__, "onnx", onnx.__version__, "numpy", numpy.__version__)')"
 

@@ -22,11 +22,11 @@ fi
 echo "== the simulator without its renderer (physics only) still builds"
 cargo check -p imagemanip-sim --no-default-features --profile ci --quiet
 
-echo "== cargo test --workspace (profile ci: optimised, debug assertions on)"
+echo "== cargo test --workspace (profile ci: optimised, debug assertions on; with episode recordings, --features rerun)"
 log=$(mktemp)
 trap 'rm -f "$log"' EXIT
 set +e
-cargo test --workspace --profile ci 2>&1 | tee "$log"
+cargo test --workspace --profile ci --features imagemanip-examples/rerun 2>&1 | tee "$log"
 status=${PIPESTATUS[0]}
 set -e
 # cargo's own last line is the last crate's (often empty) doc-test block: close with

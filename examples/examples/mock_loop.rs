@@ -29,6 +29,8 @@ struct Args {
     /// Run the binaries as they are (a test, after cargo has built them) instead of
     /// bringing them up to date first.
     no_build: bool,
+    /// Record each episode for the Rerun viewer: DIR/episode-N.rrd (`imagemanip run --rerun`).
+    rerun: Option<PathBuf>,
 }
 
 fn args() -> Result<Args, String> {
@@ -40,6 +42,7 @@ fn args() -> Result<Args, String> {
         logs: PathBuf::from("runs/mock_loop"),
         arm: "sim".into(),
         no_build: false,
+        rerun: None,
     };
     let mut it = std::env::args().skip(1);
     while let Some(k) = it.next() {
@@ -49,6 +52,7 @@ fn args() -> Result<Args, String> {
             "--seed-base" => a.seed_base = val()?.parse().map_err(|e| format!("--seed-base: {e}"))?,
             "--config" => a.config = Some(val()?),
             "--logs" => a.logs = PathBuf::from(val()?),
+            "--rerun" => a.rerun = Some(PathBuf::from(val()?)),
             "--arm" => {
                 a.arm = val()?;
                 if a.arm != "sim" && a.arm != "fci" {
@@ -59,7 +63,7 @@ fn args() -> Result<Args, String> {
             "--no-build" => a.no_build = true,
             "-h" | "--help" => {
                 println!(
-                    "mock_loop [--episodes N] [--json] [--seed-base S] [--config FILE] [--logs DIR] [--arm sim|fci] [--no-build]"
+                    "mock_loop [--episodes N] [--json] [--seed-base S] [--config FILE] [--logs DIR] [--arm sim|fci] [--no-build] [--rerun DIR]"
                 );
                 std::process::exit(0);
             }
@@ -139,8 +143,13 @@ fn run() -> Result<bool, String> {
         let start_report = sim.reset(ep + 1, seed, cat_index, if task == Task::Push { 1 } else { 2 }, false)?;
         // Each episode starts from a recovered arm: an earlier episode's reflex is cleared
         // here, explicitly (the arm itself never recovers on its own).
-        let mut run_args: Vec<&str> = vec!["run", "--episodes", "1", "--recover", "--task", task.name()];
-        run_args.extend(&common);
+        let mut run_args: Vec<String> =
+            ["run", "--episodes", "1", "--recover", "--task", task.name()].map(String::from).to_vec();
+        run_args.extend(common.iter().map(|s| s.to_string()));
+        if let Some(dir) = &a.rerun {
+            std::fs::create_dir_all(dir).map_err(|e| format!("--rerun {}: {e}", dir.display()))?;
+            run_args.extend(["--rerun".to_string(), dir.join(format!("episode-{ep}.rrd")).display().to_string()]);
+        }
         let out =
             Command::new(binary("imagemanip")?).args(&run_args).output().map_err(|e| format!("imagemanip run: {e}"))?;
         let text = String::from_utf8_lossy(&out.stdout);

@@ -3,6 +3,7 @@
 
 use crate::model_policy::ModelPolicy;
 use crate::run::{episode, ModelOptions, PolicyKind, Report};
+use imagemanip_runtime::recording::Recording;
 use imagemanip_sim::episode::EpisodeSpec;
 use imagemanip_sim::{Category, Split, Task};
 use serde::Serialize;
@@ -23,6 +24,28 @@ pub struct EvalConfig {
     pub image: u32,
     /// Print each failed episode's report (JSON) on stderr.
     pub show_failures: bool,
+    /// Episodes recorded for the viewer.
+    pub rerun: Option<Recordings>,
+}
+
+/// Recordings of evaluated episodes: the failed ones, or `all`.
+#[derive(Clone, Debug)]
+pub struct Recordings {
+    pub dir: PathBuf,
+    pub all: bool,
+}
+
+/// One episode, recorded when asked: kept if it failed (or all are wanted), dropped if not.
+fn recorded_episode(cfg: &EvalConfig, spec: EpisodeSpec, model: Option<&mut ModelPolicy>) -> Result<Report, String> {
+    let Some(r) = &cfg.rerun else {
+        return episode(spec, cfg.policy, cfg.model, model, None, None);
+    };
+    let path = r.dir.join(format!("{}-{}-{}.rrd", spec.category.name(), spec.task.name(), spec.seed));
+    let mut rec = Recording::create(&path, "imagemanip-sim eval").map_err(|e| e.to_string())?;
+    let report = episode(spec, cfg.policy, cfg.model, model, None, Some(&mut rec));
+    let keep = r.all || !report.as_ref().is_ok_and(|r| r.success);
+    if keep { rec.finish() } else { rec.discard() }.map_err(|e| e.to_string())?;
+    report
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -84,7 +107,7 @@ pub fn run(cfg: &EvalConfig) -> Result<Table, String> {
                         .into_iter()
                         .map(|(category, task, seed)| {
                             let spec = EpisodeSpec { task, category, seed, long: cfg.long, image: cfg.image };
-                            let r = episode(spec, cfg.policy, cfg.model, model.as_mut(), None);
+                            let r = recorded_episode(cfg, spec, model.as_mut());
                             bar.inc(1);
                             (category, task, r)
                         })

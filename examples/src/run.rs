@@ -3,12 +3,15 @@
 //! what each stage took.
 
 use crate::images;
-use crate::model_policy::{absrel, ModelPolicy};
+use crate::model_policy::{absrel, intrinsics, pose, ModelPolicy};
 use imagemanip_hal::executor::Action;
 use imagemanip_hal::model::kinematics::from_column_major;
+use imagemanip_runtime::recording::{ArmSample, Recording, View};
+use imagemanip_sim::camera::Capture;
 use imagemanip_sim::episode::{Episode, EpisodeSpec};
 use imagemanip_sim::policy;
 use imagemanip_sim::scene::Rng;
+use imagemanip_sim::world::Trace;
 use imagemanip_sim::Split;
 use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion};
 use rand::{RngExt, SeedableRng};
@@ -108,18 +111,42 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-/// Run one episode. `out`: a folder for the views and maps (PNG).
+fn view<'a>(c: &'a Capture) -> View<'a> {
+    let k = c.info.intrinsics;
+    View { rgb: &c.rgb, width: k.width, height: k.height, k: intrinsics(c), pose: pose(c) }
+}
+
+/// The arm's trajectory as the world traced it, from the episode's start.
+fn record_trace(rec: &mut Recording, trace: &Trace) -> Result<(), String> {
+    let t0 = trace.samples.first().map_or(0.0, |s| s.time.as_secs_f64());
+    for s in &trace.samples {
+        let t = s.time.as_secs_f64() - t0;
+        rec.arm(&ArmSample { t, q: &s.q, o_t_ee: &s.O_T_EE, o_f_ext_hat_k: &s.O_F_ext_hat_K })
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+/// Run one episode. `out`: a folder for the views and maps (PNG); `rec`: a recording
+/// for the viewer.
 pub fn episode(
     spec: EpisodeSpec,
     kind: PolicyKind,
     opts: ModelOptions,
     model: Option<&mut ModelPolicy>,
     out: Option<&Path>,
+    mut rec: Option<&mut Recording>,
 ) -> Result<Report, String> {
     let mut st = StageMs::default();
     let t = Instant::now();
     let mut e = Episode::new(spec).map_err(|e| e.to_string())?;
     st.setup = ms(t);
+    if let Some(r) = rec.as_deref_mut() {
+        // One episode per recording: episode 0 on its timeline.
+        r.episode(0).map_err(|e| e.to_string())?;
+        // 100 Hz of the 1 kHz loop: the motion's shape, at a tenth of the samples.
+        e.world.borrow_mut().trace = Some(Trace::every(10));
+    }
     if let Some(dir) = out {
         std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     }
@@ -130,6 +157,9 @@ pub fn episode(
         let k = view1.info.intrinsics;
         images::rgb_png(&dir.join("view1.png"), &view1.rgb, k.width, k.height)?;
         images::labels_png(&dir.join("labels1.png"), &view1.labels, k.width, k.height)?;
+    }
+    if let Some(r) = rec.as_deref_mut() {
+        r.view(1, &view(&view1)).map_err(|e| e.to_string())?;
     }
     let mut rng = Rng::seed_from_u64(spec.seed ^ 0xAC7_10F);
     let cam1 = from_column_major(&view1.info.o_t_cam).ok_or("view 1's camera pose is not rigid")?;
@@ -151,6 +181,11 @@ pub fn episode(
             st.prior = ms(t);
             if let Some(dir) = out {
                 maps(dir, "1", m, &view1, g.p1)?;
+            }
+            if let Some(r) = rec.as_deref_mut() {
+                let hw = [m.size as usize; 2];
+                r.maps(1, hw, m.pipe.depth(), m.pipe.affordance(), g.p1).map_err(|e| e.to_string())?;
+                r.prior(&g).map_err(|e| e.to_string())?;
             }
             let t = Instant::now();
             let next = opts.next_view;
@@ -200,6 +235,13 @@ pub fn episode(
                 images::rgb_png(&dir.join("view2.png"), &v2.rgb, k.width, k.height)?;
                 maps(dir, "2", m, v2, act.pixel)?;
             }
+            if let Some(r) = rec.as_deref_mut() {
+                let (hw, (d, a)) = ([m.size as usize; 2], (m.pipe.depth(), m.pipe.affordance()));
+                r.candidates(m.candidates(), &g.k, hw, next_view).map_err(|e| e.to_string())?;
+                r.view(2, &view(v2)).map_err(|e| e.to_string())?;
+                r.maps(2, hw, d, a, act.pixel).map_err(|e| e.to_string())?;
+                r.fused_depth(d, a, hw, &g.k, &pose(&view1)).map_err(|e| e.to_string())?;
+            }
             if view2.is_some() {
                 // The approach starts from the global view's pose whatever the second
                 // view was: from a close-up pose it can sweep the arm into the object.
@@ -220,6 +262,10 @@ pub fn episode(
     // How far the camera is from the global view's pose as the approach starts.
     let approach_offset_m =
         (kind == PolicyKind::Model).then(|| (e.camera_pose().translation.vector - cam1.translation.vector).norm());
+    if let (Some(r), Some(a)) = (rec.as_deref_mut(), &action) {
+        let label = format!("{kind:?} {}", spec.task.name()).to_lowercase();
+        r.action(&a.contact, &a.rotation, &label).map_err(|e| e.to_string())?;
+    }
     let t = Instant::now();
     let result = match action {
         Some(a) => e.execute(&a).map_err(|e| e.to_string())?.1,
@@ -233,6 +279,11 @@ pub fn episode(
         },
     };
     st.execute = ms(t);
+    if let Some(r) = rec {
+        if let Some(trace) = e.world.borrow_mut().trace.take() {
+            record_trace(r, &trace)?;
+        }
+    }
     Ok(Report {
         category: spec.category.name(),
         split: spec.category.split(),

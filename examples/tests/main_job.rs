@@ -10,11 +10,12 @@ use std::process::Command;
 fn mock_loop_over_fci_reports_every_episode_and_the_summary_reads_them() {
     let dir = std::env::temp_dir().join(format!("main-job-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let o = Command::new(bin_dir().join("examples").join("mock_loop"))
-        .args(["--episodes", "2", "--arm", "fci", "--json", "--no-build", "--logs"])
-        .arg(dir.join("logs"))
-        .output()
-        .unwrap();
+    let mut mock_loop = Command::new(bin_dir().join("examples").join("mock_loop"));
+    mock_loop.args(["--episodes", "2", "--arm", "fci", "--json", "--no-build", "--logs"]).arg(dir.join("logs"));
+    if cfg!(feature = "rerun") {
+        mock_loop.arg("--rerun").arg(dir.join("rrd"));
+    }
+    let o = mock_loop.output().unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert_eq!(o.status.code(), Some(0), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
     std::fs::write(dir.join("episodes.jsonl"), stdout.as_bytes()).unwrap();
@@ -38,5 +39,38 @@ fn mock_loop_over_fci_reports_every_episode_and_the_summary_reads_them() {
     assert!(rows[0].contains("decision ms") && rows[0].contains("what the arm did"), "{table}");
     assert!(rows[1].contains("pull") && rows[2].contains("push"), "{table}");
     assert!(rows[3].ends_with("of 2 episodes succeeded"), "{table}");
+    #[cfg(feature = "rerun")]
+    recordings_of_the_deployed_run(&dir.join("rrd"));
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// `imagemanip run --rerun`: each episode's views, maps, candidates, action and the
+/// arm's states as the runtime received them, read back with rerun-sdk.
+#[cfg(feature = "rerun")]
+fn recordings_of_the_deployed_run(dir: &std::path::Path) {
+    for ep in 0..2 {
+        let rrd = dir.join(format!("episode-{ep}.rrd"));
+        let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/read_recording.py");
+        let python = std::env::var_os("IMAGEMANIP_PYTHON")
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python"));
+        let o = Command::new(python).arg(script).arg(&rrd).output().unwrap();
+        assert!(o.status.success(), "{}: {}", rrd.display(), String::from_utf8_lossy(&o.stderr));
+        let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        let e = &r["entities"];
+        for (entity, component) in [
+            ("/world/view1/rgb", "Image:buffer"),
+            ("/world/view2/rgb", "Image:buffer"),
+            ("/maps/d2", "DepthImage:buffer"),
+            ("/maps/a2", "Image:buffer"),
+            ("/world/contact", "Points3D:positions"),
+            ("/world/gripper", "Transform3D:mat3x3"),
+        ] {
+            assert_eq!(e[entity][component], 1, "{entity} in {}: {r}", rrd.display());
+        }
+        assert_eq!(e["/world/candidates/centres"]["Points3D:positions"], 9, "{r}");
+        // The arm's states during the episode's motions (the runtime polls every few ms).
+        let arm = &r["arm"];
+        assert!(arm["q"].as_u64().unwrap() > 100 && arm["q_width"] == serde_json::json!([7]), "{r}");
+    }
 }

@@ -19,4 +19,5 @@ pub mod npy;
 pub mod pipeline;
 pub mod plan;
 pub mod prior;
+pub mod recording;
 pub mod viz;

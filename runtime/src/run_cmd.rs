@@ -17,6 +17,7 @@ use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::SingleViewPlan;
+use imagemanip_runtime::recording::{ArmSample, Recording, RecordingError, View};
 use nalgebra::{Matrix4, Vector3};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -40,6 +41,31 @@ pub struct RunArgs {
     /// after a reflex the arm refuses motions until someone decides this.
     #[arg(long)]
     recover: bool,
+    /// Record every episode for the Rerun viewer (views, maps, candidates, action, the
+    /// arm's trajectory); needs a build with `--features rerun`.
+    #[arg(long, value_name = "FILE.rrd")]
+    rerun: Option<PathBuf>,
+}
+
+/// A view as captured, copied out of shared memory for the recording.
+struct Captured {
+    rgb: Vec<u8>,
+    width: u32,
+    height: u32,
+    k: Intrinsics,
+    pose: Matrix4<f64>,
+}
+
+impl Captured {
+    fn of(h: &FrameHeader, px: &[u8], k: Intrinsics, pose: Matrix4<f64>) -> Self {
+        let (w, stride) = (h.width as usize, h.stride as usize);
+        let rgb = (0..h.height as usize).flat_map(|y| &px[y * stride..y * stride + 3 * w]).copied().collect();
+        Self { rgb, width: h.width, height: h.height, k, pose }
+    }
+
+    fn view(&self) -> View<'_> {
+        View { rgb: &self.rgb, width: self.width, height: self.height, k: self.k, pose: self.pose }
+    }
 }
 
 struct Io {
@@ -63,6 +89,9 @@ struct Io {
     bad_frames: u32,
     /// A STOP was sent for SIGTERM/SIGINT.
     stopped_for_signal: bool,
+    /// `--rerun`: the recording, and when the current episode began (its arm time 0).
+    recording: Option<Recording>,
+    episode_start_ns: u64,
 }
 
 /// The arm process ends a motion when its robot's states stop for 20 ms, and stops
@@ -77,6 +106,17 @@ const STOP_CONFIRM: Duration = Duration::from_secs(1);
 const MAX_BAD_FRAMES: u32 = 30;
 
 impl Io {
+    /// Log to the recording; a recording that fails is closed with a warning, and the
+    /// robot goes on (it is for people looking at the run, not for the robot).
+    fn record(&mut self, f: impl FnOnce(&mut Recording) -> Result<(), RecordingError>) {
+        if let Some(r) = self.recording.as_mut() {
+            if let Err(e) = f(r) {
+                eprintln!("imagemanip run: warning: recording ended: {e}");
+                self.recording = None;
+            }
+        }
+    }
+
     fn beat(&mut self) {
         if self.last_beat.elapsed() >= Duration::from_millis(50) {
             let _ = self.heartbeat.send(Heartbeat { layout: LAYOUT, pid: std::process::id(), stamp_ns: now_ns() });
@@ -218,6 +258,8 @@ impl Io {
             if let Some(s) = self.arm_state.latest().map_err(|e| e.to_string())? {
                 self.last_arm = Instant::now();
                 self.arm_measured_ns = self.arm_measured_ns.max(s.stamp_ns);
+                let t = s.stamp_ns.saturating_sub(self.episode_start_ns) as f64 / 1e9;
+                self.record(|r| r.arm(&ArmSample { t, q: &s.q, o_t_ee: &s.O_T_EE, o_f_ext_hat_k: &s.O_F_ext_hat_K }));
             } else if self.last_arm.elapsed() > self.arm_deadline {
                 let dropped = match self.arm_state.rejected() {
                     Some((_, why)) => format!(" ({} malformed states dropped: {why})", self.arm_state.malformed()),
@@ -270,7 +312,12 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
     let weights = config.resolve(&config.runtime.weights);
     let w8 = imagemanip_weights::load(&weights, false).map_err(|e| format!("{}: {e}", weights.display()))?;
     let plan = SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, config.runtime.threads)?;
+    let [h, w] = w8.config.input_hw;
     drop(w8);
+    let recording = match &a.rerun {
+        Some(path) => Some(Recording::create(path, "imagemanip run").map_err(|e| e.to_string())?),
+        None => None,
+    };
     let mut pipe = Pipeline::new(plan, 5.0);
     let e = |x: LinkError| x.to_string();
     let links = Links::new(&config.prefix, "runtime").map_err(e)?;
@@ -290,7 +337,25 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
         camera: None,
         bad_frames: 0,
         stopped_for_signal: false,
+        recording,
+        episode_start_ns: 0,
     };
+    let result = episodes(&mut io, &mut pipe, &config, &a, primitive, [h, w]);
+    // The recording is closed whatever ended the run: the file is whole.
+    if let Some(r) = io.recording.take() {
+        r.finish().map_err(|e| e.to_string())?;
+    }
+    result
+}
+
+fn episodes(
+    io: &mut Io,
+    pipe: &mut Pipeline,
+    config: &Config,
+    a: &RunArgs,
+    primitive: u32,
+    hw: [usize; 2],
+) -> Result<(), String> {
     if a.recover {
         let id = io.send(ArmGoal { kind: GOAL_RECOVER, ..ArmGoal::default() });
         let s = io.outcome(id, Duration::from_secs(10))?;
@@ -303,7 +368,7 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
     // peer) is reported, and the next one runs; the process ends only on a signal.
     let mut ended = Vec::new();
     for episode in 0..a.episodes {
-        match run_episode(&mut io, &mut pipe, &config, &a, primitive, episode) {
+        match run_episode(io, pipe, config, a, primitive, episode, hw) {
             Ok(report) => println!("{report}"),
             // The signal may have ended a wait with an error before any check saw it:
             // then the arm is stopped here.
@@ -335,14 +400,26 @@ fn run_episode(
     a: &RunArgs,
     primitive: u32,
     episode: u64,
+    hw: [usize; 2],
 ) -> Result<serde_json::Value, String> {
     let started = now_ns();
     let t = Instant::now();
+    let recording = io.recording.is_some();
+    io.episode_start_ns = started;
+    io.record(|r| r.episode(episode));
     // View 1 and the prior, on the frame in shared memory.
-    let (g, capture1, view1_pose) = io.frame(started, |h, px| {
+    let (g, capture1, view1_pose, view1) = io.frame(started, |h, px| {
         let (k, pose, f) = frame_of(h, px)?;
-        pipe.global_prior(&f, &k, &pose).map(|g| (g, h.capture_ns, h.o_t_cam)).map_err(|e| e.to_string())
+        let captured = recording.then(|| Captured::of(h, px, k, pose));
+        pipe.global_prior(&f, &k, &pose).map(|g| (g, h.capture_ns, h.o_t_cam, captured)).map_err(|e| e.to_string())
     })??;
+    if let Some(v) = &view1 {
+        io.record(|r| {
+            r.view(1, &v.view())?;
+            r.maps(1, hw, pipe.depth(), pipe.affordance(), g.p1)?;
+            r.prior(&g)
+        });
+    }
     let prior_ms = ms(t);
     let capture_age_ms = (now_ns().saturating_sub(capture1)) as f64 / 1e6;
     let t = Instant::now();
@@ -377,12 +454,24 @@ fn run_episode(
     };
     // View 2 (captured after the move), refine, act.
     let t = Instant::now();
-    let (act, capture2) = io.frame(after, |h, px| {
+    let (act, capture2, view2) = io.frame(after, |h, px| {
         let (k, pose, f) = frame_of(h, px)?;
+        let captured = recording.then(|| Captured::of(h, px, k, pose));
         pipe.refine(&f, &k, &pose).map_err(|e| e.to_string())?;
-        pipe.act(config.runtime.seed + episode).map(|a| (a, h.capture_ns)).map_err(|e| e.to_string())
+        pipe.act(config.runtime.seed + episode).map(|a| (a, h.capture_ns, captured)).map_err(|e| e.to_string())
     })??;
     let refine_act_ms = ms(t);
+    if let (Some(v1), Some(v2)) = (&view1, &view2) {
+        let (d, aff) = (pipe.depth(), pipe.affordance());
+        io.record(|r| {
+            r.candidates(pipe.candidates(), &g.k, hw, view)?;
+            r.view(2, &v2.view())?;
+            r.maps(2, hw, d, aff, act.pixel)?;
+            // D2 is a map of view 1 (fusion keeps view 1's tokens).
+            r.fused_depth(d, aff, hw, &g.k, &v1.pose)?;
+            r.action(&act.point, &act.rotation, &format!("critic {:.3}", act.score))
+        });
+    }
     let decided = now_ns();
     let mut rotation = [0.0; 9];
     rotation.copy_from_slice(act.rotation.as_slice());

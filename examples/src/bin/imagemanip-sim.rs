@@ -10,6 +10,7 @@ use imagemanip_examples::collect::{self, CollectConfig};
 use imagemanip_examples::eval::{self, EvalConfig};
 use imagemanip_examples::model_policy::ModelPolicy;
 use imagemanip_examples::run::{self, DepthSource, ModelOptions, NextView, PolicyKind};
+use imagemanip_runtime::recording::Recording;
 use imagemanip_sim::episode::{Episode, EpisodeSpec};
 use imagemanip_sim::{policy, Category, Task};
 use std::path::PathBuf;
@@ -68,6 +69,10 @@ enum Cmd {
         /// Print the JSON object only (this is the default output; kept for scripts).
         #[arg(long)]
         json: bool,
+        /// Record the episode for the Rerun viewer (views, maps, candidates, action,
+        /// trajectory); needs a build with `--features rerun`.
+        #[arg(long, value_name = "FILE.rrd")]
+        rerun: Option<PathBuf>,
     },
     /// Many seeds per category and task; a success table per category and split.
     Eval {
@@ -101,6 +106,13 @@ enum Cmd {
         /// Print each failed episode's report on stderr.
         #[arg(long)]
         failures: bool,
+        /// Record the failed episodes for the Rerun viewer, one DIR/CATEGORY-TASK-SEED.rrd
+        /// each; needs a build with `--features rerun`.
+        #[arg(long, value_name = "DIR")]
+        rerun: Option<PathBuf>,
+        /// With --rerun: record every episode, not only the failed ones.
+        #[arg(long, requires = "rerun")]
+        rerun_all: bool,
     },
     /// Training data: views, ground-truth depth, poses, actions, outcomes.
     Collect {
@@ -227,6 +239,7 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
             out,
             image,
             json: _,
+            rerun,
         } => {
             let mut model = match (policy, &weights) {
                 (PolicyKind::Model, Some(w)) => Some(ModelPolicy::load(w, threads)?),
@@ -236,9 +249,20 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
             let image = model.as_ref().map_or(image, |m| m.size);
             let out = out.unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-{seed}", category.name(), task.name())));
             let spec = EpisodeSpec { task, category, seed, long, image };
-            let r = run::episode(spec, policy, ModelOptions { next_view, depth }, model.as_mut(), Some(&out))?;
+            let mut rec = match &rerun {
+                Some(path) => Some(Recording::create(path, "imagemanip-sim episode").map_err(|e| e.to_string())?),
+                None => None,
+            };
+            let opts = ModelOptions { next_view, depth };
+            let r = run::episode(spec, policy, opts, model.as_mut(), Some(&out), rec.as_mut())?;
+            if let Some(rec) = rec {
+                rec.finish().map_err(|e| e.to_string())?;
+            }
             let mut v = serde_json::to_value(&r).map_err(|e| e.to_string())?;
             v["out"] = serde_json::json!(out.display().to_string());
+            if let Some(path) = &rerun {
+                v["rerun"] = serde_json::json!(path.display().to_string());
+            }
             println!("{v}");
             Ok(ExitCode::SUCCESS)
         }
@@ -256,7 +280,16 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
             image,
             json,
             failures,
+            rerun,
+            rerun_all,
         } => {
+            if let Some(dir) = &rerun {
+                std::fs::create_dir_all(dir).map_err(|e| format!("--rerun {}: {e}", dir.display()))?;
+                // Refuse early, not after the first episode, in a build without recordings.
+                if !cfg!(feature = "rerun") {
+                    return Err(imagemanip_runtime::recording::RecordingError::NotBuilt.to_string());
+                }
+            }
             let image = match (&weights, policy) {
                 (Some(w), PolicyKind::Model) => ModelPolicy::load(w, 1)?.size,
                 _ => image,
@@ -273,6 +306,7 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
                 long,
                 image,
                 show_failures: failures,
+                rerun: rerun.map(|dir| eval::Recordings { dir, all: rerun_all }),
             };
             let t = eval::run(&cfg)?;
             if json {

@@ -88,8 +88,27 @@ pub struct World {
     /// A force (base frame) applied at the TCP every tick: for tests of the estimate
     /// and for fault injection.
     pub tcp_force: Vector3<f64>,
+    /// While set, the arm's state every `Trace::every` ticks: an episode's trajectory,
+    /// for its recording.
+    pub trace: Option<Trace>,
     #[cfg(feature = "render")]
     renderer: Option<mujoco_rs::renderer::MjRenderer>,
+}
+
+/// The arm's states, sampled every `every` control ticks.
+#[derive(Clone, Debug)]
+pub struct Trace {
+    pub every: u64,
+    pub samples: Vec<RobotState>,
+}
+
+impl Trace {
+    /// A bound on its memory: ten minutes at 100 Hz (about 1 KB a sample).
+    pub const MAX_SAMPLES: usize = 60_000;
+
+    pub fn every(ticks: u64) -> Self {
+        Self { every: ticks.max(1), samples: Vec::new() }
+    }
 }
 
 fn id(model: &MjModel, kind: MjtObjBase, name: &str) -> Result<usize, SimError> {
@@ -119,6 +138,7 @@ impl World {
             part_initial: 0.0,
             ticks: 0,
             tcp_force: Vector3::zeros(),
+            trace: None,
             #[cfg(feature = "render")]
             renderer: None,
         };
@@ -262,6 +282,12 @@ impl World {
         let (q, dq) = (self.q(), self.dq());
         let tau_ext = self.observer.update(&self.panda, &q, &dq, &self.tau_j);
         self.wrench = wrench(&self.panda, &q, &tau_ext);
+        if self.trace.as_ref().is_some_and(|t| self.ticks % t.every == 0 && t.samples.len() < Trace::MAX_SAMPLES) {
+            let s = self.sense();
+            if let Some(t) = self.trace.as_mut() {
+                t.samples.push(s);
+            }
+        }
     }
 
     /// `ticks` of an idle arm holding `q_hold` (the robot between motions).
