@@ -179,9 +179,10 @@ pub fn episode(
             let g = m.global(&view1, truth)?;
             absrel_d1 = absrel(m.pipe.depth(), &view1.depth);
             st.prior = ms(t);
-            if let Some(dir) = out {
-                maps(dir, "1", m, &view1, g.p1)?;
-            }
+            let maps1 = match out {
+                Some(dir) => Some(maps(dir, "1", m, &view1, g.p1)?),
+                None => None,
+            };
             if let Some(r) = rec.as_deref_mut() {
                 let hw = [m.size as usize; 2];
                 r.maps(1, hw, m.pipe.depth(), m.pipe.affordance(), g.p1).map_err(|e| e.to_string())?;
@@ -230,10 +231,11 @@ pub fn episode(
             // D2 is a map of view 1 (fusion keeps view 1's tokens).
             absrel_d2 = absrel(m.pipe.depth(), &view1.depth);
             st.refine_act = ms(t);
-            if let Some(dir) = out {
+            if let (Some(dir), Some(maps1)) = (out, maps1) {
                 let k = v2.info.intrinsics;
                 images::rgb_png(&dir.join("view2.png"), &v2.rgb, k.width, k.height)?;
-                maps(dir, "2", m, v2, act.pixel)?;
+                let maps2 = maps(dir, "2", m, &view1, act.pixel)?;
+                sheet(dir, m.size as usize, (&view1, v2), maps1, maps2, &act, &g.k)?;
             }
             if let Some(r) = rec.as_deref_mut() {
                 let (hw, (d, a)) = ([m.size as usize; 2], (m.pipe.depth(), m.pipe.affordance()));
@@ -307,22 +309,55 @@ pub fn episode(
     })
 }
 
-/// D and A of view `n` as pictures, the chosen pixel marked.
+/// D and A of view `n` as pictures (written as dN.png, aN.png), the chosen pixel marked.
+/// Both are maps of view 1 (fusion keeps view 1's tokens): A is drawn over view 1.
 fn maps(
     dir: &Path,
     n: &str,
     m: &ModelPolicy,
-    view: &imagemanip_sim::camera::Capture,
+    view1: &Capture,
     p: (usize, usize),
-) -> Result<(), String> {
+) -> Result<[image::RgbImage; 2], String> {
     let s = m.size as usize;
+    let base = network_sized(view1, s)?;
+    let d = imagemanip_runtime::viz::depth_image(m.pipe.depth(), s, s, p);
+    let a = imagemanip_runtime::viz::affordance_image(m.pipe.affordance(), &base, p);
+    imagemanip_runtime::viz::save_png(&d, &dir.join(format!("d{n}.png")))?;
+    imagemanip_runtime::viz::save_png(&a, &dir.join(format!("a{n}.png")))?;
+    Ok([d, a])
+}
+
+/// A view at the network's size.
+fn network_sized(view: &Capture, s: usize) -> Result<image::RgbImage, String> {
     let k = view.info.intrinsics;
     let base = image::RgbImage::from_raw(k.width, k.height, view.rgb.clone()).ok_or("view size")?;
-    let base = if k.width as usize == s {
+    Ok(if k.width as usize == s {
         base
     } else {
         image::imageops::resize(&base, s as u32, s as u32, image::imageops::FilterType::Triangle)
+    })
+}
+
+/// `sheet.png`: view 1, D1, A1 above view 2, D2, A2, with the action's contact and its
+/// approach axis (10 cm, projected into view 1) drawn on A2.
+fn sheet(
+    dir: &Path,
+    s: usize,
+    (view1, view2): (&Capture, &Capture),
+    maps1: [image::RgbImage; 2],
+    maps2: [image::RgbImage; 2],
+    act: &imagemanip_runtime::pipeline::Action,
+    k: &imagemanip_runtime::geometry::Intrinsics,
+) -> Result<(), String> {
+    let [d1, a1] = maps1;
+    let [d2, mut a2] = maps2;
+    let cam1 = pose(view1).try_inverse().ok_or("view 1's pose is not invertible")?;
+    let pixel = |x: &nalgebra::Vector3<f64>| {
+        let c = cam1.transform_point(&(*x).into());
+        (k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy)
     };
-    imagemanip_runtime::viz::depth_png(m.pipe.depth(), s, s, p, &dir.join(format!("d{n}.png")))?;
-    imagemanip_runtime::viz::affordance_png(m.pipe.affordance(), &base, p, &dir.join(format!("a{n}.png")))
+    let up: nalgebra::Vector3<f64> = act.rotation.column(2).into();
+    imagemanip_runtime::viz::line(&mut a2, pixel(&act.point), pixel(&(act.point + 0.1 * up)), [255, 255, 255]);
+    let rows = [vec![network_sized(view1, s)?, d1, a1], vec![network_sized(view2, s)?, d2, a2]];
+    imagemanip_runtime::viz::save_png(&imagemanip_runtime::viz::sheet(&rows), &dir.join("sheet.png"))
 }

@@ -25,7 +25,8 @@ pub fn mark(img: &mut image::RgbImage, (v, u): (usize, usize)) {
     }
 }
 
-pub fn depth_png(d: &[f32], h: usize, w: usize, p: (usize, usize), path: &Path) -> Result<(), String> {
+/// Depth on the ramp (near dark, far bright), the pixel `p` (row, column) marked.
+pub fn depth_image(d: &[f32], h: usize, w: usize, p: (usize, usize)) -> image::RgbImage {
     let finite = d.iter().filter(|v| v.is_finite());
     let (lo, hi) = finite.fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
     let span = (hi - lo).max(1e-6);
@@ -33,7 +34,46 @@ pub fn depth_png(d: &[f32], h: usize, w: usize, p: (usize, usize), path: &Path) 
         image::Rgb(ramp((d[y as usize * w + x as usize] - lo) / span))
     });
     mark(&mut img, p);
-    save_png(&img, path)
+    img
+}
+
+pub fn depth_png(d: &[f32], h: usize, w: usize, p: (usize, usize), path: &Path) -> Result<(), String> {
+    save_png(&depth_image(d, h, w, p), path)
+}
+
+/// A line from `a` to `b` (column, row; either may lie outside), in `colour`.
+pub fn line(img: &mut image::RgbImage, a: (f64, f64), b: (f64, f64), colour: [u8; 3]) {
+    let n = (b.0 - a.0).abs().max((b.1 - a.1).abs()).ceil().clamp(1.0, 4096.0) as usize;
+    for i in 0..=n {
+        let t = i as f64 / n as f64;
+        let (x, y) = (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
+        if x >= 0.0 && y >= 0.0 && (x as u32) < img.width() && (y as u32) < img.height() {
+            img.put_pixel(x as u32, y as u32, image::Rgb(colour));
+        }
+    }
+}
+
+/// Pictures of one size side by side, one row per slice, on a dark ground.
+pub fn sheet(rows: &[Vec<image::RgbImage>]) -> image::RgbImage {
+    const GAP: u32 = 4;
+    let (w, h) = rows.iter().flatten().next().map_or((1, 1), |i| (i.width(), i.height()));
+    let cols = rows.iter().map(Vec::len).max().unwrap_or(1) as u32;
+    let mut out = image::RgbImage::from_pixel(
+        cols * (w + GAP) + GAP,
+        rows.len() as u32 * (h + GAP) + GAP,
+        image::Rgb([24, 24, 24]),
+    );
+    for (r, row) in rows.iter().enumerate() {
+        for (c, img) in row.iter().enumerate() {
+            image::imageops::overlay(
+                &mut out,
+                img,
+                (GAP + c as u32 * (w + GAP)) as i64,
+                (GAP + r as u32 * (h + GAP)) as i64,
+            );
+        }
+    }
+    out
 }
 
 /// A PNG written whole or not at all.
@@ -45,6 +85,10 @@ pub fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), String> {
 
 /// The affordance as a heat map blended over the (network-sized) image.
 pub fn affordance_png(a: &[f32], base: &image::RgbImage, p: (usize, usize), path: &Path) -> Result<(), String> {
+    save_png(&affordance_image(a, base, p), path)
+}
+
+pub fn affordance_image(a: &[f32], base: &image::RgbImage, p: (usize, usize)) -> image::RgbImage {
     let (w, h) = (base.width() as usize, base.height() as usize);
     let mut img = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
         let t = a[y as usize * w + x as usize];
@@ -54,5 +98,5 @@ pub fn affordance_png(a: &[f32], base: &image::RgbImage, p: (usize, usize), path
         image::Rgb([0, 1, 2].map(|k| (g[k] as f32 * (1.0 - alpha) + heat[k] as f32 * alpha) as u8))
     });
     mark(&mut img, p);
-    save_png(&img, path)
+    img
 }
