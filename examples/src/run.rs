@@ -116,9 +116,13 @@ fn view<'a>(c: &'a Capture) -> View<'a> {
     View { rgb: &c.rgb, width: k.width, height: k.height, k: intrinsics(c), pose: pose(c) }
 }
 
-/// The arm's trajectory as the world traced it, from the episode's start.
-fn record_trace(rec: &mut Recording, trace: &Trace) -> Result<(), String> {
-    let t0 = trace.samples.first().map_or(0.0, |s| s.time.as_secs_f64());
+/// The simulator's clock (s).
+fn sim_time(e: &Episode) -> f64 {
+    e.world.borrow().sense().time.as_secs_f64()
+}
+
+/// The arm's trajectory as the world traced it; `t0`: the episode's start.
+fn record_trace(rec: &mut Recording, trace: &Trace, t0: f64) -> Result<(), String> {
     for s in &trace.samples {
         let t = s.time.as_secs_f64() - t0;
         rec.arm(&ArmSample { t, q: &s.q, o_t_ee: &s.O_T_EE, o_f_ext_hat_k: &s.O_F_ext_hat_K })
@@ -141,6 +145,7 @@ pub fn episode(
     let t = Instant::now();
     let mut e = Episode::new(spec).map_err(|e| e.to_string())?;
     st.setup = ms(t);
+    let t0 = sim_time(&e);
     if let Some(r) = rec.as_deref_mut() {
         // One episode per recording: episode 0 on its timeline.
         r.episode(0).map_err(|e| e.to_string())?;
@@ -159,6 +164,7 @@ pub fn episode(
         images::labels_png(&dir.join("labels1.png"), &view1.labels, k.width, k.height)?;
     }
     if let Some(r) = rec.as_deref_mut() {
+        r.at(sim_time(&e) - t0);
         r.view(1, &view(&view1)).map_err(|e| e.to_string())?;
     }
     let mut rng = Rng::seed_from_u64(spec.seed ^ 0xAC7_10F);
@@ -238,6 +244,7 @@ pub fn episode(
                 sheet(dir, m.size as usize, (&view1, v2), maps1, maps2, &act, &g.k)?;
             }
             if let Some(r) = rec.as_deref_mut() {
+                r.at(sim_time(&e) - t0);
                 let (hw, (d, a)) = ([m.size as usize; 2], (m.pipe.depth(), m.pipe.affordance()));
                 r.candidates(m.candidates(), &g.k, hw, next_view).map_err(|e| e.to_string())?;
                 r.view(2, &view(v2)).map_err(|e| e.to_string())?;
@@ -283,7 +290,7 @@ pub fn episode(
     st.execute = ms(t);
     if let Some(r) = rec {
         if let Some(trace) = e.world.borrow_mut().trace.take() {
-            record_trace(r, &trace)?;
+            record_trace(r, &trace, t0)?;
         }
     }
     Ok(Report {

@@ -61,8 +61,8 @@ fn recordings_of_the_deployed_run(dir: &std::path::Path) {
         for (entity, component) in [
             ("/world/view1/rgb", "Image:buffer"),
             ("/world/view2/rgb", "Image:buffer"),
-            ("/maps/d2", "DepthImage:buffer"),
-            ("/maps/a2", "Image:buffer"),
+            ("/D2", "DepthImage:buffer"),
+            ("/A2", "Image:buffer"),
             ("/world/contact", "Points3D:positions"),
             ("/world/gripper", "Transform3D:mat3x3"),
         ] {

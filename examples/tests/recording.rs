@@ -63,10 +63,10 @@ fn a_model_episode_holds_its_views_maps_candidates_action_and_trajectory() {
         assert_eq!(n(v, "Pinhole:image_from_camera"), 1, "{v}: {r}");
         assert_eq!(n(&format!("{v}/rgb"), "Image:buffer"), 1, "{v}/rgb: {r}");
     }
-    for m in ["/maps/d1", "/maps/d2"] {
+    for m in ["/D1", "/D2"] {
         assert_eq!(n(m, "DepthImage:buffer"), 1, "{m}: {r}");
     }
-    for m in ["/maps/a1", "/maps/a2"] {
+    for m in ["/A1", "/A2"] {
         assert_eq!(n(m, "Image:buffer"), 1, "{m}: {r}");
         assert_eq!(n(&format!("{m}/pixel"), "Points2D:positions"), 1, "{m}: {r}");
     }

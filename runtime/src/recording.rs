@@ -5,15 +5,17 @@
 //!
 //! Entities (world frame: the robot base, z up):
 //! * `world/view{1,2}` the camera (transform, pinhole) and `world/view{1,2}/rgb`;
-//! * `maps/{d,a}{1,2}` D and A at the network's size, `maps/a{1,2}/pixel` the chosen pixel;
+//! * `D1`, `A1`, `D2`, `A2` the maps at the network's size (one view each), `A{1,2}/pixel`
+//!   the chosen pixel;
 //! * `world/candidates/{i}` a frustum each, `world/candidates/centres` labelled with the
 //!   scores, `world/chosen_view` the one the camera moved to;
 //! * `world/fused_depth` D2 lifted to 3D, coloured by A2;
 //! * `world/contact`, `world/contact/normal`, `world/gripper` (the action's frame);
 //! * `arm/q` (7 series), `arm/force` (the EE wrench's force, 3 series), `world/ee` and
-//!   `world/ee_path` on the `arm_time` timeline.
+//!   `world/ee_path`.
 //!
-//! Every entity is also on the `episode` timeline. Without the `rerun` feature the type
+//! Two timelines: `episode`, and `time` since the episode began (the views at their
+//! capture, the arm's states as measured). Without the `rerun` feature the type
 //! cannot be made: [`Recording::create`] says how to build it.
 
 use crate::geometry::{Candidate, Intrinsics};
@@ -78,6 +80,9 @@ impl Recording {
         Err(RecordingError::NotBuilt)
     }
     pub fn episode(&mut self, _n: u64) -> Result<(), RecordingError> {
+        match self.never {}
+    }
+    pub fn at(&mut self, _t: f64) {
         match self.never {}
     }
     pub fn view(&mut self, _which: u8, _v: &View) -> Result<(), RecordingError> {
@@ -194,6 +199,11 @@ impl Recording {
         Ok(())
     }
 
+    /// What follows happened `t` s after the episode began.
+    pub fn at(&mut self, t: f64) {
+        self.rec.set_time("time", std::time::Duration::from_secs_f64(t.max(0.0)));
+    }
+
     /// The EE's path so far as one line, at the time of its last sample.
     fn ee_path_done(&mut self) -> Result<(), RecordingError> {
         if !self.ee_path.is_empty() {
@@ -225,11 +235,11 @@ impl Recording {
             rerun::datatypes::ChannelDatatype::F32,
         )
         .with_meter(1.0);
-        self.rec.log(format!("maps/d{which}"), &dimg)?;
-        self.rec.log(format!("maps/a{which}"), &ramp_image(a, hw))?;
+        self.rec.log(format!("D{which}"), &dimg)?;
+        self.rec.log(format!("A{which}"), &ramp_image(a, hw))?;
         let pixel =
             rerun::Points2D::new([(p.1 as f32 + 0.5, p.0 as f32 + 0.5)]).with_radii([2.0]).with_colors([[255, 0, 0]]);
-        self.rec.log(format!("maps/a{which}/pixel"), &pixel)?;
+        self.rec.log(format!("A{which}/pixel"), &pixel)?;
         Ok(())
     }
 
@@ -314,7 +324,7 @@ impl Recording {
     }
 
     pub fn arm(&mut self, s: &ArmSample) -> Result<(), RecordingError> {
-        self.rec.set_time("arm_time", std::time::Duration::from_secs_f64(s.t.max(0.0)));
+        self.at(s.t);
         self.rec.log("arm/q", &rerun::Scalars::new(s.q.iter().copied()))?;
         self.rec.log("arm/force", &rerun::Scalars::new(s.o_f_ext_hat_k[..3].iter().copied()))?;
         let m = Matrix4::from_column_slice(s.o_t_ee);

@@ -415,6 +415,7 @@ fn run_episode(
     })??;
     if let Some(v) = &view1 {
         io.record(|r| {
+            r.at(capture1.saturating_sub(started) as f64 / 1e9);
             r.view(1, &v.view())?;
             r.maps(1, hw, pipe.depth(), pipe.affordance(), g.p1)?;
             r.prior(&g)
@@ -464,6 +465,7 @@ fn run_episode(
     if let (Some(v1), Some(v2)) = (&view1, &view2) {
         let (d, aff) = (pipe.depth(), pipe.affordance());
         io.record(|r| {
+            r.at(capture2.saturating_sub(started) as f64 / 1e9);
             r.candidates(pipe.candidates(), &g.k, hw, view)?;
             r.view(2, &v2.view())?;
             r.maps(2, hw, d, aff, act.pixel)?;

@@ -1,6 +1,6 @@
 """Reads an episode recording (.rrd) back with rerun-sdk's dataframe API and prints,
 as one JSON object, what it holds: per entity and component the number of instances
-at the end of the episode (index `episode`), and the arm's samples on `arm_time`.
+at the end of the episode (index `episode`), and the arm's samples on `time`.
 
     python read_recording.py episode.rrd
 """
@@ -21,7 +21,7 @@ def main(path):
         ds = server.client().get_dataset("recording")
         columns = ds.schema().component_columns()
         at_end = ds.reader(index="episode").to_arrow_table()
-        arm = ds.reader(index="arm_time").to_arrow_table()
+        arm = ds.reader(index="time").to_arrow_table()
     entities = {}
     for c in columns:
         name = f"{c.entity_path}:{c.component}"
