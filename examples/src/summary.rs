@@ -194,11 +194,18 @@ pub fn episodes(path: &Path) -> Result<Vec<EpisodeLine>, String> {
         .collect()
 }
 
+/// What the main job leaves in its report folder (`scripts/run.sh`).
+pub const REPORTS: [&str; 6] =
+    ["episodes.jsonl", "bench.json", "control.json", "fci.json", "eval-model.json", "sim-bench.json"];
+
 /// The headline figures from the main job's report folder: each present file adds its
 /// line (`bench.json`, `control.json`, `fci.json`, `eval-model.json`, `sim-bench.json`).
 pub fn headline(dir: &Path) -> Result<String, String> {
     let mut s = String::new();
     let has = |f: &str| dir.join(f).is_file();
+    if !REPORTS.iter().any(|f| has(f)) {
+        return Err(format!("{}: none of {} (./scripts/run.sh writes them)", dir.display(), REPORTS.join(", ")));
+    }
     if has("bench.json") {
         let b: PipelineBench = report(&dir.join("bench.json"))?;
         let ort = match (&b.ort_ms, b.ratio_vs_ort) {
@@ -315,6 +322,8 @@ mod tests {
         let e = headline(&dir).unwrap_err();
         assert!(e.contains("fci.json") && e.contains("seconds"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
+        let e = headline(&dir).unwrap_err();
+        assert!(e.contains("none of episodes.jsonl"), "{e}");
     }
 
     #[test]
