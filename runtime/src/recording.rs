@@ -152,8 +152,7 @@ fn translation(m: &Matrix4<f64>) -> [f32; 3] {
 #[cfg(feature = "rerun")]
 fn mat3(r: &Matrix3<f64>) -> rerun::datatypes::Mat3x3 {
     // Rerun's Mat3x3 is column-major, as nalgebra's storage.
-    let c: Vec<f32> = r.as_slice().iter().map(|&x| x as f32).collect();
-    rerun::datatypes::Mat3x3(std::array::from_fn(|i| c[i]))
+    rerun::datatypes::Mat3x3(std::array::from_fn(|i| r.as_slice()[i] as f32))
 }
 
 #[cfg(feature = "rerun")]
@@ -168,14 +167,11 @@ fn pinhole(k: &Intrinsics, width: u32, height: u32) -> rerun::Pinhole {
         .with_principal_point([k.cx as f32, k.cy as f32])
 }
 
-/// A map in [0, 1] (or any range, normalised) on the viewer's colour ramp.
+/// The affordance (a probability) on the PNGs' colour ramp, as it is: not stretched to
+/// its own range, so that a map that is low everywhere looks low.
 #[cfg(feature = "rerun")]
-fn ramp_image(v: &[f32], [h, w]: [usize; 2]) -> rerun::Image {
-    let (lo, hi) =
-        v.iter().filter(|x| x.is_finite()).fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
-    let span = (hi - lo).max(1e-6);
-    let rgb: Vec<u8> =
-        v.iter().flat_map(|&x| crate::viz::ramp(if x.is_finite() { (x - lo) / span } else { 0.0 })).collect();
+fn ramp_image(a: &[f32], [h, w]: [usize; 2]) -> rerun::Image {
+    let rgb: Vec<u8> = a.iter().flat_map(|&x| crate::viz::ramp(if x.is_finite() { x } else { 0.0 })).collect();
     rerun::Image::from_rgb24(rgb, [w as u32, h as u32])
 }
 

@@ -341,11 +341,10 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
         episode_start_ns: 0,
     };
     let result = episodes(&mut io, &mut pipe, &config, &a, primitive, [h, w]);
-    // The recording is closed whatever ended the run: the file is whole.
-    if let Some(r) = io.recording.take() {
-        r.finish().map_err(|e| e.to_string())?;
-    }
-    result
+    // The recording is closed whatever ended the run, so that the file is whole; the
+    // run's own error comes first.
+    let finished = io.recording.take().map_or(Ok(()), |r| r.finish().map_err(|e| e.to_string()));
+    result.and(finished)
 }
 
 fn episodes(
@@ -413,6 +412,8 @@ fn run_episode(
         let captured = recording.then(|| Captured::of(h, px, k, pose));
         pipe.global_prior(&f, &k, &pose).map(|g| (g, h.capture_ns, h.o_t_cam, captured)).map_err(|e| e.to_string())
     })??;
+    let prior_ms = ms(t);
+    let capture_age_ms = (now_ns().saturating_sub(capture1)) as f64 / 1e6;
     if let Some(v) = &view1 {
         io.record(|r| {
             r.at(capture1.saturating_sub(started) as f64 / 1e9);
@@ -421,8 +422,6 @@ fn run_episode(
             r.prior(&g)
         });
     }
-    let prior_ms = ms(t);
-    let capture_age_ms = (now_ns().saturating_sub(capture1)) as f64 / 1e6;
     let t = Instant::now();
     let mut order: Vec<usize> = (0..pipe.candidates().len()).collect();
     order.sort_by(|&x, &y| pipe.candidates()[y].score.total_cmp(&pipe.candidates()[x].score));
@@ -462,18 +461,6 @@ fn run_episode(
         pipe.act(config.runtime.seed + episode).map(|a| (a, h.capture_ns, captured)).map_err(|e| e.to_string())
     })??;
     let refine_act_ms = ms(t);
-    if let (Some(v1), Some(v2)) = (&view1, &view2) {
-        let (d, aff) = (pipe.depth(), pipe.affordance());
-        io.record(|r| {
-            r.at(capture2.saturating_sub(started) as f64 / 1e9);
-            r.candidates(pipe.candidates(), &g.k, hw, view)?;
-            r.view(2, &v2.view())?;
-            r.maps(2, hw, d, aff, act.pixel)?;
-            // D2 is a map of view 1 (fusion keeps view 1's tokens).
-            r.fused_depth(d, aff, hw, &g.k, &v1.pose)?;
-            r.action(&act.point, &act.rotation, &format!("critic {:.3}", act.score))
-        });
-    }
     let decided = now_ns();
     let mut rotation = [0.0; 9];
     rotation.copy_from_slice(act.rotation.as_slice());
@@ -493,6 +480,19 @@ fn run_episode(
         contact: act.point.into(),
         rotation,
     });
+    // Recorded once the decision is out: the robot does not wait for the recording.
+    if let (Some(v1), Some(v2)) = (&view1, &view2) {
+        let (d, aff) = (pipe.depth(), pipe.affordance());
+        io.record(|r| {
+            r.at(capture2.saturating_sub(started) as f64 / 1e9);
+            r.candidates(pipe.candidates(), &g.k, hw, view)?;
+            r.view(2, &v2.view())?;
+            r.maps(2, hw, d, aff, act.pixel)?;
+            // D2 is a map of view 1 (fusion keeps view 1's tokens).
+            r.fused_depth(d, aff, hw, &g.k, &v1.pose)?;
+            r.action(&act.point, &act.rotation, &format!("critic {:.3}", act.score))
+        });
+    }
     // The approach starts from the global view's pose whatever the second view was:
     // from a close-up pose it can sweep the arm into the object. A failed move back
     // leaves the approach to start where the arm is.
