@@ -12,6 +12,7 @@
 use imagemanip_examples::processes::{binary, ensure_built, start, SimHandle};
 use imagemanip_examples::summary::{self, EpisodeLine};
 use imagemanip_link::Links;
+use imagemanip_runtime::report::{ArmOutcome, EpisodeReport};
 use imagemanip_sim::{Category, Split, Task};
 use nalgebra::{Matrix4, Point3, Vector3};
 use std::path::PathBuf;
@@ -153,7 +154,7 @@ fn run() -> Result<bool, String> {
         let out =
             Command::new(binary("imagemanip")?).args(&run_args).output().map_err(|e| format!("imagemanip run: {e}"))?;
         let text = String::from_utf8_lossy(&out.stdout);
-        let report: Option<serde_json::Value> = text.lines().last().and_then(|l| serde_json::from_str(l).ok());
+        let report: Option<EpisodeReport> = text.lines().last().and_then(|l| serde_json::from_str(l).ok());
         // Ground truth after the arm is done: the part's joint, and for a pull the
         // contact point's motion along -up (the spec's success).
         std::thread::sleep(Duration::from_millis(250));
@@ -170,12 +171,8 @@ fn run() -> Result<bool, String> {
         line.success = match &report {
             Some(r) => {
                 // Only an executed action can succeed (a camera move that bumps a part does not count).
-                let ok = r["arm"] == "done" && {
-                    let v3 = |k: &str| {
-                        let a: Vec<f64> = r[k].as_array().into_iter().flatten().filter_map(|v| v.as_f64()).collect();
-                        (a.len() == 3).then(|| Vector3::new(a[0], a[1], a[2]))
-                    };
-                    match (v3("point"), v3("up")) {
+                let ok = r.arm == ArmOutcome::Done && {
+                    match (r.point.map(Vector3::from), r.up.map(Vector3::from)) {
                         (Some(point), Some(up)) => {
                             let p0 = Matrix4::from_column_slice(&end.part_pose_start);
                             let p1 = Matrix4::from_column_slice(&end.part_pose);
@@ -187,20 +184,16 @@ fn run() -> Result<bool, String> {
                         _ => false,
                     }
                 };
-                let text = |k: &str| r[k].as_str().map(str::to_string);
-                line.arm = text("arm");
-                line.reason = text("reason");
-                line.contact = r["contact"].as_bool();
-                line.view = r["view"].as_u64().map(|v| v as u32);
-                line.retreat_error = text("retreat_error");
-                line.ms = r["ms"]
-                    .as_object()
-                    .into_iter()
-                    .flatten()
-                    .filter_map(|(k, v)| Some((k.clone(), v.as_f64()?)))
-                    .collect();
-                for (k, v) in &line.ms {
-                    stages.entry(k.clone()).or_default().push(*v);
+                line.arm = Some(r.arm);
+                line.reason = Some(r.reason.clone());
+                line.contact = Some(r.contact);
+                line.view = r.view;
+                line.retreat_error = r.retreat_error.clone();
+                line.ms = r.ms.clone();
+                // Each stage's times, for the medians of the closing line.
+                let stage_ms = serde_json::to_value(&r.ms).map_err(|e| e.to_string())?;
+                for (k, v) in stage_ms.as_object().into_iter().flatten() {
+                    stages.entry(k.clone()).or_default().extend(v.as_f64());
                 }
                 ok
             }

@@ -3,8 +3,8 @@
 //! episode line is the type `mock_loop` writes; the benchmark reports are read for the
 //! few fields the headline needs, so that a report that lost one fails by name.
 
+use imagemanip_runtime::report::{ArmOutcome, StageMs};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
 
@@ -19,21 +19,21 @@ pub struct EpisodeLine {
     pub displacement: f64,
     /// Success by the spec: an executed action that moved the part (a pull towards the camera).
     pub success: bool,
-    /// The arm's outcome (`done`, `failed`, `refused`, `holding`, `stopped`, `ended`).
+    /// The arm's outcome, from `imagemanip run`'s report.
     #[serde(default)]
-    pub arm: Option<String>,
+    pub arm: Option<ArmOutcome>,
     #[serde(default)]
     pub reason: Option<String>,
     #[serde(default)]
     pub contact: Option<bool>,
     /// The candidate the camera moved to, none when view 2 was view 1 again.
     #[serde(default)]
-    pub view: Option<u32>,
+    pub view: Option<usize>,
     #[serde(default)]
     pub retreat_error: Option<String>,
-    /// Per-stage milliseconds of `imagemanip run` (`decision_latency`, `capture_to_prior`, ...).
+    /// Per-stage milliseconds of `imagemanip run`.
     #[serde(default)]
-    pub ms: BTreeMap<String, f64>,
+    pub ms: Option<StageMs>,
     /// Why `imagemanip run` gave no report.
     #[serde(default)]
     pub error: Option<String>,
@@ -48,11 +48,9 @@ pub fn episode_table(lines: &[EpisodeLine]) -> String {
         "ep", "task", "category", "result", "decision ms", "perception ms"
     );
     for l in lines {
-        let ms = |k: &str| l.ms.get(k).copied();
-        let decision = ms("decision_latency").map_or("-".into(), |v| format!("{v:.0}"));
-        let perception = match (ms("capture_to_prior"), ms("refine_act")) {
-            (Some(a), Some(b)) => format!("{:.0}", a + b),
-            _ => "-".into(),
+        let (decision, perception) = match &l.ms {
+            Some(m) => (format!("{:.0}", m.decision_latency), format!("{:.0}", m.capture_to_prior + m.refine_act)),
+            None => ("-".into(), "-".into()),
         };
         let _ = writeln!(
             s,
@@ -74,7 +72,10 @@ fn arm_did(l: &EpisodeLine) -> String {
         return format!("no report: {}", first_line(e, 60));
     }
     let view = l.view.map_or("no next view".to_string(), |v| format!("view {v}"));
-    let arm = l.arm.as_deref().unwrap_or("?");
+    let arm = match l.arm {
+        Some(a) => format!("{a:?}").to_lowercase(),
+        None => "?".into(),
+    };
     let contact = if l.contact == Some(true) { ", contact" } else { "" };
     let moved = format!(", part moved {:.3}", l.displacement);
     match l.reason.as_deref().filter(|r| !r.is_empty()) {
@@ -268,17 +269,16 @@ mod tests {
             category: "door".into(),
             task: "pull".into(),
             success,
-            arm: Some("done".into()),
+            arm: Some(ArmOutcome::Done),
             contact: Some(true),
             view: Some(3),
             displacement: 0.2,
-            ms: [
-                ("decision_latency".to_string(), 41.6),
-                ("capture_to_prior".into(), 30.0),
-                ("refine_act".into(), 12.4),
-            ]
-            .into_iter()
-            .collect(),
+            ms: Some(StageMs {
+                decision_latency: 41.6,
+                capture_to_prior: 30.0,
+                refine_act: 12.4,
+                ..Default::default()
+            }),
             ..Default::default()
         }
     }
@@ -286,7 +286,7 @@ mod tests {
     #[test]
     fn the_table_has_one_row_per_episode_with_its_latency_and_the_arms_outcome() {
         let mut failed = line(1, false);
-        failed.arm = Some("failed".into());
+        failed.arm = Some(ArmOutcome::Failed);
         failed.reason = Some("cartesian_reflex: contact force 31 N".into());
         failed.view = None;
         let t = episode_table(&[line(0, true), failed]);

@@ -24,7 +24,7 @@ fn mock_loop_over_fci_reports_every_episode_and_the_summary_reads_them() {
     for e in &episodes {
         // Every episode ran to an arm outcome, with its decision timed.
         assert!(e.error.is_none() && e.arm.is_some(), "{e:?}");
-        assert!(e.ms.get("decision_latency").is_some_and(|&v| v > 0.0), "{e:?}");
+        assert!(e.ms.as_ref().is_some_and(|m| m.decision_latency > 0.0), "{e:?}");
     }
     assert_eq!((episodes[0].task.as_str(), episodes[1].task.as_str()), ("pull", "push"));
     let last: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();

@@ -7,6 +7,7 @@ use imagemanip_examples::processes::binary;
 use imagemanip_link::messages::*;
 use imagemanip_link::services::GOALS;
 use imagemanip_link::Links;
+use imagemanip_runtime::report::{ArmOutcome, EpisodeReport};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -50,12 +51,11 @@ fn a_stream_of_bad_frames_ends_each_episode_with_a_stop_not_the_process() {
     let (stdout, stderr) = (String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(!status.success(), "{stderr}");
     assert!(stderr.contains("2 of 2 episodes ended early"), "{stderr}");
-    let lines: Vec<serde_json::Value> = stdout.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines: Vec<EpisodeReport> = stdout.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     assert_eq!(lines.len(), 2, "{stdout}");
     for (i, l) in lines.iter().enumerate() {
-        assert_eq!(l["episode"], i as u64);
-        assert_eq!(l["arm"], "ended");
-        let why = l["reason"].as_str().unwrap();
+        assert_eq!((l.episode, l.arm), (i as u64, ArmOutcome::Ended));
+        let why = &l.reason;
         assert!(why.contains("30 bad frames in a row") && why.contains("pixel format 7"), "{why}");
     }
     assert_eq!(stops, 2, "one STOP per episode");

@@ -8,6 +8,8 @@
 //! * [`pipeline`]: the robot loop's calls: global prior, refine, act.
 //! * [`cli`]: value parsers the command lines share.
 //! * [`npy`]: writing NumPy arrays (`imagemanip infer`, the oracle tests).
+//! * [`recording`]: episodes for the Rerun viewer (the `rerun` feature).
+//! * [`report`]: `imagemanip run`'s per-episode report, as a type.
 //!
 //! The `imagemanip` binary (`src/main.rs`) adds `infer`, `bench`, `weights` and `robot`.
 
@@ -20,4 +22,5 @@ pub mod pipeline;
 pub mod plan;
 pub mod prior;
 pub mod recording;
+pub mod report;
 pub mod viz;

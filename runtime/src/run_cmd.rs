@@ -18,6 +18,7 @@ use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::SingleViewPlan;
 use imagemanip_runtime::recording::{ArmSample, Recording, RecordingError, View};
+use imagemanip_runtime::report::{ArmOutcome, EpisodeReport, StageMs};
 use nalgebra::{Matrix4, Vector3};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -368,7 +369,7 @@ fn episodes(
     let mut ended = Vec::new();
     for episode in 0..a.episodes {
         match run_episode(io, pipe, config, a, primitive, episode, hw) {
-            Ok(report) => println!("{report}"),
+            Ok(report) => println!("{}", serde_json::to_string(&report).map_err(|e| e.to_string())?),
             // The signal may have ended a wait with an error before any check saw it:
             // then the arm is stopped here.
             Err(why) if imagemanip_link::shutdown::requested().is_some() => {
@@ -379,7 +380,8 @@ fn episodes(
             }
             Err(why) => {
                 eprintln!("imagemanip run: episode {episode} ended early: {why}");
-                println!("{}", serde_json::json!({"episode": episode, "arm": "ended", "reason": why}));
+                let report = EpisodeReport::ended(episode, why.clone());
+                println!("{}", serde_json::to_string(&report).map_err(|e| e.to_string())?);
                 ended.push(why);
             }
         }
@@ -400,7 +402,7 @@ fn run_episode(
     primitive: u32,
     episode: u64,
     hw: [usize; 2],
-) -> Result<serde_json::Value, String> {
+) -> Result<EpisodeReport, String> {
     let started = now_ns();
     let t = Instant::now();
     let recording = io.recording.is_some();
@@ -513,16 +515,37 @@ fn run_episode(
     let t = Instant::now();
     let s = io.outcome(id, Duration::from_secs(90))?;
     let up: Vector3<f64> = act.rotation.column(2).into();
-    let report = serde_json::json!({
-        "episode": episode, "arm": match s.state { STATUS_DONE => "done", STATUS_FAILED => "failed",
-            STATUS_REFUSED => "refused", STATUS_HOLDING => "holding", _ => "stopped" },
-        "reason": s.reason(), "contact": s.contact != 0, "moved": s.moved,
-        "view": view, "p1": [g.p1.0, g.p1.1], "pixel": [act.pixel.0, act.pixel.1],
-        "point": act.point.as_slice(), "up": up.as_slice(), "score": act.score,
-        "refused_views": refusals, "retreat_error": retreat_error,
-        "ms": {"capture_to_prior": prior_ms, "frame_age_at_prior": capture_age_ms,
-               "view_selection": select_ms, "camera_move": move_ms, "refine_act": refine_act_ms,
-               "retreat": retreat_ms, "execute": ms(t), "decision_latency": (decided - capture2) as f64 / 1e6},
-    });
+    let arm = match s.state {
+        STATUS_DONE => ArmOutcome::Done,
+        STATUS_FAILED => ArmOutcome::Failed,
+        STATUS_REFUSED => ArmOutcome::Refused,
+        STATUS_HOLDING => ArmOutcome::Holding,
+        _ => ArmOutcome::Stopped,
+    };
+    let report = EpisodeReport {
+        episode,
+        arm,
+        reason: s.reason().to_string(),
+        contact: s.contact != 0,
+        moved: s.moved,
+        view,
+        p1: Some([g.p1.0, g.p1.1]),
+        pixel: Some([act.pixel.0, act.pixel.1]),
+        point: Some(act.point.into()),
+        up: Some(up.into()),
+        score: Some(act.score),
+        refused_views: refusals,
+        retreat_error,
+        ms: Some(StageMs {
+            capture_to_prior: prior_ms,
+            frame_age_at_prior: capture_age_ms,
+            view_selection: select_ms,
+            camera_move: move_ms,
+            refine_act: refine_act_ms,
+            retreat: retreat_ms,
+            execute: ms(t),
+            decision_latency: (decided - capture2) as f64 / 1e6,
+        }),
+    };
     Ok(report)
 }
