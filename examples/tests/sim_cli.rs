@@ -203,6 +203,7 @@ fn extreme_values_are_refused_by_name_with_exit_2() {
         ("imagemanip", &["bench", "--runs", "0"], "--runs"),
         ("imagemanip", &["bench", "--threads", "0"], "--threads"),
         ("imagemanip", &["run", "--episodes", "0"], "--episodes"),
+        ("imagemanip", &["run", "--task", "shove"], "--task"),
         ("imagemanip", &["run", "--prefix", "a/b"], "--prefix"),
         ("imagemanip", &["infer", "--max-depth=-1"], "--max-depth"),
         ("imagemanip-arm", &["--prefix", ""], "--prefix"),

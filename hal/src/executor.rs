@@ -22,10 +22,24 @@ use crate::state::RobotState;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use std::time::Duration;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// The two primitives; the discriminants are the wire codes of the process links.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+#[repr(u32)]
 pub enum Primitive {
-    Push,
-    Pull,
+    Push = 1,
+    Pull = 2,
+}
+
+impl TryFrom<u32> for Primitive {
+    type Error = u32;
+    /// A wire code; an unknown one is given back.
+    fn try_from(code: u32) -> Result<Self, u32> {
+        match code {
+            1 => Ok(Primitive::Push),
+            2 => Ok(Primitive::Pull),
+            other => Err(other),
+        }
+    }
 }
 
 /// What the policy chose: where and how to touch.
@@ -426,5 +440,19 @@ impl Executor {
             }
         })?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod primitive_tests {
+    use super::Primitive;
+
+    #[test]
+    fn wire_codes_round_trip_and_an_unknown_one_is_refused() {
+        for p in [Primitive::Push, Primitive::Pull] {
+            assert_eq!(Primitive::try_from(p as u32), Ok(p));
+        }
+        assert_eq!(Primitive::try_from(0), Err(0));
+        assert_eq!(Primitive::try_from(3), Err(3));
     }
 }

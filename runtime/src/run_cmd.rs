@@ -8,6 +8,7 @@
 //! failed; its heartbeat lets the arm notice when the runtime itself dies.
 
 use clap::Args;
+use imagemanip_hal::executor::Primitive;
 use imagemanip_kernels::Isa;
 use imagemanip_link::config::Config;
 use imagemanip_link::messages::*;
@@ -34,8 +35,8 @@ pub struct RunArgs {
     #[arg(long, default_value_t = 1, value_parser = imagemanip_runtime::cli::between::<u64>(1, 1_000_000))]
     episodes: u64,
     /// Push or pull.
-    #[arg(long, default_value = "pull")]
-    task: String,
+    #[arg(long, value_enum, default_value = "pull")]
+    task: Primitive,
     #[arg(long)]
     long: bool,
     /// Before the first episode, clear a standing reflex of the arm (a RECOVER goal):
@@ -305,11 +306,7 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
         imagemanip_link::config::check_prefix(p).map_err(|e| format!("--prefix {e}"))?;
         config.prefix = p.clone();
     }
-    let primitive = match a.task.as_str() {
-        "push" => PRIMITIVE_PUSH,
-        "pull" => PRIMITIVE_PULL,
-        t => return Err(format!("--task {t}: push or pull")),
-    };
+    let primitive = a.task as u32;
     let weights = config.resolve(&config.runtime.weights);
     let w8 = imagemanip_weights::load(&weights, false).map_err(|e| format!("{}: {e}", weights.display()))?;
     let plan = SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, config.runtime.threads)?;

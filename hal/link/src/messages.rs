@@ -110,8 +110,9 @@ pub const GOAL_STOP: u32 = 4;
 /// motions until it is asked for this explicitly.
 pub const GOAL_RECOVER: u32 = 5;
 
-pub const PRIMITIVE_PUSH: u32 = 1;
-pub const PRIMITIVE_PULL: u32 = 2;
+/// The wire codes of `imagemanip_hal::executor::Primitive`.
+pub const PRIMITIVE_PUSH: u32 = imagemanip_hal::executor::Primitive::Push as u32;
+pub const PRIMITIVE_PULL: u32 = imagemanip_hal::executor::Primitive::Pull as u32;
 
 /// What the runtime asks of the arm.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
