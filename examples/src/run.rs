@@ -185,9 +185,14 @@ pub fn episode(
             let g = m.global(&view1, truth)?;
             absrel_d1 = absrel(m.pipe.depth(), &view1.depth);
             st.prior = ms(t);
-            let maps1 = match out {
-                Some(dir) => Some(maps(dir, "1", m, &view1, g.p1)?),
+            // View 1 at the network's size: both maps are drawn over it (they are its maps).
+            let base1 = match out {
+                Some(_) => Some(network_sized(&view1, m.size as usize)?),
                 None => None,
+            };
+            let maps1 = match (out, &base1) {
+                (Some(dir), Some(base)) => Some(maps(dir, "1", m, base, g.p1)?),
+                _ => None,
             };
             if let Some(r) = rec.as_deref_mut() {
                 let hw = [m.size as usize; 2];
@@ -237,11 +242,12 @@ pub fn episode(
             // D2 is a map of view 1 (fusion keeps view 1's tokens).
             absrel_d2 = absrel(m.pipe.depth(), &view1.depth);
             st.refine_act = ms(t);
-            if let (Some(dir), Some(maps1)) = (out, maps1) {
+            if let (Some(dir), Some(maps1), Some(base1)) = (out, maps1, base1) {
                 let k = v2.info.intrinsics;
                 images::rgb_png(&dir.join("view2.png"), &v2.rgb, k.width, k.height)?;
-                let maps2 = maps(dir, "2", m, &view1, act.pixel)?;
-                sheet(dir, m.size as usize, (&view1, v2), maps1, maps2, &act, &g.k)?;
+                let maps2 = maps(dir, "2", m, &base1, act.pixel)?;
+                let view2 = network_sized(v2, m.size as usize)?;
+                sheet(dir, pose(&view1), [base1, view2], maps1, maps2, &act, &g.k)?;
             }
             if let Some(r) = rec.as_deref_mut() {
                 r.at(sim_time(&e) - t0);
@@ -317,18 +323,18 @@ pub fn episode(
 }
 
 /// D and A of view `n` as pictures (written as dN.png, aN.png), the chosen pixel marked.
-/// Both are maps of view 1 (fusion keeps view 1's tokens): A is drawn over view 1.
+/// Both are maps of view 1 (fusion keeps view 1's tokens): A is drawn over view 1 at the
+/// network's size (`base1`).
 fn maps(
     dir: &Path,
     n: &str,
     m: &ModelPolicy,
-    view1: &Capture,
+    base1: &image::RgbImage,
     p: (usize, usize),
 ) -> Result<[image::RgbImage; 2], String> {
     let s = m.size as usize;
-    let base = network_sized(view1, s)?;
     let d = imagemanip_runtime::viz::depth_image(m.pipe.depth(), s, s, p);
-    let a = imagemanip_runtime::viz::affordance_image(m.pipe.affordance(), &base, p);
+    let a = imagemanip_runtime::viz::affordance_image(m.pipe.affordance(), base1, p);
     imagemanip_runtime::viz::save_png(&d, &dir.join(format!("d{n}.png")))?;
     imagemanip_runtime::viz::save_png(&a, &dir.join(format!("a{n}.png")))?;
     Ok([d, a])
@@ -345,12 +351,13 @@ fn network_sized(view: &Capture, s: usize) -> Result<image::RgbImage, String> {
     })
 }
 
-/// `sheet.png`: view 1, D1, A1 above view 2, D2, A2, with the action's contact and its
-/// approach axis (10 cm, projected into view 1) drawn on A2.
+/// `sheet.png`: view 1, D1, A1 above view 2, D2, A2 (the views at the network's size),
+/// with the action's contact and its approach axis (10 cm, projected into view 1 from
+/// its pose `pose1`) drawn on A2.
 fn sheet(
     dir: &Path,
-    s: usize,
-    (view1, view2): (&Capture, &Capture),
+    pose1: nalgebra::Matrix4<f64>,
+    [view1, view2]: [image::RgbImage; 2],
     maps1: [image::RgbImage; 2],
     maps2: [image::RgbImage; 2],
     act: &imagemanip_runtime::pipeline::Action,
@@ -358,13 +365,10 @@ fn sheet(
 ) -> Result<(), String> {
     let [d1, a1] = maps1;
     let [d2, mut a2] = maps2;
-    let cam1 = pose(view1).try_inverse().ok_or("view 1's pose is not invertible")?;
-    let pixel = |x: &nalgebra::Vector3<f64>| {
-        let c = cam1.transform_point(&(*x).into());
-        (k.fx * c.x / c.z + k.cx, k.fy * c.y / c.z + k.cy)
-    };
+    let cam1 = pose1.try_inverse().ok_or("view 1's pose is not invertible")?;
+    let pixel = |x: &nalgebra::Vector3<f64>| k.project(&cam1.transform_point(&(*x).into()).coords);
     let up: nalgebra::Vector3<f64> = act.rotation.column(2).into();
     imagemanip_runtime::viz::line(&mut a2, pixel(&act.point), pixel(&(act.point + 0.1 * up)), [255, 255, 255]);
-    let rows = [vec![network_sized(view1, s)?, d1, a1], vec![network_sized(view2, s)?, d2, a2]];
+    let rows = [vec![view1, d1, a1], vec![view2, d2, a2]];
     imagemanip_runtime::viz::save_png(&imagemanip_runtime::viz::sheet(&rows), &dir.join("sheet.png"))
 }

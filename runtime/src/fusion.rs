@@ -57,8 +57,7 @@ impl Fusion {
                 if d.is_finite() && d < max_depth {
                     let x2 = r * k.unproject(v, u, d as f64) + t;
                     if x2.z > 0.0 {
-                        let u2 = k.fx * x2.x / x2.z + k.cx;
-                        let v2 = k.fy * x2.y / x2.z + k.cy;
+                        let (u2, v2) = k.project(&x2);
                         if u2 >= 0.0 && u2 < w as f64 && v2 >= 0.0 && v2 < h as f64 {
                             o = (u2, v2);
                         }

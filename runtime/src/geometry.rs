@@ -18,6 +18,11 @@ impl Intrinsics {
     pub fn unproject(&self, v: usize, u: usize, d: f64) -> Vector3<f64> {
         Vector3::new((u as f64 + 0.5 - self.cx) / self.fx * d, (v as f64 + 0.5 - self.cy) / self.fy * d, d)
     }
+    /// Where a point in the camera frame lands: (column, row), continuous; z must be positive.
+    #[inline]
+    pub fn project(&self, x: &Vector3<f64>) -> (f64, f64) {
+        (self.fx * x.x / x.z + self.cx, self.fy * x.y / x.z + self.cy)
+    }
 }
 
 /// Row-major argmax of `a` over pixels whose depth is finite and below `max_depth`;

@@ -24,6 +24,11 @@ impl<'a> Frame<'a> {
         }
         Ok(Self { rgb, width, height, stride })
     }
+
+    /// The pixels without the row padding (3 * width bytes a row).
+    pub fn packed_rgb(&self) -> Vec<u8> {
+        (0..self.height).flat_map(|y| &self.rgb[y * self.stride..y * self.stride + 3 * self.width]).copied().collect()
+    }
 }
 
 /// Per output coordinate: the two input indices and the weight of the second.

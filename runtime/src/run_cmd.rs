@@ -16,8 +16,9 @@ use imagemanip_link::services::{Receiver, Sender, DECISIONS, GOALS, HEARTBEAT, S
 use imagemanip_link::{LinkError, Links, Wait};
 use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::input::Frame;
-use imagemanip_runtime::pipeline::Pipeline;
+use imagemanip_runtime::pipeline::{Action, Pipeline};
 use imagemanip_runtime::plan::SingleViewPlan;
+use imagemanip_runtime::prior::GlobalPrior;
 use imagemanip_runtime::recording::{ArmSample, Recording, RecordingError, View};
 use imagemanip_runtime::report::{ArmOutcome, EpisodeReport, StageMs};
 use nalgebra::{Matrix4, Vector3};
@@ -59,10 +60,8 @@ struct Captured {
 }
 
 impl Captured {
-    fn of(h: &FrameHeader, px: &[u8], k: Intrinsics, pose: Matrix4<f64>) -> Self {
-        let (w, stride) = (h.width as usize, h.stride as usize);
-        let rgb = (0..h.height as usize).flat_map(|y| &px[y * stride..y * stride + 3 * w]).copied().collect();
-        Self { rgb, width: h.width, height: h.height, k, pose }
+    fn of(f: &Frame, k: Intrinsics, pose: Matrix4<f64>) -> Self {
+        Self { rgb: f.packed_rgb(), width: f.width as u32, height: f.height as u32, k, pose }
     }
 
     fn view(&self) -> View<'_> {
@@ -284,6 +283,49 @@ impl Io {
     }
 }
 
+/// View 1, D1, A1 and the prior's contact.
+fn record_prior(
+    r: &mut Recording,
+    v1: &Captured,
+    pipe: &Pipeline,
+    g: &GlobalPrior,
+    hw: [usize; 2],
+) -> Result<(), RecordingError> {
+    r.view(1, &v1.view())?;
+    r.maps(1, hw, pipe.depth(), pipe.affordance(), g.p1)?;
+    r.prior(g)
+}
+
+/// The candidates, view 2, D2, A2 lifted to 3D, and the action.
+fn record_decision(
+    r: &mut Recording,
+    [v1, v2]: [&Captured; 2],
+    pipe: &Pipeline,
+    g: &GlobalPrior,
+    act: &Action,
+    chosen: Option<usize>,
+    hw: [usize; 2],
+) -> Result<(), RecordingError> {
+    let (d, a) = (pipe.depth(), pipe.affordance());
+    r.candidates(pipe.candidates(), &g.k, hw, chosen)?;
+    r.view(2, &v2.view())?;
+    r.maps(2, hw, d, a, act.pixel)?;
+    // D2 is a map of view 1 (fusion keeps view 1's tokens).
+    r.fused_depth(d, a, hw, &g.k, &v1.pose)?;
+    r.action(&act.point, &act.rotation, &format!("critic {:.3}", act.score))
+}
+
+/// The report's word for the arm's final status.
+fn outcome_of(state: u32) -> ArmOutcome {
+    match state {
+        STATUS_DONE => ArmOutcome::Done,
+        STATUS_FAILED => ArmOutcome::Failed,
+        STATUS_REFUSED => ArmOutcome::Refused,
+        STATUS_HOLDING => ArmOutcome::Holding,
+        _ => ArmOutcome::Stopped,
+    }
+}
+
 /// The frame as the pipeline takes it: pixels in place, intrinsics, O_T_cam.
 fn frame_of<'a>(h: &FrameHeader, px: &'a [u8]) -> Result<(Intrinsics, Matrix4<f64>, Frame<'a>), String> {
     let [fx, fy, cx, cy] = h.intrinsics;
@@ -408,7 +450,7 @@ fn run_episode(
     // View 1 and the prior, on the frame in shared memory.
     let (g, capture1, view1_pose, view1) = io.frame(started, |h, px| {
         let (k, pose, f) = frame_of(h, px)?;
-        let captured = recording.then(|| Captured::of(h, px, k, pose));
+        let captured = recording.then(|| Captured::of(&f, k, pose));
         pipe.global_prior(&f, &k, &pose).map(|g| (g, h.capture_ns, h.o_t_cam, captured)).map_err(|e| e.to_string())
     })??;
     let prior_ms = ms(t);
@@ -416,9 +458,7 @@ fn run_episode(
     if let Some(v) = &view1 {
         io.record(|r| {
             r.at(capture1.saturating_sub(started) as f64 / 1e9);
-            r.view(1, &v.view())?;
-            r.maps(1, hw, pipe.depth(), pipe.affordance(), g.p1)?;
-            r.prior(&g)
+            record_prior(r, v, pipe, &g, hw)
         });
     }
     let t = Instant::now();
@@ -455,7 +495,7 @@ fn run_episode(
     let t = Instant::now();
     let (act, capture2, view2) = io.frame(after, |h, px| {
         let (k, pose, f) = frame_of(h, px)?;
-        let captured = recording.then(|| Captured::of(h, px, k, pose));
+        let captured = recording.then(|| Captured::of(&f, k, pose));
         pipe.refine(&f, &k, &pose).map_err(|e| e.to_string())?;
         pipe.act(config.runtime.seed + episode).map(|a| (a, h.capture_ns, captured)).map_err(|e| e.to_string())
     })??;
@@ -481,15 +521,9 @@ fn run_episode(
     });
     // Recorded once the decision is out: the robot does not wait for the recording.
     if let (Some(v1), Some(v2)) = (&view1, &view2) {
-        let (d, aff) = (pipe.depth(), pipe.affordance());
         io.record(|r| {
             r.at(capture2.saturating_sub(started) as f64 / 1e9);
-            r.candidates(pipe.candidates(), &g.k, hw, view)?;
-            r.view(2, &v2.view())?;
-            r.maps(2, hw, d, aff, act.pixel)?;
-            // D2 is a map of view 1 (fusion keeps view 1's tokens).
-            r.fused_depth(d, aff, hw, &g.k, &v1.pose)?;
-            r.action(&act.point, &act.rotation, &format!("critic {:.3}", act.score))
+            record_decision(r, [v1, v2], pipe, &g, &act, view, hw)
         });
     }
     // The approach starts from the global view's pose whatever the second view was:
@@ -512,16 +546,9 @@ fn run_episode(
     let t = Instant::now();
     let s = io.outcome(id, Duration::from_secs(90))?;
     let up: Vector3<f64> = act.rotation.column(2).into();
-    let arm = match s.state {
-        STATUS_DONE => ArmOutcome::Done,
-        STATUS_FAILED => ArmOutcome::Failed,
-        STATUS_REFUSED => ArmOutcome::Refused,
-        STATUS_HOLDING => ArmOutcome::Holding,
-        _ => ArmOutcome::Stopped,
-    };
     let report = EpisodeReport {
         episode,
-        arm,
+        arm: outcome_of(s.state),
         reason: s.reason().to_string(),
         contact: s.contact != 0,
         moved: s.moved,
