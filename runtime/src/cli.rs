@@ -10,3 +10,22 @@ where
 {
     clap::builder::RangedU64ValueParser::<T>::new().range(min..=max)
 }
+
+/// A positive value up to `max` (a rate, a depth): clap refuses anything else, NaN
+/// included, naming the argument (exit 2).
+pub fn positive_up_to<T>(
+    max: T,
+    unit: &'static str,
+) -> impl Fn(&str) -> Result<T, String> + Clone + Send + Sync + 'static
+where
+    T: std::str::FromStr + PartialOrd + Default + std::fmt::Display + Copy + Send + Sync + 'static,
+    <T as std::str::FromStr>::Err: std::fmt::Display,
+{
+    move |s: &str| {
+        let v: T = s.parse().map_err(|e| format!("{e}"))?;
+        if !(v > T::default() && v <= max) {
+            return Err(format!("{v} {unit}: within (0, {max}]"));
+        }
+        Ok(v)
+    }
+}

@@ -34,7 +34,7 @@ pub struct InferArgs {
     pose2: Vec<f64>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    #[arg(long, default_value_t = 5.0, value_parser = depth_bound)]
+    #[arg(long, default_value_t = 5.0, value_parser = imagemanip_runtime::cli::positive_up_to(100.0f32, "m"))]
     max_depth: f32,
     #[arg(long, default_value_t = 2, value_parser = imagemanip_runtime::cli::between::<usize>(1, 64))]
     threads: usize,
@@ -128,13 +128,4 @@ pub fn run(a: InferArgs) -> Result<(), String> {
     }
     println!("wrote {}", a.out.display());
     Ok(())
-}
-
-/// The depth the maps are drawn to: a positive distance a camera could see (m).
-fn depth_bound(s: &str) -> Result<f32, String> {
-    let d: f32 = s.parse().map_err(|e| format!("{e}"))?;
-    if !(d > 0.0 && d <= 100.0) {
-        return Err(format!("{d} m: a depth in (0, 100]"));
-    }
-    Ok(d)
 }

@@ -139,7 +139,7 @@ enum Cmd {
         prefix: String,
         #[arg(long, default_value_t = 256)]
         image: u32,
-        #[arg(long, default_value_t = 30.0, value_parser = frame_rate)]
+        #[arg(long, default_value_t = 30.0, value_parser = imagemanip_runtime::cli::positive_up_to(240.0, "Hz"))]
         frame_hz: f64,
         /// Serve the arm and the hand over FCI version 5 on HOST:1337 and HOST:1338 (any
         /// loopback address, so that instances run side by side) instead of the links.
@@ -203,14 +203,6 @@ fn walls(s: &str) -> Result<([f64; 3], [f64; 3]), String> {
         }
         _ => Err(format!("{s}: six finite numbers X0,Y0,Z0,X1,Y1,Z1, each min below its max")),
     }
-}
-
-fn frame_rate(s: &str) -> Result<f64, String> {
-    let hz: f64 = s.parse().map_err(|e| format!("{e}"))?;
-    if !(hz > 0.0 && hz <= 240.0) {
-        return Err(format!("{hz} Hz: a rate in (0, 240]"));
-    }
-    Ok(hz)
 }
 
 fn main() -> ExitCode {
