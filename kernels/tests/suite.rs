@@ -1,5 +1,6 @@
 //! The shared kernel suite: every kernel family against the naive loops of
-//! `imagemanip_kernels::reference`, on every ISA path this CPU has, over random shapes
+//! `imagemanip_kernels::reference`, instantiated once per ISA path (`kernel_suite!`:
+//! `avx2::linear_matches`, skipped and reported where the CPU lacks the path), over random shapes
 //! (odd sizes, channel counts that are not multiples of 16, 1x1 maps, borders,
 //! channel sub-range views, every tile variant of the ISA's menu).
 //!
@@ -17,10 +18,19 @@ use proptest::prelude::*;
 
 const U: f64 = 1.0 / (1u64 << 24) as f64;
 
-fn isas() -> Vec<Isa> {
-    let v = Isa::available();
-    assert!(v.iter().any(|i| i.name() == "portable"));
-    v
+/// The path `name`, or none where this CPU lacks it: the test is then skipped, and says so.
+fn path(name: &str, test: &str) -> Option<Isa> {
+    match Isa::by_name(name) {
+        Ok(isa) => Some(isa),
+        Err(e) => {
+            eprintln!("skipped {name}::{test}: {e}");
+            None
+        }
+    }
+}
+
+fn cases(cases: u32) -> ProptestConfig {
+    ProptestConfig { cases, ..ProptestConfig::default() }
 }
 
 fn data(n: usize, seed: u64) -> Vec<f32> {
@@ -105,7 +115,7 @@ fn conv_case() -> impl Strategy<Value = ConvCase> {
 
 const SENTINEL: f32 = 12345.0;
 
-fn run_conv_case(case: &ConvCase, paths: &[Isa]) -> Result<(), TestCaseError> {
+fn run_conv_case(case: &ConvCase, isa: Isa) -> Result<(), TestCaseError> {
     let pad = case.k / 2;
     let up = case.sources.iter().any(|s| s.1);
     // Output resolution: with an upsampled source it is twice that source's size.
@@ -158,260 +168,338 @@ fn run_conv_case(case: &ConvCase, paths: &[Isa]) -> Result<(), TestCaseError> {
     prop_assert_eq!((want.h, want.w), (oh, ow));
     let terms = (ic * case.k * case.k + 2) as f64;
 
-    for &isa in paths {
-        let opts = PackedConv::block_options(isa, &spec);
-        let nb = opts[case.nb_pick % opts.len()];
-        let mut packed = PackedConv::pack_with_blocks(isa, &spec, &wts, Some(&bias), Some(nb)).unwrap();
-        if let Some(nw) = case.nw {
-            packed = packed.with_tile_width(nw).unwrap();
-        }
-        let k = Kernels::new(isa);
-        let tensors: Vec<Tensor> = ins
-            .iter()
-            .zip(&case.sources)
-            .map(|(x, s)| {
-                Tensor::from_chw(&x.data, x.c, x.h, x.w, if s.1 { 1 } else { pad } + case.in_pad_extra).unwrap()
-            })
-            .collect();
-        let views: Vec<View> = tensors.iter().map(|t| t.view()).collect();
-        let res_t = res.as_ref().map(|x| Tensor::from_chw(&x.data, x.c, oh, ow, 1).unwrap());
-        // The output is a channel sub-range of a larger, sentinel-filled buffer.
-        let off = case.out_offset_blocks * BLOCK;
-        let total = off + case.oc.div_ceil(BLOCK) * BLOCK + BLOCK;
-        let mut out = Tensor::zeros(Shape::new(total, oh, ow, case.out_pad));
-        out.data_mut().fill(SENTINEL);
-        let mut one_thread: Option<Vec<f32>> = None;
-        for threads in [1, 2] {
-            let pool = ThreadPool::new(threads);
-            let view = out.view_mut().channels(off, case.oc).unwrap();
-            k.conv2d(&pool, &packed, &views, res_t.as_ref().map(|t| t.view()), view).unwrap();
-            let s = out.shape();
-            for o in 0..case.oc {
-                for y in 0..oh {
-                    for x in 0..ow {
-                        let got = out.data()[s.index(off + o, y, x)] as f64;
-                        let i = (o * oh + y) * ow + x;
-                        let tol = (2.0 * terms + 8.0) * U * mag[i] + 1e-30;
-                        prop_assert!(
-                            (got - want.data[i] as f64).abs() <= tol,
-                            "{} nb{nb} t{threads}: out[{o},{y},{x}] = {got}, reference {} (tol {tol:e})",
-                            isa.name(),
-                            want.data[i]
-                        );
-                    }
-                }
-            }
-            // Nothing outside the view's interior was written; its padded lanes are zero.
-            let data = out.data();
-            let first = off / BLOCK;
-            let last = first + case.oc.div_ceil(BLOCK);
-            for (idx, &v) in data.iter().enumerate() {
-                let block = idx / s.block_stride();
-                let within = idx % s.block_stride();
-                let (py, px, lane) = (within / s.row_stride(), (within % s.row_stride()) / BLOCK, within % BLOCK);
-                let interior = py >= s.pad && py < s.pad + oh && px >= s.pad && px < s.pad + ow;
-                let in_view = block >= first && block < last && interior;
-                if !in_view {
-                    prop_assert_eq!(
-                        v,
-                        SENTINEL,
-                        "{} wrote outside its view at block {} ({},{})",
+    let opts = PackedConv::block_options(isa, &spec);
+    let nb = opts[case.nb_pick % opts.len()];
+    let mut packed = PackedConv::pack_with_blocks(isa, &spec, &wts, Some(&bias), Some(nb)).unwrap();
+    if let Some(nw) = case.nw {
+        packed = packed.with_tile_width(nw).unwrap();
+    }
+    let k = Kernels::new(isa);
+    let tensors: Vec<Tensor> = ins
+        .iter()
+        .zip(&case.sources)
+        .map(|(x, s)| Tensor::from_chw(&x.data, x.c, x.h, x.w, if s.1 { 1 } else { pad } + case.in_pad_extra).unwrap())
+        .collect();
+    let views: Vec<View> = tensors.iter().map(|t| t.view()).collect();
+    let res_t = res.as_ref().map(|x| Tensor::from_chw(&x.data, x.c, oh, ow, 1).unwrap());
+    // The output is a channel sub-range of a larger, sentinel-filled buffer.
+    let off = case.out_offset_blocks * BLOCK;
+    let total = off + case.oc.div_ceil(BLOCK) * BLOCK + BLOCK;
+    let mut out = Tensor::zeros(Shape::new(total, oh, ow, case.out_pad));
+    out.data_mut().fill(SENTINEL);
+    let mut one_thread: Option<Vec<f32>> = None;
+    for threads in [1, 2] {
+        let pool = ThreadPool::new(threads);
+        let view = out.view_mut().channels(off, case.oc).unwrap();
+        k.conv2d(&pool, &packed, &views, res_t.as_ref().map(|t| t.view()), view).unwrap();
+        let s = out.shape();
+        for o in 0..case.oc {
+            for y in 0..oh {
+                for x in 0..ow {
+                    let got = out.data()[s.index(off + o, y, x)] as f64;
+                    let i = (o * oh + y) * ow + x;
+                    let tol = (2.0 * terms + 8.0) * U * mag[i] + 1e-30;
+                    prop_assert!(
+                        (got - want.data[i] as f64).abs() <= tol,
+                        "{} nb{nb} t{threads}: out[{o},{y},{x}] = {got}, reference {} (tol {tol:e})",
                         isa.name(),
-                        block,
-                        py,
-                        px
+                        want.data[i]
                     );
-                } else if (block - first) * BLOCK + lane >= case.oc {
-                    prop_assert_eq!(v, 0.0, "{} left a non-zero padded lane", isa.name());
                 }
             }
-            // Every output is computed by one task in a fixed order: the thread count
-            // cannot change a bit.
-            match &one_thread {
-                None => one_thread = Some(data.to_vec()),
-                Some(o) => prop_assert!(
-                    o.iter().zip(data).all(|(a, b)| a.to_bits() == b.to_bits()),
-                    "{} differs between 1 and 2 threads",
-                    isa.name()
-                ),
+        }
+        // Nothing outside the view's interior was written; its padded lanes are zero.
+        let data = out.data();
+        let first = off / BLOCK;
+        let last = first + case.oc.div_ceil(BLOCK);
+        for (idx, &v) in data.iter().enumerate() {
+            let block = idx / s.block_stride();
+            let within = idx % s.block_stride();
+            let (py, px, lane) = (within / s.row_stride(), (within % s.row_stride()) / BLOCK, within % BLOCK);
+            let interior = py >= s.pad && py < s.pad + oh && px >= s.pad && px < s.pad + ow;
+            let in_view = block >= first && block < last && interior;
+            if !in_view {
+                prop_assert_eq!(
+                    v,
+                    SENTINEL,
+                    "{} wrote outside its view at block {} ({},{})",
+                    isa.name(),
+                    block,
+                    py,
+                    px
+                );
+            } else if (block - first) * BLOCK + lane >= case.oc {
+                prop_assert_eq!(v, 0.0, "{} left a non-zero padded lane", isa.name());
             }
+        }
+        // Every output is computed by one task in a fixed order: the thread count
+        // cannot change a bit.
+        match &one_thread {
+            None => one_thread = Some(data.to_vec()),
+            Some(o) => prop_assert!(
+                o.iter().zip(data).all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{} differs between 1 and 2 threads",
+                isa.name()
+            ),
         }
     }
     Ok(())
 }
 
-proptest! {
-    #![proptest_config(ProptestConfig { cases: 160, ..ProptestConfig::default() })]
+/// Every test of the suite on one ISA path, in a module named for it (`cargo test avx2`
+/// selects that path's tests; a failure shrinks on its own path).
+macro_rules! kernel_suite {
+    ($($module:ident => $name:literal),* $(,)?) => {$(
+        mod $module {
+            use super::*;
 
-    #[test]
-    fn conv2d_matches_reference(case in conv_case()) {
-        run_conv_case(&case, &isas())?;
-    }
+            fn isa(test: &str) -> Option<Isa> {
+                path($name, test)
+            }
 
-    #[test]
-    fn maxpool_is_exact(c in 1usize..40, h in 1usize..20, w in 1usize..20, pad in 0usize..2, seed in any::<u64>()) {
-        let x = chw(c, h, w, seed);
-        let want = r::maxpool3x3s2(&x);
-        for isa in isas() {
-            let k = Kernels::new(isa);
-            let t = Tensor::from_chw(&x.data, c, h, w, pad).unwrap();
-            let mut o = Tensor::zeros(Shape::new(c, want.h, want.w, 1));
-            k.maxpool3x3s2(&ThreadPool::new(2), t.view(), o.view_mut()).unwrap();
-            prop_assert_eq!(o.to_chw(), want.data.clone(), "{}", isa.name());
-        }
-    }
+            #[test]
+            fn conv2d_matches_reference() {
+                let Some(isa) = isa("conv2d_matches_reference") else { return };
+                proptest!(cases(160), |(case in conv_case())| {
+                    run_conv_case(&case, isa)?;
+                });
+            }
 
-    #[test]
-    fn upsample_is_exact(c in 1usize..40, h in 1usize..12, w in 1usize..12, seed in any::<u64>()) {
-        let x = chw(c, h, w, seed);
-        let want = r::upsample2x(&x);
-        for isa in isas() {
-            let t = Tensor::from_chw(&x.data, c, h, w, 0).unwrap();
-            let mut o = Tensor::zeros(Shape::new(c, 2 * h, 2 * w, 1));
-            Kernels::new(isa).upsample2x(&ThreadPool::new(2), t.view(), o.view_mut()).unwrap();
-            prop_assert_eq!(o.to_chw(), want.data.clone(), "{}", isa.name());
-        }
-    }
+            #[test]
+            fn maxpool_is_exact() {
+                let Some(isa) = isa("maxpool_is_exact") else { return };
+                proptest!(cases(160), |(c in 1usize..40, h in 1usize..20, w in 1usize..20, pad in 0usize..2, seed in any::<u64>())| {
+                    check_maxpool(isa, c, h, w, pad, seed)?;
+                });
+            }
 
-    #[test]
-    fn global_avg_pool_matches(c in 1usize..70, h in 1usize..12, w in 1usize..12, seed in any::<u64>()) {
-        let x = chw(c, h, w, seed);
-        let want = r::global_avg_pool(&x);
-        for isa in isas() {
-            let t = Tensor::from_chw(&x.data, c, h, w, 1).unwrap();
-            let mut o = vec![0.0; c];
-            Kernels::new(isa).global_avg_pool(&ThreadPool::new(2), t.view(), &mut o).unwrap();
-            for (g, wv) in o.iter().zip(&want) {
-                // Mean of values in [-1, 1]: n terms of magnitude <= 1, divided by n.
-                prop_assert!((g - wv).abs() as f64 <= (2.0 * (h * w) as f64 + 4.0) * U, "{}: {g} vs {wv}", isa.name());
+            #[test]
+            fn upsample_is_exact() {
+                let Some(isa) = isa("upsample_is_exact") else { return };
+                proptest!(cases(160), |(c in 1usize..40, h in 1usize..12, w in 1usize..12, seed in any::<u64>())| {
+                    check_upsample(isa, c, h, w, seed)?;
+                });
+            }
+
+            #[test]
+            fn global_avg_pool_matches() {
+                let Some(isa) = isa("global_avg_pool_matches") else { return };
+                proptest!(cases(160), |(c in 1usize..70, h in 1usize..12, w in 1usize..12, seed in any::<u64>())| {
+                    check_global_avg_pool(isa, c, h, w, seed)?;
+                });
+            }
+
+            #[test]
+            fn pixel_mlp_matches() {
+                let Some(isa) = isa("pixel_mlp_matches") else { return };
+                proptest!(cases(160), |(f in 1usize..40, hidden in 1usize..70, h in 1usize..6, w in 1usize..40,
+                                        two in any::<bool>(), acts in (0usize..3, 0usize..3), seed in any::<u64>())| {
+                    check_pixel_mlp(isa, PixelMlpCase { f, hidden, h, w, two, acts, seed })?;
+                });
+            }
+
+            #[test]
+            fn pixel_mlp_turns_a_non_finite_input_into_nan_never_a_confident_value() {
+                let Some(isa) = isa("pixel_mlp_turns_a_non_finite_input_into_nan_never_a_confident_value") else { return };
+                proptest!(cases(160), |(f in 1usize..20, w in 2usize..20, bad in 0usize..3, seed in any::<u64>())| {
+                    check_pixel_mlp_non_finite(isa, f, w, bad, seed)?;
+                });
+            }
+
+            #[test]
+            fn linear_matches() {
+                let Some(isa) = isa("linear_matches") else { return };
+                proptest!(cases(160), |(m in 1usize..12, kin in 1usize..60, n in 1usize..70, act in 0usize..4, seed in any::<u64>())| {
+                    check_linear(isa, m, kin, n, act, seed)?;
+                });
+            }
+
+            #[test]
+            fn activations_match() {
+                let Some(isa) = isa("activations_match") else { return };
+                proptest!(cases(160), |(xs in proptest::collection::vec(-100.0f32..100.0, 1..100))| {
+                    check_activations(isa, &xs)?;
+                });
+            }
+
+            #[test]
+            fn the_network_shapes_match() {
+                let Some(isa) = isa("the_network_shapes_match") else { return };
+                check_network_shapes(isa);
+            }
+
+            #[test]
+            fn every_tile_of_the_menu_is_correct() {
+                let Some(isa) = isa("every_tile_of_the_menu_is_correct") else { return };
+                check_every_tile(isa);
             }
         }
-    }
-
-    #[test]
-    fn pixel_mlp_matches(f in 1usize..40, hidden in 1usize..70, h in 1usize..6, w in 1usize..40,
-                         two in any::<bool>(), acts in (0usize..3, 0usize..3), seed in any::<u64>()) {
-        let x = chw(f, h, w, seed);
-        let pick = |a: usize| [HeadAct::Identity, HeadAct::Sigmoid, HeadAct::Softplus][a];
-        let ws: Vec<(Vec<f32>, Vec<f32>, Vec<f32>, f32, HeadAct)> = (0..if two { 2 } else { 1 })
-            .map(|i| (data(hidden * f, seed ^ (i + 1)), data(hidden, seed ^ (i + 7)), data(hidden, seed ^ (i + 13)), 0.25 - i as f32 * 0.5, pick(if i == 0 { acts.0 } else { acts.1 })))
-            .collect();
-        let heads: Vec<HeadWeights> = ws.iter().map(|(w1, b1, w2, b2, a)| HeadWeights { w1, b1, w2, b2: *b2, act: *a }).collect();
-        let slope = 0.01;
-        let mlp = PackedPixelMlp::pack(f, hidden, slope, &heads).unwrap();
-        for isa in isas() {
-            let t = Tensor::from_chw(&x.data, f, h, w, 1).unwrap();
-            let mut maps: Vec<Vec<f32>> = heads.iter().map(|_| vec![f32::NAN; h * w]).collect();
-            let mut refs: Vec<&mut [f32]> = maps.iter_mut().map(|m| m.as_mut_slice()).collect();
-            Kernels::new(isa).pixel_mlp(&ThreadPool::new(2), &mlp, t.view(), &mut refs).unwrap();
-            for (hw, map) in heads.iter().zip(&maps) {
-                for p in 0..h * w {
-                    let px: Vec<f32> = (0..f).map(|c| x.data[c * h * w + p]).collect();
-                    let (z, m) = r::pixel_head(&px, hw.w1, hw.b1, hw.w2, hw.b2, slope);
-                    let want = match hw.act { HeadAct::Identity => z, HeadAct::Sigmoid => r::sigmoid(z), HeadAct::Softplus => r::softplus(z) };
-                    // Two layers of sums (f + hidden + 4 roundings, 2u each), then a
-                    // 1-Lipschitz activation with its own ~2e-7 relative error.
-                    let tol = (2.0 * (f + hidden) as f64 + 8.0) * U * m + 2e-6 * want.abs().max(1.0);
-                    prop_assert!((map[p] as f64 - want).abs() <= tol, "{} pixel {p}: {} vs {want}", isa.name(), map[p]);
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn pixel_mlp_turns_a_non_finite_input_into_nan_never_a_confident_value(f in 1usize..20, w in 2usize..20, bad in 0usize..3, seed in any::<u64>()) {
-        let x = chw(f, 1, w, seed);
-        let mut data_in = x.data.clone();
-        data_in[w / 2] = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY][bad];
-        let (w1, b1, w2) = (data(8 * f, seed ^ 3), data(8, seed ^ 5), data(8, seed ^ 9));
-        let heads = [HeadWeights { w1: &w1, b1: &b1, w2: &w2, b2: 0.1, act: HeadAct::Sigmoid },
-                     HeadWeights { w1: &w1, b1: &b1, w2: &w2, b2: 0.1, act: HeadAct::Softplus }];
-        let mlp = PackedPixelMlp::pack(f, 8, 0.01, &heads).unwrap();
-        for isa in isas() {
-            let t = Tensor::from_chw(&data_in, f, 1, w, 1).unwrap();
-            let mut maps = vec![vec![0.0f32; w]; 2];
-            let mut refs: Vec<&mut [f32]> = maps.iter_mut().map(|m| m.as_mut_slice()).collect();
-            Kernels::new(isa).pixel_mlp(&ThreadPool::new(1), &mlp, t.view(), &mut refs).unwrap();
-            for (k, map) in maps.iter().enumerate() {
-                prop_assert!(map[w / 2].is_nan(), "{} head {k}: {} from a non-finite input", isa.name(), map[w / 2]);
-                prop_assert!(map.iter().enumerate().all(|(p, v)| p == w / 2 || v.is_finite()), "{}", isa.name());
-            }
-        }
-    }
-
-    #[test]
-    fn linear_matches(m in 1usize..12, kin in 1usize..60, n in 1usize..70, act in 0usize..4, seed in any::<u64>()) {
-        let x = data(m * kin, seed);
-        let w = data(n * kin, seed ^ 1);
-        let b = data(n, seed ^ 2);
-        let la = [LinearAct::Identity, LinearAct::Relu, LinearAct::Leaky(0.01), LinearAct::Sigmoid][act];
-        let l = PackedLinear::pack(kin, n, &w, &b, la).unwrap();
-        let (want, mag) = r::linear(&x, m, kin, &w, &b);
-        for isa in isas() {
-            // Output rows padded by 3 columns to exercise ldy; pad must stay untouched.
-            let ldy = n + 3;
-            let mut y = vec![SENTINEL; m * ldy];
-            Kernels::new(isa).linear(&l, &x, kin, m, &mut y, ldy).unwrap();
-            for row in 0..m {
-                for o in 0..n {
-                    let z = want[row * n + o];
-                    let v = match la { LinearAct::Identity => z, LinearAct::Relu => z.max(0.0), LinearAct::Leaky(s) => r::leaky(z, s as f64), LinearAct::Sigmoid => r::sigmoid(z) };
-                    let tol = (2.0 * kin as f64 + 8.0) * U * mag[row * n + o] + 2e-7;
-                    prop_assert!((y[row * ldy + o] as f64 - v).abs() <= tol, "{} y[{row},{o}] {} vs {v}", isa.name(), y[row * ldy + o]);
-                }
-                for o in n..ldy {
-                    prop_assert_eq!(y[row * ldy + o], SENTINEL);
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn activations_match(xs in proptest::collection::vec(-100.0f32..100.0, 1..100)) {
-        for isa in isas() {
-            let k = Kernels::new(isa);
-            let (mut s, mut p, mut l) = (xs.clone(), xs.clone(), xs.clone());
-            k.sigmoid(&mut s);
-            k.softplus(&mut p);
-            k.leaky_relu(&mut l, 0.01);
-            for i in 0..xs.len() {
-                let x = xs[i] as f64;
-                let (ws, wp) = (r::sigmoid(x), r::softplus(x));
-                prop_assert!((s[i] as f64 - ws).abs() <= 1e-6 * ws + 1e-7, "{} sigmoid({x}) = {} vs {ws}", isa.name(), s[i]);
-                prop_assert!((p[i] as f64 - wp).abs() <= 2e-6 * wp + 1e-7, "{} softplus({x}) = {} vs {wp}", isa.name(), p[i]);
-                prop_assert_eq!(l[i], if xs[i] >= 0.0 { xs[i] } else { xs[i] * 0.01 });
-            }
-        }
-    }
-
-    #[test]
-    fn gram_schmidt_gives_a_rotation(a in proptest::array::uniform3(-1.0f32..1.0), b in proptest::array::uniform3(-1.0f32..1.0)) {
-        let dot = |x: [f32; 3], y: [f32; 3]| x[0] * y[0] + x[1] * y[1] + x[2] * y[2];
-        let na = dot(a, a).sqrt();
-        let cross_norm = {
-            let c = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
-            dot(c, c).sqrt()
-        };
-        // f32 Gram-Schmidt loses orthogonality in proportion to the pair's conditioning
-        // |b| / |b's part normal to a| (a near-parallel pair once failed a flat 1e-5).
-        let kappa = (dot(b, b).sqrt() * na / cross_norm.max(f32::MIN_POSITIVE)).max(1.0);
-        match rotation_from_6d(a, b) {
-            Ok([f, l, u]) => {
-                for (x, y, want) in [(f, f, 1.0), (l, l, 1.0), (u, u, 1.0), (f, l, 0.0), (f, u, 0.0), (l, u, 0.0)] {
-                    prop_assert!((dot(x, y) - want).abs() < 1e-5 * kappa, "{x:?} . {y:?}, kappa {kappa}");
-                }
-                // Right-handed: forward x left = up; up is a's direction.
-                let c = [f[1] * l[2] - f[2] * l[1], f[2] * l[0] - f[0] * l[2], f[0] * l[1] - f[1] * l[0]];
-                prop_assert!((dot(c, u) - 1.0).abs() < 1e-5);
-                prop_assert!((dot(u, a) - na).abs() < 1e-4 * na.max(1.0));
-            }
-            Err(_) => prop_assert!(na <= 1e-5 || cross_norm <= 1e-5 * na.max(1e-3), "refused a well-conditioned pair"),
-        }
-    }
+    )*};
 }
 
+kernel_suite!(avx512 => "avx512", avx2 => "avx2", portable => "portable");
+
 #[test]
-fn the_network_shapes_match_on_every_path() {
+fn the_suite_covers_every_registered_path() {
+    // A new path in `isa::REGISTRY` needs its line in `kernel_suite!` above.
+    let covered = ["avx512", "avx2", "portable"];
+    assert!(Isa::known().all(|n| covered.contains(&n)), "{:?}", Isa::known().collect::<Vec<_>>());
+}
+
+fn check_maxpool(isa: Isa, c: usize, h: usize, w: usize, pad: usize, seed: u64) -> Result<(), TestCaseError> {
+    let x = chw(c, h, w, seed);
+    let want = r::maxpool3x3s2(&x);
+    let t = Tensor::from_chw(&x.data, c, h, w, pad).unwrap();
+    let mut o = Tensor::zeros(Shape::new(c, want.h, want.w, 1));
+    Kernels::new(isa).maxpool3x3s2(&ThreadPool::new(2), t.view(), o.view_mut()).unwrap();
+    prop_assert_eq!(o.to_chw(), want.data);
+    Ok(())
+}
+
+fn check_upsample(isa: Isa, c: usize, h: usize, w: usize, seed: u64) -> Result<(), TestCaseError> {
+    let x = chw(c, h, w, seed);
+    let want = r::upsample2x(&x);
+    let t = Tensor::from_chw(&x.data, c, h, w, 0).unwrap();
+    let mut o = Tensor::zeros(Shape::new(c, 2 * h, 2 * w, 1));
+    Kernels::new(isa).upsample2x(&ThreadPool::new(2), t.view(), o.view_mut()).unwrap();
+    prop_assert_eq!(o.to_chw(), want.data);
+    Ok(())
+}
+
+fn check_global_avg_pool(isa: Isa, c: usize, h: usize, w: usize, seed: u64) -> Result<(), TestCaseError> {
+    let x = chw(c, h, w, seed);
+    let want = r::global_avg_pool(&x);
+    let t = Tensor::from_chw(&x.data, c, h, w, 1).unwrap();
+    let mut o = vec![0.0; c];
+    Kernels::new(isa).global_avg_pool(&ThreadPool::new(2), t.view(), &mut o).unwrap();
+    for (g, wv) in o.iter().zip(&want) {
+        // Mean of values in [-1, 1]: n terms of magnitude <= 1, divided by n.
+        prop_assert!((g - wv).abs() as f64 <= (2.0 * (h * w) as f64 + 4.0) * U, "{g} vs {wv}");
+    }
+    Ok(())
+}
+
+#[derive(Debug)]
+struct PixelMlpCase {
+    f: usize,
+    hidden: usize,
+    h: usize,
+    w: usize,
+    two: bool,
+    acts: (usize, usize),
+    seed: u64,
+}
+
+fn check_pixel_mlp(isa: Isa, c: PixelMlpCase) -> Result<(), TestCaseError> {
+    let PixelMlpCase { f, hidden, h, w, two, acts, seed } = c;
+    let x = chw(f, h, w, seed);
+    let pick = |a: usize| [HeadAct::Identity, HeadAct::Sigmoid, HeadAct::Softplus][a];
+    let ws: Vec<(Vec<f32>, Vec<f32>, Vec<f32>, f32, HeadAct)> = (0..if two { 2 } else { 1 })
+        .map(|i| {
+            let act = pick(if i == 0 { acts.0 } else { acts.1 });
+            (
+                data(hidden * f, seed ^ (i + 1)),
+                data(hidden, seed ^ (i + 7)),
+                data(hidden, seed ^ (i + 13)),
+                0.25 - i as f32 * 0.5,
+                act,
+            )
+        })
+        .collect();
+    let heads: Vec<HeadWeights> =
+        ws.iter().map(|(w1, b1, w2, b2, a)| HeadWeights { w1, b1, w2, b2: *b2, act: *a }).collect();
+    let slope = 0.01;
+    let mlp = PackedPixelMlp::pack(f, hidden, slope, &heads).unwrap();
+    let t = Tensor::from_chw(&x.data, f, h, w, 1).unwrap();
+    let mut maps: Vec<Vec<f32>> = heads.iter().map(|_| vec![f32::NAN; h * w]).collect();
+    let mut refs: Vec<&mut [f32]> = maps.iter_mut().map(|m| m.as_mut_slice()).collect();
+    Kernels::new(isa).pixel_mlp(&ThreadPool::new(2), &mlp, t.view(), &mut refs).unwrap();
+    for (hw, map) in heads.iter().zip(&maps) {
+        for p in 0..h * w {
+            let px: Vec<f32> = (0..f).map(|c| x.data[c * h * w + p]).collect();
+            let (z, m) = r::pixel_head(&px, hw.w1, hw.b1, hw.w2, hw.b2, slope);
+            let want = match hw.act {
+                HeadAct::Identity => z,
+                HeadAct::Sigmoid => r::sigmoid(z),
+                HeadAct::Softplus => r::softplus(z),
+            };
+            // Two layers of sums (f + hidden + 4 roundings, 2u each), then a
+            // 1-Lipschitz activation with its own ~2e-7 relative error.
+            let tol = (2.0 * (f + hidden) as f64 + 8.0) * U * m + 2e-6 * want.abs().max(1.0);
+            prop_assert!((map[p] as f64 - want).abs() <= tol, "pixel {p}: {} vs {want}", map[p]);
+        }
+    }
+    Ok(())
+}
+
+fn check_pixel_mlp_non_finite(isa: Isa, f: usize, w: usize, bad: usize, seed: u64) -> Result<(), TestCaseError> {
+    let x = chw(f, 1, w, seed);
+    let mut data_in = x.data.clone();
+    data_in[w / 2] = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY][bad];
+    let (w1, b1, w2) = (data(8 * f, seed ^ 3), data(8, seed ^ 5), data(8, seed ^ 9));
+    let heads = [
+        HeadWeights { w1: &w1, b1: &b1, w2: &w2, b2: 0.1, act: HeadAct::Sigmoid },
+        HeadWeights { w1: &w1, b1: &b1, w2: &w2, b2: 0.1, act: HeadAct::Softplus },
+    ];
+    let mlp = PackedPixelMlp::pack(f, 8, 0.01, &heads).unwrap();
+    let t = Tensor::from_chw(&data_in, f, 1, w, 1).unwrap();
+    let mut maps = vec![vec![0.0f32; w]; 2];
+    let mut refs: Vec<&mut [f32]> = maps.iter_mut().map(|m| m.as_mut_slice()).collect();
+    Kernels::new(isa).pixel_mlp(&ThreadPool::new(1), &mlp, t.view(), &mut refs).unwrap();
+    for (k, map) in maps.iter().enumerate() {
+        prop_assert!(map[w / 2].is_nan(), "head {k}: {} from a non-finite input", map[w / 2]);
+        prop_assert!(map.iter().enumerate().all(|(p, v)| p == w / 2 || v.is_finite()));
+    }
+    Ok(())
+}
+
+fn check_linear(isa: Isa, m: usize, kin: usize, n: usize, act: usize, seed: u64) -> Result<(), TestCaseError> {
+    let x = data(m * kin, seed);
+    let w = data(n * kin, seed ^ 1);
+    let b = data(n, seed ^ 2);
+    let la = [LinearAct::Identity, LinearAct::Relu, LinearAct::Leaky(0.01), LinearAct::Sigmoid][act];
+    let l = PackedLinear::pack(kin, n, &w, &b, la).unwrap();
+    let (want, mag) = r::linear(&x, m, kin, &w, &b);
+    // Output rows padded by 3 columns to exercise ldy; pad must stay untouched.
+    let ldy = n + 3;
+    let mut y = vec![SENTINEL; m * ldy];
+    Kernels::new(isa).linear(&l, &x, kin, m, &mut y, ldy).unwrap();
+    for row in 0..m {
+        for o in 0..n {
+            let z = want[row * n + o];
+            let v = match la {
+                LinearAct::Identity => z,
+                LinearAct::Relu => z.max(0.0),
+                LinearAct::Leaky(s) => r::leaky(z, s as f64),
+                LinearAct::Sigmoid => r::sigmoid(z),
+            };
+            let tol = (2.0 * kin as f64 + 8.0) * U * mag[row * n + o] + 2e-7;
+            prop_assert!((y[row * ldy + o] as f64 - v).abs() <= tol, "y[{row},{o}] {} vs {v}", y[row * ldy + o]);
+        }
+        for o in n..ldy {
+            prop_assert_eq!(y[row * ldy + o], SENTINEL);
+        }
+    }
+    Ok(())
+}
+
+fn check_activations(isa: Isa, xs: &[f32]) -> Result<(), TestCaseError> {
+    let k = Kernels::new(isa);
+    let (mut s, mut p, mut l) = (xs.to_vec(), xs.to_vec(), xs.to_vec());
+    k.sigmoid(&mut s);
+    k.softplus(&mut p);
+    k.leaky_relu(&mut l, 0.01);
+    for i in 0..xs.len() {
+        let x = xs[i] as f64;
+        let (ws, wp) = (r::sigmoid(x), r::softplus(x));
+        prop_assert!((s[i] as f64 - ws).abs() <= 1e-6 * ws + 1e-7, "sigmoid({x}) = {} vs {ws}", s[i]);
+        prop_assert!((p[i] as f64 - wp).abs() <= 2e-6 * wp + 1e-7, "softplus({x}) = {} vs {wp}", p[i]);
+        prop_assert_eq!(l[i], if xs[i] >= 0.0 { xs[i] } else { xs[i] * 0.01 });
+    }
+    Ok(())
+}
+
+fn check_network_shapes(isa: Isa) {
     // A decoder block 0 and an encoder stride-2 conv at the default 256 input's sizes
     // (16x16 output, 768 = 512 upsampled + 256 skip channels), beyond proptest's range.
     for (sources, oc, k, s, h) in [
@@ -436,43 +524,69 @@ fn the_network_shapes_match_on_every_path() {
             nw: None,
             seed: 7,
         };
-        run_conv_case(&case, &isas()).unwrap();
+        run_conv_case(&case, isa).unwrap();
     }
 }
 
-#[test]
-fn every_tile_of_every_menu_is_correct() {
+fn check_every_tile(isa: Isa) {
     // Each (blocks, pixels) micro-kernel, at a width of two full tiles plus a
     // remainder (so the overlapping last tile runs), with stride 1 and 2.
-    for isa in isas() {
-        for up in [false, true] {
-            for &(nb, nw) in PackedConv::tile_menu(isa, up) {
-                for stride in if up { vec![1] } else { vec![1, 2] } {
-                    let ow = 2 * nw + if up { 2 } else { 1 };
-                    let (h, w) = if up { (2, ow / 2) } else { (3, (ow - 1) * stride + 1) };
-                    let case = ConvCase {
-                        sources: if up { vec![(20, true), (5, false)] } else { vec![(20, false)] },
-                        oc: 16 * nb,
-                        k: 3,
-                        stride,
-                        h,
-                        w,
-                        residual: true,
-                        act: Act::Leaky(0.1),
-                        in_pad_extra: 0,
-                        out_pad: 1,
-                        out_offset_blocks: 1,
-                        nb_pick: PackedConv::block_options(isa, &ConvSpec::new(20, 16 * nb, 3, 1, 1, Act::None))
-                            .iter()
-                            .position(|&b| b == nb)
-                            .unwrap_or(0),
-                        nw: Some(nw),
-                        seed: (nb * 100 + nw) as u64,
-                    };
-                    run_conv_case(&case, &[isa])
-                        .unwrap_or_else(|e| panic!("{} up={up} {nb}x{nw} s{stride}: {e}", isa.name()));
-                }
+    for up in [false, true] {
+        for &(nb, nw) in PackedConv::tile_menu(isa, up) {
+            for stride in if up { vec![1] } else { vec![1, 2] } {
+                let ow = 2 * nw + if up { 2 } else { 1 };
+                let (h, w) = if up { (2, ow / 2) } else { (3, (ow - 1) * stride + 1) };
+                let case = ConvCase {
+                    sources: if up { vec![(20, true), (5, false)] } else { vec![(20, false)] },
+                    oc: 16 * nb,
+                    k: 3,
+                    stride,
+                    h,
+                    w,
+                    residual: true,
+                    act: Act::Leaky(0.1),
+                    in_pad_extra: 0,
+                    out_pad: 1,
+                    out_offset_blocks: 1,
+                    nb_pick: PackedConv::block_options(isa, &ConvSpec::new(20, 16 * nb, 3, 1, 1, Act::None))
+                        .iter()
+                        .position(|&b| b == nb)
+                        .unwrap_or(0),
+                    nw: Some(nw),
+                    seed: (nb * 100 + nw) as u64,
+                };
+                run_conv_case(&case, isa).unwrap_or_else(|e| panic!("up={up} {nb}x{nw} s{stride}: {e}"));
             }
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(cases(160))]
+
+    // The 6-D rotation is scalar code, the same on every path.
+    #[test]
+    fn gram_schmidt_gives_a_rotation(a in proptest::array::uniform3(-1.0f32..1.0), b in proptest::array::uniform3(-1.0f32..1.0)) {
+        let dot = |x: [f32; 3], y: [f32; 3]| x[0] * y[0] + x[1] * y[1] + x[2] * y[2];
+        let na = dot(a, a).sqrt();
+        let cross_norm = {
+            let c = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+            dot(c, c).sqrt()
+        };
+        // f32 Gram-Schmidt loses orthogonality in proportion to the pair's conditioning
+        // |b| / |b's part normal to a| (a near-parallel pair once failed a flat 1e-5).
+        let kappa = (dot(b, b).sqrt() * na / cross_norm.max(f32::MIN_POSITIVE)).max(1.0);
+        match rotation_from_6d(a, b) {
+            Ok([f, l, u]) => {
+                for (x, y, want) in [(f, f, 1.0), (l, l, 1.0), (u, u, 1.0), (f, l, 0.0), (f, u, 0.0), (l, u, 0.0)] {
+                    prop_assert!((dot(x, y) - want).abs() < 1e-5 * kappa, "{x:?} . {y:?}, kappa {kappa}");
+                }
+                // Right-handed: forward x left = up; up is a's direction.
+                let c = [f[1] * l[2] - f[2] * l[1], f[2] * l[0] - f[0] * l[2], f[0] * l[1] - f[1] * l[0]];
+                prop_assert!((dot(c, u) - 1.0).abs() < 1e-5);
+                prop_assert!((dot(u, a) - na).abs() < 1e-4 * na.max(1.0));
+            }
+            Err(_) => prop_assert!(na <= 1e-5 || cross_norm <= 1e-5 * na.max(1e-3), "refused a well-conditioned pair"),
         }
     }
 }
