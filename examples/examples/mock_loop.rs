@@ -3,87 +3,71 @@
 //! Starts `imagemanip-sim serve` (the hardware), `imagemanip-arm`, `imagemanip-camera`
 //! and, per episode, `imagemanip run`, all on one service prefix; resets the simulator
 //! to each episode's object; prints one JSON object per episode (success by the spec,
-//! displacement, the arm's outcome, per-stage milliseconds) and a summary. The
-//! in-process variant, for debugging, is `imagemanip-sim episode --policy model`.
-//! Without `--json` it ends with a table of the episodes.
+//! displacement, the runtime's report of the episode) and a summary. The in-process
+//! variant, for debugging, is `imagemanip-sim episode --policy model`. Without `--json`
+//! it ends with a table of the episodes.
 //!
 //!   cargo run --release -p imagemanip-examples --example mock_loop -- --episodes 5 --json
 
-use imagemanip_examples::processes::{binary, ensure_built, start, SimHandle};
+use clap::{Parser, ValueEnum};
+use imagemanip_examples::processes::{binary, ensure_built, start, Proc, SimHandle};
 use imagemanip_examples::summary::{self, EpisodeLine};
+use imagemanip_link::messages::SimReport;
 use imagemanip_link::Links;
 use imagemanip_runtime::report::{ArmOutcome, EpisodeReport};
 use imagemanip_sim::{Category, Split, Task};
 use nalgebra::{Matrix4, Point3, Vector3};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::process::{Command, ExitCode};
 use std::time::{Duration, Instant};
 
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum ArmLink {
+    /// The arm process on the simulator's links (iceoryx2).
+    Sim,
+    /// The arm process driving the simulated robot over FCI version 5.
+    Fci,
+}
+
+#[derive(Parser)]
+#[command(name = "mock_loop", about = "The deployed processes against the simulated robot")]
 struct Args {
+    #[arg(long, default_value_t = 5)]
     episodes: u64,
+    /// One JSON object per episode and a summary object, instead of the table.
+    #[arg(long)]
     json: bool,
+    #[arg(long, default_value_t = 2_000_000)]
     seed_base: u64,
+    /// The deployed processes' TOML file (default: the bundled one).
+    #[arg(long)]
     config: Option<String>,
+    #[arg(long, default_value = "runs/mock_loop")]
     logs: PathBuf,
-    /// The arm's link to the simulated robot: iceoryx2 (`sim`) or FCI version 5 (`fci`).
-    arm: String,
+    #[arg(long, value_enum, default_value = "sim")]
+    arm: ArmLink,
     /// Run the binaries as they are (a test, after cargo has built them) instead of
     /// bringing them up to date first.
+    #[arg(long)]
     no_build: bool,
     /// Record each episode for the Rerun viewer: DIR/episode-N.rrd (`imagemanip run --rerun`).
+    #[arg(long, value_name = "DIR")]
     rerun: Option<PathBuf>,
 }
 
-fn args() -> Result<Args, String> {
-    let mut a = Args {
-        episodes: 5,
-        json: false,
-        seed_base: 2_000_000,
-        config: None,
-        logs: PathBuf::from("runs/mock_loop"),
-        arm: "sim".into(),
-        no_build: false,
-        rerun: None,
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(k) = it.next() {
-        let mut val = || it.next().ok_or_else(|| format!("{k} needs a value"));
-        match k.as_str() {
-            "--episodes" => a.episodes = val()?.parse().map_err(|e| format!("--episodes: {e}"))?,
-            "--seed-base" => a.seed_base = val()?.parse().map_err(|e| format!("--seed-base: {e}"))?,
-            "--config" => a.config = Some(val()?),
-            "--logs" => a.logs = PathBuf::from(val()?),
-            "--rerun" => a.rerun = Some(PathBuf::from(val()?)),
-            "--arm" => {
-                a.arm = val()?;
-                if a.arm != "sim" && a.arm != "fci" {
-                    return Err(format!("--arm {}: sim or fci", a.arm));
-                }
-            }
-            "--json" => a.json = true,
-            "--no-build" => a.no_build = true,
-            "-h" | "--help" => {
-                println!(
-                    "mock_loop [--episodes N] [--json] [--seed-base S] [--config FILE] [--logs DIR] [--arm sim|fci] [--no-build] [--rerun DIR]"
-                );
-                std::process::exit(0);
-            }
-            other => return Err(format!("unknown argument {other}")),
-        }
-    }
-    Ok(a)
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+/// The processes of the deployment, on one service prefix; they stop when dropped.
+struct Deployment {
+    /// `--prefix P [--config FILE]`: what every process of the run is given.
+    common: Vec<String>,
+    sim: SimHandle,
+    /// The FCI robot's address, when the arm drives it over FCI.
+    fci_host: Option<String>,
+    _procs: [Proc; 3],
 }
 
 fn main() -> ExitCode {
-    match run() {
+    match run(Args::parse()) {
         Ok(true) => ExitCode::SUCCESS,
         Ok(false) => ExitCode::from(1),
         Err(e) => {
@@ -93,8 +77,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn run() -> Result<bool, String> {
-    let a = args()?;
+fn run(a: Args) -> Result<bool, String> {
     if !a.no_build {
         ensure_built()?;
     }
@@ -103,6 +86,50 @@ fn run() -> Result<bool, String> {
         .map_err(|e| e.to_string())?;
     let weights = config.resolve(&config.runtime.weights);
     let trained = imagemanip_weights::load(&weights, false).map_err(|e| format!("{}: {e}", weights.display()))?.trained;
+    let mut d = deploy(&a, &config)?;
+    let t0 = Instant::now();
+    let mut lines = Vec::new();
+    for ep in 0..a.episodes {
+        let line = episode(&a, &mut d, ep)?;
+        if a.json {
+            println!("{}", serde_json::to_string(&line).map_err(|e| e.to_string())?);
+        } else {
+            let result = if line.success { "success" } else { "failure" };
+            eprintln!("episode {ep}: {} {} seed {}: {result}", line.category, line.task, line.seed);
+        }
+        lines.push(line);
+    }
+    let failed_to_run = lines.iter().filter(|l| l.run.is_none()).count();
+    let arm_link = match &d.fci_host {
+        Some(host) => format!("FCI v5 at {host}"),
+        None => "iceoryx2".to_string(),
+    };
+    let summary = serde_json::json!({
+        "summary": {"episodes": a.episodes, "successes": lines.iter().filter(|l| l.success).count(),
+                    "success_rate": lines.iter().filter(|l| l.success).count() as f64 / a.episodes.max(1) as f64,
+                    "episodes_that_failed_to_run": failed_to_run,
+                    "seconds": t0.elapsed().as_secs_f64(),
+                    "median_ms": stage_medians(&lines)?,
+                    "arm_link": arm_link,
+                    "weights": weights.display().to_string(), "weights_trained": trained, "logs": a.logs.display().to_string()}
+    });
+    if a.json {
+        println!("{summary}");
+    } else {
+        print!("{}", summary::episode_table(&lines));
+        let untrained = if trained { "" } else { " (untrained)" };
+        let seconds = t0.elapsed().as_secs_f64();
+        println!(
+            "{seconds:.0} s; arm link {arm_link}; weights {}{untrained}; logs in {}",
+            weights.display(),
+            a.logs.display()
+        );
+    }
+    Ok(failed_to_run == 0)
+}
+
+/// Start the simulator (the hardware), the arm and the camera processes.
+fn deploy(a: &Args, config: &imagemanip_link::config::Config) -> Result<Deployment, String> {
     let prefix = format!("mockloop-{}", std::process::id());
     let mut common = vec!["--prefix".to_string(), prefix.clone()];
     if let Some(c) = &a.config {
@@ -111,133 +138,98 @@ fn run() -> Result<bool, String> {
     // Over FCI the robot listens on port 1337 of a loopback address of this run's own,
     // so that two runs (or tests) side by side do not meet.
     let pid = std::process::id();
-    let host = format!("127.0.{}.{}", 1 + (pid >> 8) % 250, 1 + pid % 250);
+    let fci_host = (a.arm == ArmLink::Fci).then(|| format!("127.0.{}.{}", 1 + (pid >> 8) % 250, 1 + pid % 250));
     let mut sim_args = vec!["serve".to_string(), "--prefix".into(), prefix.clone()];
     let mut arm_args = common.clone();
-    if a.arm == "fci" {
+    if let Some(host) = &fci_host {
         // The robot's virtual walls: the configured workspace, as Desk would set them.
         let (lo, hi) = (config.arm.workspace_min, config.arm.workspace_max);
         let walls = format!("{},{},{},{},{},{}", lo[0], lo[1], lo[2], hi[0], hi[1], hi[2]);
         sim_args.extend(["--fci".into(), host.clone(), format!("--walls={walls}")]);
         arm_args.extend(["--robot".into(), host.clone()]);
     }
-    let common: Vec<&str> = common.iter().map(String::as_str).collect();
-    let sim_args: Vec<&str> = sim_args.iter().map(String::as_str).collect();
-    let arm_args: Vec<&str> = arm_args.iter().map(String::as_str).collect();
-    let _sim = start("sim", "imagemanip-sim", &sim_args, &a.logs)?;
+    let sim_proc = start("sim", "imagemanip-sim", &refs(&sim_args), &a.logs)?;
     let links = Links::new(&prefix, "mock-loop").map_err(|e| e.to_string())?;
     let mut sim = SimHandle::connect(&links)?;
     sim.wait_for(Duration::from_secs(20), |r| r.ready == 1)?;
-    let _arm = start("arm", "imagemanip-arm", &arm_args, &a.logs)?;
-    let _camera = start("camera", "imagemanip-camera", &common, &a.logs)?;
+    let arm = start("arm", "imagemanip-arm", &refs(&arm_args), &a.logs)?;
+    let camera = start("camera", "imagemanip-camera", &refs(&common), &a.logs)?;
+    Ok(Deployment { common, sim, fci_host, _procs: [sim_proc, arm, camera] })
+}
+
+fn refs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+/// Episode `ep`: the simulator reset to its object, `imagemanip run` for one episode,
+/// and its report judged by the simulator's ground truth.
+fn episode(a: &Args, d: &mut Deployment, ep: u64) -> Result<EpisodeLine, String> {
     let seen: Vec<Category> = Category::ALL.into_iter().filter(|c| c.split() == Split::Seen).collect();
-    let mut successes = 0;
-    let mut stages: std::collections::BTreeMap<String, Vec<f64>> = Default::default();
-    let t0 = Instant::now();
-    let mut failures_to_run = 0;
-    let mut lines = Vec::new();
-    for ep in 0..a.episodes {
-        let category = seen[(ep as usize / 2) % seen.len()];
-        let task = if ep % 2 == 0 { Task::Pull } else { Task::Push };
-        let seed = a.seed_base + ep;
-        let cat_index = Category::ALL.iter().position(|&c| c == category).expect("listed") as u32;
-        let start_report = sim.reset(ep + 1, seed, cat_index, if task == Task::Push { 1 } else { 2 }, false)?;
-        // Each episode starts from a recovered arm: an earlier episode's reflex is cleared
-        // here, explicitly (the arm itself never recovers on its own).
-        let mut run_args: Vec<String> =
-            ["run", "--episodes", "1", "--recover", "--task", task.name()].map(String::from).to_vec();
-        run_args.extend(common.iter().map(|s| s.to_string()));
-        if let Some(dir) = &a.rerun {
-            std::fs::create_dir_all(dir).map_err(|e| format!("--rerun {}: {e}", dir.display()))?;
-            run_args.extend(["--rerun".to_string(), dir.join(format!("episode-{ep}.rrd")).display().to_string()]);
-        }
-        let out =
-            Command::new(binary("imagemanip")?).args(&run_args).output().map_err(|e| format!("imagemanip run: {e}"))?;
-        let text = String::from_utf8_lossy(&out.stdout);
-        let report: Option<EpisodeReport> = text.lines().last().and_then(|l| serde_json::from_str(l).ok());
-        // Ground truth after the arm is done: the part's joint, and for a pull the
-        // contact point's motion along -up (the spec's success).
-        std::thread::sleep(Duration::from_millis(250));
-        let end =
-            sim.wait_for(Duration::from_secs(5), |r| r.episode == ep + 1 && r.stamp_ns > start_report.stamp_ns)?;
-        let mut line = EpisodeLine {
-            episode: ep,
-            category: category.name().into(),
-            task: task.name().into(),
-            seed,
-            displacement: end.displacement,
-            ..Default::default()
-        };
-        line.success = match &report {
-            Some(r) => {
-                // Only an executed action can succeed (a camera move that bumps a part does not count).
-                let ok = r.arm == ArmOutcome::Done && {
-                    match (r.point.map(Vector3::from), r.up.map(Vector3::from)) {
-                        (Some(point), Some(up)) => {
-                            let p0 = Matrix4::from_column_slice(&end.part_pose_start);
-                            let p1 = Matrix4::from_column_slice(&end.part_pose);
-                            let inv = p0.try_inverse().unwrap_or_else(Matrix4::identity);
-                            let local = inv.transform_point(&Point3::from(point));
-                            let moved = p1.transform_point(&local) - p0.transform_point(&local);
-                            end.displacement.abs() > 0.01 && (task == Task::Push || moved.dot(&-up) > 0.0)
-                        }
-                        _ => false,
-                    }
-                };
-                line.arm = Some(r.arm);
-                line.reason = Some(r.reason.clone());
-                line.contact = Some(r.contact);
-                line.view = r.view;
-                line.retreat_error = r.retreat_error.clone();
-                line.ms = r.ms.clone();
-                // Each stage's times, for the medians of the closing line.
-                let stage_ms = serde_json::to_value(&r.ms).map_err(|e| e.to_string())?;
-                for (k, v) in stage_ms.as_object().into_iter().flatten() {
-                    stages.entry(k.clone()).or_default().extend(v.as_f64());
-                }
-                ok
-            }
-            None => {
-                failures_to_run += 1;
-                line.error = Some(String::from_utf8_lossy(&out.stderr).trim().to_string());
-                false
-            }
-        };
-        successes += line.success as u64;
-        if a.json {
-            println!("{}", serde_json::to_string(&line).map_err(|e| e.to_string())?);
-        } else {
-            eprintln!(
-                "episode {ep}: {} {} seed {seed}: {}",
-                category.name(),
-                task.name(),
-                if line.success { "success" } else { "failure" }
-            );
-        }
-        lines.push(line);
+    let category = seen[(ep as usize / 2) % seen.len()];
+    let task = if ep % 2 == 0 { Task::Pull } else { Task::Push };
+    let seed = a.seed_base + ep;
+    let cat_index = Category::ALL.iter().position(|&c| c == category).expect("listed") as u32;
+    let start_report = d.sim.reset(ep + 1, seed, cat_index, if task == Task::Push { 1 } else { 2 }, false)?;
+    // Each episode starts from a recovered arm: an earlier episode's reflex is cleared
+    // here, explicitly (the arm itself never recovers on its own).
+    let mut run_args: Vec<String> =
+        ["run", "--episodes", "1", "--recover", "--task", task.name()].map(String::from).to_vec();
+    run_args.extend(d.common.iter().cloned());
+    if let Some(dir) = &a.rerun {
+        std::fs::create_dir_all(dir).map_err(|e| format!("--rerun {}: {e}", dir.display()))?;
+        run_args.extend(["--rerun".to_string(), dir.join(format!("episode-{ep}.rrd")).display().to_string()]);
     }
-    let summary = serde_json::json!({
-        "summary": {"episodes": a.episodes, "successes": successes,
-                    "success_rate": successes as f64 / a.episodes.max(1) as f64,
-                    "episodes_that_failed_to_run": failures_to_run,
-                    "seconds": t0.elapsed().as_secs_f64(),
-                    "median_ms": stages.into_iter().map(|(k, v)| (k, serde_json::json!(median(v)))).collect::<serde_json::Map<_, _>>(),
-                    "arm_link": if a.arm == "fci" { format!("FCI v5 at {host}") } else { "iceoryx2".to_string() },
-                    "weights": weights.display().to_string(), "weights_trained": trained, "logs": a.logs.display().to_string()}
-    });
-    if a.json {
-        println!("{summary}");
-    } else {
-        print!("{}", summary::episode_table(&lines));
-        let s = &summary["summary"];
-        println!(
-            "{:.0} s; arm link {}; weights {}{}; logs in {}",
-            s["seconds"].as_f64().unwrap_or(0.0),
-            s["arm_link"].as_str().unwrap_or(""),
-            s["weights"].as_str().unwrap_or(""),
-            if trained { "" } else { " (untrained)" },
-            a.logs.display()
-        );
+    let out =
+        Command::new(binary("imagemanip")?).args(&run_args).output().map_err(|e| format!("imagemanip run: {e}"))?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    let report: Option<EpisodeReport> = text.lines().last().and_then(|l| serde_json::from_str(l).ok());
+    // Ground truth after the arm is done.
+    std::thread::sleep(Duration::from_millis(250));
+    let end = d.sim.wait_for(Duration::from_secs(5), |r| r.episode == ep + 1 && r.stamp_ns > start_report.stamp_ns)?;
+    let error = report.is_none().then(|| String::from_utf8_lossy(&out.stderr).trim().to_string());
+    Ok(EpisodeLine {
+        episode: ep,
+        category: category.name().into(),
+        task: task.name().into(),
+        seed,
+        displacement: end.displacement,
+        success: report.as_ref().is_some_and(|r| succeeded(r, &end, task)),
+        run: report,
+        error,
+    })
+}
+
+/// The spec's success: an executed action (a camera move that bumps a part does not
+/// count) that moved the part's joint, and for a pull moved the contact point along -up.
+fn succeeded(r: &EpisodeReport, end: &SimReport, task: Task) -> bool {
+    let Some(d) = r.decision.as_ref().filter(|_| r.arm == ArmOutcome::Done) else {
+        return false;
+    };
+    let (point, up) = (Vector3::from(d.point), Vector3::from(d.up));
+    let p0 = Matrix4::from_column_slice(&end.part_pose_start);
+    let p1 = Matrix4::from_column_slice(&end.part_pose);
+    let inv = p0.try_inverse().unwrap_or_else(Matrix4::identity);
+    let local = inv.transform_point(&Point3::from(point));
+    let moved = p1.transform_point(&local) - p0.transform_point(&local);
+    end.displacement.abs() > 0.01 && (task == Task::Push || moved.dot(&-up) > 0.0)
+}
+
+/// Each stage's median over the episodes that reported it.
+fn stage_medians(lines: &[EpisodeLine]) -> Result<serde_json::Map<String, serde_json::Value>, String> {
+    let mut stages: BTreeMap<String, Vec<f64>> = BTreeMap::new();
+    for ms in lines.iter().filter_map(|l| l.run.as_ref()?.ms.as_ref()) {
+        let v = serde_json::to_value(ms).map_err(|e| e.to_string())?;
+        for (k, v) in v.as_object().into_iter().flatten() {
+            stages.entry(k.clone()).or_default().extend(v.as_f64());
+        }
     }
-    Ok(failures_to_run == 0)
+    Ok(stages.into_iter().map(|(k, v)| (k, serde_json::json!(median(v)))).collect())
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
 }

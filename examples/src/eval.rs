@@ -137,7 +137,7 @@ pub fn run(cfg: &EvalConfig) -> Result<Table, String> {
             successes,
             success_rate: successes as f64 / picked.len().max(1) as f64,
             errors: picked.len() - ok.len(),
-            second_views: ok.iter().filter(|r| r.next_view.is_some()).count(),
+            second_views: ok.iter().filter(|r| r.decision.as_ref().is_some_and(|d| d.view.is_some())).count(),
             robot_aborts: ok.iter().filter(|r| r.robot_abort).count(),
             absrel_d1: mean(&|r| r.absrel_d1),
             absrel_d2: mean(&|r| r.absrel_d2),

@@ -1,11 +1,10 @@
-//! The learned policy: the runtime's two-view pipeline on the simulated wrist camera.
+//! The learned policy: the runtime's two-view pipeline, loaded for the simulator's
+//! episodes (`run::episode` drives it through the runtime's episode).
 
 use imagemanip_kernels::Isa;
-use imagemanip_runtime::geometry::{Candidate, Intrinsics};
-use imagemanip_runtime::input::Frame;
-use imagemanip_runtime::pipeline::{Action, Pipeline};
+use imagemanip_runtime::geometry::Intrinsics;
+use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::SingleViewPlan;
-use imagemanip_runtime::prior::GlobalPrior;
 use imagemanip_sim::camera::Capture;
 use nalgebra::Matrix4;
 use std::path::Path;
@@ -36,26 +35,6 @@ impl ModelPolicy {
         let trained = w8.trained;
         let plan = SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, threads)?;
         Ok(Self { pipe: Pipeline::new(plan, 5.0), size: h as u32, trained })
-    }
-
-    fn frame(c: &Capture) -> Result<Frame<'_>, String> {
-        let k = c.info.intrinsics;
-        Frame::new(&c.rgb, k.width as usize, k.height as usize, 3 * k.width as usize)
-    }
-
-    /// View 1's prior; `depth`: a known depth map of view 1 in place of D1.
-    pub fn global(&mut self, c: &Capture, depth: Option<&[f32]>) -> Result<GlobalPrior, String> {
-        self.pipe.global_prior_with_depth(&Self::frame(c)?, &intrinsics(c), &pose(c), depth).map_err(|e| e.to_string())
-    }
-
-    pub fn candidates(&self) -> &[Candidate] {
-        self.pipe.candidates()
-    }
-
-    /// `depth`: a known depth map of view 1 in place of D2.
-    pub fn refine_and_act(&mut self, c: &Capture, seed: u64, depth: Option<&[f32]>) -> Result<Action, String> {
-        self.pipe.refine_with_depth(&Self::frame(c)?, &intrinsics(c), &pose(c), depth).map_err(|e| e.to_string())?;
-        self.pipe.act(seed).map_err(|e| e.to_string())
     }
 }
 

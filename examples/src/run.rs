@@ -1,23 +1,29 @@
-//! One episode end to end: the global view, the policy's choice (for the model: next
-//! view, second view, refine, act), execution, the outcome by the spec's success, and
-//! what each stage took.
+//! One episode in the simulator: for the model, the runtime's episode
+//! (`imagemanip_runtime::episode::run`) over the simulated arm and camera, with the
+//! views and maps drawn (PNG) and recorded; for the oracle and random policies, view 1
+//! and their action. The outcome by the spec's success, and what each stage took.
 
 use crate::images;
 use crate::model_policy::{absrel, intrinsics, pose, ModelPolicy};
-use imagemanip_hal::executor::Action;
+use imagemanip_hal::executor::{self, Action};
 use imagemanip_hal::model::kinematics::from_column_major;
+pub use imagemanip_runtime::episode::NextView;
+use imagemanip_runtime::episode::{self, Decided, EyeInHand, Seen, Shot, Watch, WatchError};
+use imagemanip_runtime::input::Frame;
+use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::recording::{ArmSample, Recording, View};
+use imagemanip_runtime::report::{Decision, StageMs};
 use imagemanip_sim::camera::Capture;
-use imagemanip_sim::episode::{Episode, EpisodeSpec};
+use imagemanip_sim::episode::{Episode, EpisodeResult, EpisodeSpec};
 use imagemanip_sim::policy;
 use imagemanip_sim::scene::Rng;
 use imagemanip_sim::world::Trace;
 use imagemanip_sim::Split;
-use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion};
-use rand::{RngExt, SeedableRng};
+use nalgebra::{Isometry3, Matrix4};
+use rand::SeedableRng;
 use serde::Serialize;
 use std::path::Path;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
 #[serde(rename_all = "kebab-case")]
@@ -28,18 +34,6 @@ pub enum PolicyKind {
     Random,
     /// The network through the runtime's pipeline.
     Model,
-}
-
-/// Which second view the model takes (the ablations of the paper's Table I).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, Serialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum NextView {
-    /// The view scorer's best reachable candidate.
-    Selected,
-    /// A random reachable candidate.
-    Random,
-    /// None: view 1 again (the global view only).
-    None,
 }
 
 /// Where the model's geometry (lifting, candidates, fusion, the contact point) gets
@@ -61,18 +55,6 @@ pub struct ModelOptions {
     pub depth: DepthSource,
 }
 
-#[derive(Clone, Copy, Debug, Default, Serialize)]
-pub struct StageMs {
-    pub setup: f64,
-    pub global_view: f64,
-    pub prior: f64,
-    pub camera_move: f64,
-    pub refine_act: f64,
-    /// Back to the global view's pose after the second view.
-    pub retreat: f64,
-    pub execute: f64,
-}
-
 #[derive(Clone, Debug, Serialize)]
 pub struct Report {
     pub category: &'static str,
@@ -88,22 +70,18 @@ pub struct Report {
     pub stop: String,
     /// The robot ended the action (a collision reflex or a limit).
     pub robot_abort: bool,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub next_view: Option<usize>,
+    /// The model's decision (the runtime's episode).
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    pub decision: Option<Decision>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub absrel_d1: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub absrel_d2: Option<f64>,
-    /// Candidate views the arm could not take, and why.
-    #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub view_errors: Vec<String>,
-    /// The move back to the global view's pose before the approach, when it failed
-    /// (the approach then starts where the arm is).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub retreat_error: Option<String>,
     /// The camera's distance from the global view's pose when the approach began (m).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub approach_offset_m: Option<f64>,
+    /// Building the scene (ms).
+    pub setup_ms: f64,
     pub ms: StageMs,
 }
 
@@ -131,6 +109,129 @@ fn record_trace(rec: &mut Recording, trace: &Trace, t0: f64) -> Result<(), Strin
     Ok(())
 }
 
+/// The simulated arm and wrist camera, as the runtime's episode drives them.
+struct SimArm<'a> {
+    e: Episode,
+    /// The newest view, and whether a camera motion has completed since.
+    last: Option<Capture>,
+    moved: bool,
+    /// Views handed over (view1.png, view2.png).
+    handed: u32,
+    t0: f64,
+    /// View 1's camera pose.
+    cam1: Option<Isometry3<f64>>,
+    out: Option<&'a Path>,
+    watch: Sheet<'a>,
+}
+
+impl SimArm<'_> {
+    /// The next view into `last`: rendered after a completed camera motion, else the
+    /// last one again (the camera has not moved); view N is saved as viewN.png.
+    fn capture(&mut self) -> Result<(), String> {
+        if self.moved || self.last.is_none() {
+            self.last = Some(self.e.capture().map_err(|e| e.to_string())?);
+            self.moved = false;
+        }
+        self.handed += 1;
+        let c = self.last.as_ref().ok_or("no view")?;
+        if self.handed == 1 {
+            self.cam1 = Some(from_column_major(&c.info.o_t_cam).ok_or("view 1's camera pose is not rigid")?);
+        }
+        if let Some(dir) = self.out.filter(|_| self.handed <= 2) {
+            let k = c.info.intrinsics;
+            images::rgb_png(&dir.join(format!("view{}.png", self.handed)), &c.rgb, k.width, k.height)?;
+            if self.handed == 1 {
+                images::labels_png(&dir.join("labels1.png"), &c.labels, k.width, k.height)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl<'a> EyeInHand for SimArm<'a> {
+    type Error = String;
+    /// The spec's verdict, and the camera's distance from view 1's pose as the approach
+    /// began (m).
+    type Outcome = (EpisodeResult, f64);
+    type Watch = Sheet<'a>;
+
+    fn begin(&mut self) {}
+
+    fn view<T>(&mut self, f: impl FnOnce(&Shot<'_>, &mut Sheet<'a>) -> T) -> Result<T, String> {
+        let t = sim_time(&self.e) - self.t0;
+        self.capture()?;
+        let c = self.last.as_ref().ok_or("no view")?;
+        let k = c.info.intrinsics;
+        let frame = Frame::new(&c.rgb, k.width as usize, k.height as usize, 3 * k.width as usize)?;
+        let shot = Shot { frame, k: intrinsics(c), o_t_cam: pose(c), depth: Some(&c.depth), t, age: Duration::ZERO };
+        Ok(f(&shot, &mut self.watch))
+    }
+
+    fn move_camera(&mut self, o_t_cam: &Isometry3<f64>) -> Result<Result<(), String>, String> {
+        let r = self.e.move_camera(o_t_cam).map_err(|e| e.to_string());
+        self.moved |= r.is_ok();
+        Ok(r)
+    }
+
+    fn execute(&mut self, a: &executor::Action) -> Result<(EpisodeResult, f64), String> {
+        let cam1 = self.cam1.ok_or("no view 1")?;
+        let offset = (self.e.camera_pose().translation.vector - cam1.translation.vector).norm();
+        Ok((self.e.execute(a).map_err(|e| e.to_string())?.1, offset))
+    }
+}
+
+/// What the simulator keeps of the model's episode: the depth error of D1 and D2
+/// against the truth, the maps and the sheet (PNG), the recording.
+#[derive(Default)]
+struct Sheet<'a> {
+    out: Option<&'a Path>,
+    rec: Option<&'a mut Recording>,
+    depth1: Vec<f32>,
+    /// View 1 at the network's size and its maps, for the sheet.
+    view1: Option<(image::RgbImage, [image::RgbImage; 2])>,
+    absrel_d1: Option<f64>,
+    absrel_d2: Option<f64>,
+}
+
+impl Watch for Sheet<'_> {
+    fn prior(&mut self, s: &Seen) -> Result<(), WatchError> {
+        self.depth1 = s.view1.depth.map(<[f32]>::to_vec).unwrap_or_default();
+        self.absrel_d1 = absrel(s.pipe.depth(), &self.depth1);
+        if let Some(dir) = self.out {
+            let base = network_sized(s.view1, s.pipe.input_hw()[1])?;
+            let maps1 = maps(dir, "1", s.pipe, &base, s.prior.p1)?;
+            self.view1 = Some((base, maps1));
+        }
+        if let Some(r) = self.rec.as_deref_mut() {
+            episode::record_prior(r, s)?;
+        }
+        Ok(())
+    }
+
+    fn decided(&mut self, d: &Decided) -> Result<(), WatchError> {
+        // D2 is a map of view 1 (fusion keeps view 1's tokens).
+        self.absrel_d2 = absrel(d.pipe.depth(), &self.depth1);
+        if let (Some(dir), Some((base1, maps1))) = (self.out, self.view1.take()) {
+            let maps2 = maps(dir, "2", d.pipe, &base1, d.action.pixel)?;
+            let view2 = network_sized(d.view2, d.pipe.input_hw()[1])?;
+            sheet(dir, *d.pose1, [base1, view2], maps1, maps2, d.action, &d.prior.k)?;
+        }
+        if let Some(r) = self.rec.as_deref_mut() {
+            episode::record_decision(r, d)?;
+        }
+        Ok(())
+    }
+}
+
+/// What an episode gives its report.
+struct Ran {
+    result: EpisodeResult,
+    decision: Option<Decision>,
+    absrel: (Option<f64>, Option<f64>),
+    approach_offset_m: Option<f64>,
+    ms: StageMs,
+}
+
 /// Run one episode. `out`: a folder for the views and maps (PNG); `rec`: a recording
 /// for the viewer.
 pub fn episode(
@@ -139,13 +240,13 @@ pub fn episode(
     opts: ModelOptions,
     model: Option<&mut ModelPolicy>,
     out: Option<&Path>,
-    mut rec: Option<&mut Recording>,
+    rec: Option<&mut Recording>,
 ) -> Result<Report, String> {
-    let mut st = StageMs::default();
     let t = Instant::now();
-    let mut e = Episode::new(spec).map_err(|e| e.to_string())?;
-    st.setup = ms(t);
+    let e = Episode::new(spec).map_err(|e| e.to_string())?;
+    let setup_ms = ms(t);
     let t0 = sim_time(&e);
+    let mut rec = rec;
     if let Some(r) = rec.as_deref_mut() {
         // One episode per recording: episode 0 on its timeline.
         r.episode(0).map_err(|e| e.to_string())?;
@@ -155,150 +256,24 @@ pub fn episode(
     if let Some(dir) = out {
         std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     }
-    let t = Instant::now();
-    let view1 = e.capture().map_err(|e| e.to_string())?;
-    st.global_view = ms(t);
-    if let Some(dir) = out {
-        let k = view1.info.intrinsics;
-        images::rgb_png(&dir.join("view1.png"), &view1.rgb, k.width, k.height)?;
-        images::labels_png(&dir.join("labels1.png"), &view1.labels, k.width, k.height)?;
-    }
-    if let Some(r) = rec.as_deref_mut() {
-        r.at(sim_time(&e) - t0);
-        r.view(1, &view(&view1)).map_err(|e| e.to_string())?;
-    }
-    let mut rng = Rng::seed_from_u64(spec.seed ^ 0xAC7_10F);
-    let cam1 = from_column_major(&view1.info.o_t_cam).ok_or("view 1's camera pose is not rigid")?;
-    let (mut next_view, mut absrel_d1, mut absrel_d2) = (None, None, None);
-    let mut view_errors = Vec::new();
-    let mut retreat_error = None;
-    let action: Option<Action> = match kind {
-        PolicyKind::Oracle => Some(policy::oracle(&e.world.borrow().truth(), spec.task, spec.long)),
-        PolicyKind::Random => policy::random(&view1, spec.task, spec.long, &mut rng),
+    let watch = Sheet { out, rec, ..Sheet::default() };
+    let mut arm = SimArm { e, last: None, moved: false, handed: 0, t0, cam1: None, out, watch };
+    let ran = match kind {
         PolicyKind::Model => {
             let m = model.ok_or("the model policy needs --weights")?;
             if m.size != spec.image {
                 return Err(format!("the camera renders {0}x{0}, the network takes {1}x{1}", spec.image, m.size));
             }
-            let truth = (opts.depth == DepthSource::Truth).then_some(&view1.depth[..]);
-            let t = Instant::now();
-            let g = m.global(&view1, truth)?;
-            absrel_d1 = absrel(m.pipe.depth(), &view1.depth);
-            st.prior = ms(t);
-            // View 1 at the network's size: both maps are drawn over it (they are its maps).
-            let base1 = match out {
-                Some(_) => Some(network_sized(&view1, m.size as usize)?),
-                None => None,
-            };
-            let maps1 = match (out, &base1) {
-                (Some(dir), Some(base)) => Some(maps(dir, "1", m, base, g.p1)?),
-                _ => None,
-            };
-            if let Some(r) = rec.as_deref_mut() {
-                let hw = [m.size as usize; 2];
-                r.maps(1, hw, m.pipe.depth(), m.pipe.affordance(), g.p1).map_err(|e| e.to_string())?;
-                r.prior(&g).map_err(|e| e.to_string())?;
-            }
-            let t = Instant::now();
-            let next = opts.next_view;
-            let view2 = match next {
-                NextView::None => None,
-                NextView::Selected | NextView::Random => {
-                    let mut order: Vec<usize> = (0..m.candidates().len()).collect();
-                    if next == NextView::Selected {
-                        order.sort_by(|&a, &b| m.candidates()[b].score.total_cmp(&m.candidates()[a].score));
-                    } else {
-                        for i in (1..order.len()).rev() {
-                            order.swap(i, rng.random_range(0..=i));
-                        }
-                    }
-                    // The first candidate the arm can reach.
-                    let mut moved = None;
-                    for &i in &order {
-                        let c = m.candidates()[i];
-                        let cam = Isometry3::from_parts(
-                            Translation3::from(c.centre),
-                            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(c.rotation)),
-                        );
-                        match e.move_camera(&cam) {
-                            Ok(()) => {
-                                moved = Some(i);
-                                break;
-                            }
-                            Err(err) => view_errors.push(format!("candidate {i}: {err}")),
-                        }
-                    }
-                    next_view = moved;
-                    match moved {
-                        Some(_) => Some(e.capture().map_err(|e| e.to_string())?),
-                        None => None,
-                    }
-                }
-            };
-            st.camera_move = ms(t);
-            let t = Instant::now();
-            let v2 = view2.as_ref().unwrap_or(&view1);
-            let act = m.refine_and_act(v2, spec.seed, truth)?;
-            // D2 is a map of view 1 (fusion keeps view 1's tokens).
-            absrel_d2 = absrel(m.pipe.depth(), &view1.depth);
-            st.refine_act = ms(t);
-            if let (Some(dir), Some(maps1), Some(base1)) = (out, maps1, base1) {
-                let k = v2.info.intrinsics;
-                images::rgb_png(&dir.join("view2.png"), &v2.rgb, k.width, k.height)?;
-                let maps2 = maps(dir, "2", m, &base1, act.pixel)?;
-                let view2 = network_sized(v2, m.size as usize)?;
-                sheet(dir, pose(&view1), [base1, view2], maps1, maps2, &act, &g.k)?;
-            }
-            if let Some(r) = rec.as_deref_mut() {
-                r.at(sim_time(&e) - t0);
-                let (hw, (d, a)) = ([m.size as usize; 2], (m.pipe.depth(), m.pipe.affordance()));
-                r.candidates(m.candidates(), &g.k, hw, next_view).map_err(|e| e.to_string())?;
-                r.view(2, &view(v2)).map_err(|e| e.to_string())?;
-                r.maps(2, hw, d, a, act.pixel).map_err(|e| e.to_string())?;
-                r.fused_depth(d, a, hw, &g.k, &pose(&view1)).map_err(|e| e.to_string())?;
-            }
-            if view2.is_some() {
-                // The approach starts from the global view's pose whatever the second
-                // view was: from a close-up pose it can sweep the arm into the object.
-                let t = Instant::now();
-                if let Err(err) = e.move_camera(&cam1) {
-                    retreat_error = Some(format!("back to the global view: {err}"));
-                }
-                st.retreat = ms(t);
-            }
-            Some(Action {
-                contact: act.point,
-                rotation: act.rotation,
-                primitive: policy::primitive(spec.task),
-                long: spec.long,
-            })
+            model_episode(&mut arm, &mut m.pipe, spec, opts)?
         }
+        PolicyKind::Oracle | PolicyKind::Random => scripted_episode(&mut arm, kind, spec)?,
     };
-    // How far the camera is from the global view's pose as the approach starts.
-    let approach_offset_m =
-        (kind == PolicyKind::Model).then(|| (e.camera_pose().translation.vector - cam1.translation.vector).norm());
-    if let (Some(r), Some(a)) = (rec.as_deref_mut(), &action) {
-        let label = format!("{kind:?} {}", spec.task.name()).to_lowercase();
-        r.action(&a.contact, &a.rotation, &label).map_err(|e| e.to_string())?;
-    }
-    let t = Instant::now();
-    let result = match action {
-        Some(a) => e.execute(&a).map_err(|e| e.to_string())?.1,
-        None => imagemanip_sim::episode::EpisodeResult {
-            success: false,
-            displacement: 0.0,
-            contact: false,
-            steps: e.steps,
-            stop: "no action (nothing on the object to choose)".into(),
-            robot_abort: false,
-        },
-    };
-    st.execute = ms(t);
-    if let Some(r) = rec {
-        if let Some(trace) = e.world.borrow_mut().trace.take() {
+    if let Some(r) = arm.watch.rec.as_deref_mut() {
+        if let Some(trace) = arm.e.world.borrow_mut().trace.take() {
             record_trace(r, &trace, t0)?;
         }
     }
+    let result = ran.result;
     Ok(Report {
         category: spec.category.name(),
         split: spec.category.split(),
@@ -312,14 +287,72 @@ pub fn episode(
         steps: result.steps,
         stop: result.stop,
         robot_abort: result.robot_abort,
-        next_view,
-        absrel_d1,
-        absrel_d2,
-        view_errors,
-        retreat_error,
-        approach_offset_m,
-        ms: st,
+        decision: ran.decision,
+        absrel_d1: ran.absrel.0,
+        absrel_d2: ran.absrel.1,
+        approach_offset_m: ran.approach_offset_m,
+        setup_ms,
+        ms: ran.ms,
     })
+}
+
+/// The runtime's episode on the simulated arm.
+fn model_episode(arm: &mut SimArm, pipe: &mut Pipeline, spec: EpisodeSpec, opts: ModelOptions) -> Result<Ran, String> {
+    let options = episode::Options {
+        next_view: opts.next_view,
+        true_depth: opts.depth == DepthSource::Truth,
+        primitive: policy::primitive(spec.task),
+        long: spec.long,
+        seed: spec.seed,
+        view_seed: spec.seed ^ 0xAC7_10F,
+    };
+    let e = episode::run(arm, pipe, &options).map_err(|e| e.to_string())?;
+    let (result, offset) = e.outcome;
+    Ok(Ran {
+        result,
+        decision: Some(e.decision),
+        absrel: (arm.watch.absrel_d1, arm.watch.absrel_d2),
+        approach_offset_m: Some(offset),
+        ms: e.ms,
+    })
+}
+
+/// The oracle's or the random policy's action on view 1.
+fn scripted_episode(arm: &mut SimArm, kind: PolicyKind, spec: EpisodeSpec) -> Result<Ran, String> {
+    let mut stage = StageMs::default();
+    let t = Instant::now();
+    let at = sim_time(&arm.e) - arm.t0;
+    arm.capture()?;
+    let view1 = arm.last.as_ref().ok_or("no view")?;
+    if let Some(r) = arm.watch.rec.as_deref_mut() {
+        r.at(at);
+        r.view(1, &view(view1)).map_err(|e| e.to_string())?;
+    }
+    let action: Option<Action> = match kind {
+        PolicyKind::Random => {
+            policy::random(view1, spec.task, spec.long, &mut Rng::seed_from_u64(spec.seed ^ 0xAC7_10F))
+        }
+        _ => Some(policy::oracle(&arm.e.world.borrow().truth(), spec.task, spec.long)),
+    };
+    stage.capture_to_prior = ms(t);
+    if let (Some(r), Some(a)) = (arm.watch.rec.as_deref_mut(), &action) {
+        let label = format!("{kind:?} {}", spec.task.name()).to_lowercase();
+        r.action(&a.contact, &a.rotation, &label).map_err(|e| e.to_string())?;
+    }
+    let t = Instant::now();
+    let result = match action {
+        Some(a) => arm.e.execute(&a).map_err(|e| e.to_string())?.1,
+        None => EpisodeResult {
+            success: false,
+            displacement: 0.0,
+            contact: false,
+            steps: arm.e.steps,
+            stop: "no action (nothing on the object to choose)".into(),
+            robot_abort: false,
+        },
+    };
+    stage.execute = ms(t);
+    Ok(Ran { result, decision: None, absrel: (None, None), approach_offset_m: None, ms: stage })
 }
 
 /// D and A of view `n` as pictures (written as dN.png, aN.png), the chosen pixel marked.
@@ -328,23 +361,23 @@ pub fn episode(
 fn maps(
     dir: &Path,
     n: &str,
-    m: &ModelPolicy,
+    pipe: &Pipeline,
     base1: &image::RgbImage,
     p: (usize, usize),
 ) -> Result<[image::RgbImage; 2], String> {
-    let s = m.size as usize;
-    let d = imagemanip_runtime::viz::depth_image(m.pipe.depth(), s, s, p);
-    let a = imagemanip_runtime::viz::affordance_image(m.pipe.affordance(), base1, p);
+    let [h, w] = pipe.input_hw();
+    let d = imagemanip_runtime::viz::depth_image(pipe.depth(), w, h, p);
+    let a = imagemanip_runtime::viz::affordance_image(pipe.affordance(), base1, p);
     imagemanip_runtime::viz::save_png(&d, &dir.join(format!("d{n}.png")))?;
     imagemanip_runtime::viz::save_png(&a, &dir.join(format!("a{n}.png")))?;
     Ok([d, a])
 }
 
-/// A view at the network's size.
-fn network_sized(view: &Capture, s: usize) -> Result<image::RgbImage, String> {
-    let k = view.info.intrinsics;
-    let base = image::RgbImage::from_raw(k.width, k.height, view.rgb.clone()).ok_or("view size")?;
-    Ok(if k.width as usize == s {
+/// A view at the network's size (square).
+fn network_sized(view: &Shot, s: usize) -> Result<image::RgbImage, String> {
+    let (w, h) = (view.frame.width as u32, view.frame.height as u32);
+    let base = image::RgbImage::from_raw(w, h, view.frame.packed_rgb()).ok_or("view size")?;
+    Ok(if w as usize == s {
         base
     } else {
         image::imageops::resize(&base, s as u32, s as u32, image::imageops::FilterType::Triangle)
@@ -356,7 +389,7 @@ fn network_sized(view: &Capture, s: usize) -> Result<image::RgbImage, String> {
 /// its pose `pose1`) drawn on A2.
 fn sheet(
     dir: &Path,
-    pose1: nalgebra::Matrix4<f64>,
+    pose1: Matrix4<f64>,
     [view1, view2]: [image::RgbImage; 2],
     maps1: [image::RgbImage; 2],
     maps2: [image::RgbImage; 2],

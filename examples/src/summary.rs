@@ -3,7 +3,7 @@
 //! episode line is the type `mock_loop` writes; the benchmark reports are read for the
 //! few fields the headline needs, so that a report that lost one fails by name.
 
-use imagemanip_runtime::report::{ArmOutcome, StageMs};
+use imagemanip_runtime::report::EpisodeReport;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 use std::path::Path;
@@ -19,21 +19,9 @@ pub struct EpisodeLine {
     pub displacement: f64,
     /// Success by the spec: an executed action that moved the part (a pull towards the camera).
     pub success: bool,
-    /// The arm's outcome, from `imagemanip run`'s report.
+    /// `imagemanip run`'s report of the episode.
     #[serde(default)]
-    pub arm: Option<ArmOutcome>,
-    #[serde(default)]
-    pub reason: Option<String>,
-    #[serde(default)]
-    pub contact: Option<bool>,
-    /// The candidate the camera moved to, none when view 2 was view 1 again.
-    #[serde(default)]
-    pub view: Option<usize>,
-    #[serde(default)]
-    pub retreat_error: Option<String>,
-    /// Per-stage milliseconds of `imagemanip run`.
-    #[serde(default)]
-    pub ms: Option<StageMs>,
+    pub run: Option<EpisodeReport>,
     /// Why `imagemanip run` gave no report.
     #[serde(default)]
     pub error: Option<String>,
@@ -48,7 +36,7 @@ pub fn episode_table(lines: &[EpisodeLine]) -> String {
         "ep", "task", "category", "result", "decision ms", "perception ms"
     );
     for l in lines {
-        let (decision, perception) = match &l.ms {
+        let (decision, perception) = match l.run.as_ref().and_then(|r| r.ms.as_ref()) {
             Some(m) => (format!("{:.0}", m.decision_latency), format!("{:.0}", m.capture_to_prior + m.refine_act)),
             None => ("-".into(), "-".into()),
         };
@@ -71,14 +59,17 @@ fn arm_did(l: &EpisodeLine) -> String {
     if let Some(e) = &l.error {
         return format!("no report: {}", first_line(e, 60));
     }
-    let view = l.view.map_or("no next view".to_string(), |v| format!("view {v}"));
-    let arm = match l.arm {
-        Some(a) => format!("{a:?}").to_lowercase(),
-        None => "?".into(),
+    let Some(run) = &l.run else {
+        return "?".into();
     };
-    let contact = if l.contact == Some(true) { ", contact" } else { "" };
+    let view = match run.decision.as_ref().and_then(|d| d.view) {
+        Some(v) => format!("view {v}"),
+        None => "no next view".to_string(),
+    };
+    let arm = format!("{:?}", run.arm).to_lowercase();
+    let contact = if run.contact { ", contact" } else { "" };
     let moved = format!(", part moved {:.3}", l.displacement);
-    match l.reason.as_deref().filter(|r| !r.is_empty()) {
+    match Some(run.reason.as_str()).filter(|r| !r.is_empty()) {
         Some(r) => format!("{view}, {arm}{contact}{moved}: {}", first_line(r, 60)),
         None => format!("{view}, {arm}{contact}{moved}"),
     }
@@ -262,23 +253,36 @@ pub fn headline(dir: &Path) -> Result<String, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use imagemanip_runtime::report::{ArmOutcome, Decision, StageMs};
 
     fn line(ep: u64, success: bool) -> EpisodeLine {
+        let decision = Decision {
+            view: Some(3),
+            p1: [1, 2],
+            pixel: [3, 4],
+            point: [0.5, 0.0, 0.4],
+            up: [0.0, 0.0, 1.0],
+            score: 0.9,
+            refused_views: Vec::new(),
+            retreat_error: None,
+        };
+        let ms = StageMs { decision_latency: 41.6, capture_to_prior: 30.0, refine_act: 12.4, ..Default::default() };
+        let run = EpisodeReport {
+            episode: 0,
+            arm: ArmOutcome::Done,
+            reason: String::new(),
+            contact: true,
+            moved: 0.1,
+            decision: Some(decision),
+            ms: Some(ms),
+        };
         EpisodeLine {
             episode: ep,
             category: "door".into(),
             task: "pull".into(),
             success,
-            arm: Some(ArmOutcome::Done),
-            contact: Some(true),
-            view: Some(3),
             displacement: 0.2,
-            ms: Some(StageMs {
-                decision_latency: 41.6,
-                capture_to_prior: 30.0,
-                refine_act: 12.4,
-                ..Default::default()
-            }),
+            run: Some(run),
             ..Default::default()
         }
     }
@@ -286,9 +290,10 @@ mod tests {
     #[test]
     fn the_table_has_one_row_per_episode_with_its_latency_and_the_arms_outcome() {
         let mut failed = line(1, false);
-        failed.arm = Some(ArmOutcome::Failed);
-        failed.reason = Some("cartesian_reflex: contact force 31 N".into());
-        failed.view = None;
+        let run = failed.run.as_mut().unwrap();
+        run.arm = ArmOutcome::Failed;
+        run.reason = "cartesian_reflex: contact force 31 N".into();
+        run.decision.as_mut().unwrap().view = None;
         let t = episode_table(&[line(0, true), failed]);
         let rows: Vec<&str> = t.lines().collect();
         assert_eq!(rows.len(), 4, "{t}");

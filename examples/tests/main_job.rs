@@ -4,6 +4,7 @@
 
 use imagemanip_examples::processes::bin_dir;
 use imagemanip_examples::summary;
+use imagemanip_runtime::report::ArmOutcome;
 use std::process::Command;
 
 #[test]
@@ -23,8 +24,9 @@ fn mock_loop_over_fci_reports_every_episode_and_the_summary_reads_them() {
     assert_eq!(episodes.len(), 2, "{stdout}");
     for e in &episodes {
         // Every episode ran to an arm outcome, with its decision timed.
-        assert!(e.error.is_none() && e.arm.is_some(), "{e:?}");
-        assert!(e.ms.as_ref().is_some_and(|m| m.decision_latency > 0.0), "{e:?}");
+        let run = e.run.as_ref().filter(|_| e.error.is_none());
+        assert!(run.is_some_and(|r| r.arm != ArmOutcome::Ended), "{e:?}");
+        assert!(run.and_then(|r| r.ms.as_ref()).is_some_and(|m| m.decision_latency > 0.0), "{e:?}");
     }
     assert_eq!((episodes[0].task.as_str(), episodes[1].task.as_str()), ("pull", "push"));
     let last: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();

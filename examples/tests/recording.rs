@@ -76,7 +76,7 @@ fn a_model_episode_holds_its_views_maps_candidates_action_and_trajectory() {
         assert_eq!((n(&c, "Pinhole:image_from_camera"), n(&c, "Transform3D:translation")), (1, 1), "{c}: {r}");
     }
     assert_eq!(n("/world/candidates/centres", "Points3D:labels"), 9, "{r}");
-    assert_eq!(n("/world/chosen_view", "Points3D:positions"), report["next_view"].is_u64() as u64, "{report} {r}");
+    assert_eq!(n("/world/chosen_view", "Points3D:positions"), report["view"].is_u64() as u64, "{report} {r}");
     // The fused depth as points: most of the 128x128 pixels are on something.
     assert!(n("/world/fused_depth", "Points3D:positions") > 128 * 128 / 2, "{r}");
     assert_eq!(n("/world/prior_contact", "Points3D:positions"), 1, "{r}");

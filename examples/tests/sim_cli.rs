@@ -58,9 +58,9 @@ fn the_model_policy_runs_the_pipeline_and_measures_depth() {
         let a = v[k].as_f64().unwrap_or_else(|| panic!("{k} missing: {v}"));
         assert!(a.is_finite() && a >= 0.0, "{k} {a}");
     }
-    assert!(v["ms"]["prior"].as_f64().unwrap() > 0.0 && v["ms"]["refine_act"].as_f64().unwrap() > 0.0);
+    assert!(v["ms"]["capture_to_prior"].as_f64().unwrap() > 0.0 && v["ms"]["refine_act"].as_f64().unwrap() > 0.0);
     // This seed's second view is reachable; the approach still starts from the global view.
-    assert!(v["next_view"].as_u64().is_some(), "{v}");
+    assert!(v["view"].as_u64().is_some(), "{v}");
     assert!(v["ms"]["retreat"].as_f64().unwrap() > 0.0 && v.get("retreat_error").is_none(), "{v}");
     assert!(v["approach_offset_m"].as_f64().unwrap() < 0.01, "{v}");
     for f in ["view1.png", "d1.png", "a1.png", "view2.png", "d2.png", "a2.png"] {
@@ -90,7 +90,7 @@ fn the_ground_truth_depth_ablation_replaces_d1_and_d2() {
     assert_eq!(truth["absrel_d1"].as_f64(), Some(0.0), "{truth}");
     assert_eq!(truth["absrel_d2"].as_f64(), Some(0.0), "{truth}");
     assert!(net["absrel_d1"].as_f64().unwrap() > 0.01, "the network's depth is not the truth: {net}");
-    assert!(net.get("next_view").is_none() && truth.get("next_view").is_none(), "no next view was asked for");
+    assert!(net["view"].is_null() && truth["view"].is_null(), "no next view was asked for");
     assert_eq!(net["ms"]["retreat"].as_f64(), Some(0.0), "the camera never left the global view: {net}");
 }
 

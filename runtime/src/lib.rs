@@ -6,6 +6,7 @@
 //! * [`prior`]: the global visual prior and the scored candidates.
 //! * [`fusion`]: token-wise fusion of view 2 into view 1's encoder levels.
 //! * [`pipeline`]: the robot loop's calls: global prior, refine, act.
+//! * [`episode`]: the paper's episode over any eye-in-hand robot.
 //! * [`cli`]: value parsers the command lines share.
 //! * [`npy`]: writing NumPy arrays (`imagemanip infer`, the oracle tests).
 //! * [`recording`]: episodes for the Rerun viewer (the `rerun` feature).
@@ -14,6 +15,7 @@
 //! The `imagemanip` binary (`src/main.rs`) adds `infer`, `bench`, `weights` and `robot`.
 
 pub mod cli;
+pub mod episode;
 pub mod fusion;
 pub mod geometry;
 pub mod input;

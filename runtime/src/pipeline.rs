@@ -117,6 +117,11 @@ impl Pipeline {
         &self.prior.candidates
     }
 
+    /// The network's input size [h, w]: the size of D and A.
+    pub fn input_hw(&self) -> [usize; 2] {
+        self.pre2.hw()
+    }
+
     /// View 2 (`frame`, intrinsics for its size, T_world_camera as measured): token-wise
     /// fusion with view 1 and the refined D2, A2 (read them from `depth()`/`affordance()`).
     pub fn refine(&mut self, frame: &Frame<'_>, k: &Intrinsics, pose2: &Matrix4<f64>) -> Result<(), PriorError> {

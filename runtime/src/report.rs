@@ -1,5 +1,6 @@
-//! What `imagemanip run` prints per episode (one JSON line), as a type: the runtime
-//! writes it, `mock_loop` and the tests read it back.
+//! What an episode reports, as types: `Decision` and `StageMs` from `episode::run`
+//! (the deployed runtime and the simulator's episodes), and `EpisodeReport`, the line
+//! `imagemanip run` prints per episode, which `mock_loop` and the tests read back.
 
 use serde::{Deserialize, Serialize};
 
@@ -38,6 +39,29 @@ pub struct StageMs {
     pub decision_latency: f64,
 }
 
+/// What the episode chose, and what the arm refused on the way (`episode::run`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Decision {
+    /// The candidate the camera moved to; none when view 2 was view 1 again.
+    #[serde(default)]
+    pub view: Option<usize>,
+    /// The best pixel of A1 and the contact pixel on A2 (row, column).
+    pub p1: [usize; 2],
+    pub pixel: [usize; 2],
+    /// The contact point and the gripper's approach axis, in the base frame.
+    pub point: [f64; 3],
+    pub up: [f64; 3],
+    /// The critic's score of the action.
+    pub score: f32,
+    /// Why the candidates tried before the chosen one failed.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub refused_views: Vec<String>,
+    /// The move back to view 1's pose, when it failed (the approach then starts where
+    /// the arm is).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub retreat_error: Option<String>,
+}
+
 /// One episode of `imagemanip run`. An episode that ended early has only `episode`,
 /// `arm` (`Ended`) and `reason`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -50,26 +74,9 @@ pub struct EpisodeReport {
     /// How far the executor moved the part's contact point (m).
     #[serde(default)]
     pub moved: f64,
-    /// The candidate the camera moved to; none when view 2 was view 1 again.
-    #[serde(default)]
-    pub view: Option<usize>,
-    /// The best pixel of A1 and the contact pixel on A2 (row, column).
-    #[serde(default)]
-    pub p1: Option<[usize; 2]>,
-    #[serde(default)]
-    pub pixel: Option<[usize; 2]>,
-    /// The contact point and the gripper's approach axis, in the base frame.
-    #[serde(default)]
-    pub point: Option<[f64; 3]>,
-    #[serde(default)]
-    pub up: Option<[f64; 3]>,
-    #[serde(default)]
-    pub score: Option<f32>,
-    /// Why the candidates tried before the chosen one were refused.
-    #[serde(default)]
-    pub refused_views: Vec<String>,
-    #[serde(default)]
-    pub retreat_error: Option<String>,
+    /// What the pipeline chose; none when the episode ended before.
+    #[serde(flatten)]
+    pub decision: Option<Decision>,
     #[serde(default)]
     pub ms: Option<StageMs>,
 }
@@ -77,22 +84,7 @@ pub struct EpisodeReport {
 impl EpisodeReport {
     /// An episode that ended before its action.
     pub fn ended(episode: u64, reason: String) -> Self {
-        Self {
-            episode,
-            arm: ArmOutcome::Ended,
-            reason,
-            contact: false,
-            moved: 0.0,
-            view: None,
-            p1: None,
-            pixel: None,
-            point: None,
-            up: None,
-            score: None,
-            refused_views: Vec::new(),
-            retreat_error: None,
-            ms: None,
-        }
+        Self { episode, arm: ArmOutcome::Ended, reason, contact: false, moved: 0.0, decision: None, ms: None }
     }
 }
 

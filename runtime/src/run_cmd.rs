@@ -8,20 +8,21 @@
 //! failed; its heartbeat lets the arm notice when the runtime itself dies.
 
 use clap::Args;
-use imagemanip_hal::executor::Primitive;
+use imagemanip_hal::executor::{self, Primitive};
+use imagemanip_hal::model::kinematics::to_column_major;
 use imagemanip_kernels::Isa;
 use imagemanip_link::config::Config;
-use imagemanip_link::messages::*;
+use imagemanip_link::messages::{self, *};
 use imagemanip_link::services::{Receiver, Sender, DECISIONS, GOALS, HEARTBEAT, STATE, STATUS};
 use imagemanip_link::{LinkError, Links, Wait};
+use imagemanip_runtime::episode::{self, Decided, EyeInHand, NextView, Seen, Shot, Watch, WatchError};
 use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::input::Frame;
-use imagemanip_runtime::pipeline::{Action, Pipeline};
+use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::SingleViewPlan;
-use imagemanip_runtime::prior::GlobalPrior;
-use imagemanip_runtime::recording::{ArmSample, Recording, RecordingError, View};
-use imagemanip_runtime::report::{ArmOutcome, EpisodeReport, StageMs};
-use nalgebra::{Matrix4, Vector3};
+use imagemanip_runtime::recording::{ArmSample, Recording, RecordingError};
+use imagemanip_runtime::report::{ArmOutcome, EpisodeReport};
+use nalgebra::{Isometry3, Matrix4};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -50,22 +51,56 @@ pub struct RunArgs {
     rerun: Option<PathBuf>,
 }
 
-/// A view as captured, copied out of shared memory for the recording.
-struct Captured {
-    rgb: Vec<u8>,
-    width: u32,
-    height: u32,
-    k: Intrinsics,
-    pose: Matrix4<f64>,
+/// What watches the runtime's episodes: the decision's subscribers and the recording.
+struct Published {
+    decisions: Sender<messages::Decision>,
+    /// `--rerun`.
+    recording: Option<Recording>,
 }
 
-impl Captured {
-    fn of(f: &Frame, k: Intrinsics, pose: Matrix4<f64>) -> Self {
-        Self { rgb: f.packed_rgb(), width: f.width as u32, height: f.height as u32, k, pose }
+impl Published {
+    /// Log to the recording; a recording that fails is closed with a warning, and the
+    /// robot goes on (it is for people looking at the run, not for the robot).
+    fn record(&mut self, f: impl FnOnce(&mut Recording) -> Result<(), RecordingError>) {
+        if let Some(r) = self.recording.as_mut() {
+            if let Err(e) = f(r) {
+                eprintln!("imagemanip run: warning: recording ended: {e}");
+                self.recording = None;
+            }
+        }
+    }
+}
+
+impl Watch for Published {
+    fn prior(&mut self, s: &Seen) -> Result<(), WatchError> {
+        self.record(|r| episode::record_prior(r, s));
+        Ok(())
     }
 
-    fn view(&self) -> View<'_> {
-        View { rgb: &self.rgb, width: self.width, height: self.height, k: self.k, pose: self.pose }
+    /// The decision goes out first: the robot does not wait for the recording.
+    fn decided(&mut self, d: &Decided) -> Result<(), WatchError> {
+        let (act, pipe) = (d.action, d.pipe);
+        let mut rotation = [0.0; 9];
+        rotation.copy_from_slice(act.rotation.as_slice());
+        let mut scores = [0.0f32; 9];
+        for (s, c) in scores.iter_mut().zip(pipe.candidates()) {
+            *s = c.score;
+        }
+        let decided_ns = now_ns();
+        let _ = self.decisions.send(messages::Decision {
+            layout: LAYOUT,
+            chosen_view: d.view.map_or(NO_VIEW, |v| v as u32),
+            frame_sequence: 0,
+            capture_ns: decided_ns.saturating_sub(d.view2.age.as_nanos() as u64),
+            decided_ns,
+            candidate_scores: scores,
+            action_score: act.score,
+            contact_pixel: [act.pixel.0 as u32, act.pixel.1 as u32],
+            contact: act.point.into(),
+            rotation,
+        });
+        self.record(|r| episode::record_decision(r, d));
+        Ok(())
     }
 }
 
@@ -74,7 +109,7 @@ struct Io {
     goals: Sender<ArmGoal>,
     status: Receiver<ArmStatus>,
     heartbeat: Sender<Heartbeat>,
-    decisions: Sender<Decision>,
+    watch: Published,
     arm_state: Receiver<RobotStateMsg>,
     /// When an arm state last arrived (the arm process alive), and when the newest was
     /// measured (its robot alive: a republished state keeps its age).
@@ -90,9 +125,10 @@ struct Io {
     bad_frames: u32,
     /// A STOP was sent for SIGTERM/SIGINT.
     stopped_for_signal: bool,
-    /// `--rerun`: the recording, and when the current episode began (its arm time 0).
-    recording: Option<Recording>,
+    /// When the current episode began (its time 0), and the newest frame's capture
+    /// time: the next view must be newer.
     episode_start_ns: u64,
+    after_ns: u64,
 }
 
 /// The arm process ends a motion when its robot's states stop for 20 ms, and stops
@@ -107,17 +143,6 @@ const STOP_CONFIRM: Duration = Duration::from_secs(1);
 const MAX_BAD_FRAMES: u32 = 30;
 
 impl Io {
-    /// Log to the recording; a recording that fails is closed with a warning, and the
-    /// robot goes on (it is for people looking at the run, not for the robot).
-    fn record(&mut self, f: impl FnOnce(&mut Recording) -> Result<(), RecordingError>) {
-        if let Some(r) = self.recording.as_mut() {
-            if let Err(e) = f(r) {
-                eprintln!("imagemanip run: warning: recording ended: {e}");
-                self.recording = None;
-            }
-        }
-    }
-
     fn beat(&mut self) {
         if self.last_beat.elapsed() >= Duration::from_millis(50) {
             let _ = self.heartbeat.send(Heartbeat { layout: LAYOUT, pid: std::process::id(), stamp_ns: now_ns() });
@@ -163,8 +188,12 @@ impl Io {
         Some(format!("camera silent: its process (pid {pid}) exited{during}: {}", self.stop_arm()))
     }
 
-    /// A frame captured after `after_ns`, handed to `f` in shared memory.
-    fn frame<R>(&mut self, after_ns: u64, mut f: impl FnMut(&FrameHeader, &[u8]) -> R) -> Result<R, String> {
+    /// A frame captured after `after_ns`, handed to `f` in shared memory with the watch.
+    fn frame<R>(
+        &mut self,
+        after_ns: u64,
+        mut f: impl FnMut(&FrameHeader, &[u8], &mut Published) -> R,
+    ) -> Result<R, String> {
         loop {
             self.beat();
             if let Some(e) = self.camera_died("") {
@@ -175,9 +204,10 @@ impl Io {
             }
             let mut sender = 0;
             // The header was checked on receipt (`FrameHeader::check`).
+            let watch = &mut self.watch;
             let got = self.frames.wait_with(Duration::from_millis(20), self.camera_deadline, |h, px| {
                 sender = h.pid;
-                (h.capture_ns > after_ns).then(|| f(h, px))
+                (h.capture_ns > after_ns).then(|| f(h, px, watch))
             });
             self.watch_camera(sender);
             let a_frame = matches!(got, Ok(Wait::Message(_)));
@@ -207,19 +237,6 @@ impl Io {
     /// the episode's error.
     fn stop_for_silent_camera(&mut self, silent: Duration, during: &str) -> String {
         format!("camera silent for {silent:?}{during}: {}", self.stop_arm())
-    }
-
-    /// Move the camera to `pose` (column-major O_T_cam): `Ok(Ok(when done, ns))`;
-    /// `Ok(Err(why))` when the arm refused or failed it (the episode goes on); `Err`
-    /// when the arm stopped (a safe stop: the episode ends).
-    fn move_camera(&mut self, pose: [f64; 16], episode: u64, what: &str) -> Result<Result<u64, String>, String> {
-        let id = self.send(ArmGoal { kind: GOAL_MOVE_CAMERA, pose, ..ArmGoal::default() });
-        let s = self.outcome(id, Duration::from_secs(30))?;
-        match s.state {
-            STATUS_DONE => Ok(Ok(s.stamp_ns)),
-            STATUS_REFUSED | STATUS_FAILED => Ok(Err(s.reason().to_string())),
-            _ => Err(format!("episode {episode}: the arm stopped {what}: {}", s.reason())),
-        }
     }
 
     fn send(&mut self, mut g: ArmGoal) -> u64 {
@@ -260,7 +277,8 @@ impl Io {
                 self.last_arm = Instant::now();
                 self.arm_measured_ns = self.arm_measured_ns.max(s.stamp_ns);
                 let t = s.stamp_ns.saturating_sub(self.episode_start_ns) as f64 / 1e9;
-                self.record(|r| r.arm(&ArmSample { t, q: &s.q, o_t_ee: &s.O_T_EE, o_f_ext_hat_k: &s.O_F_ext_hat_K }));
+                self.watch
+                    .record(|r| r.arm(&ArmSample { t, q: &s.q, o_t_ee: &s.O_T_EE, o_f_ext_hat_k: &s.O_F_ext_hat_K }));
             } else if self.last_arm.elapsed() > self.arm_deadline {
                 let dropped = match self.arm_state.rejected() {
                     Some((_, why)) => format!(" ({} malformed states dropped: {why})", self.arm_state.malformed()),
@@ -283,38 +301,6 @@ impl Io {
     }
 }
 
-/// View 1, D1, A1 and the prior's contact.
-fn record_prior(
-    r: &mut Recording,
-    v1: &Captured,
-    pipe: &Pipeline,
-    g: &GlobalPrior,
-    hw: [usize; 2],
-) -> Result<(), RecordingError> {
-    r.view(1, &v1.view())?;
-    r.maps(1, hw, pipe.depth(), pipe.affordance(), g.p1)?;
-    r.prior(g)
-}
-
-/// The candidates, view 2, D2, A2 lifted to 3D, and the action.
-fn record_decision(
-    r: &mut Recording,
-    [v1, v2]: [&Captured; 2],
-    pipe: &Pipeline,
-    g: &GlobalPrior,
-    act: &Action,
-    chosen: Option<usize>,
-    hw: [usize; 2],
-) -> Result<(), RecordingError> {
-    let (d, a) = (pipe.depth(), pipe.affordance());
-    r.candidates(pipe.candidates(), &g.k, hw, chosen)?;
-    r.view(2, &v2.view())?;
-    r.maps(2, hw, d, a, act.pixel)?;
-    // D2 is a map of view 1 (fusion keeps view 1's tokens).
-    r.fused_depth(d, a, hw, &g.k, &v1.pose)?;
-    r.action(&act.point, &act.rotation, &format!("critic {:.3}", act.score))
-}
-
 /// The report's word for the arm's final status.
 fn outcome_of(state: u32) -> ArmOutcome {
     match state {
@@ -333,8 +319,63 @@ fn frame_of<'a>(h: &FrameHeader, px: &'a [u8]) -> Result<(Intrinsics, Matrix4<f6
     Ok((Intrinsics { fx, fy, cx, cy }, Matrix4::from_column_slice(&h.o_t_cam), f))
 }
 
-fn ms(t: Instant) -> f64 {
-    t.elapsed().as_secs_f64() * 1e3
+impl EyeInHand for Io {
+    type Error = String;
+    /// The arm's final status of the Execute goal.
+    type Outcome = ArmStatus;
+    type Watch = Published;
+
+    fn begin(&mut self) {
+        self.episode_start_ns = now_ns();
+        self.after_ns = self.episode_start_ns;
+    }
+
+    fn view<T>(&mut self, f: impl FnOnce(&Shot<'_>, &mut Published) -> T) -> Result<T, String> {
+        let (start, mut f) = (self.episode_start_ns, Some(f));
+        let (out, capture_ns) = self.frame(self.after_ns, |h, px, watch| {
+            let (k, o_t_cam, frame) = frame_of(h, px)?;
+            let age = Duration::from_nanos(now_ns().saturating_sub(h.capture_ns));
+            let t = h.capture_ns.saturating_sub(start) as f64 / 1e9;
+            let shot = Shot { frame, k, o_t_cam, depth: None, t, age };
+            let f = f.take().ok_or("a frame was handed over twice")?;
+            Ok::<_, String>((f(&shot, watch), h.capture_ns))
+        })??;
+        self.after_ns = capture_ns;
+        Ok(out)
+    }
+
+    /// `Err` when the arm stopped (a safe stop: the episode ends).
+    fn move_camera(&mut self, o_t_cam: &Isometry3<f64>) -> Result<Result<(), String>, String> {
+        let pose = to_column_major(o_t_cam);
+        let id = self.send(ArmGoal { kind: GOAL_MOVE_CAMERA, pose, ..ArmGoal::default() });
+        let s = self.outcome(id, Duration::from_secs(30))?;
+        match s.state {
+            STATUS_DONE => {
+                self.after_ns = s.stamp_ns;
+                Ok(Ok(()))
+            }
+            // The camera may have moved part of the way: the next view is a fresh frame.
+            STATUS_REFUSED | STATUS_FAILED => {
+                self.after_ns = now_ns();
+                Ok(Err(s.reason().to_string()))
+            }
+            _ => Err(format!("the arm stopped during a camera move (goal {id}): {}", s.reason())),
+        }
+    }
+
+    fn execute(&mut self, a: &executor::Action) -> Result<ArmStatus, String> {
+        let mut rotation = [0.0; 9];
+        rotation.copy_from_slice(a.rotation.as_slice());
+        let id = self.send(ArmGoal {
+            kind: GOAL_EXECUTE,
+            contact: a.contact.into(),
+            rotation,
+            primitive: a.primitive as u32,
+            long_horizon: a.long as u32,
+            ..ArmGoal::default()
+        });
+        self.outcome(id, Duration::from_secs(90))
+    }
 }
 
 /// `imagemanip run`: SIGTERM/SIGINT end it with 0 once the arm has been sent STOP.
@@ -348,11 +389,9 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
         imagemanip_link::config::check_prefix(p).map_err(|e| format!("--prefix {e}"))?;
         config.prefix = p.clone();
     }
-    let primitive = a.task as u32;
     let weights = config.resolve(&config.runtime.weights);
     let w8 = imagemanip_weights::load(&weights, false).map_err(|e| format!("{}: {e}", weights.display()))?;
     let plan = SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, config.runtime.threads)?;
-    let [h, w] = w8.config.input_hw;
     drop(w8);
     let recording = match &a.rerun {
         Some(path) => Some(Recording::create(path, "imagemanip run").map_err(|e| e.to_string())?),
@@ -366,7 +405,7 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
         goals: links.sender(&GOALS).map_err(e)?,
         status: links.receiver(&STATUS).map_err(e)?,
         heartbeat: links.sender(&HEARTBEAT).map_err(e)?,
-        decisions: links.sender(&DECISIONS).map_err(e)?,
+        watch: Published { decisions: links.sender(&DECISIONS).map_err(e)?, recording },
         arm_state: links.receiver(&STATE).map_err(e)?,
         last_arm: Instant::now(),
         arm_measured_ns: now_ns(),
@@ -377,24 +416,17 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
         camera: None,
         bad_frames: 0,
         stopped_for_signal: false,
-        recording,
         episode_start_ns: 0,
+        after_ns: 0,
     };
-    let result = episodes(&mut io, &mut pipe, &config, &a, primitive, [h, w]);
+    let result = episodes(&mut io, &mut pipe, &config, &a);
     // The recording is closed whatever ended the run, so that the file is whole; the
     // run's own error comes first.
-    let finished = io.recording.take().map_or(Ok(()), |r| r.finish().map_err(|e| e.to_string()));
+    let finished = io.watch.recording.take().map_or(Ok(()), |r| r.finish().map_err(|e| e.to_string()));
     result.and(finished)
 }
 
-fn episodes(
-    io: &mut Io,
-    pipe: &mut Pipeline,
-    config: &Config,
-    a: &RunArgs,
-    primitive: u32,
-    hw: [usize; 2],
-) -> Result<(), String> {
+fn episodes(io: &mut Io, pipe: &mut Pipeline, config: &Config, a: &RunArgs) -> Result<(), String> {
     if a.recover {
         let id = io.send(ArmGoal { kind: GOAL_RECOVER, ..ArmGoal::default() });
         let s = io.outcome(id, Duration::from_secs(10))?;
@@ -407,7 +439,7 @@ fn episodes(
     // peer) is reported, and the next one runs; the process ends only on a signal.
     let mut ended = Vec::new();
     for episode in 0..a.episodes {
-        match run_episode(io, pipe, config, a, primitive, episode, hw) {
+        match run_episode(io, pipe, config, a, episode) {
             Ok(report) => println!("{}", serde_json::to_string(&report).map_err(|e| e.to_string())?),
             // The signal may have ended a wait with an error before any check saw it:
             // then the arm is stopped here.
@@ -431,145 +463,33 @@ fn episodes(
     }
 }
 
-/// One episode of the paper (view 1, the next view, refine, act, execute) over the
-/// processes; its report, or why it ended early.
+/// One episode of the paper over the processes; its report, or why it ended early.
 fn run_episode(
     io: &mut Io,
     pipe: &mut Pipeline,
     config: &Config,
     a: &RunArgs,
-    primitive: u32,
     episode: u64,
-    hw: [usize; 2],
 ) -> Result<EpisodeReport, String> {
-    let started = now_ns();
-    let t = Instant::now();
-    let recording = io.recording.is_some();
-    io.episode_start_ns = started;
-    io.record(|r| r.episode(episode));
-    // View 1 and the prior, on the frame in shared memory.
-    let (g, capture1, view1_pose, view1) = io.frame(started, |h, px| {
-        let (k, pose, f) = frame_of(h, px)?;
-        let captured = recording.then(|| Captured::of(&f, k, pose));
-        pipe.global_prior(&f, &k, &pose).map(|g| (g, h.capture_ns, h.o_t_cam, captured)).map_err(|e| e.to_string())
-    })??;
-    let prior_ms = ms(t);
-    let capture_age_ms = (now_ns().saturating_sub(capture1)) as f64 / 1e6;
-    if let Some(v) = &view1 {
-        io.record(|r| {
-            r.at(capture1.saturating_sub(started) as f64 / 1e9);
-            record_prior(r, v, pipe, &g, hw)
-        });
-    }
-    let t = Instant::now();
-    let mut order: Vec<usize> = (0..pipe.candidates().len()).collect();
-    order.sort_by(|&x, &y| pipe.candidates()[y].score.total_cmp(&pipe.candidates()[x].score));
-    let select_ms = ms(t);
-    let t = Instant::now();
-    let mut chosen = None;
-    let mut refusals = Vec::new();
-    for &i in &order {
-        let c = pipe.candidates()[i];
-        let mut pose = [0.0; 16];
-        let mut m = Matrix4::identity();
-        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&c.rotation);
-        m.fixed_view_mut::<3, 1>(0, 3).copy_from(&c.centre);
-        pose.copy_from_slice(m.as_slice());
-        match io.move_camera(pose, episode, "the camera move")? {
-            Ok(done_ns) => {
-                chosen = Some((i, done_ns));
-                break;
-            }
-            Err(why) => refusals.push(format!("candidate {i}: {why}")),
-        }
-    }
-    let move_ms = ms(t);
-    // No candidate the arm can take: view 2 is view 1 again (a fresh frame from where
-    // the camera still is), as `imagemanip-sim eval` does; the pipeline then runs
-    // as the model without a next view.
-    let (view, after) = match chosen {
-        Some((i, moved_at)) => (Some(i), moved_at),
-        None => (None, now_ns()),
+    io.watch.record(|r| r.episode(episode));
+    let seed = config.runtime.seed + episode;
+    let options = episode::Options {
+        next_view: NextView::Selected,
+        true_depth: false,
+        primitive: a.task,
+        long: a.long,
+        seed,
+        view_seed: seed,
     };
-    // View 2 (captured after the move), refine, act.
-    let t = Instant::now();
-    let (act, capture2, view2) = io.frame(after, |h, px| {
-        let (k, pose, f) = frame_of(h, px)?;
-        let captured = recording.then(|| Captured::of(&f, k, pose));
-        pipe.refine(&f, &k, &pose).map_err(|e| e.to_string())?;
-        pipe.act(config.runtime.seed + episode).map(|a| (a, h.capture_ns, captured)).map_err(|e| e.to_string())
-    })??;
-    let refine_act_ms = ms(t);
-    let decided = now_ns();
-    let mut rotation = [0.0; 9];
-    rotation.copy_from_slice(act.rotation.as_slice());
-    let mut scores = [0.0f32; 9];
-    for (s, c) in scores.iter_mut().zip(pipe.candidates()) {
-        *s = c.score;
-    }
-    let _ = io.decisions.send(Decision {
-        layout: LAYOUT,
-        chosen_view: view.map_or(NO_VIEW, |v| v as u32),
-        frame_sequence: 0,
-        capture_ns: capture2,
-        decided_ns: decided,
-        candidate_scores: scores,
-        action_score: act.score,
-        contact_pixel: [act.pixel.0 as u32, act.pixel.1 as u32],
-        contact: act.point.into(),
-        rotation,
-    });
-    // Recorded once the decision is out: the robot does not wait for the recording.
-    if let (Some(v1), Some(v2)) = (&view1, &view2) {
-        io.record(|r| {
-            r.at(capture2.saturating_sub(started) as f64 / 1e9);
-            record_decision(r, [v1, v2], pipe, &g, &act, view, hw)
-        });
-    }
-    // The approach starts from the global view's pose whatever the second view was:
-    // from a close-up pose it can sweep the arm into the object. A failed move back
-    // leaves the approach to start where the arm is.
-    let t = Instant::now();
-    let mut retreat_error = None;
-    if view.is_some() {
-        retreat_error = io.move_camera(view1_pose, episode, "the move back")?.err();
-    }
-    let retreat_ms = ms(t);
-    let id = io.send(ArmGoal {
-        kind: GOAL_EXECUTE,
-        contact: act.point.into(),
-        rotation,
-        primitive,
-        long_horizon: a.long as u32,
-        ..ArmGoal::default()
-    });
-    let t = Instant::now();
-    let s = io.outcome(id, Duration::from_secs(90))?;
-    let up: Vector3<f64> = act.rotation.column(2).into();
-    let report = EpisodeReport {
+    let e = episode::run(io, pipe, &options).map_err(|e| format!("episode {episode}: {e}"))?;
+    let s = e.outcome;
+    Ok(EpisodeReport {
         episode,
         arm: outcome_of(s.state),
         reason: s.reason().to_string(),
         contact: s.contact != 0,
         moved: s.moved,
-        view,
-        p1: Some([g.p1.0, g.p1.1]),
-        pixel: Some([act.pixel.0, act.pixel.1]),
-        point: Some(act.point.into()),
-        up: Some(up.into()),
-        score: Some(act.score),
-        refused_views: refusals,
-        retreat_error,
-        ms: Some(StageMs {
-            capture_to_prior: prior_ms,
-            frame_age_at_prior: capture_age_ms,
-            view_selection: select_ms,
-            camera_move: move_ms,
-            refine_act: refine_act_ms,
-            retreat: retreat_ms,
-            execute: ms(t),
-            decision_latency: (decided - capture2) as f64 / 1e6,
-        }),
-    };
-    Ok(report)
+        decision: Some(e.decision),
+        ms: Some(e.ms),
+    })
 }
