@@ -5,7 +5,7 @@
 //!   bench    render time and physics speed against the bars
 //!   summary  the main job's table and headline figures, from its report folder
 
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
 use imagemanip_examples::collect::{self, CollectConfig};
 use imagemanip_examples::eval::{self, EvalConfig};
 use imagemanip_examples::model_policy::ModelPolicy;
@@ -40,157 +40,178 @@ fn parse_task(s: &str) -> Result<Task, String> {
 #[derive(Subcommand)]
 enum Cmd {
     /// One episode; prints one JSON object (success, displacement, contact, steps, ...).
-    Episode {
-        #[arg(long, value_parser = parse_task)]
-        task: Task,
-        /// Long-horizon mode (force-feedback loop; success needs 0.1 of motion).
-        #[arg(long)]
-        long: bool,
-        #[arg(long, value_parser = parse_category)]
-        category: Category,
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-        #[arg(long, value_enum, default_value = "oracle")]
-        policy: PolicyKind,
-        #[arg(long)]
-        weights: Option<PathBuf>,
-        #[arg(long, value_enum, default_value = "selected")]
-        next_view: NextView,
-        /// The model's depth: the network's, or the simulator's ground truth.
-        #[arg(long, value_enum, default_value = "network")]
-        depth: DepthSource,
-        #[arg(long, default_value_t = 2, value_parser = imagemanip_runtime::cli::between::<usize>(1, 64))]
-        threads: usize,
-        /// Folder for the views and maps (PNG); default runs/<category>-<task>-<seed>.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        #[arg(long, default_value_t = 256)]
-        image: u32,
-        /// Print the JSON object only (this is the default output; kept for scripts).
-        #[arg(long)]
-        json: bool,
-        /// Record the episode for the Rerun viewer (views, maps, candidates, action,
-        /// trajectory); needs a build with `--features rerun`.
-        #[arg(long, value_name = "FILE.rrd")]
-        rerun: Option<PathBuf>,
-    },
+    Episode(EpisodeArgs),
     /// Many seeds per category and task; a success table per category and split.
-    Eval {
-        #[arg(long, value_enum, default_value = "oracle")]
-        policy: PolicyKind,
-        #[arg(long)]
-        weights: Option<PathBuf>,
-        #[arg(long, value_enum, default_value = "selected")]
-        next_view: NextView,
-        /// The model's depth: the network's, or the simulator's ground truth.
-        #[arg(long, value_enum, default_value = "network")]
-        depth: DepthSource,
-        /// Episodes per category and task.
-        #[arg(long, default_value_t = 20, value_parser = imagemanip_runtime::cli::between::<u64>(1, 1_000_000))]
-        episodes: u64,
-        /// First seed (collection uses 0.. by default; evaluation is held out above).
-        #[arg(long, default_value_t = 1_000_000)]
-        seed_base: u64,
-        #[arg(long, default_value_t = 2, value_parser = imagemanip_runtime::cli::between::<usize>(1, 64))]
-        jobs: usize,
-        #[arg(long, value_parser = parse_category, value_delimiter = ',')]
-        categories: Vec<Category>,
-        #[arg(long, value_parser = parse_task, value_delimiter = ',')]
-        tasks: Vec<Task>,
-        #[arg(long)]
-        long: bool,
-        #[arg(long, default_value_t = 256)]
-        image: u32,
-        #[arg(long)]
-        json: bool,
-        /// Print each failed episode's report on stderr.
-        #[arg(long)]
-        failures: bool,
-        /// Record the failed episodes for the Rerun viewer, one DIR/CATEGORY-TASK-SEED.rrd
-        /// each; needs a build with `--features rerun`.
-        #[arg(long, value_name = "DIR")]
-        rerun: Option<PathBuf>,
-        /// With --rerun: record every episode, not only the failed ones.
-        #[arg(long, requires = "rerun")]
-        rerun_all: bool,
-    },
+    Eval(EvalArgs),
     /// Training data: views, ground-truth depth, poses, actions, outcomes.
-    Collect {
-        #[arg(long)]
-        out: PathBuf,
-        #[arg(long, value_parser = imagemanip_runtime::cli::between::<u64>(1, 10_000_000))]
-        episodes: u64,
-        #[arg(long, default_value_t = 0)]
-        seed_base: u64,
-        /// Categories to collect on (default: the seen ones).
-        #[arg(long, value_parser = parse_category, value_delimiter = ',')]
-        categories: Vec<Category>,
-        #[arg(long, default_value_t = 0.3)]
-        oracle_mix: f64,
-        #[arg(long, default_value_t = 2, value_parser = imagemanip_runtime::cli::between::<usize>(1, 64))]
-        jobs: usize,
-        #[arg(long, default_value_t = 256)]
-        image: u32,
-    },
+    Collect(CollectArgs),
     /// Serve the world as hardware (arm state and commands, hand, camera) on the links.
-    Serve {
-        /// Service-name prefix of this instance (the deployed processes use the same).
-        #[arg(long, default_value = "imagemanip")]
-        prefix: String,
-        #[arg(long, default_value_t = 256)]
-        image: u32,
-        #[arg(long, default_value_t = 30.0, value_parser = imagemanip_runtime::cli::positive_up_to(240.0, "Hz"))]
-        frame_hz: f64,
-        /// Serve the arm and the hand over FCI version 5 on HOST:1337 and HOST:1338 (any
-        /// loopback address, so that instances run side by side) instead of the links.
-        #[arg(long, value_name = "HOST")]
-        fci: Option<std::net::IpAddr>,
-        /// The FCI protocol version the emulated robot claims (a test of refusal).
-        #[arg(long, default_value_t = 5, requires = "fci")]
-        fci_version: u16,
-        /// Inject a fault: drop-share=S, drop-run=AT:COUNT, delay-us=US, close-tcp=CYCLE,
-        /// garbage=EVERY (repeatable).
-        #[arg(long, requires = "fci")]
-        fault: Vec<String>,
-        /// Log what the robot and hand servers receive (FILE.robot.log, FILE.gripper.log).
-        #[arg(long, value_name = "FILE", requires = "fci")]
-        fci_capture: Option<PathBuf>,
-        /// Virtual walls the robot enforces every tick: the box's min and max corners (m).
-        #[arg(long, value_name = "X0,Y0,Z0,X1,Y1,Z1", value_parser = walls, allow_hyphen_values = true, requires = "fci")]
-        walls: Option<([f64; 3], [f64; 3])>,
-    },
+    Serve(ServeArgs),
     /// Our FCI client against the emulator for N s of 1 kHz torque control: commands on
     /// time, lost states, turnaround; JSON; --check applies the bars.
-    FciBench {
-        #[arg(long, default_value_t = 10, value_parser = imagemanip_runtime::cli::between::<u64>(1, 3600))]
-        seconds: u64,
-        #[arg(long, default_value_t = 1, value_parser = imagemanip_runtime::cli::between::<usize>(1, 100))]
-        runs: usize,
-        #[arg(long, default_value = "127.0.6.1")]
-        host: std::net::IpAddr,
-        /// Alternate with libfranka 0.9.2 through this Python (with panda-python).
-        #[arg(long, value_name = "PYTHON")]
-        vs_libfranka: Option<PathBuf>,
-        #[arg(long)]
-        check: bool,
-    },
+    FciBench(FciBenchArgs),
     /// The main job's summary for a person: one row per episode of `DIR/episodes.jsonl`
     /// (`mock_loop --json`) and the headline figures of the reports beside it.
-    Summary {
-        #[arg(value_name = "DIR")]
-        dir: PathBuf,
-    },
+    Summary(SummaryArgs),
     /// Render time of a frame and physics speed in contact; JSON; --check applies the bars.
-    Bench {
-        #[arg(long, default_value_t = 200, value_parser = imagemanip_runtime::cli::between::<usize>(1, 1_000_000))]
-        frames: usize,
-        #[arg(long, default_value_t = 5, value_parser = imagemanip_runtime::cli::between::<u64>(1, 100_000))]
-        episodes: u64,
-        #[arg(long, default_value_t = 256)]
-        image: u32,
-        #[arg(long)]
-        check: bool,
-    },
+    Bench(BenchArgs),
+}
+
+#[derive(Args)]
+struct EpisodeArgs {
+    #[arg(long, value_parser = parse_task)]
+    task: Task,
+    /// Long-horizon mode (force-feedback loop; success needs 0.1 of motion).
+    #[arg(long)]
+    long: bool,
+    #[arg(long, value_parser = parse_category)]
+    category: Category,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, value_enum, default_value = "oracle")]
+    policy: PolicyKind,
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "selected")]
+    next_view: NextView,
+    /// The model's depth: the network's, or the simulator's ground truth.
+    #[arg(long, value_enum, default_value = "network")]
+    depth: DepthSource,
+    #[arg(long, default_value_t = 2, value_parser = imagemanip_runtime::cli::between::<usize>(1, 64))]
+    threads: usize,
+    /// Folder for the views and maps (PNG); default runs/<category>-<task>-<seed>.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long, default_value_t = 256)]
+    image: u32,
+    /// Print the JSON object only (this is the default output; kept for scripts).
+    #[arg(long)]
+    json: bool,
+    /// Record the episode for the Rerun viewer (views, maps, candidates, action,
+    /// trajectory); needs a build with `--features rerun`.
+    #[arg(long, value_name = "FILE.rrd")]
+    rerun: Option<PathBuf>,
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    #[arg(long, value_enum, default_value = "oracle")]
+    policy: PolicyKind,
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "selected")]
+    next_view: NextView,
+    /// The model's depth: the network's, or the simulator's ground truth.
+    #[arg(long, value_enum, default_value = "network")]
+    depth: DepthSource,
+    /// Episodes per category and task.
+    #[arg(long, default_value_t = 20, value_parser = imagemanip_runtime::cli::between::<u64>(1, 1_000_000))]
+    episodes: u64,
+    /// First seed (collection uses 0.. by default; evaluation is held out above).
+    #[arg(long, default_value_t = 1_000_000)]
+    seed_base: u64,
+    #[arg(long, default_value_t = 2, value_parser = imagemanip_runtime::cli::between::<usize>(1, 64))]
+    jobs: usize,
+    #[arg(long, value_parser = parse_category, value_delimiter = ',')]
+    categories: Vec<Category>,
+    #[arg(long, value_parser = parse_task, value_delimiter = ',')]
+    tasks: Vec<Task>,
+    #[arg(long)]
+    long: bool,
+    #[arg(long, default_value_t = 256)]
+    image: u32,
+    #[arg(long)]
+    json: bool,
+    /// Print each failed episode's report on stderr.
+    #[arg(long)]
+    failures: bool,
+    /// Record the failed episodes for the Rerun viewer, one DIR/CATEGORY-TASK-SEED.rrd
+    /// each; needs a build with `--features rerun`.
+    #[arg(long, value_name = "DIR")]
+    rerun: Option<PathBuf>,
+    /// With --rerun: record every episode, not only the failed ones.
+    #[arg(long, requires = "rerun")]
+    rerun_all: bool,
+}
+
+#[derive(Args)]
+struct CollectArgs {
+    #[arg(long)]
+    out: PathBuf,
+    #[arg(long, value_parser = imagemanip_runtime::cli::between::<u64>(1, 10_000_000))]
+    episodes: u64,
+    #[arg(long, default_value_t = 0)]
+    seed_base: u64,
+    /// Categories to collect on (default: the seen ones).
+    #[arg(long, value_parser = parse_category, value_delimiter = ',')]
+    categories: Vec<Category>,
+    #[arg(long, default_value_t = 0.3)]
+    oracle_mix: f64,
+    #[arg(long, default_value_t = 2, value_parser = imagemanip_runtime::cli::between::<usize>(1, 64))]
+    jobs: usize,
+    #[arg(long, default_value_t = 256)]
+    image: u32,
+}
+
+#[derive(Args)]
+struct ServeArgs {
+    /// Service-name prefix of this instance (the deployed processes use the same).
+    #[arg(long, default_value = "imagemanip")]
+    prefix: String,
+    #[arg(long, default_value_t = 256)]
+    image: u32,
+    #[arg(long, default_value_t = 30.0, value_parser = imagemanip_runtime::cli::positive_up_to(240.0, "Hz"))]
+    frame_hz: f64,
+    /// Serve the arm and the hand over FCI version 5 on HOST:1337 and HOST:1338 (any
+    /// loopback address, so that instances run side by side) instead of the links.
+    #[arg(long, value_name = "HOST")]
+    fci: Option<std::net::IpAddr>,
+    /// The FCI protocol version the emulated robot claims (a test of refusal).
+    #[arg(long, default_value_t = 5, requires = "fci")]
+    fci_version: u16,
+    /// Inject a fault: drop-share=S, drop-run=AT:COUNT, delay-us=US, close-tcp=CYCLE,
+    /// garbage=EVERY (repeatable).
+    #[arg(long, requires = "fci")]
+    fault: Vec<String>,
+    /// Log what the robot and hand servers receive (FILE.robot.log, FILE.gripper.log).
+    #[arg(long, value_name = "FILE", requires = "fci")]
+    fci_capture: Option<PathBuf>,
+    /// Virtual walls the robot enforces every tick: the box's min and max corners (m).
+    #[arg(long, value_name = "X0,Y0,Z0,X1,Y1,Z1", value_parser = walls, allow_hyphen_values = true, requires = "fci")]
+    walls: Option<([f64; 3], [f64; 3])>,
+}
+
+#[derive(Args)]
+struct FciBenchArgs {
+    #[arg(long, default_value_t = 10, value_parser = imagemanip_runtime::cli::between::<u64>(1, 3600))]
+    seconds: u64,
+    #[arg(long, default_value_t = 1, value_parser = imagemanip_runtime::cli::between::<usize>(1, 100))]
+    runs: usize,
+    #[arg(long, default_value = "127.0.6.1")]
+    host: std::net::IpAddr,
+    /// Alternate with libfranka 0.9.2 through this Python (with panda-python).
+    #[arg(long, value_name = "PYTHON")]
+    vs_libfranka: Option<PathBuf>,
+    #[arg(long)]
+    check: bool,
+}
+
+#[derive(Args)]
+struct SummaryArgs {
+    #[arg(value_name = "DIR")]
+    dir: PathBuf,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    #[arg(long, default_value_t = 200, value_parser = imagemanip_runtime::cli::between::<usize>(1, 1_000_000))]
+    frames: usize,
+    #[arg(long, default_value_t = 5, value_parser = imagemanip_runtime::cli::between::<u64>(1, 100_000))]
+    episodes: u64,
+    #[arg(long, default_value_t = 256)]
+    image: u32,
+    #[arg(long)]
+    check: bool,
 }
 
 /// The box of `--walls`: six finite numbers, each min below its max.
@@ -218,152 +239,170 @@ fn main() -> ExitCode {
 
 fn run_cli(cli: Cli) -> Result<ExitCode, String> {
     match cli.cmd {
-        Cmd::Episode {
-            task,
-            long,
-            category,
-            seed,
-            policy,
-            weights,
-            next_view,
-            depth,
-            threads,
-            out,
-            image,
-            json: _,
-            rerun,
-        } => {
-            let mut model = match (policy, &weights) {
-                (PolicyKind::Model, Some(w)) => Some(ModelPolicy::load(w, threads)?),
-                (PolicyKind::Model, None) => return Err("--policy model needs --weights".into()),
-                _ => None,
-            };
-            let image = model.as_ref().map_or(image, |m| m.size);
-            let out = out.unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-{seed}", category.name(), task.name())));
-            let spec = EpisodeSpec { task, category, seed, long, image };
-            let mut rec = match &rerun {
-                Some(path) => Some(Recording::create(path, "imagemanip-sim episode").map_err(|e| e.to_string())?),
-                None => None,
-            };
-            let opts = ModelOptions { next_view, depth };
-            let r = run::episode(spec, policy, opts, model.as_mut(), Some(&out), rec.as_mut())?;
-            if let Some(rec) = rec {
-                rec.finish().map_err(|e| e.to_string())?;
-            }
-            let mut v = serde_json::to_value(&r).map_err(|e| e.to_string())?;
-            v["out"] = serde_json::json!(out.display().to_string());
-            if let Some(path) = &rerun {
-                v["rerun"] = serde_json::json!(path.display().to_string());
-            }
-            println!("{v}");
-            Ok(ExitCode::SUCCESS)
-        }
-        Cmd::Eval {
-            policy,
-            weights,
-            next_view,
-            depth,
-            episodes,
-            seed_base,
-            jobs,
-            categories,
-            tasks,
-            long,
-            image,
-            json,
-            failures,
-            rerun,
-            rerun_all,
-        } => {
-            if let Some(dir) = &rerun {
-                std::fs::create_dir_all(dir).map_err(|e| format!("--rerun {}: {e}", dir.display()))?;
-                // Refuse early, not after the first episode, in a build without recordings.
-                if !cfg!(feature = "rerun") {
-                    return Err(imagemanip_runtime::recording::RecordingError::NotBuilt.to_string());
-                }
-            }
-            let image = match (&weights, policy) {
-                (Some(w), PolicyKind::Model) => ModelPolicy::load(w, 1)?.size,
-                _ => image,
-            };
-            let cfg = EvalConfig {
-                policy,
-                model: ModelOptions { next_view, depth },
-                weights,
-                episodes,
-                seed_base,
-                jobs,
-                categories: if categories.is_empty() { Category::ALL.to_vec() } else { categories },
-                tasks: if tasks.is_empty() { vec![Task::Push, Task::Pull] } else { tasks },
-                long,
-                image,
-                show_failures: failures,
-                rerun: rerun.map(|dir| eval::Recordings { dir, all: rerun_all }),
-            };
-            let t = eval::run(&cfg)?;
-            if json {
-                println!("{}", serde_json::to_string(&t).map_err(|e| e.to_string())?);
-            } else {
-                print!("{}", eval::format(&t));
-            }
-            Ok(ExitCode::SUCCESS)
-        }
-        Cmd::Collect { out, episodes, seed_base, categories, oracle_mix, jobs, image } => {
-            if !(0.0..=1.0).contains(&oracle_mix) {
-                return Err(format!("--oracle-mix {oracle_mix} outside 0..=1"));
-            }
-            let categories = if categories.is_empty() {
-                Category::ALL.into_iter().filter(|c| c.split() == imagemanip_sim::Split::Seen).collect()
-            } else {
-                categories
-            };
-            let cfg = CollectConfig { out: out.clone(), episodes, seed_base, categories, oracle_mix, jobs, image };
-            let t = Instant::now();
-            let (n, ok) = collect::run(&cfg)?;
-            collect::manifest(&out.join("manifest.json"), &cfg, n)?;
-            println!(
-                "{}",
-                serde_json::json!({"out": out.display().to_string(), "interactions": n, "successes": ok,
-                                   "seconds": t.elapsed().as_secs_f64()})
-            );
-            Ok(if n as u64 == episodes { ExitCode::SUCCESS } else { ExitCode::from(1) })
-        }
-        Cmd::Bench { frames, episodes, image, check } => bench(frames, episodes, image, check),
-        Cmd::Summary { dir } => {
-            use imagemanip_examples::summary;
-            let log = dir.join("episodes.jsonl");
-            if log.is_file() {
-                print!("{}", summary::episode_table(&summary::episodes(&log)?));
-            }
-            print!("{}", summary::headline(&dir)?);
-            Ok(ExitCode::SUCCESS)
-        }
-        Cmd::FciBench { seconds, runs, host, vs_libfranka, check } => {
-            let ok = imagemanip_examples::fci_bench::run(seconds, runs, host, vs_libfranka, check)?;
-            Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
-        }
-        Cmd::Serve { prefix, image, frame_hz, fci, fci_version, fault, fci_capture, walls } => {
-            imagemanip_link::config::check_prefix(&prefix).map_err(|e| format!("--prefix {e}"))?;
-            let fci = match fci {
-                Some(host) => {
-                    let mut faults = imagemanip_fci::emulator::Faults::default();
-                    for f in &fault {
-                        faults.add(f)?;
-                    }
-                    Some(imagemanip_examples::serve::FciOptions {
-                        host,
-                        version: fci_version,
-                        faults,
-                        capture: fci_capture,
-                        walls,
-                    })
-                }
-                None => None,
-            };
-            imagemanip_examples::serve::serve(&prefix, image, frame_hz, fci)?;
-            Ok(ExitCode::SUCCESS)
+        Cmd::Episode(a) => episode(a),
+        Cmd::Eval(a) => eval(a),
+        Cmd::Collect(a) => collect(a),
+        Cmd::Serve(a) => serve(a),
+        Cmd::FciBench(a) => fci_bench(a),
+        Cmd::Summary(a) => summary(a),
+        Cmd::Bench(a) => bench(a),
+    }
+}
+
+fn episode(a: EpisodeArgs) -> Result<ExitCode, String> {
+    let EpisodeArgs {
+        task,
+        long,
+        category,
+        seed,
+        policy,
+        weights,
+        next_view,
+        depth,
+        threads,
+        out,
+        image,
+        json: _,
+        rerun,
+    } = a;
+    let mut model = match (policy, &weights) {
+        (PolicyKind::Model, Some(w)) => Some(ModelPolicy::load(w, threads)?),
+        (PolicyKind::Model, None) => return Err("--policy model needs --weights".into()),
+        _ => None,
+    };
+    let image = model.as_ref().map_or(image, |m| m.size);
+    let out = out.unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-{seed}", category.name(), task.name())));
+    let spec = EpisodeSpec { task, category, seed, long, image };
+    let mut rec = match &rerun {
+        Some(path) => Some(Recording::create(path, "imagemanip-sim episode").map_err(|e| e.to_string())?),
+        None => None,
+    };
+    let opts = ModelOptions { next_view, depth };
+    let r = run::episode(spec, policy, opts, model.as_mut(), Some(&out), rec.as_mut())?;
+    if let Some(rec) = rec {
+        rec.finish().map_err(|e| e.to_string())?;
+    }
+    let mut v = serde_json::to_value(&r).map_err(|e| e.to_string())?;
+    v["out"] = serde_json::json!(out.display().to_string());
+    if let Some(path) = &rerun {
+        v["rerun"] = serde_json::json!(path.display().to_string());
+    }
+    println!("{v}");
+    Ok(ExitCode::SUCCESS)
+}
+
+fn eval(a: EvalArgs) -> Result<ExitCode, String> {
+    let EvalArgs {
+        policy,
+        weights,
+        next_view,
+        depth,
+        episodes,
+        seed_base,
+        jobs,
+        categories,
+        tasks,
+        long,
+        image,
+        json,
+        failures,
+        rerun,
+        rerun_all,
+    } = a;
+    if let Some(dir) = &rerun {
+        std::fs::create_dir_all(dir).map_err(|e| format!("--rerun {}: {e}", dir.display()))?;
+        // Refuse early, not after the first episode, in a build without recordings.
+        if !cfg!(feature = "rerun") {
+            return Err(imagemanip_runtime::recording::RecordingError::NotBuilt.to_string());
         }
     }
+    let image = match (&weights, policy) {
+        (Some(w), PolicyKind::Model) => ModelPolicy::load(w, 1)?.size,
+        _ => image,
+    };
+    let cfg = EvalConfig {
+        policy,
+        model: ModelOptions { next_view, depth },
+        weights,
+        episodes,
+        seed_base,
+        jobs,
+        categories: if categories.is_empty() { Category::ALL.to_vec() } else { categories },
+        tasks: if tasks.is_empty() { vec![Task::Push, Task::Pull] } else { tasks },
+        long,
+        image,
+        show_failures: failures,
+        rerun: rerun.map(|dir| eval::Recordings { dir, all: rerun_all }),
+    };
+    let t = eval::run(&cfg)?;
+    if json {
+        println!("{}", serde_json::to_string(&t).map_err(|e| e.to_string())?);
+    } else {
+        print!("{}", eval::format(&t));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn collect(a: CollectArgs) -> Result<ExitCode, String> {
+    let CollectArgs { out, episodes, seed_base, categories, oracle_mix, jobs, image } = a;
+    if !(0.0..=1.0).contains(&oracle_mix) {
+        return Err(format!("--oracle-mix {oracle_mix} outside 0..=1"));
+    }
+    let categories = if categories.is_empty() {
+        Category::ALL.into_iter().filter(|c| c.split() == imagemanip_sim::Split::Seen).collect()
+    } else {
+        categories
+    };
+    let cfg = CollectConfig { out: out.clone(), episodes, seed_base, categories, oracle_mix, jobs, image };
+    let t = Instant::now();
+    let (n, ok) = collect::run(&cfg)?;
+    collect::manifest(&out.join("manifest.json"), &cfg, n)?;
+    println!(
+        "{}",
+        serde_json::json!({"out": out.display().to_string(), "interactions": n, "successes": ok,
+                           "seconds": t.elapsed().as_secs_f64()})
+    );
+    Ok(if n as u64 == episodes { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+fn serve(a: ServeArgs) -> Result<ExitCode, String> {
+    let ServeArgs { prefix, image, frame_hz, fci, fci_version, fault, fci_capture, walls } = a;
+    imagemanip_link::config::check_prefix(&prefix).map_err(|e| format!("--prefix {e}"))?;
+    let fci = match fci {
+        Some(host) => {
+            let mut faults = imagemanip_fci::emulator::Faults::default();
+            for f in &fault {
+                faults.add(f)?;
+            }
+            Some(imagemanip_examples::serve::FciOptions {
+                host,
+                version: fci_version,
+                faults,
+                capture: fci_capture,
+                walls,
+            })
+        }
+        None => None,
+    };
+    imagemanip_examples::serve::serve(&prefix, image, frame_hz, fci)?;
+    Ok(ExitCode::SUCCESS)
+}
+
+fn fci_bench(a: FciBenchArgs) -> Result<ExitCode, String> {
+    let FciBenchArgs { seconds, runs, host, vs_libfranka, check } = a;
+    let ok = imagemanip_examples::fci_bench::run(seconds, runs, host, vs_libfranka, check)?;
+    Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+fn summary(a: SummaryArgs) -> Result<ExitCode, String> {
+    let SummaryArgs { dir } = a;
+    use imagemanip_examples::summary;
+    let log = dir.join("episodes.jsonl");
+    if log.is_file() {
+        print!("{}", summary::episode_table(&summary::episodes(&log)?));
+    }
+    print!("{}", summary::headline(&dir)?);
+    Ok(ExitCode::SUCCESS)
 }
 
 fn percentile(v: &mut [f64], p: f64) -> f64 {
@@ -375,7 +414,8 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
 /// Physics: oracle long pulls on doors, simulated time over wall time of execution,
 /// which is the arm in contact (approach, grasp, the force-feedback pull) with the
 /// controller and the observer in the loop.
-fn bench(frames: usize, episodes: u64, image: u32, check: bool) -> Result<ExitCode, String> {
+fn bench(a: BenchArgs) -> Result<ExitCode, String> {
+    let BenchArgs { frames, episodes, image, check } = a;
     let spec = EpisodeSpec { task: Task::Pull, category: Category::Door, seed: 0, long: true, image };
     let mut e = Episode::new(spec).map_err(|e| e.to_string())?;
     for _ in 0..10 {
