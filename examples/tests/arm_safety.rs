@@ -13,12 +13,12 @@ use support::stack;
 
 fn execute(id: u64, contact: [f64; 3], rotation: [f64; 9], long: bool) -> ArmGoal {
     ArmGoal {
-        kind: GOAL_EXECUTE,
+        kind: GoalKind::Execute as u32,
         id,
         stamp_ns: now_ns(),
         contact,
         rotation,
-        primitive: PRIMITIVE_PUSH,
+        primitive: imagemanip_hal::executor::Primitive::Push as u32,
         long_horizon: long as u32,
         ..ArmGoal::default()
     }
@@ -32,9 +32,17 @@ const DOWN_Z: [f64; 9] = [1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0];
 fn goals_that_would_leave_the_workspace_or_are_not_finite_are_refused_by_name() {
     let mut s = stack("refuse", "127.0.5.3", &[]);
     let refused = |s: &mut support::Stack, g: ArmGoal| {
-        let seen = s.run(g, &[STATUS_REFUSED, STATUS_RUNNING, STATUS_DONE, STATUS_FAILED]);
+        let seen = s.run(
+            g,
+            &[
+                GoalStatus::Refused as u32,
+                GoalStatus::Running as u32,
+                GoalStatus::Done as u32,
+                GoalStatus::Failed as u32,
+            ],
+        );
         let last = *seen.last().unwrap();
-        assert_eq!(last.state, STATUS_REFUSED, "goal {}: {}", g.id, last.reason());
+        assert_eq!(last.state, GoalStatus::Refused as u32, "goal {}: {}", g.id, last.reason());
         last.reason().to_string()
     };
     // X inside the box (z 0.05 > 0.02), approached from below: the pre-contact pose is
@@ -65,8 +73,8 @@ fn goals_that_would_leave_the_workspace_or_are_not_finite_are_refused_by_name() 
     assert!(r.contains("not a rotation"), "{r}");
     // And the arm still takes a sane goal after all of them.
     let g = s.camera_up(8);
-    let seen = s.run(g, &[STATUS_DONE, STATUS_FAILED, STATUS_REFUSED]);
-    assert_eq!(seen.last().unwrap().state, STATUS_DONE, "{}", seen.last().unwrap().reason());
+    let seen = s.run(g, &[GoalStatus::Done as u32, GoalStatus::Failed as u32, GoalStatus::Refused as u32]);
+    assert_eq!(seen.last().unwrap().state, GoalStatus::Done as u32, "{}", seen.last().unwrap().reason());
 }
 
 #[test]
@@ -80,7 +88,7 @@ fn sigterm_mid_motion_holds_stops_and_exits_zero() {
         if let imagemanip_link::Wait::Message(st) =
             s.status.wait(Duration::from_millis(10), Duration::from_secs(10)).unwrap()
         {
-            if st.state == STATUS_RUNNING {
+            if st.state == GoalStatus::Running as u32 {
                 break;
             }
         }
@@ -95,8 +103,8 @@ fn sigterm_mid_motion_holds_stops_and_exits_zero() {
     while let Ok(Some(st)) = s.status.next() {
         reasons.push((st.state, st.reason().to_string()));
     }
-    assert!(reasons.iter().any(|(k, r)| *k == STATUS_HOLDING && r.contains("SIGTERM")), "{reasons:?}");
-    assert!(reasons.iter().any(|(k, r)| *k == STATUS_STOPPED && r.contains("SIGTERM")), "{reasons:?}");
+    assert!(reasons.iter().any(|(k, r)| *k == GoalStatus::Holding as u32 && r.contains("SIGTERM")), "{reasons:?}");
+    assert!(reasons.iter().any(|(k, r)| *k == GoalStatus::Stopped as u32 && r.contains("SIGTERM")), "{reasons:?}");
 }
 
 #[test]
@@ -114,17 +122,17 @@ fn stale_and_future_goals_are_refused_and_a_goal_during_a_motion_is_answered_bus
     let mut s = stack("liveness", "127.0.5.6", &[]);
     let mut g = s.camera_up(1);
     g.stamp_ns -= 2_000_000_000;
-    let seen = s.run(g, &[STATUS_REFUSED, STATUS_RUNNING]);
+    let seen = s.run(g, &[GoalStatus::Refused as u32, GoalStatus::Running as u32]);
     assert!(seen.last().unwrap().reason().contains("stale goal"), "{}", seen.last().unwrap().reason());
     let mut g = s.camera_up(2);
     g.stamp_ns += 1_000_000_000;
-    let seen = s.run(g, &[STATUS_REFUSED, STATUS_RUNNING]);
+    let seen = s.run(g, &[GoalStatus::Refused as u32, GoalStatus::Running as u32]);
     assert!(seen.last().unwrap().reason().contains("in the future"), "{}", seen.last().unwrap().reason());
     // A motion under way, a second motion goal: answered, not dropped.
     let g = s.camera_up(3);
-    s.run(g, &[STATUS_RUNNING]);
+    s.run(g, &[GoalStatus::Running as u32]);
     let second = s.camera_up(4);
-    let seen = s.run(second, &[STATUS_REFUSED]);
+    let seen = s.run(second, &[GoalStatus::Refused as u32]);
     assert!(seen.last().unwrap().reason().contains("busy with goal 3"), "{}", seen.last().unwrap().reason());
 }
 
@@ -142,10 +150,10 @@ fn heartbeats_from_another_process_do_not_keep_the_arm_alive() {
             s.status.wait(Duration::from_millis(20), Duration::from_secs(10)).unwrap()
         {
             seen.push((st.state, st.reason().to_string()));
-            if st.state == STATUS_STOPPED {
+            if st.state == GoalStatus::Stopped as u32 {
                 break;
             }
         }
     }
-    assert!(seen.iter().any(|(k, r)| *k == STATUS_STOPPED && r.contains("runtime silent")), "{seen:?}");
+    assert!(seen.iter().any(|(k, r)| *k == GoalStatus::Stopped as u32 && r.contains("runtime silent")), "{seen:?}");
 }

@@ -143,17 +143,21 @@ impl Harness {
         let g = self.camera_up(1);
         let mut running_since = None;
         let mut faulted = None;
-        let seen = self.run(g, &[STATUS_FAILED, STATUS_STOPPED, STATUS_DONE], &mut |sim, seen| {
-            if running_since.is_none() && seen.iter().any(|s| s.state == STATUS_RUNNING) {
-                running_since = Some(Instant::now());
-            }
-            if let (Some(t), None) = (running_since, faulted) {
-                if t.elapsed() >= after {
-                    sim.mode.store(mode, Ordering::Relaxed);
-                    faulted = Some(Instant::now());
+        let seen = self.run(
+            g,
+            &[GoalStatus::Failed as u32, GoalStatus::Stopped as u32, GoalStatus::Done as u32],
+            &mut |sim, seen| {
+                if running_since.is_none() && seen.iter().any(|s| s.state == GoalStatus::Running as u32) {
+                    running_since = Some(Instant::now());
                 }
-            }
-        });
+                if let (Some(t), None) = (running_since, faulted) {
+                    if t.elapsed() >= after {
+                        sim.mode.store(mode, Ordering::Relaxed);
+                        faulted = Some(Instant::now());
+                    }
+                }
+            },
+        );
         (seen, faulted.expect("the motion ran until the fault"))
     }
 }
@@ -167,14 +171,14 @@ fn last_reason(seen: &[ArmStatus]) -> (u32, String) {
 fn a_goal_of_another_layout_is_refused_by_its_layout() {
     let mut h = harness("layout");
     let g = ArmGoal { layout: 1, ..h.camera_up(7) };
-    let seen = h.run(g, &[STATUS_REFUSED, STATUS_RUNNING], &mut |_, _| {});
+    let seen = h.run(g, &[GoalStatus::Refused as u32, GoalStatus::Running as u32], &mut |_, _| {});
     let (state, reason) = last_reason(&seen);
-    assert_eq!(state, STATUS_REFUSED, "{reason}");
+    assert_eq!(state, GoalStatus::Refused as u32, "{reason}");
     assert!(reason.contains("malformed goal dropped: layout 1"), "{reason}");
     // It is not obeyed, and the arm still takes the next, well-formed goal.
     let g = h.camera_up(8);
-    let seen = h.run(g, &[STATUS_RUNNING, STATUS_REFUSED], &mut |_, _| {});
-    assert_eq!(last_reason(&seen).0, STATUS_RUNNING, "{:?}", last_reason(&seen));
+    let seen = h.run(g, &[GoalStatus::Running as u32, GoalStatus::Refused as u32], &mut |_, _| {});
+    assert_eq!(last_reason(&seen).0, GoalStatus::Running as u32, "{:?}", last_reason(&seen));
 }
 
 #[test]
@@ -183,7 +187,7 @@ fn nan_robot_states_mid_motion_are_dropped_and_end_the_motion_without_a_nan_torq
     let (seen, faulted) = h.fault_mid_motion(NAN_Q, Duration::from_millis(200));
     let ended = faulted.elapsed();
     let (state, reason) = last_reason(&seen);
-    assert_eq!(state, STATUS_FAILED, "{reason}");
+    assert_eq!(state, GoalStatus::Failed as u32, "{reason}");
     assert!(reason.contains("malformed dropped: q not finite"), "{reason}");
     assert!(ended < Duration::from_secs(1), "the motion ended {ended:?} after the NaN states began");
     assert!(h.sim.commands.load(Ordering::Relaxed) > 50, "the motion ran");
@@ -200,7 +204,7 @@ fn a_state_stream_that_stalls_mid_motion_ends_it_and_published_states_keep_their
     let mut h = harness("stall");
     let (seen, faulted) = h.fault_mid_motion(SILENT, Duration::from_millis(200));
     let (state, reason) = last_reason(&seen);
-    assert_eq!(state, STATUS_FAILED, "{reason}");
+    assert_eq!(state, GoalStatus::Failed as u32, "{reason}");
     assert!(reason.contains("no simulator state"), "{reason}");
     assert!(faulted.elapsed() < Duration::from_secs(1), "ended {:?} after the stall", faulted.elapsed());
     // The arm republishes the last state it has, stamped when it was measured: its age
@@ -231,7 +235,7 @@ fn a_state_stream_that_stalls_while_idle_stops_the_arm_process_with_the_reason()
     assert_eq!(code, Some(2));
     assert!(stalled.elapsed() >= Duration::from_secs(1), "gone before the 1 s robot timeout");
     assert!(
-        reasons.iter().any(|(k, r)| *k == STATUS_STOPPED && r.contains("robot lost: no simulator state")),
+        reasons.iter().any(|(k, r)| *k == GoalStatus::Stopped as u32 && r.contains("robot lost: no simulator state")),
         "{reasons:?}"
     );
 }

@@ -5,7 +5,7 @@
 //! second instance under another prefix runs beside the first.
 
 use imagemanip_examples::processes::{binary, start, SimHandle};
-use imagemanip_link::messages::{ArmStatus, STATUS_HOLDING, STATUS_RUNNING, STATUS_STOPPED};
+use imagemanip_link::messages::{ArmStatus, GoalStatus};
 use imagemanip_link::services::STATUS;
 use imagemanip_link::{Links, Wait};
 use std::process::Command;
@@ -61,8 +61,8 @@ fn runtime_in_a_motion(
             }
             if let Wait::Message(m) = status.wait(Duration::from_millis(2), Duration::from_secs(60)).unwrap() {
                 seen.push(format!("{:.0?} goal {} state {} {}", t.elapsed(), m.goal_id, m.state, m.reason()));
-                match (m.state, running) {
-                    (STATUS_RUNNING, _) => running = Some((m.goal_id, Instant::now())),
+                match (m.status(), running) {
+                    (Ok(GoalStatus::Running), _) => running = Some((m.goal_id, Instant::now())),
                     (_, Some((id, _))) if m.goal_id == id => running = None, // it ended at once
                     _ => {}
                 }
@@ -126,9 +126,9 @@ fn camera_or_runtime_killed_mid_motion_the_arm_safe_stops_and_a_restart_recovers
         assert!(killed.elapsed() < Duration::from_secs(5), "the arm never reported a safe stop (held: {held:?})");
         if let Wait::Message(s) = status.wait(Duration::from_millis(2), Duration::from_secs(60)).unwrap() {
             let seen = Some((killed.elapsed(), s.reason().to_string()));
-            match s.state {
-                STATUS_HOLDING if s.reason().contains("STOP") => held = seen,
-                STATUS_STOPPED if s.reason().contains("STOP") => stopped = seen,
+            match s.status() {
+                Ok(GoalStatus::Holding) if s.reason().contains("STOP") => held = seen,
+                Ok(GoalStatus::Stopped) if s.reason().contains("STOP") => stopped = seen,
                 _ => {}
             }
         }
@@ -163,10 +163,10 @@ fn camera_or_runtime_killed_mid_motion_the_arm_safe_stops_and_a_restart_recovers
     let stopped = loop {
         assert!(killed.elapsed() < Duration::from_secs(5), "the arm never safe-stopped after the runtime died");
         if let Wait::Message(s) = status.wait(Duration::from_millis(2), Duration::from_secs(60)).unwrap() {
-            if s.state == STATUS_HOLDING && s.reason().contains("runtime") {
+            if s.state == GoalStatus::Holding as u32 && s.reason().contains("runtime") {
                 held.get_or_insert((killed.elapsed(), s.reason().to_string()));
             }
-            if s.state == STATUS_STOPPED && s.reason().contains("runtime") {
+            if s.state == GoalStatus::Stopped as u32 && s.reason().contains("runtime") {
                 break (killed.elapsed(), s.reason().to_string());
             }
         }
@@ -240,7 +240,7 @@ fn sigterm_to_the_runtime_mid_motion_stops_the_arm_and_every_process_exits_zero(
     let stopped = loop {
         assert!(signalled.elapsed() < Duration::from_secs(5), "no safe stop after the runtime's SIGTERM");
         if let Wait::Message(s) = status.wait(Duration::from_millis(2), Duration::from_secs(60)).unwrap() {
-            if s.state == STATUS_STOPPED && s.reason().contains("STOP") {
+            if s.state == GoalStatus::Stopped as u32 && s.reason().contains("STOP") {
                 break s.reason().to_string();
             }
         }

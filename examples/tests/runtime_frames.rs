@@ -42,7 +42,7 @@ fn a_stream_of_bad_frames_ends_each_episode_with_a_stop_not_the_process() {
         })
         .unwrap();
         while let Ok(Some(g)) = goals.next() {
-            assert_eq!(g.kind, GOAL_STOP, "a bad frame made the runtime ask for a motion");
+            assert_eq!(g.kind, GoalKind::Stop as u32, "a bad frame made the runtime ask for a motion");
             stops += 1;
         }
         std::thread::sleep(Duration::from_millis(10));

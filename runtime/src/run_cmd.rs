@@ -168,12 +168,12 @@ impl Io {
     /// (at most `STOP_CONFIRM`): the episode ends here, and the process may end next,
     /// and a sample leaves with its publisher, so an unconfirmed goal may never be read.
     fn stop_arm(&mut self) -> String {
-        let id = self.send(ArmGoal { kind: GOAL_STOP, ..ArmGoal::default() });
+        let id = self.send(ArmGoal::new(GoalKind::Stop));
         let t = Instant::now();
         let answer = loop {
             match self.status.wait(Duration::from_millis(5), Duration::from_secs(60)) {
                 // Mid-motion the arm names the motion's goal: any stop is the one asked for.
-                Ok(Wait::Message(s)) if s.state == STATUS_STOPPED => break "the arm stopped".to_string(),
+                Ok(Wait::Message(s)) if s.status() == Ok(GoalStatus::Stopped) => break "the arm stopped".to_string(),
                 Ok(_) if t.elapsed() < STOP_CONFIRM => {}
                 _ => break format!("no answer from the arm within {STOP_CONFIRM:?}"),
             }
@@ -292,7 +292,7 @@ impl Io {
             }
             // 5 ms: a dead camera is noticed (and the arm stopped) within a few ms.
             if let Wait::Message(s) = self.status.wait(Duration::from_millis(5), timeout).map_err(|e| e.to_string())? {
-                if s.goal_id == id && s.state != STATUS_RUNNING && s.state != STATUS_ACCEPTED {
+                if s.goal_id == id && !matches!(s.status(), Ok(GoalStatus::Running | GoalStatus::Accepted)) {
                     return Ok(s);
                 }
             }
@@ -302,12 +302,12 @@ impl Io {
 }
 
 /// The report's word for the arm's final status.
-fn outcome_of(state: u32) -> ArmOutcome {
-    match state {
-        STATUS_DONE => ArmOutcome::Done,
-        STATUS_FAILED => ArmOutcome::Failed,
-        STATUS_REFUSED => ArmOutcome::Refused,
-        STATUS_HOLDING => ArmOutcome::Holding,
+fn outcome_of(s: &ArmStatus) -> ArmOutcome {
+    match s.status() {
+        Ok(GoalStatus::Done) => ArmOutcome::Done,
+        Ok(GoalStatus::Failed) => ArmOutcome::Failed,
+        Ok(GoalStatus::Refused) => ArmOutcome::Refused,
+        Ok(GoalStatus::Holding) => ArmOutcome::Holding,
         _ => ArmOutcome::Stopped,
     }
 }
@@ -347,15 +347,15 @@ impl EyeInHand for Io {
     /// `Err` when the arm stopped (a safe stop: the episode ends).
     fn move_camera(&mut self, o_t_cam: &Isometry3<f64>) -> Result<Result<(), String>, String> {
         let pose = to_column_major(o_t_cam);
-        let id = self.send(ArmGoal { kind: GOAL_MOVE_CAMERA, pose, ..ArmGoal::default() });
+        let id = self.send(ArmGoal { pose, ..ArmGoal::new(GoalKind::MoveCamera) });
         let s = self.outcome(id, Duration::from_secs(30))?;
-        match s.state {
-            STATUS_DONE => {
+        match s.status() {
+            Ok(GoalStatus::Done) => {
                 self.after_ns = s.stamp_ns;
                 Ok(Ok(()))
             }
             // The camera may have moved part of the way: the next view is a fresh frame.
-            STATUS_REFUSED | STATUS_FAILED => {
+            Ok(GoalStatus::Refused | GoalStatus::Failed) => {
                 self.after_ns = now_ns();
                 Ok(Err(s.reason().to_string()))
             }
@@ -367,12 +367,11 @@ impl EyeInHand for Io {
         let mut rotation = [0.0; 9];
         rotation.copy_from_slice(a.rotation.as_slice());
         let id = self.send(ArmGoal {
-            kind: GOAL_EXECUTE,
             contact: a.contact.into(),
             rotation,
             primitive: a.primitive as u32,
             long_horizon: a.long as u32,
-            ..ArmGoal::default()
+            ..ArmGoal::new(GoalKind::Execute)
         });
         self.outcome(id, Duration::from_secs(90))
     }
@@ -428,9 +427,9 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
 
 fn episodes(io: &mut Io, pipe: &mut Pipeline, config: &Config, a: &RunArgs) -> Result<(), String> {
     if a.recover {
-        let id = io.send(ArmGoal { kind: GOAL_RECOVER, ..ArmGoal::default() });
+        let id = io.send(ArmGoal::new(GoalKind::Recover));
         let s = io.outcome(id, Duration::from_secs(10))?;
-        if s.state != STATUS_DONE {
+        if s.status() != Ok(GoalStatus::Done) {
             return Err(format!("--recover: the arm did not recover: {}", s.reason()));
         }
         eprintln!("imagemanip run: {}", s.reason());
@@ -485,7 +484,7 @@ fn run_episode(
     let s = e.outcome;
     Ok(EpisodeReport {
         episode,
-        arm: outcome_of(s.state),
+        arm: outcome_of(&s),
         reason: s.reason().to_string(),
         contact: s.contact != 0,
         moved: s.moved,

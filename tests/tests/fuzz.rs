@@ -325,7 +325,12 @@ fn links() -> Vec<Report> {
         })
     }
     let state = RobotStateMsg { stamp_ns: now, q: [0.1; 7], ..RobotStateMsg::default() };
-    let goal = ArmGoal { kind: GOAL_EXECUTE, stamp_ns: now, primitive: PRIMITIVE_PUSH, ..ArmGoal::default() };
+    let goal = ArmGoal {
+        kind: GoalKind::Execute as u32,
+        stamp_ns: now,
+        primitive: Primitive::Push as u32,
+        ..ArmGoal::default()
+    };
     let goal = ArmGoal { rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], ..goal };
     vec![
         frames,
@@ -333,7 +338,7 @@ fn links() -> Vec<Report> {
             let _ = imagemanip_link::convert::from_msg(m, Duration::ZERO);
         }),
         message("ArmGoal", goal, &|_| {}),
-        message("ArmStatus", ArmStatus { state: STATUS_DONE, ..ArmStatus::default() }, &|m| {
+        message("ArmStatus", ArmStatus { state: GoalStatus::Done as u32, ..ArmStatus::default() }, &|m| {
             let _ = m.reason().len();
         }),
         message("Heartbeat", Heartbeat { pid: 1, stamp_ns: now, ..Heartbeat::default() }, &|_| {}),

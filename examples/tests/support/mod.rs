@@ -66,7 +66,7 @@ pub fn camera_up(s: &RobotStateMsg, id: u64) -> ArmGoal {
     cam[(2, 3)] += 0.08;
     let mut pose = [0.0; 16];
     pose.copy_from_slice(cam.as_slice());
-    ArmGoal { kind: GOAL_MOVE_CAMERA, id, stamp_ns: now_ns(), pose, ..ArmGoal::default() }
+    ArmGoal { kind: GoalKind::MoveCamera as u32, id, stamp_ns: now_ns(), pose, ..ArmGoal::default() }
 }
 
 /// Send `goal`, beat at 20 Hz as its runtime, and collect statuses until one of `until`

@@ -94,7 +94,7 @@ fn action_of(g: &ArmGoal) -> Action {
     Action {
         contact: Vector3::from(g.contact),
         rotation: Matrix3::from_column_slice(&g.rotation),
-        primitive: if g.primitive == PRIMITIVE_PUSH { Primitive::Push } else { Primitive::Pull },
+        primitive: Primitive::try_from(g.primitive).unwrap_or(Primitive::Pull),
         long: g.long_horizon != 0,
     }
 }
@@ -216,29 +216,28 @@ impl Watch<'_> {
             self.abort = Some(Abort::Stop(format!("runtime silent for {silent:?}")));
         }
         while let Ok(Some(g)) = self.goals.next() {
-            match g.kind {
-                GOAL_HOLD => self.abort = Some(Abort::Hold(format!("HOLD (goal {})", g.id))),
-                GOAL_STOP => self.abort = Some(Abort::Stop(format!("STOP (goal {})", g.id))),
+            match g.goal_kind() {
+                Ok(GoalKind::Hold) => self.abort = Some(Abort::Hold(format!("HOLD (goal {})", g.id))),
+                Ok(GoalKind::Stop) => self.abort = Some(Abort::Stop(format!("STOP (goal {})", g.id))),
                 // One motion at a time: another is answered, not dropped.
-                _ => send_status(self.status_tx, STATUS_REFUSED, g.id, &format!("busy with goal {}", self.busy_with)),
+                _ => send_status(
+                    self.status_tx,
+                    GoalStatus::Refused,
+                    g.id,
+                    &format!("busy with goal {}", self.busy_with),
+                ),
             }
         }
         if let Some((bad, why)) = self.goals.rejected() {
-            send_status(self.status_tx, STATUS_REFUSED, bad.id, &format!("malformed goal dropped: {why}"));
+            send_status(self.status_tx, GoalStatus::Refused, bad.id, &format!("malformed goal dropped: {why}"));
         }
     }
 }
 
-fn status_of(state: u32, goal_id: u64, reason: &str) -> ArmStatus {
-    let mut s = ArmStatus { state, goal_id, stamp_ns: now_ns(), ..ArmStatus::default() };
-    s.set_reason(reason);
-    s
-}
-
 /// Say `state` of goal `id` with `reason`. A failed send is not an error: what the arm
 /// does never waits on its statuses being read.
-fn send_status(tx: &Sender<ArmStatus>, state: u32, id: u64, reason: &str) {
-    let _ = tx.send(status_of(state, id, reason));
+fn send_status(tx: &Sender<ArmStatus>, state: GoalStatus, id: u64, reason: &str) {
+    let _ = tx.send(ArmStatus::new(state, id, reason));
 }
 
 /// The arm as the executor sees it: the backend under the watch. After an abort every
@@ -290,9 +289,9 @@ fn safe_stop<B: Backend>(
     state_tx: &Sender<RobotStateMsg>,
     seq: &mut u64,
     why: &str,
-    report: &dyn Fn(u32, &str),
+    report: &dyn Fn(GoalStatus, &str),
 ) {
-    report(STATUS_HOLDING, &format!("{why}: holding"));
+    report(GoalStatus::Holding, &format!("{why}: holding"));
     let t = Instant::now();
     let fastest = |s: &RobotState| s.dq.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     let mut first = None;
@@ -311,7 +310,7 @@ fn safe_stop<B: Backend>(
     let held = t.elapsed();
     let _ = arm.stop();
     report(
-        STATUS_STOPPED,
+        GoalStatus::Stopped,
         &format!(
             "{why}: safe stop: held {:.1} ms (fastest joint {:.3} -> {last:.3} rad/s), then stopped",
             held.as_secs_f64() * 1e3,
@@ -378,8 +377,8 @@ fn refusal(
         return Some(format!("the robot is in reflex ({}): send RECOVER first", now.current_errors));
     }
     let (min, max) = (&config.arm.workspace_min, &config.arm.workspace_max);
-    let outside = match g.kind {
-        GOAL_MOVE_CAMERA => {
+    let outside = match g.goal_kind() {
+        Ok(GoalKind::MoveCamera) => {
             let camera = from_column_major(&g.pose).expect("checked on receipt");
             let hand = camera * hand_eye.inverse();
             if !config.in_workspace(&camera.translation.vector.into()) {
@@ -418,8 +417,8 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
     let mut seq = 0u64;
     let mut runtime = Served { pid: None, process: None, last_beat: Instant::now() - deadline * 2, foreign: 0 };
     let mut runtime_alive = false;
-    let status = |state: u32, id: u64, reason: &str, f: &dyn Fn(&mut ArmStatus)| {
-        let mut s = status_of(state, id, reason);
+    let status = |state: GoalStatus, id: u64, reason: &str, f: &dyn Fn(&mut ArmStatus)| {
+        let mut s = ArmStatus::new(state, id, reason);
         f(&mut s);
         let _ = status_tx.send(s);
     };
@@ -434,7 +433,7 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
         // Idle: the robot holds; publish its state at 1 kHz.
         if let Err(why) = arm.refresh() {
             let _ = arm.stop();
-            status(STATUS_STOPPED, 0, &format!("robot lost: {why}"), &|_| {});
+            status(GoalStatus::Stopped, 0, &format!("robot lost: {why}"), &|_| {});
             // A status goes with its publisher: give subscribers polling at 20 Hz or
             // faster the time to take it.
             std::thread::sleep(Duration::from_millis(100));
@@ -444,7 +443,7 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
         state_tx.send(to_msg(&arm.state(), seq, arm.measured_ns())).map_err(e)?;
         if runtime.beat(&mut heartbeat, deadline) && !runtime_alive {
             runtime_alive = true;
-            status(STATUS_HOLDING, 0, "runtime connected", &|_| {});
+            status(GoalStatus::Holding, 0, "runtime connected", &|_| {});
         }
         let died = runtime.died();
         if runtime_alive && (died.is_some() || runtime.last_beat.elapsed() > deadline) {
@@ -458,7 +457,7 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
         }
         let next = goals.next().map_err(e)?;
         if let Some((bad, why)) = goals.rejected() {
-            status(STATUS_REFUSED, bad.id, &format!("malformed goal dropped: {why}"), &|_| {});
+            status(GoalStatus::Refused, bad.id, &format!("malformed goal dropped: {why}"), &|_| {});
         }
         let Some(g) = next else {
             std::thread::sleep(Duration::from_millis(1));
@@ -469,21 +468,21 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
         // longer than the deadline after its last heartbeat).
         runtime.goal_from(g.pid);
         runtime_alive = true;
-        match g.kind {
-            GOAL_HOLD => {
-                status(STATUS_HOLDING, g.id, "holding", &|_| {});
+        match g.goal_kind() {
+            Ok(GoalKind::Hold) => {
+                status(GoalStatus::Holding, g.id, "holding", &|_| {});
                 continue;
             }
-            GOAL_STOP => {
+            Ok(GoalKind::Stop) => {
                 let why = format!("STOP (goal {})", g.id);
                 safe_stop(&mut arm, &state_tx, &mut seq, &why, &|state, r| status(state, g.id, r, &|_| {}));
                 continue;
             }
-            GOAL_RECOVER => {
+            Ok(GoalKind::Recover) => {
                 let was = arm.state().current_errors;
                 match arm.automatic_error_recovery() {
-                    Ok(()) => status(STATUS_DONE, g.id, &format!("recovered (errors were: {was})"), &|_| {}),
-                    Err(e) => status(STATUS_FAILED, g.id, &format!("recovery: {e}"), &|_| {}),
+                    Ok(()) => status(GoalStatus::Done, g.id, &format!("recovered (errors were: {was})"), &|_| {}),
+                    Err(e) => status(GoalStatus::Failed, g.id, &format!("recovery: {e}"), &|_| {}),
                 }
                 continue;
             }
@@ -491,10 +490,10 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
         }
         let refused = refusal(config, &executor, &hand_eye, &arm.state(), &g);
         if let Some(why) = refused {
-            status(STATUS_REFUSED, g.id, &why, &|_| {});
+            status(GoalStatus::Refused, g.id, &why, &|_| {});
             continue;
         }
-        status(STATUS_RUNNING, g.id, "", &|_| {});
+        status(GoalStatus::Running, g.id, "", &|_| {});
         let mut sup = Supervised {
             arm: &mut arm,
             watch: Watch {
@@ -512,8 +511,8 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
             },
         };
         let mut ticks = 0;
-        let result = match g.kind {
-            GOAL_MOVE_CAMERA => {
+        let result = match g.goal_kind() {
+            Ok(GoalKind::MoveCamera) => {
                 let cam = from_column_major(&g.pose).expect("validated above");
                 let ee = cam * hand_eye.inverse();
                 executor.move_to(&mut sup, &ee, &mut ticks).map(|_| (false, 0.0))
@@ -526,18 +525,18 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
             runtime.lost();
         }
         match (result, abort) {
-            (_, Some(Abort::Hold(why))) => status(STATUS_HOLDING, g.id, &format!("motion ended: {why}"), &|_| {}),
+            (_, Some(Abort::Hold(why))) => status(GoalStatus::Holding, g.id, &format!("motion ended: {why}"), &|_| {}),
             (_, Some(Abort::Stop(why))) => {
                 let why = format!("motion ended: {why}");
                 safe_stop(&mut arm, &state_tx, &mut seq, &why, &|state, r| status(state, g.id, r, &|_| {}))
             }
-            (Ok((contact, moved)), None) => status(STATUS_DONE, g.id, "", &|s| {
+            (Ok((contact, moved)), None) => status(GoalStatus::Done, g.id, "", &|s| {
                 s.contact = contact as u32;
                 s.moved = moved;
                 s.progress = 1.0;
             }),
             // A reflex stays until a RECOVER goal (as libfranka's recovery is an explicit call).
-            (Err(err), None) => status(STATUS_FAILED, g.id, &err.to_string(), &|_| {}),
+            (Err(err), None) => status(GoalStatus::Failed, g.id, &err.to_string(), &|_| {}),
         }
     }
 }

@@ -102,17 +102,42 @@ impl Default for RobotStateMsg {
     }
 }
 
-pub const GOAL_MOVE_CAMERA: u32 = 1;
-pub const GOAL_EXECUTE: u32 = 2;
-pub const GOAL_HOLD: u32 = 3;
-pub const GOAL_STOP: u32 = 4;
-/// Clear a reflex (libfranka's automatic error recovery): after a reflex the arm refuses
-/// motions until it is asked for this explicitly.
-pub const GOAL_RECOVER: u32 = 5;
+/// The wire code of an enum: `#[repr(u32)]`, and `TryFrom<u32>` refusing any other value,
+/// named as the field that carries it.
+macro_rules! wire_code {
+    ($(#[$m:meta])* $name:ident ($field:literal) { $($(#[$vm:meta])* $v:ident = $code:literal),* $(,)? }) => {
+        $(#[$m])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+        #[repr(u32)]
+        pub enum $name { $($(#[$vm])* $v = $code),* }
 
-/// The wire codes of `imagemanip_hal::executor::Primitive`.
-pub const PRIMITIVE_PUSH: u32 = imagemanip_hal::executor::Primitive::Push as u32;
-pub const PRIMITIVE_PULL: u32 = imagemanip_hal::executor::Primitive::Pull as u32;
+        impl TryFrom<u32> for $name {
+            type Error = crate::received::Malformed;
+            fn try_from(code: u32) -> Result<Self, Self::Error> {
+                match code {
+                    $($code => Ok(Self::$v),)*
+                    _ => Err(crate::received::Malformed::Code { field: $field, value: code as u64 }),
+                }
+            }
+        }
+    };
+}
+
+/// `ArmGoal::primitive` and `SimControl::task` carry its wire code.
+pub use imagemanip_hal::executor::Primitive;
+
+wire_code!(
+    /// What a goal asks (`ArmGoal::kind`).
+    GoalKind("goal kind") {
+        MoveCamera = 1,
+        Execute = 2,
+        Hold = 3,
+        Stop = 4,
+        /// Clear a reflex (libfranka's automatic error recovery): after a reflex the arm
+        /// refuses motions until it is asked for this explicitly.
+        Recover = 5,
+    }
+);
 
 /// What the runtime asks of the arm.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
@@ -135,6 +160,16 @@ pub struct ArmGoal {
     pub _pad: u32,
 }
 
+impl ArmGoal {
+    /// A goal of `kind`, everything else at its default.
+    pub fn new(kind: GoalKind) -> Self {
+        Self { kind: kind as u32, ..Self::default() }
+    }
+    pub fn goal_kind(&self) -> Result<GoalKind, crate::received::Malformed> {
+        GoalKind::try_from(self.kind)
+    }
+}
+
 impl Default for ArmGoal {
     fn default() -> Self {
         Self {
@@ -153,13 +188,18 @@ impl Default for ArmGoal {
     }
 }
 
-pub const STATUS_ACCEPTED: u32 = 1;
-pub const STATUS_RUNNING: u32 = 2;
-pub const STATUS_DONE: u32 = 3;
-pub const STATUS_REFUSED: u32 = 4;
-pub const STATUS_FAILED: u32 = 5;
-pub const STATUS_HOLDING: u32 = 6;
-pub const STATUS_STOPPED: u32 = 7;
+wire_code!(
+    /// Where a goal stands (`ArmStatus::state`).
+    GoalStatus("status") {
+        Accepted = 1,
+        Running = 2,
+        Done = 3,
+        Refused = 4,
+        Failed = 5,
+        Holding = 6,
+        Stopped = 7,
+    }
+);
 
 /// What the arm says about a goal; `reason` is UTF-8, NUL-padded.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
@@ -194,6 +234,15 @@ impl Default for ArmStatus {
 }
 
 impl ArmStatus {
+    /// `status` of goal `goal_id` now, with `reason`.
+    pub fn new(status: GoalStatus, goal_id: u64, reason: &str) -> Self {
+        let mut s = Self { state: status as u32, goal_id, stamp_ns: now_ns(), ..Self::default() };
+        s.set_reason(reason);
+        s
+    }
+    pub fn status(&self) -> Result<GoalStatus, crate::received::Malformed> {
+        GoalStatus::try_from(self.state)
+    }
     /// Store `text`, cut at a character boundary to fit.
     pub fn set_reason(&mut self, text: &str) {
         let mut n = text.len().min(self.reason.len());

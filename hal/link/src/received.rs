@@ -4,6 +4,7 @@
 //! (`services::Receiver::rejected`); nothing downstream sees it.
 
 use crate::messages::*;
+use imagemanip_hal::executor::Primitive;
 use imagemanip_hal::model::kinematics::from_column_major;
 
 /// Why a message was dropped.
@@ -49,6 +50,10 @@ fn code(field: &'static str, value: u32, valid: std::ops::RangeInclusive<u32>) -
     valid.contains(&value).then_some(()).ok_or(Malformed::Code { field, value: value as u64 })
 }
 
+fn primitive(field: &'static str, code: u32) -> Result<Primitive, Malformed> {
+    Primitive::try_from(code).map_err(|value| Malformed::Code { field, value: value as u64 })
+}
+
 fn not_future(field: &'static str, stamp_ns: u64) -> Result<(), Malformed> {
     let now = now_ns();
     if stamp_ns > now.saturating_add(FUTURE_SLACK_NS) {
@@ -90,17 +95,17 @@ impl Checked for ArmGoal {
     /// the arm process's to judge.
     fn check(&self) -> Result<(), Malformed> {
         layout(self.layout)?;
-        code("goal kind", self.kind, GOAL_MOVE_CAMERA..=GOAL_RECOVER)?;
+        let kind = self.goal_kind()?;
         not_future("goal", self.stamp_ns)?;
-        match self.kind {
-            GOAL_MOVE_CAMERA => rigid("camera pose", &self.pose),
-            GOAL_EXECUTE => {
+        match kind {
+            GoalKind::MoveCamera => rigid("camera pose", &self.pose),
+            GoalKind::Execute => {
                 finite("contact point", &self.contact)?;
                 rotation("rotation", &self.rotation)?;
-                code("primitive", self.primitive, PRIMITIVE_PUSH..=PRIMITIVE_PULL)?;
+                primitive("primitive", self.primitive)?;
                 code("long_horizon", self.long_horizon, 0..=1)
             }
-            _ => Ok(()),
+            GoalKind::Hold | GoalKind::Stop | GoalKind::Recover => Ok(()),
         }
     }
 }
@@ -108,7 +113,7 @@ impl Checked for ArmGoal {
 impl Checked for ArmStatus {
     fn check(&self) -> Result<(), Malformed> {
         layout(self.layout)?;
-        code("status", self.state, STATUS_ACCEPTED..=STATUS_STOPPED)?;
+        self.status()?;
         finite("progress", &[self.progress])?;
         finite("moved", &[self.moved])?;
         code("contact", self.contact, 0..=1)
@@ -165,7 +170,7 @@ impl Checked for SimControl {
     fn check(&self) -> Result<(), Malformed> {
         layout(self.layout)?;
         code("control kind", self.kind, SIM_RESET..=SIM_RESET)?;
-        code("task", self.task, PRIMITIVE_PUSH..=PRIMITIVE_PULL)?;
+        primitive("task", self.task)?;
         code("long_horizon", self.long_horizon, 0..=1)
     }
 }
@@ -238,14 +243,15 @@ mod tests {
 
     #[test]
     fn a_goal_is_checked_by_its_kind() {
-        let mut g = ArmGoal { kind: GOAL_EXECUTE, stamp_ns: now_ns(), primitive: PRIMITIVE_PULL, ..ArmGoal::default() };
+        let mut g =
+            ArmGoal { stamp_ns: now_ns(), primitive: Primitive::Pull as u32, ..ArmGoal::new(GoalKind::Execute) };
         g.rotation = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
         assert_eq!(g.check(), Ok(()));
         let mirror = ArmGoal { rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0], ..g };
         assert_eq!(mirror.check(), Err(Malformed::NotRotation("rotation")));
         assert!(ArmGoal { kind: 9, ..g }.check().unwrap_err().to_string().contains("goal kind 9"));
         // A HOLD carries no pose: nothing else about it matters.
-        assert_eq!(ArmGoal { kind: GOAL_HOLD, contact: [f64::NAN; 3], ..g }.check(), Ok(()));
+        assert_eq!(ArmGoal { kind: GoalKind::Hold as u32, contact: [f64::NAN; 3], ..g }.check(), Ok(()));
     }
 
     #[test]
