@@ -98,6 +98,160 @@ impl Ort {
     }
 }
 
+impl Ort {
+    /// The oracle's graph of `weights` in ONNX Runtime, in a helper process.
+    fn start(threads: usize, weights: &std::path::Path) -> Result<Ort, String> {
+        let py = located(std::env::var_os("IMAGEMANIP_PYTHON").map_or(".venv/bin/python".into(), PathBuf::from));
+        let dir = located(std::env::var_os("IMAGEMANIP_PYREF").map_or("weights/python".into(), PathBuf::from));
+        let mut child = Command::new(&py)
+            .current_dir(&dir)
+            .args(["-m", "imagemanip_ref.ort_bench", "--threads", &threads.to_string(), "--weights"])
+            .arg(std::fs::canonicalize(weights).map_err(|e| e.to_string())?)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .spawn()
+            .map_err(|e| format!("{} (set IMAGEMANIP_PYTHON; ./scripts/test.sh makes .venv): {e}", py.display()))?;
+        let mut out = BufReader::new(child.stdout.take().ok_or("no stdout")?);
+        let mut ready = String::new();
+        out.read_line(&mut ready).map_err(|e| e.to_string())?;
+        if ready.trim() != "ready" {
+            return Err("the ONNX Runtime helper did not start (see its error above)".into());
+        }
+        Ok(Ort { child, out })
+    }
+
+    /// Its peak RSS (bytes), and the helper ended.
+    fn finish(mut self) -> Result<u64, String> {
+        let rss: u64 = self.ask("rss")?.parse().map_err(|e: std::num::ParseIntError| e.to_string())?;
+        let _ = self.ask("quit");
+        let _ = self.child.wait();
+        Ok(rss)
+    }
+}
+
+/// The weights to time: `--weights`, or a random initialisation at `hw` made by a child
+/// process in `tmp`, so that this one's peak RSS is load + run only.
+fn weights_file(a: &BenchArgs, [h, w]: [usize; 2], tmp: &std::path::Path) -> Result<PathBuf, String> {
+    if let Some(p) = &a.weights {
+        return Ok(p.clone());
+    }
+    std::fs::create_dir_all(tmp).map_err(|e| e.to_string())?;
+    let cfg = tmp.join("config.json");
+    let c = imagemanip_weights::Config { input_hw: [h, w], ..Default::default() };
+    std::fs::write(&cfg, c.to_json()).map_err(|e| e.to_string())?;
+    let p = tmp.join("random.safetensors");
+    let st = Command::new(std::env::current_exe().map_err(|e| e.to_string())?)
+        .args(["weights", "init", "--seed", "1", "--config"])
+        .arg(&cfg)
+        .arg("--out")
+        .arg(&p)
+        .stdout(Stdio::null())
+        .status()
+        .map_err(|e| e.to_string())?;
+    if !st.success() {
+        return Err("could not make the benchmark's weights".into());
+    }
+    Ok(p)
+}
+
+/// Two views the pipeline takes from start to action, with their camera and the actor's
+/// noise.
+struct Scene {
+    views: [Vec<u8>; 2],
+    hw: [usize; 2],
+    k: Intrinsics,
+    poses: [Matrix4<f64>; 2],
+    z: Vec<f32>,
+}
+
+impl Scene {
+    /// Random weights can put the contact pixel where depth underflows to 0 (no normal):
+    /// the first of a few seeded scenes the whole pipeline accepts.
+    fn accepted_by(pipe: &mut Pipeline, [h, w]: [usize; 2]) -> Result<Scene, String> {
+        let cfg = pipe.prior.plan.model().config.clone();
+        let k = Intrinsics { fx: 0.9 * w as f64, fy: 0.9 * w as f64, cx: w as f64 / 2.0, cy: h as f64 / 2.0 };
+        let pose1 = Matrix4::new(0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0);
+        let mut pose2 = pose1;
+        pose2[(1, 3)] = 0.03;
+        let mut z: Vec<f32> =
+            (0..cfg.num_proposals * cfg.z_dim).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
+        for seed in 0..20 {
+            let a: Vec<u8> = (0..w * h * 3).map(|i| (((i + seed * 7777) * 2654435761) >> 9) as u8).collect();
+            let b = (0..a.len()).map(|i| a[(i + 12) % a.len()]).collect();
+            let s = Scene { views: [a, b], hw: [h, w], k, poses: [pose1, pose2], z };
+            if s.run(pipe).is_ok() {
+                return Ok(s);
+            }
+            z = s.z;
+        }
+        Err("no scene of 20 gave the random weights a valid contact point".into())
+    }
+
+    fn frame(&self, i: usize) -> Result<Frame<'_>, String> {
+        let [h, w] = self.hw;
+        Frame::new(&self.views[i], w, h, 3 * w)
+    }
+
+    /// The two-view pipeline on the scene: the prior, refine and act times (ms).
+    fn run(&self, pipe: &mut Pipeline) -> Result<[f64; 3], String> {
+        let (f1, f2) = (self.frame(0)?, self.frame(1)?);
+        let p0 = Instant::now();
+        pipe.global_prior(&f1, &self.k, &self.poses[0]).map_err(|e| e.to_string())?;
+        let p1 = Instant::now();
+        pipe.refine(&f2, &self.k, &self.poses[1]).map_err(|e| e.to_string())?;
+        let p2 = Instant::now();
+        pipe.act_with(&self.z).map_err(|e| e.to_string())?;
+        let p3 = Instant::now();
+        Ok([ms(p0, p1), ms(p1, p2), ms(p2, p3)])
+    }
+}
+
+fn ms(a: Instant, b: Instant) -> f64 {
+    (b - a).as_secs_f64() * 1e3
+}
+
+/// The single view's stages on `x` (encoder, decoder, heads; ms).
+fn single_view(plan: &mut SingleViewPlan, x: &[f32]) -> Result<[f64; 3], String> {
+    plan.set_input(x)?;
+    let t0 = Instant::now();
+    plan.run_stage(Stage::Encoder).map_err(|e| e.to_string())?;
+    let t1 = Instant::now();
+    plan.run_stage(Stage::Decoder).map_err(|e| e.to_string())?;
+    let t2 = Instant::now();
+    plan.run_stage(Stage::Heads).map_err(|e| e.to_string())?;
+    Ok([ms(t0, t1), ms(t1, t2), ms(t2, Instant::now())])
+}
+
+/// Per-op medians of 10 profiled single-view runs: time and GFLOP/s.
+fn profile(plan: &mut SingleViewPlan, x: &[f32]) -> Result<Vec<serde_json::Value>, String> {
+    let mut runs: Vec<Vec<(String, f64, f64)>> = Vec::new();
+    for _ in 0..10 {
+        let mut v = Vec::new();
+        plan.set_input(x)?;
+        for st in [Stage::Encoder, Stage::Decoder, Stage::Heads] {
+            plan.run_stage_profiled(st, &mut v).map_err(|e| e.to_string())?;
+        }
+        runs.push(v);
+    }
+    Ok((0..runs[0].len())
+        .map(|i| {
+            let (name, flops, _) = runs[0][i].clone();
+            let ms = median(&runs.iter().map(|r| r[i].2 * 1e3).collect::<Vec<_>>());
+            serde_json::json!({"op": name, "ms": r3(ms), "gflops": r3(flops / ms / 1e6)})
+        })
+        .collect())
+}
+
+/// The timed runs of each kind.
+#[derive(Default)]
+struct Times {
+    /// Encoder, decoder, heads, and their total.
+    single: [Vec<f64>; 4],
+    /// Prior, refine, act, and their total.
+    two_view: [Vec<f64>; 4],
+    ort: Vec<f64>,
+}
+
 pub fn run(a: BenchArgs) -> Result<(), String> {
     let (h, w) = a
         .res
@@ -109,29 +263,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         None => Isa::from_env().map_err(|e| e.to_string())?,
     };
     let tmp = std::env::temp_dir().join(format!("imagemanip-bench-{}", std::process::id()));
-    let path = match &a.weights {
-        Some(p) => p.clone(),
-        None => {
-            // Made by a child process, so that this one's peak RSS is load + run only.
-            std::fs::create_dir_all(&tmp).map_err(|e| e.to_string())?;
-            let cfg = tmp.join("config.json");
-            let c = imagemanip_weights::Config { input_hw: [h, w], ..Default::default() };
-            std::fs::write(&cfg, c.to_json()).map_err(|e| e.to_string())?;
-            let p = tmp.join("random.safetensors");
-            let st = Command::new(std::env::current_exe().map_err(|e| e.to_string())?)
-                .args(["weights", "init", "--seed", "1", "--config"])
-                .arg(&cfg)
-                .arg("--out")
-                .arg(&p)
-                .stdout(Stdio::null())
-                .status()
-                .map_err(|e| e.to_string())?;
-            if !st.success() {
-                return Err("could not make the benchmark's weights".into());
-            }
-            p
-        }
-    };
+    let path = weights_file(&a, [h, w], &tmp)?;
     // Load, pack, and drop the unpacked weights before the arena exists: the peak is
     // then one copy of the weights plus the packed model, not both plus the arena.
     let model = {
@@ -142,144 +274,76 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         imagemanip_weights::pack::pack(&w8, isa).map_err(|e| e.to_string())?
     };
     let plan = SingleViewPlan::from_packed(model, a.threads)?;
-    let mut ort = if a.vs_ort {
-        let py = located(std::env::var_os("IMAGEMANIP_PYTHON").map_or(".venv/bin/python".into(), PathBuf::from));
-        let dir = located(std::env::var_os("IMAGEMANIP_PYREF").map_or("weights/python".into(), PathBuf::from));
-        let mut child = Command::new(&py)
-            .current_dir(&dir)
-            .args(["-m", "imagemanip_ref.ort_bench", "--threads", &a.threads.to_string(), "--weights"])
-            .arg(std::fs::canonicalize(&path).map_err(|e| e.to_string())?)
-            .stdin(Stdio::piped())
-            .stdout(Stdio::piped())
-            .spawn()
-            .map_err(|e| format!("{} (set IMAGEMANIP_PYTHON; ./scripts/test.sh makes .venv): {e}", py.display()))?;
-        let mut out = BufReader::new(child.stdout.take().ok_or("no stdout")?);
-        let mut ready = String::new();
-        out.read_line(&mut ready).map_err(|e| e.to_string())?;
-        if ready.trim() != "ready" {
-            return Err("the ONNX Runtime helper did not start (see its error above)".into());
-        }
-        Some(Ort { child, out })
-    } else {
-        None
-    };
+    let mut ort = if a.vs_ort { Some(Ort::start(a.threads, &path)?) } else { None };
     let x: Vec<f32> = (0..3 * h * w).map(|i| ((i * 2654435761) % 2000) as f32 / 1000.0 - 1.0).collect();
-    // The two-view pipeline (both views, fusion, the proposals) on camera-sized frames.
-    let cfg = plan.model().config.clone();
     let mut pipe = Pipeline::new(plan, 5.0);
-    let (fw, fh) = (w, h);
-    // Random weights can put the contact pixel where depth underflows to 0 (no normal):
-    // take the first of a few seeded scenes the whole pipeline accepts.
-    let scene = |seed: usize| -> (Vec<u8>, Vec<u8>) {
-        let a: Vec<u8> = (0..fw * fh * 3).map(|i| (((i + seed * 7777) * 2654435761) >> 9) as u8).collect();
-        let b = (0..a.len()).map(|i| a[(i + 12) % a.len()]).collect();
-        (a, b)
-    };
-    let k = Intrinsics { fx: 0.9 * fw as f64, fy: 0.9 * fw as f64, cx: fw as f64 / 2.0, cy: fh as f64 / 2.0 };
-    let pose1 = Matrix4::new(0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0);
-    let mut pose2 = pose1;
-    pose2[(1, 3)] = 0.03;
-    let z: Vec<f32> = (0..cfg.num_proposals * cfg.z_dim).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
-    let (img1, img2) = (0..20)
-        .map(scene)
-        .find(|(a, b)| {
-            let (f1, f2) = (Frame::new(a, fw, fh, 3 * fw).unwrap(), Frame::new(b, fw, fh, 3 * fw).unwrap());
-            pipe.global_prior(&f1, &k, &pose1).is_ok()
-                && pipe.refine(&f2, &k, &pose2).is_ok()
-                && pipe.act_with(&z).is_ok()
-        })
-        .ok_or("no scene of 20 gave the random weights a valid contact point")?;
-    let (f1, f2) = (Frame::new(&img1, fw, fh, 3 * fw)?, Frame::new(&img2, fw, fh, 3 * fw)?);
-    let (mut enc, mut dec, mut heads, mut total, mut theirs) = (vec![], vec![], vec![], vec![], vec![]);
-    let (mut prior_t, mut refine_t, mut act_t, mut two) = (vec![], vec![], vec![], vec![]);
-    // Both thread pools spin for a while after a run (ours 200 us, ONNX Runtime's
-    // longer): back to back, each side's spinning workers would steal the other's
-    // cores. A pause before every timed run lets both park.
-    let settle = || std::thread::sleep(std::time::Duration::from_millis(if a.vs_ort { 30 } else { 0 }));
-    let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
-    // Rounds alternate: one single view, one ONNX Runtime run, one two-view pipeline,
-    // so that all three see the same machine (it is shared and noisy).
-    for round in 0..a.runs + 5 {
-        let timed = round >= 5;
-        settle();
-        let plan = &mut pipe.prior.plan;
-        plan.set_input(&x)?;
-        let t0 = Instant::now();
-        plan.run_stage(Stage::Encoder).map_err(|e| e.to_string())?;
-        let t1 = Instant::now();
-        plan.run_stage(Stage::Decoder).map_err(|e| e.to_string())?;
-        let t2 = Instant::now();
-        plan.run_stage(Stage::Heads).map_err(|e| e.to_string())?;
-        let t3 = Instant::now();
-        if let Some(o) = ort.as_mut() {
-            settle();
-            let t = o.ask("run")?.parse::<f64>().map_err(|e| e.to_string())?;
-            if timed {
-                theirs.push(t);
-            }
-        }
-        settle();
-        let p0 = Instant::now();
-        pipe.global_prior(&f1, &k, &pose1).map_err(|e| e.to_string())?;
-        let p1 = Instant::now();
-        pipe.refine(&f2, &k, &pose2).map_err(|e| e.to_string())?;
-        let p2 = Instant::now();
-        pipe.act_with(&z).map_err(|e| e.to_string())?;
-        let p3 = Instant::now();
-        if timed {
-            enc.push(ms(t0, t1));
-            dec.push(ms(t1, t2));
-            heads.push(ms(t2, t3));
-            total.push(ms(t0, t3));
-            prior_t.push(ms(p0, p1));
-            refine_t.push(ms(p1, p2));
-            act_t.push(ms(p2, p3));
-            two.push(ms(p0, p3));
-        }
-    }
-    let mut profile = Vec::new();
-    if a.profile {
-        let mut runs: Vec<Vec<(String, f64, f64)>> = Vec::new();
-        for _ in 0..10 {
-            let mut v = Vec::new();
-            let plan = &mut pipe.prior.plan;
-            plan.set_input(&x)?;
-            for st in [Stage::Encoder, Stage::Decoder, Stage::Heads] {
-                plan.run_stage_profiled(st, &mut v).map_err(|e| e.to_string())?;
-            }
-            runs.push(v);
-        }
-        for i in 0..runs[0].len() {
-            let (name, flops, _) = runs[0][i].clone();
-            let ms = median(&runs.iter().map(|r| r[i].2 * 1e3).collect::<Vec<_>>());
-            profile.push(serde_json::json!({"op": name, "ms": r3(ms), "gflops": r3(flops / ms / 1e6)}));
-        }
-    }
-    let plan = &pipe.prior.plan;
+    let scene = Scene::accepted_by(&mut pipe, [h, w])?;
+    let times = alternate(&a, &mut pipe, &scene, &x, ort.as_mut())?;
+    let plan = &mut pipe.prior.plan;
+    let (single, two) = (&times.single, &times.two_view);
     let mut report = serde_json::json!({
         "bench": "single_view", "res": format!("{h}x{w}"), "threads": a.threads, "isa": isa.name(), "runs": a.runs,
-        "encoder_ms": stats(enc), "decoder_ms": stats(dec), "heads_ms": stats(heads), "total_ms": stats(total.clone()),
+        "encoder_ms": stats(single[0].clone()), "decoder_ms": stats(single[1].clone()),
+        "heads_ms": stats(single[2].clone()), "total_ms": stats(single[3].clone()),
         "arena_bytes": plan.arena_bytes(), "arena_slots": plan.slots(), "packed_weight_bytes": plan.packed_bytes(),
-        "two_view": {"prior_ms": stats(prior_t), "refine_ms": stats(refine_t), "act_ms": stats(act_t), "total_ms": stats(two.clone())},
-        "two_view_over_single": r3(median(&two) / median(&total)),
+        "two_view": {"prior_ms": stats(two[0].clone()), "refine_ms": stats(two[1].clone()),
+                     "act_ms": stats(two[2].clone()), "total_ms": stats(two[3].clone())},
+        "two_view_over_single": r3(median(&two[3]) / median(&single[3])),
         "peak_rss_bytes": peak_rss(),
     });
     if a.profile {
-        report["profile"] = profile.into();
+        report["profile"] = profile(plan, &x)?.into();
     }
-    if let Some(mut o) = ort {
-        let rss: u64 = o.ask("rss")?.parse().map_err(|e: std::num::ParseIntError| e.to_string())?;
-        let _ = o.ask("quit");
-        let _ = o.child.wait();
-        report["ort_ms"] = stats(theirs.clone());
-        report["ort_peak_rss_bytes"] = rss.into();
-        report["ratio_vs_ort"] = r3(median(&total) / median(&theirs)).into();
+    if let Some(o) = ort {
+        report["ort_peak_rss_bytes"] = o.finish()?.into();
+        report["ort_ms"] = stats(times.ort.clone());
+        report["ratio_vs_ort"] = r3(median(&single[3]) / median(&times.ort)).into();
     }
     let _ = std::fs::remove_dir_all(&tmp);
     if a.json {
         println!("{report}");
     } else {
-        println!("{}", serde_json::to_string_pretty(&report).unwrap());
+        println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
     }
     Ok(())
+}
+
+/// Rounds alternate one single view, one ONNX Runtime run and one two-view pipeline,
+/// so that all three see the same machine (it is shared and noisy); 5 warm-up rounds.
+fn alternate(
+    a: &BenchArgs,
+    pipe: &mut Pipeline,
+    scene: &Scene,
+    x: &[f32],
+    mut ort: Option<&mut Ort>,
+) -> Result<Times, String> {
+    // Both thread pools spin for a while after a run (ours 200 us, ONNX Runtime's
+    // longer): back to back, each side's spinning workers would steal the other's
+    // cores. A pause before every timed run lets both park.
+    let settle = || std::thread::sleep(std::time::Duration::from_millis(if a.vs_ort { 30 } else { 0 }));
+    let mut times = Times::default();
+    for round in 0..a.runs + 5 {
+        let timed = round >= 5;
+        settle();
+        let [e, d, h] = single_view(&mut pipe.prior.plan, x)?;
+        let theirs = match ort.as_deref_mut() {
+            Some(o) => {
+                settle();
+                Some(o.ask("run")?.parse::<f64>().map_err(|e| e.to_string())?)
+            }
+            None => None,
+        };
+        settle();
+        let [p, r, act] = scene.run(pipe)?;
+        if timed {
+            for (v, t) in times.single.iter_mut().zip([e, d, h, e + d + h]) {
+                v.push(t);
+            }
+            for (v, t) in times.two_view.iter_mut().zip([p, r, act, p + r + act]) {
+                v.push(t);
+            }
+            times.ort.extend(theirs);
+        }
+    }
+    Ok(times)
 }

@@ -186,8 +186,8 @@ pub fn run<R: EyeInHand>(
         let t = Instant::now();
         let mut column_major = [0.0; 16];
         column_major.copy_from_slice(pose1.as_slice());
-        let cam1 = from_column_major(&column_major)
-            .ok_or(Net { view: 1, source: PriorError::BadPose(format!("{pose1}")) })?;
+        let cam1 =
+            from_column_major(&column_major).ok_or(Net { view: 1, source: PriorError::BadPose(format!("{pose1}")) })?;
         retreat_error = robot.move_camera(&cam1).map_err(Robot)?.err();
         stage.retreat = ms(t);
     }
