@@ -20,7 +20,7 @@ use imagemanip_fci::realtime::{RealtimeConfig, RealtimePolicy};
 use imagemanip_fci::{FciArm, FciGripper, Setup};
 use imagemanip_hal::arm::Gripper;
 use imagemanip_hal::arm::{Arm, ArmError, CollisionThresholds, Torques};
-use imagemanip_hal::executor::{Action, ExecConfig, Executor, Primitive};
+use imagemanip_hal::executor::{Action, ExecConfig, ExecError, Executor, Primitive};
 use imagemanip_hal::model::kinematics::from_column_major;
 use imagemanip_hal::state::RobotState;
 use nalgebra::{Isometry3, Matrix3, Matrix4, Vector3};
@@ -379,7 +379,9 @@ fn refusal(
     let (min, max) = (&config.arm.workspace_min, &config.arm.workspace_max);
     let outside = match g.goal_kind() {
         Ok(GoalKind::MoveCamera) => {
-            let camera = from_column_major(&g.pose).expect("checked on receipt");
+            let Some(camera) = from_column_major(&g.pose) else {
+                return Some("the camera pose is not a rigid transform".into());
+            };
             let hand = camera * hand_eye.inverse();
             if !config.in_workspace(&camera.translation.vector.into()) {
                 Some(format!("camera position {:.3?} outside the workspace", camera.translation.vector.as_slice()))
@@ -401,63 +403,59 @@ fn refusal(
     outside.or_else(|| stale(g))
 }
 
+/// The arm process on its backend: the links, the executor, and whom it serves.
+struct ArmProcess<'a, B: Backend, G: Gripper> {
+    config: &'a Config,
+    arm: B,
+    gripper: G,
+    state_tx: Sender<RobotStateMsg>,
+    status_tx: Sender<ArmStatus>,
+    goals: Receiver<ArmGoal>,
+    heartbeat: Receiver<Heartbeat>,
+    executor: Executor,
+    hand_eye: Isometry3<f64>,
+    /// The runtime's heartbeat deadline.
+    deadline: Duration,
+    seq: u64,
+    runtime: Served,
+    runtime_alive: bool,
+}
+
 /// The process's loop on its backend: idle publishing, goals validated and executed.
-fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut gripper: G) -> Result<(), String> {
+fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, arm: B, gripper: G) -> Result<(), String> {
     let e = |x: LinkError| x.to_string();
-    let state_tx = links.sender::<RobotStateMsg>(&STATE).map_err(e)?;
-    let status_tx = links.sender::<ArmStatus>(&STATUS).map_err(e)?;
-    let mut goals = links.receiver::<ArmGoal>(&GOALS).map_err(e)?;
-    let mut heartbeat = links.receiver::<Heartbeat>(&HEARTBEAT).map_err(e)?;
-    let executor = Executor::new(ExecConfig::default());
     // Config::parse checked it is rigid.
-    let hand_eye =
-        from_column_major(Matrix4::from_row_slice(&config.camera.hand_eye).as_slice().try_into().expect("16"))
-            .ok_or("camera.hand_eye is not a rigid transform")?;
+    let mut hand_eye = [0.0; 16];
+    hand_eye.copy_from_slice(Matrix4::from_row_slice(&config.camera.hand_eye).as_slice());
+    let hand_eye = from_column_major(&hand_eye).ok_or("camera.hand_eye is not a rigid transform")?;
     let deadline = Duration::from_millis(config.arm.runtime_deadline_ms);
-    let mut seq = 0u64;
-    let mut runtime = Served { pid: None, process: None, last_beat: Instant::now() - deadline * 2, foreign: 0 };
-    let mut runtime_alive = false;
-    let status = |state: GoalStatus, id: u64, reason: &str, f: &dyn Fn(&mut ArmStatus)| {
-        let mut s = ArmStatus::new(state, id, reason);
-        f(&mut s);
-        let _ = status_tx.send(s);
+    let mut p = ArmProcess {
+        config,
+        arm,
+        gripper,
+        state_tx: links.sender::<RobotStateMsg>(&STATE).map_err(e)?,
+        status_tx: links.sender::<ArmStatus>(&STATUS).map_err(e)?,
+        goals: links.receiver::<ArmGoal>(&GOALS).map_err(e)?,
+        heartbeat: links.receiver::<Heartbeat>(&HEARTBEAT).map_err(e)?,
+        executor: Executor::new(ExecConfig::default()),
+        hand_eye,
+        deadline,
+        seq: 0,
+        runtime: Served { pid: None, process: None, last_beat: Instant::now() - deadline * 2, foreign: 0 },
+        runtime_alive: false,
     };
     eprintln!("imagemanip-arm: prefix {}, backend {:?}", config.prefix, config.arm.backend);
     loop {
         if let Some(sig) = crate::shutdown::requested() {
             let why = format!("{sig}: shutting down");
-            safe_stop(&mut arm, &state_tx, &mut seq, &why, &|state, r| status(state, 0, r, &|_| {}));
+            p.safe_stop(0, &why);
             eprintln!("imagemanip-arm: {why}: held, stopped");
             return Ok(());
         }
-        // Idle: the robot holds; publish its state at 1 kHz.
-        if let Err(why) = arm.refresh() {
-            let _ = arm.stop();
-            status(GoalStatus::Stopped, 0, &format!("robot lost: {why}"), &|_| {});
-            // A status goes with its publisher: give subscribers polling at 20 Hz or
-            // faster the time to take it.
-            std::thread::sleep(Duration::from_millis(100));
-            return Err(format!("robot lost: {why}"));
-        }
-        seq += 1;
-        state_tx.send(to_msg(&arm.state(), seq, arm.measured_ns())).map_err(e)?;
-        if runtime.beat(&mut heartbeat, deadline) && !runtime_alive {
-            runtime_alive = true;
-            status(GoalStatus::Holding, 0, "runtime connected", &|_| {});
-        }
-        let died = runtime.died();
-        if runtime_alive && (died.is_some() || runtime.last_beat.elapsed() > deadline) {
-            runtime_alive = false;
-            runtime.lost();
-            let why = match died {
-                Some(pid) => format!("runtime (pid {pid}) exited"),
-                None => format!("runtime silent for {:?}", runtime.last_beat.elapsed()),
-            };
-            safe_stop(&mut arm, &state_tx, &mut seq, &why, &|state, r| status(state, 0, r, &|_| {}));
-        }
-        let next = goals.next().map_err(e)?;
-        if let Some((bad, why)) = goals.rejected() {
-            status(GoalStatus::Refused, bad.id, &format!("malformed goal dropped: {why}"), &|_| {});
+        p.idle_tick()?;
+        let next = p.goals.next().map_err(e)?;
+        if let Some((bad, why)) = p.goals.rejected() {
+            p.status(GoalStatus::Refused, bad.id, &format!("malformed goal dropped: {why}"), &|_| {});
         }
         let Some(g) = next else {
             std::thread::sleep(Duration::from_millis(1));
@@ -466,77 +464,126 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, mut arm: B, mut
         // A goal is its runtime alive, and the runtime served: its first motion must not
         // be aborted for a silence that ended with this goal (a runtime whose prior took
         // longer than the deadline after its last heartbeat).
-        runtime.goal_from(g.pid);
-        runtime_alive = true;
+        p.runtime.goal_from(g.pid);
+        p.runtime_alive = true;
+        if !p.answer_at_once(&g) {
+            p.motion(&g);
+        }
+    }
+}
+
+impl<B: Backend, G: Gripper> ArmProcess<'_, B, G> {
+    /// Say `state` of goal `id`; `f` fills in the rest.
+    fn status(&self, state: GoalStatus, id: u64, reason: &str, f: &dyn Fn(&mut ArmStatus)) {
+        let mut s = ArmStatus::new(state, id, reason);
+        f(&mut s);
+        let _ = self.status_tx.send(s);
+    }
+
+    fn safe_stop(&mut self, goal: u64, why: &str) {
+        let tx = &self.status_tx;
+        let report = |state: GoalStatus, r: &str| send_status(tx, state, goal, r);
+        safe_stop(&mut self.arm, &self.state_tx, &mut self.seq, why, &report);
+    }
+
+    /// Between motions: the robot holds; its state published at 1 kHz; the served
+    /// runtime watched (gone: a safe stop). A lost robot ends the process.
+    fn idle_tick(&mut self) -> Result<(), String> {
+        if let Err(why) = self.arm.refresh() {
+            let _ = self.arm.stop();
+            self.status(GoalStatus::Stopped, 0, &format!("robot lost: {why}"), &|_| {});
+            // A status goes with its publisher: give subscribers polling at 20 Hz or
+            // faster the time to take it.
+            std::thread::sleep(Duration::from_millis(100));
+            return Err(format!("robot lost: {why}"));
+        }
+        self.seq += 1;
+        self.state_tx.send(to_msg(&self.arm.state(), self.seq, self.arm.measured_ns())).map_err(|e| e.to_string())?;
+        if self.runtime.beat(&mut self.heartbeat, self.deadline) && !self.runtime_alive {
+            self.runtime_alive = true;
+            self.status(GoalStatus::Holding, 0, "runtime connected", &|_| {});
+        }
+        let died = self.runtime.died();
+        if self.runtime_alive && (died.is_some() || self.runtime.last_beat.elapsed() > self.deadline) {
+            self.runtime_alive = false;
+            self.runtime.lost();
+            let why = match died {
+                Some(pid) => format!("runtime (pid {pid}) exited"),
+                None => format!("runtime silent for {:?}", self.runtime.last_beat.elapsed()),
+            };
+            self.safe_stop(0, &why);
+        }
+        Ok(())
+    }
+
+    /// HOLD, STOP and RECOVER, answered at once; false for a motion goal.
+    fn answer_at_once(&mut self, g: &ArmGoal) -> bool {
         match g.goal_kind() {
-            Ok(GoalKind::Hold) => {
-                status(GoalStatus::Holding, g.id, "holding", &|_| {});
-                continue;
-            }
-            Ok(GoalKind::Stop) => {
-                let why = format!("STOP (goal {})", g.id);
-                safe_stop(&mut arm, &state_tx, &mut seq, &why, &|state, r| status(state, g.id, r, &|_| {}));
-                continue;
-            }
+            Ok(GoalKind::Hold) => self.status(GoalStatus::Holding, g.id, "holding", &|_| {}),
+            Ok(GoalKind::Stop) => self.safe_stop(g.id, &format!("STOP (goal {})", g.id)),
             Ok(GoalKind::Recover) => {
-                let was = arm.state().current_errors;
-                match arm.automatic_error_recovery() {
-                    Ok(()) => status(GoalStatus::Done, g.id, &format!("recovered (errors were: {was})"), &|_| {}),
-                    Err(e) => status(GoalStatus::Failed, g.id, &format!("recovery: {e}"), &|_| {}),
+                let was = self.arm.state().current_errors;
+                match self.arm.automatic_error_recovery() {
+                    Ok(()) => self.status(GoalStatus::Done, g.id, &format!("recovered (errors were: {was})"), &|_| {}),
+                    Err(e) => self.status(GoalStatus::Failed, g.id, &format!("recovery: {e}"), &|_| {}),
                 }
-                continue;
             }
-            _ => {}
+            Ok(GoalKind::MoveCamera | GoalKind::Execute) | Err(_) => return false,
         }
-        let refused = refusal(config, &executor, &hand_eye, &arm.state(), &g);
-        if let Some(why) = refused {
-            status(GoalStatus::Refused, g.id, &why, &|_| {});
-            continue;
+        true
+    }
+
+    /// A motion goal: refused with its reason, or run under the watch to its end, a HOLD
+    /// or a safe stop.
+    fn motion(&mut self, g: &ArmGoal) {
+        if let Some(why) = refusal(self.config, &self.executor, &self.hand_eye, &self.arm.state(), g) {
+            self.status(GoalStatus::Refused, g.id, &why, &|_| {});
+            return;
         }
-        status(GoalStatus::Running, g.id, "", &|_| {});
+        self.status(GoalStatus::Running, g.id, "", &|_| {});
         let mut sup = Supervised {
-            arm: &mut arm,
+            arm: &mut self.arm,
             watch: Watch {
-                state_tx: &state_tx,
-                status_tx: &status_tx,
+                state_tx: &self.state_tx,
+                status_tx: &self.status_tx,
                 busy_with: g.id,
-                goals: &mut goals,
-                heartbeat: &mut heartbeat,
-                runtime: &mut runtime,
-                runtime_deadline: deadline,
-                seq: &mut seq,
-                workspace: (config.arm.workspace_min, config.arm.workspace_max),
+                goals: &mut self.goals,
+                heartbeat: &mut self.heartbeat,
+                runtime: &mut self.runtime,
+                runtime_deadline: self.deadline,
+                seq: &mut self.seq,
+                workspace: (self.config.arm.workspace_min, self.config.arm.workspace_max),
                 abort: None,
                 tick: 0,
             },
         };
         let mut ticks = 0;
         let result = match g.goal_kind() {
-            Ok(GoalKind::MoveCamera) => {
-                let cam = from_column_major(&g.pose).expect("validated above");
-                let ee = cam * hand_eye.inverse();
-                executor.move_to(&mut sup, &ee, &mut ticks).map(|_| (false, 0.0))
-            }
-            _ => executor.execute(&mut sup, &mut gripper, &action_of(&g)).map(|o| (o.contact, o.moved)),
+            Ok(GoalKind::MoveCamera) => match from_column_major(&g.pose) {
+                Some(cam) => {
+                    self.executor.move_to(&mut sup, &(cam * self.hand_eye.inverse()), &mut ticks).map(|_| (false, 0.0))
+                }
+                None => Err(ExecError::Action("the camera pose is not a rigid transform".into())),
+            },
+            _ => self.executor.execute(&mut sup, &mut self.gripper, &action_of(g)).map(|o| (o.contact, o.moved)),
         };
         let abort = sup.watch.abort.clone();
-        if runtime.last_beat.elapsed() > deadline || runtime.died().is_some() {
-            runtime_alive = false; // the safe stop below is the one for this silence
-            runtime.lost();
+        if self.runtime.last_beat.elapsed() > self.deadline || self.runtime.died().is_some() {
+            self.runtime_alive = false; // the safe stop below is the one for this silence
+            self.runtime.lost();
         }
         match (result, abort) {
-            (_, Some(Abort::Hold(why))) => status(GoalStatus::Holding, g.id, &format!("motion ended: {why}"), &|_| {}),
-            (_, Some(Abort::Stop(why))) => {
-                let why = format!("motion ended: {why}");
-                safe_stop(&mut arm, &state_tx, &mut seq, &why, &|state, r| status(state, g.id, r, &|_| {}))
+            (_, Some(Abort::Hold(why))) => {
+                self.status(GoalStatus::Holding, g.id, &format!("motion ended: {why}"), &|_| {})
             }
-            (Ok((contact, moved)), None) => status(GoalStatus::Done, g.id, "", &|s| {
+            (_, Some(Abort::Stop(why))) => self.safe_stop(g.id, &format!("motion ended: {why}")),
+            (Ok((contact, moved)), None) => self.status(GoalStatus::Done, g.id, "", &|s| {
                 s.contact = contact as u32;
                 s.moved = moved;
                 s.progress = 1.0;
             }),
             // A reflex stays until a RECOVER goal (as libfranka's recovery is an explicit call).
-            (Err(err), None) => status(GoalStatus::Failed, g.id, &err.to_string(), &|_| {}),
+            (Err(err), None) => self.status(GoalStatus::Failed, g.id, &err.to_string(), &|_| {}),
         }
     }
 }
