@@ -82,67 +82,7 @@ type Outcome = (Category, Task, Result<Report, String>);
 
 pub fn run(cfg: &EvalConfig) -> Result<Table, String> {
     let t0 = std::time::Instant::now();
-    let mut work: Vec<(Category, Task, u64)> = Vec::new();
-    for &c in &cfg.categories {
-        for &task in &cfg.tasks {
-            for s in 0..cfg.episodes {
-                work.push((c, task, cfg.seed_base + s));
-            }
-        }
-    }
-    let jobs = cfg.jobs.max(1);
-    let bar = crate::progress::bar(work.len() as u64, "eval episodes");
-    let outcomes: Vec<Outcome> = std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..jobs)
-            .map(|j| {
-                let mine: Vec<_> = work.iter().copied().skip(j).step_by(jobs).collect();
-                let bar = &bar;
-                scope.spawn(move || -> Result<Vec<Outcome>, String> {
-                    let mut model = match (cfg.policy, &cfg.weights) {
-                        (PolicyKind::Model, Some(w)) => Some(ModelPolicy::load(w, 1)?),
-                        (PolicyKind::Model, None) => return Err("the model policy needs --weights".into()),
-                        _ => None,
-                    };
-                    Ok(mine
-                        .into_iter()
-                        .map(|(category, task, seed)| {
-                            let spec = EpisodeSpec { task, category, seed, long: cfg.long, image: cfg.image };
-                            let r = recorded_episode(cfg, spec, model.as_mut());
-                            bar.inc(1);
-                            (category, task, r)
-                        })
-                        .collect())
-                })
-            })
-            .collect();
-        let mut all = Vec::new();
-        for h in handles {
-            all.extend(h.join().map_err(|_| "an evaluation job panicked".to_string())??);
-        }
-        Ok::<_, String>(all)
-    })?;
-    bar.finish_and_clear();
-    let row = |category: &'static str, split: Split, task: Task, picked: &[&Outcome]| {
-        let ok: Vec<&Report> = picked.iter().filter_map(|o| o.2.as_ref().ok()).collect();
-        let successes = ok.iter().filter(|r| r.success).count();
-        let mean = |f: &dyn Fn(&Report) -> Option<f64>| {
-            let v: Vec<f64> = ok.iter().filter_map(|r| f(r)).collect();
-            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
-        };
-        Row {
-            category,
-            split,
-            task: task.name(),
-            episodes: picked.len(),
-            successes,
-            success_rate: successes as f64 / picked.len().max(1) as f64,
-            errors: picked.len() - ok.len(),
-            second_views: ok.iter().filter(|r| r.decision.as_ref().is_some_and(|d| d.view.is_some())).count(),
-            robot_aborts: ok.iter().filter(|r| r.robot_abort).count(),
-            absrel_d1: mean(&|r| r.absrel_d1),
-            absrel_d2: mean(&|r| r.absrel_d2),
-        }
-    };
+    let outcomes = episodes(cfg)?;
     let mut rows = Vec::new();
     for &c in &cfg.categories {
         for &task in &cfg.tasks {
@@ -175,6 +115,75 @@ pub fn run(cfg: &EvalConfig) -> Result<Table, String> {
         splits,
         seconds: t0.elapsed().as_secs_f64(),
     })
+}
+
+/// Every episode of the evaluation, spread over `cfg.jobs` threads (each with its own
+/// model), with a progress bar.
+fn episodes(cfg: &EvalConfig) -> Result<Vec<Outcome>, String> {
+    let mut work: Vec<(Category, Task, u64)> = Vec::new();
+    for &c in &cfg.categories {
+        for &task in &cfg.tasks {
+            for s in 0..cfg.episodes {
+                work.push((c, task, cfg.seed_base + s));
+            }
+        }
+    }
+    let jobs = cfg.jobs.max(1);
+    let bar = crate::progress::bar(work.len() as u64, "eval episodes");
+    let job = |mine: Vec<(Category, Task, u64)>| -> Result<Vec<Outcome>, String> {
+        let mut model = match (cfg.policy, &cfg.weights) {
+            (PolicyKind::Model, Some(w)) => Some(ModelPolicy::load(w, 1)?),
+            (PolicyKind::Model, None) => return Err("the model policy needs --weights".into()),
+            _ => None,
+        };
+        Ok(mine
+            .into_iter()
+            .map(|(category, task, seed)| {
+                let spec = EpisodeSpec { task, category, seed, long: cfg.long, image: cfg.image };
+                let r = recorded_episode(cfg, spec, model.as_mut());
+                bar.inc(1);
+                (category, task, r)
+            })
+            .collect())
+    };
+    let outcomes = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..jobs)
+            .map(|j| {
+                let mine: Vec<_> = work.iter().copied().skip(j).step_by(jobs).collect();
+                scope.spawn(|| job(mine))
+            })
+            .collect();
+        let mut all = Vec::new();
+        for h in handles {
+            all.extend(h.join().map_err(|_| "an evaluation job panicked".to_string())??);
+        }
+        Ok::<_, String>(all)
+    });
+    bar.finish_and_clear();
+    outcomes
+}
+
+/// One row of the table: the episodes `picked`.
+fn row(category: &'static str, split: Split, task: Task, picked: &[&Outcome]) -> Row {
+    let ok: Vec<&Report> = picked.iter().filter_map(|o| o.2.as_ref().ok()).collect();
+    let successes = ok.iter().filter(|r| r.success).count();
+    let mean = |f: &dyn Fn(&Report) -> Option<f64>| {
+        let v: Vec<f64> = ok.iter().filter_map(|r| f(r)).collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    };
+    Row {
+        category,
+        split,
+        task: task.name(),
+        episodes: picked.len(),
+        successes,
+        success_rate: successes as f64 / picked.len().max(1) as f64,
+        errors: picked.len() - ok.len(),
+        second_views: ok.iter().filter(|r| r.decision.as_ref().is_some_and(|d| d.view.is_some())).count(),
+        robot_aborts: ok.iter().filter(|r| r.robot_abort).count(),
+        absrel_d1: mean(&|r| r.absrel_d1),
+        absrel_d2: mean(&|r| r.absrel_d2),
+    }
 }
 
 /// The table as text: one line per category and split, push and pull side by side.
