@@ -57,6 +57,26 @@ enum Cmd {
     Bench(BenchArgs),
 }
 
+/// Which policy acts, and for the model its weights and ablations.
+#[derive(Args)]
+struct PolicyArgs {
+    #[arg(long, value_enum, default_value = "oracle")]
+    policy: PolicyKind,
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "selected")]
+    next_view: NextView,
+    /// The model's depth: the network's, or the simulator's ground truth.
+    #[arg(long, value_enum, default_value = "network")]
+    depth: DepthSource,
+}
+
+impl PolicyArgs {
+    fn model(&self) -> ModelOptions {
+        ModelOptions { next_view: self.next_view, depth: self.depth }
+    }
+}
+
 #[derive(Args)]
 struct EpisodeArgs {
     #[arg(long, value_parser = parse_task)]
@@ -68,15 +88,8 @@ struct EpisodeArgs {
     category: Category,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    #[arg(long, value_enum, default_value = "oracle")]
-    policy: PolicyKind,
-    #[arg(long)]
-    weights: Option<PathBuf>,
-    #[arg(long, value_enum, default_value = "selected")]
-    next_view: NextView,
-    /// The model's depth: the network's, or the simulator's ground truth.
-    #[arg(long, value_enum, default_value = "network")]
-    depth: DepthSource,
+    #[command(flatten)]
+    policy: PolicyArgs,
     #[arg(long, default_value_t = 2, value_parser = imagemanip_runtime::cli::between::<usize>(1, 64))]
     threads: usize,
     /// Folder for the views and maps (PNG); default runs/<category>-<task>-<seed>.
@@ -95,15 +108,8 @@ struct EpisodeArgs {
 
 #[derive(Args)]
 struct EvalArgs {
-    #[arg(long, value_enum, default_value = "oracle")]
-    policy: PolicyKind,
-    #[arg(long)]
-    weights: Option<PathBuf>,
-    #[arg(long, value_enum, default_value = "selected")]
-    next_view: NextView,
-    /// The model's depth: the network's, or the simulator's ground truth.
-    #[arg(long, value_enum, default_value = "network")]
-    depth: DepthSource,
+    #[command(flatten)]
+    policy: PolicyArgs,
     /// Episodes per category and task.
     #[arg(long, default_value_t = 20, value_parser = imagemanip_runtime::cli::between::<u64>(1, 1_000_000))]
     episodes: u64,
@@ -250,22 +256,9 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
 }
 
 fn episode(a: EpisodeArgs) -> Result<ExitCode, String> {
-    let EpisodeArgs {
-        task,
-        long,
-        category,
-        seed,
-        policy,
-        weights,
-        next_view,
-        depth,
-        threads,
-        out,
-        image,
-        json: _,
-        rerun,
-    } = a;
-    let mut model = match (policy, &weights) {
+    let EpisodeArgs { task, long, category, seed, policy: pa, threads, out, image, json: _, rerun } = a;
+    let (policy, opts) = (pa.policy, pa.model());
+    let mut model = match (policy, &pa.weights) {
         (PolicyKind::Model, Some(w)) => Some(ModelPolicy::load(w, threads)?),
         (PolicyKind::Model, None) => return Err("--policy model needs --weights".into()),
         _ => None,
@@ -277,7 +270,6 @@ fn episode(a: EpisodeArgs) -> Result<ExitCode, String> {
         Some(path) => Some(Recording::create(path, "imagemanip-sim episode").map_err(|e| e.to_string())?),
         None => None,
     };
-    let opts = ModelOptions { next_view, depth };
     let r = run::episode(spec, policy, opts, model.as_mut(), Some(&out), rec.as_mut())?;
     if let Some(rec) = rec {
         rec.finish().map_err(|e| e.to_string())?;
@@ -293,10 +285,7 @@ fn episode(a: EpisodeArgs) -> Result<ExitCode, String> {
 
 fn eval(a: EvalArgs) -> Result<ExitCode, String> {
     let EvalArgs {
-        policy,
-        weights,
-        next_view,
-        depth,
+        policy: pa,
         episodes,
         seed_base,
         jobs,
@@ -316,13 +305,14 @@ fn eval(a: EvalArgs) -> Result<ExitCode, String> {
             return Err(imagemanip_runtime::recording::RecordingError::NotBuilt.to_string());
         }
     }
+    let (policy, model, weights) = (pa.policy, pa.model(), pa.weights);
     let image = match (&weights, policy) {
         (Some(w), PolicyKind::Model) => ModelPolicy::load(w, 1)?.size,
         _ => image,
     };
     let cfg = EvalConfig {
         policy,
-        model: ModelOptions { next_view, depth },
+        model,
         weights,
         episodes,
         seed_base,
