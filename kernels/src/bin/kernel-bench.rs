@@ -241,28 +241,7 @@ fn main() {
             rows.extend(bench_heads(&k, &pools, a.res, a.seconds, a.rounds));
         }
     }
-    // A shared machine can disturb every round of one shape: re-measure a shape that
-    // misses a bar, up to twice, before calling it a miss (the report says so).
-    let mut attempts = std::collections::HashMap::<String, usize>::new();
-    if a.check {
-        let k = Kernels::new(Isa::best());
-        let pools: Vec<ThreadPool> = a.threads.iter().map(|&t| ThreadPool::new(t)).collect();
-        for _ in 0..2 {
-            let failing: Vec<String> = judge(&rows).into_iter().filter(|c| !c.pass).map(|c| c.layer).collect();
-            if failing.is_empty() {
-                break;
-            }
-            for name in failing {
-                *attempts.entry(name.clone()).or_insert(1) += 1;
-                let fresh = match layers.iter().find(|l| l.name == name) {
-                    Some(l) => bench_conv(&k, &pools, l, &a),
-                    None => bench_heads(&k, &pools, a.res, a.seconds, a.rounds),
-                };
-                rows.retain(|r| !(r.name == name && r.isa == k.isa().name()));
-                rows.extend(fresh);
-            }
-        }
-    }
+    let attempts = if a.check { remeasure_misses(&mut rows, &layers, &a) } else { Default::default() };
     // Back to network order (re-measured shapes were appended).
     let pos = |r: &Row| {
         let i = isas.iter().position(|i| i.name() == r.isa).unwrap_or(0);
@@ -271,54 +250,105 @@ fn main() {
     };
     rows.sort_by_key(pos);
     for r in &rows {
-        if a.json {
-            println!(
-                "{}",
-                serde_json::json!({
-                    "name": r.name, "shape": r.shape, "threads": r.threads, "isa": r.isa,
-                    "ms": round3(r.ms), "ms_best": round3(r.ms_best), "gflops": round3(r.gflops),
-                    "gflops_executed": round3(r.gflops_executed), "peak_gflops": round3(r.peak),
-                    "fraction_of_peak": round3(r.best_fraction), "count_per_view": r.count,
-                })
-            );
-        } else {
-            println!(
-                "{:<34} {:<34} t{} {:<8} {:>8.3} ms {:>7.1} GF/s ({:>6.1} exec, best {:>4.0}% of {:>5.1})",
-                r.name,
-                r.shape,
-                r.threads,
-                r.isa,
-                r.ms,
-                r.gflops,
-                r.gflops_executed,
-                100.0 * r.best_fraction,
-                r.peak
-            );
-        }
+        print_row(r, a.json);
     }
-    if a.check {
-        let checks = judge(&rows);
-        for c in &checks {
-            let n = attempts.get(&c.layer).copied().unwrap_or(1);
-            if a.json {
-                println!("{}", serde_json::json!({"check": c.bar, "what": c.what, "pass": c.pass, "attempts": n}));
-            } else {
-                println!(
-                    "{} {}: {} ({n} attempt{})",
-                    if c.pass { "PASS" } else { "FAIL" },
-                    c.bar,
-                    c.what,
-                    if n > 1 { "s" } else { "" }
-                );
-            }
-        }
-        if checks.iter().any(|c| !c.pass) {
-            std::process::exit(1);
-        }
+    if a.check && !print_checks(&rows, &attempts, a.json) {
+        std::process::exit(1);
     }
 }
 
+/// A shared machine can disturb every round of one shape: re-measure a shape that
+/// misses a bar, up to twice, before calling it a miss. Returns the attempts per shape.
+fn remeasure_misses(rows: &mut Vec<Row>, layers: &[Layer], a: &Args) -> std::collections::HashMap<String, usize> {
+    let mut attempts = std::collections::HashMap::<String, usize>::new();
+    let k = Kernels::new(Isa::best());
+    let pools: Vec<ThreadPool> = a.threads.iter().map(|&t| ThreadPool::new(t)).collect();
+    for _ in 0..2 {
+        let failing: Vec<String> = judge(rows).into_iter().filter(|c| !c.pass).map(|c| c.layer).collect();
+        if failing.is_empty() {
+            break;
+        }
+        for name in failing {
+            *attempts.entry(name.clone()).or_insert(1) += 1;
+            let fresh = match layers.iter().find(|l| l.name == name) {
+                Some(l) => bench_conv(&k, &pools, l, a),
+                None => bench_heads(&k, &pools, a.res, a.seconds, a.rounds),
+            };
+            rows.retain(|r| !(r.name == name && r.isa == k.isa().name()));
+            rows.extend(fresh);
+        }
+    }
+    attempts
+}
+
+fn print_row(r: &Row, json: bool) {
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "name": r.name, "shape": r.shape, "threads": r.threads, "isa": r.isa,
+                "ms": round3(r.ms), "ms_best": round3(r.ms_best), "gflops": round3(r.gflops),
+                "gflops_executed": round3(r.gflops_executed), "peak_gflops": round3(r.peak),
+                "fraction_of_peak": round3(r.best_fraction), "count_per_view": r.count,
+            })
+        );
+    } else {
+        println!(
+            "{:<34} {:<34} t{} {:<8} {:>8.3} ms {:>7.1} GF/s ({:>6.1} exec, best {:>4.0}% of {:>5.1})",
+            r.name,
+            r.shape,
+            r.threads,
+            r.isa,
+            r.ms,
+            r.gflops,
+            r.gflops_executed,
+            100.0 * r.best_fraction,
+            r.peak
+        );
+    }
+}
+
+/// The bars, with the attempts each shape took; true if all pass.
+fn print_checks(rows: &[Row], attempts: &std::collections::HashMap<String, usize>, json: bool) -> bool {
+    let checks = judge(rows);
+    for c in &checks {
+        let n = attempts.get(&c.layer).copied().unwrap_or(1);
+        if json {
+            println!("{}", serde_json::json!({"check": c.bar, "what": c.what, "pass": c.pass, "attempts": n}));
+        } else {
+            let verdict = if c.pass { "PASS" } else { "FAIL" };
+            println!("{verdict} {}: {} ({n} attempt{})", c.bar, c.what, if n > 1 { "s" } else { "" });
+        }
+    }
+    checks.iter().all(|c| c.pass)
+}
+
 const HEADS: &str = "heads depth+affordance (fused)";
+
+/// The layer's sources, random inside and zero on the border.
+fn random_inputs(l: &Layer) -> Vec<Tensor> {
+    let spec = &l.spec;
+    spec.sources
+        .iter()
+        .zip(&l.inputs)
+        .enumerate()
+        .map(|(i, (s, &(h, w)))| {
+            let mut t = Tensor::zeros(Shape::new(s.channels, h, w, spec.pad.max(1)));
+            let sh = t.shape();
+            let r = rand_vec(sh.len(), 10 + i as u64);
+            // Fill the interior only: the border must stay zero.
+            for c in 0..s.channels {
+                for y in 0..h {
+                    for x in 0..w {
+                        let idx = sh.index(c, y, x);
+                        t.data_mut()[idx] = r[idx];
+                    }
+                }
+            }
+            t
+        })
+        .collect()
+}
 
 /// One conv shape on every pool: a row per thread count (none if the ISA cannot pack it).
 fn bench_conv(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args) -> Vec<Row> {
@@ -339,27 +369,7 @@ fn bench_conv(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args) -> Vec<Row
             return Vec::new();
         }
     };
-    let ins: Vec<Tensor> = spec
-        .sources
-        .iter()
-        .zip(&l.inputs)
-        .enumerate()
-        .map(|(i, (s, &(h, w)))| {
-            let mut t = Tensor::zeros(Shape::new(s.channels, h, w, spec.pad.max(1)));
-            let sh = t.shape();
-            let r = rand_vec(sh.len(), 10 + i as u64);
-            // Fill the interior only: the border must stay zero.
-            for c in 0..s.channels {
-                for y in 0..h {
-                    for x in 0..w {
-                        let idx = sh.index(c, y, x);
-                        t.data_mut()[idx] = r[idx];
-                    }
-                }
-            }
-            t
-        })
-        .collect();
+    let ins = random_inputs(l);
     let (oh, ow) = if spec.has_upsample() {
         (l.inputs[0].0 * 2, l.inputs[0].1 * 2)
     } else {
