@@ -227,20 +227,10 @@ impl RobotServer {
 
     fn handle(&mut self, plant: &mut dyn Plant, id: u32, r: Request) -> Result<(), FciError> {
         let c = r.command();
-        let connected = self.connected();
         let moving = self.motion.is_some();
-        if !connected && !matches!(r, Request::Connect(_)) {
+        if !self.connected() && !matches!(r, Request::Connect(_)) {
             return Err(FciError::Usage(format!("{c:?} before Connect")));
         }
-        let setter = |ok: bool| {
-            if moving {
-                SetterStatus::CommandNotPossibleRejected as u8
-            } else if ok {
-                SetterStatus::Success as u8
-            } else {
-                SetterStatus::InvalidArgumentRejected as u8
-            }
-        };
         match r {
             Request::Connect(req) => {
                 let ok = req.version == VERSION && self.version == VERSION;
@@ -261,54 +251,6 @@ impl RobotServer {
                 }
                 self.respond(c, id, StopMoveStatus::Success as u8, ResponseBody::None)?;
             }
-            Request::GetCartesianLimit(_) => {
-                let body = ResponseBody::CartesianLimit(CartesianLimit::default());
-                self.respond(c, id, setter(true), body)?;
-            }
-            Request::SetCollisionBehavior(b) => {
-                let ok = b.check_finite().is_ok() && thresholds_valid(&b);
-                let status = setter(ok);
-                if status == 0 {
-                    self.collision = b;
-                    self.firmware.collision = CollisionThresholds {
-                        joint_torque: b.upper_torque_thresholds_nominal,
-                        cartesian_force: b.upper_force_thresholds_nominal,
-                    };
-                }
-                self.respond(c, id, status, ResponseBody::None)?;
-            }
-            Request::SetJointImpedance(j) => {
-                let ok = j.K_theta.iter().all(|k| k.is_finite() && *k >= 0.0);
-                self.respond(c, id, setter(ok), ResponseBody::None)?;
-            }
-            Request::SetCartesianImpedance(k) => {
-                let ok = k.K_x.iter().all(|k| k.is_finite() && *k >= 0.0);
-                self.respond(c, id, setter(ok), ResponseBody::None)?;
-            }
-            Request::SetNEToEE(t) => {
-                let status = setter(from_column_major(&t.NE_T_EE).is_some());
-                if status == 0 {
-                    self.NE_T_EE = t.NE_T_EE;
-                }
-                self.respond(c, id, status, ResponseBody::None)?;
-            }
-            Request::SetEEToK(t) => {
-                let status = setter(from_column_major(&t.EE_T_K).is_some());
-                if status == 0 {
-                    self.EE_T_K = t.EE_T_K;
-                }
-                self.respond(c, id, status, ResponseBody::None)?;
-            }
-            Request::SetLoad(l) => {
-                let status = setter(l.check_finite().is_ok() && l.m_load >= 0.0);
-                if status == 0 {
-                    self.load = l;
-                }
-                self.respond(c, id, status, ResponseBody::None)?;
-            }
-            Request::SetGuidingMode(_) | Request::SetFilters(_) => {
-                self.respond(c, id, setter(true), ResponseBody::None)?
-            }
             Request::AutomaticErrorRecovery => {
                 let status = if moving {
                     RecoveryStatus::CommandNotPossibleRejected
@@ -325,8 +267,74 @@ impl RobotServer {
             Request::LoadModelLibrary(_) => {
                 self.respond(c, id, LoadModelLibraryStatus::Error as u8, ResponseBody::None)?
             }
+            setter => {
+                let (status, body) = self.set(setter, moving);
+                self.respond(c, id, status, body)?;
+            }
         }
         Ok(())
+    }
+
+    /// A setter request: applied when valid and no motion runs; its status and body.
+    fn set(&mut self, r: Request, moving: bool) -> (u8, ResponseBody) {
+        let status = |ok: bool| {
+            if moving {
+                SetterStatus::CommandNotPossibleRejected as u8
+            } else if ok {
+                SetterStatus::Success as u8
+            } else {
+                SetterStatus::InvalidArgumentRejected as u8
+            }
+        };
+        // Whether a valid value is taken: not while a motion runs.
+        let take = |ok: bool| ok && !moving;
+        let s = match r {
+            Request::GetCartesianLimit(_) => {
+                return (status(true), ResponseBody::CartesianLimit(CartesianLimit::default()))
+            }
+            Request::SetCollisionBehavior(b) => {
+                let ok = b.check_finite().is_ok() && thresholds_valid(&b);
+                if take(ok) {
+                    self.collision = b;
+                    self.firmware.collision = CollisionThresholds {
+                        joint_torque: b.upper_torque_thresholds_nominal,
+                        cartesian_force: b.upper_force_thresholds_nominal,
+                    };
+                }
+                status(ok)
+            }
+            Request::SetJointImpedance(j) => status(j.K_theta.iter().all(|k| k.is_finite() && *k >= 0.0)),
+            Request::SetCartesianImpedance(k) => status(k.K_x.iter().all(|k| k.is_finite() && *k >= 0.0)),
+            Request::SetNEToEE(t) => {
+                let ok = from_column_major(&t.NE_T_EE).is_some();
+                if take(ok) {
+                    self.NE_T_EE = t.NE_T_EE;
+                }
+                status(ok)
+            }
+            Request::SetEEToK(t) => {
+                let ok = from_column_major(&t.EE_T_K).is_some();
+                if take(ok) {
+                    self.EE_T_K = t.EE_T_K;
+                }
+                status(ok)
+            }
+            Request::SetLoad(l) => {
+                let ok = l.check_finite().is_ok() && l.m_load >= 0.0;
+                if take(ok) {
+                    self.load = l;
+                }
+                status(ok)
+            }
+            Request::SetGuidingMode(_) | Request::SetFilters(_) => status(true),
+            // Not setters (`handle` answers them): refused if one ever comes here.
+            Request::Connect(_)
+            | Request::Move(_)
+            | Request::StopMove
+            | Request::AutomaticErrorRecovery
+            | Request::LoadModelLibrary(_) => status(false),
+        };
+        (s, ResponseBody::None)
     }
 
     fn start_motion(&mut self, id: u32, m: &MoveRequest) -> Result<(), FciError> {
