@@ -93,7 +93,7 @@ struct TwoView {
     total_ms: Quantiles,
 }
 
-/// `imagemanip bench --vs-ort` (runtime/src/bench.rs).
+/// `imagemanip bench --vs-ort` (runtime/src/bin/imagemanip/bench.rs).
 #[derive(Deserialize)]
 struct PipelineBench {
     res: String,

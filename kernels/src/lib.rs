@@ -19,7 +19,7 @@ pub mod conv;
 pub mod head;
 pub mod isa;
 pub mod linear;
-pub mod pool;
+pub mod threads;
 pub mod pool2d;
 mod probe;
 pub mod reference;
@@ -31,7 +31,7 @@ pub use conv::{ConvSpec, PackedConv, SourceSpec};
 pub use head::{HeadAct, HeadWeights, PackedPixelMlp};
 pub use isa::{Isa, ISA_ENV};
 pub use linear::{LinearAct, PackedLinear};
-pub use pool::ThreadPool;
+pub use threads::ThreadPool;
 pub use rotation::{rotation_from_6d, rotations_from_6d};
 pub use tensor::{Shape, Tensor, View, ViewMut, BLOCK};
 

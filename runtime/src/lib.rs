@@ -12,7 +12,8 @@
 //! * [`recording`]: episodes for the Rerun viewer (the `rerun` feature).
 //! * [`report`]: `imagemanip run`'s per-episode report, as a type.
 //!
-//! The `imagemanip` binary (`src/main.rs`) adds `infer`, `bench`, `weights` and `robot`.
+//! The `imagemanip` binary (`src/bin/imagemanip/`: the command line, apart from the
+//! library) adds `run`, `infer`, `bench`, `weights` and `robot`.
 
 pub mod cli;
 pub mod episode;

@@ -9,7 +9,7 @@
 pub(crate) mod kernel;
 
 use crate::isa::{ConvRowFn, Isa};
-use crate::pool::ThreadPool;
+use crate::threads::ThreadPool;
 use crate::tensor::{AlignedBuf, View, ViewMut, BLOCK};
 use crate::{Act, KernelError};
 use kernel::{ConvRowArgs, SrcArgs, MAX_SOURCES, MAX_TAPS};
