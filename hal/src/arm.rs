@@ -110,37 +110,3 @@ pub trait Gripper {
     /// Current opening (m).
     fn width(&mut self) -> Result<f64, GripperError>;
 }
-
-/// Pinhole intrinsics of a frame, in pixels, OpenCV convention.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Intrinsics {
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-    pub width: u32,
-    pub height: u32,
-}
-
-/// A camera frame's metadata; the pixels go into a caller's buffer.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct FrameInfo {
-    pub capture_time: Duration,
-    pub intrinsics: Intrinsics,
-    /// Camera pose in the base frame (OpenCV camera axes), column-major 4x4.
-    pub o_t_cam: [f64; 16],
-}
-
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum CameraError {
-    #[error("camera: {0}")]
-    Backend(String),
-    #[error("frame buffer of {have} bytes, the frame needs {need}")]
-    Buffer { have: usize, need: usize },
-}
-
-/// The eye-in-hand RGB camera.
-pub trait Camera {
-    /// Capture one u8 RGB frame (row-major, 3 bytes a pixel) into `rgb`.
-    fn capture(&mut self, rgb: &mut [u8]) -> Result<FrameInfo, CameraError>;
-}

@@ -1,11 +1,46 @@
-//! The eye-in-hand camera's pose: O_T_cam = O_T_EE * EE_T_cam, from the arm's state at
-//! capture time and the hand-eye calibration; and a mock camera for tests.
+//! The eye-in-hand camera: the `Camera` trait and its frames' metadata; the camera's
+//! pose O_T_cam = O_T_EE * EE_T_cam from the arm's state at capture time and the
+//! hand-eye calibration; and a mock camera for tests.
 
-use crate::arm::{Camera, CameraError, FrameInfo, Intrinsics};
 use crate::control::pose_of;
 use crate::model::kinematics::to_column_major;
 use crate::state::RobotState;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
+use std::time::Duration;
+
+/// Pinhole intrinsics of a frame, in pixels, OpenCV convention.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Intrinsics {
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    pub width: u32,
+    pub height: u32,
+}
+
+/// A camera frame's metadata; the pixels go into a caller's buffer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameInfo {
+    pub capture_time: Duration,
+    pub intrinsics: Intrinsics,
+    /// Camera pose in the base frame (OpenCV camera axes), column-major 4x4.
+    pub o_t_cam: [f64; 16],
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CameraError {
+    #[error("camera: {0}")]
+    Backend(String),
+    #[error("frame buffer of {have} bytes, the frame needs {need}")]
+    Buffer { have: usize, need: usize },
+}
+
+/// The eye-in-hand RGB camera.
+pub trait Camera {
+    /// Capture one u8 RGB frame (row-major, 3 bytes a pixel) into `rgb`.
+    fn capture(&mut self, rgb: &mut [u8]) -> Result<FrameInfo, CameraError>;
+}
 
 /// The camera's pose in the EE frame (OpenCV axes: x right, y down, z forward).
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -3,7 +3,8 @@
 
 use crate::camera::Capture;
 use crate::world::World;
-use imagemanip_hal::arm::{Camera, CameraError, CollisionThresholds, FrameInfo, Gripper, GripperError};
+use imagemanip_hal::arm::{CollisionThresholds, Gripper, GripperError};
+use imagemanip_hal::camera::{Camera, CameraError, FrameInfo};
 use imagemanip_hal::firmware::{Firmware, Plant, SimulatedArm};
 use imagemanip_hal::model::params::N;
 use imagemanip_hal::state::RobotState;

@@ -7,7 +7,7 @@
 //! needs no second render pass.
 
 use crate::world::{SimError, World};
-use imagemanip_hal::arm::{FrameInfo, Intrinsics};
+use imagemanip_hal::camera::{FrameInfo, Intrinsics};
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use std::time::Duration;
 
