@@ -1,5 +1,5 @@
-//! The simulator's command line (`imagemanip-sim`) and, with issue 7, the mock-hardware
-//! loops.
+//! The simulator's command line (`imagemanip-sim`) and the support of the mock-hardware
+//! loops (`examples/`).
 //!
 //! * [`run`]: one episode with a policy (oracle, random, or the model through the
 //!   runtime's pipeline), its report, its pictures.

@@ -28,7 +28,7 @@ pub const BUILD_SET: [&str; 3] = ["--workspace", "--bins", "--examples"];
 
 pub fn ensure_built() -> Result<(), String> {
     // Always through cargo, which knows what is stale: binaries that merely exist may be
-    // older than the code (a mock_loop once ran an arm built before the latest change).
+    // older than the code.
     let profile = bin_dir().file_name().and_then(|n| n.to_str()).unwrap_or("release").to_string();
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
     let st = Command::new(cargo)

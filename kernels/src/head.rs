@@ -6,9 +6,9 @@
 //! so the hidden layer never leaves registers and the final 64 -> 1 reduction costs
 //! no horizontal sum (ONNX Runtime runs that 64 -> 1 conv at about 4 GFLOP/s).
 
-use crate::threads::ThreadPool;
 use crate::simd::{math, Simd16};
 use crate::tensor::{AlignedBuf, View, BLOCK};
+use crate::threads::ThreadPool;
 use crate::{act, KernelError};
 
 /// Largest input feature width the head supports.

@@ -19,21 +19,21 @@ pub mod conv;
 pub mod head;
 pub mod isa;
 pub mod linear;
-pub mod threads;
 pub mod pool2d;
 mod probe;
 pub mod reference;
 pub mod rotation;
 pub mod simd;
 pub mod tensor;
+pub mod threads;
 
 pub use conv::{ConvSpec, PackedConv, SourceSpec};
 pub use head::{HeadAct, HeadWeights, PackedPixelMlp};
 pub use isa::{Isa, ISA_ENV};
 pub use linear::{LinearAct, PackedLinear};
-pub use threads::ThreadPool;
 pub use rotation::{rotation_from_6d, rotations_from_6d};
 pub use tensor::{Shape, Tensor, View, ViewMut, BLOCK};
+pub use threads::ThreadPool;
 
 /// What a kernel refuses, with the reason.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]

@@ -1,9 +1,9 @@
 //! Max pool 3x3 s2 p1, nearest x2 upsample and global average pool on blocked
 //! tensors: one vector is the 16 channels of a pixel, so none needs a shuffle.
 
-use crate::threads::ThreadPool;
 use crate::simd::Simd16;
 use crate::tensor::{View, ViewMut, BLOCK};
+use crate::threads::ThreadPool;
 use crate::KernelError;
 
 pub(crate) struct PoolArgs {

@@ -1,8 +1,8 @@
 //! FMA-throughput probe: the machine's peak for one ISA path, measured the way the
 //! kernels would reach it (independent FMA chains on `Simd16` vectors).
 
-use crate::threads::ThreadPool;
 use crate::simd::Simd16;
+use crate::threads::ThreadPool;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 

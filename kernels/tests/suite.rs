@@ -574,7 +574,7 @@ proptest! {
             dot(c, c).sqrt()
         };
         // f32 Gram-Schmidt loses orthogonality in proportion to the pair's conditioning
-        // |b| / |b's part normal to a| (a near-parallel pair once failed a flat 1e-5).
+        // |b| / |b's part normal to a|: a flat bound fails near-parallel pairs.
         let kappa = (dot(b, b).sqrt() * na / cross_norm.max(f32::MIN_POSITIVE)).max(1.0);
         match rotation_from_6d(a, b) {
             Ok([f, l, u]) => {

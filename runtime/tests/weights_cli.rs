@@ -77,7 +77,7 @@ fn convert_a_torch_checkpoint_then_inspect_it() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// Each defect the issue names: exit 2, one line naming it, never a panic.
+/// Each defect of a weights file: exit 2, one line naming it, never a panic.
 #[test]
 fn every_named_defect_is_one_line_and_exit_2() {
     use imagemanip_weights::{file, init, Config};

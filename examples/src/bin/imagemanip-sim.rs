@@ -2,7 +2,7 @@
 //!   episode  one episode with a policy; one JSON object; views and maps as PNG
 //!   eval     many seeds: success per category and split (the paper's Tables I, II)
 //!   collect  training data (docs/DATA.md)
-//!   bench    render time and physics speed against the bars
+//!   bench    render time and physics speed against its bars
 //!   summary  the main job's table and headline figures, from its report folder
 
 use clap::{Args, Parser, Subcommand};

@@ -1,6 +1,6 @@
 //! `FciArm` and `FciGripper` against the emulator (on the mock arm), over real sockets
 //! on the loopback: the handshake, states, setters, torque control, the reflex and
-//! its recovery, and each fault the issue names.
+//! its recovery, and each fault a robot link can have.
 
 mod support;
 

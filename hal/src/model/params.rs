@@ -2,7 +2,7 @@
 //! Franka Hand, limits, and the link inertials of franka_description's
 //! `robots/common/inertial.yaml` (Gaz et al. 2019, "Dynamic Identification of the
 //! Franka Emika Panda Robot With Retrieval of Feasible Parameters Using Penalty-Based
-//! Optimization"). One source for the HAL's model and (issue 6) the simulator's MJCF.
+//! Optimization"). One source for the HAL's model and the simulator's MJCF.
 
 /// Joints.
 pub const N: usize = 7;

@@ -3,7 +3,7 @@
 //! peak measured by the same binary on the same threads and path.
 //!
 //! `cargo run --release -p imagemanip-kernels --bin kernel-bench -- --json`
-//! prints one JSON object per line; `--check` exits 1 if issue 2's bars are missed.
+//! prints one JSON object per line; `--check` exits 1 if the efficiency bars (docs/PERFORMANCE.md) are missed.
 
 use clap::Parser;
 use imagemanip_kernels::{
@@ -463,7 +463,7 @@ struct Check {
     pass: bool,
 }
 
-/// Issue 2's bars on the best ISA path.
+/// The efficiency bars on the best ISA path.
 fn judge(rows: &[Row]) -> Vec<Check> {
     let best = Isa::best().name();
     let mut out = Vec::new();

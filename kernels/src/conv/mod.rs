@@ -9,8 +9,8 @@
 pub(crate) mod kernel;
 
 use crate::isa::{ConvRowFn, Isa};
-use crate::threads::ThreadPool;
 use crate::tensor::{AlignedBuf, View, ViewMut, BLOCK};
+use crate::threads::ThreadPool;
 use crate::{Act, KernelError};
 use kernel::{ConvRowArgs, SrcArgs, MAX_SOURCES, MAX_TAPS};
 

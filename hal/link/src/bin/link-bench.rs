@@ -6,7 +6,7 @@
 //!   camera frames, 640x480 RGB written in place, 30 Hz, event mode
 //!
 //! The receiver is this binary started again as a child (`--role receiver`). JSON on
-//! stdout; `--check` applies the bars (event mode p99: frames <= 0.5 ms,
+//! stdout; `--check` applies the bars (event mode p99: frames <= 0.5 ms,
 //! state <= 0.2 ms) and exits 1 when one fails.
 
 use clap::Parser;

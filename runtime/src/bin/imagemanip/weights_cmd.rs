@@ -1,4 +1,4 @@
-//! `imagemanip weights ...`: make, inspect and (issue 3) convert weights files.
+//! `imagemanip weights ...`: make, inspect and convert weights files.
 
 use clap::Subcommand;
 use imagemanip_weights::{contract, file, init, Config, WeightsError};
