@@ -33,7 +33,8 @@ impl ModelPolicy {
             return Err(format!("{}: input_hw {h}x{w}; the simulated camera renders square images", path.display()));
         }
         let trained = w8.trained;
-        let plan = SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, threads)?;
+        let plan = SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, threads)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
         Ok(Self { pipe: Pipeline::new(plan, 5.0), size: h as u32, trained })
     }
 }

@@ -162,7 +162,8 @@ impl<'a> EyeInHand for SimArm<'a> {
         self.capture()?;
         let c = self.last.as_ref().ok_or("no view")?;
         let k = c.info.intrinsics;
-        let frame = Frame::new(&c.rgb, k.width as usize, k.height as usize, 3 * k.width as usize)?;
+        let frame =
+            Frame::new(&c.rgb, k.width as usize, k.height as usize, 3 * k.width as usize).map_err(|e| e.to_string())?;
         let shot = Shot { frame, k: intrinsics(c), o_t_cam: pose(c), depth: Some(&c.depth), t, age: Duration::ZERO };
         Ok(f(&shot, &mut self.watch))
     }
@@ -368,8 +369,8 @@ fn maps(
     let [h, w] = pipe.input_hw();
     let d = imagemanip_runtime::viz::depth_image(pipe.depth(), w, h, p);
     let a = imagemanip_runtime::viz::affordance_image(pipe.affordance(), base1, p);
-    imagemanip_runtime::viz::save_png(&d, &dir.join(format!("d{n}.png")))?;
-    imagemanip_runtime::viz::save_png(&a, &dir.join(format!("a{n}.png")))?;
+    imagemanip_runtime::viz::save_png(&d, &dir.join(format!("d{n}.png"))).map_err(|e| e.to_string())?;
+    imagemanip_runtime::viz::save_png(&a, &dir.join(format!("a{n}.png"))).map_err(|e| e.to_string())?;
     Ok([d, a])
 }
 
@@ -404,4 +405,5 @@ fn sheet(
     imagemanip_runtime::viz::line(&mut a2, pixel(&act.point), pixel(&(act.point + 0.1 * up)), [255, 255, 255]);
     let rows = [vec![view1, d1, a1], vec![view2, d2, a2]];
     imagemanip_runtime::viz::save_png(&imagemanip_runtime::viz::sheet(&rows), &dir.join("sheet.png"))
+        .map_err(|e| e.to_string())
 }

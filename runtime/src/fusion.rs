@@ -5,7 +5,7 @@
 //! others keep f1. All buffers are sized at construction.
 
 use crate::geometry::Intrinsics;
-use imagemanip_kernels::{Kernels, PackedConv, Shape, Tensor, ThreadPool, BLOCK};
+use imagemanip_kernels::{KernelError, Kernels, PackedConv, Shape, Tensor, ThreadPool, BLOCK};
 use nalgebra::Matrix4;
 
 pub struct Fusion {
@@ -128,7 +128,7 @@ impl Fusion {
         conv: &PackedConv,
         f1: &Tensor,
         level: &mut Tensor,
-    ) -> Result<(), String> {
+    ) -> Result<(), KernelError> {
         let s = f1.shape();
         let tw = s.w;
         let m = &self.matches[li];
@@ -150,8 +150,7 @@ impl Fusion {
                 }
             }
         }
-        k.conv2d(pool, conv, &[f1.view(), self.gathered[li].view()], None, self.fused[li].view_mut())
-            .map_err(|e| e.to_string())?;
+        k.conv2d(pool, conv, &[f1.view(), self.gathered[li].view()], None, self.fused[li].view_mut())?;
         // Matched tokens take the fused value, the others keep f1.
         let (fd, f1d) = (self.fused[li].data(), f1.data());
         let ld = level.data_mut();

@@ -7,6 +7,16 @@
 use crate::geometry::Intrinsics;
 use imagemanip_kernels::Tensor;
 
+/// Pixels that cannot be the frame they are said to be.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("frame of {len} bytes cannot be {width}x{height} RGB with stride {stride}")]
+pub struct FrameError {
+    pub len: usize,
+    pub width: usize,
+    pub height: usize,
+    pub stride: usize,
+}
+
 /// A borrowed u8 RGB frame.
 #[derive(Clone, Copy, Debug)]
 pub struct Frame<'a> {
@@ -18,9 +28,9 @@ pub struct Frame<'a> {
 }
 
 impl<'a> Frame<'a> {
-    pub fn new(rgb: &'a [u8], width: usize, height: usize, stride: usize) -> Result<Self, String> {
+    pub fn new(rgb: &'a [u8], width: usize, height: usize, stride: usize) -> Result<Self, FrameError> {
         if width == 0 || height == 0 || stride < 3 * width || rgb.len() < (height - 1) * stride + 3 * width {
-            return Err(format!("frame of {} bytes cannot be {width}x{height} RGB with stride {stride}", rgb.len()));
+            return Err(FrameError { len: rgb.len(), width, height, stride });
         }
         Ok(Self { rgb, width, height, stride })
     }

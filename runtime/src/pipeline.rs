@@ -163,7 +163,7 @@ impl Pipeline {
             self.fusion.match_level(li, s, min_votes, self.prior.plan.pool());
         }
         let plan = &mut self.prior.plan;
-        plan.run_stage(Stage::Encoder2).map_err(|e| PriorError::Kernel(e.to_string()))?;
+        plan.run_stage(Stage::Encoder2)?;
         // Fuse view 2's coarse levels in place; Decoder2 reads view 1's fine levels.
         for (li, &stride) in self.strides.iter().enumerate() {
             let lvl = level_of_stride(stride);
@@ -171,10 +171,10 @@ impl Pipeline {
             let conv = &plan.model().convs[&self.fusion_convs[li]];
             let r = self.fusion.fuse(li, &plan.kernels(), plan.pool(), conv, plan.level(lvl), &mut t);
             plan.put_level2(lvl, t);
-            r.map_err(PriorError::Kernel)?;
+            r?;
         }
-        plan.run_stage(Stage::Decoder2).map_err(|e| PriorError::Kernel(e.to_string()))?;
-        plan.run_stage(Stage::Heads2).map_err(|e| PriorError::Kernel(e.to_string()))?;
+        plan.run_stage(Stage::Decoder2)?;
+        plan.run_stage(Stage::Heads2)?;
         if let Some(d) = depth {
             crate::prior::overwrite_depth(plan.depth_mut(), d)?;
         }
@@ -217,11 +217,10 @@ impl Pipeline {
         }
         let k = plan.kernels();
         let m = plan.model();
-        let kerr = |e: imagemanip_kernels::KernelError| PriorError::Kernel(e.to_string());
         let (a0, a2l, c0, c2) =
             (&m.linears["actor.0"], &m.linears["actor.2"], &m.linears["critic.0"], &m.linears["critic.2"]);
-        k.linear(a0, &self.actor_in, f + zd, n, &mut self.actor_h, a0.out_features()).map_err(kerr)?;
-        k.linear(a2l, &self.actor_h, a0.out_features(), n, &mut self.six, 6).map_err(kerr)?;
+        k.linear(a0, &self.actor_in, f + zd, n, &mut self.actor_h, a0.out_features())?;
+        k.linear(a2l, &self.actor_h, a0.out_features(), n, &mut self.six, 6)?;
         for i in 0..n {
             let s6 = &self.six[i * 6..(i + 1) * 6];
             let [fwd, _, up] = rotation_from_6d([s6[0], s6[1], s6[2]], [s6[3], s6[4], s6[5]])
@@ -231,8 +230,8 @@ impl Pipeline {
             row[f..f + 3].copy_from_slice(&up);
             row[f + 3..].copy_from_slice(&fwd);
         }
-        k.linear(c0, &self.critic_in, f + 6, n, &mut self.critic_h, c0.out_features()).map_err(kerr)?;
-        k.linear(c2, &self.critic_h, c0.out_features(), n, &mut self.scores, 1).map_err(kerr)?;
+        k.linear(c0, &self.critic_in, f + 6, n, &mut self.critic_h, c0.out_features())?;
+        k.linear(c2, &self.critic_h, c0.out_features(), n, &mut self.scores, 1)?;
         let best = (0..n).fold(0, |b, i| if self.scores[i] > self.scores[b] { i } else { b });
         let s6 = &self.six[best * 6..(best + 1) * 6];
         let [fwd, left, up] = rotation_from_6d([s6[0], s6[1], s6[2]], [s6[3], s6[4], s6[5]])

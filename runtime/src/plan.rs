@@ -80,7 +80,21 @@ impl Slots {
     }
 }
 
-type Idx<'a> = dyn Fn(&str) -> Result<usize, String> + 'a;
+/// What keeps a plan from being made or run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    #[error(transparent)]
+    Weights(#[from] imagemanip_weights::WeightsError),
+    /// The topology names a conv the packed model does not hold (a bug, not a file's).
+    #[error("the plan needs conv {0}, which the packed model lacks")]
+    NoConv(String),
+    #[error("input_hw {h}x{w}: the plan needs {mib} MiB of activations, more than the {max_mib} MiB allowed")]
+    Arena { h: usize, w: usize, mib: usize, max_mib: usize },
+    #[error("input has {values} values, the plan needs 3x{h}x{w}")]
+    Input { values: usize, h: usize, w: usize },
+}
+
+type Idx<'a> = dyn Fn(&str) -> Result<usize, PlanError> + 'a;
 type Sh<'a> = dyn Fn(usize, usize) -> Shape + 'a;
 
 /// ResNet-18's ops from the input slot; returns the slots of s2 .. s32 (kept).
@@ -91,7 +105,7 @@ fn encoder(
     input: usize,
     idx: &Idx<'_>,
     sh: &Sh<'_>,
-) -> Result<[usize; 5], String> {
+) -> Result<[usize; 5], PlanError> {
     let s2 = s.take(sh(64, 2));
     ops.push((st, Op::Conv { conv: idx("encoder.conv1")?, inputs: vec![input], residual: None, out: s2 }));
     let mut y = s.take(sh(64, 4));
@@ -142,7 +156,7 @@ fn decoder(
     widths: &[usize; 5],
     idx: &Idx<'_>,
     sh: &Sh<'_>,
-) -> Result<usize, String> {
+) -> Result<usize, PlanError> {
     let mut d = levels[4];
     let mut div = 32;
     for (i, &wch) in widths.iter().enumerate() {
@@ -168,16 +182,16 @@ fn decoder(
 }
 
 impl SingleViewPlan {
-    pub fn new(w: &CheckedWeights, isa: Isa, threads: usize) -> Result<Self, String> {
-        let model = imagemanip_weights::pack::pack(w, isa).map_err(|e| e.to_string())?;
+    pub fn new(w: &CheckedWeights, isa: Isa, threads: usize) -> Result<Self, PlanError> {
+        let model = imagemanip_weights::pack::pack(w, isa)?;
         Self::from_packed(model, threads)
     }
 
-    pub fn from_packed(model: PackedModel, threads: usize) -> Result<Self, String> {
+    pub fn from_packed(model: PackedModel, threads: usize) -> Result<Self, PlanError> {
         let c = model.config.clone();
         let (h, wd) = (c.input_hw[0], c.input_hw[1]);
         let convs: Vec<String> = conv_layers(&c).into_iter().map(|(n, _, _)| n).collect();
-        let idx = |n: &str| convs.iter().position(|x| x == n).ok_or_else(|| format!("no conv {n}"));
+        let idx = |n: &str| convs.iter().position(|x| x == n).ok_or_else(|| PlanError::NoConv(n.to_string()));
         let mut s = Slots { shapes: Vec::new(), free: Vec::new() };
         let sh = |ch: usize, d: usize| Shape::new(ch, h / d, wd / d, 1);
         let mut ops = Vec::new();
@@ -200,11 +214,7 @@ impl SingleViewPlan {
         // beside it) run out of memory.
         let bytes: usize = s.shapes.iter().map(|sh| sh.len() * 4).sum();
         if bytes > MAX_ARENA_BYTES {
-            return Err(format!(
-                "input_hw {h}x{wd}: the plan needs {:.0} MiB of activations, more than the {} MiB allowed",
-                bytes as f64 / (1 << 20) as f64,
-                MAX_ARENA_BYTES >> 20
-            ));
+            return Err(PlanError::Arena { h, w: wd, mib: bytes >> 20, max_mib: MAX_ARENA_BYTES >> 20 });
         }
         let arena = s.shapes.iter().map(|&sh| Tensor::zeros(sh)).collect();
         let k = Kernels::new(model.isa);
@@ -289,10 +299,10 @@ impl SingleViewPlan {
     }
 
     /// Copy a normalised CHW input into the plan (no allocation).
-    pub fn set_input(&mut self, chw: &[f32]) -> Result<(), String> {
+    pub fn set_input(&mut self, chw: &[f32]) -> Result<(), PlanError> {
         let (h, w) = self.hw;
         if chw.len() != 3 * h * w {
-            return Err(format!("input has {} values, the plan needs 3x{h}x{w}", chw.len()));
+            return Err(PlanError::Input { values: chw.len(), h, w });
         }
         let t = &mut self.arena[self.input];
         let s = t.shape();

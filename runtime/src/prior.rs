@@ -21,7 +21,7 @@ pub enum PriorError {
     #[error("{0}")]
     Input(String),
     #[error("kernel: {0}")]
-    Kernel(String),
+    Kernel(#[from] imagemanip_kernels::KernelError),
     /// NaN or Inf in a map the network produced (the SIMD math propagates them): the map
     /// is not read, so no argmax of a broken map becomes a confident contact.
     #[error("the network's {map} has {count} non-finite values of {total}: not used")]
@@ -122,7 +122,7 @@ impl Prior {
         let mut input = self.plan.take_input();
         let kn = self.pre.run(frame, k, self.plan.pool(), &mut input);
         self.plan.put_input(input);
-        self.plan.forward().map_err(|e| PriorError::Kernel(e.to_string()))?;
+        self.plan.forward()?;
         if let Some(d) = depth {
             overwrite_depth(self.plan.depth_mut(), d)?;
         }
@@ -151,8 +151,7 @@ impl Prior {
     /// Scorer input per candidate: [mean over s32 (512), P1 at p1 (F), e_c (8)].
     fn score(&mut self, v: usize, u: usize) -> Result<(), PriorError> {
         let k = self.plan.kernels();
-        let kerr = |e: imagemanip_kernels::KernelError| PriorError::Kernel(e.to_string());
-        k.global_avg_pool(self.plan.pool(), self.plan.level(4).view(), &mut self.s32_mean).map_err(kerr)?;
+        k.global_avg_pool(self.plan.pool(), self.plan.level(4).view(), &mut self.s32_mean)?;
         let f = self.plan.model().config.feature_dim();
         let width = ENCODER_CHANNELS[4] + f + 8;
         features_at(self.plan.features(), v, u, &mut self.pix);
@@ -167,9 +166,9 @@ impl Prior {
         let n = self.candidates.len();
         let m = self.plan.model();
         let (l0, l2, l4) = (&m.linears["view_scorer.0"], &m.linears["view_scorer.2"], &m.linears["view_scorer.4"]);
-        k.linear(l0, &self.scorer_in, width, n, &mut self.h1, l0.out_features()).map_err(kerr)?;
-        k.linear(l2, &self.h1, l0.out_features(), n, &mut self.h2, l2.out_features()).map_err(kerr)?;
-        k.linear(l4, &self.h2, l2.out_features(), n, &mut self.scores, 1).map_err(kerr)?;
+        k.linear(l0, &self.scorer_in, width, n, &mut self.h1, l0.out_features())?;
+        k.linear(l2, &self.h1, l0.out_features(), n, &mut self.h2, l2.out_features())?;
+        k.linear(l4, &self.h2, l2.out_features(), n, &mut self.scores, 1)?;
         for (cand, s) in self.candidates.iter_mut().zip(&self.scores) {
             cand.score = *s;
         }

@@ -1,7 +1,16 @@
 //! Maps as pictures: depth on a perceptual ramp, affordance as a heat map over the
 //! image, the chosen pixel marked. For people looking at a run, not for the pipeline.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// A picture that could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum PngError {
+    #[error("{}: {source}", path.display())]
+    Encode { path: PathBuf, source: image::ImageError },
+    #[error("{}: {source}", path.display())]
+    Write { path: PathBuf, source: std::io::Error },
+}
 
 /// A perceptually ordered dark-blue -> teal -> yellow ramp (viridis-like), t in [0, 1].
 pub fn ramp(t: f32) -> [u8; 3] {
@@ -37,7 +46,7 @@ pub fn depth_image(d: &[f32], h: usize, w: usize, p: (usize, usize)) -> image::R
     img
 }
 
-pub fn depth_png(d: &[f32], h: usize, w: usize, p: (usize, usize), path: &Path) -> Result<(), String> {
+pub fn depth_png(d: &[f32], h: usize, w: usize, p: (usize, usize), path: &Path) -> Result<(), PngError> {
     save_png(&depth_image(d, h, w, p), path)
 }
 
@@ -77,14 +86,16 @@ pub fn sheet(rows: &[Vec<image::RgbImage>]) -> image::RgbImage {
 }
 
 /// A PNG written whole or not at all.
-pub fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), String> {
+pub fn save_png(img: &image::RgbImage, path: &Path) -> Result<(), PngError> {
     let mut buf = std::io::Cursor::new(Vec::new());
-    img.write_to(&mut buf, image::ImageFormat::Png).map_err(|e| format!("{}: {e}", path.display()))?;
-    imagemanip_weights::atomic::write(path, buf.get_ref()).map_err(|e| format!("{}: {e}", path.display()))
+    let path_buf = || path.to_path_buf();
+    img.write_to(&mut buf, image::ImageFormat::Png).map_err(|source| PngError::Encode { path: path_buf(), source })?;
+    imagemanip_weights::atomic::write(path, buf.get_ref())
+        .map_err(|source| PngError::Write { path: path_buf(), source })
 }
 
 /// The affordance as a heat map blended over the (network-sized) image.
-pub fn affordance_png(a: &[f32], base: &image::RgbImage, p: (usize, usize), path: &Path) -> Result<(), String> {
+pub fn affordance_png(a: &[f32], base: &image::RgbImage, p: (usize, usize), path: &Path) -> Result<(), PngError> {
     save_png(&affordance_image(a, base, p), path)
 }
 

@@ -13,7 +13,7 @@ fn an_input_size_whose_plan_exceeds_the_memory_bound_is_refused_with_its_memory(
     assert!(SingleViewPlan::new(&w, isa, 1).is_ok(), "the fixture's own size plans");
     w.config.input_hw = [4096, 4096];
     let t = std::time::Instant::now();
-    let e = SingleViewPlan::new(&w, isa, 1).err().expect("refused");
+    let e = SingleViewPlan::new(&w, isa, 1).err().expect("refused").to_string();
     assert!(e.contains("4096x4096") && e.contains("MiB") && e.contains("1024 MiB allowed"), "{e}");
     assert!(t.elapsed() < std::time::Duration::from_secs(10), "refused before allocating");
 }

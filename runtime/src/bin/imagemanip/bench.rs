@@ -189,7 +189,7 @@ impl Scene {
 
     fn frame(&self, i: usize) -> Result<Frame<'_>, String> {
         let [h, w] = self.hw;
-        Frame::new(&self.views[i], w, h, 3 * w)
+        Frame::new(&self.views[i], w, h, 3 * w).map_err(|e| e.to_string())
     }
 
     /// The two-view pipeline on the scene: the prior, refine and act times (ms).
@@ -212,7 +212,7 @@ fn ms(a: Instant, b: Instant) -> f64 {
 
 /// The single view's stages on `x` (encoder, decoder, heads; ms).
 fn single_view(plan: &mut SingleViewPlan, x: &[f32]) -> Result<[f64; 3], String> {
-    plan.set_input(x)?;
+    plan.set_input(x).map_err(|e| e.to_string())?;
     let t0 = Instant::now();
     plan.run_stage(Stage::Encoder).map_err(|e| e.to_string())?;
     let t1 = Instant::now();
@@ -227,7 +227,7 @@ fn profile(plan: &mut SingleViewPlan, x: &[f32]) -> Result<Vec<serde_json::Value
     let mut runs: Vec<Vec<(String, f64, f64)>> = Vec::new();
     for _ in 0..10 {
         let mut v = Vec::new();
-        plan.set_input(x)?;
+        plan.set_input(x).map_err(|e| e.to_string())?;
         for st in [Stage::Encoder, Stage::Decoder, Stage::Heads] {
             plan.run_stage_profiled(st, &mut v).map_err(|e| e.to_string())?;
         }
@@ -273,7 +273,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         }
         imagemanip_weights::pack::pack(&w8, isa).map_err(|e| e.to_string())?
     };
-    let plan = SingleViewPlan::from_packed(model, a.threads)?;
+    let plan = SingleViewPlan::from_packed(model, a.threads).map_err(|e| e.to_string())?;
     let mut ort = if a.vs_ort { Some(Ort::start(a.threads, &path)?) } else { None };
     let x: Vec<f32> = (0..3 * h * w).map(|i| ((i * 2654435761) % 2000) as f32 / 1000.0 - 1.0).collect();
     let mut pipe = Pipeline::new(plan, 5.0);

@@ -61,7 +61,8 @@ fn write_npy(path: &Path, h: usize, w: usize, data: &[f32]) -> Result<(), String
 pub fn run(a: InferArgs) -> Result<(), String> {
     let w8 = imagemanip_weights::load(&a.weights, false).map_err(|e| format!("{}: {e}", a.weights.display()))?;
     let [h, w] = w8.config.input_hw;
-    let plan = SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, a.threads)?;
+    let plan =
+        SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, a.threads).map_err(|e| e.to_string())?;
     drop(w8);
     let mut pipe = Pipeline::new(plan, a.max_depth);
     let img1 = load_rgb(&a.image)?;
@@ -76,13 +77,13 @@ pub fn run(a: InferArgs) -> Result<(), String> {
     };
     let pose1 = pose(&a.pose1, "--pose1")?;
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
-    let f1 = Frame::new(img1.as_raw(), fw, fh, 3 * fw)?;
+    let f1 = Frame::new(img1.as_raw(), fw, fh, 3 * fw).map_err(|e| e.to_string())?;
     let g = pipe.global_prior(&f1, &k, &pose1).map_err(|e| e.to_string())?;
     let small = image::imageops::resize(&img1, w as u32, h as u32, image::imageops::FilterType::Triangle);
     write_npy(&a.out.join("D1.npy"), h, w, pipe.depth())?;
     write_npy(&a.out.join("A1.npy"), h, w, pipe.affordance())?;
-    depth_png(pipe.depth(), h, w, g.p1, &a.out.join("D1.png"))?;
-    affordance_png(pipe.affordance(), &small, g.p1, &a.out.join("A1.png"))?;
+    depth_png(pipe.depth(), h, w, g.p1, &a.out.join("D1.png")).map_err(|e| e.to_string())?;
+    affordance_png(pipe.affordance(), &small, g.p1, &a.out.join("A1.png")).map_err(|e| e.to_string())?;
     let cands: Vec<serde_json::Value> = pipe
         .candidates()
         .iter()
@@ -109,13 +110,13 @@ pub fn run(a: InferArgs) -> Result<(), String> {
                 img2.height()
             ));
         }
-        let f2 = Frame::new(img2.as_raw(), fw, fh, 3 * fw)?;
+        let f2 = Frame::new(img2.as_raw(), fw, fh, 3 * fw).map_err(|e| e.to_string())?;
         pipe.refine(&f2, &k, &pose(&a.pose2, "--pose2")?).map_err(|e| e.to_string())?;
         let act = pipe.act(a.seed).map_err(|e| e.to_string())?;
         write_npy(&a.out.join("D2.npy"), h, w, pipe.depth())?;
         write_npy(&a.out.join("A2.npy"), h, w, pipe.affordance())?;
-        depth_png(pipe.depth(), h, w, act.pixel, &a.out.join("D2.png"))?;
-        affordance_png(pipe.affordance(), &small, act.pixel, &a.out.join("A2.png"))?;
+        depth_png(pipe.depth(), h, w, act.pixel, &a.out.join("D2.png")).map_err(|e| e.to_string())?;
+        affordance_png(pipe.affordance(), &small, act.pixel, &a.out.join("A2.png")).map_err(|e| e.to_string())?;
         let j = serde_json::json!({"pixel": [act.pixel.0, act.pixel.1], "point": act.point.as_slice(),
             "rotation_rows": (0..3).map(|r| act.rotation.row(r).iter().copied().collect::<Vec<_>>()).collect::<Vec<_>>(),
             "score": act.score, "proposal": act.proposal, "seed": a.seed});

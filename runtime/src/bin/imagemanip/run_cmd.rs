@@ -315,7 +315,7 @@ fn outcome_of(s: &ArmStatus) -> ArmOutcome {
 /// The frame as the pipeline takes it: pixels in place, intrinsics, O_T_cam.
 fn frame_of<'a>(h: &FrameHeader, px: &'a [u8]) -> Result<(Intrinsics, Matrix4<f64>, Frame<'a>), String> {
     let [fx, fy, cx, cy] = h.intrinsics;
-    let f = Frame::new(px, h.width as usize, h.height as usize, h.stride as usize)?;
+    let f = Frame::new(px, h.width as usize, h.height as usize, h.stride as usize).map_err(|e| e.to_string())?;
     Ok((Intrinsics { fx, fy, cx, cy }, Matrix4::from_column_slice(&h.o_t_cam), f))
 }
 
@@ -390,7 +390,8 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
     }
     let weights = config.resolve(&config.runtime.weights);
     let w8 = imagemanip_weights::load(&weights, false).map_err(|e| format!("{}: {e}", weights.display()))?;
-    let plan = SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, config.runtime.threads)?;
+    let plan = SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, config.runtime.threads)
+        .map_err(|e| e.to_string())?;
     drop(w8);
     let recording = match &a.rerun {
         Some(path) => Some(Recording::create(path, "imagemanip run").map_err(|e| e.to_string())?),
