@@ -22,7 +22,7 @@ pub fn check(raw: RawWeights, allow_unexpected: bool) -> Result<CheckedWeights, 
     let config = match raw.config {
         Ok(c) => Some(c),
         Err(e) => {
-            p.push(e);
+            p.push(e.to_string());
             None
         }
     };

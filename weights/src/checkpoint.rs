@@ -6,6 +6,7 @@
 
 use crate::file::{RawWeights, Tensor};
 use crate::pickle::{self, StorageDtype, TensorRef, Value};
+use crate::config::ConfigError;
 use crate::{Config, WeightsError};
 use std::collections::{BTreeMap, HashMap};
 use std::io::Read;
@@ -111,7 +112,7 @@ fn state_dict(v: Value) -> Result<Vec<(Value, Value)>, WeightsError> {
 }
 
 /// Parse a checkpoint image; the config comes from beside it.
-pub fn parse(bytes: &[u8], config: Result<Config, String>) -> Result<RawWeights, WeightsError> {
+pub fn parse(bytes: &[u8], config: Result<Config, ConfigError>) -> Result<RawWeights, WeightsError> {
     let mut z =
         zip::ZipArchive::new(std::io::Cursor::new(bytes)).map_err(|e| fmt_err(format!("not a zip archive: {e}")))?;
     let pkl = (0..z.len())

@@ -58,19 +58,32 @@ impl Default for Config {
     }
 }
 
+/// A configuration a weights file cannot have.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum ConfigError {
+    /// Absent from the file's metadata.
+    #[error("no `{0}` in the file's metadata")]
+    Missing(&'static str),
+    #[error("config JSON: {0}")]
+    Json(String),
+    /// Each key out of its range, named.
+    #[error("config: {}", .0.join("; "))]
+    Invalid(Vec<String>),
+}
+
 impl Config {
     /// The pixel feature width F (the last decoder block's width).
     pub fn feature_dim(&self) -> usize {
         self.decoder_channels[4]
     }
 
-    pub fn from_json(s: &str) -> Result<Self, String> {
-        let c: Config = serde_json::from_str(s).map_err(|e| format!("config JSON: {e}"))?;
+    pub fn from_json(s: &str) -> Result<Self, ConfigError> {
+        let c: Config = serde_json::from_str(s).map_err(|e| ConfigError::Json(e.to_string()))?;
         let problems = c.problems();
         if problems.is_empty() {
             Ok(c)
         } else {
-            Err(format!("config: {}", problems.join("; ")))
+            Err(ConfigError::Invalid(problems))
         }
     }
 

@@ -3,7 +3,7 @@
 //! `__metadata__` under `imagemanip.config` (JSON), with `imagemanip.trained` and
 //! free-form `imagemanip.provenance`.
 
-use crate::config::Config;
+use crate::config::{Config, ConfigError};
 use crate::WeightsError;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use std::collections::{BTreeMap, HashMap};
@@ -23,7 +23,7 @@ pub struct Tensor {
 /// What a file held, before the contract check.
 #[derive(Debug)]
 pub struct RawWeights {
-    pub config: Result<Config, String>,
+    pub config: Result<Config, ConfigError>,
     pub trained: Option<bool>,
     pub provenance: Option<String>,
     pub tensors: BTreeMap<String, Tensor>,
@@ -50,7 +50,7 @@ pub fn parse(bytes: &[u8]) -> Result<RawWeights, WeightsError> {
     let md: HashMap<String, String> = meta.metadata().clone().unwrap_or_default();
     let config = match md.get(KEY_CONFIG) {
         Some(j) => Config::from_json(j),
-        None => Err(format!("no `{KEY_CONFIG}` in the file's metadata")),
+        None => Err(ConfigError::Missing(KEY_CONFIG)),
     };
     let trained = md.get(KEY_TRAINED).map(|v| v == "true");
     let mut tensors = BTreeMap::new();

@@ -8,6 +8,45 @@
 
 use std::collections::HashMap;
 
+/// What kind of pickle a reader refuses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PickleErrorKind {
+    /// It ends before its own lengths say.
+    Truncated,
+    /// Its opcodes do not build a state_dict (a bad stack, mark, memo or argument).
+    Malformed,
+    /// An opcode, protocol or global a state_dict does not need: refused, not run.
+    Unsupported,
+    /// Beyond a bound on nesting, stack, memo or expansion.
+    Limit,
+}
+
+/// A refused pickle: its kind, and what exactly.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{detail}")]
+pub struct PickleError {
+    pub kind: PickleErrorKind,
+    pub detail: String,
+}
+
+impl PickleError {
+    fn new(kind: PickleErrorKind, detail: impl Into<String>) -> Self {
+        Self { kind, detail: detail.into() }
+    }
+    fn truncated(d: impl Into<String>) -> Self {
+        Self::new(PickleErrorKind::Truncated, d)
+    }
+    fn malformed(d: impl Into<String>) -> Self {
+        Self::new(PickleErrorKind::Malformed, d)
+    }
+    fn unsupported(d: impl Into<String>) -> Self {
+        Self::new(PickleErrorKind::Unsupported, d)
+    }
+    fn limit(d: impl Into<String>) -> Self {
+        Self::new(PickleErrorKind::Limit, d)
+    }
+}
+
 /// Element types of torch storages this reader knows.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum StorageDtype {
@@ -96,44 +135,44 @@ struct Reader<'a> {
 }
 
 impl<'a> Reader<'a> {
-    fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], PickleError> {
         if self.b.len() - self.pos < n {
-            return Err(format!("pickle truncated at byte {} (needs {n} more)", self.pos));
+            return Err(PickleError::truncated(format!("pickle truncated at byte {} (needs {n} more)", self.pos)));
         }
         let s = &self.b[self.pos..self.pos + n];
         self.pos += n;
         Ok(s)
     }
-    fn u8(&mut self) -> Result<u8, String> {
+    fn u8(&mut self) -> Result<u8, PickleError> {
         Ok(self.take(1)?[0])
     }
-    fn u16(&mut self) -> Result<u16, String> {
+    fn u16(&mut self) -> Result<u16, PickleError> {
         let s = self.take(2)?;
         Ok(u16::from_le_bytes([s[0], s[1]]))
     }
-    fn u32(&mut self) -> Result<u32, String> {
+    fn u32(&mut self) -> Result<u32, PickleError> {
         let s = self.take(4)?;
         Ok(u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
     }
-    fn u64(&mut self) -> Result<u64, String> {
+    fn u64(&mut self) -> Result<u64, PickleError> {
         let s = self.take(8)?;
         Ok(u64::from_le_bytes(s.try_into().unwrap()))
     }
-    fn line(&mut self) -> Result<&'a str, String> {
+    fn line(&mut self) -> Result<&'a str, PickleError> {
         let rest = &self.b[self.pos..];
-        let n = rest.iter().position(|&c| c == b'\n').ok_or("pickle GLOBAL without a newline")?;
-        let s = std::str::from_utf8(&rest[..n]).map_err(|_| "pickle GLOBAL name is not UTF-8")?;
+        let n = rest.iter().position(|&c| c == b'\n').ok_or(PickleError::malformed("pickle GLOBAL without a newline"))?;
+        let s = std::str::from_utf8(&rest[..n]).map_err(|_| PickleError::malformed("pickle GLOBAL name is not UTF-8"))?;
         self.pos += n + 1;
         Ok(s)
     }
-    fn str(&mut self, n: usize) -> Result<String, String> {
+    fn str(&mut self, n: usize) -> Result<String, PickleError> {
         std::str::from_utf8(self.take(n)?)
             .map(str::to_string)
-            .map_err(|_| format!("pickle string at byte {} is not UTF-8", self.pos))
+            .map_err(|_| PickleError::malformed(format!("pickle string at byte {} is not UTF-8", self.pos)))
     }
 }
 
-fn global(module: &str, name: &str) -> Result<Global, String> {
+fn global(module: &str, name: &str) -> Result<Global, PickleError> {
     match (module, name) {
         ("collections", "OrderedDict") => Ok(Global::OrderedDict),
         ("torch._utils", "_rebuild_tensor_v2") => Ok(Global::RebuildTensorV2),
@@ -141,36 +180,36 @@ fn global(module: &str, name: &str) -> Result<Global, String> {
         ("torch", s) if StorageDtype::from_class(s).is_some() => {
             Ok(Global::Storage(StorageDtype::from_class(s).unwrap()))
         }
-        _ => Err(format!("pickle references global {module}.{name}, which a state_dict does not need (refused)")),
+        _ => Err(PickleError::unsupported(format!("pickle references global {module}.{name}, which a state_dict does not need (refused)"))),
     }
 }
 
-fn usize_of(v: &Value, what: &str) -> Result<usize, String> {
+fn usize_of(v: &Value, what: &str) -> Result<usize, PickleError> {
     match v {
         Value::Int(i) if *i >= 0 => Ok(*i as usize),
-        _ => Err(format!("{what} is {v:?}, expected a non-negative integer")),
+        _ => Err(PickleError::malformed(format!("{what} is {v:?}, expected a non-negative integer"))),
     }
 }
 
-fn usizes(v: &Value, what: &str) -> Result<Vec<usize>, String> {
+fn usizes(v: &Value, what: &str) -> Result<Vec<usize>, PickleError> {
     match v {
         Value::Tuple(x) | Value::List(x) => x.iter().map(|e| usize_of(e, what)).collect(),
-        _ => Err(format!("{what} is {v:?}, expected a tuple of integers")),
+        _ => Err(PickleError::malformed(format!("{what} is {v:?}, expected a tuple of integers"))),
     }
 }
 
 /// `func(*args)` for the allowed globals.
-fn reduce(f: Global, args: Vec<Value>) -> Result<Value, String> {
+fn reduce(f: Global, args: Vec<Value>) -> Result<Value, PickleError> {
     match f {
         Global::OrderedDict if args.is_empty() => Ok(Value::Dict(Vec::new())),
         Global::RebuildTensorV2 if (6..=7).contains(&args.len()) => {
             let Value::Storage { dtype, key, numel } = &args[0] else {
-                return Err(format!("_rebuild_tensor_v2 storage argument is {:?}", args[0]));
+                return Err(PickleError::malformed(format!("_rebuild_tensor_v2 storage argument is {:?}", args[0])));
             };
             let size = usizes(&args[2], "tensor size")?;
             let stride = usizes(&args[3], "tensor stride")?;
             if size.len() != stride.len() || size.len() > 8 {
-                return Err(format!("tensor size {size:?} and stride {stride:?} do not match"));
+                return Err(PickleError::malformed(format!("tensor size {size:?} and stride {stride:?} do not match")));
             }
             Ok(Value::Tensor(TensorRef {
                 dtype: *dtype,
@@ -183,9 +222,9 @@ fn reduce(f: Global, args: Vec<Value>) -> Result<Value, String> {
         }
         Global::RebuildParameter if args.len() == 3 => match &args[0] {
             Value::Tensor(_) => Ok(args.into_iter().next().unwrap()),
-            other => Err(format!("_rebuild_parameter of {other:?}")),
+            other => Err(PickleError::malformed(format!("_rebuild_parameter of {other:?}"))),
         },
-        g => Err(format!("{g:?} called with {} arguments", args.len())),
+        g => Err(PickleError::malformed(format!("{g:?} called with {} arguments", args.len()))),
     }
 }
 
@@ -199,71 +238,71 @@ struct Stack {
 }
 
 impl Stack {
-    fn push(&mut self, v: Value, d: usize) -> Result<(), String> {
+    fn push(&mut self, v: Value, d: usize) -> Result<(), PickleError> {
         if d > MAX_DEPTH {
-            return Err(format!("pickle nests deeper than {MAX_DEPTH} levels"));
+            return Err(PickleError::limit(format!("pickle nests deeper than {MAX_DEPTH} levels")));
         }
         if self.v.len() >= MAX_STACK {
-            return Err("pickle stack too large".into());
+            return Err(PickleError::limit("pickle stack too large"));
         }
         self.v.push(v);
         self.d.push(d);
         Ok(())
     }
-    fn pop(&mut self) -> Result<(Value, usize), String> {
+    fn pop(&mut self) -> Result<(Value, usize), PickleError> {
         match (self.v.pop(), self.d.pop()) {
             (Some(v), Some(d)) => Ok((v, d)),
-            _ => Err("pickle stack underflow".into()),
+            _ => Err(PickleError::malformed("pickle stack underflow")),
         }
     }
-    fn top(&self) -> Result<(&Value, usize), String> {
+    fn top(&self) -> Result<(&Value, usize), PickleError> {
         match (self.v.last(), self.d.last()) {
             (Some(v), Some(&d)) => Ok((v, d)),
-            _ => Err("pickle stack is empty".into()),
+            _ => Err(PickleError::malformed("pickle stack is empty")),
         }
     }
-    fn mark(&mut self) -> Result<(), String> {
+    fn mark(&mut self) -> Result<(), PickleError> {
         if self.marks.len() >= MAX_STACK {
-            return Err("pickle has too many marks".into());
+            return Err(PickleError::limit("pickle has too many marks"));
         }
         self.marks.push(self.v.len());
         Ok(())
     }
     /// Everything above the last mark, and the deepest of it.
-    fn pop_mark(&mut self) -> Result<(Vec<Value>, usize), String> {
-        let at = self.marks.pop().ok_or("pickle MARK missing")?;
+    fn pop_mark(&mut self) -> Result<(Vec<Value>, usize), PickleError> {
+        let at = self.marks.pop().ok_or(PickleError::malformed("pickle MARK missing"))?;
         if at > self.v.len() {
-            return Err("pickle MARK beyond the stack".into());
+            return Err(PickleError::malformed("pickle MARK beyond the stack"));
         }
         let d = self.d.split_off(at).into_iter().max().unwrap_or(0);
         Ok((self.v.split_off(at), d))
     }
-    fn pop_n(&mut self, n: usize) -> Result<(Vec<Value>, usize), String> {
+    fn pop_n(&mut self, n: usize) -> Result<(Vec<Value>, usize), PickleError> {
         if self.v.len() < n {
-            return Err("pickle stack underflow".into());
+            return Err(PickleError::malformed("pickle stack underflow"));
         }
         let at = self.v.len() - n;
         let d = self.d.split_off(at).into_iter().max().unwrap_or(0);
         Ok((self.v.split_off(at), d))
     }
     /// Add to the container on top (list items, or dict key/value pairs).
-    fn extend_top(&mut self, items: Vec<Value>, depth: usize, what: &str) -> Result<(), String> {
+    fn extend_top(&mut self, items: Vec<Value>, depth: usize, what: &str) -> Result<(), PickleError> {
         let new_depth = self.d.last().copied().unwrap_or(0).max(depth + 1);
         if new_depth > MAX_DEPTH {
-            return Err(format!("pickle nests deeper than {MAX_DEPTH} levels"));
+            return Err(PickleError::limit(format!("pickle nests deeper than {MAX_DEPTH} levels")));
         }
         match self.v.last_mut() {
             Some(Value::List(l)) if what == "list" => l.extend(items),
             Some(Value::Dict(d)) if what == "dict" => {
                 if items.len() % 2 != 0 {
-                    return Err("pickle SETITEMS with an odd count".into());
+                    return Err(PickleError::malformed("pickle SETITEMS with an odd count"));
                 }
                 let mut it = items.into_iter();
                 while let (Some(k), Some(v)) = (it.next(), it.next()) {
                     d.push((k, v));
                 }
             }
-            other => return Err(format!("pickle adds {what} items to {other:?}")),
+            other => return Err(PickleError::malformed(format!("pickle adds {what} items to {other:?}"))),
         }
         *self.d.last_mut().unwrap() = new_depth;
         Ok(())
@@ -296,22 +335,22 @@ fn nodes(v: &Value, cap: usize) -> usize {
 }
 
 /// Charge a copy of `v` to `budget`, or refuse it.
-fn charge(v: &Value, budget: &mut usize) -> Result<(), String> {
+fn charge(v: &Value, budget: &mut usize) -> Result<(), PickleError> {
     let n = nodes(v, *budget);
     if n > *budget {
-        return Err("pickle expands far beyond its own size (memo copies); refused".into());
+        return Err(PickleError::limit("pickle expands far beyond its own size (memo copies); refused"));
     }
     *budget -= n;
     Ok(())
 }
 
 /// Run the restricted pickle machine over `bytes` and return the top value.
-pub fn load(bytes: &[u8]) -> Result<Value, String> {
+pub fn load(bytes: &[u8]) -> Result<Value, PickleError> {
     if bytes.len() > MAX_PICKLE_BYTES {
-        return Err(format!(
+        return Err(PickleError::limit(format!(
             "pickle of {} bytes (at most {MAX_PICKLE_BYTES}: a state_dict needs far less)",
             bytes.len()
-        ));
+        )));
     }
     let mut r = Reader { b: bytes, pos: 0 };
     let mut st = Stack::default();
@@ -327,7 +366,7 @@ pub fn load(bytes: &[u8]) -> Result<Value, String> {
             0x80 => {
                 let p = r.u8()?;
                 if !(2..=5).contains(&p) {
-                    return Err(format!("pickle protocol {p} is not supported (2 to 5)"));
+                    return Err(PickleError::unsupported(format!("pickle protocol {p} is not supported (2 to 5)")));
                 }
             }
             0x95 => {
@@ -347,7 +386,7 @@ pub fn load(bytes: &[u8]) -> Result<Value, String> {
             0x8a => {
                 let n = r.u8()? as usize;
                 if n > 8 {
-                    return Err(format!("pickle LONG1 of {n} bytes does not fit 64 bits"));
+                    return Err(PickleError::limit(format!("pickle LONG1 of {n} bytes does not fit 64 bits")));
                 }
                 let s = r.take(n)?;
                 let mut v: i64 = if s.last().is_some_and(|&b| b & 0x80 != 0) { -1 } else { 0 };
@@ -368,7 +407,7 @@ pub fn load(bytes: &[u8]) -> Result<Value, String> {
                 st.push(Value::Str(s), 0)?;
             }
             0x8d => {
-                let n = usize::try_from(r.u64()?).map_err(|_| "pickle string length overflows")?;
+                let n = usize::try_from(r.u64()?).map_err(|_| PickleError::limit("pickle string length overflows"))?;
                 let s = r.str(n)?;
                 st.push(Value::Str(s), 0)?;
             }
@@ -390,7 +429,7 @@ pub fn load(bytes: &[u8]) -> Result<Value, String> {
                 let (m, _) = st.pop()?;
                 match (m, n) {
                     (Value::Str(m), Value::Str(n)) => st.push(Value::Global(global(&m, &n)?), 0)?,
-                    _ => return Err("pickle STACK_GLOBAL without two strings".into()),
+                    _ => return Err(PickleError::malformed("pickle STACK_GLOBAL without two strings")),
                 }
             }
             b'q' | b'r' | 0x94 => {
@@ -400,7 +439,7 @@ pub fn load(bytes: &[u8]) -> Result<Value, String> {
                     _ => memo.len() as u32,
                 };
                 if memo.len() >= MAX_MEMO {
-                    return Err("pickle memo too large".into());
+                    return Err(PickleError::limit("pickle memo too large"));
                 }
                 let (v, d) = st.top()?;
                 charge(v, &mut copy_budget)?;
@@ -408,7 +447,7 @@ pub fn load(bytes: &[u8]) -> Result<Value, String> {
             }
             b'h' | b'j' => {
                 let k = if op == b'h' { r.u8()? as u32 } else { r.u32()? };
-                let (v, d) = memo.get(&k).ok_or_else(|| format!("pickle memo {k} is not set"))?;
+                let (v, d) = memo.get(&k).ok_or_else(|| PickleError::malformed(format!("pickle memo {k} is not set")))?;
                 charge(v, &mut copy_budget)?;
                 st.push(v.clone(), *d)?;
             }
@@ -446,7 +485,7 @@ pub fn load(bytes: &[u8]) -> Result<Value, String> {
                         let d = if matches!(v, Value::Dict(_)) { 1 } else { 0 };
                         st.push(v, d)?;
                     }
-                    (f, a) => return Err(format!("pickle REDUCE of {f:?} with {a:?}")),
+                    (f, a) => return Err(PickleError::malformed(format!("pickle REDUCE of {f:?} with {a:?}"))),
                 }
             }
             // BUILD: state for an object. A state_dict's OrderedDict carries
@@ -455,13 +494,13 @@ pub fn load(bytes: &[u8]) -> Result<Value, String> {
                 st.pop()?;
                 match st.top()?.0 {
                     Value::Dict(_) | Value::Tensor(_) => {}
-                    other => return Err(format!("pickle BUILD on {other:?}")),
+                    other => return Err(PickleError::malformed(format!("pickle BUILD on {other:?}"))),
                 }
             }
             b'Q' => {
                 let (pid, _) = st.pop()?;
                 let Value::Tuple(t) = pid else {
-                    return Err(format!("persistent id {pid:?} is not a tuple"));
+                    return Err(PickleError::malformed(format!("persistent id {pid:?} is not a tuple")));
                 };
                 match t.as_slice() {
                     [Value::Str(kind), Value::Global(Global::Storage(dtype)), Value::Str(key), _location, numel]
@@ -470,10 +509,10 @@ pub fn load(bytes: &[u8]) -> Result<Value, String> {
                         let numel = usize_of(numel, "storage size")?;
                         st.push(Value::Storage { dtype: *dtype, key: key.clone(), numel }, 0)?;
                     }
-                    other => return Err(format!("persistent id {other:?} is not a torch storage")),
+                    other => return Err(PickleError::malformed(format!("persistent id {other:?} is not a torch storage"))),
                 }
             }
-            _ => return Err(format!("pickle opcode 0x{op:02x} at byte {at} is not supported in a state_dict")),
+            _ => return Err(PickleError::unsupported(format!("pickle opcode 0x{op:02x} at byte {at} is not supported in a state_dict"))),
         }
     }
 }

@@ -90,19 +90,22 @@ fn a_global_outside_the_allowed_set_is_refused_by_name() {
 
 #[test]
 fn unsupported_opcodes_truncation_and_deep_nesting_are_errors() {
-    for (pkl, want) in [
-        (&b"\x80\x02I42\n."[..], "opcode 0x49"),
-        (&b"\x80\x02X\xff\xff\xff\x7f"[..], "truncated"),
-        (&b"\x80\x09."[..], "protocol 9"),
+    use pickle::PickleErrorKind::{Limit, Truncated, Unsupported};
+    for (pkl, want, kind) in [
+        (&b"\x80\x02I42\n."[..], "opcode 0x49", Unsupported),
+        (&b"\x80\x02X\xff\xff\xff\x7f"[..], "truncated", Truncated),
+        (&b"\x80\x09."[..], "protocol 9", Unsupported),
     ] {
-        assert!(pickle::load(pkl).unwrap_err().contains(want), "{want}");
+        let e = pickle::load(pkl).unwrap_err();
+        assert!(e.to_string().contains(want) && e.kind == kind, "{want}: {e:?}");
     }
     // 100 000 nested lists: refused at depth 64, no stack overflow.
     let mut deep = b"\x80\x02".to_vec();
     deep.extend(std::iter::repeat_n(b']', 100_000));
     deep.extend(std::iter::repeat_n(b'a', 99_999));
     deep.push(b'.');
-    assert!(pickle::load(&deep).unwrap_err().contains("deeper than 64"));
+    let e = pickle::load(&deep).unwrap_err();
+    assert!(e.to_string().contains("deeper than 64") && e.kind == Limit, "{e:?}");
     // A memo bomb: a list that is fetched and doubled 40 times.
     let mut bomb = b"\x80\x02]q\x00".to_vec();
     for _ in 0..40 {
@@ -190,7 +193,7 @@ fn memo_puts_and_large_byte_strings_are_charged_to_the_copy_budget() {
     puts.push(b'.');
     let t = std::time::Instant::now();
     let e = pickle::load(&puts).unwrap_err();
-    assert!(e.contains("expands far beyond"), "{e}");
+    assert!(e.to_string().contains("expands far beyond") && e.kind == pickle::PickleErrorKind::Limit, "{e:?}");
     assert!(t.elapsed() < std::time::Duration::from_secs(5), "refused, but only after {:?}", t.elapsed());
     // A 1 MB byte string fetched 1000 times: a gigabyte, were a byte string one node.
     let mut gets = b"\x80\x02B".to_vec();
@@ -202,7 +205,7 @@ fn memo_puts_and_large_byte_strings_are_charged_to_the_copy_budget() {
     }
     gets.push(b'.');
     let e = pickle::load(&gets).unwrap_err();
-    assert!(e.contains("expands far beyond"), "{e}");
+    assert!(e.to_string().contains("expands far beyond") && e.kind == pickle::PickleErrorKind::Limit, "{e:?}");
 }
 
 #[test]
@@ -211,6 +214,8 @@ fn a_pickle_past_the_size_bound_is_refused_before_its_opcodes_run() {
     let mut ops = b"\x80\x02".to_vec();
     ops.resize(pickle::MAX_PICKLE_BYTES + 1, b'N'); // NONE, pushed again and again
     let e = pickle::load(&ops).unwrap_err();
+    assert_eq!(e.kind, pickle::PickleErrorKind::Limit);
+    let e = e.to_string();
     assert!(e.contains("at most") && e.contains(&pickle::MAX_PICKLE_BYTES.to_string()), "{e}");
 }
 
