@@ -4,9 +4,9 @@
 //! may inflate beyond the archive's own size (nor all of them together), and no tensor
 //! view may reach outside its storage.
 
+use crate::config::ConfigError;
 use crate::file::{RawWeights, Tensor};
 use crate::pickle::{self, StorageDtype, TensorRef, Value};
-use crate::config::ConfigError;
 use crate::{Config, WeightsError};
 use std::collections::{BTreeMap, HashMap};
 use std::io::Read;

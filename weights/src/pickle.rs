@@ -160,8 +160,10 @@ impl<'a> Reader<'a> {
     }
     fn line(&mut self) -> Result<&'a str, PickleError> {
         let rest = &self.b[self.pos..];
-        let n = rest.iter().position(|&c| c == b'\n').ok_or(PickleError::malformed("pickle GLOBAL without a newline"))?;
-        let s = std::str::from_utf8(&rest[..n]).map_err(|_| PickleError::malformed("pickle GLOBAL name is not UTF-8"))?;
+        let n =
+            rest.iter().position(|&c| c == b'\n').ok_or(PickleError::malformed("pickle GLOBAL without a newline"))?;
+        let s =
+            std::str::from_utf8(&rest[..n]).map_err(|_| PickleError::malformed("pickle GLOBAL name is not UTF-8"))?;
         self.pos += n + 1;
         Ok(s)
     }
@@ -180,7 +182,9 @@ fn global(module: &str, name: &str) -> Result<Global, PickleError> {
         ("torch", s) if StorageDtype::from_class(s).is_some() => {
             Ok(Global::Storage(StorageDtype::from_class(s).unwrap()))
         }
-        _ => Err(PickleError::unsupported(format!("pickle references global {module}.{name}, which a state_dict does not need (refused)"))),
+        _ => Err(PickleError::unsupported(format!(
+            "pickle references global {module}.{name}, which a state_dict does not need (refused)"
+        ))),
     }
 }
 
@@ -447,7 +451,8 @@ pub fn load(bytes: &[u8]) -> Result<Value, PickleError> {
             }
             b'h' | b'j' => {
                 let k = if op == b'h' { r.u8()? as u32 } else { r.u32()? };
-                let (v, d) = memo.get(&k).ok_or_else(|| PickleError::malformed(format!("pickle memo {k} is not set")))?;
+                let (v, d) =
+                    memo.get(&k).ok_or_else(|| PickleError::malformed(format!("pickle memo {k} is not set")))?;
                 charge(v, &mut copy_budget)?;
                 st.push(v.clone(), *d)?;
             }
@@ -509,10 +514,16 @@ pub fn load(bytes: &[u8]) -> Result<Value, PickleError> {
                         let numel = usize_of(numel, "storage size")?;
                         st.push(Value::Storage { dtype: *dtype, key: key.clone(), numel }, 0)?;
                     }
-                    other => return Err(PickleError::malformed(format!("persistent id {other:?} is not a torch storage"))),
+                    other => {
+                        return Err(PickleError::malformed(format!("persistent id {other:?} is not a torch storage")))
+                    }
                 }
             }
-            _ => return Err(PickleError::unsupported(format!("pickle opcode 0x{op:02x} at byte {at} is not supported in a state_dict"))),
+            _ => {
+                return Err(PickleError::unsupported(format!(
+                    "pickle opcode 0x{op:02x} at byte {at} is not supported in a state_dict"
+                )))
+            }
         }
     }
 }

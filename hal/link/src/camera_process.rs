@@ -152,7 +152,8 @@ fn from_folder(config: &Config, links: &Links, pose: &mut ArmPose, period: Durat
     if files.is_empty() {
         return Err(format!("{}: no PNG files", config.camera.folder.display()));
     }
-    let images: Vec<image::RgbImage> = files.iter().map(|p| crate::images::load_rgb(p)).collect::<Result<_, _>>()?;
+    let images: Vec<image::RgbImage> =
+        files.iter().map(|p| crate::images::load_rgb(p)).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
     let max = images.iter().map(|i| i.as_raw().len()).max().unwrap_or(0);
     let mut tx = links.frame_sender(max).map_err(e)?;
     let mut next = Instant::now();

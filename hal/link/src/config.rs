@@ -160,7 +160,7 @@ impl Config {
             toml::from_str(text).map_err(|e| ConfigError::Parse { file: file.into(), what: e.to_string() })?;
         let bad = |key, what: String| Err(ConfigError::Invalid { file: file.into(), key, what });
         if let Err(what) = check_prefix(&c.prefix) {
-            return bad("prefix", what);
+            return bad("prefix", what.to_string());
         }
         if !(c.camera.rate_hz > 0.0 && c.camera.rate_hz <= 120.0) {
             return bad("camera.rate_hz", format!("{} outside (0, 120]", c.camera.rate_hz));
@@ -254,12 +254,17 @@ impl Config {
 
 /// A service-name prefix: 1 to 64 letters, digits, '-' and '_' (iceoryx2 names are
 /// bounded, and the prefix is a path component of each).
-pub fn check_prefix(p: &str) -> Result<(), String> {
+pub fn check_prefix(p: &str) -> Result<(), PrefixError> {
     if p.is_empty() || p.len() > 64 || !p.chars().all(|ch| ch.is_ascii_alphanumeric() || "-_".contains(ch)) {
-        return Err(format!("{p:?}: 1 to 64 letters, digits, '-' and '_'"));
+        return Err(PrefixError(p.to_string()));
     }
     Ok(())
 }
+
+/// A prefix that cannot name services.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+#[error("{0:?}: 1 to 64 letters, digits, '-' and '_'")]
+pub struct PrefixError(pub String);
 
 fn rigid_row_major(t: &[f64; 16]) -> bool {
     let r = nalgebra::Matrix3::new(t[0], t[1], t[2], t[4], t[5], t[6], t[8], t[9], t[10]);

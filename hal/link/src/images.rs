@@ -1,7 +1,23 @@
 //! Reading a camera image file with a pixel budget checked before decoding: a PNG's
 //! header may claim any size, and decoding it first would allocate what it claims.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+/// An image that is not read.
+#[derive(Debug, thiserror::Error)]
+pub enum ImageFileError {
+    #[error("{}: {source}", path.display())]
+    Io { path: PathBuf, source: std::io::Error },
+    #[error("a file of {0} bytes (images up to {MAX_DECODE_BYTES})")]
+    TooLarge(u64),
+    #[error("{0}")]
+    Format(image::ImageError),
+    /// Beyond the pixel budget, or not an image.
+    #[error("{0} (images up to {MAX_SIDE}x{MAX_SIDE})")]
+    Decode(image::ImageError),
+    #[error("{}: {source}", path.display())]
+    In { path: PathBuf, source: Box<ImageFileError> },
+}
 
 /// The largest image side accepted (a RealSense colour stream is 1920 wide).
 pub const MAX_SIDE: u32 = 8192;
@@ -9,27 +25,29 @@ pub const MAX_SIDE: u32 = 8192;
 pub const MAX_DECODE_BYTES: u64 = 512 << 20;
 
 /// The image at `p` as 8-bit RGB, refused by name if larger than `MAX_SIDE` a side.
-pub fn load_rgb(p: &Path) -> Result<image::RgbImage, String> {
-    let fail = |e: &dyn std::fmt::Display| format!("{}: {e}", p.display());
+pub fn load_rgb(p: &Path) -> Result<image::RgbImage, ImageFileError> {
+    let io = |source| ImageFileError::Io { path: p.to_path_buf(), source };
+    let within = |e| ImageFileError::In { path: p.to_path_buf(), source: Box::new(e) };
     // An encoded image is no bigger than what it decodes to.
-    let len = std::fs::metadata(p).map_err(|e| fail(&e))?.len();
+    let len = std::fs::metadata(p).map_err(io)?.len();
     if len > MAX_DECODE_BYTES {
-        return Err(fail(&format!("a file of {len} bytes (images up to {MAX_DECODE_BYTES})")));
+        return Err(within(ImageFileError::TooLarge(len)));
     }
-    let bytes = std::fs::read(p).map_err(|e| fail(&e))?;
-    decode_rgb(&bytes).map_err(|e| fail(&e))
+    let bytes = std::fs::read(p).map_err(io)?;
+    decode_rgb(&bytes).map_err(within)
 }
 
 /// An image file's bytes as 8-bit RGB, with the budget checked before decoding.
-pub fn decode_rgb(bytes: &[u8]) -> Result<image::RgbImage, String> {
-    let mut r =
-        image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format().map_err(|e| e.to_string())?;
+pub fn decode_rgb(bytes: &[u8]) -> Result<image::RgbImage, ImageFileError> {
+    let mut r = image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| ImageFileError::Format(image::ImageError::IoError(e)))?;
     let mut limits = image::Limits::default();
     limits.max_image_width = Some(MAX_SIDE);
     limits.max_image_height = Some(MAX_SIDE);
     limits.max_alloc = Some(MAX_DECODE_BYTES);
     r.limits(limits);
-    let img = r.decode().map_err(|e| format!("{e} (images up to {MAX_SIDE}x{MAX_SIDE})"))?;
+    let img = r.decode().map_err(ImageFileError::Decode)?;
     Ok(img.to_rgb8())
 }
 
@@ -71,7 +89,7 @@ mod tests {
         let big = dir.join("big.png");
         std::fs::write(&big, claiming(100_000, 100_000)).unwrap();
         let t = std::time::Instant::now();
-        let e = load_rgb(&big).unwrap_err();
+        let e = load_rgb(&big).unwrap_err().to_string();
         assert!(e.contains("big.png") && e.contains("8192x8192"), "{e}");
         assert!(t.elapsed() < std::time::Duration::from_secs(1));
         let ok = dir.join("ok.png");

@@ -43,7 +43,7 @@ pub struct InferArgs {
 }
 
 fn load_rgb(p: &Path) -> Result<image::RgbImage, String> {
-    imagemanip_link::images::load_rgb(p)
+    imagemanip_link::images::load_rgb(p).map_err(|e| e.to_string())
 }
 
 fn pose(v: &[f64], what: &str) -> Result<Matrix4<f64>, String> {
