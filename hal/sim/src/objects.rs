@@ -142,6 +142,91 @@ fn box_geom(name: &str, c: &[f64; 3], hs: &[f64; 3], extra: &str) -> String {
     format!("<geom name=\"{name}\" type=\"box\" pos=\"{x} {y} {z}\" size=\"{a} {b} {d}\" {extra}/>\n")
 }
 
+/// A handle for a part of `category`: near the free edge of a door, centred on a
+/// drawer, along the top of an oven.
+fn handle(category: Category, width: f64, height: f64, hinge_side: f64, rng: &mut impl RngExt) -> Handle {
+    let standoff = rng.random_range(0.030..0.040);
+    let radius = rng.random_range(0.007..0.011);
+    match category {
+        Category::Door | Category::Fridge => {
+            let length =
+                if category == Category::Fridge { rng.random_range(0.25..0.40) } else { rng.random_range(0.08..0.16) };
+            // Near the free edge; doors hinge on `hinge_side`.
+            let y = -hinge_side * (width / 2.0 - rng.random_range(0.045..0.07));
+            let z = if category == Category::Fridge { 0.0 } else { rng.random_range(-0.1..0.1) * height };
+            Handle { at: [y, z], standoff, length, radius, vertical: true }
+        }
+        Category::Drawer => Handle {
+            at: [rng.random_range(-0.05..0.05) * width, 0.0],
+            standoff,
+            length: rng.random_range(0.08..0.18),
+            radius,
+            vertical: false,
+        },
+        Category::Oven => Handle {
+            at: [0.0, height / 2.0 - rng.random_range(0.04..0.06)],
+            standoff,
+            length: rng.random_range(0.20..0.32),
+            radius,
+            vertical: false,
+        },
+    }
+}
+
+/// The drawer's box behind its front, so that an open drawer looks like one.
+fn drawer_box(w: f64, h: f64, d: f64, part_rgba: &str, world: &str) -> String {
+    let mut s = String::new();
+    let bd = d * 0.85;
+    for (i, (c, hs)) in [
+        ([-bd / 2.0, -(w / 2.0 - 0.02), -0.01], [bd / 2.0, 0.006, h / 2.0 - 0.03]),
+        ([-bd / 2.0, w / 2.0 - 0.02, -0.01], [bd / 2.0, 0.006, h / 2.0 - 0.03]),
+        ([-bd / 2.0, 0.0, -(h / 2.0 - 0.02)], [bd / 2.0, w / 2.0 - 0.02, 0.006]),
+        ([-bd, 0.0, -0.01], [0.006, w / 2.0 - 0.02, h / 2.0 - 0.03]),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let extra = format!("rgba=\"{part_rgba}\" density=\"300\" {world}");
+        s.push_str(&box_geom(&format!("drawer_box{i}"), c, hs, &extra));
+    }
+    s
+}
+
+/// The handle's bar and posts on the panel's face (centre at `py`, `pz`), and its site.
+fn handle_geoms(hd: &Handle, py: f64, pz: f64, hr: &str, world: &str) -> String {
+    let mut s = String::new();
+    let c = [PANEL + hd.standoff, py + hd.at[0], pz + hd.at[1]];
+    let half = hd.length / 2.0;
+    let (a, b) = if hd.vertical {
+        ([c[0], c[1], c[2] - half], [c[0], c[1], c[2] + half])
+    } else {
+        ([c[0], c[1] - half, c[2]], [c[0], c[1] + half, c[2]])
+    };
+    writeln!(
+                s,
+                "<geom name=\"handle_bar\" type=\"capsule\" fromto=\"{} {} {} {} {} {}\" size=\"{}\" rgba=\"{hr}\" density=\"800\" friction=\"1.2 0.02 0.001\" {world}/>",
+                f(a[0]), f(a[1]), f(a[2]), f(b[0]), f(b[1]), f(b[2]), f(hd.radius)
+            )
+            .unwrap();
+    // Two posts from the face to the bar's ends.
+    for (i, e) in [a, b].iter().enumerate() {
+        let inset = if hd.vertical {
+            [0.0, 0.0, if i == 0 { 0.01 } else { -0.01 }]
+        } else {
+            [0.0, if i == 0 { 0.01 } else { -0.01 }, 0.0]
+        };
+        writeln!(
+                    s,
+                    "<geom name=\"handle_post{i}\" type=\"capsule\" fromto=\"{} {} {} {} {} {}\" size=\"{}\" rgba=\"{hr}\" density=\"800\" {world}/>",
+                    f(PANEL), f(e[1] + inset[1]), f(e[2] + inset[2]), f(e[0]), f(e[1] + inset[1]), f(e[2] + inset[2]), f(hd.radius * 0.8)
+                )
+                .unwrap();
+    }
+    writeln!(s, "<site name=\"handle\" pos=\"{} {} {}\" size=\"0.005\" rgba=\"0 0 0 0\"/>", f(c[0]), f(c[1]), f(c[2]))
+        .unwrap();
+    s
+}
+
 fn colour(rng: &mut impl RngExt) -> [f64; 3] {
     [rng.random_range(0.1..0.95), rng.random_range(0.1..0.95), rng.random_range(0.1..0.95)]
 }
@@ -174,37 +259,7 @@ impl ObjectSpec {
         let yaw = rng.random_range(-0.30..0.30);
         let hinge_side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
         let has_handle = task == Task::Pull || rng.random_bool(0.6);
-        let handle = has_handle.then(|| {
-            let standoff = rng.random_range(0.030..0.040);
-            let radius = rng.random_range(0.007..0.011);
-            match category {
-                Category::Door | Category::Fridge => {
-                    let length = if category == Category::Fridge {
-                        rng.random_range(0.25..0.40)
-                    } else {
-                        rng.random_range(0.08..0.16)
-                    };
-                    // Near the free edge; doors hinge on `hinge_side`.
-                    let y = -hinge_side * (width / 2.0 - rng.random_range(0.045..0.07));
-                    let z = if category == Category::Fridge { 0.0 } else { rng.random_range(-0.1..0.1) * height };
-                    Handle { at: [y, z], standoff, length, radius, vertical: true }
-                }
-                Category::Drawer => Handle {
-                    at: [rng.random_range(-0.05..0.05) * width, 0.0],
-                    standoff,
-                    length: rng.random_range(0.08..0.18),
-                    radius,
-                    vertical: false,
-                },
-                Category::Oven => Handle {
-                    at: [0.0, height / 2.0 - rng.random_range(0.04..0.06)],
-                    standoff,
-                    length: rng.random_range(0.20..0.32),
-                    radius,
-                    vertical: false,
-                },
-            }
-        });
+        let handle = has_handle.then(|| handle(category, width, height, hinge_side, rng));
         let (damping, frictionloss, stiffness, range) = match category.joint() {
             JointKind::Revolute => (
                 rng.random_range(0.02..0.15),
@@ -367,20 +422,7 @@ impl ObjectSpec {
         )
         .unwrap();
         if self.category == Category::Drawer {
-            // The drawer's box behind its front, so an open drawer looks like one.
-            let bd = d * 0.85;
-            for (i, (c, hs)) in [
-                ([-bd / 2.0, -(w / 2.0 - 0.02), -0.01], [bd / 2.0, 0.006, h / 2.0 - 0.03]),
-                ([-bd / 2.0, w / 2.0 - 0.02, -0.01], [bd / 2.0, 0.006, h / 2.0 - 0.03]),
-                ([-bd / 2.0, 0.0, -(h / 2.0 - 0.02)], [bd / 2.0, w / 2.0 - 0.02, 0.006]),
-                ([-bd, 0.0, -0.01], [0.006, w / 2.0 - 0.02, h / 2.0 - 0.03]),
-            ]
-            .iter()
-            .enumerate()
-            {
-                let extra = format!("rgba=\"{part_rgba}\" density=\"300\" {world}");
-                s.push_str(&box_geom(&format!("drawer_box{i}"), c, hs, &extra));
-            }
+            s.push_str(&drawer_box(w, h, d, &part_rgba, world));
         }
         writeln!(
             s,
@@ -391,42 +433,7 @@ impl ObjectSpec {
         )
         .unwrap();
         if let Some(hd) = &self.handle {
-            let hr = rgba(self.colour_handle, 1.0);
-            let c = [PANEL + hd.standoff, py + hd.at[0], pz + hd.at[1]];
-            let half = hd.length / 2.0;
-            let (a, b) = if hd.vertical {
-                ([c[0], c[1], c[2] - half], [c[0], c[1], c[2] + half])
-            } else {
-                ([c[0], c[1] - half, c[2]], [c[0], c[1] + half, c[2]])
-            };
-            writeln!(
-                s,
-                "<geom name=\"handle_bar\" type=\"capsule\" fromto=\"{} {} {} {} {} {}\" size=\"{}\" rgba=\"{hr}\" density=\"800\" friction=\"1.2 0.02 0.001\" {world}/>",
-                f(a[0]), f(a[1]), f(a[2]), f(b[0]), f(b[1]), f(b[2]), f(hd.radius)
-            )
-            .unwrap();
-            // Two posts from the face to the bar's ends.
-            for (i, e) in [a, b].iter().enumerate() {
-                let inset = if hd.vertical {
-                    [0.0, 0.0, if i == 0 { 0.01 } else { -0.01 }]
-                } else {
-                    [0.0, if i == 0 { 0.01 } else { -0.01 }, 0.0]
-                };
-                writeln!(
-                    s,
-                    "<geom name=\"handle_post{i}\" type=\"capsule\" fromto=\"{} {} {} {} {} {}\" size=\"{}\" rgba=\"{hr}\" density=\"800\" {world}/>",
-                    f(PANEL), f(e[1] + inset[1]), f(e[2] + inset[2]), f(e[0]), f(e[1] + inset[1]), f(e[2] + inset[2]), f(hd.radius * 0.8)
-                )
-                .unwrap();
-            }
-            writeln!(
-                s,
-                "<site name=\"handle\" pos=\"{} {} {}\" size=\"0.005\" rgba=\"0 0 0 0\"/>",
-                f(c[0]),
-                f(c[1]),
-                f(c[2])
-            )
-            .unwrap();
+            s.push_str(&handle_geoms(hd, py, pz, &rgba(self.colour_handle, 1.0), world));
         }
         s.push_str("</body>\n");
         s
