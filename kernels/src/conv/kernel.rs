@@ -35,6 +35,22 @@ pub(crate) struct SrcArgs {
     pub taps: [isize; MAX_TAPS],
 }
 
+impl SrcArgs {
+    /// An unused source slot.
+    pub const NONE: SrcArgs = SrcArgs {
+        base: std::ptr::null(),
+        block_stride: 0,
+        row_stride: 0,
+        cblocks: 0,
+        last_ic: 0,
+        up: false,
+        w_off: 0,
+        dy_stride: 0,
+        n_taps: 0,
+        taps: [0; MAX_TAPS],
+    };
+}
+
 pub(crate) struct ConvRowArgs {
     /// Output rows per task; tasks are (group, block of rows).
     pub rows_per_task: usize,

@@ -370,59 +370,9 @@ impl crate::Kernels {
         if os.c != spec.out_channels {
             return Err(KernelError::Shape(format!("output has {} channels, conv makes {}", os.c, spec.out_channels)));
         }
-        let mut srcs = [SrcArgs {
-            base: std::ptr::null(),
-            block_stride: 0,
-            row_stride: 0,
-            cblocks: 0,
-            last_ic: 0,
-            up: false,
-            w_off: 0,
-            dy_stride: 0,
-            n_taps: 0,
-            taps: [0; MAX_TAPS],
-        }; MAX_SOURCES];
+        let mut srcs = [SrcArgs::NONE; MAX_SOURCES];
         for (i, (v, s)) in inputs.iter().zip(&spec.sources).enumerate() {
-            let is = v.shape();
-            if is.c != s.channels {
-                return Err(KernelError::Shape(format!(
-                    "input {i} has {} channels, conv expects {}",
-                    is.c, s.channels
-                )));
-            }
-            let (need_pad, (eh, ew)) =
-                if s.upsample { (1, (is.h * 2, is.w * 2)) } else { (spec.pad, spec.out_hw(is.h, is.w)) };
-            if (eh, ew) != (os.h, os.w) {
-                return Err(KernelError::Shape(format!(
-                    "input {i} ({}x{}) gives a {eh}x{ew} output, the output view is {}x{}",
-                    is.h, is.w, os.h, os.w
-                )));
-            }
-            if is.pad < need_pad {
-                return Err(KernelError::Shape(format!(
-                    "input {i} has a border of {}, the conv needs {need_pad}",
-                    is.pad
-                )));
-            }
-            let d = &mut srcs[i];
-            d.base = unsafe { v.ptr().add(is.origin()) };
-            d.block_stride = is.block_stride();
-            d.row_stride = is.row_stride();
-            d.cblocks = is.blocks();
-            d.last_ic = is.c - (is.blocks() - 1) * BLOCK;
-            d.up = s.upsample;
-            d.w_off = conv.src_w[i].0;
-            d.dy_stride = conv.src_w[i].1;
-            if !s.upsample {
-                let k = spec.kernel;
-                d.n_taps = k * k;
-                for kh in 0..k {
-                    for kw in 0..k {
-                        d.taps[kh * k + kw] = (kh as isize - spec.pad as isize) * is.row_stride() as isize
-                            + (kw as isize - spec.pad as isize) * BLOCK as isize;
-                    }
-                }
-            }
+            srcs[i] = source_args(conv, i, v, s, &os)?;
         }
         let (res, res_bs, res_rs) = match residual {
             Some(r) => {
@@ -464,6 +414,53 @@ impl crate::Kernels {
         pool.run(conv.groups * os.h.div_ceil(rows_per_task), &|task| unsafe { f(&args, task) });
         Ok(())
     }
+}
+
+/// Source `i`'s view checked against the spec and the output, as the micro-kernel
+/// reads it: its strides, its weights' offset and its taps.
+fn source_args(
+    conv: &PackedConv,
+    i: usize,
+    v: &View<'_>,
+    s: &SourceSpec,
+    os: &crate::Shape,
+) -> Result<SrcArgs, KernelError> {
+    let spec = &conv.spec;
+    let is = v.shape();
+    if is.c != s.channels {
+        return Err(KernelError::Shape(format!("input {i} has {} channels, conv expects {}", is.c, s.channels)));
+    }
+    let (need_pad, (eh, ew)) = if s.upsample { (1, (is.h * 2, is.w * 2)) } else { (spec.pad, spec.out_hw(is.h, is.w)) };
+    if (eh, ew) != (os.h, os.w) {
+        return Err(KernelError::Shape(format!(
+            "input {i} ({}x{}) gives a {eh}x{ew} output, the output view is {}x{}",
+            is.h, is.w, os.h, os.w
+        )));
+    }
+    if is.pad < need_pad {
+        return Err(KernelError::Shape(format!("input {i} has a border of {}, the conv needs {need_pad}", is.pad)));
+    }
+    let mut d = SrcArgs::NONE;
+    // SAFETY: the origin is inside the view's buffer (its shape says so).
+    d.base = unsafe { v.ptr().add(is.origin()) };
+    d.block_stride = is.block_stride();
+    d.row_stride = is.row_stride();
+    d.cblocks = is.blocks();
+    d.last_ic = is.c - (is.blocks() - 1) * BLOCK;
+    d.up = s.upsample;
+    d.w_off = conv.src_w[i].0;
+    d.dy_stride = conv.src_w[i].1;
+    if !s.upsample {
+        let k = spec.kernel;
+        d.n_taps = k * k;
+        for kh in 0..k {
+            for kw in 0..k {
+                d.taps[kh * k + kw] = (kh as isize - spec.pad as isize) * is.row_stride() as isize
+                    + (kw as isize - spec.pad as isize) * BLOCK as isize;
+            }
+        }
+    }
+    Ok(d)
 }
 
 /// Rows per task and channel blocks per pass. Small maps have few tiles per row, so
