@@ -161,22 +161,11 @@ impl PackedConv {
                 return Err(KernelError::Spec(format!("conv bias has {} values, expected {oc}", b.len())));
             }
         }
-        let t = isa.table();
-        let menu = Self::tile_menu(isa, spec.has_upsample());
-        let ocb = oc.div_ceil(BLOCK);
-        let nb = match nb {
-            Some(nb) if ocb % nb == 0 && menu.iter().any(|m| m.0 == nb) => nb,
-            Some(nb) => {
-                return Err(KernelError::Spec(format!("{} has no {nb}-block tile for {oc} channels", isa.name())))
-            }
-            None => {
-                t.prefer_blocks.iter().copied().find(|&nb| ocb % nb == 0 && menu.iter().any(|m| m.0 == nb)).unwrap_or(1)
-            }
-        };
-        let groups = ocb / nb;
+        let nb = Self::choose_blocks(isa, spec, nb)?;
+        let groups = oc.div_ceil(BLOCK) / nb;
         let lanes = nb * BLOCK;
-
-        // Weights of one group, source by source.
+        // Weights of one group, source by source: each source's offset and, for an
+        // upsampled one, its stride per output-row parity.
         let mut src_w = Vec::new();
         let mut per_group = 0;
         for s in &spec.sources {
@@ -191,52 +180,9 @@ impl PackedConv {
             per_group += len;
         }
         let mut packed = AlignedBuf::zeroed(groups * per_group);
-        let dst = packed.as_mut_slice();
-        let w_at = |o: usize, i: usize, kh: usize, kw: usize| weights[((o * ic + i) * k + kh) * k + kw];
         for g in 0..groups {
-            let mut ic0 = 0;
-            for (s, &(off, dy_stride)) in spec.sources.iter().zip(&src_w) {
-                let base = g * per_group + off;
-                let cb_n = s.channels.div_ceil(BLOCK);
-                // Every (output lane, input channel) pair that exists; the rest stay zero.
-                let pairs = |cb: usize| {
-                    (0..BLOCK).flat_map(move |icl| {
-                        (0..lanes).map(move |lane| (icl, lane, g * lanes + lane, cb * BLOCK + icl))
-                    })
-                };
-                for cb in 0..cb_n {
-                    if s.upsample {
-                        // Layout [dy][cb][a][ic][par][b][lanes], matching `up_source`.
-                        for (dy, a, par, b) in (0..16).map(|x| (x >> 3, (x >> 2) & 1, (x >> 1) & 1, x & 1)) {
-                            for (icl, lane, o, i) in pairs(cb) {
-                                if o >= oc || i >= s.channels {
-                                    continue;
-                                }
-                                let mut sum = 0.0;
-                                for &kh in up_taps(dy, a) {
-                                    for &kw in up_taps(par, b) {
-                                        sum += w_at(o, ic0 + i, kh, kw);
-                                    }
-                                }
-                                let idx =
-                                    dy * dy_stride + ((((cb * 2 + a) * BLOCK + icl) * 2 + par) * 2 + b) * lanes + lane;
-                                dst[base + idx] = sum;
-                            }
-                        }
-                    } else {
-                        // Layout [cb][kh][kw][ic][lanes], matching `normal_source`.
-                        for t in 0..k * k {
-                            for (icl, lane, o, i) in pairs(cb) {
-                                if o < oc && i < s.channels {
-                                    dst[base + ((cb * k * k + t) * BLOCK + icl) * lanes + lane] =
-                                        w_at(o, ic0 + i, t / k, t % k);
-                                }
-                            }
-                        }
-                    }
-                }
-                ic0 += s.channels;
-            }
+            let dst = &mut packed.as_mut_slice()[g * per_group..(g + 1) * per_group];
+            pack_group(spec, weights, g, lanes, &src_w, dst);
         }
         let mut b = AlignedBuf::zeroed(groups * lanes);
         if let Some(bias) = bias {
@@ -253,6 +199,19 @@ impl PackedConv {
             src_w,
             forced_nw: None,
         })
+    }
+
+    /// Output channel blocks per tile: `nb` if the menu has it and it divides the
+    /// channels, else the ISA's first preference that does (1 at worst).
+    fn choose_blocks(isa: Isa, spec: &ConvSpec, nb: Option<usize>) -> Result<usize, KernelError> {
+        let menu = Self::tile_menu(isa, spec.has_upsample());
+        let (oc, ocb) = (spec.out_channels, spec.out_channels.div_ceil(BLOCK));
+        let fits = |nb: usize| ocb % nb == 0 && menu.iter().any(|m| m.0 == nb);
+        match nb {
+            Some(nb) if fits(nb) => Ok(nb),
+            Some(nb) => Err(KernelError::Spec(format!("{} has no {nb}-block tile for {oc} channels", isa.name()))),
+            None => Ok(isa.table().prefer_blocks.iter().copied().find(|&nb| fits(nb)).unwrap_or(1)),
+        }
     }
 
     /// The (channel blocks, pixels) tiles `isa` has for convs with or without a fused upsample.
@@ -461,6 +420,51 @@ fn source_args(
         }
     }
     Ok(d)
+}
+
+/// Group `g`'s weights (output channels g * lanes ..) into `dst`, source by source at
+/// the offsets `src_w`, in the layouts the micro-kernel reads. Every (output lane,
+/// input channel) pair that exists is written; the rest stay zero.
+fn pack_group(spec: &ConvSpec, weights: &[f32], g: usize, lanes: usize, src_w: &[(usize, usize)], dst: &mut [f32]) {
+    let (oc, ic, k) = (spec.out_channels, spec.in_channels(), spec.kernel);
+    let w_at = |o: usize, i: usize, kh: usize, kw: usize| weights[((o * ic + i) * k + kh) * k + kw];
+    let mut ic0 = 0;
+    for (s, &(base, dy_stride)) in spec.sources.iter().zip(src_w) {
+        let pairs = |cb: usize| {
+            (0..BLOCK).flat_map(move |icl| (0..lanes).map(move |lane| (icl, lane, g * lanes + lane, cb * BLOCK + icl)))
+        };
+        for cb in 0..s.channels.div_ceil(BLOCK) {
+            if s.upsample {
+                // Layout [dy][cb][a][ic][par][b][lanes], matching `up_source`.
+                for (dy, a, par, b) in (0..16).map(|x| (x >> 3, (x >> 2) & 1, (x >> 1) & 1, x & 1)) {
+                    for (icl, lane, o, i) in pairs(cb) {
+                        if o >= oc || i >= s.channels {
+                            continue;
+                        }
+                        let mut sum = 0.0;
+                        for &kh in up_taps(dy, a) {
+                            for &kw in up_taps(par, b) {
+                                sum += w_at(o, ic0 + i, kh, kw);
+                            }
+                        }
+                        let idx = dy * dy_stride + ((((cb * 2 + a) * BLOCK + icl) * 2 + par) * 2 + b) * lanes + lane;
+                        dst[base + idx] = sum;
+                    }
+                }
+            } else {
+                // Layout [cb][kh][kw][ic][lanes], matching `normal_source`.
+                for t in 0..k * k {
+                    for (icl, lane, o, i) in pairs(cb) {
+                        if o < oc && i < s.channels {
+                            dst[base + ((cb * k * k + t) * BLOCK + icl) * lanes + lane] =
+                                w_at(o, ic0 + i, t / k, t % k);
+                        }
+                    }
+                }
+            }
+        }
+        ic0 += s.channels;
+    }
 }
 
 /// Rows per task and channel blocks per pass. Small maps have few tiles per row, so
