@@ -43,7 +43,7 @@ fn recorded_episode(cfg: &EvalConfig, spec: EpisodeSpec, model: Option<&mut Mode
     let path = r.dir.join(format!("{}-{}-{}.rrd", spec.category.name(), spec.task.name(), spec.seed));
     let mut rec = Recording::create(&path, "imagemanip-sim eval").map_err(|e| e.to_string())?;
     let report = episode(spec, cfg.policy, cfg.model, model, None, Some(&mut rec));
-    let keep = r.all || !report.as_ref().is_ok_and(|r| r.success);
+    let keep = r.all || !report.as_ref().is_ok_and(|r| r.result.success);
     if keep { rec.finish() } else { rec.discard() }.map_err(|e| e.to_string())?;
     report
 }
@@ -102,7 +102,7 @@ pub fn run(cfg: &EvalConfig) -> Result<Table, String> {
     for o in &outcomes {
         match &o.2 {
             Err(e) => eprintln!("warning: {} {} episode failed to run: {e}", o.0.name(), o.1.name()),
-            Ok(r) if cfg.show_failures && !r.success => {
+            Ok(r) if cfg.show_failures && !r.result.success => {
                 eprintln!("failed: {}", serde_json::to_string(r).unwrap_or_default())
             }
             Ok(_) => {}
@@ -166,7 +166,7 @@ fn episodes(cfg: &EvalConfig) -> Result<Vec<Outcome>, String> {
 /// One row of the table: the episodes `picked`.
 fn row(category: &'static str, split: Split, task: Task, picked: &[&Outcome]) -> Row {
     let ok: Vec<&Report> = picked.iter().filter_map(|o| o.2.as_ref().ok()).collect();
-    let successes = ok.iter().filter(|r| r.success).count();
+    let successes = ok.iter().filter(|r| r.result.success).count();
     let mean = |f: &dyn Fn(&Report) -> Option<f64>| {
         let v: Vec<f64> = ok.iter().filter_map(|r| f(r)).collect();
         (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
@@ -180,7 +180,7 @@ fn row(category: &'static str, split: Split, task: Task, picked: &[&Outcome]) ->
         success_rate: successes as f64 / picked.len().max(1) as f64,
         errors: picked.len() - ok.len(),
         second_views: ok.iter().filter(|r| r.decision.as_ref().is_some_and(|d| d.view.is_some())).count(),
-        robot_aborts: ok.iter().filter(|r| r.robot_abort).count(),
+        robot_aborts: ok.iter().filter(|r| r.result.robot_abort).count(),
         absrel_d1: mean(&|r| r.absrel_d1),
         absrel_d2: mean(&|r| r.absrel_d2),
     }

@@ -63,13 +63,9 @@ pub struct Report {
     pub seed: u64,
     pub long: bool,
     pub policy: PolicyKind,
-    pub success: bool,
-    pub displacement: f64,
-    pub contact: bool,
-    pub steps: u64,
-    pub stop: String,
-    /// The robot ended the action (a collision reflex or a limit).
-    pub robot_abort: bool,
+    /// The spec's verdict on the action, from the simulator.
+    #[serde(flatten)]
+    pub result: EpisodeResult,
     /// The model's decision (the runtime's episode).
     #[serde(flatten, skip_serializing_if = "Option::is_none")]
     pub decision: Option<Decision>,
@@ -274,7 +270,6 @@ pub fn episode(
             record_trace(r, &trace, t0)?;
         }
     }
-    let result = ran.result;
     Ok(Report {
         category: spec.category.name(),
         split: spec.category.split(),
@@ -282,12 +277,7 @@ pub fn episode(
         seed: spec.seed,
         long: spec.long,
         policy: kind,
-        success: result.success,
-        displacement: result.displacement,
-        contact: result.contact,
-        steps: result.steps,
-        stop: result.stop,
-        robot_abort: result.robot_abort,
+        result: ran.result,
         decision: ran.decision,
         absrel_d1: ran.absrel.0,
         absrel_d2: ran.absrel.1,
