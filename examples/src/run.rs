@@ -154,13 +154,22 @@ impl<'a> EyeInHand for SimArm<'a> {
     fn begin(&mut self) {}
 
     fn view<T>(&mut self, f: impl FnOnce(&Shot<'_>, &mut Sheet<'a>) -> T) -> Result<T, String> {
-        let t = sim_time(&self.e) - self.t0;
+        let now = sim_time(&self.e);
         self.capture()?;
         let c = self.last.as_ref().ok_or("no view")?;
         let k = c.info.intrinsics;
         let frame =
             Frame::new(&c.rgb, k.width as usize, k.height as usize, 3 * k.width as usize).map_err(|e| e.to_string())?;
-        let shot = Shot { frame, k: intrinsics(c), o_t_cam: pose(c), depth: Some(&c.depth), t, age: Duration::ZERO };
+        let (capture_ns, t) = ((now * 1e9) as u64, now - self.t0);
+        let shot = Shot {
+            frame,
+            k: intrinsics(c),
+            o_t_cam: pose(c),
+            depth: Some(&c.depth),
+            capture_ns,
+            t,
+            age: Duration::ZERO,
+        };
         Ok(f(&shot, &mut self.watch))
     }
 

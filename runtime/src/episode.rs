@@ -28,6 +28,8 @@ pub struct Shot<'a> {
     pub o_t_cam: Matrix4<f64>,
     /// The view's true depth (m), where the robot knows it (the simulator).
     pub depth: Option<&'a [f32]>,
+    /// When it was captured, on the robot's clock (ns).
+    pub capture_ns: u64,
     /// Seconds since the episode began, on the robot's clock.
     pub t: f64,
     /// How old the view was when handed over.
@@ -186,8 +188,8 @@ pub fn run<R: EyeInHand>(
         let t = Instant::now();
         let mut column_major = [0.0; 16];
         column_major.copy_from_slice(pose1.as_slice());
-        let cam1 =
-            from_column_major(&column_major).ok_or(Net { view: 1, source: PriorError::BadPose(format!("{pose1}")) })?;
+        let cam1 = from_column_major(&column_major)
+            .ok_or_else(|| Net { view: 1, source: PriorError::BadPose(format!("{pose1}")) })?;
         retreat_error = robot.move_camera(&cam1).map_err(Robot)?.err();
         stage.retreat = ms(t);
     }

@@ -91,7 +91,7 @@ impl Watch for Published {
             layout: LAYOUT,
             chosen_view: d.view.map_or(NO_VIEW, |v| v as u32),
             frame_sequence: 0,
-            capture_ns: decided_ns.saturating_sub(d.view2.age.as_nanos() as u64),
+            capture_ns: d.view2.capture_ns,
             decided_ns,
             candidate_scores: scores,
             action_score: act.score,
@@ -336,7 +336,7 @@ impl EyeInHand for Io {
             let (k, o_t_cam, frame) = frame_of(h, px)?;
             let age = Duration::from_nanos(now_ns().saturating_sub(h.capture_ns));
             let t = h.capture_ns.saturating_sub(start) as f64 / 1e9;
-            let shot = Shot { frame, k, o_t_cam, depth: None, t, age };
+            let shot = Shot { frame, k, o_t_cam, depth: None, capture_ns: h.capture_ns, t, age };
             let f = f.take().ok_or("a frame was handed over twice")?;
             Ok::<_, String>((f(&shot, watch), h.capture_ns))
         })??;
