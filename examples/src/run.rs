@@ -116,7 +116,7 @@ struct SimArm<'a> {
     t0: f64,
     /// View 1's camera pose.
     cam1: Option<Isometry3<f64>>,
-    out: Option<&'a Path>,
+    /// Its `out` is where the views are saved too.
     watch: Sheet<'a>,
 }
 
@@ -133,7 +133,7 @@ impl SimArm<'_> {
         if self.handed == 1 {
             self.cam1 = Some(from_column_major(&c.info.o_t_cam).ok_or("view 1's camera pose is not rigid")?);
         }
-        if let Some(dir) = self.out.filter(|_| self.handed <= 2) {
+        if let Some(dir) = self.watch.out.filter(|_| self.handed <= 2) {
             let k = c.info.intrinsics;
             images::rgb_png(&dir.join(format!("view{}.png", self.handed)), &c.rgb, k.width, k.height)?;
             if self.handed == 1 {
@@ -263,7 +263,7 @@ pub fn episode(
         std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
     }
     let watch = Sheet { out, rec, ..Sheet::default() };
-    let mut arm = SimArm { e, last: None, moved: false, handed: 0, t0, cam1: None, out, watch };
+    let mut arm = SimArm { e, last: None, moved: false, handed: 0, t0, cam1: None, watch };
     let ran = match kind {
         PolicyKind::Model => {
             let m = model.ok_or("the model policy needs --weights")?;
