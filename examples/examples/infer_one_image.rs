@@ -5,7 +5,7 @@
 //!
 //!     cargo run --release -p imagemanip-examples --example infer_one_image [-- IMAGE.png]
 use imagemanip_kernels::Isa;
-use imagemanip_runtime::{geometry::Intrinsics, input::Frame, pipeline::Pipeline, plan::SingleViewPlan};
+use imagemanip_runtime::{geometry::Intrinsics, input::Frame, pipeline::Pipeline, plan::TwoViewPlan};
 
 const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 
@@ -13,7 +13,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let weights = format!("{ROOT}/weights/trained/imagemanip-v1-128.safetensors");
     let image = std::env::args().nth(1).unwrap_or(format!("{ROOT}/examples/data/door-view1.png"));
     // Load, check against the spec's contract, fold BatchNorm, pack for this CPU.
-    let plan = SingleViewPlan::new(&imagemanip_weights::load(weights.as_ref(), false)?, Isa::from_env()?, 2)?;
+    let plan = TwoViewPlan::new(&imagemanip_weights::load(weights.as_ref(), false)?, Isa::from_env()?, 2)?;
     let mut pipe = Pipeline::new(plan, 5.0);
     let rgb = image::open(&image)?.to_rgb8();
     let (w, h) = (rgb.width() as usize, rgb.height() as usize);

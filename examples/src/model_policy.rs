@@ -4,7 +4,7 @@
 use imagemanip_kernels::Isa;
 use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::pipeline::Pipeline;
-use imagemanip_runtime::plan::SingleViewPlan;
+use imagemanip_runtime::plan::TwoViewPlan;
 use imagemanip_sim::camera::Capture;
 use nalgebra::Matrix4;
 use std::path::Path;
@@ -33,7 +33,7 @@ impl ModelPolicy {
             return Err(format!("{}: input_hw {h}x{w}; the simulated camera renders square images", path.display()));
         }
         let trained = w8.trained;
-        let plan = SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, threads)
+        let plan = TwoViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, threads)
             .map_err(|e| format!("{}: {e}", path.display()))?;
         Ok(Self { pipe: Pipeline::new(plan, 5.0), size: h as u32, trained })
     }

@@ -6,10 +6,9 @@
 use crate::fusion::Fusion;
 use crate::geometry::{self, Candidate, Intrinsics};
 use crate::input::{Frame, Preprocess};
-use crate::plan::{features_at, SingleViewPlan, Stage};
+use crate::plan::{features_at, Stage, TwoViewPlan};
 use crate::prior::{check_pose, GlobalPrior, Prior, PriorError};
 use imagemanip_kernels::rotation_from_6d;
-use imagemanip_weights::contract::{level_of_stride, ENCODER_CHANNELS};
 use nalgebra::{Matrix3, Matrix4, Vector3};
 
 /// The chosen action: contact point and gripper rotation [forward, left, up] in the
@@ -33,8 +32,6 @@ pub struct Pipeline {
     pose2: Matrix4<f64>,
     /// View 1's intrinsics at the network's size.
     kn: Intrinsics,
-    strides: Vec<usize>,
-    fusion_convs: Vec<String>,
     /// num_proposals, feature dim F, z_dim, network input width.
     dims: (usize, usize, usize, usize),
     has_prior: bool,
@@ -51,10 +48,10 @@ pub struct Pipeline {
 }
 
 impl Pipeline {
-    pub fn new(plan: SingleViewPlan, max_depth: f32) -> Self {
+    pub fn new(plan: TwoViewPlan, max_depth: f32) -> Self {
         let c = plan.model().config.clone();
         let (h, w) = (c.input_hw[0], c.input_hw[1]);
-        let chans: Vec<usize> = c.fusion_strides.iter().map(|&s| ENCODER_CHANNELS[level_of_stride(s)]).collect();
+        let chans: Vec<usize> = plan.model().topology.fusion.iter().map(|f| f.channels).collect();
         let (n, f, ph) = (c.num_proposals, c.feature_dim(), c.policy_hidden);
         Self {
             fusion: Fusion::new(h, w, &c.fusion_strides, &chans, plan.pool().threads()),
@@ -63,8 +60,6 @@ impl Pipeline {
             pose1: Matrix4::identity(),
             pose2: Matrix4::identity(),
             kn: Intrinsics { fx: 1.0, fy: 1.0, cx: 0.0, cy: 0.0 },
-            strides: c.fusion_strides.clone(),
-            fusion_convs: c.fusion_strides.iter().map(|s| format!("fusion.s{s}")).collect(),
             dims: (n, f, c.z_dim, w),
             has_prior: false,
             refined: false,
@@ -159,18 +154,25 @@ impl Pipeline {
         let max_depth = self.prior.max_depth;
         self.fusion.project(&self.d1, max_depth, &kn, &t21, self.prior.plan.pool());
         let min_votes = self.config().fusion_min_votes;
-        for (li, &s) in self.strides.iter().enumerate() {
-            self.fusion.match_level(li, s, min_votes, self.prior.plan.pool());
-        }
         let plan = &mut self.prior.plan;
+        let levels = plan.model().topology.fusion.len();
+        for li in 0..levels {
+            self.fusion.match_level(li, plan.model().topology.fusion[li].stride, min_votes, plan.pool());
+        }
         plan.run_stage(Stage::Encoder2)?;
         // Fuse view 2's coarse levels in place; Decoder2 reads view 1's fine levels.
-        for (li, &stride) in self.strides.iter().enumerate() {
-            let lvl = level_of_stride(stride);
-            let mut t = plan.take_level2(lvl);
-            let conv = &plan.model().convs[&self.fusion_convs[li]];
-            let r = self.fusion.fuse(li, &plan.kernels(), plan.pool(), conv, plan.level(lvl), &mut t);
-            plan.put_level2(lvl, t);
+        for li in 0..levels {
+            let f = plan.model().topology.fusion[li];
+            let mut t = plan.take_level2(f.level);
+            let r = self.fusion.fuse(
+                li,
+                &plan.kernels(),
+                plan.pool(),
+                plan.model().conv(f.conv),
+                plan.level(f.level),
+                &mut t,
+            );
+            plan.put_level2(f.level, t);
             r?;
         }
         plan.run_stage(Stage::Decoder2)?;
@@ -217,8 +219,7 @@ impl Pipeline {
         }
         let k = plan.kernels();
         let m = plan.model();
-        let (a0, a2l, c0, c2) =
-            (&m.linears["actor.0"], &m.linears["actor.2"], &m.linears["critic.0"], &m.linears["critic.2"]);
+        let ([a0, a2l], [c0, c2]) = (&m.actor, &m.critic);
         k.linear(a0, &self.actor_in, f + zd, n, &mut self.actor_h, a0.out_features())?;
         k.linear(a2l, &self.actor_h, a0.out_features(), n, &mut self.six, 6)?;
         for i in 0..n {

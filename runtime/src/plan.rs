@@ -1,15 +1,16 @@
-//! The single-view network as a plan built once: every activation a slot of an
-//! arena allocated at load, slots of the same layout reused by liveness, shapes
-//! checked when the plan is built. Running it allocates nothing.
+//! The network of one view (encoder, decoder, heads: the topology's) as a plan built
+//! once, with slots for both views: every activation a slot of an arena allocated at
+//! load, slots of the same layout reused by liveness, shapes checked when the plan is
+//! built. Running it allocates nothing.
 
 use imagemanip_kernels::{Isa, KernelError, Kernels, Shape, Tensor, ThreadPool};
-use imagemanip_weights::pack::conv_layers;
+use imagemanip_weights::topology::{ConvId, Topology, ENCODER_CHANNELS};
 use imagemanip_weights::{CheckedWeights, PackedModel};
 
 /// One step of the plan.
 #[derive(Clone, Debug)]
 enum Op {
-    Conv { conv: usize, inputs: Vec<usize>, residual: Option<usize>, out: usize },
+    Conv { conv: ConvId, inputs: Vec<usize>, residual: Option<usize>, out: usize },
     MaxPool { input: usize, out: usize },
 }
 
@@ -30,11 +31,10 @@ pub enum Stage {
 /// 1440x1440).
 pub const MAX_ARENA_BYTES: usize = 1 << 30;
 
-pub struct SingleViewPlan {
+pub struct TwoViewPlan {
     k: Kernels,
     pool: ThreadPool,
     model: PackedModel,
-    convs: Vec<String>,
     /// Immutable once built; shared so that running an op can borrow the plan mutably.
     ops: std::sync::Arc<[(Stage, Op)]>,
     arena: Vec<Tensor>,
@@ -85,17 +85,17 @@ impl Slots {
 pub enum PlanError {
     #[error(transparent)]
     Weights(#[from] imagemanip_weights::WeightsError),
-    /// The topology names a conv the packed model does not hold (a bug, not a file's).
-    #[error("the plan needs conv {0}, which the packed model lacks")]
-    NoConv(String),
     #[error("input_hw {h}x{w}: the plan needs {mib} MiB of activations, more than the {max_mib} MiB allowed")]
     Arena { h: usize, w: usize, mib: usize, max_mib: usize },
     #[error("input has {values} values, the plan needs 3x{h}x{w}")]
     Input { values: usize, h: usize, w: usize },
 }
 
-type Idx<'a> = dyn Fn(&str) -> Result<usize, PlanError> + 'a;
 type Sh<'a> = dyn Fn(usize, usize) -> Shape + 'a;
+
+fn conv(st: Stage, conv: ConvId, inputs: Vec<usize>, residual: Option<usize>, out: usize) -> (Stage, Op) {
+    (st, Op::Conv { conv, inputs, residual, out })
+}
 
 /// ResNet-18's ops from the input slot; returns the slots of s2 .. s32 (kept).
 fn encoder(
@@ -103,35 +103,33 @@ fn encoder(
     ops: &mut Vec<(Stage, Op)>,
     st: Stage,
     input: usize,
-    idx: &Idx<'_>,
+    net: &Topology,
     sh: &Sh<'_>,
-) -> Result<[usize; 5], PlanError> {
-    let s2 = s.take(sh(64, 2));
-    ops.push((st, Op::Conv { conv: idx("encoder.conv1")?, inputs: vec![input], residual: None, out: s2 }));
-    let mut y = s.take(sh(64, 4));
+) -> [usize; 5] {
+    let s2 = s.take(sh(ENCODER_CHANNELS[0], 2));
+    ops.push(conv(st, net.stem, vec![input], None, s2));
+    let mut y = s.take(sh(ENCODER_CHANNELS[0], 4));
     ops.push((st, Op::MaxPool { input: s2, out: y }));
     let mut levels = [s2, 0, 0, 0, 0];
     let mut div = 4;
-    for (l, &ch) in [64usize, 128, 256, 512].iter().enumerate() {
-        for b in 0..2 {
-            let p = format!("encoder.layer{}.{b}", l + 1);
-            if b == 0 && l > 0 {
+    for (l, layer) in net.layers.iter().enumerate() {
+        let ch = ENCODER_CHANNELS[l + 1];
+        for block in layer {
+            if block.downsample.is_some() {
                 div *= 2;
             }
             let t = s.take(sh(ch, div));
-            ops.push((st, Op::Conv { conv: idx(&format!("{p}.conv1"))?, inputs: vec![y], residual: None, out: t }));
-            let idn = if b == 0 && l > 0 {
-                let d = s.take(sh(ch, div));
-                ops.push((
-                    st,
-                    Op::Conv { conv: idx(&format!("{p}.downsample.0"))?, inputs: vec![y], residual: None, out: d },
-                ));
-                d
-            } else {
-                y
+            ops.push(conv(st, block.conv1, vec![y], None, t));
+            let idn = match block.downsample {
+                Some(ds) => {
+                    let d = s.take(sh(ch, div));
+                    ops.push(conv(st, ds, vec![y], None, d));
+                    d
+                }
+                None => y,
             };
             let out = s.take(sh(ch, div));
-            ops.push((st, Op::Conv { conv: idx(&format!("{p}.conv2"))?, inputs: vec![t], residual: Some(idn), out }));
+            ops.push(conv(st, block.conv2, vec![t], Some(idn), out));
             s.release(t);
             // The block's input dies here, unless it is a kept level (s4 .. s16).
             if idn != y {
@@ -144,7 +142,7 @@ fn encoder(
         }
         levels[l + 1] = y;
     }
-    Ok(levels)
+    levels
 }
 
 /// The U-Net decoder over `levels`; returns the slot of the pixel features P.
@@ -153,35 +151,30 @@ fn decoder(
     ops: &mut Vec<(Stage, Op)>,
     st: Stage,
     levels: [usize; 5],
-    widths: &[usize; 5],
-    idx: &Idx<'_>,
+    net: &Topology,
     sh: &Sh<'_>,
-) -> Result<usize, PlanError> {
+) -> usize {
     let mut d = levels[4];
     let mut div = 32;
-    for (i, &wch) in widths.iter().enumerate() {
+    for block in &net.decoder {
         div /= 2;
+        let width = net.conv(block.conv1).spec.out_channels;
         let mut inputs = vec![d];
-        if let Some(k) = [Some(3), Some(2), Some(1), Some(0), None][i] {
-            inputs.push(levels[k]);
-        }
-        let a = s.take(sh(wch, div));
-        ops.push((st, Op::Conv { conv: idx(&format!("decoder.blocks.{i}.conv1"))?, inputs, residual: None, out: a }));
+        inputs.extend(block.skip.map(|l| levels[l]));
+        let a = s.take(sh(width, div));
+        ops.push(conv(st, block.conv1, inputs, None, a));
         if !levels.contains(&d) {
             s.release(d);
         }
-        let b2 = s.take(sh(wch, div));
-        ops.push((
-            st,
-            Op::Conv { conv: idx(&format!("decoder.blocks.{i}.conv2"))?, inputs: vec![a], residual: None, out: b2 },
-        ));
+        let b2 = s.take(sh(width, div));
+        ops.push(conv(st, block.conv2, vec![a], None, b2));
         s.release(a);
         d = b2;
     }
-    Ok(d)
+    d
 }
 
-impl SingleViewPlan {
+impl TwoViewPlan {
     pub fn new(w: &CheckedWeights, isa: Isa, threads: usize) -> Result<Self, PlanError> {
         let model = imagemanip_weights::pack::pack(w, isa)?;
         Self::from_packed(model, threads)
@@ -190,24 +183,21 @@ impl SingleViewPlan {
     pub fn from_packed(model: PackedModel, threads: usize) -> Result<Self, PlanError> {
         let c = model.config.clone();
         let (h, wd) = (c.input_hw[0], c.input_hw[1]);
-        let convs: Vec<String> = conv_layers(&c).into_iter().map(|(n, _, _)| n).collect();
-        let idx = |n: &str| convs.iter().position(|x| x == n).ok_or_else(|| PlanError::NoConv(n.to_string()));
+        let net = &model.topology;
         let mut s = Slots { shapes: Vec::new(), free: Vec::new() };
         let sh = |ch: usize, d: usize| Shape::new(ch, h / d, wd / d, 1);
         let mut ops = Vec::new();
         let input = s.take(Shape::new(3, h, wd, 3));
-        let levels = encoder(&mut s, &mut ops, Stage::Encoder, input, &idx, &sh)?;
-        let features = decoder(&mut s, &mut ops, Stage::Decoder, levels, &c.decoder_channels, &idx, &sh)?;
+        let levels = encoder(&mut s, &mut ops, Stage::Encoder, input, net, &sh);
+        let features = decoder(&mut s, &mut ops, Stage::Decoder, levels, net, &sh);
         // View 2 keeps view 1's levels alive: its encoder takes other slots.
-        let levels2 = encoder(&mut s, &mut ops, Stage::Encoder2, input, &idx, &sh)?;
+        let levels2 = encoder(&mut s, &mut ops, Stage::Encoder2, input, net, &sh);
         s.release(features);
         let mut mixed = levels;
-        for (i, m) in mixed.iter_mut().enumerate() {
-            if c.fusion_strides.contains(&(2usize << i)) {
-                *m = levels2[i];
-            }
+        for f in &net.fusion {
+            mixed[f.level] = levels2[f.level];
         }
-        let features2 = decoder(&mut s, &mut ops, Stage::Decoder2, mixed, &c.decoder_channels, &idx, &sh)?;
+        let features2 = decoder(&mut s, &mut ops, Stage::Decoder2, mixed, net, &sh);
         let d = features;
         // The arena is the plan's memory: bounded before it is allocated, so that a
         // config's input size cannot make a robot computer (and its 1 kHz arm process
@@ -222,7 +212,6 @@ impl SingleViewPlan {
             k,
             pool: ThreadPool::new(threads),
             model,
-            convs,
             ops: ops.into(),
             arena,
             input,
@@ -262,9 +251,9 @@ impl SingleViewPlan {
             let t = std::time::Instant::now();
             let (label, flops) = match op {
                 Op::Conv { conv, out: o, .. } => {
-                    let name = self.convs[*conv].clone();
+                    let name = self.model.topology.conv(*conv).name.clone();
                     let sh = self.arena[*o].shape();
-                    let f = 2.0 * self.model.convs[&name].spec().macs(sh.h, sh.w) as f64;
+                    let f = 2.0 * self.model.conv(*conv).spec().macs(sh.h, sh.w) as f64;
                     self.run_op(op)?;
                     (name, f)
                 }
@@ -351,7 +340,7 @@ impl SingleViewPlan {
                     let views: [_; 2] = [self.arena[inputs[0]].view(), self.arena[*inputs.last().unwrap()].view()];
                     let ins = &views[..inputs.len()];
                     let res = residual.map(|i| self.arena[i].view());
-                    self.k.conv2d(&self.pool, &self.model.convs[&self.convs[*conv]], ins, res, o.view_mut())
+                    self.k.conv2d(&self.pool, self.model.conv(*conv), ins, res, o.view_mut())
                 };
                 self.arena[*out] = o;
                 r

@@ -6,8 +6,8 @@
 
 use crate::geometry::{self, Candidate, Intrinsics};
 use crate::input::{Frame, Preprocess};
-use crate::plan::{features_at, SingleViewPlan};
-use imagemanip_weights::contract::ENCODER_CHANNELS;
+use crate::plan::{features_at, TwoViewPlan};
+use imagemanip_weights::topology::ENCODER_CHANNELS;
 use nalgebra::{Matrix4, Vector3};
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -53,7 +53,7 @@ pub struct GlobalPrior {
 }
 
 pub struct Prior {
-    pub plan: SingleViewPlan,
+    pub plan: TwoViewPlan,
     pre: Preprocess,
     pub max_depth: f32,
     s32_mean: Vec<f32>,
@@ -81,7 +81,7 @@ pub fn check_pose(t: &Matrix4<f64>) -> Result<(), PriorError> {
 }
 
 impl Prior {
-    pub fn new(plan: SingleViewPlan, max_depth: f32) -> Self {
+    pub fn new(plan: TwoViewPlan, max_depth: f32) -> Self {
         let c = plan.model().config.clone();
         let n = c.view_grid.cells[0] * c.view_grid.cells[1];
         let width = ENCODER_CHANNELS[4] + c.feature_dim() + 8;
@@ -165,7 +165,7 @@ impl Prior {
         }
         let n = self.candidates.len();
         let m = self.plan.model();
-        let (l0, l2, l4) = (&m.linears["view_scorer.0"], &m.linears["view_scorer.2"], &m.linears["view_scorer.4"]);
+        let [l0, l2, l4] = &m.view_scorer;
         k.linear(l0, &self.scorer_in, width, n, &mut self.h1, l0.out_features())?;
         k.linear(l2, &self.h1, l0.out_features(), n, &mut self.h2, l2.out_features())?;
         k.linear(l4, &self.h2, l2.out_features(), n, &mut self.scores, 1)?;

@@ -8,7 +8,7 @@ use imagemanip_kernels::Isa;
 use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
-use imagemanip_runtime::plan::SingleViewPlan;
+use imagemanip_runtime::plan::TwoViewPlan;
 use imagemanip_tests::alloc_count::{self, CountingAlloc};
 use nalgebra::Matrix4;
 
@@ -20,7 +20,7 @@ fn main() {
     let h = w.config.input_hw[0];
     let x: Vec<f32> = (0..3 * h * h).map(|i| (i % 17) as f32 / 17.0 - 0.5).collect();
     for isa in Isa::available() {
-        let mut plan = SingleViewPlan::new(&w, isa, 2).unwrap();
+        let mut plan = TwoViewPlan::new(&w, isa, 2).unwrap();
         plan.set_input(&x).unwrap();
         plan.forward().unwrap();
         let before = alloc_count::count();

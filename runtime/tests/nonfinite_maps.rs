@@ -7,7 +7,7 @@ use imagemanip_kernels::Isa;
 use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
-use imagemanip_runtime::plan::SingleViewPlan;
+use imagemanip_runtime::plan::TwoViewPlan;
 use imagemanip_runtime::prior::PriorError;
 use nalgebra::Matrix4;
 
@@ -27,7 +27,7 @@ fn an_overflowing_affordance_head_is_a_named_error_not_a_contact() {
     let k = Intrinsics { fx: 70.0, fy: 70.0, cx: wd as f64 / 2.0, cy: h as f64 / 2.0 };
     let pose = Matrix4::new(0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0);
     for isa in Isa::available() {
-        let mut pipe = Pipeline::new(SingleViewPlan::new(&w, isa, 1).unwrap(), 5.0);
+        let mut pipe = Pipeline::new(TwoViewPlan::new(&w, isa, 1).unwrap(), 5.0);
         match pipe.global_prior(&frame, &k, &pose) {
             Err(PriorError::NonFinite { map, count, .. }) => {
                 assert_eq!(map, "affordance map A1", "{}", isa.name());

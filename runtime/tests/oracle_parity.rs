@@ -6,7 +6,7 @@
 //! Needs the oracle's venv, which `scripts/test.sh` sets up (`IMAGEMANIP_PYTHON`).
 
 use imagemanip_kernels::Isa;
-use imagemanip_runtime::plan::SingleViewPlan;
+use imagemanip_runtime::plan::TwoViewPlan;
 use imagemanip_weights::file;
 use std::collections::BTreeMap;
 
@@ -14,7 +14,7 @@ mod support;
 use support::{oracle, write_npy_f32};
 
 /// One view through the plan, with its outputs as CHW arrays by the oracle's names.
-fn forward(plan: &mut SingleViewPlan, img: &[f32]) -> BTreeMap<&'static str, Vec<f32>> {
+fn forward(plan: &mut TwoViewPlan, img: &[f32]) -> BTreeMap<&'static str, Vec<f32>> {
     plan.set_input(img).unwrap();
     plan.forward().unwrap();
     let mut out = BTreeMap::new();
@@ -62,7 +62,7 @@ fn packed_network_matches_the_onnx_runtime_oracle() {
     let bytes = std::fs::read(&oout).unwrap();
     let oracle = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     for isa in Isa::available() {
-        let mut plan = SingleViewPlan::new(&w, isa, 2).unwrap();
+        let mut plan = TwoViewPlan::new(&w, isa, 2).unwrap();
         // Twice: a reused plan must give the same answer.
         forward(&mut plan, &img);
         let ours = forward(&mut plan, &img);

@@ -10,7 +10,7 @@ use imagemanip_kernels::Isa;
 use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
-use imagemanip_runtime::plan::SingleViewPlan;
+use imagemanip_runtime::plan::TwoViewPlan;
 use nalgebra::Matrix4;
 use std::path::Path;
 
@@ -101,7 +101,7 @@ fn case(dir: &Path, wpath: &Path) -> usize {
     let frame = Frame::new(&img, fw, fh, 3 * fw).unwrap();
     let frame2 = Frame::new(&img2, fw, fh, 3 * fw).unwrap();
     for isa in Isa::available() {
-        let mut pipe = Pipeline::new(SingleViewPlan::new(&w, isa, 2).unwrap(), 5.0);
+        let mut pipe = Pipeline::new(TwoViewPlan::new(&w, isa, 2).unwrap(), 5.0);
         let g = pipe.global_prior(&frame, &k, &pose1).unwrap();
         let prior = &pipe.prior;
         let close = |name: &str, got: &[f64], tol: f64| {

@@ -2,7 +2,8 @@
 //! elsewhere, loaded, checked against the contract and packed for the kernels.
 //!
 //! * [`config`]: the configuration every weights file carries.
-//! * [`contract`]: every tensor's PyTorch name and shape, from the config.
+//! * [`topology`]: the network's layers, stated once, with their PyTorch names.
+//! * [`contract`]: every tensor's PyTorch name and shape, from the topology.
 //! * [`file`]: safetensors through mmap (f32, f16, bf16 -> f32), and writing.
 //! * [`checkpoint`], [`pickle`]: PyTorch checkpoints as `torch.save` writes them, read
 //!   without Python by a restricted, bounded pickle machine.
@@ -22,10 +23,12 @@ pub mod file;
 pub mod init;
 pub mod pack;
 pub mod pickle;
+pub mod topology;
 
 pub use check::CheckedWeights;
 pub use config::Config;
 pub use pack::PackedModel;
+pub use topology::Topology;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum WeightsError {
@@ -35,8 +38,12 @@ pub enum WeightsError {
     Format(String),
     #[error("{} problem(s): {}", .0.len(), .0.join("; "))]
     Contract(Vec<String>),
-    #[error("packing: {0}")]
-    Kernel(String),
+    #[error("packing {layer}: {source}")]
+    Pack {
+        layer: String,
+        #[source]
+        source: imagemanip_kernels::KernelError,
+    },
 }
 
 /// Read and check a safetensors weights file.

@@ -74,6 +74,35 @@ fn the_default_network_has_the_anchored_parameter_count() {
     assert!((14_200_000..14_400_000).contains(&n), "{n}");
 }
 
+/// The contract and the layers come from one topology: every tensor a file must hold
+/// is read by exactly one layer, and every layer's tensors are in the contract.
+#[test]
+fn every_contract_tensor_belongs_to_exactly_one_layer() {
+    use imagemanip_weights::contract::BN_PARTS;
+    for c in [Config::default(), small()] {
+        let net = imagemanip_weights::Topology::of(&c);
+        let mut read: Vec<String> = Vec::new();
+        for conv in &net.convs {
+            read.push(format!("{}.weight", conv.weight));
+            match &conv.bn {
+                Some(bn) => read.extend(BN_PARTS.iter().map(|p| format!("{bn}.{p}"))),
+                None => read.push(format!("{}.bias", conv.weight)),
+            }
+        }
+        for h in &net.heads {
+            read.extend([&h.hidden, &h.out].iter().flat_map(|l| [format!("{l}.weight"), format!("{l}.bias")]));
+        }
+        for l in net.view_scorer.iter().chain(&net.actor).chain(&net.critic) {
+            read.extend([format!("{}.weight", l.name), format!("{}.bias", l.name)]);
+        }
+        let mut expected: Vec<String> = contract::expected(&c).into_iter().map(|t| t.name).collect();
+        assert_eq!(expected.len(), 172 + 2 * c.fusion_strides.len(), "178 with the default three fusion levels");
+        read.sort();
+        expected.sort();
+        assert_eq!(read, expected);
+    }
+}
+
 #[test]
 fn init_then_load_round_trips_in_f32_and_f16() {
     let c = small();
@@ -192,7 +221,7 @@ fn the_whole_model_packs_on_every_path() {
         let m = pack(&w, isa).unwrap();
         // 20 encoder convs (incl. 3 downsamples), 10 decoder convs, 3 fusion convs.
         assert_eq!(m.convs.len(), 20 + 10 + 3, "{}", isa.name());
-        assert_eq!(m.linears.len(), 7);
+        assert_eq!(m.view_scorer.len() + m.actor.len() + m.critic.len(), 7);
         assert_eq!(m.heads.heads(), 2);
         assert!(m.packed_bytes() > 4 * 11_000_000);
     }

@@ -7,7 +7,7 @@ use imagemanip_kernels::Isa;
 use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
-use imagemanip_runtime::plan::{SingleViewPlan, Stage};
+use imagemanip_runtime::plan::{Stage, TwoViewPlan};
 use nalgebra::Matrix4;
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
@@ -211,7 +211,7 @@ fn ms(a: Instant, b: Instant) -> f64 {
 }
 
 /// The single view's stages on `x` (encoder, decoder, heads; ms).
-fn single_view(plan: &mut SingleViewPlan, x: &[f32]) -> Result<[f64; 3], String> {
+fn single_view(plan: &mut TwoViewPlan, x: &[f32]) -> Result<[f64; 3], String> {
     plan.set_input(x).map_err(|e| e.to_string())?;
     let t0 = Instant::now();
     plan.run_stage(Stage::Encoder).map_err(|e| e.to_string())?;
@@ -223,7 +223,7 @@ fn single_view(plan: &mut SingleViewPlan, x: &[f32]) -> Result<[f64; 3], String>
 }
 
 /// Per-op medians of 10 profiled single-view runs: time and GFLOP/s.
-fn profile(plan: &mut SingleViewPlan, x: &[f32]) -> Result<Vec<serde_json::Value>, String> {
+fn profile(plan: &mut TwoViewPlan, x: &[f32]) -> Result<Vec<serde_json::Value>, String> {
     let mut runs: Vec<Vec<(String, f64, f64)>> = Vec::new();
     for _ in 0..10 {
         let mut v = Vec::new();
@@ -273,7 +273,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         }
         imagemanip_weights::pack::pack(&w8, isa).map_err(|e| e.to_string())?
     };
-    let plan = SingleViewPlan::from_packed(model, a.threads).map_err(|e| e.to_string())?;
+    let plan = TwoViewPlan::from_packed(model, a.threads).map_err(|e| e.to_string())?;
     let mut ort = if a.vs_ort { Some(Ort::start(a.threads, &path)?) } else { None };
     let x: Vec<f32> = (0..3 * h * w).map(|i| ((i * 2654435761) % 2000) as f32 / 1000.0 - 1.0).collect();
     let mut pipe = Pipeline::new(plan, 5.0);

@@ -8,7 +8,7 @@ use imagemanip_kernels::Isa;
 use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
-use imagemanip_runtime::plan::SingleViewPlan;
+use imagemanip_runtime::plan::TwoViewPlan;
 use imagemanip_runtime::viz::{affordance_png, depth_png};
 use nalgebra::Matrix4;
 use std::path::{Path, PathBuf};
@@ -62,7 +62,7 @@ pub fn run(a: InferArgs) -> Result<(), String> {
     let w8 = imagemanip_weights::load(&a.weights, false).map_err(|e| format!("{}: {e}", a.weights.display()))?;
     let [h, w] = w8.config.input_hw;
     let plan =
-        SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, a.threads).map_err(|e| e.to_string())?;
+        TwoViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, a.threads).map_err(|e| e.to_string())?;
     drop(w8);
     let mut pipe = Pipeline::new(plan, a.max_depth);
     let img1 = load_rgb(&a.image)?;

@@ -19,7 +19,7 @@ use imagemanip_runtime::episode::{self, Decided, EyeInHand, NextView, Seen, Shot
 use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
-use imagemanip_runtime::plan::SingleViewPlan;
+use imagemanip_runtime::plan::TwoViewPlan;
 use imagemanip_runtime::recording::{ArmSample, Recording, RecordingError};
 use imagemanip_runtime::report::{ArmOutcome, EpisodeReport};
 use nalgebra::{Isometry3, Matrix4};
@@ -390,7 +390,7 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
     }
     let weights = config.resolve(&config.runtime.weights);
     let w8 = imagemanip_weights::load(&weights, false).map_err(|e| format!("{}: {e}", weights.display()))?;
-    let plan = SingleViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, config.runtime.threads)
+    let plan = TwoViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, config.runtime.threads)
         .map_err(|e| e.to_string())?;
     drop(w8);
     let recording = match &a.rerun {
