@@ -21,7 +21,7 @@ if [ -n "${LONG:-}" ]; then long=(--long); fi
 size=${IMAGE:-128}
 mkdir -p "$out"
 source scripts/setup.sh >/dev/null
-cargo build --release -p imagemanip-examples --bin imagemanip-sim
+cargo build --release -p imagemanip-sim-tools --bin imagemanip-sim
 SECONDS=0
 sim=./target/release/imagemanip-sim
 rows=6 done=0

@@ -32,7 +32,7 @@ for a in "$@"; do
 done
 source scripts/setup.sh
 # One invocation for everything this script runs, the same set mock_loop checks
-# (examples/src/processes.rs BUILD_SET), so that neither compiles what the other did.
+# (hal/sim/tools/src/processes.rs BUILD_SET), so that neither compiles what the other did.
 cargo build --release --workspace --bins --examples
 out=runs/main
 mkdir -p "$out"

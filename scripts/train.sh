@@ -33,7 +33,7 @@ if ! "$venv/bin/python" -c "import torch, numpy, safetensors" >/dev/null 2>&1; t
 fi
 echo "torch: $("$venv/bin/python" -c 'import torch; print(torch.__version__, "cuda" if torch.cuda.is_available() else "cpu")')"
 
-cargo build --release -p imagemanip-examples --bin imagemanip-sim -p imagemanip-runtime --bin imagemanip
+cargo build --release -p imagemanip-sim-tools --bin imagemanip-sim -p imagemanip-runtime --bin imagemanip
 collect() { # folder, episodes, first seed
     if [ ! -f "$1/manifest.json" ]; then
         echo "== collecting $2 interactions (seeds from $3) at ${image}x$image into $1"

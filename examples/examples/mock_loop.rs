@@ -10,12 +10,12 @@
 //!   cargo run --release -p imagemanip-examples --example mock_loop -- --episodes 5 --json
 
 use clap::{Parser, ValueEnum};
-use imagemanip_examples::processes::{binary, ensure_built, start, Proc, SimHandle};
-use imagemanip_examples::summary::{self, EpisodeLine};
 use imagemanip_link::messages::SimReport;
 use imagemanip_link::Links;
 use imagemanip_runtime::report::{ArmOutcome, EpisodeReport};
 use imagemanip_sim::{Category, Split, Task};
+use imagemanip_sim_tools::processes::{binary, ensure_built, start, Proc, SimHandle};
+use imagemanip_sim_tools::summary::{self, EpisodeLine};
 use nalgebra::{Matrix4, Point3, Vector3};
 use std::collections::BTreeMap;
 use std::path::PathBuf;

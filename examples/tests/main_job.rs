@@ -2,9 +2,9 @@
 //! processes, the arm over FCI version 5 against the simulated robot with its virtual
 //! walls), its JSON lines read back as the summary's type, and the summary printed.
 
-use imagemanip_examples::processes::bin_dir;
-use imagemanip_examples::summary;
 use imagemanip_runtime::report::ArmOutcome;
+use imagemanip_sim_tools::processes::bin_dir;
+use imagemanip_sim_tools::summary;
 use std::process::Command;
 
 #[test]
@@ -33,7 +33,11 @@ fn mock_loop_over_fci_reports_every_episode_and_the_summary_reads_them() {
     assert_eq!(last["summary"]["episodes"], 2, "{last}");
     assert!(last["summary"]["arm_link"].as_str().unwrap().starts_with("FCI v5"), "{last}");
 
-    let o = Command::new(env!("CARGO_BIN_EXE_imagemanip-sim")).arg("summary").arg(&dir).output().unwrap();
+    let o = Command::new(imagemanip_sim_tools::processes::binary("imagemanip-sim").unwrap())
+        .arg("summary")
+        .arg(&dir)
+        .output()
+        .unwrap();
     let table = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{table}{}", String::from_utf8_lossy(&o.stderr));
     let rows: Vec<&str> = table.lines().collect();
@@ -52,7 +56,8 @@ fn mock_loop_over_fci_reports_every_episode_and_the_summary_reads_them() {
 fn recordings_of_the_deployed_run(dir: &std::path::Path) {
     for ep in 0..2 {
         let rrd = dir.join(format!("episode-{ep}.rrd"));
-        let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/read_recording.py");
+        let script =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../hal/sim/tools/tests/python/read_recording.py");
         let python = std::env::var_os("IMAGEMANIP_PYTHON")
             .map(std::path::PathBuf::from)
             .unwrap_or_else(|| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python"));

@@ -1,7 +1,7 @@
 //! The short examples a new user copies run as their comments say: one image through
 //! the bundled weights, and the 1 kHz impedance loop on the mock arm reaching its target.
 
-use imagemanip_examples::processes::bin_dir;
+use imagemanip_sim_tools::processes::bin_dir;
 use std::process::Command;
 
 fn run(example: &str, args: &[&str]) -> String {

@@ -6,9 +6,9 @@
 //! sequence from libfranka and from our `FciArm`, captured at the emulator, must be
 //! equal but for the client's UDP port and the states' ids it echoes.
 
-use imagemanip_examples::processes::{start, Proc};
 use imagemanip_fci::{FciArm, Setup};
 use imagemanip_hal::arm::{Arm, Torques};
+use imagemanip_sim_tools::processes::{start, Proc};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -18,7 +18,7 @@ const SCRIPT_TICKS: u32 = 100;
 fn python() -> PathBuf {
     let p = std::env::var_os("IMAGEMANIP_PYTHON")
         .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python"));
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../.venv/bin/python"));
     let ok = Command::new(&p).args(["-c", "import panda_py.libfranka"]).output().is_ok_and(|o| o.status.success());
     assert!(
         ok,
@@ -29,7 +29,7 @@ fn python() -> PathBuf {
 }
 
 fn check_script() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../hal/fci/python/libfranka_check.py")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../hal/fci/python/libfranka_check.py")
 }
 
 /// `imagemanip-sim serve --fci HOST`, up once its robot port takes a connection.

@@ -3,11 +3,11 @@
 //! emulator.
 #![allow(dead_code)]
 
-use imagemanip_examples::processes::{start, Proc};
 use imagemanip_link::config::Config;
 use imagemanip_link::messages::*;
 use imagemanip_link::services::{Receiver, Sender, GOALS, HEARTBEAT, STATE, STATUS};
 use imagemanip_link::{Links, Wait};
+use imagemanip_sim_tools::processes::{start, Proc};
 use nalgebra::Matrix4;
 use std::time::{Duration, Instant};
 

@@ -6,13 +6,13 @@
 //!   summary  the main job's table and headline figures, from its report folder
 
 use clap::{Args, Parser, Subcommand};
-use imagemanip_examples::collect::{self, CollectConfig};
-use imagemanip_examples::eval::{self, EvalConfig};
-use imagemanip_examples::model_policy::ModelPolicy;
-use imagemanip_examples::run::{self, DepthSource, ModelOptions, NextView, PolicyKind};
 use imagemanip_runtime::recording::Recording;
 use imagemanip_sim::episode::{Episode, EpisodeSpec};
 use imagemanip_sim::{policy, Category, Task};
+use imagemanip_sim_tools::collect::{self, CollectConfig};
+use imagemanip_sim_tools::eval::{self, EvalConfig};
+use imagemanip_sim_tools::model_policy::ModelPolicy;
+use imagemanip_sim_tools::run::{self, DepthSource, ModelOptions, NextView, PolicyKind};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -364,7 +364,7 @@ fn serve(a: ServeArgs) -> Result<ExitCode, String> {
             for f in &fault {
                 faults.add(f)?;
             }
-            Some(imagemanip_examples::serve::FciOptions {
+            Some(imagemanip_sim_tools::serve::FciOptions {
                 host,
                 version: fci_version,
                 faults,
@@ -374,19 +374,19 @@ fn serve(a: ServeArgs) -> Result<ExitCode, String> {
         }
         None => None,
     };
-    imagemanip_examples::serve::serve(&prefix, image, frame_hz, fci)?;
+    imagemanip_sim_tools::serve::serve(&prefix, image, frame_hz, fci)?;
     Ok(ExitCode::SUCCESS)
 }
 
 fn fci_bench(a: FciBenchArgs) -> Result<ExitCode, String> {
     let FciBenchArgs { seconds, runs, host, vs_libfranka, check } = a;
-    let ok = imagemanip_examples::fci_bench::run(seconds, runs, host, vs_libfranka, check)?;
+    let ok = imagemanip_sim_tools::fci_bench::run(seconds, runs, host, vs_libfranka, check)?;
     Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
 fn summary(a: SummaryArgs) -> Result<ExitCode, String> {
     let SummaryArgs { dir } = a;
-    use imagemanip_examples::summary;
+    use imagemanip_sim_tools::summary;
     let log = dir.join("episodes.jsonl");
     if log.is_file() {
         print!("{}", summary::episode_table(&summary::episodes(&log)?));

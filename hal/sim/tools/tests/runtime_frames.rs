@@ -3,11 +3,11 @@
 //! the arm and the reason, the next episode runs, and the process ends by itself with
 //! an error that says how many episodes ended so; never a panic or a hang.
 
-use imagemanip_examples::processes::binary;
 use imagemanip_link::messages::*;
 use imagemanip_link::services::GOALS;
 use imagemanip_link::Links;
 use imagemanip_runtime::report::{ArmOutcome, EpisodeReport};
+use imagemanip_sim_tools::processes::binary;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 

@@ -126,7 +126,7 @@ struct FciRun {
     turnaround_us: Option<Turnaround>,
 }
 
-/// `imagemanip-sim fci-bench` (examples/src/fci_bench.rs).
+/// `imagemanip-sim fci-bench` (hal/sim/tools/src/fci_bench.rs).
 #[derive(Deserialize)]
 struct FciBench {
     seconds: u64,
@@ -141,7 +141,7 @@ struct SplitRow {
     successes: usize,
 }
 
-/// `imagemanip-sim eval --json` (examples/src/eval.rs).
+/// `imagemanip-sim eval --json` (hal/sim/tools/src/eval.rs).
 #[derive(Deserialize)]
 struct EvalTable {
     splits: Vec<SplitRow>,
@@ -157,7 +157,7 @@ struct Physics {
     real_time_factor: f64,
 }
 
-/// `imagemanip-sim bench` (examples/src/bin/imagemanip-sim.rs).
+/// `imagemanip-sim bench` (hal/sim/tools/src/bin/imagemanip-sim.rs).
 #[derive(Deserialize)]
 struct SimBench {
     image: u32,

@@ -4,10 +4,10 @@
 //! then stop; after a restart of the camera the next episode runs; a
 //! second instance under another prefix runs beside the first.
 
-use imagemanip_examples::processes::{binary, start, SimHandle};
 use imagemanip_link::messages::{ArmStatus, GoalStatus};
 use imagemanip_link::services::STATUS;
 use imagemanip_link::{Links, Wait};
+use imagemanip_sim_tools::processes::{binary, start, SimHandle};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -24,7 +24,7 @@ fn logs(name: &str) -> std::path::PathBuf {
 }
 
 /// The simulator, the arm and the camera under `prefix`, the simulator ready.
-fn stack(prefix: &str, dir: &std::path::Path) -> (Vec<imagemanip_examples::processes::Proc>, SimHandle, Links) {
+fn stack(prefix: &str, dir: &std::path::Path) -> (Vec<imagemanip_sim_tools::processes::Proc>, SimHandle, Links) {
     let p = ["--prefix", prefix];
     let sim = start("sim", "imagemanip-sim", &["serve", "--prefix", prefix], dir).unwrap();
     let links = Links::new(prefix, "test").unwrap();

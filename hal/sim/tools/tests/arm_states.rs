@@ -7,13 +7,13 @@
 
 mod support;
 
-use imagemanip_examples::processes::{start, Proc};
 use imagemanip_hal::model::kinematics::to_column_major;
 use imagemanip_hal::model::params::Q_HOME;
 use imagemanip_hal::{Panda, Vector7};
 use imagemanip_link::messages::*;
 use imagemanip_link::services::*;
 use imagemanip_link::{Links, Wait};
+use imagemanip_sim_tools::processes::{start, Proc};
 use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};

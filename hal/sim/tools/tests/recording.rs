@@ -8,7 +8,7 @@ use std::process::Command;
 fn python() -> PathBuf {
     std::env::var_os("IMAGEMANIP_PYTHON")
         .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python"))
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../.venv/bin/python"))
 }
 
 fn sim(args: &[&str]) -> (serde_json::Value, String) {
@@ -36,7 +36,7 @@ fn tmp(name: &str) -> PathBuf {
 fn a_model_episode_holds_its_views_maps_candidates_action_and_trajectory() {
     let dir = tmp("episode");
     let rrd = dir.join("episode.rrd");
-    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/trained/imagemanip-v1-128.safetensors");
+    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../weights/trained/imagemanip-v1-128.safetensors");
     let (report, _) = sim(&[
         "episode",
         "--task",

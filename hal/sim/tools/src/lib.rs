@@ -1,5 +1,6 @@
-//! The simulator's command line (`imagemanip-sim`) and the support of the mock-hardware
-//! loops (`examples/`).
+//! The simulator's command line (`imagemanip-sim`): the product tools that run the
+//! runtime on the simulated robot, and starting the deployed processes against it
+//! (for `examples/mock_loop` and the process tests).
 //!
 //! * [`run`]: one episode with a policy (oracle, random, or the model through the
 //!   runtime's pipeline), its report, its pictures.

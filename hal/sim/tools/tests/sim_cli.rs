@@ -43,7 +43,7 @@ fn an_oracle_episode_prints_its_outcome_and_writes_its_views() {
 #[test]
 fn the_model_policy_runs_the_pipeline_and_measures_depth() {
     let out = tmp("model");
-    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures/small.safetensors");
+    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../weights/fixtures/small.safetensors");
     let o = sim()
         .args(["episode", "--task", "push", "--category", "door", "--seed", "1", "--policy", "model"])
         .arg("--weights")
@@ -71,7 +71,7 @@ fn the_model_policy_runs_the_pipeline_and_measures_depth() {
 
 #[test]
 fn the_ground_truth_depth_ablation_replaces_d1_and_d2() {
-    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/fixtures/small.safetensors");
+    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../weights/fixtures/small.safetensors");
     let run = |depth: &str| {
         let out = tmp(&format!("depth-{depth}"));
         let o = sim()
@@ -102,7 +102,7 @@ fn collect_output_loads_in_python_with_numpy_alone() {
     assert_eq!(v["interactions"], 3);
     let py = std::env::var_os("IMAGEMANIP_PYTHON")
         .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../.venv/bin/python"));
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../.venv/bin/python"));
     let check = r#"
 import sys, numpy as np
 from imagemanip_ref import data
@@ -128,7 +128,7 @@ for r in recs:
 print("ok")
 "#;
     let o = Command::new(&py)
-        .current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/python"))
+        .current_dir(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../weights/python"))
         .args(["-c", check])
         .arg(&out)
         .output()
@@ -215,7 +215,7 @@ fn extreme_values_are_refused_by_name_with_exit_2() {
         ("link-bench", &["--seconds", "nan"], "--seconds"),
     ];
     for (bin, args, name) in cases {
-        let exe = imagemanip_examples::processes::binary(bin).unwrap();
+        let exe = imagemanip_sim_tools::processes::binary(bin).unwrap();
         let o = std::process::Command::new(exe).args(*args).output().unwrap();
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{bin} {args:?}: {err}");

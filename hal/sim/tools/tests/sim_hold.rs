@@ -4,12 +4,12 @@
 //! motion instead and dragged the arm back at ~1 rad/s, so the next motion started
 //! moving and tripped joint 6's torque limit.
 
-use imagemanip_examples::processes::{start, SimHandle};
 use imagemanip_hal::arm::{Arm, CollisionThresholds, Torques};
 use imagemanip_hal::control::{q_dq, JointImpedance, MinJerk};
 use imagemanip_hal::model::Panda;
 use imagemanip_link::sim_hw::link_arm;
 use imagemanip_link::Links;
+use imagemanip_sim_tools::processes::{start, SimHandle};
 use std::time::{Duration, Instant};
 
 #[test]
