@@ -1,22 +1,17 @@
 //! The links between the deployed processes (camera driver, runtime, arm controller,
-//! simulator): iceoryx2 shared memory.
+//! simulator): iceoryx2 shared memory, and what every process shares (its config, its
+//! shutdown). The processes themselves are `imagemanip-processes`.
 //!
 //! * [`messages`]: every message type, `#[repr(C)]`, with its type name and layout.
 //! * [`process_watch`]: a peer's death noticed at once (pidfd).
 //! * [`received`]: what each message must be on receipt (a malformed one is dropped).
 //! * [`services`]: the streams (each paired with an event service), their sizes, the
 //!   instance prefix, and receivers with deadlines.
-//! * [`arm_process`]: `imagemanip-arm`, the arm controller process.
-//! * [`camera_process`]: `imagemanip-camera`, the camera driver process.
 //! * [`config`]: the one TOML file of the deployed processes, validated.
 //! * [`convert`]: the HAL's `RobotState` to and from its message.
 //! * [`images`]: image files read with a pixel budget checked before decoding.
 //! * [`shutdown`]: SIGTERM and SIGINT as a request to end safely.
-//! * [`sim_hw`]: the simulator as the arm's and hand's hardware, over the links.
-//! * [`v4l2`]: the camera process's V4L2 device (RealSense colour, UVC cameras).
 
-pub mod arm_process;
-pub mod camera_process;
 pub mod config;
 pub mod convert;
 pub mod images;
@@ -25,7 +20,5 @@ pub mod process_watch;
 pub mod received;
 pub mod services;
 pub mod shutdown;
-pub mod sim_hw;
-pub mod v4l2;
 
 pub use services::{LinkError, Links, Wait};

@@ -7,8 +7,8 @@
 use imagemanip_hal::arm::{Arm, CollisionThresholds, Torques};
 use imagemanip_hal::control::{q_dq, JointImpedance, MinJerk};
 use imagemanip_hal::model::Panda;
-use imagemanip_link::sim_hw::link_arm;
 use imagemanip_link::Links;
+use imagemanip_processes::sim_hw::link_arm;
 use imagemanip_sim_tools::processes::{start, SimHandle};
 use std::time::{Duration, Instant};
 

@@ -1,4 +1,4 @@
-//! imagemanip-arm: see `imagemanip_link::arm_process`.
+//! imagemanip-arm: see `imagemanip_processes::arm`.
 
 use clap::Parser;
 use imagemanip_link::config::ArmBackend;
@@ -37,6 +37,6 @@ fn main() -> ExitCode {
                 return Err("--backend fci needs --robot HOST or arm.robot in the config".into());
             }
         }
-        imagemanip_link::arm_process::run(&c)
+        imagemanip_processes::arm::run(&c)
     })
 }

@@ -10,12 +10,7 @@
 //! (brakes), and says why and how long each took. The arm is never left without a
 //! controller: either a control loop runs, the robot holds, or the brakes are on.
 
-use crate::config::{ArmBackend, Config, FciConfig, Realtime};
-use crate::convert::to_msg;
-use crate::messages::*;
-use crate::services::{Receiver, Sender, GOALS, HEARTBEAT, STATE, STATUS};
 use crate::sim_hw::{link_arm, LinkArm, LinkGripper};
-use crate::{LinkError, Links};
 use imagemanip_fci::realtime::{RealtimeConfig, RealtimePolicy};
 use imagemanip_fci::{FciArm, FciGripper, Setup};
 use imagemanip_hal::arm::Gripper;
@@ -23,6 +18,11 @@ use imagemanip_hal::arm::{Arm, ArmError, CollisionThresholds, Torques};
 use imagemanip_hal::executor::{Action, ExecConfig, ExecError, Executor, Primitive};
 use imagemanip_hal::model::kinematics::from_column_major;
 use imagemanip_hal::state::RobotState;
+use imagemanip_link::config::{ArmBackend, Config, FciConfig, Realtime};
+use imagemanip_link::convert::to_msg;
+use imagemanip_link::messages::*;
+use imagemanip_link::services::{Receiver, Sender, GOALS, HEARTBEAT, STATE, STATUS};
+use imagemanip_link::{LinkError, Links};
 use nalgebra::{Isometry3, Matrix3, Matrix4, Vector3};
 use std::time::{Duration, Instant};
 
@@ -114,7 +114,7 @@ const GOAL_MAX_AGE: Duration = Duration::from_secs(1);
 struct Served {
     pid: Option<u32>,
     /// The served runtime's process, to notice its death at once (SIGKILL included).
-    process: Option<crate::process_watch::ProcessWatch>,
+    process: Option<imagemanip_link::process_watch::ProcessWatch>,
     last_beat: Instant,
     foreign: u64,
 }
@@ -152,7 +152,7 @@ impl Served {
     /// A goal's sender is the runtime served from now on; its goal counts as a beat.
     fn goal_from(&mut self, pid: u32) {
         if self.process.as_ref().map(|p| p.pid) != Some(pid) {
-            self.process = crate::process_watch::ProcessWatch::open(pid).ok();
+            self.process = imagemanip_link::process_watch::ProcessWatch::open(pid).ok();
         }
         self.pid = Some(pid);
         self.last_beat = Instant::now();
@@ -201,7 +201,7 @@ impl Watch<'_> {
         if self.abort.is_none() && !(0..3).all(|i| hand[i] >= min[i] && hand[i] <= max[i]) {
             self.abort = Some(Abort::Stop(format!("hand at {hand:.3?} left the workspace")));
         }
-        if let (None, Some(sig)) = (&self.abort, crate::shutdown::requested()) {
+        if let (None, Some(sig)) = (&self.abort, imagemanip_link::shutdown::requested()) {
             self.abort = Some(Abort::Stop(format!("{sig}: shutting down")));
         }
         // Every 5 ms: an abort takes effect within a few ticks, the loop stays cheap.
@@ -320,9 +320,9 @@ fn safe_stop<B: Backend>(
 }
 
 pub fn run(config: &Config) -> Result<(), String> {
-    crate::shutdown::install();
+    imagemanip_link::shutdown::install();
     let e = |x: LinkError| x.to_string();
-    for w in crate::config::realtime(config.arm.cpu, config.arm.priority) {
+    for w in imagemanip_link::config::realtime(config.arm.cpu, config.arm.priority) {
         eprintln!("imagemanip-arm: warning: {w}");
     }
     let links = Links::new(&config.prefix, "arm").map_err(e)?;
@@ -446,7 +446,7 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, arm: B, gripper
     };
     eprintln!("imagemanip-arm: prefix {}, backend {:?}", config.prefix, config.arm.backend);
     loop {
-        if let Some(sig) = crate::shutdown::requested() {
+        if let Some(sig) = imagemanip_link::shutdown::requested() {
             let why = format!("{sig}: shutting down");
             p.safe_stop(0, &why);
             eprintln!("imagemanip-arm: {why}: held, stopped");

@@ -4,14 +4,16 @@
 //! runs here, on the client, as libfranka's does; the simulator holds the arm between
 //! control loops as the robot does.
 
-use crate::convert::from_msg;
-use crate::messages::{GripperCommand, GripperStatus, RobotStateMsg, TorqueCommand, GRIPPER_GRASP, GRIPPER_MOVE};
-use crate::services::{Receiver, Sender, SIM_COMMAND, SIM_GRIPPER, SIM_GRIPPER_STATUS, SIM_STATE};
-use crate::{LinkError, Links, Wait};
 use imagemanip_hal::arm::{CollisionThresholds, Gripper, GripperError};
 use imagemanip_hal::firmware::{Firmware, Plant, SimulatedArm};
 use imagemanip_hal::model::params::{GRIPPER_MAX_WIDTH, N};
 use imagemanip_hal::state::{Errors, RobotState};
+use imagemanip_link::convert::from_msg;
+use imagemanip_link::messages::{
+    GripperCommand, GripperStatus, RobotStateMsg, TorqueCommand, GRIPPER_GRASP, GRIPPER_MOVE,
+};
+use imagemanip_link::services::{Receiver, Sender, SIM_COMMAND, SIM_GRIPPER, SIM_GRIPPER_STATUS, SIM_STATE};
+use imagemanip_link::{LinkError, Links, Wait};
 use std::time::{Duration, Instant};
 
 /// How long a tick may wait for the simulator's state before the link counts as lost
@@ -30,7 +32,7 @@ pub struct LinkPlant {
     t0: Instant,
     lost: Option<String>,
     /// The last malformed state dropped, for the reason a loss gives.
-    malformed: Option<crate::received::Malformed>,
+    malformed: Option<imagemanip_link::received::Malformed>,
 }
 
 impl LinkPlant {

@@ -1,4 +1,4 @@
-//! imagemanip-camera: see `imagemanip_link::camera_process`.
+//! imagemanip-camera: see `imagemanip_processes::camera`.
 
 use clap::Parser;
 use std::path::PathBuf;
@@ -21,6 +21,6 @@ fn main() -> ExitCode {
         "imagemanip-camera",
         a.config.as_deref(),
         a.prefix,
-        imagemanip_link::camera_process::run,
+        imagemanip_processes::camera::run,
     )
 }

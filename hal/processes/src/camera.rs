@@ -5,10 +5,10 @@
 //! configured rate) and `v4l2` (a V4L2 device such as the RealSense colour node,
 //! converted into the loaned frame in place; `v4l2.rs`).
 
-use crate::config::{CameraBackend, Config};
-use crate::messages::{now_ns, RobotStateMsg, PIXEL_RGB8};
-use crate::services::{SIM_FRAMES, STATE};
-use crate::{LinkError, Links, Wait};
+use imagemanip_link::config::{CameraBackend, Config};
+use imagemanip_link::messages::{now_ns, RobotStateMsg, PIXEL_RGB8};
+use imagemanip_link::services::{SIM_FRAMES, STATE};
+use imagemanip_link::{LinkError, Links, Wait};
 use nalgebra::Matrix4;
 use std::time::{Duration, Instant};
 
@@ -23,7 +23,7 @@ const RECENT: usize = 16;
 
 /// O_T_cam at a capture: the arm's state then, times the hand-eye transform.
 struct ArmPose {
-    state: crate::services::Receiver<RobotStateMsg>,
+    state: imagemanip_link::services::Receiver<RobotStateMsg>,
     recent: [Option<RobotStateMsg>; RECENT],
     next: usize,
     hand_eye: Matrix4<f64>,
@@ -32,7 +32,7 @@ struct ArmPose {
 }
 
 impl ArmPose {
-    fn new(state: crate::services::Receiver<RobotStateMsg>, hand_eye: Matrix4<f64>) -> Self {
+    fn new(state: imagemanip_link::services::Receiver<RobotStateMsg>, hand_eye: Matrix4<f64>) -> Self {
         Self { state, recent: [None; RECENT], next: 0, hand_eye, withholding: false }
     }
 
@@ -71,7 +71,7 @@ impl ArmPose {
 /// SIGTERM/SIGINT end the frame loop and the process with 0 (the runtime's own deadline
 /// and process watch stop the arm); a wait the signal interrupted is that, not an error.
 pub fn run(config: &Config) -> Result<(), String> {
-    crate::shutdown::until_signal("imagemanip-camera", || serve(config))
+    imagemanip_link::shutdown::until_signal("imagemanip-camera", || serve(config))
 }
 
 fn serve(config: &Config) -> Result<(), String> {
@@ -94,13 +94,13 @@ fn serve(config: &Config) -> Result<(), String> {
 fn from_sim(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration) -> Result<(), String> {
     let e = |x: LinkError| x.to_string();
     let mut device = links.frame_receiver_on(&SIM_FRAMES).map_err(e)?;
-    let mut out: Option<crate::services::FrameSender> = None;
+    let mut out: Option<imagemanip_link::services::FrameSender> = None;
     // The device's frame is copied once, into a buffer kept across frames.
     let mut px: Vec<u8> = Vec::new();
     let deadline = Duration::from_millis(config.camera.deadline_ms);
     let mut silence = Silence::default();
     loop {
-        if let Some(sig) = crate::shutdown::requested() {
+        if let Some(sig) = imagemanip_link::shutdown::requested() {
             eprintln!("imagemanip-camera: {sig}: stopping");
             return Ok(());
         }
@@ -152,13 +152,16 @@ fn from_folder(config: &Config, links: &Links, pose: &mut ArmPose, period: Durat
     if files.is_empty() {
         return Err(format!("{}: no PNG files", config.camera.folder.display()));
     }
-    let images: Vec<image::RgbImage> =
-        files.iter().map(|p| crate::images::load_rgb(p)).collect::<Result<_, _>>().map_err(|e| e.to_string())?;
+    let images: Vec<image::RgbImage> = files
+        .iter()
+        .map(|p| imagemanip_link::images::load_rgb(p))
+        .collect::<Result<_, _>>()
+        .map_err(|e| e.to_string())?;
     let max = images.iter().map(|i| i.as_raw().len()).max().unwrap_or(0);
     let mut tx = links.frame_sender(max).map_err(e)?;
     let mut next = Instant::now();
     for img in images.iter().cycle() {
-        if let Some(sig) = crate::shutdown::requested() {
+        if let Some(sig) = imagemanip_link::shutdown::requested() {
             eprintln!("imagemanip-camera: {sig}: stopping");
             return Ok(());
         }
@@ -191,7 +194,7 @@ fn from_v4l2(config: &Config, links: &Links, pose: &mut ArmPose, period: Duratio
     let mut last_frame = Instant::now();
     let mut silence = Silence::default();
     loop {
-        if let Some(sig) = crate::shutdown::requested() {
+        if let Some(sig) = imagemanip_link::shutdown::requested() {
             eprintln!("imagemanip-camera: {sig}: stopping");
             return Ok(());
         }
