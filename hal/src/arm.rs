@@ -32,10 +32,41 @@ pub enum ArmError {
     /// Our own controller refused to continue (a limit check, a stale state, ...).
     #[error("controller stopped the motion: {0}")]
     Controller(String),
+    /// The process supervising the motion ended it, for `0`.
+    #[error("motion ended: {0}")]
+    Aborted(Abort),
     #[error("arm backend: {0}")]
     Backend(String),
     #[error("the arm is in reflex mode; call automatic_error_recovery first")]
     NeedsRecovery,
+}
+
+/// Why the process around a motion (the arm process's watch) ended it.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Abort {
+    /// A HOLD goal: the robot holds where it is, ready for the next goal.
+    #[error("HOLD (goal {goal})")]
+    Hold { goal: u64 },
+    /// A STOP goal.
+    #[error("STOP (goal {goal})")]
+    Stop { goal: u64 },
+    /// The hand left the configured workspace (virtual walls; NaN is outside).
+    #[error("hand at {hand:.3?} left the workspace")]
+    LeftWorkspace { hand: [f64; 3] },
+    /// SIGTERM or SIGINT asked the process to end.
+    #[error("{signal}: shutting down")]
+    Shutdown { signal: &'static str },
+    #[error("runtime (pid {pid}) exited")]
+    RuntimeExited { pid: u32 },
+    #[error("runtime silent for {silent:?}")]
+    RuntimeSilent { silent: std::time::Duration },
+}
+
+impl Abort {
+    /// Only HOLD leaves the robot holding; every other reason is a safe stop.
+    pub fn holds(&self) -> bool {
+        matches!(self, Abort::Hold { .. })
+    }
 }
 
 /// Joint and Cartesian contact/collision thresholds (libfranka `setCollisionBehavior`,

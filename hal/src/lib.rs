@@ -23,7 +23,7 @@ pub mod model;
 pub mod scenarios;
 pub mod state;
 
-pub use arm::{Arm, ArmError, CollisionThresholds, Gripper, Torques};
+pub use arm::{Abort, Arm, ArmError, CollisionThresholds, Gripper, Torques};
 pub use camera::Camera;
 pub use model::kinematics::Frame;
 pub use model::{Panda, Vector7};

@@ -344,9 +344,9 @@ fn links() -> Vec<Report> {
         message("Heartbeat", Heartbeat { pid: 1, stamp_ns: now, ..Heartbeat::default() }, &|_| {}),
         message("Decision", Decision { rotation: goal.rotation, ..Decision::default() }, &|_| {}),
         message("TorqueCommand", TorqueCommand::default(), &|_| {}),
-        message("GripperCommand", GripperCommand { kind: GRIPPER_MOVE, ..GripperCommand::default() }, &|_| {}),
+        message("GripperCommand", GripperCommand::new(GripperAction::Move, 0, 0.0, 0.0), &|_| {}),
         message("GripperStatus", GripperStatus::default(), &|_| {}),
-        message("SimControl", SimControl { kind: SIM_RESET, task: 1, ..SimControl::default() }, &|_| {}),
+        message("SimControl", SimControl { task: 1, ..SimControl::new(SimCommand::Reset) }, &|_| {}),
         message("SimReport", SimReport::default(), &|_| {}),
     ]
 }

@@ -19,7 +19,34 @@ pub fn now_ns() -> u64 {
     t.tv_sec as u64 * 1_000_000_000 + t.tv_nsec as u64
 }
 
-pub const PIXEL_RGB8: u32 = 1;
+/// The wire code of an enum: `#[repr(u32)]`, and `TryFrom<u32>` refusing any other value,
+/// named as the field that carries it.
+macro_rules! wire_code {
+    ($(#[$m:meta])* $name:ident ($field:literal) { $($(#[$vm:meta])* $v:ident = $code:literal),* $(,)? }) => {
+        $(#[$m])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+        #[repr(u32)]
+        pub enum $name { $($(#[$vm])* $v = $code),* }
+
+        impl TryFrom<u32> for $name {
+            type Error = crate::received::Malformed;
+            fn try_from(code: u32) -> Result<Self, Self::Error> {
+                match code {
+                    $($code => Ok(Self::$v),)*
+                    _ => Err(crate::received::Malformed::Code { field: $field, value: code as u64 }),
+                }
+            }
+        }
+    };
+}
+
+wire_code!(
+    /// How a frame's pixels are stored (`FrameHeader::pixel_format`).
+    PixelFormat("pixel format") {
+        /// 3 bytes per pixel, R G B.
+        Rgb8 = 1,
+    }
+);
 
 /// The identity transform, column-major: a default pose that is a pose.
 pub const IDENTITY: [f64; 16] = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0];
@@ -49,7 +76,7 @@ impl Default for FrameHeader {
     fn default() -> Self {
         Self {
             layout: LAYOUT,
-            pixel_format: PIXEL_RGB8,
+            pixel_format: PixelFormat::Rgb8 as u32,
             sequence: 0,
             capture_ns: 0,
             width: 0,
@@ -100,27 +127,6 @@ impl Default for RobotStateMsg {
             _pad: 0,
         }
     }
-}
-
-/// The wire code of an enum: `#[repr(u32)]`, and `TryFrom<u32>` refusing any other value,
-/// named as the field that carries it.
-macro_rules! wire_code {
-    ($(#[$m:meta])* $name:ident ($field:literal) { $($(#[$vm:meta])* $v:ident = $code:literal),* $(,)? }) => {
-        $(#[$m])*
-        #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-        #[repr(u32)]
-        pub enum $name { $($(#[$vm])* $v = $code),* }
-
-        impl TryFrom<u32> for $name {
-            type Error = crate::received::Malformed;
-            fn try_from(code: u32) -> Result<Self, Self::Error> {
-                match code {
-                    $($code => Ok(Self::$v),)*
-                    _ => Err(crate::received::Malformed::Code { field: $field, value: code as u64 }),
-                }
-            }
-        }
-    };
 }
 
 /// `ArmGoal::primitive` and `SimControl::task` carry its wire code.
@@ -318,8 +324,15 @@ impl Default for TorqueCommand {
     }
 }
 
-pub const GRIPPER_MOVE: u32 = 1;
-pub const GRIPPER_GRASP: u32 = 2;
+wire_code!(
+    /// What a gripper command asks (`GripperCommand::kind`).
+    GripperAction("gripper command") {
+        /// Open or close to a width, no force.
+        Move = 1,
+        /// Close on the part with a force.
+        Grasp = 2,
+    }
+);
 
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("imagemanip/GripperCommand/2")]
@@ -330,6 +343,15 @@ pub struct GripperCommand {
     pub id: u64,
     pub width: f64,
     pub force: f64,
+}
+
+impl GripperCommand {
+    pub fn new(action: GripperAction, id: u64, width: f64, force: f64) -> Self {
+        Self { layout: LAYOUT, kind: action as u32, id, width, force }
+    }
+    pub fn action(&self) -> Result<GripperAction, crate::received::Malformed> {
+        GripperAction::try_from(self.kind)
+    }
 }
 
 impl Default for GripperCommand {
@@ -354,7 +376,13 @@ impl Default for GripperStatus {
     }
 }
 
-pub const SIM_RESET: u32 = 1;
+wire_code!(
+    /// What a simulator control asks (`SimControl::kind`).
+    SimCommand("control kind") {
+        /// Start episode `episode`: a new object of `category` for `task` from `seed`.
+        Reset = 1,
+    }
+);
 
 /// Simulator control (episodes), for the mock loop only; hardware has none.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
@@ -370,6 +398,15 @@ pub struct SimControl {
     pub task: u32,
     pub long_horizon: u32,
     pub _pad: u32,
+}
+
+impl SimControl {
+    pub fn new(command: SimCommand) -> Self {
+        Self { kind: command as u32, ..Self::default() }
+    }
+    pub fn command(&self) -> Result<SimCommand, crate::received::Malformed> {
+        SimCommand::try_from(self.kind)
+    }
 }
 
 impl Default for SimControl {

@@ -153,7 +153,7 @@ impl Checked for TorqueCommand {
 impl Checked for GripperCommand {
     fn check(&self) -> Result<(), Malformed> {
         layout(self.layout)?;
-        code("gripper command", self.kind, GRIPPER_MOVE..=GRIPPER_GRASP)?;
+        self.action()?;
         finite("width and force", &[self.width, self.force])
     }
 }
@@ -169,7 +169,7 @@ impl Checked for GripperStatus {
 impl Checked for SimControl {
     fn check(&self) -> Result<(), Malformed> {
         layout(self.layout)?;
-        code("control kind", self.kind, SIM_RESET..=SIM_RESET)?;
+        self.command()?;
         primitive("task", self.task)?;
         code("long_horizon", self.long_horizon, 0..=1)
     }
@@ -190,7 +190,7 @@ impl FrameHeader {
     /// time not in the future, a finite rigid camera pose.
     pub fn check(&self, len: usize) -> Result<(), Malformed> {
         layout(self.layout)?;
-        code("pixel format", self.pixel_format, PIXEL_RGB8..=PIXEL_RGB8)?;
+        PixelFormat::try_from(self.pixel_format)?;
         let size = Malformed::Size { len, width: self.width, height: self.height, stride: self.stride };
         let (w, h, stride) = (self.width as usize, self.height as usize, self.stride as usize);
         if w == 0 || h == 0 || self.width.max(self.height) > MAX_FRAME_SIDE || stride < 3 * w {

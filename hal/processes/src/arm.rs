@@ -14,7 +14,7 @@ use crate::sim_hw::{link_arm, LinkArm, LinkGripper};
 use imagemanip_fci::realtime::{RealtimeConfig, RealtimePolicy};
 use imagemanip_fci::{FciArm, FciGripper, Setup};
 use imagemanip_hal::arm::Gripper;
-use imagemanip_hal::arm::{Arm, ArmError, CollisionThresholds, Torques};
+use imagemanip_hal::arm::{Abort, Arm, ArmError, CollisionThresholds, Torques};
 use imagemanip_hal::executor::{Action, ExecConfig, ExecError, Executor, Primitive};
 use imagemanip_hal::model::kinematics::from_column_major;
 use imagemanip_hal::state::RobotState;
@@ -97,13 +97,6 @@ fn action_of(g: &ArmGoal) -> Action {
         primitive: Primitive::try_from(g.primitive).unwrap_or(Primitive::Pull),
         long: g.long_horizon != 0,
     }
-}
-
-/// Why a motion was ended from outside.
-#[derive(Clone, Debug, PartialEq)]
-enum Abort {
-    Hold(String),
-    Stop(String),
 }
 
 /// A motion goal older than this is refused: the world it was computed for has moved on.
@@ -199,10 +192,10 @@ impl Watch<'_> {
         let hand = [s.O_T_EE[12], s.O_T_EE[13], s.O_T_EE[14]];
         let (min, max) = &self.workspace;
         if self.abort.is_none() && !(0..3).all(|i| hand[i] >= min[i] && hand[i] <= max[i]) {
-            self.abort = Some(Abort::Stop(format!("hand at {hand:.3?} left the workspace")));
+            self.abort = Some(Abort::LeftWorkspace { hand });
         }
         if let (None, Some(sig)) = (&self.abort, imagemanip_link::shutdown::requested()) {
-            self.abort = Some(Abort::Stop(format!("{sig}: shutting down")));
+            self.abort = Some(Abort::Shutdown { signal: sig });
         }
         // Every 5 ms: an abort takes effect within a few ticks, the loop stays cheap.
         if self.tick % 5 != 0 || self.abort.is_some() {
@@ -211,14 +204,14 @@ impl Watch<'_> {
         self.runtime.beat(self.heartbeat, self.runtime_deadline);
         let silent = self.runtime.last_beat.elapsed();
         if let Some(pid) = self.runtime.died() {
-            self.abort = Some(Abort::Stop(format!("runtime (pid {pid}) exited")));
+            self.abort = Some(Abort::RuntimeExited { pid });
         } else if silent > self.runtime_deadline {
-            self.abort = Some(Abort::Stop(format!("runtime silent for {silent:?}")));
+            self.abort = Some(Abort::RuntimeSilent { silent });
         }
         while let Ok(Some(g)) = self.goals.next() {
             match g.goal_kind() {
-                Ok(GoalKind::Hold) => self.abort = Some(Abort::Hold(format!("HOLD (goal {})", g.id))),
-                Ok(GoalKind::Stop) => self.abort = Some(Abort::Stop(format!("STOP (goal {})", g.id))),
+                Ok(GoalKind::Hold) => self.abort = Some(Abort::Hold { goal: g.id }),
+                Ok(GoalKind::Stop) => self.abort = Some(Abort::Stop { goal: g.id }),
                 // One motion at a time: another is answered, not dropped.
                 _ => send_status(
                     self.status_tx,
@@ -254,7 +247,7 @@ impl<B: Backend> Arm for Supervised<'_, B> {
     }
     fn control_torques(&mut self, callback: &mut dyn FnMut(&RobotState, Duration) -> Torques) -> Result<(), ArmError> {
         if let Some(a) = &self.watch.abort {
-            return Err(ArmError::Controller(format!("{a:?}")));
+            return Err(ArmError::Aborted(a.clone()));
         }
         let watch = &mut self.watch;
         self.arm.control_torques(&mut |s, dt| {
@@ -265,7 +258,7 @@ impl<B: Backend> Arm for Supervised<'_, B> {
             callback(s, dt)
         })?;
         match &self.watch.abort {
-            Some(a) => Err(ArmError::Controller(format!("{a:?}"))),
+            Some(a) => Err(ArmError::Aborted(a.clone())),
             None => Ok(()),
         }
     }
@@ -567,16 +560,19 @@ impl<B: Backend, G: Gripper> ArmProcess<'_, B, G> {
             },
             _ => self.executor.execute(&mut sup, &mut self.gripper, &action_of(g)).map(|o| (o.contact, o.moved)),
         };
-        let abort = sup.watch.abort.clone();
+        // The executor returns its first error, so an abort comes back as the motion's
+        // result; the watch's own record covers an executor that would swallow it.
+        let abort = match &result {
+            Err(ExecError::Arm(ArmError::Aborted(a))) => Some(a.clone()),
+            _ => sup.watch.abort.clone(),
+        };
         if self.runtime.last_beat.elapsed() > self.deadline || self.runtime.died().is_some() {
             self.runtime_alive = false; // the safe stop below is the one for this silence
             self.runtime.lost();
         }
         match (result, abort) {
-            (_, Some(Abort::Hold(why))) => {
-                self.status(GoalStatus::Holding, g.id, &format!("motion ended: {why}"), &|_| {})
-            }
-            (_, Some(Abort::Stop(why))) => self.safe_stop(g.id, &format!("motion ended: {why}")),
+            (_, Some(a)) if a.holds() => self.status(GoalStatus::Holding, g.id, &format!("motion ended: {a}"), &|_| {}),
+            (_, Some(a)) => self.safe_stop(g.id, &format!("motion ended: {a}")),
             (Ok((contact, moved)), None) => self.status(GoalStatus::Done, g.id, "", &|s| {
                 s.contact = contact as u32;
                 s.moved = moved;

@@ -6,7 +6,7 @@
 //! converted into the loaned frame in place; `v4l2.rs`).
 
 use imagemanip_link::config::{CameraBackend, Config};
-use imagemanip_link::messages::{now_ns, RobotStateMsg, PIXEL_RGB8};
+use imagemanip_link::messages::{now_ns, PixelFormat, RobotStateMsg};
 use imagemanip_link::services::{SIM_FRAMES, STATE};
 use imagemanip_link::{LinkError, Links, Wait};
 use nalgebra::Matrix4;
@@ -131,7 +131,7 @@ fn from_sim(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration
             hd.width = h.width;
             hd.height = h.height;
             hd.stride = h.stride;
-            hd.pixel_format = PIXEL_RGB8;
+            hd.pixel_format = PixelFormat::Rgb8 as u32;
             hd.capture_ns = h.capture_ns;
             hd.intrinsics = h.intrinsics;
             hd.o_t_cam = o_t_cam;

@@ -9,9 +9,7 @@ use imagemanip_hal::firmware::{Firmware, Plant, SimulatedArm};
 use imagemanip_hal::model::params::{GRIPPER_MAX_WIDTH, N};
 use imagemanip_hal::state::{Errors, RobotState};
 use imagemanip_link::convert::from_msg;
-use imagemanip_link::messages::{
-    GripperCommand, GripperStatus, RobotStateMsg, TorqueCommand, GRIPPER_GRASP, GRIPPER_MOVE,
-};
+use imagemanip_link::messages::{GripperAction, GripperCommand, GripperStatus, RobotStateMsg, TorqueCommand};
 use imagemanip_link::services::{Receiver, Sender, SIM_COMMAND, SIM_GRIPPER, SIM_GRIPPER_STATUS, SIM_STATE};
 use imagemanip_link::{LinkError, Links, Wait};
 use std::time::{Duration, Instant};
@@ -164,11 +162,11 @@ impl LinkGripper {
         })
     }
 
-    fn request(&mut self, kind: u32, width: f64, force: f64) -> Result<GripperStatus, GripperError> {
+    fn request(&mut self, action: GripperAction, width: f64, force: f64) -> Result<GripperStatus, GripperError> {
         self.id += 1;
         let id = self.id;
         self.command
-            .send(GripperCommand { kind, id, width, force, ..GripperCommand::default() })
+            .send(GripperCommand::new(action, id, width, force))
             .map_err(|e| GripperError::Backend(e.to_string()))?;
         let t = Instant::now();
         while t.elapsed() < Duration::from_secs(5) {
@@ -188,11 +186,11 @@ impl LinkGripper {
 impl Gripper for LinkGripper {
     fn move_to(&mut self, width: f64, _speed: f64) -> Result<(), GripperError> {
         imagemanip_hal::arm::check_width(width)?;
-        self.request(GRIPPER_MOVE, width, 20.0).map(|_| ())
+        self.request(GripperAction::Move, width, 20.0).map(|_| ())
     }
     fn grasp(&mut self, width: f64, _speed: f64, force: f64, epsilon: f64) -> Result<bool, GripperError> {
         imagemanip_hal::arm::check_grasp(width, force)?;
-        let s = self.request(GRIPPER_GRASP, width, force)?;
+        let s = self.request(GripperAction::Grasp, width, force)?;
         Ok(s.held != 0 && (s.width - width).abs() <= epsilon)
     }
     fn width(&mut self) -> Result<f64, GripperError> {

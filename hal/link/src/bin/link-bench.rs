@@ -10,7 +10,7 @@
 //! state <= 0.2 ms) and exits 1 when one fails.
 
 use clap::Parser;
-use imagemanip_link::messages::{now_ns, RobotStateMsg, PIXEL_RGB8};
+use imagemanip_link::messages::{now_ns, PixelFormat, RobotStateMsg};
 use imagemanip_link::services::{FRAMES, STATE};
 use imagemanip_link::{Links, Wait};
 use std::io::{BufRead, BufReader};
@@ -191,7 +191,7 @@ fn run_stream(stream: &str, seconds: f64) -> Result<serde_json::Value, String> {
                     // The driver writes the frame in place: a pattern the receiver checks.
                     px.fill((seq % 251) as u8);
                     *hd = imagemanip_link::messages::FrameHeader {
-                        pixel_format: PIXEL_RGB8,
+                        pixel_format: PixelFormat::Rgb8 as u32,
                         width: w,
                         height: h,
                         stride: w * 3,

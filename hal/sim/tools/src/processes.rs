@@ -2,7 +2,7 @@
 //! fault tests: the same binaries as on the robot (`imagemanip-arm`,
 //! `imagemanip-camera`, `imagemanip run`) plus `imagemanip-sim serve` as the hardware.
 
-use imagemanip_link::messages::{SimControl, SimReport, LAYOUT, SIM_RESET};
+use imagemanip_link::messages::{SimCommand, SimControl, SimReport};
 use imagemanip_link::services::{Receiver, Sender, SIM_CONTROL, SIM_REPORT};
 use imagemanip_link::{Links, Wait};
 use std::path::{Path, PathBuf};
@@ -116,14 +116,12 @@ impl SimHandle {
     ) -> Result<SimReport, String> {
         self.control
             .send(SimControl {
-                layout: LAYOUT,
-                kind: SIM_RESET,
                 episode,
                 seed,
                 category,
                 task,
                 long_horizon: long as u32,
-                _pad: 0,
+                ..SimControl::new(SimCommand::Reset)
             })
             .map_err(|e| e.to_string())?;
         self.wait_for(Duration::from_secs(20), |r| r.episode == episode)

@@ -91,9 +91,10 @@ impl LinkHardware {
         let e = |x: imagemanip_link::LinkError| x.to_string();
         while let Some(g) = self.grip_rx.next().map_err(e)? {
             let mut w = ep.world.borrow_mut();
-            let held = match g.kind {
-                GRIPPER_GRASP => w.grasp(g.force),
-                _ => {
+            // Checked on receipt: a command of another kind never arrives.
+            let held = match g.action() {
+                Ok(GripperAction::Grasp) => w.grasp(g.force),
+                Ok(GripperAction::Move) | Err(_) => {
                     w.move_fingers(g.width, g.force);
                     false
                 }
@@ -201,7 +202,7 @@ pub fn serve(prefix: &str, image: u32, frame_hz: f64, fci: Option<FciOptions>) -
     );
     loop {
         while let Some(c) = ctl_rx.next().map_err(e)? {
-            if c.kind == SIM_RESET {
+            if c.command() == Ok(SimCommand::Reset) {
                 match spec_of(&c, image).and_then(|s| Episode::new(s).map_err(|x| x.to_string())) {
                     Ok(new) => {
                         ep = new;
