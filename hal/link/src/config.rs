@@ -42,7 +42,7 @@ pub struct CameraConfig {
     pub height: u32,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum ArmBackend {
     /// The simulator's arm and hand over the links (`imagemanip-sim serve`).
@@ -139,6 +139,8 @@ pub enum ConfigError {
     Parse { file: String, what: String },
     #[error("{file}: {key}: {what}")]
     Invalid { file: String, key: &'static str, what: String },
+    #[error("--prefix {0}")]
+    Prefix(#[from] PrefixError),
 }
 
 impl Config {
@@ -235,6 +237,16 @@ impl Config {
         Ok(self)
     }
 
+    /// `--backend`: the fci backend needs a robot address.
+    pub fn with_backend(mut self, backend: ArmBackend) -> Result<Self, ConfigError> {
+        self.arm.backend = backend;
+        if backend == ArmBackend::Fci && self.arm.robot.trim().is_empty() {
+            let what = "empty: --backend fci needs --robot HOST or arm.robot in the config".into();
+            return Err(ConfigError::Invalid { file: "--backend".into(), key: "arm.robot", what });
+        }
+        Ok(self)
+    }
+
     /// A relative path of the config: against the working directory, else against the
     /// folders above the running binary (so that a checkout's bundled default works
     /// from any folder in it).
@@ -312,19 +324,21 @@ fn check_fci(f: &FciConfig) -> Result<(), (&'static str, String)> {
 /// A deployed process's main: load the config (`--config`, else the bundled default),
 /// apply `--prefix`, run, and turn an error into a message naming the process and a
 /// non-zero exit.
-pub fn process_main(
+pub fn process_main<E: Into<Box<dyn std::error::Error>>>(
     name: &str,
     config: Option<&Path>,
     prefix: Option<String>,
-    run: impl FnOnce(&Config) -> Result<(), String>,
+    run: impl FnOnce(&Config) -> Result<(), E>,
 ) -> std::process::ExitCode {
-    let r = Config::load(config).map_err(|e| e.to_string()).and_then(|mut c| {
+    let r = || -> Result<(), Box<dyn std::error::Error>> {
+        let mut c = Config::load(config)?;
         if let Some(p) = prefix {
-            check_prefix(&p).map_err(|e| format!("--prefix {e}"))?;
+            check_prefix(&p).map_err(ConfigError::Prefix)?;
             c.prefix = p;
         }
-        run(&c)
-    });
+        run(&c).map_err(Into::into)
+    };
+    let r = r();
     match r {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

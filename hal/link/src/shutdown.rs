@@ -33,7 +33,7 @@ pub fn requested() -> Option<&'static str> {
 /// Run a process's loop with the handler installed. An error once a signal asked the
 /// process to end is how the loop ended (a wait the signal interrupted, a peer that
 /// stopped): said on stderr under `name`, and the process ends well.
-pub fn until_signal(name: &str, run: impl FnOnce() -> Result<(), String>) -> Result<(), String> {
+pub fn until_signal<E: std::fmt::Display>(name: &str, run: impl FnOnce() -> Result<(), E>) -> Result<(), E> {
     install();
     match run() {
         Err(e) if requested().is_some() => {

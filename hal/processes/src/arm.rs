@@ -10,9 +10,9 @@
 //! (brakes), and says why and how long each took. The arm is never left without a
 //! controller: either a control loop runs, the robot holds, or the brakes are on.
 
-use crate::sim_hw::{link_arm, LinkArm, LinkGripper};
+use crate::sim_hw::{link_arm, LinkArm, LinkGripper, SimLost};
 use imagemanip_fci::realtime::{RealtimeConfig, RealtimePolicy};
-use imagemanip_fci::{FciArm, FciGripper, Setup};
+use imagemanip_fci::{FciArm, FciError, FciGripper, Setup};
 use imagemanip_hal::arm::Gripper;
 use imagemanip_hal::arm::{Abort, Arm, ArmError, CollisionThresholds, Torques};
 use imagemanip_hal::executor::{Action, ExecConfig, ExecError, Executor, Primitive};
@@ -31,19 +31,45 @@ const SAFE_STOP_HOLD: Duration = Duration::from_millis(40);
 /// At rest: every joint slower than this (rad/s).
 const AT_REST: f64 = 0.02;
 
+/// The robot gone: its link ended or its states stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum RobotLost {
+    #[error(transparent)]
+    Fci(#[from] FciError),
+    #[error(transparent)]
+    Sim(#[from] SimLost),
+}
+
+/// What ends the arm process.
+#[derive(Debug, thiserror::Error)]
+pub enum ArmProcessError {
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    #[error("robot {robot}: {source}")]
+    Robot {
+        robot: String,
+        #[source]
+        source: FciError,
+    },
+    #[error("robot lost: {0}")]
+    Lost(#[from] RobotLost),
+    #[error("camera.hand_eye is not a rigid transform")]
+    HandEye,
+}
+
 /// The arm process's backend: the HAL's `Arm`, plus the newest state without waiting
 /// (between motions the process republishes it at 1 kHz).
 pub trait Backend: Arm {
     /// Take the states that have arrived; an error means the robot is gone.
-    fn refresh(&mut self) -> Result<(), String>;
+    fn refresh(&mut self) -> Result<(), RobotLost>;
     fn state(&self) -> RobotState;
     /// When `state` was measured (`now_ns`'s clock): published states carry their age.
     fn measured_ns(&self) -> u64;
 }
 
 impl Backend for LinkArm {
-    fn refresh(&mut self) -> Result<(), String> {
-        self.plant.refresh()
+    fn refresh(&mut self) -> Result<(), RobotLost> {
+        Ok(self.plant.refresh()?)
     }
     fn state(&self) -> RobotState {
         LinkArm::state(self)
@@ -54,8 +80,8 @@ impl Backend for LinkArm {
 }
 
 impl Backend for FciArm {
-    fn refresh(&mut self) -> Result<(), String> {
-        self.poll().map_err(|e| e.to_string())
+    fn refresh(&mut self) -> Result<(), RobotLost> {
+        Ok(self.poll()?)
     }
     fn state(&self) -> RobotState {
         FciArm::state(self)
@@ -242,7 +268,7 @@ struct Supervised<'a, B: Backend> {
 
 impl<B: Backend> Arm for Supervised<'_, B> {
     fn read_once(&mut self) -> Result<RobotState, ArmError> {
-        self.arm.refresh().map_err(ArmError::Backend)?;
+        self.arm.refresh().map_err(|e| ArmError::Backend(e.to_string()))?;
         Ok(self.arm.state())
     }
     fn control_torques(&mut self, callback: &mut dyn FnMut(&RobotState, Duration) -> Torques) -> Result<(), ArmError> {
@@ -312,13 +338,12 @@ fn safe_stop<B: Backend>(
     );
 }
 
-pub fn run(config: &Config) -> Result<(), String> {
+pub fn run(config: &Config) -> Result<(), ArmProcessError> {
     imagemanip_link::shutdown::install();
-    let e = |x: LinkError| x.to_string();
     for w in imagemanip_link::config::realtime(config.arm.cpu, config.arm.priority) {
         eprintln!("imagemanip-arm: warning: {w}");
     }
-    let links = Links::new(&config.prefix, "arm").map_err(e)?;
+    let links = Links::new(&config.prefix, "arm")?;
     let f = &config.arm.fci;
     match config.arm.backend {
         ArmBackend::Sim => {
@@ -326,18 +351,19 @@ pub fn run(config: &Config) -> Result<(), String> {
                 joint_torque: f.upper_torque_thresholds,
                 cartesian_force: f.upper_force_thresholds,
             };
-            let mut arm = link_arm(&links, thresholds).map_err(e)?;
+            let mut arm = link_arm(&links, thresholds)?;
             // The robot's 1 kHz: the loop is paced to wall-clock time (the simulator steps in lock-step).
             arm.firmware.realtime = true;
             // This arm's firmware is ours: the workspace is its virtual walls too.
             arm.firmware.walls = Some((config.arm.workspace_min, config.arm.workspace_max));
-            let gripper = LinkGripper::connect(&links).map_err(e)?;
+            let gripper = LinkGripper::connect(&links)?;
             serve(config, &links, arm, gripper)
         }
         ArmBackend::Fci => {
             let robot = &config.arm.robot;
-            let mut arm = FciArm::connect(robot).map_err(|x| format!("robot {robot}: {x}"))?;
-            arm.apply(&fci_setup(f)).map_err(|x| format!("robot {robot}: {x}"))?;
+            let at = |source| ArmProcessError::Robot { robot: robot.clone(), source };
+            let mut arm = FciArm::connect(robot).map_err(at)?;
+            arm.apply(&fci_setup(f)).map_err(at)?;
             arm.realtime = RealtimeConfig {
                 policy: match config.arm.realtime {
                     Realtime::Enforce => RealtimePolicy::Enforce,
@@ -345,7 +371,7 @@ pub fn run(config: &Config) -> Result<(), String> {
                 },
                 cpu: usize::try_from(config.arm.cpu).ok(),
             };
-            let gripper = FciGripper::connect(robot).map_err(|x| format!("robot {robot}: {x}"))?;
+            let gripper = FciGripper::connect(robot).map_err(at)?;
             eprintln!(
                 "imagemanip-arm: FCI robot {robot}: protocol {}, hand protocol {}",
                 arm.server_version(),
@@ -415,21 +441,20 @@ struct ArmProcess<'a, B: Backend, G: Gripper> {
 }
 
 /// The process's loop on its backend: idle publishing, goals validated and executed.
-fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, arm: B, gripper: G) -> Result<(), String> {
-    let e = |x: LinkError| x.to_string();
+fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, arm: B, gripper: G) -> Result<(), ArmProcessError> {
     // Config::parse checked it is rigid.
     let mut hand_eye = [0.0; 16];
     hand_eye.copy_from_slice(Matrix4::from_row_slice(&config.camera.hand_eye).as_slice());
-    let hand_eye = from_column_major(&hand_eye).ok_or("camera.hand_eye is not a rigid transform")?;
+    let hand_eye = from_column_major(&hand_eye).ok_or(ArmProcessError::HandEye)?;
     let deadline = Duration::from_millis(config.arm.runtime_deadline_ms);
     let mut p = ArmProcess {
         config,
         arm,
         gripper,
-        state_tx: links.sender::<RobotStateMsg>(&STATE).map_err(e)?,
-        status_tx: links.sender::<ArmStatus>(&STATUS).map_err(e)?,
-        goals: links.receiver::<ArmGoal>(&GOALS).map_err(e)?,
-        heartbeat: links.receiver::<Heartbeat>(&HEARTBEAT).map_err(e)?,
+        state_tx: links.sender::<RobotStateMsg>(&STATE)?,
+        status_tx: links.sender::<ArmStatus>(&STATUS)?,
+        goals: links.receiver::<ArmGoal>(&GOALS)?,
+        heartbeat: links.receiver::<Heartbeat>(&HEARTBEAT)?,
         executor: Executor::new(ExecConfig::default()),
         hand_eye,
         deadline,
@@ -446,7 +471,7 @@ fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, arm: B, gripper
             return Ok(());
         }
         p.idle_tick()?;
-        let next = p.goals.next().map_err(e)?;
+        let next = p.goals.next()?;
         if let Some((bad, why)) = p.goals.rejected() {
             p.status(GoalStatus::Refused, bad.id, &format!("malformed goal dropped: {why}"), &|_| {});
         }
@@ -481,17 +506,17 @@ impl<B: Backend, G: Gripper> ArmProcess<'_, B, G> {
 
     /// Between motions: the robot holds; its state published at 1 kHz; the served
     /// runtime watched (gone: a safe stop). A lost robot ends the process.
-    fn idle_tick(&mut self) -> Result<(), String> {
+    fn idle_tick(&mut self) -> Result<(), ArmProcessError> {
         if let Err(why) = self.arm.refresh() {
             let _ = self.arm.stop();
             self.status(GoalStatus::Stopped, 0, &format!("robot lost: {why}"), &|_| {});
             // A status goes with its publisher: give subscribers polling at 20 Hz or
             // faster the time to take it.
             std::thread::sleep(Duration::from_millis(100));
-            return Err(format!("robot lost: {why}"));
+            return Err(why.into());
         }
         self.seq += 1;
-        self.state_tx.send(to_msg(&self.arm.state(), self.seq, self.arm.measured_ns())).map_err(|e| e.to_string())?;
+        self.state_tx.send(to_msg(&self.arm.state(), self.seq, self.arm.measured_ns()))?;
         if self.runtime.beat(&mut self.heartbeat, self.deadline) && !self.runtime_alive {
             self.runtime_alive = true;
             self.status(GoalStatus::Holding, 0, "runtime connected", &|_| {});

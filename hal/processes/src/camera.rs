@@ -6,11 +6,32 @@
 //! converted into the loaned frame in place; `v4l2.rs`).
 
 use imagemanip_link::config::{CameraBackend, Config};
+use imagemanip_link::images::ImageFileError;
 use imagemanip_link::messages::{now_ns, PixelFormat, RobotStateMsg};
 use imagemanip_link::services::{SIM_FRAMES, STATE};
 use imagemanip_link::{LinkError, Links, Wait};
 use nalgebra::Matrix4;
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
+
+/// What ends the camera process.
+#[derive(Debug, thiserror::Error)]
+pub enum CameraProcessError {
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    #[error(transparent)]
+    Device(#[from] crate::v4l2::V4l2Error),
+    #[error("camera.folder {}: {source}", .folder.display())]
+    Folder {
+        folder: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("camera.folder {}: no PNG files", .0.display())]
+    NoImages(PathBuf),
+    #[error(transparent)]
+    Image(#[from] ImageFileError),
+}
 
 /// A state measured this long before (or after) a capture does not give its pose: the
 /// arm publishes at 1 kHz, so this means the arm process or its robot stalled. The
@@ -70,17 +91,14 @@ impl ArmPose {
 
 /// SIGTERM/SIGINT end the frame loop and the process with 0 (the runtime's own deadline
 /// and process watch stop the arm); a wait the signal interrupted is that, not an error.
-pub fn run(config: &Config) -> Result<(), String> {
+pub fn run(config: &Config) -> Result<(), CameraProcessError> {
     imagemanip_link::shutdown::until_signal("imagemanip-camera", || serve(config))
 }
 
-fn serve(config: &Config) -> Result<(), String> {
-    let e = |x: LinkError| x.to_string();
-    let links = Links::new(&config.prefix, "camera").map_err(e)?;
-    let mut pose = ArmPose::new(
-        links.receiver::<RobotStateMsg>(&STATE).map_err(e)?,
-        Matrix4::from_row_slice(&config.camera.hand_eye),
-    );
+fn serve(config: &Config) -> Result<(), CameraProcessError> {
+    let links = Links::new(&config.prefix, "camera")?;
+    let mut pose =
+        ArmPose::new(links.receiver::<RobotStateMsg>(&STATE)?, Matrix4::from_row_slice(&config.camera.hand_eye));
     let period = Duration::from_secs_f64(1.0 / config.camera.rate_hz);
     eprintln!("imagemanip-camera: prefix {}, backend {:?}", config.prefix, config.camera.backend);
     match config.camera.backend {
@@ -91,9 +109,8 @@ fn serve(config: &Config) -> Result<(), String> {
 }
 
 /// The simulator's camera device (`sim/camera/frames`), each frame copied once.
-fn from_sim(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration) -> Result<(), String> {
-    let e = |x: LinkError| x.to_string();
-    let mut device = links.frame_receiver_on(&SIM_FRAMES).map_err(e)?;
+fn from_sim(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration) -> Result<(), CameraProcessError> {
+    let mut device = links.frame_receiver_on(&SIM_FRAMES)?;
     let mut out: Option<imagemanip_link::services::FrameSender> = None;
     // The device's frame is copied once, into a buffer kept across frames.
     let mut px: Vec<u8> = Vec::new();
@@ -104,13 +121,11 @@ fn from_sim(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration
             eprintln!("imagemanip-camera: {sig}: stopping");
             return Ok(());
         }
-        let frame = device
-            .wait_with(period * 2, deadline, |h, src| {
-                px.clear();
-                px.extend_from_slice(src);
-                *h
-            })
-            .map_err(e)?;
+        let frame = device.wait_with(period * 2, deadline, |h, src| {
+            px.clear();
+            px.extend_from_slice(src);
+            *h
+        })?;
         let h = match frame {
             Wait::Message(h) => h,
             Wait::Nothing => continue,
@@ -121,10 +136,10 @@ fn from_sim(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration
             }
         };
         silence.frame();
-        let Some(o_t_cam) = pose.at(h.capture_ns).map_err(e)? else { continue };
+        let Some(o_t_cam) = pose.at(h.capture_ns)? else { continue };
         let tx = match &mut out {
             Some(tx) => tx,
-            None => out.insert(links.frame_sender(px.len()).map_err(e)?),
+            None => out.insert(links.frame_sender(px.len())?),
         };
         tx.send_with(px.len(), |hd, dst| {
             dst.copy_from_slice(&px);
@@ -135,30 +150,25 @@ fn from_sim(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration
             hd.capture_ns = h.capture_ns;
             hd.intrinsics = h.intrinsics;
             hd.o_t_cam = o_t_cam;
-        })
-        .map_err(e)?;
+        })?;
     }
 }
 
 /// PNG files in name order, looped at the configured rate.
-fn from_folder(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration) -> Result<(), String> {
-    let e = |x: LinkError| x.to_string();
+fn from_folder(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration) -> Result<(), CameraProcessError> {
     let mut files: Vec<_> = std::fs::read_dir(&config.camera.folder)
-        .map_err(|x| format!("{}: {x}", config.camera.folder.display()))?
+        .map_err(|source| CameraProcessError::Folder { folder: config.camera.folder.clone(), source })?
         .filter_map(|d| d.ok().map(|d| d.path()))
         .filter(|p| p.extension().is_some_and(|x| x.eq_ignore_ascii_case("png")))
         .collect();
     files.sort();
     if files.is_empty() {
-        return Err(format!("{}: no PNG files", config.camera.folder.display()));
+        return Err(CameraProcessError::NoImages(config.camera.folder.clone()));
     }
-    let images: Vec<image::RgbImage> = files
-        .iter()
-        .map(|p| imagemanip_link::images::load_rgb(p))
-        .collect::<Result<_, _>>()
-        .map_err(|e| e.to_string())?;
+    let images: Vec<image::RgbImage> =
+        files.iter().map(|p| imagemanip_link::images::load_rgb(p)).collect::<Result<_, _>>()?;
     let max = images.iter().map(|i| i.as_raw().len()).max().unwrap_or(0);
-    let mut tx = links.frame_sender(max).map_err(e)?;
+    let mut tx = links.frame_sender(max)?;
     let mut next = Instant::now();
     for img in images.iter().cycle() {
         if let Some(sig) = imagemanip_link::shutdown::requested() {
@@ -168,7 +178,7 @@ fn from_folder(config: &Config, links: &Links, pose: &mut ArmPose, period: Durat
         next += period;
         std::thread::sleep(next.saturating_duration_since(Instant::now()));
         let capture_ns = now_ns();
-        let Some(o_t_cam) = pose.at(capture_ns).map_err(e)? else { continue };
+        let Some(o_t_cam) = pose.at(capture_ns)? else { continue };
         tx.send_with(img.as_raw().len(), |hd, dst| {
             dst.copy_from_slice(img.as_raw());
             hd.width = img.width();
@@ -177,19 +187,17 @@ fn from_folder(config: &Config, links: &Links, pose: &mut ArmPose, period: Durat
             hd.capture_ns = capture_ns;
             hd.intrinsics = config.camera.intrinsics;
             hd.o_t_cam = o_t_cam;
-        })
-        .map_err(e)?;
+        })?;
     }
     Ok(())
 }
 
 /// A V4L2 device, converted into the loaned frame in place.
-fn from_v4l2(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration) -> Result<(), String> {
-    let e = |x: LinkError| x.to_string();
+fn from_v4l2(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration) -> Result<(), CameraProcessError> {
     let (w, h) = (config.camera.width, config.camera.height);
     let mut cam = crate::v4l2::V4l2Camera::open(&config.camera.device, w, h)?;
     eprintln!("imagemanip-camera: {} streaming {w}x{h} {:?}", config.camera.device.display(), cam.layout);
-    let mut tx = links.frame_sender((w * h * 3) as usize).map_err(e)?;
+    let mut tx = links.frame_sender((w * h * 3) as usize)?;
     let deadline = Duration::from_millis(config.camera.deadline_ms);
     let mut last_frame = Instant::now();
     let mut silence = Silence::default();
@@ -200,37 +208,35 @@ fn from_v4l2(config: &Config, links: &Links, pose: &mut ArmPose, period: Duratio
         }
         let mut failed = None;
         let mut pose_error = None;
-        let sent = tx
-            .send_if((w * h * 3) as usize, |hd, dst| match cam.next_into(period * 2, dst) {
-                Ok(got) => {
-                    hd.width = w;
-                    hd.height = h;
-                    hd.stride = 3 * w;
-                    hd.capture_ns = now_ns();
-                    hd.intrinsics = config.camera.intrinsics;
-                    match pose.at(hd.capture_ns) {
-                        Ok(Some(o_t_cam)) => hd.o_t_cam = o_t_cam,
-                        Ok(None) => return false,
-                        Err(x) => {
-                            pose_error = Some(x);
-                            return false;
-                        }
+        let sent = tx.send_if((w * h * 3) as usize, |hd, dst| match cam.next_into(period * 2, dst) {
+            Ok(got) => {
+                hd.width = w;
+                hd.height = h;
+                hd.stride = 3 * w;
+                hd.capture_ns = now_ns();
+                hd.intrinsics = config.camera.intrinsics;
+                match pose.at(hd.capture_ns) {
+                    Ok(Some(o_t_cam)) => hd.o_t_cam = o_t_cam,
+                    Ok(None) => return false,
+                    Err(x) => {
+                        pose_error = Some(x);
+                        return false;
                     }
-                    got
                 }
-                Err(why) => {
-                    failed = Some(why);
-                    false
-                }
-            })
-            .map_err(e)?;
+                got
+            }
+            Err(why) => {
+                failed = Some(why);
+                false
+            }
+        })?;
         if let Some(x) = pose_error {
-            return Err(e(x));
+            return Err(x.into());
         }
         if let Some(why) = failed {
             // A device that errors is gone: exit, so that a supervisor restarts us
             // and the subscribers' deadlines fire meanwhile.
-            return Err(why);
+            return Err(why.into());
         }
         if sent.is_some() {
             last_frame = Instant::now();

@@ -21,6 +21,16 @@ const TICK_TIMEOUT: Duration = Duration::from_millis(20);
 /// (libfranka's UDP receive timeout).
 const IDLE_STATE_TIMEOUT: Duration = Duration::from_secs(1);
 
+/// The simulator gone, as the arm process sees it between control loops.
+#[derive(Debug, thiserror::Error)]
+pub enum SimLost {
+    #[error(transparent)]
+    Link(#[from] LinkError),
+    /// `dropped` says what malformed states were dropped meanwhile, if any.
+    #[error("no simulator state for {silent:?}{dropped}")]
+    Silent { silent: Duration, dropped: String },
+}
+
 pub struct LinkPlant {
     state: Receiver<RobotStateMsg>,
     command: Sender<TorqueCommand>,
@@ -57,8 +67,8 @@ impl LinkPlant {
 
     /// Take the newest state (between control loops, when nothing waits for it); an
     /// error when none came for `IDLE_STATE_TIMEOUT`: the simulator is gone.
-    pub fn refresh(&mut self) -> Result<(), String> {
-        let newest = self.state.latest().map_err(|e| e.to_string())?;
+    pub fn refresh(&mut self) -> Result<(), SimLost> {
+        let newest = self.state.latest()?;
         self.note_malformed();
         if let Some(m) = newest {
             self.take(m);
@@ -66,7 +76,7 @@ impl LinkPlant {
             // arm recovers from), not every later one.
             self.lost = None;
         } else if self.last_at.elapsed() > IDLE_STATE_TIMEOUT {
-            return Err(format!("no simulator state for {:?}{}", self.last_at.elapsed(), self.dropped()));
+            return Err(SimLost::Silent { silent: self.last_at.elapsed(), dropped: self.dropped() });
         }
         Ok(())
     }

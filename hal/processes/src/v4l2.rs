@@ -10,8 +10,46 @@ use linuxvideo::format::{PixFormat, PixelFormat};
 use linuxvideo::stream::ReadStream;
 use linuxvideo::{BufType, Device};
 use std::os::fd::AsRawFd;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
+
+/// What the V4L2 camera refuses or fails at; a device's errors name the device.
+#[derive(Debug, thiserror::Error)]
+pub enum V4l2Error {
+    #[error("camera.device {}: {what}: {source}", .device.display())]
+    Device {
+        device: PathBuf,
+        what: &'static str,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("camera.device {}: offers neither RGB3 nor YUYV for capture (it has {offered})", .device.display())]
+    NoFormat { device: PathBuf, offered: String },
+    /// The intrinsics in the config are for one size: another would be silently wrong.
+    #[error("camera.device {}: asked for {asked}, the driver chose {chose}", .device.display())]
+    OtherFormat { device: PathBuf, asked: String, chose: String },
+    #[error("camera.device {}: row stride {stride} below {min} bytes", .device.display())]
+    Stride { device: PathBuf, stride: usize, min: usize },
+    #[error("camera: {what}: {source}")]
+    Capture {
+        what: &'static str,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Convert(#[from] ConvertError),
+}
+
+/// A buffer that cannot be converted.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConvertError {
+    #[error("short buffer: {len} bytes for {h} rows of stride {stride}")]
+    Short { len: usize, h: usize, stride: usize },
+    #[error("destination holds {len} bytes, {w}x{h} RGB needs {}", w * h * 3)]
+    Destination { len: usize, w: usize, h: usize },
+    #[error("YUYV needs an even width, not {0}")]
+    OddWidth(usize),
+}
 
 /// The pixel layouts we convert from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -32,54 +70,48 @@ pub struct V4l2Camera {
 impl V4l2Camera {
     /// Open `path` and start streaming `width` x `height`; every failure names the
     /// device and what it offers.
-    pub fn open(path: &Path, width: u32, height: u32) -> Result<Self, String> {
-        let dev = Device::open(path).map_err(|e| format!("camera.device {}: {e}", path.display()))?;
+    pub fn open(path: &Path, width: u32, height: u32) -> Result<Self, V4l2Error> {
+        let device = || path.to_path_buf();
+        let fails = |what| move |source| V4l2Error::Device { device: path.to_path_buf(), what, source };
+        let dev = Device::open(path).map_err(fails("opening"))?;
         let offered: Vec<PixelFormat> = dev
             .formats(BufType::VIDEO_CAPTURE)
             .map(|f| f.map(|f| f.pixel_format()))
             .collect::<Result<_, _>>()
-            .map_err(|e| format!("camera.device {}: listing formats: {e}", path.display()))?;
+            .map_err(fails("listing formats"))?;
         let (fourcc, layout) = if offered.contains(&PixelFormat::RGB3) {
             (PixelFormat::RGB3, Layout::Rgb3)
         } else if offered.contains(&PixelFormat::YUYV) {
             (PixelFormat::YUYV, Layout::Yuyv)
         } else {
-            return Err(format!(
-                "camera.device {}: offers neither RGB3 nor YUYV for capture (it has {offered:?})",
-                path.display()
-            ));
+            return Err(V4l2Error::NoFormat { device: device(), offered: format!("{offered:?}") });
         };
-        let capture = dev
-            .video_capture(PixFormat::new(width, height, fourcc))
-            .map_err(|e| format!("camera.device {}: setting {width}x{height} {fourcc:?}: {e}", path.display()))?;
+        let capture = dev.video_capture(PixFormat::new(width, height, fourcc)).map_err(fails("setting the format"))?;
         let got = capture.format();
         if got.width() != width || got.height() != height || got.pixel_format() != fourcc {
-            // The intrinsics in the config are for one size: another would be silently wrong.
-            return Err(format!(
-                "camera.device {}: asked for {width}x{height} {fourcc:?}, the driver chose {}x{} {:?}",
-                path.display(),
-                got.width(),
-                got.height(),
-                got.pixel_format()
-            ));
+            return Err(V4l2Error::OtherFormat {
+                device: device(),
+                asked: format!("{width}x{height} {fourcc:?}"),
+                chose: format!("{}x{} {:?}", got.width(), got.height(), got.pixel_format()),
+            });
         }
         let stride = got.bytes_per_line() as usize;
         let min = width as usize * if layout == Layout::Rgb3 { 3 } else { 2 };
         if stride < min {
-            return Err(format!("camera.device {}: row stride {stride} below {min} bytes", path.display()));
+            return Err(V4l2Error::Stride { device: device(), stride, min });
         }
-        let stream = capture.into_stream().map_err(|e| format!("camera.device {}: streaming: {e}", path.display()))?;
+        let stream = capture.into_stream().map_err(fails("streaming"))?;
         Ok(Self { stream, width, height, stride, layout })
     }
 
     /// Wait up to `timeout` for the next frame and convert it into `rgb` (width x height
     /// x 3). `Ok(false)`: no frame within the timeout.
-    pub fn next_into(&mut self, timeout: Duration, rgb: &mut [u8]) -> Result<bool, String> {
+    pub fn next_into(&mut self, timeout: Duration, rgb: &mut [u8]) -> Result<bool, V4l2Error> {
         let mut pfd = libc::pollfd { fd: self.stream.as_raw_fd(), events: libc::POLLIN, revents: 0 };
         // SAFETY: one valid pollfd.
         let n = unsafe { libc::poll(&mut pfd, 1, timeout.as_millis().min(i32::MAX as u128) as i32) };
         if n < 0 {
-            return Err(format!("camera: poll: {}", std::io::Error::last_os_error()));
+            return Err(V4l2Error::Capture { what: "poll", source: std::io::Error::last_os_error() });
         }
         if n == 0 {
             return Ok(false);
@@ -96,23 +128,23 @@ impl V4l2Camera {
                 }
                 .map_err(std::io::Error::other)
             })
-            .map_err(|e| format!("camera: frame: {e}"))?;
+            .map_err(|source| V4l2Error::Capture { what: "frame", source })?;
         Ok(true)
     }
 }
 
-fn check(src: &[u8], stride: usize, row: usize, h: usize, dst: &[u8], w: usize) -> Result<(), String> {
+fn check(src: &[u8], stride: usize, row: usize, h: usize, dst: &[u8], w: usize) -> Result<(), ConvertError> {
     if h > 0 && src.len() < stride * (h - 1) + row {
-        return Err(format!("short buffer: {} bytes for {h} rows of stride {stride}", src.len()));
+        return Err(ConvertError::Short { len: src.len(), h, stride });
     }
     if dst.len() != w * h * 3 {
-        return Err(format!("destination holds {} bytes, {w}x{h} RGB needs {}", dst.len(), w * h * 3));
+        return Err(ConvertError::Destination { len: dst.len(), w, h });
     }
     Ok(())
 }
 
 /// RGB3 rows (with the driver's stride) into packed RGB.
-pub fn rgb3_into(src: &[u8], stride: usize, w: usize, h: usize, dst: &mut [u8]) -> Result<(), String> {
+pub fn rgb3_into(src: &[u8], stride: usize, w: usize, h: usize, dst: &mut [u8]) -> Result<(), ConvertError> {
     check(src, stride, 3 * w, h, dst, w)?;
     for y in 0..h {
         dst[y * 3 * w..(y + 1) * 3 * w].copy_from_slice(&src[y * stride..y * stride + 3 * w]);
@@ -122,9 +154,9 @@ pub fn rgb3_into(src: &[u8], stride: usize, w: usize, h: usize, dst: &mut [u8]) 
 
 /// YUYV 4:2:2 (BT.601, limited range, as UVC cameras send it) into packed RGB, in
 /// 16.16 fixed point. An odd width's last pixel has no pair and is refused.
-pub fn yuyv_into(src: &[u8], stride: usize, w: usize, h: usize, dst: &mut [u8]) -> Result<(), String> {
+pub fn yuyv_into(src: &[u8], stride: usize, w: usize, h: usize, dst: &mut [u8]) -> Result<(), ConvertError> {
     if w % 2 != 0 {
-        return Err(format!("YUYV needs an even width, not {w}"));
+        return Err(ConvertError::OddWidth(w));
     }
     check(src, stride, 2 * w, h, dst, w)?;
     // R = 1.164 (Y-16) + 1.596 (V-128); G = 1.164 (Y-16) - 0.392 (U-128) - 0.813 (V-128);
@@ -204,14 +236,14 @@ mod tests {
     #[test]
     fn bad_buffers_are_refused_by_name() {
         let mut dst = vec![0u8; 4 * 2 * 3];
-        assert!(yuyv_into(&[0; 10], 8, 4, 2, &mut dst).unwrap_err().contains("short buffer"));
-        assert!(yuyv_into(&[0; 16], 8, 3, 2, &mut dst).unwrap_err().contains("even width"));
-        assert!(rgb3_into(&[0; 24], 12, 4, 2, &mut dst[..5]).unwrap_err().contains("destination"));
+        assert!(yuyv_into(&[0; 10], 8, 4, 2, &mut dst).unwrap_err().to_string().contains("short buffer"));
+        assert!(yuyv_into(&[0; 16], 8, 3, 2, &mut dst).unwrap_err().to_string().contains("even width"));
+        assert!(rgb3_into(&[0; 24], 12, 4, 2, &mut dst[..5]).unwrap_err().to_string().contains("destination"));
     }
 
     #[test]
     fn a_missing_device_is_named() {
         let e = V4l2Camera::open(Path::new("/dev/imagemanip-no-such-video"), 640, 480).err().unwrap();
-        assert!(e.contains("/dev/imagemanip-no-such-video"), "{e}");
+        assert!(e.to_string().contains("/dev/imagemanip-no-such-video"), "{e}");
     }
 }

@@ -15,8 +15,8 @@ struct Args {
     #[arg(long)]
     prefix: Option<String>,
     /// Override `arm.backend`: sim (the simulator over the links) or fci (a Panda over FCI).
-    #[arg(long, value_parser = ["sim", "fci"])]
-    backend: Option<String>,
+    #[arg(long)]
+    backend: Option<ArmBackend>,
     /// Override `arm.robot`, the FCI robot's address (implies --backend fci).
     #[arg(long)]
     robot: Option<String>,
@@ -26,17 +26,12 @@ fn main() -> ExitCode {
     let a = Args::parse();
     imagemanip_link::config::process_main("imagemanip-arm", a.config.as_deref(), a.prefix, |c| {
         let mut c = c.clone();
-        if a.backend.as_deref() == Some("sim") {
-            c.arm.backend = ArmBackend::Sim;
-        }
+        type Error = Box<dyn std::error::Error>;
         if let Some(r) = &a.robot {
-            c = c.with_fci_robot(r).map_err(|e| e.to_string())?;
-        } else if a.backend.as_deref() == Some("fci") {
-            c.arm.backend = ArmBackend::Fci;
-            if c.arm.robot.trim().is_empty() {
-                return Err("--backend fci needs --robot HOST or arm.robot in the config".into());
-            }
+            c = c.with_fci_robot(r).map_err(Error::from)?;
+        } else if let Some(b) = a.backend {
+            c = c.with_backend(b)?;
         }
-        imagemanip_processes::arm::run(&c)
+        imagemanip_processes::arm::run(&c).map_err(Error::from)
     })
 }
