@@ -43,6 +43,8 @@ pub trait EyeInHand {
     /// How the action went, in the robot's words.
     type Outcome;
     type Watch: Watch;
+    /// Why the arm refused or failed a camera motion (the episode goes on).
+    type Refusal: std::fmt::Display;
 
     /// A new episode: its time 0.
     fn begin(&mut self);
@@ -50,7 +52,7 @@ pub trait EyeInHand {
     /// after `begin`), and the watch.
     fn view<T>(&mut self, f: impl FnOnce(&Shot<'_>, &mut Self::Watch) -> T) -> Result<T, Self::Error>;
     /// `Ok(Err(why))`: the arm refused or failed the motion, and the episode goes on.
-    fn move_camera(&mut self, o_t_cam: &Isometry3<f64>) -> Result<Result<(), String>, Self::Error>;
+    fn move_camera(&mut self, o_t_cam: &Isometry3<f64>) -> Result<Result<(), Self::Refusal>, Self::Error>;
     fn execute(&mut self, action: &executor::Action) -> Result<Self::Outcome, Self::Error>;
 }
 
@@ -190,7 +192,7 @@ pub fn run<R: EyeInHand>(
         column_major.copy_from_slice(pose1.as_slice());
         let cam1 = from_column_major(&column_major)
             .ok_or_else(|| Net { view: 1, source: PriorError::BadPose(format!("{pose1}")) })?;
-        retreat_error = robot.move_camera(&cam1).map_err(Robot)?.err();
+        retreat_error = robot.move_camera(&cam1).map_err(Robot)?.err().map(|e| e.to_string());
         stage.retreat = ms(t);
     }
     let t = Instant::now();

@@ -21,41 +21,50 @@ pub struct Faults {
     pub user_stop: Option<(u64, u64)>,
 }
 
+/// A `--fault` value that names no fault.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("--fault {spec}: {what}")]
+pub struct FaultSpecError {
+    pub spec: String,
+    pub what: String,
+}
+
 impl Faults {
     /// Parse one `--fault` value: `drop-share=0.02`, `drop-run=AT:COUNT`,
     /// `delay-us=300`, `close-tcp=CYCLE`, `garbage=EVERY`, `user-stop=AT:CYCLES`.
-    pub fn add(&mut self, spec: &str) -> Result<(), String> {
-        let (k, v) = spec.split_once('=').ok_or_else(|| format!("--fault {spec}: expected KEY=VALUE"))?;
-        let num = |s: &str| s.parse::<u64>().map_err(|e| format!("--fault {spec}: {e}"));
+    pub fn add(&mut self, spec: &str) -> Result<(), FaultSpecError> {
+        let bad = |what: String| FaultSpecError { spec: spec.to_string(), what };
+        let (k, v) = spec.split_once('=').ok_or_else(|| bad("expected KEY=VALUE".into()))?;
+        let num = |s: &str| s.parse::<u64>().map_err(|e| bad(e.to_string()));
         match k {
             "drop-share" => {
-                let share: f64 = v.parse().map_err(|e| format!("--fault {spec}: {e}"))?;
+                let share: f64 = v.parse().map_err(|e: std::num::ParseFloatError| bad(e.to_string()))?;
                 if !(0.0..=1.0).contains(&share) {
-                    return Err(format!("--fault {spec}: a share in 0..=1"));
+                    return Err(bad("a share in 0..=1".into()));
                 }
                 self.drop_share = share;
             }
             "drop-run" => {
-                let (at, n) = v.split_once(':').ok_or_else(|| format!("--fault {spec}: expected AT:COUNT"))?;
+                let (at, n) = v.split_once(':').ok_or_else(|| bad("expected AT:COUNT".into()))?;
                 self.drop_run = Some((num(at)?, num(n)?));
             }
             "delay-us" => {
                 let us = num(v)?;
                 if us >= 1000 {
-                    return Err(format!("--fault {spec}: a delay under 1000 us (one cycle)"));
+                    return Err(bad("a delay under 1000 us (one cycle)".into()));
                 }
                 self.delay = Some(Duration::from_micros(us));
             }
             "close-tcp" => self.close_tcp_at = Some(num(v)?),
             "garbage" => self.garbage_every = Some(num(v)?.max(1)),
             "user-stop" => {
-                let (at, n) = v.split_once(':').ok_or_else(|| format!("--fault {spec}: expected AT:CYCLES"))?;
+                let (at, n) = v.split_once(':').ok_or_else(|| bad("expected AT:CYCLES".into()))?;
                 self.user_stop = Some((num(at)?, num(n)?));
             }
             _ => {
-                return Err(format!(
-                    "--fault {spec}: unknown fault {k} (drop-share, drop-run, delay-us, close-tcp, garbage, user-stop)"
-                ))
+                return Err(bad(format!(
+                    "unknown fault {k} (drop-share, drop-run, delay-us, close-tcp, garbage, user-stop)"
+                )))
             }
         }
         Ok(())

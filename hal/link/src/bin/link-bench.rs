@@ -15,6 +15,9 @@ use imagemanip_link::services::{FRAMES, STATE};
 use imagemanip_link::{Links, Wait};
 use std::io::{BufRead, BufReader};
 use std::process::{Command, ExitCode, Stdio};
+
+/// What ends the benchmark: any error, said on stderr with exit 2.
+type BoxError = Box<dyn std::error::Error>;
 use std::time::{Duration, Instant};
 
 #[derive(Parser)]
@@ -70,22 +73,22 @@ fn stats(mut v: Vec<f64>) -> serde_json::Value {
 }
 
 /// Receive until the stop message; print the latencies' statistics as one JSON line.
-fn receiver(stream: &str, prefix: &str) -> Result<ExitCode, String> {
-    let links = Links::new(prefix, "bench-receiver").map_err(|e| e.to_string())?;
+fn receiver(stream: &str, prefix: &str) -> Result<ExitCode, BoxError> {
+    let links = Links::new(prefix, "bench-receiver")?;
     let mut lat = Vec::with_capacity(1 << 16);
     match stream {
         "state-event" | "state-spin" => {
-            let mut rx = links.receiver::<RobotStateMsg>(&STATE).map_err(|e| e.to_string())?;
+            let mut rx = links.receiver::<RobotStateMsg>(&STATE)?;
             println!("ready");
             let spin = stream == "state-spin";
             loop {
                 let m = if spin {
-                    rx.next().map_err(|e| e.to_string())?
+                    rx.next()?
                 } else {
-                    match rx.wait(Duration::from_millis(100), Duration::from_secs(5)).map_err(|e| e.to_string())? {
+                    match rx.wait(Duration::from_millis(100), Duration::from_secs(5))? {
                         Wait::Message(m) => Some(m),
                         Wait::Nothing => None,
-                        Wait::Silent(d) => return Err(format!("sender silent for {d:?}")),
+                        Wait::Silent(d) => return Err(format!("sender silent for {d:?}").into()),
                     }
                 };
                 if let Some(m) = m {
@@ -99,18 +102,16 @@ fn receiver(stream: &str, prefix: &str) -> Result<ExitCode, String> {
             }
         }
         "frames" => {
-            let mut rx = links.frame_receiver().map_err(|e| e.to_string())?;
+            let mut rx = links.frame_receiver()?;
             println!("ready");
             let mut bad = 0u64;
             loop {
-                let got = rx
-                    .wait_with(Duration::from_millis(200), Duration::from_secs(5), |h, px| {
-                        let t = now_ns();
-                        // Touch the pixels as a consumer would (a checksum of a row).
-                        let row: u64 = px[..h.stride as usize].iter().map(|&b| b as u64).sum();
-                        (h.sequence, t - h.capture_ns, row)
-                    })
-                    .map_err(|e| e.to_string())?;
+                let got = rx.wait_with(Duration::from_millis(200), Duration::from_secs(5), |h, px| {
+                    let t = now_ns();
+                    // Touch the pixels as a consumer would (a checksum of a row).
+                    let row: u64 = px[..h.stride as usize].iter().map(|&b| b as u64).sum();
+                    (h.sequence, t - h.capture_ns, row)
+                })?;
                 match got {
                     Wait::Message((seq, dt, row)) => {
                         if seq == STOP {
@@ -122,30 +123,29 @@ fn receiver(stream: &str, prefix: &str) -> Result<ExitCode, String> {
                         lat.push(dt as f64 / 1e3);
                     }
                     Wait::Nothing => {}
-                    Wait::Silent(d) => return Err(format!("camera silent for {d:?}")),
+                    Wait::Silent(d) => return Err(format!("camera silent for {d:?}").into()),
                 }
             }
             if bad > 0 {
-                return Err(format!("{bad} frames arrived with pixels other than were written"));
+                return Err(format!("{bad} frames arrived with pixels other than were written").into());
             }
         }
-        s => return Err(format!("unknown stream {s}")),
+        s => return Err(format!("unknown stream {s}").into()),
     }
     println!("{}", stats(lat));
     Ok(ExitCode::SUCCESS)
 }
 
 /// Publish robot state at 1 kHz until killed (the peer of the fault tests).
-fn state_publisher(prefix: &str) -> Result<ExitCode, String> {
-    let links = Links::new(prefix, "state-publisher").map_err(|e| e.to_string())?;
-    let tx = links.sender::<RobotStateMsg>(&STATE).map_err(|e| e.to_string())?;
+fn state_publisher(prefix: &str) -> Result<ExitCode, BoxError> {
+    let links = Links::new(prefix, "state-publisher")?;
+    let tx = links.sender::<RobotStateMsg>(&STATE)?;
     println!("ready");
     let mut deadline = Instant::now();
     for seq in 1.. {
         deadline += Duration::from_millis(1);
         pace(deadline);
-        tx.send(RobotStateMsg { sequence: seq, stamp_ns: now_ns(), ..RobotStateMsg::default() })
-            .map_err(|e| e.to_string())?;
+        tx.send(RobotStateMsg { sequence: seq, stamp_ns: now_ns(), ..RobotStateMsg::default() })?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -161,26 +161,25 @@ fn pace(deadline: Instant) {
     }
 }
 
-fn run_stream(stream: &str, seconds: f64) -> Result<serde_json::Value, String> {
+fn run_stream(stream: &str, seconds: f64) -> Result<serde_json::Value, BoxError> {
     let prefix = format!("imagemanip-bench-{}-{stream}", std::process::id());
-    let links = Links::new(&prefix, "bench-sender").map_err(|e| e.to_string())?;
-    let mut child = Command::new(std::env::current_exe().map_err(|e| e.to_string())?)
+    let links = Links::new(&prefix, "bench-sender")?;
+    let mut child = Command::new(std::env::current_exe()?)
         .args(["--role", "receiver", "--stream", stream, "--prefix", &prefix])
         .stdout(Stdio::piped())
-        .spawn()
-        .map_err(|e| e.to_string())?;
+        .spawn()?;
     let mut out = BufReader::new(child.stdout.take().expect("piped"));
     let mut line = String::new();
-    out.read_line(&mut line).map_err(|e| e.to_string())?;
+    out.read_line(&mut line)?;
     if line.trim() != "ready" {
-        return Err(format!("receiver said {line:?}"));
+        return Err(format!("receiver said {line:?}").into());
     }
     let t0 = Instant::now();
     let mut deadline = t0;
     match stream {
         "frames" => {
             let (w, h) = (640u32, 480u32);
-            let mut tx = links.frame_sender((w * h * 3) as usize).map_err(|e| e.to_string())?;
+            let mut tx = links.frame_sender((w * h * 3) as usize)?;
             let mut n = 0u64;
             while t0.elapsed().as_secs_f64() < seconds {
                 deadline += Duration::from_micros(33_333);
@@ -199,15 +198,14 @@ fn run_stream(stream: &str, seconds: f64) -> Result<serde_json::Value, String> {
                         intrinsics: [500.0, 500.0, 320.0, 240.0],
                         ..*hd
                     };
-                })
-                .map_err(|e| e.to_string())?;
+                })?;
             }
             std::thread::sleep(Duration::from_millis(50));
             // The stop frame: its sequence is set by the sender; mark it by size instead.
             stop_frames(&mut tx)?;
         }
         _ => {
-            let tx = links.sender::<RobotStateMsg>(&STATE).map_err(|e| e.to_string())?;
+            let tx = links.sender::<RobotStateMsg>(&STATE)?;
             let quiet = stream == "state-spin";
             let mut seq = 0u64;
             while t0.elapsed().as_secs_f64() < seconds {
@@ -215,22 +213,22 @@ fn run_stream(stream: &str, seconds: f64) -> Result<serde_json::Value, String> {
                 pace(deadline);
                 seq += 1;
                 let m = RobotStateMsg { sequence: seq, stamp_ns: now_ns(), ..RobotStateMsg::default() };
-                if quiet { tx.send_quiet(m) } else { tx.send(m) }.map_err(|e| e.to_string())?;
+                if quiet { tx.send_quiet(m) } else { tx.send(m) }?;
             }
             std::thread::sleep(Duration::from_millis(20));
-            tx.send(RobotStateMsg { sequence: STOP, ..RobotStateMsg::default() }).map_err(|e| e.to_string())?;
+            tx.send(RobotStateMsg { sequence: STOP, ..RobotStateMsg::default() })?;
         }
     }
     line.clear();
-    out.read_line(&mut line).map_err(|e| e.to_string())?;
-    let status = child.wait().map_err(|e| e.to_string())?;
+    out.read_line(&mut line)?;
+    let status = child.wait()?;
     if !status.success() {
-        return Err(format!("receiver for {stream} exited with {status}"));
+        return Err(format!("receiver for {stream} exited with {status}").into());
     }
-    serde_json::from_str(line.trim()).map_err(|e| format!("receiver output {line:?}: {e}"))
+    Ok(serde_json::from_str(line.trim()).map_err(|e| format!("receiver output {line:?}: {e}"))?)
 }
 
-fn stop_frames(tx: &mut imagemanip_link::services::FrameSender) -> Result<(), String> {
+fn stop_frames(tx: &mut imagemanip_link::services::FrameSender) -> Result<(), BoxError> {
     // The receiver stops at sequence STOP: send frames until the counter is there is
     // not an option, so the last frame carries STOP in its header explicitly.
     tx.send_with(640 * 3, |hd, px| {
@@ -244,12 +242,11 @@ fn stop_frames(tx: &mut imagemanip_link::services::FrameSender) -> Result<(), St
             intrinsics: [500.0, 500.0, 320.0, 0.5],
             ..*hd
         };
-    })
-    .map(|_| ())
-    .map_err(|e| e.to_string())
+    })?;
+    Ok(())
 }
 
-fn parent(a: &Args) -> Result<ExitCode, String> {
+fn parent(a: &Args) -> Result<ExitCode, BoxError> {
     let state_event = run_stream("state-event", a.seconds)?;
     let state_spin = run_stream("state-spin", a.seconds)?;
     let frames = run_stream("frames", a.seconds)?;

@@ -150,6 +150,7 @@ impl<'a> EyeInHand for SimArm<'a> {
     /// began (m).
     type Outcome = (EpisodeResult, f64);
     type Watch = Sheet<'a>;
+    type Refusal = imagemanip_sim::episode::EpisodeError;
 
     fn begin(&mut self) {}
 
@@ -173,8 +174,8 @@ impl<'a> EyeInHand for SimArm<'a> {
         Ok(f(&shot, &mut self.watch))
     }
 
-    fn move_camera(&mut self, o_t_cam: &Isometry3<f64>) -> Result<Result<(), String>, String> {
-        let r = self.e.move_camera(o_t_cam).map_err(|e| e.to_string());
+    fn move_camera(&mut self, o_t_cam: &Isometry3<f64>) -> Result<Result<(), Self::Refusal>, String> {
+        let r = self.e.move_camera(o_t_cam);
         self.moved |= r.is_ok();
         Ok(r)
     }

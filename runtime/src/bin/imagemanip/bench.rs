@@ -252,7 +252,7 @@ struct Times {
     ort: Vec<f64>,
 }
 
-pub fn run(a: BenchArgs) -> Result<(), String> {
+pub fn run(a: BenchArgs) -> Result<(), crate::BoxError> {
     let (h, w) = a
         .res
         .split_once('x')
@@ -269,7 +269,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
     let model = {
         let w8 = imagemanip_weights::load(&path, false).map_err(|e| format!("{}: {e}", path.display()))?;
         if w8.config.input_hw != [h, w] {
-            return Err(format!("the weights are for {:?}, --res is {h}x{w}", w8.config.input_hw));
+            return Err(format!("the weights are for {:?}, --res is {h}x{w}", w8.config.input_hw).into());
         }
         imagemanip_weights::pack::pack(&w8, isa).map_err(|e| e.to_string())?
     };

@@ -58,7 +58,7 @@ fn write_npy(path: &Path, h: usize, w: usize, data: &[f32]) -> Result<(), String
     imagemanip_runtime::npy::write_f32(path, &[h, w], data).map_err(|e| format!("{}: {e}", path.display()))
 }
 
-pub fn run(a: InferArgs) -> Result<(), String> {
+pub fn run(a: InferArgs) -> Result<(), crate::BoxError> {
     let w8 = imagemanip_weights::load(&a.weights, false).map_err(|e| format!("{}: {e}", a.weights.display()))?;
     let [h, w] = w8.config.input_hw;
     let plan =
@@ -73,7 +73,7 @@ pub fn run(a: InferArgs) -> Result<(), String> {
             Intrinsics { fx: f, fy: f, cx: fw as f64 / 2.0, cy: fh as f64 / 2.0 }
         }
         [fx, fy, cx, cy] => Intrinsics { fx: *fx, fy: *fy, cx: *cx, cy: *cy },
-        v => return Err(format!("--intrinsics needs fx,fy,cx,cy, got {} numbers", v.len())),
+        v => return Err(format!("--intrinsics needs fx,fy,cx,cy, got {} numbers", v.len()).into()),
     };
     let pose1 = pose(&a.pose1, "--pose1")?;
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
@@ -108,7 +108,8 @@ pub fn run(a: InferArgs) -> Result<(), String> {
                 p2.display(),
                 img2.width(),
                 img2.height()
-            ));
+            )
+            .into());
         }
         let f2 = Frame::new(img2.as_raw(), fw, fh, 3 * fw).map_err(|e| e.to_string())?;
         pipe.refine(&f2, &k, &pose(&a.pose2, "--pose2")?).map_err(|e| e.to_string())?;

@@ -33,6 +33,9 @@ enum Command {
     Run(run_cmd::RunArgs),
 }
 
+/// What ends a subcommand: any error, said on stderr with exit 2.
+pub type BoxError = Box<dyn std::error::Error>;
+
 fn main() -> ExitCode {
     imagemanip_link::config::end_quietly_on_closed_stdout();
     let cli = Cli::parse();

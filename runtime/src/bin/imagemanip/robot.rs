@@ -55,7 +55,7 @@ fn print(values: impl IntoIterator<Item = f64>) {
     println!("{}", v.join(" "));
 }
 
-pub fn run(c: RobotCommand) -> Result<(), String> {
+pub fn run(c: RobotCommand) -> Result<(), crate::BoxError> {
     let model = Panda::new();
     match c {
         RobotCommand::Fk { q, frame } => {

@@ -319,11 +319,18 @@ fn frame_of<'a>(h: &FrameHeader, px: &'a [u8]) -> Result<(Intrinsics, Matrix4<f6
     Ok((Intrinsics { fx, fy, cx, cy }, Matrix4::from_column_slice(&h.o_t_cam), f))
 }
 
+/// A camera motion the arm refused or failed, in its status's words: the episode tries
+/// the next candidate.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct Refused(String);
+
 impl EyeInHand for Io {
     type Error = String;
     /// The arm's final status of the Execute goal.
     type Outcome = ArmStatus;
     type Watch = Published;
+    type Refusal = Refused;
 
     fn begin(&mut self) {
         self.episode_start_ns = now_ns();
@@ -345,7 +352,7 @@ impl EyeInHand for Io {
     }
 
     /// `Err` when the arm stopped (a safe stop: the episode ends).
-    fn move_camera(&mut self, o_t_cam: &Isometry3<f64>) -> Result<Result<(), String>, String> {
+    fn move_camera(&mut self, o_t_cam: &Isometry3<f64>) -> Result<Result<(), Refused>, String> {
         let pose = to_column_major(o_t_cam);
         let id = self.send(ArmGoal { pose, ..ArmGoal::new(GoalKind::MoveCamera) });
         let s = self.outcome(id, Duration::from_secs(30))?;
@@ -357,7 +364,7 @@ impl EyeInHand for Io {
             // The camera may have moved part of the way: the next view is a fresh frame.
             Ok(GoalStatus::Refused | GoalStatus::Failed) => {
                 self.after_ns = now_ns();
-                Ok(Err(s.reason().to_string()))
+                Ok(Err(Refused(s.reason().to_string())))
             }
             _ => Err(format!("the arm stopped during a camera move (goal {id}): {}", s.reason())),
         }
@@ -378,8 +385,8 @@ impl EyeInHand for Io {
 }
 
 /// `imagemanip run`: SIGTERM/SIGINT end it with 0 once the arm has been sent STOP.
-pub fn run(a: RunArgs) -> Result<(), String> {
-    imagemanip_link::shutdown::until_signal("imagemanip run", || run_episodes(a))
+pub fn run(a: RunArgs) -> Result<(), crate::BoxError> {
+    Ok(imagemanip_link::shutdown::until_signal("imagemanip run", || run_episodes(a))?)
 }
 
 fn run_episodes(a: RunArgs) -> Result<(), String> {

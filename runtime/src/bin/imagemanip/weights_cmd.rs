@@ -49,7 +49,7 @@ pub enum WeightsCommand {
     },
 }
 
-pub fn run(c: WeightsCommand) -> Result<(), String> {
+pub fn run(c: WeightsCommand) -> Result<(), crate::BoxError> {
     match c {
         WeightsCommand::Init { seed, out, config, f16 } => {
             let cfg = match config {
@@ -103,8 +103,9 @@ pub fn run(c: WeightsCommand) -> Result<(), String> {
                     .iter()
                     .map(|p| format!("{}: {p}", path.display()))
                     .collect::<Vec<_>>()
-                    .join("\nerror: ")),
-                Err(e) => Err(format!("{}: {e}", path.display())),
+                    .join("\nerror: ")
+                    .into()),
+                Err(e) => Err(format!("{}: {e}", path.display()).into()),
             }
         }
     }

@@ -15,6 +15,9 @@ use imagemanip_sim_tools::model_policy::ModelPolicy;
 use imagemanip_sim_tools::run::{self, DepthSource, ModelOptions, NextView, PolicyKind};
 use std::path::PathBuf;
 use std::process::ExitCode;
+
+/// What ends a subcommand: any error, said on stderr with exit 2.
+type BoxError = Box<dyn std::error::Error>;
 use std::time::Instant;
 
 #[derive(Parser)]
@@ -243,7 +246,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn run_cli(cli: Cli) -> Result<ExitCode, String> {
+fn run_cli(cli: Cli) -> Result<ExitCode, BoxError> {
     match cli.cmd {
         Cmd::Episode(a) => episode(a),
         Cmd::Eval(a) => eval(a),
@@ -255,7 +258,7 @@ fn run_cli(cli: Cli) -> Result<ExitCode, String> {
     }
 }
 
-fn episode(a: EpisodeArgs) -> Result<ExitCode, String> {
+fn episode(a: EpisodeArgs) -> Result<ExitCode, BoxError> {
     let EpisodeArgs { task, long, category, seed, policy: pa, threads, out, image, json: _, rerun } = a;
     let (policy, opts) = (pa.policy, pa.model());
     let mut model = match (policy, &pa.weights) {
@@ -283,7 +286,7 @@ fn episode(a: EpisodeArgs) -> Result<ExitCode, String> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn eval(a: EvalArgs) -> Result<ExitCode, String> {
+fn eval(a: EvalArgs) -> Result<ExitCode, BoxError> {
     let EvalArgs {
         policy: pa,
         episodes,
@@ -302,7 +305,7 @@ fn eval(a: EvalArgs) -> Result<ExitCode, String> {
         std::fs::create_dir_all(dir).map_err(|e| format!("--rerun {}: {e}", dir.display()))?;
         // Refuse early, not after the first episode, in a build without recordings.
         if !cfg!(feature = "rerun") {
-            return Err(imagemanip_runtime::recording::RecordingError::NotBuilt.to_string());
+            return Err(imagemanip_runtime::recording::RecordingError::NotBuilt.into());
         }
     }
     let (policy, model, weights) = (pa.policy, pa.model(), pa.weights);
@@ -333,10 +336,10 @@ fn eval(a: EvalArgs) -> Result<ExitCode, String> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn collect(a: CollectArgs) -> Result<ExitCode, String> {
+fn collect(a: CollectArgs) -> Result<ExitCode, BoxError> {
     let CollectArgs { out, episodes, seed_base, categories, oracle_mix, jobs, image } = a;
     if !(0.0..=1.0).contains(&oracle_mix) {
-        return Err(format!("--oracle-mix {oracle_mix} outside 0..=1"));
+        return Err(format!("--oracle-mix {oracle_mix} outside 0..=1").into());
     }
     let categories = if categories.is_empty() {
         Category::ALL.into_iter().filter(|c| c.split() == imagemanip_sim::Split::Seen).collect()
@@ -355,7 +358,7 @@ fn collect(a: CollectArgs) -> Result<ExitCode, String> {
     Ok(if n as u64 == episodes { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
-fn serve(a: ServeArgs) -> Result<ExitCode, String> {
+fn serve(a: ServeArgs) -> Result<ExitCode, BoxError> {
     let ServeArgs { prefix, image, frame_hz, fci, fci_version, fault, fci_capture, walls } = a;
     imagemanip_link::config::check_prefix(&prefix).map_err(|e| format!("--prefix {e}"))?;
     let fci = match fci {
@@ -378,13 +381,13 @@ fn serve(a: ServeArgs) -> Result<ExitCode, String> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn fci_bench(a: FciBenchArgs) -> Result<ExitCode, String> {
+fn fci_bench(a: FciBenchArgs) -> Result<ExitCode, BoxError> {
     let FciBenchArgs { seconds, runs, host, vs_libfranka, check } = a;
     let ok = imagemanip_sim_tools::fci_bench::run(seconds, runs, host, vs_libfranka, check)?;
     Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
-fn summary(a: SummaryArgs) -> Result<ExitCode, String> {
+fn summary(a: SummaryArgs) -> Result<ExitCode, BoxError> {
     let SummaryArgs { dir } = a;
     use imagemanip_sim_tools::summary;
     let log = dir.join("episodes.jsonl");
@@ -404,7 +407,7 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
 /// Physics: oracle long pulls on doors, simulated time over wall time of execution,
 /// which is the arm in contact (approach, grasp, the force-feedback pull) with the
 /// controller and the observer in the loop.
-fn bench(a: BenchArgs) -> Result<ExitCode, String> {
+fn bench(a: BenchArgs) -> Result<ExitCode, BoxError> {
     let BenchArgs { frames, episodes, image, check } = a;
     let spec = EpisodeSpec { task: Task::Pull, category: Category::Door, seed: 0, long: true, image };
     let mut e = Episode::new(spec).map_err(|e| e.to_string())?;
