@@ -66,6 +66,9 @@ struct Deployment {
     _procs: [Proc; 3],
 }
 
+/// Any error: said on stderr, exit 2.
+type BoxError = Box<dyn std::error::Error>;
+
 fn main() -> ExitCode {
     match run(Args::parse()) {
         Ok(true) => ExitCode::SUCCESS,
@@ -77,13 +80,12 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(a: Args) -> Result<bool, String> {
+fn run(a: Args) -> Result<bool, BoxError> {
     if !a.no_build {
         ensure_built()?;
     }
     // What the runtime will load: the summary says whether it has learned anything.
-    let config = imagemanip_link::config::Config::load(a.config.as_deref().map(std::path::Path::new))
-        .map_err(|e| e.to_string())?;
+    let config = imagemanip_link::config::Config::load(a.config.as_deref().map(std::path::Path::new))?;
     let weights = config.resolve(&config.runtime.weights);
     let trained = imagemanip_weights::load(&weights, false).map_err(|e| format!("{}: {e}", weights.display()))?.trained;
     let mut d = deploy(&a, &config)?;
@@ -92,7 +94,7 @@ fn run(a: Args) -> Result<bool, String> {
     for ep in 0..a.episodes {
         let line = episode(&a, &mut d, ep)?;
         if a.json {
-            println!("{}", serde_json::to_string(&line).map_err(|e| e.to_string())?);
+            println!("{}", serde_json::to_string(&line)?);
         } else {
             let result = if line.success { "success" } else { "failure" };
             eprintln!("episode {ep}: {} {} seed {}: {result}", line.category, line.task, line.seed);
@@ -129,7 +131,7 @@ fn run(a: Args) -> Result<bool, String> {
 }
 
 /// Start the simulator (the hardware), the arm and the camera processes.
-fn deploy(a: &Args, config: &imagemanip_link::config::Config) -> Result<Deployment, String> {
+fn deploy(a: &Args, config: &imagemanip_link::config::Config) -> Result<Deployment, BoxError> {
     let prefix = format!("mockloop-{}", std::process::id());
     let mut common = vec!["--prefix".to_string(), prefix.clone()];
     if let Some(c) = &a.config {
@@ -149,7 +151,7 @@ fn deploy(a: &Args, config: &imagemanip_link::config::Config) -> Result<Deployme
         arm_args.extend(["--robot".into(), host.clone()]);
     }
     let sim_proc = start("sim", "imagemanip-sim", &refs(&sim_args), &a.logs)?;
-    let links = Links::new(&prefix, "mock-loop").map_err(|e| e.to_string())?;
+    let links = Links::new(&prefix, "mock-loop")?;
     let mut sim = SimHandle::connect(&links)?;
     sim.wait_for(Duration::from_secs(20), |r| r.ready == 1)?;
     let arm = start("arm", "imagemanip-arm", &refs(&arm_args), &a.logs)?;
@@ -163,7 +165,7 @@ fn refs(v: &[String]) -> Vec<&str> {
 
 /// Episode `ep`: the simulator reset to its object, `imagemanip run` for one episode,
 /// and its report judged by the simulator's ground truth.
-fn episode(a: &Args, d: &mut Deployment, ep: u64) -> Result<EpisodeLine, String> {
+fn episode(a: &Args, d: &mut Deployment, ep: u64) -> Result<EpisodeLine, BoxError> {
     let seen: Vec<Category> = Category::ALL.into_iter().filter(|c| c.split() == Split::Seen).collect();
     let category = seen[(ep as usize / 2) % seen.len()];
     let task = if ep % 2 == 0 { Task::Pull } else { Task::Push };
@@ -215,10 +217,10 @@ fn succeeded(r: &EpisodeReport, end: &SimReport, task: Task) -> bool {
 }
 
 /// Each stage's median over the episodes that reported it.
-fn stage_medians(lines: &[EpisodeLine]) -> Result<serde_json::Map<String, serde_json::Value>, String> {
+fn stage_medians(lines: &[EpisodeLine]) -> Result<serde_json::Map<String, serde_json::Value>, BoxError> {
     let mut stages: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     for ms in lines.iter().filter_map(|l| l.run.as_ref()?.ms.as_ref()) {
-        let v = serde_json::to_value(ms).map_err(|e| e.to_string())?;
+        let v = serde_json::to_value(ms)?;
         for (k, v) in v.as_object().into_iter().flatten() {
             stages.entry(k.clone()).or_default().extend(v.as_f64());
         }

@@ -6,6 +6,7 @@
 //! Actions are random (Where2Act's exploration) with a fraction drawn near the
 //! oracle's (jittered contact and approach), so that successes are not too rare.
 
+use crate::error::ToolError;
 use crate::images;
 use imagemanip_hal::executor::Action;
 use imagemanip_runtime::geometry::{candidates, normal_at, Candidate, Intrinsics};
@@ -63,21 +64,23 @@ fn jittered(a: Action, rng: &mut Rng) -> Action {
     Action { contact, rotation: a.rotation * tilt.matrix() * spin.matrix(), ..a }
 }
 
-pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, String> {
+pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, ToolError> {
     let seed = cfg.seed_base + index;
     let mut rng = Rng::seed_from_u64(seed ^ 0xC011_EC7);
     let category = cfg.categories[rng.random_range(0..cfg.categories.len())];
     let task = if rng.random_bool(0.5) { Task::Push } else { Task::Pull };
     let spec = EpisodeSpec { task, category, seed, long: false, image: cfg.image };
-    let mut e = Episode::new(spec).map_err(|e| e.to_string())?;
-    let view1 = e.capture().map_err(|e| e.to_string())?;
+    let mut e = Episode::new(spec)?;
+    let view1 = e.capture()?;
     let from_oracle = rng.random_bool(cfg.oracle_mix);
     let action = if from_oracle {
         Some(jittered(policy::oracle(&e.world.borrow().truth(), task, false), &mut rng))
     } else {
         policy::random(&view1, task, false, &mut rng)
     };
-    let Some(action) = action else { return Err(format!("seed {seed}: no object pixel in the global view")) };
+    let Some(action) = action else {
+        return Err(ToolError::Input(format!("seed {seed}: no object pixel in the global view")));
+    };
     let pixel = project(&view1, &action.contact);
     // The next view: one of the 9 cells around the contact point (as the runtime
     // builds them), the first reachable in a random order.
@@ -108,13 +111,13 @@ pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, String>
         }
     }
     let view2 = match cell {
-        Some(_) => Some(e.capture().map_err(|e| e.to_string())?),
+        Some(_) => Some(e.capture()?),
         None => None,
     };
-    let (_, result) = e.execute(&action).map_err(|e| e.to_string())?;
+    let (_, result) = e.execute(&action)?;
     let dir_name = format!("{index:06}");
     let dir = cfg.out.join(&dir_name);
-    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    std::fs::create_dir_all(&dir).map_err(ToolError::at(&dir))?;
     images::write_capture(&dir, "view1", &view1)?;
     let rel = |f: &str| format!("{dir_name}/{f}");
     let view2_json = match (&view2, cell) {
@@ -150,8 +153,8 @@ pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, String>
 /// first, then its record is appended to `interactions.jsonl` and synced (write, flush,
 /// fsync), so a run killed at any point keeps every finished interaction; run again,
 /// it keeps the records whose files check out and collects the rest.
-pub fn run(cfg: &CollectConfig) -> Result<(usize, usize), String> {
-    std::fs::create_dir_all(&cfg.out).map_err(|e| format!("{}: {e}", cfg.out.display()))?;
+pub fn run(cfg: &CollectConfig) -> Result<(usize, usize), ToolError> {
+    std::fs::create_dir_all(&cfg.out).map_err(ToolError::at(&cfg.out))?;
     same_collection(&cfg.out.join("manifest.json"), cfg)?;
     let path = cfg.out.join("interactions.jsonl");
     let kept = resume(&path, cfg)?;
@@ -162,11 +165,7 @@ pub fn run(cfg: &CollectConfig) -> Result<(usize, usize), String> {
         eprintln!("collect: resuming {}: {n} interactions kept", cfg.out.display());
     }
     let todo: Vec<u64> = (0..cfg.episodes).filter(|i| !kept.contains_key(i)).collect();
-    let mut file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&path)
-        .map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut file = std::fs::OpenOptions::new().create(true).append(true).open(&path).map_err(ToolError::at(&path))?;
     let jobs = cfg.jobs.max(1);
     let stop = std::sync::atomic::AtomicBool::new(false);
     let (tx, rx) = std::sync::mpsc::channel();
@@ -189,7 +188,7 @@ pub fn run(cfg: &CollectConfig) -> Result<(usize, usize), String> {
                 Ok(v) => {
                     if let Err(e) = append(&mut file, &v) {
                         stop.store(true, std::sync::atomic::Ordering::Relaxed);
-                        return Some(format!("{}: {e}", path.display()));
+                        return Some(ToolError::at(&path)(e));
                     }
                     ok += succeeded(&v) as usize;
                     n += 1;
@@ -222,18 +221,18 @@ fn append(f: &mut std::fs::File, v: &serde_json::Value) -> std::io::Result<()> {
 
 /// A folder that already holds a collection must hold this one (the same seeds and
 /// draws), or resuming would mix two.
-fn same_collection(manifest: &Path, cfg: &CollectConfig) -> Result<(), String> {
+fn same_collection(manifest: &Path, cfg: &CollectConfig) -> Result<(), ToolError> {
     let Ok(text) = std::fs::read_to_string(manifest) else { return Ok(()) };
-    let m: serde_json::Value = serde_json::from_str(&text).map_err(|e| format!("{}: {e}", manifest.display()))?;
+    let m: serde_json::Value = serde_json::from_str(&text).map_err(ToolError::at(&manifest))?;
     let want = manifest_json(cfg, 0);
     for k in ["format", "seed_base", "categories", "oracle_mix", "image"] {
         if m[k] != want[k] {
-            return Err(format!(
+            return Err(ToolError::Input(format!(
                 "{} holds a collection with {k} {} (this run: {}): use another --out",
                 manifest.display(),
                 m[k],
                 want[k]
-            ));
+            )));
         }
     }
     Ok(())
@@ -244,12 +243,12 @@ fn same_collection(manifest: &Path, cfg: &CollectConfig) -> Result<(), String> {
 /// recorded size. If any were dropped the file is rewritten (whole) without them.
 /// Kept lines are written back as they were read (a float's text does not round-trip
 /// through serde_json's parser exactly).
-fn resume(path: &Path, cfg: &CollectConfig) -> Result<std::collections::BTreeMap<u64, serde_json::Value>, String> {
+fn resume(path: &Path, cfg: &CollectConfig) -> Result<std::collections::BTreeMap<u64, serde_json::Value>, ToolError> {
     let mut kept = std::collections::BTreeMap::new();
     let text = match std::fs::read(path) {
         Ok(b) => b,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(kept),
-        Err(e) => return Err(format!("{}: {e}", path.display())),
+        Err(e) => return Err(ToolError::at(path)(e)),
     };
     let complete = text.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
     let mut dropped = (complete < text.len()) as usize;
@@ -276,7 +275,7 @@ fn resume(path: &Path, cfg: &CollectConfig) -> Result<std::collections::BTreeMap
             out.extend_from_slice(l);
             out.push(b'\n');
         }
-        imagemanip_weights::atomic::write(path, &out).map_err(|e| format!("{}: {e}", path.display()))?;
+        imagemanip_weights::atomic::write(path, &out).map_err(ToolError::at(&path))?;
     }
     Ok(kept)
 }
@@ -296,7 +295,7 @@ fn record_problem(dir: &Path, cfg: &CollectConfig, v: &serde_json::Value) -> Opt
             continue;
         }
         let file = |k: &str| rec[k].as_str().map(|f| dir.join(f));
-        match file("rgb").map(|p| image::image_dimensions(&p).map_err(|e| format!("{}: {e}", p.display()))) {
+        match file("rgb").map(|p| image::image_dimensions(&p).map_err(ToolError::at(&p))) {
             Some(Ok(d)) if d == (w as u32, h as u32) => {}
             Some(Ok(d)) => return Some(format!("interaction {index}: {view}.png is {d:?}, the record says {w}x{h}")),
             Some(Err(e)) => return Some(format!("interaction {index}: {e}")),
@@ -319,8 +318,8 @@ fn manifest_json(cfg: &CollectConfig, written: usize) -> serde_json::Value {
            "oracle_mix": cfg.oracle_mix, "image": cfg.image})
 }
 
-pub fn manifest(path: &Path, cfg: &CollectConfig, written: usize) -> Result<(), String> {
+pub fn manifest(path: &Path, cfg: &CollectConfig, written: usize) -> Result<(), ToolError> {
     let m = manifest_json(cfg, written);
     imagemanip_weights::atomic::write(path, serde_json::to_string_pretty(&m).unwrap().as_bytes())
-        .map_err(|e| format!("{}: {e}", path.display()))
+        .map_err(ToolError::at(&path))
 }

@@ -1,6 +1,7 @@
 //! Many seeds per category and task: the success table per category and split (the
 //! paper's Tables I and II), and the depth AbsRel of D1 and D2 when a model runs.
 
+use crate::error::ToolError;
 use crate::model_policy::ModelPolicy;
 use crate::run::{episode, ModelOptions, PolicyKind, Report};
 use imagemanip_runtime::recording::Recording;
@@ -36,15 +37,15 @@ pub struct Recordings {
 }
 
 /// One episode, recorded when asked: kept if it failed (or all are wanted), dropped if not.
-fn recorded_episode(cfg: &EvalConfig, spec: EpisodeSpec, model: Option<&mut ModelPolicy>) -> Result<Report, String> {
+fn recorded_episode(cfg: &EvalConfig, spec: EpisodeSpec, model: Option<&mut ModelPolicy>) -> Result<Report, ToolError> {
     let Some(r) = &cfg.rerun else {
         return episode(spec, cfg.policy, cfg.model, model, None, None);
     };
     let path = r.dir.join(format!("{}-{}-{}.rrd", spec.category.name(), spec.task.name(), spec.seed));
-    let mut rec = Recording::create(&path, "imagemanip-sim eval").map_err(|e| e.to_string())?;
+    let mut rec = Recording::create(&path, "imagemanip-sim eval")?;
     let report = episode(spec, cfg.policy, cfg.model, model, None, Some(&mut rec));
     let keep = r.all || !report.as_ref().is_ok_and(|r| r.result.success);
-    if keep { rec.finish() } else { rec.discard() }.map_err(|e| e.to_string())?;
+    if keep { rec.finish() } else { rec.discard() }?;
     report
 }
 
@@ -78,9 +79,9 @@ pub struct Table {
     pub seconds: f64,
 }
 
-type Outcome = (Category, Task, Result<Report, String>);
+type Outcome = (Category, Task, Result<Report, ToolError>);
 
-pub fn run(cfg: &EvalConfig) -> Result<Table, String> {
+pub fn run(cfg: &EvalConfig) -> Result<Table, ToolError> {
     let t0 = std::time::Instant::now();
     let outcomes = episodes(cfg)?;
     let mut rows = Vec::new();
@@ -119,7 +120,7 @@ pub fn run(cfg: &EvalConfig) -> Result<Table, String> {
 
 /// Every episode of the evaluation, spread over `cfg.jobs` threads (each with its own
 /// model), with a progress bar.
-fn episodes(cfg: &EvalConfig) -> Result<Vec<Outcome>, String> {
+fn episodes(cfg: &EvalConfig) -> Result<Vec<Outcome>, ToolError> {
     let mut work: Vec<(Category, Task, u64)> = Vec::new();
     for &c in &cfg.categories {
         for &task in &cfg.tasks {
@@ -130,10 +131,10 @@ fn episodes(cfg: &EvalConfig) -> Result<Vec<Outcome>, String> {
     }
     let jobs = cfg.jobs.max(1);
     let bar = crate::progress::bar(work.len() as u64, "eval episodes");
-    let job = |mine: Vec<(Category, Task, u64)>| -> Result<Vec<Outcome>, String> {
+    let job = |mine: Vec<(Category, Task, u64)>| -> Result<Vec<Outcome>, ToolError> {
         let mut model = match (cfg.policy, &cfg.weights) {
             (PolicyKind::Model, Some(w)) => Some(ModelPolicy::load(w, 1)?),
-            (PolicyKind::Model, None) => return Err("the model policy needs --weights".into()),
+            (PolicyKind::Model, None) => return Err(ToolError::Input("the model policy needs --weights".into())),
             _ => None,
         };
         Ok(mine
@@ -155,9 +156,9 @@ fn episodes(cfg: &EvalConfig) -> Result<Vec<Outcome>, String> {
             .collect();
         let mut all = Vec::new();
         for h in handles {
-            all.extend(h.join().map_err(|_| "an evaluation job panicked".to_string())??);
+            all.extend(h.join().map_err(|_| ToolError::Peer("an evaluation job panicked".into()))??);
         }
-        Ok::<_, String>(all)
+        Ok::<_, ToolError>(all)
     });
     bar.finish_and_clear();
     outcomes

@@ -6,6 +6,7 @@
 //! a Python callback) runs the same hold against the same emulator in the same run.
 //! `--check` applies the bars: >= 99% on time, turnaround p99 <= 100 us.
 
+use crate::error::ToolError;
 use imagemanip_fci::FciArm;
 use imagemanip_hal::arm::{Arm, Torques};
 use std::net::IpAddr;
@@ -27,29 +28,29 @@ impl Drop for Emulator {
 
 /// `imagemanip-sim serve --fci HOST` (this binary), frames rendering at 30 Hz as in the
 /// deployed stack, up once its ports take connections.
-fn emulator(host: IpAddr) -> Result<Emulator, String> {
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+fn emulator(host: IpAddr) -> Result<Emulator, ToolError> {
+    let exe = std::env::current_exe().map_err(ToolError::at(std::path::Path::new("/proc/self/exe")))?;
     let prefix = format!("fcibench-{}", std::process::id());
     let child = Command::new(exe)
         .args(["serve", "--prefix", &prefix, "--image", "128", "--fci", &host.to_string()])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
-        .map_err(|e| format!("imagemanip-sim serve: {e}"))?;
+        .map_err(|e| ToolError::Program { program: "imagemanip-sim serve".into(), why: e.to_string() })?;
     let e = Emulator(child);
     let t = Instant::now();
     while std::net::TcpStream::connect((host, 1338)).is_err() {
         if t.elapsed() > Duration::from_secs(30) {
-            return Err(format!("the emulator did not come up on {host}"));
+            return Err(ToolError::Peer(format!("the emulator did not come up on {host}")));
         }
         std::thread::sleep(Duration::from_millis(50));
     }
     Ok(e)
 }
 
-fn ours(host: IpAddr, seconds: u64) -> Result<serde_json::Value, String> {
-    let mut arm = FciArm::connect(&host.to_string()).map_err(|e| e.to_string())?;
-    let q0 = arm.read_once().map_err(|e| e.to_string())?.q;
+fn ours(host: IpAddr, seconds: u64) -> Result<serde_json::Value, ToolError> {
+    let mut arm = FciArm::connect(&host.to_string())?;
+    let q0 = arm.read_once()?.q;
     let ticks_wanted = seconds * 1000;
     let (mut ticks, mut rate_sum, mut rate_n) = (0u64, 0.0, 0u64);
     let t = Instant::now();
@@ -66,8 +67,7 @@ fn ours(host: IpAddr, seconds: u64) -> Result<serde_json::Value, String> {
         } else {
             Torques::new(tau)
         }
-    })
-    .map_err(|e| e.to_string())?;
+    })?;
     let st = &arm.stats;
     Ok(serde_json::json!({
         "client": "imagemanip-fci FciArm",
@@ -82,7 +82,7 @@ fn ours(host: IpAddr, seconds: u64) -> Result<serde_json::Value, String> {
     }))
 }
 
-fn libfranka(host: IpAddr, seconds: u64, python: &PathBuf) -> Result<serde_json::Value, String> {
+fn libfranka(host: IpAddr, seconds: u64, python: &PathBuf) -> Result<serde_json::Value, ToolError> {
     let script = r#"
 import json, sys, time
 import numpy as np
@@ -108,11 +108,15 @@ print(json.dumps({"client": "libfranka 0.9.2 (panda-python, Python callback)", "
     let out = Command::new(python)
         .args(["-c", script, &host.to_string(), &seconds.to_string()])
         .output()
-        .map_err(|e| format!("{}: {e}", python.display()))?;
+        .map_err(ToolError::at(&python))?;
     if !out.status.success() {
-        return Err(format!("libfranka run failed: {}", String::from_utf8_lossy(&out.stderr)));
+        return Err(ToolError::Program {
+            program: "libfranka".into(),
+            why: String::from_utf8_lossy(&out.stderr).into(),
+        });
     }
-    serde_json::from_slice(&out.stdout).map_err(|e| format!("libfranka run printed no JSON: {e}"))
+    serde_json::from_slice(&out.stdout)
+        .map_err(|e| ToolError::Program { program: "libfranka".into(), why: format!("printed no JSON: {e}") })
 }
 
 /// Alternating runs (ours, libfranka, ours, ...), each against a fresh emulator.
@@ -122,9 +126,9 @@ pub fn run(
     host: IpAddr,
     vs_libfranka: Option<PathBuf>,
     check: bool,
-) -> Result<bool, String> {
+) -> Result<bool, ToolError> {
     if !(1..=600).contains(&seconds) || !(1..=20).contains(&runs) {
-        return Err("--seconds 1..=600, --runs 1..=20".into());
+        return Err(ToolError::Input("--seconds 1..=600, --runs 1..=20".into()));
     }
     let mut results = Vec::new();
     for _ in 0..runs {

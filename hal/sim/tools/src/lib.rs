@@ -14,6 +14,7 @@
 //! * [`summary`]: the main job's table and headline figures, for a person.
 
 pub mod collect;
+pub mod error;
 pub mod eval;
 pub mod fci_bench;
 pub mod images;

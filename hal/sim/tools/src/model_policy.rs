@@ -1,6 +1,7 @@
 //! The learned policy: the runtime's two-view pipeline, loaded for the simulator's
 //! episodes (`run::episode` drives it through the runtime's episode).
 
+use crate::error::ToolError;
 use imagemanip_kernels::Isa;
 use imagemanip_runtime::geometry::Intrinsics;
 use imagemanip_runtime::pipeline::Pipeline;
@@ -26,15 +27,17 @@ pub fn pose(c: &Capture) -> Matrix4<f64> {
 }
 
 impl ModelPolicy {
-    pub fn load(path: &Path, threads: usize) -> Result<Self, String> {
-        let w8 = imagemanip_weights::load(path, false).map_err(|e| format!("{}: {e}", path.display()))?;
+    pub fn load(path: &Path, threads: usize) -> Result<Self, ToolError> {
+        let w8 = imagemanip_weights::load(path, false).map_err(ToolError::at(&path))?;
         let [h, w] = w8.config.input_hw;
         if h != w {
-            return Err(format!("{}: input_hw {h}x{w}; the simulated camera renders square images", path.display()));
+            return Err(ToolError::Input(format!(
+                "{}: input_hw {h}x{w}; the simulated camera renders square images",
+                path.display()
+            )));
         }
         let trained = w8.trained;
-        let plan = TwoViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, threads)
-            .map_err(|e| format!("{}: {e}", path.display()))?;
+        let plan = TwoViewPlan::new(&w8, Isa::from_env()?, threads).map_err(ToolError::at(&path))?;
         Ok(Self { pipe: Pipeline::new(plan, 5.0), size: h as u32, trained })
     }
 }

@@ -2,6 +2,7 @@
 //! fault tests: the same binaries as on the robot (`imagemanip-arm`,
 //! `imagemanip-camera`, `imagemanip run`) plus `imagemanip-sim serve` as the hardware.
 
+use crate::error::ToolError;
 use imagemanip_link::messages::{SimCommand, SimControl, SimReport};
 use imagemanip_link::services::{Receiver, Sender, SIM_CONTROL, SIM_REPORT};
 use imagemanip_link::{Links, Wait};
@@ -26,7 +27,7 @@ pub fn bin_dir() -> PathBuf {
 /// that cargo's feature unification is the same and this build compiles nothing after it.
 pub const BUILD_SET: [&str; 3] = ["--workspace", "--bins", "--examples"];
 
-pub fn ensure_built() -> Result<(), String> {
+pub fn ensure_built() -> Result<(), ToolError> {
     // Always through cargo, which knows what is stale: binaries that merely exist may be
     // older than the code.
     let profile = bin_dir().file_name().and_then(|n| n.to_str()).unwrap_or("release").to_string();
@@ -35,19 +36,25 @@ pub fn ensure_built() -> Result<(), String> {
         .args(["build", "--profile", if profile == "debug" { "dev" } else { &profile }])
         .args(BUILD_SET)
         .status()
-        .map_err(|e| format!("cargo build: {e}"))?;
+        .map_err(|e| ToolError::Program { program: "cargo build".into(), why: e.to_string() })?;
     if !st.success() {
-        return Err(format!("cargo build of the processes failed ({st})"));
+        return Err(ToolError::Program {
+            program: "cargo build".into(),
+            why: format!("the processes failed to build ({st})"),
+        });
     }
     Ok(())
 }
 
-pub fn binary(name: &str) -> Result<PathBuf, String> {
+pub fn binary(name: &str) -> Result<PathBuf, ToolError> {
     let p = bin_dir().join(name);
     if p.exists() {
         Ok(p)
     } else {
-        Err(format!("{} is not built: cargo build --release --workspace --bins --examples", p.display()))
+        Err(ToolError::Program {
+            program: p.display().to_string(),
+            why: "not built: cargo build --release --workspace --bins --examples".into(),
+        })
     }
 }
 
@@ -64,15 +71,16 @@ impl Drop for Proc {
 }
 
 /// Start `name` with `args`, its stderr into `log_dir/<name>.log`.
-pub fn start(name: &'static str, bin: &str, args: &[&str], log_dir: &Path) -> Result<Proc, String> {
-    std::fs::create_dir_all(log_dir).map_err(|e| format!("{}: {e}", log_dir.display()))?;
-    let log = std::fs::File::create(log_dir.join(format!("{name}.log"))).map_err(|e| e.to_string())?;
+pub fn start(name: &'static str, bin: &str, args: &[&str], log_dir: &Path) -> Result<Proc, ToolError> {
+    std::fs::create_dir_all(log_dir).map_err(ToolError::at(&log_dir))?;
+    let log_path = log_dir.join(format!("{name}.log"));
+    let log = std::fs::File::create(&log_path).map_err(ToolError::at(&log_path))?;
     let child = Command::new(binary(bin)?)
         .args(args)
         .stdout(Stdio::null())
         .stderr(log)
         .spawn()
-        .map_err(|e| format!("{bin}: {e}"))?;
+        .map_err(|e| ToolError::Program { program: bin.into(), why: e.to_string() })?;
     Ok(Proc { name, child })
 }
 
@@ -84,26 +92,25 @@ pub struct SimHandle {
 }
 
 impl SimHandle {
-    pub fn connect(links: &Links) -> Result<Self, String> {
-        Ok(Self {
-            control: links.sender(&SIM_CONTROL).map_err(|e| e.to_string())?,
-            report: links.receiver(&SIM_REPORT).map_err(|e| e.to_string())?,
-            last: None,
-        })
+    pub fn connect(links: &Links) -> Result<Self, ToolError> {
+        Ok(Self { control: links.sender(&SIM_CONTROL)?, report: links.receiver(&SIM_REPORT)?, last: None })
     }
 
     /// The newest report, waiting up to `timeout` for one matching `pred`.
-    pub fn wait_for(&mut self, timeout: Duration, pred: impl Fn(&SimReport) -> bool) -> Result<SimReport, String> {
+    pub fn wait_for(&mut self, timeout: Duration, pred: impl Fn(&SimReport) -> bool) -> Result<SimReport, ToolError> {
         let t = Instant::now();
         while t.elapsed() < timeout {
-            if let Wait::Message(r) = self.report.wait(Duration::from_millis(50), timeout).map_err(|e| e.to_string())? {
+            if let Wait::Message(r) = self.report.wait(Duration::from_millis(50), timeout)? {
                 self.last = Some(r);
                 if pred(&r) {
                     return Ok(r);
                 }
             }
         }
-        Err(format!("no simulator report as expected within {timeout:?} (last: {:?})", self.last.map(|r| r.episode)))
+        Err(ToolError::Peer(format!(
+            "no simulator report as expected within {timeout:?} (last: {:?})",
+            self.last.map(|r| r.episode)
+        )))
     }
 
     pub fn reset(
@@ -113,17 +120,15 @@ impl SimHandle {
         category: u32,
         task: u32,
         long: bool,
-    ) -> Result<SimReport, String> {
-        self.control
-            .send(SimControl {
-                episode,
-                seed,
-                category,
-                task,
-                long_horizon: long as u32,
-                ..SimControl::new(SimCommand::Reset)
-            })
-            .map_err(|e| e.to_string())?;
+    ) -> Result<SimReport, ToolError> {
+        self.control.send(SimControl {
+            episode,
+            seed,
+            category,
+            task,
+            long_horizon: long as u32,
+            ..SimControl::new(SimCommand::Reset)
+        })?;
         self.wait_for(Duration::from_secs(20), |r| r.episode == episode)
     }
 }

@@ -3,6 +3,7 @@
 //! views and maps drawn (PNG) and recorded; for the oracle and random policies, view 1
 //! and their action. The outcome by the spec's success, and what each stage took.
 
+use crate::error::ToolError;
 use crate::images;
 use crate::model_policy::{absrel, intrinsics, pose, ModelPolicy};
 use imagemanip_hal::executor::{self, Action};
@@ -96,11 +97,10 @@ fn sim_time(e: &Episode) -> f64 {
 }
 
 /// The arm's trajectory as the world traced it; `t0`: the episode's start.
-fn record_trace(rec: &mut Recording, trace: &Trace, t0: f64) -> Result<(), String> {
+fn record_trace(rec: &mut Recording, trace: &Trace, t0: f64) -> Result<(), ToolError> {
     for s in &trace.samples {
         let t = s.time.as_secs_f64() - t0;
-        rec.arm(&ArmSample { t, q: &s.q, o_t_ee: &s.O_T_EE, o_f_ext_hat_k: &s.O_F_ext_hat_K })
-            .map_err(|e| e.to_string())?;
+        rec.arm(&ArmSample { t, q: &s.q, o_t_ee: &s.O_T_EE, o_f_ext_hat_k: &s.O_F_ext_hat_K })?;
     }
     Ok(())
 }
@@ -123,15 +123,18 @@ struct SimArm<'a> {
 impl SimArm<'_> {
     /// The next view into `last`: rendered after a completed camera motion, else the
     /// last one again (the camera has not moved); view N is saved as viewN.png.
-    fn capture(&mut self) -> Result<(), String> {
+    fn capture(&mut self) -> Result<(), ToolError> {
         if self.moved || self.last.is_none() {
-            self.last = Some(self.e.capture().map_err(|e| e.to_string())?);
+            self.last = Some(self.e.capture()?);
             self.moved = false;
         }
         self.handed += 1;
-        let c = self.last.as_ref().ok_or("no view")?;
+        let c = self.last.as_ref().ok_or(ToolError::Episode("no view".into()))?;
         if self.handed == 1 {
-            self.cam1 = Some(from_column_major(&c.info.o_t_cam).ok_or("view 1's camera pose is not rigid")?);
+            self.cam1 = Some(
+                from_column_major(&c.info.o_t_cam)
+                    .ok_or(ToolError::Episode("view 1's camera pose is not rigid".into()))?,
+            );
         }
         if let Some(dir) = self.watch.out.filter(|_| self.handed <= 2) {
             let k = c.info.intrinsics;
@@ -145,7 +148,7 @@ impl SimArm<'_> {
 }
 
 impl<'a> EyeInHand for SimArm<'a> {
-    type Error = String;
+    type Error = ToolError;
     /// The spec's verdict, and the camera's distance from view 1's pose as the approach
     /// began (m).
     type Outcome = (EpisodeResult, f64);
@@ -154,13 +157,12 @@ impl<'a> EyeInHand for SimArm<'a> {
 
     fn begin(&mut self) {}
 
-    fn view<T>(&mut self, f: impl FnOnce(&Shot<'_>, &mut Sheet<'a>) -> T) -> Result<T, String> {
+    fn view<T>(&mut self, f: impl FnOnce(&Shot<'_>, &mut Sheet<'a>) -> T) -> Result<T, ToolError> {
         let now = sim_time(&self.e);
         self.capture()?;
-        let c = self.last.as_ref().ok_or("no view")?;
+        let c = self.last.as_ref().ok_or(ToolError::Episode("no view".into()))?;
         let k = c.info.intrinsics;
-        let frame =
-            Frame::new(&c.rgb, k.width as usize, k.height as usize, 3 * k.width as usize).map_err(|e| e.to_string())?;
+        let frame = Frame::new(&c.rgb, k.width as usize, k.height as usize, 3 * k.width as usize)?;
         let (capture_ns, t) = ((now * 1e9) as u64, now - self.t0);
         let shot = Shot {
             frame,
@@ -174,16 +176,16 @@ impl<'a> EyeInHand for SimArm<'a> {
         Ok(f(&shot, &mut self.watch))
     }
 
-    fn move_camera(&mut self, o_t_cam: &Isometry3<f64>) -> Result<Result<(), Self::Refusal>, String> {
+    fn move_camera(&mut self, o_t_cam: &Isometry3<f64>) -> Result<Result<(), Self::Refusal>, ToolError> {
         let r = self.e.move_camera(o_t_cam);
         self.moved |= r.is_ok();
         Ok(r)
     }
 
-    fn execute(&mut self, a: &executor::Action) -> Result<(EpisodeResult, f64), String> {
-        let cam1 = self.cam1.ok_or("no view 1")?;
+    fn execute(&mut self, a: &executor::Action) -> Result<(EpisodeResult, f64), ToolError> {
+        let cam1 = self.cam1.ok_or(ToolError::Episode("no view 1".into()))?;
         let offset = (self.e.camera_pose().translation.vector - cam1.translation.vector).norm();
-        Ok((self.e.execute(a).map_err(|e| e.to_string())?.1, offset))
+        Ok((self.e.execute(a)?.1, offset))
     }
 }
 
@@ -248,28 +250,31 @@ pub fn episode(
     model: Option<&mut ModelPolicy>,
     out: Option<&Path>,
     rec: Option<&mut Recording>,
-) -> Result<Report, String> {
+) -> Result<Report, ToolError> {
     let t = Instant::now();
-    let e = Episode::new(spec).map_err(|e| e.to_string())?;
+    let e = Episode::new(spec)?;
     let setup_ms = ms(t);
     let t0 = sim_time(&e);
     let mut rec = rec;
     if let Some(r) = rec.as_deref_mut() {
         // One episode per recording: episode 0 on its timeline.
-        r.episode(0).map_err(|e| e.to_string())?;
+        r.episode(0)?;
         // 100 Hz of the 1 kHz loop: the motion's shape, at a tenth of the samples.
         e.world.borrow_mut().trace = Some(Trace::every(10));
     }
     if let Some(dir) = out {
-        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        std::fs::create_dir_all(dir).map_err(ToolError::at(&dir))?;
     }
     let watch = Sheet { out, rec, ..Sheet::default() };
     let mut arm = SimArm { e, last: None, moved: false, handed: 0, t0, cam1: None, watch };
     let ran = match kind {
         PolicyKind::Model => {
-            let m = model.ok_or("the model policy needs --weights")?;
+            let m = model.ok_or(ToolError::Input("the model policy needs --weights".into()))?;
             if m.size != spec.image {
-                return Err(format!("the camera renders {0}x{0}, the network takes {1}x{1}", spec.image, m.size));
+                return Err(ToolError::Input(format!(
+                    "the camera renders {0}x{0}, the network takes {1}x{1}",
+                    spec.image, m.size
+                )));
             }
             model_episode(&mut arm, &mut m.pipe, spec, opts)?
         }
@@ -298,7 +303,12 @@ pub fn episode(
 }
 
 /// The runtime's episode on the simulated arm.
-fn model_episode(arm: &mut SimArm, pipe: &mut Pipeline, spec: EpisodeSpec, opts: ModelOptions) -> Result<Ran, String> {
+fn model_episode(
+    arm: &mut SimArm,
+    pipe: &mut Pipeline,
+    spec: EpisodeSpec,
+    opts: ModelOptions,
+) -> Result<Ran, ToolError> {
     let options = episode::Options {
         next_view: opts.next_view,
         true_depth: opts.depth == DepthSource::Truth,
@@ -307,7 +317,7 @@ fn model_episode(arm: &mut SimArm, pipe: &mut Pipeline, spec: EpisodeSpec, opts:
         seed: spec.seed,
         view_seed: spec.seed ^ 0xAC7_10F,
     };
-    let e = episode::run(arm, pipe, &options).map_err(|e| e.to_string())?;
+    let e = episode::run(arm, pipe, &options).map_err(|e| ToolError::Episode(e.to_string()))?;
     let (result, offset) = e.outcome;
     Ok(Ran {
         result,
@@ -319,15 +329,15 @@ fn model_episode(arm: &mut SimArm, pipe: &mut Pipeline, spec: EpisodeSpec, opts:
 }
 
 /// The oracle's or the random policy's action on view 1.
-fn scripted_episode(arm: &mut SimArm, kind: PolicyKind, spec: EpisodeSpec) -> Result<Ran, String> {
+fn scripted_episode(arm: &mut SimArm, kind: PolicyKind, spec: EpisodeSpec) -> Result<Ran, ToolError> {
     let mut stage = StageMs::default();
     let t = Instant::now();
     let at = sim_time(&arm.e) - arm.t0;
     arm.capture()?;
-    let view1 = arm.last.as_ref().ok_or("no view")?;
+    let view1 = arm.last.as_ref().ok_or(ToolError::Episode("no view".into()))?;
     if let Some(r) = arm.watch.rec.as_deref_mut() {
         r.at(at);
-        r.view(1, &view(view1)).map_err(|e| e.to_string())?;
+        r.view(1, &view(view1))?;
     }
     let action: Option<Action> = match kind {
         PolicyKind::Random => {
@@ -338,11 +348,11 @@ fn scripted_episode(arm: &mut SimArm, kind: PolicyKind, spec: EpisodeSpec) -> Re
     stage.capture_to_prior = ms(t);
     if let (Some(r), Some(a)) = (arm.watch.rec.as_deref_mut(), &action) {
         let label = format!("{kind:?} {}", spec.task.name()).to_lowercase();
-        r.action(&a.contact, &a.rotation, &label).map_err(|e| e.to_string())?;
+        r.action(&a.contact, &a.rotation, &label)?;
     }
     let t = Instant::now();
     let result = match action {
-        Some(a) => arm.e.execute(&a).map_err(|e| e.to_string())?.1,
+        Some(a) => arm.e.execute(&a)?.1,
         None => EpisodeResult {
             success: false,
             displacement: 0.0,
@@ -365,19 +375,20 @@ fn maps(
     pipe: &Pipeline,
     base1: &image::RgbImage,
     p: (usize, usize),
-) -> Result<[image::RgbImage; 2], String> {
+) -> Result<[image::RgbImage; 2], ToolError> {
     let [h, w] = pipe.input_hw();
     let d = imagemanip_runtime::viz::depth_image(pipe.depth(), w, h, p);
     let a = imagemanip_runtime::viz::affordance_image(pipe.affordance(), base1, p);
-    imagemanip_runtime::viz::save_png(&d, &dir.join(format!("d{n}.png"))).map_err(|e| e.to_string())?;
-    imagemanip_runtime::viz::save_png(&a, &dir.join(format!("a{n}.png"))).map_err(|e| e.to_string())?;
+    imagemanip_runtime::viz::save_png(&d, &dir.join(format!("d{n}.png")))?;
+    imagemanip_runtime::viz::save_png(&a, &dir.join(format!("a{n}.png")))?;
     Ok([d, a])
 }
 
 /// A view at the network's size (square).
-fn network_sized(view: &Shot, s: usize) -> Result<image::RgbImage, String> {
+fn network_sized(view: &Shot, s: usize) -> Result<image::RgbImage, ToolError> {
     let (w, h) = (view.frame.width as u32, view.frame.height as u32);
-    let base = image::RgbImage::from_raw(w, h, view.frame.packed_rgb()).ok_or("view size")?;
+    let base = image::RgbImage::from_raw(w, h, view.frame.packed_rgb())
+        .ok_or(ToolError::Episode("a view of another size than its frame".into()))?;
     Ok(if w as usize == s {
         base
     } else {
@@ -396,14 +407,13 @@ fn sheet(
     maps2: [image::RgbImage; 2],
     act: &imagemanip_runtime::pipeline::Action,
     k: &imagemanip_runtime::geometry::Intrinsics,
-) -> Result<(), String> {
+) -> Result<(), ToolError> {
     let [d1, a1] = maps1;
     let [d2, mut a2] = maps2;
-    let cam1 = pose1.try_inverse().ok_or("view 1's pose is not invertible")?;
+    let cam1 = pose1.try_inverse().ok_or(ToolError::Episode("view 1's pose is not invertible".into()))?;
     let pixel = |x: &nalgebra::Vector3<f64>| k.project(&cam1.transform_point(&(*x).into()).coords);
     let up: nalgebra::Vector3<f64> = act.rotation.column(2).into();
     imagemanip_runtime::viz::line(&mut a2, pixel(&act.point), pixel(&(act.point + 0.1 * up)), [255, 255, 255]);
     let rows = [vec![view1, d1, a1], vec![view2, d2, a2]];
-    imagemanip_runtime::viz::save_png(&imagemanip_runtime::viz::sheet(&rows), &dir.join("sheet.png"))
-        .map_err(|e| e.to_string())
+    Ok(imagemanip_runtime::viz::save_png(&imagemanip_runtime::viz::sheet(&rows), &dir.join("sheet.png"))?)
 }

@@ -11,6 +11,7 @@
 //! The mock loop resets episodes through `sim/control` and reads the ground truth on
 //! `sim/report`.
 
+use crate::error::ToolError;
 use imagemanip_fci::emulator::{Capture, Clock, Faults, GripperServer, RobotServer};
 use imagemanip_hal::model::kinematics::to_column_major;
 use imagemanip_hal::model::Vector7;
@@ -24,14 +25,14 @@ use imagemanip_sim::{Category, Task};
 use std::net::IpAddr;
 use std::time::{Duration, Instant};
 
-fn spec_of(c: &SimControl, image: u32) -> Result<EpisodeSpec, String> {
-    let category = *Category::ALL
-        .get(c.category as usize)
-        .ok_or_else(|| format!("sim/control: category index {} (0..{})", c.category, Category::ALL.len()))?;
+fn spec_of(c: &SimControl, image: u32) -> Result<EpisodeSpec, ToolError> {
+    let category = *Category::ALL.get(c.category as usize).ok_or_else(|| {
+        ToolError::Peer(format!("sim/control: category index {} (0..{})", c.category, Category::ALL.len()))
+    })?;
     let task = match c.task {
         1 => Task::Push,
         2 => Task::Pull,
-        t => return Err(format!("sim/control: task {t} (1 push, 2 pull)")),
+        t => return Err(ToolError::Peer(format!("sim/control: task {t} (1 push, 2 pull)"))),
     };
     Ok(EpisodeSpec { task, category, seed: c.seed, long: c.long_horizon != 0, image })
 }
@@ -71,25 +72,23 @@ struct LinkHardware {
 }
 
 impl LinkHardware {
-    fn new(links: &Links, ep: &Episode) -> Result<Self, String> {
-        let e = |x: imagemanip_link::LinkError| x.to_string();
+    fn new(links: &Links, ep: &Episode) -> Result<Self, ToolError> {
         let hw = Self {
-            state_tx: links.sender::<RobotStateMsg>(&SIM_STATE).map_err(e)?,
-            cmd_rx: links.receiver::<TorqueCommand>(&SIM_COMMAND).map_err(e)?,
-            grip_rx: links.receiver::<GripperCommand>(&SIM_GRIPPER).map_err(e)?,
-            grip_tx: links.sender::<GripperStatus>(&SIM_GRIPPER_STATUS).map_err(e)?,
+            state_tx: links.sender::<RobotStateMsg>(&SIM_STATE)?,
+            cmd_rx: links.receiver::<TorqueCommand>(&SIM_COMMAND)?,
+            grip_rx: links.receiver::<GripperCommand>(&SIM_GRIPPER)?,
+            grip_tx: links.sender::<GripperStatus>(&SIM_GRIPPER_STATUS)?,
             hold: ep.world.borrow().q(),
             seq: 0,
             commanded: false,
             next_tick: Instant::now(),
         };
-        hw.state_tx.send(to_msg(&ep.world.borrow().sense(), 0, now_ns())).map_err(e)?;
+        hw.state_tx.send(to_msg(&ep.world.borrow().sense(), 0, now_ns()))?;
         Ok(hw)
     }
 
-    fn step(&mut self, ep: &Episode) -> Result<(), String> {
-        let e = |x: imagemanip_link::LinkError| x.to_string();
-        while let Some(g) = self.grip_rx.next().map_err(e)? {
+    fn step(&mut self, ep: &Episode) -> Result<(), ToolError> {
+        while let Some(g) = self.grip_rx.next()? {
             let mut w = ep.world.borrow_mut();
             // Checked on receipt: a command of another kind never arrives.
             let held = match g.action() {
@@ -101,11 +100,11 @@ impl LinkHardware {
             };
             self.hold = w.q();
             let status = GripperStatus { layout: LAYOUT, held: held as u32, id: g.id, width: w.finger_width() };
-            self.grip_tx.send(status).map_err(e)?;
+            self.grip_tx.send(status)?;
         }
         // A command answering the latest state steps the physics now (lock-step).
         let wait = self.next_tick.saturating_duration_since(Instant::now()).min(Duration::from_millis(1));
-        let stepped = match self.cmd_rx.wait(wait, Duration::from_secs(3600)).map_err(e)? {
+        let stepped = match self.cmd_rx.wait(wait, Duration::from_secs(3600))? {
             Wait::Message(c) if c.brake != 0 && c.layout == LAYOUT => {
                 // Brakes: the arm stays where it is now, whatever the last loop did.
                 self.hold = ep.world.borrow().q();
@@ -130,7 +129,7 @@ impl LinkHardware {
         }
         if stepped || idle {
             self.seq += 1;
-            self.state_tx.send(to_msg(&ep.world.borrow().sense(), self.seq, now_ns())).map_err(e)?;
+            self.state_tx.send(to_msg(&ep.world.borrow().sense(), self.seq, now_ns()))?;
             self.next_tick = Instant::now() + Duration::from_millis(1);
         }
         Ok(())
@@ -138,24 +137,22 @@ impl LinkHardware {
 }
 
 impl Hardware {
-    fn new(links: &Links, ep: &Episode, fci: Option<FciOptions>) -> Result<Self, String> {
+    fn new(links: &Links, ep: &Episode, fci: Option<FciOptions>) -> Result<Self, ToolError> {
         let Some(o) = fci else { return Ok(Hardware::Links(LinkHardware::new(links, ep)?)) };
-        let capture = |suffix: &str| -> Result<Option<Capture>, String> {
+        let capture = |suffix: &str| -> Result<Option<Capture>, ToolError> {
             o.capture
                 .as_ref()
                 .map(|p| {
                     let p = p.with_extension(suffix);
-                    Capture::create(&p).map_err(|e| format!("{}: {e}", p.display()))
+                    Capture::create(&p).map_err(ToolError::at(&p))
                 })
                 .transpose()
         };
-        let mut robot =
-            RobotServer::bind(o.host, o.version, o.faults, capture("robot.log")?).map_err(|e| e.to_string())?;
+        let mut robot = RobotServer::bind(o.host, o.version, o.faults, capture("robot.log")?)?;
         // The simulator's reflexes sit above the manipulation forces until a client sets its own.
         robot.set_collision(imagemanip_sim::backend::COLLISION);
         robot.firmware.walls = o.walls;
-        let hand = GripperServer::bind(o.host, imagemanip_fci::protocol::gripper::VERSION, capture("gripper.log")?)
-            .map_err(|e| e.to_string())?;
+        let hand = GripperServer::bind(o.host, imagemanip_fci::protocol::gripper::VERSION, capture("gripper.log")?)?;
         Ok(Hardware::Fci { robot, hand, clock: Clock::new() })
     }
 
@@ -167,28 +164,27 @@ impl Hardware {
         }
     }
 
-    fn step(&mut self, ep: &Episode) -> Result<(), String> {
+    fn step(&mut self, ep: &Episode) -> Result<(), ToolError> {
         match self {
             Hardware::Links(l) => l.step(ep),
             Hardware::Fci { robot, hand, clock } => {
                 clock.wait();
-                robot.cycle(&mut WorldPlant(ep.world.clone())).map_err(|e| e.to_string())?;
-                hand.cycle(&mut SimGripper(ep.world.clone())).map_err(|e| e.to_string())
+                robot.cycle(&mut WorldPlant(ep.world.clone()))?;
+                Ok(hand.cycle(&mut SimGripper(ep.world.clone()))?)
             }
         }
     }
 }
 
-pub fn serve(prefix: &str, image: u32, frame_hz: f64, fci: Option<FciOptions>) -> Result<(), String> {
-    let e = |x: imagemanip_link::LinkError| x.to_string();
-    let links = Links::new(prefix, "sim").map_err(e)?;
-    let mut ctl_rx = links.receiver::<SimControl>(&SIM_CONTROL).map_err(e)?;
-    let report_tx = links.sender::<SimReport>(&SIM_REPORT).map_err(e)?;
+pub fn serve(prefix: &str, image: u32, frame_hz: f64, fci: Option<FciOptions>) -> Result<(), ToolError> {
+    let links = Links::new(prefix, "sim")?;
+    let mut ctl_rx = links.receiver::<SimControl>(&SIM_CONTROL)?;
+    let report_tx = links.sender::<SimReport>(&SIM_REPORT)?;
     let px = (image * image * 3) as usize;
-    let mut frames = links.frame_sender_on(&SIM_FRAMES, px).map_err(e)?;
+    let mut frames = links.frame_sender_on(&SIM_FRAMES, px)?;
 
     let first = SimControl { category: 0, task: 2, ..SimControl::default() };
-    let mut ep = Episode::new(spec_of(&first, image)?).map_err(|x| x.to_string())?;
+    let mut ep = Episode::new(spec_of(&first, image)?)?;
     let mut episode = 0u64;
     let mut part_start = ep.world.borrow().truth().part_pose;
     let over = fci.as_ref().map_or("the links".to_string(), |o| format!("FCI on {}:1337 (hand :1338)", o.host));
@@ -196,18 +192,18 @@ pub fn serve(prefix: &str, image: u32, frame_hz: f64, fci: Option<FciOptions>) -
     let mut next_frame = Instant::now();
     let mut next_report = Instant::now();
     let frame_period = Duration::from_secs_f64(1.0 / frame_hz.max(0.1));
-    let mut cap = ep.world.borrow_mut().capture().map_err(|x| x.to_string())?;
+    let mut cap = ep.world.borrow_mut().capture()?;
     eprintln!(
         "imagemanip-sim serve: prefix {prefix}, arm and hand over {over}, {image}x{image} frames at {frame_hz} Hz"
     );
     loop {
-        while let Some(c) = ctl_rx.next().map_err(e)? {
+        while let Some(c) = ctl_rx.next()? {
             if c.command() == Ok(SimCommand::Reset) {
-                match spec_of(&c, image).and_then(|s| Episode::new(s).map_err(|x| x.to_string())) {
+                match spec_of(&c, image).and_then(|s| Ok(Episode::new(s)?)) {
                     Ok(new) => {
                         ep = new;
                         // The new world's renderer starts now, not in the middle of a motion.
-                        ep.world.borrow_mut().render_into(&mut cap).map_err(|x| x.to_string())?;
+                        ep.world.borrow_mut().render_into(&mut cap)?;
                         episode = c.episode;
                         part_start = ep.world.borrow().truth().part_pose;
                         hw.reset(&ep);
@@ -223,37 +219,33 @@ pub fn serve(prefix: &str, image: u32, frame_hz: f64, fci: Option<FciOptions>) -
             // A camera gives RGB: render without the ground-truth labels.
             // The frame shows the world as it is now; the render takes a while after.
             let capture_ns = now_ns();
-            ep.world.borrow_mut().render_into(&mut cap).map_err(|x| x.to_string())?;
+            ep.world.borrow_mut().render_into(&mut cap)?;
             let c = &cap;
             let k = c.info.intrinsics;
-            frames
-                .send_with(c.rgb.len(), |h, out| {
-                    out.copy_from_slice(&c.rgb);
-                    h.width = k.width;
-                    h.height = k.height;
-                    h.stride = 3 * k.width;
-                    h.capture_ns = capture_ns;
-                    h.intrinsics = [k.fx, k.fy, k.cx, k.cy];
-                    h.o_t_cam = c.info.o_t_cam;
-                })
-                .map_err(e)?;
+            frames.send_with(c.rgb.len(), |h, out| {
+                out.copy_from_slice(&c.rgb);
+                h.width = k.width;
+                h.height = k.height;
+                h.stride = 3 * k.width;
+                h.capture_ns = capture_ns;
+                h.intrinsics = [k.fx, k.fy, k.cx, k.cy];
+                h.o_t_cam = c.info.o_t_cam;
+            })?;
         }
         if Instant::now() >= next_report {
             next_report += Duration::from_millis(100);
             let w = ep.world.borrow();
             let truth = w.truth();
-            report_tx
-                .send(SimReport {
-                    layout: LAYOUT,
-                    ready: 1,
-                    episode,
-                    stamp_ns: now_ns(),
-                    sim_time: w.time(),
-                    displacement: w.part_displacement(),
-                    part_pose: to_column_major(&truth.part_pose),
-                    part_pose_start: to_column_major(&part_start),
-                })
-                .map_err(e)?;
+            report_tx.send(SimReport {
+                layout: LAYOUT,
+                ready: 1,
+                episode,
+                stamp_ns: now_ns(),
+                sim_time: w.time(),
+                displacement: w.part_displacement(),
+                part_pose: to_column_major(&truth.part_pose),
+                part_pose_start: to_column_major(&part_start),
+            })?;
         }
     }
 }

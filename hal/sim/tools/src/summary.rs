@@ -3,6 +3,7 @@
 //! episode line is the type `mock_loop` writes; the benchmark reports are read for the
 //! few fields the headline needs, so that a report that lost one fails by name.
 
+use crate::error::ToolError;
 use imagemanip_runtime::report::EpisodeReport;
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
@@ -166,23 +167,23 @@ struct SimBench {
 }
 
 /// The last line of a file that is a JSON object of type `T` (the tools print JSON last).
-fn report<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+fn report<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ToolError> {
+    let text = std::fs::read_to_string(path).map_err(ToolError::at(&path))?;
     let line = text
         .lines()
         .rev()
         .find(|l| l.trim_start().starts_with('{'))
-        .ok_or_else(|| format!("{}: no JSON report", path.display()))?;
-    serde_json::from_str(line).map_err(|e| format!("{}: {e}", path.display()))
+        .ok_or_else(|| ToolError::Peer(format!("{}: no JSON report", path.display())))?;
+    serde_json::from_str(line).map_err(ToolError::at(&path))
 }
 
 /// The episode lines of a `mock_loop --json` log (its closing summary line is skipped).
-pub fn episodes(path: &Path) -> Result<Vec<EpisodeLine>, String> {
-    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+pub fn episodes(path: &Path) -> Result<Vec<EpisodeLine>, ToolError> {
+    let text = std::fs::read_to_string(path).map_err(ToolError::at(&path))?;
     text.lines()
         .filter(|l| l.trim_start().starts_with('{') && !l.contains("\"summary\""))
         .enumerate()
-        .map(|(i, l)| serde_json::from_str(l).map_err(|e| format!("{} episode line {}: {e}", path.display(), i + 1)))
+        .map(|(i, l)| serde_json::from_str(l).map_err(|e| ToolError::at(path)(format!("episode line {}: {e}", i + 1))))
         .collect()
 }
 
@@ -192,11 +193,15 @@ pub const REPORTS: [&str; 6] =
 
 /// The headline figures from the main job's report folder: each present file adds its
 /// line (`bench.json`, `control.json`, `fci.json`, `eval-model.json`, `sim-bench.json`).
-pub fn headline(dir: &Path) -> Result<String, String> {
+pub fn headline(dir: &Path) -> Result<String, ToolError> {
     let mut s = String::new();
     let has = |f: &str| dir.join(f).is_file();
     if !REPORTS.iter().any(|f| has(f)) {
-        return Err(format!("{}: none of {} (./scripts/run.sh writes them)", dir.display(), REPORTS.join(", ")));
+        return Err(ToolError::Peer(format!(
+            "{}: none of {} (./scripts/run.sh writes them)",
+            dir.display(),
+            REPORTS.join(", ")
+        )));
     }
     if has("bench.json") {
         let b: PipelineBench = report(&dir.join("bench.json"))?;
@@ -324,10 +329,10 @@ mod tests {
         assert!(h.contains("one view 9.5 ms, ONNX Runtime 13.0 ms: ratio 0.73; the two-view decision 24.0 ms"), "{h}");
         assert!(h.contains("p99.9 7.2 us, 0 allocations"), "{h}");
         std::fs::write(dir.join("fci.json"), "{\"bench\":\"fci\",\"runs\":[]}").unwrap();
-        let e = headline(&dir).unwrap_err();
+        let e = headline(&dir).unwrap_err().to_string();
         assert!(e.contains("fci.json") && e.contains("seconds"), "{e}");
         std::fs::remove_dir_all(&dir).unwrap();
-        let e = headline(&dir).unwrap_err();
+        let e = headline(&dir).unwrap_err().to_string();
         assert!(e.contains("none of episodes.jsonl"), "{e}");
     }
 
