@@ -5,7 +5,8 @@
 //!
 //!     cargo run --release -p imagemanip-examples --example infer_one_image [-- IMAGE.png]
 use imagemanip_kernels::Isa;
-use imagemanip_runtime::{geometry::Intrinsics, input::Frame, pipeline::Pipeline, plan::TwoViewPlan};
+use imagemanip_runtime::geometry::{Intrinsics, Pose};
+use imagemanip_runtime::{input::Frame, pipeline::Pipeline, plan::TwoViewPlan};
 
 const ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/..");
 
@@ -21,7 +22,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let f = h as f64 / 2.0 / 21.25f64.to_radians().tan();
     let k = Intrinsics { fx: f, fy: f, cx: w as f64 / 2.0, cy: h as f64 / 2.0 };
     // O_T_cam = identity: the 3D points come out in the camera's frame.
-    let prior = pipe.global_prior(&Frame::new(rgb.as_raw(), w, h, 3 * w)?, &k, &nalgebra::Matrix4::identity())?;
+    let prior = pipe.global_prior(&Frame::new(rgb.as_raw(), w, h, 3 * w)?, &k, &Pose::identity())?;
     let ([mh, mw], (row, col)) = (pipe.input_hw(), prior.p1);
     println!("{image}: {w}x{h}, network {mh}x{mw}");
     let (a, d) = (pipe.affordance()[row * mw + col], pipe.depth()[row * mw + col]);

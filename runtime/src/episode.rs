@@ -5,15 +5,14 @@
 //! simulator; what each does besides (publish the decision, draw the sheet, record) it
 //! does in its [`Watch`].
 
-use crate::geometry::Intrinsics;
+use crate::geometry::{to_isometry, Intrinsics, Pose};
 use crate::input::Frame;
 use crate::pipeline::{Action, Pipeline};
 use crate::prior::{GlobalPrior, PriorError};
 use crate::recording::{Recording, RecordingError, View};
 use crate::report::{Decision, StageMs};
 use imagemanip_hal::executor::{self, Primitive};
-use imagemanip_hal::model::kinematics::from_column_major;
-use nalgebra::{Isometry3, Matrix4, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 use std::time::{Duration, Instant};
@@ -25,7 +24,7 @@ pub struct Shot<'a> {
     /// At the frame's own size.
     pub k: Intrinsics,
     /// O_T_cam when captured.
-    pub o_t_cam: Matrix4<f64>,
+    pub o_t_cam: Pose,
     /// The view's true depth (m), where the robot knows it (the simulator).
     pub depth: Option<&'a [f32]>,
     /// When it was captured, on the robot's clock (ns).
@@ -71,7 +70,7 @@ pub struct Decided<'a> {
     pub action: &'a Action,
     /// The candidate taken; none when view 2 is view 1 again.
     pub view: Option<usize>,
-    pub pose1: &'a Matrix4<f64>,
+    pub pose1: &'a Pose,
 }
 
 pub type WatchError = Box<dyn std::error::Error + Send + Sync>;
@@ -188,10 +187,8 @@ pub fn run<R: EyeInHand>(
     let mut retreat_error = None;
     if view.is_some() {
         let t = Instant::now();
-        let mut column_major = [0.0; 16];
-        column_major.copy_from_slice(pose1.as_slice());
-        let cam1 = from_column_major(&column_major)
-            .ok_or_else(|| Net { view: 1, source: PriorError::BadPose(format!("{pose1}")) })?;
+        let cam1 =
+            to_isometry(&pose1).ok_or_else(|| Net { view: 1, source: PriorError::BadPose(format!("{pose1}")) })?;
         retreat_error = robot.move_camera(&cam1).map_err(Robot)?.err().map(|e| e.to_string());
         stage.retreat = ms(t);
     }

@@ -6,7 +6,6 @@
 
 use crate::geometry::Intrinsics;
 use imagemanip_kernels::{KernelError, Kernels, PackedConv, Shape, Tensor, ThreadPool, BLOCK};
-use nalgebra::Matrix4;
 
 pub struct Fusion {
     h: usize,
@@ -42,13 +41,20 @@ impl Fusion {
 
     /// Where each valid view-1 pixel lands in view 2 (valid: depth finite and below
     /// `max_depth`; lands: in front of camera 2 and inside the image).
-    pub fn project(&mut self, d1: &[f32], max_depth: f32, k: &Intrinsics, t21: &Matrix4<f64>, pool: &ThreadPool) {
+    pub fn project(
+        &mut self,
+        d1: &[f32],
+        max_depth: f32,
+        k: &Intrinsics,
+        t21: &crate::geometry::Pose,
+        pool: &ThreadPool,
+    ) {
         let (h, w) = (self.h, self.w);
         struct Out(*mut (f64, f64));
         // SAFETY: each task writes its own row.
         unsafe impl Sync for Out {}
         let out = Out(self.landing.as_mut_ptr());
-        let (r, t) = (t21.fixed_view::<3, 3>(0, 0).into_owned(), t21.fixed_view::<3, 1>(0, 3).into_owned());
+        let (r, t) = (*t21.rotation.matrix(), t21.translation.vector);
         pool.run(h, &|v| {
             let out = &out;
             for u in 0..w {

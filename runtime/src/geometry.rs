@@ -1,7 +1,31 @@
 //! Pinhole geometry in the spec's conventions: OpenCV camera frames, depth along z,
 //! pixel (row v, column u) centred at (u + 0.5, v + 0.5).
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Matrix4, Rotation3, Translation3, Vector3};
+
+/// A camera pose, world from camera (O_T_cam): an isometry whose rotation is kept as
+/// its matrix, so that the wire's and the simulator's numbers pass through unchanged.
+pub type Pose = nalgebra::IsometryMatrix3<f64>;
+
+/// A homogeneous 4x4 as a pose, if it is one (finite, a rotation, last row 0 0 0 1).
+pub fn pose_from_matrix(m: &Matrix4<f64>) -> Result<Pose, crate::prior::PriorError> {
+    crate::prior::check_pose(m)?;
+    let r = Rotation3::from_matrix_unchecked(m.fixed_view::<3, 3>(0, 0).into_owned());
+    Ok(Pose::from_parts(Translation3::from(m.fixed_view::<3, 1>(0, 3).into_owned()), r))
+}
+
+/// The pose as the HAL's isometry (an arm goal's), through the same column-major form
+/// the wire carries; `None` if it is not rigid.
+pub fn to_isometry(p: &Pose) -> Option<nalgebra::Isometry3<f64>> {
+    let mut column_major = [0.0; 16];
+    column_major.copy_from_slice(p.to_homogeneous().as_slice());
+    imagemanip_hal::model::kinematics::from_column_major(&column_major)
+}
+
+/// A column-major 4x4 (the wire's and the simulator's form) as a pose, if it is one.
+pub fn pose_from_column_major(m: &[f64; 16]) -> Result<Pose, crate::prior::PriorError> {
+    pose_from_matrix(&Matrix4::from_column_slice(m))
+}
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Intrinsics {

@@ -4,12 +4,12 @@
 //! Everything is allocated in `new`; the calls allocate nothing.
 
 use crate::fusion::Fusion;
-use crate::geometry::{self, Candidate, Intrinsics};
+use crate::geometry::{self, Candidate, Intrinsics, Pose};
 use crate::input::{Frame, Preprocess};
 use crate::plan::{features_at, Stage, TwoViewPlan};
 use crate::prior::{check_pose, GlobalPrior, Prior, PriorError};
 use imagemanip_kernels::rotation_from_6d;
-use nalgebra::{Matrix3, Matrix4, Vector3};
+use nalgebra::{Matrix3, Vector3};
 
 /// The chosen action: contact point and gripper rotation [forward, left, up] in the
 /// world frame, and the critic's score.
@@ -28,8 +28,8 @@ pub struct Pipeline {
     pub fusion: Fusion,
     pre2: Preprocess,
     d1: Vec<f32>,
-    pose1: Matrix4<f64>,
-    pose2: Matrix4<f64>,
+    pose1: Pose,
+    pose2: Pose,
     /// View 1's intrinsics at the network's size.
     kn: Intrinsics,
     /// num_proposals, feature dim F, z_dim, network input width.
@@ -57,8 +57,8 @@ impl Pipeline {
             fusion: Fusion::new(h, w, &c.fusion_strides, &chans, plan.pool().threads()),
             pre2: Preprocess::new(c.input_hw, c.mean, c.std),
             d1: vec![0.0; h * w],
-            pose1: Matrix4::identity(),
-            pose2: Matrix4::identity(),
+            pose1: Pose::identity(),
+            pose2: Pose::identity(),
             kn: Intrinsics { fx: 1.0, fy: 1.0, cx: 0.0, cy: 0.0 },
             dims: (n, f, c.z_dim, w),
             has_prior: false,
@@ -80,12 +80,7 @@ impl Pipeline {
     }
 
     /// View 1: D1, A1, p1, X1, n1 and the scored candidates.
-    pub fn global_prior(
-        &mut self,
-        frame: &Frame<'_>,
-        k: &Intrinsics,
-        pose1: &Matrix4<f64>,
-    ) -> Result<GlobalPrior, PriorError> {
+    pub fn global_prior(&mut self, frame: &Frame<'_>, k: &Intrinsics, pose1: &Pose) -> Result<GlobalPrior, PriorError> {
         self.global_prior_with_depth(frame, k, pose1, None)
     }
 
@@ -94,7 +89,7 @@ impl Pipeline {
         &mut self,
         frame: &Frame<'_>,
         k: &Intrinsics,
-        pose1: &Matrix4<f64>,
+        pose1: &Pose,
         depth: Option<&[f32]>,
     ) -> Result<GlobalPrior, PriorError> {
         let g = self.prior.global_prior_with_depth(frame, k, pose1, depth)?;
@@ -119,7 +114,7 @@ impl Pipeline {
 
     /// View 2 (`frame`, intrinsics for its size, T_world_camera as measured): token-wise
     /// fusion with view 1 and the refined D2, A2 (read them from `depth()`/`affordance()`).
-    pub fn refine(&mut self, frame: &Frame<'_>, k: &Intrinsics, pose2: &Matrix4<f64>) -> Result<(), PriorError> {
+    pub fn refine(&mut self, frame: &Frame<'_>, k: &Intrinsics, pose2: &Pose) -> Result<(), PriorError> {
         self.refine_with_depth(frame, k, pose2, None)
     }
 
@@ -129,13 +124,13 @@ impl Pipeline {
         &mut self,
         frame: &Frame<'_>,
         k: &Intrinsics,
-        pose2: &Matrix4<f64>,
+        pose2: &Pose,
         depth: Option<&[f32]>,
     ) -> Result<(), PriorError> {
         if !self.has_prior {
             return Err(PriorError::Input("refine needs a global prior first".into()));
         }
-        check_pose(pose2)?;
+        check_pose(&pose2.to_homogeneous())?;
         let mut input = self.prior.plan.take_input();
         let kn = self.pre2.run(frame, k, self.prior.plan.pool(), &mut input);
         self.prior.plan.put_input(input);
@@ -146,11 +141,7 @@ impl Pipeline {
                 "view 2's intrinsics at network size differ from view 1's (one camera, one size)".into(),
             ));
         }
-        let r2 = pose2.fixed_view::<3, 3>(0, 0);
-        let mut inv2 = Matrix4::identity();
-        inv2.fixed_view_mut::<3, 3>(0, 0).copy_from(&r2.transpose());
-        inv2.fixed_view_mut::<3, 1>(0, 3).copy_from(&(-(r2.transpose() * pose2.fixed_view::<3, 1>(0, 3))));
-        let t21 = inv2 * self.pose1;
+        let t21 = pose2.inverse() * self.pose1;
         let max_depth = self.prior.max_depth;
         self.fusion.project(&self.d1, max_depth, &kn, &t21, self.prior.plan.pool());
         let min_votes = self.config().fusion_min_votes;
@@ -209,8 +200,7 @@ impl Pipeline {
         let (v, u) = geometry::argmax_valid(a2, d2, w, self.prior.max_depth)
             .ok_or(PriorError::NoValidPixel(self.prior.max_depth))?;
         let xc = self.kn.unproject(v, u, d2[v * w + u] as f64);
-        let r1 = self.pose1.fixed_view::<3, 3>(0, 0).into_owned();
-        let point = r1 * xc + self.pose1.fixed_view::<3, 1>(0, 3);
+        let point = self.pose1.rotation.matrix() * xc + self.pose1.translation.vector;
         features_at(plan.features2(), v, u, &mut self.pix);
         for i in 0..n {
             let row = &mut self.actor_in[i * (f + zd)..(i + 1) * (f + zd)];
@@ -239,8 +229,7 @@ impl Pipeline {
             .map_err(|e| PriorError::Input(e.to_string()))?;
         let col = |a: [f32; 3]| Vector3::new(a[0] as f64, a[1] as f64, a[2] as f64);
         // The orientation is in view 2's camera frame.
-        let r2 = self.pose2.fixed_view::<3, 3>(0, 0).into_owned();
-        let rotation = r2 * Matrix3::from_columns(&[col(fwd), col(left), col(up)]);
+        let rotation = self.pose2.rotation.matrix() * Matrix3::from_columns(&[col(fwd), col(left), col(up)]);
         Ok(Action { point, rotation, score: self.scores[best], proposal: best, pixel: (v, u) })
     }
 

@@ -4,7 +4,7 @@
 //! scorer's verdict on each. Buffers are sized at construction: a call allocates
 //! nothing.
 
-use crate::geometry::{self, Candidate, Intrinsics};
+use crate::geometry::{self, Candidate, Intrinsics, Pose};
 use crate::input::{Frame, Preprocess};
 use crate::plan::{features_at, TwoViewPlan};
 use imagemanip_weights::topology::ENCODER_CHANNELS;
@@ -100,12 +100,7 @@ impl Prior {
     }
 
     /// View 1 (`frame`, its intrinsics `k`, camera pose `pose1` = T_world_camera).
-    pub fn global_prior(
-        &mut self,
-        frame: &Frame<'_>,
-        k: &Intrinsics,
-        pose1: &Matrix4<f64>,
-    ) -> Result<GlobalPrior, PriorError> {
+    pub fn global_prior(&mut self, frame: &Frame<'_>, k: &Intrinsics, pose1: &Pose) -> Result<GlobalPrior, PriorError> {
         self.global_prior_with_depth(frame, k, pose1, None)
     }
 
@@ -115,10 +110,10 @@ impl Prior {
         &mut self,
         frame: &Frame<'_>,
         k: &Intrinsics,
-        pose1: &Matrix4<f64>,
+        pose1: &Pose,
         depth: Option<&[f32]>,
     ) -> Result<GlobalPrior, PriorError> {
-        check_pose(pose1)?;
+        check_pose(&pose1.to_homogeneous())?;
         let mut input = self.plan.take_input();
         let kn = self.pre.run(frame, k, self.plan.pool(), &mut input);
         self.plan.put_input(input);
@@ -137,8 +132,8 @@ impl Prior {
             geometry::argmax_valid(a1, d1, w, self.max_depth).ok_or(PriorError::NoValidPixel(self.max_depth))?;
         let x1c = kn.unproject(v, u, d1[v * w + u] as f64);
         let n1c = geometry::normal_at(d1, w, h, &kn, v, u).ok_or(PriorError::DegenerateNormal(v, u))?;
-        let r1 = pose1.fixed_view::<3, 3>(0, 0).into_owned();
-        let t1: Vector3<f64> = pose1.fixed_view::<3, 1>(0, 3).into_owned();
+        let r1 = *pose1.rotation.matrix();
+        let t1: Vector3<f64> = pose1.translation.vector;
         let (x1, n1) = (r1 * x1c + t1, r1 * n1c);
         geometry::candidates(&x1, &n1, &r1, &c.view_grid, &mut self.candidates);
         self.score(v, u)?;

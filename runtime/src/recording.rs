@@ -18,9 +18,11 @@
 //! capture, the arm's states as measured). Without the `rerun` feature the type
 //! cannot be made: [`Recording::create`] says how to build it.
 
-use crate::geometry::{Candidate, Intrinsics};
+use crate::geometry::{Candidate, Intrinsics, Pose};
 use crate::prior::GlobalPrior;
-use nalgebra::{Matrix3, Matrix4, Vector3};
+#[cfg(feature = "rerun")]
+use nalgebra::Matrix4;
+use nalgebra::{Matrix3, Vector3};
 use std::path::Path;
 #[cfg(feature = "rerun")]
 use std::path::PathBuf;
@@ -49,7 +51,7 @@ pub struct View<'a> {
     pub width: u32,
     pub height: u32,
     pub k: Intrinsics,
-    pub pose: Matrix4<f64>,
+    pub pose: Pose,
 }
 
 /// One sample of the arm's state.
@@ -116,7 +118,7 @@ impl Recording {
         _a: &[f32],
         _hw: [usize; 2],
         _k: &Intrinsics,
-        _pose: &Matrix4<f64>,
+        _pose: &Pose,
     ) -> Result<(), RecordingError> {
         match self.never {}
     }
@@ -210,7 +212,7 @@ impl Recording {
 
     pub fn view(&mut self, which: u8, v: &View) -> Result<(), RecordingError> {
         let e = format!("world/view{which}");
-        self.rec.log(e.as_str(), &transform(&v.pose))?;
+        self.rec.log(e.as_str(), &transform(&v.pose.to_homogeneous()))?;
         self.rec.log(e.as_str(), &pinhole(&v.k, v.width, v.height).with_image_plane_distance(0.1))?;
         self.rec.log(format!("{e}/rgb"), &rerun::Image::from_rgb24(v.rgb.to_vec(), [v.width, v.height]))?;
         Ok(())
@@ -289,7 +291,7 @@ impl Recording {
         a: &[f32],
         hw: [usize; 2],
         k: &Intrinsics,
-        pose: &Matrix4<f64>,
+        pose: &Pose,
     ) -> Result<(), RecordingError> {
         let (mut points, mut colours) = (Vec::with_capacity(d.len()), Vec::with_capacity(d.len()));
         for (i, (&z, &s)) in d.iter().zip(a).enumerate() {

@@ -5,7 +5,7 @@
 
 mod support;
 use imagemanip_kernels::Isa;
-use imagemanip_runtime::geometry::Intrinsics;
+use imagemanip_runtime::geometry::{pose_from_matrix, Intrinsics};
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::TwoViewPlan;
@@ -42,6 +42,7 @@ fn main() {
         let pose1 = Matrix4::new(0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0);
         let mut pose2 = pose1;
         pose2[(1, 3)] = 0.02;
+        let (pose1, pose2) = (pose_from_matrix(&pose1).unwrap(), pose_from_matrix(&pose2).unwrap());
         let c = &w.config;
         let z: Vec<f32> = (0..c.num_proposals * c.z_dim).map(|i| ((i % 7) as f32 - 3.0) * 0.3).collect();
         let mut pipe = Pipeline::new(plan, 5.0);

@@ -4,7 +4,7 @@
 
 mod support;
 use imagemanip_kernels::Isa;
-use imagemanip_runtime::geometry::Intrinsics;
+use imagemanip_runtime::geometry::{pose_from_matrix, Intrinsics};
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::TwoViewPlan;
@@ -28,7 +28,7 @@ fn an_overflowing_affordance_head_is_a_named_error_not_a_contact() {
     let pose = Matrix4::new(0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0);
     for isa in Isa::available() {
         let mut pipe = Pipeline::new(TwoViewPlan::new(&w, isa, 1).unwrap(), 5.0);
-        match pipe.global_prior(&frame, &k, &pose) {
+        match pipe.global_prior(&frame, &k, &pose_from_matrix(&pose).unwrap()) {
             Err(PriorError::NonFinite { map, count, .. }) => {
                 assert_eq!(map, "affordance map A1", "{}", isa.name());
                 assert!(count > 0);

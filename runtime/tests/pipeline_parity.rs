@@ -7,7 +7,7 @@
 //! and the action's rotation.
 
 use imagemanip_kernels::Isa;
-use imagemanip_runtime::geometry::Intrinsics;
+use imagemanip_runtime::geometry::{pose_from_matrix, Intrinsics};
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::TwoViewPlan;
@@ -102,7 +102,7 @@ fn case(dir: &Path, wpath: &Path) -> usize {
     let frame2 = Frame::new(&img2, fw, fh, 3 * fw).unwrap();
     for isa in Isa::available() {
         let mut pipe = Pipeline::new(TwoViewPlan::new(&w, isa, 2).unwrap(), 5.0);
-        let g = pipe.global_prior(&frame, &k, &pose1).unwrap();
+        let g = pipe.global_prior(&frame, &k, &pose_from_matrix(&pose1).unwrap()).unwrap();
         let prior = &pipe.prior;
         let close = |name: &str, got: &[f64], tol: f64| {
             let want = read(&o, name);
@@ -144,7 +144,7 @@ fn case(dir: &Path, wpath: &Path) -> usize {
         close("candidate_scores", &prior.candidates.iter().map(|c| c.score as f64).collect::<Vec<_>>(), 1e-4);
         assert_eq!(g.best as f64, read(&o, "best_view")[0], "{}: best view", isa.name());
 
-        pipe.refine(&frame2, &k, &pose2).unwrap();
+        pipe.refine(&frame2, &k, &pose_from_matrix(&pose2).unwrap()).unwrap();
         let mut fused_tokens = 0;
         for (li, s) in cfg.fusion_strides.iter().enumerate() {
             let want = read(&o, &format!("matches_s{s}"));

@@ -31,6 +31,8 @@ pub enum ToolError {
     #[error(transparent)]
     Arm(#[from] imagemanip_hal::ArmError),
     #[error(transparent)]
+    Prior(#[from] imagemanip_runtime::prior::PriorError),
+    #[error(transparent)]
     Png(#[from] imagemanip_runtime::viz::PngError),
     /// The runtime's episode on the simulated arm.
     #[error("{0}")]

@@ -3,11 +3,11 @@
 
 use crate::error::ToolError;
 use imagemanip_kernels::Isa;
-use imagemanip_runtime::geometry::Intrinsics;
+use imagemanip_runtime::geometry::{pose_from_column_major, Intrinsics, Pose};
 use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::TwoViewPlan;
+use imagemanip_runtime::prior::PriorError;
 use imagemanip_sim::camera::Capture;
-use nalgebra::Matrix4;
 use std::path::Path;
 
 pub struct ModelPolicy {
@@ -22,8 +22,8 @@ pub fn intrinsics(c: &Capture) -> Intrinsics {
     Intrinsics { fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy }
 }
 
-pub fn pose(c: &Capture) -> Matrix4<f64> {
-    Matrix4::from_column_slice(&c.info.o_t_cam)
+pub fn pose(c: &Capture) -> Result<Pose, PriorError> {
+    pose_from_column_major(&c.info.o_t_cam)
 }
 
 impl ModelPolicy {

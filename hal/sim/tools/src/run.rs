@@ -10,6 +10,7 @@ use imagemanip_hal::executor::{self, Action};
 use imagemanip_hal::model::kinematics::from_column_major;
 pub use imagemanip_runtime::episode::NextView;
 use imagemanip_runtime::episode::{self, Decided, EyeInHand, Seen, Shot, Watch, WatchError};
+use imagemanip_runtime::geometry::Pose;
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::recording::{ArmSample, Recording, View};
@@ -20,7 +21,7 @@ use imagemanip_sim::policy;
 use imagemanip_sim::scene::Rng;
 use imagemanip_sim::world::Trace;
 use imagemanip_sim::Split;
-use nalgebra::{Isometry3, Matrix4};
+use nalgebra::Isometry3;
 use rand::SeedableRng;
 use serde::Serialize;
 use std::path::Path;
@@ -86,9 +87,9 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-fn view<'a>(c: &'a Capture) -> View<'a> {
+fn view<'a>(c: &'a Capture) -> Result<View<'a>, ToolError> {
     let k = c.info.intrinsics;
-    View { rgb: &c.rgb, width: k.width, height: k.height, k: intrinsics(c), pose: pose(c) }
+    Ok(View { rgb: &c.rgb, width: k.width, height: k.height, k: intrinsics(c), pose: pose(c)? })
 }
 
 /// The simulator's clock (s).
@@ -167,7 +168,7 @@ impl<'a> EyeInHand for SimArm<'a> {
         let shot = Shot {
             frame,
             k: intrinsics(c),
-            o_t_cam: pose(c),
+            o_t_cam: pose(c)?,
             depth: Some(&c.depth),
             capture_ns,
             t,
@@ -337,7 +338,7 @@ fn scripted_episode(arm: &mut SimArm, kind: PolicyKind, spec: EpisodeSpec) -> Re
     let view1 = arm.last.as_ref().ok_or(ToolError::Episode("no view".into()))?;
     if let Some(r) = arm.watch.rec.as_deref_mut() {
         r.at(at);
-        r.view(1, &view(view1))?;
+        r.view(1, &view(view1)?)?;
     }
     let action: Option<Action> = match kind {
         PolicyKind::Random => {
@@ -401,7 +402,7 @@ fn network_sized(view: &Shot, s: usize) -> Result<image::RgbImage, ToolError> {
 /// its pose `pose1`) drawn on A2.
 fn sheet(
     dir: &Path,
-    pose1: Matrix4<f64>,
+    pose1: Pose,
     [view1, view2]: [image::RgbImage; 2],
     maps1: [image::RgbImage; 2],
     maps2: [image::RgbImage; 2],
@@ -410,7 +411,7 @@ fn sheet(
 ) -> Result<(), ToolError> {
     let [d1, a1] = maps1;
     let [d2, mut a2] = maps2;
-    let cam1 = pose1.try_inverse().ok_or(ToolError::Episode("view 1's pose is not invertible".into()))?;
+    let cam1 = pose1.inverse();
     let pixel = |x: &nalgebra::Vector3<f64>| k.project(&cam1.transform_point(&(*x).into()).coords);
     let up: nalgebra::Vector3<f64> = act.rotation.column(2).into();
     imagemanip_runtime::viz::line(&mut a2, pixel(&act.point), pixel(&(act.point + 0.1 * up)), [255, 255, 255]);

@@ -4,7 +4,7 @@
 
 use clap::Args;
 use imagemanip_kernels::Isa;
-use imagemanip_runtime::geometry::Intrinsics;
+use imagemanip_runtime::geometry::{pose_from_matrix, Intrinsics, Pose};
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::{Stage, TwoViewPlan};
@@ -160,7 +160,7 @@ struct Scene {
     views: [Vec<u8>; 2],
     hw: [usize; 2],
     k: Intrinsics,
-    poses: [Matrix4<f64>; 2],
+    poses: [Pose; 2],
     z: Vec<f32>,
 }
 
@@ -173,6 +173,8 @@ impl Scene {
         let pose1 = Matrix4::new(0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0);
         let mut pose2 = pose1;
         pose2[(1, 3)] = 0.03;
+        let to_pose = |m| pose_from_matrix(&m).map_err(|e| e.to_string());
+        let (pose1, pose2) = (to_pose(pose1)?, to_pose(pose2)?);
         let mut z: Vec<f32> =
             (0..cfg.num_proposals * cfg.z_dim).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
         for seed in 0..20 {

@@ -5,7 +5,7 @@
 
 use clap::Args;
 use imagemanip_kernels::Isa;
-use imagemanip_runtime::geometry::Intrinsics;
+use imagemanip_runtime::geometry::{pose_from_matrix, Intrinsics, Pose};
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::TwoViewPlan;
@@ -46,10 +46,10 @@ fn load_rgb(p: &Path) -> Result<image::RgbImage, String> {
     imagemanip_link::images::load_rgb(p).map_err(|e| e.to_string())
 }
 
-fn pose(v: &[f64], what: &str) -> Result<Matrix4<f64>, String> {
+fn pose(v: &[f64], what: &str) -> Result<Pose, String> {
     match v.len() {
-        0 => Ok(Matrix4::identity()),
-        16 => Ok(Matrix4::from_row_slice(v)),
+        0 => Ok(Pose::identity()),
+        16 => pose_from_matrix(&Matrix4::from_row_slice(v)).map_err(|e| format!("{what}: {e}")),
         n => Err(format!("{what} needs 16 numbers, got {n}")),
     }
 }

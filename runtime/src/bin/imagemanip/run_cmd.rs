@@ -16,13 +16,13 @@ use imagemanip_link::messages::{self, *};
 use imagemanip_link::services::{Receiver, Sender, DECISIONS, GOALS, HEARTBEAT, STATE, STATUS};
 use imagemanip_link::{LinkError, Links, Wait};
 use imagemanip_runtime::episode::{self, Decided, EyeInHand, NextView, Seen, Shot, Watch, WatchError};
-use imagemanip_runtime::geometry::Intrinsics;
+use imagemanip_runtime::geometry::{pose_from_column_major, Intrinsics, Pose};
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::TwoViewPlan;
 use imagemanip_runtime::recording::{ArmSample, Recording, RecordingError};
 use imagemanip_runtime::report::{ArmOutcome, EpisodeReport};
-use nalgebra::{Isometry3, Matrix4};
+use nalgebra::Isometry3;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -313,10 +313,11 @@ fn outcome_of(s: &ArmStatus) -> ArmOutcome {
 }
 
 /// The frame as the pipeline takes it: pixels in place, intrinsics, O_T_cam.
-fn frame_of<'a>(h: &FrameHeader, px: &'a [u8]) -> Result<(Intrinsics, Matrix4<f64>, Frame<'a>), String> {
+fn frame_of<'a>(h: &FrameHeader, px: &'a [u8]) -> Result<(Intrinsics, Pose, Frame<'a>), String> {
     let [fx, fy, cx, cy] = h.intrinsics;
     let f = Frame::new(px, h.width as usize, h.height as usize, h.stride as usize).map_err(|e| e.to_string())?;
-    Ok((Intrinsics { fx, fy, cx, cy }, Matrix4::from_column_slice(&h.o_t_cam), f))
+    let o_t_cam = pose_from_column_major(&h.o_t_cam).map_err(|e| format!("frame {}: {e}", h.sequence))?;
+    Ok((Intrinsics { fx, fy, cx, cy }, o_t_cam, f))
 }
 
 /// A camera motion the arm refused or failed, in its status's words: the episode tries
