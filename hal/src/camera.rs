@@ -5,24 +5,39 @@
 use crate::control::pose_of;
 use crate::model::kinematics::to_column_major;
 use crate::state::RobotState;
-use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
+use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use std::time::Duration;
 
-/// Pinhole intrinsics of a frame, in pixels, OpenCV convention.
+/// Pinhole intrinsics, in pixels, OpenCV convention (pixel centres at +0.5).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Intrinsics {
     pub fx: f64,
     pub fy: f64,
     pub cx: f64,
     pub cy: f64,
-    pub width: u32,
-    pub height: u32,
+}
+
+impl Intrinsics {
+    pub fn scaled(&self, sx: f64, sy: f64) -> Self {
+        Self { fx: self.fx * sx, fy: self.fy * sy, cx: self.cx * sx, cy: self.cy * sy }
+    }
+    /// The point at depth `d` (along the camera z) seen at pixel row `v`, column `u`.
+    pub fn unproject(&self, v: usize, u: usize, d: f64) -> Vector3<f64> {
+        Vector3::new((u as f64 + 0.5 - self.cx) / self.fx * d, (v as f64 + 0.5 - self.cy) / self.fy * d, d)
+    }
+    /// Where a point in the camera frame lands: (column, row), continuous; z must be positive.
+    #[inline]
+    pub fn project(&self, x: &Vector3<f64>) -> (f64, f64) {
+        (self.fx * x.x / x.z + self.cx, self.fy * x.y / x.z + self.cy)
+    }
 }
 
 /// A camera frame's metadata; the pixels go into a caller's buffer.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FrameInfo {
     pub capture_time: Duration,
+    pub width: u32,
+    pub height: u32,
     pub intrinsics: Intrinsics,
     /// Camera pose in the base frame (OpenCV camera axes), column-major 4x4.
     pub o_t_cam: [f64; 16],
@@ -68,6 +83,8 @@ pub fn camera_pose(state: &RobotState, hand_eye: &HandEye) -> Isometry3<f64> {
 /// A camera that paints a fixed test pattern and reports its pose from a state source
 /// (for tests and examples without a simulator).
 pub struct MockCamera<F: FnMut() -> RobotState> {
+    pub width: u32,
+    pub height: u32,
     pub intrinsics: Intrinsics,
     pub hand_eye: HandEye,
     pub state: F,
@@ -75,7 +92,7 @@ pub struct MockCamera<F: FnMut() -> RobotState> {
 
 impl<F: FnMut() -> RobotState> Camera for MockCamera<F> {
     fn capture(&mut self, rgb: &mut [u8]) -> Result<FrameInfo, CameraError> {
-        let (w, h) = (self.intrinsics.width as usize, self.intrinsics.height as usize);
+        let (w, h) = (self.width as usize, self.height as usize);
         let need = w * h * 3;
         if rgb.len() != need {
             return Err(CameraError::Buffer { have: rgb.len(), need });
@@ -91,6 +108,8 @@ impl<F: FnMut() -> RobotState> Camera for MockCamera<F> {
         let s = (self.state)();
         Ok(FrameInfo {
             capture_time: s.time,
+            width: self.width,
+            height: self.height,
             intrinsics: self.intrinsics,
             o_t_cam: to_column_major(&camera_pose(&s, &self.hand_eye)),
         })
@@ -102,7 +121,6 @@ mod tests {
     use super::*;
     use crate::model::params::Q_HOME;
     use crate::{Panda, Vector7};
-    use nalgebra::Vector3;
 
     #[test]
     fn camera_looks_along_the_approach_axis_from_its_mount() {
@@ -119,8 +137,14 @@ mod tests {
 
     #[test]
     fn mock_camera_refuses_a_wrong_buffer_and_fills_a_right_one() {
-        let intr = Intrinsics { fx: 100.0, fy: 100.0, cx: 32.0, cy: 24.0, width: 64, height: 48 };
-        let mut cam = MockCamera { intrinsics: intr, hand_eye: HandEye::wrist_default(), state: RobotState::default };
+        let intr = Intrinsics { fx: 100.0, fy: 100.0, cx: 32.0, cy: 24.0 };
+        let mut cam = MockCamera {
+            width: 64,
+            height: 48,
+            intrinsics: intr,
+            hand_eye: HandEye::wrist_default(),
+            state: RobotState::default,
+        };
         assert_eq!(cam.capture(&mut [0u8; 10]), Err(CameraError::Buffer { have: 10, need: 64 * 48 * 3 }));
         let mut buf = vec![0u8; 64 * 48 * 3];
         let info = cam.capture(&mut buf).unwrap();

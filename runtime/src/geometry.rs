@@ -27,27 +27,8 @@ pub fn pose_from_column_major(m: &[f64; 16]) -> Result<Pose, crate::prior::Prior
     pose_from_matrix(&Matrix4::from_column_slice(m))
 }
 
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Intrinsics {
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-}
-
-impl Intrinsics {
-    pub fn scaled(&self, sx: f64, sy: f64) -> Self {
-        Self { fx: self.fx * sx, fy: self.fy * sy, cx: self.cx * sx, cy: self.cy * sy }
-    }
-    pub fn unproject(&self, v: usize, u: usize, d: f64) -> Vector3<f64> {
-        Vector3::new((u as f64 + 0.5 - self.cx) / self.fx * d, (v as f64 + 0.5 - self.cy) / self.fy * d, d)
-    }
-    /// Where a point in the camera frame lands: (column, row), continuous; z must be positive.
-    #[inline]
-    pub fn project(&self, x: &Vector3<f64>) -> (f64, f64) {
-        (self.fx * x.x / x.z + self.cx, self.fy * x.y / x.z + self.cy)
-    }
-}
+/// The camera's pinhole model: the HAL's (one name for one concept).
+pub use imagemanip_hal::camera::Intrinsics;
 
 /// Row-major argmax of `a` over pixels whose depth is finite and below `max_depth`;
 /// ties go to the lowest index. None if no pixel is valid.

@@ -28,7 +28,7 @@ pub struct Capture {
 
 pub fn intrinsics(size: u32) -> Intrinsics {
     let f = (size as f64 / 2.0) / (crate::panda::FOVY_DEG.to_radians() / 2.0).tan();
-    Intrinsics { fx: f, fy: f, cx: size as f64 / 2.0, cy: size as f64 / 2.0, width: size, height: size }
+    Intrinsics { fx: f, fy: f, cx: size as f64 / 2.0, cy: size as f64 / 2.0 }
 }
 
 impl World {
@@ -50,7 +50,7 @@ impl World {
         self.render_into(c)?;
         let pose = self.camera_pose();
         let mut labels = std::mem::take(&mut c.labels);
-        self.label(&c.depth, &pose, &c.info.intrinsics, &mut labels);
+        self.label(&c.depth, &pose, &c.info, &mut labels);
         c.labels = labels;
         Ok(())
     }
@@ -74,6 +74,8 @@ impl World {
         debug_assert_eq!(c.depth.len(), size * size);
         c.info = FrameInfo {
             capture_time: time,
+            width: size as u32,
+            height: size as u32,
             intrinsics: intrinsics(size as u32),
             o_t_cam: imagemanip_hal::model::kinematics::to_column_major(&pose),
         };
@@ -89,6 +91,8 @@ impl World {
         let mut c = Capture {
             info: FrameInfo {
                 capture_time: Duration::ZERO,
+                width: self.spec.image,
+                height: self.spec.image,
                 intrinsics: intrinsics(self.spec.image),
                 o_t_cam: [0.0; 16],
             },
@@ -101,7 +105,8 @@ impl World {
     }
 
     /// Label each pixel by the object geometry its depth point lies on.
-    fn label(&self, depth: &[f32], pose: &Isometry3<f64>, k: &Intrinsics, out: &mut Vec<u8>) {
+    fn label(&self, depth: &[f32], pose: &Isometry3<f64>, info: &FrameInfo, out: &mut Vec<u8>) {
+        let k = &info.intrinsics;
         let (handle, part, carcass) = self.geoms();
         let d = self.data();
         let m = self.model();
@@ -119,7 +124,7 @@ impl World {
             (CARCASS, carcass.iter().map(|&g| shape(g)).collect()),
         ];
         let tol = 0.003;
-        let w = k.width as usize;
+        let w = info.width as usize;
         out.clear();
         out.extend(depth.iter().enumerate().map(|(i, &z)| {
             if z <= 0.0 {

@@ -68,7 +68,7 @@ pub fn oracle(truth: &Truth, task: Task, long: bool) -> Action {
 /// hemisphere of the surface's normal (estimated from the depth around the pixel).
 pub fn random(capture: &Capture, task: Task, long: bool, rng: &mut impl RngExt) -> Option<Action> {
     let k = capture.info.intrinsics;
-    let w = k.width as usize;
+    let w = capture.info.width as usize;
     let on_object: Vec<usize> =
         (0..capture.labels.len()).filter(|&i| capture.labels[i] != BACKGROUND && capture.depth[i] > 0.0).collect();
     if on_object.is_empty() {

@@ -21,9 +21,10 @@ fn depth_and_labels_agree_with_ray_casts() {
         let k = cap.info.intrinsics;
         let pose = w.camera_pose();
         let (mut checked, mut on_object) = (0, 0);
-        for v in (4..k.height as usize).step_by(9) {
-            for u in (4..k.width as usize).step_by(9) {
-                let i = v * k.width as usize + u;
+        let (width, height) = (cap.info.width as usize, cap.info.height as usize);
+        for v in (4..height).step_by(9) {
+            for u in (4..width).step_by(9) {
+                let i = v * width + u;
                 let dir_cam = Vector3::new((u as f64 + 0.5 - k.cx) / k.fx, (v as f64 + 0.5 - k.cy) / k.fy, 1.0);
                 let dir = pose.rotation * dir_cam;
                 let Some((t, geom)) = w.ray(&pose.translation.vector, &dir) else { continue };
@@ -32,7 +33,7 @@ fn depth_and_labels_agree_with_ray_casts() {
                 if (d - t).abs() > 2e-3 + 2e-3 * t {
                     // Pixel edges: the rasteriser and the ray may hit different faces.
                     let near_edge = [(0i64, 1i64), (1, 0), (0, -1), (-1, 0)].iter().any(|(dv, du)| {
-                        let j = ((v as i64 + dv) * k.width as i64 + u as i64 + du) as usize;
+                        let j = ((v as i64 + dv) * width as i64 + u as i64 + du) as usize;
                         (cap.depth[j] as f64 - t).abs() < 5e-3
                     });
                     assert!(near_edge, "{c:?} pixel ({v},{u}): rendered depth {d:.4} vs ray {t:.4}");

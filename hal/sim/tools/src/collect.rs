@@ -9,7 +9,7 @@
 use crate::error::ToolError;
 use crate::images;
 use imagemanip_hal::executor::Action;
-use imagemanip_runtime::geometry::{candidates, normal_at, Candidate, Intrinsics};
+use imagemanip_runtime::geometry::{candidates, normal_at, Candidate};
 use imagemanip_sim::camera::Capture;
 use imagemanip_sim::episode::{Episode, EpisodeSpec};
 use imagemanip_sim::policy;
@@ -49,7 +49,8 @@ fn project(c: &Capture, x: &Vector3<f64>) -> Option<(usize, usize)> {
         return None;
     }
     let (u, v) = (k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy);
-    ((0.0..k.width as f64).contains(&u) && (0.0..k.height as f64).contains(&v)).then(|| (v as usize, u as usize))
+    let (w, h) = (c.info.width as f64, c.info.height as f64);
+    ((0.0..w).contains(&u) && (0.0..h).contains(&v)).then(|| (v as usize, u as usize))
 }
 
 /// Near the oracle: contact moved up to 2 cm along the face, approach tilted up to 20
@@ -84,11 +85,10 @@ pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, ToolErr
     let pixel = project(&view1, &action.contact);
     // The next view: one of the 9 cells around the contact point (as the runtime
     // builds them), the first reachable in a random order.
-    let k = view1.info.intrinsics;
-    let kr = Intrinsics { fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy };
+    let (k, width, height) = (view1.info.intrinsics, view1.info.width, view1.info.height);
     let cam1 = camera(&view1);
     let n1 = pixel
-        .and_then(|(v, u)| normal_at(&view1.depth, k.width as usize, k.height as usize, &kr, v, u))
+        .and_then(|(v, u)| normal_at(&view1.depth, width as usize, height as usize, &k, v, u))
         .map(|n| cam1.rotation * n)
         .unwrap_or(-Vector3::from(action.rotation.column(2)));
     let mut cands: Vec<Candidate> = Vec::new();
@@ -134,7 +134,7 @@ pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, ToolErr
     Ok(json!({
         "index": index, "seed": seed, "category": category.name(), "split": category.split(), "task": task.name(),
         "source": if from_oracle { "oracle-jittered" } else { "random" },
-        "image": [k.height, k.width], "intrinsics": [k.fx, k.fy, k.cx, k.cy],
+        "image": [height, width], "intrinsics": [k.fx, k.fy, k.cx, k.cy],
         "view1": {"pose": row_major(&view1.info.o_t_cam), "rgb": rel("view1.png"),
                   "depth": rel("view1_depth.npy"), "labels": rel("view1_labels.npy")},
         "contact_pixel": pixel.map(|(v, u)| [v, u]),

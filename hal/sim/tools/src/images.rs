@@ -42,8 +42,7 @@ pub fn npy_u8(path: &Path, shape: &[usize], data: &[u8]) -> Result<(), ToolError
 /// A view's RGB, ground-truth depth and labels under `stem` (stem.png, stem_depth.npy,
 /// stem_labels.npy).
 pub fn write_capture(dir: &Path, stem: &str, c: &Capture) -> Result<(), ToolError> {
-    let k = c.info.intrinsics;
-    let (w, h) = (k.width, k.height);
+    let (w, h) = (c.info.width, c.info.height);
     rgb_png(&dir.join(format!("{stem}.png")), &c.rgb, w, h)?;
     npy_f32(&dir.join(format!("{stem}_depth.npy")), &[h as usize, w as usize], &c.depth)?;
     npy_u8(&dir.join(format!("{stem}_labels.npy")), &[h as usize, w as usize], &c.labels)

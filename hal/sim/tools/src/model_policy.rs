@@ -3,7 +3,7 @@
 
 use crate::error::ToolError;
 use imagemanip_kernels::Isa;
-use imagemanip_runtime::geometry::{pose_from_column_major, Intrinsics, Pose};
+use imagemanip_runtime::geometry::{pose_from_column_major, Pose};
 use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::TwoViewPlan;
 use imagemanip_runtime::prior::PriorError;
@@ -15,11 +15,6 @@ pub struct ModelPolicy {
     /// Network input size (square).
     pub size: u32,
     pub trained: bool,
-}
-
-pub fn intrinsics(c: &Capture) -> Intrinsics {
-    let k = c.info.intrinsics;
-    Intrinsics { fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy }
 }
 
 pub fn pose(c: &Capture) -> Result<Pose, PriorError> {

@@ -5,7 +5,7 @@
 
 use crate::error::ToolError;
 use crate::images;
-use crate::model_policy::{absrel, intrinsics, pose, ModelPolicy};
+use crate::model_policy::{absrel, pose, ModelPolicy};
 use imagemanip_hal::executor::{self, Action};
 use imagemanip_hal::model::kinematics::from_column_major;
 pub use imagemanip_runtime::episode::NextView;
@@ -88,8 +88,7 @@ fn ms(t: Instant) -> f64 {
 }
 
 fn view<'a>(c: &'a Capture) -> Result<View<'a>, ToolError> {
-    let k = c.info.intrinsics;
-    Ok(View { rgb: &c.rgb, width: k.width, height: k.height, k: intrinsics(c), pose: pose(c)? })
+    Ok(View { rgb: &c.rgb, width: c.info.width, height: c.info.height, k: c.info.intrinsics, pose: pose(c)? })
 }
 
 /// The simulator's clock (s).
@@ -138,10 +137,10 @@ impl SimArm<'_> {
             );
         }
         if let Some(dir) = self.watch.out.filter(|_| self.handed <= 2) {
-            let k = c.info.intrinsics;
-            images::rgb_png(&dir.join(format!("view{}.png", self.handed)), &c.rgb, k.width, k.height)?;
+            let (w, h) = (c.info.width, c.info.height);
+            images::rgb_png(&dir.join(format!("view{}.png", self.handed)), &c.rgb, w, h)?;
             if self.handed == 1 {
-                images::labels_png(&dir.join("labels1.png"), &c.labels, k.width, k.height)?;
+                images::labels_png(&dir.join("labels1.png"), &c.labels, w, h)?;
             }
         }
         Ok(())
@@ -162,12 +161,12 @@ impl<'a> EyeInHand for SimArm<'a> {
         let now = sim_time(&self.e);
         self.capture()?;
         let c = self.last.as_ref().ok_or(ToolError::Episode("no view".into()))?;
-        let k = c.info.intrinsics;
-        let frame = Frame::new(&c.rgb, k.width as usize, k.height as usize, 3 * k.width as usize)?;
+        let w = c.info.width as usize;
+        let frame = Frame::new(&c.rgb, w, c.info.height as usize, 3 * w)?;
         let (capture_ns, t) = ((now * 1e9) as u64, now - self.t0);
         let shot = Shot {
             frame,
-            k: intrinsics(c),
+            k: c.info.intrinsics,
             o_t_cam: pose(c)?,
             depth: Some(&c.depth),
             capture_ns,

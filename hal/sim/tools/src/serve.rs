@@ -221,12 +221,12 @@ pub fn serve(prefix: &str, image: u32, frame_hz: f64, fci: Option<FciOptions>) -
             let capture_ns = now_ns();
             ep.world.borrow_mut().render_into(&mut cap)?;
             let c = &cap;
-            let k = c.info.intrinsics;
+            let (k, w) = (c.info.intrinsics, c.info.width);
             frames.send_with(c.rgb.len(), |h, out| {
                 out.copy_from_slice(&c.rgb);
-                h.width = k.width;
-                h.height = k.height;
-                h.stride = 3 * k.width;
+                h.width = w;
+                h.height = c.info.height;
+                h.stride = 3 * w;
                 h.capture_ns = capture_ns;
                 h.intrinsics = [k.fx, k.fy, k.cx, k.cy];
                 h.o_t_cam = c.info.o_t_cam;
