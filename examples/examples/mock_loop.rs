@@ -13,7 +13,7 @@ use clap::{Parser, ValueEnum};
 use imagemanip_link::messages::SimReport;
 use imagemanip_link::Links;
 use imagemanip_runtime::report::{ArmOutcome, EpisodeReport};
-use imagemanip_sim::{Category, Split, Task};
+use imagemanip_sim::{Category, Primitive, Split};
 use imagemanip_sim_tools::processes::{binary, ensure_built, start, Proc, SimHandle};
 use imagemanip_sim_tools::summary::{self, EpisodeLine};
 use nalgebra::{Matrix4, Point3, Vector3};
@@ -168,10 +168,10 @@ fn refs(v: &[String]) -> Vec<&str> {
 fn episode(a: &Args, d: &mut Deployment, ep: u64) -> Result<EpisodeLine, BoxError> {
     let seen: Vec<Category> = Category::ALL.into_iter().filter(|c| c.split() == Split::Seen).collect();
     let category = seen[(ep as usize / 2) % seen.len()];
-    let task = if ep % 2 == 0 { Task::Pull } else { Task::Push };
+    let task = if ep % 2 == 0 { Primitive::Pull } else { Primitive::Push };
     let seed = a.seed_base + ep;
     let cat_index = Category::ALL.iter().position(|&c| c == category).expect("listed") as u32;
-    let start_report = d.sim.reset(ep + 1, seed, cat_index, if task == Task::Push { 1 } else { 2 }, false)?;
+    let start_report = d.sim.reset(ep + 1, seed, cat_index, task as u32, false)?;
     // Each episode starts from a recovered arm: an earlier episode's reflex is cleared
     // here, explicitly (the arm itself never recovers on its own).
     let mut run_args: Vec<String> =
@@ -203,7 +203,7 @@ fn episode(a: &Args, d: &mut Deployment, ep: u64) -> Result<EpisodeLine, BoxErro
 
 /// The spec's success: an executed action (a camera move that bumps a part does not
 /// count) that moved the part's joint, and for a pull moved the contact point along -up.
-fn succeeded(r: &EpisodeReport, end: &SimReport, task: Task) -> bool {
+fn succeeded(r: &EpisodeReport, end: &SimReport, task: Primitive) -> bool {
     let Some(d) = r.decision.as_ref().filter(|_| r.arm == ArmOutcome::Done) else {
         return false;
     };
@@ -213,7 +213,7 @@ fn succeeded(r: &EpisodeReport, end: &SimReport, task: Task) -> bool {
     let inv = p0.try_inverse().unwrap_or_else(Matrix4::identity);
     let local = inv.transform_point(&Point3::from(point));
     let moved = p1.transform_point(&local) - p0.transform_point(&local);
-    end.displacement.abs() > 0.01 && (task == Task::Push || moved.dot(&-up) > 0.0)
+    end.displacement.abs() > 0.01 && (task == Primitive::Push || moved.dot(&-up) > 0.0)
 }
 
 /// Each stage's median over the episodes that reported it.

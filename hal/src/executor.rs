@@ -25,10 +25,22 @@ use std::time::Duration;
 /// The two primitives; the discriminants are the wire codes of the process links.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize), serde(rename_all = "kebab-case"))]
 #[repr(u32)]
 pub enum Primitive {
     Push = 1,
     Pull = 2,
+}
+
+impl Primitive {
+    pub const ALL: [Primitive; 2] = [Primitive::Push, Primitive::Pull];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Primitive::Push => "push",
+            Primitive::Pull => "pull",
+        }
+    }
 }
 
 impl TryFrom<u32> for Primitive {

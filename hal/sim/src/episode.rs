@@ -5,7 +5,7 @@
 
 use crate::backend::{sim_arm, Shared, SimArm, SimCamera, SimGripper};
 use crate::camera::Capture;
-use crate::objects::{Category, Task};
+use crate::objects::Category;
 use crate::scene::{Rng, SceneSpec};
 use crate::world::{SimError, World};
 use imagemanip_hal::camera::HandEye;
@@ -20,7 +20,7 @@ use std::rc::Rc;
 
 #[derive(Clone, Copy, Debug)]
 pub struct EpisodeSpec {
-    pub task: Task,
+    pub task: Primitive,
     pub category: Category,
     pub seed: u64,
     pub long: bool,

@@ -21,6 +21,6 @@ pub mod world;
 mod xml;
 
 pub use mujoco_rs;
-pub use objects::{Category, Split, Task};
+pub use objects::{Category, Primitive, Split};
 pub use scene::SceneSpec;
 pub use world::{SimError, Truth, World};

@@ -30,21 +30,8 @@ pub enum Split {
     Unseen,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Task {
-    Push,
-    Pull,
-}
-
-impl Task {
-    pub fn name(self) -> &'static str {
-        match self {
-            Task::Push => "push",
-            Task::Pull => "pull",
-        }
-    }
-}
+/// An episode's task is the HAL's primitive (push or pull).
+pub use imagemanip_hal::executor::Primitive;
 
 impl Category {
     pub const ALL: [Category; 4] = [Category::Door, Category::Drawer, Category::Fridge, Category::Oven];
@@ -235,7 +222,7 @@ impl ObjectSpec {
     /// Draw an instance. A push needs something to push: the part starts ajar. A pull
     /// needs a grasp: pulled parts always carry a handle (the primitives, like the
     /// paper's, grasp to pull).
-    pub fn generate(category: Category, task: Task, rng: &mut impl RngExt) -> Self {
+    pub fn generate(category: Category, task: Primitive, rng: &mut impl RngExt) -> Self {
         let (width, height, depth, centre_z) = match category {
             Category::Door => {
                 (rng.random_range(0.30..0.46), rng.random_range(0.40..0.60), rng.random_range(0.30..0.42), 0.0)
@@ -258,7 +245,7 @@ impl ObjectSpec {
         let front = [rng.random_range(0.60..0.72), rng.random_range(-0.12..0.12), front_z];
         let yaw = rng.random_range(-0.30..0.30);
         let hinge_side = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
-        let has_handle = task == Task::Pull || rng.random_bool(0.6);
+        let has_handle = task == Primitive::Pull || rng.random_bool(0.6);
         let handle = has_handle.then(|| handle(category, width, height, hinge_side, rng));
         let (damping, frictionloss, stiffness, range) = match category.joint() {
             JointKind::Revolute => (
@@ -270,12 +257,12 @@ impl ObjectSpec {
             JointKind::Prismatic => (rng.random_range(1.0..4.0), rng.random_range(0.3..1.5), 0.0, depth * 0.8),
         };
         let initial: f64 = match (task, category.joint()) {
-            (Task::Push, JointKind::Revolute) => rng.random_range(0.35..0.75),
-            (Task::Push, JointKind::Prismatic) => rng.random_range(0.10..0.22),
+            (Primitive::Push, JointKind::Revolute) => rng.random_range(0.35..0.75),
+            (Primitive::Push, JointKind::Prismatic) => rng.random_range(0.10..0.22),
             // A door to pull may stand ajar; a drawer to pull starts closed (an ajar one
             // slides shut under the approach before the contact force registers).
-            (Task::Pull, JointKind::Revolute) if rng.random_bool(0.3) => rng.random_range(0.0..0.05),
-            (Task::Pull, _) => 0.0,
+            (Primitive::Pull, JointKind::Revolute) if rng.random_bool(0.3) => rng.random_range(0.0..0.05),
+            (Primitive::Pull, _) => 0.0,
         };
         let texture = match rng.random_range(0..3) {
             0 => Texture::Flat,

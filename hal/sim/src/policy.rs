@@ -4,18 +4,11 @@
 //! facing the surface: the floor). The learned policy lives with the runtime.
 
 use crate::camera::{Capture, BACKGROUND};
-use crate::objects::{Category, Task, PANEL};
+use crate::objects::{Category, PANEL};
 use crate::world::Truth;
 use imagemanip_hal::executor::{Action, Primitive};
 use nalgebra::{Matrix3, Point3, Vector3};
 use rand::RngExt;
-
-pub fn primitive(task: Task) -> Primitive {
-    match task {
-        Task::Push => Primitive::Push,
-        Task::Pull => Primitive::Pull,
-    }
-}
 
 /// A gripper rotation [forward, left, up] with approach `up` and fingers closing
 /// along `left` (made orthogonal to `up`).
@@ -35,7 +28,7 @@ pub fn gripper_rotation(up: &Vector3<f64>, left_hint: &Vector3<f64>) -> Matrix3<
 
 /// The oracle: pull at the handle with the fingers across the bar; push the part's
 /// face where it moves most (a door near its free edge, an oven door near its top).
-pub fn oracle(truth: &Truth, task: Task, long: bool) -> Action {
+pub fn oracle(truth: &Truth, task: Primitive, long: bool) -> Action {
     let n = truth.part_normal;
     // Into the face, tilted 10 degrees downward: the arm reaches a vertical face more
     // comfortably from slightly above.
@@ -44,7 +37,7 @@ pub fn oracle(truth: &Truth, task: Task, long: bool) -> Action {
     let (w, h, s) = (truth.width, truth.height, truth.hinge_side);
     let vertical_bar = matches!(truth.category, Category::Door | Category::Fridge);
     match (task, truth.handle) {
-        (Task::Pull, Some(handle)) => {
+        (Primitive::Pull, Some(handle)) => {
             // Fingers close across the bar: horizontal for a vertical bar, vertical else.
             let along_bar = if vertical_bar { pose.rotation * Vector3::z() } else { pose.rotation * Vector3::y() };
             let left = along_bar.cross(&n);
@@ -58,7 +51,7 @@ pub fn oracle(truth: &Truth, task: Task, long: bool) -> Action {
             };
             let contact = (pose * local).coords;
             let left = pose.rotation * Vector3::z();
-            Action { contact, rotation: gripper_rotation(&up, &left), primitive: primitive(task), long }
+            Action { contact, rotation: gripper_rotation(&up, &left), primitive: task, long }
         }
     }
 }
@@ -66,7 +59,7 @@ pub fn oracle(truth: &Truth, task: Task, long: bool) -> Action {
 /// The random baseline on a global view: a pixel on the object (ground-truth labels),
 /// lifted with ground-truth depth, approached from a random direction in the
 /// hemisphere of the surface's normal (estimated from the depth around the pixel).
-pub fn random(capture: &Capture, task: Task, long: bool, rng: &mut impl RngExt) -> Option<Action> {
+pub fn random(capture: &Capture, task: Primitive, long: bool, rng: &mut impl RngExt) -> Option<Action> {
     let k = capture.info.intrinsics;
     let w = capture.info.width as usize;
     let on_object: Vec<usize> =
@@ -104,5 +97,5 @@ pub fn random(capture: &Capture, task: Task, long: bool, rng: &mut impl RngExt) 
         }
     };
     let left = Vector3::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
-    Some(Action { contact: x.coords, rotation: gripper_rotation(&up, &left), primitive: primitive(task), long })
+    Some(Action { contact: x.coords, rotation: gripper_rotation(&up, &left), primitive: task, long })
 }

@@ -2,7 +2,7 @@
 //! back wall with random textures, and random lights (the paper's domain
 //! randomisation: colours, textures, lighting and light positions).
 
-use crate::objects::{Category, ObjectSpec, Task};
+use crate::objects::{Category, ObjectSpec, Primitive};
 use crate::panda;
 use crate::xml::f;
 use imagemanip_hal::camera::HandEye;
@@ -21,7 +21,7 @@ pub struct Light {
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct SceneSpec {
-    pub task: Task,
+    pub task: Primitive,
     pub seed: u64,
     pub object: ObjectSpec,
     pub lights: Vec<Light>,
@@ -33,10 +33,15 @@ pub struct SceneSpec {
 }
 
 impl SceneSpec {
-    pub fn generate(category: Category, task: Task, seed: u64, image: u32) -> Self {
-        // Mix the category and task into the seed: seed N of two categories differ.
-        let salt = (category as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            ^ (task as u64 + 1).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+    pub fn generate(category: Category, task: Primitive, seed: u64, image: u32) -> Self {
+        // Mix the category and task into the seed: seed N of two categories differ. The
+        // task's term is fixed by value (push 1, pull 2), so that a seed keeps its scene.
+        let task_term: u64 = match task {
+            Primitive::Push => 1,
+            Primitive::Pull => 2,
+        };
+        let salt =
+            (category as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ task_term.wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
         let mut rng = Rng::seed_from_u64(seed ^ salt);
         let object = ObjectSpec::generate(category, task, &mut rng);
         let n = rng.random_range(1..=3);

@@ -5,11 +5,11 @@
 use imagemanip_hal::camera::HandEye;
 use imagemanip_hal::model::params::{Q_MAX, Q_MIN};
 use imagemanip_hal::model::{Load, Panda, Vector7};
-use imagemanip_sim::{Category, SceneSpec, Task, World};
+use imagemanip_sim::{Category, Primitive, SceneSpec, World};
 use proptest::prelude::*;
 
 fn world() -> World {
-    World::new(SceneSpec::generate(Category::Door, Task::Pull, 0, 64), HandEye::wrist_default()).unwrap()
+    World::new(SceneSpec::generate(Category::Door, Primitive::Pull, 0, 64), HandEye::wrist_default()).unwrap()
 }
 
 proptest! {

@@ -5,17 +5,17 @@
 use imagemanip_hal::camera::HandEye;
 use imagemanip_sim::camera::BACKGROUND;
 use imagemanip_sim::episode::{Episode, EpisodeSpec};
-use imagemanip_sim::{policy, Category, SceneSpec, Task, World};
+use imagemanip_sim::{policy, Category, Primitive, SceneSpec, World};
 use nalgebra::{Point3, Vector3};
 
-fn spec(category: Category, task: Task, seed: u64) -> EpisodeSpec {
+fn spec(category: Category, task: Primitive, seed: u64) -> EpisodeSpec {
     EpisodeSpec { task, category, seed, long: false, image: 128 }
 }
 
 #[test]
 fn depth_and_labels_agree_with_ray_casts() {
     for (c, seed) in [(Category::Door, 1), (Category::Drawer, 2), (Category::Oven, 3)] {
-        let e = Episode::new(spec(c, Task::Pull, seed)).unwrap();
+        let e = Episode::new(spec(c, Primitive::Pull, seed)).unwrap();
         let mut w = e.world.borrow_mut();
         let cap = w.capture().unwrap();
         let k = cap.info.intrinsics;
@@ -57,7 +57,8 @@ fn depth_and_labels_agree_with_ray_casts() {
 
 #[test]
 fn the_external_force_estimate_finds_a_force_applied_at_the_tcp() {
-    let mut w = World::new(SceneSpec::generate(Category::Door, Task::Push, 0, 64), HandEye::wrist_default()).unwrap();
+    let mut w =
+        World::new(SceneSpec::generate(Category::Door, Primitive::Push, 0, 64), HandEye::wrist_default()).unwrap();
     let q = w.q();
     w.idle(&q, 300);
     let applied = Vector3::new(4.0, -3.0, 6.0);
@@ -75,14 +76,14 @@ fn the_external_force_estimate_finds_a_force_applied_at_the_tcp() {
 
 #[test]
 fn a_seed_fixes_the_episode() {
-    let a = SceneSpec::generate(Category::Drawer, Task::Pull, 42, 64);
-    let b = SceneSpec::generate(Category::Drawer, Task::Pull, 42, 64);
+    let a = SceneSpec::generate(Category::Drawer, Primitive::Pull, 42, 64);
+    let b = SceneSpec::generate(Category::Drawer, Primitive::Pull, 42, 64);
     assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&b).unwrap());
-    let c = SceneSpec::generate(Category::Drawer, Task::Pull, 43, 64);
+    let c = SceneSpec::generate(Category::Drawer, Primitive::Pull, 43, 64);
     assert_ne!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&c).unwrap());
     let run = || {
-        let mut e = Episode::new(spec(Category::Door, Task::Pull, 5)).unwrap();
-        let a = policy::oracle(&e.world.borrow().truth(), Task::Pull, false);
+        let mut e = Episode::new(spec(Category::Door, Primitive::Pull, 5)).unwrap();
+        let a = policy::oracle(&e.world.borrow().truth(), Primitive::Pull, false);
         e.execute(&a).unwrap().1.displacement
     };
     assert_eq!(run(), run());
@@ -93,7 +94,7 @@ fn the_oracle_moves_every_category() {
     let mut failures = Vec::new();
     let mut n = 0;
     for c in Category::ALL {
-        for task in [Task::Push, Task::Pull] {
+        for task in [Primitive::Push, Primitive::Pull] {
             for seed in 0..3 {
                 n += 1;
                 let mut e = Episode::new(spec(c, task, seed)).unwrap();
@@ -101,7 +102,7 @@ fn the_oracle_moves_every_category() {
                 let (_, r) = e.execute(&a).unwrap();
                 // Success is the part's own joint, and it moved the way the task says.
                 let opened = r.displacement > 0.0;
-                if !r.success || opened != (task == Task::Pull) {
+                if !r.success || opened != (task == Primitive::Pull) {
                     failures.push(format!("{c:?} {task:?} seed {seed}: {r:?}"));
                 }
             }
@@ -112,8 +113,8 @@ fn the_oracle_moves_every_category() {
 
 #[test]
 fn the_oracle_pulls_a_door_open_in_long_horizon_mode() {
-    let mut e = Episode::new(EpisodeSpec { long: true, ..spec(Category::Door, Task::Pull, 7) }).unwrap();
-    let a = policy::oracle(&e.world.borrow().truth(), Task::Pull, true);
+    let mut e = Episode::new(EpisodeSpec { long: true, ..spec(Category::Door, Primitive::Pull, 7) }).unwrap();
+    let a = policy::oracle(&e.world.borrow().truth(), Primitive::Pull, true);
     let (_, r) = e.execute(&a).unwrap();
     assert!(r.success && r.displacement > 0.1, "{r:?}");
 }
@@ -124,8 +125,8 @@ fn long_horizon_pushes_end_at_the_parts_stop_not_in_a_reflex() {
     // m/s and the part's stop tripped the 60 N reflex in about half of these seeds.
     let mut failures = Vec::new();
     for (c, seed) in (1_000_000..1_000_006).flat_map(|s| [(Category::Drawer, s), (Category::Fridge, s)]) {
-        let mut e = Episode::new(EpisodeSpec { long: true, ..spec(c, Task::Push, seed) }).unwrap();
-        let a = policy::oracle(&e.world.borrow().truth(), Task::Push, true);
+        let mut e = Episode::new(EpisodeSpec { long: true, ..spec(c, Primitive::Push, seed) }).unwrap();
+        let a = policy::oracle(&e.world.borrow().truth(), Primitive::Push, true);
         let (_, r) = e.execute(&a).unwrap();
         if !r.success || r.robot_abort {
             failures.push(format!("{c:?} {seed}: {r:?}"));
@@ -136,7 +137,7 @@ fn long_horizon_pushes_end_at_the_parts_stop_not_in_a_reflex() {
 
 #[test]
 fn the_camera_pose_is_the_arms_pose_times_the_hand_eye_transform() {
-    let e = Episode::new(spec(Category::Fridge, Task::Push, 0)).unwrap();
+    let e = Episode::new(spec(Category::Fridge, Primitive::Push, 0)).unwrap();
     let w = e.world.borrow();
     let from_arm = imagemanip_hal::camera::camera_pose(&w.sense(), &w.hand_eye);
     let from_sim = w.camera_pose();

@@ -14,7 +14,7 @@ use imagemanip_sim::camera::Capture;
 use imagemanip_sim::episode::{Episode, EpisodeSpec};
 use imagemanip_sim::policy;
 use imagemanip_sim::scene::Rng;
-use imagemanip_sim::{Category, Task};
+use imagemanip_sim::{Category, Primitive};
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rand::{RngExt, SeedableRng};
 use serde_json::json;
@@ -69,7 +69,7 @@ pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, ToolErr
     let seed = cfg.seed_base + index;
     let mut rng = Rng::seed_from_u64(seed ^ 0xC011_EC7);
     let category = cfg.categories[rng.random_range(0..cfg.categories.len())];
-    let task = if rng.random_bool(0.5) { Task::Push } else { Task::Pull };
+    let task = if rng.random_bool(0.5) { Primitive::Push } else { Primitive::Pull };
     let spec = EpisodeSpec { task, category, seed, long: false, image: cfg.image };
     let mut e = Episode::new(spec)?;
     let view1 = e.capture()?;

@@ -6,7 +6,7 @@ use crate::model_policy::ModelPolicy;
 use crate::run::{episode, ModelOptions, PolicyKind, Report};
 use imagemanip_runtime::recording::Recording;
 use imagemanip_sim::episode::EpisodeSpec;
-use imagemanip_sim::{Category, Split, Task};
+use imagemanip_sim::{Category, Primitive, Split};
 use serde::Serialize;
 use std::path::PathBuf;
 
@@ -20,7 +20,7 @@ pub struct EvalConfig {
     pub seed_base: u64,
     pub jobs: usize,
     pub categories: Vec<Category>,
-    pub tasks: Vec<Task>,
+    pub tasks: Vec<Primitive>,
     pub long: bool,
     pub image: u32,
     /// Print each failed episode's report (JSON) on stderr.
@@ -79,7 +79,7 @@ pub struct Table {
     pub seconds: f64,
 }
 
-type Outcome = (Category, Task, Result<Report, ToolError>);
+type Outcome = (Category, Primitive, Result<Report, ToolError>);
 
 pub fn run(cfg: &EvalConfig) -> Result<Table, ToolError> {
     let t0 = std::time::Instant::now();
@@ -121,7 +121,7 @@ pub fn run(cfg: &EvalConfig) -> Result<Table, ToolError> {
 /// Every episode of the evaluation, spread over `cfg.jobs` threads (each with its own
 /// model), with a progress bar.
 fn episodes(cfg: &EvalConfig) -> Result<Vec<Outcome>, ToolError> {
-    let mut work: Vec<(Category, Task, u64)> = Vec::new();
+    let mut work: Vec<(Category, Primitive, u64)> = Vec::new();
     for &c in &cfg.categories {
         for &task in &cfg.tasks {
             for s in 0..cfg.episodes {
@@ -131,7 +131,7 @@ fn episodes(cfg: &EvalConfig) -> Result<Vec<Outcome>, ToolError> {
     }
     let jobs = cfg.jobs.max(1);
     let bar = crate::progress::bar(work.len() as u64, "eval episodes");
-    let job = |mine: Vec<(Category, Task, u64)>| -> Result<Vec<Outcome>, ToolError> {
+    let job = |mine: Vec<(Category, Primitive, u64)>| -> Result<Vec<Outcome>, ToolError> {
         let mut model = match (cfg.policy, &cfg.weights) {
             (PolicyKind::Model, Some(w)) => Some(ModelPolicy::load(w, 1)?),
             (PolicyKind::Model, None) => return Err(ToolError::Input("the model policy needs --weights".into())),
@@ -165,7 +165,7 @@ fn episodes(cfg: &EvalConfig) -> Result<Vec<Outcome>, ToolError> {
 }
 
 /// One row of the table: the episodes `picked`.
-fn row(category: &'static str, split: Split, task: Task, picked: &[&Outcome]) -> Row {
+fn row(category: &'static str, split: Split, task: Primitive, picked: &[&Outcome]) -> Row {
     let ok: Vec<&Report> = picked.iter().filter_map(|o| o.2.as_ref().ok()).collect();
     let successes = ok.iter().filter(|r| r.result.success).count();
     let mean = |f: &dyn Fn(&Report) -> Option<f64>| {

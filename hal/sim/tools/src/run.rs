@@ -312,7 +312,7 @@ fn model_episode(
     let options = episode::Options {
         next_view: opts.next_view,
         true_depth: opts.depth == DepthSource::Truth,
-        primitive: policy::primitive(spec.task),
+        primitive: spec.task,
         long: spec.long,
         seed: spec.seed,
         view_seed: spec.seed ^ 0xAC7_10F,

@@ -21,7 +21,7 @@ use imagemanip_link::services::*;
 use imagemanip_link::{Links, Wait};
 use imagemanip_sim::backend::{SimGripper, WorldPlant};
 use imagemanip_sim::episode::{Episode, EpisodeSpec};
-use imagemanip_sim::{Category, Task};
+use imagemanip_sim::{Category, Primitive};
 use std::net::IpAddr;
 use std::time::{Duration, Instant};
 
@@ -29,11 +29,8 @@ fn spec_of(c: &SimControl, image: u32) -> Result<EpisodeSpec, ToolError> {
     let category = *Category::ALL.get(c.category as usize).ok_or_else(|| {
         ToolError::Peer(format!("sim/control: category index {} (0..{})", c.category, Category::ALL.len()))
     })?;
-    let task = match c.task {
-        1 => Task::Push,
-        2 => Task::Pull,
-        t => return Err(ToolError::Peer(format!("sim/control: task {t} (1 push, 2 pull)"))),
-    };
+    let task =
+        Primitive::try_from(c.task).map_err(|t| ToolError::Peer(format!("sim/control: task {t} (1 push, 2 pull)")))?;
     Ok(EpisodeSpec { task, category, seed: c.seed, long: c.long_horizon != 0, image })
 }
 

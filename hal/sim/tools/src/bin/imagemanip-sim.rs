@@ -8,7 +8,7 @@
 use clap::{Args, Parser, Subcommand};
 use imagemanip_runtime::recording::Recording;
 use imagemanip_sim::episode::{Episode, EpisodeSpec};
-use imagemanip_sim::{policy, Category, Task};
+use imagemanip_sim::{policy, Category, Primitive};
 use imagemanip_sim_tools::collect::{self, CollectConfig};
 use imagemanip_sim_tools::eval::{self, EvalConfig};
 use imagemanip_sim_tools::model_policy::ModelPolicy;
@@ -30,14 +30,6 @@ struct Cli {
 fn parse_category(s: &str) -> Result<Category, String> {
     Category::parse(s)
         .ok_or_else(|| format!("unknown category '{s}' (one of: {})", Category::ALL.map(|c| c.name()).join(", ")))
-}
-
-fn parse_task(s: &str) -> Result<Task, String> {
-    match s {
-        "push" => Ok(Task::Push),
-        "pull" => Ok(Task::Pull),
-        _ => Err(format!("unknown task '{s}' (push or pull)")),
-    }
 }
 
 #[derive(Subcommand)]
@@ -83,7 +75,7 @@ impl PolicyArgs {
 #[derive(Args)]
 struct EpisodeArgs {
     #[arg(long, value_parser = parse_task)]
-    task: Task,
+    task: Primitive,
     /// Long-horizon mode (force-feedback loop; success needs 0.1 of motion).
     #[arg(long)]
     long: bool,
@@ -124,7 +116,7 @@ struct EvalArgs {
     #[arg(long, value_parser = parse_category, value_delimiter = ',')]
     categories: Vec<Category>,
     #[arg(long, value_parser = parse_task, value_delimiter = ',')]
-    tasks: Vec<Task>,
+    tasks: Vec<Primitive>,
     #[arg(long)]
     long: bool,
     #[arg(long, default_value_t = 256)]
@@ -224,6 +216,14 @@ struct BenchArgs {
 }
 
 /// The box of `--walls`: six finite numbers, each min below its max.
+fn parse_task(s: &str) -> Result<Primitive, String> {
+    match s {
+        "push" => Ok(Primitive::Push),
+        "pull" => Ok(Primitive::Pull),
+        _ => Err(format!("unknown task '{s}' (push or pull)")),
+    }
+}
+
 fn walls(s: &str) -> Result<([f64; 3], [f64; 3]), String> {
     let v: Vec<f64> =
         s.split(',').map(|x| x.trim().parse::<f64>().map_err(|e| format!("'{x}': {e}"))).collect::<Result<_, _>>()?;
@@ -321,7 +321,7 @@ fn eval(a: EvalArgs) -> Result<ExitCode, BoxError> {
         seed_base,
         jobs,
         categories: if categories.is_empty() { Category::ALL.to_vec() } else { categories },
-        tasks: if tasks.is_empty() { vec![Task::Push, Task::Pull] } else { tasks },
+        tasks: if tasks.is_empty() { vec![Primitive::Push, Primitive::Pull] } else { tasks },
         long,
         image,
         show_failures: failures,
@@ -409,7 +409,7 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
 /// controller and the observer in the loop.
 fn bench(a: BenchArgs) -> Result<ExitCode, BoxError> {
     let BenchArgs { frames, episodes, image, check } = a;
-    let spec = EpisodeSpec { task: Task::Pull, category: Category::Door, seed: 0, long: true, image };
+    let spec = EpisodeSpec { task: Primitive::Pull, category: Category::Door, seed: 0, long: true, image };
     let mut e = Episode::new(spec).map_err(|e| e.to_string())?;
     for _ in 0..10 {
         e.capture().map_err(|e| e.to_string())?;
@@ -433,7 +433,7 @@ fn bench(a: BenchArgs) -> Result<ExitCode, BoxError> {
     for seed in 0..episodes {
         let spec = EpisodeSpec { seed, ..spec };
         let mut e = Episode::new(spec).map_err(|e| e.to_string())?;
-        let a = policy::oracle(&e.world.borrow().truth(), Task::Pull, true);
+        let a = policy::oracle(&e.world.borrow().truth(), Primitive::Pull, true);
         let steps0 = e.steps;
         let t = Instant::now();
         let (_, r) = e.execute(&a).map_err(|e| e.to_string())?;
