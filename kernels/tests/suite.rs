@@ -115,7 +115,9 @@ fn conv_case() -> impl Strategy<Value = ConvCase> {
 
 const SENTINEL: f32 = 12345.0;
 
-fn run_conv_case(case: &ConvCase, isa: Isa) -> Result<(), TestCaseError> {
+/// A case's inputs at their own resolution, the reference's materialised concat, and
+/// the output size (twice an upsampled source's).
+fn conv_inputs(case: &ConvCase) -> (Vec<Chw>, Chw, usize, usize) {
     let pad = case.k / 2;
     let up = case.sources.iter().any(|s| s.1);
     // Output resolution: with an upsampled source it is twice that source's size.
@@ -152,6 +154,39 @@ fn run_conv_case(case: &ConvCase, isa: Isa) -> Result<(), TestCaseError> {
             })
             .collect::<Vec<_>>(),
     );
+    (ins, cat, oh, ow)
+}
+
+/// Nothing outside the output view's interior was written (`SENTINEL` stays), and its
+/// padded lanes are zero.
+fn only_the_view_written(
+    out: &Tensor,
+    off: usize,
+    oc: usize,
+    (oh, ow): (usize, usize),
+    isa: Isa,
+) -> Result<(), TestCaseError> {
+    let (s, data) = (out.shape(), out.data());
+    let first = off / BLOCK;
+    let last = first + oc.div_ceil(BLOCK);
+    for (idx, &v) in data.iter().enumerate() {
+        let block = idx / s.block_stride();
+        let within = idx % s.block_stride();
+        let (py, px, lane) = (within / s.row_stride(), (within % s.row_stride()) / BLOCK, within % BLOCK);
+        let interior = py >= s.pad && py < s.pad + oh && px >= s.pad && px < s.pad + ow;
+        let in_view = block >= first && block < last && interior;
+        if !in_view {
+            prop_assert_eq!(v, SENTINEL, "{} wrote outside its view at block {} ({},{})", isa.name(), block, py, px);
+        } else if (block - first) * BLOCK + lane >= oc {
+            prop_assert_eq!(v, 0.0, "{} left a non-zero padded lane", isa.name());
+        }
+    }
+    Ok(())
+}
+
+fn run_conv_case(case: &ConvCase, isa: Isa) -> Result<(), TestCaseError> {
+    let pad = case.k / 2;
+    let (ins, cat, oh, ow) = conv_inputs(case);
     let spec = ConvSpec {
         sources: case.sources.iter().map(|&(c, u)| SourceSpec { channels: c, upsample: u }).collect(),
         out_channels: case.oc,
@@ -209,29 +244,8 @@ fn run_conv_case(case: &ConvCase, isa: Isa) -> Result<(), TestCaseError> {
             }
         }
         // Nothing outside the view's interior was written; its padded lanes are zero.
+        only_the_view_written(&out, off, case.oc, (oh, ow), isa)?;
         let data = out.data();
-        let first = off / BLOCK;
-        let last = first + case.oc.div_ceil(BLOCK);
-        for (idx, &v) in data.iter().enumerate() {
-            let block = idx / s.block_stride();
-            let within = idx % s.block_stride();
-            let (py, px, lane) = (within / s.row_stride(), (within % s.row_stride()) / BLOCK, within % BLOCK);
-            let interior = py >= s.pad && py < s.pad + oh && px >= s.pad && px < s.pad + ow;
-            let in_view = block >= first && block < last && interior;
-            if !in_view {
-                prop_assert_eq!(
-                    v,
-                    SENTINEL,
-                    "{} wrote outside its view at block {} ({},{})",
-                    isa.name(),
-                    block,
-                    py,
-                    px
-                );
-            } else if (block - first) * BLOCK + lane >= case.oc {
-                prop_assert_eq!(v, 0.0, "{} left a non-zero padded lane", isa.name());
-            }
-        }
         // Every output is computed by one task in a fixed order: the thread count
         // cannot change a bit.
         match &one_thread {

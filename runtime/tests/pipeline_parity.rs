@@ -44,11 +44,9 @@ fn pipeline_matches_the_oracle() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// One weights file on every ISA path; returns how many runs compared p1 exactly.
-fn case(dir: &Path, wpath: &Path) -> usize {
-    let w = imagemanip_weights::load(wpath, false).unwrap();
-    let mut compared = 0;
-    let (fw, fh) = (80usize, 48usize);
+/// View 1, a textured pattern, and view 2: the same scene shifted by 3 px (a different
+/// image), as if from a moved camera.
+fn views(fw: usize, fh: usize) -> (Vec<u8>, Vec<u8>) {
     let img: Vec<u8> = (0..fw * fh * 3)
         .map(|i| {
             let (y, x, c) = (i / (3 * fw), (i / 3) % fw, i % 3);
@@ -56,24 +54,12 @@ fn case(dir: &Path, wpath: &Path) -> usize {
                 as u8
         })
         .collect();
-    // View 2: the same scene shifted by 3 px (a different image), from a moved camera.
     let img2: Vec<u8> = (0..fw * fh * 3).map(|i| img[(i + 9) % img.len()]).collect();
-    let (i1, i2, out, zf) = (dir.join("i1.npy"), dir.join("i2.npy"), dir.join("out.safetensors"), dir.join("z.npy"));
-    write_npy_u8(&i1, &[fh, fw, 3], &img);
-    write_npy_u8(&i2, &[fh, fw, 3], &img2);
-    let cfg = w.config.clone();
-    let mut rng = imagemanip_weights::init::SplitMix::new(5);
-    let z: Vec<f32> = (0..cfg.num_proposals * cfg.z_dim).map(|_| rng.normal() as f32).collect();
-    write_npy_f32(&zf, &[cfg.num_proposals, cfg.z_dim], &z);
-    let k = Intrinsics { fx: 70.0, fy: 70.0, cx: 40.0, cy: 24.0 };
-    // Camera looking along world +x from 0.5 m up.
-    let pose = [0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0];
-    let pose_s = pose.map(|v| v.to_string()).join(",");
-    // View 2: 3 cm to the side and turned 2 degrees about world z.
-    let (c, sn) = (2f64.to_radians().cos(), 2f64.to_radians().sin());
-    let rz = Matrix4::new(c, -sn, 0.0, 0.0, sn, c, 0.0, 0.03, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
-    let pose2 = rz * Matrix4::from_row_slice(&pose);
-    let pose2_s = pose2.transpose().iter().map(|v| v.to_string()).collect::<Vec<_>>().join(",");
+    (img, img2)
+}
+
+/// The numpy pipeline on the two views, its results in `out`.
+fn run_oracle(wpath: &Path, [i1, i2]: [&Path; 2], pose_s: &str, pose2_s: &str, zf: &Path, out: &Path) {
     oracle(
         "pipeline",
         &[
@@ -95,6 +81,56 @@ fn case(dir: &Path, wpath: &Path) -> usize {
             out.as_os_str(),
         ],
     );
+}
+
+/// p1 is exact whenever the oracle's best pixel wins by more than the tolerance;
+/// whether it was compared.
+fn p1_matches(o: &safetensors::SafeTensors<'_>, p1_got: (usize, usize), isa: Isa) -> bool {
+    let a1 = read(o, "A1");
+    let mut sorted = a1.clone();
+    sorted.sort_by(|a, b| b.total_cmp(a));
+    let margin = sorted[0] - sorted[1];
+    let p1 = read(o, "p1");
+    if margin > 1e-4 * sorted[0] {
+        assert_eq!((p1_got.0 as f64, p1_got.1 as f64), (p1[0], p1[1]), "{}: p1", isa.name());
+        true
+    } else {
+        println!("{}: p1 margin {margin:e} below tolerance, p1 not compared", isa.name());
+        false
+    }
+}
+
+/// A candidate's camera pose as a row-major 4x4 (the oracle's form).
+fn row_major_pose(c: &imagemanip_runtime::geometry::Candidate) -> Vec<f64> {
+    let mut m = Matrix4::identity();
+    m.fixed_view_mut::<3, 3>(0, 0).copy_from(&c.rotation);
+    m.fixed_view_mut::<3, 1>(0, 3).copy_from(&c.centre);
+    m.transpose().iter().copied().collect()
+}
+
+/// One weights file on every ISA path; returns how many runs compared p1 exactly.
+fn case(dir: &Path, wpath: &Path) -> usize {
+    let w = imagemanip_weights::load(wpath, false).unwrap();
+    let mut compared = 0;
+    let (fw, fh) = (80usize, 48usize);
+    let (img, img2) = views(fw, fh);
+    let (i1, i2, out, zf) = (dir.join("i1.npy"), dir.join("i2.npy"), dir.join("out.safetensors"), dir.join("z.npy"));
+    write_npy_u8(&i1, &[fh, fw, 3], &img);
+    write_npy_u8(&i2, &[fh, fw, 3], &img2);
+    let cfg = w.config.clone();
+    let mut rng = imagemanip_weights::init::SplitMix::new(5);
+    let z: Vec<f32> = (0..cfg.num_proposals * cfg.z_dim).map(|_| rng.normal() as f32).collect();
+    write_npy_f32(&zf, &[cfg.num_proposals, cfg.z_dim], &z);
+    let k = Intrinsics { fx: 70.0, fy: 70.0, cx: 40.0, cy: 24.0 };
+    // Camera looking along world +x from 0.5 m up.
+    let pose = [0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0];
+    let pose_s = pose.map(|v| v.to_string()).join(",");
+    // View 2: 3 cm to the side and turned 2 degrees about world z.
+    let (c, sn) = (2f64.to_radians().cos(), 2f64.to_radians().sin());
+    let rz = Matrix4::new(c, -sn, 0.0, 0.0, sn, c, 0.0, 0.03, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0);
+    let pose2 = rz * Matrix4::from_row_slice(&pose);
+    let pose2_s = pose2.transpose().iter().map(|v| v.to_string()).collect::<Vec<_>>().join(",");
+    run_oracle(wpath, [&i1, &i2], &pose_s, &pose2_s, &zf, &out);
     let bytes = std::fs::read(&out).unwrap();
     let o = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     let pose1 = Matrix4::from_row_slice(&pose);
@@ -115,30 +151,10 @@ fn case(dir: &Path, wpath: &Path) -> usize {
         let f64s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
         close("D1", &f64s(prior.plan.depth()), 1e-4);
         close("A1", &f64s(prior.plan.affordance()), 1e-4);
-        // p1: exact whenever the oracle's best pixel wins by more than the tolerance.
-        let a1 = read(&o, "A1");
-        let mut sorted = a1.clone();
-        sorted.sort_by(|a, b| b.total_cmp(a));
-        let margin = sorted[0] - sorted[1];
-        let p1 = read(&o, "p1");
-        if margin > 1e-4 * sorted[0] {
-            assert_eq!((g.p1.0 as f64, g.p1.1 as f64), (p1[0], p1[1]), "{}: p1", isa.name());
-            compared += 1;
-        } else {
-            println!("{}: p1 margin {margin:e} below tolerance, p1 not compared", isa.name());
-        }
+        compared += p1_matches(&o, g.p1, isa) as usize;
         close("X1", g.x1.as_slice(), 1e-5);
         close("n1", g.n1.as_slice(), 1e-4);
-        let poses: Vec<f64> = prior
-            .candidates
-            .iter()
-            .flat_map(|c| {
-                let mut m = Matrix4::identity();
-                m.fixed_view_mut::<3, 3>(0, 0).copy_from(&c.rotation);
-                m.fixed_view_mut::<3, 1>(0, 3).copy_from(&c.centre);
-                m.transpose().iter().copied().collect::<Vec<_>>()
-            })
-            .collect();
+        let poses: Vec<f64> = prior.candidates.iter().flat_map(row_major_pose).collect();
         close("candidate_poses", &poses, 1e-4);
         close("candidate_encodings", &prior.candidates.iter().flat_map(|c| c.encoding).collect::<Vec<_>>(), 1e-4);
         close("candidate_scores", &prior.candidates.iter().map(|c| c.score as f64).collect::<Vec<_>>(), 1e-4);

@@ -78,15 +78,8 @@ const COMMANDS: [(&str, Command); 14] = [
     ("LoadModelLibrary", Command::LoadModelLibrary),
 ];
 
-/// The C++ program and what it must print, key by key.
-fn program() -> (String, BTreeMap<String, String>) {
-    let mut src = String::from(
-        "#include <cstddef>\n#include <cstdio>\n#include <stdexcept>\n\
-         #include <research_interface/robot/service_types.h>\n#include <research_interface/robot/rbk_types.h>\n\
-         #include <research_interface/robot/error.h>\n#include <research_interface/gripper/types.h>\n\
-         using namespace research_interface;\nint main() {\n",
-    );
-    let mut want = BTreeMap::new();
+/// Every message field: its offset and size, and each message's size.
+fn layouts(src: &mut String, want: &mut BTreeMap<String, String>) {
     for (layout, ty, member, base) in checks() {
         let mut total = 0;
         for (f, at, size) in layout {
@@ -102,6 +95,10 @@ fn program() -> (String, BTreeMap<String, String>) {
             want.insert(format!("sizeof {ty}"), total.to_string());
         }
     }
+}
+
+/// Every command's code and its request and response sizes, robot and hand.
+fn commands(src: &mut String, want: &mut BTreeMap<String, String>) {
     for (name, c) in COMMANDS {
         let t = format!("robot::{name}");
         writeln!(src, "  printf(\"code {name} %u\\n\", (unsigned)robot::Command::k{name});").unwrap();
@@ -124,6 +121,10 @@ fn program() -> (String, BTreeMap<String, String>) {
         writeln!(src, "  printf(\"gripper response {name} %zu\\n\", sizeof({t}::Message<{t}::Response>));").unwrap();
         want.insert(format!("gripper response {name}"), g::Response::size_of(c).to_string());
     }
+}
+
+/// The protocol's versions, ports, status codes and error names.
+fn codes(src: &mut String, want: &mut BTreeMap<String, String>) {
     let codes: [(&str, &str, u32); 12] = [
         ("robot::kVersion", "robot version", VERSION as u32),
         ("gripper::kVersion", "gripper version", g::VERSION as u32),
@@ -162,6 +163,20 @@ fn program() -> (String, BTreeMap<String, String>) {
         writeln!(src, "  printf(\"error {i} %s\\n\", robot::getErrorName(robot::Error({i})));").unwrap();
         want.insert(format!("error {i}"), n.to_string());
     }
+}
+
+/// The C++ program and what it must print, key by key.
+fn program() -> (String, BTreeMap<String, String>) {
+    let mut src = String::from(
+        "#include <cstddef>\n#include <cstdio>\n#include <stdexcept>\n\
+         #include <research_interface/robot/service_types.h>\n#include <research_interface/robot/rbk_types.h>\n\
+         #include <research_interface/robot/error.h>\n#include <research_interface/gripper/types.h>\n\
+         using namespace research_interface;\nint main() {\n",
+    );
+    let mut want = BTreeMap::new();
+    layouts(&mut src, &mut want);
+    commands(&mut src, &mut want);
+    codes(&mut src, &mut want);
     src.push_str("  return 0;\n}\n");
     (src, want)
 }

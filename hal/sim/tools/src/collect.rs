@@ -65,28 +65,18 @@ fn jittered(a: Action, rng: &mut Rng) -> Action {
     Action { contact, rotation: a.rotation * tilt.matrix() * spin.matrix(), ..a }
 }
 
-pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, ToolError> {
-    let seed = cfg.seed_base + index;
-    let mut rng = Rng::seed_from_u64(seed ^ 0xC011_EC7);
-    let category = cfg.categories[rng.random_range(0..cfg.categories.len())];
-    let task = if rng.random_bool(0.5) { Primitive::Push } else { Primitive::Pull };
-    let spec = EpisodeSpec { task, category, seed, long: false, image: cfg.image };
-    let mut e = Episode::new(spec)?;
-    let view1 = e.capture()?;
-    let from_oracle = rng.random_bool(cfg.oracle_mix);
-    let action = if from_oracle {
-        Some(jittered(policy::oracle(&e.world.borrow().truth(), task, false), &mut rng))
-    } else {
-        policy::random(&view1, task, false, &mut rng)
-    };
-    let Some(action) = action else {
-        return Err(ToolError::Input(format!("seed {seed}: no object pixel in the global view")));
-    };
-    let pixel = project(&view1, &action.contact);
-    // The next view: one of the 9 cells around the contact point (as the runtime
-    // builds them), the first reachable in a random order.
+/// The next view: one of the 9 cells around the contact point (as the runtime builds
+/// them), the first reachable in a random order. Returns the surface normal at the
+/// contact, the cells and the cell reached.
+fn next_view(
+    e: &mut Episode,
+    view1: &Capture,
+    action: &Action,
+    pixel: Option<(usize, usize)>,
+    rng: &mut Rng,
+) -> (Vector3<f64>, Vec<Candidate>, Option<usize>) {
     let (k, width, height) = (view1.info.intrinsics, view1.info.width, view1.info.height);
-    let cam1 = camera(&view1);
+    let cam1 = camera(view1);
     let n1 = pixel
         .and_then(|(v, u)| normal_at(&view1.depth, width as usize, height as usize, &k, v, u))
         .map(|n| cam1.rotation * n)
@@ -110,6 +100,29 @@ pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, ToolErr
             break;
         }
     }
+    (n1, cands, cell)
+}
+
+pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, ToolError> {
+    let seed = cfg.seed_base + index;
+    let mut rng = Rng::seed_from_u64(seed ^ 0xC011_EC7);
+    let category = cfg.categories[rng.random_range(0..cfg.categories.len())];
+    let task = if rng.random_bool(0.5) { Primitive::Push } else { Primitive::Pull };
+    let spec = EpisodeSpec { task, category, seed, long: false, image: cfg.image };
+    let mut e = Episode::new(spec)?;
+    let view1 = e.capture()?;
+    let from_oracle = rng.random_bool(cfg.oracle_mix);
+    let action = if from_oracle {
+        Some(jittered(policy::oracle(&e.world.borrow().truth(), task, false), &mut rng))
+    } else {
+        policy::random(&view1, task, false, &mut rng)
+    };
+    let Some(action) = action else {
+        return Err(ToolError::Input(format!("seed {seed}: no object pixel in the global view")));
+    };
+    let pixel = project(&view1, &action.contact);
+    let (n1, cands, cell) = next_view(&mut e, &view1, &action, pixel, &mut rng);
+    let (k, width, height) = (view1.info.intrinsics, view1.info.width, view1.info.height);
     let view2 = match cell {
         Some(_) => Some(e.capture()?),
         None => None,

@@ -5,7 +5,7 @@
 //! second instance under another prefix runs beside the first.
 
 use imagemanip_link::messages::{ArmStatus, GoalStatus};
-use imagemanip_link::services::STATUS;
+use imagemanip_link::services::{Receiver, STATUS};
 use imagemanip_link::{Links, Wait};
 use imagemanip_sim_tools::processes::{binary, start, SimHandle};
 use std::process::Command;
@@ -96,6 +96,34 @@ fn runtime(prefix: &str) -> std::process::Child {
         .unwrap()
 }
 
+/// The arm's HOLDING and then STOPPED statuses whose reasons name `why`, each with when
+/// it came after `since` (at most 5 s).
+fn safe_stop_after(
+    status: &mut Receiver<ArmStatus>,
+    since: Instant,
+    why: &str,
+) -> ((Duration, String), (Duration, String)) {
+    let mut held = None;
+    loop {
+        assert!(
+            since.elapsed() < Duration::from_secs(5),
+            "the arm never reported a safe stop for {why} (held: {held:?})"
+        );
+        if let Wait::Message(s) = status.wait(Duration::from_millis(2), Duration::from_secs(60)).unwrap() {
+            let seen = (since.elapsed(), s.reason().to_string());
+            match s.status() {
+                Ok(GoalStatus::Holding) if s.reason().contains(why) => {
+                    held.get_or_insert(seen);
+                }
+                Ok(GoalStatus::Stopped) if s.reason().contains(why) => {
+                    return (held.expect("the hold is reported before the stop"), seen);
+                }
+                _ => {}
+            }
+        }
+    }
+}
+
 #[test]
 fn camera_or_runtime_killed_mid_motion_the_arm_safe_stops_and_a_restart_recovers() {
     let _one = serial();
@@ -118,22 +146,9 @@ fn camera_or_runtime_killed_mid_motion_the_arm_safe_stops_and_a_restart_recovers
     let camera = &mut procs[2].child;
     camera.kill().unwrap();
     camera.wait().unwrap();
-    let killed = Instant::now();
     // The STOP the runtime sends when the camera's deadline passes ends the move: the
     // arm holds, then stops (brakes).
-    let (mut held, mut stopped) = (None, None);
-    while stopped.is_none() {
-        assert!(killed.elapsed() < Duration::from_secs(5), "the arm never reported a safe stop (held: {held:?})");
-        if let Wait::Message(s) = status.wait(Duration::from_millis(2), Duration::from_secs(60)).unwrap() {
-            let seen = Some((killed.elapsed(), s.reason().to_string()));
-            match s.status() {
-                Ok(GoalStatus::Holding) if s.reason().contains("STOP") => held = seen,
-                Ok(GoalStatus::Stopped) if s.reason().contains("STOP") => stopped = seen,
-                _ => {}
-            }
-        }
-    }
-    let (held, stopped) = (held.expect("the hold is reported before the stop"), stopped.unwrap());
+    let (held, stopped) = safe_stop_after(&mut status, Instant::now(), "STOP");
     // The runtime watches the camera's process (a pidfd): its death is noticed at once,
     // not when the camera's 200 ms deadline passes, and the arm holds within 50 ms.
     eprintln!("camera killed: the arm held {:?} and stopped {:?} later ({})", held.0, stopped.0, stopped.1);
@@ -158,20 +173,7 @@ fn camera_or_runtime_killed_mid_motion_the_arm_safe_stops_and_a_restart_recovers
     let mut rt = runtime_in_a_motion(&prefix, &mut sim, &mut status, 4, 20);
     rt.kill().unwrap();
     rt.wait().unwrap();
-    let killed = Instant::now();
-    let mut held = None;
-    let stopped = loop {
-        assert!(killed.elapsed() < Duration::from_secs(5), "the arm never safe-stopped after the runtime died");
-        if let Wait::Message(s) = status.wait(Duration::from_millis(2), Duration::from_secs(60)).unwrap() {
-            if s.state == GoalStatus::Holding as u32 && s.reason().contains("runtime") {
-                held.get_or_insert((killed.elapsed(), s.reason().to_string()));
-            }
-            if s.state == GoalStatus::Stopped as u32 && s.reason().contains("runtime") {
-                break (killed.elapsed(), s.reason().to_string());
-            }
-        }
-    };
-    let held = held.expect("the hold is reported before the stop");
+    let (held, stopped) = safe_stop_after(&mut status, Instant::now(), "runtime");
     eprintln!("runtime killed: the arm held {:?} and stopped {:?} later ({})", held.0, stopped.0, stopped.1);
     assert!(held.0 < Duration::from_millis(50), "held {:?} after the kill: {}", held.0, held.1);
     assert!(held.1.contains("exited"), "noticed by the pidfd, not the deadline: {}", held.1);
