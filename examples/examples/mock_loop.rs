@@ -85,7 +85,7 @@ fn run(a: Args) -> Result<bool, BoxError> {
         ensure_built()?;
     }
     // What the runtime will load: the summary says whether it has learned anything.
-    let config = imagemanip_link::config::Config::load(a.config.as_deref().map(std::path::Path::new))?;
+    let config = imagemanip_link::config::DeployConfig::load(a.config.as_deref().map(std::path::Path::new))?;
     let weights = config.resolve(&config.runtime.weights);
     let trained = imagemanip_weights::load(&weights, false).map_err(|e| format!("{}: {e}", weights.display()))?.trained;
     let mut d = deploy(&a, &config)?;
@@ -131,7 +131,7 @@ fn run(a: Args) -> Result<bool, BoxError> {
 }
 
 /// Start the simulator (the hardware), the arm and the camera processes.
-fn deploy(a: &Args, config: &imagemanip_link::config::Config) -> Result<Deployment, BoxError> {
+fn deploy(a: &Args, config: &imagemanip_link::config::DeployConfig) -> Result<Deployment, BoxError> {
     let prefix = format!("mockloop-{}", std::process::id());
     let mut common = vec!["--prefix".to_string(), prefix.clone()];
     if let Some(c) = &a.config {

@@ -7,7 +7,7 @@
 
 use crate::geometry::{to_isometry, Intrinsics, Pose};
 use crate::input::Frame;
-use crate::pipeline::{Action, Pipeline};
+use crate::pipeline::{ChosenAction, Pipeline};
 use crate::prior::{GlobalPrior, PriorError};
 use crate::recording::{Recording, RecordingError, View};
 use crate::report::{Decision, StageMs};
@@ -67,7 +67,7 @@ pub struct Decided<'a> {
     pub view2: &'a Shot<'a>,
     pub pipe: &'a Pipeline,
     pub prior: &'a GlobalPrior,
-    pub action: &'a Action,
+    pub action: &'a ChosenAction,
     /// The candidate taken; none when view 2 is view 1 again.
     pub view: Option<usize>,
     pub pose1: &'a Pose,

@@ -14,7 +14,7 @@ use nalgebra::{Matrix3, Vector3};
 /// The chosen action: contact point and gripper rotation [forward, left, up] in the
 /// world frame, and the critic's score.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Action {
+pub struct ChosenAction {
     pub point: Vector3<f64>,
     pub rotation: Matrix3<f64>,
     pub score: f32,
@@ -186,7 +186,7 @@ impl Pipeline {
 
     /// The action from the refined prior, with the actor's noise `z` given
     /// (num_proposals x z_dim, row-major).
-    pub fn act_with(&mut self, z: &[f32]) -> Result<Action, PriorError> {
+    pub fn act_with(&mut self, z: &[f32]) -> Result<ChosenAction, PriorError> {
         if !self.refined {
             return Err(PriorError::Input("act needs refine first".into()));
         }
@@ -230,12 +230,12 @@ impl Pipeline {
         let col = |a: [f32; 3]| Vector3::new(a[0] as f64, a[1] as f64, a[2] as f64);
         // The orientation is in view 2's camera frame.
         let rotation = self.pose2.rotation.matrix() * Matrix3::from_columns(&[col(fwd), col(left), col(up)]);
-        Ok(Action { point, rotation, score: self.scores[best], proposal: best, pixel: (v, u) })
+        Ok(ChosenAction { point, rotation, score: self.scores[best], proposal: best, pixel: (v, u) })
     }
 
     /// The action with the actor's noise drawn from N(0, I) by a generator seeded with
     /// `seed` (SplitMix64, Box-Muller: reproducible across machines).
-    pub fn act(&mut self, seed: u64) -> Result<Action, PriorError> {
+    pub fn act(&mut self, seed: u64) -> Result<ChosenAction, PriorError> {
         let mut r = imagemanip_weights::init::SplitMix::new(seed);
         let mut z = std::mem::take(&mut self.z);
         z.iter_mut().for_each(|v| *v = r.normal() as f32);

@@ -92,12 +92,14 @@ fn every_named_defect_is_one_line_and_exit_2() {
     };
     let good = init::random(&c, 5);
     let mut cases: Vec<(&str, std::path::PathBuf, &str)> = Vec::new();
-    let mut put =
-        |name: &'static str, cfg: &Config, t: &std::collections::BTreeMap<String, file::Tensor>, want: &'static str| {
-            let p = dir.join(format!("{name}.safetensors"));
-            file::write(&p, cfg, false, "", t, false).unwrap();
-            cases.push((name, p, want));
-        };
+    let mut put = |name: &'static str,
+                   cfg: &Config,
+                   t: &std::collections::BTreeMap<String, file::StoredTensor>,
+                   want: &'static str| {
+        let p = dir.join(format!("{name}.safetensors"));
+        file::write(&p, cfg, false, "", t, false).unwrap();
+        cases.push((name, p, want));
+    };
     let mut t = good.clone();
     t.remove("actor.0.weight");
     put("missing", &c, &t, "actor.0.weight: missing");
@@ -109,7 +111,7 @@ fn every_named_defect_is_one_line_and_exit_2() {
     t.get_mut("encoder.conv1.weight").unwrap().data[0] = f32::NAN;
     put("nan", &c, &t, "encoder.conv1.weight: value NaN");
     let mut t = good.clone();
-    t.insert("extra.weight".into(), file::Tensor { shape: vec![1], data: vec![0.0] });
+    t.insert("extra.weight".into(), file::StoredTensor { shape: vec![1], data: vec![0.0] });
     put("extra", &c, &t, "extra.weight: unexpected tensor");
     let truncated = dir.join("truncated.safetensors");
     std::fs::write(&truncated, &std::fs::read(&cases[0].1).unwrap()[..5000]).unwrap();

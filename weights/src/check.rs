@@ -5,7 +5,7 @@
 
 use crate::config::Config;
 use crate::contract::{self, Role, IGNORED_SUFFIX};
-use crate::file::{RawWeights, Tensor};
+use crate::file::{RawWeights, StoredTensor};
 use std::collections::BTreeMap;
 
 /// A file that passed, with its config and tensors.
@@ -14,7 +14,7 @@ pub struct CheckedWeights {
     pub config: Config,
     pub trained: bool,
     pub provenance: String,
-    pub tensors: BTreeMap<String, Tensor>,
+    pub tensors: BTreeMap<String, StoredTensor>,
 }
 
 pub fn check(raw: RawWeights, allow_unexpected: bool) -> Result<CheckedWeights, Vec<String>> {

@@ -5,7 +5,7 @@
 //! view may reach outside its storage.
 
 use crate::config::ConfigError;
-use crate::file::{RawWeights, Tensor};
+use crate::file::{RawWeights, StoredTensor};
 use crate::pickle::{self, StorageDtype, TensorRef, Value};
 use crate::{Config, WeightsError};
 use std::collections::{BTreeMap, HashMap};
@@ -49,7 +49,7 @@ fn element(b: &[u8], dtype: StorageDtype) -> f32 {
 }
 
 /// A strided view of a storage, gathered into a contiguous f32 tensor.
-fn materialise(t: &TensorRef, storage: &[u8], name: &str) -> Result<Tensor, WeightsError> {
+fn materialise(t: &TensorRef, storage: &[u8], name: &str) -> Result<StoredTensor, WeightsError> {
     let es = t.dtype.size();
     if storage.len() < t.storage_numel.saturating_mul(es) {
         return Err(fmt_err(format!(
@@ -91,7 +91,7 @@ fn materialise(t: &TensorRef, storage: &[u8], name: &str) -> Result<Tensor, Weig
             idx[d] = 0;
         }
     }
-    Ok(Tensor { shape: t.size.clone(), data })
+    Ok(StoredTensor { shape: t.size.clone(), data })
 }
 
 /// The state_dict inside a loaded pickle.
@@ -99,7 +99,7 @@ fn state_dict(v: Value) -> Result<Vec<(Value, Value)>, WeightsError> {
     let Value::Dict(items) = v else {
         return Err(fmt_err("the pickled value is not a dict"));
     };
-    let holds_tensors = items.iter().any(|(_, v)| matches!(v, Value::Tensor(_)));
+    let holds_tensors = items.iter().any(|(_, v)| matches!(v, Value::StoredTensor(_)));
     if holds_tensors {
         return Ok(items);
     }
@@ -133,7 +133,7 @@ pub fn parse(bytes: &[u8], config: Result<Config, ConfigError>) -> Result<RawWei
     let mut total = 0usize;
     for (k, v) in state_dict(value)? {
         let Value::Str(name) = k else { return Err(fmt_err(format!("state_dict key {k:?} is not a string"))) };
-        let Value::Tensor(t) = v else { return Err(fmt_err(format!("{name}: value is not a tensor"))) };
+        let Value::StoredTensor(t) = v else { return Err(fmt_err(format!("{name}: value is not a tensor"))) };
         if !storages.contains_key(&t.key) {
             let s = entry(&mut z, &format!("{prefix}data/{}", t.key), &mut inflate)?;
             storages.insert(t.key.clone(), s);

@@ -13,9 +13,10 @@ pub const KEY_CONFIG: &str = "imagemanip.config";
 pub const KEY_TRAINED: &str = "imagemanip.trained";
 pub const KEY_PROVENANCE: &str = "imagemanip.provenance";
 
-/// A tensor in f32, as read.
+/// A tensor as a weights file stores it, in f32 (the kernels' `Tensor` is the blocked
+/// activation layout).
 #[derive(Clone, Debug, PartialEq)]
-pub struct Tensor {
+pub struct StoredTensor {
     pub shape: Vec<usize>,
     pub data: Vec<f32>,
 }
@@ -26,7 +27,7 @@ pub struct RawWeights {
     pub config: Result<Config, ConfigError>,
     pub trained: Option<bool>,
     pub provenance: Option<String>,
-    pub tensors: BTreeMap<String, Tensor>,
+    pub tensors: BTreeMap<String, StoredTensor>,
     /// Tensors whose dtype cannot be read, by name and dtype.
     pub unsupported: Vec<(String, String)>,
     pub file_bytes: usize,
@@ -58,7 +59,7 @@ pub fn parse(bytes: &[u8]) -> Result<RawWeights, WeightsError> {
     for (name, view) in st.tensors() {
         match to_f32(&view) {
             Some(data) => {
-                tensors.insert(name, Tensor { shape: view.shape().to_vec(), data });
+                tensors.insert(name, StoredTensor { shape: view.shape().to_vec(), data });
             }
             None => unsupported.push((name, format!("{:?}", view.dtype()))),
         }
@@ -96,7 +97,7 @@ pub fn write(
     config: &Config,
     trained: bool,
     provenance: &str,
-    tensors: &BTreeMap<String, Tensor>,
+    tensors: &BTreeMap<String, StoredTensor>,
     half_precision: bool,
 ) -> Result<(), WeightsError> {
     let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors

@@ -3,7 +3,7 @@
 
 use crate::config::Config;
 use crate::contract::{self, Role};
-use crate::file::Tensor;
+use crate::file::StoredTensor;
 use std::collections::BTreeMap;
 
 /// SplitMix64: a small, well-mixed, seedable generator (reproducible across platforms).
@@ -31,7 +31,7 @@ impl SplitMix {
     }
 }
 
-pub fn random(config: &Config, seed: u64) -> BTreeMap<String, Tensor> {
+pub fn random(config: &Config, seed: u64) -> BTreeMap<String, StoredTensor> {
     let mut r = SplitMix::new(seed);
     let mut out = BTreeMap::new();
     for spec in contract::expected(config) {
@@ -53,7 +53,7 @@ pub fn random(config: &Config, seed: u64) -> BTreeMap<String, Tensor> {
                 }
             })
             .collect();
-        out.insert(spec.name, Tensor { shape: spec.shape, data });
+        out.insert(spec.name, StoredTensor { shape: spec.shape, data });
     }
     out
 }

@@ -3,7 +3,7 @@
 
 use crate::check::CheckedWeights;
 use crate::config::Config;
-use crate::file::Tensor;
+use crate::file::StoredTensor;
 use crate::topology::{Conv, ConvId, Head, Linear, Topology};
 use crate::WeightsError;
 use imagemanip_kernels::{HeadWeights, Isa, KernelError, PackedConv, PackedLinear, PackedPixelMlp};
@@ -18,7 +18,7 @@ pub struct FoldedConv {
 }
 
 /// w' = w * gamma / sqrt(var + eps) per output channel; b' = beta - mean * gamma / sqrt(var + eps).
-pub fn fold(weight: &Tensor, gamma: &[f32], beta: &[f32], mean: &[f32], var: &[f32]) -> FoldedConv {
+pub fn fold(weight: &StoredTensor, gamma: &[f32], beta: &[f32], mean: &[f32], var: &[f32]) -> FoldedConv {
     let oc = weight.shape[0];
     let per = weight.data.len() / oc;
     let mut w = weight.data.clone();
@@ -56,7 +56,7 @@ impl PackedModel {
     }
 }
 
-fn t<'a>(w: &'a CheckedWeights, name: &str) -> Result<&'a Tensor, WeightsError> {
+fn t<'a>(w: &'a CheckedWeights, name: &str) -> Result<&'a StoredTensor, WeightsError> {
     w.tensors.get(name).ok_or_else(|| WeightsError::Contract(vec![format!("{name}: missing")]))
 }
 

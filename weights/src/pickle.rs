@@ -118,7 +118,7 @@ pub enum Value {
     Dict(Vec<(Value, Value)>),
     Global(Global),
     Storage { dtype: StorageDtype, key: String, numel: usize },
-    Tensor(TensorRef),
+    StoredTensor(TensorRef),
 }
 
 /// Deepest container nesting accepted (a state_dict needs about 5).
@@ -215,7 +215,7 @@ fn reduce(f: Global, args: Vec<Value>) -> Result<Value, PickleError> {
             if size.len() != stride.len() || size.len() > 8 {
                 return Err(PickleError::malformed(format!("tensor size {size:?} and stride {stride:?} do not match")));
             }
-            Ok(Value::Tensor(TensorRef {
+            Ok(Value::StoredTensor(TensorRef {
                 dtype: *dtype,
                 key: key.clone(),
                 storage_numel: *numel,
@@ -225,7 +225,7 @@ fn reduce(f: Global, args: Vec<Value>) -> Result<Value, PickleError> {
             }))
         }
         Global::RebuildParameter if args.len() == 3 => match &args[0] {
-            Value::Tensor(_) => Ok(args.into_iter().next().unwrap()),
+            Value::StoredTensor(_) => Ok(args.into_iter().next().unwrap()),
             other => Err(PickleError::malformed(format!("_rebuild_parameter of {other:?}"))),
         },
         g => Err(PickleError::malformed(format!("{g:?} called with {} arguments", args.len()))),
@@ -332,7 +332,7 @@ fn nodes(v: &Value, cap: usize) -> usize {
         Value::Str(x) => n += x.len() / 8,
         Value::Bytes(x) => n += x.len() / 8,
         Value::Storage { key, .. } => n += key.len() / 8,
-        Value::Tensor(t) => n += t.key.len() / 8 + t.size.len() + t.stride.len(),
+        Value::StoredTensor(t) => n += t.key.len() / 8 + t.size.len() + t.stride.len(),
         _ => {}
     }
     n
@@ -498,7 +498,7 @@ pub fn load(bytes: &[u8]) -> Result<Value, PickleError> {
             b'b' => {
                 st.pop()?;
                 match st.top()?.0 {
-                    Value::Dict(_) | Value::Tensor(_) => {}
+                    Value::Dict(_) | Value::StoredTensor(_) => {}
                     other => return Err(PickleError::malformed(format!("pickle BUILD on {other:?}"))),
                 }
             }

@@ -2,7 +2,7 @@
 
 use imagemanip_kernels::reference::{self as r, Chw};
 use imagemanip_kernels::{Act, Isa};
-use imagemanip_weights::file::{self, Tensor};
+use imagemanip_weights::file::{self, StoredTensor};
 use imagemanip_weights::pack::{fold, pack, BN_EPS};
 use imagemanip_weights::{contract, init, Config, WeightsError};
 use proptest::prelude::*;
@@ -48,7 +48,7 @@ fn small() -> Config {
     }
 }
 
-fn write(name: &str, c: &Config, t: &BTreeMap<String, Tensor>) -> TmpFile {
+fn write(name: &str, c: &Config, t: &BTreeMap<String, StoredTensor>) -> TmpFile {
     let p = tmp(name);
     file::write(&p, c, false, "test", t, false).unwrap();
     p
@@ -136,7 +136,7 @@ fn each_defect_is_refused_with_a_message_naming_it() {
     cases.push(("missing", write("missing.safetensors", &c, &t), "decoder.blocks.2.conv2.0.weight: missing"));
 
     let mut t = good.clone();
-    t.insert("actor.2.weight".into(), Tensor { shape: vec![7, 32], data: vec![0.0; 224] });
+    t.insert("actor.2.weight".into(), StoredTensor { shape: vec![7, 32], data: vec![0.0; 224] });
     cases.push(("shape", write("shape.safetensors", &c, &t), "actor.2.weight: shape [7, 32], expected [6, 32]"));
 
     let mut t = good.clone();
@@ -148,7 +148,7 @@ fn each_defect_is_refused_with_a_message_naming_it() {
     cases.push(("var", write("var.safetensors", &c, &t), "encoder.bn1.running_var: variance 0 at index 3"));
 
     let mut t = good.clone();
-    t.insert("encoder.fc.weight".into(), Tensor { shape: vec![2, 2], data: vec![0.0; 4] });
+    t.insert("encoder.fc.weight".into(), StoredTensor { shape: vec![2, 2], data: vec![0.0; 4] });
     cases.push(("extra", write("extra.safetensors", &c, &t), "encoder.fc.weight: unexpected tensor"));
 
     let v2 = Config { version: "imagemanip-v2".into(), ..c.clone() };
@@ -179,7 +179,7 @@ fn all_problems_are_reported_at_once() {
     let mut t = init::random(&c, 2);
     t.remove("critic.0.bias");
     t.get_mut("view_scorer.0.weight").unwrap().data[0] = f32::INFINITY;
-    t.insert("junk".into(), Tensor { shape: vec![1], data: vec![1.0] });
+    t.insert("junk".into(), StoredTensor { shape: vec![1], data: vec![1.0] });
     let p = problems(&write("many.safetensors", &c, &t));
     assert_eq!(p.len(), 3, "{p:?}");
 }
@@ -188,7 +188,7 @@ fn all_problems_are_reported_at_once() {
 fn pytorch_batchnorm_counters_are_accepted_and_dropped() {
     let c = small();
     let mut t = init::random(&c, 3);
-    t.insert("encoder.bn1.num_batches_tracked".into(), Tensor { shape: vec![], data: vec![100.0] });
+    t.insert("encoder.bn1.num_batches_tracked".into(), StoredTensor { shape: vec![], data: vec![100.0] });
     let w = imagemanip_weights::load(&write("nbt.safetensors", &c, &t), false).unwrap();
     assert!(!w.tensors.contains_key("encoder.bn1.num_batches_tracked"));
 }
@@ -198,7 +198,7 @@ fn folding_equals_conv_then_batchnorm() {
     let (oc, ic, k, h) = (5, 3, 3, 6);
     let mut rng = init::SplitMix::new(9);
     let mut v = |n: usize, a: f64, b: f64| (0..n).map(|_| (a + b * rng.uniform()) as f32).collect::<Vec<f32>>();
-    let w = Tensor { shape: vec![oc, ic, k, k], data: v(oc * ic * k * k, -1.0, 2.0) };
+    let w = StoredTensor { shape: vec![oc, ic, k, k], data: v(oc * ic * k * k, -1.0, 2.0) };
     let (g, b, m, var) = (v(oc, 0.5, 1.0), v(oc, -0.3, 0.6), v(oc, -0.2, 0.4), v(oc, 0.3, 1.0));
     let x = Chw { c: ic, h, w: h, data: v(ic * h * h, -1.0, 2.0) };
     let (conv, _) = r::conv2d(&x, &w.data, None, oc, k, 1, 1, None, Act::None);
@@ -230,8 +230,8 @@ fn the_whole_model_packs_on_every_path() {
 /// A small, valid safetensors image for the fuzzer (the parser path is the same).
 fn small_image() -> Vec<u8> {
     let mut t = BTreeMap::new();
-    t.insert("a".to_string(), Tensor { shape: vec![2, 3], data: vec![1.0; 6] });
-    t.insert("encoder.bn1.running_var".to_string(), Tensor { shape: vec![4], data: vec![0.5; 4] });
+    t.insert("a".to_string(), StoredTensor { shape: vec![2, 3], data: vec![1.0; 6] });
+    t.insert("encoder.bn1.running_var".to_string(), StoredTensor { shape: vec![4], data: vec![0.5; 4] });
     let p = tmp("fuzz-seed.safetensors");
     file::write(&p, &small(), false, "fuzz", &t, true).unwrap();
     std::fs::read(p).unwrap()

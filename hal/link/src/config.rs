@@ -9,7 +9,7 @@ pub const DEFAULT: &str = include_str!("../config/default.toml");
 
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Config {
+pub struct DeployConfig {
     pub prefix: String,
     pub camera: CameraConfig,
     pub arm: ArmConfig,
@@ -134,7 +134,7 @@ pub struct RuntimeConfig {
 }
 
 #[derive(Debug, thiserror::Error)]
-pub enum ConfigError {
+pub enum DeployConfigError {
     #[error("{file}: {what}")]
     Parse { file: String, what: String },
     #[error("{file}: {key}: {what}")]
@@ -143,24 +143,24 @@ pub enum ConfigError {
     Prefix(#[from] PrefixError),
 }
 
-impl Config {
+impl DeployConfig {
     /// `path`, or the bundled default.
-    pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
+    pub fn load(path: Option<&Path>) -> Result<Self, DeployConfigError> {
         let (file, text) = match path {
             Some(p) => (
                 p.display().to_string(),
                 std::fs::read_to_string(p)
-                    .map_err(|e| ConfigError::Parse { file: p.display().to_string(), what: e.to_string() })?,
+                    .map_err(|e| DeployConfigError::Parse { file: p.display().to_string(), what: e.to_string() })?,
             ),
             None => ("(bundled default)".to_string(), DEFAULT.to_string()),
         };
         Self::parse(&file, &text)
     }
 
-    pub fn parse(file: &str, text: &str) -> Result<Self, ConfigError> {
-        let c: Config =
-            toml::from_str(text).map_err(|e| ConfigError::Parse { file: file.into(), what: e.to_string() })?;
-        let bad = |key, what: String| Err(ConfigError::Invalid { file: file.into(), key, what });
+    pub fn parse(file: &str, text: &str) -> Result<Self, DeployConfigError> {
+        let c: DeployConfig =
+            toml::from_str(text).map_err(|e| DeployConfigError::Parse { file: file.into(), what: e.to_string() })?;
+        let bad = |key, what: String| Err(DeployConfigError::Invalid { file: file.into(), key, what });
         if let Err(what) = check_prefix(&c.prefix) {
             return bad("prefix", what.to_string());
         }
@@ -228,21 +228,21 @@ impl Config {
     }
 
     /// A config that runs the arm over FCI at `robot` (the command lines' `--robot`).
-    pub fn with_fci_robot(mut self, robot: &str) -> Result<Self, ConfigError> {
+    pub fn with_fci_robot(mut self, robot: &str) -> Result<Self, DeployConfigError> {
         self.arm.backend = ArmBackend::Fci;
         self.arm.robot = robot.to_string();
         if robot.trim().is_empty() {
-            return Err(ConfigError::Invalid { file: "--robot".into(), key: "arm.robot", what: "empty".into() });
+            return Err(DeployConfigError::Invalid { file: "--robot".into(), key: "arm.robot", what: "empty".into() });
         }
         Ok(self)
     }
 
     /// `--backend`: the fci backend needs a robot address.
-    pub fn with_backend(mut self, backend: ArmBackend) -> Result<Self, ConfigError> {
+    pub fn with_backend(mut self, backend: ArmBackend) -> Result<Self, DeployConfigError> {
         self.arm.backend = backend;
         if backend == ArmBackend::Fci && self.arm.robot.trim().is_empty() {
             let what = "empty: --backend fci needs --robot HOST or arm.robot in the config".into();
-            return Err(ConfigError::Invalid { file: "--backend".into(), key: "arm.robot", what });
+            return Err(DeployConfigError::Invalid { file: "--backend".into(), key: "arm.robot", what });
         }
         Ok(self)
     }
@@ -328,12 +328,12 @@ pub fn process_main<E: Into<Box<dyn std::error::Error>>>(
     name: &str,
     config: Option<&Path>,
     prefix: Option<String>,
-    run: impl FnOnce(&Config) -> Result<(), E>,
+    run: impl FnOnce(&DeployConfig) -> Result<(), E>,
 ) -> std::process::ExitCode {
     let r = || -> Result<(), Box<dyn std::error::Error>> {
-        let mut c = Config::load(config)?;
+        let mut c = DeployConfig::load(config)?;
         if let Some(p) = prefix {
-            check_prefix(&p).map_err(ConfigError::Prefix)?;
+            check_prefix(&p).map_err(DeployConfigError::Prefix)?;
             c.prefix = p;
         }
         run(&c).map_err(Into::into)
@@ -388,7 +388,7 @@ mod tests {
 
     #[test]
     fn the_bundled_default_is_valid() {
-        let c = Config::load(None).unwrap();
+        let c = DeployConfig::load(None).unwrap();
         assert_eq!(c.camera.backend, CameraBackend::Sim);
         assert_eq!(c.prefix, "imagemanip");
     }
@@ -400,9 +400,9 @@ mod tests {
             "intrinsics = [615.0, 615.0, 320.0, 240.0]",
             1,
         );
-        assert_eq!(Config::parse("t.toml", &v4l2).unwrap().camera.backend, CameraBackend::V4l2);
+        assert_eq!(DeployConfig::parse("t.toml", &v4l2).unwrap().camera.backend, CameraBackend::V4l2);
         let odd = v4l2.replacen("width = 640", "width = 641", 1);
-        let err = Config::parse("t.toml", &odd).unwrap_err().to_string();
+        let err = DeployConfig::parse("t.toml", &odd).unwrap_err().to_string();
         assert!(err.contains("camera.width") && err.contains("641x480"), "{err}");
     }
 
@@ -422,7 +422,7 @@ mod tests {
         ];
         for (from, to, key) in cases {
             assert!(DEFAULT.contains(from), "{from}");
-            let err = Config::parse("t.toml", &DEFAULT.replacen(from, to, 1)).unwrap_err().to_string();
+            let err = DeployConfig::parse("t.toml", &DEFAULT.replacen(from, to, 1)).unwrap_err().to_string();
             assert!(err.contains(key) && err.starts_with("t.toml"), "{to}: {err}");
         }
     }

@@ -18,7 +18,7 @@ use imagemanip_hal::arm::{Abort, Arm, ArmError, CollisionThresholds, Torques};
 use imagemanip_hal::executor::{Action, ExecConfig, ExecError, Executor, Primitive};
 use imagemanip_hal::model::kinematics::from_column_major;
 use imagemanip_hal::state::RobotState;
-use imagemanip_link::config::{ArmBackend, Config, FciConfig, Realtime};
+use imagemanip_link::config::{ArmBackend, DeployConfig, FciConfig, Realtime};
 use imagemanip_link::convert::to_msg;
 use imagemanip_link::messages::*;
 use imagemanip_link::services::{Receiver, Sender, GOALS, HEARTBEAT, STATE, STATUS};
@@ -338,7 +338,7 @@ fn safe_stop<B: Backend>(
     );
 }
 
-pub fn run(config: &Config) -> Result<(), ArmProcessError> {
+pub fn run(config: &DeployConfig) -> Result<(), ArmProcessError> {
     imagemanip_link::shutdown::install();
     for w in imagemanip_link::config::realtime(config.arm.cpu, config.arm.priority) {
         eprintln!("imagemanip-arm: warning: {w}");
@@ -386,7 +386,7 @@ pub fn run(config: &Config) -> Result<(), ArmProcessError> {
 /// the robot in reflex (nothing moves until a RECOVER), a pose of the motion outside the
 /// workspace, or the goal too old.
 fn refusal(
-    config: &Config,
+    config: &DeployConfig,
     executor: &Executor,
     hand_eye: &Isometry3<f64>,
     now: &RobotState,
@@ -424,7 +424,7 @@ fn refusal(
 
 /// The arm process on its backend: the links, the executor, and whom it serves.
 struct ArmProcess<'a, B: Backend, G: Gripper> {
-    config: &'a Config,
+    config: &'a DeployConfig,
     arm: B,
     gripper: G,
     state_tx: Sender<RobotStateMsg>,
@@ -441,8 +441,13 @@ struct ArmProcess<'a, B: Backend, G: Gripper> {
 }
 
 /// The process's loop on its backend: idle publishing, goals validated and executed.
-fn serve<B: Backend, G: Gripper>(config: &Config, links: &Links, arm: B, gripper: G) -> Result<(), ArmProcessError> {
-    // Config::parse checked it is rigid.
+fn serve<B: Backend, G: Gripper>(
+    config: &DeployConfig,
+    links: &Links,
+    arm: B,
+    gripper: G,
+) -> Result<(), ArmProcessError> {
+    // DeployConfig::parse checked it is rigid.
     let mut hand_eye = [0.0; 16];
     hand_eye.copy_from_slice(Matrix4::from_row_slice(&config.camera.hand_eye).as_slice());
     let hand_eye = from_column_major(&hand_eye).ok_or(ArmProcessError::HandEye)?;

@@ -5,7 +5,7 @@
 //! configured rate) and `v4l2` (a V4L2 device such as the RealSense colour node,
 //! converted into the loaned frame in place; `v4l2.rs`).
 
-use imagemanip_link::config::{CameraBackend, Config};
+use imagemanip_link::config::{CameraBackend, DeployConfig};
 use imagemanip_link::images::ImageFileError;
 use imagemanip_link::messages::{now_ns, PixelFormat, RobotStateMsg};
 use imagemanip_link::services::{SIM_FRAMES, STATE};
@@ -91,11 +91,11 @@ impl ArmPose {
 
 /// SIGTERM/SIGINT end the frame loop and the process with 0 (the runtime's own deadline
 /// and process watch stop the arm); a wait the signal interrupted is that, not an error.
-pub fn run(config: &Config) -> Result<(), CameraProcessError> {
+pub fn run(config: &DeployConfig) -> Result<(), CameraProcessError> {
     imagemanip_link::shutdown::until_signal("imagemanip-camera", || serve(config))
 }
 
-fn serve(config: &Config) -> Result<(), CameraProcessError> {
+fn serve(config: &DeployConfig) -> Result<(), CameraProcessError> {
     let links = Links::new(&config.prefix, "camera")?;
     let mut pose =
         ArmPose::new(links.receiver::<RobotStateMsg>(&STATE)?, Matrix4::from_row_slice(&config.camera.hand_eye));
@@ -109,7 +109,12 @@ fn serve(config: &Config) -> Result<(), CameraProcessError> {
 }
 
 /// The simulator's camera device (`sim/camera/frames`), each frame copied once.
-fn from_sim(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration) -> Result<(), CameraProcessError> {
+fn from_sim(
+    config: &DeployConfig,
+    links: &Links,
+    pose: &mut ArmPose,
+    period: Duration,
+) -> Result<(), CameraProcessError> {
     let mut device = links.frame_receiver_on(&SIM_FRAMES)?;
     let mut out: Option<imagemanip_link::services::FrameSender> = None;
     // The device's frame is copied once, into a buffer kept across frames.
@@ -155,7 +160,12 @@ fn from_sim(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration
 }
 
 /// PNG files in name order, looped at the configured rate.
-fn from_folder(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration) -> Result<(), CameraProcessError> {
+fn from_folder(
+    config: &DeployConfig,
+    links: &Links,
+    pose: &mut ArmPose,
+    period: Duration,
+) -> Result<(), CameraProcessError> {
     let mut files: Vec<_> = std::fs::read_dir(&config.camera.folder)
         .map_err(|source| CameraProcessError::Folder { folder: config.camera.folder.clone(), source })?
         .filter_map(|d| d.ok().map(|d| d.path()))
@@ -193,7 +203,12 @@ fn from_folder(config: &Config, links: &Links, pose: &mut ArmPose, period: Durat
 }
 
 /// A V4L2 device, converted into the loaned frame in place.
-fn from_v4l2(config: &Config, links: &Links, pose: &mut ArmPose, period: Duration) -> Result<(), CameraProcessError> {
+fn from_v4l2(
+    config: &DeployConfig,
+    links: &Links,
+    pose: &mut ArmPose,
+    period: Duration,
+) -> Result<(), CameraProcessError> {
     let (w, h) = (config.camera.width, config.camera.height);
     let mut cam = crate::v4l2::V4l2Camera::open(&config.camera.device, w, h)?;
     eprintln!("imagemanip-camera: {} streaming {w}x{h} {:?}", config.camera.device.display(), cam.layout);

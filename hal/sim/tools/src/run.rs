@@ -405,7 +405,7 @@ fn sheet(
     [view1, view2]: [image::RgbImage; 2],
     maps1: [image::RgbImage; 2],
     maps2: [image::RgbImage; 2],
-    act: &imagemanip_runtime::pipeline::Action,
+    act: &imagemanip_runtime::pipeline::ChosenAction,
     k: &imagemanip_runtime::geometry::Intrinsics,
 ) -> Result<(), ToolError> {
     let [d1, a1] = maps1;

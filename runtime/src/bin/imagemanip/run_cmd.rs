@@ -11,7 +11,7 @@ use clap::Args;
 use imagemanip_hal::executor::{self, Primitive};
 use imagemanip_hal::model::kinematics::to_column_major;
 use imagemanip_kernels::Isa;
-use imagemanip_link::config::Config;
+use imagemanip_link::config::DeployConfig;
 use imagemanip_link::messages::{self, *};
 use imagemanip_link::services::{Receiver, Sender, DECISIONS, GOALS, HEARTBEAT, STATE, STATUS};
 use imagemanip_link::{LinkError, Links, Wait};
@@ -391,7 +391,7 @@ pub fn run(a: RunArgs) -> Result<(), crate::BoxError> {
 }
 
 fn run_episodes(a: RunArgs) -> Result<(), String> {
-    let mut config = Config::load(a.config.as_deref()).map_err(|e| e.to_string())?;
+    let mut config = DeployConfig::load(a.config.as_deref()).map_err(|e| e.to_string())?;
     if let Some(p) = &a.prefix {
         imagemanip_link::config::check_prefix(p).map_err(|e| format!("--prefix {e}"))?;
         config.prefix = p.clone();
@@ -434,7 +434,7 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
     result.and(finished)
 }
 
-fn episodes(io: &mut Io, pipe: &mut Pipeline, config: &Config, a: &RunArgs) -> Result<(), String> {
+fn episodes(io: &mut Io, pipe: &mut Pipeline, config: &DeployConfig, a: &RunArgs) -> Result<(), String> {
     if a.recover {
         let id = io.send(ArmGoal::new(GoalKind::Recover));
         let s = io.outcome(id, Duration::from_secs(10))?;
@@ -475,7 +475,7 @@ fn episodes(io: &mut Io, pipe: &mut Pipeline, config: &Config, a: &RunArgs) -> R
 fn run_episode(
     io: &mut Io,
     pipe: &mut Pipeline,
-    config: &Config,
+    config: &DeployConfig,
     a: &RunArgs,
     episode: u64,
 ) -> Result<EpisodeReport, String> {

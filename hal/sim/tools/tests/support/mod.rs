@@ -3,7 +3,7 @@
 //! emulator.
 #![allow(dead_code)]
 
-use imagemanip_link::config::Config;
+use imagemanip_link::config::DeployConfig;
 use imagemanip_link::messages::*;
 use imagemanip_link::services::{Receiver, Sender, GOALS, HEARTBEAT, STATE, STATUS};
 use imagemanip_link::{Links, Wait};
@@ -61,7 +61,7 @@ pub fn next_state(rx: &mut Receiver<RobotStateMsg>) -> RobotStateMsg {
 
 /// A camera move 8 cm up from where the camera is in `s`: long enough (~1 s) for a fault.
 pub fn camera_up(s: &RobotStateMsg, id: u64) -> ArmGoal {
-    let he = Config::load(None).unwrap().camera.hand_eye;
+    let he = DeployConfig::load(None).unwrap().camera.hand_eye;
     let mut cam = Matrix4::from_column_slice(&s.O_T_EE) * Matrix4::from_row_slice(&he);
     cam[(2, 3)] += 0.08;
     let mut pose = [0.0; 16];
