@@ -110,6 +110,11 @@ pub fn from_column_major(m: &[f64; 16]) -> Option<Isometry3<f64>> {
 }
 
 /// Column-major 4x4 (libfranka's `O_T_EE` layout).
+/// A rotation as the wire carries it: column-major, 9 values.
+pub fn rotation_to_column_major(r: &nalgebra::Matrix3<f64>) -> [f64; 9] {
+    std::array::from_fn(|i| r.as_slice()[i])
+}
+
 pub fn to_column_major(t: &Isometry3<f64>) -> [f64; 16] {
     let m = t.to_homogeneous();
     let mut o = [0.0; 16];

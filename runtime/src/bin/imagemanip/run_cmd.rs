@@ -9,7 +9,7 @@
 
 use clap::Args;
 use imagemanip_hal::executor::{self, Primitive};
-use imagemanip_hal::model::kinematics::to_column_major;
+use imagemanip_hal::model::kinematics::{rotation_to_column_major, to_column_major};
 use imagemanip_kernels::Isa;
 use imagemanip_link::config::DeployConfig;
 use imagemanip_link::messages::{self, *};
@@ -80,8 +80,6 @@ impl Watch for Published {
     /// The decision goes out first: the robot does not wait for the recording.
     fn decided(&mut self, d: &Decided) -> Result<(), WatchError> {
         let (act, pipe) = (d.action, d.pipe);
-        let mut rotation = [0.0; 9];
-        rotation.copy_from_slice(act.rotation.as_slice());
         let mut scores = [0.0f32; 9];
         for (s, c) in scores.iter_mut().zip(pipe.candidates()) {
             *s = c.score;
@@ -97,7 +95,7 @@ impl Watch for Published {
             action_score: act.score,
             contact_pixel: [act.pixel.0 as u32, act.pixel.1 as u32],
             contact: act.point.into(),
-            rotation,
+            rotation: rotation_to_column_major(&act.rotation),
         });
         self.record(|r| episode::record_decision(r, d));
         Ok(())
@@ -372,11 +370,9 @@ impl EyeInHand for Io {
     }
 
     fn execute(&mut self, a: &executor::Action) -> Result<ArmStatus, String> {
-        let mut rotation = [0.0; 9];
-        rotation.copy_from_slice(a.rotation.as_slice());
         let id = self.send(ArmGoal {
             contact: a.contact.into(),
-            rotation,
+            rotation: rotation_to_column_major(&a.rotation),
             primitive: a.primitive as u32,
             long_horizon: a.long as u32,
             ..ArmGoal::new(GoalKind::Execute)
