@@ -33,8 +33,6 @@ pub enum Primitive {
 }
 
 impl Primitive {
-    pub const ALL: [Primitive; 2] = [Primitive::Push, Primitive::Pull];
-
     pub fn name(self) -> &'static str {
         match self {
             Primitive::Push => "push",
