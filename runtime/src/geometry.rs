@@ -9,9 +9,13 @@ pub type Pose = nalgebra::IsometryMatrix3<f64>;
 
 /// A homogeneous 4x4 as a pose, if it is one (finite, a rotation, last row 0 0 0 1).
 pub fn pose_from_matrix(m: &Matrix4<f64>) -> Result<Pose, crate::prior::PriorError> {
-    crate::prior::check_pose(m)?;
+    if m.row(3).transpose() != nalgebra::Vector4::new(0.0, 0.0, 0.0, 1.0) {
+        return Err(crate::prior::PriorError::BadPose(format!("{m}")));
+    }
     let r = Rotation3::from_matrix_unchecked(m.fixed_view::<3, 3>(0, 0).into_owned());
-    Ok(Pose::from_parts(Translation3::from(m.fixed_view::<3, 1>(0, 3).into_owned()), r))
+    let pose = Pose::from_parts(Translation3::from(m.fixed_view::<3, 1>(0, 3).into_owned()), r);
+    crate::prior::check_pose(&pose)?;
+    Ok(pose)
 }
 
 /// The pose as the HAL's isometry (an arm goal's), through the same column-major form

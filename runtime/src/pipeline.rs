@@ -130,7 +130,7 @@ impl Pipeline {
         if !self.has_prior {
             return Err(PriorError::Input("refine needs a global prior first".into()));
         }
-        check_pose(&pose2.to_homogeneous())?;
+        check_pose(pose2)?;
         let mut input = self.prior.plan.take_input();
         let kn = self.pre2.run(frame, k, self.prior.plan.pool(), &mut input);
         self.prior.plan.put_input(input);

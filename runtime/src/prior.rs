@@ -8,7 +8,7 @@ use crate::geometry::{self, Candidate, Intrinsics, Pose};
 use crate::input::{Frame, Preprocess};
 use crate::plan::{features_at, TwoViewPlan};
 use imagemanip_weights::topology::ENCODER_CHANNELS;
-use nalgebra::{Matrix4, Vector3};
+use nalgebra::Vector3;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PriorError {
@@ -66,16 +66,14 @@ pub struct Prior {
     pub candidates: Vec<Candidate>,
 }
 
-/// Checks a 4x4 world-from-camera pose: a rotation and a translation, finite.
-pub fn check_pose(t: &Matrix4<f64>) -> Result<(), PriorError> {
-    let r = t.fixed_view::<3, 3>(0, 0);
+/// Checks a camera pose (world from camera): finite, and its rotation block a rotation.
+/// `Pose`'s fields are public, so one built by hand is checked where it enters.
+pub fn check_pose(p: &Pose) -> Result<(), PriorError> {
+    let r = p.rotation.matrix();
     let orth = (r.transpose() * r - nalgebra::Matrix3::identity()).norm();
-    if !t.iter().all(|v| v.is_finite())
-        || orth > 1e-6
-        || (r.determinant() - 1.0).abs() > 1e-6
-        || t.row(3).transpose() != nalgebra::Vector4::new(0.0, 0.0, 0.0, 1.0)
-    {
-        return Err(PriorError::BadPose(format!("{t}")));
+    let finite = r.iter().chain(p.translation.vector.iter()).all(|v| v.is_finite());
+    if !finite || orth > 1e-6 || (r.determinant() - 1.0).abs() > 1e-6 {
+        return Err(PriorError::BadPose(format!("{}", p.to_homogeneous())));
     }
     Ok(())
 }
@@ -84,7 +82,9 @@ impl Prior {
     pub fn new(plan: TwoViewPlan, max_depth: f32) -> Self {
         let c = plan.model().config.clone();
         let n = c.view_grid.cells[0] * c.view_grid.cells[1];
-        let width = ENCODER_CHANNELS[4] + c.feature_dim() + 8;
+        let width = plan.model().view_scorer[0].in_features();
+        // The contract fixes this width; the scorer's row layout in `score` follows it.
+        debug_assert_eq!(width, ENCODER_CHANNELS[4] + c.feature_dim() + 8);
         Self {
             pre: Preprocess::new(c.input_hw, c.mean, c.std),
             max_depth,
@@ -113,7 +113,7 @@ impl Prior {
         pose1: &Pose,
         depth: Option<&[f32]>,
     ) -> Result<GlobalPrior, PriorError> {
-        check_pose(&pose1.to_homogeneous())?;
+        check_pose(pose1)?;
         let mut input = self.plan.take_input();
         let kn = self.pre.run(frame, k, self.plan.pool(), &mut input);
         self.plan.put_input(input);
@@ -143,24 +143,27 @@ impl Prior {
         Ok(GlobalPrior { p1: (v, u), x1_camera: x1c, x1, n1, k: kn, best })
     }
 
-    /// Scorer input per candidate: [mean over s32 (512), P1 at p1 (F), e_c (8)].
+    /// Scorer input per candidate: [mean over s32, P1 at p1, e_c], the widths the
+    /// topology gives its first layer.
     fn score(&mut self, v: usize, u: usize) -> Result<(), PriorError> {
         let k = self.plan.kernels();
         k.global_avg_pool(self.plan.pool(), self.plan.level(4).view(), &mut self.s32_mean)?;
-        let f = self.plan.model().config.feature_dim();
-        let width = ENCODER_CHANNELS[4] + f + 8;
         features_at(self.plan.features(), v, u, &mut self.pix);
+        let m = self.plan.model();
+        let [l0, l2, l4] = &m.view_scorer;
+        let width = l0.in_features();
+        let (s, f) = (self.s32_mean.len(), self.pix.len());
         for (i, cand) in self.candidates.iter().enumerate() {
             let row = &mut self.scorer_in[i * width..(i + 1) * width];
-            row[..512].copy_from_slice(&self.s32_mean);
-            row[512..512 + f].copy_from_slice(&self.pix);
-            for (j, e) in cand.encoding.iter().enumerate() {
-                row[512 + f + j] = *e as f32;
+            let (s32, rest) = row.split_at_mut(s);
+            let (pix, encoding) = rest.split_at_mut(f);
+            s32.copy_from_slice(&self.s32_mean);
+            pix.copy_from_slice(&self.pix);
+            for (e, c) in encoding.iter_mut().zip(&cand.encoding) {
+                *e = *c as f32;
             }
         }
         let n = self.candidates.len();
-        let m = self.plan.model();
-        let [l0, l2, l4] = &m.view_scorer;
         k.linear(l0, &self.scorer_in, width, n, &mut self.h1, l0.out_features())?;
         k.linear(l2, &self.h1, l0.out_features(), n, &mut self.h2, l2.out_features())?;
         k.linear(l4, &self.h2, l2.out_features(), n, &mut self.scores, 1)?;
