@@ -2,6 +2,7 @@
 //! and with `--vs-ort` ONNX Runtime on the oracle's graph of the same weights in the
 //! same run, alternating one run of ours with one of theirs.
 
+use crate::BoxError;
 use clap::Args;
 use imagemanip_kernels::Isa;
 use imagemanip_runtime::geometry::{pose_from_matrix, Intrinsics, Pose};
@@ -86,7 +87,7 @@ struct Ort {
 }
 
 impl Ort {
-    fn ask(&mut self, cmd: &str) -> Result<String, String> {
+    fn ask(&mut self, cmd: &str) -> Result<String, BoxError> {
         let stdin = self.child.stdin.as_mut().ok_or("ort helper has no stdin")?;
         writeln!(stdin, "{cmd}").map_err(|e| format!("ort helper: {e}"))?;
         let mut line = String::new();
@@ -100,20 +101,20 @@ impl Ort {
 
 impl Ort {
     /// The oracle's graph of `weights` in ONNX Runtime, in a helper process.
-    fn start(threads: usize, weights: &std::path::Path) -> Result<Ort, String> {
+    fn start(threads: usize, weights: &std::path::Path) -> Result<Ort, BoxError> {
         let py = located(std::env::var_os("IMAGEMANIP_PYTHON").map_or(".venv/bin/python".into(), PathBuf::from));
         let dir = located(std::env::var_os("IMAGEMANIP_PYREF").map_or("weights/python".into(), PathBuf::from));
         let mut child = Command::new(&py)
             .current_dir(&dir)
             .args(["-m", "imagemanip_ref.ort_bench", "--threads", &threads.to_string(), "--weights"])
-            .arg(std::fs::canonicalize(weights).map_err(|e| e.to_string())?)
+            .arg(std::fs::canonicalize(weights)?)
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .spawn()
             .map_err(|e| format!("{} (set IMAGEMANIP_PYTHON; ./scripts/test.sh makes .venv): {e}", py.display()))?;
         let mut out = BufReader::new(child.stdout.take().ok_or("no stdout")?);
         let mut ready = String::new();
-        out.read_line(&mut ready).map_err(|e| e.to_string())?;
+        out.read_line(&mut ready)?;
         if ready.trim() != "ready" {
             return Err("the ONNX Runtime helper did not start (see its error above)".into());
         }
@@ -121,8 +122,8 @@ impl Ort {
     }
 
     /// Its peak RSS (bytes), and the helper ended.
-    fn finish(mut self) -> Result<u64, String> {
-        let rss: u64 = self.ask("rss")?.parse().map_err(|e: std::num::ParseIntError| e.to_string())?;
+    fn finish(mut self) -> Result<u64, BoxError> {
+        let rss: u64 = self.ask("rss")?.parse()?;
         let _ = self.ask("quit");
         let _ = self.child.wait();
         Ok(rss)
@@ -131,23 +132,22 @@ impl Ort {
 
 /// The weights to time: `--weights`, or a random initialisation at `hw` made by a child
 /// process in `tmp`, so that this one's peak RSS is load + run only.
-fn weights_file(a: &BenchArgs, [h, w]: [usize; 2], tmp: &std::path::Path) -> Result<PathBuf, String> {
+fn weights_file(a: &BenchArgs, [h, w]: [usize; 2], tmp: &std::path::Path) -> Result<PathBuf, BoxError> {
     if let Some(p) = &a.weights {
         return Ok(p.clone());
     }
-    std::fs::create_dir_all(tmp).map_err(|e| e.to_string())?;
+    std::fs::create_dir_all(tmp)?;
     let cfg = tmp.join("config.json");
     let c = imagemanip_weights::Config { input_hw: [h, w], ..Default::default() };
-    std::fs::write(&cfg, c.to_json()).map_err(|e| e.to_string())?;
+    std::fs::write(&cfg, c.to_json())?;
     let p = tmp.join("random.safetensors");
-    let st = Command::new(std::env::current_exe().map_err(|e| e.to_string())?)
+    let st = Command::new(std::env::current_exe()?)
         .args(["weights", "init", "--seed", "1", "--config"])
         .arg(&cfg)
         .arg("--out")
         .arg(&p)
         .stdout(Stdio::null())
-        .status()
-        .map_err(|e| e.to_string())?;
+        .status()?;
     if !st.success() {
         return Err("could not make the benchmark's weights".into());
     }
@@ -167,13 +167,13 @@ struct Scene {
 impl Scene {
     /// Random weights can put the contact pixel where depth underflows to 0 (no normal):
     /// the first of a few seeded scenes the whole pipeline accepts.
-    fn accepted_by(pipe: &mut Pipeline, [h, w]: [usize; 2]) -> Result<Scene, String> {
+    fn accepted_by(pipe: &mut Pipeline, [h, w]: [usize; 2]) -> Result<Scene, BoxError> {
         let cfg = pipe.prior.plan.model().config.clone();
         let k = Intrinsics { fx: 0.9 * w as f64, fy: 0.9 * w as f64, cx: w as f64 / 2.0, cy: h as f64 / 2.0 };
         let pose1 = Matrix4::new(0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0);
         let mut pose2 = pose1;
         pose2[(1, 3)] = 0.03;
-        let to_pose = |m| pose_from_matrix(&m).map_err(|e| e.to_string());
+        let to_pose = |m| pose_from_matrix(&m);
         let (pose1, pose2) = (to_pose(pose1)?, to_pose(pose2)?);
         let mut z: Vec<f32> =
             (0..cfg.num_proposals * cfg.z_dim).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
@@ -189,20 +189,20 @@ impl Scene {
         Err("no scene of 20 gave the random weights a valid contact point".into())
     }
 
-    fn frame(&self, i: usize) -> Result<Frame<'_>, String> {
+    fn frame(&self, i: usize) -> Result<Frame<'_>, BoxError> {
         let [h, w] = self.hw;
-        Frame::new(&self.views[i], w, h, 3 * w).map_err(|e| e.to_string())
+        Ok(Frame::new(&self.views[i], w, h, 3 * w)?)
     }
 
     /// The two-view pipeline on the scene: the prior, refine and act times (ms).
-    fn run(&self, pipe: &mut Pipeline) -> Result<[f64; 3], String> {
+    fn run(&self, pipe: &mut Pipeline) -> Result<[f64; 3], BoxError> {
         let (f1, f2) = (self.frame(0)?, self.frame(1)?);
         let p0 = Instant::now();
-        pipe.global_prior(&f1, &self.k, &self.poses[0]).map_err(|e| e.to_string())?;
+        pipe.global_prior(&f1, &self.k, &self.poses[0])?;
         let p1 = Instant::now();
-        pipe.refine(&f2, &self.k, &self.poses[1]).map_err(|e| e.to_string())?;
+        pipe.refine(&f2, &self.k, &self.poses[1])?;
         let p2 = Instant::now();
-        pipe.act_with(&self.z).map_err(|e| e.to_string())?;
+        pipe.act_with(&self.z)?;
         let p3 = Instant::now();
         Ok([ms(p0, p1), ms(p1, p2), ms(p2, p3)])
     }
@@ -213,25 +213,25 @@ fn ms(a: Instant, b: Instant) -> f64 {
 }
 
 /// The single view's stages on `x` (encoder, decoder, heads; ms).
-fn single_view(plan: &mut TwoViewPlan, x: &[f32]) -> Result<[f64; 3], String> {
-    plan.set_input(x).map_err(|e| e.to_string())?;
+fn single_view(plan: &mut TwoViewPlan, x: &[f32]) -> Result<[f64; 3], BoxError> {
+    plan.set_input(x)?;
     let t0 = Instant::now();
-    plan.run_stage(Stage::Encoder).map_err(|e| e.to_string())?;
+    plan.run_stage(Stage::Encoder)?;
     let t1 = Instant::now();
-    plan.run_stage(Stage::Decoder).map_err(|e| e.to_string())?;
+    plan.run_stage(Stage::Decoder)?;
     let t2 = Instant::now();
-    plan.run_stage(Stage::Heads).map_err(|e| e.to_string())?;
+    plan.run_stage(Stage::Heads)?;
     Ok([ms(t0, t1), ms(t1, t2), ms(t2, Instant::now())])
 }
 
 /// Per-op medians of 10 profiled single-view runs: time and GFLOP/s.
-fn profile(plan: &mut TwoViewPlan, x: &[f32]) -> Result<Vec<serde_json::Value>, String> {
+fn profile(plan: &mut TwoViewPlan, x: &[f32]) -> Result<Vec<serde_json::Value>, BoxError> {
     let mut runs: Vec<Vec<(String, f64, f64)>> = Vec::new();
     for _ in 0..10 {
         let mut v = Vec::new();
-        plan.set_input(x).map_err(|e| e.to_string())?;
+        plan.set_input(x)?;
         for st in [Stage::Encoder, Stage::Decoder, Stage::Heads] {
-            plan.run_stage_profiled(st, &mut v).map_err(|e| e.to_string())?;
+            plan.run_stage_profiled(st, &mut v)?;
         }
         runs.push(v);
     }
@@ -254,15 +254,15 @@ struct Times {
     ort: Vec<f64>,
 }
 
-pub fn run(a: BenchArgs) -> Result<(), crate::BoxError> {
+pub fn run(a: BenchArgs) -> Result<(), BoxError> {
     let (h, w) = a
         .res
         .split_once('x')
         .and_then(|(h, w)| Some((h.parse::<usize>().ok()?, w.parse::<usize>().ok()?)))
         .ok_or(format!("--res {:?} is not HxW", a.res))?;
     let isa = match &a.isa {
-        Some(n) => Isa::by_name(n).map_err(|e| e.to_string())?,
-        None => Isa::from_env().map_err(|e| e.to_string())?,
+        Some(n) => Isa::by_name(n)?,
+        None => Isa::from_env()?,
     };
     let tmp = std::env::temp_dir().join(format!("imagemanip-bench-{}", std::process::id()));
     let path = weights_file(&a, [h, w], &tmp)?;
@@ -273,9 +273,9 @@ pub fn run(a: BenchArgs) -> Result<(), crate::BoxError> {
         if w8.config.input_hw != [h, w] {
             return Err(format!("the weights are for {:?}, --res is {h}x{w}", w8.config.input_hw).into());
         }
-        imagemanip_weights::pack::pack(&w8, isa).map_err(|e| e.to_string())?
+        imagemanip_weights::pack::pack(&w8, isa)?
     };
-    let plan = TwoViewPlan::from_packed(model, a.threads).map_err(|e| e.to_string())?;
+    let plan = TwoViewPlan::from_packed(model, a.threads)?;
     let mut ort = if a.vs_ort { Some(Ort::start(a.threads, &path)?) } else { None };
     let x: Vec<f32> = (0..3 * h * w).map(|i| ((i * 2654435761) % 2000) as f32 / 1000.0 - 1.0).collect();
     let mut pipe = Pipeline::new(plan, 5.0);
@@ -318,7 +318,7 @@ fn alternate(
     scene: &Scene,
     x: &[f32],
     mut ort: Option<&mut Ort>,
-) -> Result<Times, String> {
+) -> Result<Times, BoxError> {
     // Both thread pools spin for a while after a run (ours 200 us, ONNX Runtime's
     // longer): back to back, each side's spinning workers would steal the other's
     // cores. A pause before every timed run lets both park.
@@ -331,7 +331,7 @@ fn alternate(
         let theirs = match ort.as_deref_mut() {
             Some(o) => {
                 settle();
-                Some(o.ask("run")?.parse::<f64>().map_err(|e| e.to_string())?)
+                Some(o.ask("run")?.parse::<f64>()?)
             }
             None => None,
         };

@@ -3,6 +3,7 @@
 //! range, affordance as a heat map over the image, the chosen point marked), the
 //! candidates and the action as JSON.
 
+use crate::BoxError;
 use clap::Args;
 use imagemanip_kernels::Isa;
 use imagemanip_runtime::geometry::{pose_from_matrix, Intrinsics, Pose};
@@ -42,27 +43,26 @@ pub struct InferArgs {
     out: PathBuf,
 }
 
-fn load_rgb(p: &Path) -> Result<image::RgbImage, String> {
-    imagemanip_link::images::load_rgb(p).map_err(|e| e.to_string())
+fn load_rgb(p: &Path) -> Result<image::RgbImage, BoxError> {
+    Ok(imagemanip_link::images::load_rgb(p)?)
 }
 
-fn pose(v: &[f64], what: &str) -> Result<Pose, String> {
+fn pose(v: &[f64], what: &str) -> Result<Pose, BoxError> {
     match v.len() {
         0 => Ok(Pose::identity()),
-        16 => pose_from_matrix(&Matrix4::from_row_slice(v)).map_err(|e| format!("{what}: {e}")),
-        n => Err(format!("{what} needs 16 numbers, got {n}")),
+        16 => Ok(pose_from_matrix(&Matrix4::from_row_slice(v)).map_err(|e| format!("{what}: {e}"))?),
+        n => Err(format!("{what} needs 16 numbers, got {n}").into()),
     }
 }
 
-fn write_npy(path: &Path, h: usize, w: usize, data: &[f32]) -> Result<(), String> {
-    imagemanip_runtime::npy::write_f32(path, &[h, w], data).map_err(|e| format!("{}: {e}", path.display()))
+fn write_npy(path: &Path, h: usize, w: usize, data: &[f32]) -> Result<(), BoxError> {
+    Ok(imagemanip_runtime::npy::write_f32(path, &[h, w], data).map_err(|e| format!("{}: {e}", path.display()))?)
 }
 
-pub fn run(a: InferArgs) -> Result<(), crate::BoxError> {
+pub fn run(a: InferArgs) -> Result<(), BoxError> {
     let w8 = imagemanip_weights::load(&a.weights, false).map_err(|e| format!("{}: {e}", a.weights.display()))?;
     let [h, w] = w8.config.input_hw;
-    let plan =
-        TwoViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, a.threads).map_err(|e| e.to_string())?;
+    let plan = TwoViewPlan::new(&w8, Isa::from_env()?, a.threads)?;
     drop(w8);
     let mut pipe = Pipeline::new(plan, a.max_depth);
     let img1 = load_rgb(&a.image)?;
@@ -77,13 +77,13 @@ pub fn run(a: InferArgs) -> Result<(), crate::BoxError> {
     };
     let pose1 = pose(&a.pose1, "--pose1")?;
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
-    let f1 = Frame::new(img1.as_raw(), fw, fh, 3 * fw).map_err(|e| e.to_string())?;
-    let g = pipe.global_prior(&f1, &k, &pose1).map_err(|e| e.to_string())?;
+    let f1 = Frame::new(img1.as_raw(), fw, fh, 3 * fw)?;
+    let g = pipe.global_prior(&f1, &k, &pose1)?;
     let small = image::imageops::resize(&img1, w as u32, h as u32, image::imageops::FilterType::Triangle);
     write_npy(&a.out.join("D1.npy"), h, w, pipe.depth())?;
     write_npy(&a.out.join("A1.npy"), h, w, pipe.affordance())?;
-    depth_png(pipe.depth(), h, w, g.p1, &a.out.join("D1.png")).map_err(|e| e.to_string())?;
-    affordance_png(pipe.affordance(), &small, g.p1, &a.out.join("A1.png")).map_err(|e| e.to_string())?;
+    depth_png(pipe.depth(), h, w, g.p1, &a.out.join("D1.png"))?;
+    affordance_png(pipe.affordance(), &small, g.p1, &a.out.join("A1.png"))?;
     let cands: Vec<serde_json::Value> = pipe
         .candidates()
         .iter()
@@ -97,8 +97,7 @@ pub fn run(a: InferArgs) -> Result<(), crate::BoxError> {
     imagemanip_weights::atomic::write(
         &a.out.join("prior.json"),
         serde_json::to_string_pretty(&prior).unwrap().as_bytes(),
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
     println!("view 1: p1 = {:?}, X1 = {:.3?}, best next view {}", g.p1, g.x1.as_slice(), g.best);
     if let Some(p2) = &a.image2 {
         let img2 = load_rgb(p2)?;
@@ -111,21 +110,20 @@ pub fn run(a: InferArgs) -> Result<(), crate::BoxError> {
             )
             .into());
         }
-        let f2 = Frame::new(img2.as_raw(), fw, fh, 3 * fw).map_err(|e| e.to_string())?;
-        pipe.refine(&f2, &k, &pose(&a.pose2, "--pose2")?).map_err(|e| e.to_string())?;
-        let act = pipe.act(a.seed).map_err(|e| e.to_string())?;
+        let f2 = Frame::new(img2.as_raw(), fw, fh, 3 * fw)?;
+        pipe.refine(&f2, &k, &pose(&a.pose2, "--pose2")?)?;
+        let act = pipe.act(a.seed)?;
         write_npy(&a.out.join("D2.npy"), h, w, pipe.depth())?;
         write_npy(&a.out.join("A2.npy"), h, w, pipe.affordance())?;
-        depth_png(pipe.depth(), h, w, act.pixel, &a.out.join("D2.png")).map_err(|e| e.to_string())?;
-        affordance_png(pipe.affordance(), &small, act.pixel, &a.out.join("A2.png")).map_err(|e| e.to_string())?;
+        depth_png(pipe.depth(), h, w, act.pixel, &a.out.join("D2.png"))?;
+        affordance_png(pipe.affordance(), &small, act.pixel, &a.out.join("A2.png"))?;
         let j = serde_json::json!({"pixel": [act.pixel.0, act.pixel.1], "point": act.point.as_slice(),
             "rotation_rows": (0..3).map(|r| act.rotation.row(r).iter().copied().collect::<Vec<_>>()).collect::<Vec<_>>(),
             "score": act.score, "proposal": act.proposal, "seed": a.seed});
         imagemanip_weights::atomic::write(
             &a.out.join("action.json"),
             serde_json::to_string_pretty(&j).unwrap().as_bytes(),
-        )
-        .map_err(|e| e.to_string())?;
+        )?;
         println!("action: point {:.3?}, score {:.3}", act.point.as_slice(), act.score);
     }
     println!("wrote {}", a.out.display());

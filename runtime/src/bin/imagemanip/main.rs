@@ -5,6 +5,7 @@ mod bench;
 mod infer;
 mod robot;
 mod run_cmd;
+mod run_error;
 mod weights_cmd;
 
 use clap::{Parser, Subcommand};

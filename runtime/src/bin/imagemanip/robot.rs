@@ -1,5 +1,6 @@
 //! `imagemanip robot ...`: the HAL's Panda model on the command line.
 
+use crate::BoxError;
 use clap::{Subcommand, ValueEnum};
 use imagemanip_hal::model::kinematics::Frame;
 use imagemanip_hal::model::params::{Q_MAX, Q_MIN};
@@ -29,12 +30,12 @@ pub enum FrameArg {
     Flange,
 }
 
-fn joints(q: &[f64]) -> Result<Vector7, String> {
+fn joints(q: &[f64]) -> Result<Vector7, BoxError> {
     if q.len() != 7 {
-        return Err(format!("--q needs 7 joint angles, got {}", q.len()));
+        return Err(format!("--q needs 7 joint angles, got {}", q.len()).into());
     }
     if let Some(i) = q.iter().position(|v| !v.is_finite()) {
-        return Err(format!("--q: joint {} is not a finite number", i + 1));
+        return Err(format!("--q: joint {} is not a finite number", i + 1).into());
     }
     for i in 0..7 {
         if !(Q_MIN[i]..=Q_MAX[i]).contains(&q[i]) {
@@ -55,7 +56,7 @@ fn print(values: impl IntoIterator<Item = f64>) {
     println!("{}", v.join(" "));
 }
 
-pub fn run(c: RobotCommand) -> Result<(), crate::BoxError> {
+pub fn run(c: RobotCommand) -> Result<(), BoxError> {
     let model = Panda::new();
     match c {
         RobotCommand::Fk { q, frame } => {

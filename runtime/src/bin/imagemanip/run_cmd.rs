@@ -7,6 +7,7 @@
 //! deadline makes the runtime send STOP (the arm safe-stops) and end the episode as
 //! failed; its heartbeat lets the arm notice when the runtime itself dies.
 
+use crate::run_error::{Dropped, During, RunError, StopAnswer, StopCause};
 use clap::Args;
 use imagemanip_hal::executor::{self, Primitive};
 use imagemanip_hal::model::kinematics::{rotation_to_column_major, to_column_major};
@@ -156,34 +157,40 @@ impl Io {
     }
 
     /// SIGTERM/SIGINT: the arm is stopped and the episode ends; `run` then exits 0.
-    fn shutdown(&mut self, during: &str) -> Option<String> {
-        let sig = imagemanip_link::shutdown::requested()?;
+    fn shutdown(&mut self, during: During) -> Option<RunError> {
+        let signal = imagemanip_link::shutdown::requested()?;
         self.stopped_for_signal = true;
-        Some(format!("{sig}{during}: {}; shutting down", self.stop_arm()))
+        Some(RunError::Signal { signal, during, stop: self.stop_arm() })
     }
 
     /// Send STOP (the arm holds, then stops) and await the arm's word that it stopped
     /// (at most `STOP_CONFIRM`): the episode ends here, and the process may end next,
     /// and a sample leaves with its publisher, so an unconfirmed goal may never be read.
-    fn stop_arm(&mut self) -> String {
-        let id = self.send(ArmGoal::new(GoalKind::Stop));
+    fn stop_arm(&mut self) -> StopAnswer {
+        let goal = self.send(ArmGoal::new(GoalKind::Stop));
         let t = Instant::now();
-        let answer = loop {
+        loop {
             match self.status.wait(Duration::from_millis(5), Duration::from_secs(60)) {
                 // Mid-motion the arm names the motion's goal: any stop is the one asked for.
-                Ok(Wait::Message(s)) if s.status() == Ok(GoalStatus::Stopped) => break "the arm stopped".to_string(),
+                Ok(Wait::Message(s)) if s.status() == Ok(GoalStatus::Stopped) => {
+                    return StopAnswer { goal, unanswered: None }
+                }
                 Ok(_) if t.elapsed() < STOP_CONFIRM => {}
-                _ => break format!("no answer from the arm within {STOP_CONFIRM:?}"),
+                _ => return StopAnswer { goal, unanswered: Some(STOP_CONFIRM) },
             }
-        };
-        format!("STOP sent to the arm (goal {id}): {answer}")
+        }
+    }
+
+    /// Stop the arm for `cause`: the episode's error.
+    fn stop_for(&mut self, cause: StopCause) -> RunError {
+        RunError::Stopped { cause, stop: self.stop_arm() }
     }
 
     /// The camera process has exited: as a silent camera, at once.
-    fn camera_died(&mut self, during: &str) -> Option<String> {
+    fn camera_died(&mut self, during: During) -> Option<RunError> {
         let pid = self.camera.as_ref().filter(|c| c.exited())?.pid;
         self.camera = None;
-        Some(format!("camera silent: its process (pid {pid}) exited{during}: {}", self.stop_arm()))
+        Some(self.stop_for(StopCause::CameraExited { pid, during }))
     }
 
     /// A frame captured after `after_ns`, handed to `f` in shared memory with the watch.
@@ -191,13 +198,13 @@ impl Io {
         &mut self,
         after_ns: u64,
         mut f: impl FnMut(&FrameHeader, &[u8], &mut Published) -> R,
-    ) -> Result<R, String> {
+    ) -> Result<R, RunError> {
         loop {
             self.beat();
-            if let Some(e) = self.camera_died("") {
+            if let Some(e) = self.camera_died(During(None)) {
                 return Err(e);
             }
-            if let Some(e) = self.shutdown("") {
+            if let Some(e) = self.shutdown(During(None)) {
                 return Err(e);
             }
             let mut sender = 0;
@@ -212,9 +219,11 @@ impl Io {
             let bad = match got {
                 Ok(Wait::Message(Some(r))) => return Ok(r),
                 Ok(Wait::Message(None) | Wait::Nothing) => None,
-                Ok(Wait::Silent(d)) => return Err(self.stop_for_silent_camera(d, "")),
-                Err(e @ LinkError::Malformed { .. }) => Some(e.to_string()),
-                Err(e) => return Err(e.to_string()),
+                Ok(Wait::Silent(silent)) => {
+                    return Err(self.stop_for(StopCause::CameraSilent { silent, during: During(None) }))
+                }
+                Err(e @ LinkError::Malformed { .. }) => Some(e),
+                Err(e) => return Err(e.into()),
             };
             // A bad frame is dropped, counted and reported; a stream of them ends the
             // episode as a silent camera would, not the process.
@@ -223,18 +232,12 @@ impl Io {
                 eprintln!("imagemanip run: frame dropped ({} in a row): {why}", self.bad_frames);
                 if self.bad_frames >= MAX_BAD_FRAMES {
                     self.bad_frames = 0;
-                    return Err(format!("{MAX_BAD_FRAMES} bad frames in a row ({why}): {}", self.stop_arm()));
+                    return Err(self.stop_for(StopCause::BadFrames { count: MAX_BAD_FRAMES, last: why }));
                 }
             } else if a_frame {
                 self.bad_frames = 0;
             }
         }
-    }
-
-    /// The robot must not act on a world it cannot see: STOP (the arm safe-stops), and
-    /// the episode's error.
-    fn stop_for_silent_camera(&mut self, silent: Duration, during: &str) -> String {
-        format!("camera silent for {silent:?}{during}: {}", self.stop_arm())
     }
 
     fn send(&mut self, mut g: ArmGoal) -> u64 {
@@ -249,53 +252,51 @@ impl Io {
 
     /// The arm's final status for goal `id`. Meanwhile the camera must stay alive: a
     /// camera silent past its deadline during a motion makes the runtime safe-stop the arm.
-    fn outcome(&mut self, id: u64, timeout: Duration) -> Result<ArmStatus, String> {
+    fn outcome(&mut self, id: u64, timeout: Duration) -> Result<ArmStatus, RunError> {
         let t = Instant::now();
+        let during = During(Some(id));
         while t.elapsed() < timeout {
             self.beat();
             // Only the camera's liveness matters here; a malformed frame is not silence.
             let seen = match self.frames.wait_with(Duration::ZERO, self.camera_deadline, |_, _| ()) {
                 Ok(w) => w,
                 Err(LinkError::Malformed { .. }) => Wait::Nothing,
-                Err(e) => return Err(e.to_string()),
+                Err(e) => return Err(e.into()),
             };
-            if let Wait::Silent(d) = seen {
-                return Err(self.stop_for_silent_camera(d, &format!(" during goal {id}")));
+            if let Wait::Silent(silent) = seen {
+                return Err(self.stop_for(StopCause::CameraSilent { silent, during }));
             }
-            if let Some(e) = self.camera_died(&format!(" during goal {id}")) {
+            if let Some(e) = self.camera_died(during) {
                 return Err(e);
             }
-            if let Some(e) = self.shutdown(&format!(" during goal {id}")) {
+            if let Some(e) = self.shutdown(during) {
                 return Err(e);
             }
             // The arm publishes its state at 1 kHz, idle or moving, stamped when measured:
             // silence means the arm process is gone; only old states, that its robot is
             // and the arm process did not say so.
-            if let Some(s) = self.arm_state.latest().map_err(|e| e.to_string())? {
+            if let Some(s) = self.arm_state.latest()? {
                 self.last_arm = Instant::now();
                 self.arm_measured_ns = self.arm_measured_ns.max(s.stamp_ns);
                 let t = s.stamp_ns.saturating_sub(self.episode_start_ns) as f64 / 1e9;
                 self.watch
                     .record(|r| r.arm(&ArmSample { t, q: &s.q, o_t_ee: &s.O_T_EE, o_f_ext_hat_k: &s.O_F_ext_hat_K }));
             } else if self.last_arm.elapsed() > self.arm_deadline {
-                let dropped = match self.arm_state.rejected() {
-                    Some((_, why)) => format!(" ({} malformed states dropped: {why})", self.arm_state.malformed()),
-                    None => String::new(),
-                };
-                return Err(format!("arm silent for {:?} during goal {id}{dropped}", self.last_arm.elapsed()));
+                let dropped = Dropped(self.arm_state.rejected().map(|(_, why)| (self.arm_state.malformed(), why)));
+                return Err(RunError::ArmSilent { silent: self.last_arm.elapsed(), goal: id, dropped });
             }
             let age = Duration::from_nanos(now_ns().saturating_sub(self.arm_measured_ns));
             if age > ARM_STATE_MAX_AGE {
-                return Err(format!("the arm's newest state is {age:?} old during goal {id}: its robot is silent"));
+                return Err(RunError::RobotSilent { age, goal: id });
             }
             // 5 ms: a dead camera is noticed (and the arm stopped) within a few ms.
-            if let Wait::Message(s) = self.status.wait(Duration::from_millis(5), timeout).map_err(|e| e.to_string())? {
+            if let Wait::Message(s) = self.status.wait(Duration::from_millis(5), timeout)? {
                 if s.goal_id == id && !matches!(s.status(), Ok(GoalStatus::Running | GoalStatus::Accepted)) {
                     return Ok(s);
                 }
             }
         }
-        Err(format!("no final status for goal {id} within {timeout:?}"))
+        Err(RunError::NoFinalStatus { goal: id, timeout })
     }
 }
 
@@ -311,10 +312,11 @@ fn outcome_of(s: &ArmStatus) -> ArmOutcome {
 }
 
 /// The frame as the pipeline takes it: pixels in place, intrinsics, O_T_cam.
-fn frame_of<'a>(h: &FrameHeader, px: &'a [u8]) -> Result<(Intrinsics, Pose, Frame<'a>), String> {
+fn frame_of<'a>(h: &FrameHeader, px: &'a [u8]) -> Result<(Intrinsics, Pose, Frame<'a>), RunError> {
     let [fx, fy, cx, cy] = h.intrinsics;
-    let f = Frame::new(px, h.width as usize, h.height as usize, h.stride as usize).map_err(|e| e.to_string())?;
-    let o_t_cam = pose_from_column_major(&h.o_t_cam).map_err(|e| format!("frame {}: {e}", h.sequence))?;
+    let f = Frame::new(px, h.width as usize, h.height as usize, h.stride as usize)?;
+    let o_t_cam =
+        pose_from_column_major(&h.o_t_cam).map_err(|source| RunError::FramePose { sequence: h.sequence, source })?;
     Ok((Intrinsics { fx, fy, cx, cy }, o_t_cam, f))
 }
 
@@ -325,7 +327,7 @@ fn frame_of<'a>(h: &FrameHeader, px: &'a [u8]) -> Result<(Intrinsics, Pose, Fram
 pub struct Refused(String);
 
 impl EyeInHand for Io {
-    type Error = String;
+    type Error = RunError;
     /// The arm's final status of the Execute goal.
     type Outcome = ArmStatus;
     type Watch = Published;
@@ -336,22 +338,22 @@ impl EyeInHand for Io {
         self.after_ns = self.episode_start_ns;
     }
 
-    fn view<T>(&mut self, f: impl FnOnce(&Shot<'_>, &mut Published) -> T) -> Result<T, String> {
+    fn view<T>(&mut self, f: impl FnOnce(&Shot<'_>, &mut Published) -> T) -> Result<T, RunError> {
         let (start, mut f) = (self.episode_start_ns, Some(f));
         let (out, capture_ns) = self.frame(self.after_ns, |h, px, watch| {
             let (k, o_t_cam, frame) = frame_of(h, px)?;
             let age = Duration::from_nanos(now_ns().saturating_sub(h.capture_ns));
             let t = h.capture_ns.saturating_sub(start) as f64 / 1e9;
             let shot = Shot { frame, k, o_t_cam, depth: None, capture_ns: h.capture_ns, t, age };
-            let f = f.take().ok_or("a frame was handed over twice")?;
-            Ok::<_, String>((f(&shot, watch), h.capture_ns))
+            let f = f.take().ok_or(RunError::FrameTwice)?;
+            Ok::<_, RunError>((f(&shot, watch), h.capture_ns))
         })??;
         self.after_ns = capture_ns;
         Ok(out)
     }
 
     /// `Err` when the arm stopped (a safe stop: the episode ends).
-    fn move_camera(&mut self, o_t_cam: &Isometry3<f64>) -> Result<Result<(), Refused>, String> {
+    fn move_camera(&mut self, o_t_cam: &Isometry3<f64>) -> Result<Result<(), Refused>, RunError> {
         let pose = to_column_major(o_t_cam);
         let id = self.send(ArmGoal { pose, ..ArmGoal::new(GoalKind::MoveCamera) });
         let s = self.outcome(id, Duration::from_secs(30))?;
@@ -365,11 +367,11 @@ impl EyeInHand for Io {
                 self.after_ns = now_ns();
                 Ok(Err(Refused(s.reason().to_string())))
             }
-            _ => Err(format!("the arm stopped during a camera move (goal {id}): {}", s.reason())),
+            _ => Err(RunError::ArmStopped { goal: id, reason: s.reason().to_string() }),
         }
     }
 
-    fn execute(&mut self, a: &executor::Action) -> Result<ArmStatus, String> {
+    fn execute(&mut self, a: &executor::Action) -> Result<ArmStatus, RunError> {
         let id = self.send(ArmGoal {
             contact: a.contact.into(),
             rotation: rotation_to_column_major(&a.rotation),
@@ -386,31 +388,29 @@ pub fn run(a: RunArgs) -> Result<(), crate::BoxError> {
     Ok(imagemanip_link::shutdown::until_signal("imagemanip run", || run_episodes(a))?)
 }
 
-fn run_episodes(a: RunArgs) -> Result<(), String> {
-    let mut config = DeployConfig::load(a.config.as_deref()).map_err(|e| e.to_string())?;
+fn run_episodes(a: RunArgs) -> Result<(), RunError> {
+    let mut config = DeployConfig::load(a.config.as_deref())?;
     if let Some(p) = &a.prefix {
-        imagemanip_link::config::check_prefix(p).map_err(|e| format!("--prefix {e}"))?;
+        imagemanip_link::config::check_prefix(p)?;
         config.prefix = p.clone();
     }
-    let weights = config.resolve(&config.runtime.weights);
-    let w8 = imagemanip_weights::load(&weights, false).map_err(|e| format!("{}: {e}", weights.display()))?;
-    let plan = TwoViewPlan::new(&w8, Isa::from_env().map_err(|e| e.to_string())?, config.runtime.threads)
-        .map_err(|e| e.to_string())?;
+    let path = config.resolve(&config.runtime.weights);
+    let w8 = imagemanip_weights::load(&path, false).map_err(|source| RunError::Weights { path, source })?;
+    let plan = TwoViewPlan::new(&w8, Isa::from_env()?, config.runtime.threads)?;
     drop(w8);
     let recording = match &a.rerun {
-        Some(path) => Some(Recording::create(path, "imagemanip run").map_err(|e| e.to_string())?),
+        Some(path) => Some(Recording::create(path, "imagemanip run")?),
         None => None,
     };
     let mut pipe = Pipeline::new(plan, 5.0);
-    let e = |x: LinkError| x.to_string();
-    let links = Links::new(&config.prefix, "runtime").map_err(e)?;
+    let links = Links::new(&config.prefix, "runtime")?;
     let mut io = Io {
-        frames: links.frame_receiver().map_err(e)?,
-        goals: links.sender(&GOALS).map_err(e)?,
-        status: links.receiver(&STATUS).map_err(e)?,
-        heartbeat: links.sender(&HEARTBEAT).map_err(e)?,
-        watch: Published { decisions: links.sender(&DECISIONS).map_err(e)?, recording },
-        arm_state: links.receiver(&STATE).map_err(e)?,
+        frames: links.frame_receiver()?,
+        goals: links.sender(&GOALS)?,
+        status: links.receiver(&STATUS)?,
+        heartbeat: links.sender(&HEARTBEAT)?,
+        watch: Published { decisions: links.sender(&DECISIONS)?, recording },
+        arm_state: links.receiver(&STATE)?,
         last_arm: Instant::now(),
         arm_measured_ns: now_ns(),
         last_beat: Instant::now() - Duration::from_secs(1),
@@ -426,16 +426,16 @@ fn run_episodes(a: RunArgs) -> Result<(), String> {
     let result = episodes(&mut io, &mut pipe, &config, &a);
     // The recording is closed whatever ended the run, so that the file is whole; the
     // run's own error comes first.
-    let finished = io.watch.recording.take().map_or(Ok(()), |r| r.finish().map_err(|e| e.to_string()));
+    let finished = io.watch.recording.take().map_or(Ok(()), |r| r.finish().map_err(RunError::from));
     result.and(finished)
 }
 
-fn episodes(io: &mut Io, pipe: &mut Pipeline, config: &DeployConfig, a: &RunArgs) -> Result<(), String> {
+fn episodes(io: &mut Io, pipe: &mut Pipeline, config: &DeployConfig, a: &RunArgs) -> Result<(), RunError> {
     if a.recover {
         let id = io.send(ArmGoal::new(GoalKind::Recover));
         let s = io.outcome(id, Duration::from_secs(10))?;
         if s.status() != Ok(GoalStatus::Done) {
-            return Err(format!("--recover: the arm did not recover: {}", s.reason()));
+            return Err(RunError::NotRecovered(s.reason().to_string()));
         }
         eprintln!("imagemanip run: {}", s.reason());
     }
@@ -444,26 +444,30 @@ fn episodes(io: &mut Io, pipe: &mut Pipeline, config: &DeployConfig, a: &RunArgs
     let mut ended = Vec::new();
     for episode in 0..a.episodes {
         match run_episode(io, pipe, config, a, episode) {
-            Ok(report) => println!("{}", serde_json::to_string(&report).map_err(|e| e.to_string())?),
+            Ok(report) => println!("{}", serde_json::to_string(&report)?),
             // The signal may have ended a wait with an error before any check saw it:
             // then the arm is stopped here.
             Err(why) if imagemanip_link::shutdown::requested().is_some() => {
                 if io.stopped_for_signal {
                     return Err(why);
                 }
-                return Err(format!("{why}; {}", io.shutdown("").unwrap_or_default()));
+                return Err(match io.shutdown(During(None)) {
+                    Some(signal) => RunError::Interrupted { cause: Box::new(why), signal: Box::new(signal) },
+                    None => why,
+                });
             }
             Err(why) => {
                 eprintln!("imagemanip run: episode {episode} ended early: {why}");
-                let report = EpisodeReport::ended(episode, why.clone());
-                println!("{}", serde_json::to_string(&report).map_err(|e| e.to_string())?);
+                let report = EpisodeReport::ended(episode, why.to_string());
+                println!("{}", serde_json::to_string(&report)?);
                 ended.push(why);
             }
         }
     }
-    match ended.last() {
+    let count = ended.len();
+    match ended.pop() {
         None => Ok(()),
-        Some(last) => Err(format!("{} of {} episodes ended early (the last: {last})", ended.len(), a.episodes)),
+        Some(last) => Err(RunError::EndedEarly { ended: count, of: a.episodes, last: Box::new(last) }),
     }
 }
 
@@ -474,7 +478,7 @@ fn run_episode(
     config: &DeployConfig,
     a: &RunArgs,
     episode: u64,
-) -> Result<EpisodeReport, String> {
+) -> Result<EpisodeReport, RunError> {
     io.watch.record(|r| r.episode(episode));
     let seed = config.runtime.seed + episode;
     let options = episode::Options {
@@ -485,7 +489,7 @@ fn run_episode(
         seed,
         view_seed: seed,
     };
-    let e = episode::run(io, pipe, &options).map_err(|e| format!("episode {episode}: {e}"))?;
+    let e = episode::run(io, pipe, &options).map_err(|e| RunError::Episode { episode, source: Box::new(e) })?;
     let s = e.outcome;
     Ok(EpisodeReport {
         episode,
