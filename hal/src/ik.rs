@@ -3,7 +3,7 @@
 //! comfortable posture (the home pose by default). A target it cannot reach is an
 //! error that says how far off the best attempt is.
 
-use crate::model::kinematics::Frame;
+use crate::model::kinematics::RobotFrame;
 use crate::model::params::{N, Q_FORWARD, Q_HOME, Q_MAX, Q_MIN};
 use crate::model::{Panda, Vector6, Vector7};
 use nalgebra::{Isometry3, Matrix6, SMatrix};
@@ -125,7 +125,7 @@ fn solve_from(model: &Panda, target: &Isometry3<f64>, q0: &Vector7, opt: &IkOpti
         if ep < opt.position_tolerance && er < opt.orientation_tolerance {
             return Ok(q);
         }
-        let j = model.zero_jacobian(&q, Frame::EndEffector);
+        let j = model.zero_jacobian(&q, RobotFrame::EndEffector);
         // Limit the step so that the linearisation holds.
         let e = if e.norm() > 0.2 { e * (0.2 / e.norm()) } else { e };
         // Active set: a joint that would leave its range is locked (its column zeroed)

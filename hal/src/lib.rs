@@ -25,6 +25,6 @@ pub mod state;
 
 pub use arm::{Abort, Arm, ArmError, CollisionThresholds, Gripper, Torques};
 pub use camera::Camera;
-pub use model::kinematics::Frame;
+pub use model::kinematics::RobotFrame;
 pub use model::{Panda, Vector7};
 pub use state::{Errors, RobotMode, RobotState};

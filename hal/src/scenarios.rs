@@ -2,7 +2,7 @@
 //! drawer push, drawer pull, a miss), shared by the benchmark and the tests.
 
 use crate::executor::{Action, Primitive};
-use crate::mock::world::{Door, Drawer, Empty, World};
+use crate::mock::world::{Door, Drawer, Empty, MockWorld};
 use crate::mock::MockArm;
 use crate::model::params::Q_HOME;
 use nalgebra::{Matrix3, Vector3};
@@ -24,52 +24,52 @@ pub fn drawer(opening: f64) -> Drawer {
     Drawer::new(Vector3::new(0.9, 0.0, 0.6), opening)
 }
 
-/// A named episode: the world, the action, and how to read the part's motion.
-pub enum Episode {
+/// A named scenario: the world, the action, and how to read the part's motion.
+pub enum Scenario {
     DoorPullLong,
     DrawerPush,
     DrawerPull,
     Miss,
 }
 
-impl Episode {
-    pub const ALL: [Episode; 4] = [Episode::DoorPullLong, Episode::DrawerPush, Episode::DrawerPull, Episode::Miss];
+impl Scenario {
+    pub const ALL: [Scenario; 4] = [Scenario::DoorPullLong, Scenario::DrawerPush, Scenario::DrawerPull, Scenario::Miss];
 
     pub fn name(&self) -> &'static str {
         match self {
-            Episode::DoorPullLong => "door pull (long horizon)",
-            Episode::DrawerPush => "drawer push",
-            Episode::DrawerPull => "drawer pull",
-            Episode::Miss => "miss (nothing there)",
+            Scenario::DoorPullLong => "door pull (long horizon)",
+            Scenario::DrawerPush => "drawer push",
+            Scenario::DrawerPull => "drawer pull",
+            Scenario::Miss => "miss (nothing there)",
         }
     }
 
     /// A fresh arm at home in this episode's world, and the action to execute.
-    pub fn setup(&self) -> (MockArm<Box<dyn World>>, Action) {
+    pub fn setup(&self) -> (MockArm<Box<dyn MockWorld>>, Action) {
         let rotation = facing_plus_x();
         let act = |contact, primitive, long| Action { contact, rotation, primitive, long };
         match self {
-            Episode::DoorPullLong => {
+            Scenario::DoorPullLong => {
                 let d = door();
                 let h = d.handle_point();
                 (MockArm::new(Q_HOME, Box::new(d)), act(h, Primitive::Pull, true))
             }
-            Episode::DrawerPush => {
+            Scenario::DrawerPush => {
                 (MockArm::new(Q_HOME, Box::new(drawer(0.1))), act(Vector3::new(0.8, 0.0, 0.6), Primitive::Push, false))
             }
-            Episode::DrawerPull => {
+            Scenario::DrawerPull => {
                 let d = drawer(0.05);
                 let h = d.handle_point();
                 (MockArm::new(Q_HOME, Box::new(d)), act(h, Primitive::Pull, false))
             }
-            Episode::Miss => {
+            Scenario::Miss => {
                 (MockArm::new(Q_HOME, Box::new(Empty)), act(Vector3::new(0.75, 0.1, 0.6), Primitive::Push, false))
             }
         }
     }
 }
 
-impl World for Box<dyn World> {
+impl MockWorld for Box<dyn MockWorld> {
     fn step(&mut self, p: &Vector3<f64>, v: &Vector3<f64>, dt: f64) -> Vector3<f64> {
         (**self).step(p, v, dt)
     }

@@ -9,7 +9,7 @@ use imagemanip_hal::model::params::{Q_HOME, Q_MAX, Q_MIN};
 #[path = "../../tests/support/dh.rs"]
 mod dh;
 use dh::independent_fk;
-use imagemanip_hal::{Frame, Panda, Vector7};
+use imagemanip_hal::{Panda, RobotFrame, Vector7};
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use proptest::prelude::*;
 
@@ -59,7 +59,7 @@ proptest! {
     #[test]
     fn jacobian_matches_finite_differences(q in q_strategy()) {
         let p = Panda::new();
-        for frame in [Frame::EndEffector, Frame::Flange, Frame::Joint(4)] {
+        for frame in [RobotFrame::EndEffector, RobotFrame::Flange, RobotFrame::Joint(4)] {
             let j = p.zero_jacobian(&q, frame);
             let h = 1e-6;
             for i in 0..7 {

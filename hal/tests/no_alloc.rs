@@ -5,7 +5,7 @@
 
 use imagemanip_hal::arm::{Arm, ArmError, CollisionThresholds, Torques};
 use imagemanip_hal::executor::{ExecConfig, Executor};
-use imagemanip_hal::scenarios::Episode;
+use imagemanip_hal::scenarios::Scenario;
 use imagemanip_hal::RobotState;
 use imagemanip_tests::alloc_count::{self, CountingAlloc};
 use std::time::Duration;
@@ -45,7 +45,7 @@ impl<A: Arm> Arm for Counted<A> {
 fn control_loops_allocate_nothing() {
     let ex = Executor::new(ExecConfig::default());
     let mut ticks = 0;
-    for ep in Episode::ALL {
+    for ep in Scenario::ALL {
         let (arm, action) = ep.setup();
         let mut gripper = arm.gripper();
         let mut arm = Counted(arm, 0);

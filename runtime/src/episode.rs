@@ -9,7 +9,7 @@ use crate::geometry::{to_isometry, Intrinsics, Pose};
 use crate::input::Frame;
 use crate::pipeline::{ChosenAction, Pipeline};
 use crate::prior::{GlobalPrior, PriorError};
-use crate::recording::{Recording, RecordingError, View};
+use crate::recording::{RecordedView, Recording, RecordingError};
 use crate::report::{Decision, StageMs};
 use imagemanip_hal::executor::{self, Primitive};
 use nalgebra::{Isometry3, Rotation3, Translation3, UnitQuaternion, Vector3};
@@ -245,8 +245,8 @@ fn move_to_first_reachable<R: EyeInHand>(
 }
 
 /// The view as the recording takes it (its pixels packed).
-fn recorded<'a>(s: &Shot, rgb: &'a [u8]) -> View<'a> {
-    View { rgb, width: s.frame.width as u32, height: s.frame.height as u32, k: s.k, pose: s.o_t_cam }
+fn recorded<'a>(s: &Shot, rgb: &'a [u8]) -> RecordedView<'a> {
+    RecordedView { rgb, width: s.frame.width as u32, height: s.frame.height as u32, k: s.k, pose: s.o_t_cam }
 }
 
 /// View 1, D1, A1 and the prior's contact, into a recording.

@@ -46,7 +46,7 @@ pub enum RecordingError {
 }
 
 /// One camera view as captured: RGB at its own size and intrinsics, its pose in the base frame.
-pub struct View<'a> {
+pub struct RecordedView<'a> {
     pub rgb: &'a [u8],
     pub width: u32,
     pub height: u32,
@@ -87,7 +87,7 @@ impl Recording {
     pub fn at(&mut self, _t: f64) {
         match self.never {}
     }
-    pub fn view(&mut self, _which: u8, _v: &View) -> Result<(), RecordingError> {
+    pub fn view(&mut self, _which: u8, _v: &RecordedView) -> Result<(), RecordingError> {
         match self.never {}
     }
     pub fn maps(
@@ -210,7 +210,7 @@ impl Recording {
         Ok(())
     }
 
-    pub fn view(&mut self, which: u8, v: &View) -> Result<(), RecordingError> {
+    pub fn view(&mut self, which: u8, v: &RecordedView) -> Result<(), RecordingError> {
         let e = format!("world/view{which}");
         self.rec.log(e.as_str(), &transform(&v.pose.to_homogeneous()))?;
         self.rec.log(e.as_str(), &pinhole(&v.k, v.width, v.height).with_image_plane_distance(0.1))?;

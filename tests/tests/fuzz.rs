@@ -342,7 +342,7 @@ fn links() -> Vec<Report> {
             let _ = m.reason().len();
         }),
         message("Heartbeat", Heartbeat { pid: 1, stamp_ns: now, ..Heartbeat::default() }, &|_| {}),
-        message("Decision", Decision { rotation: goal.rotation, ..Decision::default() }, &|_| {}),
+        message("DecisionMsg", DecisionMsg { rotation: goal.rotation, ..DecisionMsg::default() }, &|_| {}),
         message("TorqueCommand", TorqueCommand::default(), &|_| {}),
         message("GripperCommand", GripperCommand::new(GripperAction::Move, 0, 0.0, 0.0), &|_| {}),
         message("GripperStatus", GripperStatus::default(), &|_| {}),

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 pub const MAX_FRAME: usize = 512;
 
 /// TCP with framing: a message's `size` (u32 LE at `size_at`) says where it ends.
-pub struct Frames {
+pub struct FramedTcp {
     pub stream: TcpStream,
     size_at: usize,
     buf: [u8; 2 * MAX_FRAME],
@@ -19,7 +19,7 @@ pub struct Frames {
     taken: usize,
 }
 
-impl Frames {
+impl FramedTcp {
     pub fn new(stream: TcpStream, size_at: usize) -> Result<Self, FciError> {
         stream.set_nodelay(true).map_err(FciError::network("TCP_NODELAY"))?;
         Ok(Self { stream, size_at, buf: [0; 2 * MAX_FRAME], len: 0, taken: 0 })

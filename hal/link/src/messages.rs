@@ -264,14 +264,14 @@ impl ArmStatus {
     }
 }
 
-/// `Decision::chosen_view` when no candidate view was reachable (view 1 was used again).
+/// `DecisionMsg::chosen_view` when no candidate view was reachable (view 1 was used again).
 pub const NO_VIEW: u32 = u32::MAX;
 
 /// The runtime's decisions of one episode, for monitoring.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("imagemanip/Decision/2")]
 #[repr(C)]
-pub struct Decision {
+pub struct DecisionMsg {
     pub layout: u32,
     /// The candidate view taken (0..9), or `NO_VIEW`.
     pub chosen_view: u32,
@@ -285,7 +285,7 @@ pub struct Decision {
     pub rotation: [f64; 9],
 }
 
-impl Default for Decision {
+impl Default for DecisionMsg {
     fn default() -> Self {
         Self {
             layout: LAYOUT,

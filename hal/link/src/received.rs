@@ -128,7 +128,7 @@ impl Checked for Heartbeat {
     }
 }
 
-impl Checked for Decision {
+impl Checked for DecisionMsg {
     fn check(&self) -> Result<(), Malformed> {
         layout(self.layout)?;
         if self.chosen_view != NO_VIEW {

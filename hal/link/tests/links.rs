@@ -135,7 +135,7 @@ fn the_message_types_carry_their_layout_in_their_type_names() {
             RobotStateMsg::type_name(),
             imagemanip_link::messages::ArmGoal::type_name(),
             imagemanip_link::messages::ArmStatus::type_name(),
-            imagemanip_link::messages::Decision::type_name(),
+            imagemanip_link::messages::DecisionMsg::type_name(),
         ]
     };
     for n in names {

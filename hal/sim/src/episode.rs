@@ -41,7 +41,7 @@ pub struct EpisodeResult {
     pub robot_abort: bool,
 }
 
-pub struct Episode {
+pub struct SimEpisode {
     pub spec: EpisodeSpec,
     pub world: Shared,
     pub arm: SimArm,
@@ -67,8 +67,8 @@ pub fn look_at(eye: &Vector3<f64>, target: &Vector3<f64>) -> Isometry3<f64> {
     Isometry3::from_parts(Translation3::from(*eye), UnitQuaternion::from_rotation_matrix(&r))
 }
 
-impl Episode {
-    pub fn new(spec: EpisodeSpec) -> Result<Self, EpisodeError> {
+impl SimEpisode {
+    pub fn new(spec: EpisodeSpec) -> Result<Self, SimEpisodeError> {
         let scene = SceneSpec::generate(spec.category, spec.task, spec.seed, spec.image);
         let hand_eye = HandEye::wrist_default();
         let world = Rc::new(RefCell::new(World::new(scene, hand_eye)?));
@@ -86,8 +86,8 @@ impl Episode {
         let q = loop {
             match e.camera_ik(&e.global_view(attempt)) {
                 Ok(q) => break q,
-                Err(EpisodeError::Exec(ExecError::Unreachable(err))) if attempt >= 16 => {
-                    return Err(EpisodeError::NoGlobalView(err))
+                Err(SimEpisodeError::Exec(ExecError::Unreachable(err))) if attempt >= 16 => {
+                    return Err(SimEpisodeError::NoGlobalView(err))
                 }
                 Err(err) if attempt >= 16 => return Err(err),
                 Err(_) => attempt += 1,
@@ -121,15 +121,15 @@ impl Episode {
     }
 
     /// Joint angles that put the camera at `cam`.
-    pub fn camera_ik(&self, cam: &Isometry3<f64>) -> Result<Vector7, EpisodeError> {
+    pub fn camera_ik(&self, cam: &Isometry3<f64>) -> Result<Vector7, SimEpisodeError> {
         let w = self.world.borrow();
         let ee = cam * w.hand_eye.0.inverse();
         let q0 = w.q();
-        ik::solve_comfortable(&self.executor.model, &ee, &q0).map_err(|e| EpisodeError::Exec(e.into()))
+        ik::solve_comfortable(&self.executor.model, &ee, &q0).map_err(|e| SimEpisodeError::Exec(e.into()))
     }
 
     /// Move the camera to `cam` with a real arm motion (IK + joint impedance).
-    pub fn move_camera(&mut self, cam: &Isometry3<f64>) -> Result<(), EpisodeError> {
+    pub fn move_camera(&mut self, cam: &Isometry3<f64>) -> Result<(), SimEpisodeError> {
         let ee = cam * self.world.borrow().hand_eye.0.inverse();
         let mut ticks = 0;
         let r = self.executor.move_to(&mut self.arm, &ee, &mut ticks);
@@ -138,15 +138,15 @@ impl Episode {
             // A reflex stops the move where it is; recover so that the episode goes on.
             let _ = imagemanip_hal::Arm::automatic_error_recovery(&mut self.arm);
         }
-        r.map_err(EpisodeError::Exec)
+        r.map_err(SimEpisodeError::Exec)
     }
 
-    pub fn capture(&mut self) -> Result<Capture, EpisodeError> {
+    pub fn capture(&mut self) -> Result<Capture, SimEpisodeError> {
         Ok(self.world.borrow_mut().capture()?)
     }
 
     /// Execute `action` and judge it.
-    pub fn execute(&mut self, action: &Action) -> Result<(Option<Outcome>, EpisodeResult), EpisodeError> {
+    pub fn execute(&mut self, action: &Action) -> Result<(Option<Outcome>, EpisodeResult), SimEpisodeError> {
         // The contact point as a point of the part, to follow it as the part moves.
         let part_start = self.world.borrow().truth().part_pose;
         let on_part = part_start.inverse_transform_point(&action.contact.into());
@@ -192,7 +192,7 @@ impl Episode {
 }
 
 #[derive(Debug, thiserror::Error)]
-pub enum EpisodeError {
+pub enum SimEpisodeError {
     #[error(transparent)]
     Sim(#[from] SimError),
     #[error("execution: {0}")]

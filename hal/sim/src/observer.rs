@@ -8,7 +8,7 @@
 
 use imagemanip_hal::model::params::ARMATURE;
 use imagemanip_hal::model::{Jacobian, Matrix7, Panda, Vector6, Vector7};
-use imagemanip_hal::Frame;
+use imagemanip_hal::RobotFrame;
 use nalgebra::Matrix6;
 
 pub struct MomentumObserver {
@@ -56,7 +56,7 @@ impl MomentumObserver {
 
 /// The wrench on the EE (force, torque; base frame) that explains `tau_ext`.
 pub fn wrench(model: &Panda, q: &Vector7, tau_ext: &Vector7) -> Vector6 {
-    let j: Jacobian = model.zero_jacobian(q, Frame::EndEffector);
+    let j: Jacobian = model.zero_jacobian(q, RobotFrame::EndEffector);
     let jjt: Matrix6<f64> = j * j.transpose() + Matrix6::identity() * 1e-8;
     match jjt.cholesky() {
         Some(c) => c.solve(&(j * tau_ext)),

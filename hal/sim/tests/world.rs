@@ -4,7 +4,7 @@
 
 use imagemanip_hal::camera::HandEye;
 use imagemanip_sim::camera::BACKGROUND;
-use imagemanip_sim::episode::{Episode, EpisodeSpec};
+use imagemanip_sim::episode::{EpisodeSpec, SimEpisode};
 use imagemanip_sim::{policy, Category, Primitive, SceneSpec, World};
 use nalgebra::{Point3, Vector3};
 
@@ -15,7 +15,7 @@ fn spec(category: Category, task: Primitive, seed: u64) -> EpisodeSpec {
 #[test]
 fn depth_and_labels_agree_with_ray_casts() {
     for (c, seed) in [(Category::Door, 1), (Category::Drawer, 2), (Category::Oven, 3)] {
-        let e = Episode::new(spec(c, Primitive::Pull, seed)).unwrap();
+        let e = SimEpisode::new(spec(c, Primitive::Pull, seed)).unwrap();
         let mut w = e.world.borrow_mut();
         let cap = w.capture().unwrap();
         let k = cap.info.intrinsics;
@@ -82,7 +82,7 @@ fn a_seed_fixes_the_episode() {
     let c = SceneSpec::generate(Category::Drawer, Primitive::Pull, 43, 64);
     assert_ne!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&c).unwrap());
     let run = || {
-        let mut e = Episode::new(spec(Category::Door, Primitive::Pull, 5)).unwrap();
+        let mut e = SimEpisode::new(spec(Category::Door, Primitive::Pull, 5)).unwrap();
         let a = policy::oracle(&e.world.borrow().truth(), Primitive::Pull, false);
         e.execute(&a).unwrap().1.displacement
     };
@@ -97,7 +97,7 @@ fn the_oracle_moves_every_category() {
         for task in [Primitive::Push, Primitive::Pull] {
             for seed in 0..3 {
                 n += 1;
-                let mut e = Episode::new(spec(c, task, seed)).unwrap();
+                let mut e = SimEpisode::new(spec(c, task, seed)).unwrap();
                 let a = policy::oracle(&e.world.borrow().truth(), task, false);
                 let (_, r) = e.execute(&a).unwrap();
                 // Success is the part's own joint, and it moved the way the task says.
@@ -113,7 +113,7 @@ fn the_oracle_moves_every_category() {
 
 #[test]
 fn the_oracle_pulls_a_door_open_in_long_horizon_mode() {
-    let mut e = Episode::new(EpisodeSpec { long: true, ..spec(Category::Door, Primitive::Pull, 7) }).unwrap();
+    let mut e = SimEpisode::new(EpisodeSpec { long: true, ..spec(Category::Door, Primitive::Pull, 7) }).unwrap();
     let a = policy::oracle(&e.world.borrow().truth(), Primitive::Pull, true);
     let (_, r) = e.execute(&a).unwrap();
     assert!(r.success && r.displacement > 0.1, "{r:?}");
@@ -125,7 +125,7 @@ fn long_horizon_pushes_end_at_the_parts_stop_not_in_a_reflex() {
     // m/s and the part's stop tripped the 60 N reflex in about half of these seeds.
     let mut failures = Vec::new();
     for (c, seed) in (1_000_000..1_000_006).flat_map(|s| [(Category::Drawer, s), (Category::Fridge, s)]) {
-        let mut e = Episode::new(EpisodeSpec { long: true, ..spec(c, Primitive::Push, seed) }).unwrap();
+        let mut e = SimEpisode::new(EpisodeSpec { long: true, ..spec(c, Primitive::Push, seed) }).unwrap();
         let a = policy::oracle(&e.world.borrow().truth(), Primitive::Push, true);
         let (_, r) = e.execute(&a).unwrap();
         if !r.success || r.robot_abort {
@@ -137,7 +137,7 @@ fn long_horizon_pushes_end_at_the_parts_stop_not_in_a_reflex() {
 
 #[test]
 fn the_camera_pose_is_the_arms_pose_times_the_hand_eye_transform() {
-    let e = Episode::new(spec(Category::Fridge, Primitive::Push, 0)).unwrap();
+    let e = SimEpisode::new(spec(Category::Fridge, Primitive::Push, 0)).unwrap();
     let w = e.world.borrow();
     let from_arm = imagemanip_hal::camera::camera_pose(&w.sense(), &w.hand_eye);
     let from_sim = w.camera_pose();

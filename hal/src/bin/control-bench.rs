@@ -8,7 +8,7 @@
 use clap::Parser;
 use imagemanip_hal::executor::{ExecConfig, Executor};
 use imagemanip_hal::instrument::Instrumented;
-use imagemanip_hal::scenarios::Episode;
+use imagemanip_hal::scenarios::Scenario;
 use imagemanip_tests::alloc_count::{self, CountingAlloc};
 
 #[global_allocator]
@@ -50,7 +50,7 @@ fn main() {
     let mut all: Vec<u32> = Vec::with_capacity(want + 20_000);
     let mut episodes = 0;
     'outer: loop {
-        for ep in Episode::ALL {
+        for ep in Scenario::ALL {
             let (mut arm, action) = ep.setup();
             arm.set_realtime(a.realtime);
             let mut gripper = arm.gripper();

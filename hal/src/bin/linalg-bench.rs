@@ -10,7 +10,7 @@
 //! `cargo run --release -p imagemanip-hal --features linalg-compare --bin linalg-bench`
 //! prints one JSON object.
 
-use imagemanip_hal::model::kinematics::Frame;
+use imagemanip_hal::model::kinematics::RobotFrame;
 use imagemanip_hal::{Panda, Vector7};
 use imagemanip_tests::alloc_count::{self, CountingAlloc};
 use nalgebra::{Isometry3, Matrix6, Point3, SMatrix, Translation3, UnitQuaternion};
@@ -47,7 +47,7 @@ fn measure(mut f: impl FnMut() -> f64) -> (f64, f64) {
 fn main() {
     let model = Panda::new();
     let q = Vector7::from([0.1, -0.6, 0.2, -2.2, 0.1, 1.7, 0.9]);
-    let j = model.zero_jacobian(&q, Frame::EndEffector);
+    let j = model.zero_jacobian(&q, RobotFrame::EndEffector);
     let pinv_nalgebra = || {
         let j = black_box(j);
         let jjt = j * j.transpose() + Matrix6::identity() * 1e-4;

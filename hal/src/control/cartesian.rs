@@ -6,7 +6,7 @@
 //! plus a soft joint-limit barrier (a spring pushing out of the last LIMIT_BAND rad
 //! of each range) so that a long motion does not end in the robot's position reflex.
 
-use crate::model::kinematics::Frame;
+use crate::model::kinematics::RobotFrame;
 use crate::model::{Panda, Vector6, Vector7};
 use nalgebra::{Isometry3, Matrix6, SMatrix};
 
@@ -44,7 +44,7 @@ impl CartesianImpedance {
 
     /// Joint torques (without gravity) that pull the EE toward `target`.
     pub fn torque(&self, model: &Panda, q: &Vector7, dq: &Vector7, target: &Isometry3<f64>) -> Vector7 {
-        let j = model.zero_jacobian(q, Frame::EndEffector);
+        let j = model.zero_jacobian(q, RobotFrame::EndEffector);
         let e = Self::error(&model.o_t_ee(q), target);
         let (dt, dr) = (2.0 * self.k_t.sqrt(), 2.0 * self.k_r.sqrt());
         let k = Vector6::new(self.k_t, self.k_t, self.k_t, self.k_r, self.k_r, self.k_r);

@@ -1,7 +1,7 @@
 //! A pure-Rust arm for fast in-process tests: it integrates the model's own dynamics
 //! at 1 kHz (4 substeps) with the torques the real robot applies (the command, shaped
 //! as libfranka shapes it, plus gravity compensation, so gravity cancels), against a
-//! [`World`] that pushes back. The external-force estimate is what a torque-sensing
+//! [`MockWorld`] that pushes back. The external-force estimate is what a torque-sensing
 //! robot would see: J^T F on the joints, low-pass filtered, and the wrench recovered
 //! from it.
 
@@ -9,7 +9,7 @@ pub mod world;
 
 use crate::arm::{CollisionThresholds, Gripper, GripperError};
 use crate::firmware::{Firmware, Plant, SimulatedArm};
-use crate::model::kinematics::{to_column_major, Frame};
+use crate::model::kinematics::{to_column_major, RobotFrame};
 use crate::model::params::{GRIPPER_MAX_WIDTH, N};
 use crate::model::{Panda, Vector7};
 use crate::state::RobotState;
@@ -17,7 +17,7 @@ use nalgebra::{Matrix3, Vector3};
 use std::cell::RefCell;
 use std::rc::Rc;
 use std::time::Duration;
-pub use world::World;
+pub use world::MockWorld;
 
 const DT: f64 = 1e-3;
 const SUBSTEPS: usize = 4;
@@ -25,7 +25,7 @@ const SUBSTEPS: usize = 4;
 pub type MockArm<W> = SimulatedArm<MockPlant<W>>;
 
 /// The mock's body: the model's dynamics against the world.
-pub struct MockPlant<W: World> {
+pub struct MockPlant<W: MockWorld> {
     model: Panda,
     world: Rc<RefCell<W>>,
     q: Vector7,
@@ -37,7 +37,7 @@ pub struct MockPlant<W: World> {
     joint_damping: f64,
 }
 
-impl<W: World> SimulatedArm<MockPlant<W>> {
+impl<W: MockWorld> SimulatedArm<MockPlant<W>> {
     pub fn new(q: [f64; N], world: W) -> Self {
         Self {
             plant: MockPlant {
@@ -77,7 +77,7 @@ impl<W: World> SimulatedArm<MockPlant<W>> {
     }
 }
 
-impl<W: World> Plant for MockPlant<W> {
+impl<W: MockWorld> Plant for MockPlant<W> {
     fn sense(&self) -> RobotState {
         let ee = self.model.o_t_ee(&self.q);
         let r: Matrix3<f64> = *ee.rotation.to_rotation_matrix().matrix();
@@ -105,7 +105,7 @@ impl<W: World> Plant for MockPlant<W> {
         let mut world = self.world.borrow_mut();
         for _ in 0..SUBSTEPS {
             let ee = self.model.o_t_ee(&self.q);
-            let j = self.model.zero_jacobian(&self.q, Frame::EndEffector);
+            let j = self.model.zero_jacobian(&self.q, RobotFrame::EndEffector);
             let jv = j.fixed_rows::<3>(0);
             let v = jv * self.dq;
             let f = world.step(&ee.translation.vector, &v, h);
@@ -130,12 +130,12 @@ impl<W: World> Plant for MockPlant<W> {
 }
 
 /// The mock Franka Hand: closing attaches to a handle within reach.
-pub struct MockGripper<W: World> {
+pub struct MockGripper<W: MockWorld> {
     world: Rc<RefCell<W>>,
     width: f64,
 }
 
-impl<W: World> Gripper for MockGripper<W> {
+impl<W: MockWorld> Gripper for MockGripper<W> {
     fn move_to(&mut self, width: f64, _speed: f64) -> Result<(), GripperError> {
         crate::arm::check_width(width)?;
         self.world.borrow_mut().release();

@@ -6,7 +6,7 @@
 use nalgebra::Vector3;
 
 /// What the mock arm needs from a world.
-pub trait World {
+pub trait MockWorld {
     /// Advance by `dt` with the TCP at `p` moving at `v`; returns the force on the TCP.
     fn step(&mut self, p: &Vector3<f64>, v: &Vector3<f64>, dt: f64) -> Vector3<f64>;
     /// Close the gripper at the TCP: attaches to a handle within reach. True if held.
@@ -144,7 +144,7 @@ impl Door {
     }
 }
 
-impl World for Door {
+impl MockWorld for Door {
     fn step(&mut self, p: &Vector3<f64>, v: &Vector3<f64>, dt: f64) -> Vector3<f64> {
         self.grip.tcp = *p;
         let (u, n) = (self.u(), self.n());
@@ -219,7 +219,7 @@ impl Drawer {
     }
 }
 
-impl World for Drawer {
+impl MockWorld for Drawer {
     fn step(&mut self, p: &Vector3<f64>, v: &Vector3<f64>, dt: f64) -> Vector3<f64> {
         self.grip.tcp = *p;
         let a = Self::AXIS;
@@ -252,7 +252,7 @@ impl World for Drawer {
 #[derive(Clone, Debug, Default)]
 pub struct Empty;
 
-impl World for Empty {
+impl MockWorld for Empty {
     fn step(&mut self, _: &Vector3<f64>, _: &Vector3<f64>, _: f64) -> Vector3<f64> {
         Vector3::zeros()
     }

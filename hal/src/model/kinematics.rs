@@ -7,7 +7,7 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 /// The frames a caller can ask for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Frame {
+pub enum RobotFrame {
     /// Joint frame i (1..=7) of the DH table.
     Joint(usize),
     Flange,
@@ -19,7 +19,7 @@ pub enum Frame {
 
 /// Every frame's pose in the base frame for one configuration.
 #[derive(Clone, Copy, Debug)]
-pub struct Frames {
+pub struct RobotFrames {
     /// Joint frames 1..7.
     pub joints: [Isometry3<f64>; N],
     pub flange: Isometry3<f64>,
@@ -27,13 +27,13 @@ pub struct Frames {
     pub ee: Isometry3<f64>,
 }
 
-impl Frames {
-    pub fn get(&self, f: Frame) -> Isometry3<f64> {
+impl RobotFrames {
+    pub fn get(&self, f: RobotFrame) -> Isometry3<f64> {
         match f {
-            Frame::Joint(i) => self.joints[i.clamp(1, N) - 1],
-            Frame::Flange => self.flange,
-            Frame::Hand => self.hand,
-            Frame::EndEffector => self.ee,
+            RobotFrame::Joint(i) => self.joints[i.clamp(1, N) - 1],
+            RobotFrame::Flange => self.flange,
+            RobotFrame::Hand => self.hand,
+            RobotFrame::EndEffector => self.ee,
         }
     }
 }
@@ -48,7 +48,7 @@ pub fn dh(a: f64, d: f64, alpha: f64, theta: f64) -> Isometry3<f64> {
 }
 
 impl Panda {
-    pub fn frames(&self, q: &Vector7) -> Frames {
+    pub fn frames(&self, q: &Vector7) -> RobotFrames {
         let mut joints = [Isometry3::identity(); N];
         let mut t = Isometry3::identity();
         for i in 0..N {
@@ -63,7 +63,7 @@ impl Panda {
                 UnitQuaternion::from_axis_angle(&Vector3::z_axis(), HAND_YAW),
             );
         let ee = hand * Isometry3::translation(0.0, 0.0, TCP_D);
-        Frames { joints, flange, hand, ee }
+        RobotFrames { joints, flange, hand, ee }
     }
 
     /// O_T_EE: the EE (TCP) pose in the base frame.
@@ -72,11 +72,11 @@ impl Panda {
     }
 
     /// Zero Jacobian of a frame's origin: [v; w] = J dq, in the base frame.
-    pub fn zero_jacobian(&self, q: &Vector7, frame: Frame) -> Jacobian {
+    pub fn zero_jacobian(&self, q: &Vector7, frame: RobotFrame) -> Jacobian {
         let f = self.frames(q);
         let p = f.get(frame).translation.vector;
         let last = match frame {
-            Frame::Joint(i) => i.clamp(1, N),
+            RobotFrame::Joint(i) => i.clamp(1, N),
             _ => N,
         };
         let mut j = Jacobian::zeros();

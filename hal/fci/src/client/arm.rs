@@ -9,7 +9,7 @@
 
 use super::stats::LoopStats;
 use crate::error::FciError;
-use crate::net::{Datagrams, Frames};
+use crate::net::{Datagrams, FramedTcp};
 use crate::protocol::errors::{self, Names};
 use crate::protocol::robot::*;
 use crate::protocol::Field;
@@ -78,7 +78,7 @@ impl Default for Setup {
 }
 
 pub struct FciArm {
-    tcp: Frames,
+    tcp: FramedTcp,
     udp: Datagrams<{ ROBOT_STATE_SIZE + 1 }>,
     robot_udp: SocketAddr,
     next_id: u32,
@@ -115,7 +115,7 @@ impl FciArm {
         let udp = Datagrams::bind("0.0.0.0:0".parse().expect("address"))?;
         let udp_port = udp.socket.local_addr().map_err(FciError::network("UDP"))?.port();
         let mut arm = Self {
-            tcp: Frames::new(stream, 8)?,
+            tcp: FramedTcp::new(stream, 8)?,
             udp,
             robot_udp: addr,
             next_id: 0,

@@ -2,7 +2,7 @@
 //! `Gripper`, as libfranka's `Gripper`: each command blocks until the hand answers.
 
 use crate::error::FciError;
-use crate::net::{Datagrams, Frames};
+use crate::net::{Datagrams, FramedTcp};
 use crate::protocol::gripper::*;
 use imagemanip_hal::arm::{check_grasp, check_width, Gripper, GripperError};
 use std::net::{TcpStream, ToSocketAddrs};
@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 const MOTION_TIMEOUT: Duration = Duration::from_secs(10);
 
 pub struct FciGripper {
-    tcp: Frames,
+    tcp: FramedTcp,
     udp: Datagrams<{ GRIPPER_STATE_SIZE + 1 }>,
     next_id: u32,
     request: [u8; MAX_REQUEST],
@@ -33,7 +33,7 @@ impl FciGripper {
         let udp = Datagrams::bind("0.0.0.0:0".parse().expect("address"))?;
         let udp_port = udp.socket.local_addr().map_err(FciError::network("UDP"))?.port();
         let mut g = Self {
-            tcp: Frames::new(stream, 6)?,
+            tcp: FramedTcp::new(stream, 6)?,
             udp,
             next_id: 0,
             request: [0; MAX_REQUEST],

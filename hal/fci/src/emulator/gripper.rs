@@ -1,9 +1,9 @@
 //! The Franka Hand's side of its protocol version 3 on a HAL `Gripper`: TCP commands on
 //! HOST:1338 answered when the fingers stop, and the hand's state over UDP at 100 Hz.
 
-use super::capture::Capture;
+use super::packet_log::PacketLog;
 use crate::error::FciError;
-use crate::net::Frames;
+use crate::net::FramedTcp;
 use crate::protocol::gripper::*;
 use crate::protocol::Field;
 use imagemanip_hal::arm::Gripper;
@@ -15,7 +15,7 @@ use std::time::Duration;
 const STATE_EVERY: u64 = 10;
 
 struct Session {
-    tcp: Frames,
+    tcp: FramedTcp,
     peer: IpAddr,
     udp: Option<SocketAddr>,
 }
@@ -25,7 +25,7 @@ pub struct GripperServer {
     session: Option<Session>,
     udp: UdpSocket,
     version: u16,
-    capture: Option<Capture>,
+    capture: Option<PacketLog>,
     cycles: u64,
     message_id: u32,
     grasped: bool,
@@ -33,7 +33,7 @@ pub struct GripperServer {
 }
 
 impl GripperServer {
-    pub fn bind(host: IpAddr, version: u16, capture: Option<Capture>) -> Result<Self, FciError> {
+    pub fn bind(host: IpAddr, version: u16, capture: Option<PacketLog>) -> Result<Self, FciError> {
         let at = SocketAddr::new(host, COMMAND_PORT);
         let listener =
             TcpListener::bind(at).map_err(FciError::network(format!("Franka Hand emulator: listen on {at}")))?;
@@ -58,7 +58,7 @@ impl GripperServer {
         self.cycles += 1;
         match self.listener.accept() {
             Ok((stream, peer)) if self.session.is_none() => {
-                self.session = Some(Session { tcp: Frames::new(stream, 6)?, peer: peer.ip(), udp: None })
+                self.session = Some(Session { tcp: FramedTcp::new(stream, 6)?, peer: peer.ip(), udp: None })
             }
             Ok(_) => {}
             Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}

@@ -3,14 +3,14 @@
 //! clocked 1 kHz loop. `imagemanip-sim serve --fci HOST` runs it on the MuJoCo world;
 //! the tests run it on the HAL's mock arm.
 
-pub mod capture;
 pub mod faults;
 pub mod gripper;
+pub mod packet_log;
 pub mod robot;
 
-pub use capture::Capture;
 pub use faults::Faults;
 pub use gripper::GripperServer;
+pub use packet_log::PacketLog;
 pub use robot::{RobotServer, ServerStats};
 
 use std::time::{Duration, Instant};

@@ -8,10 +8,10 @@
 
 #![allow(non_snake_case)]
 
-use super::capture::Capture;
 use super::faults::Faults;
+use super::packet_log::PacketLog;
 use crate::error::FciError;
-use crate::net::{Datagrams, Frames};
+use crate::net::{Datagrams, FramedTcp};
 use crate::protocol::errors;
 use crate::protocol::robot::*;
 use crate::protocol::Field;
@@ -43,7 +43,7 @@ pub struct ServerStats {
 }
 
 struct Session {
-    tcp: Frames,
+    tcp: FramedTcp,
     peer: IpAddr,
     /// Where states go: the client's address and the UDP port it sent in Connect.
     udp: Option<SocketAddr>,
@@ -66,7 +66,7 @@ pub struct RobotServer {
     pub firmware: Firmware,
     version: u16,
     pub faults: Faults,
-    capture: Option<Capture>,
+    capture: Option<PacketLog>,
     motion: Option<Motion>,
     errors: [bool; errors::COUNT],
     reflex_reason: [bool; errors::COUNT],
@@ -89,7 +89,7 @@ pub struct RobotServer {
 
 impl RobotServer {
     /// Listen on `host`:1337 (TCP) and send states from `host` (UDP).
-    pub fn bind(host: IpAddr, version: u16, faults: Faults, capture: Option<Capture>) -> Result<Self, FciError> {
+    pub fn bind(host: IpAddr, version: u16, faults: Faults, capture: Option<PacketLog>) -> Result<Self, FciError> {
         let at = SocketAddr::new(host, COMMAND_PORT);
         let listener = TcpListener::bind(at).map_err(FciError::network(format!("FCI emulator: listen on {at}")))?;
         listener.set_nonblocking(true).map_err(FciError::network("listener"))?;
@@ -159,7 +159,7 @@ impl RobotServer {
     fn accept(&mut self) -> Result<(), FciError> {
         match self.listener.accept() {
             Ok((stream, peer)) if self.session.is_none() => {
-                self.session = Some(Session { tcp: Frames::new(stream, 8)?, peer: peer.ip(), udp: None });
+                self.session = Some(Session { tcp: FramedTcp::new(stream, 8)?, peer: peer.ip(), udp: None });
             }
             // One client at a time, as the robot: a second connection is closed at once.
             Ok(_) => {}

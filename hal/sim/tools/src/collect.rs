@@ -11,7 +11,7 @@ use crate::images;
 use imagemanip_hal::executor::Action;
 use imagemanip_runtime::geometry::{candidates, normal_at, Candidate};
 use imagemanip_sim::camera::Capture;
-use imagemanip_sim::episode::{Episode, EpisodeSpec};
+use imagemanip_sim::episode::{EpisodeSpec, SimEpisode};
 use imagemanip_sim::policy;
 use imagemanip_sim::scene::Rng;
 use imagemanip_sim::{Category, Primitive};
@@ -69,7 +69,7 @@ fn jittered(a: Action, rng: &mut Rng) -> Action {
 /// them), the first reachable in a random order. Returns the surface normal at the
 /// contact, the cells and the cell reached.
 fn next_view(
-    e: &mut Episode,
+    e: &mut SimEpisode,
     view1: &Capture,
     action: &Action,
     pixel: Option<(usize, usize)>,
@@ -109,7 +109,7 @@ pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, ToolErr
     let category = cfg.categories[rng.random_range(0..cfg.categories.len())];
     let task = if rng.random_bool(0.5) { Primitive::Push } else { Primitive::Pull };
     let spec = EpisodeSpec { task, category, seed, long: false, image: cfg.image };
-    let mut e = Episode::new(spec)?;
+    let mut e = SimEpisode::new(spec)?;
     let view1 = e.capture()?;
     let from_oracle = rng.random_bool(cfg.oracle_mix);
     let action = if from_oracle {

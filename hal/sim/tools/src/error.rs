@@ -17,7 +17,7 @@ pub enum ToolError {
     Link(#[from] imagemanip_link::LinkError),
     /// The simulated world or its episode.
     #[error(transparent)]
-    Sim(#[from] imagemanip_sim::episode::EpisodeError),
+    Sim(#[from] imagemanip_sim::episode::SimEpisodeError),
     #[error(transparent)]
     Render(#[from] imagemanip_sim::SimError),
     #[error(transparent)]

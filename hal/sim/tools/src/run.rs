@@ -13,10 +13,10 @@ use imagemanip_runtime::episode::{self, Decided, EyeInHand, Seen, Shot, Watch, W
 use imagemanip_runtime::geometry::Pose;
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
-use imagemanip_runtime::recording::{ArmSample, Recording, View};
+use imagemanip_runtime::recording::{ArmSample, RecordedView, Recording};
 use imagemanip_runtime::report::{Decision, StageMs};
 use imagemanip_sim::camera::Capture;
-use imagemanip_sim::episode::{Episode, EpisodeResult, EpisodeSpec};
+use imagemanip_sim::episode::{EpisodeResult, EpisodeSpec, SimEpisode};
 use imagemanip_sim::policy;
 use imagemanip_sim::scene::Rng;
 use imagemanip_sim::world::Trace;
@@ -87,12 +87,12 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-fn view<'a>(c: &'a Capture) -> Result<View<'a>, ToolError> {
-    Ok(View { rgb: &c.rgb, width: c.info.width, height: c.info.height, k: c.info.intrinsics, pose: pose(c)? })
+fn view<'a>(c: &'a Capture) -> Result<RecordedView<'a>, ToolError> {
+    Ok(RecordedView { rgb: &c.rgb, width: c.info.width, height: c.info.height, k: c.info.intrinsics, pose: pose(c)? })
 }
 
 /// The simulator's clock (s).
-fn sim_time(e: &Episode) -> f64 {
+fn sim_time(e: &SimEpisode) -> f64 {
     e.world.borrow().sense().time.as_secs_f64()
 }
 
@@ -107,7 +107,7 @@ fn record_trace(rec: &mut Recording, trace: &Trace, t0: f64) -> Result<(), ToolE
 
 /// The simulated arm and wrist camera, as the runtime's episode drives them.
 struct SimArm<'a> {
-    e: Episode,
+    e: SimEpisode,
     /// The newest view, and whether a camera motion has completed since.
     last: Option<Capture>,
     moved: bool,
@@ -153,7 +153,7 @@ impl<'a> EyeInHand for SimArm<'a> {
     /// began (m).
     type Outcome = (EpisodeResult, f64);
     type Watch = Sheet<'a>;
-    type Refusal = imagemanip_sim::episode::EpisodeError;
+    type Refusal = imagemanip_sim::episode::SimEpisodeError;
 
     fn begin(&mut self) {}
 
@@ -252,7 +252,7 @@ pub fn episode(
     rec: Option<&mut Recording>,
 ) -> Result<Report, ToolError> {
     let t = Instant::now();
-    let e = Episode::new(spec)?;
+    let e = SimEpisode::new(spec)?;
     let setup_ms = ms(t);
     let t0 = sim_time(&e);
     let mut rec = rec;

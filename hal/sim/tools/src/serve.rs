@@ -12,7 +12,7 @@
 //! `sim/report`.
 
 use crate::error::ToolError;
-use imagemanip_fci::emulator::{Capture, Clock, Faults, GripperServer, RobotServer};
+use imagemanip_fci::emulator::{Clock, Faults, GripperServer, PacketLog, RobotServer};
 use imagemanip_hal::model::kinematics::to_column_major;
 use imagemanip_hal::model::Vector7;
 use imagemanip_link::convert::to_msg;
@@ -20,7 +20,7 @@ use imagemanip_link::messages::*;
 use imagemanip_link::services::*;
 use imagemanip_link::{Links, Wait};
 use imagemanip_sim::backend::{SimGripper, WorldPlant};
-use imagemanip_sim::episode::{Episode, EpisodeSpec};
+use imagemanip_sim::episode::{EpisodeSpec, SimEpisode};
 use imagemanip_sim::{Category, Primitive};
 use std::net::IpAddr;
 use std::time::{Duration, Instant};
@@ -69,7 +69,7 @@ struct LinkHardware {
 }
 
 impl LinkHardware {
-    fn new(links: &Links, ep: &Episode) -> Result<Self, ToolError> {
+    fn new(links: &Links, ep: &SimEpisode) -> Result<Self, ToolError> {
         let hw = Self {
             state_tx: links.sender::<RobotStateMsg>(&SIM_STATE)?,
             cmd_rx: links.receiver::<TorqueCommand>(&SIM_COMMAND)?,
@@ -84,7 +84,7 @@ impl LinkHardware {
         Ok(hw)
     }
 
-    fn step(&mut self, ep: &Episode) -> Result<(), ToolError> {
+    fn step(&mut self, ep: &SimEpisode) -> Result<(), ToolError> {
         while let Some(g) = self.grip_rx.next()? {
             let mut w = ep.world.borrow_mut();
             // Checked on receipt: a command of another kind never arrives.
@@ -134,14 +134,14 @@ impl LinkHardware {
 }
 
 impl Hardware {
-    fn new(links: &Links, ep: &Episode, fci: Option<FciOptions>) -> Result<Self, ToolError> {
+    fn new(links: &Links, ep: &SimEpisode, fci: Option<FciOptions>) -> Result<Self, ToolError> {
         let Some(o) = fci else { return Ok(Hardware::Links(LinkHardware::new(links, ep)?)) };
-        let capture = |suffix: &str| -> Result<Option<Capture>, ToolError> {
+        let capture = |suffix: &str| -> Result<Option<PacketLog>, ToolError> {
             o.capture
                 .as_ref()
                 .map(|p| {
                     let p = p.with_extension(suffix);
-                    Capture::create(&p).map_err(ToolError::at(&p))
+                    PacketLog::create(&p).map_err(ToolError::at(&p))
                 })
                 .transpose()
         };
@@ -154,14 +154,14 @@ impl Hardware {
     }
 
     /// The new episode's arm is held where it starts.
-    fn reset(&mut self, ep: &Episode) {
+    fn reset(&mut self, ep: &SimEpisode) {
         match self {
             Hardware::Links(l) => l.hold = ep.world.borrow().q(),
             Hardware::Fci { robot, .. } => robot.reset_hold(),
         }
     }
 
-    fn step(&mut self, ep: &Episode) -> Result<(), ToolError> {
+    fn step(&mut self, ep: &SimEpisode) -> Result<(), ToolError> {
         match self {
             Hardware::Links(l) => l.step(ep),
             Hardware::Fci { robot, hand, clock } => {
@@ -181,7 +181,7 @@ pub fn serve(prefix: &str, image: u32, frame_hz: f64, fci: Option<FciOptions>) -
     let mut frames = links.frame_sender_on(&SIM_FRAMES, px)?;
 
     let first = SimControl { category: 0, task: 2, ..SimControl::default() };
-    let mut ep = Episode::new(spec_of(&first, image)?)?;
+    let mut ep = SimEpisode::new(spec_of(&first, image)?)?;
     let mut episode = 0u64;
     let mut part_start = ep.world.borrow().truth().part_pose;
     let over = fci.as_ref().map_or("the links".to_string(), |o| format!("FCI on {}:1337 (hand :1338)", o.host));
@@ -196,7 +196,7 @@ pub fn serve(prefix: &str, image: u32, frame_hz: f64, fci: Option<FciOptions>) -
     loop {
         while let Some(c) = ctl_rx.next()? {
             if c.command() == Ok(SimCommand::Reset) {
-                match spec_of(&c, image).and_then(|s| Ok(Episode::new(s)?)) {
+                match spec_of(&c, image).and_then(|s| Ok(SimEpisode::new(s)?)) {
                     Ok(new) => {
                         ep = new;
                         // The new world's renderer starts now, not in the middle of a motion.

@@ -2,7 +2,7 @@
 
 use crate::BoxError;
 use clap::{Subcommand, ValueEnum};
-use imagemanip_hal::model::kinematics::Frame;
+use imagemanip_hal::model::kinematics::RobotFrame;
 use imagemanip_hal::model::params::{Q_MAX, Q_MIN};
 use imagemanip_hal::{Panda, Vector7};
 
@@ -62,8 +62,8 @@ pub fn run(c: RobotCommand) -> Result<(), BoxError> {
         RobotCommand::Fk { q, frame } => {
             let q = joints(&q)?;
             let f = match frame {
-                FrameArg::Ee => Frame::EndEffector,
-                FrameArg::Flange => Frame::Flange,
+                FrameArg::Ee => RobotFrame::EndEffector,
+                FrameArg::Flange => RobotFrame::Flange,
             };
             let m = model.frames(&q).get(f).to_homogeneous();
             print((0..16).map(|i| m[(i / 4, i % 4)]));

@@ -54,7 +54,7 @@ pub struct RunArgs {
 
 /// What watches the runtime's episodes: the decision's subscribers and the recording.
 struct Published {
-    decisions: Sender<messages::Decision>,
+    decisions: Sender<messages::DecisionMsg>,
     /// `--rerun`.
     recording: Option<Recording>,
 }
@@ -86,7 +86,7 @@ impl Watch for Published {
             *s = c.score;
         }
         let decided_ns = now_ns();
-        let _ = self.decisions.send(messages::Decision {
+        let _ = self.decisions.send(messages::DecisionMsg {
             layout: LAYOUT,
             chosen_view: d.view.map_or(NO_VIEW, |v| v as u32),
             frame_sequence: 0,

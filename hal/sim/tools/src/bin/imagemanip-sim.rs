@@ -7,7 +7,7 @@
 
 use clap::{Args, Parser, Subcommand};
 use imagemanip_runtime::recording::Recording;
-use imagemanip_sim::episode::{Episode, EpisodeSpec};
+use imagemanip_sim::episode::{EpisodeSpec, SimEpisode};
 use imagemanip_sim::{policy, Category, Primitive};
 use imagemanip_sim_tools::collect::{self, CollectConfig};
 use imagemanip_sim_tools::eval::{self, EvalConfig};
@@ -410,7 +410,7 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
 fn bench(a: BenchArgs) -> Result<ExitCode, BoxError> {
     let BenchArgs { frames, episodes, image, check } = a;
     let spec = EpisodeSpec { task: Primitive::Pull, category: Category::Door, seed: 0, long: true, image };
-    let mut e = Episode::new(spec).map_err(|e| e.to_string())?;
+    let mut e = SimEpisode::new(spec).map_err(|e| e.to_string())?;
     for _ in 0..10 {
         e.capture().map_err(|e| e.to_string())?;
     }
@@ -432,7 +432,7 @@ fn bench(a: BenchArgs) -> Result<ExitCode, BoxError> {
     let (mut sim_s, mut wall_s, mut ok) = (0.0, 0.0, 0);
     for seed in 0..episodes {
         let spec = EpisodeSpec { seed, ..spec };
-        let mut e = Episode::new(spec).map_err(|e| e.to_string())?;
+        let mut e = SimEpisode::new(spec).map_err(|e| e.to_string())?;
         let a = policy::oracle(&e.world.borrow().truth(), Primitive::Pull, true);
         let steps0 = e.steps;
         let t = Instant::now();

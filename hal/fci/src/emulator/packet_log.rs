@@ -4,11 +4,11 @@
 use std::io::Write;
 use std::path::Path;
 
-pub struct Capture {
+pub struct PacketLog {
     out: std::io::BufWriter<std::fs::File>,
 }
 
-impl Capture {
+impl PacketLog {
     pub fn create(path: &Path) -> std::io::Result<Self> {
         Ok(Self { out: std::io::BufWriter::new(std::fs::File::create(path)?) })
     }
