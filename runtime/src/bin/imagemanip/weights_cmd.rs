@@ -61,7 +61,7 @@ pub fn run(c: WeightsCommand) -> Result<(), crate::BoxError> {
             };
             let t = init::random(&cfg, seed);
             let provenance = format!("imagemanip weights init --seed {seed} (He-style init, random BN statistics)");
-            file::write(&out, &cfg, false, &provenance, &t, f16).map_err(|e| e.to_string())?;
+            file::write(&out, &cfg, false, &provenance, &t, f16)?;
             println!(
                 "wrote {} ({} parameters, {})",
                 out.display(),
@@ -78,7 +78,7 @@ pub fn run(c: WeightsCommand) -> Result<(), crate::BoxError> {
                 p.iter().map(|p| format!("{}: {p}", checkpoint.display())).collect::<Vec<_>>().join("\nerror: ")
             })?;
             let prov = format!("converted from {} by imagemanip weights convert; {provenance}", checkpoint.display());
-            file::write(&out, &w.config, trained, &prov, &w.tensors, f16).map_err(|e| e.to_string())?;
+            file::write(&out, &w.config, trained, &prov, &w.tensors, f16)?;
             println!("wrote {} ({} tensors, trained: {trained})", out.display(), w.tensors.len());
             Ok(())
         }

@@ -215,15 +215,12 @@ struct BenchArgs {
     check: bool,
 }
 
-/// The box of `--walls`: six finite numbers, each min below its max.
+/// `--task`: the primitive's own clap names, refused in the episode's words.
 fn parse_task(s: &str) -> Result<Primitive, String> {
-    match s {
-        "push" => Ok(Primitive::Push),
-        "pull" => Ok(Primitive::Pull),
-        _ => Err(format!("unknown task '{s}' (push or pull)")),
-    }
+    clap::ValueEnum::from_str(s, false).map_err(|_| format!("unknown task '{s}' (push or pull)"))
 }
 
+/// The box of `--walls`: six finite numbers, each min below its max.
 fn walls(s: &str) -> Result<([f64; 3], [f64; 3]), String> {
     let v: Vec<f64> =
         s.split(',').map(|x| x.trim().parse::<f64>().map_err(|e| format!("'{x}': {e}"))).collect::<Result<_, _>>()?;
@@ -270,14 +267,14 @@ fn episode(a: EpisodeArgs) -> Result<ExitCode, BoxError> {
     let out = out.unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-{seed}", category.name(), task.name())));
     let spec = EpisodeSpec { task, category, seed, long, image };
     let mut rec = match &rerun {
-        Some(path) => Some(Recording::create(path, "imagemanip-sim episode").map_err(|e| e.to_string())?),
+        Some(path) => Some(Recording::create(path, "imagemanip-sim episode")?),
         None => None,
     };
     let r = run::episode(spec, policy, opts, model.as_mut(), Some(&out), rec.as_mut())?;
     if let Some(rec) = rec {
-        rec.finish().map_err(|e| e.to_string())?;
+        rec.finish()?;
     }
-    let mut v = serde_json::to_value(&r).map_err(|e| e.to_string())?;
+    let mut v = serde_json::to_value(&r)?;
     v["out"] = serde_json::json!(out.display().to_string());
     if let Some(path) = &rerun {
         v["rerun"] = serde_json::json!(path.display().to_string());
@@ -329,7 +326,7 @@ fn eval(a: EvalArgs) -> Result<ExitCode, BoxError> {
     };
     let t = eval::run(&cfg)?;
     if json {
-        println!("{}", serde_json::to_string(&t).map_err(|e| e.to_string())?);
+        println!("{}", serde_json::to_string(&t)?);
     } else {
         print!("{}", eval::format(&t));
     }
@@ -410,33 +407,33 @@ fn percentile(v: &mut [f64], p: f64) -> f64 {
 fn bench(a: BenchArgs) -> Result<ExitCode, BoxError> {
     let BenchArgs { frames, episodes, image, check } = a;
     let spec = EpisodeSpec { task: Primitive::Pull, category: Category::Door, seed: 0, long: true, image };
-    let mut e = SimEpisode::new(spec).map_err(|e| e.to_string())?;
+    let mut e = SimEpisode::new(spec)?;
     for _ in 0..10 {
-        e.capture().map_err(|e| e.to_string())?;
+        e.capture()?;
     }
-    let mut c = e.capture().map_err(|e| e.to_string())?;
+    let mut c = e.capture()?;
     let mut render = Vec::with_capacity(frames);
     let mut world = e.world.borrow_mut();
     for _ in 0..frames {
         let t = Instant::now();
-        world.render_into(&mut c).map_err(|e| e.to_string())?;
+        world.render_into(&mut c)?;
         render.push(t.elapsed().as_secs_f64() * 1e3);
     }
     let mut labelled = Vec::with_capacity(frames / 4);
     for _ in 0..frames / 4 {
         let t = Instant::now();
-        world.capture_into(&mut c).map_err(|e| e.to_string())?;
+        world.capture_into(&mut c)?;
         labelled.push(t.elapsed().as_secs_f64() * 1e3);
     }
     drop(world);
     let (mut sim_s, mut wall_s, mut ok) = (0.0, 0.0, 0);
     for seed in 0..episodes {
         let spec = EpisodeSpec { seed, ..spec };
-        let mut e = SimEpisode::new(spec).map_err(|e| e.to_string())?;
+        let mut e = SimEpisode::new(spec)?;
         let a = policy::oracle(&e.world.borrow().truth(), Primitive::Pull, true);
         let steps0 = e.steps;
         let t = Instant::now();
-        let (_, r) = e.execute(&a).map_err(|e| e.to_string())?;
+        let (_, r) = e.execute(&a)?;
         wall_s += t.elapsed().as_secs_f64();
         sim_s += (r.steps - steps0) as f64 * 1e-3;
         ok += r.success as u32;
