@@ -3,6 +3,7 @@
 #![allow(non_snake_case)] // libfranka's field names (tau_J, O_T_EE)
 
 use crate::state::{Errors, RobotState};
+use crate::BackendError;
 use std::time::Duration;
 
 /// What a torque-control callback returns each tick: joint torques *without*
@@ -29,14 +30,14 @@ pub enum ArmError {
     /// The robot stopped the motion (a reflex or a limit), with the errors it reported.
     #[error("control aborted by the robot: {errors} ({what})")]
     Reflex { errors: Errors, what: String },
-    /// Our own controller refused to continue (a limit check, a stale state, ...).
-    #[error("controller stopped the motion: {0}")]
-    Controller(String),
+    /// Our own controller refused to send a torque that is not a number.
+    #[error("controller stopped the motion: torque command for joint {joint} is {value}")]
+    NonFiniteTorque { joint: usize, value: f64 },
     /// The process supervising the motion ended it, for `0`.
     #[error("motion ended: {0}")]
     Aborted(Abort),
     #[error("arm backend: {0}")]
-    Backend(String),
+    Backend(#[source] BackendError),
     #[error("the arm is in reflex mode; call automatic_error_recovery first")]
     NeedsRecovery,
 }
@@ -109,9 +110,11 @@ pub trait Arm {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum GripperError {
     #[error("gripper: {0}")]
-    Backend(String),
+    Backend(#[source] BackendError),
     #[error("gripper width {0} m outside 0..={1} m")]
     Width(f64, f64),
+    #[error("grasp force {0} N outside 0..={1}")]
+    Force(f64, f64),
 }
 
 /// The Franka Hand.
@@ -128,7 +131,7 @@ pub fn check_grasp(width: f64, force: f64) -> Result<(), GripperError> {
     use crate::model::params::GRIPPER_MAX_FORCE;
     check_width(width)?;
     if !(0.0..=GRIPPER_MAX_FORCE).contains(&force) {
-        return Err(GripperError::Backend(format!("grasp force {force} N outside 0..={GRIPPER_MAX_FORCE}")));
+        return Err(GripperError::Force(force, GRIPPER_MAX_FORCE));
     }
     Ok(())
 }

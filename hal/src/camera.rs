@@ -46,7 +46,7 @@ pub struct FrameInfo {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CameraError {
     #[error("camera: {0}")]
-    Backend(String),
+    Backend(#[source] crate::BackendError),
     #[error("frame buffer of {have} bytes, the frame needs {need}")]
     Buffer { have: usize, need: usize },
 }

@@ -14,6 +14,7 @@
 pub mod arm;
 pub mod camera;
 pub mod control;
+pub mod error;
 pub mod executor;
 pub mod firmware;
 pub mod ik;
@@ -25,6 +26,7 @@ pub mod state;
 
 pub use arm::{Abort, Arm, ArmError, CollisionThresholds, Gripper, Torques};
 pub use camera::Camera;
+pub use error::BackendError;
 pub use model::kinematics::RobotFrame;
 pub use model::{Panda, Vector7};
 pub use state::{Errors, RobotMode, RobotState};

@@ -1,5 +1,6 @@
 //! What can go wrong between this client and a robot, by kind.
 
+use crate::protocol::robot::{MoveStatus, RobotMode};
 use crate::protocol::WireError;
 
 #[derive(Debug, thiserror::Error)]
@@ -21,6 +22,20 @@ pub enum FciError {
     Realtime(String),
     #[error("{0}")]
     Usage(String),
+    /// The robot ended a Move other than by a reflex (those are the HAL's `Reflex`).
+    #[error("{}", move_ended(*status, *mode))]
+    MoveEnded { status: MoveStatus, mode: RobotMode },
+    #[error("gripper Move to {width} m: unsuccessful")]
+    GripperMoveFailed { width: f64 },
+}
+
+/// libfranka's words for how a Move ended.
+fn move_ended(status: MoveStatus, mode: RobotMode) -> String {
+    match status {
+        MoveStatus::Success => "the robot ended the motion unasked (Move: Success)".into(),
+        MoveStatus::EmergencyAborted => "Move command aborted: User Stop pressed!".into(),
+        s => format!("Move: {s:?} (robot mode {mode:?})"),
+    }
 }
 
 impl FciError {

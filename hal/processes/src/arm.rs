@@ -268,7 +268,7 @@ struct Supervised<'a, B: Backend> {
 
 impl<B: Backend> Arm for Supervised<'_, B> {
     fn read_once(&mut self) -> Result<RobotState, ArmError> {
-        self.arm.refresh().map_err(|e| ArmError::Backend(e.to_string()))?;
+        self.arm.refresh().map_err(|e| ArmError::Backend(imagemanip_hal::BackendError::new(e)))?;
         Ok(self.arm.state())
     }
     fn control_torques(&mut self, callback: &mut dyn FnMut(&RobotState, Duration) -> Torques) -> Result<(), ArmError> {

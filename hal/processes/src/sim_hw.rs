@@ -8,6 +8,7 @@ use imagemanip_hal::arm::{CollisionThresholds, Gripper, GripperError};
 use imagemanip_hal::firmware::{Firmware, Plant, SimulatedArm};
 use imagemanip_hal::model::params::{GRIPPER_MAX_WIDTH, N};
 use imagemanip_hal::state::{Errors, RobotState};
+use imagemanip_hal::BackendError;
 use imagemanip_link::convert::from_msg;
 use imagemanip_link::messages::{GripperAction, GripperCommand, GripperStatus, RobotStateMsg, TorqueCommand};
 use imagemanip_link::services::{Receiver, Sender, SIM_COMMAND, SIM_GRIPPER, SIM_GRIPPER_STATUS, SIM_STATE};
@@ -177,7 +178,7 @@ impl LinkGripper {
         let id = self.id;
         self.command
             .send(GripperCommand::new(action, id, width, force))
-            .map_err(|e| GripperError::Backend(e.to_string()))?;
+            .map_err(|e| GripperError::Backend(BackendError::new(e)))?;
         let t = Instant::now();
         while t.elapsed() < Duration::from_secs(5) {
             match self.status.wait(Duration::from_millis(20), Duration::from_secs(5)) {
@@ -186,10 +187,10 @@ impl LinkGripper {
                     return Ok(s);
                 }
                 Ok(_) => {}
-                Err(e) => return Err(GripperError::Backend(e.to_string())),
+                Err(e) => return Err(GripperError::Backend(BackendError::new(e))),
             }
         }
-        Err(GripperError::Backend("the simulated hand did not answer within 5 s".into()))
+        Err(GripperError::Backend(BackendError::msg("the simulated hand did not answer within 5 s")))
     }
 }
 

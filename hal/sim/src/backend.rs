@@ -81,7 +81,7 @@ impl SimCamera {
 impl Camera for SimCamera {
     fn capture(&mut self, rgb: &mut [u8]) -> Result<FrameInfo, CameraError> {
         let mut w = self.world.borrow_mut();
-        let c = w.capture().map_err(|e| CameraError::Backend(e.to_string()))?;
+        let c = w.capture().map_err(|e| CameraError::Backend(imagemanip_hal::BackendError::new(e)))?;
         if rgb.len() < c.rgb.len() {
             return Err(CameraError::Buffer { have: rgb.len(), need: c.rgb.len() });
         }

@@ -16,6 +16,7 @@ use crate::protocol::Field;
 use crate::realtime::{self, RealtimeConfig};
 use imagemanip_hal::arm::{Arm, ArmError, CollisionThresholds, Torques};
 use imagemanip_hal::state::{RobotMode as HalMode, RobotState as HalState};
+use imagemanip_hal::BackendError;
 use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
 use std::time::{Duration, Instant};
 
@@ -301,9 +302,7 @@ impl FciArm {
                 errors: errors::to_hal(&self.state.reflex_reason),
                 what: format!("Move command aborted: motion aborted by reflex! {}", Names(&self.state.reflex_reason)),
             },
-            Ok(MoveStatus::Success) => ArmError::Backend("the robot ended the motion unasked (Move: Success)".into()),
-            Ok(MoveStatus::EmergencyAborted) => ArmError::Backend("Move command aborted: User Stop pressed!".into()),
-            Ok(s) => ArmError::Backend(format!("Move: {s:?} (robot mode {:?})", self.state.robot_mode)),
+            Ok(status) => FciError::MoveEnded { status, mode: self.state.robot_mode }.into(),
             Err(e) => FciError::from(e).into(),
         }
     }
@@ -315,7 +314,7 @@ impl FciArm {
         let mut out = tau;
         for i in 0..7 {
             if !tau[i].is_finite() {
-                return Err(ArmError::Controller(format!("torque command for joint {} is {}", i + 1, tau[i])));
+                return Err(ArmError::NonFiniteTorque { joint: i + 1, value: tau[i] });
             }
             if self.cutoff_hz < MAX_CUTOFF_HZ {
                 let gain = DT / (DT + 1.0 / (2.0 * std::f64::consts::PI * self.cutoff_hz));
@@ -431,7 +430,7 @@ impl FciArm {
 
 impl From<FciError> for ArmError {
     fn from(e: FciError) -> Self {
-        ArmError::Backend(e.to_string())
+        ArmError::Backend(BackendError::new(e))
     }
 }
 

@@ -5,6 +5,7 @@ use crate::error::FciError;
 use crate::net::{Datagrams, FramedTcp};
 use crate::protocol::gripper::*;
 use imagemanip_hal::arm::{check_grasp, check_width, Gripper, GripperError};
+use imagemanip_hal::BackendError;
 use std::net::{TcpStream, ToSocketAddrs};
 use std::time::{Duration, Instant};
 
@@ -127,7 +128,7 @@ fn command_name(c: Command) -> &'static str {
 }
 
 fn backend(e: FciError) -> GripperError {
-    GripperError::Backend(e.to_string())
+    GripperError::Backend(BackendError::new(e))
 }
 
 impl Gripper for FciGripper {
@@ -135,7 +136,7 @@ impl Gripper for FciGripper {
         check_width(width)?;
         match self.command(Request::Move(MoveRequest { width, speed })).map_err(backend)? {
             true => Ok(()),
-            false => Err(GripperError::Backend(format!("gripper Move to {width} m: unsuccessful"))),
+            false => Err(backend(FciError::GripperMoveFailed { width })),
         }
     }
 

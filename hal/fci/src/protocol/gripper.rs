@@ -1,7 +1,7 @@
 //! The Franka Hand's server, protocol version 3: `research_interface/gripper/types.h`
 //! (TCP and UDP on port 1338).
 
-use super::wire::{wire_enum, wire_struct, Field, WireError};
+use super::wire::{exact_size, wire_enum, wire_struct, Field, WireError};
 
 pub const VERSION: u16 = 3;
 pub const COMMAND_PORT: u16 = 1338;
@@ -76,9 +76,7 @@ impl Request {
     pub fn decode(msg: &[u8]) -> Result<(Header, Request), WireError> {
         let h = decode_header(msg, "gripper request")?;
         let need = Self::size_of(h.command);
-        if msg.len() != need || h.size as usize != need {
-            return Err(WireError::WrongSize { what: "gripper request", expected: need, have: h.size as usize });
-        }
+        exact_size("gripper request", msg.len(), h.size, need)?;
         let p = &msg[HEADER_SIZE..];
         let r = match h.command {
             Command::Connect => Request::Connect(ConnectRequest::get(p, "")?),
@@ -132,9 +130,7 @@ impl Response {
     pub fn decode(msg: &[u8]) -> Result<Response, WireError> {
         let h = decode_header(msg, "gripper response")?;
         let need = Self::size_of(h.command);
-        if msg.len() != need || h.size as usize != need {
-            return Err(WireError::WrongSize { what: "gripper response", expected: need, have: h.size as usize });
-        }
+        exact_size("gripper response", msg.len(), h.size, need)?;
         let status = u16::get(&msg[HEADER_SIZE..], "")?;
         let version = if h.command == Command::Connect { Some(u16::get(&msg[HEADER_SIZE + 2..], "")?) } else { None };
         Ok(Response { command: h.command, command_id: h.command_id, status, version })

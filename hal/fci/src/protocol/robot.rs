@@ -3,7 +3,7 @@
 
 #![allow(non_snake_case)] // the C field names (O_T_EE, tau_J_d, K_theta)
 
-use super::wire::{wire_enum, wire_struct, Field, WireError};
+use super::wire::{exact_size, wire_enum, wire_struct, Field, WireError};
 
 /// The robot protocol this build speaks (libfranka 0.9.x, Panda system >= 4.2.1).
 /// FR3 is 6 and later: v6 renumbers the commands, v7 grows the command datagram.
@@ -238,9 +238,7 @@ impl Request {
     pub fn decode(msg: &[u8]) -> Result<(Header, Request), WireError> {
         let header = decode_header(msg, "request")?;
         let need = Self::size_of(header.command);
-        if msg.len() != need || header.size as usize != need {
-            return Err(WireError::WrongSize { what: "request", expected: need, have: header.size as usize });
-        }
+        exact_size("request", msg.len(), header.size, need)?;
         let p = &msg[HEADER_SIZE..];
         let r = match header.command {
             Command::Connect => Request::Connect(ConnectRequest::get(p, "Connect")?),

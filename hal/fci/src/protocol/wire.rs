@@ -228,6 +228,14 @@ pub fn decode_exact<T: Field>(bytes: &[u8], what: &'static str) -> Result<T, Wir
     T::get(bytes, what)
 }
 
+/// A whole message: `len` bytes read and `size` in its header, both exactly `need`.
+pub fn exact_size(what: &'static str, len: usize, size: u32, need: usize) -> Result<(), WireError> {
+    if len != need || size as usize != need {
+        return Err(WireError::WrongSize { what, expected: need, have: size as usize });
+    }
+    Ok(())
+}
+
 /// Encode into the front of `out` (at least `T::SIZE` bytes); returns the size.
 pub fn encode<T: Field>(v: &T, out: &mut [u8]) -> usize {
     v.put(&mut out[..T::SIZE]);
