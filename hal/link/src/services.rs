@@ -20,7 +20,7 @@ pub enum LinkError {
     #[error("link {service}: {what}")]
     Iceoryx { service: String, what: String },
     #[error("link {service}: malformed message dropped: {why}")]
-    Malformed { service: String, why: Malformed },
+    Malformed { service: &'static str, why: Malformed },
 }
 
 fn err(service: &str, e: impl Debug) -> LinkError {
@@ -371,7 +371,7 @@ impl FrameReceiver {
         let h = *s.user_header();
         let px = s.payload();
         if let Err(why) = h.check(px.len()) {
-            return Err(LinkError::Malformed { service: self.name.into(), why });
+            return Err(LinkError::Malformed { service: self.name, why });
         }
         Ok(Wait::Message(use_frame(&h, px)))
     }
