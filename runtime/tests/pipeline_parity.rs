@@ -152,7 +152,8 @@ fn case(dir: &Path, wpath: &Path) -> usize {
         close("D1", &f64s(prior.plan.depth()), 1e-4);
         close("A1", &f64s(prior.plan.affordance()), 1e-4);
         compared += p1_matches(&o, g.p1, isa) as usize;
-        close("X1", g.x1.as_slice(), 1e-5);
+        // X1 is D1 at p1 along p1's ray: it carries D1's relative error, so D1's bound.
+        close("X1", g.x1.as_slice(), 1e-4);
         close("n1", g.n1.as_slice(), 1e-4);
         let poses: Vec<f64> = prior.candidates.iter().flat_map(row_major_pose).collect();
         close("candidate_poses", &poses, 1e-4);
