@@ -11,8 +11,15 @@ pub(crate) unsafe fn fma_chains<S: Simd16>(iters: usize) -> f32 {
     let mut acc = [S::zero(); 16];
     let m = S::splat(0.999_999);
     let c = S::splat(1e-7);
+    // Every lane of every chain starts at its own value: with equal lanes the compiler
+    // proves the halves of a multi-register vector equal and computes one (the AVX2
+    // probe ran 6 ymm chains for the 12 it counted and reported 1.5x the peak).
+    let mut start = [0.0f32; 16];
     for i in 0..S::PROBE_CHAINS {
-        acc[i] = S::splat(i as f32);
+        for (l, v) in start.iter_mut().enumerate() {
+            *v = (i * 16 + l) as f32;
+        }
+        acc[i] = S::load(start.as_ptr());
     }
     for _ in 0..iters {
         for a in acc.iter_mut().take(S::PROBE_CHAINS) {
@@ -23,7 +30,8 @@ pub(crate) unsafe fn fma_chains<S: Simd16>(iters: usize) -> f32 {
     for a in acc.iter().take(S::PROBE_CHAINS) {
         s = S::add(s, *a);
     }
-    S::to_array(s)[0]
+    // All lanes feed the result, or the unused ones are not computed.
+    S::to_array(s).iter().sum()
 }
 
 impl crate::Kernels {
