@@ -161,12 +161,18 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
     skip: usize,
     pass: &Pass,
 ) {
+    // Pixels below `skip` are guarded inside loops over the whole tile, never by a
+    // loop that starts at `skip`: a loop with a run-time start indexes the accumulators
+    // at run time and keeps them in memory (the overlapping last tile ran at a third of
+    // the speed of the others).
     let mut acc = [[S::zero(); NB]; NW];
     if !pass.first {
         for nb in 0..NB {
             let out = a.out.add((g * NB + nb) * a.out_bs + oh * a.out_rs + ow0 * 16);
-            for j in skip..NW {
-                acc[j][nb] = S::load(out.add(j * 16));
+            for j in 0..NW {
+                if j >= skip {
+                    acc[j][nb] = S::load(out.add(j * 16));
+                }
             }
         }
     }
@@ -184,8 +190,10 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
     } else {
         for nb in 0..NB {
             let out = a.out.add((g * NB + nb) * a.out_bs + oh * a.out_rs + ow0 * 16);
-            for j in skip..NW {
-                S::store(out.add(j * 16), acc[j][nb]);
+            for j in 0..NW {
+                if j >= skip {
+                    S::store(out.add(j * 16), acc[j][nb]);
+                }
             }
         }
     }
@@ -249,8 +257,12 @@ unsafe fn up_source<S: Simd16, const NW: usize, const NB: usize>(
             if S::UP_SHARED_BROADCAST {
                 up_both::<S, NW, NB>(acc, row, wp, icn);
             } else {
-                up_parity::<S, NW, NB, 0>(acc, row, wp, icn);
-                up_parity::<S, NW, NB, 1>(acc, row, wp, icn);
+                // Both parities per input channel: one loop step of 2 * NW * NB FMAs
+                // (a step per parity left the AVX2 path bound by loop overhead).
+                for ic in 0..icn {
+                    up_parity::<S, NW, NB, 0>(acc, row, wp, ic);
+                    up_parity::<S, NW, NB, 1>(acc, row, wp, ic);
+                }
             }
             wp = wp.add(16 * 4 * NB * 16);
         }
@@ -292,30 +304,28 @@ unsafe fn up_both<S: Simd16, const NW: usize, const NB: usize>(
     }
 }
 
-/// One parity: output pixels 2k + PAR read small columns k + PAR and k + PAR + 1
-/// (relative to `row`, which points at column k0 - 1).
+/// One parity, one input channel: output pixels 2k + PAR read small columns k + PAR
+/// and k + PAR + 1 (relative to `row`, which points at column k0 - 1).
 #[inline(always)]
 unsafe fn up_parity<S: Simd16, const NW: usize, const NB: usize, const PAR: usize>(
     acc: &mut [[S::V; NB]; NW],
     row: *const f32,
     wp: *const f32,
-    icn: usize,
+    ic: usize,
 ) {
-    for ic in 0..icn {
-        let mut w0 = [S::zero(); NB];
-        let mut w1 = [S::zero(); NB];
-        let wq = wp.add((ic * 4 + PAR * 2) * NB * 16);
+    let mut w0 = [S::zero(); NB];
+    let mut w1 = [S::zero(); NB];
+    let wq = wp.add((ic * 4 + PAR * 2) * NB * 16);
+    for nb in 0..NB {
+        w0[nb] = S::load(wq.add(nb * 16));
+        w1[nb] = S::load(wq.add((NB + nb) * 16));
+    }
+    for k in 0..NW / 2 {
+        let x0 = S::bcast(row.add((k + PAR) * 16 + ic));
+        let x1 = S::bcast(row.add((k + PAR + 1) * 16 + ic));
         for nb in 0..NB {
-            w0[nb] = S::load(wq.add(nb * 16));
-            w1[nb] = S::load(wq.add((NB + nb) * 16));
-        }
-        for k in 0..NW / 2 {
-            let x0 = S::bcast(row.add((k + PAR) * 16 + ic));
-            let x1 = S::bcast(row.add((k + PAR + 1) * 16 + ic));
-            for nb in 0..NB {
-                acc[2 * k + PAR][nb] = S::fma(x0, w0[nb], acc[2 * k + PAR][nb]);
-                acc[2 * k + PAR][nb] = S::fma(x1, w1[nb], acc[2 * k + PAR][nb]);
-            }
+            acc[2 * k + PAR][nb] = S::fma(x0, w0[nb], acc[2 * k + PAR][nb]);
+            acc[2 * k + PAR][nb] = S::fma(x1, w1[nb], acc[2 * k + PAR][nb]);
         }
     }
 }
