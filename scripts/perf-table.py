@@ -4,13 +4,17 @@ docs/PERFORMANCE.md. Standard library only."""
 import json
 import sys
 
-rows, checks = [], []
+rows, checks, cpus = [], [], []
 for line in sys.stdin:
     line = line.strip()
     if not line.startswith("{"):
         continue
     o = json.loads(line)
-    (checks if "check" in o else rows).append(o)
+    (cpus if "cpu" in o else checks if "check" in o else rows).append(o)
+
+kib = lambda b: "unknown" if b is None else f"{b // 1024} KiB"
+for c in cpus:
+    print(f"**CPU:** {c['cpu']}; L1d {kib(c['l1d_bytes'])}, L2 {kib(c['l2_bytes'])} per core, L3 {kib(c['l3_bytes'])}.")
 
 isas = list(dict.fromkeys(r["isa"] for r in rows))
 threads = sorted({r["threads"] for r in rows})

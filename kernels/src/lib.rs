@@ -16,6 +16,7 @@
 
 pub mod act;
 pub mod conv;
+pub mod cpu;
 pub mod head;
 pub mod isa;
 pub mod linear;
@@ -28,6 +29,7 @@ pub mod tensor;
 pub mod threads;
 
 pub use conv::{ConvSpec, PackedConv, SourceSpec};
+pub use cpu::CpuInfo;
 pub use head::{HeadAct, HeadWeights, PackedPixelMlp};
 pub use isa::{Isa, ISA_ENV};
 pub use linear::{LinearAct, PackedLinear};

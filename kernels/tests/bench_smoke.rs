@@ -12,8 +12,14 @@ fn kernel_bench_prints_one_json_object_per_shape() {
         .expect("run kernel-bench");
     assert!(out.status.success(), "kernel-bench failed: {}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8(out.stdout).unwrap();
-    let rows: Vec<serde_json::Value> =
+    let mut rows: Vec<serde_json::Value> =
         text.lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}"))).collect();
+    // First the CPU the table is measured on, as the OS describes it.
+    let cpu = rows.remove(0);
+    let want = imagemanip_kernels::CpuInfo::get();
+    assert_eq!(cpu["cpu"].as_str(), Some(want.model.as_str()), "{cpu}");
+    assert_eq!(cpu["l1d_bytes"].as_u64().map(|b| b as usize), want.l1d, "{cpu}");
+    assert_eq!(cpu["l2_bytes"].as_u64().map(|b| b as usize), want.l2, "{cpu}");
     let paths = imagemanip_kernels::Isa::available().len();
     // 21 conv shapes + the fused heads, per thread count, per ISA path.
     assert_eq!(rows.len(), 22 * 2 * paths, "{text}");

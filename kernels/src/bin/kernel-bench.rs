@@ -7,7 +7,7 @@
 
 use clap::Parser;
 use imagemanip_kernels::{
-    Act, ConvSpec, HeadAct, HeadWeights, Isa, Kernels, PackedConv, PackedPixelMlp, Shape, SourceSpec, Tensor,
+    Act, ConvSpec, CpuInfo, HeadAct, HeadWeights, Isa, Kernels, PackedConv, PackedPixelMlp, Shape, SourceSpec, Tensor,
     ThreadPool,
 };
 use std::time::Instant;
@@ -227,6 +227,7 @@ fn main() {
             }
         }
     };
+    print_cpu(a.json);
     let layers: Vec<Layer> =
         network(a.res).into_iter().filter(|l| a.filter.as_ref().is_none_or(|f| l.name.contains(f))).collect();
     let heads = a.filter.as_ref().is_none_or(|f| HEADS.contains(f.as_str()));
@@ -279,6 +280,16 @@ fn remeasure_misses(rows: &mut Vec<Row>, layers: &[Layer], a: &Args) -> std::col
         }
     }
     attempts
+}
+
+/// The CPU the table was measured on, first: efficiency follows the core and its caches.
+fn print_cpu(json: bool) {
+    let c = CpuInfo::get();
+    if json {
+        println!("{}", serde_json::json!({"cpu": c.model, "l1d_bytes": c.l1d, "l2_bytes": c.l2, "l3_bytes": c.l3}));
+    } else {
+        println!("cpu: {c}");
+    }
 }
 
 fn print_row(r: &Row, json: bool) {

@@ -110,6 +110,8 @@ pub struct PackedConv {
     src_w: Vec<(usize, usize)>,
     /// A tile width fixed by [`with_tile_width`](Self::with_tile_width) (tests, benchmarks).
     forced_nw: Option<usize>,
+    /// Bytes of weights a pass keeps resident in L1 (from this CPU's L1d, read at pack).
+    l1_weights: usize,
 }
 
 impl std::fmt::Debug for PackedConv {
@@ -198,6 +200,7 @@ impl PackedConv {
             bias: b,
             src_w,
             forced_nw: None,
+            l1_weights: l1_weight_budget(crate::CpuInfo::get().l1d_or_fallback()),
         })
     }
 
@@ -346,8 +349,14 @@ impl crate::Kernels {
         let (nw, f) = conv.pick(os.w).ok_or_else(|| {
             KernelError::Shape(format!("no {} tile fits an output {} pixels wide", self.isa().name(), os.w))
         })?;
-        let (rows_per_task, chunk_blocks) =
-            blocking(os.h, os.w.div_ceil(nw), conv.groups, pool.threads(), conv.weight_bytes_per_block());
+        let (rows_per_task, chunk_blocks) = blocking(
+            os.h,
+            os.w.div_ceil(nw),
+            conv.groups,
+            pool.threads(),
+            conv.weight_bytes_per_block(),
+            conv.l1_weights,
+        );
         let (act, slope) = spec.act.code();
         let args = ConvRowArgs {
             rows_per_task,
@@ -467,15 +476,27 @@ fn pack_group(spec: &ConvSpec, weights: &[f32], g: usize, lanes: usize, src_w: &
     }
 }
 
+/// The weights a pass may keep in L1: half of it, the rest for the input rows the
+/// tiles broadcast from, the partial sums and the stack.
+pub(crate) fn l1_weight_budget(l1d: usize) -> usize {
+    l1d / 2
+}
+
 /// Rows per task and channel blocks per pass. Small maps have few tiles per row, so
 /// a task that computed one row would stream its whole weight group from L2 for a
 /// couple of tiles (the 16x16 and 8x8 layers were bound by that): instead a task
 /// takes enough rows for about 24 tiles and walks the input one channel block at a
 /// time (16-32 KB of weights, resident in L1 for all its tiles), keeping partial sums
-/// in the output. A pass holds as many blocks as fit in about 24 KB of weights (one
-/// for a 3x3 conv, a dozen for a 1x1). Still at least 4 tasks per thread, for balance.
-fn blocking(oh: usize, tiles_per_row: usize, groups: usize, threads: usize, block_bytes: usize) -> (usize, usize) {
-    const L1_WEIGHTS: usize = 24 * 1024;
+/// in the output. A pass holds as many blocks as fit in `l1_weights` (one for a 3x3
+/// conv, a dozen for a 1x1). Still at least 4 tasks per thread, for balance.
+fn blocking(
+    oh: usize,
+    tiles_per_row: usize,
+    groups: usize,
+    threads: usize,
+    block_bytes: usize,
+    l1_weights: usize,
+) -> (usize, usize) {
     // With 8 or more tiles per row the weights are already reused enough.
     let mut rows = if tiles_per_row >= 8 { 1 } else { 24usize.div_ceil(tiles_per_row).clamp(1, oh) };
     while rows > 1 && groups * oh.div_ceil(rows) < 4 * threads {
@@ -484,6 +505,6 @@ fn blocking(oh: usize, tiles_per_row: usize, groups: usize, threads: usize, bloc
     if rows == 1 {
         (1, usize::MAX)
     } else {
-        (rows, (L1_WEIGHTS / block_bytes.max(1)).max(1))
+        (rows, (l1_weights / block_bytes.max(1)).max(1))
     }
 }
