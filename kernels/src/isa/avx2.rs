@@ -110,5 +110,7 @@ crate::isa::entry_points!(
     conv_up: [(1, 4), (1, 2)],
     // 2x3 tiles need 17 ymm registers and spill; 1x6 measured best.
     prefer: [1, 2],
-    overhead: 7
+    // Fitted on a Zen 3 core (kernel-bench --nw 4 against --nw 6): 1x4 tiles win on
+    // rows of 8 to 32 pixels, 1x6 from 256.
+    overhead: 2
 );
