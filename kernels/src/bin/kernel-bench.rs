@@ -42,8 +42,9 @@ struct Args {
     /// Force pixels per tile (experiments; must be on the ISA's menu).
     #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=64))]
     nw: Option<usize>,
-    /// Exit 1 unless every 3x3 conv reaches 70% of peak on 1 thread (best path) and 2
-    /// threads give 1.8x on shapes at H/4 and larger.
+    /// Exit 1 unless every 3x3 conv reaches 70% of peak on 1 thread (best path) and 75%
+    /// on the AVX2 path (where measured), and 2 threads give 1.8x on the best path's
+    /// shapes at H/4 and larger.
     #[arg(long)]
     check: bool,
 }
@@ -259,28 +260,34 @@ fn main() {
 }
 
 /// A shared machine can disturb every round of one shape: re-measure a shape that
-/// misses a bar, up to twice, before calling it a miss. Returns the attempts per shape.
-fn remeasure_misses(rows: &mut Vec<Row>, layers: &[Layer], a: &Args) -> std::collections::HashMap<String, usize> {
-    let mut attempts = std::collections::HashMap::<String, usize>::new();
-    let k = Kernels::new(Isa::best());
+/// misses a bar, up to twice, before calling it a miss. Returns the attempts per
+/// (path, shape).
+fn remeasure_misses(rows: &mut Vec<Row>, layers: &[Layer], a: &Args) -> Attempts {
+    let mut attempts = Attempts::new();
     let pools: Vec<ThreadPool> = a.threads.iter().map(|&t| ThreadPool::new(t)).collect();
     for _ in 0..2 {
-        let failing: Vec<String> = judge(rows).into_iter().filter(|c| !c.pass).map(|c| c.layer).collect();
+        let mut failing: Vec<(&'static str, String)> =
+            judge(rows).into_iter().filter(|c| !c.pass).map(|c| (c.isa, c.layer)).collect();
+        failing.dedup();
         if failing.is_empty() {
             break;
         }
-        for name in failing {
-            *attempts.entry(name.clone()).or_insert(1) += 1;
+        for (isa, name) in failing {
+            let Ok(isa) = Isa::by_name(isa) else { continue };
+            let k = Kernels::new(isa);
+            *attempts.entry((isa.name(), name.clone())).or_insert(1) += 1;
             let fresh = match layers.iter().find(|l| l.name == name) {
                 Some(l) => bench_conv(&k, &pools, l, a),
                 None => bench_heads(&k, &pools, a.res, a.seconds, a.rounds),
             };
-            rows.retain(|r| !(r.name == name && r.isa == k.isa().name()));
+            rows.retain(|r| !(r.name == name && r.isa == isa.name()));
             rows.extend(fresh);
         }
     }
     attempts
 }
+
+type Attempts = std::collections::HashMap<(&'static str, String), usize>;
 
 /// The CPU the table was measured on, first: efficiency follows the core and its caches.
 fn print_cpu(json: bool) {
@@ -320,10 +327,10 @@ fn print_row(r: &Row, json: bool) {
 }
 
 /// The bars, with the attempts each shape took; true if all pass.
-fn print_checks(rows: &[Row], attempts: &std::collections::HashMap<String, usize>, json: bool) -> bool {
+fn print_checks(rows: &[Row], attempts: &Attempts, json: bool) -> bool {
     let checks = judge(rows);
     for c in &checks {
-        let n = attempts.get(&c.layer).copied().unwrap_or(1);
+        let n = attempts.get(&(c.isa, c.layer.clone())).copied().unwrap_or(1);
         if json {
             println!("{}", serde_json::json!({"check": c.bar, "what": c.what, "pass": c.pass, "attempts": n}));
         } else {
@@ -469,23 +476,30 @@ fn round3(x: f64) -> f64 {
 
 struct Check {
     bar: &'static str,
+    isa: &'static str,
     layer: String,
     what: String,
     pass: bool,
 }
 
-/// The efficiency bars on the best ISA path.
+/// The efficiency bars: every 3x3 conv at 70% of peak on 1 thread on the best path, and
+/// at 75% on the AVX2 path where it runs (most robot computers have AVX2 and no
+/// AVX-512); 2 threads at 1.8x on the best path's shapes at H/4 and larger.
 fn judge(rows: &[Row]) -> Vec<Check> {
     let best = Isa::best().name();
     let mut out = Vec::new();
-    for r in rows.iter().filter(|r| r.isa == best && r.threads == 1 && r.is3x3) {
-        let f = r.best_fraction;
-        out.push(Check {
-            bar: "70% of peak, 1 thread",
-            layer: r.name.clone(),
-            what: format!("{} {:.0}%", r.name, 100.0 * f),
-            pass: f >= 0.70,
-        });
+    let efficiency = [("70% of peak, 1 thread", best, 0.70), ("AVX2 75% of its peak, 1 thread", "avx2", 0.75)];
+    for (bar, isa, min) in efficiency {
+        for r in rows.iter().filter(|r| r.isa == isa && r.threads == 1 && r.is3x3) {
+            let f = r.best_fraction;
+            out.push(Check {
+                bar,
+                isa: r.isa,
+                layer: r.name.clone(),
+                what: format!("{} {} {:.0}%", r.isa, r.name, 100.0 * f),
+                pass: f >= min,
+            });
+        }
     }
     for r1 in rows.iter().filter(|r| r.isa == best && r.threads == 1 && r.level <= 4) {
         if let Some(r2) = rows.iter().find(|r| r.isa == best && r.threads == 2 && r.name == r1.name) {
@@ -503,7 +517,7 @@ fn judge(rows: &[Row]) -> Vec<Check> {
                     format!("{} {s:.2}x, {adjusted:.2}x of a full second core (its probe gave {machine:.2}x)", r1.name),
                 )
             };
-            out.push(Check { bar: "2 threads >= 1.8x", layer: r1.name.clone(), what, pass });
+            out.push(Check { bar: "2 threads >= 1.8x", isa: r1.isa, layer: r1.name.clone(), what, pass });
         }
     }
     out

@@ -25,6 +25,8 @@ impl Simd16 for Portable {
     const NAME: &'static str = "portable";
     const REGS_PER_V: usize = 4;
     const UP_SHARED_BROADCAST: bool = false;
+    // On x86 (SSE2, no FMA) LLVM builds these chains with shuffles and spills, so the
+    // probe under-reads this path's peak (kernels at 120-200% of it); no bar uses it.
     const PROBE_CHAINS: usize = 4;
 
     #[inline(always)]
