@@ -140,18 +140,22 @@ pub(crate) unsafe fn pixel_mlp_row<S: Simd16>(a: &MlpArgs, y: usize) {
             let b1 = m.b1.as_slice().as_ptr().add(h * m.hidden);
             let w2 = m.w2.as_slice().as_ptr().add(h * m.hidden);
             let mut out = S::splat(m.b2[h]);
-            for k0 in (0..m.hidden).step_by(HB) {
+            // Hidden units per step: 8 vectors of accumulators, as registers allow (8
+            // zmm beside the 16 input vectors on AVX-512; on AVX2 the inputs live in L1
+            // and 4 ymm pairs leave room to load them, where 8 pairs spilled).
+            let hb = HB / S::REGS_PER_V.min(HB);
+            for k0 in (0..m.hidden).step_by(hb) {
                 let mut hid = [S::zero(); HB];
-                for (kk, hv) in hid.iter_mut().enumerate() {
-                    *hv = S::bcast(b1.add(k0 + kk));
+                for kk in 0..hb {
+                    hid[kk] = S::bcast(b1.add(k0 + kk));
                 }
                 for (c, xc) in x.iter().enumerate().take(f) {
-                    for (kk, hv) in hid.iter_mut().enumerate() {
-                        *hv = S::fma(S::bcast(w1.add((k0 + kk) * f + c)), *xc, *hv);
+                    for kk in 0..hb {
+                        hid[kk] = S::fma(S::bcast(w1.add((k0 + kk) * f + c)), *xc, hid[kk]);
                     }
                 }
-                for (kk, hv) in hid.iter().enumerate() {
-                    out = S::fma(S::bcast(w2.add(k0 + kk)), math::leaky::<S>(*hv, slope), out);
+                for kk in 0..hb {
+                    out = S::fma(S::bcast(w2.add(k0 + kk)), math::leaky::<S>(hid[kk], slope), out);
                 }
             }
             let v = act::apply::<S>(out, m.acts[h], slope);
