@@ -140,9 +140,9 @@ pub(crate) unsafe fn pixel_mlp_row<S: Simd16>(a: &MlpArgs, y: usize) {
             let b1 = m.b1.as_slice().as_ptr().add(h * m.hidden);
             let w2 = m.w2.as_slice().as_ptr().add(h * m.hidden);
             let mut out = S::splat(m.b2[h]);
-            // Hidden units per step: 8 vectors of accumulators, as registers allow (8
-            // zmm beside the 16 input vectors on AVX-512; on AVX2 the inputs live in L1
-            // and 4 ymm pairs leave room to load them, where 8 pairs spilled).
+            // Hidden units per step, as many as the registers hold beside an input
+            // vector: 8 zmm on AVX-512 (the 16 inputs stay in registers too), 4 ymm
+            // pairs on AVX2 (the inputs come from L1; 8 pairs spilled the accumulators).
             let hb = HB / S::REGS_PER_V.min(HB);
             for k0 in (0..m.hidden).step_by(hb) {
                 let mut hid = [S::zero(); HB];

@@ -14,7 +14,7 @@ pub(crate) unsafe fn fma_chains<S: Simd16>(iters: usize) -> f32 {
     // Every lane of every chain starts at its own value: with equal lanes the compiler
     // proves the halves of a multi-register vector equal and computes one (the AVX2
     // probe ran 6 ymm chains for the 12 it counted and reported 1.5x the peak).
-    const RAMP: [f32; 16] = [0., 1., 2., 3., 4., 5., 6., 7., 8., 9., 10., 11., 12., 13., 14., 15.];
+    static RAMP: [f32; 16] = [0., 1., 2., 3., 4., 5., 6., 7., 8., 9., 10., 11., 12., 13., 14., 15.];
     let ramp = S::load(RAMP.as_ptr());
     for i in 0..S::PROBE_CHAINS {
         acc[i] = S::add(ramp, S::splat(16.0 * i as f32));
