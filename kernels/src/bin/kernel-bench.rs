@@ -268,6 +268,8 @@ fn remeasure_misses(rows: &mut Vec<Row>, layers: &[Layer], a: &Args) -> Attempts
     for _ in 0..2 {
         let mut failing: Vec<(&'static str, String)> =
             judge(rows).into_iter().filter(|c| !c.pass).map(|c| (c.isa, c.layer)).collect();
+        // A shape can miss two bars (an AVX2-only CPU's best path is AVX2): measure it once.
+        failing.sort();
         failing.dedup();
         if failing.is_empty() {
             break;
