@@ -86,8 +86,12 @@ fn run(a: Args) -> Result<bool, BoxError> {
     }
     // What the runtime will load: the summary says whether it has learned anything.
     let config = imagemanip_link::config::DeployConfig::load(a.config.as_deref().map(std::path::Path::new))?;
-    let weights = config.resolve(&config.runtime.weights);
-    let trained = imagemanip_weights::load(&weights, false).map_err(|e| format!("{}: {e}", weights.display()))?.trained;
+    let paths: Vec<_> = config.runtime.weights.iter().map(|p| config.resolve(p)).collect();
+    let files = imagemanip_weights::PrimitiveWeights::load(&paths)?;
+    // The loop alternates pulls and pushes: refused now if a task has no file.
+    files.check_tasks(&[Primitive::Pull, Primitive::Push])?;
+    let (weights, trained) = (files.describe(), files.trained());
+    drop(files);
     let mut d = deploy(&a, &config)?;
     let t0 = Instant::now();
     let mut lines = Vec::new();
@@ -113,7 +117,7 @@ fn run(a: Args) -> Result<bool, BoxError> {
                     "seconds": t0.elapsed().as_secs_f64(),
                     "median_ms": stage_medians(&lines)?,
                     "arm_link": arm_link,
-                    "weights": weights.display().to_string(), "weights_trained": trained, "logs": a.logs.display().to_string()}
+                    "weights": weights, "weights_trained": trained, "logs": a.logs.display().to_string()}
     });
     if a.json {
         println!("{summary}");
@@ -121,11 +125,7 @@ fn run(a: Args) -> Result<bool, BoxError> {
         print!("{}", summary::episode_table(&lines));
         let untrained = if trained { "" } else { " (untrained)" };
         let seconds = t0.elapsed().as_secs_f64();
-        println!(
-            "{seconds:.0} s; arm link {arm_link}; weights {}{untrained}; logs in {}",
-            weights.display(),
-            a.logs.display()
-        );
+        println!("{seconds:.0} s; arm link {arm_link}; weights {weights}{untrained}; logs in {}", a.logs.display());
     }
     Ok(failed_to_run == 0)
 }

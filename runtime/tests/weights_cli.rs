@@ -20,6 +20,7 @@ fn init_then_inspect_the_default_config() {
     let (code, out, err) = run(&["weights", "inspect", fs]);
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("trained: false") && out.contains("version: imagemanip-v1"), "{out}");
+    assert!(out.contains("primitive: push and pull"), "{out}");
     // A summary to read; the tensors only when asked.
     assert!(out.lines().count() < 10 && !out.contains("encoder.layer4.1.conv2.weight"), "{out}");
     let (code, out, err) = run(&["weights", "inspect", "--tensors", fs]);
@@ -38,6 +39,32 @@ fn init_then_inspect_the_default_config() {
     );
     let (code, _, err) = run(&["weights", "inspect", dir.join("absent.safetensors").to_str().unwrap()]);
     assert_eq!(code, 2, "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A file per primitive (spec "Primitives"): `inspect` names it, and `run` refuses a
+/// task no given file serves, by name, before it touches the links.
+#[test]
+fn a_file_names_its_primitive_and_run_refuses_a_task_it_does_not_serve() {
+    let dir = std::env::temp_dir().join(format!("imagemanip-primitive-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = dir.join("pull.json");
+    std::fs::write(&config, r#"{"input_hw": [64, 64], "decoder_channels": [32, 16, 16, 8, 8], "primitive": "pull"}"#)
+        .unwrap();
+    let f = dir.join("pull.safetensors");
+    let fs = f.to_str().unwrap();
+    let (code, _, err) = run(&["weights", "init", "--seed", "1", "--config", config.to_str().unwrap(), "--out", fs]);
+    assert_eq!(code, 0, "{err}");
+    let (code, out, err) = run(&["weights", "inspect", fs]);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("primitive: pull") && out.contains(r#""primitive":"pull""#), "{out}");
+
+    let (code, _, err) = run(&["run", "--task", "push", "--weights", fs, "--prefix", "primitive-refusal"]);
+    assert_ne!(code, 0, "{err}");
+    assert!(err.contains("no weights file serves the push task") && err.contains("pull.safetensors (pull)"), "{err}");
+    let (code, _, err) = run(&["run", "--task", "pull", "--weights", fs, "--weights", fs]);
+    assert_ne!(code, 0, "{err}");
+    assert!(err.contains("both serve the pull task"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

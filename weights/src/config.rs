@@ -1,5 +1,6 @@
 //! The configuration stored in every weights file (spec "Configuration").
 
+pub use imagemanip_hal::executor::Primitive;
 use serde::{Deserialize, Serialize};
 
 /// The contract versions this runtime knows.
@@ -36,6 +37,10 @@ pub struct Config {
     pub fusion_min_votes: f64,
     pub view_grid: ViewGrid,
     pub leaky_slope: f32,
+    /// The primitive these networks were trained for; None: one set for both (spec
+    /// "Primitives").
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub primitive: Option<Primitive>,
 }
 
 impl Default for Config {
@@ -54,6 +59,7 @@ impl Default for Config {
             fusion_min_votes: 0.25,
             view_grid: ViewGrid::default(),
             leaky_slope: 0.01,
+            primitive: None,
         }
     }
 }
@@ -72,6 +78,11 @@ pub enum ConfigError {
 }
 
 impl Config {
+    /// Whether these networks answer for `task`.
+    pub fn serves(&self, task: Primitive) -> bool {
+        self.primitive.is_none_or(|p| p == task)
+    }
+
     /// The pixel feature width F (the last decoder block's width).
     pub fn feature_dim(&self) -> usize {
         self.decoder_channels[4]

@@ -9,6 +9,7 @@
 //!   without Python by a restricted, bounded pickle machine.
 //! * [`check`]: all problems of a file at once, each naming its tensor.
 //! * [`pack`]: BatchNorm folding and prepacking into the kernels' layouts, once.
+//! * [`primitives`]: a deployment's files, one per primitive, and which serves a task.
 //! * [`init`]: complete random initialisations (He-style, non-trivial BN statistics).
 //!
 //! The independent reference (the PyTorch model, the ONNX Runtime oracle, the numpy
@@ -23,11 +24,13 @@ pub mod file;
 pub mod init;
 pub mod pack;
 pub mod pickle;
+pub mod primitives;
 pub mod topology;
 
 pub use check::CheckedWeights;
 pub use config::Config;
 pub use pack::PackedModel;
+pub use primitives::PrimitiveWeights;
 pub use topology::Topology;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -272,3 +272,76 @@ fn finite_weights_that_overflow_when_folded_are_refused_naming_the_tensor() {
     let e = pack(&w, Isa::from_env().unwrap()).err().expect("refused").to_string();
     assert!(e.contains("encoder.conv1.weight folded with encoder.bn1") && e.contains("not finite"), "{e}");
 }
+
+mod primitives {
+    use super::*;
+    use imagemanip_weights::config::Primitive;
+    use imagemanip_weights::primitives::PrimitiveWeightsError as E;
+    use imagemanip_weights::PrimitiveWeights;
+
+    fn file_for(name: &str, primitive: Option<Primitive>, hw: usize) -> TmpFile {
+        let c = Config { primitive, input_hw: [hw, hw], ..small() };
+        write(name, &c, &init::random(&c, 3))
+    }
+
+    #[test]
+    fn the_key_round_trips_and_an_unknown_primitive_is_refused() {
+        let c = Config { primitive: Some(Primitive::Pull), ..small() };
+        assert!(c.to_json().contains(r#""primitive":"pull""#), "{}", c.to_json());
+        assert_eq!(Config::from_json(&c.to_json()).unwrap(), c);
+        // Files without the key stay valid and serve both tasks.
+        assert!(!small().to_json().contains("primitive"));
+        assert!(small().serves(Primitive::Push) && small().serves(Primitive::Pull));
+        let err = Config::from_json(r#"{"primitive": "shove"}"#).unwrap_err().to_string();
+        assert!(err.contains("unknown variant `shove`"), "{err}");
+    }
+
+    #[test]
+    fn each_task_gets_its_file_and_a_task_no_file_serves_is_named() {
+        let (push, pull) = (
+            file_for("p-push.safetensors", Some(Primitive::Push), 64),
+            file_for("p-pull.safetensors", Some(Primitive::Pull), 64),
+        );
+        let set = PrimitiveWeights::load(&[pull.to_path_buf(), push.to_path_buf()]).unwrap();
+        assert_eq!(set.for_task(Primitive::Push).unwrap().0, &*push);
+        assert_eq!(set.for_task(Primitive::Pull).unwrap().0, &*pull);
+        assert_eq!(set.for_task(Primitive::Pull).unwrap().1.config.primitive, Some(Primitive::Pull));
+        set.check_tasks(&[Primitive::Push, Primitive::Pull]).unwrap();
+
+        let only_push = PrimitiveWeights::load(&[push.to_path_buf()]).unwrap();
+        let err = only_push.check_tasks(&[Primitive::Push, Primitive::Pull]).unwrap_err();
+        assert!(matches!(err, E::NoneServes { task: Primitive::Pull, .. }), "{err}");
+        let msg = err.to_string();
+        assert!(
+            msg.contains("no weights file serves the pull task") && msg.contains("p-push.safetensors (push)"),
+            "{msg}"
+        );
+
+        let both = file_for("p-both.safetensors", None, 64);
+        let set = PrimitiveWeights::load(&[both.to_path_buf()]).unwrap();
+        assert_eq!(set.for_task(Primitive::Pull).unwrap().0, &*both);
+        assert!(set.describe().contains("(push and pull)"), "{}", set.describe());
+    }
+
+    #[test]
+    fn two_files_for_one_task_or_two_sizes_are_refused() {
+        let (a, b) = (
+            file_for("q-a.safetensors", Some(Primitive::Push), 64),
+            file_for("q-b.safetensors", Some(Primitive::Push), 64),
+        );
+        let err = PrimitiveWeights::load(&[a.to_path_buf(), b.to_path_buf()]).unwrap_err();
+        assert!(matches!(err, E::TwoServe { task: Primitive::Push, .. }), "{err}");
+        assert!(err.to_string().contains("both serve the push task"), "{err}");
+        // A file for both tasks beside one for pull: which answers a pull is ambiguous.
+        let both = file_for("q-both.safetensors", None, 64);
+        let pull = file_for("q-pull.safetensors", Some(Primitive::Pull), 64);
+        let err = PrimitiveWeights::load(&[both.to_path_buf(), pull.to_path_buf()]).unwrap_err();
+        assert!(matches!(err, E::TwoServe { task: Primitive::Pull, .. }), "{err}");
+        let big = file_for("q-big.safetensors", Some(Primitive::Pull), 96);
+        let err = PrimitiveWeights::load(&[a.to_path_buf(), big.to_path_buf()]).unwrap_err();
+        assert!(matches!(err, E::Sizes { .. }) && err.to_string().contains("one input size"), "{err}");
+        assert!(matches!(PrimitiveWeights::load(&[]).unwrap_err(), E::NoFiles));
+        let err = PrimitiveWeights::load(&[a.to_path_buf(), tmp("absent.safetensors").to_path_buf()]).unwrap_err();
+        assert!(matches!(err, E::Load { .. }) && err.to_string().contains("absent.safetensors"), "{err}");
+    }
+}

@@ -126,11 +126,27 @@ pub struct ArmConfig {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RuntimeConfig {
-    pub weights: PathBuf,
+    /// One weights file per primitive (spec "Primitives"): a path or a list of paths.
+    #[serde(deserialize_with = "one_or_more")]
+    pub weights: Vec<PathBuf>,
     pub threads: usize,
     pub seed: u64,
     /// An arm whose state stops this long is gone: the runtime ends the episode.
     pub arm_deadline_ms: u64,
+}
+
+/// `weights = "a"` or `weights = ["a", "b"]`.
+fn one_or_more<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<PathBuf>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum OneOrMore {
+        One(PathBuf),
+        More(Vec<PathBuf>),
+    }
+    Ok(match OneOrMore::deserialize(d)? {
+        OneOrMore::One(p) => vec![p],
+        OneOrMore::More(v) => v,
+    })
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -220,6 +236,12 @@ impl DeployConfig {
         }
         if !(10..=10_000).contains(&c.runtime.arm_deadline_ms) {
             return bad("runtime.arm_deadline_ms", format!("{} outside 10..=10000", c.runtime.arm_deadline_ms));
+        }
+        if !(1..=2).contains(&c.runtime.weights.len()) {
+            return bad(
+                "runtime.weights",
+                format!("{} files: one or two (one per primitive)", c.runtime.weights.len()),
+            );
         }
         if c.runtime.threads == 0 || c.runtime.threads > 64 {
             return bad("runtime.threads", format!("{} outside 1..=64", c.runtime.threads));
@@ -394,6 +416,15 @@ mod tests {
     }
 
     #[test]
+    fn weights_are_one_path_or_a_list() {
+        let one = "weights = \"weights/trained/imagemanip-v1-128.safetensors\"";
+        let two = DEFAULT.replacen(one, "weights = [\"push.safetensors\", \"pull.safetensors\"]", 1);
+        let c = DeployConfig::parse("t.toml", &two).unwrap();
+        assert_eq!(c.runtime.weights, [PathBuf::from("push.safetensors"), PathBuf::from("pull.safetensors")]);
+        assert_eq!(DeployConfig::load(None).unwrap().runtime.weights.len(), 1);
+    }
+
+    #[test]
     fn a_v4l2_camera_needs_an_even_size() {
         let v4l2 = DEFAULT.replacen("backend = \"sim\"\nfolder", "backend = \"v4l2\"\nfolder", 1).replacen(
             "intrinsics = [0.0, 0.0, 0.0, 0.0]",
@@ -414,6 +445,7 @@ mod tests {
             ("priority = 0", "priority = 120", "arm.priority"),
             ("hand_eye = [0.0, 1.0,", "hand_eye = [0.0, 2.0,", "camera.hand_eye"),
             ("threads = 2", "threads = 0", "runtime.threads"),
+            ("weights = \"weights/trained/imagemanip-v1-128.safetensors\"", "weights = []", "runtime.weights"),
             ("backend = \"sim\"\nfolder", "backend = \"webcam\"\nfolder", "unknown variant `webcam`"),
             ("seed = 0", "seed = 0\ncolour = 3", "unknown field `colour`"),
             // The v4l2 backend needs the camera's intrinsics at its size, and a size it can stream.

@@ -32,6 +32,9 @@ pub enum ToolError {
     Arm(#[from] imagemanip_hal::ArmError),
     #[error(transparent)]
     Prior(#[from] imagemanip_runtime::prior::PriorError),
+    /// The weights files of the model policy, one per primitive.
+    #[error(transparent)]
+    Weights(#[from] imagemanip_weights::primitives::PrimitiveWeightsError),
     #[error(transparent)]
     Png(#[from] imagemanip_runtime::viz::PngError),
     /// The runtime's episode on the simulated arm.

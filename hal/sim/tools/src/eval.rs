@@ -14,7 +14,8 @@ use std::path::PathBuf;
 pub struct EvalConfig {
     pub policy: PolicyKind,
     pub model: ModelOptions,
-    pub weights: Option<PathBuf>,
+    /// The model's files, loaded once; each job makes its own pipelines on them.
+    pub weights: Option<std::sync::Arc<imagemanip_weights::PrimitiveWeights>>,
     pub episodes: u64,
     /// First seed; evaluation seeds are held out from collection's by default.
     pub seed_base: u64,
@@ -133,7 +134,7 @@ fn episodes(cfg: &EvalConfig) -> Result<Vec<Outcome>, ToolError> {
     let bar = crate::progress::bar(work.len() as u64, "eval episodes");
     let job = |mine: Vec<(Category, Primitive, u64)>| -> Result<Vec<Outcome>, ToolError> {
         let mut model = match (cfg.policy, &cfg.weights) {
-            (PolicyKind::Model, Some(w)) => Some(ModelPolicy::load(w, 1)?),
+            (PolicyKind::Model, Some(w)) => Some(ModelPolicy::sharing(w.clone(), 1)?),
             (PolicyKind::Model, None) => return Err(ToolError::Input("the model policy needs --weights".into())),
             _ => None,
         };

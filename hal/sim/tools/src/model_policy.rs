@@ -8,32 +8,61 @@ use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::TwoViewPlan;
 use imagemanip_runtime::prior::PriorError;
 use imagemanip_sim::camera::Capture;
-use std::path::Path;
-
-pub struct ModelPolicy {
-    pub pipe: Pipeline,
-    /// Network input size (square).
-    pub size: u32,
-    pub trained: bool,
-}
+use imagemanip_sim::Primitive;
+use imagemanip_weights::PrimitiveWeights;
+use std::path::PathBuf;
+use std::sync::Arc;
 
 pub fn pose(c: &Capture) -> Result<Pose, PriorError> {
     pose_from_column_major(&c.info.o_t_cam)
 }
 
+/// The model's networks, one weights file per primitive, and each task's pipeline,
+/// made when the task first runs.
+pub struct ModelPolicy {
+    weights: Arc<PrimitiveWeights>,
+    threads: usize,
+    pipes: Vec<(Primitive, Pipeline)>,
+    /// Network input size (square).
+    pub size: u32,
+    pub trained: bool,
+}
+
 impl ModelPolicy {
-    pub fn load(path: &Path, threads: usize) -> Result<Self, ToolError> {
-        let w8 = imagemanip_weights::load(path, false).map_err(ToolError::at(&path))?;
-        let [h, w] = w8.config.input_hw;
+    /// Load `paths` (one file per primitive) for pipelines of `threads` each.
+    pub fn load(paths: &[PathBuf], threads: usize) -> Result<Self, ToolError> {
+        Self::sharing(Arc::new(PrimitiveWeights::load(paths)?), threads)
+    }
+
+    /// Pipelines of their own on files loaded once (an evaluation's jobs).
+    pub fn sharing(weights: Arc<PrimitiveWeights>, threads: usize) -> Result<Self, ToolError> {
+        let [h, w] = weights.input_hw();
         if h != w {
             return Err(ToolError::Input(format!(
                 "{}: input_hw {h}x{w}; the simulated camera renders square images",
-                path.display()
+                weights.describe()
             )));
         }
-        let trained = w8.trained;
-        let plan = TwoViewPlan::new(&w8, Isa::from_env()?, threads).map_err(ToolError::at(&path))?;
-        Ok(Self { pipe: Pipeline::new(plan, 5.0), size: h as u32, trained })
+        let trained = weights.trained();
+        Ok(Self { weights, threads, pipes: Vec::new(), size: h as u32, trained })
+    }
+
+    pub fn weights(&self) -> &Arc<PrimitiveWeights> {
+        &self.weights
+    }
+
+    /// The pipeline of the file serving `task`; an error names a task no file serves.
+    pub fn pipeline(&mut self, task: Primitive) -> Result<&mut Pipeline, ToolError> {
+        let i = match self.pipes.iter().position(|(t, _)| *t == task) {
+            Some(i) => i,
+            None => {
+                let (path, w8) = self.weights.for_task(task)?;
+                let plan = TwoViewPlan::new(w8, Isa::from_env()?, self.threads).map_err(ToolError::at(path))?;
+                self.pipes.push((task, Pipeline::new(plan, 5.0)));
+                self.pipes.len() - 1
+            }
+        };
+        Ok(&mut self.pipes[i].1)
     }
 }
 

@@ -276,7 +276,7 @@ pub fn episode(
                     spec.image, m.size
                 )));
             }
-            model_episode(&mut arm, &mut m.pipe, spec, opts)?
+            model_episode(&mut arm, m.pipeline(spec.task)?, spec, opts)?
         }
         PolicyKind::Oracle | PolicyKind::Random => scripted_episode(&mut arm, kind, spec)?,
     };

@@ -69,6 +69,73 @@ fn the_model_policy_runs_the_pipeline_and_measures_depth() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// A random file at 64x64 for `primitive` ("both": no key), made by `imagemanip weights init`.
+fn weights_for(dir: &Path, primitive: &str, seed: &str) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let config = dir.join(format!("{primitive}.json"));
+    let key = if primitive == "both" { String::new() } else { format!(r#", "primitive": "{primitive}""#) };
+    let json = format!(r#"{{"input_hw": [64, 64], "decoder_channels": [32, 16, 16, 8, 8]{key}}}"#);
+    std::fs::write(&config, json).unwrap();
+    let out = dir.join(format!("{primitive}.safetensors"));
+    let exe = imagemanip_sim_tools::processes::binary("imagemanip").unwrap();
+    let o = Command::new(exe)
+        .args(["weights", "init", "--seed", seed, "--config"])
+        .arg(&config)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    out
+}
+
+/// One file per primitive: each task runs on its own file, and a task no file serves
+/// is refused by name before any episode runs.
+#[test]
+fn the_model_policy_takes_one_weights_file_per_primitive() {
+    let dir = tmp("primitives");
+    let (push, pull) = (weights_for(&dir, "push", "1"), weights_for(&dir, "pull", "2"));
+    let episode = |files: &[&PathBuf]| {
+        let mut c = sim();
+        c.args([
+            "episode",
+            "--task",
+            "pull",
+            "--category",
+            "drawer",
+            "--seed",
+            "3",
+            "--policy",
+            "model",
+            "--image",
+            "64",
+        ]);
+        for f in files {
+            c.arg("--weights").arg(f);
+        }
+        let o = c.args(["--next-view", "none", "--threads", "1", "--out"]).arg(dir.join("out")).output().unwrap();
+        let v = json_of(&o);
+        ["p1", "pixel", "point", "score", "up"].map(|k| v[k].clone())
+    };
+    // The pull episode decides the same with the pull file alone as with both.
+    let (alone, both) = (episode(&[&pull]), episode(&[&push, &pull]));
+    assert!(alone.iter().all(|v| !v.is_null()), "{alone:?}");
+    assert_eq!(alone, both);
+    // Not as the push file's networks (the same seed, for both tasks) decide it.
+    let push_networks = weights_for(&dir, "both", "1");
+    assert_ne!(alone, episode(&[&push_networks]), "the two random files decided alike");
+    let o = sim()
+        .args(["eval", "--policy", "model", "--episodes", "1", "--tasks", "push,pull", "--weights"])
+        .arg(&push)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("no weights file serves the pull task") && err.contains("push.safetensors (push)"), "{err}");
+    assert!(!err.contains("eval episodes"), "refused after starting: {err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn the_ground_truth_depth_ablation_replaces_d1_and_d2() {
     let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../weights/fixtures/small.safetensors");
@@ -97,9 +164,13 @@ fn the_ground_truth_depth_ablation_replaces_d1_and_d2() {
 #[test]
 fn collect_output_loads_in_python_with_numpy_alone() {
     let out = tmp("collect");
-    let o = sim().args(["collect", "--episodes", "3", "--image", "64", "--out"]).arg(&out).output().unwrap();
+    let o = sim()
+        .args(["collect", "--episodes", "3", "--image", "64", "--interactions-per-scene", "4", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
     let v = json_of(&o);
-    assert_eq!(v["interactions"], 3);
+    assert_eq!((v["scenes"].as_u64(), v["interactions"].as_u64()), (Some(3), Some(12)), "{v}");
     let py = std::env::var_os("IMAGEMANIP_PYTHON")
         .map(PathBuf::from)
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../.venv/bin/python"));
@@ -107,8 +178,9 @@ fn collect_output_loads_in_python_with_numpy_alone() {
 import sys, numpy as np
 from imagemanip_ref import data
 m, recs = data.load(sys.argv[1])
-assert m["episodes"] == 3 and len(recs) == 3, m
+assert m["episodes"] == 3 and len(recs) == 3 and m["interactions_per_scene"] == 4, m
 for r in recs:
+    assert len(r["interactions"]) == 4 and r["task"] in ("push", "pull")
     v = r["view1_arrays"]
     assert v["rgb"].shape == (64, 64, 3) and v["rgb"].dtype == np.uint8
     assert v["depth"].shape == (64, 64) and v["depth"].dtype == np.float32
@@ -117,14 +189,18 @@ for r in recs:
     R = v["pose"][:3, :3]
     assert np.allclose(R.T @ R, np.eye(3), atol=1e-9) and np.allclose(v["pose"][3], [0, 0, 0, 1])
     fx, fy, cx, cy = r["intrinsics"]
-    if r["contact_pixel"] is not None:
-        # The contact point projects to the recorded pixel.
-        row, col = r["contact_pixel"]
-        X = np.linalg.inv(v["pose"]) @ np.append(r["contact_point"], 1.0)
-        assert int(fx * X[0] / X[2] + cx) == col and int(fy * X[1] / X[2] + cy) == row, (row, col, X)
-    up = np.asarray(r["action"]["up"])
-    assert abs(np.linalg.norm(up) - 1) < 1e-9
-    assert r["outcome"]["success"] in (True, False)
+    for i in r["interactions"]:
+        assert i["action"]["primitive"] == r["task"]
+        if i["contact_pixel"] is not None:
+            # The contact point projects to the recorded pixel.
+            row, col = i["contact_pixel"]
+            X = np.linalg.inv(v["pose"]) @ np.append(i["contact_point"], 1.0)
+            assert int(fx * X[0] / X[2] + cx) == col and int(fy * X[1] / X[2] + cy) == row, (row, col, X)
+        up = np.asarray(i["action"]["up"])
+        assert abs(np.linalg.norm(up) - 1) < 1e-9
+        assert i["outcome"]["success"] in (True, False)
+    # Different actions from the same views.
+    assert len({tuple(i["contact_point"]) for i in r["interactions"]}) == 4
 print("ok")
 "#;
     let o = Command::new(&py)

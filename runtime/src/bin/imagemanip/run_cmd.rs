@@ -23,6 +23,7 @@ use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::TwoViewPlan;
 use imagemanip_runtime::recording::{ArmSample, Recording, RecordingError};
 use imagemanip_runtime::report::{ArmOutcome, EpisodeReport};
+use imagemanip_weights::PrimitiveWeights;
 use nalgebra::Isometry3;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -37,9 +38,13 @@ pub struct RunArgs {
     /// Episodes to run (each: two views, one action).
     #[arg(long, default_value_t = 1, value_parser = imagemanip_runtime::cli::between::<u64>(1, 1_000_000))]
     episodes: u64,
-    /// Push or pull.
+    /// Push or pull: the weights file serving it is the one loaded.
     #[arg(long, value_enum, default_value = "pull")]
     task: Primitive,
+    /// The weights, one file per primitive (repeat the option); default: the config's
+    /// `runtime.weights`.
+    #[arg(long, value_name = "FILE")]
+    weights: Vec<PathBuf>,
     #[arg(long)]
     long: bool,
     /// Before the first episode, clear a standing reflex of the arm (a RECOVER goal):
@@ -394,10 +399,14 @@ fn run_episodes(a: RunArgs) -> Result<(), RunError> {
         imagemanip_link::config::check_prefix(p)?;
         config.prefix = p.clone();
     }
-    let path = config.resolve(&config.runtime.weights);
-    let w8 = imagemanip_weights::load(&path, false).map_err(|source| RunError::Weights { path, source })?;
-    let plan = TwoViewPlan::new(&w8, Isa::from_env()?, config.runtime.threads)?;
-    drop(w8);
+    let paths: Vec<PathBuf> = match a.weights.is_empty() {
+        true => config.runtime.weights.iter().map(|p| config.resolve(p)).collect(),
+        false => a.weights.clone(),
+    };
+    // Every file is checked; the task's is packed, and the rest let go.
+    let files = PrimitiveWeights::load(&paths)?;
+    let plan = TwoViewPlan::new(files.for_task(a.task)?.1, Isa::from_env()?, config.runtime.threads)?;
+    drop(files);
     let recording = match &a.rerun {
         Some(path) => Some(Recording::create(path, "imagemanip run")?),
         None => None,

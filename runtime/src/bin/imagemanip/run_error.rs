@@ -10,9 +10,8 @@ use imagemanip_runtime::input::FrameError;
 use imagemanip_runtime::plan::PlanError;
 use imagemanip_runtime::prior::PriorError;
 use imagemanip_runtime::recording::RecordingError;
-use imagemanip_weights::WeightsError;
+use imagemanip_weights::primitives::PrimitiveWeightsError;
 use std::fmt;
-use std::path::PathBuf;
 use std::time::Duration;
 
 #[derive(Debug, thiserror::Error)]
@@ -21,8 +20,9 @@ pub enum RunError {
     Config(#[from] DeployConfigError),
     #[error("--prefix {0}")]
     Prefix(#[from] PrefixError),
-    #[error("{}: {source}", path.display())]
-    Weights { path: PathBuf, source: WeightsError },
+    /// The weights files: unreadable, against the contract, or none serving the task.
+    #[error(transparent)]
+    Weights(#[from] PrimitiveWeightsError),
     #[error(transparent)]
     Kernel(#[from] KernelError),
     #[error(transparent)]

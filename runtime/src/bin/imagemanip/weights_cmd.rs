@@ -89,6 +89,10 @@ pub fn run(c: WeightsCommand) -> Result<(), crate::BoxError> {
                     println!("file: {} ({bytes} bytes)", path.display());
                     println!("version: {}", w.config.version);
                     println!("trained: {}", w.trained);
+                    println!(
+                        "primitive: {}",
+                        w.config.primitive.map_or("push and pull (one file for both)", |p| p.name())
+                    );
                     println!("provenance: {}", w.provenance);
                     println!("config: {}", w.config.to_json());
                     println!("parameters: {}", contract::parameter_count(&w.config));

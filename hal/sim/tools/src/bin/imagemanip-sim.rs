@@ -13,6 +13,7 @@ use imagemanip_sim_tools::collect::{self, CollectConfig};
 use imagemanip_sim_tools::eval::{self, EvalConfig};
 use imagemanip_sim_tools::model_policy::ModelPolicy;
 use imagemanip_sim_tools::run::{self, DepthSource, ModelOptions, NextView, PolicyKind};
+use imagemanip_weights::PrimitiveWeights;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -57,8 +58,10 @@ enum Cmd {
 struct PolicyArgs {
     #[arg(long, value_enum, default_value = "oracle")]
     policy: PolicyKind,
-    #[arg(long)]
-    weights: Option<PathBuf>,
+    /// The model's weights, one file per primitive (repeat the option); a file without
+    /// `primitive` in its config serves both tasks.
+    #[arg(long, value_name = "FILE")]
+    weights: Vec<PathBuf>,
     #[arg(long, value_enum, default_value = "selected")]
     next_view: NextView,
     /// The model's depth: the network's, or the simulator's ground truth.
@@ -152,6 +155,13 @@ struct CollectArgs {
     jobs: usize,
     #[arg(long, default_value_t = 256)]
     image: u32,
+    /// Actions tried per scene from the same views (the physics state restored before
+    /// each): K labels per image at the cost of physics steps, not renders.
+    #[arg(long, default_value_t = 1, value_parser = imagemanip_runtime::cli::between::<usize>(1, 64))]
+    interactions_per_scene: usize,
+    /// The tasks scenes are set up for (default both, push or pull at random).
+    #[arg(long, value_parser = parse_task, value_delimiter = ',')]
+    tasks: Vec<Primitive>,
 }
 
 #[derive(Args)]
@@ -258,11 +268,14 @@ fn run_cli(cli: Cli) -> Result<ExitCode, BoxError> {
 fn episode(a: EpisodeArgs) -> Result<ExitCode, BoxError> {
     let EpisodeArgs { task, long, category, seed, policy: pa, threads, out, image, json: _, rerun } = a;
     let (policy, opts) = (pa.policy, pa.model());
-    let mut model = match (policy, &pa.weights) {
-        (PolicyKind::Model, Some(w)) => Some(ModelPolicy::load(w, threads)?),
-        (PolicyKind::Model, None) => return Err("--policy model needs --weights".into()),
+    let mut model = match (policy, pa.weights.is_empty()) {
+        (PolicyKind::Model, false) => Some(ModelPolicy::load(&pa.weights, threads)?),
+        (PolicyKind::Model, true) => return Err("--policy model needs --weights".into()),
         _ => None,
     };
+    if let Some(m) = &model {
+        m.weights().check_tasks(&[task])?;
+    }
     let image = model.as_ref().map_or(image, |m| m.size);
     let out = out.unwrap_or_else(|| PathBuf::from(format!("runs/{}-{}-{seed}", category.name(), task.name())));
     let spec = EpisodeSpec { task, category, seed, long, image };
@@ -305,10 +318,20 @@ fn eval(a: EvalArgs) -> Result<ExitCode, BoxError> {
             return Err(imagemanip_runtime::recording::RecordingError::NotBuilt.into());
         }
     }
-    let (policy, model, weights) = (pa.policy, pa.model(), pa.weights);
-    let image = match (&weights, policy) {
-        (Some(w), PolicyKind::Model) => ModelPolicy::load(w, 1)?.size,
-        _ => image,
+    let (policy, model) = (pa.policy, pa.model());
+    let tasks = if tasks.is_empty() { vec![Primitive::Push, Primitive::Pull] } else { tasks };
+    let weights = match (policy, pa.weights.is_empty()) {
+        (PolicyKind::Model, false) => Some(std::sync::Arc::new(PrimitiveWeights::load(&pa.weights)?)),
+        (PolicyKind::Model, true) => return Err("--policy model needs --weights".into()),
+        _ => None,
+    };
+    let image = match &weights {
+        // Refused before the first episode: a task no file serves, a non-square input.
+        Some(w) => {
+            w.check_tasks(&tasks)?;
+            ModelPolicy::sharing(w.clone(), 1)?.size
+        }
+        None => image,
     };
     let cfg = EvalConfig {
         policy,
@@ -318,7 +341,7 @@ fn eval(a: EvalArgs) -> Result<ExitCode, BoxError> {
         seed_base,
         jobs,
         categories: if categories.is_empty() { Category::ALL.to_vec() } else { categories },
-        tasks: if tasks.is_empty() { vec![Primitive::Push, Primitive::Pull] } else { tasks },
+        tasks,
         long,
         image,
         show_failures: failures,
@@ -334,7 +357,8 @@ fn eval(a: EvalArgs) -> Result<ExitCode, BoxError> {
 }
 
 fn collect(a: CollectArgs) -> Result<ExitCode, BoxError> {
-    let CollectArgs { out, episodes, seed_base, categories, oracle_mix, jobs, image } = a;
+    let CollectArgs { out, episodes, seed_base, categories, oracle_mix, jobs, image, interactions_per_scene, tasks } =
+        a;
     if !(0.0..=1.0).contains(&oracle_mix) {
         return Err(format!("--oracle-mix {oracle_mix} outside 0..=1").into());
     }
@@ -343,16 +367,28 @@ fn collect(a: CollectArgs) -> Result<ExitCode, BoxError> {
     } else {
         categories
     };
-    let cfg = CollectConfig { out: out.clone(), episodes, seed_base, categories, oracle_mix, jobs, image };
+    let mut tasks = if tasks.is_empty() { vec![Primitive::Push, Primitive::Pull] } else { tasks };
+    tasks.dedup();
+    let cfg = CollectConfig {
+        out: out.clone(),
+        episodes,
+        seed_base,
+        categories,
+        oracle_mix,
+        jobs,
+        image,
+        interactions_per_scene,
+        tasks,
+    };
     let t = Instant::now();
-    let (n, ok) = collect::run(&cfg)?;
-    collect::manifest(&out.join("manifest.json"), &cfg, n)?;
+    let n = collect::run(&cfg)?;
+    collect::manifest(&out.join("manifest.json"), &cfg, n.scenes)?;
     println!(
         "{}",
-        serde_json::json!({"out": out.display().to_string(), "interactions": n, "successes": ok,
-                           "seconds": t.elapsed().as_secs_f64()})
+        serde_json::json!({"out": out.display().to_string(), "scenes": n.scenes, "interactions": n.interactions,
+                           "successes": n.successes, "seconds": t.elapsed().as_secs_f64()})
     );
-    Ok(if n as u64 == episodes { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    Ok(if n.scenes as u64 == episodes { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
 fn serve(a: ServeArgs) -> Result<ExitCode, BoxError> {
