@@ -170,6 +170,7 @@ pub enum ExecError {
     Action(String),
 }
 
+#[derive(Clone)]
 pub struct Executor {
     pub model: Panda,
     pub config: ExecConfig,

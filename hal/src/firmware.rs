@@ -33,6 +33,7 @@ pub trait Plant {
     }
 }
 
+#[derive(Clone)]
 pub struct Firmware {
     pub collision: CollisionThresholds,
     /// Virtual walls: the box (base frame, min and max corners) the hand must stay in,

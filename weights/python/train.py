@@ -34,14 +34,17 @@ BACKGROUND, CARCASS = 0, 1  # collect's labels: 2 = moving part, 3 = handle
 # --- Data ----------------------------------------------------------------------------
 
 class Interactions(torch.utils.data.Dataset):
-    """One sample per collected interaction: both views, ground-truth depth, the
-    contact pixel in view 1, the outcome, the executed rotation in view 2's camera
-    frame, and the candidate's pose encoding. With probability `self_pair` (and always
-    when view 2 is missing) view 2 is view 1 again: the runtime's "no next view"."""
+    """One sample per collected scene: both views, ground-truth depth, the candidate's
+    pose encoding, and every interaction tried from those views (padded to the most a
+    scene has, `has` marking the real ones): its contact pixel in view 1, its outcome
+    and its executed rotation in view 2's camera frame. With probability `self_pair`
+    (and always when view 2 is missing) view 2 is view 1 again: the runtime's "no next
+    view"."""
 
     def __init__(self, recs, root_of, image, self_pair, seed):
         self.recs, self.root_of, self.image, self.self_pair = recs, root_of, image, self_pair
         self.rng = np.random.default_rng(seed)
+        self.k = max(len(r["interactions"]) for r in recs)
         # Decoded once: PNG decoding in Python is slow, and the set fits in memory.
         self.views = [self._views(r) for r in recs]
 
@@ -75,9 +78,16 @@ class Interactions(torch.utils.data.Dataset):
         if same:
             v2 = v1
         t21 = np.linalg.inv(v2["pose"]) @ v1["pose"]
-        rot_world = np.asarray(r["action"]["rotation_rows"], np.float64).reshape(3, 3)
-        rot_cam2 = v2["pose"][:3, :3].T @ rot_world  # the actor's frame: view 2's camera
-        cp = r["contact_pixel"]
+        k = self.k
+        contact, success = np.full((k, 2), -1, np.int64), np.zeros(k, np.float32)
+        up, fwd, has = np.zeros((k, 3), np.float32), np.zeros((k, 3), np.float32), np.zeros(k, bool)
+        for j, it in enumerate(r["interactions"]):
+            rot_world = np.asarray(it["action"]["rotation_rows"], np.float64).reshape(3, 3)
+            rot_cam2 = v2["pose"][:3, :3].T @ rot_world  # the actor's frame: view 2's camera
+            up[j], fwd[j], has[j] = rot_cam2[:, 2], rot_cam2[:, 0], True
+            success[j] = float(it["outcome"]["success"])
+            if it["contact_pixel"] is not None:
+                contact[j] = it["contact_pixel"]
         enc = r["view2"]["encoding"] if r.get("view2") else [0.0] * 8
         return {
             "rgb1": torch.from_numpy(v1["rgb"]).permute(2, 0, 1).contiguous(),
@@ -86,25 +96,29 @@ class Interactions(torch.utils.data.Dataset):
             "labels1": torch.from_numpy(v1["labels"].astype(np.int64)),
             "K": torch.tensor(r["intrinsics"], dtype=torch.float64),
             "t21": torch.from_numpy(t21),
-            "contact": torch.tensor(cp if cp is not None else [-1, -1], dtype=torch.int64),
-            "success": torch.tensor(float(r["outcome"]["success"])),
-            "up": torch.from_numpy(rot_cam2[:, 2].astype(np.float32)),
-            "forward": torch.from_numpy(rot_cam2[:, 0].astype(np.float32)),
+            "contact": torch.from_numpy(contact),
+            "success": torch.from_numpy(success),
+            "up": torch.from_numpy(up),
+            "forward": torch.from_numpy(fwd),
             "encoding": torch.tensor(enc, dtype=torch.float32),
             "real_view2": torch.tensor(not same),
+            "has": torch.from_numpy(has),
         }
 
 
-def load_sets(dirs, val_frac, seed):
+def load_sets(dirs, val_frac, seed, primitive=None):
+    """The scenes of `dirs` (of `primitive`'s task only, when given), split into
+    training and validation by seed."""
     recs, root_of, manifests = [], {}, []
     for d in dirs:
         manifest, rs = collect_data.load(d, with_images=False)
         manifests.append({"dir": d, **manifest})
+        rs = [r for r in rs if primitive is None or r["task"] == primitive]
         for r in rs:
             root_of[id(r)] = d
         recs += rs
     if not recs:
-        raise SystemExit(f"no interactions in {dirs}")
+        raise SystemExit(f"no scenes in {dirs}" + (f" for the {primitive} task" if primitive else ""))
     # Hold out whole seeds (one object each), the last fraction in seed order.
     recs.sort(key=lambda r: (r["seed"], r["index"]))
     n_val = max(1, int(len(recs) * val_frac))
@@ -187,21 +201,42 @@ def gram_schmidt(six):
 # --- One step -------------------------------------------------------------------------
 
 def pick(maps, contact):
-    """maps [B, C, H, W] at contact [B, 2] (row, col) -> [B, C]."""
+    """maps [B, C, H, W] at contact [B, K, 2] (row, col) -> [B, K, C]."""
     b = maps.shape[0]
-    return maps[torch.arange(b, device=maps.device), :, contact[:, 0], contact[:, 1]]
+    return maps[torch.arange(b, device=maps.device).unsqueeze(1), :, contact[..., 0], contact[..., 1]]
 
 
 def patch(maps, contact, r=1):
-    """The (2r+1)^2 pixels around each contact, [B, (2r+1)^2] (clamped at the edge)."""
+    """The (2r+1)^2 pixels around each contact [B, K, 2] of channel 0, [B, K, (2r+1)^2]
+    (clamped at the edge)."""
     b, _, h, w = maps.shape
     offs = torch.arange(-r, r + 1, device=maps.device)
-    rows = (contact[:, 0:1] + offs.repeat_interleave(2 * r + 1)).clamp(0, h - 1)
-    cols = (contact[:, 1:2] + offs.repeat(2 * r + 1)).clamp(0, w - 1)
-    return maps[torch.arange(b, device=maps.device).unsqueeze(1), 0, rows, cols]
+    rows = (contact[..., 0:1] + offs.repeat_interleave(2 * r + 1)).clamp(0, h - 1)
+    cols = (contact[..., 1:2] + offs.repeat(2 * r + 1)).clamp(0, w - 1)
+    return maps[torch.arange(b, device=maps.device).view(b, 1, 1), 0, rows, cols]
 
 
-def forward_losses(model, batch, config, gen, match_with_truth, train):
+def masked_mean(x, mask):
+    return (x * mask).sum() / mask.sum().clamp(min=1)
+
+
+def refined(model, feats1, feats2, match_depth, K, t21, config):
+    """P2: view 2's encoder levels fused into view 1's (the spec's fusion), decoded."""
+    fused = list(feats1)
+    for s in config["fusion_strides"]:
+        lvl = {8: 2, 16: 3, 32: 4}[s]
+        match = token_matches(match_depth, K, t21, s, config["fusion_min_votes"])
+        fused[lvl] = fuse_level(model.fusion[f"s{s}"], feats1[lvl], feats2[lvl], match)
+    return model.decoder(fused)
+
+
+def outcome_bce(logit, cp, y):
+    """BCE of a map against each interaction's outcome on its contact's 3x3 pixels, [B, K]."""
+    pl = patch(logit, cp)
+    return F.binary_cross_entropy_with_logits(pl, y.unsqueeze(-1).expand_as(pl), reduction="none").mean(-1)
+
+
+def forward_losses(model, batch, config, gen, match_with_truth, train, view_label="gain"):
     dev = batch["rgb1"].device
     x1 = normalise(augment(batch["rgb1"], gen) if train else batch["rgb1"].float() / 255.0, config)
     x2 = normalise(augment(batch["rgb2"], gen) if train else batch["rgb2"].float() / 255.0, config)
@@ -213,12 +248,7 @@ def forward_losses(model, batch, config, gen, match_with_truth, train):
 
     feats2 = model.encoder(x2)
     match_depth = gt1 if match_with_truth else D1.detach()[:, 0]
-    fused = list(feats1)
-    for s in config["fusion_strides"]:
-        lvl = {8: 2, 16: 3, 32: 4}[s]
-        match = token_matches(match_depth, batch["K"], batch["t21"], s, config["fusion_min_votes"])
-        fused[lvl] = fuse_level(model.fusion[f"s{s}"], feats1[lvl], feats2[lvl], match)
-    P2 = model.decoder(fused)
+    P2 = refined(model, feats1, feats2, match_depth, batch["K"], batch["t21"], config)
     D2 = F.softplus(model.depth_head(P2))
     logit_a2 = model.affordance_head(P2)
 
@@ -227,52 +257,54 @@ def forward_losses(model, batch, config, gen, match_with_truth, train):
     for name, D in (("d1", D1), ("d2", D2)):
         L[name] = (D[:, 0] - gt1).abs()[valid].mean()
 
-    # Affordance: the interaction's outcome at its contact (3x3 pixels), and the
+    # Affordance: every interaction's outcome at its contact (3x3 pixels), and the
     # certain failures: pixels of geometry that cannot move (background, carcass).
-    has_cp = batch["contact"][:, 0] >= 0
-    cp = batch["contact"].clamp(min=0)
-    y = batch["success"]
+    has = batch["has"] & (batch["contact"][..., 0] >= 0)  # [B, K]
+    hasf = has.float()
+    cp = batch["contact"].clamp(min=0)  # [B, K, 2]
+    y = batch["success"]  # [B, K]
     labels = batch["labels1"]
     fixed = (labels == BACKGROUND) | (labels == CARCASS)
+    bce = {}
     for name, logit in (("a1", logit_a1), ("a2", logit_a2)):
-        pl = patch(logit, cp)
-        inter = F.binary_cross_entropy_with_logits(pl, y.unsqueeze(1).expand_as(pl), reduction="none").mean(1)
-        inter = (inter * has_cp).sum() / has_cp.sum().clamp(min=1)
+        bce[name] = outcome_bce(logit, cp, y)
         neg = F.binary_cross_entropy_with_logits(logit[:, 0][fixed], torch.zeros_like(logit[:, 0][fixed])) if fixed.any() else 0.0
-        L[name] = inter + 0.5 * neg
+        L[name] = masked_mean(bce[name], hasf) + 0.5 * neg
 
     # Actor: one of the proposals should match the executed rotation (successes only);
     # a two-finger hand is the same turned half a turn about its approach axis.
-    f2 = pick(P2, cp)
+    f2 = pick(P2, cp)  # [B, K, F]
     n = config["num_proposals"]
-    z = torch.randn(f2.shape[0], n, config["z_dim"], generator=gen, device=dev)
-    six = model.actor(torch.cat([f2.unsqueeze(1).expand(-1, n, -1), z], -1))
+    z = torch.randn(*f2.shape[:2], n, config["z_dim"], generator=gen, device=dev)
+    f2n = f2.unsqueeze(2).expand(-1, -1, n, -1)
+    six = model.actor(torch.cat([f2n, z], -1))
     up, fwd = gram_schmidt(six)
-    up_gt, fwd_gt = batch["up"].unsqueeze(1), batch["forward"].unsqueeze(1)
+    up_gt, fwd_gt = batch["up"].unsqueeze(2), batch["forward"].unsqueeze(2)
     du = (up - up_gt).pow(2).sum(-1)
-    dist = du + torch.minimum((fwd - fwd_gt).pow(2).sum(-1), (fwd + fwd_gt).pow(2).sum(-1))
-    pos = (y > 0.5) & has_cp
-    L["r"] = dist.min(1).values[pos].mean() if pos.any() else dist.sum() * 0.0
+    dist = du + torch.minimum((fwd - fwd_gt).pow(2).sum(-1), (fwd + fwd_gt).pow(2).sum(-1))  # [B, K, n]
+    pos = (y > 0.5) & has
+    L["r"] = dist.min(-1).values[pos].mean() if pos.any() else dist.sum() * 0.0
 
-    # Critic: the executed (p, R) against its outcome (Where2Act), and the paper's L_s:
+    # Critic: each executed (p, R) against its outcome (Where2Act), and the paper's L_s:
     # the mean score over the proposals against the affordance at p.
-    c_exec = model.critic(torch.cat([f2, batch["up"], batch["forward"]], -1))[:, 0]
-    L["c"] = (F.binary_cross_entropy_with_logits(c_exec, y, reduction="none") * has_cp).sum() / has_cp.sum().clamp(min=1)
-    c_prop = torch.sigmoid(model.critic(torch.cat([f2.unsqueeze(1).expand(-1, n, -1), up.detach(), fwd.detach()], -1))[..., 0])
-    a2_at = torch.sigmoid(pick(logit_a2, cp)[:, 0]).detach()
-    L["s"] = ((c_prop.mean(1) - a2_at).pow(2) * has_cp).sum() / has_cp.sum().clamp(min=1)
+    c_exec = model.critic(torch.cat([f2, batch["up"], batch["forward"]], -1))[..., 0]
+    L["c"] = masked_mean(F.binary_cross_entropy_with_logits(c_exec, y, reduction="none"), hasf)
+    c_prop = torch.sigmoid(model.critic(torch.cat([f2n, up.detach(), fwd.detach()], -1))[..., 0])
+    a2_at = torch.sigmoid(pick(logit_a2, cp)[..., 0]).detach()
+    L["s"] = masked_mean((c_prop.mean(-1) - a2_at).pow(2), hasf)
 
-    # View scorer: was view 2 worth it? 1 when the affordance's confidence |a - 0.5|
-    # rose on more than half of the valid pixels (the paper's label).
-    real = batch["real_view2"]
+    # View scorer: was view 2 worth it?
+    def without_view2():  # view 1 fused with itself: what the runtime does with no next view
+        same = torch.eye(4, dtype=batch["t21"].dtype, device=dev).expand_as(batch["t21"])
+        return model.affordance_head(refined(model, feats1, feats1, match_depth, batch["K"], same, config))
+
     with torch.no_grad():
-        c1 = (torch.sigmoid(logit_a1[:, 0]) - 0.5).abs()
-        c2 = (torch.sigmoid(logit_a2[:, 0]) - 0.5).abs()
-        sign = torch.where(c2 > c1, 1.0, -1.0) * valid
-        good = ((sign.sum((1, 2)) / valid.sum((1, 2)).clamp(min=1)) > 0).float()
-    sc_in = torch.cat([feats1[4].mean((2, 3)), pick(P1, cp), batch["encoding"]], -1).detach()
+        good, real = view_worth(view_label, logit_a1, logit_a2, bce, hasf, valid, batch["real_view2"], without_view2, cp, y)
+    # Its input at run time: view 1's global feature, P1 at the contact the candidates
+    # were centred on (the scene's first interaction's), the candidate's encoding.
+    sc_in = torch.cat([feats1[4].mean((2, 3)), pick(P1, cp[:, :1])[:, 0], batch["encoding"]], -1).detach()
     v_logit = model.view_scorer(sc_in)[:, 0]
-    L["v"] = (F.binary_cross_entropy_with_logits(v_logit, good, reduction="none") * real).sum() / real.sum().clamp(min=1)
+    L["v"] = masked_mean(F.binary_cross_entropy_with_logits(v_logit, good, reduction="none"), real.float())
 
     total = (L["a1"] + L["a2"]) + L["r"] + 100.0 * L["s"] + (L["d1"] + L["d2"]) + L["v"] + L["c"]
     stats = {k: float(v.detach()) if torch.is_tensor(v) else float(v) for k, v in L.items()}
@@ -281,6 +313,29 @@ def forward_losses(model, batch, config, gen, match_with_truth, train):
             stats[name] = float(((D[:, 0] - gt1).abs() / gt1.clamp(min=1e-6))[valid].mean())
         stats["view_good"] = float((good * real).sum() / real.sum().clamp(min=1))
     return total, stats
+
+
+def view_worth(label, logit_a1, logit_a2, bce, hasf, valid, real, without_view2, cp, y):
+    """The view scorer's label and the samples it applies to.
+    - "paper": 1 when the affordance's confidence |a - 0.5| rose from A1 to A2 on more
+      than half of the valid pixels.
+    - "gain": 1 when A2 with view 2 predicts the scene's outcomes (BCE at its labelled
+      contacts) better than A2 with view 1 fused with itself, the runtime's "no next
+      view": the view earned its cost on what the robot does with it. Only scenes with
+      a labelled contact."""
+    if label == "paper":
+        c1 = (torch.sigmoid(logit_a1[:, 0]) - 0.5).abs()
+        c2 = (torch.sigmoid(logit_a2[:, 0]) - 0.5).abs()
+        sign = torch.where(c2 > c1, 1.0, -1.0) * valid
+        return ((sign.sum((1, 2)) / valid.sum((1, 2)).clamp(min=1)) > 0).float(), real
+    labelled = hasf.sum(1) > 0
+    real = real & labelled
+    if not real.any():
+        return torch.zeros_like(hasf[:, 0]), real
+    def per_scene(b):
+        return (b * hasf).sum(1) / hasf.sum(1).clamp(min=1)
+
+    return (per_scene(bce["a2"]) < per_scene(outcome_bce(without_view2(), cp, y))).float(), real
 
 
 # --- Main -----------------------------------------------------------------------------
@@ -330,18 +385,40 @@ def to(batch, dev):
     return {k: v.to(dev, non_blocking=True) for k, v in batch.items()}
 
 
-def evaluate(model, loader, config, dev):
+def evaluate(model, loader, config, dev, view_label):
     model.eval()
     sums, n = {}, 0
     gen = torch.Generator(device=dev).manual_seed(0)
     with torch.no_grad():
         for batch in loader:
-            _, st = forward_losses(model, to(batch, dev), config, gen, match_with_truth=False, train=False)
+            _, st = forward_losses(model, to(batch, dev), config, gen, match_with_truth=False, train=False, view_label=view_label)
             for k, v in st.items():
                 sums[k] = sums.get(k, 0.0) + v
             n += 1
     model.train()
     return {k: v / max(n, 1) for k, v in sums.items()}
+
+
+def load_init(model, path, dev):
+    """Start from a checkpoint's weights (`last.pt`) or an exported file (a bundled
+    `.safetensors`: its f16 tensors widened); returns what the provenance says of it."""
+    if path.endswith(".safetensors"):
+        from safetensors import safe_open
+        from safetensors.torch import load_file
+
+        sd = {k: v.float() for k, v in load_file(path, device=str(dev)).items()}
+        missing, unexpected = model.load_state_dict(sd, strict=False)
+        # BatchNorm's step counters are not exported; anything else missing is an error.
+        missing = [k for k in missing if not k.endswith(".num_batches_tracked")]
+        if missing or unexpected:
+            raise SystemExit(f"--init {path}: missing {missing[:5]}, unexpected {unexpected[:5]}")
+        with safe_open(path, "pt") as f:
+            meta = f.metadata() or {}
+        return {"file": path, "provenance": json.loads(meta.get("imagemanip.provenance") or "null")}
+    ck = torch.load(path, map_location=dev, weights_only=True)
+    model.load_state_dict(ck["model"])
+    return {"checkpoint": path, "steps": ck["step"], "wall_s": round(ck["elapsed_s"], 1),
+            "data": ck["args"]["data"], "batch": ck["args"]["batch"]}
 
 
 def main():
@@ -357,6 +434,10 @@ def main():
     ap.add_argument("--threads", type=int, default=0, help="CPU threads for torch (0: all cores)")
     ap.add_argument("--workers", type=int, default=0, help="data-loader processes (0 on a 2-core CPU)")
     ap.add_argument("--self-pair", type=float, default=0.1, help="fraction of samples with view 2 = view 1")
+    ap.add_argument("--primitive", choices=("push", "pull"), default=None,
+                    help="train networks for this primitive on its task's scenes (the export's config names it); default one set for both")
+    ap.add_argument("--view-label", choices=("gain", "paper"), default="gain",
+                    help="the view scorer's label (forward_losses: view_worth)")
     ap.add_argument("--truth-match-steps", type=float, default=0.2, help="fraction of steps matching tokens with true depth")
     ap.add_argument("--val-frac", type=float, default=0.05)
     ap.add_argument("--seed", type=int, default=0)
@@ -364,7 +445,8 @@ def main():
     ap.add_argument("--eval-every", type=int, default=500)
     ap.add_argument("--ckpt-every", type=int, default=500)
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    ap.add_argument("--init", default=None, help="start from this checkpoint's weights (a fresh optimiser and schedule: fine-tuning)")
+    ap.add_argument("--init", default=None,
+                    help="start from this checkpoint's (last.pt) or export's (.safetensors) weights: a fresh optimiser and schedule, fine-tuning")
     ap.add_argument("--export", default=None, help="write the f16 safetensors here too (default OUT/imagemanip-v1.safetensors)")
     ap.add_argument("--export-only", action="store_true", help="no training: export OUT/last.pt (validated again)")
     args = ap.parse_args()
@@ -377,7 +459,7 @@ def main():
     torch.manual_seed(args.seed)
     os.makedirs(args.out, exist_ok=True)
 
-    train_recs, val_recs, root_of, manifests = load_sets(args.data, args.val_frac, args.seed)
+    train_recs, val_recs, root_of, manifests = load_sets(args.data, args.val_frac, args.seed, args.primitive)
     t0 = time.time()
     train_set = Interactions(train_recs, root_of, args.image, args.self_pair, args.seed)
     val_set = Interactions(val_recs, root_of, args.image, 0.0, args.seed + 1)
@@ -387,7 +469,7 @@ def main():
                                          num_workers=args.workers, collate_fn=collate, pin_memory=dev.type == "cuda")
     val_loader = torch.utils.data.DataLoader(val_set, batch_size=args.batch, collate_fn=collate)
 
-    config = config_with(input_hw=[args.image, args.image])
+    config = config_with(input_hw=[args.image, args.image], **({"primitive": args.primitive} if args.primitive else {}))
     model = ImageManipV1(config).to(dev)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
     step, elapsed0 = 0, 0.0
@@ -397,10 +479,7 @@ def main():
     resuming = (args.resume or args.export_only) and os.path.exists(last)
     init = None
     if args.init and not resuming:
-        ck = torch.load(args.init, map_location=dev, weights_only=True)
-        model.load_state_dict(ck["model"])
-        init = {"checkpoint": args.init, "steps": ck["step"], "wall_s": round(ck["elapsed_s"], 1),
-                "data": ck["args"]["data"], "batch": ck["args"]["batch"]}
+        init = load_init(model, args.init, dev)
     if resuming:
         ck = torch.load(last, map_location=dev, weights_only=True)
         model.load_state_dict(ck["model"])
@@ -434,20 +513,20 @@ def main():
             for g in opt.param_groups:
                 g["lr"] = lr
             truth = step < args.truth_match_steps * horizon
-            loss, st = forward_losses(model, to(batch, dev), config, gen, truth, train=True)
+            loss, st = forward_losses(model, to(batch, dev), config, gen, truth, train=True, view_label=args.view_label)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), 5.0)
             opt.step()
             step += 1
-            progress.update(step, horizon, time.time() - start, float(loss), args.minutes * 60)
+            progress.update(step, horizon, time.time() - start, loss.item(), args.minutes * 60)
             if step % args.log_every == 0:
-                rec = {"step": step, "wall_s": round(time.time() - start, 1), "lr": lr, "loss": float(loss), **st}
+                rec = {"step": step, "wall_s": round(time.time() - start, 1), "lr": lr, "loss": loss.item(), **st}
                 log.write(json.dumps(rec) + "\n")
                 log.flush()
                 print(json.dumps(rec), flush=True)
             if step % args.eval_every == 0:
-                ev = evaluate(model, val_loader, config, dev)
+                ev = evaluate(model, val_loader, config, dev, args.view_label)
                 rec = {"step": step, "val": ev}
                 log.write(json.dumps(rec) + "\n")
                 log.flush()
@@ -457,16 +536,20 @@ def main():
     progress.close()
     if not args.export_only:
         save(last)
-    ev = evaluate(model, val_loader, config, dev)
+    ev = evaluate(model, val_loader, config, dev, args.view_label)
     log.write(json.dumps({"step": step, "val": ev, "final": True}) + "\n")
     log.close()
 
     provenance = {
         "recipe": "weights/python/train.py",
         "git_commit": git_commit(),
-        "data": [{k: m.get(k) for k in ("dir", "episodes", "seed_base", "categories", "oracle_mix", "image")} for m in manifests],
-        "train_interactions": len(train_set),
-        "val_interactions": len(val_set),
+        "data": [{k: m.get(k) for k in ("dir", "format", "episodes", "seed_base", "categories", "oracle_mix", "image",
+                                    "interactions_per_scene", "tasks")} for m in manifests],
+        "primitive": args.primitive,
+        "view_label": args.view_label,
+        "train_scenes": len(train_set),
+        "train_interactions": sum(len(r["interactions"]) for r in train_recs),
+        "val_scenes": len(val_set),
         "steps": step,
         "init": init,
         "batch": args.batch,

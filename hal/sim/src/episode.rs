@@ -7,9 +7,10 @@ use crate::backend::{sim_arm, Shared, SimArm, SimCamera, SimGripper};
 use crate::camera::Capture;
 use crate::objects::Category;
 use crate::scene::{Rng, SceneSpec};
-use crate::world::{SimError, World};
+use crate::world::{SimError, World, WorldState};
 use imagemanip_hal::camera::HandEye;
 use imagemanip_hal::executor::{Action, ExecConfig, ExecError, Executor, Outcome, Primitive};
+use imagemanip_hal::firmware::Firmware;
 use imagemanip_hal::ik;
 use imagemanip_hal::model::Vector7;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
@@ -39,6 +40,15 @@ pub struct EpisodeResult {
     pub stop: String,
     /// The robot itself ended the action: a collision reflex or a limit.
     pub robot_abort: bool,
+}
+
+/// An episode's state at one instant (`SimEpisode::snapshot`): the world, the robot's
+/// firmware and the executor, and the ticks spent so far.
+pub struct Snapshot {
+    world: WorldState,
+    firmware: Firmware,
+    executor: Executor,
+    steps: u64,
 }
 
 pub struct SimEpisode {
@@ -139,6 +149,25 @@ impl SimEpisode {
             let _ = imagemanip_hal::Arm::automatic_error_recovery(&mut self.arm);
         }
         r.map_err(SimEpisodeError::Exec)
+    }
+
+    /// The episode now, to try several actions from the same views (`restore` before
+    /// each): physics steps instead of new scenes and renders.
+    pub fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            world: self.world.borrow().state(),
+            firmware: self.arm.firmware.clone(),
+            executor: self.executor.clone(),
+            steps: self.steps,
+        }
+    }
+
+    /// Back to `s`, taken from this episode.
+    pub fn restore(&mut self, s: &Snapshot) {
+        self.world.borrow_mut().restore(&s.world);
+        self.arm.firmware = s.firmware.clone();
+        self.executor = s.executor.clone();
+        self.steps = s.steps;
     }
 
     pub fn capture(&mut self) -> Result<Capture, SimEpisodeError> {

@@ -11,6 +11,7 @@ use imagemanip_hal::model::{Jacobian, Matrix7, Panda, Vector6, Vector7};
 use imagemanip_hal::RobotFrame;
 use nalgebra::Matrix6;
 
+#[derive(Clone)]
 pub struct MomentumObserver {
     gain: f64,
     dt: f64,

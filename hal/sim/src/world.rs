@@ -95,6 +95,22 @@ pub struct World {
     renderer: Option<mujoco_rs::renderer::MjRenderer>,
 }
 
+/// Everything of the world that evolves: restored, the world goes on from that instant
+/// as if nothing had happened since.
+#[derive(Clone)]
+pub struct WorldState {
+    data: MjData<Rc<MjModel>>,
+    observer: MomentumObserver,
+    tau_cmd: Vector7,
+    tau_j: Vector7,
+    wrench: Vector6,
+    finger_width: f64,
+    finger_force: f64,
+    grasp: Option<Grasp>,
+    ticks: u64,
+    tcp_force: Vector3<f64>,
+}
+
 /// The arm's states, sampled every `every` control ticks.
 #[derive(Clone, Debug)]
 pub struct Trace {
@@ -202,6 +218,31 @@ impl World {
             handle_site: model.name_to_id(mjOBJ_SITE, "handle"),
             part_front_site: id(model, mjOBJ_SITE, "part_front")?,
         })
+    }
+
+    /// The state now (the physics, the sensors' filters, the hand), to `restore` later.
+    pub fn state(&self) -> WorldState {
+        WorldState {
+            data: self.data.clone(),
+            observer: self.observer.clone(),
+            tau_cmd: self.tau_cmd,
+            tau_j: self.tau_j,
+            wrench: self.wrench,
+            finger_width: self.finger_width,
+            finger_force: self.finger_force,
+            grasp: self.grasp,
+            ticks: self.ticks,
+            tcp_force: self.tcp_force,
+        }
+    }
+
+    /// Back to `s` (taken from this world: the model is the same).
+    pub fn restore(&mut self, s: &WorldState) {
+        self.data = s.data.clone();
+        self.observer = s.observer.clone();
+        (self.tau_cmd, self.tau_j, self.wrench) = (s.tau_cmd, s.tau_j, s.wrench);
+        (self.finger_width, self.finger_force, self.grasp) = (s.finger_width, s.finger_force, s.grasp);
+        (self.ticks, self.tcp_force) = (s.ticks, s.tcp_force);
     }
 
     pub fn model(&self) -> &MjModel {

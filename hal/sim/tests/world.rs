@@ -89,6 +89,43 @@ fn a_seed_fixes_the_episode() {
     assert_eq!(run(), run());
 }
 
+/// What an action did, to the bit: the outcome and where the arm and the part ended.
+fn outcome_bits(e: &mut SimEpisode, a: &imagemanip_hal::executor::Action) -> (String, Vec<u64>) {
+    let (_, r) = e.execute(a).unwrap();
+    let w = e.world.borrow();
+    let mut bits: Vec<u64> = w.q().iter().map(|x| x.to_bits()).collect();
+    bits.extend([w.part_position().to_bits(), r.displacement.to_bits(), w.time().to_bits()]);
+    (format!("{r:?}"), bits)
+}
+
+#[test]
+fn an_action_from_a_restored_snapshot_is_the_action_from_a_fresh_episode() {
+    for (c, task, seed) in [(Category::Door, Primitive::Pull, 3), (Category::Drawer, Primitive::Push, 4)] {
+        // The same scene set up twice; one camera move each, as collect does before acting.
+        let fresh = || {
+            let mut e = SimEpisode::new(spec(c, task, seed)).unwrap();
+            let cam = e.global_view(1);
+            let _ = e.move_camera(&cam);
+            e
+        };
+        let oracle = policy::oracle(&fresh().world.borrow().truth(), task, false);
+        let shifted =
+            imagemanip_hal::executor::Action { contact: oracle.contact + Vector3::new(0.0, 0.03, 0.0), ..oracle };
+        let mut e = fresh();
+        let start = e.snapshot();
+        let first = outcome_bits(&mut e, &shifted);
+        assert!(first.0.contains("steps"), "{first:?}");
+        e.restore(&start);
+        let second = outcome_bits(&mut e, &oracle);
+        // The second action, tried after a restore, ends exactly as in a fresh episode,
+        // and so does the first tried again.
+        assert_eq!(second, outcome_bits(&mut fresh(), &oracle), "{c:?} {task:?}");
+        e.restore(&start);
+        assert_eq!(outcome_bits(&mut e, &shifted), first, "{c:?} {task:?}");
+        assert_ne!(first.1, second.1, "two different actions ended alike");
+    }
+}
+
 #[test]
 fn the_oracle_moves_every_category() {
     let mut failures = Vec::new();

@@ -9,7 +9,20 @@ import zlib
 
 import numpy as np
 
-FORMAT = "imagemanip-collect-v1"
+FORMAT = "imagemanip-collect-v2"  # one record per scene, its interactions inside
+V1 = "imagemanip-collect-v1"  # one record per interaction; read as scenes of one
+
+# A v1 record's keys that v2 keeps per interaction.
+_PER_INTERACTION = ("source", "contact_pixel", "contact_point", "normal", "action", "outcome")
+
+
+def _as_scene(rec):
+    """A v1 record as a v2 scene of one interaction."""
+    one = {k: rec.pop(k) for k in _PER_INTERACTION if k in rec}
+    v2 = rec.get("view2")
+    one["view2_contact_pixel"] = v2.pop("contact_pixel", None) if v2 else None
+    rec["interactions"] = [one]
+    return rec
 
 
 def read_png(path):
@@ -83,13 +96,16 @@ def _view(root, v):
 
 
 def load(root, with_images=True):
-    """Every interaction of a collect folder: the JSON record, and with_images the
-    views' arrays under "view1"/"view2" (rgb uint8 HxWx3, depth float32 HxW in metres
-    along the camera z with 0 = nothing, labels uint8 HxW, pose 4x4 world-from-camera)."""
+    """Every scene of a collect folder: the JSON record (its interactions under
+    "interactions"; a v1 folder's records become scenes of one), and with_images the
+    views' arrays under "view1_arrays"/"view2_arrays" (rgb uint8 HxWx3, depth float32 HxW
+    in metres along the camera z with 0 = nothing, labels uint8 HxW, pose 4x4
+    world-from-camera)."""
     with open(os.path.join(root, "manifest.json")) as f:
         manifest = json.load(f)
-    if manifest.get("format") != FORMAT:
-        raise ValueError(f"{root}: format {manifest.get('format')!r}, this reader knows {FORMAT!r}")
+    fmt = manifest.get("format")
+    if fmt not in (FORMAT, V1):
+        raise ValueError(f"{root}: format {fmt!r}, this reader knows {FORMAT!r} and {V1!r}")
     out = []
     with open(os.path.join(root, "interactions.jsonl")) as f:
         for n, line in enumerate(f, 1):
@@ -97,6 +113,8 @@ def load(root, with_images=True):
                 rec = json.loads(line)
             except json.JSONDecodeError as e:
                 raise ValueError(f"{root}/interactions.jsonl line {n}: {e}") from e
+            if fmt == V1:
+                rec = _as_scene(rec)
             if with_images:
                 rec["view1_arrays"] = _view(root, rec["view1"])
                 if rec.get("view2"):

@@ -93,7 +93,7 @@ class Folder(unittest.TestCase):
             pose[:3, 3] = [0.1, 0.2, 0.3]
             rec = {"index": 0, "view1": {"rgb": "000000/view1.png", "depth": "000000/view1_depth.npy",
                                          "labels": "000000/view1_labels.npy", "pose": pose.ravel().tolist()},
-                   "view2": None, "outcome": {"success": True}}
+                   "view2": None, "interactions": [{"outcome": {"success": True}}, {"outcome": {"success": False}}]}
             with open(os.path.join(d, "interactions.jsonl"), "w") as f:
                 f.write(json.dumps(rec) + "\n")
             with open(os.path.join(d, "manifest.json"), "w") as f:
@@ -105,6 +105,23 @@ class Folder(unittest.TestCase):
             np.testing.assert_array_equal(v["depth"], depth)
             np.testing.assert_array_equal(v["pose"], pose)
             self.assertNotIn("view2_arrays", recs[0])
+            self.assertEqual([i["outcome"]["success"] for i in recs[0]["interactions"]], [True, False])
+
+    def test_a_v1_folder_reads_as_scenes_of_one_interaction(self):
+        with tempfile.TemporaryDirectory() as d:
+            rec = {"index": 0, "seed": 7, "view1": {}, "contact_pixel": [1, 2], "source": "random",
+                   "action": {"up": [0, 0, 1]}, "outcome": {"success": True},
+                   "view2": {"cell": 4, "contact_pixel": [3, 4]}}
+            with open(os.path.join(d, "interactions.jsonl"), "w") as f:
+                f.write(json.dumps(rec) + "\n")
+            with open(os.path.join(d, "manifest.json"), "w") as f:
+                json.dump({"format": data.V1, "episodes": 1}, f)
+            _, recs = data.load(d, with_images=False)
+            self.assertEqual(recs[0]["interactions"], [{"source": "random", "contact_pixel": [1, 2],
+                                                        "action": {"up": [0, 0, 1]}, "outcome": {"success": True},
+                                                        "view2_contact_pixel": [3, 4]}])
+            self.assertEqual(recs[0]["view2"], {"cell": 4})
+            self.assertNotIn("outcome", recs[0])
 
     def test_an_unknown_format_is_refused(self):
         with tempfile.TemporaryDirectory() as d:

@@ -88,8 +88,8 @@ class TrainingRecipe(unittest.TestCase):
         p2 = random_pose(rng, p1[:3, 3] + np.array([0.05, 0.0, 0.05]))
         labels = np.zeros((b, h, w), np.int64)
         labels[:, 16:48, 16:48] = 2
-        up = torch.nn.functional.normalize(torch.randn(b, 3), dim=1)
-        fwd = torch.nn.functional.normalize(torch.cross(up, torch.randn(b, 3), dim=1), dim=1)
+        up = torch.nn.functional.normalize(torch.randn(2 * b, 3), dim=1)
+        fwd = torch.nn.functional.normalize(torch.cross(up, torch.randn(2 * b, 3), dim=1), dim=1)
         batch = {
             "rgb1": torch.randint(0, 255, (b, 3, h, w), dtype=torch.uint8),
             "rgb2": torch.randint(0, 255, (b, 3, h, w), dtype=torch.uint8),
@@ -97,24 +97,60 @@ class TrainingRecipe(unittest.TestCase):
             "labels1": torch.tensor(labels),
             "K": torch.tensor([[60.0, 60.0, 32.0, 32.0]] * b, dtype=torch.float64),
             "t21": torch.tensor(np.stack([np.linalg.inv(p2) @ p1] * b)),
-            "contact": torch.tensor([[32, 32], [20, 40], [-1, -1], [40, 20]]),
-            "success": torch.tensor([1.0, 0.0, 0.0, 1.0]),
-            "up": up,
-            "forward": fwd,
+            # Two interactions per scene; scene 2 has one without a pixel, scene 3 one slot padded.
+            "contact": torch.tensor([[[32, 32], [30, 20]], [[20, 40], [44, 44]], [[-1, -1], [25, 25]], [[40, 20], [0, 0]]]),
+            "success": torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.0, 1.0], [1.0, 0.0]]),
+            "up": up.view(b, 2, 3),
+            "forward": fwd.view(b, 2, 3),
+            "has": torch.tensor([[True, True], [True, True], [True, True], [True, False]]),
             "encoding": torch.randn(b, 8),
             "real_view2": torch.tensor([True, True, False, True]),
         }
+        # A padded slot counts for nothing, whatever it holds.
+        def loss_of(b):
+            with torch.no_grad():
+                return float(train.forward_losses(model, b, cfg, torch.Generator().manual_seed(1), False, train=False)[0])
+
+        other = {**batch, "contact": batch["contact"].clone(), "success": batch["success"].clone()}
+        other["contact"][3, 1] = torch.tensor([10, 50])
+        other["success"][3, 1] = 1.0
+        self.assertEqual(loss_of(batch), loss_of(other))
+        other["has"] = torch.ones_like(batch["has"])
+        self.assertNotEqual(loss_of(batch), loss_of(other))
+
         opt = torch.optim.Adam(model.parameters(), lr=1e-3)
         gen = torch.Generator().manual_seed(0)
-        losses = []
-        for step in range(6):
-            loss, stats = train.forward_losses(model, batch, cfg, gen, match_with_truth=step < 3, train=False)
-            self.assertTrue(all(np.isfinite(v) for v in stats.values()), stats)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            losses.append(float(loss))
-        self.assertLess(losses[-1], losses[0])
+        for label in ("gain", "paper"):
+            losses = []
+            for step in range(6):
+                loss, stats = train.forward_losses(model, batch, cfg, gen, match_with_truth=step < 3, train=False, view_label=label)
+                self.assertTrue(all(np.isfinite(v) for v in stats.values()), stats)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                losses.append(float(loss))
+            self.assertLess(losses[-1], losses[0], label)
+
+    def test_the_gain_label_says_whether_view_2_predicted_the_outcomes_better(self):
+        import train
+
+        b, k, h, w = 2, 2, 8, 8
+        cp = torch.tensor([[[2, 2], [5, 5]], [[2, 2], [5, 5]]])
+        y = torch.tensor([[1.0, 0.0], [1.0, 0.0]])
+        hasf = torch.ones(b, k)
+        right = torch.full((1, 1, h, w), -4.0)
+        right[..., 1:4, 1:4] = 4.0  # confident and right: success at (2, 2), failure at (5, 5)
+        unsure = torch.zeros(1, 1, h, w)
+        a2 = torch.cat([right, unsure])  # scene 0's view 2 helped, scene 1's did not
+        without = torch.cat([unsure, right])
+        bce = {"a2": train.outcome_bce(a2, cp, y)}
+        real = torch.tensor([True, True])
+        good, real_out = train.view_worth("gain", None, a2, bce, hasf, None, real, lambda: without, cp, y)
+        self.assertEqual(good.tolist(), [1.0, 0.0])
+        self.assertEqual(real_out.tolist(), [True, True])
+        # A scene with no labelled contact teaches the scorer nothing.
+        _, real_out = train.view_worth("gain", None, a2, bce, torch.tensor([[1.0, 1.0], [0.0, 0.0]]), None, real, lambda: without, cp, y)
+        self.assertEqual(real_out.tolist(), [True, False])
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ use crate::images;
 use imagemanip_hal::executor::Action;
 use imagemanip_runtime::geometry::{candidates, normal_at, Candidate};
 use imagemanip_sim::camera::Capture;
-use imagemanip_sim::episode::{EpisodeSpec, SimEpisode};
+use imagemanip_sim::episode::{EpisodeResult, EpisodeSpec, SimEpisode};
 use imagemanip_sim::policy;
 use imagemanip_sim::scene::Rng;
 use imagemanip_sim::{Category, Primitive};
@@ -19,6 +19,9 @@ use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vecto
 use rand::{RngExt, SeedableRng};
 use serde_json::json;
 use std::path::{Path, PathBuf};
+
+/// The layout docs/DATA.md describes: one record per scene, its interactions inside.
+pub const FORMAT: &str = "imagemanip-collect-v2";
 
 #[derive(Clone, Debug)]
 pub struct CollectConfig {
@@ -30,6 +33,10 @@ pub struct CollectConfig {
     pub oracle_mix: f64,
     pub jobs: usize,
     pub image: u32,
+    /// Actions tried per scene, each from the state its views were taken in.
+    pub interactions_per_scene: usize,
+    /// The tasks scenes are set up for (push or pull at random when both).
+    pub tasks: Vec<Primitive>,
 }
 
 fn row_major(t: &[f64; 16]) -> Vec<f64> {
@@ -65,25 +72,29 @@ fn jittered(a: Action, rng: &mut Rng) -> Action {
     Action { contact, rotation: a.rotation * tilt.matrix() * spin.matrix(), ..a }
 }
 
+/// The surface normal (world, toward the camera) at `pixel` of view 1's ground-truth
+/// depth; without one, against the approach.
+fn normal(view1: &Capture, action: &Action, pixel: Option<(usize, usize)>) -> Vector3<f64> {
+    let (k, width, height) = (view1.info.intrinsics, view1.info.width as usize, view1.info.height as usize);
+    pixel
+        .and_then(|(v, u)| normal_at(&view1.depth, width, height, &k, v, u))
+        .map(|n| camera(view1).rotation * n)
+        .unwrap_or(-Vector3::from(action.rotation.column(2)))
+}
+
 /// The next view: one of the 9 cells around the contact point (as the runtime builds
-/// them), the first reachable in a random order. Returns the surface normal at the
-/// contact, the cells and the cell reached.
+/// them), the first reachable in a random order. Returns the cells and the cell reached.
 fn next_view(
     e: &mut SimEpisode,
     view1: &Capture,
     action: &Action,
-    pixel: Option<(usize, usize)>,
+    n1: &Vector3<f64>,
     rng: &mut Rng,
-) -> (Vector3<f64>, Vec<Candidate>, Option<usize>) {
-    let (k, width, height) = (view1.info.intrinsics, view1.info.width, view1.info.height);
-    let cam1 = camera(view1);
-    let n1 = pixel
-        .and_then(|(v, u)| normal_at(&view1.depth, width as usize, height as usize, &k, v, u))
-        .map(|n| cam1.rotation * n)
-        .unwrap_or(-Vector3::from(action.rotation.column(2)));
+) -> (Vec<Candidate>, Option<usize>) {
     let mut cands: Vec<Candidate> = Vec::new();
     let grid = imagemanip_weights::config::ViewGrid::default();
-    candidates(&action.contact, &n1, cam1.rotation.to_rotation_matrix().matrix(), &grid, &mut cands);
+    let cam1 = camera(view1);
+    candidates(&action.contact, n1, cam1.rotation.to_rotation_matrix().matrix(), &grid, &mut cands);
     let mut order: Vec<usize> = (0..cands.len()).collect();
     for i in (1..order.len()).rev() {
         order.swap(i, rng.random_range(0..=i));
@@ -100,34 +111,54 @@ fn next_view(
             break;
         }
     }
-    (n1, cands, cell)
+    (cands, cell)
 }
 
+/// One action on view 1: the oracle's jittered (a fraction `oracle_mix`) or a random
+/// one (Where2Act's sampling: a pixel on the object, an approach from the hemisphere
+/// above its surface). Returns it and whether it came from the oracle.
+fn sample_action(
+    e: &SimEpisode,
+    view1: &Capture,
+    task: Primitive,
+    cfg: &CollectConfig,
+    rng: &mut Rng,
+) -> Result<(Action, bool), ToolError> {
+    let from_oracle = rng.random_bool(cfg.oracle_mix);
+    let action = if from_oracle {
+        Some(jittered(policy::oracle(&e.world.borrow().truth(), task, false), rng))
+    } else {
+        policy::random(view1, task, false, rng)
+    };
+    match action {
+        Some(a) => Ok((a, from_oracle)),
+        None => Err(ToolError::Input(format!("seed {}: no object pixel in the global view", e.spec.seed))),
+    }
+}
+
+/// One scene: the global view, the next view (around the first action's contact), then
+/// `interactions_per_scene` actions, each from the state the views were taken in.
 pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, ToolError> {
     let seed = cfg.seed_base + index;
     let mut rng = Rng::seed_from_u64(seed ^ 0xC011_EC7);
     let category = cfg.categories[rng.random_range(0..cfg.categories.len())];
-    let task = if rng.random_bool(0.5) { Primitive::Push } else { Primitive::Pull };
+    // Drawn even when one task is asked for, so that the draws after it stay the same.
+    let drawn = if rng.random_bool(0.5) { Primitive::Push } else { Primitive::Pull };
+    let task = if cfg.tasks.contains(&drawn) { drawn } else { cfg.tasks[0] };
     let spec = EpisodeSpec { task, category, seed, long: false, image: cfg.image };
     let mut e = SimEpisode::new(spec)?;
     let view1 = e.capture()?;
-    let from_oracle = rng.random_bool(cfg.oracle_mix);
-    let action = if from_oracle {
-        Some(jittered(policy::oracle(&e.world.borrow().truth(), task, false), &mut rng))
-    } else {
-        policy::random(&view1, task, false, &mut rng)
-    };
-    let Some(action) = action else {
-        return Err(ToolError::Input(format!("seed {seed}: no object pixel in the global view")));
-    };
-    let pixel = project(&view1, &action.contact);
-    let (n1, cands, cell) = next_view(&mut e, &view1, &action, pixel, &mut rng);
-    let (k, width, height) = (view1.info.intrinsics, view1.info.width, view1.info.height);
+    let mut actions = vec![sample_action(&e, &view1, task, cfg, &mut rng)?];
+    let pixel = project(&view1, &actions[0].0.contact);
+    let n1 = normal(&view1, &actions[0].0, pixel);
+    let (cands, cell) = next_view(&mut e, &view1, &actions[0].0, &n1, &mut rng);
     let view2 = match cell {
         Some(_) => Some(e.capture()?),
         None => None,
     };
-    let (_, result) = e.execute(&action)?;
+    for _ in 1..cfg.interactions_per_scene {
+        actions.push(sample_action(&e, &view1, task, cfg, &mut rng)?);
+    }
     let dir_name = format!("{index:06}");
     let dir = cfg.out.join(&dir_name);
     std::fs::create_dir_all(&dir).map_err(ToolError::at(&dir))?;
@@ -138,44 +169,77 @@ pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, ToolErr
             images::write_capture(&dir, "view2", v2)?;
             json!({"cell": i, "azimuth": cands[i].azimuth, "altitude": cands[i].altitude,
                    "encoding": cands[i].encoding, "pose": row_major(&v2.info.o_t_cam),
-                   "rgb": rel("view2.png"), "depth": rel("view2_depth.npy"), "labels": rel("view2_labels.npy"),
-                   "contact_pixel": project(v2, &action.contact).map(|(v, u)| [v, u])})
+                   "rgb": rel("view2.png"), "depth": rel("view2_depth.npy"), "labels": rel("view2_labels.npy")})
         }
         _ => serde_json::Value::Null,
     };
-    let rot = action.rotation;
+    let start = e.snapshot();
+    let mut interactions = Vec::with_capacity(actions.len());
+    for (action, from_oracle) in &actions {
+        e.restore(&start);
+        let (_, result) = e.execute(action)?;
+        let pixel = project(&view1, &action.contact);
+        interactions.push(interaction(
+            action,
+            *from_oracle,
+            pixel,
+            &normal(&view1, action, pixel),
+            view2.as_ref(),
+            &result,
+        ));
+    }
+    let k = view1.info.intrinsics;
     Ok(json!({
         "index": index, "seed": seed, "category": category.name(), "split": category.split(), "task": task.name(),
-        "source": if from_oracle { "oracle-jittered" } else { "random" },
-        "image": [height, width], "intrinsics": [k.fx, k.fy, k.cx, k.cy],
+        "image": [view1.info.height, view1.info.width], "intrinsics": [k.fx, k.fy, k.cx, k.cy],
         "view1": {"pose": row_major(&view1.info.o_t_cam), "rgb": rel("view1.png"),
                   "depth": rel("view1_depth.npy"), "labels": rel("view1_labels.npy")},
-        "contact_pixel": pixel.map(|(v, u)| [v, u]),
-        "contact_point": action.contact.as_slice(), "normal": n1.as_slice(),
-        "action": {"primitive": task.name(), "up": rot.column(2).iter().copied().collect::<Vec<_>>(),
-                   "forward": rot.column(0).iter().copied().collect::<Vec<_>>(),
-                   "rotation_rows": (0..3).map(|r| rot.row(r).iter().copied().collect::<Vec<_>>()).collect::<Vec<_>>()},
         "view2": view2_json,
-        "outcome": {"success": result.success, "displacement": result.displacement, "contact": result.contact,
-                    "steps": result.steps, "stop": result.stop},
+        "interactions": interactions,
     }))
 }
 
-/// Collect `episodes` interactions into `out`, `jobs` at a time; returns (records,
-/// successes) of the whole folder. Each finished interaction's files are written whole
-/// first, then its record is appended to `interactions.jsonl` and synced (write, flush,
-/// fsync), so a run killed at any point keeps every finished interaction; run again,
-/// it keeps the records whose files check out and collects the rest.
-pub fn run(cfg: &CollectConfig) -> Result<(usize, usize), ToolError> {
+/// One interaction's record: where and how, and what came of it.
+fn interaction(
+    action: &Action,
+    from_oracle: bool,
+    pixel: Option<(usize, usize)>,
+    n1: &Vector3<f64>,
+    view2: Option<&Capture>,
+    result: &EpisodeResult,
+) -> serde_json::Value {
+    let rot = action.rotation;
+    let column = |c: usize| rot.column(c).iter().copied().collect::<Vec<_>>();
+    json!({
+        "source": if from_oracle { "oracle-jittered" } else { "random" },
+        "contact_pixel": pixel.map(|(v, u)| [v, u]),
+        "view2_contact_pixel": view2.and_then(|v2| project(v2, &action.contact)).map(|(v, u)| [v, u]),
+        "contact_point": action.contact.as_slice(), "normal": n1.as_slice(),
+        "action": {"primitive": action.primitive.name(), "up": column(2), "forward": column(0),
+                   "rotation_rows": (0..3).map(|r| rot.row(r).iter().copied().collect::<Vec<_>>()).collect::<Vec<_>>()},
+        "outcome": {"success": result.success, "displacement": result.displacement, "contact": result.contact,
+                    "steps": result.steps, "stop": result.stop},
+    })
+}
+
+/// Collect `episodes` scenes into `out`, `jobs` at a time; returns what the whole
+/// folder holds. Each finished scene's files are written whole first, then its record
+/// is appended to `interactions.jsonl` and synced (write, flush, fsync), so a run
+/// killed at any point keeps every finished scene; run again, it keeps the records
+/// whose files check out and collects the rest.
+pub fn run(cfg: &CollectConfig) -> Result<Tally, ToolError> {
     std::fs::create_dir_all(&cfg.out).map_err(ToolError::at(&cfg.out))?;
     same_collection(&cfg.out.join("manifest.json"), cfg)?;
     let path = cfg.out.join("interactions.jsonl");
     let kept = resume(&path, cfg)?;
     // Said before the first record, so that a resumed run knows what it continues.
     manifest(&cfg.out.join("manifest.json"), cfg, kept.len())?;
-    let (mut n, mut ok) = (kept.len(), kept.values().filter(|v| succeeded(v)).count());
-    if n > 0 {
-        eprintln!("collect: resuming {}: {n} interactions kept", cfg.out.display());
+    let mut tally = Tally { scenes: kept.len(), ..Tally::default() };
+    for v in kept.values() {
+        tally.add(v);
+    }
+    if tally.scenes > 0 {
+        eprintln!("collect: resuming {}: {} scenes kept", cfg.out.display(), tally.scenes);
     }
     let todo: Vec<u64> = (0..cfg.episodes).filter(|i| !kept.contains_key(i)).collect();
     let mut file = std::fs::OpenOptions::new().create(true).append(true).open(&path).map_err(ToolError::at(&path))?;
@@ -203,8 +267,8 @@ pub fn run(cfg: &CollectConfig) -> Result<(usize, usize), ToolError> {
                         stop.store(true, std::sync::atomic::Ordering::Relaxed);
                         return Some(ToolError::at(&path)(e));
                     }
-                    ok += succeeded(&v) as usize;
-                    n += 1;
+                    tally.scenes += 1;
+                    tally.add(&v);
                 }
                 Err(e) => bar.suspend(|| eprintln!("warning: interaction {i} skipped: {e}")),
             }
@@ -214,12 +278,24 @@ pub fn run(cfg: &CollectConfig) -> Result<(usize, usize), ToolError> {
     bar.finish_and_clear();
     match failed {
         Some(e) => Err(e),
-        None => Ok((n, ok)),
+        None => Ok(tally),
     }
 }
 
-fn succeeded(v: &serde_json::Value) -> bool {
-    v["outcome"]["success"].as_bool().unwrap_or(false)
+/// What a collection folder holds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Tally {
+    pub scenes: usize,
+    pub interactions: usize,
+    pub successes: usize,
+}
+
+impl Tally {
+    fn add(&mut self, scene: &serde_json::Value) {
+        let all = scene["interactions"].as_array().map_or(&[][..], |a| a.as_slice());
+        self.interactions += all.len();
+        self.successes += all.iter().filter(|i| i["outcome"]["success"].as_bool() == Some(true)).count();
+    }
 }
 
 /// One record, one line, on disk before the next.
@@ -238,7 +314,7 @@ fn same_collection(manifest: &Path, cfg: &CollectConfig) -> Result<(), ToolError
     let Ok(text) = std::fs::read_to_string(manifest) else { return Ok(()) };
     let m: serde_json::Value = serde_json::from_str(&text).map_err(ToolError::at(&manifest))?;
     let want = manifest_json(cfg, 0);
-    for k in ["format", "seed_base", "categories", "oracle_mix", "image"] {
+    for k in ["format", "seed_base", "categories", "oracle_mix", "image", "interactions_per_scene", "tasks"] {
         if m[k] != want[k] {
             return Err(ToolError::Input(format!(
                 "{} holds a collection with {k} {} (this run: {}): use another --out",
@@ -298,10 +374,10 @@ fn resume(path: &Path, cfg: &CollectConfig) -> Result<std::collections::BTreeMap
 fn record_problem(dir: &Path, cfg: &CollectConfig, v: &serde_json::Value) -> Option<String> {
     let Some(index) = v["index"].as_u64() else { return Some("no index".into()) };
     if v["seed"].as_u64() != Some(cfg.seed_base + index) {
-        return Some(format!("interaction {index}: seed {} is not this collection's", v["seed"]));
+        return Some(format!("scene {index}: seed {} is not this collection's", v["seed"]));
     }
     let hw: Vec<u64> = v["image"].as_array().into_iter().flatten().filter_map(|x| x.as_u64()).collect();
-    let [h, w] = hw[..] else { return Some(format!("interaction {index}: image {}", v["image"])) };
+    let [h, w] = hw[..] else { return Some(format!("scene {index}: image {}", v["image"])) };
     for view in ["view1", "view2"] {
         let rec = &v[view];
         if rec.is_null() && view == "view2" {
@@ -310,15 +386,15 @@ fn record_problem(dir: &Path, cfg: &CollectConfig, v: &serde_json::Value) -> Opt
         let file = |k: &str| rec[k].as_str().map(|f| dir.join(f));
         match file("rgb").map(|p| image::image_dimensions(&p).map_err(ToolError::at(&p))) {
             Some(Ok(d)) if d == (w as u32, h as u32) => {}
-            Some(Ok(d)) => return Some(format!("interaction {index}: {view}.png is {d:?}, the record says {w}x{h}")),
-            Some(Err(e)) => return Some(format!("interaction {index}: {e}")),
-            None => return Some(format!("interaction {index}: no {view}.rgb")),
+            Some(Ok(d)) => return Some(format!("scene {index}: {view}.png is {d:?}, the record says {w}x{h}")),
+            Some(Err(e)) => return Some(format!("scene {index}: {e}")),
+            None => return Some(format!("scene {index}: no {view}.rgb")),
         }
         for (k, bytes) in [("depth", 4), ("labels", 1)] {
-            let Some(p) = file(k) else { return Some(format!("interaction {index}: no {view}.{k}")) };
+            let Some(p) = file(k) else { return Some(format!("scene {index}: no {view}.{k}")) };
             let len = std::fs::metadata(&p).map(|m| m.len()).unwrap_or(0);
             if len < h * w * bytes {
-                return Some(format!("interaction {index}: {} holds {len} bytes, under {h}x{w}", p.display()));
+                return Some(format!("scene {index}: {} holds {len} bytes, under {h}x{w}", p.display()));
             }
         }
     }
@@ -326,9 +402,10 @@ fn record_problem(dir: &Path, cfg: &CollectConfig, v: &serde_json::Value) -> Opt
 }
 
 fn manifest_json(cfg: &CollectConfig, written: usize) -> serde_json::Value {
-    json!({"format": "imagemanip-collect-v1", "episodes": written, "seed_base": cfg.seed_base,
+    json!({"format": FORMAT, "episodes": written, "seed_base": cfg.seed_base,
            "categories": cfg.categories.iter().map(|c| c.name()).collect::<Vec<_>>(),
-           "oracle_mix": cfg.oracle_mix, "image": cfg.image})
+           "oracle_mix": cfg.oracle_mix, "image": cfg.image, "interactions_per_scene": cfg.interactions_per_scene,
+           "tasks": cfg.tasks.iter().map(|t| t.name()).collect::<Vec<_>>()})
 }
 
 pub fn manifest(path: &Path, cfg: &CollectConfig, written: usize) -> Result<(), ToolError> {

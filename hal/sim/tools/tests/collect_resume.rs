@@ -1,4 +1,4 @@
-//! `imagemanip-sim collect` killed (SIGKILL) mid-way keeps every finished interaction,
+//! `imagemanip-sim collect` killed (SIGKILL) mid-way keeps every finished scene,
 //! and run again resumes: it keeps those, collects the rest, and the folder ends up as
 //! an uninterrupted run's; a record whose image was lost is collected again.
 
@@ -51,7 +51,7 @@ fn a_killed_collection_keeps_what_it_finished_and_resumes_to_the_same_data() {
     // Every record kept refers to files that are all there.
     for (i, line) in &before {
         let v: serde_json::Value = serde_json::from_str(line).unwrap();
-        assert!(killed.join(v["view1"]["rgb"].as_str().unwrap()).exists(), "interaction {i}'s view 1");
+        assert!(killed.join(v["view1"]["rgb"].as_str().unwrap()).exists(), "scene {i}'s view 1");
     }
     // A record whose image is gone is collected again, not trusted.
     let lost = *before.keys().next().unwrap();
@@ -60,11 +60,11 @@ fn a_killed_collection_keeps_what_it_finished_and_resumes_to_the_same_data() {
     let out = collect(&killed).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
-    assert!(err.contains("resuming") && err.contains(&format!("interaction {lost}: ")), "{err}");
+    assert!(err.contains("resuming") && err.contains(&format!("scene {lost}: ")), "{err}");
     let after = records(&killed);
     assert_eq!(after.len(), 12, "{:?}", after.keys());
     for (i, line) in &before {
-        assert_eq!(&after[i], line, "interaction {i} changed on resume");
+        assert_eq!(&after[i], line, "scene {i} changed on resume");
     }
 
     // The same as a run never interrupted.
