@@ -10,10 +10,14 @@
 #   ./scripts/eval-model.sh                 # 200 episodes per category and task (~25 min)
 #   LONG=1 OUT=runs/eval-long ./scripts/eval-model.sh     # long-horizon mode
 #   EPISODES=50 WEIGHTS=w.safetensors OUT=runs/eval ./scripts/eval-model.sh
+#   WEIGHTS="push.safetensors pull.safetensors" ./scripts/eval-model.sh   # one file per primitive
+#   TASKS=pull WEIGHTS=pull.safetensors ./scripts/eval-model.sh          # one task
 set -euo pipefail
 cd "$(dirname "$0")/.."
 episodes=${EPISODES:-200}
-weights=${WEIGHTS:-weights/trained/imagemanip-v1-128.safetensors}
+weights=()
+for w in ${WEIGHTS:-weights/trained/imagemanip-v1-128.safetensors}; do weights+=(--weights "$w"); done
+tasks=(--tasks "${TASKS:-push,pull}")
 out=${OUT:-runs/eval}
 long=()
 if [ -n "${LONG:-}" ]; then long=(--long); fi
@@ -31,7 +35,7 @@ run() { # name, then eval arguments
     local left=""
     if [ "$done" -gt 0 ]; then left=", about $(( SECONDS * (rows - done) / done / 60 + 1 )) min left"; fi
     echo "== $name (row $((done + 1)) of $rows, ${SECONDS} s so far$left)"
-    "$sim" eval --episodes "$episodes" --json --failures ${long[@]+"${long[@]}"} "$@" > "$out/$name.json" 2> "$out/$name.failures"
+    "$sim" eval --episodes "$episodes" --json --failures "${tasks[@]}" ${long[@]+"${long[@]}"} "$@" > "$out/$name.json" 2> "$out/$name.failures"
     python3 - "$out/$name.json" <<'PY'
 import json, sys
 t = json.load(open(sys.argv[1]))
@@ -44,12 +48,12 @@ PY
     done=$((done + 1))
 }
 run random --policy random --image "$size"
-run model-no-view --policy model --weights "$weights" --next-view none
-run model-random-view --policy model --weights "$weights" --next-view random
-run model-selected-view --policy model --weights "$weights" --next-view selected
-run model-depth-truth --policy model --weights "$weights" --next-view selected --depth truth
+run model-no-view --policy model "${weights[@]}" --next-view none
+run model-random-view --policy model "${weights[@]}" --next-view random
+run model-selected-view --policy model "${weights[@]}" --next-view selected
+run model-depth-truth --policy model "${weights[@]}" --next-view selected --depth truth
 run oracle --policy oracle --image "$size"
-echo "== selected next view against none, paired by seed"
+echo "== selected next view against none and against a random one, paired by seed"
 python3 - "$out" <<'PY'
 import json, math, sys
 def failed(name):
@@ -59,12 +63,15 @@ def failed(name):
             e = json.loads(line[len("failed: "):])
             out.add((e["split"], e["task"], e["category"], e["seed"]))
     return out
-none, sel = failed("model-no-view"), failed("model-selected-view")
-keys = sorted({k[:3] for k in none | sel})
-for split, task, cat in [(s, t, None) for s, t in sorted({k[:2] for k in keys})] + keys:
-    m = lambda f: {k for k in f if k[:2] == (split, task) and cat in (None, k[2])}
-    a, b = len(m(none) - m(sel)), len(m(sel) - m(none))  # fixed by the view, broken by it
-    n, k = a + b, min(a, b)
-    p = min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2 ** n) if n else 1.0
-    print(f"  {split:6} {task:4} {cat or 'all':6} the view fixes {a:3}, breaks {b:3}: McNemar exact p = {p:.2g}")
+sel = failed("model-selected-view")
+for other in ("model-no-view", "model-random-view"):
+    base = failed(other)
+    print(f"  selected against {other[len('model-'):]}:")
+    keys = sorted({k[:3] for k in base | sel})
+    for split, task, cat in [(s, t, None) for s, t in sorted({k[:2] for k in keys})] + keys:
+        m = lambda f: {k for k in f if k[:2] == (split, task) and cat in (None, k[2])}
+        a, b = len(m(base) - m(sel)), len(m(sel) - m(base))  # fixed by the selected view, broken by it
+        n, k = a + b, min(a, b)
+        p = min(1.0, 2 * sum(math.comb(n, i) for i in range(k + 1)) / 2 ** n) if n else 1.0
+        print(f"    {split:6} {task:4} {cat or 'all':6} the selected view fixes {a:3}, breaks {b:3}: McNemar exact p = {p:.2g}")
 PY

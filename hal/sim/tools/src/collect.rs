@@ -270,7 +270,7 @@ pub fn run(cfg: &CollectConfig) -> Result<Tally, ToolError> {
                     tally.scenes += 1;
                     tally.add(&v);
                 }
-                Err(e) => bar.suspend(|| eprintln!("warning: interaction {i} skipped: {e}")),
+                Err(e) => bar.suspend(|| eprintln!("warning: scene {i} skipped: {e}")),
             }
         }
         None

@@ -367,8 +367,9 @@ fn collect(a: CollectArgs) -> Result<ExitCode, BoxError> {
     } else {
         categories
     };
-    let mut tasks = if tasks.is_empty() { vec![Primitive::Push, Primitive::Pull] } else { tasks };
-    tasks.dedup();
+    // In one order, each once: the same collection however the list was written.
+    let tasks: Vec<Primitive> =
+        [Primitive::Push, Primitive::Pull].into_iter().filter(|t| tasks.is_empty() || tasks.contains(t)).collect();
     let cfg = CollectConfig {
         out: out.clone(),
         episodes,
