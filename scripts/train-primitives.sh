@@ -26,10 +26,10 @@ common=weights/trained/imagemanip-v1-$image.safetensors
 
 source scripts/setup.sh
 venv=.venv-torch
-if ! "$venv/bin/python" -c "import torch, numpy, safetensors" >/dev/null 2>&1; then
-    echo "== setting up $venv (torch, numpy, safetensors)"
+if ! "$venv/bin/python" -c "import torch, numpy, safetensors, onnx, onnxruntime" >/dev/null 2>&1; then
+    echo "== setting up $venv (torch, numpy, safetensors, onnx, onnxruntime)"
     python3 -m venv "$venv"
-    "$venv/bin/pip" install --quiet --disable-pip-version-check torch numpy safetensors
+    "$venv/bin/pip" install --quiet --disable-pip-version-check torch numpy safetensors onnx onnxruntime
 fi
 cargo build --release -p imagemanip-sim-tools --bin imagemanip-sim -p imagemanip-runtime --bin imagemanip
 # Resumes a folder it finds (keeping what is there); exit 1: some seeds gave no scene

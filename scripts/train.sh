@@ -24,12 +24,13 @@ ft_run=${FT_RUN:-runs/train-$image-ft}
 export_to=${EXPORT:-weights/trained/imagemanip-v1-$image.safetensors}
 
 source scripts/setup.sh
-# PyTorch from PyPI (it brings its CUDA libraries, several GB, also for CPU training).
+# PyTorch from PyPI (it brings its CUDA libraries, several GB, also for CPU training);
+# onnx and onnxruntime for tests/test_train.py's reference tests.
 venv=.venv-torch
-if ! "$venv/bin/python" -c "import torch, numpy, safetensors" >/dev/null 2>&1; then
-    echo "== setting up $venv (torch, numpy, safetensors)"
+if ! "$venv/bin/python" -c "import torch, numpy, safetensors, onnx, onnxruntime" >/dev/null 2>&1; then
+    echo "== setting up $venv (torch, numpy, safetensors, onnx, onnxruntime)"
     python3 -m venv "$venv"
-    "$venv/bin/pip" install --quiet --disable-pip-version-check torch numpy safetensors
+    "$venv/bin/pip" install --quiet --disable-pip-version-check torch numpy safetensors onnx onnxruntime
 fi
 echo "torch: $("$venv/bin/python" -c 'import torch; print(torch.__version__, "cuda" if torch.cuda.is_available() else "cpu")')"
 
