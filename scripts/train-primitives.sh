@@ -24,13 +24,7 @@ view_label=${VIEW_LABEL:-gain}
 data=${DATA:-data/dense-$image-$seed_base}
 common=weights/trained/imagemanip-v1-$image.safetensors
 
-source scripts/setup.sh
-venv=.venv-torch
-if ! "$venv/bin/python" -c "import torch, numpy, safetensors, onnx, onnxruntime" >/dev/null 2>&1; then
-    echo "== setting up $venv (torch, numpy, safetensors, onnx, onnxruntime)"
-    python3 -m venv "$venv"
-    "$venv/bin/pip" install --quiet --disable-pip-version-check torch numpy safetensors onnx onnxruntime
-fi
+source scripts/training.sh
 cargo build --release -p imagemanip-sim-tools --bin imagemanip-sim -p imagemanip-runtime --bin imagemanip
 # Resumes a folder it finds (keeping what is there); exit 1: some seeds gave no scene
 # (no global view the arm reaches), and training goes on without them.
@@ -51,10 +45,5 @@ for p in $primitives; do
     staged=$run/imagemanip-v1-$p.safetensors
     ./target/release/imagemanip weights inspect "$staged" | grep -q "^primitive: $p$"
     IMAGEMANIP_TRAINED_WEIGHTS=$PWD/$staged cargo test --release -p imagemanip-runtime --test pipeline_parity
-    # Copied beside the target, synced, then renamed over it: whole or not at all.
-    tmp="$target.tmp-$$"
-    cp "$staged" "$tmp"
-    sync "$tmp"
-    mv -f "$tmp" "$target"
-    echo "== $target replaced by $staged"
+    put_in_place "$staged" "$target"
 done

@@ -23,15 +23,7 @@ run=${RUN:-runs/train-$image}
 ft_run=${FT_RUN:-runs/train-$image-ft}
 export_to=${EXPORT:-weights/trained/imagemanip-v1-$image.safetensors}
 
-source scripts/setup.sh
-# PyTorch from PyPI (it brings its CUDA libraries, several GB, also for CPU training);
-# onnx and onnxruntime for tests/test_train.py's reference tests.
-venv=.venv-torch
-if ! "$venv/bin/python" -c "import torch, numpy, safetensors, onnx, onnxruntime" >/dev/null 2>&1; then
-    echo "== setting up $venv (torch, numpy, safetensors, onnx, onnxruntime)"
-    python3 -m venv "$venv"
-    "$venv/bin/pip" install --quiet --disable-pip-version-check torch numpy safetensors onnx onnxruntime
-fi
+source scripts/training.sh
 echo "torch: $("$venv/bin/python" -c 'import torch; print(torch.__version__, "cuda" if torch.cuda.is_available() else "cpu")')"
 
 cargo build --release -p imagemanip-sim-tools --bin imagemanip-sim -p imagemanip-runtime --bin imagemanip
@@ -68,10 +60,4 @@ fi
 echo "== checking the export $staged before it replaces $export_to"
 ./target/release/imagemanip weights inspect "$staged"
 IMAGEMANIP_TRAINED_WEIGHTS=$PWD/$staged cargo test --release -p imagemanip-runtime --test pipeline_parity
-# Copied beside the target, synced, then renamed over it: whole or not at all.
-tmp="$export_to.tmp-$$"
-trap 'rm -f "$tmp"' EXIT
-cp "$staged" "$tmp"
-sync "$tmp"
-mv -f "$tmp" "$export_to"
-echo "== $export_to replaced by $staged"
+put_in_place "$staged" "$export_to"
