@@ -74,20 +74,10 @@ pub struct World {
     /// The robot's model of itself (gravity compensation, observer), as on the robot.
     pub panda: Panda,
     model: Rc<MjModel>,
-    data: MjData<Rc<MjModel>>,
     ids: Ids,
-    observer: MomentumObserver,
-    tau_cmd: Vector7,
-    tau_j: Vector7,
-    wrench: Vector6,
-    finger_width: f64,
-    finger_force: f64,
-    grasp: Option<Grasp>,
     part_initial: f64,
-    ticks: u64,
-    /// A force (base frame) applied at the TCP every tick: for tests of the estimate
-    /// and for fault injection.
-    pub tcp_force: Vector3<f64>,
+    /// Everything that evolves, in one place: `state` and `restore` copy it whole.
+    now: WorldState,
     /// While set, the arm's state every `Trace::every` ticks: an episode's trajectory,
     /// for its recording.
     pub trace: Option<Trace>,
@@ -108,6 +98,8 @@ pub struct WorldState {
     finger_force: f64,
     grasp: Option<Grasp>,
     ticks: u64,
+    /// A force (base frame) applied at the TCP every tick: for tests of the estimate
+    /// and for fault injection.
     tcp_force: Vector3<f64>,
 }
 
@@ -142,26 +134,28 @@ impl World {
             hand_eye,
             panda: Panda::new(),
             model,
-            data,
             ids,
-            observer: MomentumObserver::new(100.0, DT),
-            tau_cmd: Vector7::zeros(),
-            tau_j: Vector7::zeros(),
-            wrench: Vector6::zeros(),
-            finger_width: GRIPPER_MAX_WIDTH,
-            finger_force: 20.0,
-            grasp: None,
             part_initial: 0.0,
-            ticks: 0,
-            tcp_force: Vector3::zeros(),
+            now: WorldState {
+                data,
+                observer: MomentumObserver::new(100.0, DT),
+                tau_cmd: Vector7::zeros(),
+                tau_j: Vector7::zeros(),
+                wrench: Vector6::zeros(),
+                finger_width: GRIPPER_MAX_WIDTH,
+                finger_force: 20.0,
+                grasp: None,
+                ticks: 0,
+                tcp_force: Vector3::zeros(),
+            },
             trace: None,
             #[cfg(feature = "render")]
             renderer: None,
         };
         let initial = w.spec.object.initial;
-        w.data.qpos_mut()[w.ids.part_qpos] = initial;
+        w.now.data.qpos_mut()[w.ids.part_qpos] = initial;
         for k in 0..2 {
-            w.data.qpos_mut()[w.ids.finger_qpos[k]] = GRIPPER_MAX_WIDTH / 2.0;
+            w.now.data.qpos_mut()[w.ids.finger_qpos[k]] = GRIPPER_MAX_WIDTH / 2.0;
         }
         w.part_initial = initial;
         w.set_arm(imagemanip_hal::model::params::Q_HOME);
@@ -222,27 +216,17 @@ impl World {
 
     /// The state now (the physics, the sensors' filters, the hand), to `restore` later.
     pub fn state(&self) -> WorldState {
-        WorldState {
-            data: self.data.clone(),
-            observer: self.observer.clone(),
-            tau_cmd: self.tau_cmd,
-            tau_j: self.tau_j,
-            wrench: self.wrench,
-            finger_width: self.finger_width,
-            finger_force: self.finger_force,
-            grasp: self.grasp,
-            ticks: self.ticks,
-            tcp_force: self.tcp_force,
-        }
+        self.now.clone()
     }
 
     /// Back to `s` (taken from this world: the model is the same).
     pub fn restore(&mut self, s: &WorldState) {
-        self.data = s.data.clone();
-        self.observer = s.observer.clone();
-        (self.tau_cmd, self.tau_j, self.wrench) = (s.tau_cmd, s.tau_j, s.wrench);
-        (self.finger_width, self.finger_force, self.grasp) = (s.finger_width, s.finger_force, s.grasp);
-        (self.ticks, self.tcp_force) = (s.ticks, s.tcp_force);
+        self.now = s.clone();
+    }
+
+    /// Apply `f` (base frame, N) at the TCP every tick from now on.
+    pub fn set_tcp_force(&mut self, f: Vector3<f64>) {
+        self.now.tcp_force = f;
     }
 
     pub fn model(&self) -> &MjModel {
@@ -250,7 +234,7 @@ impl World {
     }
 
     pub fn data(&self) -> &MjData<Rc<MjModel>> {
-        &self.data
+        &self.now.data
     }
 
     pub fn object(&self) -> &ObjectSpec {
@@ -260,26 +244,26 @@ impl World {
     /// Place the arm at `q` at rest (episode set-up only: a teleport, not a motion).
     pub fn set_arm(&mut self, q: [f64; N]) {
         for i in 0..N {
-            self.data.qpos_mut()[self.ids.arm_qpos[i]] = q[i];
-            self.data.qvel_mut()[self.ids.arm_dof[i]] = 0.0;
+            self.now.data.qpos_mut()[self.ids.arm_qpos[i]] = q[i];
+            self.now.data.qvel_mut()[self.ids.arm_dof[i]] = 0.0;
         }
-        self.data.forward();
-        self.observer.reset();
-        self.tau_cmd = Vector7::zeros();
-        self.tau_j = self.panda.gravity(&Vector7::from(q));
-        self.wrench = Vector6::zeros();
+        self.now.data.forward();
+        self.now.observer.reset();
+        self.now.tau_cmd = Vector7::zeros();
+        self.now.tau_j = self.panda.gravity(&Vector7::from(q));
+        self.now.wrench = Vector6::zeros();
     }
 
     pub fn q(&self) -> Vector7 {
-        Vector7::from_fn(|i, _| self.data.qpos()[self.ids.arm_qpos[i]])
+        Vector7::from_fn(|i, _| self.now.data.qpos()[self.ids.arm_qpos[i]])
     }
 
     pub fn dq(&self) -> Vector7 {
-        Vector7::from_fn(|i, _| self.data.qvel()[self.ids.arm_dof[i]])
+        Vector7::from_fn(|i, _| self.now.data.qvel()[self.ids.arm_dof[i]])
     }
 
     pub fn time(&self) -> f64 {
-        self.ticks as f64 * DT
+        self.now.ticks as f64 * DT
     }
 
     /// The arm's sensed state (mode and errors belong to the firmware).
@@ -287,14 +271,14 @@ impl World {
         let q = self.q();
         let ee = self.panda.o_t_ee(&q);
         let r: Matrix3<f64> = *ee.rotation.to_rotation_matrix().matrix();
-        let f = Vector3::new(self.wrench[0], self.wrench[1], self.wrench[2]);
-        let m = Vector3::new(self.wrench[3], self.wrench[4], self.wrench[5]);
+        let f = Vector3::new(self.now.wrench[0], self.now.wrench[1], self.now.wrench[2]);
+        let m = Vector3::new(self.now.wrench[3], self.now.wrench[4], self.now.wrench[5]);
         let (fk, mk) = (r.transpose() * f, r.transpose() * m);
         RobotState {
             q: q.into(),
             dq: self.dq().into(),
-            tau_J: self.tau_j.into(),
-            tau_ext_hat_filtered: self.observer.tau_ext().into(),
+            tau_J: self.now.tau_j.into(),
+            tau_ext_hat_filtered: self.now.observer.tau_ext().into(),
             O_T_EE: to_column_major(&ee),
             O_F_ext_hat_K: [f.x, f.y, f.z, m.x, m.y, m.z],
             K_F_ext_hat_K: [fk.x, fk.y, fk.z, mk.x, mk.y, mk.z],
@@ -308,22 +292,22 @@ impl World {
     pub fn step(&mut self, tau: &[f64; N]) {
         let q = self.q();
         let g = self.panda.gravity(&q);
-        self.tau_cmd = Vector7::from(*tau);
-        let applied = self.tau_cmd + g;
-        let ctrl = self.data.ctrl_mut();
+        self.now.tau_cmd = Vector7::from(*tau);
+        let applied = self.now.tau_cmd + g;
+        let ctrl = self.now.data.ctrl_mut();
         for i in 0..N {
             ctrl[self.ids.arm_act[i]] = applied[i];
         }
         self.fingers();
         self.grasp_spring();
-        self.data.step();
-        self.ticks += 1;
+        self.now.data.step();
+        self.now.ticks += 1;
         // The joint torque sensors read what the motors gave (clamped at tau_max).
-        self.tau_j = Vector7::from_fn(|i, _| self.data.actuator_force()[self.ids.arm_act[i]]);
+        self.now.tau_j = Vector7::from_fn(|i, _| self.now.data.actuator_force()[self.ids.arm_act[i]]);
         let (q, dq) = (self.q(), self.dq());
-        let tau_ext = self.observer.update(&self.panda, &q, &dq, &self.tau_j);
-        self.wrench = wrench(&self.panda, &q, &tau_ext);
-        if self.trace.as_ref().is_some_and(|t| self.ticks % t.every == 0 && t.samples.len() < Trace::MAX_SAMPLES) {
+        let tau_ext = self.now.observer.update(&self.panda, &q, &dq, &self.now.tau_j);
+        self.now.wrench = wrench(&self.panda, &q, &tau_ext);
+        if self.trace.as_ref().is_some_and(|t| self.now.ticks % t.every == 0 && t.samples.len() < Trace::MAX_SAMPLES) {
             let s = self.sense();
             if let Some(t) = self.trace.as_mut() {
                 t.samples.push(s);
@@ -346,7 +330,7 @@ impl World {
         // Group 3 holds the hand, which the wrist camera does not see either.
         let groups = [1, 1, 1, 0, 1, 1];
         let (geom, d) =
-            self.data.ray(&[from.x, from.y, from.z], &[dir.x, dir.y, dir.z], Some(&groups), true, None, None);
+            self.now.data.ray(&[from.x, from.y, from.z], &[dir.x, dir.y, dir.z], Some(&groups), true, None, None);
         geom.filter(|_| d >= 0.0).map(|g| (d, g))
     }
 
@@ -369,26 +353,26 @@ impl World {
     /// the finger's mass plus its drive's armature (0.065 kg at 1 ms).
     fn fingers(&mut self) {
         for k in 0..2 {
-            let x = self.data.qpos()[self.ids.finger_qpos[k]];
-            let v = self.data.qvel()[self.ids.finger_dof[k]];
-            let f = (1000.0 * (self.finger_width / 2.0 - x) - 10.0 * v)
-                .clamp(-self.finger_force / 2.0, self.finger_force / 2.0);
-            self.data.ctrl_mut()[self.ids.finger_act[k]] = f;
+            let x = self.now.data.qpos()[self.ids.finger_qpos[k]];
+            let v = self.now.data.qvel()[self.ids.finger_dof[k]];
+            let f = (1000.0 * (self.now.finger_width / 2.0 - x) - 10.0 * v)
+                .clamp(-self.now.finger_force / 2.0, self.now.finger_force / 2.0);
+            self.now.data.ctrl_mut()[self.ids.finger_act[k]] = f;
         }
     }
 
     pub fn finger_width(&self) -> f64 {
-        self.data.qpos()[self.ids.finger_qpos[0]] + self.data.qpos()[self.ids.finger_qpos[1]]
+        self.now.data.qpos()[self.ids.finger_qpos[0]] + self.now.data.qpos()[self.ids.finger_qpos[1]]
     }
 
     /// Open or close the fingers toward `width` with `force`, holding the arm, until
     /// they stop (or 1.5 s). Releases any grasp first when opening.
     pub fn move_fingers(&mut self, width: f64, force: f64) {
         if width > self.finger_width() {
-            self.grasp = None;
+            self.now.grasp = None;
         }
-        self.finger_width = width;
-        self.finger_force = force.max(2.0);
+        self.now.finger_width = width;
+        self.now.finger_force = force.max(2.0);
         let hold = self.q();
         let mut still = 0;
         for _ in 0..1500 {
@@ -413,7 +397,7 @@ impl World {
     pub fn grasp(&mut self, force: f64) -> bool {
         self.move_fingers(0.0, force);
         let mut touch = [false; 2];
-        for c in self.data.contact() {
+        for c in self.now.data.contact() {
             let (a, b) = (c.geom[0] as usize, c.geom[1] as usize);
             for k in 0..2 {
                 let other = if a == self.ids.pads[k] {
@@ -434,7 +418,7 @@ impl World {
         let tcp = self.tcp();
         let part = self.body_pose(self.ids.part_body);
         let hand = self.body_pose(self.ids.hand_body);
-        self.grasp = Some(Grasp {
+        self.now.grasp = Some(Grasp {
             on_part: part.inverse_transform_point(&tcp.into()).coords,
             on_hand: hand.inverse_transform_point(&tcp.into()).coords,
             limit: 2.0 * GRASP_MU * force,
@@ -451,32 +435,32 @@ impl World {
                 || self.ids.part_geoms.contains(&g)
                 || self.ids.carcass_geoms.contains(&g)
         };
-        self.data.contact().iter().any(|c| {
+        self.now.data.contact().iter().any(|c| {
             let (a, b) = (c.geom[0] as usize, c.geom[1] as usize);
             (robot(a) && object(b)) || (robot(b) && object(a))
         })
     }
 
     pub fn holding(&self) -> bool {
-        self.grasp.is_some()
+        self.now.grasp.is_some()
     }
 
     fn grasp_spring(&mut self) {
         let (hb, pb) = (self.ids.hand_body, self.ids.part_body);
-        self.data.xfrc_applied_mut()[hb] = [0.0; 6];
-        self.data.xfrc_applied_mut()[pb] = [0.0; 6];
-        if self.tcp_force != Vector3::zeros() {
-            let f = self.tcp_force;
-            let com = Vector3::from(self.data.xipos()[hb]);
+        self.now.data.xfrc_applied_mut()[hb] = [0.0; 6];
+        self.now.data.xfrc_applied_mut()[pb] = [0.0; 6];
+        if self.now.tcp_force != Vector3::zeros() {
+            let f = self.now.tcp_force;
+            let com = Vector3::from(self.now.data.xipos()[hb]);
             let t = (self.tcp() - com).cross(&f);
-            self.data.xfrc_applied_mut()[hb] = [f.x, f.y, f.z, t.x, t.y, t.z];
+            self.now.data.xfrc_applied_mut()[hb] = [f.x, f.y, f.z, t.x, t.y, t.z];
         }
-        let Some(mut g) = self.grasp else { return };
+        let Some(mut g) = self.now.grasp else { return };
         let a_hand = self.body_pose(hb) * nalgebra::Point3::from(g.on_hand);
         let a_part = self.body_pose(pb) * nalgebra::Point3::from(g.on_part);
         let gap = a_part - a_hand;
         if gap.norm() > GRASP_LOST {
-            self.grasp = None;
+            self.now.grasp = None;
             return;
         }
         let rate = g.prev_gap.map_or(Vector3::zeros(), |p| (gap - p) / DT);
@@ -485,11 +469,11 @@ impl World {
         if force.norm() > g.limit {
             force *= g.limit / force.norm();
         }
-        self.grasp = Some(g);
+        self.now.grasp = Some(g);
         for (body, point, f) in [(hb, a_hand, force), (pb, a_part, -force)] {
-            let com = Vector3::from(self.data.xipos()[body]);
+            let com = Vector3::from(self.now.data.xipos()[body]);
             let torque = (point.coords - com).cross(&f);
-            let w = &mut self.data.xfrc_applied_mut()[body];
+            let w = &mut self.now.data.xfrc_applied_mut()[body];
             for (k, v) in [f.x, f.y, f.z, torque.x, torque.y, torque.z].into_iter().enumerate() {
                 w[k] += v;
             }
@@ -497,8 +481,8 @@ impl World {
     }
 
     fn body_pose(&self, body: usize) -> Isometry3<f64> {
-        let p = self.data.xpos()[body];
-        let m = self.data.xmat()[body];
+        let p = self.now.data.xpos()[body];
+        let m = self.now.data.xmat()[body];
         let r = Matrix3::new(m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8]);
         Isometry3::from_parts(
             Translation3::new(p[0], p[1], p[2]),
@@ -514,7 +498,7 @@ impl World {
 
     /// The part's joint position (rad or m; 0 = closed).
     pub fn part_position(&self) -> f64 {
-        self.data.qpos()[self.ids.part_qpos]
+        self.now.data.qpos()[self.ids.part_qpos]
     }
 
     /// How far the part's joint moved since the episode began.
@@ -523,7 +507,7 @@ impl World {
     }
 
     pub fn truth(&self) -> Truth {
-        let site = |s: usize| Vector3::from(self.data.site_xpos()[s]);
+        let site = |s: usize| Vector3::from(self.now.data.site_xpos()[s]);
         let part = self.body_pose(self.ids.part_body);
         Truth {
             category: self.spec.object.category,
@@ -564,7 +548,7 @@ impl World {
             r.opts_mut().geomgroup[crate::panda::HAND_GROUP as usize] = 0;
             self.renderer = Some(r);
         }
-        Ok((self.renderer.as_mut().expect("just made"), &mut self.data))
+        Ok((self.renderer.as_mut().expect("just made"), &mut self.now.data))
     }
 }
 
@@ -589,14 +573,14 @@ impl World {
     /// (for checking the generated model against the HAL's).
     pub fn bias_forces(&mut self, q: &[f64; N], dq: &[f64; N], width: f64) -> [f64; N] {
         for i in 0..N {
-            self.data.qpos_mut()[self.ids.arm_qpos[i]] = q[i];
-            self.data.qvel_mut()[self.ids.arm_dof[i]] = dq[i];
+            self.now.data.qpos_mut()[self.ids.arm_qpos[i]] = q[i];
+            self.now.data.qvel_mut()[self.ids.arm_dof[i]] = dq[i];
         }
         for k in 0..2 {
-            self.data.qpos_mut()[self.ids.finger_qpos[k]] = width / 2.0;
-            self.data.qvel_mut()[self.ids.finger_dof[k]] = 0.0;
+            self.now.data.qpos_mut()[self.ids.finger_qpos[k]] = width / 2.0;
+            self.now.data.qvel_mut()[self.ids.finger_dof[k]] = 0.0;
         }
-        self.data.forward();
-        std::array::from_fn(|i| self.data.qfrc_bias()[self.ids.arm_dof[i]])
+        self.now.data.forward();
+        std::array::from_fn(|i| self.now.data.qfrc_bias()[self.ids.arm_dof[i]])
     }
 }

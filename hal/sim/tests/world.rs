@@ -62,12 +62,12 @@ fn the_external_force_estimate_finds_a_force_applied_at_the_tcp() {
     let q = w.q();
     w.idle(&q, 300);
     let applied = Vector3::new(4.0, -3.0, 6.0);
-    w.tcp_force = applied;
+    w.set_tcp_force(applied);
     w.idle(&q, 800);
     let s = w.sense();
     let est = Vector3::new(s.O_F_ext_hat_K[0], s.O_F_ext_hat_K[1], s.O_F_ext_hat_K[2]);
     assert!((est - applied).norm() < 0.05 * applied.norm(), "applied {applied:?}, estimated {est:?}");
-    w.tcp_force = Vector3::zeros();
+    w.set_tcp_force(Vector3::zeros());
     w.idle(&q, 800);
     let s = w.sense();
     let est = Vector3::new(s.O_F_ext_hat_K[0], s.O_F_ext_hat_K[1], s.O_F_ext_hat_K[2]);
