@@ -144,6 +144,29 @@ pub fn run<R: EyeInHand>(
     pipe: &mut Pipeline,
     o: &Options,
 ) -> Result<Episode<R::Outcome>, EpisodeError<R::Error>> {
+    let mut seen = perceive(robot, pipe, o)?;
+    let t = Instant::now();
+    let order = candidate_order(pipe, o.next_view, o.view_seed);
+    seen.stage.view_selection = ms(t);
+    act_from(robot, pipe, o, &seen, &order)
+}
+
+/// What the episode knows after view 1.
+pub struct Perceived {
+    pub prior: GlobalPrior,
+    /// View 1's camera pose.
+    pub pose1: Pose,
+    /// View 1's true depth, when the options ask for it.
+    depth1: Option<Vec<f32>>,
+    stage: StageMs,
+}
+
+/// The episode up to view 1's prior: the first half of [`run`].
+pub fn perceive<R: EyeInHand>(
+    robot: &mut R,
+    pipe: &mut Pipeline,
+    o: &Options,
+) -> Result<Perceived, EpisodeError<R::Error>> {
     use EpisodeError::{Pipeline as Net, Robot};
     robot.begin();
     let mut stage = StageMs::default();
@@ -161,22 +184,36 @@ pub fn run<R: EyeInHand>(
             Ok((g, shot.o_t_cam, depth.map(<[f32]>::to_vec)))
         })
         .map_err(Robot)??;
+    Ok(Perceived { prior, pose1, depth1, stage })
+}
+
+/// The episode from view 1's prior on: the first candidate of `order` the arm reaches
+/// (none reached, or `order` empty: view 1 again), view 2, refine and act, back to view
+/// 1's pose, the action. The second half of [`run`]; called again after the robot is
+/// put back as it was at `seen`, it tries another next view from the same prior.
+pub fn act_from<R: EyeInHand>(
+    robot: &mut R,
+    pipe: &mut Pipeline,
+    o: &Options,
+    seen: &Perceived,
+    order: &[usize],
+) -> Result<Episode<R::Outcome>, EpisodeError<R::Error>> {
+    use EpisodeError::{Pipeline as Net, Robot};
+    let (prior, pose1) = (&seen.prior, seen.pose1);
+    let mut stage = seen.stage.clone();
     let t = Instant::now();
-    let order = candidate_order(pipe, o.next_view, o.view_seed);
-    stage.view_selection = ms(t);
-    let t = Instant::now();
-    let (view, refused_views) = move_to_first_reachable(robot, pipe, &order).map_err(Robot)?;
+    let (view, refused_views) = move_to_first_reachable(robot, pipe, order).map_err(Robot)?;
     stage.camera_move = ms(t);
     let t = Instant::now();
     let action = robot
         .view(|shot, watch| {
             let handed = Instant::now();
-            pipe.refine_with_depth(&shot.frame, &shot.k, &shot.o_t_cam, depth1.as_deref())
+            pipe.refine_with_depth(&shot.frame, &shot.k, &shot.o_t_cam, seen.depth1.as_deref())
                 .map_err(|source| Net { view: 2, source })?;
             let act = pipe.act(o.seed).map_err(|source| Net { view: 2, source })?;
             stage.decision_latency = (shot.age + handed.elapsed()).as_secs_f64() * 1e3;
             stage.refine_act = ms(t);
-            let d = Decided { view2: shot, pipe, prior: &prior, action: &act, view, pose1: &pose1 };
+            let d = Decided { view2: shot, pipe, prior, action: &act, view, pose1: &pose1 };
             watch.decided(&d).map_err(EpisodeError::Watch)?;
             Ok(act)
         })
@@ -211,7 +248,7 @@ pub fn run<R: EyeInHand>(
 }
 
 /// The candidates in the order they are tried.
-fn candidate_order(pipe: &Pipeline, next: NextView, seed: u64) -> Vec<usize> {
+pub fn candidate_order(pipe: &Pipeline, next: NextView, seed: u64) -> Vec<usize> {
     let c = pipe.candidates();
     let mut order: Vec<usize> = (0..c.len()).collect();
     match next {

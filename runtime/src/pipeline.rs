@@ -107,6 +107,11 @@ impl Pipeline {
         &self.prior.candidates
     }
 
+    /// The view scorer's input after `global_prior`, a row per candidate, and the width.
+    pub fn scorer_input(&self) -> (&[f32], usize) {
+        self.prior.scorer_input()
+    }
+
     /// The network's input size [h, w]: the size of D and A.
     pub fn input_hw(&self) -> [usize; 2] {
         self.pre2.hw()

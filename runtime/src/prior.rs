@@ -143,6 +143,13 @@ impl Prior {
         Ok(GlobalPrior { p1: (v, u), x1_camera: x1c, x1, n1, k: kn, best })
     }
 
+    /// The view scorer's input after a prior, a row per candidate (the scorer's
+    /// training data is made of it: `imagemanip-sim view-outcomes`).
+    pub fn scorer_input(&self) -> (&[f32], usize) {
+        let width = self.plan.model().view_scorer[0].in_features();
+        (&self.scorer_in[..self.candidates.len() * width], width)
+    }
+
     /// Scorer input per candidate: [mean over s32, P1 at p1, e_c], the widths the
     /// topology gives its first layer.
     fn score(&mut self, v: usize, u: usize) -> Result<(), PriorError> {
