@@ -242,44 +242,83 @@ pub fn run(cfg: &CollectConfig) -> Result<Tally, ToolError> {
         eprintln!("collect: resuming {}: {} scenes kept", cfg.out.display(), tally.scenes);
     }
     let todo: Vec<u64> = (0..cfg.episodes).filter(|i| !kept.contains_key(i)).collect();
-    let mut file = std::fs::OpenOptions::new().create(true).append(true).open(&path).map_err(ToolError::at(&path))?;
-    let jobs = cfg.jobs.max(1);
-    let stop = std::sync::atomic::AtomicBool::new(false);
+    append_scenes(
+        &path,
+        &todo,
+        cfg.jobs,
+        "collect interactions",
+        || Ok(()),
+        |_, i| one(cfg, i),
+        |v| {
+            tally.scenes += 1;
+            tally.add(v);
+        },
+    )?;
+    Ok(tally)
+}
+
+/// The scenes `todo`, each made by `one` on one of `jobs` threads (each with the state
+/// `job_state` makes), their records appended to `path` as they finish (`on_record`
+/// sees each), with a progress bar. A scene that fails is skipped with a warning; a
+/// failed write or job state ends the run.
+pub(crate) fn append_scenes<S>(
+    path: &Path,
+    todo: &[u64],
+    jobs: usize,
+    label: &'static str,
+    job_state: impl Fn() -> Result<S, ToolError> + Sync,
+    one: impl Fn(&mut S, u64) -> Result<serde_json::Value, ToolError> + Sync,
+    mut on_record: impl FnMut(&serde_json::Value),
+) -> Result<(), ToolError> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    enum Done {
+        Scene(u64, Result<serde_json::Value, ToolError>),
+        NoJob(ToolError),
+    }
+    let mut file = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(ToolError::at(path))?;
+    let (jobs, stop) = (jobs.max(1), AtomicBool::new(false));
     let (tx, rx) = std::sync::mpsc::channel();
-    let bar = crate::progress::bar(todo.len() as u64, "collect interactions");
+    let bar = crate::progress::bar(todo.len() as u64, label);
     let failed = std::thread::scope(|s| {
         for j in 0..jobs {
-            let (tx, todo, stop) = (tx.clone(), &todo, &stop);
+            let (tx, stop, job_state, one) = (tx.clone(), &stop, &job_state, &one);
             s.spawn(move || {
+                let mut state = match job_state() {
+                    Ok(st) => st,
+                    Err(e) => return drop(tx.send(Done::NoJob(e))),
+                };
                 for &i in todo.iter().skip(j).step_by(jobs) {
-                    if stop.load(std::sync::atomic::Ordering::Relaxed) || tx.send((i, one(cfg, i))).is_err() {
+                    if stop.load(Ordering::Relaxed) || tx.send(Done::Scene(i, one(&mut state, i))).is_err() {
                         break;
                     }
                 }
             });
         }
         drop(tx);
-        for (i, r) in rx {
-            bar.inc(1);
-            match r {
-                Ok(v) => {
+        for done in rx {
+            match done {
+                Done::Scene(_, Ok(v)) => {
+                    bar.inc(1);
                     if let Err(e) = append(&mut file, &v) {
-                        stop.store(true, std::sync::atomic::Ordering::Relaxed);
-                        return Some(ToolError::at(&path)(e));
+                        stop.store(true, Ordering::Relaxed);
+                        return Some(ToolError::at(path)(e));
                     }
-                    tally.scenes += 1;
-                    tally.add(&v);
+                    on_record(&v);
                 }
-                Err(e) => bar.suspend(|| eprintln!("warning: scene {i} skipped: {e}")),
+                Done::Scene(i, Err(e)) => {
+                    bar.inc(1);
+                    bar.suspend(|| eprintln!("warning: scene {i} skipped: {e}"));
+                }
+                Done::NoJob(e) => {
+                    stop.store(true, Ordering::Relaxed);
+                    return Some(e);
+                }
             }
         }
         None
     });
     bar.finish_and_clear();
-    match failed {
-        Some(e) => Err(e),
-        None => Ok(tally),
-    }
+    failed.map_or(Ok(()), Err)
 }
 
 /// What a collection folder holds.

@@ -12,6 +12,7 @@
 //! * [`progress`]: a progress bar for long work, on a terminal only.
 //! * [`serve`]: the simulated world as hardware for the deployed processes.
 //! * [`summary`]: the main job's table and headline figures, for a person.
+//! * [`view_outcomes`]: the view scorer's training data, every next view's episode.
 
 pub mod collect;
 pub mod error;
@@ -24,3 +25,4 @@ pub mod progress;
 pub mod run;
 pub mod serve;
 pub mod summary;
+pub mod view_outcomes;

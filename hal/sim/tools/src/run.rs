@@ -302,6 +302,73 @@ pub fn episode(
     })
 }
 
+fn episode_options(spec: EpisodeSpec, opts: ModelOptions) -> episode::Options {
+    episode::Options {
+        next_view: opts.next_view,
+        true_depth: opts.depth == DepthSource::Truth,
+        primitive: spec.task,
+        long: spec.long,
+        seed: spec.seed,
+        view_seed: spec.seed ^ 0xAC7_10F,
+    }
+}
+
+/// One next view's episode in [`every_next_view`].
+#[derive(Clone, Debug, Serialize)]
+pub struct NextViewOutcome {
+    /// The candidate asked for; none: view 1 again.
+    pub candidate: Option<usize>,
+    /// Whether the arm reached it (an unreached candidate's episode is the none one's).
+    pub reached: bool,
+    #[serde(flatten)]
+    pub result: EpisodeResult,
+    pub absrel_d2: Option<f64>,
+}
+
+/// A scene's view 1 and prior, and the episode finished once per next view.
+pub struct EveryNextView {
+    /// The view scorer's input, a row per candidate, and its width.
+    pub scorer_input: Vec<f32>,
+    pub width: usize,
+    /// The scorer's verdict per candidate.
+    pub scores: Vec<f32>,
+    pub absrel_d1: Option<f64>,
+    /// Per candidate in order, then none.
+    pub outcomes: Vec<NextViewOutcome>,
+}
+
+/// The runtime's episode on the simulated arm up to view 1's prior, then finished from
+/// that state once per candidate and once with no next view (the physics, firmware and
+/// executor restored before each): what each next view would have given this scene.
+/// The view scorer's training data (`view_outcomes`).
+pub fn every_next_view(spec: EpisodeSpec, pipe: &mut Pipeline) -> Result<EveryNextView, ToolError> {
+    let e = SimEpisode::new(spec)?;
+    let t0 = sim_time(&e);
+    let mut arm = SimArm { e, last: None, moved: false, handed: 0, t0, cam1: None, watch: Sheet::default() };
+    let options = episode_options(spec, ModelOptions { next_view: NextView::Selected, depth: DepthSource::Network });
+    let failed = |e: episode::EpisodeError<ToolError>| ToolError::Episode(e.to_string());
+    let seen = episode::perceive(&mut arm, pipe, &options).map_err(failed)?;
+    let (rows, width) = pipe.scorer_input();
+    let (scorer_input, scores) = (rows.to_vec(), pipe.candidates().iter().map(|c| c.score).collect::<Vec<_>>());
+    let absrel_d1 = arm.watch.absrel_d1;
+    let start = arm.e.snapshot();
+    let mut outcomes = Vec::with_capacity(scores.len() + 1);
+    for candidate in (0..scores.len()).map(Some).chain([None]) {
+        arm.e.restore(&start);
+        // View 1 is rendered again from the restored state: the camera has not moved.
+        (arm.last, arm.moved, arm.handed) = (None, false, 1);
+        let order: Vec<usize> = candidate.into_iter().collect();
+        let ep = episode::act_from(&mut arm, pipe, &options, &seen, &order).map_err(failed)?;
+        outcomes.push(NextViewOutcome {
+            candidate,
+            reached: ep.decision.view == candidate,
+            result: ep.outcome.0,
+            absrel_d2: arm.watch.absrel_d2,
+        });
+    }
+    Ok(EveryNextView { scorer_input, width, scores, absrel_d1, outcomes })
+}
+
 /// The runtime's episode on the simulated arm.
 fn model_episode(
     arm: &mut SimArm,
@@ -309,15 +376,7 @@ fn model_episode(
     spec: EpisodeSpec,
     opts: ModelOptions,
 ) -> Result<Ran, ToolError> {
-    let options = episode::Options {
-        next_view: opts.next_view,
-        true_depth: opts.depth == DepthSource::Truth,
-        primitive: spec.task,
-        long: spec.long,
-        seed: spec.seed,
-        view_seed: spec.seed ^ 0xAC7_10F,
-    };
-    let e = episode::run(arm, pipe, &options).map_err(|e| ToolError::Episode(e.to_string()))?;
+    let e = episode::run(arm, pipe, &episode_options(spec, opts)).map_err(|e| ToolError::Episode(e.to_string()))?;
     let (result, offset) = e.outcome;
     Ok(Ran {
         result,

@@ -317,3 +317,67 @@ fn long_work_shows_progress_on_a_terminal_and_keeps_json_pure_elsewhere() {
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("stdout is one JSON document");
     assert_eq!(v["rows"][0]["episodes"], 3);
 }
+
+/// The view scorer's data: each next view's episode from the restored state is the
+/// episode a fresh run with that next view gives, and a rerun resumes its folder, with
+/// the same weights only.
+#[test]
+fn view_outcomes_finish_the_episode_once_per_next_view_as_a_fresh_episode_would() {
+    let dir = tmp("view-outcomes");
+    // Trained networks: a random file's depth sends every candidate out of reach.
+    let trained = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../weights/trained");
+    let (pull, other) =
+        (trained.join("imagemanip-v1-128-pull.safetensors"), trained.join("imagemanip-v1-128.safetensors"));
+    let out = dir.join("views");
+    let run = |scenes: &str, w: &Path| {
+        sim()
+            .args(["view-outcomes", "--task", "pull", "--scenes", scenes, "--jobs", "1", "--out"])
+            .arg(&out)
+            .arg("--weights")
+            .arg(w)
+            .output()
+            .unwrap()
+    };
+    assert_eq!(json_of(&run("1", &pull))["scenes"], 1);
+    let text = std::fs::read_to_string(out.join("outcomes.jsonl")).unwrap();
+    let r: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+    let views = r["next_views"].as_array().unwrap();
+    assert_eq!(views.len(), 10, "{r}");
+    assert_eq!(r["features"].as_array().unwrap().len(), 512 + 16, "s32 mean and P1 at p1 (F = 16)");
+    let fresh = |next: &str| {
+        let o = sim()
+            .args(["episode", "--task", "pull", "--policy", "model", "--threads", "1"])
+            .args(["--category", r["category"].as_str().unwrap(), "--seed", &r["seed"].to_string()])
+            .args(["--next-view", next, "--out"])
+            .arg(dir.join("fresh"))
+            .arg("--weights")
+            .arg(&pull)
+            .output()
+            .unwrap();
+        json_of(&o)
+    };
+    let same = |a: &serde_json::Value, b: &serde_json::Value| {
+        for k in ["success", "displacement", "steps", "stop", "robot_abort"] {
+            assert_eq!(a[k], b[k], "{k}: {a} against {b}");
+        }
+    };
+    same(&fresh("none"), &views[9]["outcome"]);
+    assert!(views[9]["outcome"]["candidate"].is_null() && views[9]["score"].is_null());
+    let selected = fresh("selected");
+    assert!(selected["refused_views"].as_array().is_none_or(|v| v.is_empty()), "{selected}");
+    let best = selected["view"].as_u64().expect("a second view") as usize;
+    let top = (0..9).max_by(|&a, &b| views[a]["score"].as_f64().partial_cmp(&views[b]["score"].as_f64()).unwrap());
+    assert_eq!(top, Some(best), "the scorer's best candidate");
+    assert_eq!(views[best]["outcome"]["reached"], true);
+    same(&selected, &views[best]["outcome"]);
+    // Resumed: the first scene kept as it was, the second added.
+    assert_eq!(json_of(&run("2", &pull))["scenes"], 2);
+    let resumed = std::fs::read_to_string(out.join("outcomes.jsonl")).unwrap();
+    assert!(resumed.starts_with(&text) && resumed.lines().count() == 2);
+    // Other weights' features would mix two encoders: refused.
+    let o = run("3", &other);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("weights_sha256"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -2,6 +2,7 @@
 //!   episode  one episode with a policy; one JSON object; views and maps as PNG
 //!   eval     many seeds: success per category and split (the paper's Tables I, II)
 //!   collect  training data (docs/DATA.md)
+//!   view-outcomes  the view scorer's data: every next view's episode per scene
 //!   bench    render time and physics speed against its bars
 //!   summary  the main job's table and headline figures, from its report folder
 
@@ -13,6 +14,7 @@ use imagemanip_sim_tools::collect::{self, CollectConfig};
 use imagemanip_sim_tools::eval::{self, EvalConfig};
 use imagemanip_sim_tools::model_policy::ModelPolicy;
 use imagemanip_sim_tools::run::{self, DepthSource, ModelOptions, NextView, PolicyKind};
+use imagemanip_sim_tools::view_outcomes::{self, ViewOutcomesConfig};
 use imagemanip_weights::PrimitiveWeights;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -41,6 +43,9 @@ enum Cmd {
     Eval(EvalArgs),
     /// Training data: views, ground-truth depth, poses, actions, outcomes.
     Collect(CollectArgs),
+    /// The view scorer's data: per scene, the model's view 1 and prior, then the episode
+    /// once per next view (9 candidates and none) from the same state.
+    ViewOutcomes(ViewOutcomesArgs),
     /// Serve the world as hardware (arm state and commands, hand, camera) on the links.
     Serve(ServeArgs),
     /// Our FCI client against the emulator for N s of 1 kHz torque control: commands on
@@ -136,6 +141,31 @@ struct EvalArgs {
     /// With --rerun: record every episode, not only the failed ones.
     #[arg(long, requires = "rerun")]
     rerun_all: bool,
+}
+
+#[derive(Args)]
+struct ViewOutcomesArgs {
+    /// The folder (resumed when it holds this run).
+    #[arg(long)]
+    out: PathBuf,
+    /// The weights file of the task: the records hold its features.
+    #[arg(long)]
+    weights: PathBuf,
+    #[arg(long, value_parser = parse_task)]
+    task: Primitive,
+    #[arg(long)]
+    long: bool,
+    #[arg(long, value_parser = imagemanip_runtime::cli::between::<u64>(1, 10_000_000))]
+    scenes: u64,
+    /// First seed: apart from collection's (0..) and evaluation's (1 000 000..), since
+    /// the networks know their training scenes better than new ones.
+    #[arg(long, default_value_t = 500_000)]
+    seed_base: u64,
+    /// Categories (default: the seen ones).
+    #[arg(long, value_parser = parse_category, value_delimiter = ',')]
+    categories: Vec<Category>,
+    #[arg(long, default_value_t = 2, value_parser = imagemanip_runtime::cli::between::<usize>(1, 64))]
+    jobs: usize,
 }
 
 #[derive(Args)]
@@ -258,6 +288,7 @@ fn run_cli(cli: Cli) -> Result<ExitCode, BoxError> {
         Cmd::Episode(a) => episode(a),
         Cmd::Eval(a) => eval(a),
         Cmd::Collect(a) => collect(a),
+        Cmd::ViewOutcomes(a) => view_outcomes(a),
         Cmd::Serve(a) => serve(a),
         Cmd::FciBench(a) => fci_bench(a),
         Cmd::Summary(a) => summary(a),
@@ -362,11 +393,7 @@ fn collect(a: CollectArgs) -> Result<ExitCode, BoxError> {
     if !(0.0..=1.0).contains(&oracle_mix) {
         return Err(format!("--oracle-mix {oracle_mix} outside 0..=1").into());
     }
-    let categories = if categories.is_empty() {
-        Category::ALL.into_iter().filter(|c| c.split() == imagemanip_sim::Split::Seen).collect()
-    } else {
-        categories
-    };
+    let categories = if categories.is_empty() { seen_categories() } else { categories };
     // In one order, each once: the same collection however the list was written.
     let tasks: Vec<Primitive> =
         [Primitive::Push, Primitive::Pull].into_iter().filter(|t| tasks.is_empty() || tasks.contains(t)).collect();
@@ -390,6 +417,26 @@ fn collect(a: CollectArgs) -> Result<ExitCode, BoxError> {
                            "successes": n.successes, "seconds": t.elapsed().as_secs_f64()})
     );
     Ok(if n.scenes as u64 == episodes { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+fn view_outcomes(a: ViewOutcomesArgs) -> Result<ExitCode, BoxError> {
+    let ViewOutcomesArgs { out, weights, task, long, scenes, seed_base, categories, jobs } = a;
+    let loaded = std::sync::Arc::new(PrimitiveWeights::load(std::slice::from_ref(&weights))?);
+    loaded.check_tasks(&[task])?;
+    let categories = if categories.is_empty() { seen_categories() } else { categories };
+    let cfg = ViewOutcomesConfig { out: out.clone(), scenes, seed_base, categories, task, long, jobs, weights };
+    let t = Instant::now();
+    let n = view_outcomes::run(&cfg, loaded)?;
+    println!(
+        "{}",
+        serde_json::json!({"out": out.display().to_string(), "scenes": n.scenes, "mixed": n.mixed,
+                           "seconds": t.elapsed().as_secs_f64()})
+    );
+    Ok(if n.scenes as u64 == scenes { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+fn seen_categories() -> Vec<Category> {
+    Category::ALL.into_iter().filter(|c| c.split() == imagemanip_sim::Split::Seen).collect()
 }
 
 fn serve(a: ServeArgs) -> Result<ExitCode, BoxError> {
