@@ -12,6 +12,8 @@
 #   EPISODES=50 WEIGHTS=w.safetensors OUT=runs/eval ./scripts/eval-model.sh
 #   WEIGHTS="push.safetensors pull.safetensors" ./scripts/eval-model.sh   # one file per primitive
 #   TASKS=pull WEIGHTS=pull.safetensors ./scripts/eval-model.sh          # one task
+#   ROWS="model-no-view model-random-view model-selected-view" ./scripts/eval-model.sh
+#                                            # the rows the paired comparison needs
 set -euo pipefail
 cd "$(dirname "$0")/.."
 episodes=${EPISODES:-200}
@@ -23,14 +25,20 @@ long=()
 if [ -n "${LONG:-}" ]; then long=(--long); fi
 # The random policy renders at the model's input size, so that both see the same images.
 size=${IMAGE:-128}
+all_rows="random model-no-view model-random-view model-selected-view model-depth-truth oracle"
+wanted=${ROWS:-$all_rows}
+for r in $wanted; do
+    case " $all_rows " in *" $r "*) ;; *) echo "ROWS: unknown row '$r' (rows: $all_rows)" >&2; exit 2 ;; esac
+done
 mkdir -p "$out"
 source scripts/setup.sh >/dev/null
 cargo build --release -p imagemanip-sim-tools --bin imagemanip-sim
 SECONDS=0
 sim=./target/release/imagemanip-sim
-rows=6 done=0
+rows=$(echo $wanted | wc -w) done=0
 run() { # name, then eval arguments
     local name=$1; shift
+    case " $wanted " in *" $name "*) ;; *) return 0 ;; esac
     # Where the run stands: rows done, and the time left at the pace so far.
     local left=""
     if [ "$done" -gt 0 ]; then left=", about $(( SECONDS * (rows - done) / done / 60 + 1 )) min left"; fi
@@ -63,8 +71,13 @@ def failed(name):
             e = json.loads(line[len("failed: "):])
             out.add((e["split"], e["task"], e["category"], e["seed"]))
     return out
+import os
+if not os.path.exists(f"{sys.argv[1]}/model-selected-view.failures"):
+    sys.exit(0)
 sel = failed("model-selected-view")
 for other in ("model-no-view", "model-random-view"):
+    if not os.path.exists(f"{sys.argv[1]}/{other}.failures"):
+        continue
     base = failed(other)
     print(f"  selected against {other[len('model-'):]}:")
     keys = sorted({k[:3] for k in base | sel})
