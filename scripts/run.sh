@@ -55,10 +55,13 @@ report control.json "$bin/control-bench" --json
 echo "== 3. the simulated robot (imagemanip-sim)"
 "$bin/imagemanip-sim" eval --policy oracle --episodes 5
 "$bin/imagemanip-sim" eval --policy random --episodes 5
-weights=weights/trained/imagemanip-v1-128.safetensors
-"$bin/imagemanip" weights inspect "$weights"
-report eval-model.json "$bin/imagemanip-sim" eval --policy model --weights "$weights" --episodes 5 --json
-"$bin/imagemanip-sim" episode --task push --category door --seed 1000000 --policy model --weights "$weights" \
+# One file per primitive, as the bundled configuration deploys them.
+weights=(--weights weights/trained/imagemanip-v1-128-push.safetensors --weights weights/trained/imagemanip-v1-128-pull.safetensors)
+for w in weights/trained/imagemanip-v1-128-push.safetensors weights/trained/imagemanip-v1-128-pull.safetensors; do
+    "$bin/imagemanip" weights inspect "$w"
+done
+report eval-model.json "$bin/imagemanip-sim" eval --policy model "${weights[@]}" --episodes 5 --json
+"$bin/imagemanip-sim" episode --task push --category door --seed 1000000 --policy model "${weights[@]}" \
     --out runs/model-door-push-1000000
 report sim-bench.json "$bin/imagemanip-sim" bench
 echo "== summary (imagemanip-sim summary $out; the JSON reports are in $out/)"

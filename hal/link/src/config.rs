@@ -415,13 +415,17 @@ mod tests {
         assert_eq!(c.prefix, "imagemanip");
     }
 
+    /// The bundled configuration's weights: one file per primitive.
+    const BUNDLED_WEIGHTS: &str = "weights = [\"weights/trained/imagemanip-v1-128-push.safetensors\", \"weights/trained/imagemanip-v1-128-pull.safetensors\"]";
+
     #[test]
     fn weights_are_one_path_or_a_list() {
-        let one = "weights = \"weights/trained/imagemanip-v1-128.safetensors\"";
-        let two = DEFAULT.replacen(one, "weights = [\"push.safetensors\", \"pull.safetensors\"]", 1);
-        let c = DeployConfig::parse("t.toml", &two).unwrap();
-        assert_eq!(c.runtime.weights, [PathBuf::from("push.safetensors"), PathBuf::from("pull.safetensors")]);
-        assert_eq!(DeployConfig::load(None).unwrap().runtime.weights.len(), 1);
+        let bundled = DeployConfig::load(None).unwrap().runtime.weights;
+        let per_primitive =
+            ["push", "pull"].map(|p| PathBuf::from(format!("weights/trained/imagemanip-v1-128-{p}.safetensors")));
+        assert_eq!(bundled, per_primitive);
+        let one = DEFAULT.replacen(BUNDLED_WEIGHTS, "weights = \"common.safetensors\"", 1);
+        assert_eq!(DeployConfig::parse("t.toml", &one).unwrap().runtime.weights, [PathBuf::from("common.safetensors")]);
     }
 
     #[test]
@@ -445,7 +449,7 @@ mod tests {
             ("priority = 0", "priority = 120", "arm.priority"),
             ("hand_eye = [0.0, 1.0,", "hand_eye = [0.0, 2.0,", "camera.hand_eye"),
             ("threads = 2", "threads = 0", "runtime.threads"),
-            ("weights = \"weights/trained/imagemanip-v1-128.safetensors\"", "weights = []", "runtime.weights"),
+            (BUNDLED_WEIGHTS, "weights = []", "runtime.weights"),
             ("backend = \"sim\"\nfolder", "backend = \"webcam\"\nfolder", "unknown variant `webcam`"),
             ("seed = 0", "seed = 0\ncolour = 3", "unknown field `colour`"),
             // The v4l2 backend needs the camera's intrinsics at its size, and a size it can stream.
