@@ -113,7 +113,7 @@ def load_model(path):
     return model, meta
 
 
-def main():
+def parse_args(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", nargs="+", required=True, help="view-outcomes folders made with --weights")
     ap.add_argument("--weights", required=True, help="the file whose scorer is trained (its other tensors are kept)")
@@ -124,33 +124,33 @@ def main():
     ap.add_argument("--weight-decay", type=float, default=1e-3)
     ap.add_argument("--rank-weight", type=float, default=1.0)
     ap.add_argument("--seed", type=int, default=0)
-    args = ap.parse_args()
-    torch.manual_seed(args.seed)
+    return ap.parse_args(argv)
 
-    scenes, manifests = load_outcomes(args.data, args.weights)
-    x, ok, reached, recorded, none = tensors(scenes)
-    model, meta = load_model(args.weights)
-    scorer = model.view_scorer
+
+def check_rows(scorer, x, recorded):
+    """The records must be the runtime's rows: the reference scorer gives the recorded
+    scores (the runtime keeps the sigmoid). Returns the largest difference."""
     with torch.no_grad():
-        # The records are the runtime's rows: the reference scorer gives its scores
-        # (the runtime keeps the sigmoid).
         off = (torch.sigmoid(scorer(x)[..., 0]) - recorded).abs().max().item()
     if off > 1e-3:
         raise SystemExit(f"the reference scorer differs from the recorded scores by {off:.3g}: rows not as the runtime's")
+    return off
 
-    g = torch.Generator().manual_seed(args.seed)
-    perm = torch.randperm(len(scenes), generator=g)
-    n_val = max(1, int(len(scenes) * args.val_fraction))
-    val, train = perm[:n_val], perm[n_val:]
+
+def evaluate(scorer, data, split):
+    """`choices` on the train and validation scenes."""
+    x, ok, reached, none = data
     with torch.no_grad():
-        before = {"train": choices(scorer(x[train])[..., 0], ok[train], reached[train], none[train]),
-                  "val": choices(scorer(x[val])[..., 0], ok[val], reached[val], none[val])}
-    print(json.dumps({"event": "before", "scenes": len(scenes), "val_scenes": n_val, "recorded_off": off, **before}),
-          flush=True)
+        return {name: choices(scorer(x[i])[..., 0], ok[i], reached[i], none[i]) for name, i in split.items()}
 
+
+def fit(scorer, data, split, args):
+    """Full-batch AdamW on the train scenes; the scorer ends with the weights of the
+    epoch of lowest validation loss. Returns that epoch and loss."""
+    x, ok, reached, _ = data
+    train, val = split["train"], split["val"]
     opt = torch.optim.AdamW(scorer.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     best = (float("inf"), None, 0)
-    start = time.time()
     for epoch in range(args.epochs):
         scorer.train()
         loss, _, _ = losses(scorer(x[train])[..., 0], ok[train], reached[train], args.rank_weight)
@@ -167,10 +167,40 @@ def main():
                               "val_rank": v_rank}), flush=True)
     scorer.load_state_dict(best[1])
     scorer.eval()
-    with torch.no_grad():
-        after = {"train": choices(scorer(x[train])[..., 0], ok[train], reached[train], none[train]),
-                 "val": choices(scorer(x[val])[..., 0], ok[val], reached[val], none[val])}
-    print(json.dumps({"event": "after", "best_epoch": best[2], "val_loss": best[0], **after}), flush=True)
+    return best[2], best[0]
+
+
+def export(model, meta, out, provenance):
+    """The whole model with its new scorer, f16, written whole or not at all."""
+    model.eval()
+    tmp = out + ".partial"
+    export_safetensors(model, tmp, trained=meta.get("imagemanip.trained") == "true",
+                       provenance=json.dumps(provenance), half=True)
+    with open(tmp, "rb") as f:  # on disk before the rename
+        os.fsync(f.fileno())
+    os.replace(tmp, out)
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    torch.manual_seed(args.seed)
+    scenes, manifests = load_outcomes(args.data, args.weights)
+    x, ok, reached, recorded, none = tensors(scenes)
+    data = (x, ok, reached, none)
+    model, meta = load_model(args.weights)
+    scorer = model.view_scorer
+    off = check_rows(scorer, x, recorded)
+
+    perm = torch.randperm(len(scenes), generator=torch.Generator().manual_seed(args.seed))
+    n_val = max(1, int(len(scenes) * args.val_fraction))
+    split = {"train": perm[n_val:], "val": perm[:n_val]}
+    before = evaluate(scorer, data, split)
+    print(json.dumps({"event": "before", "scenes": len(scenes), "val_scenes": n_val, "recorded_off": off, **before}),
+          flush=True)
+    start = time.time()
+    best_epoch, best_loss = fit(scorer, data, split, args)
+    after = evaluate(scorer, data, split)
+    print(json.dumps({"event": "after", "best_epoch": best_epoch, "val_loss": best_loss, **after}), flush=True)
 
     provenance = {
         "recipe": "weights/python/train_view_scorer.py",
@@ -179,7 +209,7 @@ def main():
         "scenes": len(scenes),
         "val_scenes": n_val,
         "epochs": args.epochs,
-        "best_epoch": best[2],
+        "best_epoch": best_epoch,
         "lr": args.lr,
         "weight_decay": args.weight_decay,
         "rank_weight": args.rank_weight,
@@ -191,13 +221,7 @@ def main():
         "date": time.strftime("%Y-%m-%d"),
         "init": {"file": args.weights, "provenance": json.loads(meta.get("imagemanip.provenance") or "null")},
     }
-    model.eval()
-    tmp = args.out + ".partial"
-    export_safetensors(model, tmp, trained=meta.get("imagemanip.trained") == "true",
-                       provenance=json.dumps(provenance), half=True)
-    with open(tmp, "rb") as f:  # on disk before the rename: whole or not at all
-        os.fsync(f.fileno())
-    os.replace(tmp, args.out)
+    export(model, meta, args.out, provenance)
     print(json.dumps({"event": "exported", "path": args.out}), flush=True)
 
 
