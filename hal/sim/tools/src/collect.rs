@@ -8,6 +8,7 @@
 
 use crate::error::ToolError;
 use crate::images;
+use crate::records;
 use imagemanip_hal::executor::Action;
 use imagemanip_runtime::geometry::{candidates, normal_at, Candidate};
 use imagemanip_sim::camera::Capture;
@@ -229,20 +230,16 @@ fn interaction(
 /// whose files check out and collects the rest.
 pub fn run(cfg: &CollectConfig) -> Result<Tally, ToolError> {
     std::fs::create_dir_all(&cfg.out).map_err(ToolError::at(&cfg.out))?;
-    same_collection(&cfg.out.join("manifest.json"), cfg)?;
+    let keys = ["format", "seed_base", "categories", "oracle_mix", "image", "interactions_per_scene", "tasks"];
+    records::same_manifest(&cfg.out.join("manifest.json"), &manifest_json(cfg, 0), &keys)?;
     let path = cfg.out.join("interactions.jsonl");
-    let kept = resume(&path, cfg)?;
+    let kept = records::resume(&path, "collect", |v| record_problem(&cfg.out, cfg, v))?;
     // Said before the first record, so that a resumed run knows what it continues.
     manifest(&cfg.out.join("manifest.json"), cfg, kept.len())?;
     let mut tally = Tally { scenes: kept.len(), ..Tally::default() };
-    for v in kept.values() {
-        tally.add(v);
-    }
-    if tally.scenes > 0 {
-        eprintln!("collect: resuming {}: {} scenes kept", cfg.out.display(), tally.scenes);
-    }
+    kept.values().for_each(|v| tally.add(v));
     let todo: Vec<u64> = (0..cfg.episodes).filter(|i| !kept.contains_key(i)).collect();
-    append_scenes(
+    records::append_scenes(
         &path,
         &todo,
         cfg.jobs,
@@ -255,70 +252,6 @@ pub fn run(cfg: &CollectConfig) -> Result<Tally, ToolError> {
         },
     )?;
     Ok(tally)
-}
-
-/// The scenes `todo`, each made by `one` on one of `jobs` threads (each with the state
-/// `job_state` makes), their records appended to `path` as they finish (`on_record`
-/// sees each), with a progress bar. A scene that fails is skipped with a warning; a
-/// failed write or job state ends the run.
-pub(crate) fn append_scenes<S>(
-    path: &Path,
-    todo: &[u64],
-    jobs: usize,
-    label: &'static str,
-    job_state: impl Fn() -> Result<S, ToolError> + Sync,
-    one: impl Fn(&mut S, u64) -> Result<serde_json::Value, ToolError> + Sync,
-    mut on_record: impl FnMut(&serde_json::Value),
-) -> Result<(), ToolError> {
-    use std::sync::atomic::{AtomicBool, Ordering};
-    enum Done {
-        Scene(u64, Result<serde_json::Value, ToolError>),
-        NoJob(ToolError),
-    }
-    let mut file = std::fs::OpenOptions::new().create(true).append(true).open(path).map_err(ToolError::at(path))?;
-    let (jobs, stop) = (jobs.max(1), AtomicBool::new(false));
-    let (tx, rx) = std::sync::mpsc::channel();
-    let bar = crate::progress::bar(todo.len() as u64, label);
-    let failed = std::thread::scope(|s| {
-        for j in 0..jobs {
-            let (tx, stop, job_state, one) = (tx.clone(), &stop, &job_state, &one);
-            s.spawn(move || {
-                let mut state = match job_state() {
-                    Ok(st) => st,
-                    Err(e) => return drop(tx.send(Done::NoJob(e))),
-                };
-                for &i in todo.iter().skip(j).step_by(jobs) {
-                    if stop.load(Ordering::Relaxed) || tx.send(Done::Scene(i, one(&mut state, i))).is_err() {
-                        break;
-                    }
-                }
-            });
-        }
-        drop(tx);
-        for done in rx {
-            match done {
-                Done::Scene(_, Ok(v)) => {
-                    bar.inc(1);
-                    if let Err(e) = append(&mut file, &v) {
-                        stop.store(true, Ordering::Relaxed);
-                        return Some(ToolError::at(path)(e));
-                    }
-                    on_record(&v);
-                }
-                Done::Scene(i, Err(e)) => {
-                    bar.inc(1);
-                    bar.suspend(|| eprintln!("warning: scene {i} skipped: {e}"));
-                }
-                Done::NoJob(e) => {
-                    stop.store(true, Ordering::Relaxed);
-                    return Some(e);
-                }
-            }
-        }
-        None
-    });
-    bar.finish_and_clear();
-    failed.map_or(Ok(()), Err)
 }
 
 /// What a collection folder holds.
@@ -335,77 +268,6 @@ impl Tally {
         self.interactions += all.len();
         self.successes += all.iter().filter(|i| i["outcome"]["success"].as_bool() == Some(true)).count();
     }
-}
-
-/// One record, one line, on disk before the next.
-fn append(f: &mut std::fs::File, v: &serde_json::Value) -> std::io::Result<()> {
-    use std::io::Write;
-    let mut line = v.to_string();
-    line.push('\n');
-    f.write_all(line.as_bytes())?;
-    f.flush()?;
-    f.sync_data()
-}
-
-/// A folder that already holds a collection must hold this one (the same seeds and
-/// draws), or resuming would mix two.
-fn same_collection(manifest: &Path, cfg: &CollectConfig) -> Result<(), ToolError> {
-    let Ok(text) = std::fs::read_to_string(manifest) else { return Ok(()) };
-    let m: serde_json::Value = serde_json::from_str(&text).map_err(ToolError::at(&manifest))?;
-    let want = manifest_json(cfg, 0);
-    for k in ["format", "seed_base", "categories", "oracle_mix", "image", "interactions_per_scene", "tasks"] {
-        if m[k] != want[k] {
-            return Err(ToolError::Input(format!(
-                "{} holds a collection with {k} {} (this run: {}): use another --out",
-                manifest.display(),
-                m[k],
-                want[k]
-            )));
-        }
-    }
-    Ok(())
-}
-
-/// The records of an earlier run worth keeping, by index: complete lines (a kill may
-/// have cut the last) of this collection's seeds whose files are there and of the
-/// recorded size. If any were dropped the file is rewritten (whole) without them.
-/// Kept lines are written back as they were read (a float's text does not round-trip
-/// through serde_json's parser exactly).
-fn resume(path: &Path, cfg: &CollectConfig) -> Result<std::collections::BTreeMap<u64, serde_json::Value>, ToolError> {
-    let mut kept = std::collections::BTreeMap::new();
-    let text = match std::fs::read(path) {
-        Ok(b) => b,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(kept),
-        Err(e) => return Err(ToolError::at(path)(e)),
-    };
-    let complete = text.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
-    let mut dropped = (complete < text.len()) as usize;
-    let mut lines = Vec::new();
-    for line in text[..complete].split(|&b| b == b'\n').filter(|l| !l.is_empty()) {
-        let checked = serde_json::from_slice::<serde_json::Value>(line)
-            .map_err(|e| e.to_string())
-            .and_then(|v| record_problem(&cfg.out, cfg, &v).map_or(Ok(v), Err));
-        match checked {
-            Ok(v) if !kept.contains_key(&v["index"].as_u64().unwrap_or(u64::MAX)) => {
-                kept.insert(v["index"].as_u64().expect("checked"), v);
-                lines.push(line);
-            }
-            Ok(_) => dropped += 1,
-            Err(why) => {
-                eprintln!("collect: a record of {} dropped (collected again): {why}", path.display());
-                dropped += 1;
-            }
-        }
-    }
-    if dropped > 0 {
-        let mut out = Vec::new();
-        for l in lines {
-            out.extend_from_slice(l);
-            out.push(b'\n');
-        }
-        imagemanip_weights::atomic::write(path, &out).map_err(ToolError::at(&path))?;
-    }
-    Ok(kept)
 }
 
 /// Why a record cannot be kept: not of this collection, or its files missing or of

@@ -10,6 +10,7 @@
 //! * [`images`]: PNG and NPY output.
 //! * [`processes`]: the deployed processes started against the simulator.
 //! * [`progress`]: a progress bar for long work, on a terminal only.
+//! * [`records`]: a folder's scene records, appended as scenes finish and resumed.
 //! * [`serve`]: the simulated world as hardware for the deployed processes.
 //! * [`summary`]: the main job's table and headline figures, for a person.
 //! * [`view_outcomes`]: the view scorer's training data, every next view's episode.
@@ -22,6 +23,7 @@ pub mod images;
 pub mod model_policy;
 pub mod processes;
 pub mod progress;
+pub(crate) mod records;
 pub mod run;
 pub mod serve;
 pub mod summary;

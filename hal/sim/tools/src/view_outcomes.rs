@@ -6,6 +6,7 @@
 
 use crate::error::ToolError;
 use crate::model_policy::ModelPolicy;
+use crate::records;
 use crate::run::every_next_view;
 use imagemanip_sim::episode::EpisodeSpec;
 use imagemanip_sim::scene::Rng;
@@ -13,8 +14,7 @@ use imagemanip_sim::{Category, Primitive};
 use imagemanip_weights::PrimitiveWeights;
 use rand::{RngExt, SeedableRng};
 use serde_json::json;
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Arc;
 
 pub const FORMAT: &str = "imagemanip-view-outcomes-v1";
@@ -81,17 +81,23 @@ pub fn run(cfg: &ViewOutcomesConfig, weights: Arc<PrimitiveWeights>) -> Result<T
     std::fs::create_dir_all(&cfg.out).map_err(ToolError::at(&cfg.out))?;
     let manifest = manifest_json(cfg)?;
     let manifest_path = cfg.out.join("manifest.json");
-    same_run(&manifest_path, &manifest)?;
+    let keys = ["format", "seed_base", "categories", "task", "long", "weights_sha256"];
+    records::same_manifest(&manifest_path, &manifest, &keys)?;
     imagemanip_weights::atomic::write(&manifest_path, serde_json::to_string_pretty(&manifest).unwrap().as_bytes())
         .map_err(ToolError::at(&manifest_path))?;
     let path = cfg.out.join("outcomes.jsonl");
-    let kept = resume(&path, cfg)?;
+    let this_run = |v: &serde_json::Value| {
+        let index = v["index"].as_u64()?;
+        (v["seed"].as_u64() != Some(cfg.seed_base + index))
+            .then(|| format!("scene {index}: seed {} is not this run's", v["seed"]))
+    };
+    let kept = records::resume(&path, "view-outcomes", this_run)?;
     let mut tally = Tally::default();
     kept.values().for_each(|v| tally.add(v));
     let todo: Vec<u64> = (0..cfg.scenes).filter(|i| !kept.contains_key(i)).collect();
     let job_state = || ModelPolicy::sharing(weights.clone(), 1);
     let one_scene = |model: &mut ModelPolicy, i| one(cfg, model, i);
-    crate::collect::append_scenes(&path, &todo, cfg.jobs, "view outcomes", job_state, one_scene, |v| tally.add(v))?;
+    records::append_scenes(&path, &todo, cfg.jobs, "view outcomes", job_state, one_scene, |v| tally.add(v))?;
     Ok(tally)
 }
 
@@ -103,56 +109,4 @@ fn manifest_json(cfg: &ViewOutcomesConfig) -> Result<serde_json::Value, ToolErro
               "categories": cfg.categories.iter().map(|c| c.name()).collect::<Vec<_>>(),
               "task": cfg.task.name(), "long": cfg.long,
               "weights": cfg.weights.display().to_string(), "weights_sha256": sha}))
-}
-
-/// A folder that holds a run must hold this one (seeds, task, the same weights' bytes),
-/// or resuming would mix two.
-fn same_run(path: &Path, want: &serde_json::Value) -> Result<(), ToolError> {
-    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
-    let m: serde_json::Value = serde_json::from_str(&text).map_err(ToolError::at(&path))?;
-    for k in ["format", "seed_base", "categories", "task", "long", "weights_sha256"] {
-        if m[k] != want[k] {
-            return Err(ToolError::Input(format!(
-                "{} holds a run with {k} {} (this run: {}): use another --out",
-                path.display(),
-                m[k],
-                want[k]
-            )));
-        }
-    }
-    Ok(())
-}
-
-/// The complete records of an earlier run, by index (a kill may have cut the last
-/// line; the file is then rewritten whole without it).
-fn resume(path: &Path, cfg: &ViewOutcomesConfig) -> Result<BTreeMap<u64, serde_json::Value>, ToolError> {
-    let mut kept = BTreeMap::new();
-    let text = match std::fs::read(path) {
-        Ok(b) => b,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(kept),
-        Err(e) => return Err(ToolError::at(path)(e)),
-    };
-    let complete = text.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
-    let (mut lines, mut read) = (Vec::new(), 0);
-    for line in text[..complete].split(|&b| b == b'\n').filter(|l| !l.is_empty()) {
-        read += 1;
-        let Ok(v) = serde_json::from_slice::<serde_json::Value>(line) else { continue };
-        let index = v["index"].as_u64().filter(|&i| v["seed"].as_u64() == Some(cfg.seed_base + i));
-        if let Some(i) = index.filter(|i| !kept.contains_key(i)) {
-            kept.insert(i, v);
-            lines.push(line);
-        }
-    }
-    if lines.len() != read || complete < text.len() {
-        let mut out = Vec::new();
-        for l in lines {
-            out.extend_from_slice(l);
-            out.push(b'\n');
-        }
-        imagemanip_weights::atomic::write(path, &out).map_err(ToolError::at(&path))?;
-    }
-    if !kept.is_empty() {
-        eprintln!("view-outcomes: resuming {}: {} scenes kept", path.display(), kept.len());
-    }
-    Ok(kept)
 }
