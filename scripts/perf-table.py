@@ -27,22 +27,32 @@ for isa in isas:
         sep += "---:|---:|---:|"
     print(head)
     print(sep)
-    names = list(dict.fromkeys(r["name"] for r in rows if r["isa"] == isa))
-    for n in names:
+    # A Winograd row's GFLOP/s counts the conv's own FLOPs (what direct executes); its
+    # % of peak the 16 products' FLOPs it executes (transforms not counted).
+    keys = list(dict.fromkeys((r["name"], r.get("algo", "direct")) for r in rows if r["isa"] == isa))
+    for n, algo in keys:
         line = None
         for t in threads:
-            r = next((r for r in rows if r["isa"] == isa and r["name"] == n and r["threads"] == t), None)
+            r = next((r for r in rows if r["isa"] == isa and (r["name"], r.get("algo", "direct")) == (n, algo)
+                      and r["threads"] == t), None)
             if r is None:
                 continue
             if line is None:
-                line = f"| {n} | {r['shape']} |"
+                label = n if algo == "direct" else f"{n}, Winograd"
+                mark = " *" if r.get("auto") and any(x.get("algo") == "winograd" and x["name"] == n for x in rows) else ""
+                line = f"| {label}{mark} | {r['shape']} |"
             line += f" {r['ms']:.3f} | {r['gflops']:.0f} | {100 * r['fraction_of_peak']:.0f}% |"
         print(line)
     peaks = {t: max(r["peak_gflops"] for r in rows if r["isa"] == isa and r["threads"] == t) for t in threads}
-    total = {t: sum(r["ms"] * r.get("count_per_view", 1) for r in rows if r["isa"] == isa and r["threads"] == t) for t in threads}
+    def total(pick):
+        return {t: sum(r["ms"] * r.get("count_per_view", 1) for r in rows
+                       if r["isa"] == isa and r["threads"] == t and pick(r)) for t in threads}
+    direct = total(lambda r: r.get("algo", "direct") == "direct")
+    auto = total(lambda r: r.get("auto", r.get("algo", "direct") == "direct"))
     print("\nBest FMA peak seen: " + ", ".join(f"{t} thread(s) {p:.0f} GFLOP/s" for t, p in peaks.items())
-          + ". One view's convolutions and heads, each shape's median times its count in the network (max pool excluded): "
-          + ", ".join(f"{t}T {v:.1f} ms" for t, v in total.items()) + ".")
+          + ". One view's convolutions and heads, each shape's median times its count in the network (max pool excluded), "
+          + "all direct: " + ", ".join(f"{t}T {v:.1f} ms" for t, v in direct.items())
+          + "; with the auto choice (* where a layer ran both): " + ", ".join(f"{t}T {v:.1f} ms" for t, v in auto.items()) + ".")
 if checks:
     print("\n### Bars (`--check`)\n")
     fails = [c for c in checks if not c["pass"]]

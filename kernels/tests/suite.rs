@@ -11,6 +11,16 @@
 //! multiply and add). The pre-summed weights of a fused upsample (up to 4 weights per
 //! tap) and the bias/residual/activation epilogue add a few roundings more, hence the
 //! `+ 8`. The bound is rigorous, so a failure is a bug, not bad luck.
+//!
+//! Winograd F(2x2, 3x3) (`winograd_bound`) computes y = A^T [sum_c U_c (.) V_c] A with
+//! U = G g G^T rounded once from f64 (relative error u), V = B^T d B in two stages of
+//! one add or subtract (error gamma_2 |B^T| |d| |B|), C products summed (gamma_C), the
+//! output transform in two stages of two adds (gamma_4) and the epilogue (3 roundings).
+//! So |y - exact| <= gamma_(C + 10) S, where S is the same expression in absolute
+//! values, |A^T| [sum_c (|G| |g_c| |G^T|) (.) (|B^T| |d_c| |B|)] |A| + |bias| + |residual|,
+//! computed here in f64 from the matrices of Lavin and Gray (2016), written out below
+//! rather than taken from the kernels. S exceeds the direct sum of |w| |x| by a few
+//! times at most (the transforms' entries are 0, 1/2 and 1).
 
 use imagemanip_kernels::reference::{self as r, Chw};
 use imagemanip_kernels::*;
@@ -65,6 +75,7 @@ struct ConvCase {
     nb_pick: usize,
     /// Force this tile width (must be on the menu) instead of the cost model's choice.
     nw: Option<usize>,
+    algo: ConvAlgo,
     seed: u64,
 }
 
@@ -107,10 +118,119 @@ fn conv_case() -> impl Strategy<Value = ConvCase> {
                     out_offset_blocks: off,
                     nb_pick,
                     nw: None,
+                    algo: ConvAlgo::Direct,
                     seed,
                 }
             })
     })
+}
+
+/// Shapes Winograd F(2x2, 3x3) takes: 3x3 stride 1, one source, odd and even sizes.
+fn winograd_case() -> impl Strategy<Value = ConvCase> {
+    (
+        1usize..=40,
+        1usize..=40,
+        1usize..=14,
+        1usize..=14,
+        any::<bool>(),
+        act_strategy(),
+        0usize..=1,
+        0usize..=2,
+        0usize..=1,
+        0usize..8,
+        any::<u64>(),
+    )
+        .prop_map(|(ic, oc, h, w, residual, act, in_pad_extra, out_pad, off, nb_pick, seed)| ConvCase {
+            sources: vec![(ic, false)],
+            oc,
+            k: 3,
+            stride: 1,
+            h,
+            w,
+            residual,
+            act,
+            in_pad_extra,
+            out_pad,
+            out_offset_blocks: off,
+            nb_pick,
+            nw: None,
+            algo: ConvAlgo::Winograd,
+            seed,
+        })
+}
+
+// F(2x2, 3x3)'s matrices (Lavin and Gray 2016, eq. 7): B^T, G, A^T.
+const WINO_BT: [[f64; 4]; 4] =
+    [[1.0, 0.0, -1.0, 0.0], [0.0, 1.0, 1.0, 0.0], [0.0, -1.0, 1.0, 0.0], [0.0, 1.0, 0.0, -1.0]];
+const WINO_G: [[f64; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+const WINO_AT: [[f64; 4]; 2] = [[1.0, 1.0, 1.0, 0.0], [0.0, 1.0, -1.0, -1.0]];
+
+/// The absolute sum S of the module's Winograd bound, per output [o][y][x] (without
+/// bias and residual), for a 3x3 pad-1 conv of `x` with OIHW `wts`.
+#[allow(clippy::needless_range_loop)] // index loops read like the matrix products
+fn winograd_bound(x: &Chw, wts: &[f32], oc: usize) -> Vec<f64> {
+    let (ic, h, w) = (x.c, x.h, x.w);
+    // |G| |g| |G^T| per (o, c), and |B^T| |d| |B| per (c, tile).
+    let gg: Vec<[f64; 16]> = (0..oc * ic)
+        .map(|oi| {
+            let mut u = [0.0; 16];
+            for (xi, nu) in (0..16).map(|k| (k / 4, k % 4)) {
+                for kh in 0..3 {
+                    for kw in 0..3 {
+                        u[xi * 4 + nu] +=
+                            WINO_G[xi][kh].abs() * (wts[oi * 9 + kh * 3 + kw] as f64).abs() * WINO_G[nu][kw].abs();
+                    }
+                }
+            }
+            u
+        })
+        .collect();
+    let (th, tw) = (h.div_ceil(2), w.div_ceil(2));
+    let at = |y: isize, xx: isize, c: usize| {
+        if y < 0 || xx < 0 || y >= h as isize || xx >= w as isize {
+            0.0
+        } else {
+            (x.data[(c * h + y as usize) * w + xx as usize] as f64).abs()
+        }
+    };
+    let bd: Vec<[f64; 16]> = (0..ic * th * tw)
+        .map(|k| {
+            let (c, ty, tx) = (k / (th * tw), (k / tw) % th, k % tw);
+            let mut v = [0.0; 16];
+            for (xi, nu) in (0..16).map(|k| (k / 4, k % 4)) {
+                for p in 0..4 {
+                    for q in 0..4 {
+                        let d = at(2 * ty as isize - 1 + p as isize, 2 * tx as isize - 1 + q as isize, c);
+                        v[xi * 4 + nu] += WINO_BT[xi][p].abs() * d * WINO_BT[nu][q].abs();
+                    }
+                }
+            }
+            v
+        })
+        .collect();
+    let mut s = vec![0.0; oc * h * w];
+    for o in 0..oc {
+        for (ty, tx) in (0..th * tw).map(|t| (t / tw, t % tw)) {
+            let mut m = [0.0; 16];
+            for c in 0..ic {
+                let (g, v) = (&gg[o * ic + c], &bd[(c * th + ty) * tw + tx]);
+                for k in 0..16 {
+                    m[k] += g[k] * v[k];
+                }
+            }
+            for (i, j) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
+                let (y, xx) = (2 * ty + i, 2 * tx + j);
+                if y < h && xx < w {
+                    let mut sum = 0.0;
+                    for k in 0..16 {
+                        sum += WINO_AT[i][k / 4].abs() * m[k] * WINO_AT[j][k % 4].abs();
+                    }
+                    s[(o * h + y) * w + xx] = sum;
+                }
+            }
+        }
+    }
+    s
 }
 
 const SENTINEL: f32 = 12345.0;
@@ -201,11 +321,21 @@ fn run_conv_case(case: &ConvCase, isa: Isa) -> Result<(), TestCaseError> {
     let res = case.residual.then(|| chw(case.oc, oh, ow, case.seed ^ 0x123));
     let (want, mag) = r::conv2d(&cat, &wts, Some(&bias), case.oc, case.k, case.stride, pad, res.as_ref(), case.act);
     prop_assert_eq!((want.h, want.w), (oh, ow));
-    let terms = (ic * case.k * case.k + 2) as f64;
+    // The error bound per output: (factor, absolute sum) of the module's notes.
+    let bound: Vec<(f64, f64)> = match case.algo {
+        ConvAlgo::Direct => mag.iter().map(|&m| (2.0 * (ic * case.k * case.k + 2) as f64 + 8.0, m)).collect(),
+        ConvAlgo::Winograd => {
+            let s = winograd_bound(&cat, &wts, case.oc);
+            let extra =
+                |i: usize| bias[i / (oh * ow)].abs() as f64 + res.as_ref().map_or(0.0, |r| r.data[i].abs() as f64);
+            s.iter().enumerate().map(|(i, &s)| (2.0 * (ic + 10) as f64 + 8.0, s + extra(i))).collect()
+        }
+    };
 
     let opts = PackedConv::block_options(isa, &spec);
     let nb = opts[case.nb_pick % opts.len()];
-    let mut packed = PackedConv::pack_with_blocks(isa, &spec, &wts, Some(&bias), Some(nb)).unwrap();
+    let mut packed = PackedConv::pack_with(isa, &spec, &wts, Some(&bias), Some(nb), case.algo).unwrap();
+    prop_assert_eq!(packed.algo(), case.algo);
     if let Some(nw) = case.nw {
         packed = packed.with_tile_width(nw).unwrap();
     }
@@ -233,11 +363,12 @@ fn run_conv_case(case: &ConvCase, isa: Isa) -> Result<(), TestCaseError> {
                 for x in 0..ow {
                     let got = out.data()[s.index(off + o, y, x)] as f64;
                     let i = (o * oh + y) * ow + x;
-                    let tol = (2.0 * terms + 8.0) * U * mag[i] + 1e-30;
+                    let tol = bound[i].0 * U * bound[i].1 + 1e-30;
                     prop_assert!(
                         (got - want.data[i] as f64).abs() <= tol,
-                        "{} nb{nb} t{threads}: out[{o},{y},{x}] = {got}, reference {} (tol {tol:e})",
+                        "{} {:?} nb{nb} t{threads}: out[{o},{y},{x}] = {got}, reference {} (tol {tol:e})",
                         isa.name(),
+                        case.algo,
                         want.data[i]
                     );
                 }
@@ -275,6 +406,14 @@ macro_rules! kernel_suite {
             fn conv2d_matches_reference() {
                 let Some(isa) = isa("conv2d_matches_reference") else { return };
                 proptest!(cases(160), |(case in conv_case())| {
+                    run_conv_case(&case, isa)?;
+                });
+            }
+
+            #[test]
+            fn conv2d_winograd_matches_reference() {
+                let Some(isa) = isa("conv2d_winograd_matches_reference") else { return };
+                proptest!(cases(96), |(case in winograd_case())| {
                     run_conv_case(&case, isa)?;
                 });
             }
@@ -515,12 +654,18 @@ fn check_activations(isa: Isa, xs: &[f32]) -> Result<(), TestCaseError> {
 
 fn check_network_shapes(isa: Isa) {
     // A decoder block 0 and an encoder stride-2 conv at the default 256 input's sizes
-    // (16x16 output, 768 = 512 upsampled + 256 skip channels), beyond proptest's range.
-    for (sources, oc, k, s, h) in [
-        (vec![(512, true), (256, false)], 256, 3, 1, 8),
-        (vec![(256, false)], 512, 3, 2, 16),
-        (vec![(3, false)], 64, 7, 2, 32),
-        (vec![(32, true)], 16, 3, 1, 20),
+    // (16x16 output, 768 = 512 upsampled + 256 skip channels), beyond proptest's range;
+    // and Winograd on the 3x3 stride-1 shapes of the encoder's ends (512 channels: the
+    // fewest tiles per chunk) and of the decoder's last block.
+    let (direct, wino) = (ConvAlgo::Direct, ConvAlgo::Winograd);
+    for (sources, oc, k, s, h, algo) in [
+        (vec![(512, true), (256, false)], 256, 3, 1, 8, direct),
+        (vec![(256, false)], 512, 3, 2, 16, direct),
+        (vec![(3, false)], 64, 7, 2, 32, direct),
+        (vec![(32, true)], 16, 3, 1, 20, direct),
+        (vec![(512, false)], 512, 3, 1, 8, wino),
+        (vec![(64, false)], 64, 3, 1, 24, wino),
+        (vec![(16, false)], 16, 3, 1, 66, wino),
     ] {
         let case = ConvCase {
             sources,
@@ -536,6 +681,7 @@ fn check_network_shapes(isa: Isa) {
             out_offset_blocks: 0,
             nb_pick: 0,
             nw: None,
+            algo,
             seed: 7,
         };
         run_conv_case(&case, isa).unwrap();
@@ -567,11 +713,37 @@ fn check_every_tile(isa: Isa) {
                         .position(|&b| b == nb)
                         .unwrap_or(0),
                     nw: Some(nw),
+                    algo: ConvAlgo::Direct,
                     seed: (nb * 100 + nw) as u64,
                 };
                 run_conv_case(&case, isa).unwrap_or_else(|e| panic!("up={up} {nb}x{nw} s{stride}: {e}"));
             }
         }
+    }
+    // Winograd's, with 300 input channels: a chunk of at most 6 tiles, so that a row of
+    // 14 tiles (27 pixels) takes three chunks, the last one short, the last tile half.
+    for &(nb, nw) in PackedConv::tile_menu(isa, false) {
+        let case = ConvCase {
+            sources: vec![(300, false)],
+            oc: 16 * nb,
+            k: 3,
+            stride: 1,
+            h: 3,
+            w: 27,
+            residual: true,
+            act: Act::Leaky(0.1),
+            in_pad_extra: 0,
+            out_pad: 1,
+            out_offset_blocks: 1,
+            nb_pick: PackedConv::block_options(isa, &ConvSpec::new(300, 16 * nb, 3, 1, 1, Act::None))
+                .iter()
+                .position(|&b| b == nb)
+                .unwrap_or(0),
+            nw: Some(nw),
+            algo: ConvAlgo::Winograd,
+            seed: (nb * 100 + nw) as u64,
+        };
+        run_conv_case(&case, isa).unwrap_or_else(|e| panic!("winograd {nb}x{nw}: {e}"));
     }
 }
 
@@ -632,6 +804,27 @@ fn bad_calls_are_errors_not_panics() {
     }
     assert!(o.view_mut().channels(8, 8).is_err(), "unaligned channel range");
     assert!(View::new(&[0.0; 10], Shape::new(16, 8, 8, 1)).is_err(), "short buffer");
+    // Winograd where it does not apply is refused, not run wrong; on a conv it takes,
+    // the same bad calls as the direct path's are refused.
+    let wino = |spec: &ConvSpec| {
+        let n = spec.out_channels * spec.in_channels() * spec.kernel * spec.kernel;
+        PackedConv::pack_with(isa, spec, &vec![0.0; n], None, None, ConvAlgo::Winograd)
+    };
+    assert!(wino(&ConvSpec::new(16, 16, 1, 1, 0, Act::Relu)).is_err(), "Winograd on a 1x1");
+    assert!(wino(&ConvSpec::new(16, 16, 3, 2, 1, Act::Relu)).is_err(), "Winograd at stride 2");
+    let up3 = ConvSpec { sources: vec![SourceSpec { channels: 16, upsample: true }], ..spec.clone() };
+    assert!(wino(&up3).is_err(), "Winograd through an upsample");
+    let pw = wino(&spec).unwrap();
+    assert!(k.conv2d(&pool, &pw, &[a.view()], None, wrong.view_mut()).is_err(), "Winograd output size");
+    assert!(k.conv2d(&pool, &pw, &[no_pad.view()], None, o.view_mut()).is_err(), "Winograd missing border");
+    assert!(k.conv2d(&pool, &pw, &[a.view()], Some(wrong.view()), o.view_mut()).is_err(), "Winograd residual");
+    // The choice: Winograd only where it applies; auto where its weights fit half the L3.
+    assert_eq!(ConvChoice::Winograd.resolve(isa, &ConvSpec::new(16, 16, 1, 1, 0, Act::Relu)), ConvAlgo::Direct);
+    assert_eq!(ConvChoice::Winograd.resolve(isa, &spec), ConvAlgo::Winograd);
+    assert_eq!(ConvChoice::Direct.resolve(isa, &spec), ConvAlgo::Direct);
+    assert_eq!(ConvChoice::Auto.resolve(isa, &spec), ConvAlgo::Winograd, "16 KiB of weights");
+    let huge = ConvSpec::new(2048, 2048, 3, 1, 1, Act::Relu); // 256 MiB of Winograd weights
+    assert_eq!(ConvChoice::Auto.resolve(isa, &huge), ConvAlgo::Direct);
     assert!(Isa::by_name("sse9").is_err());
     assert!(rotation_from_6d([0.0; 3], [1.0, 0.0, 0.0]).is_err());
     assert!(rotation_from_6d([1.0, 0.0, 0.0], [2.0, 0.0, 0.0]).is_err());

@@ -4,9 +4,10 @@
 //! margin between its best and second pixel exceeds the tolerance); X1, n1, every
 //! candidate's pose, encoding and score, the chosen view; the token matches of every
 //! fused level; the contact point, every proposal's critic score, the chosen proposal
-//! and the action's rotation.
+//! and the action's rotation. On every ISA path, with every conv direct and with
+//! Winograd wherever it applies.
 
-use imagemanip_kernels::Isa;
+use imagemanip_kernels::{ConvChoice, Isa};
 use imagemanip_runtime::geometry::{pose_from_matrix, Intrinsics};
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
@@ -38,10 +39,20 @@ fn pipeline_matches_the_oracle() {
     for wpath in [fixture, random, trained] {
         compared += case(&dir, &wpath);
     }
-    let runs = 3 * Isa::available().len();
+    let runs = 3 * 2 * Isa::available().len();
     println!("p1 compared exactly in {compared} of {runs} runs (the rest were ties within tolerance)");
     assert!(compared >= 3, "the random weights must give an argmax with a margin");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A path and an algorithm choice, named in what the test prints.
+#[derive(Clone, Copy)]
+struct Named(Isa, ConvChoice);
+
+impl Named {
+    fn name(&self) -> String {
+        format!("{} {:?}", self.0.name(), self.1)
+    }
 }
 
 /// View 1, a textured pattern, and view 2: the same scene shifted by 3 px (a different
@@ -85,7 +96,7 @@ fn run_oracle(wpath: &Path, [i1, i2]: [&Path; 2], pose_s: &str, pose2_s: &str, z
 
 /// p1 is exact whenever the oracle's best pixel wins by more than the tolerance;
 /// whether it was compared.
-fn p1_matches(o: &safetensors::SafeTensors<'_>, p1_got: (usize, usize), isa: Isa) -> bool {
+fn p1_matches(o: &safetensors::SafeTensors<'_>, p1_got: (usize, usize), isa: Named) -> bool {
     let a1 = read(o, "A1");
     let mut sorted = a1.clone();
     sorted.sort_by(|a, b| b.total_cmp(a));
@@ -136,8 +147,11 @@ fn case(dir: &Path, wpath: &Path) -> usize {
     let pose1 = Matrix4::from_row_slice(&pose);
     let frame = Frame::new(&img, fw, fh, 3 * fw).unwrap();
     let frame2 = Frame::new(&img2, fw, fh, 3 * fw).unwrap();
-    for isa in Isa::available() {
-        let mut pipe = Pipeline::new(TwoViewPlan::new(&w, isa, 2).unwrap(), 5.0);
+    let runs = Isa::available().into_iter().flat_map(|isa| [(isa, ConvChoice::Direct), (isa, ConvChoice::Winograd)]);
+    for (isa, choice) in runs {
+        let packed = imagemanip_weights::pack::pack_with(&w, isa, choice).unwrap();
+        let mut pipe = Pipeline::new(TwoViewPlan::from_packed(packed, 2).unwrap(), 5.0);
+        let isa = Named(isa, choice);
         let g = pipe.global_prior(&frame, &k, &pose_from_matrix(&pose1).unwrap()).unwrap();
         let prior = &pipe.prior;
         let close = |name: &str, got: &[f64], tol: f64| {

@@ -6,7 +6,7 @@ use crate::config::Config;
 use crate::file::StoredTensor;
 use crate::topology::{Conv, ConvId, Head, Linear, Topology};
 use crate::WeightsError;
-use imagemanip_kernels::{HeadWeights, Isa, KernelError, PackedConv, PackedLinear, PackedPixelMlp};
+use imagemanip_kernels::{ConvChoice, HeadWeights, Isa, KernelError, PackedConv, PackedLinear, PackedPixelMlp};
 
 pub const BN_EPS: f32 = 1e-5;
 
@@ -78,7 +78,8 @@ fn kernel(layer: &str) -> impl Fn(KernelError) -> WeightsError + '_ {
     move |source| WeightsError::Pack { layer: layer.to_string(), source }
 }
 
-fn pack_conv(w: &CheckedWeights, conv: &Conv, isa: Isa) -> Result<PackedConv, WeightsError> {
+/// `conv` packed for the algorithm `choice` resolves to.
+fn pack_conv(w: &CheckedWeights, conv: &Conv, isa: Isa, choice: ConvChoice) -> Result<PackedConv, WeightsError> {
     let f = match &conv.bn {
         Some(bn) => folded(w, &conv.weight, bn)?,
         None => FoldedConv {
@@ -86,7 +87,8 @@ fn pack_conv(w: &CheckedWeights, conv: &Conv, isa: Isa) -> Result<PackedConv, We
             bias: t(w, &format!("{}.bias", conv.weight))?.data.clone(),
         },
     };
-    PackedConv::pack(isa, &conv.spec, &f.weight, Some(&f.bias)).map_err(kernel(&conv.name))
+    let algo = choice.resolve(isa, &conv.spec);
+    PackedConv::pack_with(isa, &conv.spec, &f.weight, Some(&f.bias), None, algo).map_err(kernel(&conv.name))
 }
 
 fn pack_heads(w: &CheckedWeights, net: &Topology, c: &Config) -> Result<PackedPixelMlp, WeightsError> {
@@ -113,11 +115,18 @@ fn pack_linears<const N: usize>(w: &CheckedWeights, ls: &[Linear; N]) -> Result<
     out.try_into().map_err(|_| WeightsError::Contract(vec![format!("{N} linear layers expected")]))
 }
 
-/// Fold and pack every layer of the topology for `isa`.
+/// Fold and pack every layer of the topology for `isa`, each conv for the algorithm
+/// `IMAGEMANIP_CONV` asks (auto by default: [`ConvChoice::resolve`]).
 pub fn pack(w: &CheckedWeights, isa: Isa) -> Result<PackedModel, WeightsError> {
+    let choice = ConvChoice::from_env().map_err(kernel(imagemanip_kernels::CONV_ENV))?;
+    pack_with(w, isa, choice)
+}
+
+/// [`pack`] with the algorithm choice given.
+pub fn pack_with(w: &CheckedWeights, isa: Isa, choice: ConvChoice) -> Result<PackedModel, WeightsError> {
     let c = &w.config;
     let net = Topology::of(c);
-    let convs = net.convs.iter().map(|conv| pack_conv(w, conv, isa)).collect::<Result<Vec<_>, _>>()?;
+    let convs = net.convs.iter().map(|conv| pack_conv(w, conv, isa, choice)).collect::<Result<Vec<_>, _>>()?;
     Ok(PackedModel {
         config: c.clone(),
         isa,

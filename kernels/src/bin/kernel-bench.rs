@@ -7,8 +7,8 @@
 
 use clap::Parser;
 use imagemanip_kernels::{
-    Act, ConvSpec, CpuInfo, HeadAct, HeadWeights, Isa, Kernels, PackedConv, PackedPixelMlp, Shape, SourceSpec, Tensor,
-    ThreadPool,
+    Act, ConvAlgo, ConvChoice, ConvSpec, CpuInfo, HeadAct, HeadWeights, Isa, Kernels, PackedConv, PackedPixelMlp,
+    Shape, SourceSpec, Tensor, ThreadPool,
 };
 use std::time::Instant;
 
@@ -42,9 +42,13 @@ struct Args {
     /// Force pixels per tile (experiments; must be on the ISA's menu).
     #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=64))]
     nw: Option<usize>,
+    /// Algorithms to time on each conv (Winograd where it applies), in the same run.
+    #[arg(long, value_delimiter = ',', default_value = "direct,winograd", value_parser = algo)]
+    conv: Vec<ConvAlgo>,
     /// Exit 1 unless every 3x3 conv reaches 70% of peak on 1 thread (best path) and 75%
-    /// on the AVX2 path (where measured), and 2 threads give 1.8x on the best path's
-    /// shapes at H/4 and larger.
+    /// on the AVX2 path (where measured), 2 threads give 1.8x on the best path's
+    /// shapes at H/4 and larger (all direct), and the auto algorithm choice is within 10%
+    /// of the faster of direct and Winograd on every layer both ran (1 thread).
     #[arg(long)]
     check: bool,
 }
@@ -178,6 +182,7 @@ fn rand_vec(n: usize, seed: u64) -> Vec<f32> {
 
 struct Row {
     name: String,
+    algo: ConvAlgo,
     shape: String,
     threads: usize,
     isa: &'static str,
@@ -191,6 +196,22 @@ struct Row {
     level: usize,
     is3x3: bool,
     count: usize,
+    spec: ConvSpec,
+}
+
+fn algo(s: &str) -> Result<ConvAlgo, String> {
+    match s {
+        "direct" => Ok(ConvAlgo::Direct),
+        "winograd" => Ok(ConvAlgo::Winograd),
+        _ => Err(format!("{s:?}: direct or winograd")),
+    }
+}
+
+fn algo_name(a: ConvAlgo) -> &'static str {
+    match a {
+        ConvAlgo::Direct => "direct",
+        ConvAlgo::Winograd => "winograd",
+    }
 }
 
 /// A duration in seconds within (0, 600]: clap refuses anything else (exit 2).
@@ -306,7 +327,8 @@ fn print_row(r: &Row, json: bool) {
         println!(
             "{}",
             serde_json::json!({
-                "name": r.name, "shape": r.shape, "threads": r.threads, "isa": r.isa,
+                "name": r.name, "algo": algo_name(r.algo), "shape": r.shape, "threads": r.threads, "isa": r.isa,
+                "auto": auto_picks(r),
                 "ms": round3(r.ms), "ms_best": round3(r.ms_best), "gflops": round3(r.gflops),
                 "gflops_executed": round3(r.gflops_executed), "peak_gflops": round3(r.peak),
                 "fraction_of_peak": round3(r.best_fraction), "count_per_view": r.count,
@@ -314,8 +336,9 @@ fn print_row(r: &Row, json: bool) {
         );
     } else {
         println!(
-            "{:<34} {:<34} t{} {:<8} {:>8.3} ms {:>7.1} GF/s ({:>6.1} exec, best {:>4.0}% of {:>5.1})",
+            "{:<34} {:<8} {:<34} t{} {:<8} {:>8.3} ms {:>7.1} GF/s ({:>6.1} exec, best {:>4.0}% of {:>5.1})",
             r.name,
+            algo_name(r.algo),
             r.shape,
             r.threads,
             r.isa,
@@ -326,6 +349,11 @@ fn print_row(r: &Row, json: bool) {
             r.peak
         );
     }
+}
+
+/// Whether the runtime's auto choice computes this row's layer with this row's algorithm.
+fn auto_picks(r: &Row) -> bool {
+    Isa::by_name(r.isa).is_ok_and(|isa| r.name == HEADS || ConvChoice::Auto.resolve(isa, &r.spec) == r.algo)
 }
 
 /// The bars, with the attempts each shape took; true if all pass.
@@ -370,13 +398,21 @@ fn random_inputs(l: &Layer) -> Vec<Tensor> {
         .collect()
 }
 
-/// One conv shape on every pool: a row per thread count (none if the ISA cannot pack it).
+/// One conv shape on every pool: a row per thread count and algorithm (none where the
+/// ISA cannot pack it or Winograd does not apply).
 fn bench_conv(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args) -> Vec<Row> {
+    let isa = k.isa();
+    let spec = &l.spec;
+    let algos = a.conv.iter().filter(|&&al| al == ConvAlgo::Direct || PackedConv::winograd_applies(isa, spec));
+    algos.flat_map(|&algo| bench_conv_with(k, pools, l, a, algo)).collect()
+}
+
+fn bench_conv_with(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args, algo: ConvAlgo) -> Vec<Row> {
     let isa = k.isa();
     let spec = &l.spec;
     let w = rand_vec(spec.out_channels * spec.in_channels() * spec.kernel * spec.kernel, 1);
     let b = rand_vec(spec.out_channels, 2);
-    let packed = match PackedConv::pack_with_blocks(isa, spec, &w, Some(&b), a.nb).and_then(|p| {
+    let packed = match PackedConv::pack_with(isa, spec, &w, Some(&b), a.nb, algo).and_then(|p| {
         if let Some(nw) = a.nw {
             p.with_tile_width(nw)
         } else {
@@ -385,7 +421,7 @@ fn bench_conv(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args) -> Vec<Row
     }) {
         Ok(p) => p,
         Err(e) => {
-            eprintln!("skip {} on {}: {e}", l.name, isa.name());
+            eprintln!("skip {} ({}) on {}: {e}", l.name, algo_name(algo), isa.name());
             return Vec::new();
         }
     };
@@ -403,12 +439,19 @@ fn bench_conv(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args) -> Vec<Row
             .expect("benchmark conv failed");
     });
     let flops = 2.0 * spec.macs(oh, ow) as f64;
-    let exec = 2.0 * spec.executed_macs(oh, ow) as f64;
+    // Winograd executes 16 products per 2x2 tile (the transforms not counted).
+    let exec = match algo {
+        ConvAlgo::Direct => 2.0 * spec.executed_macs(oh, ow) as f64,
+        ConvAlgo::Winograd => {
+            2.0 * (16 * oh.div_ceil(2) * ow.div_ceil(2) * spec.in_channels() * spec.out_channels) as f64
+        }
+    };
     pools
         .iter()
         .zip(timings)
         .map(|(pool, (s, best, peak))| Row {
             name: l.name.clone(),
+            algo,
             shape: format!(
                 "{}->{}@{}x{} k{}s{} nb{} nw{}",
                 spec.in_channels(),
@@ -431,6 +474,7 @@ fn bench_conv(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args) -> Vec<Row
             level: l.stride_level,
             is3x3: spec.kernel == 3,
             count: l.count,
+            spec: spec.clone(),
         })
         .collect()
 }
@@ -456,6 +500,7 @@ fn bench_heads(k: &Kernels, pools: &[ThreadPool], res: usize, seconds: f64, roun
         .zip(timings)
         .map(|(pool, (s, best, peak))| Row {
             name: HEADS.into(),
+            algo: ConvAlgo::Direct,
             shape: format!("{f}->{hid}->1 x2 @{res}x{res}"),
             threads: pool.threads(),
             isa: k.isa().name(),
@@ -468,6 +513,7 @@ fn bench_heads(k: &Kernels, pools: &[ThreadPool], res: usize, seconds: f64, roun
             level: 1,
             is3x3: false,
             count: 1,
+            spec: ConvSpec::new(f, hid, 1, 1, 0, Act::None),
         })
         .collect()
 }
@@ -492,7 +538,7 @@ fn judge(rows: &[Row]) -> Vec<Check> {
     let mut out = Vec::new();
     let efficiency = [("70% of peak, 1 thread", best, 0.70), ("AVX2 75% of its peak, 1 thread", "avx2", 0.75)];
     for (bar, isa, min) in efficiency {
-        for r in rows.iter().filter(|r| r.isa == isa && r.threads == 1 && r.is3x3) {
+        for r in rows.iter().filter(|r| r.isa == isa && r.threads == 1 && r.is3x3 && r.algo == ConvAlgo::Direct) {
             let f = r.best_fraction;
             out.push(Check {
                 bar,
@@ -503,8 +549,9 @@ fn judge(rows: &[Row]) -> Vec<Check> {
             });
         }
     }
-    for r1 in rows.iter().filter(|r| r.isa == best && r.threads == 1 && r.level <= 4) {
-        if let Some(r2) = rows.iter().find(|r| r.isa == best && r.threads == 2 && r.name == r1.name) {
+    let direct = |r: &&Row| r.algo == ConvAlgo::Direct;
+    for r1 in rows.iter().filter(direct).filter(|r| r.isa == best && r.threads == 1 && r.level <= 4) {
+        if let Some(r2) = rows.iter().filter(direct).find(|r| r.isa == best && r.threads == 2 && r.name == r1.name) {
             let s = r1.ms_best / r2.ms_best;
             // The machine is shared: when the FMA probe itself shows the second core
             // giving well under 2x during these rounds, judge the scaling relative to
@@ -521,6 +568,32 @@ fn judge(rows: &[Row]) -> Vec<Check> {
             };
             out.push(Check { bar: "2 threads >= 1.8x", isa: r1.isa, layer: r1.name.clone(), what, pass });
         }
+    }
+    // The auto choice against what this run measured.
+    for wi in rows.iter().filter(|r| r.algo == ConvAlgo::Winograd && r.threads == 1) {
+        let Some(di) = rows.iter().filter(direct).find(|r| r.isa == wi.isa && r.threads == 1 && r.name == wi.name)
+        else {
+            continue;
+        };
+        let Ok(isa) = Isa::by_name(wi.isa) else { continue };
+        let auto = ConvChoice::Auto.resolve(isa, &wi.spec);
+        let (chosen, other) = if auto == ConvAlgo::Winograd { (wi, di) } else { (di, wi) };
+        let ratio = chosen.ms / other.ms;
+        out.push(Check {
+            bar: "auto within 10% of the faster algorithm, 1 thread",
+            isa: wi.isa,
+            layer: wi.name.clone(),
+            what: format!(
+                "{} {}: auto {} {:.3} ms, {} {:.3} ms ({ratio:.2}x)",
+                wi.isa,
+                wi.name,
+                algo_name(chosen.algo),
+                chosen.ms,
+                algo_name(other.algo),
+                other.ms
+            ),
+            pass: ratio <= 1.10,
+        });
     }
     out
 }

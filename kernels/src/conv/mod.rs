@@ -5,8 +5,13 @@
 //! U-Net skip concat costs nothing: no buffer is ever concatenated). A source may be
 //! read through a fused nearest x2 upsample. Bias (BatchNorm folded in), a residual
 //! add and the activation are applied in the epilogue, in that order.
+//!
+//! Two algorithms: direct convolution (every shape, the reference path) and Winograd
+//! F(2x2, 3x3) for 3x3 stride-1 single-source convs ([`ConvAlgo`], chosen per layer at
+//! pack time; `IMAGEMANIP_CONV` overrides the choice).
 
 pub(crate) mod kernel;
+pub(crate) mod winograd;
 
 use crate::isa::{ConvRowFn, Isa};
 use crate::tensor::{AlignedBuf, View, ViewMut, BLOCK};
@@ -97,10 +102,69 @@ impl ConvSpec {
     }
 }
 
+/// How a convolution is computed; its weights are packed for one of them.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvAlgo {
+    Direct,
+    /// F(2x2, 3x3): 3x3 stride-1 pad-1 convs of one source without upsample.
+    Winograd,
+}
+
+/// Environment variable that overrides the algorithm choice: `direct`, `winograd`
+/// (wherever it applies) or `auto` (the default: [`ConvChoice::resolve`]).
+pub const CONV_ENV: &str = "IMAGEMANIP_CONV";
+
+/// What picks a layer's [`ConvAlgo`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvChoice {
+    Direct,
+    Winograd,
+    /// Winograd where it applies and its weights fit half this CPU's L3
+    /// ([`winograd_fits_l3`]), else direct.
+    Auto,
+}
+
+/// L3 assumed when the OS does not report one.
+const FALLBACK_L3: usize = 16 << 20;
+
+/// Whether `spec`'s Winograd weights (16 per weight pair, 4x the direct 3x3's 9 in
+/// all: 16 MiB for a 512 -> 512 conv) fit half the L3. A task reads all of them once
+/// per row of output tiles: from memory, they made enc.layer4 (512 channels, 8x8 and
+/// 4x4 maps) 1.4-2.3x slower than direct on a 16 MiB L3, where every layer whose
+/// weights fit ran 1.1-2.2x faster (docs/PERFORMANCE.md).
+pub fn winograd_fits_l3(spec: &ConvSpec) -> bool {
+    let bytes = 16 * spec.in_channels().div_ceil(BLOCK) * spec.out_channels.div_ceil(BLOCK) * BLOCK * BLOCK * 4;
+    bytes <= crate::CpuInfo::get().l3.unwrap_or(FALLBACK_L3) / 2
+}
+
+impl ConvChoice {
+    /// `IMAGEMANIP_CONV` if set (an error naming the value if it is none of the three), else auto.
+    pub fn from_env() -> Result<Self, KernelError> {
+        match std::env::var(CONV_ENV).as_deref() {
+            Err(_) | Ok("") | Ok("auto") => Ok(Self::Auto),
+            Ok("direct") => Ok(Self::Direct),
+            Ok("winograd") => Ok(Self::Winograd),
+            Ok(v) => Err(KernelError::Spec(format!("{CONV_ENV}={v:?}: expected direct, winograd or auto"))),
+        }
+    }
+
+    /// The algorithm for `spec` on `isa`: Winograd only where it applies, whatever was
+    /// asked.
+    pub fn resolve(self, isa: Isa, spec: &ConvSpec) -> ConvAlgo {
+        let applies = PackedConv::winograd_applies(isa, spec);
+        match self {
+            Self::Winograd if applies => ConvAlgo::Winograd,
+            Self::Auto if applies && winograd_fits_l3(spec) => ConvAlgo::Winograd,
+            _ => ConvAlgo::Direct,
+        }
+    }
+}
+
 /// A convolution with its weights packed for one ISA path's micro-kernels.
 pub struct PackedConv {
     spec: ConvSpec,
     isa: Isa,
+    algo: ConvAlgo,
     nb: usize,
     groups: usize,
     weights: AlignedBuf,
@@ -119,6 +183,7 @@ impl std::fmt::Debug for PackedConv {
         f.debug_struct("PackedConv")
             .field("spec", &self.spec)
             .field("isa", &self.isa.name())
+            .field("algo", &self.algo)
             .field("nb", &self.nb)
             .finish()
     }
@@ -149,7 +214,31 @@ impl PackedConv {
         bias: Option<&[f32]>,
         nb: Option<usize>,
     ) -> Result<Self, KernelError> {
+        Self::pack_with(isa, spec, weights, bias, nb, ConvAlgo::Direct)
+    }
+
+    /// Whether [`ConvAlgo::Winograd`] can compute `spec` on `isa`.
+    pub fn winograd_applies(isa: Isa, spec: &ConvSpec) -> bool {
+        let cb = spec.in_channels().div_ceil(BLOCK);
+        (spec.kernel, spec.stride, spec.pad, spec.sources.len()) == (3, 1, 1, 1)
+            && !spec.has_upsample()
+            && isa.table().conv_menu.iter().any(|&(nb, nw)| winograd::chunk_tiles(cb, nb, nw).is_some())
+    }
+
+    /// As [`pack_with_blocks`](Self::pack_with_blocks), for `algo` (an error where
+    /// Winograd does not apply).
+    pub fn pack_with(
+        isa: Isa,
+        spec: &ConvSpec,
+        weights: &[f32],
+        bias: Option<&[f32]>,
+        nb: Option<usize>,
+        algo: ConvAlgo,
+    ) -> Result<Self, KernelError> {
         spec.validate()?;
+        if algo == ConvAlgo::Winograd && !Self::winograd_applies(isa, spec) {
+            return Err(KernelError::Spec(format!("Winograd F(2x2, 3x3) does not apply to {spec:?}")));
+        }
         let (oc, ic, k) = (spec.out_channels, spec.in_channels(), spec.kernel);
         if weights.len() != oc * ic * k * k {
             return Err(KernelError::Spec(format!(
@@ -181,10 +270,16 @@ impl PackedConv {
             src_w.push((per_group, dy_stride));
             per_group += len;
         }
+        if algo == ConvAlgo::Winograd {
+            per_group = 16 * ic.div_ceil(BLOCK) * BLOCK * lanes;
+        }
         let mut packed = AlignedBuf::zeroed(groups * per_group);
         for g in 0..groups {
             let dst = &mut packed.as_mut_slice()[g * per_group..(g + 1) * per_group];
-            pack_group(spec, weights, g, lanes, &src_w, dst);
+            match algo {
+                ConvAlgo::Direct => pack_group(spec, weights, g, lanes, &src_w, dst),
+                ConvAlgo::Winograd => winograd::pack_group(oc, ic, weights, g, lanes, dst),
+            }
         }
         let mut b = AlignedBuf::zeroed(groups * lanes);
         if let Some(bias) = bias {
@@ -193,6 +288,7 @@ impl PackedConv {
         Ok(Self {
             spec: spec.clone(),
             isa,
+            algo,
             nb,
             groups,
             weights: packed,
@@ -232,6 +328,10 @@ impl PackedConv {
         if !Self::tile_menu(self.isa, self.spec.has_upsample()).contains(&(self.nb, nw)) {
             return Err(KernelError::Spec(format!("{} has no {}x{nw} tile", self.isa.name(), self.nb)));
         }
+        let cb = self.spec.in_channels().div_ceil(BLOCK);
+        if self.algo == ConvAlgo::Winograd && winograd::chunk_tiles(cb, self.nb, nw).is_none() {
+            return Err(KernelError::Spec(format!("{nw} Winograd tiles of {cb} channel blocks exceed the buffers")));
+        }
         self.forced_nw = Some(nw);
         Ok(self)
     }
@@ -252,6 +352,9 @@ impl PackedConv {
     pub fn isa(&self) -> Isa {
         self.isa
     }
+    pub fn algo(&self) -> ConvAlgo {
+        self.algo
+    }
     /// Output channel blocks per tile.
     pub fn blocks_per_tile(&self) -> usize {
         self.nb
@@ -261,25 +364,43 @@ impl PackedConv {
         (self.weights.len() + self.bias.len()) * 4
     }
 
-    /// The tile width this conv uses at output width `ow`, and its micro-kernel.
-    fn pick(&self, ow: usize) -> Option<(usize, ConvRowFn)> {
+    /// The tile width this conv uses at output width `ow`: the cheapest on the menu by
+    /// the cost model, over `ow` pixels (direct) or `ow / 2` tiles (Winograd).
+    fn pick_width(&self, ow: usize) -> Option<usize> {
         let t = self.isa.table();
-        let up = self.spec.has_upsample();
-        let menu = Self::tile_menu(self.isa, up);
-        let r = t.regs_per_v;
-        let nb = self.nb;
+        let menu = Self::tile_menu(self.isa, self.spec.has_upsample());
+        let (r, nb) = (t.regs_per_v, self.nb);
+        let cb = self.spec.in_channels().div_ceil(BLOCK);
+        let fits = |nw: usize| match self.algo {
+            ConvAlgo::Direct => nw <= ow,
+            ConvAlgo::Winograd => winograd::chunk_tiles(cb, nb, nw).is_some(),
+        };
+        // Winograd's steps reduce over channels only, not channels and taps, so the
+        // accumulators' start and store weigh more per step: fitted on a Zen 2 core
+        // (kernel-bench --conv winograd --nw 4 against --nw 6: 6-tile steps 15-25%
+        // faster on rows of 16 and more tiles, 4-tile steps 10-15% on rows of 4 and 8).
+        let (columns, overhead) = match self.algo {
+            ConvAlgo::Direct => (ow, t.step_overhead),
+            ConvAlgo::Winograd => (ow.div_ceil(2), t.step_overhead + 4),
+        };
         menu.iter()
-            .filter(|&&(b, nw)| b == nb && nw <= ow && self.forced_nw.is_none_or(|f| f == nw))
+            .filter(|&&(b, nw)| b == nb && fits(nw) && self.forced_nw.is_none_or(|f| f == nw))
             .map(|&(_, nw)| {
-                let tiles = ow.div_ceil(nw);
+                let tiles = columns.div_ceil(nw);
                 // Per input channel and tap: NW*NB*R FMAs against NB*R + NW loads at
                 // 2 of each per cycle, plus the ISA's fixed cost per step.
-                let cost = tiles * ((nw * nb * r).max(nb * r + nw) + t.step_overhead);
+                let cost = tiles * ((nw * nb * r).max(nb * r + nw) + overhead);
                 (cost, std::cmp::Reverse(nw))
             })
             .min()
             .map(|(_, std::cmp::Reverse(nw))| nw)
-            .and_then(|nw| (t.conv_fn)(nb, nw, self.spec.stride, up).map(|f| (nw, f)))
+    }
+
+    /// The direct tile width at output width `ow`, and its micro-kernel.
+    fn pick(&self, ow: usize) -> Option<(usize, ConvRowFn)> {
+        let up = self.spec.has_upsample();
+        let nw = self.pick_width(ow)?;
+        (self.isa.table().conv_fn)(self.nb, nw, self.spec.stride, up).map(|f| (nw, f))
     }
 
     /// Bytes of one group's weights for one input channel block (the largest over the
@@ -295,9 +416,9 @@ impl PackedConv {
             .unwrap_or(0)
     }
 
-    /// The tile width chosen at output width `ow` (for reports).
+    /// The tile width chosen at output width `ow` (for reports): pixels, or Winograd tiles.
     pub fn tile_width(&self, ow: usize) -> Option<usize> {
-        self.pick(ow).map(|p| p.0)
+        self.pick_width(ow)
     }
 }
 
@@ -346,6 +467,9 @@ impl crate::Kernels {
             }
             None => (std::ptr::null(), 0, 0),
         };
+        if conv.algo == ConvAlgo::Winograd {
+            return self.conv2d_winograd(pool, conv, &srcs[0], (res, res_bs, res_rs), out);
+        }
         let (nw, f) = conv.pick(os.w).ok_or_else(|| {
             KernelError::Shape(format!("no {} tile fits an output {} pixels wide", self.isa().name(), os.w))
         })?;
@@ -380,6 +504,51 @@ impl crate::Kernels {
         // SAFETY: every pointer and extent was checked above against its view; tasks
         // write disjoint (row, group) pieces of `out`.
         pool.run(conv.groups * os.h.div_ceil(rows_per_task), &|task| unsafe { f(&args, task) });
+        Ok(())
+    }
+}
+
+impl crate::Kernels {
+    /// [`conv2d`](Self::conv2d) for a conv packed for Winograd: one task per row of
+    /// output tiles.
+    fn conv2d_winograd(
+        &self,
+        pool: &ThreadPool,
+        conv: &PackedConv,
+        src: &SrcArgs,
+        (res, res_bs, res_rs): (*const f32, usize, usize),
+        out: ViewMut<'_>,
+    ) -> Result<(), KernelError> {
+        let os = out.shape();
+        let no_tile = || KernelError::Shape(format!("no {} Winograd tile for {:?}", self.isa().name(), conv.spec));
+        let nw = conv.pick_width(os.w).ok_or_else(no_tile)?;
+        let f = (self.table().wino_fn)(conv.nb, nw).ok_or_else(no_tile)?;
+        let (act, slope) = conv.spec.act.code();
+        let args = winograd::WinoArgs {
+            src: src.base,
+            src_bs: src.block_stride,
+            src_rs: src.row_stride,
+            cblocks: src.cblocks,
+            last_ic: src.last_ic,
+            w: conv.weights.as_slice().as_ptr(),
+            group_stride: conv.group_stride,
+            groups: conv.groups,
+            chunk: winograd::chunk_tiles(src.cblocks, conv.nb, nw).ok_or_else(no_tile)?,
+            bias: conv.bias.as_slice().as_ptr(),
+            out: unsafe { out.ptr().add(os.origin()) },
+            out_bs: os.block_stride(),
+            out_rs: os.row_stride(),
+            res,
+            res_bs,
+            res_rs,
+            oh: os.h,
+            ow: os.w,
+            act,
+            slope,
+        };
+        // SAFETY: the views were checked by `conv2d` (a border of 1 on the input, the
+        // residual's shape); tasks write disjoint pairs of output rows.
+        pool.run(os.h.div_ceil(2), &|tr| unsafe { f(&args, tr) });
         Ok(())
     }
 }

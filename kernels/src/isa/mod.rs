@@ -11,6 +11,7 @@ mod portable;
 use crate::KernelError;
 
 pub(crate) type ConvRowFn = unsafe fn(&crate::conv::kernel::ConvRowArgs, usize);
+pub(crate) type WinoFn = unsafe fn(&crate::conv::winograd::WinoArgs, usize);
 pub(crate) type TaskFn<A> = unsafe fn(&A, usize);
 
 /// Every kernel family of one ISA path.
@@ -24,6 +25,8 @@ pub(crate) struct Table {
     /// loads and loop overhead, fitted to kernel-bench runs.
     pub step_overhead: usize,
     pub conv_fn: fn(usize, usize, usize, bool) -> Option<ConvRowFn>,
+    /// Winograd's micro-kernels, on the (non-upsampling) conv menu.
+    pub wino_fn: fn(usize, usize) -> Option<WinoFn>,
     pub maxpool: TaskFn<crate::pool2d::PoolArgs>,
     pub upsample: TaskFn<crate::pool2d::PoolArgs>,
     pub avgpool: TaskFn<crate::pool2d::PoolArgs>,
@@ -131,7 +134,7 @@ macro_rules! entry_points {
             #[allow(unused_imports)]
             use super::*;
             use crate::conv::kernel::{self as ck, ConvRowArgs};
-            use crate::isa::{ConvRowFn, Table};
+            use crate::isa::{ConvRowFn, Table, WinoFn};
 
             $(#[$attr])?
             unsafe fn conv_row<const NW: usize, const NB: usize, const ST: usize, const UP: bool>(a: &ConvRowArgs, t: usize) {
@@ -145,6 +148,18 @@ macro_rules! entry_points {
                         ($nb, $nw, 2, false) => Some(conv_row::<$nw, $nb, 2, false> as ConvRowFn),
                     )*
                     $( ($unb, $unw, 1, true) => Some(conv_row::<$unw, $unb, 1, true> as ConvRowFn), )*
+                    _ => None,
+                }
+            }
+
+            $(#[$attr])?
+            unsafe fn wino_row<const NW: usize, const NB: usize>(a: &crate::conv::winograd::WinoArgs, t: usize) {
+                crate::conv::winograd::tile_row::<$S, NW, NB>(a, t)
+            }
+
+            fn wino_fn(nb: usize, nw: usize) -> Option<WinoFn> {
+                match (nb, nw) {
+                    $( ($nb, $nw) => Some(wino_row::<$nw, $nb> as WinoFn), )*
                     _ => None,
                 }
             }
@@ -171,6 +186,7 @@ macro_rules! entry_points {
                 prefer_blocks: &[$($pb),*],
                 step_overhead: $ov,
                 conv_fn,
+                wino_fn,
                 maxpool,
                 upsample,
                 avgpool,

@@ -4,7 +4,7 @@
 
 use crate::BoxError;
 use clap::Args;
-use imagemanip_kernels::Isa;
+use imagemanip_kernels::{ConvAlgo, ConvChoice, Isa};
 use imagemanip_runtime::geometry::{pose_from_matrix, Intrinsics, Pose};
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
@@ -23,6 +23,10 @@ pub struct BenchArgs {
     /// ISA path (default: IMAGEMANIP_ISA or the best this CPU has).
     #[arg(long)]
     isa: Option<String>,
+    /// Convolution algorithm: direct, winograd (wherever it applies) or auto (default:
+    /// IMAGEMANIP_CONV, else auto).
+    #[arg(long, value_parser = conv_choice)]
+    conv: Option<ConvChoice>,
     /// Input resolution HxW (multiples of 32).
     #[arg(long, default_value = "256x256")]
     res: String,
@@ -40,6 +44,15 @@ pub struct BenchArgs {
     profile: bool,
     #[arg(long)]
     json: bool,
+}
+
+fn conv_choice(s: &str) -> Result<ConvChoice, String> {
+    match s {
+        "direct" => Ok(ConvChoice::Direct),
+        "winograd" => Ok(ConvChoice::Winograd),
+        "auto" => Ok(ConvChoice::Auto),
+        _ => Err(format!("{s:?}: direct, winograd or auto")),
+    }
 }
 
 fn stats(mut v: Vec<f64>) -> serde_json::Value {
@@ -273,8 +286,14 @@ pub fn run(a: BenchArgs) -> Result<(), BoxError> {
         if w8.config.input_hw != [h, w] {
             return Err(format!("the weights are for {:?}, --res is {h}x{w}", w8.config.input_hw).into());
         }
-        imagemanip_weights::pack::pack(&w8, isa)?
+        let choice = match a.conv {
+            Some(c) => c,
+            None => ConvChoice::from_env()?,
+        };
+        imagemanip_weights::pack::pack_with(&w8, isa, choice)?
     };
+    let winograd_convs = model.convs.iter().filter(|c| c.algo() == ConvAlgo::Winograd).count();
+    let convs = model.convs.len();
     let plan = TwoViewPlan::from_packed(model, a.threads)?;
     let mut ort = if a.vs_ort { Some(Ort::start(a.threads, &path)?) } else { None };
     let x: Vec<f32> = (0..3 * h * w).map(|i| ((i * 2654435761) % 2000) as f32 / 1000.0 - 1.0).collect();
@@ -285,6 +304,7 @@ pub fn run(a: BenchArgs) -> Result<(), BoxError> {
     let (single, two) = (&times.single, &times.two_view);
     let mut report = serde_json::json!({
         "bench": "single_view", "res": format!("{h}x{w}"), "threads": a.threads, "isa": isa.name(), "runs": a.runs,
+        "winograd_convs": winograd_convs, "convs": convs,
         "encoder_ms": stats(single[0].clone()), "decoder_ms": stats(single[1].clone()),
         "heads_ms": stats(single[2].clone()), "total_ms": stats(single[3].clone()),
         "arena_bytes": plan.arena_bytes(), "arena_slots": plan.slots(), "packed_weight_bytes": plan.packed_bytes(),
