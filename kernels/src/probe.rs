@@ -1,5 +1,6 @@
-//! FMA-throughput probe: the machine's peak for one ISA path, measured the way the
-//! kernels would reach it (independent FMA chains on `Simd16` vectors).
+//! Probes of the CPU at hand: the FMA-throughput peak of one ISA path, measured the way
+//! the kernels would reach it (independent FMA chains on `Simd16` vectors), and the
+//! conv cost model's step cost, fitted from two tile widths.
 
 use crate::simd::Simd16;
 use crate::threads::ThreadPool;
@@ -72,5 +73,72 @@ impl crate::Kernels {
         }
         std::hint::black_box(sink.load(Ordering::Relaxed));
         best
+    }
+}
+
+/// The step cost `o` of the conv cost model (a tile of NW pixels costs
+/// max(NW NB R, NB R + NW) + o per step), fitted to this CPU: a 64 -> 16 NB 3x3 conv on
+/// one thread with the path's widest tile L and one S <= 2/3 L, each timed as the best
+/// of 11 alternating samples of 10 runs (about 25 ms in all). With k = L / S their step-count ratio and rho = t_S / t_L,
+/// rho = k (F_S + o) / (F_L + o) gives o = (k F_S - rho F_L) / (rho - k), clamped to
+/// 0..=64. Falls back to the table's value where the menu has no such pair.
+pub(crate) fn fit_step_overhead(isa: crate::Isa) -> usize {
+    use crate::{Act, ConvAlgo, ConvSpec, Kernels, PackedConv, Shape, Tensor};
+    let t = isa.table();
+    let nb = t.prefer_blocks[0];
+    let widths = t.conv_menu.iter().filter(|m| m.0 == nb).map(|m| m.1);
+    let large = widths.clone().max().unwrap_or(1);
+    let Some(small) = widths.filter(|&w| 3 * w <= 2 * large).max() else { return t.step_overhead };
+    let lcm = large * small / gcd(large, small);
+    let w = lcm * 96usize.div_ceil(lcm);
+    let spec = ConvSpec::new(64, 16 * nb, 3, 1, 1, Act::None);
+    let weights = vec![0.01f32; 16 * nb * 64 * 9];
+    let packed = |nw| {
+        PackedConv::pack_inner(isa, &spec, &weights, None, Some(nb), ConvAlgo::Direct, t.step_overhead)
+            .and_then(|p| p.with_tile_width(nw))
+    };
+    let (Ok(conv_l), Ok(conv_s)) = (packed(large), packed(small)) else { return t.step_overhead };
+    let mut x = Tensor::zeros(Shape::new(64, 8, w, 1));
+    let sh = x.shape();
+    for c in 0..64 {
+        for y in 0..8 {
+            for i in 0..w {
+                let idx = sh.index(c, y, i);
+                x.data_mut()[idx] = 0.5 + 0.001 * ((c + y + i) % 7) as f32;
+            }
+        }
+    }
+    let mut out = Tensor::zeros(Shape::new(16 * nb, 8, w, 1));
+    let (k, pool) = (Kernels::new(isa), ThreadPool::new(1));
+    let mut time = |conv: &PackedConv| {
+        let start = Instant::now();
+        for _ in 0..10 {
+            // The shapes are the probe's own: a failure is not possible, and not fatal.
+            let _ = k.conv2d(&pool, conv, &[x.view()], None, out.view_mut());
+        }
+        start.elapsed().as_secs_f64()
+    };
+    let (_, _) = (time(&conv_l), time(&conv_s));
+    let (mut t_l, mut t_s) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..11 {
+        t_l = t_l.min(time(&conv_l));
+        t_s = t_s.min(time(&conv_s));
+    }
+    let r = t.regs_per_v;
+    let f = |nw: usize| (nw * nb * r).max(nb * r + nw) as f64;
+    let (k_steps, rho) = ((large as f64) / (small as f64), t_s / t_l);
+    let o = (k_steps * f(small) - rho * f(large)) / (rho - k_steps);
+    if o.is_finite() && rho < k_steps {
+        o.round().clamp(0.0, 64.0) as usize
+    } else {
+        0
+    }
+}
+
+fn gcd(a: usize, b: usize) -> usize {
+    if b == 0 {
+        a
+    } else {
+        gcd(b, a % b)
     }
 }

@@ -20,13 +20,20 @@ fn kernel_bench_prints_one_json_object_per_shape() {
     assert_eq!(cpu["cpu"].as_str(), Some(want.model.as_str()), "{cpu}");
     assert_eq!(cpu["l1d_bytes"].as_u64().map(|b| b as usize), want.l1d, "{cpu}");
     assert_eq!(cpu["l2_bytes"].as_u64().map(|b| b as usize), want.l2, "{cpu}");
+    // And the tile cost model's step cost as fitted on it, per path.
+    for isa in imagemanip_kernels::Isa::available() {
+        assert!(cpu["step_overhead"][isa.name()].is_u64(), "{cpu}");
+    }
     let paths = imagemanip_kernels::Isa::available().len();
-    // 21 conv shapes + the fused heads, per thread count, per ISA path.
-    assert_eq!(rows.len(), 22 * 2 * paths, "{text}");
+    // 21 conv shapes + the fused heads direct, and the 9 3x3 stride-1 shapes with
+    // Winograd too, per thread count, per ISA path.
+    let algo = |a: &str| rows.iter().filter(|r| r["algo"] == a).count();
+    assert_eq!((algo("direct"), algo("winograd")), (22 * 2 * paths, 9 * 2 * paths), "{text}");
     for r in &rows {
-        for f in ["name", "shape", "isa"] {
+        for f in ["name", "shape", "isa", "algo"] {
             assert!(r[f].is_string(), "{f} missing in {r}");
         }
+        assert!(r["auto"].is_boolean(), "auto missing in {r}");
         for f in ["threads", "ms", "ms_best", "gflops", "gflops_executed", "peak_gflops", "fraction_of_peak"] {
             let v = r[f].as_f64().unwrap_or_else(|| panic!("{f} missing in {r}"));
             assert!(v.is_finite() && v > 0.0, "{f} = {v} in {r}");

@@ -493,6 +493,17 @@ macro_rules! kernel_suite {
 kernel_suite!(avx512 => "avx512", avx2 => "avx2", portable => "portable");
 
 #[test]
+fn the_fitted_step_cost_is_read_once_and_in_range() {
+    // The start-up probe's value only picks tile widths (results do not depend on
+    // them: every_tile_of_the_menu_is_correct); it must be a sane, stable number.
+    for isa in Isa::available() {
+        let o = isa.step_overhead();
+        assert!(o <= 64, "{}: {o}", isa.name());
+        assert_eq!(isa.step_overhead(), o, "{}: fitted twice", isa.name());
+    }
+}
+
+#[test]
 fn the_suite_covers_every_registered_path() {
     // A new path in `isa::REGISTRY` needs its line in `kernel_suite!` above.
     let covered = ["avx512", "avx2", "portable"];

@@ -315,10 +315,17 @@ type Attempts = std::collections::HashMap<(&'static str, String), usize>;
 /// The CPU the table was measured on, first: efficiency follows the core and its caches.
 fn print_cpu(json: bool) {
     let c = CpuInfo::get();
+    // The tile cost model's step cost, fitted to this CPU per path at start-up.
+    let fitted: serde_json::Map<String, serde_json::Value> =
+        Isa::available().into_iter().map(|i| (i.name().to_string(), i.step_overhead().into())).collect();
     if json {
-        println!("{}", serde_json::json!({"cpu": c.model, "l1d_bytes": c.l1d, "l2_bytes": c.l2, "l3_bytes": c.l3}));
+        println!(
+            "{}",
+            serde_json::json!({"cpu": c.model, "l1d_bytes": c.l1d, "l2_bytes": c.l2, "l3_bytes": c.l3,
+                               "step_overhead": fitted})
+        );
     } else {
-        println!("cpu: {c}");
+        println!("cpu: {c}; fitted step cost {}", serde_json::Value::Object(fitted));
     }
 }
 

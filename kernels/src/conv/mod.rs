@@ -127,11 +127,11 @@ pub enum ConvChoice {
 /// L3 assumed when the OS does not report one.
 const FALLBACK_L3: usize = 16 << 20;
 
-/// Whether `spec`'s Winograd weights (16 per weight pair, 4x the direct 3x3's 9 in
-/// all: 16 MiB for a 512 -> 512 conv) fit half the L3. A task reads all of them once
+/// Whether `spec`'s Winograd weights (16 values per channel pair against the direct
+/// 3x3's 9: 16 MiB for a 512 -> 512 conv) fit half the L3. A task reads all of them once
 /// per row of output tiles: from memory, they made enc.layer4 (512 channels, 8x8 and
-/// 4x4 maps) 1.4-2.3x slower than direct on a 16 MiB L3, where every layer whose
-/// weights fit ran 1.1-2.2x faster (docs/PERFORMANCE.md).
+/// 4x4 maps) 1.1-2.2x slower than direct on a 16 MiB L3, where every layer whose
+/// weights fit ran 1.2-2.1x faster (docs/PERFORMANCE.md).
 pub fn winograd_fits_l3(spec: &ConvSpec) -> bool {
     let bytes = 16 * spec.in_channels().div_ceil(BLOCK) * spec.out_channels.div_ceil(BLOCK) * BLOCK * BLOCK * 4;
     bytes <= crate::CpuInfo::get().l3.unwrap_or(FALLBACK_L3) / 2
@@ -176,6 +176,9 @@ pub struct PackedConv {
     forced_nw: Option<usize>,
     /// Bytes of weights a pass keeps resident in L1 (from this CPU's L1d, read at pack).
     l1_weights: usize,
+    /// The cost model's fixed cost per step, fitted to this CPU at the first pack
+    /// ([`Isa::step_overhead`]).
+    step_overhead: usize,
 }
 
 impl std::fmt::Debug for PackedConv {
@@ -234,6 +237,20 @@ impl PackedConv {
         bias: Option<&[f32]>,
         nb: Option<usize>,
         algo: ConvAlgo,
+    ) -> Result<Self, KernelError> {
+        Self::pack_inner(isa, spec, weights, bias, nb, algo, isa.step_overhead())
+    }
+
+    /// [`pack_with`](Self::pack_with) with the cost model's step cost given (the probe
+    /// that fits it packs its own convs with the table's).
+    pub(crate) fn pack_inner(
+        isa: Isa,
+        spec: &ConvSpec,
+        weights: &[f32],
+        bias: Option<&[f32]>,
+        nb: Option<usize>,
+        algo: ConvAlgo,
+        step_overhead: usize,
     ) -> Result<Self, KernelError> {
         spec.validate()?;
         if algo == ConvAlgo::Winograd && !Self::winograd_applies(isa, spec) {
@@ -297,6 +314,7 @@ impl PackedConv {
             src_w,
             forced_nw: None,
             l1_weights: l1_weight_budget(crate::CpuInfo::get().l1d_or_fallback()),
+            step_overhead,
         })
     }
 
@@ -376,12 +394,11 @@ impl PackedConv {
             ConvAlgo::Winograd => winograd::chunk_tiles(cb, nb, nw).is_some(),
         };
         // Winograd's steps reduce over channels only, not channels and taps, so the
-        // accumulators' start and store weigh more per step: fitted on a Zen 2 core
-        // (kernel-bench --conv winograd --nw 4 against --nw 6: 6-tile steps 15-25%
-        // faster on rows of 16 and more tiles, 4-tile steps 10-15% on rows of 4 and 8).
+        // accumulators' start and store weigh more per step (fitted on a Zen 2 core:
+        // kernel-bench --conv winograd --nw 4 against --nw 6).
         let (columns, overhead) = match self.algo {
-            ConvAlgo::Direct => (ow, t.step_overhead),
-            ConvAlgo::Winograd => (ow.div_ceil(2), t.step_overhead + 4),
+            ConvAlgo::Direct => (ow, self.step_overhead),
+            ConvAlgo::Winograd => (ow.div_ceil(2), self.step_overhead + 4),
         };
         menu.iter()
             .filter(|&&(b, nw)| b == nb && fits(nw) && self.forced_nw.is_none_or(|f| f == nw))

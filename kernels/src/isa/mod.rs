@@ -9,6 +9,7 @@ mod avx512;
 mod portable;
 
 use crate::KernelError;
+use std::sync::OnceLock;
 
 pub(crate) type ConvRowFn = unsafe fn(&crate::conv::kernel::ConvRowArgs, usize);
 pub(crate) type WinoFn = unsafe fn(&crate::conv::winograd::WinoArgs, usize);
@@ -22,7 +23,8 @@ pub(crate) struct Table {
     /// Channel blocks per tile, in order of preference (measured per ISA).
     pub prefer_blocks: &'static [usize],
     /// Fixed cost of one (input channel, tap) step of a tile, in FMA instructions:
-    /// loads and loop overhead, fitted to kernel-bench runs.
+    /// loads and loop overhead, fitted to kernel-bench runs; what the start-up probe
+    /// starts from (`Isa::step_overhead`).
     pub step_overhead: usize,
     pub conv_fn: fn(usize, usize, usize, bool) -> Option<ConvRowFn>,
     /// Winograd's micro-kernels, on the (non-upsampling) conv menu.
@@ -118,6 +120,16 @@ impl Isa {
     }
     pub(crate) fn table(self) -> &'static Table {
         self.0.table
+    }
+
+    /// The conv cost model's fixed cost per step on this CPU, in FMA instructions:
+    /// fitted once per process and path by a start-up probe that times two tile widths
+    /// (`probe::fit_step_overhead`, a few ms; the first pack calls it), since it differs
+    /// between cores (2 on a Zen 3, about 10 on a Zen 2) and decides the tile widths.
+    pub fn step_overhead(self) -> usize {
+        static FITTED: [OnceLock<usize>; 3] = [OnceLock::new(), OnceLock::new(), OnceLock::new()];
+        let i = REGISTRY.iter().position(|e| std::ptr::eq(e, self.0)).expect("an Isa is a registry entry");
+        *FITTED[i].get_or_init(|| crate::probe::fit_step_overhead(self))
     }
 }
 
