@@ -20,7 +20,9 @@
 //! values, |A^T| [sum_c (|G| |g_c| |G^T|) (.) (|B^T| |d_c| |B|)] |A| + |bias| + |residual|,
 //! computed here in f64 from the matrices of Lavin and Gray (2016), written out below
 //! rather than taken from the kernels. S exceeds the direct sum of |w| |x| by a few
-//! times at most (the transforms' entries are 0, 1/2 and 1).
+//! times at most (the transforms' entries are 0, 1/2 and 1). On a decoder's
+//! [upsampled, skip] pair the upsampled source is direct: its bound on the whole
+//! conv's |w| |x| sum is added, and that sum joins S as an addend of the epilogue.
 
 use imagemanip_kernels::reference::{self as r, Chw};
 use imagemanip_kernels::*;
@@ -125,10 +127,11 @@ fn conv_case() -> impl Strategy<Value = ConvCase> {
     })
 }
 
-/// Shapes Winograd F(2x2, 3x3) takes: 3x3 stride 1, one source, odd and even sizes.
+/// Shapes Winograd F(2x2, 3x3) takes: 3x3 stride 1, one source or a decoder's
+/// [upsampled, skip] pair (the skip by Winograd), odd and even sizes.
 fn winograd_case() -> impl Strategy<Value = ConvCase> {
     (
-        1usize..=40,
+        (1usize..=40, proptest::option::of(1usize..=24)),
         1usize..=40,
         1usize..=14,
         1usize..=14,
@@ -140,13 +143,14 @@ fn winograd_case() -> impl Strategy<Value = ConvCase> {
         0usize..8,
         any::<u64>(),
     )
-        .prop_map(|(ic, oc, h, w, residual, act, in_pad_extra, out_pad, off, nb_pick, seed)| ConvCase {
-            sources: vec![(ic, false)],
+        .prop_map(|((ic, up), oc, h, w, residual, act, in_pad_extra, out_pad, off, nb_pick, seed)| ConvCase {
+            // With an upsampled source, h and w are its size: the output is twice that.
+            sources: up.map_or(vec![(ic, false)], |c0| vec![(c0, true), (ic, false)]),
             oc,
             k: 3,
             stride: 1,
-            h,
-            w,
+            h: if up.is_some() { h.div_ceil(2) } else { h },
+            w: if up.is_some() { w.div_ceil(2) } else { w },
             residual,
             act,
             in_pad_extra,
@@ -325,10 +329,20 @@ fn run_conv_case(case: &ConvCase, isa: Isa) -> Result<(), TestCaseError> {
     let bound: Vec<(f64, f64)> = match case.algo {
         ConvAlgo::Direct => mag.iter().map(|&m| (2.0 * (ic * case.k * case.k + 2) as f64 + 8.0, m)).collect(),
         ConvAlgo::Winograd => {
-            let s = winograd_bound(&cat, &wts, case.oc);
-            let extra =
-                |i: usize| bias[i / (oh * ow)].abs() as f64 + res.as_ref().map_or(0.0, |r| r.data[i].abs() as f64);
-            s.iter().enumerate().map(|(i, &s)| (2.0 * (ic + 10) as f64 + 8.0, s + extra(i))).collect()
+            // Winograd computes the last source; an upsampled one before it is direct
+            // (its own bound on `mag`), its sums an addend of Winograd's epilogue.
+            let (skip, c0) = (ins.last().unwrap(), ic - case.sources.last().unwrap().0);
+            let w_skip: Vec<f32> =
+                (0..case.oc).flat_map(|o| wts[(o * ic + c0) * 9..(o * ic + ic) * 9].iter().copied()).collect();
+            let s = winograd_bound(skip, &w_skip, case.oc);
+            let up = c0 > 0;
+            let extra = |i: usize| {
+                let partial = if up { mag[i] } else { 0.0 };
+                bias[i / (oh * ow)].abs() as f64 + res.as_ref().map_or(0.0, |r| r.data[i].abs() as f64) + partial
+            };
+            let direct = |i: usize| if up { (2.0 * (c0 * 9 + 2) as f64 + 8.0) * mag[i] } else { 0.0 };
+            let f = 2.0 * (skip.c + 10) as f64 + 8.0;
+            s.iter().enumerate().map(|(i, &s)| (1.0, f * (s + extra(i)) + direct(i))).collect()
         }
     };
 
@@ -677,6 +691,8 @@ fn check_network_shapes(isa: Isa) {
         (vec![(512, false)], 512, 3, 1, 8, wino),
         (vec![(64, false)], 64, 3, 1, 24, wino),
         (vec![(16, false)], 16, 3, 1, 66, wino),
+        (vec![(512, true), (256, false)], 256, 3, 1, 8, wino),
+        (vec![(64, true), (64, false)], 32, 3, 1, 33, wino),
     ] {
         let case = ConvCase {
             sources,

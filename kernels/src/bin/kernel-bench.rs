@@ -446,11 +446,15 @@ fn bench_conv_with(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args, algo:
             .expect("benchmark conv failed");
     });
     let flops = 2.0 * spec.macs(oh, ow) as f64;
-    // Winograd executes 16 products per 2x2 tile (the transforms not counted).
+    // Winograd executes 16 products per 2x2 tile (the transforms not counted) on its
+    // source, an upsampled one before it its 4 taps direct.
     let exec = match algo {
         ConvAlgo::Direct => 2.0 * spec.executed_macs(oh, ow) as f64,
         ConvAlgo::Winograd => {
-            2.0 * (16 * oh.div_ceil(2) * ow.div_ceil(2) * spec.in_channels() * spec.out_channels) as f64
+            let (last, up) = spec.sources.split_last().expect("a conv has a source");
+            let tiles = oh.div_ceil(2) * ow.div_ceil(2);
+            let up_macs: usize = up.iter().map(|s| oh * ow * s.channels * 4).sum();
+            2.0 * ((16 * tiles * last.channels + up_macs) * spec.out_channels) as f64
         }
     };
     pools

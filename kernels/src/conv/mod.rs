@@ -106,7 +106,10 @@ impl ConvSpec {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ConvAlgo {
     Direct,
-    /// F(2x2, 3x3): 3x3 stride-1 pad-1 convs of one source without upsample.
+    /// F(2x2, 3x3) for 3x3 stride-1 pad-1 convs: of one source without upsample, or of
+    /// a decoder's [upsampled, skip] pair, where the upsampled source stays direct (its
+    /// fused upsample already does 4 taps, as many multiplies as Winograd) and writes
+    /// its partial sums first.
     Winograd,
 }
 
@@ -124,6 +127,16 @@ pub enum ConvChoice {
     Auto,
 }
 
+/// The source Winograd computes: the only one, or the skip after an upsampled source.
+fn winograd_source(spec: &ConvSpec) -> &SourceSpec {
+    spec.sources.last().expect("a validated conv has a source")
+}
+
+/// OIHW weights of input channels `c0 .. c0 + n` of `weights` (`ic` in all).
+fn channel_slice(weights: &[f32], oc: usize, ic: usize, k2: usize, c0: usize, n: usize) -> Vec<f32> {
+    (0..oc).flat_map(|o| weights[(o * ic + c0) * k2..(o * ic + c0 + n) * k2].iter().copied()).collect()
+}
+
 /// L3 assumed when the OS does not report one.
 const FALLBACK_L3: usize = 16 << 20;
 
@@ -131,9 +144,10 @@ const FALLBACK_L3: usize = 16 << 20;
 /// 3x3's 9: 16 MiB for a 512 -> 512 conv) fit half the L3. A task reads all of them once
 /// per row of output tiles: from memory, they made enc.layer4 (512 channels, 8x8 and
 /// 4x4 maps) 1.1-2.2x slower than direct on a 16 MiB L3, where every layer whose
-/// weights fit ran 1.2-2.1x faster (docs/PERFORMANCE.md).
+/// weights fit ran 1.0-2.2x faster (docs/PERFORMANCE.md).
 pub fn winograd_fits_l3(spec: &ConvSpec) -> bool {
-    let bytes = 16 * spec.in_channels().div_ceil(BLOCK) * spec.out_channels.div_ceil(BLOCK) * BLOCK * BLOCK * 4;
+    let ic = winograd_source(spec).channels;
+    let bytes = 16 * ic.div_ceil(BLOCK) * spec.out_channels.div_ceil(BLOCK) * BLOCK * BLOCK * 4;
     bytes <= crate::CpuInfo::get().l3.unwrap_or(FALLBACK_L3) / 2
 }
 
@@ -179,6 +193,9 @@ pub struct PackedConv {
     /// The cost model's fixed cost per step, fitted to this CPU at the first pack
     /// ([`Isa::step_overhead`]).
     step_overhead: usize,
+    /// Winograd on a [upsampled, skip] pair: the upsampled source's direct conv (no
+    /// bias, no activation), run first.
+    up_part: Option<Box<PackedConv>>,
 }
 
 impl std::fmt::Debug for PackedConv {
@@ -222,9 +239,15 @@ impl PackedConv {
 
     /// Whether [`ConvAlgo::Winograd`] can compute `spec` on `isa`.
     pub fn winograd_applies(isa: Isa, spec: &ConvSpec) -> bool {
-        let cb = spec.in_channels().div_ceil(BLOCK);
-        (spec.kernel, spec.stride, spec.pad, spec.sources.len()) == (3, 1, 1, 1)
-            && !spec.has_upsample()
+        let s = &spec.sources;
+        let sources = match s.len() {
+            1 => !s[0].upsample,
+            2 => s[0].upsample && !s[1].upsample,
+            _ => false,
+        };
+        let cb = winograd_source(spec).channels.div_ceil(BLOCK);
+        (spec.kernel, spec.stride, spec.pad) == (3, 1, 1)
+            && sources
             && isa.table().conv_menu.iter().any(|&(nb, nw)| winograd::chunk_tiles(cb, nb, nw).is_some())
     }
 
@@ -287,15 +310,26 @@ impl PackedConv {
             src_w.push((per_group, dy_stride));
             per_group += len;
         }
+        // Winograd on a pair: the upsampled source's channels go to a direct conv of
+        // their own, the skip's are transformed.
+        let mut up_part = None;
+        let mut wino_w = (ic, std::borrow::Cow::Borrowed(weights));
         if algo == ConvAlgo::Winograd {
-            per_group = 16 * ic.div_ceil(BLOCK) * BLOCK * lanes;
+            if let [up, skip] = spec.sources[..] {
+                let up_spec = ConvSpec { sources: vec![up], act: Act::None, ..spec.clone() };
+                let w_up = channel_slice(weights, oc, ic, k * k, 0, up.channels);
+                let part = Self::pack_inner(isa, &up_spec, &w_up, None, Some(nb), ConvAlgo::Direct, step_overhead)?;
+                up_part = Some(Box::new(part));
+                wino_w = (skip.channels, channel_slice(weights, oc, ic, k * k, up.channels, skip.channels).into());
+            }
+            per_group = 16 * wino_w.0.div_ceil(BLOCK) * BLOCK * lanes;
         }
         let mut packed = AlignedBuf::zeroed(groups * per_group);
         for g in 0..groups {
             let dst = &mut packed.as_mut_slice()[g * per_group..(g + 1) * per_group];
             match algo {
                 ConvAlgo::Direct => pack_group(spec, weights, g, lanes, &src_w, dst),
-                ConvAlgo::Winograd => winograd::pack_group(oc, ic, weights, g, lanes, dst),
+                ConvAlgo::Winograd => winograd::pack_group(oc, wino_w.0, &wino_w.1, g, lanes, dst),
             }
         }
         let mut b = AlignedBuf::zeroed(groups * lanes);
@@ -315,6 +349,7 @@ impl PackedConv {
             forced_nw: None,
             l1_weights: l1_weight_budget(crate::CpuInfo::get().l1d_or_fallback()),
             step_overhead,
+            up_part,
         })
     }
 
@@ -343,10 +378,10 @@ impl PackedConv {
 
     /// Always use `nw`-pixel tiles (it must be on the menu for this conv's blocks per tile).
     pub fn with_tile_width(mut self, nw: usize) -> Result<Self, KernelError> {
-        if !Self::tile_menu(self.isa, self.spec.has_upsample()).contains(&(self.nb, nw)) {
+        if !self.menu().contains(&(self.nb, nw)) {
             return Err(KernelError::Spec(format!("{} has no {}x{nw} tile", self.isa.name(), self.nb)));
         }
-        let cb = self.spec.in_channels().div_ceil(BLOCK);
+        let cb = winograd_source(&self.spec).channels.div_ceil(BLOCK);
         if self.algo == ConvAlgo::Winograd && winograd::chunk_tiles(cb, self.nb, nw).is_none() {
             return Err(KernelError::Spec(format!("{nw} Winograd tiles of {cb} channel blocks exceed the buffers")));
         }
@@ -379,16 +414,16 @@ impl PackedConv {
     }
     /// Bytes of packed weights and bias.
     pub fn packed_bytes(&self) -> usize {
-        (self.weights.len() + self.bias.len()) * 4
+        (self.weights.len() + self.bias.len()) * 4 + self.up_part.as_ref().map_or(0, |p| p.packed_bytes())
     }
 
     /// The tile width this conv uses at output width `ow`: the cheapest on the menu by
     /// the cost model, over `ow` pixels (direct) or `ow / 2` tiles (Winograd).
     fn pick_width(&self, ow: usize) -> Option<usize> {
         let t = self.isa.table();
-        let menu = Self::tile_menu(self.isa, self.spec.has_upsample());
+        let menu = self.menu();
         let (r, nb) = (t.regs_per_v, self.nb);
-        let cb = self.spec.in_channels().div_ceil(BLOCK);
+        let cb = winograd_source(&self.spec).channels.div_ceil(BLOCK);
         let fits = |nw: usize| match self.algo {
             ConvAlgo::Direct => nw <= ow,
             ConvAlgo::Winograd => winograd::chunk_tiles(cb, nb, nw).is_some(),
@@ -411,6 +446,11 @@ impl PackedConv {
             })
             .min()
             .map(|(_, std::cmp::Reverse(nw))| nw)
+    }
+
+    /// The tiles this conv's kernel has: Winograd's products run the plain conv's.
+    fn menu(&self) -> &'static [(usize, usize)] {
+        Self::tile_menu(self.isa, self.algo == ConvAlgo::Direct && self.spec.has_upsample())
     }
 
     /// The direct tile width at output width `ow`, and its micro-kernel.
@@ -485,7 +525,17 @@ impl crate::Kernels {
             None => (std::ptr::null(), 0, 0),
         };
         if conv.algo == ConvAlgo::Winograd {
-            return self.conv2d_winograd(pool, conv, &srcs[0], (res, res_bs, res_rs), out);
+            let mut out = out;
+            let added = match &conv.up_part {
+                // The upsampled source first, with the residual: its sums are what the
+                // skip's Winograd epilogue adds (each read before it is overwritten).
+                Some(part) => {
+                    self.conv2d(pool, part, &inputs[..1], residual, out.reborrow())?;
+                    (unsafe { out.ptr().add(os.origin()) as *const f32 }, os.block_stride(), os.row_stride())
+                }
+                None => (res, res_bs, res_rs),
+            };
+            return self.conv2d_winograd(pool, conv, &srcs[inputs.len() - 1], added, out);
         }
         let (nw, f) = conv.pick(os.w).ok_or_else(|| {
             KernelError::Shape(format!("no {} tile fits an output {} pixels wide", self.isa().name(), os.w))
