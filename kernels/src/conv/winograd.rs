@@ -16,7 +16,9 @@
 //! each over the whole chunk with that product's weights resident in L1, into a second
 //! stack buffer M (32 KiB at most), and the output transform with the epilogue. Patch
 //! pixels beyond the input's zero border (odd sizes, the row's last chunk) are read as
-//! zeros.
+//! zeros. A decoder's up+cat conv runs its upsampled source direct first (`conv2d`);
+//! the epilogue here then adds those sums, read from the output before it overwrites
+//! them, as it adds a residual.
 
 use super::kernel::{ACT_LEAKY, ACT_RELU};
 use crate::simd::{math, Simd16};
@@ -74,7 +76,8 @@ pub(crate) struct WinoArgs {
     pub out: *mut f32,
     pub out_bs: usize,
     pub out_rs: usize,
-    /// Null when there is no residual.
+    /// What the epilogue adds: the residual, the output itself holding an upsampled
+    /// source's sums, or null.
     pub res: *const f32,
     pub res_bs: usize,
     pub res_rs: usize,
