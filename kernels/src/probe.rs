@@ -79,9 +79,11 @@ impl crate::Kernels {
 /// The step cost `o` of the conv cost model (a tile of NW pixels costs
 /// max(NW NB R, NB R + NW) + o per step), fitted to this CPU: a 64 -> 16 NB 3x3 conv on
 /// one thread with the path's widest tile L and one S <= 2/3 L, each timed as the best
-/// of 11 alternating samples of 10 runs (about 25 ms in all). With k = L / S their step-count ratio and rho = t_S / t_L,
-/// rho = k (F_S + o) / (F_L + o) gives o = (k F_S - rho F_L) / (rho - k), clamped to
-/// 0..=64. Falls back to the table's value where the menu has no such pair.
+/// of 11 alternating samples of 10 runs (about 25 ms in all). With k = L / S their
+/// step-count ratio and rho = t_S / t_L, rho = k (F_S + o) / (F_L + o) gives
+/// o = (k F_S - rho F_L) / (rho - k), clamped to 0..=64 (0 where S is slower per
+/// pixel than k predicts at o = 0). Falls back to the table's value where the menu has
+/// no such pair.
 pub(crate) fn fit_step_overhead(isa: crate::Isa) -> usize {
     use crate::{Act, ConvAlgo, ConvSpec, Kernels, PackedConv, Shape, Tensor};
     let t = isa.table();

@@ -43,7 +43,7 @@ fn kernel_bench_prints_one_json_object_per_shape() {
 
 #[test]
 fn kernel_bench_refuses_bad_arguments() {
-    for args in [&["--res", "100"][..], &["--isa", "nonsense"][..]] {
+    for args in [&["--res", "100"][..], &["--isa", "nonsense"][..], &["--conv", "fast"][..]] {
         let out = Command::new(env!("CARGO_BIN_EXE_kernel-bench")).args(args).output().unwrap();
         assert_eq!(out.status.code(), Some(2), "{args:?}");
         assert!(String::from_utf8_lossy(&out.stderr).contains("error"), "{args:?}");

@@ -35,4 +35,16 @@ fn bench_reports_stages_memory_and_the_ratio_against_onnx_runtime() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let bad = Command::new(env!("CARGO_BIN_EXE_imagemanip")).args(["bench", "--res", "64"]).output().unwrap();
     assert_eq!(bad.status.code(), Some(2));
+    // The algorithm choice, by flag and by environment: refused by name, exit 2.
+    let flag = Command::new(env!("CARGO_BIN_EXE_imagemanip")).args(["bench", "--conv", "fast"]).output().unwrap();
+    let env = Command::new(env!("CARGO_BIN_EXE_imagemanip"))
+        .env("IMAGEMANIP_CONV", "fast")
+        .args(["bench", "--res", "64x64", "--runs", "1"])
+        .output()
+        .unwrap();
+    for (what, o) in [("--conv", flag), ("IMAGEMANIP_CONV", env)] {
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{what}: {err}");
+        assert!(err.contains("\"fast\": expected direct, winograd or auto"), "{what}: {err}");
+    }
 }

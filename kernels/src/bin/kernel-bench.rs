@@ -43,7 +43,7 @@ struct Args {
     #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=64))]
     nw: Option<usize>,
     /// Algorithms to time on each conv (Winograd where it applies), in the same run.
-    #[arg(long, value_delimiter = ',', default_value = "direct,winograd", value_parser = algo)]
+    #[arg(long, value_delimiter = ',', default_value = "direct,winograd")]
     conv: Vec<ConvAlgo>,
     /// Exit 1 unless every 3x3 conv reaches 70% of peak on 1 thread (best path) and 75%
     /// on the AVX2 path (where measured), 2 threads give 1.8x on the best path's
@@ -199,21 +199,6 @@ struct Row {
     spec: ConvSpec,
 }
 
-fn algo(s: &str) -> Result<ConvAlgo, String> {
-    match s {
-        "direct" => Ok(ConvAlgo::Direct),
-        "winograd" => Ok(ConvAlgo::Winograd),
-        _ => Err(format!("{s:?}: direct or winograd")),
-    }
-}
-
-fn algo_name(a: ConvAlgo) -> &'static str {
-    match a {
-        ConvAlgo::Direct => "direct",
-        ConvAlgo::Winograd => "winograd",
-    }
-}
-
 /// A duration in seconds within (0, 600]: clap refuses anything else (exit 2).
 fn seconds(s: &str) -> Result<f64, String> {
     let v: f64 = s.parse().map_err(|e| format!("{e}"))?;
@@ -334,7 +319,7 @@ fn print_row(r: &Row, json: bool) {
         println!(
             "{}",
             serde_json::json!({
-                "name": r.name, "algo": algo_name(r.algo), "shape": r.shape, "threads": r.threads, "isa": r.isa,
+                "name": r.name, "algo": r.algo.name(), "shape": r.shape, "threads": r.threads, "isa": r.isa,
                 "auto": auto_picks(r),
                 "ms": round3(r.ms), "ms_best": round3(r.ms_best), "gflops": round3(r.gflops),
                 "gflops_executed": round3(r.gflops_executed), "peak_gflops": round3(r.peak),
@@ -345,7 +330,7 @@ fn print_row(r: &Row, json: bool) {
         println!(
             "{:<34} {:<8} {:<34} t{} {:<8} {:>8.3} ms {:>7.1} GF/s ({:>6.1} exec, best {:>4.0}% of {:>5.1})",
             r.name,
-            algo_name(r.algo),
+            r.algo.name(),
             r.shape,
             r.threads,
             r.isa,
@@ -428,7 +413,7 @@ fn bench_conv_with(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args, algo:
     }) {
         Ok(p) => p,
         Err(e) => {
-            eprintln!("skip {} ({}) on {}: {e}", l.name, algo_name(algo), isa.name());
+            eprintln!("skip {} ({}) on {}: {e}", l.name, algo.name(), isa.name());
             return Vec::new();
         }
     };
@@ -598,9 +583,9 @@ fn judge(rows: &[Row]) -> Vec<Check> {
                 "{} {}: auto {} {:.3} ms, {} {:.3} ms ({ratio:.2}x)",
                 wi.isa,
                 wi.name,
-                algo_name(chosen.algo),
+                chosen.algo.name(),
                 chosen.ms,
-                algo_name(other.algo),
+                other.algo.name(),
                 other.ms
             ),
             pass: ratio <= 1.10,

@@ -151,14 +151,52 @@ pub fn winograd_fits_l3(spec: &ConvSpec) -> bool {
     bytes <= crate::CpuInfo::get().l3.unwrap_or(FALLBACK_L3) / 2
 }
 
+impl ConvAlgo {
+    /// The name `kernel-bench` and the docs use.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Direct => "direct",
+            Self::Winograd => "winograd",
+        }
+    }
+}
+
+impl std::str::FromStr for ConvAlgo {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "direct" => Ok(Self::Direct),
+            "winograd" => Ok(Self::Winograd),
+            _ => Err(format!("{s:?}: expected direct or winograd")),
+        }
+    }
+}
+
+impl std::str::FromStr for ConvChoice {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "auto" => Ok(Self::Auto),
+            _ => s.parse::<ConvAlgo>().map(Self::from).map_err(|_| format!("{s:?}: expected direct, winograd or auto")),
+        }
+    }
+}
+
+impl From<ConvAlgo> for ConvChoice {
+    fn from(a: ConvAlgo) -> Self {
+        match a {
+            ConvAlgo::Direct => Self::Direct,
+            ConvAlgo::Winograd => Self::Winograd,
+        }
+    }
+}
+
 impl ConvChoice {
     /// `IMAGEMANIP_CONV` if set (an error naming the value if it is none of the three), else auto.
     pub fn from_env() -> Result<Self, KernelError> {
         match std::env::var(CONV_ENV).as_deref() {
-            Err(_) | Ok("") | Ok("auto") => Ok(Self::Auto),
-            Ok("direct") => Ok(Self::Direct),
-            Ok("winograd") => Ok(Self::Winograd),
-            Ok(v) => Err(KernelError::Spec(format!("{CONV_ENV}={v:?}: expected direct, winograd or auto"))),
+            Err(_) | Ok("") => Ok(Self::Auto),
+            Ok(v) => v.parse().map_err(|e| KernelError::Spec(format!("{CONV_ENV}={e}"))),
         }
     }
 

@@ -124,8 +124,9 @@ impl Isa {
 
     /// The conv cost model's fixed cost per step on this CPU, in FMA instructions:
     /// fitted once per process and path by a start-up probe that times two tile widths
-    /// (`probe::fit_step_overhead`, a few ms; the first pack calls it), since it differs
-    /// between cores (2 on a Zen 3, about 10 on a Zen 2) and decides the tile widths.
+    /// (`probe::fit_step_overhead`, about 25 ms; the first pack calls it), since it
+    /// differs between cores (the table's 2 was fitted on a Zen 3; a Zen 2 reads 10-16)
+    /// and decides the tile widths.
     pub fn step_overhead(self) -> usize {
         static FITTED: [OnceLock<usize>; 3] = [OnceLock::new(), OnceLock::new(), OnceLock::new()];
         let i = REGISTRY.iter().position(|e| std::ptr::eq(e, self.0)).expect("an Isa is a registry entry");

@@ -25,7 +25,7 @@ pub struct BenchArgs {
     isa: Option<String>,
     /// Convolution algorithm: direct, winograd (wherever it applies) or auto (default:
     /// IMAGEMANIP_CONV, else auto).
-    #[arg(long, value_parser = conv_choice)]
+    #[arg(long)]
     conv: Option<ConvChoice>,
     /// Input resolution HxW (multiples of 32).
     #[arg(long, default_value = "256x256")]
@@ -44,15 +44,6 @@ pub struct BenchArgs {
     profile: bool,
     #[arg(long)]
     json: bool,
-}
-
-fn conv_choice(s: &str) -> Result<ConvChoice, String> {
-    match s {
-        "direct" => Ok(ConvChoice::Direct),
-        "winograd" => Ok(ConvChoice::Winograd),
-        "auto" => Ok(ConvChoice::Auto),
-        _ => Err(format!("{s:?}: direct, winograd or auto")),
-    }
 }
 
 fn stats(mut v: Vec<f64>) -> serde_json::Value {
