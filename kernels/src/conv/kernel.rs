@@ -62,11 +62,24 @@ pub(crate) struct ConvRowArgs {
     pub n_src: usize,
     pub w: *const f32,
     pub group_stride: usize,
+    pub o: OutArgs,
+}
+
+// SAFETY: the pointers are read (and `out` written at disjoint rows) by the pool's
+// threads while the caller of `conv2d` holds the borrows they came from.
+unsafe impl Sync for ConvRowArgs {}
+unsafe impl Send for ConvRowArgs {}
+
+/// Where a conv's results go and what its epilogue applies, for both algorithms.
+#[derive(Clone, Copy)]
+pub(crate) struct OutArgs {
     pub bias: *const f32,
+    /// Interior pixel (0, 0) of the output's block 0.
     pub out: *mut f32,
     pub out_bs: usize,
     pub out_rs: usize,
-    /// Null when there is no residual.
+    /// What the epilogue adds: the residual (or, for Winograd on an up+cat conv, the
+    /// output itself holding the upsampled source's sums), or null.
     pub res: *const f32,
     pub res_bs: usize,
     pub res_rs: usize,
@@ -76,10 +89,30 @@ pub(crate) struct ConvRowArgs {
     pub slope: f32,
 }
 
-// SAFETY: the pointers are read (and `out` written at disjoint rows) by the pool's
-// threads while the caller of `conv2d` holds the borrows they came from.
-unsafe impl Sync for ConvRowArgs {}
-unsafe impl Send for ConvRowArgs {}
+impl OutArgs {
+    /// Output block `ob`, pixel (y, x).
+    #[inline(always)]
+    pub unsafe fn at(&self, ob: usize, y: usize, x: usize) -> *mut f32 {
+        self.out.add(ob * self.out_bs + y * self.out_rs + x * 16)
+    }
+
+    /// `v` plus `bias`, plus what `res` holds there, through the activation (`slope`
+    /// splatted), stored at block `ob`, pixel (y, x). A residual is read before the
+    /// store, so `res` may be the output itself.
+    #[inline(always)]
+    pub unsafe fn finish<S: Simd16>(&self, v: S::V, bias: S::V, slope: S::V, ob: usize, y: usize, x: usize) {
+        let mut v = S::add(v, bias);
+        if !self.res.is_null() {
+            v = S::add(v, S::load(self.res.add(ob * self.res_bs + y * self.res_rs + x * 16)));
+        }
+        v = match self.act {
+            ACT_RELU => S::max(v, S::zero()),
+            ACT_LEAKY => math::leaky::<S>(v, slope),
+            _ => v,
+        };
+        S::store(self.at(ob, y, x), v);
+    }
+}
 
 pub(crate) const ACT_NONE: u8 = 0;
 pub(crate) const ACT_RELU: u8 = 1;
@@ -91,10 +124,10 @@ pub(crate) unsafe fn conv_row<S: Simd16, const NW: usize, const NB: usize, const
     a: &ConvRowArgs,
     task: usize,
 ) {
-    let row_tasks = a.oh.div_ceil(a.rows_per_task);
+    let row_tasks = a.o.oh.div_ceil(a.rows_per_task);
     let g = task / row_tasks;
     let r0 = (task % row_tasks) * a.rows_per_task;
-    let rows = r0..(r0 + a.rows_per_task).min(a.oh);
+    let rows = r0..(r0 + a.rows_per_task).min(a.o.oh);
     if a.chunk_blocks == usize::MAX {
         for oh in rows {
             row_tiles::<S, NW, NB, ST, UP>(
@@ -140,14 +173,14 @@ unsafe fn row_tiles<S: Simd16, const NW: usize, const NB: usize, const ST: usize
     pass: Pass,
 ) {
     let mut ow0 = 0;
-    while ow0 + NW <= a.ow {
+    while ow0 + NW <= a.o.ow {
         tile::<S, NW, NB, ST, UP>(a, g, oh, ow0, 0, &pass);
         ow0 += NW;
     }
-    if ow0 < a.ow {
+    if ow0 < a.o.ow {
         // The last tile overlaps the previous one and stores only its new pixels (so
         // neither outputs nor partial sums of the overlap are written twice).
-        let start = a.ow - NW;
+        let start = a.o.ow - NW;
         tile::<S, NW, NB, ST, UP>(a, g, oh, start, ow0 - start, &pass);
     }
 }
@@ -168,7 +201,7 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
     let mut acc = [[S::zero(); NB]; NW];
     if !pass.first {
         for nb in 0..NB {
-            let out = a.out.add((g * NB + nb) * a.out_bs + oh * a.out_rs + ow0 * 16);
+            let out = a.o.at(g * NB + nb, oh, ow0);
             for j in 0..NW {
                 if j >= skip {
                     acc[j][nb] = S::load(out.add(j * 16));
@@ -189,7 +222,7 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
         epilogue::<S, NW, NB>(a, &acc, g, oh, ow0, skip);
     } else {
         for nb in 0..NB {
-            let out = a.out.add((g * NB + nb) * a.out_bs + oh * a.out_rs + ow0 * 16);
+            let out = a.o.at(g * NB + nb, oh, ow0);
             for j in 0..NW {
                 if j >= skip {
                     S::store(out.add(j * 16), acc[j][nb]);
@@ -339,29 +372,15 @@ unsafe fn epilogue<S: Simd16, const NW: usize, const NB: usize>(
     ow0: usize,
     skip: usize,
 ) {
-    let mut bias = [S::zero(); NB];
-    for (nb, b) in bias.iter_mut().enumerate() {
-        *b = S::load(a.bias.add((g * NB + nb) * 16));
-    }
-    let slope = S::splat(a.slope);
+    let o = &a.o;
+    let slope = S::splat(o.slope);
     for nb in 0..NB {
         let ob = g * NB + nb;
-        let out = a.out.add(ob * a.out_bs + oh * a.out_rs + ow0 * 16);
-        let res = if a.res.is_null() { a.res } else { a.res.add(ob * a.res_bs + oh * a.res_rs + ow0 * 16) };
+        let bias = S::load(o.bias.add(ob * 16));
         for (j, accj) in acc.iter().enumerate() {
-            if j < skip {
-                continue;
+            if j >= skip {
+                o.finish::<S>(accj[nb], bias, slope, ob, oh, ow0 + j);
             }
-            let mut v = S::add(accj[nb], bias[nb]);
-            if !res.is_null() {
-                v = S::add(v, S::load(res.add(j * 16)));
-            }
-            v = match a.act {
-                ACT_RELU => S::max(v, S::zero()),
-                ACT_LEAKY => math::leaky::<S>(v, slope),
-                _ => v,
-            };
-            S::store(out.add(j * 16), v);
         }
     }
 }

@@ -17,7 +17,7 @@ use crate::isa::{ConvRowFn, Isa};
 use crate::tensor::{AlignedBuf, View, ViewMut, BLOCK};
 use crate::threads::ThreadPool;
 use crate::{Act, KernelError};
-use kernel::{ConvRowArgs, SrcArgs, MAX_SOURCES, MAX_TAPS};
+use kernel::{ConvRowArgs, OutArgs, SrcArgs, MAX_SOURCES, MAX_TAPS};
 
 /// One input of a convolution.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -573,7 +573,7 @@ impl crate::Kernels {
                 }
                 None => (res, res_bs, res_rs),
             };
-            return self.conv2d_winograd(pool, conv, &srcs[inputs.len() - 1], added, out);
+            return self.conv2d_winograd(pool, conv, &srcs[inputs.len() - 1], out_args(conv, &out, added));
         }
         let (nw, f) = conv.pick(os.w).ok_or_else(|| {
             KernelError::Shape(format!("no {} tile fits an output {} pixels wide", self.isa().name(), os.w))
@@ -586,7 +586,6 @@ impl crate::Kernels {
             conv.weight_bytes_per_block(),
             conv.l1_weights,
         );
-        let (act, slope) = spec.act.code();
         let args = ConvRowArgs {
             rows_per_task,
             chunk_blocks,
@@ -594,17 +593,7 @@ impl crate::Kernels {
             n_src: inputs.len(),
             w: conv.weights.as_slice().as_ptr(),
             group_stride: conv.group_stride,
-            bias: conv.bias.as_slice().as_ptr(),
-            out: unsafe { out.ptr().add(os.origin()) },
-            out_bs: os.block_stride(),
-            out_rs: os.row_stride(),
-            res,
-            res_bs,
-            res_rs,
-            oh: os.h,
-            ow: os.w,
-            act,
-            slope,
+            o: out_args(conv, &out, (res, res_bs, res_rs)),
         };
         // SAFETY: every pointer and extent was checked above against its view; tasks
         // write disjoint (row, group) pieces of `out`.
@@ -621,14 +610,11 @@ impl crate::Kernels {
         pool: &ThreadPool,
         conv: &PackedConv,
         src: &SrcArgs,
-        (res, res_bs, res_rs): (*const f32, usize, usize),
-        out: ViewMut<'_>,
+        o: OutArgs,
     ) -> Result<(), KernelError> {
-        let os = out.shape();
         let no_tile = || KernelError::Shape(format!("no {} Winograd tile for {:?}", self.isa().name(), conv.spec));
-        let nw = conv.pick_width(os.w).ok_or_else(no_tile)?;
+        let nw = conv.pick_width(o.ow).ok_or_else(no_tile)?;
         let f = (self.table().wino_fn)(conv.nb, nw).ok_or_else(no_tile)?;
-        let (act, slope) = conv.spec.act.code();
         let args = winograd::WinoArgs {
             src: src.base,
             src_bs: src.block_stride,
@@ -639,22 +625,33 @@ impl crate::Kernels {
             group_stride: conv.group_stride,
             groups: conv.groups,
             chunk: winograd::chunk_tiles(src.cblocks, conv.nb, nw).ok_or_else(no_tile)?,
-            bias: conv.bias.as_slice().as_ptr(),
-            out: unsafe { out.ptr().add(os.origin()) },
-            out_bs: os.block_stride(),
-            out_rs: os.row_stride(),
-            res,
-            res_bs,
-            res_rs,
-            oh: os.h,
-            ow: os.w,
-            act,
-            slope,
+            o,
         };
         // SAFETY: the views were checked by `conv2d` (a border of 1 on the input, the
         // residual's shape); tasks write disjoint pairs of output rows.
-        pool.run(os.h.div_ceil(2), &|tr| unsafe { f(&args, tr) });
+        pool.run(o.oh.div_ceil(2), &|tr| unsafe { f(&args, tr) });
         Ok(())
+    }
+}
+
+/// `out` (checked by `conv2d`) and `conv`'s epilogue as both algorithms' kernels write
+/// them, adding what `res` points at (a block stride and a row stride with it).
+fn out_args(conv: &PackedConv, out: &ViewMut<'_>, (res, res_bs, res_rs): (*const f32, usize, usize)) -> OutArgs {
+    let os = out.shape();
+    let (act, slope) = conv.spec.act.code();
+    OutArgs {
+        bias: conv.bias.as_slice().as_ptr(),
+        // SAFETY: the origin is inside the view's buffer (its shape says so).
+        out: unsafe { out.ptr().add(os.origin()) },
+        out_bs: os.block_stride(),
+        out_rs: os.row_stride(),
+        res,
+        res_bs,
+        res_rs,
+        oh: os.h,
+        ow: os.w,
+        act,
+        slope,
     }
 }
 

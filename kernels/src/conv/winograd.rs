@@ -20,8 +20,8 @@
 //! the epilogue here then adds those sums, read from the output before it overwrites
 //! them, as it adds a residual.
 
-use super::kernel::{ACT_LEAKY, ACT_RELU};
-use crate::simd::{math, Simd16};
+use super::kernel::OutArgs;
+use crate::simd::Simd16;
 
 /// f32 values of a task's transformed input chunk, [16][cb][tile][16]: 128 KiB.
 pub(crate) const V_FLOATS: usize = 32 * 1024;
@@ -72,20 +72,8 @@ pub(crate) struct WinoArgs {
     pub groups: usize,
     /// Tiles per chunk (see [`chunk_tiles`]).
     pub chunk: usize,
-    pub bias: *const f32,
-    pub out: *mut f32,
-    pub out_bs: usize,
-    pub out_rs: usize,
-    /// What the epilogue adds: the residual, the output itself holding an upsampled
-    /// source's sums, or null.
-    pub res: *const f32,
-    pub res_bs: usize,
-    pub res_rs: usize,
-    /// Output (= input) size.
-    pub oh: usize,
-    pub ow: usize,
-    pub act: u8,
-    pub slope: f32,
+    /// The output (its size is the input's) and the epilogue.
+    pub o: OutArgs,
 }
 
 // SAFETY: as `ConvRowArgs`: read by the pool's threads while `conv2d`'s caller holds
@@ -99,7 +87,7 @@ pub(crate) unsafe fn tile_row<S: Simd16, const NW: usize, const NB: usize>(a: &W
     let mut v = std::mem::MaybeUninit::<[f32; V_FLOATS]>::uninit();
     let mut m = std::mem::MaybeUninit::<[f32; M_FLOATS]>::uninit();
     let (v, m) = (v.as_mut_ptr() as *mut f32, m.as_mut_ptr() as *mut f32);
-    let tiles = a.ow.div_ceil(2);
+    let tiles = a.o.ow.div_ceil(2);
     let mut t0 = 0;
     while t0 < tiles {
         // Whole micro-kernel steps: the chunk's last tiles may lie past the row (zeros in,
@@ -121,7 +109,7 @@ unsafe fn transform_input<S: Simd16>(a: &WinoArgs, tr: usize, t0: usize, n: usiz
     // Patch row r and column c are in the input or its border while r, c <= size
     // (the conv needs a border of 1); beyond, zeros.
     let row0 = 2 * tr as isize - 1;
-    let rows_in = |r: isize| r <= a.oh as isize;
+    let rows_in = |r: isize| r <= a.o.oh as isize;
     for cb in 0..a.cblocks {
         let base = a.src.add(cb * a.src_bs);
         for t in 0..n {
@@ -134,7 +122,7 @@ unsafe fn transform_input<S: Simd16>(a: &WinoArgs, tr: usize, t0: usize, n: usiz
                 }
                 let p = base.offset(r * a.src_rs as isize + col0 * 16);
                 for (j, dij) in di.iter_mut().enumerate() {
-                    if col0 + j as isize <= a.ow as isize {
+                    if col0 + j as isize <= a.o.ow as isize {
                         *dij = S::load(p.add(j * 16));
                     }
                 }
@@ -218,13 +206,14 @@ unsafe fn transform_output<S: Simd16, const NB: usize>(
     tr: usize,
     t0: usize,
 ) {
-    let slope = S::splat(a.slope);
+    let o = &a.o;
+    let slope = S::splat(o.slope);
     for nb in 0..NB {
         let ob = g * NB + nb;
-        let bias = S::load(a.bias.add(ob * 16));
+        let bias = S::load(o.bias.add(ob * 16));
         for j in 0..n {
             let x0 = 2 * (t0 + j);
-            if x0 >= a.ow {
+            if x0 >= o.ow {
                 break;
             }
             let q = |xi: usize| S::load(m.add(((xi * n + j) * NB + nb) * 16));
@@ -236,25 +225,16 @@ unsafe fn transform_output<S: Simd16, const NB: usize>(
             }
             for (dy, sr) in s.iter().enumerate() {
                 let y = 2 * tr + dy;
-                if y >= a.oh {
+                if y >= o.oh {
                     break;
                 }
                 let ys = [S::add(S::add(sr[0], sr[1]), sr[2]), S::sub(S::sub(sr[1], sr[2]), sr[3])];
                 for (dx, yv) in ys.into_iter().enumerate() {
                     let x = x0 + dx;
-                    if x >= a.ow {
+                    if x >= o.ow {
                         break;
                     }
-                    let mut o = S::add(yv, bias);
-                    if !a.res.is_null() {
-                        o = S::add(o, S::load(a.res.add(ob * a.res_bs + y * a.res_rs + x * 16)));
-                    }
-                    o = match a.act {
-                        ACT_RELU => S::max(o, S::zero()),
-                        ACT_LEAKY => math::leaky::<S>(o, slope),
-                        _ => o,
-                    };
-                    S::store(a.out.add(ob * a.out_bs + y * a.out_rs + x * 16), o);
+                    o.finish::<S>(yv, bias, slope, ob, y, x);
                 }
             }
         }
