@@ -715,6 +715,39 @@ fn check_network_shapes(isa: Isa) {
     }
 }
 
+/// A case that runs the `nb` x `nw` micro-kernel of `algo` on `sources` (the first
+/// one's channels pick the block options), leaky, with a residual and an offset output.
+fn tile_case(
+    isa: Isa,
+    sources: Vec<(usize, bool)>,
+    (nb, nw): (usize, usize),
+    stride: usize,
+    hw: (usize, usize),
+    algo: ConvAlgo,
+) -> ConvCase {
+    let ic = sources[0].0;
+    ConvCase {
+        sources,
+        oc: 16 * nb,
+        k: 3,
+        stride,
+        h: hw.0,
+        w: hw.1,
+        residual: true,
+        act: Act::Leaky(0.1),
+        in_pad_extra: 0,
+        out_pad: 1,
+        out_offset_blocks: 1,
+        nb_pick: PackedConv::block_options(isa, &ConvSpec::new(ic, 16 * nb, 3, 1, 1, Act::None))
+            .iter()
+            .position(|&b| b == nb)
+            .unwrap_or(0),
+        nw: Some(nw),
+        algo,
+        seed: (nb * 100 + nw) as u64,
+    }
+}
+
 fn check_every_tile(isa: Isa) {
     // Each (blocks, pixels) micro-kernel, at a width of two full tiles plus a
     // remainder (so the overlapping last tile runs), with stride 1 and 2.
@@ -722,27 +755,9 @@ fn check_every_tile(isa: Isa) {
         for &(nb, nw) in PackedConv::tile_menu(isa, up) {
             for stride in if up { vec![1] } else { vec![1, 2] } {
                 let ow = 2 * nw + if up { 2 } else { 1 };
-                let (h, w) = if up { (2, ow / 2) } else { (3, (ow - 1) * stride + 1) };
-                let case = ConvCase {
-                    sources: if up { vec![(20, true), (5, false)] } else { vec![(20, false)] },
-                    oc: 16 * nb,
-                    k: 3,
-                    stride,
-                    h,
-                    w,
-                    residual: true,
-                    act: Act::Leaky(0.1),
-                    in_pad_extra: 0,
-                    out_pad: 1,
-                    out_offset_blocks: 1,
-                    nb_pick: PackedConv::block_options(isa, &ConvSpec::new(20, 16 * nb, 3, 1, 1, Act::None))
-                        .iter()
-                        .position(|&b| b == nb)
-                        .unwrap_or(0),
-                    nw: Some(nw),
-                    algo: ConvAlgo::Direct,
-                    seed: (nb * 100 + nw) as u64,
-                };
+                let hw = if up { (2, ow / 2) } else { (3, (ow - 1) * stride + 1) };
+                let sources = if up { vec![(20, true), (5, false)] } else { vec![(20, false)] };
+                let case = tile_case(isa, sources, (nb, nw), stride, hw, ConvAlgo::Direct);
                 run_conv_case(&case, isa).unwrap_or_else(|e| panic!("up={up} {nb}x{nw} s{stride}: {e}"));
             }
         }
@@ -750,26 +765,7 @@ fn check_every_tile(isa: Isa) {
     // Winograd's, with 300 input channels: a chunk of at most 6 tiles, so that a row of
     // 14 tiles (27 pixels) takes three chunks, the last one short, the last tile half.
     for &(nb, nw) in PackedConv::tile_menu(isa, false) {
-        let case = ConvCase {
-            sources: vec![(300, false)],
-            oc: 16 * nb,
-            k: 3,
-            stride: 1,
-            h: 3,
-            w: 27,
-            residual: true,
-            act: Act::Leaky(0.1),
-            in_pad_extra: 0,
-            out_pad: 1,
-            out_offset_blocks: 1,
-            nb_pick: PackedConv::block_options(isa, &ConvSpec::new(300, 16 * nb, 3, 1, 1, Act::None))
-                .iter()
-                .position(|&b| b == nb)
-                .unwrap_or(0),
-            nw: Some(nw),
-            algo: ConvAlgo::Winograd,
-            seed: (nb * 100 + nw) as u64,
-        };
+        let case = tile_case(isa, vec![(300, false)], (nb, nw), 1, (3, 27), ConvAlgo::Winograd);
         run_conv_case(&case, isa).unwrap_or_else(|e| panic!("winograd {nb}x{nw}: {e}"));
     }
 }
