@@ -308,6 +308,38 @@ fn only_the_view_written(
     Ok(())
 }
 
+/// The error bound per output, (factor, absolute sum) of the module's notes, given the
+/// case's inputs, OIHW weights, bias, residual and the reference's sum of |terms|.
+fn error_bound(
+    case: &ConvCase,
+    ins: &[Chw],
+    wts: &[f32],
+    bias: &[f32],
+    res: Option<&Chw>,
+    mag: &[f64],
+) -> Vec<(f64, f64)> {
+    let ic: usize = case.sources.iter().map(|s| s.0).sum();
+    match case.algo {
+        ConvAlgo::Direct => mag.iter().map(|&m| (2.0 * (ic * case.k * case.k + 2) as f64 + 8.0, m)).collect(),
+        ConvAlgo::Winograd => {
+            // Winograd computes the last source; an upsampled one before it is direct
+            // (its own bound on `mag`), its sums an addend of Winograd's epilogue.
+            let (skip, c0) = (ins.last().unwrap(), ic - case.sources.last().unwrap().0);
+            let w_skip: Vec<f32> =
+                (0..case.oc).flat_map(|o| wts[(o * ic + c0) * 9..(o * ic + ic) * 9].iter().copied()).collect();
+            let s = winograd_bound(skip, &w_skip, case.oc);
+            let (up, plane) = (c0 > 0, skip.h * skip.w);
+            let extra = |i: usize| {
+                let partial = if up { mag[i] } else { 0.0 };
+                bias[i / plane].abs() as f64 + res.map_or(0.0, |r| r.data[i].abs() as f64) + partial
+            };
+            let direct = |i: usize| if up { (2.0 * (c0 * 9 + 2) as f64 + 8.0) * mag[i] } else { 0.0 };
+            let f = 2.0 * (skip.c + 10) as f64 + 8.0;
+            s.iter().enumerate().map(|(i, &s)| (1.0, f * (s + extra(i)) + direct(i))).collect()
+        }
+    }
+}
+
 fn run_conv_case(case: &ConvCase, isa: Isa) -> Result<(), TestCaseError> {
     let pad = case.k / 2;
     let (ins, cat, oh, ow) = conv_inputs(case);
@@ -325,26 +357,7 @@ fn run_conv_case(case: &ConvCase, isa: Isa) -> Result<(), TestCaseError> {
     let res = case.residual.then(|| chw(case.oc, oh, ow, case.seed ^ 0x123));
     let (want, mag) = r::conv2d(&cat, &wts, Some(&bias), case.oc, case.k, case.stride, pad, res.as_ref(), case.act);
     prop_assert_eq!((want.h, want.w), (oh, ow));
-    // The error bound per output: (factor, absolute sum) of the module's notes.
-    let bound: Vec<(f64, f64)> = match case.algo {
-        ConvAlgo::Direct => mag.iter().map(|&m| (2.0 * (ic * case.k * case.k + 2) as f64 + 8.0, m)).collect(),
-        ConvAlgo::Winograd => {
-            // Winograd computes the last source; an upsampled one before it is direct
-            // (its own bound on `mag`), its sums an addend of Winograd's epilogue.
-            let (skip, c0) = (ins.last().unwrap(), ic - case.sources.last().unwrap().0);
-            let w_skip: Vec<f32> =
-                (0..case.oc).flat_map(|o| wts[(o * ic + c0) * 9..(o * ic + ic) * 9].iter().copied()).collect();
-            let s = winograd_bound(skip, &w_skip, case.oc);
-            let up = c0 > 0;
-            let extra = |i: usize| {
-                let partial = if up { mag[i] } else { 0.0 };
-                bias[i / (oh * ow)].abs() as f64 + res.as_ref().map_or(0.0, |r| r.data[i].abs() as f64) + partial
-            };
-            let direct = |i: usize| if up { (2.0 * (c0 * 9 + 2) as f64 + 8.0) * mag[i] } else { 0.0 };
-            let f = 2.0 * (skip.c + 10) as f64 + 8.0;
-            s.iter().enumerate().map(|(i, &s)| (1.0, f * (s + extra(i)) + direct(i))).collect()
-        }
-    };
+    let bound = error_bound(case, &ins, &wts, &bias, res.as_ref(), &mag);
 
     let opts = PackedConv::block_options(isa, &spec);
     let nb = opts[case.nb_pick % opts.len()];

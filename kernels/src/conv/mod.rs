@@ -348,18 +348,11 @@ impl PackedConv {
             src_w.push((per_group, dy_stride));
             per_group += len;
         }
-        // Winograd on a pair: the upsampled source's channels go to a direct conv of
-        // their own, the skip's are transformed.
-        let mut up_part = None;
-        let mut wino_w = (ic, std::borrow::Cow::Borrowed(weights));
+        let (up_part, wino_w) = match algo {
+            ConvAlgo::Winograd => Self::winograd_split(isa, spec, weights, nb, step_overhead)?,
+            ConvAlgo::Direct => (None, (ic, std::borrow::Cow::Borrowed(weights))),
+        };
         if algo == ConvAlgo::Winograd {
-            if let [up, skip] = spec.sources[..] {
-                let up_spec = ConvSpec { sources: vec![up], act: Act::None, ..spec.clone() };
-                let w_up = channel_slice(weights, oc, ic, k * k, 0, up.channels);
-                let part = Self::pack_inner(isa, &up_spec, &w_up, None, Some(nb), ConvAlgo::Direct, step_overhead)?;
-                up_part = Some(Box::new(part));
-                wino_w = (skip.channels, channel_slice(weights, oc, ic, k * k, up.channels, skip.channels).into());
-            }
             per_group = 16 * wino_w.0.div_ceil(BLOCK) * BLOCK * lanes;
         }
         let mut packed = AlignedBuf::zeroed(groups * per_group);
@@ -389,6 +382,26 @@ impl PackedConv {
             step_overhead,
             up_part,
         })
+    }
+
+    /// What Winograd packs of `spec`: its input channels and their OIHW weights, and on
+    /// an [upsampled, skip] pair the upsampled source's direct conv of its own (no bias,
+    /// no activation), the skip's channels being the transformed ones.
+    #[allow(clippy::type_complexity)]
+    fn winograd_split<'w>(
+        isa: Isa,
+        spec: &ConvSpec,
+        weights: &'w [f32],
+        nb: usize,
+        step_overhead: usize,
+    ) -> Result<(Option<Box<Self>>, (usize, std::borrow::Cow<'w, [f32]>)), KernelError> {
+        let (oc, ic, k2) = (spec.out_channels, spec.in_channels(), spec.kernel * spec.kernel);
+        let [up, skip] = spec.sources[..] else { return Ok((None, (ic, weights.into()))) };
+        let up_spec = ConvSpec { sources: vec![up], act: Act::None, ..spec.clone() };
+        let w_up = channel_slice(weights, oc, ic, k2, 0, up.channels);
+        let part = Self::pack_inner(isa, &up_spec, &w_up, None, Some(nb), ConvAlgo::Direct, step_overhead)?;
+        let w_skip = channel_slice(weights, oc, ic, k2, up.channels, skip.channels);
+        Ok((Some(Box::new(part)), (skip.channels, w_skip.into())))
     }
 
     /// Output channel blocks per tile: `nb` if the menu has it and it divides the
