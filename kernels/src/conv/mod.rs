@@ -161,23 +161,34 @@ impl ConvAlgo {
     }
 }
 
+/// A name that is none of an enum's (`IMAGEMANIP_CONV`, `--conv`).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("{value:?}: expected {expected}")]
+pub struct UnknownName {
+    pub value: String,
+    pub expected: &'static str,
+}
+
 impl std::str::FromStr for ConvAlgo {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = UnknownName;
+    fn from_str(s: &str) -> Result<Self, UnknownName> {
         match s {
             "direct" => Ok(Self::Direct),
             "winograd" => Ok(Self::Winograd),
-            _ => Err(format!("{s:?}: expected direct or winograd")),
+            _ => Err(UnknownName { value: s.into(), expected: "direct or winograd" }),
         }
     }
 }
 
 impl std::str::FromStr for ConvChoice {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
+    type Err = UnknownName;
+    fn from_str(s: &str) -> Result<Self, UnknownName> {
         match s {
             "auto" => Ok(Self::Auto),
-            _ => s.parse::<ConvAlgo>().map(Self::from).map_err(|_| format!("{s:?}: expected direct, winograd or auto")),
+            _ => s
+                .parse::<ConvAlgo>()
+                .map(Self::from)
+                .map_err(|_| UnknownName { value: s.into(), expected: "direct, winograd or auto" }),
         }
     }
 }
