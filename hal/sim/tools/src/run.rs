@@ -120,7 +120,13 @@ struct SimArm<'a> {
     watch: Sheet<'a>,
 }
 
-impl SimArm<'_> {
+impl<'a> SimArm<'a> {
+    /// The arm of episode `e` as it starts, its views going to `watch`.
+    fn new(e: SimEpisode, watch: Sheet<'a>) -> Self {
+        let t0 = sim_time(&e);
+        Self { e, last: None, moved: false, handed: 0, t0, cam1: None, watch }
+    }
+
     /// The next view into `last`: rendered after a completed camera motion, else the
     /// last one again (the camera has not moved); view N is saved as viewN.png.
     fn capture(&mut self) -> Result<(), ToolError> {
@@ -254,7 +260,6 @@ pub fn episode(
     let t = Instant::now();
     let e = SimEpisode::new(spec)?;
     let setup_ms = ms(t);
-    let t0 = sim_time(&e);
     let mut rec = rec;
     if let Some(r) = rec.as_deref_mut() {
         // One episode per recording: episode 0 on its timeline.
@@ -266,7 +271,7 @@ pub fn episode(
         std::fs::create_dir_all(dir).map_err(ToolError::at(&dir))?;
     }
     let watch = Sheet { out, rec, ..Sheet::default() };
-    let mut arm = SimArm { e, last: None, moved: false, handed: 0, t0, cam1: None, watch };
+    let mut arm = SimArm::new(e, watch);
     let ran = match kind {
         PolicyKind::Model => {
             let m = model.ok_or(ToolError::Input("the model policy needs --weights".into()))?;
@@ -282,7 +287,7 @@ pub fn episode(
     };
     if let Some(r) = arm.watch.rec.as_deref_mut() {
         if let Some(trace) = arm.e.world.borrow_mut().trace.take() {
-            record_trace(r, &trace, t0)?;
+            record_trace(r, &trace, arm.t0)?;
         }
     }
     Ok(Report {
@@ -342,9 +347,7 @@ pub struct EveryNextView {
 /// executor restored before each): what each next view would have given this scene.
 /// The view scorer's training data (`view_outcomes`).
 pub fn every_next_view(spec: EpisodeSpec, pipe: &mut Pipeline) -> Result<EveryNextView, ToolError> {
-    let e = SimEpisode::new(spec)?;
-    let t0 = sim_time(&e);
-    let mut arm = SimArm { e, last: None, moved: false, handed: 0, t0, cam1: None, watch: Sheet::default() };
+    let mut arm = SimArm::new(SimEpisode::new(spec)?, Sheet::default());
     let options = episode_options(spec, ModelOptions { next_view: NextView::Selected, depth: DepthSource::Network });
     let failed = |e: episode::EpisodeError<ToolError>| ToolError::Episode(e.to_string());
     let seen = episode::perceive(&mut arm, pipe, &options).map_err(failed)?;
