@@ -42,10 +42,5 @@ for p in $primitives; do
     "$venv/bin/python" weights/python/train.py --data "$data" --out "$run" --image "$image" --primitive "$p" \
         --init "$init" --truth-match-steps 0 --minutes "$minutes" --batch "$batch" --workers "$workers" \
         --device "$device" --view-label "$view_label" --export "$run/imagemanip-v1-$p.safetensors" "${resume[@]}"
-    staged=$run/imagemanip-v1-$p.safetensors
-    # Read whole before grep: `grep -q` quitting early would end inspect with SIGPIPE,
-    # which pipefail turns into a silent exit of this script.
-    grep -q "^primitive: $p$" <<<"$(./target/release/imagemanip weights inspect "$staged")"
-    IMAGEMANIP_TRAINED_WEIGHTS=$PWD/$staged cargo test --release -p imagemanip-runtime --test pipeline_parity
-    put_in_place "$staged" "$target"
+    install_checked "$run/imagemanip-v1-$p.safetensors" "$target" "$p"
 done

@@ -22,7 +22,7 @@ source scripts/training.sh
 cargo build --release -p imagemanip-sim-tools --bin imagemanip-sim -p imagemanip-runtime --bin imagemanip
 for p in $primitives; do
     target=weights/trained/imagemanip-v1-$image-$p.safetensors
-    # Read whole before grep (train-primitives.sh says why).
+    # Read whole before grep (training.sh says why).
     if grep -q '^provenance: {"recipe": "weights/python/train_view_scorer.py"' <<<"$(./target/release/imagemanip weights inspect "$target")"; then
         echo "== $p: $target's view scorer is already trained on view outcomes"
         continue
@@ -40,7 +40,5 @@ for p in $primitives; do
     staged=$run/imagemanip-v1-$p.safetensors
     "$venv/bin/python" weights/python/train_view_scorer.py --data "$data" --weights "$target" --out "$staged" \
         | tee "$run/log.jsonl"
-    grep -q "^primitive: $p$" <<<"$(./target/release/imagemanip weights inspect "$staged")"
-    IMAGEMANIP_TRAINED_WEIGHTS=$PWD/$staged cargo test --release -p imagemanip-runtime --test pipeline_parity
-    put_in_place "$staged" "$target"
+    install_checked "$staged" "$target" "$p"
 done

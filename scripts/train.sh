@@ -57,7 +57,4 @@ else
     staged=$run/imagemanip-v1.safetensors
     train "$run" "$minutes" "$staged" --data "$data"
 fi
-echo "== checking the export $staged before it replaces $export_to"
-./target/release/imagemanip weights inspect "$staged"
-IMAGEMANIP_TRAINED_WEIGHTS=$PWD/$staged cargo test --release -p imagemanip-runtime --test pipeline_parity
-put_in_place "$staged" "$export_to"
+install_checked "$staged" "$export_to"

@@ -1,5 +1,5 @@
-# Sourced by the training scripts (train.sh, train-primitives.sh): the shared set-up,
-# the torch venv, and putting a checked export in place.
+# Sourced by the training scripts (train.sh, train-primitives.sh, train-view-scorer.sh):
+# the shared set-up, the torch venv, and putting a checked export in place.
 source scripts/setup.sh
 # PyTorch from PyPI (it brings its CUDA libraries, several GB, also for CPU training);
 # onnx and onnxruntime for tests/test_train.py's reference tests.
@@ -20,4 +20,21 @@ put_in_place() {
     mv -f "$tmp" "$2"
     trap - EXIT
     echo "== $2 replaced by $1"
+}
+
+# install_checked STAGED TARGET [PRIMITIVE]: a new export checked before it replaces
+# TARGET (`imagemanip weights inspect` reads it and, given PRIMITIVE, finds it in its
+# config; the pipeline matches the oracle on it), then put in place.
+install_checked() {
+    echo "== checking the export $1 before it replaces $2"
+    # Read whole before grep: `grep -q` quitting early would end inspect with SIGPIPE,
+    # which pipefail turns into a silent exit of the script.
+    local about
+    about=$(./target/release/imagemanip weights inspect "$1")
+    echo "$about"
+    if [ -n "${3:-}" ]; then
+        grep -q "^primitive: $3$" <<<"$about"
+    fi
+    IMAGEMANIP_TRAINED_WEIGHTS=$PWD/$1 cargo test --release -p imagemanip-runtime --test pipeline_parity
+    put_in_place "$1" "$2"
 }
