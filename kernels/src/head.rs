@@ -1,7 +1,7 @@
 //! Fused 1x1 pixel-MLP heads: F -> hidden (bias, leaky ReLU) -> 1 (bias, output
 //! activation), for one or two heads sharing the input, in one pass over the pixels.
 //!
-//! Vectorised over 16 pixels of a row: each channel of those pixels is gathered into
+//! Vectorised over 16 pixels of a row: each channel of those pixels is transposed into
 //! one vector once, then every hidden unit is an FMA chain with broadcast weights,
 //! so the hidden layer never leaves registers and the final 64 -> 1 reduction costs
 //! no horizontal sum (ONNX Runtime runs that 64 -> 1 conv at about 4 GFLOP/s).
@@ -14,7 +14,11 @@ use crate::{act, KernelError};
 /// Largest input feature width the head supports.
 pub const MAX_HEAD_IN: usize = 64;
 const MAX_HEADS: usize = 2;
-const HB: usize = 8;
+/// Hidden units are padded to a multiple of this (zero output weights add nothing);
+/// the units past the last full step run this many at a time.
+const HIDDEN_ALIGN: usize = 2;
+/// Largest `Simd16::HEAD_HIDDEN_STEP`.
+const MAX_STEP: usize = 8;
 
 /// Output activation of a head.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -49,7 +53,9 @@ pub struct PackedPixelMlp {
     hidden: usize,
     n_heads: usize,
     slope: f32,
-    w1: AlignedBuf,
+    /// `w1` channel-major, [head][F][hidden]: a step's broadcasts for one channel are
+    /// adjacent.
+    w1t: AlignedBuf,
     b1: AlignedBuf,
     w2: AlignedBuf,
     b2: [f32; MAX_HEADS],
@@ -68,9 +74,8 @@ impl PackedPixelMlp {
         if !(0.0..=1.0).contains(&slope) {
             return bad(format!("leaky slope {slope} outside [0, 1]"));
         }
-        // Hidden padded to a multiple of 8 with zero output weights: they add nothing.
-        let hp = hidden.div_ceil(HB) * HB;
-        let (mut w1, mut b1, mut w2) = (
+        let hp = hidden.div_ceil(HIDDEN_ALIGN) * HIDDEN_ALIGN;
+        let (mut w1t, mut b1, mut w2) = (
             AlignedBuf::zeroed(heads.len() * hp * f_in),
             AlignedBuf::zeroed(heads.len() * hp),
             AlignedBuf::zeroed(heads.len() * hp),
@@ -86,13 +91,18 @@ impl PackedPixelMlp {
                     hidden * f_in
                 ));
             }
-            w1.as_mut_slice()[h * hp * f_in..][..hidden * f_in].copy_from_slice(hw.w1);
+            let w1t = &mut w1t.as_mut_slice()[h * hp * f_in..][..hp * f_in];
+            for (k, row) in hw.w1.chunks_exact(f_in).enumerate() {
+                for (c, &v) in row.iter().enumerate() {
+                    w1t[c * hp + k] = v;
+                }
+            }
             b1.as_mut_slice()[h * hp..][..hidden].copy_from_slice(hw.b1);
             w2.as_mut_slice()[h * hp..][..hidden].copy_from_slice(hw.w2);
             b2[h] = hw.b2;
             acts[h] = hw.act.code();
         }
-        Ok(Self { f_in, hidden: hp, n_heads: heads.len(), slope, w1, b1, w2, b2, acts })
+        Ok(Self { f_in, hidden: hp, n_heads: heads.len(), slope, w1t, b1, w2, b2, acts })
     }
     pub fn heads(&self) -> usize {
         self.n_heads
@@ -117,48 +127,14 @@ unsafe impl Sync for MlpArgs {}
 #[inline(always)]
 pub(crate) unsafe fn pixel_mlp_row<S: Simd16>(a: &MlpArgs, y: usize) {
     let m = &*a.m;
-    let f = m.f_in;
     let slope = S::splat(m.slope);
     let mut x = [S::zero(); MAX_HEAD_IN];
     let mut x0 = 0;
     while x0 < a.w {
         let n = (a.w - x0).min(16);
-        for (c, xc) in x.iter_mut().enumerate().take(f) {
-            let p = a.inp.add((c / BLOCK) * a.bs + y * a.rs + x0 * BLOCK + c % BLOCK);
-            *xc = if n == 16 {
-                S::gather(p, BLOCK)
-            } else {
-                let mut t = [0.0f32; 16];
-                for (i, v) in t.iter_mut().enumerate().take(n) {
-                    *v = *p.add(i * BLOCK);
-                }
-                S::load(t.as_ptr())
-            };
-        }
+        load_pixels::<S>(a, y, x0, n, &mut x);
         for h in 0..m.n_heads {
-            let w1 = m.w1.as_slice().as_ptr().add(h * m.hidden * f);
-            let b1 = m.b1.as_slice().as_ptr().add(h * m.hidden);
-            let w2 = m.w2.as_slice().as_ptr().add(h * m.hidden);
-            let mut out = S::splat(m.b2[h]);
-            // Hidden units per step, as many as the registers hold beside an input
-            // vector: 8 zmm on AVX-512 (the 16 inputs stay in registers too), 4 ymm
-            // pairs on AVX2 (the inputs come from L1; 8 pairs spilled the accumulators).
-            let hb = HB / S::REGS_PER_V.min(HB);
-            for k0 in (0..m.hidden).step_by(hb) {
-                let mut hid = [S::zero(); HB];
-                for kk in 0..hb {
-                    hid[kk] = S::bcast(b1.add(k0 + kk));
-                }
-                for (c, xc) in x.iter().enumerate().take(f) {
-                    for kk in 0..hb {
-                        hid[kk] = S::fma(S::bcast(w1.add((k0 + kk) * f + c)), *xc, hid[kk]);
-                    }
-                }
-                for kk in 0..hb {
-                    out = S::fma(S::bcast(w2.add(k0 + kk)), math::leaky::<S>(hid[kk], slope), out);
-                }
-            }
-            let v = act::apply::<S>(out, m.acts[h], slope);
+            let v = head::<S>(m, h, &x, slope);
             let dst = a.outs[h].add(y * a.w + x0);
             if n == 16 {
                 S::store(dst, v);
@@ -169,6 +145,90 @@ pub(crate) unsafe fn pixel_mlp_row<S: Simd16>(a: &MlpArgs, y: usize) {
         }
         x0 += n;
     }
+}
+
+/// Pixels `x0..x0 + n` of row `y`, one vector per input channel.
+#[inline(always)]
+unsafe fn load_pixels<S: Simd16>(a: &MlpArgs, y: usize, x0: usize, n: usize, x: &mut [S::V; MAX_HEAD_IN]) {
+    let f = (*a.m).f_in;
+    for (b, cols) in x.chunks_exact_mut(BLOCK).take(f.div_ceil(BLOCK)).enumerate() {
+        let p = a.inp.add(b * a.bs + y * a.rs + x0 * BLOCK);
+        if n == 16 {
+            S::load_columns(p, cols.try_into().expect("BLOCK is 16"));
+            continue;
+        }
+        for (c, xc) in cols.iter_mut().enumerate().take(f - b * BLOCK) {
+            let mut t = [0.0f32; 16];
+            for (i, v) in t.iter_mut().enumerate().take(n) {
+                *v = *p.add(i * BLOCK + c);
+            }
+            *xc = S::load(t.as_ptr());
+        }
+    }
+}
+
+/// Head `h` on the 16 pixels of `x`: `act(b2 + sum_k w2[k] leaky(b1[k] + w1[k] . x))`,
+/// the hidden units `S::HEAD_HIDDEN_STEP` at a time (the rest in fours and pairs).
+#[inline(always)]
+unsafe fn head<S: Simd16>(m: &PackedPixelMlp, h: usize, x: &[S::V; MAX_HEAD_IN], slope: S::V) -> S::V {
+    let w = HiddenWeights {
+        w1t: m.w1t.as_slice().as_ptr().add(h * m.hidden * m.f_in),
+        b1: m.b1.as_slice().as_ptr().add(h * m.hidden),
+        w2: m.w2.as_slice().as_ptr().add(h * m.hidden),
+        f: m.f_in,
+        hidden: m.hidden,
+    };
+    let step = S::HEAD_HIDDEN_STEP;
+    let mut out = S::splat(m.b2[h]);
+    let mut k0 = 0;
+    while k0 + step <= m.hidden {
+        out = hidden_units::<S>(&w, x, k0, step, slope, out);
+        k0 += step;
+    }
+    // The rest in as few steps as possible: a step of n units is n FMA chains long.
+    for n in [4, HIDDEN_ALIGN] {
+        while n < step && k0 + n <= m.hidden {
+            out = hidden_units::<S>(&w, x, k0, n, slope, out);
+            k0 += n;
+        }
+    }
+    act::apply::<S>(out, m.acts[h], slope)
+}
+
+struct HiddenWeights {
+    w1t: *const f32,
+    b1: *const f32,
+    w2: *const f32,
+    f: usize,
+    hidden: usize,
+}
+
+/// `out + sum_k w2[k] leaky(b1[k] + w1[k] . x)` over hidden units `k0..k0 + n`: `n`
+/// FMA chains (a constant where inlined), which stay in registers.
+#[inline(always)]
+unsafe fn hidden_units<S: Simd16>(
+    w: &HiddenWeights,
+    x: &[S::V; MAX_HEAD_IN],
+    k0: usize,
+    n: usize,
+    slope: S::V,
+    mut out: S::V,
+) -> S::V {
+    let mut hid = [S::zero(); MAX_STEP];
+    for (kk, acc) in hid.iter_mut().enumerate().take(n) {
+        *acc = S::bcast(w.b1.add(k0 + kk));
+    }
+    let mut w1 = w.w1t.add(k0);
+    for xc in &x[..w.f] {
+        for (kk, acc) in hid.iter_mut().enumerate().take(n) {
+            *acc = S::fma(S::bcast(w1.add(kk)), *xc, *acc);
+        }
+        w1 = w1.add(w.hidden);
+    }
+    for (kk, acc) in hid.iter().enumerate().take(n) {
+        out = S::fma(S::bcast(w.w2.add(k0 + kk)), math::leaky::<S>(*acc, slope), out);
+    }
+    out
 }
 
 impl crate::Kernels {

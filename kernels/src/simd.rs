@@ -23,6 +23,9 @@ pub trait Simd16: Copy + Send + Sync + 'static {
     /// broadcast between both output parities (needs about 2 * NB * NW + 4 * NB + 1
     /// registers: only AVX-512's 32 zmm afford it).
     const UP_SHARED_BROADCAST: bool;
+    /// Hidden units the pixel heads accumulate per step (`REGS_PER_V` registers each),
+    /// enough independent FMA chains to cover the FMA latency beside the input vector.
+    const HEAD_HIDDEN_STEP: usize;
 
     unsafe fn load(p: *const f32) -> Self::V;
     unsafe fn store(p: *mut f32, v: Self::V);
@@ -30,6 +33,15 @@ pub trait Simd16: Copy + Send + Sync + 'static {
     unsafe fn bcast(p: *const f32) -> Self::V;
     /// Lane i = `*p.add(i * stride)`.
     unsafe fn gather(p: *const f32, stride: usize) -> Self::V;
+    /// The 16 x 16 block at `p` (16 rows of 16 consecutive f32), column by column:
+    /// lane i of `cols[j]` = `*p.add(i * 16 + j)`. One NCHW16c channel block of 16
+    /// pixels becomes one vector per channel.
+    #[inline(always)]
+    unsafe fn load_columns(p: *const f32, cols: &mut [Self::V; 16]) {
+        for (j, c) in cols.iter_mut().enumerate() {
+            *c = Self::gather(p.add(j), 16);
+        }
+    }
     fn splat(x: f32) -> Self::V;
     fn zero() -> Self::V;
     fn add(a: Self::V, b: Self::V) -> Self::V;

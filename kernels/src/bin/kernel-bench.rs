@@ -528,7 +528,8 @@ struct Check {
 
 /// The efficiency bars: every 3x3 conv at 70% of peak on 1 thread on the best path, and
 /// at 75% on the AVX2 path where it runs (most robot computers have AVX2 and no
-/// AVX-512); 2 threads at 1.8x on the best path's shapes at H/4 and larger.
+/// AVX-512); the fused heads at 70% on both; 2 threads at 1.8x on the best path's shapes
+/// at H/4 and larger.
 fn judge(rows: &[Row]) -> Vec<Check> {
     let best = Isa::best().name();
     let mut out = Vec::new();
@@ -544,6 +545,16 @@ fn judge(rows: &[Row]) -> Vec<Check> {
                 pass: f >= min,
             });
         }
+    }
+    let head_paths = if best == "avx2" { vec![best] } else { vec![best, "avx2"] };
+    for r in rows.iter().filter(|r| r.name == HEADS && r.threads == 1 && head_paths.contains(&r.isa)) {
+        out.push(Check {
+            bar: "heads 70% of peak, 1 thread",
+            isa: r.isa,
+            layer: r.name.clone(),
+            what: format!("{} heads {:.0}%", r.isa, 100.0 * r.best_fraction),
+            pass: r.best_fraction >= 0.70,
+        });
     }
     let direct = |r: &&Row| r.algo == ConvAlgo::Direct;
     for r1 in rows.iter().filter(direct).filter(|r| r.isa == best && r.threads == 1 && r.level <= 4) {

@@ -17,6 +17,8 @@ impl Simd16 for Avx2 {
     const REGS_PER_V: usize = 2;
     const UP_SHARED_BROADCAST: bool = false;
     const PROBE_CHAINS: usize = 6;
+    // 12 ymm accumulators, the input pair and a broadcast: all 16 registers.
+    const HEAD_HIDDEN_STEP: usize = 6;
 
     #[inline(always)]
     unsafe fn load(p: *const f32) -> Pair {
@@ -38,6 +40,23 @@ impl Simd16 for Avx2 {
         let lo = _mm256_mullo_epi32(_mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), _mm256_set1_epi32(s));
         let hi = _mm256_add_epi32(lo, _mm256_set1_epi32(8 * s));
         Pair(_mm256_i32gather_ps::<4>(p, lo), _mm256_i32gather_ps::<4>(p, hi))
+    }
+    /// Four 8 x 8 transposes (unpack, shuffle, lane permute: 24 shuffles each): the
+    /// two gathers per column it replaces cost about 16% of the pixel heads on Zen 2.
+    #[inline(always)]
+    unsafe fn load_columns(p: *const f32, cols: &mut [Pair; 16]) {
+        for (rows, half) in [(0, 0), (8, 1)] {
+            for c0 in [0, 8] {
+                let t = transpose8(p.add(rows * 16 + c0), 16);
+                for (j, v) in t.into_iter().enumerate() {
+                    if half == 0 {
+                        cols[c0 + j].0 = v;
+                    } else {
+                        cols[c0 + j].1 = v;
+                    }
+                }
+            }
+        }
     }
     #[inline(always)]
     fn splat(x: f32) -> Pair {
@@ -114,3 +133,32 @@ crate::isa::entry_points!(
     // rows of 8 to 32 pixels, 1x6 from 256.
     overhead: 2
 );
+
+/// The 8 x 8 block at `p` (rows `stride` apart) transposed: lane i of result j is
+/// `p[i * stride + j]`.
+#[inline(always)]
+unsafe fn transpose8(p: *const f32, stride: usize) -> [__m256; 8] {
+    let r: [__m256; 8] = std::array::from_fn(|i| _mm256_loadu_ps(p.add(i * stride)));
+    let t = |a, b| (_mm256_unpacklo_ps(r[a], r[b]), _mm256_unpackhi_ps(r[a], r[b]));
+    let ((t0, t1), (t2, t3), (t4, t5), (t6, t7)) = (t(0, 1), t(2, 3), t(4, 5), t(6, 7));
+    const LO: i32 = 0x44; // (a0, a1, b0, b1) in each 128-bit lane
+    const HI: i32 = 0xee; // (a2, a3, b2, b3)
+    let u = [
+        _mm256_shuffle_ps::<LO>(t0, t2),
+        _mm256_shuffle_ps::<HI>(t0, t2),
+        _mm256_shuffle_ps::<LO>(t1, t3),
+        _mm256_shuffle_ps::<HI>(t1, t3),
+        _mm256_shuffle_ps::<LO>(t4, t6),
+        _mm256_shuffle_ps::<HI>(t4, t6),
+        _mm256_shuffle_ps::<LO>(t5, t7),
+        _mm256_shuffle_ps::<HI>(t5, t7),
+    ];
+    std::array::from_fn(|j| {
+        let (a, b) = (u[j % 4], u[4 + j % 4]);
+        if j < 4 {
+            _mm256_permute2f128_ps::<0x20>(a, b)
+        } else {
+            _mm256_permute2f128_ps::<0x31>(a, b)
+        }
+    })
+}

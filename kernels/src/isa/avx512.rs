@@ -13,6 +13,8 @@ impl Simd16 for Avx512 {
     const NAME: &'static str = "avx512";
     const REGS_PER_V: usize = 1;
     const UP_SHARED_BROADCAST: bool = true;
+    // 8 zmm accumulators; the 16 input vectors stay in registers too.
+    const HEAD_HIDDEN_STEP: usize = 8;
     const PROBE_CHAINS: usize = 16;
 
     #[inline(always)]

@@ -25,6 +25,8 @@ impl Simd16 for Portable {
     const NAME: &'static str = "portable";
     const REGS_PER_V: usize = 4;
     const UP_SHARED_BROADCAST: bool = false;
+    // 2 x 4 registers of accumulators beside the input.
+    const HEAD_HIDDEN_STEP: usize = 2;
     // On x86 (SSE2, no FMA) LLVM builds these chains with shuffles and spills, so the
     // probe under-reads this path's peak (kernels at 120-200% of it); no bar uses it.
     const PROBE_CHAINS: usize = 4;
