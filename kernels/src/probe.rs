@@ -98,6 +98,7 @@ pub(crate) fn fit_step_overhead(isa: crate::Isa) -> usize {
     let packed = |nw| {
         PackedConv::pack_inner(isa, &spec, &weights, None, Some(nb), ConvAlgo::Direct, t.step_overhead)
             .and_then(|p| p.with_tile_width(nw))
+            .and_then(|p| p.with_flat_tiles(false))
     };
     let (Ok(conv_l), Ok(conv_s)) = (packed(large), packed(small)) else { return t.step_overhead };
     let mut x = Tensor::zeros(Shape::new(64, 8, w, 1));

@@ -77,6 +77,8 @@ struct ConvCase {
     nb_pick: usize,
     /// Force this tile width (must be on the menu) instead of the cost model's choice.
     nw: Option<usize>,
+    /// Force flat (or row) tiles instead of the cost model's choice.
+    flat: Option<bool>,
     algo: ConvAlgo,
     seed: u64,
 }
@@ -120,6 +122,7 @@ fn conv_case() -> impl Strategy<Value = ConvCase> {
                     out_offset_blocks: off,
                     nb_pick,
                     nw: None,
+                    flat: None,
                     algo: ConvAlgo::Direct,
                     seed,
                 }
@@ -158,6 +161,7 @@ fn winograd_case() -> impl Strategy<Value = ConvCase> {
             out_offset_blocks: off,
             nb_pick,
             nw: None,
+            flat: None,
             algo: ConvAlgo::Winograd,
             seed,
         })
@@ -365,6 +369,9 @@ fn run_conv_case(case: &ConvCase, isa: Isa) -> Result<(), TestCaseError> {
     prop_assert_eq!(packed.algo(), case.algo);
     if let Some(nw) = case.nw {
         packed = packed.with_tile_width(nw).unwrap();
+    }
+    if let Some(flat) = case.flat {
+        packed = packed.with_flat_tiles(flat).unwrap();
     }
     let k = Kernels::new(isa);
     let tensors: Vec<Tensor> = ins
@@ -721,6 +728,7 @@ fn check_network_shapes(isa: Isa) {
             out_offset_blocks: 0,
             nb_pick: 0,
             nw: None,
+            flat: None,
             algo,
             seed: 7,
         };
@@ -756,6 +764,7 @@ fn tile_case(
             .position(|&b| b == nb)
             .unwrap_or(0),
         nw: Some(nw),
+        flat: None,
         algo,
         seed: (nb * 100 + nw) as u64,
     }
@@ -772,6 +781,21 @@ fn check_every_tile(isa: Isa) {
                 let sources = if up { vec![(20, true), (5, false)] } else { vec![(20, false)] };
                 let case = tile_case(isa, sources, (nb, nw), stride, hw, ConvAlgo::Direct);
                 run_conv_case(&case, isa).unwrap_or_else(|e| panic!("up={up} {nb}x{nw} s{stride}: {e}"));
+            }
+        }
+    }
+    // Each flat micro-kernel, stride 1 and 2, on 4 groups and 40 input channels (3
+    // passes of partial sums): a task of several rows whose last tile overlaps the rows
+    // before it (5x3 on one thread: 15 pixels), tasks of 6 and 4 pixels on two threads
+    // (5x2: the second task's one tile starts in the first task's rows), one row, and
+    // exactly one tile. (A task's first run needs a tile's pixels.)
+    for &(nb, nw) in PackedConv::flat_menu(isa) {
+        for stride in [1, 2] {
+            for (oh, ow) in [(5, 3), (5, 2), (1, nw + 3), (1, nw)] {
+                let mut case = tile_case(isa, vec![(40, false)], (nb, nw), stride, (1, 1), ConvAlgo::Direct);
+                (case.oc, case.h, case.w, case.flat) =
+                    (64 * nb, (oh - 1) * stride + 1, (ow - 1) * stride + 1, Some(true));
+                run_conv_case(&case, isa).unwrap_or_else(|e| panic!("flat {nb}x{nw} s{stride} {oh}x{ow}: {e}"));
             }
         }
     }

@@ -42,6 +42,9 @@ struct Args {
     /// Force pixels per tile (experiments; must be on the ISA's menu).
     #[arg(long, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=64))]
     nw: Option<usize>,
+    /// Force flat tiles (true) or row tiles (false) on the direct convs (experiments).
+    #[arg(long)]
+    flat: Option<bool>,
     /// Algorithms to time on each conv (Winograd where it applies), in the same run.
     #[arg(long, value_delimiter = ',', default_value = "direct,winograd")]
     conv: Vec<ConvAlgo>,
@@ -404,13 +407,13 @@ fn bench_conv_with(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args, algo:
     let spec = &l.spec;
     let w = rand_vec(spec.out_channels * spec.in_channels() * spec.kernel * spec.kernel, 1);
     let b = rand_vec(spec.out_channels, 2);
-    let packed = match PackedConv::pack_with(isa, spec, &w, Some(&b), a.nb, algo).and_then(|p| {
-        if let Some(nw) = a.nw {
-            p.with_tile_width(nw)
-        } else {
-            Ok(p)
-        }
-    }) {
+    let forced = PackedConv::pack_with(isa, spec, &w, Some(&b), a.nb, algo)
+        .and_then(|p| if let Some(nw) = a.nw { p.with_tile_width(nw) } else { Ok(p) })
+        .and_then(|p| match a.flat {
+            Some(flat) if algo == ConvAlgo::Direct && !(flat && spec.has_upsample()) => p.with_flat_tiles(flat),
+            _ => Ok(p),
+        });
+    let packed = match forced {
         Ok(p) => p,
         Err(e) => {
             eprintln!("skip {} ({}) on {}: {e}", l.name, algo.name(), isa.name());
@@ -442,6 +445,13 @@ fn bench_conv_with(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args, algo:
             2.0 * ((16 * tiles * last.channels + up_macs) * spec.out_channels) as f64
         }
     };
+    // Tile width in pixels (Winograd: in 2x2 tiles); "f": flat tiles.
+    let tiles = |threads: usize| match algo {
+        ConvAlgo::Direct => {
+            packed.direct_tiles(oh, ow, threads).map(|(nw, f)| format!("{nw}{}", if f { "f" } else { "" }))
+        }
+        ConvAlgo::Winograd => packed.tile_width(ow).map(|nw| nw.to_string()),
+    };
     pools
         .iter()
         .zip(timings)
@@ -457,7 +467,7 @@ fn bench_conv_with(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args, algo:
                 spec.kernel,
                 spec.stride,
                 packed.blocks_per_tile(),
-                packed.tile_width(ow).unwrap_or(0)
+                tiles(pool.threads()).unwrap_or_default()
             ),
             threads: pool.threads(),
             isa: isa.name(),

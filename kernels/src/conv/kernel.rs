@@ -1,7 +1,9 @@
 //! The convolution micro-kernel, written once over [`Simd16`].
 //!
-//! One call computes one task: one output row of one group of `NB` output channel
-//! blocks, as tiles of `NW` consecutive output pixels. A tile keeps `NW x NB`
+//! One call computes one task: output rows of one group of `NB` output channel
+//! blocks, as tiles of `NW` consecutive output pixels of a row or, for maps a few
+//! tiles wide (`FLAT`), of the task's rows read as one run of pixels (an 8x8 map in
+//! 6-pixel tiles wastes 3% of its products, in row tiles 33%). A tile keeps `NW x NB`
 //! accumulators in registers; for every input channel of every tap it loads `NB`
 //! weight vectors and broadcasts one input value per pixel (an embedded broadcast on
 //! AVX-512), so each weight load feeds `NW` FMAs and each broadcast feeds `NB`.
@@ -120,7 +122,14 @@ pub(crate) const ACT_LEAKY: u8 = 2;
 
 /// Entry point body: task = group * row_tasks + row block.
 #[inline(always)]
-pub(crate) unsafe fn conv_row<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const UP: bool>(
+pub(crate) unsafe fn conv_row<
+    S: Simd16,
+    const NW: usize,
+    const NB: usize,
+    const ST: usize,
+    const UP: bool,
+    const FLAT: bool,
+>(
     a: &ConvRowArgs,
     task: usize,
 ) {
@@ -129,14 +138,8 @@ pub(crate) unsafe fn conv_row<S: Simd16, const NW: usize, const NB: usize, const
     let r0 = (task % row_tasks) * a.rows_per_task;
     let rows = r0..(r0 + a.rows_per_task).min(a.o.oh);
     if a.chunk_blocks == usize::MAX {
-        for oh in rows {
-            row_tiles::<S, NW, NB, ST, UP>(
-                a,
-                g,
-                oh,
-                Pass { src: 0..a.n_src, cb: 0..usize::MAX, first: true, last: true },
-            );
-        }
+        let pass = Pass { src: 0..a.n_src, cb: 0..usize::MAX, first: true, last: true };
+        task_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, rows, &pass);
         return;
     }
     for si in 0..a.n_src {
@@ -146,11 +149,78 @@ pub(crate) unsafe fn conv_row<S: Simd16, const NW: usize, const NB: usize, const
             let cb1 = (cb0 + a.chunk_blocks).min(n);
             let pass =
                 Pass { src: si..si + 1, cb: cb0..cb1, first: si == 0 && cb0 == 0, last: si + 1 == a.n_src && cb1 == n };
-            for oh in rows.clone() {
-                row_tiles::<S, NW, NB, ST, UP>(a, g, oh, pass.clone());
-            }
+            task_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, rows.clone(), &pass);
             cb0 = cb1;
         }
+    }
+}
+
+/// Output pixel (row, column) of each of a tile's accumulators.
+struct TilePos<const NW: usize> {
+    y: [usize; NW],
+    x: [usize; NW],
+}
+
+impl<const NW: usize> TilePos<NW> {
+    /// `NW` pixels of row `oh` from column `ow0`.
+    #[inline(always)]
+    fn row(oh: usize, ow0: usize) -> Self {
+        Self { y: [oh; NW], x: std::array::from_fn(|j| ow0 + j) }
+    }
+    /// Pixels `q0..q0 + NW` of the map read row after row, `ow` to a row.
+    #[inline(always)]
+    fn flat(q0: usize, ow: usize) -> Self {
+        let (y0, x0) = (q0 / ow, q0 % ow);
+        let mut p = Self { y: [y0; NW], x: [x0; NW] };
+        for j in 1..NW {
+            let wrap = p.x[j - 1] + 1 == ow;
+            p.y[j] = p.y[j - 1] + wrap as usize;
+            p.x[j] = if wrap { 0 } else { p.x[j - 1] + 1 };
+        }
+        p
+    }
+}
+
+/// Every tile of `rows` for one pass. Row tiles: the last tile of a row overlaps the
+/// previous one; flat tiles: the last tile of the run does (into the rows before it,
+/// which it reads but never writes: the conv needs at least `NW` output pixels).
+#[inline(always)]
+unsafe fn task_tiles<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const UP: bool, const FLAT: bool>(
+    a: &ConvRowArgs,
+    g: usize,
+    rows: std::ops::Range<usize>,
+    pass: &Pass,
+) {
+    let ow = a.o.ow;
+    if FLAT {
+        run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, rows.start * ow..rows.end * ow, |q| TilePos::flat(q, ow));
+    } else {
+        for oh in rows {
+            run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, 0..ow, |x| TilePos::row(oh, x));
+        }
+    }
+}
+
+/// The tiles of one run of pixels, `pos` placing a tile that starts at a run index.
+#[inline(always)]
+unsafe fn run_tiles<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const UP: bool, const FLAT: bool>(
+    a: &ConvRowArgs,
+    g: usize,
+    pass: &Pass,
+    run: std::ops::Range<usize>,
+    pos: impl Fn(usize) -> TilePos<NW>,
+) {
+    debug_assert!(run.end >= NW, "a run ending at {} before a tile of {NW}", run.end);
+    let mut q = run.start;
+    while q + NW <= run.end {
+        tile::<S, NW, NB, ST, UP, FLAT>(a, g, &pos(q), 0, pass);
+        q += NW;
+    }
+    if q < run.end {
+        // Stores only its new pixels (so neither outputs nor partial sums of the
+        // overlap are written twice).
+        let from = run.end - NW;
+        tile::<S, NW, NB, ST, UP, FLAT>(a, g, &pos(from), q - from, pass);
     }
 }
 
@@ -166,31 +236,10 @@ struct Pass {
 }
 
 #[inline(always)]
-unsafe fn row_tiles<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const UP: bool>(
+unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const UP: bool, const FLAT: bool>(
     a: &ConvRowArgs,
     g: usize,
-    oh: usize,
-    pass: Pass,
-) {
-    let mut ow0 = 0;
-    while ow0 + NW <= a.o.ow {
-        tile::<S, NW, NB, ST, UP>(a, g, oh, ow0, 0, &pass);
-        ow0 += NW;
-    }
-    if ow0 < a.o.ow {
-        // The last tile overlaps the previous one and stores only its new pixels (so
-        // neither outputs nor partial sums of the overlap are written twice).
-        let start = a.o.ow - NW;
-        tile::<S, NW, NB, ST, UP>(a, g, oh, start, ow0 - start, &pass);
-    }
-}
-
-#[inline(always)]
-unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const UP: bool>(
-    a: &ConvRowArgs,
-    g: usize,
-    oh: usize,
-    ow0: usize,
+    pos: &TilePos<NW>,
     skip: usize,
     pass: &Pass,
 ) {
@@ -201,10 +250,9 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
     let mut acc = [[S::zero(); NB]; NW];
     if !pass.first {
         for nb in 0..NB {
-            let out = a.o.at(g * NB + nb, oh, ow0);
             for j in 0..NW {
                 if j >= skip {
-                    acc[j][nb] = S::load(out.add(j * 16));
+                    acc[j][nb] = S::load(a.o.at(g * NB + nb, pos.y[j], pos.x[j]));
                 }
             }
         }
@@ -213,19 +261,19 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
     for src in &a.srcs[pass.src.clone()] {
         let cb = pass.cb.start..pass.cb.end.min(src.cblocks);
         if UP && src.up {
-            up_source::<S, NW, NB>(&mut acc, src, wg.add(src.w_off), oh, ow0, cb);
+            // Up sources run row tiles only (`PackedConv::direct_plan`).
+            up_source::<S, NW, NB>(&mut acc, src, wg.add(src.w_off), pos.y[0], pos.x[0], cb);
         } else {
-            normal_source::<S, NW, NB, ST>(&mut acc, src, wg.add(src.w_off), oh, ow0, cb);
+            normal_source::<S, NW, NB, ST, FLAT>(&mut acc, src, wg.add(src.w_off), pos, cb);
         }
     }
     if pass.last {
-        epilogue::<S, NW, NB>(a, &acc, g, oh, ow0, skip);
+        epilogue::<S, NW, NB>(a, &acc, g, pos, skip);
     } else {
         for nb in 0..NB {
-            let out = a.o.at(g * NB + nb, oh, ow0);
             for j in 0..NW {
                 if j >= skip {
-                    S::store(out.add(j * 16), acc[j][nb]);
+                    S::store(a.o.at(g * NB + nb, pos.y[j], pos.x[j]), acc[j][nb]);
                 }
             }
         }
@@ -233,29 +281,33 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
 }
 
 #[inline(always)]
-unsafe fn normal_source<S: Simd16, const NW: usize, const NB: usize, const ST: usize>(
+unsafe fn normal_source<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const FLAT: bool>(
     acc: &mut [[S::V; NB]; NW],
     src: &SrcArgs,
     wsrc: *const f32,
-    oh: usize,
-    ow0: usize,
+    pos: &TilePos<NW>,
     cbs: std::ops::Range<usize>,
 ) {
-    let pix = src.base.add(oh * ST * src.row_stride + ow0 * ST * 16);
+    // The input pixel under each output pixel: for row tiles one pointer and constant
+    // offsets (a pointer per pixel cost the 7x7 stem a sixth of its speed), for flat
+    // tiles a pointer each.
+    let pix: [*const f32; NW] =
+        std::array::from_fn(|j| src.base.add(pos.y[j] * ST * src.row_stride + pos.x[j] * ST * 16));
+    let p0 = pix[0];
     // Packed per block: [tap][ic 16][NB * 16].
     let mut wp = wsrc.add(cbs.start * src.n_taps * 16 * NB * 16);
     for cb in cbs {
         let icn = if cb + 1 == src.cblocks { src.last_ic } else { 16 };
-        let pb = pix.add(cb * src.block_stride);
         for t in 0..src.n_taps {
-            let p = pb.offset(src.taps[t]);
+            let off = (cb * src.block_stride) as isize + src.taps[t];
+            let p = p0.offset(off);
             for ic in 0..icn {
                 let mut w = [S::zero(); NB];
                 for nb in 0..NB {
                     w[nb] = S::load(wp.add(nb * 16));
                 }
                 for j in 0..NW {
-                    let x = S::bcast(p.add(j * ST * 16 + ic));
+                    let x = S::bcast(if FLAT { pix[j].offset(off).add(ic) } else { p.add(j * ST * 16 + ic) });
                     for nb in 0..NB {
                         acc[j][nb] = S::fma(x, w[nb], acc[j][nb]);
                     }
@@ -368,8 +420,7 @@ unsafe fn epilogue<S: Simd16, const NW: usize, const NB: usize>(
     a: &ConvRowArgs,
     acc: &[[S::V; NB]; NW],
     g: usize,
-    oh: usize,
-    ow0: usize,
+    pos: &TilePos<NW>,
     skip: usize,
 ) {
     let o = &a.o;
@@ -379,7 +430,7 @@ unsafe fn epilogue<S: Simd16, const NW: usize, const NB: usize>(
         let bias = S::load(o.bias.add(ob * 16));
         for (j, accj) in acc.iter().enumerate() {
             if j >= skip {
-                o.finish::<S>(accj[nb], bias, slope, ob, oh, ow0 + j);
+                o.finish::<S>(accj[nb], bias, slope, ob, pos.y[j], pos.x[j]);
             }
         }
     }

@@ -237,6 +237,8 @@ pub struct PackedConv {
     src_w: Vec<(usize, usize)>,
     /// A tile width fixed by [`with_tile_width`](Self::with_tile_width) (tests, benchmarks).
     forced_nw: Option<usize>,
+    /// Flat or row tiles fixed by [`with_flat_tiles`](Self::with_flat_tiles).
+    forced_flat: Option<bool>,
     /// Bytes of weights a pass keeps resident in L1 (from this CPU's L1d, read at pack).
     l1_weights: usize,
     /// The cost model's fixed cost per step, fitted to this CPU at the first pack
@@ -389,6 +391,7 @@ impl PackedConv {
             bias: b,
             src_w,
             forced_nw: None,
+            forced_flat: None,
             l1_weights: l1_weight_budget(crate::CpuInfo::get().l1d_or_fallback()),
             step_overhead,
             up_part,
@@ -438,6 +441,11 @@ impl PackedConv {
         }
     }
 
+    /// The (channel blocks, pixels) tiles `isa` also runs flat (none for upsampled sources).
+    pub fn flat_menu(isa: Isa) -> &'static [(usize, usize)] {
+        isa.table().conv_flat_menu
+    }
+
     /// Always use `nw`-pixel tiles (it must be on the menu for this conv's blocks per tile).
     pub fn with_tile_width(mut self, nw: usize) -> Result<Self, KernelError> {
         if !self.menu().contains(&(self.nb, nw)) {
@@ -448,6 +456,23 @@ impl PackedConv {
             return Err(KernelError::Spec(format!("{nw} Winograd tiles of {cb} channel blocks exceed the buffers")));
         }
         self.forced_nw = Some(nw);
+        Ok(self)
+    }
+
+    /// Always (or never) run flat tiles: a task's rows as one run of pixels. Flat needs
+    /// a flat tile on the ISA's menu for this conv (none with an upsampled source) and,
+    /// when called, an output of at least a tile's pixels.
+    pub fn with_flat_tiles(mut self, flat: bool) -> Result<Self, KernelError> {
+        let menu = self.isa.table().conv_flat_menu;
+        let has = menu.iter().any(|&(b, w)| b == self.nb && self.forced_nw.is_none_or(|f| f == w));
+        if flat && (self.algo != ConvAlgo::Direct || self.spec.has_upsample() || !has) {
+            return Err(KernelError::Spec(format!(
+                "{} has no flat {}-block tile for this conv",
+                self.isa.name(),
+                self.nb
+            )));
+        }
+        self.forced_flat = Some(flat);
         Ok(self)
     }
 
@@ -499,15 +524,57 @@ impl PackedConv {
         };
         menu.iter()
             .filter(|&&(b, nw)| b == nb && fits(nw) && self.forced_nw.is_none_or(|f| f == nw))
-            .map(|&(_, nw)| {
-                let tiles = columns.div_ceil(nw);
-                // Per input channel and tap: NW*NB*R FMAs against NB*R + NW loads at
-                // 2 of each per cycle, plus the ISA's fixed cost per step.
-                let cost = tiles * ((nw * nb * r).max(nb * r + nw) + overhead);
-                (cost, std::cmp::Reverse(nw))
-            })
+            .map(|&(_, nw)| (columns.div_ceil(nw) * step_cost(nw, nb, r, overhead), std::cmp::Reverse(nw)))
             .min()
             .map(|(_, std::cmp::Reverse(nw))| nw)
+    }
+
+    /// How the direct kernel runs at output `oh` x `ow` on `threads`: row tiles, or
+    /// flat ones where the cost model counts fewer steps (maps a few tiles wide, whose
+    /// tasks take several rows), and the blocking.
+    fn direct_tiling(&self, oh: usize, ow: usize, threads: usize) -> Option<DirectTiling> {
+        let (nb, r, o) = (self.nb, self.isa.table().regs_per_v, self.step_overhead);
+        let flat_menu = || {
+            let menu = self.isa.table().conv_flat_menu.iter();
+            menu.filter(move |&&(b, w)| b == nb && self.forced_nw.is_none_or(|f| f == w)).map(|m| m.1)
+        };
+        let row_nw = if self.forced_flat == Some(true) { None } else { self.pick_width(ow) };
+        // Blocked as for the row tiles (for forced flat ones, as for their width).
+        let (rows_per_task, chunk_blocks) = blocking(
+            oh,
+            ow.div_ceil(row_nw.or_else(|| flat_menu().max())?),
+            self.groups,
+            threads,
+            self.weight_bytes_per_block(),
+            self.l1_weights,
+        );
+        let row = row_nw.map(|nw| (rows_per_task * ow.div_ceil(nw) * step_cost(nw, nb, r, o), nw));
+        let flat_allowed = match self.forced_flat {
+            Some(forced) => forced,
+            None => rows_per_task > 1 && !self.spec.has_upsample(),
+        };
+        // Every task's run must hold a tile (the first task's is the shortest that ends
+        // its last tile: later ones may reach back into the rows before them).
+        let fits = |w: usize| w <= rows_per_task.min(oh) * ow;
+        let flat = flat_allowed
+            .then(|| {
+                let cost = |w: usize| ((rows_per_task * ow).div_ceil(w) * step_cost(w, nb, r, o), w);
+                flat_menu().filter(|&w| fits(w)).map(cost).min()
+            })
+            .flatten();
+        let (nw, flat) = match (row, flat) {
+            (Some((rc, _)), Some((fc, fw))) if fc < rc => (fw, true),
+            (Some((_, rw)), _) => (rw, false),
+            (None, Some((_, fw))) => (fw, true),
+            (None, None) => return None,
+        };
+        Some(DirectTiling { nw, flat, rows_per_task, chunk_blocks })
+    }
+
+    /// The direct kernel's tiles at output `oh` x `ow` on `threads` (for reports):
+    /// pixels per tile, and whether they run flat.
+    pub fn direct_tiles(&self, oh: usize, ow: usize, threads: usize) -> Option<(usize, bool)> {
+        self.direct_tiling(oh, ow, threads).map(|t| (t.nw, t.flat))
     }
 
     /// The tiles this conv's kernel has: Winograd's products run the plain conv's.
@@ -515,11 +582,10 @@ impl PackedConv {
         Self::tile_menu(self.isa, self.algo == ConvAlgo::Direct && self.spec.has_upsample())
     }
 
-    /// The direct tile width at output width `ow`, and its micro-kernel.
-    fn pick(&self, ow: usize) -> Option<(usize, ConvRowFn)> {
-        let up = self.spec.has_upsample();
-        let nw = self.pick_width(ow)?;
-        (self.isa.table().conv_fn)(self.nb, nw, self.spec.stride, up).map(|f| (nw, f))
+    /// The direct tiling at output `oh` x `ow` on `threads`, and its micro-kernel.
+    fn pick(&self, oh: usize, ow: usize, threads: usize) -> Option<(DirectTiling, ConvRowFn)> {
+        let t = self.direct_tiling(oh, ow, threads)?;
+        (self.isa.table().conv_fn)(self.nb, t.nw, self.spec.stride, self.spec.has_upsample(), t.flat).map(|f| (t, f))
     }
 
     /// Bytes of one group's weights for one input channel block (the largest over the
@@ -599,20 +665,12 @@ impl crate::Kernels {
             };
             return self.conv2d_winograd(pool, conv, &srcs[inputs.len() - 1], out_args(conv, &out, added));
         }
-        let (nw, f) = conv.pick(os.w).ok_or_else(|| {
-            KernelError::Shape(format!("no {} tile fits an output {} pixels wide", self.isa().name(), os.w))
+        let (tiling, f) = conv.pick(os.h, os.w, pool.threads()).ok_or_else(|| {
+            KernelError::Shape(format!("no {} tile fits an output of {}x{} pixels", self.isa().name(), os.h, os.w))
         })?;
-        let (rows_per_task, chunk_blocks) = blocking(
-            os.h,
-            os.w.div_ceil(nw),
-            conv.groups,
-            pool.threads(),
-            conv.weight_bytes_per_block(),
-            conv.l1_weights,
-        );
         let args = ConvRowArgs {
-            rows_per_task,
-            chunk_blocks,
+            rows_per_task: tiling.rows_per_task,
+            chunk_blocks: tiling.chunk_blocks,
             srcs,
             n_src: inputs.len(),
             w: conv.weights.as_slice().as_ptr(),
@@ -621,7 +679,7 @@ impl crate::Kernels {
         };
         // SAFETY: every pointer and extent was checked above against its view; tasks
         // write disjoint (row, group) pieces of `out`.
-        pool.run(conv.groups * os.h.div_ceil(rows_per_task), &|task| unsafe { f(&args, task) });
+        pool.run(conv.groups * os.h.div_ceil(tiling.rows_per_task), &|task| unsafe { f(&args, task) });
         Ok(())
     }
 }
@@ -769,6 +827,23 @@ fn pack_group(spec: &ConvSpec, weights: &[f32], g: usize, lanes: usize, src_w: &
         }
         ic0 += s.channels;
     }
+}
+
+/// The cost model's price of one (input channel, tap) step of an `nw` x `nb` tile: the
+/// FMAs (`r` registers a vector) against the loads, at 2 of each per cycle, plus the
+/// fixed cost `overhead` per step.
+fn step_cost(nw: usize, nb: usize, r: usize, overhead: usize) -> usize {
+    (nw * nb * r).max(nb * r + nw) + overhead
+}
+
+/// How the direct kernel walks one conv call's output.
+#[derive(Clone, Copy, Debug)]
+struct DirectTiling {
+    nw: usize,
+    /// A task's rows as one run of pixels.
+    flat: bool,
+    rows_per_task: usize,
+    chunk_blocks: usize,
 }
 
 /// The weights a pass may keep in L1: half of it, the rest for the input rows the

@@ -127,6 +127,8 @@ crate::isa::entry_points!(
     conv: [(2, 3), (2, 2), (2, 1), (1, 6), (1, 4), (1, 2), (1, 1)],
     // Plus 4*NB weight ymm for the upsampling source.
     conv_up: [(1, 4), (1, 2)],
+    // Flat tiles for maps a few tiles wide (the 8x8 and 4x4 levels).
+    flat: [(1, 6)],
     // 2x3 tiles need 17 ymm registers and spill; 1x6 measured best.
     prefer: [1, 2],
     // Fitted on a Zen 3 core (kernel-bench --nw 4 against --nw 6): 1x4 tiles win on

@@ -98,6 +98,8 @@ crate::isa::entry_points!(
            (1, 28), (1, 24), (1, 16), (1, 8), (1, 4), (1, 2), (1, 1)],
     // The upsampling source keeps 4 * NB weight vectors live: NB*NW + 4*NB <= 30.
     conv_up: [(4, 2), (2, 10), (2, 8), (2, 4), (2, 2), (1, 24), (1, 16), (1, 8), (1, 4), (1, 2)],
+    // Not measured on an AVX-512 CPU yet: row tiles only.
+    flat: [],
     prefer: [2, 4, 1],
     overhead: 3
 );

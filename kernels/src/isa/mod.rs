@@ -20,13 +20,16 @@ pub(crate) struct Table {
     pub regs_per_v: usize,
     pub conv_menu: &'static [(usize, usize)],
     pub conv_up_menu: &'static [(usize, usize)],
+    /// Tiles that also run flat (a task's rows as one run of pixels; not for up sources).
+    pub conv_flat_menu: &'static [(usize, usize)],
     /// Channel blocks per tile, in order of preference (measured per ISA).
     pub prefer_blocks: &'static [usize],
     /// Fixed cost of one (input channel, tap) step of a tile, in FMA instructions:
     /// loads and loop overhead, fitted to kernel-bench runs; what the start-up probe
     /// starts from (`Isa::step_overhead`).
     pub step_overhead: usize,
-    pub conv_fn: fn(usize, usize, usize, bool) -> Option<ConvRowFn>,
+    /// (channel blocks, pixels, stride, upsampled source, flat) -> micro-kernel.
+    pub conv_fn: fn(usize, usize, usize, bool, bool) -> Option<ConvRowFn>,
     /// Winograd's micro-kernels, on the (non-upsampling) conv menu.
     pub wino_fn: fn(usize, usize) -> Option<WinoFn>,
     pub maxpool: TaskFn<crate::pool2d::PoolArgs>,
@@ -141,6 +144,7 @@ macro_rules! entry_points {
     ($S:ty, $(#[$attr:meta])?,
      conv: [$(($nb:literal, $nw:literal)),* $(,)?],
      conv_up: [$(($unb:literal, $unw:literal)),* $(,)?],
+     flat: [$(($fnb:literal, $fnw:literal)),* $(,)?],
      prefer: [$($pb:literal),*],
      overhead: $ov:literal) => {
         pub(crate) mod entry {
@@ -150,17 +154,24 @@ macro_rules! entry_points {
             use crate::isa::{ConvRowFn, Table, WinoFn};
 
             $(#[$attr])?
-            unsafe fn conv_row<const NW: usize, const NB: usize, const ST: usize, const UP: bool>(a: &ConvRowArgs, t: usize) {
-                ck::conv_row::<$S, NW, NB, ST, UP>(a, t)
+            unsafe fn conv_row<const NW: usize, const NB: usize, const ST: usize, const UP: bool, const FLAT: bool>(
+                a: &ConvRowArgs,
+                t: usize,
+            ) {
+                ck::conv_row::<$S, NW, NB, ST, UP, FLAT>(a, t)
             }
 
-            fn conv_fn(nb: usize, nw: usize, st: usize, up: bool) -> Option<ConvRowFn> {
-                match (nb, nw, st, up) {
+            fn conv_fn(nb: usize, nw: usize, st: usize, up: bool, flat: bool) -> Option<ConvRowFn> {
+                match (nb, nw, st, up, flat) {
                     $(
-                        ($nb, $nw, 1, false) => Some(conv_row::<$nw, $nb, 1, false> as ConvRowFn),
-                        ($nb, $nw, 2, false) => Some(conv_row::<$nw, $nb, 2, false> as ConvRowFn),
+                        ($nb, $nw, 1, false, false) => Some(conv_row::<$nw, $nb, 1, false, false> as ConvRowFn),
+                        ($nb, $nw, 2, false, false) => Some(conv_row::<$nw, $nb, 2, false, false> as ConvRowFn),
                     )*
-                    $( ($unb, $unw, 1, true) => Some(conv_row::<$unw, $unb, 1, true> as ConvRowFn), )*
+                    $(
+                        ($fnb, $fnw, 1, false, true) => Some(conv_row::<$fnw, $fnb, 1, false, true> as ConvRowFn),
+                        ($fnb, $fnw, 2, false, true) => Some(conv_row::<$fnw, $fnb, 2, false, true> as ConvRowFn),
+                    )*
+                    $( ($unb, $unw, 1, true, false) => Some(conv_row::<$unw, $unb, 1, true, false> as ConvRowFn), )*
                     _ => None,
                 }
             }
@@ -196,6 +207,7 @@ macro_rules! entry_points {
                 regs_per_v: <$S as crate::simd::Simd16>::REGS_PER_V,
                 conv_menu: &[$(($nb, $nw)),*],
                 conv_up_menu: &[$(($unb, $unw)),*],
+                conv_flat_menu: &[$(($fnb, $fnw)),*],
                 prefer_blocks: &[$($pb),*],
                 step_overhead: $ov,
                 conv_fn,

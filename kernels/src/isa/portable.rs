@@ -130,6 +130,7 @@ crate::isa::entry_points!(
     ,
     conv: [(1, 6), (1, 4), (1, 2), (1, 1), (2, 3), (2, 2), (2, 1)],
     conv_up: [(1, 4), (1, 2)],
+    flat: [],
     prefer: [1, 2],
     overhead: 4
 );
@@ -141,6 +142,7 @@ crate::isa::entry_points!(
     ,
     conv: [(2, 1), (1, 2), (1, 1)],
     conv_up: [(1, 2)],
+    flat: [],
     prefer: [2, 1],
     overhead: 4
 );
