@@ -20,8 +20,9 @@ pub trait Simd16: Copy + Send + Sync + 'static {
     /// enough to stay in registers).
     const PROBE_CHAINS: usize;
     /// Whether the upsampling conv path may keep four weight sets live and share each
-    /// broadcast between both output parities (needs about 2 * NB * NW + 4 * NB + 1
-    /// registers: only AVX-512's 32 zmm afford it).
+    /// broadcast between both output column parities (needs about 2 * NB * NW + 4 * NB + 1
+    /// registers: only AVX-512's 32 zmm afford it). Otherwise each tile holds pixels of
+    /// one column parity, and its menu's widths count pixels of that parity.
     const UP_SHARED_BROADCAST: bool;
     /// Hidden units the pixel heads accumulate per step (`REGS_PER_V` registers each),
     /// enough independent FMA chains to cover the FMA latency beside the input vector.

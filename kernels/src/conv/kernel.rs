@@ -167,6 +167,11 @@ impl<const NW: usize> TilePos<NW> {
     fn row(oh: usize, ow0: usize) -> Self {
         Self { y: [oh; NW], x: std::array::from_fn(|j| ow0 + j) }
     }
+    /// `NW` pixels of row `oh` of one column parity: columns `2 (m0 + j) + par`.
+    #[inline(always)]
+    fn parity(oh: usize, m0: usize, par: usize) -> Self {
+        Self { y: [oh; NW], x: std::array::from_fn(|j| 2 * (m0 + j) + par) }
+    }
     /// Pixels `q0..q0 + NW` of the map read row after row, `ow` to a row.
     #[inline(always)]
     fn flat(q0: usize, ow: usize) -> Self {
@@ -194,6 +199,13 @@ unsafe fn task_tiles<S: Simd16, const NW: usize, const NB: usize, const ST: usiz
     let ow = a.o.ow;
     if FLAT {
         run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, rows.start * ow..rows.end * ow, |q| TilePos::flat(q, ow));
+    } else if UP && !S::UP_SHARED_BROADCAST {
+        // One column parity per tile (`up_source`); an upsampled output is even wide.
+        for oh in rows {
+            for par in 0..2 {
+                run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, 0..ow / 2, |m| TilePos::parity(oh, m, par));
+            }
+        }
     } else {
         for oh in rows {
             run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, 0..ow, |x| TilePos::row(oh, x));
@@ -264,7 +276,9 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
             // Up sources run row tiles only (`PackedConv::direct_plan`).
             up_source::<S, NW, NB>(&mut acc, src, wg.add(src.w_off), pos.y[0], pos.x[0], cb);
         } else {
-            normal_source::<S, NW, NB, ST, FLAT>(&mut acc, src, wg.add(src.w_off), pos, cb);
+            // Parity tiles step two pixels.
+            let dx = if UP && !S::UP_SHARED_BROADCAST { 2 } else { 1 };
+            normal_source::<S, NW, NB, ST, FLAT>(&mut acc, src, wg.add(src.w_off), pos, dx, cb);
         }
     }
     if pass.last {
@@ -286,6 +300,7 @@ unsafe fn normal_source<S: Simd16, const NW: usize, const NB: usize, const ST: u
     src: &SrcArgs,
     wsrc: *const f32,
     pos: &TilePos<NW>,
+    dx: usize,
     cbs: std::ops::Range<usize>,
 ) {
     // The input pixel under each output pixel: for row tiles one pointer and constant
@@ -307,7 +322,7 @@ unsafe fn normal_source<S: Simd16, const NW: usize, const NB: usize, const ST: u
                     w[nb] = S::load(wp.add(nb * 16));
                 }
                 for j in 0..NW {
-                    let x = S::bcast(if FLAT { pix[j].offset(off).add(ic) } else { p.add(j * ST * 16 + ic) });
+                    let x = S::bcast(if FLAT { pix[j].offset(off).add(ic) } else { p.add(j * dx * ST * 16 + ic) });
                     for nb in 0..NB {
                         acc[j][nb] = S::fma(x, w[nb], acc[j][nb]);
                     }
@@ -330,9 +345,12 @@ unsafe fn up_source<S: Simd16, const NW: usize, const NB: usize>(
 ) {
     let dy = oh & 1;
     let i = (oh >> 1) as isize;
+    // Both-parity tiles start at an even column; a parity tile's first pixel is odd
+    // for the odd parity.
+    let par = ow0 & 1;
     // Packed per parity, per block: [a 2][ic 16][par 2][b 2][NB * 16].
     let mut wp = wsrc.add(dy * src.dy_stride + cbs.start * 2 * 16 * 4 * NB * 16);
-    // Small-image column k0 - 1, where k0 = ow0 / 2 (ow0 is even).
+    // Small-image column k0 - 1, where k0 = ow0 / 2 (rounded down).
     let col = (ow0 / 2) as isize - 1;
     for cb in cbs {
         let icn = if cb + 1 == src.cblocks { src.last_ic } else { 16 };
@@ -341,13 +359,10 @@ unsafe fn up_source<S: Simd16, const NW: usize, const NB: usize>(
             let row = src.base.add(cb * src.block_stride).offset(r * src.row_stride as isize + col * 16);
             if S::UP_SHARED_BROADCAST {
                 up_both::<S, NW, NB>(acc, row, wp, icn);
+            } else if par == 0 {
+                up_one_parity::<S, NW, NB, 0>(acc, row, wp, icn);
             } else {
-                // Both parities per input channel: one loop step of 2 * NW * NB FMAs
-                // (a step per parity left the AVX2 path bound by loop overhead).
-                for ic in 0..icn {
-                    up_parity::<S, NW, NB, 0>(acc, row, wp, ic);
-                    up_parity::<S, NW, NB, 1>(acc, row, wp, ic);
-                }
+                up_one_parity::<S, NW, NB, 1>(acc, row, wp, icn);
             }
             wp = wp.add(16 * 4 * NB * 16);
         }
@@ -389,28 +404,33 @@ unsafe fn up_both<S: Simd16, const NW: usize, const NB: usize>(
     }
 }
 
-/// One parity, one input channel: output pixels 2k + PAR read small columns k + PAR
-/// and k + PAR + 1 (relative to `row`, which points at column k0 - 1).
+/// A parity tile: output pixel j is column 2 (k0 + j) + PAR, which reads small
+/// columns j + PAR and j + PAR + 1 (relative to `row`, at k0 - 1): `NW + 1` broadcasts
+/// and 2 weight sets feed `2 NW NB` FMAs per input channel (both parities in one tile
+/// took 2 broadcasts per 2 NB FMAs, and left the AVX2 path load-bound at 66-76%).
 #[inline(always)]
-unsafe fn up_parity<S: Simd16, const NW: usize, const NB: usize, const PAR: usize>(
+unsafe fn up_one_parity<S: Simd16, const NW: usize, const NB: usize, const PAR: usize>(
     acc: &mut [[S::V; NB]; NW],
     row: *const f32,
     wp: *const f32,
-    ic: usize,
+    icn: usize,
 ) {
-    let mut w0 = [S::zero(); NB];
-    let mut w1 = [S::zero(); NB];
-    let wq = wp.add((ic * 4 + PAR * 2) * NB * 16);
-    for nb in 0..NB {
-        w0[nb] = S::load(wq.add(nb * 16));
-        w1[nb] = S::load(wq.add((NB + nb) * 16));
-    }
-    for k in 0..NW / 2 {
-        let x0 = S::bcast(row.add((k + PAR) * 16 + ic));
-        let x1 = S::bcast(row.add((k + PAR + 1) * 16 + ic));
+    for ic in 0..icn {
+        let mut w0 = [S::zero(); NB];
+        let mut w1 = [S::zero(); NB];
+        let wq = wp.add((ic * 4 + PAR * 2) * NB * 16);
         for nb in 0..NB {
-            acc[2 * k + PAR][nb] = S::fma(x0, w0[nb], acc[2 * k + PAR][nb]);
-            acc[2 * k + PAR][nb] = S::fma(x1, w1[nb], acc[2 * k + PAR][nb]);
+            w0[nb] = S::load(wq.add(nb * 16));
+            w1[nb] = S::load(wq.add((NB + nb) * 16));
+        }
+        let mut x0 = S::bcast(row.add(PAR * 16 + ic));
+        for j in 0..NW {
+            let x1 = S::bcast(row.add((j + PAR + 1) * 16 + ic));
+            for nb in 0..NB {
+                acc[j][nb] = S::fma(x0, w0[nb], acc[j][nb]);
+                acc[j][nb] = S::fma(x1, w1[nb], acc[j][nb]);
+            }
+            x0 = x1;
         }
     }
 }

@@ -511,7 +511,9 @@ impl PackedConv {
         let menu = self.menu();
         let (r, nb) = (t.regs_per_v, self.nb);
         let cb = winograd_source(&self.spec).channels.div_ceil(BLOCK);
+        let parity = self.parity_tiles();
         let fits = |nw: usize| match self.algo {
+            ConvAlgo::Direct if parity => nw <= ow / 2,
             ConvAlgo::Direct => nw <= ow,
             ConvAlgo::Winograd => winograd::chunk_tiles(cb, nb, nw).is_some(),
         };
@@ -524,9 +526,24 @@ impl PackedConv {
         };
         menu.iter()
             .filter(|&&(b, nw)| b == nb && fits(nw) && self.forced_nw.is_none_or(|f| f == nw))
-            .map(|&(_, nw)| (columns.div_ceil(nw) * step_cost(nw, nb, r, overhead), std::cmp::Reverse(nw)))
+            .map(|&(_, nw)| (self.row_tiles(columns, nw) * step_cost(nw, nb, r, overhead), std::cmp::Reverse(nw)))
             .min()
             .map(|(_, std::cmp::Reverse(nw))| nw)
+    }
+
+    /// Whether the direct kernel's tiles hold one column parity (upsampling convs on
+    /// paths without `Simd16::UP_SHARED_BROADCAST`).
+    fn parity_tiles(&self) -> bool {
+        self.algo == ConvAlgo::Direct && self.spec.has_upsample() && self.isa.table().up_parity_tiles
+    }
+
+    /// Tiles of `nw` in a row of `columns` (pixels, or Winograd's tile columns).
+    fn row_tiles(&self, columns: usize, nw: usize) -> usize {
+        if self.parity_tiles() {
+            2 * (columns / 2).div_ceil(nw)
+        } else {
+            columns.div_ceil(nw)
+        }
     }
 
     /// How the direct kernel runs at output `oh` x `ow` on `threads`: row tiles, or
@@ -542,13 +559,13 @@ impl PackedConv {
         // Blocked as for the row tiles (for forced flat ones, as for their width).
         let (rows_per_task, chunk_blocks) = blocking(
             oh,
-            ow.div_ceil(row_nw.or_else(|| flat_menu().max())?),
+            self.row_tiles(ow, row_nw.or_else(|| flat_menu().max())?),
             self.groups,
             threads,
             self.weight_bytes_per_block(),
             self.l1_weights,
         );
-        let row = row_nw.map(|nw| (rows_per_task * ow.div_ceil(nw) * step_cost(nw, nb, r, o), nw));
+        let row = row_nw.map(|nw| (rows_per_task * self.row_tiles(ow, nw) * step_cost(nw, nb, r, o), nw));
         let flat_allowed = match self.forced_flat {
             Some(forced) => forced,
             None => rows_per_task > 1 && !self.spec.has_upsample(),

@@ -125,8 +125,8 @@ crate::isa::entry_points!(
     #[target_feature(enable = "avx2,fma")],
     // Accumulators 2*NB*NW <= 12 of 16 ymm.
     conv: [(2, 3), (2, 2), (2, 1), (1, 6), (1, 4), (1, 2), (1, 1)],
-    // Plus 4*NB weight ymm for the upsampling source.
-    conv_up: [(1, 4), (1, 2)],
+    // Pixels of one column parity: 2*NB*NW accumulators, 4*NB weight ymm and 2 broadcasts.
+    conv_up: [(1, 5), (1, 4), (1, 2), (1, 1)],
     // Flat tiles for maps a few tiles wide (the 8x8 and 4x4 levels).
     flat: [(1, 6)],
     // 2x3 tiles need 17 ymm registers and spill; 1x6 measured best.

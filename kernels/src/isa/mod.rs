@@ -18,6 +18,8 @@ pub(crate) type TaskFn<A> = unsafe fn(&A, usize);
 /// Every kernel family of one ISA path.
 pub(crate) struct Table {
     pub regs_per_v: usize,
+    /// Upsampling convs run tiles of one column parity (`Simd16::UP_SHARED_BROADCAST` off).
+    pub up_parity_tiles: bool,
     pub conv_menu: &'static [(usize, usize)],
     pub conv_up_menu: &'static [(usize, usize)],
     /// Tiles that also run flat (a task's rows as one run of pixels; not for up sources).
@@ -205,6 +207,7 @@ macro_rules! entry_points {
 
             pub(crate) static TABLE: Table = Table {
                 regs_per_v: <$S as crate::simd::Simd16>::REGS_PER_V,
+                up_parity_tiles: !<$S as crate::simd::Simd16>::UP_SHARED_BROADCAST,
                 conv_menu: &[$(($nb, $nw)),*],
                 conv_up_menu: &[$(($unb, $unw)),*],
                 conv_flat_menu: &[$(($fnb, $fnw)),*],

@@ -129,7 +129,7 @@ crate::isa::entry_points!(
     Portable,
     ,
     conv: [(1, 6), (1, 4), (1, 2), (1, 1), (2, 3), (2, 2), (2, 1)],
-    conv_up: [(1, 4), (1, 2)],
+    conv_up: [(1, 4), (1, 2), (1, 1)],
     flat: [],
     prefer: [1, 2],
     overhead: 4
@@ -141,7 +141,7 @@ crate::isa::entry_points!(
     Portable,
     ,
     conv: [(2, 1), (1, 2), (1, 1)],
-    conv_up: [(1, 2)],
+    conv_up: [(1, 2), (1, 1)],
     flat: [],
     prefer: [2, 1],
     overhead: 4
