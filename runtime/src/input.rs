@@ -5,7 +5,7 @@
 //! with the resize. Allocation-free: the sample tables are built once per frame size.
 
 use crate::geometry::Intrinsics;
-use imagemanip_kernels::Tensor;
+use imagemanip_kernels::{Tensor, BLOCK};
 
 /// Pixels that cannot be the frame they are said to be.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -108,16 +108,18 @@ impl Preprocess {
         unsafe impl Sync for Out {}
         let out = Out(out.data_mut().as_mut_ptr());
         let (xs, ys, mean, inv_std) = (&self.xs, &self.ys, self.mean, self.inv_std);
-        let px = |y: usize, x: usize, c: usize| f.rgb[y * f.stride + 3 * x + c] as f32;
+        let row = |y: usize| &f.rgb[y * f.stride..][..3 * f.width];
         pool.run(h, &|oy| {
-            let ty = ys[oy];
-            let out = &out;
+            let (ty, out) = (ys[oy], &out);
+            let (r0, r1) = (row(ty.i0), row(ty.i1));
+            // The 3 channels share one channel block: pixel x's are at x * BLOCK + c.
+            let dst = unsafe { out.0.add(shape.index(0, oy, 0)) };
             for (ox, tx) in xs.iter().enumerate() {
+                let (a, b) = (3 * tx.i0, 3 * tx.i1);
                 for c in 0..3 {
-                    let top = px(ty.i0, tx.i0, c) * (1.0 - tx.f) + px(ty.i0, tx.i1, c) * tx.f;
-                    let bot = px(ty.i1, tx.i0, c) * (1.0 - tx.f) + px(ty.i1, tx.i1, c) * tx.f;
-                    let v = (top * (1.0 - ty.f) + bot * ty.f) / 255.0;
-                    unsafe { *out.0.add(shape.index(c, oy, ox)) = (v - mean[c]) * inv_std[c] };
+                    let lerp = |r: &[u8]| r[a + c] as f32 * (1.0 - tx.f) + r[b + c] as f32 * tx.f;
+                    let v = (lerp(r0) * (1.0 - ty.f) + lerp(r1) * ty.f) / 255.0;
+                    unsafe { *dst.add(ox * BLOCK + c) = (v - mean[c]) * inv_std[c] };
                 }
             }
         });
