@@ -12,8 +12,12 @@ pub struct Fusion {
     w: usize,
     /// Per view-1 pixel: its landing pixel in view 2 (continuous u2, v2), or NaN.
     landing: Vec<(f64, f64)>,
-    /// One vote buffer per pool thread (tasks take bands of token rows).
-    scratch: Vec<std::sync::Mutex<Vec<u32>>>,
+    /// One vote counter per pool thread (tasks take bands of token rows).
+    scratch: Vec<std::sync::Mutex<Votes>>,
+    /// Per column and per row: (u + 0.5 - cx) / fx and (v + 0.5 - cy) / fy, as
+    /// `Intrinsics::unproject` computes them, once per call instead of per pixel.
+    ray_u: Vec<f64>,
+    ray_v: Vec<f64>,
     /// Per fused level: the match of each view-1 token (-1: none) and its votes.
     pub matches: Vec<Vec<i32>>,
     pub votes: Vec<Vec<u32>>,
@@ -30,8 +34,16 @@ impl Fusion {
             w,
             landing: vec![(f64::NAN, f64::NAN); h * w],
             scratch: (0..threads.max(1))
-                .map(|_| std::sync::Mutex::new(Vec::with_capacity(strides.iter().map(|s| s * s).max().unwrap_or(0))))
+                .map(|_| {
+                    // The finest level has the most tokens; a token has at most s * s targets.
+                    std::sync::Mutex::new(Votes::new(
+                        strides.iter().map(|&s| tokens(s)).max().unwrap_or(0),
+                        strides.iter().map(|s| s * s).max().unwrap_or(0),
+                    ))
+                })
                 .collect(),
+            ray_u: vec![0.0; w],
+            ray_v: vec![0.0; h],
             matches: strides.iter().map(|&s| vec![-1; tokens(s)]).collect(),
             votes: strides.iter().map(|&s| vec![0; tokens(s)]).collect(),
             gathered: strides.iter().zip(channels).map(|(&s, &c)| Tensor::zeros(shape(s, c))).collect(),
@@ -55,13 +67,21 @@ impl Fusion {
         unsafe impl Sync for Out {}
         let out = Out(self.landing.as_mut_ptr());
         let (r, t) = (*t21.rotation.matrix(), t21.translation.vector);
+        for (u, a) in self.ray_u.iter_mut().enumerate() {
+            *a = (u as f64 + 0.5 - k.cx) / k.fx;
+        }
+        for (v, b) in self.ray_v.iter_mut().enumerate() {
+            *b = (v as f64 + 0.5 - k.cy) / k.fy;
+        }
+        let (ray_u, ray_v) = (&self.ray_u, &self.ray_v);
         pool.run(h, &|v| {
             let out = &out;
             for u in 0..w {
                 let d = d1[v * w + u];
                 let mut o = (f64::NAN, f64::NAN);
                 if d.is_finite() && d < max_depth {
-                    let x2 = r * k.unproject(v, u, d as f64) + t;
+                    let d = d as f64;
+                    let x2 = r * nalgebra::Vector3::new(ray_u[u] * d, ray_v[v] * d, d) + t;
                     if x2.z > 0.0 {
                         let (u2, v2) = k.project(&x2);
                         if u2 >= 0.0 && u2 < w as f64 && v2 >= 0.0 && v2 < h as f64 {
@@ -83,36 +103,24 @@ impl Fusion {
         let out = Out(self.matches[li].as_mut_ptr(), self.votes[li].as_mut_ptr());
         let (landing, scratch) = (&self.landing, &self.scratch);
         let bands = scratch.len().min(th).max(1);
+        // floor(x / s) for x >= 0 (`project` keeps only landings inside the image) is the
+        // truncating cast: f64::floor is a libm call on baseline x86-64.
+        let cell = |x: f64| (x / s as f64) as usize;
         pool.run(bands, &|b| {
             let out = &out;
             let mut votes = scratch[b].lock().unwrap_or_else(|e| e.into_inner());
             for ty in (b * th / bands)..((b + 1) * th / bands) {
                 for tx in 0..tw {
-                    votes.clear();
                     for v in ty * s..(ty + 1) * s {
                         for u in tx * s..(tx + 1) * s {
                             let (u2, v2) = landing[v * w + u];
                             if !u2.is_nan() {
                                 // floor(v2 / s), floor(u2 / s), in f64 as the oracle does.
-                                votes.push(
-                                    ((v2 / s as f64).floor() as usize * tw + (u2 / s as f64).floor() as usize) as u32,
-                                );
+                                votes.add(cell(v2) * tw + cell(u2));
                             }
                         }
                     }
-                    votes.sort_unstable();
-                    // The longest run of one target wins; the first (lowest) on ties.
-                    let (mut best, mut best_n, mut i) = (0u32, 0usize, 0);
-                    while i < votes.len() {
-                        let mut j = i;
-                        while j < votes.len() && votes[j] == votes[i] {
-                            j += 1;
-                        }
-                        if j - i > best_n {
-                            (best, best_n) = (votes[i], j - i);
-                        }
-                        i = j;
-                    }
+                    let (best, best_n) = votes.take_most();
                     let t1 = ty * tw + tx;
                     let m = if best_n > 0 && best_n as f64 >= min_votes * (s * s) as f64 { best as i32 } else { -1 };
                     unsafe {
@@ -168,5 +176,59 @@ impl Fusion {
             }
         }
         Ok(())
+    }
+}
+
+/// Votes of one view-1 token: a count per view-2 token, and the tokens voted for.
+struct Votes {
+    count: Vec<u32>,
+    targets: Vec<usize>,
+}
+
+impl Votes {
+    fn new(tokens: usize, most_targets: usize) -> Self {
+        Self { count: vec![0; tokens], targets: Vec::with_capacity(most_targets) }
+    }
+
+    fn add(&mut self, t2: usize) {
+        if self.count[t2] == 0 {
+            self.targets.push(t2);
+        }
+        self.count[t2] += 1;
+    }
+
+    /// The target with most votes (the lowest one on ties) and its votes, (0, 0) for
+    /// none; the counter is left empty.
+    fn take_most(&mut self) -> (u32, usize) {
+        let mut best = (0, 0);
+        for &t in &self.targets {
+            let n = self.count[t] as usize;
+            if n > best.1 || (n == best.1 && (t as u32) < best.0) {
+                best = (t as u32, n);
+            }
+            self.count[t] = 0;
+        }
+        self.targets.clear();
+        best
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Votes;
+
+    #[test]
+    fn most_votes_win_and_ties_go_to_the_lowest_token() {
+        let mut v = Votes::new(10, 8);
+        assert_eq!(v.take_most(), (0, 0), "no votes");
+        for t in [7, 3, 7, 3, 9] {
+            v.add(t);
+        }
+        assert_eq!(v.take_most(), (3, 2), "3 and 7 tie at 2: the lower wins");
+        assert!(v.count.iter().all(|&c| c == 0) && v.targets.is_empty(), "the counter is left empty");
+        for t in [5, 1, 5, 5, 1, 0, 0] {
+            v.add(t);
+        }
+        assert_eq!(v.take_most(), (5, 3));
     }
 }
