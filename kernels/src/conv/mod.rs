@@ -557,7 +557,7 @@ impl PackedConv {
         };
         let row_nw = if self.forced_flat == Some(true) { None } else { self.pick_width(ow) };
         // Blocked as for the row tiles (for forced flat ones, as for their width).
-        let (rows_per_task, chunk_blocks) = blocking(
+        let (mut rows_per_task, chunk_blocks) = blocking(
             oh,
             self.row_tiles(ow, row_nw.or_else(|| flat_menu().max())?),
             self.groups,
@@ -565,6 +565,11 @@ impl PackedConv {
             self.weight_bytes_per_block(),
             self.l1_weights,
         );
+        if rows_per_task == 1 && self.spec.has_upsample() && oh % 2 == 0 && oh / 2 >= 4 * threads {
+            // Both output rows of a small-image row in one task: on two threads they were
+            // each read twice, once per core (full-resolution up+cat scaled 1.77x).
+            rows_per_task = 2;
+        }
         let row = row_nw.map(|nw| (rows_per_task * self.row_tiles(ow, nw) * step_cost(nw, nb, r, o), nw));
         let flat_allowed = match self.forced_flat {
             Some(forced) => forced,
