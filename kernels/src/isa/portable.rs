@@ -4,8 +4,12 @@
 
 use crate::simd::Simd16;
 
+/// The portable arithmetic with a choice of kernel shapes: the path itself is
+/// [`Portable`]; the tests also run it with AVX-512's shapes (`avx512_shapes` below).
 #[derive(Clone, Copy)]
-pub struct Portable;
+pub struct PortableWith<const UP_SHARED: bool, const HEAD_STEP: usize>;
+
+pub type Portable = PortableWith<false, 2>;
 
 #[derive(Clone, Copy)]
 #[repr(C, align(64))]
@@ -20,13 +24,13 @@ fn map2(a: Lanes, b: Lanes, f: impl Fn(f32, f32) -> f32) -> Lanes {
     Lanes(o)
 }
 
-impl Simd16 for Portable {
+impl<const UP_SHARED: bool, const HEAD_STEP: usize> Simd16 for PortableWith<UP_SHARED, HEAD_STEP> {
     type V = Lanes;
-    const NAME: &'static str = "portable";
+    const NAME: &'static str = if UP_SHARED { "portable-avx512-shapes" } else { "portable" };
     const REGS_PER_V: usize = 4;
-    const UP_SHARED_BROADCAST: bool = false;
-    // 2 x 4 registers of accumulators beside the input.
-    const HEAD_HIDDEN_STEP: usize = 2;
+    const UP_SHARED_BROADCAST: bool = UP_SHARED;
+    // The path's: 2 x 4 registers of accumulators beside the input.
+    const HEAD_HIDDEN_STEP: usize = HEAD_STEP;
     // On x86 (SSE2, no FMA) LLVM builds these chains with shuffles and spills, so the
     // probe under-reads this path's peak (kernels at 120-200% of it); no bar uses it.
     const PROBE_CHAINS: usize = 4;
@@ -146,3 +150,118 @@ crate::isa::entry_points!(
     prefer: [2, 1],
     overhead: 4
 );
+
+/// The kernels' generic code that only the AVX-512 path instantiates (upsampling tiles
+/// holding both column parities, with shared broadcasts; 8 hidden units per head step),
+/// run on the portable arithmetic so that a CPU without AVX-512 tests it too.
+#[cfg(test)]
+mod avx512_shapes {
+    use super::PortableWith;
+    use crate::isa::{Isa, IsaEntry};
+    use crate::reference as r;
+    use crate::{Act, ConvAlgo, ConvSpec, HeadAct, HeadWeights, Kernels, PackedConv, PackedPixelMlp, SourceSpec};
+    use crate::{Tensor, ThreadPool};
+
+    crate::isa::entry_points!(
+        PortableWith<true, 8>,
+        ,
+        conv: [(2, 2), (1, 4), (1, 2), (1, 1)],
+        conv_up: [(2, 2), (1, 4), (1, 2)],
+        flat: [],
+        prefer: [1, 2],
+        overhead: 4
+    );
+
+    static SHAPES: IsaEntry = IsaEntry { name: "portable-avx512-shapes", available: || true, table: &entry::TABLE };
+
+    /// Deterministic values in [-1, 1).
+    fn data(n: usize, seed: u64) -> Vec<f32> {
+        let mut x = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
+        (0..n)
+            .map(|_| {
+                x ^= x << 13;
+                x ^= x >> 7;
+                x ^= x << 17;
+                (x >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+            })
+            .collect()
+    }
+
+    /// Up+cat convs (the decoder's shape, odd sizes, two tile widths, 1 and 2 threads)
+    /// against the f64 reference, within the direct kernel's rounding bound.
+    #[test]
+    fn upsampling_tiles_of_both_parities_match_the_reference() {
+        let isa = Isa(&SHAPES);
+        let k = Kernels::new(isa);
+        for (c_up, c_skip, oc, h, w, nw) in
+            [(20, 5, 16, 3, 5, None), (7, 0, 32, 2, 3, Some(2)), (33, 16, 32, 4, 4, Some(4))]
+        {
+            let mut sources = vec![SourceSpec { channels: c_up, upsample: true }];
+            let (oh, ow) = (2 * h, 2 * w);
+            let up = r::Chw { c: c_up, h, w, data: data(c_up * h * w, 1) };
+            let mut ins = vec![Tensor::from_chw(&up.data, c_up, h, w, 1).unwrap()];
+            let mut cat = vec![r::upsample2x(&up)];
+            if c_skip > 0 {
+                sources.push(SourceSpec { channels: c_skip, upsample: false });
+                let skip = r::Chw { c: c_skip, h: oh, w: ow, data: data(c_skip * oh * ow, 2) };
+                ins.push(Tensor::from_chw(&skip.data, c_skip, oh, ow, 1).unwrap());
+                cat.push(skip);
+            }
+            let spec = ConvSpec { sources, out_channels: oc, kernel: 3, stride: 1, pad: 1, act: Act::Leaky(0.1) };
+            let ic = c_up + c_skip;
+            let (wts, bias) = (data(oc * ic * 9, 3), data(oc, 4));
+            let (want, mag) = r::conv2d(&r::concat(&cat), &wts, Some(&bias), oc, 3, 1, 1, None, Act::Leaky(0.1));
+            let mut conv = PackedConv::pack_inner(isa, &spec, &wts, Some(&bias), None, ConvAlgo::Direct, 4).unwrap();
+            if let Some(nw) = nw {
+                conv = conv.with_tile_width(nw).unwrap();
+            }
+            let views: Vec<_> = ins.iter().map(|t| t.view()).collect();
+            for threads in [1, 2] {
+                let mut out = Tensor::zeros(crate::Shape::new(oc, oh, ow, 1));
+                k.conv2d(&ThreadPool::new(threads), &conv, &views, None, out.view_mut()).unwrap();
+                let got = out.to_chw();
+                let u = 1.0 / (1u64 << 24) as f64;
+                for (i, (&g, &w)) in got.iter().zip(&want.data).enumerate() {
+                    let tol = (2.0 * (ic * 9 + 2) as f64 + 8.0) * u * mag[i] + 1e-30;
+                    assert!(
+                        (g as f64 - w as f64).abs() <= tol,
+                        "{c_up}+{c_skip}->{oc} {oh}x{ow} t{threads}: [{i}] {g} vs {w}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// Two heads with 8 hidden units a step (and a remainder) against the reference.
+    #[test]
+    fn heads_of_eight_hidden_units_a_step_match_the_reference() {
+        let isa = Isa(&SHAPES);
+        let (f, hidden, h, w, slope) = (19, 22, 3, 21, 0.01);
+        let ws: Vec<_> =
+            (0..2).map(|i| (data(hidden * f, 10 + i), data(hidden, 20 + i), data(hidden, 30 + i))).collect();
+        let heads: Vec<_> = ws
+            .iter()
+            .zip([HeadAct::Softplus, HeadAct::Sigmoid])
+            .map(|((w1, b1, w2), act)| HeadWeights { w1, b1, w2, b2: 0.3, act })
+            .collect();
+        let mlp = PackedPixelMlp::pack(f, hidden, slope, &heads).unwrap();
+        let x = data(f * h * w, 5);
+        let t = Tensor::from_chw(&x, f, h, w, 1).unwrap();
+        let mut maps = vec![vec![f32::NAN; h * w]; 2];
+        let mut refs: Vec<&mut [f32]> = maps.iter_mut().map(|m| m.as_mut_slice()).collect();
+        Kernels::new(isa).pixel_mlp(&ThreadPool::new(2), &mlp, t.view(), &mut refs).unwrap();
+        for (hw, map) in heads.iter().zip(&maps) {
+            for p in 0..h * w {
+                let px: Vec<f32> = (0..f).map(|c| x[c * h * w + p]).collect();
+                let (z, m) = r::pixel_head(&px, hw.w1, hw.b1, hw.w2, hw.b2, slope);
+                let want = match hw.act {
+                    HeadAct::Softplus => r::softplus(z),
+                    HeadAct::Sigmoid => r::sigmoid(z),
+                    HeadAct::Identity => z,
+                };
+                let tol = 1e-5 * (m + 1.0);
+                assert!((map[p] as f64 - want).abs() <= tol, "{:?} pixel {p}: {} vs {want}", hw.act, map[p]);
+            }
+        }
+    }
+}
