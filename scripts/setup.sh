@@ -6,7 +6,7 @@
 #    PyTorch model's own test runs where torch is installed.
 set -euo pipefail
 
-need_rust="1.85.0"
+need_rust="1.89.0"  # Cargo.toml's rust-version
 if ! command -v cargo >/dev/null 2>&1; then
     echo "error: cargo not found; install a Rust toolchain >= $need_rust (rustup)" >&2
     exit 2

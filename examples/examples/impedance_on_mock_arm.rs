@@ -24,7 +24,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         t += period;
         let (q, dq) = q_dq(state);
         let tau_d: [f64; 7] = impedance.torque(&model, &q, &dq, &target).into();
-        if t.as_millis() % 500 == 0 {
+        if t.as_millis().is_multiple_of(500) {
             let e = CartesianImpedance::error(&pose_of(state), &target);
             println!("t = {:.1} s: position error {:5.1} mm", t.as_secs_f64(), e.fixed_rows::<3>(0).norm() * 1e3);
         }

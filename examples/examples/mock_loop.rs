@@ -168,7 +168,7 @@ fn refs(v: &[String]) -> Vec<&str> {
 fn episode(a: &Args, d: &mut Deployment, ep: u64) -> Result<EpisodeLine, BoxError> {
     let seen: Vec<Category> = Category::ALL.into_iter().filter(|c| c.split() == Split::Seen).collect();
     let category = seen[(ep as usize / 2) % seen.len()];
-    let task = if ep % 2 == 0 { Primitive::Pull } else { Primitive::Push };
+    let task = if ep.is_multiple_of(2) { Primitive::Pull } else { Primitive::Push };
     let seed = a.seed_base + ep;
     let cat_index = Category::ALL.iter().position(|&c| c == category).expect("listed") as u32;
     let start_report = d.sim.reset(ep + 1, seed, cat_index, task as u32, false)?;

@@ -11,6 +11,9 @@
 //! * [`mock`]: a pure-Rust arm that integrates the model's dynamics at 1 kHz against a
 //!   simple world (a hinged door, a drawer), for fast in-process tests.
 
+// NaN must fail every check: `!(x <= limit)` is true for NaN where `x > limit` is not.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod arm;
 pub mod camera;
 pub mod control;

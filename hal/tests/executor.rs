@@ -52,9 +52,7 @@ fn short_pull_opens_a_drawer() {
     let mut arm = MockArm::new(Q_HOME, drawer(0.05));
     let mut gripper = arm.gripper();
     let handle = arm.world().handle_point();
-    let mut cfg = ExecConfig::default();
-    cfg.pull_distance = 0.08;
-    let ex = Executor::new(cfg);
+    let ex = Executor::new(ExecConfig { pull_distance: 0.08, ..ExecConfig::default() });
     // Aim at the handle: contact comes from the face just behind it.
     let a = Action { contact: handle, rotation: facing_plus_x(), primitive: Primitive::Pull, long: false };
     let out = ex.execute(&mut arm, &mut gripper, &a).expect("execution");

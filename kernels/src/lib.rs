@@ -13,6 +13,8 @@
 // Index loops over const-sized tiles are deliberate: iterator forms kept the
 // accumulators in memory (measured, docs/PERFORMANCE.md).
 #![allow(clippy::needless_range_loop)]
+// NaN must fail every check: `!(x <= limit)` is true for NaN where `x > limit` is not.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod act;
 pub mod conv;

@@ -30,7 +30,7 @@ pub fn rotation_from_6d(a: [f32; 3], b: [f32; 3]) -> Result<[[f32; 3]; 3], Kerne
 /// Row-wise over `n` actor outputs of 6 values each; `out` gets 9 values per row
 /// (forward, left, up). A degenerate row is an error naming it.
 pub fn rotations_from_6d(six: &[f32], out: &mut [f32]) -> Result<(), KernelError> {
-    if six.len() % 6 != 0 || out.len() != six.len() / 6 * 9 {
+    if !six.len().is_multiple_of(6) || out.len() != six.len() / 6 * 9 {
         return Err(KernelError::Shape(format!("{} actor values and {} rotation values", six.len(), out.len())));
     }
     for (i, (s, o)) in six.chunks_exact(6).zip(out.chunks_exact_mut(9)).enumerate() {

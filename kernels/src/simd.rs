@@ -8,8 +8,13 @@
 //! every method here is `#[inline(always)]` so that it is compiled with the features of
 //! the entry point it is inlined into.
 
-/// A 16-lane f32 vector. All pointer methods read or write 16 consecutive f32 unless
-/// said otherwise; callers guarantee the memory is valid.
+/// A 16-lane f32 vector.
+///
+/// # Safety
+///
+/// All pointer methods read or write 16 consecutive f32 unless said otherwise; callers
+/// guarantee the memory is valid (stated once here for every method).
+#[allow(clippy::missing_safety_doc)]
 pub trait Simd16: Copy + Send + Sync + 'static {
     type V: Copy;
     /// The name used by `IMAGEMANIP_ISA`, the benchmarks and the docs.
@@ -86,7 +91,7 @@ pub mod math {
         p = S::fma(p, r, S::splat(8.333_452e-3));
         p = S::fma(p, r, S::splat(4.166_579_6e-2));
         p = S::fma(p, r, S::splat(1.666_666_5e-1));
-        p = S::fma(p, r, S::splat(5.000_000_1e-1));
+        p = S::fma(p, r, S::splat(5e-1));
         let r2 = S::mul(r, r);
         let y = S::add(S::fma(p, r2, r), S::splat(1.0));
         S::add(S::mul(y, S::pow2(n)), poison)

@@ -202,7 +202,11 @@ fn check_len(have: usize, shape: Shape) -> Result<(), KernelError> {
 }
 
 fn channel_range(shape: Shape, c0: usize, c: usize) -> Result<(Shape, usize), KernelError> {
-    if c0 % BLOCK != 0 || c == 0 || c0 + c > shape.blocks() * BLOCK || (c0 + c).div_ceil(BLOCK) > shape.blocks() {
+    if !c0.is_multiple_of(BLOCK)
+        || c == 0
+        || c0 + c > shape.blocks() * BLOCK
+        || (c0 + c).div_ceil(BLOCK) > shape.blocks()
+    {
         return Err(KernelError::Shape(format!(
             "channel range {c0}..{} is not block-aligned inside {} channels",
             c0 + c,

@@ -105,7 +105,12 @@ impl ThreadPool {
         // nobody reads `job` now. The 'static is a lie we make true by waiting below.
         unsafe {
             let f: *const (dyn Fn(usize) + Sync + '_) = f;
-            *s.job.get() = Job { f: std::mem::transmute(f), n };
+            *s.job.get() = Job {
+                f: std::mem::transmute::<*const (dyn Fn(usize) + Sync + '_), *const (dyn Fn(usize) + Sync + 'static)>(
+                    f,
+                ),
+                n,
+            };
         }
         s.next.store(0, Relaxed);
         s.done.store(0, Relaxed);
@@ -162,7 +167,7 @@ fn worker(s: Arc<Shared>, me: usize) {
                 return;
             }
             k = k.wrapping_add(1);
-            if k % 64 == 0 && start.elapsed() > s.spin {
+            if k.is_multiple_of(64) && start.elapsed() > s.spin {
                 s.sleeping[me].store(true, SeqCst);
                 if s.epoch.load(SeqCst) == seen && !s.shutdown.load(SeqCst) {
                     std::thread::park();

@@ -39,7 +39,7 @@ fn kernel_calls_allocate_nothing() {
         let lin = PackedLinear::pack(26, 128, &vec![0.01; 26 * 128], &[0.0; 128], LinearAct::Leaky(0.01)).unwrap();
         let xs = vec![0.5f32; 100 * 26];
         let mut ys = vec![0.0f32; 100 * 128];
-        let six = vec![1.0f32, 0.0, 0.0, 0.0, 1.0, 0.0].repeat(100);
+        let six = [1.0f32, 0.0, 0.0, 0.0, 1.0, 0.0].repeat(100);
         let mut rots = vec![0.0f32; 900];
 
         let mut run = || {

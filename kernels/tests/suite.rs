@@ -592,7 +592,9 @@ fn check_pixel_mlp(isa: Isa, c: PixelMlpCase) -> Result<(), TestCaseError> {
     let PixelMlpCase { f, hidden, h, w, two, acts, seed } = c;
     let x = chw(f, h, w, seed);
     let pick = |a: usize| [HeadAct::Identity, HeadAct::Sigmoid, HeadAct::Softplus][a];
-    let ws: Vec<(Vec<f32>, Vec<f32>, Vec<f32>, f32, HeadAct)> = (0..if two { 2 } else { 1 })
+    // (w1, b1, w2, b2, act) per head.
+    type Head = (Vec<f32>, Vec<f32>, Vec<f32>, f32, HeadAct);
+    let ws: Vec<Head> = (0..if two { 2 } else { 1 })
         .map(|i| {
             let act = pick(if i == 0 { acts.0 } else { acts.1 });
             (
@@ -613,7 +615,7 @@ fn check_pixel_mlp(isa: Isa, c: PixelMlpCase) -> Result<(), TestCaseError> {
     let mut refs: Vec<&mut [f32]> = maps.iter_mut().map(|m| m.as_mut_slice()).collect();
     Kernels::new(isa).pixel_mlp(&ThreadPool::new(2), &mlp, t.view(), &mut refs).unwrap();
     for (hw, map) in heads.iter().zip(&maps) {
-        for p in 0..h * w {
+        for (p, &got) in map.iter().enumerate() {
             let px: Vec<f32> = (0..f).map(|c| x.data[c * h * w + p]).collect();
             let (z, m) = r::pixel_head(&px, hw.w1, hw.b1, hw.w2, hw.b2, slope);
             let want = match hw.act {
@@ -624,7 +626,7 @@ fn check_pixel_mlp(isa: Isa, c: PixelMlpCase) -> Result<(), TestCaseError> {
             // Two layers of sums (f + hidden + 4 roundings, 2u each), then a
             // 1-Lipschitz activation with its own ~2e-7 relative error.
             let tol = (2.0 * (f + hidden) as f64 + 8.0) * U * m + 2e-6 * want.abs().max(1.0);
-            prop_assert!((map[p] as f64 - want).abs() <= tol, "pixel {p}: {} vs {want}", map[p]);
+            prop_assert!((got as f64 - want).abs() <= tol, "pixel {p}: {got} vs {want}");
         }
     }
     Ok(())

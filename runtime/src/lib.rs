@@ -15,6 +15,9 @@
 //! The `imagemanip` binary (`src/bin/imagemanip/`: the command line, apart from the
 //! library) adds `run`, `infer`, `bench`, `weights` and `robot`.
 
+// NaN must fail every check: `!(x <= limit)` is true for NaN where `x > limit` is not.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod cli;
 pub mod episode;
 pub mod fusion;

@@ -4,6 +4,7 @@
 #[path = "../../tests/support/dh.rs"]
 mod dh;
 
+use std::f64::consts::{FRAC_PI_2, FRAC_PI_4};
 use std::process::Command;
 
 fn run(args: &[&str]) -> (i32, String, String) {
@@ -14,7 +15,7 @@ fn run(args: &[&str]) -> (i32, String, String) {
 #[test]
 fn fk_agrees_with_an_independent_dh_computation() {
     let configs = [
-        [0.0, -0.785398163, 0.0, -2.35619449, 0.0, 1.57079633, 0.785398163],
+        [0.0, -FRAC_PI_4, 0.0, -3.0 * FRAC_PI_4, 0.0, FRAC_PI_2, FRAC_PI_4],
         [0.3, -0.5, 0.2, -2.0, 0.1, 1.5, 0.4],
         [-1.2, 0.9, -2.1, -0.5, 2.3, 3.1, -2.5],
     ];

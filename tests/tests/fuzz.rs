@@ -157,7 +157,7 @@ fn fuzz(name: &'static str, seeds: &[Vec<u8>], hot: usize, max_cases: u64, targe
         input.clear();
         input.extend_from_slice(&seeds[rng.below(seeds.len())]);
         // Every tenth case runs a seed as it is; the rest, mutations of one.
-        if r.cases % 10 != 0 {
+        if !r.cases.is_multiple_of(10) {
             mutate(&mut input, &mut rng, hot);
         }
         let one = Instant::now();

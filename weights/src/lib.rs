@@ -15,6 +15,9 @@
 //! The independent reference (the PyTorch model, the ONNX Runtime oracle, the numpy
 //! pipeline) is the Python package in `weights/python/`.
 
+// NaN must fail every check: `!(x <= limit)` is true for NaN where `x > limit` is not.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod atomic;
 pub mod check;
 pub mod checkpoint;

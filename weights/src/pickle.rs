@@ -298,7 +298,7 @@ impl Stack {
         match self.v.last_mut() {
             Some(Value::List(l)) if what == "list" => l.extend(items),
             Some(Value::Dict(d)) if what == "dict" => {
-                if items.len() % 2 != 0 {
+                if !items.len().is_multiple_of(2) {
                     return Err(PickleError::malformed("pickle SETITEMS with an odd count"));
                 }
                 let mut it = items.into_iter();

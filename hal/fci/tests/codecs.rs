@@ -18,7 +18,7 @@ fn state_with(seed: u64) -> RobotState {
     for v in s.q.iter_mut().chain(&mut s.dq).chain(&mut s.tau_J_d).chain(&mut s.O_T_EE) {
         *v = next();
     }
-    s.errors[25] = seed % 2 == 0;
+    s.errors[25] = seed.is_multiple_of(2);
     s.reflex_reason[7] = true;
     s.robot_mode = RobotMode::Reflex;
     s.motion_generator_mode = MotionGeneratorMode::JointVelocity;

@@ -206,7 +206,7 @@ impl DeployConfig {
                 return bad("camera.device", "the v4l2 backend needs a device node (for example /dev/video4)".into());
             }
             if !(2..=8192).contains(&c.camera.width)
-                || c.camera.width % 2 != 0
+                || !c.camera.width.is_multiple_of(2)
                 || !(1..=8192).contains(&c.camera.height)
             {
                 return bad(

@@ -12,6 +12,9 @@
 //! * [`images`]: image files read with a pixel budget checked before decoding.
 //! * [`shutdown`]: SIGTERM and SIGINT as a request to end safely.
 
+// NaN must fail every check: `!(x <= limit)` is true for NaN where `x > limit` is not.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod config;
 pub mod convert;
 pub mod images;

@@ -13,6 +13,9 @@ use iceoryx2::prelude::*;
 use std::fmt::Debug;
 use std::time::{Duration, Instant};
 
+/// The frame stream's service: image bytes behind a [`FrameHeader`].
+type FramePorts = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], FrameHeader>;
+
 pub type Svc = ipc::Service;
 
 #[derive(Debug, thiserror::Error)]
@@ -145,13 +148,7 @@ impl Links {
             .map_err(|e| err(s.name, e))
     }
 
-    fn frames(
-        &self,
-        spec: &StreamSpec,
-    ) -> Result<
-        (iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], FrameHeader>, ServiceName),
-        LinkError,
-    > {
+    fn frames(&self, spec: &StreamSpec) -> Result<(FramePorts, ServiceName), LinkError> {
         let (data, event) = self.names(spec)?;
         let svc = self
             .node
@@ -255,6 +252,8 @@ impl<T: Debug + Copy + ZeroCopySend + Default + Checked + 'static> Receiver<T> {
     }
 
     /// The next well-formed queued message in order, if any.
+    // A fallible receive, not an `Iterator`: an error ends nothing.
+    #[allow(clippy::should_implement_trait)]
     pub fn next(&mut self) -> Result<Option<T>, LinkError> {
         while let Some(s) = self.subscriber.receive().map_err(|e| err(self.name, e))? {
             let m = *s.payload();

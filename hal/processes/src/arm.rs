@@ -224,7 +224,7 @@ impl Watch<'_> {
             self.abort = Some(Abort::Shutdown { signal: sig });
         }
         // Every 5 ms: an abort takes effect within a few ticks, the loop stays cheap.
-        if self.tick % 5 != 0 || self.abort.is_some() {
+        if !self.tick.is_multiple_of(5) || self.abort.is_some() {
             return;
         }
         self.runtime.beat(self.heartbeat, self.runtime_deadline);

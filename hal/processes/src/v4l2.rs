@@ -155,7 +155,7 @@ pub fn rgb3_into(src: &[u8], stride: usize, w: usize, h: usize, dst: &mut [u8]) 
 /// YUYV 4:2:2 (BT.601, limited range, as UVC cameras send it) into packed RGB, in
 /// 16.16 fixed point. An odd width's last pixel has no pair and is refused.
 pub fn yuyv_into(src: &[u8], stride: usize, w: usize, h: usize, dst: &mut [u8]) -> Result<(), ConvertError> {
-    if w % 2 != 0 {
+    if !w.is_multiple_of(2) {
         return Err(ConvertError::OddWidth(w));
     }
     check(src, stride, 2 * w, h, dst, w)?;

@@ -114,6 +114,8 @@ impl SimEpisode {
     pub fn global_view(&self, attempt: u64) -> Isometry3<f64> {
         let w = self.world.borrow();
         let o = &w.spec.object;
+        // The salt spells a word; its grouping is the word's.
+        #[allow(clippy::unusual_byte_groupings)]
         let mut rng = Rng::seed_from_u64(self.spec.seed ^ 0x5EED_0F_F1E1D ^ attempt.wrapping_mul(0x9E37_79B9));
         let dist = rng.random_range(0.55..0.65);
         let el = rng.random_range(15f64..30.0).to_radians();

@@ -149,14 +149,14 @@ fn hand(hand_eye: &HandEye) -> String {
 /// fingers (the hand's controller sets their force).
 pub fn actuators() -> String {
     let mut s = String::new();
-    for i in 0..N {
+    for (i, &tau) in TAU_MAX.iter().enumerate() {
         writeln!(
             s,
             "<motor name=\"motor{}\" joint=\"joint{}\" gear=\"1\" ctrllimited=\"true\" ctrlrange=\"{} {}\"/>",
             i + 1,
             i + 1,
-            f(-TAU_MAX[i]),
-            f(TAU_MAX[i])
+            f(-tau),
+            f(tau)
         )
         .unwrap();
     }

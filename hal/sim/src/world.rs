@@ -243,8 +243,8 @@ impl World {
 
     /// Place the arm at `q` at rest (episode set-up only: a teleport, not a motion).
     pub fn set_arm(&mut self, q: [f64; N]) {
-        for i in 0..N {
-            self.now.data.qpos_mut()[self.ids.arm_qpos[i]] = q[i];
+        for (i, &qi) in q.iter().enumerate() {
+            self.now.data.qpos_mut()[self.ids.arm_qpos[i]] = qi;
             self.now.data.qvel_mut()[self.ids.arm_dof[i]] = 0.0;
         }
         self.now.data.forward();
@@ -307,7 +307,11 @@ impl World {
         let (q, dq) = (self.q(), self.dq());
         let tau_ext = self.now.observer.update(&self.panda, &q, &dq, &self.now.tau_j);
         self.now.wrench = wrench(&self.panda, &q, &tau_ext);
-        if self.trace.as_ref().is_some_and(|t| self.now.ticks % t.every == 0 && t.samples.len() < Trace::MAX_SAMPLES) {
+        if self
+            .trace
+            .as_ref()
+            .is_some_and(|t| self.now.ticks.is_multiple_of(t.every) && t.samples.len() < Trace::MAX_SAMPLES)
+        {
             let s = self.sense();
             if let Some(t) = self.trace.as_mut() {
                 t.samples.push(s);
@@ -399,16 +403,16 @@ impl World {
         let mut touch = [false; 2];
         for c in self.now.data.contact() {
             let (a, b) = (c.geom[0] as usize, c.geom[1] as usize);
-            for k in 0..2 {
-                let other = if a == self.ids.pads[k] {
+            for (pad, touched) in self.ids.pads.iter().zip(&mut touch) {
+                let other = if a == *pad {
                     b
-                } else if b == self.ids.pads[k] {
+                } else if b == *pad {
                     a
                 } else {
                     continue;
                 };
                 if self.ids.handle_geoms.contains(&other) || self.ids.part_geoms.contains(&other) {
-                    touch[k] = true;
+                    *touched = true;
                 }
             }
         }

@@ -41,7 +41,7 @@ fn seconds(s: &str) -> Result<f64, String> {
 
 fn main() {
     let a = Args::parse();
-    if !(a.seconds > 0.0) {
+    if a.seconds.is_nan() || a.seconds <= 0.0 {
         eprintln!("error: --seconds must be positive");
         std::process::exit(2);
     }

@@ -214,7 +214,7 @@ fn seconds(s: &str) -> Result<f64, String> {
 /// The network's input side: a multiple of 32 (the encoder's stride) up to 1024.
 fn resolution(s: &str) -> Result<usize, String> {
     let v: usize = s.parse().map_err(|e| format!("{e}"))?;
-    if !(32..=1024).contains(&v) || v % 32 != 0 {
+    if !(32..=1024).contains(&v) || !v.is_multiple_of(32) {
         return Err(format!("{v}: a multiple of 32 in 32..=1024"));
     }
     Ok(v)

@@ -479,8 +479,11 @@ impl PackedConv {
     /// Every channel-block count per tile that `isa` offers for `spec` (tests cover each).
     pub fn block_options(isa: Isa, spec: &ConvSpec) -> Vec<usize> {
         let ocb = spec.out_channels.div_ceil(BLOCK);
-        let mut v: Vec<usize> =
-            Self::tile_menu(isa, spec.has_upsample()).iter().map(|m| m.0).filter(|&nb| ocb % nb == 0).collect();
+        let mut v: Vec<usize> = Self::tile_menu(isa, spec.has_upsample())
+            .iter()
+            .map(|m| m.0)
+            .filter(|&nb| ocb.is_multiple_of(nb))
+            .collect();
         v.sort_unstable();
         v.dedup();
         v
@@ -565,7 +568,7 @@ impl PackedConv {
             self.weight_bytes_per_block(),
             self.l1_weights,
         );
-        if rows_per_task == 1 && self.spec.has_upsample() && oh % 2 == 0 && oh / 2 >= 4 * threads {
+        if rows_per_task == 1 && self.spec.has_upsample() && oh.is_multiple_of(2) && oh / 2 >= 4 * threads {
             // Both output rows of a small-image row in one task: on two threads they were
             // each read twice, once per core (full-resolution up+cat scaled 1.77x).
             rows_per_task = 2;

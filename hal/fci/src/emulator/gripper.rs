@@ -86,7 +86,7 @@ impl GripperServer {
                 self.session = None;
             }
         }
-        if self.cycles % STATE_EVERY == 0 {
+        if self.cycles.is_multiple_of(STATE_EVERY) {
             self.send_state(hand);
         }
         Ok(())

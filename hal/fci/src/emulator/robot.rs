@@ -480,7 +480,7 @@ impl RobotServer {
         let s = self.wire_state(&self.firmware.state(plant));
         s.put(&mut self.out);
         if let Some(to) = self.session.as_ref().and_then(|s| s.udp) {
-            if let Some(every) = self.faults.garbage_every.filter(|e| self.stats.cycles % e == 0) {
+            if let Some(every) = self.faults.garbage_every.filter(|e| self.stats.cycles.is_multiple_of(*e)) {
                 self.send_garbage(to, self.stats.cycles / every);
             }
             // A client whose socket is gone surfaces as ICMP errors here: ignored, the

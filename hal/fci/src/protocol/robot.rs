@@ -150,6 +150,9 @@ wire_struct!(Filters {
 wire_struct!(LoadModelLibraryRequest { architecture: u8, system: u8 });
 
 /// A request, whole: which command and its payload.
+// Decoded into on the stack, one at a time: boxing the large payloads would allocate
+// per datagram.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Request {
     Connect(ConnectRequest),

@@ -58,7 +58,7 @@ fn project(c: &Capture, x: &Vector3<f64>) -> Option<(usize, usize)> {
     }
     let (u, v) = (k.fx * p.x / p.z + k.cx, k.fy * p.y / p.z + k.cy);
     let (w, h) = (c.info.width as f64, c.info.height as f64);
-    ((0.0..w).contains(&u) && (0.0..h).contains(&v)).then(|| (v as usize, u as usize))
+    ((0.0..w).contains(&u) && (0.0..h).contains(&v)).then_some((v as usize, u as usize))
 }
 
 /// Near the oracle: contact moved up to 2 cm along the face, approach tilted up to 20
@@ -141,6 +141,8 @@ fn sample_action(
 /// `interactions_per_scene` actions, each from the state the views were taken in.
 pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, ToolError> {
     let seed = cfg.seed_base + index;
+    // The salt spells a word; its grouping is the word's.
+    #[allow(clippy::unusual_byte_groupings)]
     let mut rng = Rng::seed_from_u64(seed ^ 0xC011_EC7);
     let category = cfg.categories[rng.random_range(0..cfg.categories.len())];
     // Drawn even when one task is asked for, so that the draws after it stay the same.
@@ -312,5 +314,5 @@ fn manifest_json(cfg: &CollectConfig, written: usize) -> serde_json::Value {
 pub fn manifest(path: &Path, cfg: &CollectConfig, written: usize) -> Result<(), ToolError> {
     let m = manifest_json(cfg, written);
     imagemanip_weights::atomic::write(path, serde_json::to_string_pretty(&m).unwrap().as_bytes())
-        .map_err(ToolError::at(&path))
+        .map_err(ToolError::at(path))
 }

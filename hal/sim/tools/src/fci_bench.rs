@@ -108,7 +108,7 @@ print(json.dumps({"client": "libfranka 0.9.2 (panda-python, Python callback)", "
     let out = Command::new(python)
         .args(["-c", script, &host.to_string(), &seconds.to_string()])
         .output()
-        .map_err(ToolError::at(&python))?;
+        .map_err(ToolError::at(python))?;
     if !out.status.success() {
         return Err(ToolError::Program {
             program: "libfranka".into(),

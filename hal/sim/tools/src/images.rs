@@ -17,8 +17,8 @@ fn png(path: &Path, px: &[u8], w: u32, h: u32, colour: image::ExtendedColorType)
     let mut buf = Vec::new();
     PngEncoder::new_with_quality(&mut buf, CompressionType::Fast, FilterType::NoFilter)
         .write_image(px, w, h, colour)
-        .map_err(ToolError::at(&path))?;
-    imagemanip_weights::atomic::write(path, &buf).map_err(ToolError::at(&path))
+        .map_err(ToolError::at(path))?;
+    imagemanip_weights::atomic::write(path, &buf).map_err(ToolError::at(path))
 }
 
 pub fn rgb_png(path: &Path, rgb: &[u8], w: u32, h: u32) -> Result<(), ToolError> {
@@ -32,11 +32,11 @@ pub fn labels_png(path: &Path, labels: &[u8], w: u32, h: u32) -> Result<(), Tool
 }
 
 pub fn npy_f32(path: &Path, shape: &[usize], data: &[f32]) -> Result<(), ToolError> {
-    imagemanip_runtime::npy::write_f32(path, shape, data).map_err(ToolError::at(&path))
+    imagemanip_runtime::npy::write_f32(path, shape, data).map_err(ToolError::at(path))
 }
 
 pub fn npy_u8(path: &Path, shape: &[usize], data: &[u8]) -> Result<(), ToolError> {
-    imagemanip_runtime::npy::write_u8(path, shape, data).map_err(ToolError::at(&path))
+    imagemanip_runtime::npy::write_u8(path, shape, data).map_err(ToolError::at(path))
 }
 
 /// A view's RGB, ground-truth depth and labels under `stem` (stem.png, stem_depth.npy,

@@ -72,7 +72,7 @@ impl Drop for Proc {
 
 /// Start `name` with `args`, its stderr into `log_dir/<name>.log`.
 pub fn start(name: &'static str, bin: &str, args: &[&str], log_dir: &Path) -> Result<Proc, ToolError> {
-    std::fs::create_dir_all(log_dir).map_err(ToolError::at(&log_dir))?;
+    std::fs::create_dir_all(log_dir).map_err(ToolError::at(log_dir))?;
     let log_path = log_dir.join(format!("{name}.log"));
     let log = std::fs::File::create(&log_path).map_err(ToolError::at(&log_path))?;
     let child = Command::new(binary(bin)?)

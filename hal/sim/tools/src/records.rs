@@ -11,7 +11,7 @@ use std::path::Path;
 /// equal `want`'s), or resuming would mix two.
 pub(crate) fn same_manifest(path: &Path, want: &Value, keys: &[&str]) -> Result<(), ToolError> {
     let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
-    let m: Value = serde_json::from_str(&text).map_err(ToolError::at(&path))?;
+    let m: Value = serde_json::from_str(&text).map_err(ToolError::at(path))?;
     match keys.iter().find(|&&k| m[k] != want[k]) {
         None => Ok(()),
         Some(k) => Err(ToolError::Input(format!(
@@ -65,7 +65,7 @@ pub(crate) fn resume(
             out.extend_from_slice(l);
             out.push(b'\n');
         }
-        imagemanip_weights::atomic::write(path, &out).map_err(ToolError::at(&path))?;
+        imagemanip_weights::atomic::write(path, &out).map_err(ToolError::at(path))?;
     }
     if !kept.is_empty() {
         eprintln!("{tool}: resuming {}: {} scenes kept", path.display(), kept.len());

@@ -268,7 +268,7 @@ pub fn episode(
         e.world.borrow_mut().trace = Some(Trace::every(10));
     }
     if let Some(dir) = out {
-        std::fs::create_dir_all(dir).map_err(ToolError::at(&dir))?;
+        std::fs::create_dir_all(dir).map_err(ToolError::at(dir))?;
     }
     let watch = Sheet { out, rec, ..Sheet::default() };
     let mut arm = SimArm::new(e, watch);

@@ -46,6 +46,8 @@ pub struct FciOptions {
 }
 
 /// The arm and the hand as `serve` offers them.
+// One per process, for its whole life.
+#[allow(clippy::large_enum_variant)]
 enum Hardware {
     Links(LinkHardware),
     Fci { robot: RobotServer, hand: GripperServer, clock: Clock },

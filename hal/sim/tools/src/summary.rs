@@ -168,18 +168,18 @@ struct SimBench {
 
 /// The last line of a file that is a JSON object of type `T` (the tools print JSON last).
 fn report<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ToolError> {
-    let text = std::fs::read_to_string(path).map_err(ToolError::at(&path))?;
+    let text = std::fs::read_to_string(path).map_err(ToolError::at(path))?;
     let line = text
         .lines()
         .rev()
         .find(|l| l.trim_start().starts_with('{'))
         .ok_or_else(|| ToolError::Peer(format!("{}: no JSON report", path.display())))?;
-    serde_json::from_str(line).map_err(ToolError::at(&path))
+    serde_json::from_str(line).map_err(ToolError::at(path))
 }
 
 /// The episode lines of a `mock_loop --json` log (its closing summary line is skipped).
 pub fn episodes(path: &Path) -> Result<Vec<EpisodeLine>, ToolError> {
-    let text = std::fs::read_to_string(path).map_err(ToolError::at(&path))?;
+    let text = std::fs::read_to_string(path).map_err(ToolError::at(path))?;
     text.lines()
         .filter(|l| l.trim_start().starts_with('{') && !l.contains("\"summary\""))
         .enumerate()
