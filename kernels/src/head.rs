@@ -19,6 +19,7 @@ const MAX_HEADS: usize = 2;
 const HIDDEN_ALIGN: usize = 2;
 /// Largest `Simd16::HEAD_HIDDEN_STEP`.
 const MAX_STEP: usize = 8;
+const _: () = assert!(crate::tensor::BLOCK == 16, "load_columns transposes 16 x 16 blocks");
 
 /// Output activation of a head.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -185,7 +186,7 @@ unsafe fn head<S: Simd16>(m: &PackedPixelMlp, h: usize, x: &[S::V; MAX_HEAD_IN],
         out = hidden_units::<S>(&w, x, k0, step, slope, out);
         k0 += step;
     }
-    // The rest in as few steps as possible: a step of n units is n FMA chains long.
+    // The rest in as few steps as possible: n units make n independent FMA chains.
     for n in [4, HIDDEN_ALIGN] {
         while n < step && k0 + n <= m.hidden {
             out = hidden_units::<S>(&w, x, k0, n, slope, out);

@@ -30,7 +30,8 @@ pub trait Simd16: Copy + Send + Sync + 'static {
     /// one column parity, and its menu's widths count pixels of that parity.
     const UP_SHARED_BROADCAST: bool;
     /// Hidden units the pixel heads accumulate per step (`REGS_PER_V` registers each),
-    /// enough independent FMA chains to cover the FMA latency beside the input vector.
+    /// enough independent FMA chains to cover the FMA latency beside the input vector;
+    /// even, at most 8 (the heads pad the hidden layer to pairs).
     const HEAD_HIDDEN_STEP: usize;
 
     unsafe fn load(p: *const f32) -> Self::V;

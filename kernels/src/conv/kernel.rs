@@ -11,7 +11,9 @@
 //! A source marked `up` is read through a nearest x2 upsample that is never
 //! materialised: for an output pixel of parity (dy, dx) the 3x3 taps on the upsampled
 //! image fall on a 2x2 window of the small image, with the weights pre-summed at pack
-//! time. That is 4 taps instead of 9 (and no full-resolution pass to upsample).
+//! time. That is 4 taps instead of 9 (and no full-resolution pass to upsample). Where
+//! the path cannot share broadcasts between the column parities (AVX2), such a conv's
+//! tiles hold pixels of one parity (`TilePos::parity`).
 
 use crate::simd::{math, Simd16};
 
@@ -186,9 +188,10 @@ impl<const NW: usize> TilePos<NW> {
     }
 }
 
-/// Every tile of `rows` for one pass. Row tiles: the last tile of a row overlaps the
-/// previous one; flat tiles: the last tile of the run does (into the rows before it,
-/// which it reads but never writes: the conv needs at least `NW` output pixels).
+/// Every tile of `rows` for one pass. Row (and parity) tiles: the last tile of a row
+/// overlaps the previous one; flat tiles: the last tile of the run does, reaching into
+/// the rows before it, which it reads but never writes (`direct_tiling` runs flat tiles
+/// only where a task's first run holds a tile).
 #[inline(always)]
 unsafe fn task_tiles<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const UP: bool, const FLAT: bool>(
     a: &ConvRowArgs,
@@ -273,7 +276,8 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
     for src in &a.srcs[pass.src.clone()] {
         let cb = pass.cb.start..pass.cb.end.min(src.cblocks);
         if UP && src.up {
-            // Up sources run row tiles only (`PackedConv::direct_plan`).
+            // Up convs never run flat (`PackedConv::direct_tiling`): a row or parity
+            // tile's first pixel places the rest.
             up_source::<S, NW, NB>(&mut acc, src, wg.add(src.w_off), pos.y[0], pos.x[0], cb);
         } else {
             // Parity tiles step two pixels.
