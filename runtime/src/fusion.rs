@@ -14,8 +14,8 @@ pub struct Fusion {
     landing: Vec<(f64, f64)>,
     /// One vote counter per pool thread (tasks take bands of token rows).
     scratch: Vec<std::sync::Mutex<Votes>>,
-    /// Per column and per row: (u + 0.5 - cx) / fx and (v + 0.5 - cy) / fy, as
-    /// `Intrinsics::unproject` computes them, once per call instead of per pixel.
+    /// Per column and per row: `Intrinsics::unproject`'s factors (the ray's x and y at
+    /// depth 1), once per call instead of per pixel.
     ray_u: Vec<f64>,
     ray_v: Vec<f64>,
     /// Per fused level: the match of each view-1 token (-1: none) and its votes.
@@ -67,11 +67,12 @@ impl Fusion {
         unsafe impl Sync for Out {}
         let out = Out(self.landing.as_mut_ptr());
         let (r, t) = (*t21.rotation.matrix(), t21.translation.vector);
+        // At depth 1 the factors themselves: `* 1.0` is exact.
         for (u, a) in self.ray_u.iter_mut().enumerate() {
-            *a = (u as f64 + 0.5 - k.cx) / k.fx;
+            *a = k.unproject(0, u, 1.0).x;
         }
         for (v, b) in self.ray_v.iter_mut().enumerate() {
-            *b = (v as f64 + 0.5 - k.cy) / k.fy;
+            *b = k.unproject(v, 0, 1.0).y;
         }
         let (ray_u, ray_v) = (&self.ray_u, &self.ray_v);
         pool.run(h, &|v| {

@@ -113,6 +113,7 @@ impl Preprocess {
             let (ty, out) = (ys[oy], &out);
             let (r0, r1) = (row(ty.i0), row(ty.i1));
             // The 3 channels share one channel block: pixel x's are at x * BLOCK + c.
+            // SAFETY: row `oy` of the asserted input tensor, which only this task writes.
             let dst = unsafe { out.0.add(shape.index(0, oy, 0)) };
             for (ox, tx) in xs.iter().enumerate() {
                 let (a, b) = (3 * tx.i0, 3 * tx.i1);
