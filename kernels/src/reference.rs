@@ -8,6 +8,20 @@
 
 use crate::Act;
 
+/// `n` deterministic test values in [-1, 1) from `seed` (xorshift64): the inputs and
+/// weights the kernel tests feed both sides.
+pub fn data(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..n)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
+
 /// A CHW image.
 #[derive(Clone, Debug)]
 pub struct Chw {

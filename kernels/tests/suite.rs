@@ -24,7 +24,7 @@
 //! [upsampled, skip] pair the upsampled source is direct: its bound on the whole
 //! conv's |w| |x| sum is added, and that sum joins S as an addend of the epilogue.
 
-use imagemanip_kernels::reference::{self as r, Chw};
+use imagemanip_kernels::reference::{self as r, data, Chw};
 use imagemanip_kernels::*;
 use proptest::prelude::*;
 
@@ -43,18 +43,6 @@ fn path(name: &str, test: &str) -> Option<Isa> {
 
 fn cases(cases: u32) -> ProptestConfig {
     ProptestConfig { cases, ..ProptestConfig::default() }
-}
-
-fn data(n: usize, seed: u64) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    (0..n)
-        .map(|_| {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        })
-        .collect()
 }
 
 fn chw(c: usize, h: usize, w: usize, seed: u64) -> Chw {

@@ -158,7 +158,7 @@ crate::isa::entry_points!(
 mod avx512_shapes {
     use super::PortableWith;
     use crate::isa::{Isa, IsaEntry};
-    use crate::reference as r;
+    use crate::reference::{self as r, data};
     use crate::{Act, ConvAlgo, ConvSpec, HeadAct, HeadWeights, Kernels, PackedConv, PackedPixelMlp, SourceSpec};
     use crate::{Tensor, ThreadPool};
 
@@ -173,19 +173,6 @@ mod avx512_shapes {
     );
 
     static SHAPES: IsaEntry = IsaEntry { name: "portable-avx512-shapes", available: || true, table: &entry::TABLE };
-
-    /// Deterministic values in [-1, 1).
-    fn data(n: usize, seed: u64) -> Vec<f32> {
-        let mut x = seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) | 1;
-        (0..n)
-            .map(|_| {
-                x ^= x << 13;
-                x ^= x >> 7;
-                x ^= x << 17;
-                (x >> 40) as f32 / (1u64 << 23) as f32 - 1.0
-            })
-            .collect()
-    }
 
     /// Up+cat convs (the decoder's shape, odd sizes, two tile widths, 1 and 2 threads)
     /// against the f64 reference, within the direct kernel's rounding bound.
@@ -259,7 +246,8 @@ mod avx512_shapes {
                     HeadAct::Sigmoid => r::sigmoid(z),
                     HeadAct::Identity => z,
                 };
-                let tol = 1e-5 * (m + 1.0);
+                // The suite's bound: two layers of sums, then the activation's own error.
+                let tol = (2.0 * (f + hidden) as f64 + 8.0) * m / (1u64 << 24) as f64 + 2e-6 * want.abs().max(1.0);
                 assert!((map[p] as f64 - want).abs() <= tol, "{:?} pixel {p}: {} vs {want}", hw.act, map[p]);
             }
         }
