@@ -402,18 +402,27 @@ fn bench_conv(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args) -> Vec<Row
     algos.flat_map(|&algo| bench_conv_with(k, pools, l, a, algo)).collect()
 }
 
-fn bench_conv_with(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args, algo: ConvAlgo) -> Vec<Row> {
-    let isa = k.isa();
-    let spec = &l.spec;
+/// `spec` packed with random weights for `algo`, with the tile choices `a` forces.
+fn pack_forced(
+    isa: Isa,
+    spec: &ConvSpec,
+    a: &Args,
+    algo: ConvAlgo,
+) -> Result<PackedConv, imagemanip_kernels::KernelError> {
     let w = rand_vec(spec.out_channels * spec.in_channels() * spec.kernel * spec.kernel, 1);
     let b = rand_vec(spec.out_channels, 2);
-    let forced = PackedConv::pack_with(isa, spec, &w, Some(&b), a.nb, algo)
+    PackedConv::pack_with(isa, spec, &w, Some(&b), a.nb, algo)
         .and_then(|p| if let Some(nw) = a.nw { p.with_tile_width(nw) } else { Ok(p) })
         .and_then(|p| match a.flat {
             Some(flat) if algo == ConvAlgo::Direct && !(flat && spec.has_upsample()) => p.with_flat_tiles(flat),
             _ => Ok(p),
-        });
-    let packed = match forced {
+        })
+}
+
+fn bench_conv_with(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args, algo: ConvAlgo) -> Vec<Row> {
+    let isa = k.isa();
+    let spec = &l.spec;
+    let packed = match pack_forced(isa, spec, a, algo) {
         Ok(p) => p,
         Err(e) => {
             eprintln!("skip {} ({}) on {}: {e}", l.name, algo.name(), isa.name());
