@@ -580,7 +580,7 @@ impl PackedConv {
         };
         // Every task's run must hold a tile (the first task's is the shortest that ends
         // its last tile: later ones may reach back into the rows before them).
-        let fits = |w: usize| w <= rows_per_task.min(oh) * ow;
+        let fits = |w: usize| w <= rows_per_task * ow;
         let flat = flat_allowed
             .then(|| {
                 let cost = |w: usize| ((rows_per_task * ow).div_ceil(w) * step_cost(w, nb, r, o), w);
