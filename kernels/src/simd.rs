@@ -38,6 +38,10 @@ pub trait Simd16: Copy + Send + Sync + 'static {
     unsafe fn store(p: *mut f32, v: Self::V);
     /// Broadcast `*p` to all lanes (folded into the FMA as an embedded broadcast on AVX-512).
     unsafe fn bcast(p: *const f32) -> Self::V;
+    /// Hint that the 64-byte line holding `*p` is read soon. A hint only: it never
+    /// faults, whatever `p` is, and is a no-op on paths without one.
+    #[inline(always)]
+    unsafe fn prefetch(_p: *const f32) {}
     /// Lane i = `*p.add(i * stride)`.
     unsafe fn gather(p: *const f32, stride: usize) -> Self::V;
     /// The 16 x 16 block at `p` (16 rows of 16 consecutive f32), column by column:

@@ -18,10 +18,27 @@ use std::ptr::NonNull;
 /// Channels per block: one 512-bit vector of f32.
 pub const BLOCK: usize = 16;
 
+/// The x86-64 huge page: weight buffers at least this large start on one and ask for
+/// transparent huge pages ([`AlignedBuf::zeroed_for_weights`]).
+const HUGE_PAGE: usize = 2 << 20;
+
+/// Advice only: where transparent huge pages are off (`never`) or the platform has
+/// none, the buffer simply stays on small pages.
+fn advise_huge_pages(p: *mut u8, bytes: usize) {
+    #[cfg(target_os = "linux")]
+    // SAFETY: `p..p + bytes` is one live allocation of ours; madvise changes no data.
+    unsafe {
+        libc::madvise(p as *mut libc::c_void, bytes, libc::MADV_HUGEPAGE);
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = (p, bytes);
+}
+
 /// A 64-byte aligned, zero-initialised f32 buffer (allocated once, at load).
 pub struct AlignedBuf {
     ptr: NonNull<f32>,
     len: usize,
+    align: usize,
 }
 
 unsafe impl Send for AlignedBuf {}
@@ -29,22 +46,47 @@ unsafe impl Sync for AlignedBuf {}
 
 impl AlignedBuf {
     pub fn zeroed(len: usize) -> Self {
-        if len == 0 {
-            return Self { ptr: NonNull::dangling(), len: 0 };
-        }
-        let layout = Self::layout(len);
-        // SAFETY: non-zero size.
-        let p = unsafe { alloc_zeroed(layout) } as *mut f32;
-        let ptr = NonNull::new(p).unwrap_or_else(|| std::alloc::handle_alloc_error(layout));
-        Self { ptr, len }
+        Self::alloc(len, 64)
     }
+
+    /// As [`zeroed`](Self::zeroed), for weights that kernels stream from memory: from
+    /// 2 MiB up, on transparent huge pages where the system grants them. The deep
+    /// layers stream megabytes of weights per call, and on 4 KiB pages paid a TLB miss
+    /// every 4 KiB (a view at 128x128 on Zen 2: 6-8% longer on 1 thread, 5-11% on 2;
+    /// docs/PERFORMANCE.md). Activations stay on small pages: on huge ones the decoder
+    /// at 256x256 measured no faster (1-3% slower in alternated runs).
+    pub fn zeroed_for_weights(len: usize) -> Self {
+        Self::alloc(len, if len * 4 >= HUGE_PAGE { HUGE_PAGE } else { 64 })
+    }
+
+    fn alloc(len: usize, align: usize) -> Self {
+        if len == 0 {
+            return Self { ptr: NonNull::dangling(), len: 0, align };
+        }
+        let layout = Self::layout(len, align);
+        if align < HUGE_PAGE {
+            // SAFETY: non-zero size.
+            let p = unsafe { alloc_zeroed(layout) } as *mut f32;
+            let ptr = NonNull::new(p).unwrap_or_else(|| std::alloc::handle_alloc_error(layout));
+            return Self { ptr, len, align };
+        }
+        // SAFETY: non-zero size.
+        let p = unsafe { std::alloc::alloc(layout) };
+        let ptr = NonNull::new(p as *mut f32).unwrap_or_else(|| std::alloc::handle_alloc_error(layout));
+        advise_huge_pages(p, layout.size());
+        // SAFETY: `p` holds `layout.size()` bytes. Zeroing after the advice is the first
+        // touch, so the kernel can fault the range in as huge pages.
+        unsafe { std::ptr::write_bytes(p, 0, layout.size()) };
+        Self { ptr, len, align }
+    }
+
     pub fn from_slice(s: &[f32]) -> Self {
         let mut b = Self::zeroed(s.len());
         b.as_mut_slice().copy_from_slice(s);
         b
     }
-    fn layout(len: usize) -> AllocLayout {
-        AllocLayout::from_size_align(len * 4, 64).expect("buffer size overflows isize")
+    fn layout(len: usize, align: usize) -> AllocLayout {
+        AllocLayout::from_size_align(len * 4, align).expect("buffer size overflows isize")
     }
     pub fn len(&self) -> usize {
         self.len
@@ -64,7 +106,7 @@ impl AlignedBuf {
 impl Drop for AlignedBuf {
     fn drop(&mut self) {
         if self.len > 0 {
-            unsafe { dealloc(self.ptr.as_ptr() as *mut u8, Self::layout(self.len)) }
+            unsafe { dealloc(self.ptr.as_ptr() as *mut u8, Self::layout(self.len, self.align)) }
         }
     }
 }
@@ -284,5 +326,24 @@ impl<'a> ViewMut<'a> {
     }
     pub fn reborrow(&mut self) -> ViewMut<'_> {
         ViewMut { shape: self.shape, ptr: self.ptr, _m: PhantomData }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn buffers_are_zeroed_and_aligned_for_their_use() {
+        let huge = HUGE_PAGE / 4;
+        let cases = [(1, true, 64), (huge - 1, true, 64), (huge, true, HUGE_PAGE), (3 * huge + 5, true, HUGE_PAGE)];
+        for (len, weights, align) in cases.into_iter().chain([(3 * huge + 5, false, 64)]) {
+            let mut b = if weights { AlignedBuf::zeroed_for_weights(len) } else { AlignedBuf::zeroed(len) };
+            assert_eq!(b.len(), len);
+            assert_eq!(b.as_slice().as_ptr() as usize % align, 0, "{len} floats");
+            assert!(b.as_slice().iter().all(|&v| v == 0.0), "{len} floats not zeroed");
+            b.as_mut_slice()[len - 1] = 1.0;
+            assert_eq!(AlignedBuf::from_slice(b.as_slice()).as_slice(), b.as_slice());
+        }
     }
 }

@@ -140,7 +140,7 @@ pub(crate) unsafe fn conv_row<
     let r0 = (task % row_tasks) * a.rows_per_task;
     let rows = r0..(r0 + a.rows_per_task).min(a.o.oh);
     if a.chunk_blocks == usize::MAX {
-        let pass = Pass { src: 0..a.n_src, cb: 0..usize::MAX, first: true, last: true };
+        let pass = Pass { src: 0..a.n_src, cb: 0..usize::MAX, first: true, last: true, prefetch: 0 };
         task_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, rows, &pass);
         return;
     }
@@ -149,8 +149,13 @@ pub(crate) unsafe fn conv_row<
         let mut cb0 = 0;
         while cb0 < n {
             let cb1 = (cb0 + a.chunk_blocks).min(n);
-            let pass =
-                Pass { src: si..si + 1, cb: cb0..cb1, first: si == 0 && cb0 == 0, last: si + 1 == a.n_src && cb1 == n };
+            let pass = Pass {
+                src: si..si + 1,
+                cb: cb0..cb1,
+                first: si == 0 && cb0 == 0,
+                last: si + 1 == a.n_src && cb1 == n,
+                prefetch: if a.srcs[si].up { 0 } else { (cb1 - cb0) * a.srcs[si].n_taps * 16 * NB * 16 },
+            };
             task_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, rows.clone(), &pass);
             cb0 = cb1;
         }
@@ -200,42 +205,45 @@ unsafe fn task_tiles<S: Simd16, const NW: usize, const NB: usize, const ST: usiz
     pass: &Pass,
 ) {
     let ow = a.o.ow;
+    let pf = &mut pass.prefetch.clone();
     if FLAT {
-        run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, rows.start * ow..rows.end * ow, |q| TilePos::flat(q, ow));
+        run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, pf, rows.start * ow..rows.end * ow, |q| TilePos::flat(q, ow));
     } else if UP && !S::UP_SHARED_BROADCAST {
         // One column parity per tile (`up_source`); an upsampled output is even wide.
         for oh in rows {
             for par in 0..2 {
-                run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, 0..ow / 2, |m| TilePos::parity(oh, m, par));
+                run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, pf, 0..ow / 2, |m| TilePos::parity(oh, m, par));
             }
         }
     } else {
         for oh in rows {
-            run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, 0..ow, |x| TilePos::row(oh, x));
+            run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, pf, 0..ow, |x| TilePos::row(oh, x));
         }
     }
 }
 
 /// The tiles of one run of pixels, `pos` placing a tile that starts at a run index.
+/// The first tile to run takes the prefetch distance `pf` (and leaves 0).
 #[inline(always)]
 unsafe fn run_tiles<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const UP: bool, const FLAT: bool>(
     a: &ConvRowArgs,
     g: usize,
     pass: &Pass,
+    pf: &mut usize,
     run: std::ops::Range<usize>,
     pos: impl Fn(usize) -> TilePos<NW>,
 ) {
     debug_assert!(run.end >= NW, "a run ending at {} before a tile of {NW}", run.end);
     let mut q = run.start;
     while q + NW <= run.end {
-        tile::<S, NW, NB, ST, UP, FLAT>(a, g, &pos(q), 0, pass);
+        tile::<S, NW, NB, ST, UP, FLAT>(a, g, &pos(q), 0, pass, std::mem::take(pf));
         q += NW;
     }
     if q < run.end {
         // Stores only its new pixels (so neither outputs nor partial sums of the
         // overlap are written twice).
         let from = run.end - NW;
-        tile::<S, NW, NB, ST, UP, FLAT>(a, g, &pos(from), q - from, pass);
+        tile::<S, NW, NB, ST, UP, FLAT>(a, g, &pos(from), q - from, pass, std::mem::take(pf));
     }
 }
 
@@ -248,6 +256,12 @@ struct Pass {
     first: bool,
     /// Apply bias, residual and activation (else store raw partial sums).
     last: bool,
+    /// Floats from a weight to the same one of the next pass, which the pass's first
+    /// tile prefetches as it goes (0: none). A task of several rows streams each
+    /// pass's weights from memory once, and the hardware prefetcher alone left the deep
+    /// layers waiting on it (enc.layer4 at 128x128: 12-18% faster in the network). Up
+    /// sources do without: it measured no faster there.
+    prefetch: usize,
 }
 
 #[inline(always)]
@@ -257,6 +271,7 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
     pos: &TilePos<NW>,
     skip: usize,
     pass: &Pass,
+    pf: usize,
 ) {
     // Pixels below `skip` are guarded inside loops over the whole tile, never by a
     // loop that starts at `skip`: a loop with a run-time start indexes the accumulators
@@ -282,7 +297,7 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
         } else {
             // Parity tiles step two pixels.
             let dx = if UP && !S::UP_SHARED_BROADCAST { 2 } else { 1 };
-            normal_source::<S, NW, NB, ST, FLAT>(&mut acc, src, wg.add(src.w_off), pos, dx, cb);
+            normal_source::<S, NW, NB, ST, FLAT>(&mut acc, src, wg.add(src.w_off), pos, dx, cb, pf);
         }
     }
     if pass.last {
@@ -306,6 +321,7 @@ unsafe fn normal_source<S: Simd16, const NW: usize, const NB: usize, const ST: u
     pos: &TilePos<NW>,
     dx: usize,
     cbs: std::ops::Range<usize>,
+    pf: usize,
 ) {
     // The input pixel under each output pixel: for row tiles one pointer and constant
     // offsets (a pointer per pixel cost the 7x7 stem a sixth of its speed), for flat
@@ -324,6 +340,11 @@ unsafe fn normal_source<S: Simd16, const NW: usize, const NB: usize, const ST: u
                 let mut w = [S::zero(); NB];
                 for nb in 0..NB {
                     w[nb] = S::load(wp.add(nb * 16));
+                    if pf != 0 {
+                        // `wrapping_add`: past the last pass this points beyond the weights, and a
+                        // prefetch there is harmless where an out-of-bounds `add` is not.
+                        S::prefetch(wp.wrapping_add(pf + nb * 16));
+                    }
                 }
                 for j in 0..NW {
                     let x = S::bcast(if FLAT { pix[j].offset(off).add(ic) } else { p.add(j * dx * ST * 16 + ic) });
@@ -427,6 +448,7 @@ unsafe fn up_one_parity<S: Simd16, const NW: usize, const NB: usize, const PAR: 
             w0[nb] = S::load(wq.add(nb * 16));
             w1[nb] = S::load(wq.add((NB + nb) * 16));
         }
+
         let mut x0 = S::bcast(row.add(PAR * 16 + ic));
         for j in 0..NW {
             let x1 = S::bcast(row.add((j + PAR + 1) * 16 + ic));

@@ -368,7 +368,7 @@ impl PackedConv {
         if algo == ConvAlgo::Winograd {
             per_group = 16 * wino_w.0.div_ceil(BLOCK) * BLOCK * lanes;
         }
-        let mut packed = AlignedBuf::zeroed(groups * per_group);
+        let mut packed = AlignedBuf::zeroed_for_weights(groups * per_group);
         for g in 0..groups {
             let dst = &mut packed.as_mut_slice()[g * per_group..(g + 1) * per_group];
             match algo {

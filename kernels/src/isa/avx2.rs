@@ -35,6 +35,10 @@ impl Simd16 for Avx2 {
         Pair(b, b)
     }
     #[inline(always)]
+    unsafe fn prefetch(p: *const f32) {
+        _mm_prefetch::<_MM_HINT_T0>(p as *const i8);
+    }
+    #[inline(always)]
     unsafe fn gather(p: *const f32, stride: usize) -> Pair {
         let s = stride as i32;
         let lo = _mm256_mullo_epi32(_mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7), _mm256_set1_epi32(s));

@@ -30,6 +30,10 @@ impl Simd16 for Avx512 {
         _mm512_set1_ps(*p)
     }
     #[inline(always)]
+    unsafe fn prefetch(p: *const f32) {
+        _mm_prefetch::<_MM_HINT_T0>(p as *const i8);
+    }
+    #[inline(always)]
     unsafe fn gather(p: *const f32, stride: usize) -> __m512 {
         let s = stride as i32;
         let idx = _mm512_mullo_epi32(

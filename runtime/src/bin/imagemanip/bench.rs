@@ -71,10 +71,22 @@ fn r3(x: f64) -> f64 {
 }
 
 fn peak_rss() -> u64 {
-    std::fs::read_to_string("/proc/self/status")
+    proc_self_bytes("status", "VmHWM:")
+}
+
+/// Memory on transparent huge pages: the large weight buffers ask for them
+/// (`AlignedBuf`), and whether the system grants them shows in the speed of the
+/// deep layers.
+fn huge_page_bytes() -> u64 {
+    proc_self_bytes("smaps_rollup", "AnonHugePages:")
+}
+
+/// A `key: N kB` line of `/proc/self/<file>`, in bytes (0 where there is none).
+fn proc_self_bytes(file: &str, key: &str) -> u64 {
+    std::fs::read_to_string(format!("/proc/self/{file}"))
         .ok()
         .and_then(|s| {
-            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok())
+            s.lines().find(|l| l.starts_with(key)).and_then(|l| l.split_whitespace().nth(1)?.parse::<u64>().ok())
         })
         .map_or(0, |kb| kb * 1024)
 }
@@ -302,7 +314,7 @@ pub fn run(a: BenchArgs) -> Result<(), BoxError> {
         "two_view": {"prior_ms": stats(two[0].clone()), "refine_ms": stats(two[1].clone()),
                      "act_ms": stats(two[2].clone()), "total_ms": stats(two[3].clone())},
         "two_view_over_single": r3(median(&two[3]) / median(&single[3])),
-        "peak_rss_bytes": peak_rss(),
+        "peak_rss_bytes": peak_rss(), "huge_page_bytes": huge_page_bytes(),
     });
     if a.profile {
         report["profile"] = profile(plan, &x)?.into();
