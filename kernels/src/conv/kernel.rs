@@ -259,7 +259,7 @@ struct Pass {
     /// Floats from a weight to the same one of the next pass, which the pass's first
     /// tile prefetches as it goes (0: none). A task of several rows streams each
     /// pass's weights from memory once, and the hardware prefetcher alone left the deep
-    /// layers waiting on it (enc.layer4 at 128x128: 12-18% faster in the network). Up
+    /// layers waiting on it (enc.layer4 at 128x128: 12-17% faster in the network). Up
     /// sources do without: it measured no faster there.
     prefetch: usize,
 }
@@ -448,7 +448,6 @@ unsafe fn up_one_parity<S: Simd16, const NW: usize, const NB: usize, const PAR: 
             w0[nb] = S::load(wq.add(nb * 16));
             w1[nb] = S::load(wq.add((NB + nb) * 16));
         }
-
         let mut x0 = S::bcast(row.add(PAR * 16 + ic));
         for j in 0..NW {
             let x1 = S::bcast(row.add((j + PAR + 1) * 16 + ic));
