@@ -34,7 +34,7 @@ fn advise_huge_pages(p: *mut u8, bytes: usize) {
     let _ = (p, bytes);
 }
 
-/// A 64-byte aligned, zero-initialised f32 buffer (allocated once, at load).
+/// An f32 buffer aligned to at least 64 bytes, zero-initialised (allocated once, at load).
 pub struct AlignedBuf {
     ptr: NonNull<f32>,
     len: usize,

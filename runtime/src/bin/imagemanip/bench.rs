@@ -74,9 +74,9 @@ fn peak_rss() -> u64 {
     proc_self_bytes("status", "VmHWM:")
 }
 
-/// Memory on transparent huge pages: the large weight buffers ask for them
-/// (`AlignedBuf`), and whether the system grants them shows in the speed of the
-/// deep layers.
+/// The process's memory on transparent huge pages: the large weight buffers ask for
+/// them (`AlignedBuf::zeroed_for_weights`), and whether the system grants them shows
+/// in the speed of the deep layers.
 fn huge_page_bytes() -> u64 {
     proc_self_bytes("smaps_rollup", "AnonHugePages:")
 }
