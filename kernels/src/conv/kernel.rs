@@ -40,6 +40,13 @@ pub(crate) struct SrcArgs {
 }
 
 impl SrcArgs {
+    /// Floats of one group's weights for one input channel block of a normal source
+    /// (packed [tap][ic 16][NB * 16]): the walk's stride, and the prefetch's per block.
+    #[inline(always)]
+    fn block_weights<const NB: usize>(&self) -> usize {
+        self.n_taps * 16 * NB * 16
+    }
+
     /// An unused source slot.
     pub const NONE: SrcArgs = SrcArgs {
         base: std::ptr::null(),
@@ -154,7 +161,7 @@ pub(crate) unsafe fn conv_row<
                 cb: cb0..cb1,
                 first: si == 0 && cb0 == 0,
                 last: si + 1 == a.n_src && cb1 == n,
-                prefetch: if a.srcs[si].up { 0 } else { (cb1 - cb0) * a.srcs[si].n_taps * 16 * NB * 16 },
+                prefetch: if a.srcs[si].up { 0 } else { (cb1 - cb0) * a.srcs[si].block_weights::<NB>() },
             };
             task_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, rows.clone(), &pass);
             cb0 = cb1;
@@ -205,19 +212,21 @@ unsafe fn task_tiles<S: Simd16, const NW: usize, const NB: usize, const ST: usiz
     pass: &Pass,
 ) {
     let ow = a.o.ow;
-    let pf = &mut pass.prefetch.clone();
+    let mut pf = pass.prefetch;
     if FLAT {
-        run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, pf, rows.start * ow..rows.end * ow, |q| TilePos::flat(q, ow));
+        run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, &mut pf, rows.start * ow..rows.end * ow, |q| {
+            TilePos::flat(q, ow)
+        });
     } else if UP && !S::UP_SHARED_BROADCAST {
         // One column parity per tile (`up_source`); an upsampled output is even wide.
         for oh in rows {
             for par in 0..2 {
-                run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, pf, 0..ow / 2, |m| TilePos::parity(oh, m, par));
+                run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, &mut pf, 0..ow / 2, |m| TilePos::parity(oh, m, par));
             }
         }
     } else {
         for oh in rows {
-            run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, pf, 0..ow, |x| TilePos::row(oh, x));
+            run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, &mut pf, 0..ow, |x| TilePos::row(oh, x));
         }
     }
 }
@@ -330,7 +339,7 @@ unsafe fn normal_source<S: Simd16, const NW: usize, const NB: usize, const ST: u
         std::array::from_fn(|j| src.base.add(pos.y[j] * ST * src.row_stride + pos.x[j] * ST * 16));
     let p0 = pix[0];
     // Packed per block: [tap][ic 16][NB * 16].
-    let mut wp = wsrc.add(cbs.start * src.n_taps * 16 * NB * 16);
+    let mut wp = wsrc.add(cbs.start * src.block_weights::<NB>());
     for cb in cbs {
         let icn = if cb + 1 == src.cblocks { src.last_ic } else { 16 };
         for t in 0..src.n_taps {
