@@ -791,8 +791,12 @@ fn check_every_tile(isa: Isa) {
     }
     // Winograd's, with 300 input channels: a chunk of at most 6 tiles, so that a row of
     // 14 tiles (27 pixels) takes three chunks, the last one short, the last tile half.
+    // Wider micro-kernels need a chunk of their width: 128 / nw input blocks (the chunk
+    // buffer holds 128 tiles of one block), the last block partial, and a row of
+    // 2 nw + 2 tiles, three chunks again.
     for &(nb, nw) in PackedConv::tile_menu(isa, false) {
-        let case = tile_case(isa, vec![(300, false)], (nb, nw), 1, (3, 27), ConvAlgo::Winograd);
+        let (ic, w) = if nw <= 6 { (300, 27) } else { (16 * (128 / nw) - 4, 4 * nw + 3) };
+        let case = tile_case(isa, vec![(ic, false)], (nb, nw), 1, (3, w), ConvAlgo::Winograd);
         run_conv_case(&case, isa).unwrap_or_else(|e| panic!("winograd {nb}x{nw}: {e}"));
     }
 }
