@@ -145,3 +145,46 @@ fn gcd(a: usize, b: usize) -> usize {
         gcd(b, a % b)
     }
 }
+
+/// Bytes the memory read probe streams: beyond the L3 of most cores, and where the L3 is
+/// larger the packed model would sit in it as the probe does.
+const BANDWIDTH_PROBE_BYTES: usize = 64 << 20;
+
+/// Bytes per second `threads` scoped threads read from memory: the median of 7 reads of
+/// 64 MiB after one unmeasured, on huge pages as the packed weights are (and written
+/// first: untouched pages would read the zero page). Measured once per process (about
+/// 40 ms).
+pub(crate) fn memory_bandwidth(threads: usize) -> f64 {
+    static MEASURED: std::sync::OnceLock<f64> = std::sync::OnceLock::new();
+    *MEASURED.get_or_init(|| {
+        let mut buf = crate::tensor::AlignedBuf::zeroed_for_weights(BANDWIDTH_PROBE_BYTES / 4);
+        for (i, w) in buf.as_mut_slice().iter_mut().enumerate() {
+            *w = f32::from_bits(i as u32);
+        }
+        let part = buf.len().div_ceil(threads.max(1));
+        let mut rates: Vec<f64> = (0..8)
+            .map(|_| {
+                let start = Instant::now();
+                let sum = std::thread::scope(|s| {
+                    let runs: Vec<_> = buf
+                        .as_slice()
+                        .chunks(part)
+                        .map(|c| s.spawn(move || c.iter().fold(0u32, |a, &w| a.wrapping_add(w.to_bits()))))
+                        .collect();
+                    runs.into_iter().map(|r| r.join().unwrap_or(0)).fold(0u32, u32::wrapping_add)
+                });
+                std::hint::black_box(sum);
+                BANDWIDTH_PROBE_BYTES as f64 / start.elapsed().as_secs_f64()
+            })
+            .skip(1)
+            .collect();
+        rates.sort_by(f64::total_cmp);
+        rates[rates.len() / 2]
+    })
+}
+
+/// GB/s all of this machine's cores read from memory together ([`memory_bandwidth`],
+/// which the auto conv choice charges Winograd's weight read at); benchmarks print it.
+pub fn memory_read_gbps() -> f64 {
+    memory_bandwidth(std::thread::available_parallelism().map_or(1, |n| n.get())) / 1e9
+}

@@ -872,13 +872,16 @@ fn bad_calls_are_errors_not_panics() {
     assert!(k.conv2d(&pool, &pw, &[a.view()], None, wrong.view_mut()).is_err(), "Winograd output size");
     assert!(k.conv2d(&pool, &pw, &[no_pad.view()], None, o.view_mut()).is_err(), "Winograd missing border");
     assert!(k.conv2d(&pool, &pw, &[a.view()], Some(wrong.view()), o.view_mut()).is_err(), "Winograd residual");
-    // The choice: Winograd only where it applies; auto where its weights fit half the L3.
-    assert_eq!(ConvChoice::Winograd.resolve(isa, &ConvSpec::new(16, 16, 1, 1, 0, Act::Relu)), ConvAlgo::Direct);
-    assert_eq!(ConvChoice::Winograd.resolve(isa, &spec), ConvAlgo::Winograd);
-    assert_eq!(ConvChoice::Direct.resolve(isa, &spec), ConvAlgo::Direct);
-    assert_eq!(ConvChoice::Auto.resolve(isa, &spec), ConvAlgo::Winograd, "16 KiB of weights");
+    // The choice: Winograd only where it applies; auto where its weights fit half the
+    // L3 and its weight read pays at the output size.
+    let big = (256, 256);
+    assert_eq!(ConvChoice::Winograd.resolve(isa, &ConvSpec::new(16, 16, 1, 1, 0, Act::Relu), big), ConvAlgo::Direct);
+    assert_eq!(ConvChoice::Winograd.resolve(isa, &spec, (2, 2)), ConvAlgo::Winograd);
+    assert_eq!(ConvChoice::Direct.resolve(isa, &spec, big), ConvAlgo::Direct);
+    assert_eq!(ConvChoice::Auto.resolve(isa, &spec, big), ConvAlgo::Winograd, "16 KiB of weights, a large map");
+    assert_eq!(ConvChoice::Auto.resolve(isa, &spec, (2, 2)), ConvAlgo::Direct, "one tile per weight read");
     let huge = ConvSpec::new(2048, 2048, 3, 1, 1, Act::Relu); // 256 MiB of Winograd weights
-    assert_eq!(ConvChoice::Auto.resolve(isa, &huge), ConvAlgo::Direct);
+    assert_eq!(ConvChoice::Auto.resolve(isa, &huge, big), ConvAlgo::Direct);
     assert!(Isa::by_name("sse9").is_err());
     assert!(rotation_from_6d([0.0; 3], [1.0, 0.0, 0.0]).is_err());
     assert!(rotation_from_6d([1.0, 0.0, 0.0], [2.0, 0.0, 0.0]).is_err());

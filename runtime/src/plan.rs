@@ -97,6 +97,12 @@ fn conv(st: Stage, conv: ConvId, inputs: Vec<usize>, residual: Option<usize>, ou
     (st, Op::Conv { conv, inputs, residual, out })
 }
 
+/// A slot for `id`'s output, at the size the topology states for it.
+fn take_out(s: &mut Slots, net: &Topology, sh: &Sh<'_>, id: ConvId) -> usize {
+    let c = net.conv(id);
+    s.take(sh(c.spec.out_channels, c.out_stride))
+}
+
 /// ResNet-18's ops from the input slot; returns the slots of s2 .. s32 (kept).
 fn encoder(
     s: &mut Slots,
@@ -106,29 +112,24 @@ fn encoder(
     net: &Topology,
     sh: &Sh<'_>,
 ) -> [usize; 5] {
-    let s2 = s.take(sh(ENCODER_CHANNELS[0], 2));
+    let s2 = take_out(s, net, sh, net.stem);
     ops.push(conv(st, net.stem, vec![input], None, s2));
     let mut y = s.take(sh(ENCODER_CHANNELS[0], 4));
     ops.push((st, Op::MaxPool { input: s2, out: y }));
     let mut levels = [s2, 0, 0, 0, 0];
-    let mut div = 4;
     for (l, layer) in net.layers.iter().enumerate() {
-        let ch = ENCODER_CHANNELS[l + 1];
         for block in layer {
-            if block.downsample.is_some() {
-                div *= 2;
-            }
-            let t = s.take(sh(ch, div));
+            let t = take_out(s, net, sh, block.conv1);
             ops.push(conv(st, block.conv1, vec![y], None, t));
             let idn = match block.downsample {
                 Some(ds) => {
-                    let d = s.take(sh(ch, div));
+                    let d = take_out(s, net, sh, ds);
                     ops.push(conv(st, ds, vec![y], None, d));
                     d
                 }
                 None => y,
             };
-            let out = s.take(sh(ch, div));
+            let out = take_out(s, net, sh, block.conv2);
             ops.push(conv(st, block.conv2, vec![t], Some(idn), out));
             s.release(t);
             // The block's input dies here, unless it is a kept level (s4 .. s16).
@@ -155,18 +156,15 @@ fn decoder(
     sh: &Sh<'_>,
 ) -> usize {
     let mut d = levels[4];
-    let mut div = 32;
     for block in &net.decoder {
-        div /= 2;
-        let width = net.conv(block.conv1).spec.out_channels;
         let mut inputs = vec![d];
         inputs.extend(block.skip.map(|l| levels[l]));
-        let a = s.take(sh(width, div));
+        let a = take_out(s, net, sh, block.conv1);
         ops.push(conv(st, block.conv1, inputs, None, a));
         if !levels.contains(&d) {
             s.release(d);
         }
-        let b2 = s.take(sh(width, div));
+        let b2 = take_out(s, net, sh, block.conv2);
         ops.push(conv(st, block.conv2, vec![a], None, b2));
         s.release(a);
         d = b2;

@@ -78,7 +78,7 @@ fn kernel(layer: &str) -> impl Fn(KernelError) -> WeightsError + '_ {
     move |source| WeightsError::Pack { layer: layer.to_string(), source }
 }
 
-/// `conv` packed for the algorithm `choice` resolves to.
+/// `conv` packed for the algorithm `choice` resolves to at the config's input size.
 fn pack_conv(w: &CheckedWeights, conv: &Conv, isa: Isa, choice: ConvChoice) -> Result<PackedConv, WeightsError> {
     let f = match &conv.bn {
         Some(bn) => folded(w, &conv.weight, bn)?,
@@ -87,7 +87,8 @@ fn pack_conv(w: &CheckedWeights, conv: &Conv, isa: Isa, choice: ConvChoice) -> R
             bias: t(w, &format!("{}.bias", conv.weight))?.data.clone(),
         },
     };
-    let algo = choice.resolve(isa, &conv.spec);
+    let [h, wd] = w.config.input_hw;
+    let algo = choice.resolve(isa, &conv.spec, (h / conv.out_stride, wd / conv.out_stride));
     PackedConv::pack_with(isa, &conv.spec, &f.weight, Some(&f.bias), None, algo).map_err(kernel(&conv.name))
 }
 

@@ -36,6 +36,9 @@ pub struct Conv {
     /// The BatchNorm folded into it; without one the conv has its own bias.
     pub bn: Option<String>,
     pub spec: ConvSpec,
+    /// Its output's stride over the input image (2 for the stem, 1 for the last
+    /// decoder block): the output is `input_hw / out_stride`.
+    pub out_stride: usize,
 }
 
 /// ResNet's basic block: conv1, conv2 over the residual (ReLU after the add).
@@ -107,7 +110,7 @@ impl Topology {
     pub fn of(c: &Config) -> Self {
         let mut b = Builder { convs: Vec::new(), tensors: Vec::new() };
         let relu = |ic, oc, k, s| ConvSpec::new(ic, oc, k, s, k / 2, Act::Relu);
-        let stem = b.conv("encoder.conv1", "encoder.conv1", Some("encoder.bn1"), relu(3, 64, 7, 2));
+        let stem = b.conv("encoder.conv1", "encoder.conv1", Some("encoder.bn1"), relu(3, 64, 7, 2), 2);
         let layers = b.encoder_layers();
         let decoder = b.decoder(c);
         let f = c.feature_dim();
@@ -140,7 +143,7 @@ impl Builder {
         self.tensors.push(TensorSpec { name, shape, role });
     }
 
-    fn conv(&mut self, name: &str, weight: &str, bn: Option<&str>, spec: ConvSpec) -> ConvId {
+    fn conv(&mut self, name: &str, weight: &str, bn: Option<&str>, spec: ConvSpec, out_stride: usize) -> ConvId {
         let (oc, k) = (spec.out_channels, spec.kernel);
         self.tensor(format!("{weight}.weight"), vec![oc, spec.in_channels(), k, k], Role::ConvWeight);
         match bn {
@@ -148,7 +151,7 @@ impl Builder {
             None => self.tensor(format!("{weight}.bias"), vec![oc], Role::Bias),
         }
         let bn = bn.map(str::to_string);
-        self.convs.push(Conv { name: name.to_string(), weight: weight.to_string(), bn, spec });
+        self.convs.push(Conv { name: name.to_string(), weight: weight.to_string(), bn, spec, out_stride });
         ConvId(self.convs.len() - 1)
     }
 
@@ -156,13 +159,14 @@ impl Builder {
         let mut cin = ENCODER_CHANNELS[0];
         std::array::from_fn(|l| {
             let ch = ENCODER_CHANNELS[l + 1];
+            let out_stride = 4 << l;
             let blocks = std::array::from_fn(|i| {
                 let p = format!("encoder.layer{}.{i}", l + 1);
                 let halves = i == 0 && l > 0;
                 let (inp, stride) = if i == 0 { (cin, if halves { 2 } else { 1 }) } else { (ch, 1) };
                 let relu = |ic, s| ConvSpec::new(ic, ch, 3, s, 1, Act::Relu);
                 let conv = |b: &mut Self, n: &str, bn: &str, spec| {
-                    b.conv(&format!("{p}.{n}"), &format!("{p}.{n}"), Some(&format!("{p}.{bn}")), spec)
+                    b.conv(&format!("{p}.{n}"), &format!("{p}.{n}"), Some(&format!("{p}.{bn}")), spec, out_stride)
                 };
                 let conv1 = conv(self, "conv1", "bn1", relu(inp, stride));
                 // ReLU after the residual add: the epilogue adds the residual first.
@@ -185,8 +189,9 @@ impl Builder {
             sources.extend(skip.map(|l| SourceSpec { channels: ENCODER_CHANNELS[l], upsample: false }));
             let conv1 = ConvSpec { sources, out_channels: w, kernel: 3, stride: 1, pad: 1, act: Act::Relu };
             let p = format!("decoder.blocks.{i}");
+            let out_stride = 16 >> i;
             let conv = |b: &mut Self, n: &str, spec| {
-                b.conv(&format!("{p}.{n}"), &format!("{p}.{n}.0"), Some(&format!("{p}.{n}.1")), spec)
+                b.conv(&format!("{p}.{n}"), &format!("{p}.{n}.0"), Some(&format!("{p}.{n}.1")), spec, out_stride)
             };
             let conv1 = conv(self, "conv1", conv1);
             let conv2 = conv(self, "conv2", ConvSpec::new(w, w, 3, 1, 1, Act::Relu));
@@ -226,7 +231,7 @@ impl Builder {
                     act: Act::None,
                 };
                 let name = format!("fusion.s{stride}");
-                let conv = self.conv(&name, &name, None, spec);
+                let conv = self.conv(&name, &name, None, spec, stride);
                 FusionConv { stride, level, channels, conv }
             })
             .collect()

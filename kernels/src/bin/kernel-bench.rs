@@ -50,8 +50,8 @@ struct Args {
     conv: Vec<ConvAlgo>,
     /// Exit 1 unless every 3x3 conv reaches 70% of peak on 1 thread (best path) and 75%
     /// on the AVX2 path (where measured), 2 threads give 1.8x on the best path's
-    /// shapes at H/4 and larger (all direct), and the auto algorithm choice is within 10%
-    /// of the faster of direct and Winograd on every layer both ran (1 thread).
+    /// shapes at H/4 and larger (all direct). (The auto algorithm choice is checked in
+    /// the network, where the weights come from memory: `scripts/conv-choice.py`.)
     #[arg(long)]
     check: bool,
 }
@@ -200,6 +200,7 @@ struct Row {
     is3x3: bool,
     count: usize,
     spec: ConvSpec,
+    out_hw: (usize, usize),
 }
 
 /// A duration in seconds within (0, 600]: clap refuses anything else (exit 2).
@@ -306,14 +307,16 @@ fn print_cpu(json: bool) {
     // The tile cost model's step cost, fitted to this CPU per path at start-up.
     let fitted: serde_json::Map<String, serde_json::Value> =
         Isa::available().into_iter().map(|i| (i.name().to_string(), i.step_overhead().into())).collect();
+    // All cores' read bandwidth from memory, which the auto conv choice charges.
+    let gbps = round3(imagemanip_kernels::memory_read_gbps());
     if json {
         println!(
             "{}",
             serde_json::json!({"cpu": c.model, "l1d_bytes": c.l1d, "l2_bytes": c.l2, "l3_bytes": c.l3,
-                               "step_overhead": fitted})
+                               "step_overhead": fitted, "memory_read_gbps": gbps})
         );
     } else {
-        println!("cpu: {c}; fitted step cost {}", serde_json::Value::Object(fitted));
+        println!("cpu: {c}; fitted step cost {}; memory read {gbps:.1} GB/s", serde_json::Value::Object(fitted));
     }
 }
 
@@ -348,7 +351,7 @@ fn print_row(r: &Row, json: bool) {
 
 /// Whether the runtime's auto choice computes this row's layer with this row's algorithm.
 fn auto_picks(r: &Row) -> bool {
-    Isa::by_name(r.isa).is_ok_and(|isa| r.name == HEADS || ConvChoice::Auto.resolve(isa, &r.spec) == r.algo)
+    Isa::by_name(r.isa).is_ok_and(|isa| r.name == HEADS || ConvChoice::Auto.resolve(isa, &r.spec, r.out_hw) == r.algo)
 }
 
 /// The bars, with the attempts each shape took; true if all pass.
@@ -490,6 +493,7 @@ fn bench_conv_with(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args, algo:
             is3x3: spec.kernel == 3,
             count: l.count,
             spec: spec.clone(),
+            out_hw: (oh, ow),
         })
         .collect()
 }
@@ -529,6 +533,7 @@ fn bench_heads(k: &Kernels, pools: &[ThreadPool], res: usize, seconds: f64, roun
             is3x3: false,
             count: 1,
             spec: ConvSpec::new(f, hid, 1, 1, 0, Act::None),
+            out_hw: (res, res),
         })
         .collect()
 }
@@ -594,32 +599,6 @@ fn judge(rows: &[Row]) -> Vec<Check> {
             };
             out.push(Check { bar: "2 threads >= 1.8x", isa: r1.isa, layer: r1.name.clone(), what, pass });
         }
-    }
-    // The auto choice against what this run measured.
-    for wi in rows.iter().filter(|r| r.algo == ConvAlgo::Winograd && r.threads == 1) {
-        let Some(di) = rows.iter().filter(direct).find(|r| r.isa == wi.isa && r.threads == 1 && r.name == wi.name)
-        else {
-            continue;
-        };
-        let Ok(isa) = Isa::by_name(wi.isa) else { continue };
-        let auto = ConvChoice::Auto.resolve(isa, &wi.spec);
-        let (chosen, other) = if auto == ConvAlgo::Winograd { (wi, di) } else { (di, wi) };
-        let ratio = chosen.ms / other.ms;
-        out.push(Check {
-            bar: "auto within 10% of the faster algorithm, 1 thread",
-            isa: wi.isa,
-            layer: wi.name.clone(),
-            what: format!(
-                "{} {}: auto {} {:.3} ms, {} {:.3} ms ({ratio:.2}x)",
-                wi.isa,
-                wi.name,
-                chosen.algo.name(),
-                chosen.ms,
-                other.algo.name(),
-                other.ms
-            ),
-            pass: ratio <= 1.10,
-        });
     }
     out
 }

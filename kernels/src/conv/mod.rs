@@ -10,6 +10,7 @@
 //! F(2x2, 3x3) for 3x3 stride-1 single-source convs ([`ConvAlgo`], chosen per layer at
 //! pack time; `IMAGEMANIP_CONV` overrides the choice).
 
+mod choice;
 pub(crate) mod kernel;
 pub(crate) mod winograd;
 
@@ -122,8 +123,10 @@ pub const CONV_ENV: &str = "IMAGEMANIP_CONV";
 pub enum ConvChoice {
     Direct,
     Winograd,
-    /// Winograd where it applies and its weights fit half this CPU's L3
-    /// ([`winograd_fits_l3`]), else direct.
+    /// Winograd where it applies, its weights fit half this CPU's L3
+    /// ([`winograd_fits_l3`]) and, timed at the layer's output size, it beats direct
+    /// with its weights' read from memory charged to it (`choice::winograd_pays`), else
+    /// direct.
     Auto,
 }
 
@@ -211,13 +214,15 @@ impl ConvChoice {
         }
     }
 
-    /// The algorithm for `spec` on `isa`: Winograd only where it applies, whatever was
-    /// asked.
-    pub fn resolve(self, isa: Isa, spec: &ConvSpec) -> ConvAlgo {
+    /// The algorithm for `spec` on `isa` with an `out_hw` output: Winograd only where
+    /// it applies, whatever was asked.
+    pub fn resolve(self, isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> ConvAlgo {
         let applies = PackedConv::winograd_applies(isa, spec);
         match self {
             Self::Winograd if applies => ConvAlgo::Winograd,
-            Self::Auto if applies && winograd_fits_l3(spec) => ConvAlgo::Winograd,
+            Self::Auto if applies && winograd_fits_l3(spec) && choice::winograd_pays(isa, spec, out_hw) => {
+                ConvAlgo::Winograd
+            }
             _ => ConvAlgo::Direct,
         }
     }

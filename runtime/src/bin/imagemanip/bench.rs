@@ -251,11 +251,13 @@ fn profile(plan: &mut TwoViewPlan, x: &[f32]) -> Result<Vec<serde_json::Value>, 
         }
         runs.push(v);
     }
+    let m = plan.model();
+    let algo = |op: &str| m.topology.convs.iter().position(|c| c.name == op).map(|i| m.convs[i].algo().name());
     Ok((0..runs[0].len())
         .map(|i| {
             let (name, flops, _) = runs[0][i].clone();
             let ms = median(&runs.iter().map(|r| r[i].2 * 1e3).collect::<Vec<_>>());
-            serde_json::json!({"op": name, "ms": r3(ms), "gflops": r3(flops / ms / 1e6)})
+            serde_json::json!({"op": name, "algo": algo(&name), "ms": r3(ms), "gflops": r3(flops / ms / 1e6)})
         })
         .collect())
 }

@@ -1,0 +1,93 @@
+//! The auto algorithm choice for one layer, measured at load: Winograd where, at the
+//! layer's output size, its time with the weights in the caches plus the read of its
+//! weights from memory beats direct's time.
+//!
+//! Why the read is charged to Winograd alone: in the network every layer's weights come
+//! from memory (the packed model is several times the L3). The direct kernel hides that
+//! read behind its FMAs: it reuses each weight over many pixels and prefetches the next
+//! pass. Winograd reads 16/9 as many bytes for 4/9 of the multiplies, over few tiles
+//! where the map is small, and its read showed in full in the network (Zen 5, 2 cores:
+//! 8x8 maps of 256 channels took 1.13-1.25x direct's time there on AVX-512, against
+//! 0.66x timed alone; docs/PERFORMANCE.md). `scripts/conv-choice.py` checks the choice
+//! in the network.
+
+use super::{ConvAlgo, ConvSpec, PackedConv};
+use crate::probe::memory_bandwidth;
+use crate::tensor::{Shape, Tensor};
+use crate::threads::ThreadPool;
+use crate::{Isa, KernelError, Kernels};
+use std::collections::HashMap;
+use std::sync::{Mutex, OnceLock};
+use std::time::Instant;
+
+/// Whether Winograd should beat direct on `spec` with an `out_hw` output on all of this
+/// machine's cores (the deployed pool runs one thread per core). Measured once per path,
+/// shape and size in a process (about 0.25 s for the network at 128x128 or 256x256: 13
+/// distinct shapes); direct where the measurement fails.
+pub(crate) fn winograd_pays(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> bool {
+    static SEEN: OnceLock<Mutex<HashMap<String, bool>>> = OnceLock::new();
+    let seen = SEEN.get_or_init(Default::default);
+    let key = format!("{} {spec:?} {out_hw:?}", isa.name());
+    if let Some(v) = seen.lock().ok().and_then(|m| m.get(&key).copied()) {
+        return v;
+    }
+    let v = measure(isa, spec, out_hw).unwrap_or(false);
+    if let Ok(mut m) = seen.lock() {
+        m.insert(key, v);
+    }
+    v
+}
+
+/// The band [`measure`] times: its widest, and its most pixels times channel pairs.
+const MEASURED_COLUMNS: usize = 256;
+const MEASURED_PAIRS: usize = 1 << 24;
+
+/// Both algorithms on one thread with zero weights and inputs (the values do not change
+/// the time), each the best of 3 alternating rounds of 3 runs after a warm-up. With
+/// n cores, Winograd pays when `t_w / n + bytes_w / bandwidth_n < 0.95 t_d / n`.
+fn measure(isa: Isa, spec: &ConvSpec, (full_h, full_w): (usize, usize)) -> Result<bool, KernelError> {
+    // A band of the output stands for it, scaled up (the time is linear in rows): at
+    // most 32 rows of at most 256 columns, fewer rows where its pixels times channel
+    // pairs would pass 2^24 (a run of about a millisecond), so that a large input or a
+    // wide layer costs no more to plan.
+    let pairs = spec.in_channels() * spec.out_channels;
+    let ow = full_w.min(MEASURED_COLUMNS);
+    let oh = full_h.min((MEASURED_PAIRS / (ow * pairs).max(1)).clamp(2, 32) & !1);
+    let scale = (full_h * full_w) as f64 / (oh * ow) as f64;
+    let w = vec![0.0f32; spec.out_channels * spec.in_channels() * spec.kernel * spec.kernel];
+    let direct = PackedConv::pack_with(isa, spec, &w, None, None, ConvAlgo::Direct)?;
+    let wino = PackedConv::pack_with(isa, spec, &w, None, None, ConvAlgo::Winograd)?;
+    let size = |up: bool| if up { (oh / 2, ow / 2) } else { (oh, ow) };
+    let ins: Vec<Tensor> = spec
+        .sources
+        .iter()
+        .map(|s| {
+            let (h, w) = size(s.upsample);
+            Tensor::zeros(Shape::new(s.channels, h, w, 1))
+        })
+        .collect();
+    let views: Vec<_> = ins.iter().map(|t| t.view()).collect();
+    let mut out = Tensor::zeros(Shape::new(spec.out_channels, oh, ow, 1));
+    let (k, pool) = (Kernels::new(isa), ThreadPool::new(1));
+    let mut time = |c: &PackedConv| -> Result<f64, KernelError> {
+        let mut best = f64::INFINITY;
+        for _ in 0..3 {
+            let start = Instant::now();
+            k.conv2d(&pool, c, &views, None, out.view_mut())?;
+            best = best.min(start.elapsed().as_secs_f64());
+        }
+        Ok(best)
+    };
+    time(&direct)?;
+    time(&wino)?;
+    let (mut t_d, mut t_w) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..3 {
+        t_d = t_d.min(time(&direct)?);
+        t_w = t_w.min(time(&wino)?);
+    }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+    // Its own weights: an upsampled source's stay direct, read as direct reads them.
+    let read = (wino.weights.len() * 4) as f64 / memory_bandwidth(cores as usize);
+    // Ties go to direct, the reference path: Winograd must win by 5%.
+    Ok(scale * t_w / cores + read < 0.95 * scale * t_d / cores)
+}
