@@ -13,7 +13,8 @@ impl Simd16 for Avx512 {
     const NAME: &'static str = "avx512";
     const REGS_PER_V: usize = 1;
     const UP_SHARED_BROADCAST: bool = true;
-    // 8 zmm accumulators; the 16 input vectors stay in registers too.
+    // 8 zmm accumulators: the 8 FMA chains two 512-bit pipes need at 4 cycles (steps
+    // of 10, 12 and 16 measured no faster on Zen 5).
     const HEAD_HIDDEN_STEP: usize = 8;
     const PROBE_CHAINS: usize = 16;
 
@@ -41,6 +42,50 @@ impl Simd16 for Avx512 {
             _mm512_set1_epi32(s),
         );
         _mm512_i32gather_ps::<4>(idx, p)
+    }
+    /// A 16 x 16 transpose (unpack, in-lane shuffle, two 128-bit lane shuffles: 64
+    /// shuffles) in place of 16 gathers, which held the pixel heads at 67% of peak.
+    #[inline(always)]
+    unsafe fn load_columns(p: *const f32, cols: &mut [__m512; 16]) {
+        let r: [__m512; 16] = std::array::from_fn(|j| _mm512_loadu_ps(p.add(j * 16)));
+        // Pairs of rows interleaved: t[2i] = (a0 b0 a1 b1 ...) per 128-bit lane.
+        let t: [__m512; 16] = std::array::from_fn(|i| {
+            let (a, b) = (r[i / 2 * 2], r[i / 2 * 2 + 1]);
+            if i % 2 == 0 {
+                _mm512_unpacklo_ps(a, b)
+            } else {
+                _mm512_unpackhi_ps(a, b)
+            }
+        });
+        // Four rows per lane: u[4k + m] holds column 4 l + m of rows 4k .. 4k + 3 in lane l.
+        let u: [__m512; 16] = std::array::from_fn(|i| {
+            let (k, m) = (i / 4, i % 4);
+            let (a, b) = (t[4 * k + m / 2], t[4 * k + 2 + m / 2]);
+            if m % 2 == 0 {
+                _mm512_shuffle_ps::<0x44>(a, b)
+            } else {
+                _mm512_shuffle_ps::<0xEE>(a, b)
+            }
+        });
+        // Lanes: v[8 h + 4 q + m] holds rows 8 h .. 8 h + 7 of columns 4 l + m for
+        // lanes l = q and q + 2.
+        let v: [__m512; 16] = std::array::from_fn(|i| {
+            let (h, q, m) = (i / 8, (i / 4) % 2, i % 4);
+            let (a, b) = (u[8 * h + m], u[8 * h + 4 + m]);
+            if q == 0 {
+                _mm512_shuffle_f32x4::<0x88>(a, b)
+            } else {
+                _mm512_shuffle_f32x4::<0xDD>(a, b)
+            }
+        });
+        for (i, c) in cols.iter_mut().enumerate() {
+            let (half, j) = (i / 8, i % 8);
+            *c = if half == 0 {
+                _mm512_shuffle_f32x4::<0x88>(v[j], v[8 + j])
+            } else {
+                _mm512_shuffle_f32x4::<0xDD>(v[j], v[8 + j])
+            };
+        }
     }
     #[inline(always)]
     fn splat(x: f32) -> __m512 {
