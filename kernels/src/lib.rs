@@ -40,6 +40,12 @@ pub use rotation::{rotation_from_6d, rotations_from_6d};
 pub use tensor::{Shape, Tensor, View, ViewMut, BLOCK};
 pub use threads::ThreadPool;
 
+/// This machine's cores as the OS reports them (1 where it does not): the deployed pool
+/// runs a thread on each, and the load-time conv choice plans for that.
+pub(crate) fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
 /// What a kernel refuses, with the reason.
 #[derive(Debug, thiserror::Error, Clone, PartialEq)]
 pub enum KernelError {

@@ -150,18 +150,18 @@ fn gcd(a: usize, b: usize) -> usize {
 /// larger the packed model would sit in it as the probe does.
 const BANDWIDTH_PROBE_BYTES: usize = 64 << 20;
 
-/// Bytes per second `threads` scoped threads read from memory: the median of 7 reads of
-/// 64 MiB after one unmeasured, on huge pages as the packed weights are (and written
-/// first: untouched pages would read the zero page). Measured once per process (about
-/// 40 ms).
-pub(crate) fn memory_bandwidth(threads: usize) -> f64 {
+/// Bytes per second all of this machine's cores read from memory together, a scoped
+/// thread each: the median of 7 reads of 64 MiB after one unmeasured, on huge pages as
+/// the packed weights are (and written first: untouched pages would read the zero
+/// page). Measured once per process (about 40 ms).
+pub(crate) fn memory_bandwidth() -> f64 {
     static MEASURED: std::sync::OnceLock<f64> = std::sync::OnceLock::new();
     *MEASURED.get_or_init(|| {
         let mut buf = crate::tensor::AlignedBuf::zeroed_for_weights(BANDWIDTH_PROBE_BYTES / 4);
         for (i, w) in buf.as_mut_slice().iter_mut().enumerate() {
             *w = f32::from_bits(i as u32);
         }
-        let part = buf.len().div_ceil(threads.max(1));
+        let part = buf.len().div_ceil(crate::cores());
         let mut rates: Vec<f64> = (0..8)
             .map(|_| {
                 let start = Instant::now();
@@ -186,5 +186,5 @@ pub(crate) fn memory_bandwidth(threads: usize) -> f64 {
 /// GB/s all of this machine's cores read from memory together ([`memory_bandwidth`],
 /// which the auto conv choice charges Winograd's weight read at); benchmarks print it.
 pub fn memory_read_gbps() -> f64 {
-    memory_bandwidth(std::thread::available_parallelism().map_or(1, |n| n.get())) / 1e9
+    memory_bandwidth() / 1e9
 }

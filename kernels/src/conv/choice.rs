@@ -85,9 +85,9 @@ fn measure(isa: Isa, spec: &ConvSpec, (full_h, full_w): (usize, usize)) -> Resul
         t_d = t_d.min(time(&direct)?);
         t_w = t_w.min(time(&wino)?);
     }
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get()) as f64;
+    let cores = crate::cores() as f64;
     // Its own weights: an upsampled source's stay direct, read as direct reads them.
-    let read = (wino.weights.len() * 4) as f64 / memory_bandwidth(cores as usize);
+    let read = (wino.weights.len() * 4) as f64 / memory_bandwidth();
     // Ties go to direct, the reference path: Winograd must win by 5%.
     Ok(scale * t_w / cores + read < 0.95 * scale * t_d / cores)
 }
