@@ -872,14 +872,17 @@ fn bad_calls_are_errors_not_panics() {
     assert!(k.conv2d(&pool, &pw, &[a.view()], None, wrong.view_mut()).is_err(), "Winograd output size");
     assert!(k.conv2d(&pool, &pw, &[no_pad.view()], None, o.view_mut()).is_err(), "Winograd missing border");
     assert!(k.conv2d(&pool, &pw, &[a.view()], Some(wrong.view()), o.view_mut()).is_err(), "Winograd residual");
-    // The choice: Winograd only where it applies; auto where its weights fit half the
-    // L3 and its weight read pays at the output size.
-    let big = (256, 256);
-    assert_eq!(ConvChoice::Winograd.resolve(isa, &ConvSpec::new(16, 16, 1, 1, 0, Act::Relu), big), ConvAlgo::Direct);
+    // The choice: Winograd only where it applies, whatever was asked; auto only where
+    // its weights fit half the L3, and then as timed at load (`conv::choice`'s own
+    // tests check the rule; which way a timing goes is no unit test's business), once
+    // per shape and size: a second pack of the same layer gets the same algorithm.
+    let (big, one_by_one) = ((256, 256), ConvSpec::new(16, 16, 1, 1, 0, Act::Relu));
+    assert_eq!(ConvChoice::Winograd.resolve(isa, &one_by_one, big), ConvAlgo::Direct);
+    assert_eq!(ConvChoice::Auto.resolve(isa, &one_by_one, big), ConvAlgo::Direct);
     assert_eq!(ConvChoice::Winograd.resolve(isa, &spec, (2, 2)), ConvAlgo::Winograd);
     assert_eq!(ConvChoice::Direct.resolve(isa, &spec, big), ConvAlgo::Direct);
-    assert_eq!(ConvChoice::Auto.resolve(isa, &spec, big), ConvAlgo::Winograd, "16 KiB of weights, a large map");
-    assert_eq!(ConvChoice::Auto.resolve(isa, &spec, (2, 2)), ConvAlgo::Direct, "one tile per weight read");
+    let timed = ConvChoice::Auto.resolve(isa, &spec, big);
+    assert_eq!(ConvChoice::Auto.resolve(isa, &spec, big), timed, "timed once per shape and size");
     let huge = ConvSpec::new(2048, 2048, 3, 1, 1, Act::Relu); // 256 MiB of Winograd weights
     assert_eq!(ConvChoice::Auto.resolve(isa, &huge, big), ConvAlgo::Direct);
     assert!(Isa::by_name("sse9").is_err());

@@ -43,8 +43,8 @@ const MEASURED_COLUMNS: usize = 256;
 const MEASURED_PAIRS: usize = 1 << 24;
 
 /// Both algorithms on one thread with zero weights and inputs (the values do not change
-/// the time), each the best of 3 alternating rounds of 3 runs after a warm-up. With
-/// n cores, Winograd pays when `t_w / n + bytes_w / bandwidth_n < 0.95 t_d / n`.
+/// the time), each the best of 3 alternating rounds of 3 runs after a warm-up, then
+/// [`winograd_wins`] with the read of Winograd's weights at the measured bandwidth.
 fn measure(isa: Isa, spec: &ConvSpec, (full_h, full_w): (usize, usize)) -> Result<bool, KernelError> {
     // A band of the output stands for it, scaled up (the time is linear in rows): at
     // most 32 rows of at most 256 columns, fewer rows where its pixels times channel
@@ -85,9 +85,32 @@ fn measure(isa: Isa, spec: &ConvSpec, (full_h, full_w): (usize, usize)) -> Resul
         t_d = t_d.min(time(&direct)?);
         t_w = t_w.min(time(&wino)?);
     }
-    let cores = crate::cores() as f64;
     // Its own weights: an upsampled source's stay direct, read as direct reads them.
     let read = (wino.weights.len() * 4) as f64 / memory_bandwidth();
-    // Ties go to direct, the reference path: Winograd must win by 5%.
-    Ok(scale * t_w / cores + read < 0.95 * scale * t_d / cores)
+    Ok(winograd_wins(scale * t_w, scale * t_d, read, crate::cores()))
+}
+
+/// The rule: one thread's times `t_w` and `t_d` spread over `cores`, Winograd's weight
+/// read `read` (seconds) charged to it, and ties to direct, the reference path:
+/// Winograd must win by 5%. A NaN anywhere is direct.
+fn winograd_wins(t_w: f64, t_d: f64, read: f64, cores: usize) -> bool {
+    let n = cores.max(1) as f64;
+    t_w / n + read < 0.95 * t_d / n
+}
+
+#[cfg(test)]
+mod tests {
+    use super::winograd_wins;
+
+    #[test]
+    fn winograd_wins_only_by_five_percent_with_its_read_charged() {
+        assert!(!winograd_wins(1.0, 1.0, 0.0, 2), "a tie is direct");
+        assert!(!winograd_wins(0.96, 1.0, 0.0, 1), "4% is a tie");
+        assert!(winograd_wins(0.5, 1.0, 0.0, 2));
+        // 0.25 + 0.3 against 0.475 per core: the read decides.
+        assert!(!winograd_wins(0.5, 1.0, 0.3, 2), "the read from memory is Winograd's");
+        assert!(winograd_wins(0.5, 1.0, 0.2, 2));
+        assert!(!winograd_wins(f64::NAN, 1.0, 0.0, 2) && !winograd_wins(0.5, 1.0, f64::NAN, 2));
+        assert!(winograd_wins(0.5, 1.0, 0.0, 0), "no core count is one core");
+    }
 }
