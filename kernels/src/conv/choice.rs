@@ -54,7 +54,7 @@ fn measure(isa: Isa, spec: &ConvSpec, (full_h, full_w): (usize, usize)) -> Resul
     let ow = full_w.min(MEASURED_COLUMNS);
     let oh = full_h.min((MEASURED_PAIRS / (ow * pairs).max(1)).clamp(2, 32) & !1);
     let scale = (full_h * full_w) as f64 / (oh * ow) as f64;
-    let w = vec![0.0f32; spec.out_channels * spec.in_channels() * spec.kernel * spec.kernel];
+    let w = vec![0.0f32; pairs * spec.kernel * spec.kernel];
     let direct = PackedConv::pack_with(isa, spec, &w, None, None, ConvAlgo::Direct)?;
     let wino = PackedConv::pack_with(isa, spec, &w, None, None, ConvAlgo::Winograd)?;
     let size = |up: bool| if up { (oh / 2, ow / 2) } else { (oh, ow) };
