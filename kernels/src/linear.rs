@@ -78,43 +78,58 @@ pub(crate) struct LinearArgs {
     l: *const PackedLinear,
 }
 
+/// `MR` rows times `NP` panels of 16 outputs from panel `p`: the tile's sizes are
+/// constants, so that its accumulators live in registers (with a run-time panel count
+/// they were indexed, kept on the stack, and the actor's layers ran 4-5x slower).
+#[inline(always)]
+unsafe fn tile<S: Simd16, const MR: usize, const NP: usize>(a: &LinearArgs, l: &PackedLinear, r0: usize, p: usize) {
+    let slope = S::splat(l.slope);
+    let mut acc = [[S::zero(); NP]; MR];
+    for q in 0..NP {
+        let b = S::load(l.b.as_slice().as_ptr().add((p + q) * 16));
+        for r in acc.iter_mut() {
+            r[q] = b;
+        }
+    }
+    let w0 = l.w.as_slice().as_ptr().add(p * l.k * 16);
+    for i in 0..l.k {
+        let mut wv = [S::zero(); NP];
+        for (q, w) in wv.iter_mut().enumerate() {
+            *w = S::load(w0.add((q * l.k + i) * 16));
+        }
+        for (r, accr) in acc.iter_mut().enumerate() {
+            let x = S::bcast(a.x.add((r0 + r) * a.ldx + i));
+            for q in 0..NP {
+                accr[q] = S::fma(x, wv[q], accr[q]);
+            }
+        }
+    }
+    for (r, accr) in acc.iter().enumerate() {
+        for (q, &v) in accr.iter().enumerate() {
+            let v = act::apply::<S>(v, l.act, slope);
+            let col = (p + q) * 16;
+            let n = (l.n - col).min(16);
+            let dst = a.y.add((r0 + r) * a.ldy + col);
+            if n == 16 {
+                S::store(dst, v);
+            } else {
+                let t = S::to_array(v);
+                std::ptr::copy_nonoverlapping(t.as_ptr(), dst, n);
+            }
+        }
+    }
+}
+
+/// `MR` rows from `r0`, every panel: two at a time, then the odd one.
 #[inline(always)]
 unsafe fn rows<S: Simd16, const MR: usize>(a: &LinearArgs, l: &PackedLinear, r0: usize) {
-    let slope = S::splat(l.slope);
     let mut p = 0;
-    while p < l.panels {
-        let np = if p + 2 <= l.panels { 2 } else { 1 };
-        let mut acc = [[S::zero(); 2]; MR];
-        for q in 0..np {
-            let b = S::load(l.b.as_slice().as_ptr().add((p + q) * 16));
-            for r in acc.iter_mut() {
-                r[q] = b;
-            }
-        }
-        let w0 = l.w.as_slice().as_ptr().add(p * l.k * 16);
-        for i in 0..l.k {
-            for q in 0..np {
-                let wv = S::load(w0.add((q * l.k + i) * 16));
-                for (r, accr) in acc.iter_mut().enumerate() {
-                    accr[q] = S::fma(S::bcast(a.x.add((r0 + r) * a.ldx + i)), wv, accr[q]);
-                }
-            }
-        }
-        for (r, accr) in acc.iter().enumerate() {
-            for q in 0..np {
-                let v = act::apply::<S>(accr[q], l.act, slope);
-                let col = (p + q) * 16;
-                let n = (l.n - col).min(16);
-                let dst = a.y.add((r0 + r) * a.ldy + col);
-                if n == 16 {
-                    S::store(dst, v);
-                } else {
-                    let t = S::to_array(v);
-                    std::ptr::copy_nonoverlapping(t.as_ptr(), dst, n);
-                }
-            }
-        }
-        p += np;
+    while p + 2 <= l.panels {
+        tile::<S, MR, 2>(a, l, r0, p);
+        p += 2;
+    }
+    if p < l.panels {
+        tile::<S, MR, 1>(a, l, r0, p);
     }
 }
 
