@@ -37,13 +37,33 @@ pub use imagemanip_hal::camera::Intrinsics;
 /// Row-major argmax of `a` over pixels whose depth is finite and below `max_depth`;
 /// ties go to the lowest index. None if no pixel is valid.
 pub fn argmax_valid(a: &[f32], d: &[f32], w: usize, max_depth: f32) -> Option<(usize, usize)> {
-    let mut best: Option<(usize, f32)> = None;
-    for (i, (&ai, &di)) in a.iter().zip(d).enumerate() {
-        if di.is_finite() && di < max_depth && best.is_none_or(|(_, b)| ai > b) {
-            best = Some((i, ai));
+    let valid = |di: f32| (di < max_depth) & (di > f32::NEG_INFINITY);
+    let n = a.len().min(d.len());
+    let (a, d) = (&a[..n], &d[..n]);
+    // As the pixel-by-pixel scan decides (best = the first valid pixel, replaced by any
+    // later one of a greater value), in passes the compiler vectorizes: the scan took
+    // 1-2 ns a pixel, twice a decision. A NaN never beats a value, so the scan keeps a
+    // NaN first pixel, else ends on the first pixel of the greatest non-NaN value.
+    let first = d.iter().position(|&di| valid(di))?;
+    if a[first].is_nan() {
+        return Some((first / w, first % w));
+    }
+    const LANES: usize = 16;
+    let mut lane_max = [f32::NEG_INFINITY; LANES];
+    let (ab, db) = (a.chunks_exact(LANES), d.chunks_exact(LANES));
+    let (at, dt) = (ab.remainder(), db.remainder());
+    for (ab, db) in ab.zip(db) {
+        for j in 0..LANES {
+            // A compare and a select: NaN is never greater.
+            lane_max[j] = if valid(db[j]) & (ab[j] > lane_max[j]) { ab[j] } else { lane_max[j] };
         }
     }
-    best.map(|(i, _)| (i / w, i % w))
+    for (j, (&ai, &di)) in at.iter().zip(dt).enumerate() {
+        lane_max[j] = if valid(di) && ai > lane_max[j] { ai } else { lane_max[j] };
+    }
+    let m = lane_max.iter().fold(f32::NEG_INFINITY, |x, &y| if y > x { y } else { x });
+    let i = (first..n).find(|&i| valid(d[i]) && a[i] == m)?;
+    Some((i / w, i % w))
 }
 
 /// Surface normal at (v, u): cross product of the central differences of unprojected
@@ -116,5 +136,47 @@ pub fn candidates(
                 score: 0.0,
             });
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::argmax_valid;
+
+    /// The definition, pixel by pixel.
+    fn scan(a: &[f32], d: &[f32], w: usize, max_depth: f32) -> Option<(usize, usize)> {
+        let mut best: Option<(usize, f32)> = None;
+        for (i, (&ai, &di)) in a.iter().zip(d).enumerate() {
+            if di.is_finite() && di < max_depth && best.is_none_or(|(_, b)| ai > b) {
+                best = Some((i, ai));
+            }
+        }
+        best.map(|(i, _)| (i / w, i % w))
+    }
+
+    #[test]
+    fn argmax_valid_is_the_scan_on_ties_invalid_depths_and_odd_values() {
+        let mut r = imagemanip_weights::init::SplitMix::new(3);
+        let odd = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, 9.0];
+        for case in 0..400 {
+            let (h, w) = (1 + case % 13, 1 + (case * 7) % 37);
+            let n = h * w;
+            // Few distinct values, so that ties are common; some of every odd kind.
+            let pick = |r: &mut imagemanip_weights::init::SplitMix, p: f64| {
+                let u = r.normal().abs();
+                if u < p {
+                    odd[(u * 1e6) as usize % odd.len()]
+                } else {
+                    (u * 3.0).round() as f32
+                }
+            };
+            let a: Vec<f32> = (0..n).map(|_| pick(&mut r, if case % 4 == 0 { 0.3 } else { 0.0 })).collect();
+            let d: Vec<f32> = (0..n).map(|_| pick(&mut r, 0.5)).collect();
+            assert_eq!(argmax_valid(&a, &d, w, 5.0), scan(&a, &d, w, 5.0), "case {case}: {h}x{w}");
+        }
+        let big: Vec<f32> = (0..300 * 7).map(|i| ((i * 31) % 97) as f32).collect();
+        let depth = vec![1.0; big.len()];
+        assert_eq!(argmax_valid(&big, &depth, 7, 5.0), scan(&big, &depth, 7, 5.0));
+        assert_eq!(argmax_valid(&big, &vec![f32::NAN; big.len()], 7, 5.0), None);
     }
 }
