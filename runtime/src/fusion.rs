@@ -10,8 +10,10 @@ use imagemanip_kernels::{KernelError, Kernels, PackedConv, Shape, Tensor, Thread
 pub struct Fusion {
     h: usize,
     w: usize,
-    /// Per view-1 pixel: its landing pixel in view 2 (continuous u2, v2), or NaN.
-    landing: Vec<(f64, f64)>,
+    /// Per view-1 pixel: the view-2 pixel it lands in (floor(v2) << 16 | floor(u2)),
+    /// or [`NOWHERE`]. Every level's cell follows from it exactly: for a power-of-two
+    /// stride s, floor(x / s) = floor(x) >> log2(s).
+    landing: Vec<u32>,
     /// One vote counter per pool thread (tasks take bands of token rows).
     scratch: Vec<std::sync::Mutex<Votes>>,
     /// Per column and per row: `Intrinsics::unproject`'s factors (the ray's x and y at
@@ -22,17 +24,19 @@ pub struct Fusion {
     pub matches: Vec<Vec<i32>>,
     pub votes: Vec<Vec<u32>>,
     gathered: Vec<Tensor>,
-    fused: Vec<Tensor>,
 }
 
 impl Fusion {
+    /// Buffers for an `h` x `w` network input (the plan's arena bound keeps both far
+    /// below the 16 bits a landing's coordinates take) and the config's strides (8, 16
+    /// or 32: powers of two).
     pub fn new(h: usize, w: usize, strides: &[usize], channels: &[usize], threads: usize) -> Self {
         let tokens = |s: usize| (h / s) * (w / s);
         let shape = |s: usize, c: usize| Shape::new(c, h / s, w / s, 1);
         Self {
             h,
             w,
-            landing: vec![(f64::NAN, f64::NAN); h * w],
+            landing: vec![NOWHERE; h * w],
             scratch: (0..threads.max(1))
                 .map(|_| {
                     // The finest level has the most tokens; a token has at most s * s targets.
@@ -47,7 +51,6 @@ impl Fusion {
             matches: strides.iter().map(|&s| vec![-1; tokens(s)]).collect(),
             votes: strides.iter().map(|&s| vec![0; tokens(s)]).collect(),
             gathered: strides.iter().zip(channels).map(|(&s, &c)| Tensor::zeros(shape(s, c))).collect(),
-            fused: strides.iter().zip(channels).map(|(&s, &c)| Tensor::zeros(shape(s, c))).collect(),
         }
     }
 
@@ -62,7 +65,7 @@ impl Fusion {
         pool: &ThreadPool,
     ) {
         let (h, w) = (self.h, self.w);
-        struct Out(*mut (f64, f64));
+        struct Out(*mut u32);
         // SAFETY: each task writes its own row.
         unsafe impl Sync for Out {}
         let out = Out(self.landing.as_mut_ptr());
@@ -79,14 +82,16 @@ impl Fusion {
             let out = &out;
             for u in 0..w {
                 let d = d1[v * w + u];
-                let mut o = (f64::NAN, f64::NAN);
+                let mut o = NOWHERE;
                 if d.is_finite() && d < max_depth {
                     let d = d as f64;
                     let x2 = r * nalgebra::Vector3::new(ray_u[u] * d, ray_v[v] * d, d) + t;
                     if x2.z > 0.0 {
                         let (u2, v2) = k.project(&x2);
                         if u2 >= 0.0 && u2 < w as f64 && v2 >= 0.0 && v2 < h as f64 {
-                            o = (u2, v2);
+                            // Truncation is floor for x >= 0 (f64::floor is a libm call on
+                            // baseline x86-64); the plan's sizes fit 16 bits (`Fusion::new`).
+                            o = ((v2 as u32) << 16) | u2 as u32;
                         }
                     }
                 }
@@ -104,20 +109,18 @@ impl Fusion {
         let out = Out(self.matches[li].as_mut_ptr(), self.votes[li].as_mut_ptr());
         let (landing, scratch) = (&self.landing, &self.scratch);
         let bands = scratch.len().min(th).max(1);
-        // floor(x / s) for x >= 0 (`project` keeps only landings inside the image) is the
-        // truncating cast: f64::floor is a libm call on baseline x86-64.
-        let cell = |x: f64| (x / s as f64) as usize;
+        debug_assert!(s.is_power_of_two());
+        let shift = s.trailing_zeros();
         pool.run(bands, &|b| {
             let out = &out;
             let mut votes = scratch[b].lock().unwrap_or_else(|e| e.into_inner());
             for ty in (b * th / bands)..((b + 1) * th / bands) {
                 for tx in 0..tw {
                     for v in ty * s..(ty + 1) * s {
-                        for u in tx * s..(tx + 1) * s {
-                            let (u2, v2) = landing[v * w + u];
-                            if !u2.is_nan() {
-                                // floor(v2 / s), floor(u2 / s), in f64 as the oracle does.
-                                votes.add(cell(v2) * tw + cell(u2));
+                        for &l in &landing[v * w + tx * s..v * w + (tx + 1) * s] {
+                            if l != NOWHERE {
+                                // (floor(v2 / s), floor(u2 / s)), exactly as in f64.
+                                votes.add((l >> 16 >> shift) as usize * tw + ((l & 0xffff) >> shift) as usize);
                             }
                         }
                     }
@@ -165,20 +168,24 @@ impl Fusion {
                 }
             }
         }
-        k.conv2d(pool, conv, &[f1.view(), self.gathered[li].view()], None, self.fused[li].view_mut())?;
-        // Matched tokens take the fused value, the others keep f1.
-        let (fd, f1d) = (self.fused[li].data(), f1.data());
-        let ld = level.data_mut();
+        // The fused values go straight into `level` (f2 is read from the gathered copy):
+        // its lines are in cache from view 2's encoder, a buffer of its own was not.
+        k.conv2d(pool, conv, &[f1.view(), self.gathered[li].view()], None, level.view_mut())?;
+        // Unmatched tokens keep f1.
+        let (f1d, ld) = (f1.data(), level.data_mut());
         for cb in 0..s.blocks() {
-            for (t1, &t2) in m.iter().enumerate() {
+            for (t1, _) in m.iter().enumerate().filter(|(_, &t2)| t2 < 0) {
                 let i = s.index(cb * BLOCK, t1 / tw, t1 % tw);
-                let src = if t2 >= 0 { &fd[i..i + BLOCK] } else { &f1d[i..i + BLOCK] };
-                ld[i..i + BLOCK].copy_from_slice(src);
+                ld[i..i + BLOCK].copy_from_slice(&f1d[i..i + BLOCK]);
             }
         }
         Ok(())
     }
 }
+
+/// A view-1 pixel that lands nowhere in view 2 (no valid depth, behind camera 2 or
+/// outside its image).
+const NOWHERE: u32 = u32::MAX;
 
 /// Votes of one view-1 token: a count per view-2 token, and the tokens voted for.
 struct Votes {
