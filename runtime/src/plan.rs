@@ -7,10 +7,28 @@ use imagemanip_kernels::{Isa, KernelError, Kernels, Shape, Tensor, ThreadPool};
 use imagemanip_weights::topology::{ConvId, Topology, ENCODER_CHANNELS};
 use imagemanip_weights::{CheckedWeights, PackedModel};
 
+/// One op of a profiled run: its name, its conv's algorithm, FLOPs as specified
+/// (an upsampled source's 9 taps), and its time.
+#[derive(Clone, Debug)]
+pub struct ProfiledOp {
+    pub label: String,
+    pub algo: Option<imagemanip_kernels::ConvAlgo>,
+    pub flops: f64,
+    pub seconds: f64,
+}
+
+/// The packed conv an op runs: a topology conv, or the skip sums of a split decoder
+/// conv1 (by position in `PackedModel::skip_sums`).
+#[derive(Clone, Copy, Debug)]
+enum Packed {
+    Net(ConvId),
+    SkipSums(usize),
+}
+
 /// One step of the plan.
 #[derive(Clone, Debug)]
 enum Op {
-    Conv { conv: ConvId, inputs: Vec<usize>, residual: Option<usize>, out: usize },
+    Conv { conv: Packed, inputs: Vec<usize>, residual: Option<usize>, out: usize },
     MaxPool { input: usize, out: usize },
 }
 
@@ -94,7 +112,7 @@ pub enum PlanError {
 type Sh<'a> = dyn Fn(usize, usize) -> Shape + 'a;
 
 fn conv(st: Stage, conv: ConvId, inputs: Vec<usize>, residual: Option<usize>, out: usize) -> (Stage, Op) {
-    (st, Op::Conv { conv, inputs, residual, out })
+    (st, Op::Conv { conv: Packed::Net(conv), inputs, residual, out })
 }
 
 /// A slot for `id`'s output, at the size the topology states for it.
@@ -146,21 +164,38 @@ fn encoder(
     levels
 }
 
-/// The U-Net decoder over `levels`; returns the slot of the pixel features P.
+/// The U-Net decoder over `levels`; returns the slot of the pixel features P. A
+/// conv1 split by its skip's [`SkipSums`] reads them from `sums` (slots kept for the
+/// plan's life), which the first decoder made fills.
 fn decoder(
     s: &mut Slots,
     ops: &mut Vec<(Stage, Op)>,
     st: Stage,
     levels: [usize; 5],
-    net: &Topology,
+    model: &PackedModel,
+    sums: &mut [Option<usize>],
     sh: &Sh<'_>,
 ) -> usize {
+    let net = &model.topology;
     let mut d = levels[4];
-    for block in &net.decoder {
-        let mut inputs = vec![d];
-        inputs.extend(block.skip.map(|l| levels[l]));
+    for (i, block) in net.decoder.iter().enumerate() {
+        let split = model.skip_sums.iter().position(|k| k.block == i);
+        let (inputs, residual) = match (split, block.skip) {
+            (Some(k), Some(l)) => {
+                let slot = *sums[k].get_or_insert_with(|| {
+                    let slot = take_out(s, net, sh, block.conv1);
+                    ops.push((
+                        st,
+                        Op::Conv { conv: Packed::SkipSums(k), inputs: vec![levels[l]], residual: None, out: slot },
+                    ));
+                    slot
+                });
+                (vec![d], Some(slot))
+            }
+            _ => (std::iter::once(d).chain(block.skip.map(|l| levels[l])).collect(), None),
+        };
         let a = take_out(s, net, sh, block.conv1);
-        ops.push(conv(st, block.conv1, inputs, None, a));
+        ops.push(conv(st, block.conv1, inputs, residual, a));
         if !levels.contains(&d) {
             s.release(d);
         }
@@ -187,7 +222,8 @@ impl TwoViewPlan {
         let mut ops = Vec::new();
         let input = s.take(Shape::new(3, h, wd, 3));
         let levels = encoder(&mut s, &mut ops, Stage::Encoder, input, net, &sh);
-        let features = decoder(&mut s, &mut ops, Stage::Decoder, levels, net, &sh);
+        let mut sums = vec![None; model.skip_sums.len()];
+        let features = decoder(&mut s, &mut ops, Stage::Decoder, levels, &model, &mut sums, &sh);
         // View 2 keeps view 1's levels alive: its encoder takes other slots.
         let levels2 = encoder(&mut s, &mut ops, Stage::Encoder2, input, net, &sh);
         s.release(features);
@@ -195,7 +231,7 @@ impl TwoViewPlan {
         for f in &net.fusion {
             mixed[f.level] = levels2[f.level];
         }
-        let features2 = decoder(&mut s, &mut ops, Stage::Decoder2, mixed, net, &sh);
+        let features2 = decoder(&mut s, &mut ops, Stage::Decoder2, mixed, &model, &mut sums, &sh);
         let d = features;
         // The arena is the plan's memory: bounded before it is allocated, so that a
         // config's input size cannot make a robot computer (and its 1 kHz arm process
@@ -233,36 +269,56 @@ impl TwoViewPlan {
         &self.pool
     }
 
-    /// Run `stage` timing every op: (op label, FLOPs as specified, seconds) appended to
-    /// `out` (which the caller sizes; profiling is not the hot path).
-    pub fn run_stage_profiled(&mut self, stage: Stage, out: &mut Vec<(String, f64, f64)>) -> Result<(), KernelError> {
+    /// Run `stage` timing every op, appended to `out` (which the caller sizes;
+    /// profiling is not the hot path).
+    pub fn run_stage_profiled(&mut self, stage: Stage, out: &mut Vec<ProfiledOp>) -> Result<(), KernelError> {
         if matches!(stage, Stage::Heads | Stage::Heads2) {
             let t = std::time::Instant::now();
             self.run_stage(stage)?;
             let (h, w) = self.hw;
             let flops = 2.0 * (self.model.heads.macs_per_pixel() * h * w) as f64;
-            out.push(("heads (depth + affordance)".into(), flops, t.elapsed().as_secs_f64()));
+            let seconds = t.elapsed().as_secs_f64();
+            out.push(ProfiledOp { label: "heads (depth + affordance)".into(), algo: None, flops, seconds });
             return Ok(());
         }
         let ops = self.ops.clone();
         for (_, op) in ops.iter().filter(|(st, _)| *st == stage) {
             let t = std::time::Instant::now();
-            let (label, flops) = match op {
+            let (label, algo, flops) = match op {
                 Op::Conv { conv, out: o, .. } => {
-                    let name = self.model.topology.conv(*conv).name.clone();
                     let sh = self.arena[*o].shape();
-                    let f = 2.0 * self.model.conv(*conv).spec().macs(sh.h, sh.w) as f64;
+                    let packed = self.packed(*conv);
+                    let f = 2.0 * packed.spec().macs(sh.h, sh.w) as f64;
+                    let algo = packed.algo();
                     self.run_op(op)?;
-                    (name, f)
+                    (self.label(*conv), Some(algo), f)
                 }
                 Op::MaxPool { .. } => {
                     self.run_op(op)?;
-                    ("encoder.maxpool".to_string(), 0.0)
+                    ("encoder.maxpool".to_string(), None, 0.0)
                 }
             };
-            out.push((label, flops, t.elapsed().as_secs_f64()));
+            out.push(ProfiledOp { label, algo, flops, seconds: t.elapsed().as_secs_f64() });
         }
         Ok(())
+    }
+
+    fn packed(&self, conv: Packed) -> &imagemanip_kernels::PackedConv {
+        match conv {
+            Packed::Net(id) => self.model.conv(id),
+            Packed::SkipSums(k) => &self.model.skip_sums[k].conv,
+        }
+    }
+
+    /// An op's name in profiles: the topology's, the skip sums' named for their conv1.
+    fn label(&self, conv: Packed) -> String {
+        let net = &self.model.topology;
+        match conv {
+            Packed::Net(id) => net.conv(id).name.clone(),
+            Packed::SkipSums(k) => {
+                format!("{} skip sums", net.conv(net.decoder[self.model.skip_sums[k].block].conv1).name)
+            }
+        }
     }
 
     /// Bytes of all activation slots.
@@ -338,7 +394,7 @@ impl TwoViewPlan {
                     let views: [_; 2] = [self.arena[inputs[0]].view(), self.arena[*inputs.last().unwrap()].view()];
                     let ins = &views[..inputs.len()];
                     let res = residual.map(|i| self.arena[i].view());
-                    self.k.conv2d(&self.pool, self.model.conv(*conv), ins, res, o.view_mut())
+                    self.k.conv2d(&self.pool, self.packed(*conv), ins, res, o.view_mut())
                 };
                 self.arena[*out] = o;
                 r

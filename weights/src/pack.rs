@@ -6,7 +6,9 @@ use crate::config::Config;
 use crate::file::StoredTensor;
 use crate::topology::{Conv, ConvId, Head, Linear, Topology};
 use crate::WeightsError;
-use imagemanip_kernels::{ConvChoice, HeadWeights, Isa, KernelError, PackedConv, PackedLinear, PackedPixelMlp};
+use imagemanip_kernels::{
+    input_channels, Act, ConvChoice, ConvSpec, HeadWeights, Isa, KernelError, PackedConv, PackedLinear, PackedPixelMlp,
+};
 
 pub const BN_EPS: f32 = 1e-5;
 
@@ -33,13 +35,25 @@ pub fn fold(weight: &StoredTensor, gamma: &[f32], beta: &[f32], mean: &[f32], va
     FoldedConv { weight: w, bias: b }
 }
 
+/// The skip's part of a decoder block's conv1, `S = W_skip * skip` (no bias, no
+/// activation), where the skip is view 1's level in both views (one no fusion conv
+/// fuses): view 1 computes S, and conv1 adds it as its residual in both views, so that
+/// view 2 does not compute it again.
+pub struct SkipSums {
+    /// The decoder block.
+    pub block: usize,
+    pub conv: PackedConv,
+}
+
 /// The whole network, packed for one ISA path.
 pub struct PackedModel {
     pub config: Config,
     pub topology: Topology,
     pub isa: Isa,
-    /// One per [`Topology::convs`], by [`ConvId`].
+    /// One per [`Topology::convs`], by [`ConvId`]; a decoder conv1 with [`SkipSums`]
+    /// is packed for its upsampled source only (bias and ReLU, the sums as residual).
     pub convs: Vec<PackedConv>,
+    pub skip_sums: Vec<SkipSums>,
     /// Depth and affordance heads, one pass.
     pub heads: PackedPixelMlp,
     pub view_scorer: [PackedLinear; 3],
@@ -51,8 +65,12 @@ impl PackedModel {
     pub fn conv(&self, id: ConvId) -> &PackedConv {
         &self.convs[id.index()]
     }
+    /// Every packed conv: the topology's, then the skip sums.
+    pub fn all_convs(&self) -> impl Iterator<Item = &PackedConv> {
+        self.convs.iter().chain(self.skip_sums.iter().map(|s| &s.conv))
+    }
     pub fn packed_bytes(&self) -> usize {
-        self.convs.iter().map(|c| c.packed_bytes()).sum::<usize>()
+        self.all_convs().map(|c| c.packed_bytes()).sum::<usize>()
     }
 }
 
@@ -78,18 +96,55 @@ fn kernel(layer: &str) -> impl Fn(KernelError) -> WeightsError + '_ {
     move |source| WeightsError::Pack { layer: layer.to_string(), source }
 }
 
-/// `conv` packed for the algorithm `choice` resolves to at the config's input size.
-fn pack_conv(w: &CheckedWeights, conv: &Conv, isa: Isa, choice: ConvChoice) -> Result<PackedConv, WeightsError> {
-    let f = match &conv.bn {
+/// `conv`'s weights with its BatchNorm (or its own bias) folded in.
+fn folded_conv(w: &CheckedWeights, conv: &Conv) -> Result<FoldedConv, WeightsError> {
+    Ok(match &conv.bn {
         Some(bn) => folded(w, &conv.weight, bn)?,
         None => FoldedConv {
             weight: t(w, &format!("{}.weight", conv.weight))?.data.clone(),
             bias: t(w, &format!("{}.bias", conv.weight))?.data.clone(),
         },
-    };
+    })
+}
+
+/// `spec` packed for the algorithm `choice` resolves to at `conv`'s output size.
+fn pack_spec(
+    w: &CheckedWeights,
+    conv: &Conv,
+    spec: &ConvSpec,
+    (weight, bias): (&[f32], Option<&[f32]>),
+    isa: Isa,
+    choice: ConvChoice,
+) -> Result<PackedConv, WeightsError> {
     let [h, wd] = w.config.input_hw;
-    let algo = choice.resolve(isa, &conv.spec, (h / conv.out_stride, wd / conv.out_stride));
-    PackedConv::pack_with(isa, &conv.spec, &f.weight, Some(&f.bias), None, algo).map_err(kernel(&conv.name))
+    let algo = choice.resolve(isa, spec, (h / conv.out_stride, wd / conv.out_stride));
+    PackedConv::pack_with(isa, spec, weight, bias, None, algo).map_err(kernel(&conv.name))
+}
+
+/// `conv` packed whole, or, where it is a decoder conv1 whose skip is kept from view 1
+/// (`split`), as its upsampled source's conv and the skip's [`SkipSums`].
+fn pack_conv(
+    w: &CheckedWeights,
+    conv: &Conv,
+    split: Option<usize>,
+    isa: Isa,
+    choice: ConvChoice,
+) -> Result<(PackedConv, Option<SkipSums>), WeightsError> {
+    let f = folded_conv(w, conv)?;
+    let Some(block) = split else {
+        return Ok((pack_spec(w, conv, &conv.spec, (&f.weight, Some(&f.bias)), isa, choice)?, None));
+    };
+    let [up, skip] = conv.spec.sources[..] else {
+        return Err(WeightsError::Contract(vec![format!("{}: a split conv has [upsampled, skip] sources", conv.name)]));
+    };
+    let (oc, ic, k2) = (conv.spec.out_channels, conv.spec.in_channels(), conv.spec.kernel * conv.spec.kernel);
+    let up_spec = ConvSpec { sources: vec![up], ..conv.spec.clone() };
+    let w_up = input_channels(&f.weight, oc, ic, k2, 0, up.channels);
+    let up_conv = pack_spec(w, conv, &up_spec, (&w_up, Some(&f.bias)), isa, choice)?;
+    let skip_spec = ConvSpec { sources: vec![skip], act: Act::None, ..conv.spec.clone() };
+    let w_skip = input_channels(&f.weight, oc, ic, k2, up.channels, skip.channels);
+    let sums = pack_spec(w, conv, &skip_spec, (&w_skip, None), isa, choice)?;
+    Ok((up_conv, Some(SkipSums { block, conv: sums })))
 }
 
 fn pack_heads(w: &CheckedWeights, net: &Topology, c: &Config) -> Result<PackedPixelMlp, WeightsError> {
@@ -127,11 +182,19 @@ pub fn pack(w: &CheckedWeights, isa: Isa) -> Result<PackedModel, WeightsError> {
 pub fn pack_with(w: &CheckedWeights, isa: Isa, choice: ConvChoice) -> Result<PackedModel, WeightsError> {
     let c = &w.config;
     let net = Topology::of(c);
-    let convs = net.convs.iter().map(|conv| pack_conv(w, conv, isa, choice)).collect::<Result<Vec<_>, _>>()?;
+    let mut convs = Vec::with_capacity(net.convs.len());
+    let mut skip_sums = Vec::new();
+    for (i, conv) in net.convs.iter().enumerate() {
+        let split = net.decoder.iter().position(|b| b.conv1.index() == i && net.skip_is_kept(b));
+        let (packed, sums) = pack_conv(w, conv, split, isa, choice)?;
+        convs.push(packed);
+        skip_sums.extend(sums);
+    }
     Ok(PackedModel {
         config: c.clone(),
         isa,
         convs,
+        skip_sums,
         heads: pack_heads(w, &net, c)?,
         view_scorer: pack_linears(w, &net.view_scorer)?,
         actor: pack_linears(w, &net.actor)?,

@@ -107,6 +107,12 @@ impl Topology {
         &self.convs[id.0]
     }
 
+    /// Whether `block`'s skip is the same in both views: view 2's decoder reads view
+    /// 1's features at every level no fusion conv fuses (spec "Token-wise fusion", 3).
+    pub fn skip_is_kept(&self, block: &DecoderBlock) -> bool {
+        block.skip.is_some_and(|l| self.fusion.iter().all(|f| f.level != l))
+    }
+
     pub fn of(c: &Config) -> Self {
         let mut b = Builder { convs: Vec::new(), tensors: Vec::new() };
         let relu = |ic, oc, k, s| ConvSpec::new(ic, oc, k, s, k / 2, Act::Relu);

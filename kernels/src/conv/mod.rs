@@ -135,8 +135,8 @@ fn winograd_source(spec: &ConvSpec) -> &SourceSpec {
     spec.sources.last().expect("a validated conv has a source")
 }
 
-/// OIHW weights of input channels `c0 .. c0 + n` of `weights` (`ic` in all).
-fn channel_slice(weights: &[f32], oc: usize, ic: usize, k2: usize, c0: usize, n: usize) -> Vec<f32> {
+/// OIHW weights of input channels `c0 .. c0 + n` of `weights` (`ic` in all, `k2` taps).
+pub fn input_channels(weights: &[f32], oc: usize, ic: usize, k2: usize, c0: usize, n: usize) -> Vec<f32> {
     (0..oc).flat_map(|o| weights[(o * ic + c0) * k2..(o * ic + c0 + n) * k2].iter().copied()).collect()
 }
 
@@ -417,9 +417,9 @@ impl PackedConv {
         let (oc, ic, k2) = (spec.out_channels, spec.in_channels(), spec.kernel * spec.kernel);
         let [up, skip] = spec.sources[..] else { return Ok((None, (ic, weights.into()))) };
         let up_spec = ConvSpec { sources: vec![up], act: Act::None, ..spec.clone() };
-        let w_up = channel_slice(weights, oc, ic, k2, 0, up.channels);
+        let w_up = input_channels(weights, oc, ic, k2, 0, up.channels);
         let part = Self::pack_inner(isa, &up_spec, &w_up, None, Some(nb), ConvAlgo::Direct, step_overhead)?;
-        let w_skip = channel_slice(weights, oc, ic, k2, up.channels, skip.channels);
+        let w_skip = input_channels(weights, oc, ic, k2, up.channels, skip.channels);
         Ok((Some(Box::new(part)), (skip.channels, w_skip.into())))
     }
 

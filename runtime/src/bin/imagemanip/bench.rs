@@ -8,7 +8,7 @@ use imagemanip_kernels::{ConvAlgo, ConvChoice, Isa};
 use imagemanip_runtime::geometry::{pose_from_matrix, Intrinsics, Pose};
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
-use imagemanip_runtime::plan::{Stage, TwoViewPlan};
+use imagemanip_runtime::plan::{ProfiledOp, Stage, TwoViewPlan};
 use nalgebra::Matrix4;
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
@@ -242,7 +242,7 @@ fn single_view(plan: &mut TwoViewPlan, x: &[f32]) -> Result<[f64; 3], BoxError> 
 
 /// Per-op medians of 10 profiled single-view runs: time and GFLOP/s.
 fn profile(plan: &mut TwoViewPlan, x: &[f32]) -> Result<Vec<serde_json::Value>, BoxError> {
-    let mut runs: Vec<Vec<(String, f64, f64)>> = Vec::new();
+    let mut runs: Vec<Vec<ProfiledOp>> = Vec::new();
     for _ in 0..10 {
         let mut v = Vec::new();
         plan.set_input(x)?;
@@ -251,13 +251,12 @@ fn profile(plan: &mut TwoViewPlan, x: &[f32]) -> Result<Vec<serde_json::Value>, 
         }
         runs.push(v);
     }
-    let m = plan.model();
-    let algo = |op: &str| m.topology.convs.iter().position(|c| c.name == op).map(|i| m.convs[i].algo().name());
     Ok((0..runs[0].len())
         .map(|i| {
-            let (name, flops, _) = runs[0][i].clone();
-            let ms = median(&runs.iter().map(|r| r[i].2 * 1e3).collect::<Vec<_>>());
-            serde_json::json!({"op": name, "algo": algo(&name), "ms": r3(ms), "gflops": r3(flops / ms / 1e6)})
+            let op = &runs[0][i];
+            let ms = median(&runs.iter().map(|r| r[i].seconds * 1e3).collect::<Vec<_>>());
+            let algo = op.algo.map(|a| a.name());
+            serde_json::json!({"op": op.label, "algo": algo, "ms": r3(ms), "gflops": r3(op.flops / ms / 1e6)})
         })
         .collect())
 }
@@ -297,8 +296,8 @@ pub fn run(a: BenchArgs) -> Result<(), BoxError> {
         };
         imagemanip_weights::pack::pack_with(&w8, isa, choice)?
     };
-    let winograd_convs = model.convs.iter().filter(|c| c.algo() == ConvAlgo::Winograd).count();
-    let convs = model.convs.len();
+    let winograd_convs = model.all_convs().filter(|c| c.algo() == ConvAlgo::Winograd).count();
+    let convs = model.all_convs().count();
     let plan = TwoViewPlan::from_packed(model, a.threads)?;
     let mut ort = if a.vs_ort { Some(Ort::start(a.threads, &path)?) } else { None };
     let x: Vec<f32> = (0..3 * h * w).map(|i| ((i * 2654435761) % 2000) as f32 / 1000.0 - 1.0).collect();
