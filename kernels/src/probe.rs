@@ -96,7 +96,7 @@ pub(crate) fn fit_step_overhead(isa: crate::Isa) -> usize {
     let spec = ConvSpec::new(64, 16 * nb, 3, 1, 1, Act::None);
     let weights = vec![0.01f32; 16 * nb * 64 * 9];
     let packed = |nw| {
-        PackedConv::pack_inner(isa, &spec, &weights, None, Some(nb), ConvAlgo::Direct, t.step_overhead)
+        PackedConv::pack_inner(isa, &spec, &weights, (None, None), Some(nb), ConvAlgo::Direct, t.step_overhead)
             .and_then(|p| p.with_tile_width(nw))
             .and_then(|p| p.with_flat_tiles(false))
     };

@@ -35,6 +35,9 @@ pub trait Simd16: Copy + Send + Sync + 'static {
     const HEAD_HIDDEN_STEP: usize;
 
     unsafe fn load(p: *const f32) -> Self::V;
+    /// 16 IEEE binary16 values at `p` (32 bytes), converted to f32 (exactly: every f16
+    /// is an f32).
+    unsafe fn load_f16(p: *const F16) -> Self::V;
     unsafe fn store(p: *mut f32, v: Self::V);
     /// Broadcast `*p` to all lanes (folded into the FMA as an embedded broadcast on AVX-512).
     unsafe fn bcast(p: *const f32) -> Self::V;
@@ -68,6 +71,53 @@ pub trait Simd16: Copy + Send + Sync + 'static {
     /// `2^n` for integral `n` in [-126, 127].
     fn pow2(n: Self::V) -> Self::V;
     fn to_array(a: Self::V) -> [f32; 16];
+}
+
+/// An IEEE binary16 value, as its bits: the element of weights packed in f16.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[repr(transparent)]
+pub struct F16(pub u16);
+
+impl F16 {
+    /// `x` as f16 if it is exactly one (zero and subnormals included), else None: the
+    /// weights that may be packed in f16 are those a conversion does not change.
+    pub fn exact(x: f32) -> Option<F16> {
+        let b = x.to_bits();
+        let sign = ((b >> 16) & 0x8000) as u16;
+        let (e, m) = (((b >> 23) & 0xff) as i32, b & 0x7f_ffff);
+        if e == 0xff {
+            return None;
+        }
+        if e == 0 && m == 0 {
+            return Some(F16(sign));
+        }
+        let exp = e - 127;
+        if (-14..=15).contains(&exp) {
+            return (m & 0x1fff == 0).then(|| F16(sign | (((exp + 15) as u16) << 10) | (m >> 13) as u16));
+        }
+        if (-24..-14).contains(&exp) {
+            // (1.m) 2^exp = k 2^-24 with k = significand >> (-exp - 1), below 2^10.
+            let (full, shift) = (m | 0x80_0000, (-exp - 1) as u32);
+            return (full & ((1 << shift) - 1) == 0).then(|| F16(sign | (full >> shift) as u16));
+        }
+        None
+    }
+
+    pub fn to_f32(self) -> f32 {
+        let h = self.0 as u32;
+        let sign = (h & 0x8000) << 16;
+        let (e, m) = ((h >> 10) & 0x1f, h & 0x3ff);
+        let magnitude = match e {
+            0 => {
+                // Zero and subnormals: m 2^-24, exact in f32.
+                let v = m as f32 * (1.0 / 16_777_216.0);
+                return if sign != 0 { -v } else { v };
+            }
+            31 => 0x7f80_0000 | (m << 13),
+            _ => ((e + 112) << 23) | (m << 13),
+        };
+        f32::from_bits(sign | magnitude)
+    }
 }
 
 /// Vector math built only from [`Simd16`] primitives, so every ISA gets it for free.
@@ -138,5 +188,33 @@ pub mod math {
     #[inline(always)]
     pub fn leaky<S: Simd16>(x: S::V, slope: S::V) -> S::V {
         S::max(x, S::mul(x, slope))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::F16;
+
+    #[test]
+    fn every_f16_converts_exactly_and_back() {
+        for h in 0..=u16::MAX {
+            let f = F16(h);
+            let x = f.to_f32();
+            let e = (h >> 10) & 0x1f;
+            if e == 31 {
+                assert!(F16::exact(x).is_none(), "{h:#06x}: infinities and NaN are not weights");
+                continue;
+            }
+            assert_eq!(F16::exact(x), Some(f), "{h:#06x} = {x:e}");
+            // One unit in f32's last place away is not an f16 (zero excepted: its
+            // neighbours are f32 subnormals, below f16's range).
+            if x != 0.0 {
+                assert!(F16::exact(f32::from_bits(x.to_bits() + 1)).is_none(), "{h:#06x} + 1 ulp");
+            }
+        }
+        assert_eq!(F16(0x3c00).to_f32(), 1.0);
+        assert_eq!(F16(0x0001).to_f32(), 2.0f32.powi(-24), "the smallest subnormal");
+        assert_eq!(F16(0x7bff).to_f32(), 65504.0, "the largest normal");
+        assert!(F16::exact(65520.0).is_none() && F16::exact(2.0f32.powi(-25)).is_none(), "out of range");
     }
 }

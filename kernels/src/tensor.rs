@@ -101,6 +101,11 @@ impl AlignedBuf {
     pub fn as_mut_slice(&mut self) -> &mut [f32] {
         unsafe { std::slice::from_raw_parts_mut(self.ptr.as_ptr(), self.len) }
     }
+    /// The buffer as f16 values, two to an f32 slot (weights packed in f16).
+    pub(crate) fn as_mut_f16(&mut self) -> &mut [crate::simd::F16] {
+        // SAFETY: F16 is a u16: any bits are a value, and the alignment divides 64.
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.as_ptr() as *mut crate::simd::F16, 2 * self.len) }
+    }
 }
 
 impl Drop for AlignedBuf {

@@ -25,6 +25,7 @@
 //! conv's |w| |x| sum is added, and that sum joins S as an addend of the epilogue.
 
 use imagemanip_kernels::reference::{self as r, data, Chw};
+use imagemanip_kernels::simd::F16;
 use imagemanip_kernels::*;
 use proptest::prelude::*;
 
@@ -312,7 +313,9 @@ fn error_bound(
 ) -> Vec<(f64, f64)> {
     let ic: usize = case.sources.iter().map(|s| s.0).sum();
     match case.algo {
-        ConvAlgo::Direct => mag.iter().map(|&m| (2.0 * (ic * case.k * case.k + 2) as f64 + 8.0, m)).collect(),
+        ConvAlgo::Direct | ConvAlgo::DirectF16 => {
+            mag.iter().map(|&m| (2.0 * (ic * case.k * case.k + 2) as f64 + 8.0, m)).collect()
+        }
         ConvAlgo::Winograd => {
             // Winograd computes the last source; an upsampled one before it is direct
             // (its own bound on `mag`), its sums an addend of Winograd's epilogue.
@@ -332,6 +335,17 @@ fn error_bound(
     }
 }
 
+/// An f16 near `x`: its mantissa cut to 10 bits (x of the test data's range; one
+/// below f16's normal range becomes 0).
+fn f16_nearby(x: f32) -> f32 {
+    let v = f32::from_bits(x.to_bits() & !0x1fff);
+    if F16::exact(v).is_some() {
+        v
+    } else {
+        0.0
+    }
+}
+
 fn run_conv_case(case: &ConvCase, isa: Isa) -> Result<(), TestCaseError> {
     let pad = case.k / 2;
     let (ins, cat, oh, ow) = conv_inputs(case);
@@ -344,16 +358,33 @@ fn run_conv_case(case: &ConvCase, isa: Isa) -> Result<(), TestCaseError> {
         act: case.act,
     };
     let ic = spec.in_channels();
-    let wts = data(case.oc * ic * case.k * case.k, case.seed ^ 0xabc);
+    let mut wts = data(case.oc * ic * case.k * case.k, case.seed ^ 0xabc);
     let bias = data(case.oc, case.seed ^ 0xdef);
     let res = case.residual.then(|| chw(case.oc, oh, ow, case.seed ^ 0x123));
-    let (want, mag) = r::conv2d(&cat, &wts, Some(&bias), case.oc, case.k, case.stride, pad, res.as_ref(), case.act);
+    // Direct-f16: weights an f16 holds, and a BatchNorm scale of powers of two, so that
+    // the reference's folded weights are exact.
+    let f16 = case.algo == ConvAlgo::DirectF16;
+    let scale: Vec<f32> =
+        (0..case.oc).map(|o| 2.0f32.powi(((o * 7 + (case.seed % 5) as usize) % 7) as i32 - 3)).collect();
+    if f16 {
+        wts.iter_mut().for_each(|w| *w = f16_nearby(*w));
+    }
+    let folded: Vec<f32> = if f16 {
+        wts.iter().enumerate().map(|(i, w)| w * scale[i / (ic * case.k * case.k)]).collect()
+    } else {
+        wts.clone()
+    };
+    let (want, mag) = r::conv2d(&cat, &folded, Some(&bias), case.oc, case.k, case.stride, pad, res.as_ref(), case.act);
     prop_assert_eq!((want.h, want.w), (oh, ow));
-    let bound = error_bound(case, &ins, &wts, &bias, res.as_ref(), &mag);
+    let bound = error_bound(case, &ins, &folded, &bias, res.as_ref(), &mag);
 
     let opts = PackedConv::block_options(isa, &spec);
     let nb = opts[case.nb_pick % opts.len()];
-    let mut packed = PackedConv::pack_with(isa, &spec, &wts, Some(&bias), Some(nb), case.algo).unwrap();
+    let mut packed = if f16 {
+        PackedConv::pack_f16(isa, &spec, &wts, Some(&scale), Some(&bias), Some(nb)).unwrap()
+    } else {
+        PackedConv::pack_with(isa, &spec, &wts, Some(&bias), Some(nb), case.algo).unwrap()
+    };
     prop_assert_eq!(packed.algo(), case.algo);
     if let Some(nw) = case.nw {
         packed = packed.with_tile_width(nw).unwrap();
@@ -428,6 +459,17 @@ macro_rules! kernel_suite {
             fn conv2d_matches_reference() {
                 let Some(isa) = isa("conv2d_matches_reference") else { return };
                 proptest!(cases(160), |(case in conv_case())| {
+                    run_conv_case(&case, isa)?;
+                });
+            }
+
+            #[test]
+            fn conv2d_f16_matches_reference() {
+                let Some(isa) = isa("conv2d_f16_matches_reference") else { return };
+                proptest!(cases(96), |(case in conv_case())| {
+                    let mut case = case;
+                    case.sources.iter_mut().for_each(|s| s.1 = false);
+                    case.algo = ConvAlgo::DirectF16;
                     run_conv_case(&case, isa)?;
                 });
             }
@@ -769,8 +811,11 @@ fn check_every_tile(isa: Isa) {
                 let ow = 2 * nw + if up { 2 } else { 1 };
                 let hw = if up { (2, ow / 2) } else { (3, (ow - 1) * stride + 1) };
                 let sources = if up { vec![(20, true), (5, false)] } else { vec![(20, false)] };
-                let case = tile_case(isa, sources, (nb, nw), stride, hw, ConvAlgo::Direct);
-                run_conv_case(&case, isa).unwrap_or_else(|e| panic!("up={up} {nb}x{nw} s{stride}: {e}"));
+                let algos = if up { vec![ConvAlgo::Direct] } else { vec![ConvAlgo::Direct, ConvAlgo::DirectF16] };
+                for algo in algos {
+                    let case = tile_case(isa, sources.clone(), (nb, nw), stride, hw, algo);
+                    run_conv_case(&case, isa).unwrap_or_else(|e| panic!("up={up} {nb}x{nw} s{stride} {algo:?}: {e}"));
+                }
             }
         }
     }
@@ -781,11 +826,15 @@ fn check_every_tile(isa: Isa) {
     // exactly one tile. (A task's first run needs a tile's pixels.)
     for &(nb, nw) in PackedConv::flat_menu(isa) {
         for stride in [1, 2] {
-            for (oh, ow) in [(5, 3), (5, 2), (1, nw + 3), (1, nw)] {
-                let mut case = tile_case(isa, vec![(40, false)], (nb, nw), stride, (1, 1), ConvAlgo::Direct);
+            for ((oh, ow), algo) in [(5, 3), (5, 2), (1, nw + 3), (1, nw)]
+                .into_iter()
+                .flat_map(|s| [(s, ConvAlgo::Direct), (s, ConvAlgo::DirectF16)])
+            {
+                let mut case = tile_case(isa, vec![(40, false)], (nb, nw), stride, (1, 1), algo);
                 (case.oc, case.h, case.w, case.flat) =
                     (64 * nb, (oh - 1) * stride + 1, (ow - 1) * stride + 1, Some(true));
-                run_conv_case(&case, isa).unwrap_or_else(|e| panic!("flat {nb}x{nw} s{stride} {oh}x{ow}: {e}"));
+                run_conv_case(&case, isa)
+                    .unwrap_or_else(|e| panic!("flat {nb}x{nw} s{stride} {oh}x{ow} {algo:?}: {e}"));
             }
         }
     }

@@ -401,8 +401,25 @@ fn random_inputs(l: &Layer) -> Vec<Tensor> {
 fn bench_conv(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args) -> Vec<Row> {
     let isa = k.isa();
     let spec = &l.spec;
-    let algos = a.conv.iter().filter(|&&al| al == ConvAlgo::Direct || PackedConv::winograd_applies(isa, spec));
+    let algos = a.conv.iter().filter(|&&al| match al {
+        ConvAlgo::Direct => true,
+        ConvAlgo::DirectF16 => !spec.has_upsample(),
+        ConvAlgo::Winograd => PackedConv::winograd_applies(isa, spec),
+    });
     algos.flat_map(|&algo| bench_conv_with(k, pools, l, a, algo)).collect()
+}
+
+/// The f16 nearest `x` (ties to even), as f32: rounding the mantissa to 10 bits, the
+/// normal range only (the benchmark's weights lie in it).
+fn round_to_f16(x: f32) -> f32 {
+    let b = x.to_bits();
+    let r = (b + 0xfff + ((b >> 13) & 1)) & !0x1fff;
+    let v = f32::from_bits(r);
+    if imagemanip_kernels::simd::F16::exact(v).is_some() {
+        v
+    } else {
+        0.0
+    }
 }
 
 /// `spec` packed with random weights for `algo`, with the tile choices `a` forces.
@@ -412,14 +429,19 @@ fn pack_forced(
     a: &Args,
     algo: ConvAlgo,
 ) -> Result<PackedConv, imagemanip_kernels::KernelError> {
-    let w = rand_vec(spec.out_channels * spec.in_channels() * spec.kernel * spec.kernel, 1);
+    let mut w = rand_vec(spec.out_channels * spec.in_channels() * spec.kernel * spec.kernel, 1);
     let b = rand_vec(spec.out_channels, 2);
-    PackedConv::pack_with(isa, spec, &w, Some(&b), a.nb, algo)
-        .and_then(|p| if let Some(nw) = a.nw { p.with_tile_width(nw) } else { Ok(p) })
-        .and_then(|p| match a.flat {
-            Some(flat) if algo == ConvAlgo::Direct && !(flat && spec.has_upsample()) => p.with_flat_tiles(flat),
-            _ => Ok(p),
-        })
+    let packed = if algo == ConvAlgo::DirectF16 {
+        // Weights an f16 holds, as a file stored in f16 gives them.
+        w.iter_mut().for_each(|v| *v = round_to_f16(*v));
+        PackedConv::pack_f16(isa, spec, &w, None, Some(&b), a.nb)
+    } else {
+        PackedConv::pack_with(isa, spec, &w, Some(&b), a.nb, algo)
+    };
+    packed.and_then(|p| if let Some(nw) = a.nw { p.with_tile_width(nw) } else { Ok(p) }).and_then(|p| match a.flat {
+        Some(flat) if algo != ConvAlgo::Winograd && !(flat && spec.has_upsample()) => p.with_flat_tiles(flat),
+        _ => Ok(p),
+    })
 }
 
 fn bench_conv_with(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args, algo: ConvAlgo) -> Vec<Row> {
@@ -449,7 +471,7 @@ fn bench_conv_with(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args, algo:
     // Winograd executes 16 products per 2x2 tile (the transforms not counted) on its
     // source, an upsampled one before it its 4 taps direct.
     let exec = match algo {
-        ConvAlgo::Direct => 2.0 * spec.executed_macs(oh, ow) as f64,
+        ConvAlgo::Direct | ConvAlgo::DirectF16 => 2.0 * spec.executed_macs(oh, ow) as f64,
         ConvAlgo::Winograd => {
             let (last, up) = spec.sources.split_last().expect("a conv has a source");
             let tiles = oh.div_ceil(2) * ow.div_ceil(2);
@@ -459,7 +481,7 @@ fn bench_conv_with(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args, algo:
     };
     // Tile width in pixels (Winograd: in 2x2 tiles); "f": flat tiles.
     let tiles = |threads: usize| match algo {
-        ConvAlgo::Direct => {
+        ConvAlgo::Direct | ConvAlgo::DirectF16 => {
             packed.direct_tiles(oh, ow, threads).map(|(nw, f)| format!("{nw}{}", if f { "f" } else { "" }))
         }
         ConvAlgo::Winograd => packed.tile_width(ow).map(|nw| nw.to_string()),

@@ -1,6 +1,7 @@
 //! The auto algorithm choice for one layer, measured at load: Winograd where, at the
 //! layer's output size, its time with the weights in the caches plus the read of its
-//! weights from memory beats direct's time.
+//! weights from memory beats direct's time; else, where the weights are exactly f16,
+//! direct-f16 unless it is slower than direct by 5%, both reads charged ([`f16_wins`]).
 //!
 //! Why the read is charged to Winograd alone: in the network every layer's weights come
 //! from memory (the packed model is several times the L3). The direct kernel hides that
@@ -25,8 +26,24 @@ use std::time::Instant;
 /// shape and size in a process (about 0.25 s for the network at 128x128 or 256x256: 13
 /// distinct shapes); direct where the measurement fails.
 pub(crate) fn winograd_pays(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> bool {
-    static SEEN: OnceLock<Mutex<HashMap<String, bool>>> = OnceLock::new();
-    let seen = SEEN.get_or_init(Default::default);
+    static SEEN: Memo = OnceLock::new();
+    memoized(&SEEN, isa, spec, out_hw, measure)
+}
+
+/// Whether direct-f16 should beat direct on `spec` with an `out_hw` output: measured
+/// once per path, shape and size as [`winograd_pays`] is; direct where it fails.
+pub(crate) fn f16_pays(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> bool {
+    static SEEN: Memo = OnceLock::new();
+    memoized(&SEEN, isa, spec, out_hw, measure_f16)
+}
+
+/// Answers already measured, by path, shape and size.
+type Memo = OnceLock<Mutex<HashMap<String, bool>>>;
+
+type Measure = fn(Isa, &ConvSpec, (usize, usize)) -> Result<bool, KernelError>;
+
+fn memoized(seen: &'static Memo, isa: Isa, spec: &ConvSpec, out_hw: (usize, usize), measure: Measure) -> bool {
+    let seen = seen.get_or_init(Default::default);
     let key = format!("{} {spec:?} {out_hw:?}", isa.name());
     if let Some(v) = seen.lock().ok().and_then(|m| m.get(&key).copied()) {
         return v;
@@ -45,7 +62,36 @@ const MEASURED_PAIRS: usize = 1 << 24;
 /// Both algorithms on one thread with zero weights and inputs (the values do not change
 /// the time), each the best of 3 alternating rounds of 3 runs after a warm-up, then
 /// [`winograd_wins`] with the read of Winograd's weights at the measured bandwidth.
-fn measure(isa: Isa, spec: &ConvSpec, (full_h, full_w): (usize, usize)) -> Result<bool, KernelError> {
+fn measure(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> Result<bool, KernelError> {
+    let pack = |w: &[f32], algo| PackedConv::pack_with(isa, spec, w, None, None, algo);
+    let [(t_d, _), (t_w, wino)] =
+        time_both(isa, spec, out_hw, |w| Ok([pack(w, ConvAlgo::Direct)?, pack(w, ConvAlgo::Winograd)?]))?;
+    // Its own weights: an upsampled source's stay direct, read as direct reads them.
+    let read = wino as f64 / memory_bandwidth();
+    Ok(winograd_wins(t_w, t_d, read, crate::cores()))
+}
+
+/// Direct with f32 and with f16 weights, timed as [`measure`] times, then [`f16_wins`].
+fn measure_f16(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> Result<bool, KernelError> {
+    let [(t_d, bytes_d), (t_h, bytes_h)] = time_both(isa, spec, out_hw, |w| {
+        Ok([
+            PackedConv::pack_with(isa, spec, w, None, None, ConvAlgo::Direct)?,
+            PackedConv::pack_f16(isa, spec, w, None, None, None)?,
+        ])
+    })?;
+    let bw = memory_bandwidth();
+    Ok(f16_wins((t_h, bytes_h as f64 / bw), (t_d, bytes_d as f64 / bw), crate::cores()))
+}
+
+/// The two packings `pack` makes of zero weights, timed on one thread at the layer's
+/// output size: (seconds, bytes of packed weights) each, the time scaled from a band of
+/// the output to the whole.
+fn time_both(
+    isa: Isa,
+    spec: &ConvSpec,
+    (full_h, full_w): (usize, usize),
+    pack: impl Fn(&[f32]) -> Result<[PackedConv; 2], KernelError>,
+) -> Result<[(f64, usize); 2], KernelError> {
     // A band of the output stands for it, scaled up (the time is linear in rows): at
     // most 32 rows of at most 256 columns, fewer rows where its pixels times channel
     // pairs would pass 2^24 (a run of about a millisecond), so that a large input or a
@@ -54,17 +100,14 @@ fn measure(isa: Isa, spec: &ConvSpec, (full_h, full_w): (usize, usize)) -> Resul
     let ow = full_w.min(MEASURED_COLUMNS);
     let oh = full_h.min((MEASURED_PAIRS / (ow * pairs).max(1)).clamp(2, 32) & !1);
     let scale = (full_h * full_w) as f64 / (oh * ow) as f64;
-    let w = vec![0.0f32; pairs * spec.kernel * spec.kernel];
-    let direct = PackedConv::pack_with(isa, spec, &w, None, None, ConvAlgo::Direct)?;
-    let wino = PackedConv::pack_with(isa, spec, &w, None, None, ConvAlgo::Winograd)?;
-    let size = |up: bool| if up { (oh / 2, ow / 2) } else { (oh, ow) };
+    let convs = pack(&vec![0.0f32; pairs * spec.kernel * spec.kernel])?;
+    // The input that gives an oh x ow output (half of it for an upsampled source).
+    let (kernel, st, pad) = (spec.kernel, spec.stride, spec.pad);
+    let size = |up: bool, o: usize| if up { o / 2 } else { (o - 1) * st + kernel - 2 * pad };
     let ins: Vec<Tensor> = spec
         .sources
         .iter()
-        .map(|s| {
-            let (h, w) = size(s.upsample);
-            Tensor::zeros(Shape::new(s.channels, h, w, 1))
-        })
+        .map(|s| Tensor::zeros(Shape::new(s.channels, size(s.upsample, oh), size(s.upsample, ow), pad.max(1))))
         .collect();
     let views: Vec<_> = ins.iter().map(|t| t.view()).collect();
     let mut out = Tensor::zeros(Shape::new(spec.out_channels, oh, ow, 1));
@@ -78,16 +121,16 @@ fn measure(isa: Isa, spec: &ConvSpec, (full_h, full_w): (usize, usize)) -> Resul
         }
         Ok(best)
     };
-    time(&direct)?;
-    time(&wino)?;
-    let (mut t_d, mut t_w) = (f64::INFINITY, f64::INFINITY);
-    for _ in 0..3 {
-        t_d = t_d.min(time(&direct)?);
-        t_w = t_w.min(time(&wino)?);
+    for c in &convs {
+        time(c)?;
     }
-    // Its own weights: an upsampled source's stay direct, read as direct reads them.
-    let read = (wino.weights.len() * 4) as f64 / memory_bandwidth();
-    Ok(winograd_wins(scale * t_w, scale * t_d, read, crate::cores()))
+    let mut t = [f64::INFINITY; 2];
+    for _ in 0..3 {
+        for (t, c) in t.iter_mut().zip(&convs) {
+            *t = t.min(time(c)?);
+        }
+    }
+    Ok([0, 1].map(|i| (scale * t[i], convs[i].weight_bytes())))
 }
 
 /// The rule: one thread's times `t_w` and `t_d` spread over `cores`, Winograd's weight
@@ -98,9 +141,57 @@ fn winograd_wins(t_w: f64, t_d: f64, read: f64, cores: usize) -> bool {
     t_w / n + read < 0.95 * t_d / n
 }
 
+/// Direct-f16 against direct: one thread's time spread over `cores` plus the read of
+/// its weights from memory (`read`, seconds), as for Winograd. Ties go to f16, which
+/// must lose by 5% to be refused: its values are the stored ones, as exact as f32's,
+/// and half the bytes help the whole network beyond what one layer's timing sees (the
+/// model's footprint against the L3). In the network every conv ran faster with f16
+/// weights (Zen 5, 2 cores, 128x128: 1.1-1.9x, the stem included;
+/// `scripts/conv-choice.py`). A NaN anywhere is f32.
+fn f16_wins((t_h, read_h): (f64, f64), (t_d, read_d): (f64, f64), cores: usize) -> bool {
+    let n = cores.max(1) as f64;
+    t_h / n + read_h <= 1.05 * (t_d / n + read_d)
+}
+
 #[cfg(test)]
 mod tests {
-    use super::winograd_wins;
+    use super::{f16_wins, measure, measure_f16, winograd_wins};
+    use crate::{Act, ConvSpec, Isa, SourceSpec};
+
+    /// Every kind of conv the network has can be timed (a failed timing is silently
+    /// direct f32: the stride-2 convs once were, their band's input sized as for stride 1).
+    #[test]
+    fn every_kind_of_conv_is_timed() {
+        let src = |channels, upsample| SourceSpec { channels, upsample };
+        let specs = [
+            ConvSpec::new(3, 64, 7, 2, 3, Act::Relu),
+            ConvSpec::new(64, 128, 3, 2, 1, Act::Relu),
+            ConvSpec::new(64, 128, 1, 2, 0, Act::None),
+            ConvSpec::new(64, 64, 3, 1, 1, Act::Relu),
+            ConvSpec { sources: vec![src(32, false), src(32, false)], ..ConvSpec::new(64, 32, 1, 1, 0, Act::None) },
+            ConvSpec { sources: vec![src(32, true), src(16, false)], ..ConvSpec::new(48, 16, 3, 1, 1, Act::Relu) },
+        ];
+        for isa in Isa::available() {
+            for spec in &specs {
+                if !spec.has_upsample() {
+                    measure_f16(isa, spec, (8, 8)).unwrap_or_else(|e| panic!("{} f16 {spec:?}: {e}", isa.name()));
+                }
+                if spec.kernel == 3 && spec.stride == 1 {
+                    measure(isa, spec, (8, 8)).unwrap_or_else(|e| panic!("{} winograd {spec:?}: {e}", isa.name()));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn f16_wins_unless_its_conversion_costs_more_than_five_percent() {
+        assert!(f16_wins((1.0, 0.01), (1.0, 0.02), 2), "a tie is f16");
+        assert!(f16_wins((1.04, 0.0), (1.0, 0.0), 1), "4% slower is a tie");
+        assert!(!f16_wins((1.2, 0.05), (1.0, 0.1), 1), "its conversion costs more than it saves");
+        // 0.6 + 0.4 against 0.5 + 0.8 per core.
+        assert!(f16_wins((1.2, 0.4), (1.0, 0.8), 2));
+        assert!(!f16_wins((f64::NAN, 0.1), (1.0, 0.8), 2) && !f16_wins((1.0, f64::NAN), (1.0, 0.8), 2));
+    }
 
     #[test]
     fn winograd_wins_only_by_five_percent_with_its_read_charged() {

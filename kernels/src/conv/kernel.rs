@@ -14,8 +14,11 @@
 //! time. That is 4 taps instead of 9 (and no full-resolution pass to upsample). Where
 //! the path cannot share broadcasts between the column parities (AVX2), such a conv's
 //! tiles hold pixels of one parity (`TilePos::parity`).
+//!
+//! Weights are f32, or f16 ([`Weight`]) for convs without an upsampled source whose
+//! stored weights are exactly f16: each weight vector is converted as it is loaded.
 
-use crate::simd::{math, Simd16};
+use crate::simd::{math, Simd16, F16};
 
 pub(crate) const MAX_SOURCES: usize = 4;
 pub(crate) const MAX_TAPS: usize = 49;
@@ -71,9 +74,35 @@ pub(crate) struct ConvRowArgs {
     pub chunk_blocks: usize,
     pub srcs: [SrcArgs; MAX_SOURCES],
     pub n_src: usize,
-    pub w: *const f32,
+    /// The weights: f32, or f16 for the entry points instantiated with [`F16`]
+    /// (offsets and strides count elements).
+    pub w: *const u8,
     pub group_stride: usize,
     pub o: OutArgs,
+}
+
+/// A packed weight's element: f32, or f16 (converted as it is loaded; the deep layers
+/// are bound by reading their weights, and f16 halves that where the weights file
+/// holds them in f16).
+pub(crate) trait Weight: Copy + 'static {
+    const BYTES: usize;
+    unsafe fn load<S: Simd16>(p: *const Self) -> S::V;
+}
+
+impl Weight for f32 {
+    const BYTES: usize = 4;
+    #[inline(always)]
+    unsafe fn load<S: Simd16>(p: *const f32) -> S::V {
+        S::load(p)
+    }
+}
+
+impl Weight for F16 {
+    const BYTES: usize = 2;
+    #[inline(always)]
+    unsafe fn load<S: Simd16>(p: *const F16) -> S::V {
+        S::load_f16(p)
+    }
 }
 
 // SAFETY: the pointers are read (and `out` written at disjoint rows) by the pool's
@@ -85,6 +114,8 @@ unsafe impl Send for ConvRowArgs {}
 #[derive(Clone, Copy)]
 pub(crate) struct OutArgs {
     pub bias: *const f32,
+    /// Per-channel scale before the bias (direct-f16's BatchNorm), or null.
+    pub scale: *const f32,
     /// Interior pixel (0, 0) of the output's block 0.
     pub out: *mut f32,
     pub out_bs: usize,
@@ -112,7 +143,8 @@ impl OutArgs {
     /// store, so `res` may be the output itself.
     #[inline(always)]
     pub unsafe fn finish<S: Simd16>(&self, v: S::V, bias: S::V, slope: S::V, ob: usize, y: usize, x: usize) {
-        let mut v = S::add(v, bias);
+        let mut v =
+            if self.scale.is_null() { S::add(v, bias) } else { S::fma(v, S::load(self.scale.add(ob * 16)), bias) };
         if !self.res.is_null() {
             v = S::add(v, S::load(self.res.add(ob * self.res_bs + y * self.res_rs + x * 16)));
         }
@@ -138,6 +170,7 @@ pub(crate) unsafe fn conv_row<
     const ST: usize,
     const UP: bool,
     const FLAT: bool,
+    W: Weight,
 >(
     a: &ConvRowArgs,
     task: usize,
@@ -148,7 +181,7 @@ pub(crate) unsafe fn conv_row<
     let rows = r0..(r0 + a.rows_per_task).min(a.o.oh);
     if a.chunk_blocks == usize::MAX {
         let pass = Pass { src: 0..a.n_src, cb: 0..usize::MAX, first: true, last: true, prefetch: 0 };
-        task_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, rows, &pass);
+        task_tiles::<S, NW, NB, ST, UP, FLAT, W>(a, g, rows, &pass);
         return;
     }
     for si in 0..a.n_src {
@@ -163,7 +196,7 @@ pub(crate) unsafe fn conv_row<
                 last: si + 1 == a.n_src && cb1 == n,
                 prefetch: if a.srcs[si].up { 0 } else { (cb1 - cb0) * a.srcs[si].block_weights::<NB>() },
             };
-            task_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, rows.clone(), &pass);
+            task_tiles::<S, NW, NB, ST, UP, FLAT, W>(a, g, rows.clone(), &pass);
             cb0 = cb1;
         }
     }
@@ -205,7 +238,15 @@ impl<const NW: usize> TilePos<NW> {
 /// the rows before it, which it reads but never writes (`direct_tiling` runs flat tiles
 /// only where a task's first run holds a tile).
 #[inline(always)]
-unsafe fn task_tiles<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const UP: bool, const FLAT: bool>(
+unsafe fn task_tiles<
+    S: Simd16,
+    const NW: usize,
+    const NB: usize,
+    const ST: usize,
+    const UP: bool,
+    const FLAT: bool,
+    W: Weight,
+>(
     a: &ConvRowArgs,
     g: usize,
     rows: std::ops::Range<usize>,
@@ -214,19 +255,21 @@ unsafe fn task_tiles<S: Simd16, const NW: usize, const NB: usize, const ST: usiz
     let ow = a.o.ow;
     let mut pf = pass.prefetch;
     if FLAT {
-        run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, &mut pf, rows.start * ow..rows.end * ow, |q| {
+        run_tiles::<S, NW, NB, ST, UP, FLAT, W>(a, g, pass, &mut pf, rows.start * ow..rows.end * ow, |q| {
             TilePos::flat(q, ow)
         });
     } else if UP && !S::UP_SHARED_BROADCAST {
         // One column parity per tile (`up_source`); an upsampled output is even wide.
         for oh in rows {
             for par in 0..2 {
-                run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, &mut pf, 0..ow / 2, |m| TilePos::parity(oh, m, par));
+                run_tiles::<S, NW, NB, ST, UP, FLAT, W>(a, g, pass, &mut pf, 0..ow / 2, |m| {
+                    TilePos::parity(oh, m, par)
+                });
             }
         }
     } else {
         for oh in rows {
-            run_tiles::<S, NW, NB, ST, UP, FLAT>(a, g, pass, &mut pf, 0..ow, |x| TilePos::row(oh, x));
+            run_tiles::<S, NW, NB, ST, UP, FLAT, W>(a, g, pass, &mut pf, 0..ow, |x| TilePos::row(oh, x));
         }
     }
 }
@@ -234,7 +277,15 @@ unsafe fn task_tiles<S: Simd16, const NW: usize, const NB: usize, const ST: usiz
 /// The tiles of one run of pixels, `pos` placing a tile that starts at a run index.
 /// The first tile to run takes the prefetch distance `pf` (and leaves 0).
 #[inline(always)]
-unsafe fn run_tiles<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const UP: bool, const FLAT: bool>(
+unsafe fn run_tiles<
+    S: Simd16,
+    const NW: usize,
+    const NB: usize,
+    const ST: usize,
+    const UP: bool,
+    const FLAT: bool,
+    W: Weight,
+>(
     a: &ConvRowArgs,
     g: usize,
     pass: &Pass,
@@ -245,14 +296,14 @@ unsafe fn run_tiles<S: Simd16, const NW: usize, const NB: usize, const ST: usize
     debug_assert!(run.end >= NW, "a run ending at {} before a tile of {NW}", run.end);
     let mut q = run.start;
     while q + NW <= run.end {
-        tile::<S, NW, NB, ST, UP, FLAT>(a, g, &pos(q), 0, pass, std::mem::take(pf));
+        tile::<S, NW, NB, ST, UP, FLAT, W>(a, g, &pos(q), 0, pass, std::mem::take(pf));
         q += NW;
     }
     if q < run.end {
         // Stores only its new pixels (so neither outputs nor partial sums of the
         // overlap are written twice).
         let from = run.end - NW;
-        tile::<S, NW, NB, ST, UP, FLAT>(a, g, &pos(from), q - from, pass, std::mem::take(pf));
+        tile::<S, NW, NB, ST, UP, FLAT, W>(a, g, &pos(from), q - from, pass, std::mem::take(pf));
     }
 }
 
@@ -274,7 +325,15 @@ struct Pass {
 }
 
 #[inline(always)]
-unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const UP: bool, const FLAT: bool>(
+unsafe fn tile<
+    S: Simd16,
+    const NW: usize,
+    const NB: usize,
+    const ST: usize,
+    const UP: bool,
+    const FLAT: bool,
+    W: Weight,
+>(
     a: &ConvRowArgs,
     g: usize,
     pos: &TilePos<NW>,
@@ -296,17 +355,19 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
             }
         }
     }
-    let wg = a.w.add(g * a.group_stride);
+    let wg = (a.w as *const W).add(g * a.group_stride);
     for src in &a.srcs[pass.src.clone()] {
         let cb = pass.cb.start..pass.cb.end.min(src.cblocks);
         if UP && src.up {
             // Up convs never run flat (`PackedConv::direct_tiling`): a row or parity
-            // tile's first pixel places the rest.
-            up_source::<S, NW, NB>(&mut acc, src, wg.add(src.w_off), pos.y[0], pos.x[0], cb);
+            // tile's first pixel places the rest. Their weights are f32 (sums of taps:
+            // the entry points have no f16 up kernel).
+            debug_assert_eq!(std::mem::size_of::<W>(), 4);
+            up_source::<S, NW, NB>(&mut acc, src, wg.add(src.w_off) as *const f32, pos.y[0], pos.x[0], cb);
         } else {
             // Parity tiles step two pixels.
             let dx = if UP && !S::UP_SHARED_BROADCAST { 2 } else { 1 };
-            normal_source::<S, NW, NB, ST, FLAT>(&mut acc, src, wg.add(src.w_off), pos, dx, cb, pf);
+            normal_source::<S, NW, NB, ST, FLAT, W>(&mut acc, src, wg.add(src.w_off), pos, dx, cb, pf);
         }
     }
     if pass.last {
@@ -323,10 +384,10 @@ unsafe fn tile<S: Simd16, const NW: usize, const NB: usize, const ST: usize, con
 }
 
 #[inline(always)]
-unsafe fn normal_source<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const FLAT: bool>(
+unsafe fn normal_source<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const FLAT: bool, W: Weight>(
     acc: &mut [[S::V; NB]; NW],
     src: &SrcArgs,
-    wsrc: *const f32,
+    wsrc: *const W,
     pos: &TilePos<NW>,
     dx: usize,
     cbs: std::ops::Range<usize>,
@@ -348,11 +409,12 @@ unsafe fn normal_source<S: Simd16, const NW: usize, const NB: usize, const ST: u
             for ic in 0..icn {
                 let mut w = [S::zero(); NB];
                 for nb in 0..NB {
-                    w[nb] = S::load(wp.add(nb * 16));
-                    if pf != 0 {
+                    w[nb] = W::load::<S>(wp.add(nb * 16));
+                    // One prefetch a 64-byte line: f16 vectors take half a line.
+                    if pf != 0 && (W::BYTES == 4 || nb % 2 == 0) {
                         // `wrapping_add`: past the last pass this points beyond the weights, and a
                         // prefetch there is harmless where an out-of-bounds `add` is not.
-                        S::prefetch(wp.wrapping_add(pf + nb * 16));
+                        S::prefetch(wp.wrapping_add(pf + nb * 16) as *const f32);
                     }
                 }
                 for j in 0..NW {

@@ -15,6 +15,7 @@ pub(crate) mod kernel;
 pub(crate) mod winograd;
 
 use crate::isa::{ConvRowFn, Isa};
+use crate::simd::F16;
 use crate::tensor::{AlignedBuf, View, ViewMut, BLOCK};
 use crate::threads::ThreadPool;
 use crate::{Act, KernelError};
@@ -107,6 +108,11 @@ impl ConvSpec {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ConvAlgo {
     Direct,
+    /// Direct, its weights packed in f16 and converted as they are loaded: for weights
+    /// an f16 holds exactly (a file stored in f16, the BatchNorm then applied as the
+    /// epilogue's scale instead of folded in), and sources without an upsample. Half
+    /// the bytes where a layer waits on reading its weights.
+    DirectF16,
     /// F(2x2, 3x3) for 3x3 stride-1 pad-1 convs: of one source without upsample, or of
     /// a decoder's [upsampled, skip] pair, where the upsampled source stays direct (its
     /// fused upsample already does 4 taps, as many multiplies as Winograd) and writes
@@ -122,6 +128,8 @@ pub const CONV_ENV: &str = "IMAGEMANIP_CONV";
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ConvChoice {
     Direct,
+    /// Direct, with f16 weights wherever they are exact and the conv has no upsample.
+    DirectF16,
     Winograd,
     /// Winograd where it applies, its weights fit half this CPU's L3
     /// ([`winograd_fits_l3`]) and, timed at the layer's output size, it beats direct
@@ -159,6 +167,7 @@ impl ConvAlgo {
     pub fn name(self) -> &'static str {
         match self {
             Self::Direct => "direct",
+            Self::DirectF16 => "direct-f16",
             Self::Winograd => "winograd",
         }
     }
@@ -177,8 +186,9 @@ impl std::str::FromStr for ConvAlgo {
     fn from_str(s: &str) -> Result<Self, UnknownName> {
         match s {
             "direct" => Ok(Self::Direct),
+            "direct-f16" => Ok(Self::DirectF16),
             "winograd" => Ok(Self::Winograd),
-            _ => Err(UnknownName { value: s.into(), expected: "direct or winograd" }),
+            _ => Err(UnknownName { value: s.into(), expected: "direct, direct-f16 or winograd" }),
         }
     }
 }
@@ -191,7 +201,7 @@ impl std::str::FromStr for ConvChoice {
             _ => s
                 .parse::<ConvAlgo>()
                 .map(Self::from)
-                .map_err(|_| UnknownName { value: s.into(), expected: "direct, winograd or auto" }),
+                .map_err(|_| UnknownName { value: s.into(), expected: "direct, direct-f16, winograd or auto" }),
         }
     }
 }
@@ -200,6 +210,7 @@ impl From<ConvAlgo> for ConvChoice {
     fn from(a: ConvAlgo) -> Self {
         match a {
             ConvAlgo::Direct => Self::Direct,
+            ConvAlgo::DirectF16 => Self::DirectF16,
             ConvAlgo::Winograd => Self::Winograd,
         }
     }
@@ -214,15 +225,25 @@ impl ConvChoice {
         }
     }
 
-    /// The algorithm for `spec` on `isa` with an `out_hw` output: Winograd only where
-    /// it applies, whatever was asked.
+    /// The algorithm for `spec` on `isa` with an `out_hw` output, for f32 weights:
+    /// Winograd only where it applies, whatever was asked.
     pub fn resolve(self, isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> ConvAlgo {
-        let applies = PackedConv::winograd_applies(isa, spec);
+        self.resolve_with(isa, spec, out_hw, false)
+    }
+
+    /// As [`resolve`](Self::resolve), for weights that f16 holds exactly where
+    /// `f16_exact`: direct-f16 only where it applies (no upsampled source). Auto takes
+    /// Winograd where it pays, else direct-f16 where that pays (`choice::f16_pays`).
+    pub fn resolve_with(self, isa: Isa, spec: &ConvSpec, out_hw: (usize, usize), f16_exact: bool) -> ConvAlgo {
+        let winograd = PackedConv::winograd_applies(isa, spec);
+        let f16 = f16_exact && !spec.has_upsample();
         match self {
-            Self::Winograd if applies => ConvAlgo::Winograd,
-            Self::Auto if applies && winograd_fits_l3(spec) && choice::winograd_pays(isa, spec, out_hw) => {
+            Self::Winograd if winograd => ConvAlgo::Winograd,
+            Self::DirectF16 if f16 => ConvAlgo::DirectF16,
+            Self::Auto if winograd && winograd_fits_l3(spec) && choice::winograd_pays(isa, spec, out_hw) => {
                 ConvAlgo::Winograd
             }
+            Self::Auto if f16 && choice::f16_pays(isa, spec, out_hw) => ConvAlgo::DirectF16,
             _ => ConvAlgo::Direct,
         }
     }
@@ -235,9 +256,13 @@ pub struct PackedConv {
     algo: ConvAlgo,
     nb: usize,
     groups: usize,
+    /// f32, or pairs of f16 per f32 slot for [`ConvAlgo::DirectF16`].
     weights: AlignedBuf,
     group_stride: usize,
     bias: AlignedBuf,
+    /// A per-channel scale the epilogue applies before the bias (a BatchNorm not folded
+    /// into f16 weights), or none.
+    scale: Option<AlignedBuf>,
     /// Per source: weight offset inside a group, and (up sources) per-parity stride.
     src_w: Vec<(usize, usize)>,
     /// A tile width fixed by [`with_tile_width`](Self::with_tile_width) (tests, benchmarks).
@@ -317,7 +342,21 @@ impl PackedConv {
         nb: Option<usize>,
         algo: ConvAlgo,
     ) -> Result<Self, KernelError> {
-        Self::pack_inner(isa, spec, weights, bias, nb, algo, isa.step_overhead())
+        Self::pack_inner(isa, spec, weights, (None, bias), nb, algo, isa.step_overhead())
+    }
+
+    /// Direct-f16 ([`ConvAlgo::DirectF16`]): OIHW `weights` that f16 holds exactly (an
+    /// error names the first that it does not), `scale` per output channel applied
+    /// before `bias` in the epilogue (a BatchNorm: folding it in would leave f16).
+    pub fn pack_f16(
+        isa: Isa,
+        spec: &ConvSpec,
+        weights: &[f32],
+        scale: Option<&[f32]>,
+        bias: Option<&[f32]>,
+        nb: Option<usize>,
+    ) -> Result<Self, KernelError> {
+        Self::pack_inner(isa, spec, weights, (scale, bias), nb, ConvAlgo::DirectF16, isa.step_overhead())
     }
 
     /// [`pack_with`](Self::pack_with) with the cost model's step cost given (the probe
@@ -326,7 +365,7 @@ impl PackedConv {
         isa: Isa,
         spec: &ConvSpec,
         weights: &[f32],
-        bias: Option<&[f32]>,
+        (scale, bias): (Option<&[f32]>, Option<&[f32]>),
         nb: Option<usize>,
         algo: ConvAlgo,
         step_overhead: usize,
@@ -334,6 +373,18 @@ impl PackedConv {
         spec.validate()?;
         if algo == ConvAlgo::Winograd && !Self::winograd_applies(isa, spec) {
             return Err(KernelError::Spec(format!("Winograd F(2x2, 3x3) does not apply to {spec:?}")));
+        }
+        let f16 = algo == ConvAlgo::DirectF16;
+        if f16 && spec.has_upsample() {
+            return Err(KernelError::Spec("direct-f16 has no upsampled source (its weights are sums of taps)".into()));
+        }
+        if f16 {
+            if let Some(i) = weights.iter().position(|&w| F16::exact(w).is_none()) {
+                return Err(KernelError::Spec(format!("conv weight [{i}] = {} is not an f16", weights[i])));
+            }
+        }
+        if scale.is_some() && !f16 {
+            return Err(KernelError::Spec("only direct-f16 takes a scale (fold it into f32 weights)".into()));
         }
         let (oc, ic, k) = (spec.out_channels, spec.in_channels(), spec.kernel);
         if weights.len() != oc * ic * k * k {
@@ -343,9 +394,9 @@ impl PackedConv {
                 oc * ic * k * k
             )));
         }
-        if let Some(b) = bias {
-            if b.len() != oc {
-                return Err(KernelError::Spec(format!("conv bias has {} values, expected {oc}", b.len())));
+        for (what, v) in [("bias", bias), ("scale", scale)] {
+            if let Some(v) = v.filter(|v| v.len() != oc) {
+                return Err(KernelError::Spec(format!("conv {what} has {} values, expected {oc}", v.len())));
             }
         }
         let nb = Self::choose_blocks(isa, spec, nb)?;
@@ -368,23 +419,44 @@ impl PackedConv {
         }
         let (up_part, wino_w) = match algo {
             ConvAlgo::Winograd => Self::winograd_split(isa, spec, weights, nb, step_overhead)?,
-            ConvAlgo::Direct => (None, (ic, std::borrow::Cow::Borrowed(weights))),
+            ConvAlgo::Direct | ConvAlgo::DirectF16 => (None, (ic, std::borrow::Cow::Borrowed(weights))),
         };
         if algo == ConvAlgo::Winograd {
             per_group = 16 * wino_w.0.div_ceil(BLOCK) * BLOCK * lanes;
         }
-        let mut packed = AlignedBuf::zeroed_for_weights(groups * per_group);
-        for g in 0..groups {
-            let dst = &mut packed.as_mut_slice()[g * per_group..(g + 1) * per_group];
-            match algo {
-                ConvAlgo::Direct => pack_group(spec, weights, g, lanes, &src_w, dst),
-                ConvAlgo::Winograd => winograd::pack_group(oc, wino_w.0, &wino_w.1, g, lanes, dst),
+        let packed = if f16 {
+            // Packed as f32, then stored as the f16 each value exactly is.
+            let mut packed = AlignedBuf::zeroed_for_weights((groups * per_group).div_ceil(2));
+            let mut group = vec![0.0; per_group];
+            for g in 0..groups {
+                group.iter_mut().for_each(|v| *v = 0.0);
+                pack_group(spec, weights, g, lanes, &src_w, &mut group);
+                let dst = &mut packed.as_mut_f16()[g * per_group..(g + 1) * per_group];
+                for (d, &v) in dst.iter_mut().zip(&group) {
+                    *d = F16::exact(v).unwrap_or_default();
+                }
             }
-        }
-        let mut b = AlignedBuf::zeroed(groups * lanes);
-        if let Some(bias) = bias {
-            b.as_mut_slice()[..oc].copy_from_slice(bias);
-        }
+            packed
+        } else {
+            let mut packed = AlignedBuf::zeroed_for_weights(groups * per_group);
+            for g in 0..groups {
+                let dst = &mut packed.as_mut_slice()[g * per_group..(g + 1) * per_group];
+                match algo {
+                    ConvAlgo::Winograd => winograd::pack_group(oc, wino_w.0, &wino_w.1, g, lanes, dst),
+                    ConvAlgo::Direct | ConvAlgo::DirectF16 => pack_group(spec, weights, g, lanes, &src_w, dst),
+                }
+            }
+            packed
+        };
+        let per_channel = |v: Option<&[f32]>| {
+            let mut b = AlignedBuf::zeroed(groups * lanes);
+            if let Some(v) = v {
+                b.as_mut_slice()[..oc].copy_from_slice(v);
+            }
+            b
+        };
+        let b = per_channel(bias);
+        let scale = scale.map(|s| per_channel(Some(s)));
         Ok(Self {
             spec: spec.clone(),
             isa,
@@ -394,6 +466,7 @@ impl PackedConv {
             weights: packed,
             group_stride: per_group,
             bias: b,
+            scale,
             src_w,
             forced_nw: None,
             forced_flat: None,
@@ -418,7 +491,7 @@ impl PackedConv {
         let [up, skip] = spec.sources[..] else { return Ok((None, (ic, weights.into()))) };
         let up_spec = ConvSpec { sources: vec![up], act: Act::None, ..spec.clone() };
         let w_up = input_channels(weights, oc, ic, k2, 0, up.channels);
-        let part = Self::pack_inner(isa, &up_spec, &w_up, None, Some(nb), ConvAlgo::Direct, step_overhead)?;
+        let part = Self::pack_inner(isa, &up_spec, &w_up, (None, None), Some(nb), ConvAlgo::Direct, step_overhead)?;
         let w_skip = input_channels(weights, oc, ic, k2, up.channels, skip.channels);
         Ok((Some(Box::new(part)), (skip.channels, w_skip.into())))
     }
@@ -470,7 +543,7 @@ impl PackedConv {
     pub fn with_flat_tiles(mut self, flat: bool) -> Result<Self, KernelError> {
         let menu = self.isa.table().conv_flat_menu;
         let has = menu.iter().any(|&(b, w)| b == self.nb && self.forced_nw.is_none_or(|f| f == w));
-        if flat && (self.algo != ConvAlgo::Direct || self.spec.has_upsample() || !has) {
+        if flat && (self.algo == ConvAlgo::Winograd || self.spec.has_upsample() || !has) {
             return Err(KernelError::Spec(format!(
                 "{} has no flat {}-block tile for this conv",
                 self.isa.name(),
@@ -507,9 +580,15 @@ impl PackedConv {
     pub fn blocks_per_tile(&self) -> usize {
         self.nb
     }
+    /// Bytes of the packed weights alone (what a call streams from memory).
+    pub(crate) fn weight_bytes(&self) -> usize {
+        self.weights.len() * 4
+    }
+
     /// Bytes of packed weights and bias.
     pub fn packed_bytes(&self) -> usize {
-        (self.weights.len() + self.bias.len()) * 4 + self.up_part.as_ref().map_or(0, |p| p.packed_bytes())
+        let scale = self.scale.as_ref().map_or(0, |s| s.len());
+        (self.weights.len() + self.bias.len() + scale) * 4 + self.up_part.as_ref().map_or(0, |p| p.packed_bytes())
     }
 
     /// The tile width this conv uses at output width `ow`: the cheapest on the menu by
@@ -522,14 +601,14 @@ impl PackedConv {
         let parity = self.parity_tiles();
         let fits = |nw: usize| match self.algo {
             ConvAlgo::Direct if parity => nw <= ow / 2,
-            ConvAlgo::Direct => nw <= ow,
+            ConvAlgo::Direct | ConvAlgo::DirectF16 => nw <= ow,
             ConvAlgo::Winograd => winograd::chunk_tiles(cb, nb, nw).is_some(),
         };
         // Winograd's steps reduce over channels only, not channels and taps, so the
         // accumulators' start and store weigh more per step (fitted on a Zen 2 core:
         // kernel-bench --conv winograd --nw 4 against --nw 6).
         let (columns, overhead) = match self.algo {
-            ConvAlgo::Direct => (ow, self.step_overhead),
+            ConvAlgo::Direct | ConvAlgo::DirectF16 => (ow, self.step_overhead),
             ConvAlgo::Winograd => (ow.div_ceil(2), self.step_overhead + 4),
         };
         menu.iter()
@@ -615,7 +694,9 @@ impl PackedConv {
     /// The direct tiling at output `oh` x `ow` on `threads`, and its micro-kernel.
     fn pick(&self, oh: usize, ow: usize, threads: usize) -> Option<(DirectTiling, ConvRowFn)> {
         let t = self.direct_tiling(oh, ow, threads)?;
-        (self.isa.table().conv_fn)(self.nb, t.nw, self.spec.stride, self.spec.has_upsample(), t.flat).map(|f| (t, f))
+        let f16 = self.algo == ConvAlgo::DirectF16;
+        (self.isa.table().conv_fn)(self.nb, t.nw, self.spec.stride, self.spec.has_upsample(), t.flat, f16)
+            .map(|f| (t, f))
     }
 
     /// Bytes of one group's weights for one input channel block (the largest over the
@@ -626,9 +707,18 @@ impl PackedConv {
         self.spec
             .sources
             .iter()
-            .map(|s| if s.upsample { 2 * 2 * 2 * BLOCK * 2 * lanes } else { k2 * BLOCK * lanes } * 4)
+            .map(|s| if s.upsample { 2 * 2 * 2 * BLOCK * 2 * lanes } else { k2 * BLOCK * lanes } * self.weight_size())
             .max()
             .unwrap_or(0)
+    }
+
+    /// Bytes of one packed weight.
+    fn weight_size(&self) -> usize {
+        if self.algo == ConvAlgo::DirectF16 {
+            2
+        } else {
+            4
+        }
     }
 
     /// The tile width chosen at output width `ow` (for reports): pixels, or Winograd tiles.
@@ -703,7 +793,7 @@ impl crate::Kernels {
             chunk_blocks: tiling.chunk_blocks,
             srcs,
             n_src: inputs.len(),
-            w: conv.weights.as_slice().as_ptr(),
+            w: conv.weights.as_slice().as_ptr() as *const u8,
             group_stride: conv.group_stride,
             o: out_args(conv, &out, (res, res_bs, res_rs)),
         };
@@ -753,6 +843,7 @@ fn out_args(conv: &PackedConv, out: &ViewMut<'_>, (res, res_bs, res_rs): (*const
     let (act, slope) = conv.spec.act.code();
     OutArgs {
         bias: conv.bias.as_slice().as_ptr(),
+        scale: conv.scale.as_ref().map_or(std::ptr::null(), |s| s.as_slice().as_ptr()),
         // SAFETY: the origin is inside the view's buffer (its shape says so).
         out: unsafe { out.ptr().add(os.origin()) },
         out_bs: os.block_stride(),

@@ -2,7 +2,7 @@
 //! 12 ymm accumulators.
 #![cfg(target_arch = "x86_64")]
 
-use crate::simd::Simd16;
+use crate::simd::{Simd16, F16};
 use std::arch::x86_64::*;
 
 #[derive(Clone, Copy)]
@@ -23,6 +23,11 @@ impl Simd16 for Avx2 {
     #[inline(always)]
     unsafe fn load(p: *const f32) -> Pair {
         Pair(_mm256_loadu_ps(p), _mm256_loadu_ps(p.add(8)))
+    }
+    #[inline(always)]
+    unsafe fn load_f16(p: *const F16) -> Pair {
+        let p = p as *const __m128i;
+        Pair(_mm256_cvtph_ps(_mm_loadu_si128(p)), _mm256_cvtph_ps(_mm_loadu_si128(p.add(1))))
     }
     #[inline(always)]
     unsafe fn store(p: *mut f32, v: Pair) {
@@ -126,7 +131,7 @@ impl Simd16 for Avx2 {
 
 crate::isa::entry_points!(
     Avx2,
-    #[target_feature(enable = "avx2,fma")],
+    #[target_feature(enable = "avx2,fma,f16c")],
     // Accumulators 2*NB*NW <= 12 of 16 ymm.
     conv: [(2, 3), (2, 2), (2, 1), (1, 6), (1, 4), (1, 2), (1, 1)],
     // Pixels of one column parity: 2*NB*NW accumulators, 4*NB weight ymm and 2 broadcasts.

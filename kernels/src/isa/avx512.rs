@@ -2,7 +2,7 @@
 //! tiles, and the broadcast of an input value folds into the FMA.
 #![cfg(target_arch = "x86_64")]
 
-use crate::simd::Simd16;
+use crate::simd::{Simd16, F16};
 use std::arch::x86_64::*;
 
 #[derive(Clone, Copy)]
@@ -21,6 +21,10 @@ impl Simd16 for Avx512 {
     #[inline(always)]
     unsafe fn load(p: *const f32) -> __m512 {
         _mm512_loadu_ps(p)
+    }
+    #[inline(always)]
+    unsafe fn load_f16(p: *const F16) -> __m512 {
+        _mm512_cvtph_ps(_mm256_loadu_si256(p as *const __m256i))
     }
     #[inline(always)]
     unsafe fn store(p: *mut f32, v: __m512) {

@@ -30,8 +30,9 @@ pub(crate) struct Table {
     /// loads and loop overhead, fitted to kernel-bench runs; what the start-up probe
     /// starts from (`Isa::step_overhead`).
     pub step_overhead: usize,
-    /// (channel blocks, pixels, stride, upsampled source, flat) -> micro-kernel.
-    pub conv_fn: fn(usize, usize, usize, bool, bool) -> Option<ConvRowFn>,
+    /// (channel blocks, pixels, stride, upsampled source, flat, f16 weights) ->
+    /// micro-kernel (f16 only without an upsampled source).
+    pub conv_fn: fn(usize, usize, usize, bool, bool, bool) -> Option<ConvRowFn>,
     /// Winograd's micro-kernels, on the (non-upsampling) conv menu.
     pub wino_fn: fn(usize, usize) -> Option<WinoFn>,
     pub maxpool: TaskFn<crate::pool2d::PoolArgs>,
@@ -61,7 +62,11 @@ static REGISTRY: &[IsaEntry] = &[
     #[cfg(target_arch = "x86_64")]
     IsaEntry {
         name: "avx2",
-        available: || std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma"),
+        available: || {
+            std::is_x86_feature_detected!("avx2")
+                && std::is_x86_feature_detected!("fma")
+                && std::is_x86_feature_detected!("f16c")
+        },
         table: &avx2::entry::TABLE,
     },
     IsaEntry { name: "portable", available: || true, table: &portable::entry::TABLE },
@@ -160,20 +165,32 @@ macro_rules! entry_points {
                 a: &ConvRowArgs,
                 t: usize,
             ) {
-                ck::conv_row::<$S, NW, NB, ST, UP, FLAT>(a, t)
+                ck::conv_row::<$S, NW, NB, ST, UP, FLAT, f32>(a, t)
             }
 
-            fn conv_fn(nb: usize, nw: usize, st: usize, up: bool, flat: bool) -> Option<ConvRowFn> {
-                match (nb, nw, st, up, flat) {
+            $(#[$attr])?
+            unsafe fn conv_row_f16<const NW: usize, const NB: usize, const ST: usize, const FLAT: bool>(
+                a: &ConvRowArgs,
+                t: usize,
+            ) {
+                ck::conv_row::<$S, NW, NB, ST, false, FLAT, crate::simd::F16>(a, t)
+            }
+
+            fn conv_fn(nb: usize, nw: usize, st: usize, up: bool, flat: bool, f16: bool) -> Option<ConvRowFn> {
+                match (nb, nw, st, up, flat, f16) {
                     $(
-                        ($nb, $nw, 1, false, false) => Some(conv_row::<$nw, $nb, 1, false, false> as ConvRowFn),
-                        ($nb, $nw, 2, false, false) => Some(conv_row::<$nw, $nb, 2, false, false> as ConvRowFn),
+                        ($nb, $nw, 1, false, false, false) => Some(conv_row::<$nw, $nb, 1, false, false> as ConvRowFn),
+                        ($nb, $nw, 2, false, false, false) => Some(conv_row::<$nw, $nb, 2, false, false> as ConvRowFn),
+                        ($nb, $nw, 1, false, false, true) => Some(conv_row_f16::<$nw, $nb, 1, false> as ConvRowFn),
+                        ($nb, $nw, 2, false, false, true) => Some(conv_row_f16::<$nw, $nb, 2, false> as ConvRowFn),
                     )*
                     $(
-                        ($fnb, $fnw, 1, false, true) => Some(conv_row::<$fnw, $fnb, 1, false, true> as ConvRowFn),
-                        ($fnb, $fnw, 2, false, true) => Some(conv_row::<$fnw, $fnb, 2, false, true> as ConvRowFn),
+                        ($fnb, $fnw, 1, false, true, false) => Some(conv_row::<$fnw, $fnb, 1, false, true> as ConvRowFn),
+                        ($fnb, $fnw, 2, false, true, false) => Some(conv_row::<$fnw, $fnb, 2, false, true> as ConvRowFn),
+                        ($fnb, $fnw, 1, false, true, true) => Some(conv_row_f16::<$fnw, $fnb, 1, true> as ConvRowFn),
+                        ($fnb, $fnw, 2, false, true, true) => Some(conv_row_f16::<$fnw, $fnb, 2, true> as ConvRowFn),
                     )*
-                    $( ($unb, $unw, 1, true, false) => Some(conv_row::<$unw, $unb, 1, true, false> as ConvRowFn), )*
+                    $( ($unb, $unw, 1, true, false, false) => Some(conv_row::<$unw, $unb, 1, true, false> as ConvRowFn), )*
                     _ => None,
                 }
             }

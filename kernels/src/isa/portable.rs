@@ -2,7 +2,7 @@
 //! NEON on aarch64 (4 q-registers per block, FMA via `mul_add`) and for SSE2 on any
 //! x86-64. It is also the fallback on any other target.
 
-use crate::simd::Simd16;
+use crate::simd::{Simd16, F16};
 
 /// The portable arithmetic with a choice of kernel shapes: the path itself is
 /// [`Portable`]; the tests also run it with AVX-512's shapes (`avx512_shapes` below).
@@ -46,6 +46,11 @@ impl<const UP_SHARED: bool, const HEAD_STEP: usize> Simd16 for PortableWith<UP_S
     #[inline(always)]
     unsafe fn bcast(p: *const f32) -> Lanes {
         Lanes([*p; 16])
+    }
+    #[inline(always)]
+    unsafe fn load_f16(p: *const F16) -> Lanes {
+        let h = std::ptr::read_unaligned(p as *const [F16; 16]);
+        Lanes(h.map(F16::to_f32))
     }
     #[inline(always)]
     unsafe fn gather(p: *const f32, stride: usize) -> Lanes {
@@ -198,7 +203,8 @@ mod avx512_shapes {
             let ic = c_up + c_skip;
             let (wts, bias) = (data(oc * ic * 9, 3), data(oc, 4));
             let (want, mag) = r::conv2d(&r::concat(&cat), &wts, Some(&bias), oc, 3, 1, 1, None, Act::Leaky(0.1));
-            let mut conv = PackedConv::pack_inner(isa, &spec, &wts, Some(&bias), None, ConvAlgo::Direct, 4).unwrap();
+            let mut conv =
+                PackedConv::pack_inner(isa, &spec, &wts, (None, Some(&bias)), None, ConvAlgo::Direct, 4).unwrap();
             if let Some(nw) = nw {
                 conv = conv.with_tile_width(nw).unwrap();
             }
