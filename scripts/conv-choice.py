@@ -1,13 +1,14 @@
 #!/usr/bin/env python3
-"""The auto conv choice against both algorithms, timed in the network.
+"""The auto conv choice against every algorithm, timed in the network.
 
 kernel-bench times a layer alone, its weights hot in the caches; in the network every
 layer's weights come from memory (the packed model is several times the L3), and that
 is what the choice weighs. This runs `imagemanip bench --profile` with `--conv direct`,
-`winograd` and `auto` in alternating rounds, takes each conv's median time per
-algorithm, and checks that on every conv Winograd applies to, the algorithm auto chose
-is within 10% of the faster one, and auto's whole network within 5% of the faster
-all-direct or all-Winograd one. One JSON object per line; exit 1 if a check fails.
+`direct-f16`, `winograd` and `auto` in alternating rounds (the bench's weights are
+stored in f16, as the deployed ones are), takes each conv's median time per algorithm,
+and checks that on every conv more than one algorithm applies to, the algorithm auto
+chose is within 10% of the fastest, and auto's whole network within 5% of the fastest
+network of one forced algorithm. One JSON object per line; exit 1 if a check fails.
 
     scripts/conv-choice.py [--bin target/release/imagemanip] [--res 128x128]
                            [--threads 2] [--isa avx512] [--rounds 3]
@@ -18,7 +19,8 @@ import statistics
 import subprocess
 import sys
 
-ALGOS = ("direct", "winograd", "auto")
+FORCED = ("direct", "direct-f16", "winograd")
+ALGOS = FORCED + ("auto",)
 
 
 def profile(a, conv):
@@ -45,17 +47,20 @@ def main():
                 algo[c][op["op"]] = op.get("algo")
     med = {c: {op: statistics.median(v) for op, v in ms[c].items()} for c in ALGOS}
     ok = True
-    for op, w in algo["winograd"].items():
-        if w != "winograd":
+    for op in algo["direct"]:
+        if algo["direct"][op] is None:
             continue
-        d, wi = med["direct"][op], med["winograd"][op]
+        # The forced runs that computed this op with the algorithm they force.
+        times = {c: med[c][op] for c in FORCED if algo[c][op] == c}
+        if len(times) < 2:
+            continue
         chosen = algo["auto"][op]
-        ratio = (wi if chosen == "winograd" else d) / min(d, wi)
+        ratio = times[chosen] / min(times.values())
         ok &= ratio <= 1.10
-        print(json.dumps({"op": op, "direct_ms": d, "winograd_ms": wi, "auto": chosen, "ratio": round(ratio, 3),
-                          "pass": ratio <= 1.10}))
+        print(json.dumps({"op": op, **{f"{c}_ms": t for c, t in times.items()}, "auto": chosen,
+                          "ratio": round(ratio, 3), "pass": ratio <= 1.10}))
     totals = {c: round(sum(med[c].values()), 3) for c in ALGOS}
-    ratio = totals["auto"] / min(totals["direct"], totals["winograd"])
+    ratio = totals["auto"] / min(totals[c] for c in FORCED)
     ok &= ratio <= 1.05
     print(json.dumps({"network_ms": totals, "res": a.res, "threads": a.threads, "isa": a.isa,
                       "auto_over_best": round(ratio, 3), "pass": ratio <= 1.05}))

@@ -7,7 +7,7 @@
 //! and the action's rotation. On every ISA path, with every conv direct and with
 //! Winograd wherever it applies.
 
-use imagemanip_kernels::{ConvChoice, Isa};
+use imagemanip_kernels::{ConvAlgo, ConvChoice, Isa};
 use imagemanip_runtime::geometry::{pose_from_matrix, Intrinsics};
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
@@ -36,10 +36,11 @@ fn pipeline_matches_the_oracle() {
     });
     assert!(imagemanip_weights::load(&trained, false).unwrap().trained, "{}: not marked trained", trained.display());
     let mut compared = 0;
-    for wpath in [fixture, random, trained] {
-        compared += case(&dir, &wpath);
+    // The random file is f32, the other two hold their conv weights in f16.
+    for (wpath, f16) in [(fixture, true), (random, false), (trained, true)] {
+        compared += case(&dir, &wpath, f16);
     }
-    let runs = 3 * 2 * Isa::available().len();
+    let runs = 3 * 3 * Isa::available().len();
     println!("p1 compared exactly in {compared} of {runs} runs (the rest were ties within tolerance)");
     assert!(compared >= 3, "the random weights must give an argmax with a margin");
     std::fs::remove_dir_all(&dir).unwrap();
@@ -120,7 +121,9 @@ fn row_major_pose(c: &imagemanip_runtime::geometry::Candidate) -> Vec<f64> {
 }
 
 /// One weights file on every ISA path; returns how many runs compared p1 exactly.
-fn case(dir: &Path, wpath: &Path) -> usize {
+/// `f16`: the file stores its conv weights in f16 (direct-f16 then packs every conv
+/// without an upsampled source).
+fn case(dir: &Path, wpath: &Path, f16: bool) -> usize {
     let w = imagemanip_weights::load(wpath, false).unwrap();
     let mut compared = 0;
     let (fw, fh) = (80usize, 48usize);
@@ -147,9 +150,16 @@ fn case(dir: &Path, wpath: &Path) -> usize {
     let pose1 = Matrix4::from_row_slice(&pose);
     let frame = Frame::new(&img, fw, fh, 3 * fw).unwrap();
     let frame2 = Frame::new(&img2, fw, fh, 3 * fw).unwrap();
-    let runs = Isa::available().into_iter().flat_map(|isa| [(isa, ConvChoice::Direct), (isa, ConvChoice::Winograd)]);
+    let runs = Isa::available()
+        .into_iter()
+        .flat_map(|isa| [ConvChoice::Direct, ConvChoice::DirectF16, ConvChoice::Winograd].map(|c| (isa, c)));
     for (isa, choice) in runs {
         let packed = imagemanip_weights::pack::pack_with(&w, isa, choice).unwrap();
+        if choice == ConvChoice::DirectF16 {
+            let got = packed.all_convs().filter(|c| c.algo() == ConvAlgo::DirectF16).count();
+            let eligible = packed.all_convs().filter(|c| !c.spec().has_upsample()).count();
+            assert_eq!(got, if f16 { eligible } else { 0 }, "{} {}: direct-f16 convs", wpath.display(), isa.name());
+        }
         let mut pipe = Pipeline::new(TwoViewPlan::from_packed(packed, 2).unwrap(), 5.0);
         let isa = Named(isa, choice);
         let g = pipe.global_prior(&frame, &k, &pose_from_matrix(&pose1).unwrap()).unwrap();

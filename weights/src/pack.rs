@@ -6,17 +6,22 @@ use crate::config::Config;
 use crate::file::StoredTensor;
 use crate::topology::{Conv, ConvId, Head, Linear, Topology};
 use crate::WeightsError;
+use imagemanip_kernels::simd::F16;
 use imagemanip_kernels::{
-    input_channels, Act, ConvChoice, ConvSpec, HeadWeights, Isa, KernelError, PackedConv, PackedLinear, PackedPixelMlp,
+    input_channels, Act, ConvAlgo, ConvChoice, ConvSpec, HeadWeights, Isa, KernelError, PackedConv, PackedLinear,
+    PackedPixelMlp,
 };
 
 pub const BN_EPS: f32 = 1e-5;
 
-/// A conv with its BatchNorm folded in: OIHW weights and a bias.
+/// A conv with its BatchNorm folded in: OIHW weights and a bias, and the BatchNorm's
+/// per-channel scale (none without one), which direct-f16 applies in its epilogue
+/// instead of folding it into the stored weights.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FoldedConv {
     pub weight: Vec<f32>,
     pub bias: Vec<f32>,
+    pub scale: Option<Vec<f32>>,
 }
 
 /// w' = w * gamma / sqrt(var + eps) per output channel; b' = beta - mean * gamma / sqrt(var + eps).
@@ -25,14 +30,14 @@ pub fn fold(weight: &StoredTensor, gamma: &[f32], beta: &[f32], mean: &[f32], va
     let per = weight.data.len() / oc;
     let mut w = weight.data.clone();
     let mut b = vec![0.0; oc];
-    for o in 0..oc {
-        let s = gamma[o] / (var[o] + BN_EPS).sqrt();
+    let scale: Vec<f32> = (0..oc).map(|o| gamma[o] / (var[o] + BN_EPS).sqrt()).collect();
+    for (o, &s) in scale.iter().enumerate() {
         for v in &mut w[o * per..(o + 1) * per] {
             *v *= s;
         }
         b[o] = beta[o] - mean[o] * s;
     }
-    FoldedConv { weight: w, bias: b }
+    FoldedConv { weight: w, bias: b, scale: Some(scale) }
 }
 
 /// The skip's part of a decoder block's conv1, `S = W_skip * skip` (no bias, no
@@ -96,29 +101,48 @@ fn kernel(layer: &str) -> impl Fn(KernelError) -> WeightsError + '_ {
     move |source| WeightsError::Pack { layer: layer.to_string(), source }
 }
 
-/// `conv`'s weights with its BatchNorm (or its own bias) folded in.
-fn folded_conv(w: &CheckedWeights, conv: &Conv) -> Result<FoldedConv, WeightsError> {
-    Ok(match &conv.bn {
+/// `conv`'s weights with its BatchNorm (or its own bias) folded in, and as stored.
+fn folded_conv<'w>(w: &'w CheckedWeights, conv: &Conv) -> Result<(FoldedConv, &'w [f32]), WeightsError> {
+    let stored = &t(w, &format!("{}.weight", conv.weight))?.data;
+    let f = match &conv.bn {
         Some(bn) => folded(w, &conv.weight, bn)?,
         None => FoldedConv {
-            weight: t(w, &format!("{}.weight", conv.weight))?.data.clone(),
+            weight: stored.clone(),
             bias: t(w, &format!("{}.bias", conv.weight))?.data.clone(),
+            scale: None,
         },
-    })
+    };
+    Ok((f, stored))
 }
 
-/// `spec` packed for the algorithm `choice` resolves to at `conv`'s output size.
+/// What one packed conv is made of: its weights folded and as stored (the same
+/// channels of both), the BatchNorm's scale and the bias.
+struct ConvWeights<'a> {
+    folded: &'a [f32],
+    stored: &'a [f32],
+    scale: Option<&'a [f32]>,
+    bias: Option<&'a [f32]>,
+}
+
+/// `spec` packed for the algorithm `choice` resolves to at `conv`'s output size: in f16
+/// (the stored weights, the scale in the epilogue) where they are exactly f16 and that
+/// pays, else folded in f32.
 fn pack_spec(
     w: &CheckedWeights,
     conv: &Conv,
     spec: &ConvSpec,
-    (weight, bias): (&[f32], Option<&[f32]>),
+    cw: ConvWeights<'_>,
     isa: Isa,
     choice: ConvChoice,
 ) -> Result<PackedConv, WeightsError> {
     let [h, wd] = w.config.input_hw;
-    let algo = choice.resolve(isa, spec, (h / conv.out_stride, wd / conv.out_stride));
-    PackedConv::pack_with(isa, spec, weight, bias, None, algo).map_err(kernel(&conv.name))
+    let exact = cw.stored.iter().all(|&v| F16::exact(v).is_some());
+    let algo = choice.resolve_with(isa, spec, (h / conv.out_stride, wd / conv.out_stride), exact);
+    let packed = match algo {
+        ConvAlgo::DirectF16 => PackedConv::pack_f16(isa, spec, cw.stored, cw.scale, cw.bias, None),
+        _ => PackedConv::pack_with(isa, spec, cw.folded, cw.bias, None, algo),
+    };
+    packed.map_err(kernel(&conv.name))
 }
 
 /// `conv` packed whole, or, where it is a decoder conv1 whose skip is kept from view 1
@@ -130,20 +154,26 @@ fn pack_conv(
     isa: Isa,
     choice: ConvChoice,
 ) -> Result<(PackedConv, Option<SkipSums>), WeightsError> {
-    let f = folded_conv(w, conv)?;
+    let (f, stored) = folded_conv(w, conv)?;
+    let scale = f.scale.as_deref();
     let Some(block) = split else {
-        return Ok((pack_spec(w, conv, &conv.spec, (&f.weight, Some(&f.bias)), isa, choice)?, None));
+        let cw = ConvWeights { folded: &f.weight, stored, scale, bias: Some(&f.bias) };
+        return Ok((pack_spec(w, conv, &conv.spec, cw, isa, choice)?, None));
     };
     let [up, skip] = conv.spec.sources[..] else {
         return Err(WeightsError::Contract(vec![format!("{}: a split conv has [upsampled, skip] sources", conv.name)]));
     };
     let (oc, ic, k2) = (conv.spec.out_channels, conv.spec.in_channels(), conv.spec.kernel * conv.spec.kernel);
+    let part = |v: &[f32], c0: usize, n: usize| input_channels(v, oc, ic, k2, c0, n);
     let up_spec = ConvSpec { sources: vec![up], ..conv.spec.clone() };
-    let w_up = input_channels(&f.weight, oc, ic, k2, 0, up.channels);
-    let up_conv = pack_spec(w, conv, &up_spec, (&w_up, Some(&f.bias)), isa, choice)?;
+    let (up_folded, up_stored) = (part(&f.weight, 0, up.channels), part(stored, 0, up.channels));
+    let cw = ConvWeights { folded: &up_folded, stored: &up_stored, scale, bias: Some(&f.bias) };
+    let up_conv = pack_spec(w, conv, &up_spec, cw, isa, choice)?;
     let skip_spec = ConvSpec { sources: vec![skip], act: Act::None, ..conv.spec.clone() };
-    let w_skip = input_channels(&f.weight, oc, ic, k2, up.channels, skip.channels);
-    let sums = pack_spec(w, conv, &skip_spec, (&w_skip, None), isa, choice)?;
+    let (skip_folded, skip_stored) =
+        (part(&f.weight, up.channels, skip.channels), part(stored, up.channels, skip.channels));
+    let cw = ConvWeights { folded: &skip_folded, stored: &skip_stored, scale, bias: None };
+    let sums = pack_spec(w, conv, &skip_spec, cw, isa, choice)?;
     Ok((up_conv, Some(SkipSums { block, conv: sums })))
 }
 

@@ -23,14 +23,15 @@ pub struct BenchArgs {
     /// ISA path (default: IMAGEMANIP_ISA or the best this CPU has).
     #[arg(long)]
     isa: Option<String>,
-    /// Convolution algorithm: direct, winograd (wherever it applies) or auto (default:
-    /// IMAGEMANIP_CONV, else auto).
+    /// Convolution algorithm: direct, direct-f16 (wherever the weights are f16), winograd
+    /// (wherever it applies) or auto (default: IMAGEMANIP_CONV, else auto).
     #[arg(long)]
     conv: Option<ConvChoice>,
     /// Input resolution HxW (multiples of 32).
     #[arg(long, default_value = "256x256")]
     res: String,
-    /// Weights file (default: a random initialisation made for the run).
+    /// Weights file (default: a random initialisation made for the run, stored in f16
+    /// as the bundled weights are).
     #[arg(long)]
     weights: Option<PathBuf>,
     /// Timed runs (after 5 warm-up runs).
@@ -147,7 +148,8 @@ impl Ort {
 }
 
 /// The weights to time: `--weights`, or a random initialisation at `hw` made by a child
-/// process in `tmp`, so that this one's peak RSS is load + run only.
+/// process in `tmp`, so that this one's peak RSS is load + run only; in f16, as the
+/// deployed files are (the packing takes f16 weights where that pays).
 fn weights_file(a: &BenchArgs, [h, w]: [usize; 2], tmp: &std::path::Path) -> Result<PathBuf, BoxError> {
     if let Some(p) = &a.weights {
         return Ok(p.clone());
@@ -158,7 +160,7 @@ fn weights_file(a: &BenchArgs, [h, w]: [usize; 2], tmp: &std::path::Path) -> Res
     std::fs::write(&cfg, c.to_json())?;
     let p = tmp.join("random.safetensors");
     let st = Command::new(std::env::current_exe()?)
-        .args(["weights", "init", "--seed", "1", "--config"])
+        .args(["weights", "init", "--f16", "--seed", "1", "--config"])
         .arg(&cfg)
         .arg("--out")
         .arg(&p)
@@ -171,13 +173,16 @@ fn weights_file(a: &BenchArgs, [h, w]: [usize; 2], tmp: &std::path::Path) -> Res
 }
 
 /// Two views the pipeline takes from start to action, with their camera and the actor's
-/// noise.
+/// noise. View 1's depth is a known plane (the prior's known-depth path): a random
+/// network's depth is noise, whose pixels scatter over view 2 so that no token was
+/// matched, and the fusion then did less than it does in a real scene.
 struct Scene {
     views: [Vec<u8>; 2],
     hw: [usize; 2],
     k: Intrinsics,
     poses: [Pose; 2],
     z: Vec<f32>,
+    depth1: Vec<f32>,
 }
 
 impl Scene {
@@ -193,14 +198,16 @@ impl Scene {
         let (pose1, pose2) = (to_pose(pose1)?, to_pose(pose2)?);
         let mut z: Vec<f32> =
             (0..cfg.num_proposals * cfg.z_dim).map(|i| ((i * 7919) % 1000) as f32 / 500.0 - 1.0).collect();
+        // A plane 0.6-0.8 m away, tilted along the rows.
+        let mut depth1: Vec<f32> = (0..h * w).map(|i| 0.6 + 0.2 * (i / w) as f32 / h as f32).collect();
         for seed in 0..20 {
             let a: Vec<u8> = (0..w * h * 3).map(|i| (((i + seed * 7777) * 2654435761) >> 9) as u8).collect();
             let b = (0..a.len()).map(|i| a[(i + 12) % a.len()]).collect();
-            let s = Scene { views: [a, b], hw: [h, w], k, poses: [pose1, pose2], z };
+            let s = Scene { views: [a, b], hw: [h, w], k, poses: [pose1, pose2], z, depth1 };
             if s.run(pipe).is_ok() {
                 return Ok(s);
             }
-            z = s.z;
+            (z, depth1) = (s.z, s.depth1);
         }
         Err("no scene of 20 gave the random weights a valid contact point".into())
     }
@@ -214,7 +221,7 @@ impl Scene {
     fn run(&self, pipe: &mut Pipeline) -> Result<[f64; 3], BoxError> {
         let (f1, f2) = (self.frame(0)?, self.frame(1)?);
         let p0 = Instant::now();
-        pipe.global_prior(&f1, &self.k, &self.poses[0])?;
+        pipe.global_prior_with_depth(&f1, &self.k, &self.poses[0], Some(&self.depth1))?;
         let p1 = Instant::now();
         pipe.refine(&f2, &self.k, &self.poses[1])?;
         let p2 = Instant::now();
@@ -297,6 +304,7 @@ pub fn run(a: BenchArgs) -> Result<(), BoxError> {
         imagemanip_weights::pack::pack_with(&w8, isa, choice)?
     };
     let winograd_convs = model.all_convs().filter(|c| c.algo() == ConvAlgo::Winograd).count();
+    let f16_convs = model.all_convs().filter(|c| c.algo() == ConvAlgo::DirectF16).count();
     let convs = model.all_convs().count();
     let plan = TwoViewPlan::from_packed(model, a.threads)?;
     let mut ort = if a.vs_ort { Some(Ort::start(a.threads, &path)?) } else { None };
@@ -308,13 +316,14 @@ pub fn run(a: BenchArgs) -> Result<(), BoxError> {
     let (single, two) = (&times.single, &times.two_view);
     let mut report = serde_json::json!({
         "bench": "single_view", "res": format!("{h}x{w}"), "threads": a.threads, "isa": isa.name(), "runs": a.runs,
-        "winograd_convs": winograd_convs, "convs": convs,
+        "winograd_convs": winograd_convs, "f16_convs": f16_convs, "convs": convs,
         "encoder_ms": stats(single[0].clone()), "decoder_ms": stats(single[1].clone()),
         "heads_ms": stats(single[2].clone()), "total_ms": stats(single[3].clone()),
         "arena_bytes": plan.arena_bytes(), "arena_slots": plan.slots(), "packed_weight_bytes": plan.packed_bytes(),
         "two_view": {"prior_ms": stats(two[0].clone()), "refine_ms": stats(two[1].clone()),
                      "act_ms": stats(two[2].clone()), "total_ms": stats(two[3].clone())},
         "two_view_over_single": r3(median(&two[3]) / median(&single[3])),
+        "fused_tokens": pipe.fusion.matches.iter().map(|m| m.iter().filter(|&&t| t >= 0).count()).collect::<Vec<_>>(),
         "peak_rss_bytes": peak_rss(), "huge_page_bytes": huge_page_bytes(),
     });
     if a.profile {
