@@ -354,8 +354,16 @@ fn alternate(
 ) -> Result<Times, BoxError> {
     // Both thread pools spin for a while after a run (ours 200 us, ONNX Runtime's
     // longer): back to back, each side's spinning workers would steal the other's
-    // cores. A pause before every timed run lets both park.
-    let settle = || std::thread::sleep(std::time::Duration::from_millis(if a.vs_ort { 30 } else { 0 }));
+    // cores. A pause before every timed run lets both park. The pause is a busy wait on
+    // this thread: a sleeping one left the virtual machine's cores idle, and the run
+    // after it was slow (one view at 128x128 on 2 threads: medians 6.6-11 ms, p90
+    // 15-19, against 5.6-6.4 and p90 within 0.6 ms of the median busy waiting).
+    let settle = || {
+        let t = Instant::now();
+        while a.vs_ort && t.elapsed().as_millis() < 30 {
+            std::hint::spin_loop();
+        }
+    };
     let mut times = Times::default();
     for round in 0..a.runs + 5 {
         let timed = round >= 5;
