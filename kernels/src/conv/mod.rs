@@ -133,8 +133,9 @@ pub enum ConvChoice {
     Winograd,
     /// Winograd where it applies, its weights fit half this CPU's L3
     /// ([`winograd_fits_l3`]) and, timed at the layer's output size, it beats direct
-    /// with its weights' read from memory charged to it (`choice::winograd_pays`), else
-    /// direct.
+    /// with its weights' read from memory charged to it (`choice::winograd_pays`); else
+    /// direct-f16 where the weights are exactly f16 and it is not 5% slower
+    /// (`choice::f16_pays`); else direct.
     Auto,
 }
 
