@@ -1,7 +1,6 @@
 //! The auto algorithm choice for one layer, measured at load: Winograd where, at the
 //! layer's output size, its time with the weights in the caches plus the read of its
-//! weights from memory beats direct's time; else, where the weights are exactly f16,
-//! direct-f16 unless it is slower than direct by 5%, both reads charged ([`f16_wins`]).
+//! weights from memory beats direct's time.
 //!
 //! Why the read is charged to Winograd alone: in the network every layer's weights come
 //! from memory (the packed model is several times the L3). The direct kernel hides that
@@ -28,13 +27,6 @@ use std::time::Instant;
 pub(crate) fn winograd_pays(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> bool {
     static SEEN: Memo = OnceLock::new();
     memoized(&SEEN, isa, spec, out_hw, measure)
-}
-
-/// Whether direct-f16 should beat direct on `spec` with an `out_hw` output: measured
-/// once per path, shape and size as [`winograd_pays`] is; direct where it fails.
-pub(crate) fn f16_pays(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> bool {
-    static SEEN: Memo = OnceLock::new();
-    memoized(&SEEN, isa, spec, out_hw, measure_f16)
 }
 
 /// Answers already measured, by path, shape and size.
@@ -69,18 +61,6 @@ fn measure(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> Result<bool, Ke
     // Its own weights: an upsampled source's stay direct, read as direct reads them.
     let read = wino as f64 / memory_bandwidth();
     Ok(winograd_wins(t_w, t_d, read, crate::cores()))
-}
-
-/// Direct with f32 and with f16 weights, timed as [`measure`] times, then [`f16_wins`].
-fn measure_f16(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> Result<bool, KernelError> {
-    let [(t_d, bytes_d), (t_h, bytes_h)] = time_both(isa, spec, out_hw, |w| {
-        Ok([
-            PackedConv::pack_with(isa, spec, w, None, None, ConvAlgo::Direct)?,
-            PackedConv::pack_f16(isa, spec, w, None, None, None)?,
-        ])
-    })?;
-    let bw = memory_bandwidth();
-    Ok(f16_wins((t_h, bytes_h as f64 / bw), (t_d, bytes_d as f64 / bw), crate::cores()))
 }
 
 /// The two packings `pack` makes of zero weights, timed on one thread at the layer's
@@ -141,56 +121,25 @@ fn winograd_wins(t_w: f64, t_d: f64, read: f64, cores: usize) -> bool {
     t_w / n + read < 0.95 * t_d / n
 }
 
-/// Direct-f16 against direct: one thread's time spread over `cores` plus the read of
-/// its weights from memory (`read`, seconds), as for Winograd. Ties go to f16, which
-/// must lose by 5% to be refused: its values are the stored ones, as exact as f32's,
-/// and half the bytes help the whole network beyond what one layer's timing sees (the
-/// model's footprint against the L3). In the network every conv ran faster with f16
-/// weights (Zen 5, 2 cores, 128x128: 1.1-1.9x, the stem included;
-/// `scripts/conv-choice.py`). A NaN anywhere is f32.
-fn f16_wins((t_h, read_h): (f64, f64), (t_d, read_d): (f64, f64), cores: usize) -> bool {
-    let n = cores.max(1) as f64;
-    t_h / n + read_h <= 1.05 * (t_d / n + read_d)
-}
-
 #[cfg(test)]
 mod tests {
-    use super::{f16_wins, measure, measure_f16, winograd_wins};
+    use super::{measure, winograd_wins};
     use crate::{Act, ConvSpec, Isa, SourceSpec};
 
-    /// Every kind of conv the network has can be timed (a failed timing is silently
-    /// direct f32: the stride-2 convs once were, their band's input sized as for stride 1).
+    /// Both kinds of conv Winograd takes can be timed (a failed timing is silently
+    /// direct).
     #[test]
-    fn every_kind_of_conv_is_timed() {
+    fn every_kind_of_winograd_conv_is_timed() {
         let src = |channels, upsample| SourceSpec { channels, upsample };
         let specs = [
-            ConvSpec::new(3, 64, 7, 2, 3, Act::Relu),
-            ConvSpec::new(64, 128, 3, 2, 1, Act::Relu),
-            ConvSpec::new(64, 128, 1, 2, 0, Act::None),
             ConvSpec::new(64, 64, 3, 1, 1, Act::Relu),
-            ConvSpec { sources: vec![src(32, false), src(32, false)], ..ConvSpec::new(64, 32, 1, 1, 0, Act::None) },
             ConvSpec { sources: vec![src(32, true), src(16, false)], ..ConvSpec::new(48, 16, 3, 1, 1, Act::Relu) },
         ];
         for isa in Isa::available() {
             for spec in &specs {
-                if !spec.has_upsample() {
-                    measure_f16(isa, spec, (8, 8)).unwrap_or_else(|e| panic!("{} f16 {spec:?}: {e}", isa.name()));
-                }
-                if spec.kernel == 3 && spec.stride == 1 {
-                    measure(isa, spec, (8, 8)).unwrap_or_else(|e| panic!("{} winograd {spec:?}: {e}", isa.name()));
-                }
+                measure(isa, spec, (8, 8)).unwrap_or_else(|e| panic!("{} {spec:?}: {e}", isa.name()));
             }
         }
-    }
-
-    #[test]
-    fn f16_wins_unless_its_conversion_costs_more_than_five_percent() {
-        assert!(f16_wins((1.0, 0.01), (1.0, 0.02), 2), "a tie is f16");
-        assert!(f16_wins((1.04, 0.0), (1.0, 0.0), 1), "4% slower is a tie");
-        assert!(!f16_wins((1.2, 0.05), (1.0, 0.1), 1), "its conversion costs more than it saves");
-        // 0.6 + 0.4 against 0.5 + 0.8 per core.
-        assert!(f16_wins((1.2, 0.4), (1.0, 0.8), 2));
-        assert!(!f16_wins((f64::NAN, 0.1), (1.0, 0.8), 2) && !f16_wins((1.0, f64::NAN), (1.0, 0.8), 2));
     }
 
     #[test]

@@ -134,8 +134,7 @@ pub enum ConvChoice {
     /// Winograd where it applies, its weights fit half this CPU's L3
     /// ([`winograd_fits_l3`]) and, timed at the layer's output size, it beats direct
     /// with its weights' read from memory charged to it (`choice::winograd_pays`); else
-    /// direct-f16 where the weights are exactly f16 and it is not 5% slower
-    /// (`choice::f16_pays`); else direct.
+    /// direct-f16 where the weights are exactly f16; else direct.
     Auto,
 }
 
@@ -234,7 +233,8 @@ impl ConvChoice {
 
     /// As [`resolve`](Self::resolve), for weights that f16 holds exactly where
     /// `f16_exact`: direct-f16 only where it applies (no upsampled source). Auto takes
-    /// Winograd where it pays, else direct-f16 where that pays (`choice::f16_pays`).
+    /// Winograd where it pays, else direct-f16 wherever it applies: in the network it
+    /// was as fast or faster on every conv on AVX-512 (docs/PERFORMANCE.md).
     pub fn resolve_with(self, isa: Isa, spec: &ConvSpec, out_hw: (usize, usize), f16_exact: bool) -> ConvAlgo {
         let winograd = PackedConv::winograd_applies(isa, spec);
         let f16 = f16_exact && !spec.has_upsample();
@@ -244,7 +244,9 @@ impl ConvChoice {
             Self::Auto if winograd && winograd_fits_l3(spec) && choice::winograd_pays(isa, spec, out_hw) => {
                 ConvAlgo::Winograd
             }
-            Self::Auto if f16 && choice::f16_pays(isa, spec, out_hw) => ConvAlgo::DirectF16,
+            // Untimed, so that every process packs the same: a timing near its margin
+            // chose differently in two processes, and their results differed by rounding.
+            Self::Auto if f16 => ConvAlgo::DirectF16,
             _ => ConvAlgo::Direct,
         }
     }
