@@ -3,8 +3,14 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// The simulator with the convolution algorithm fixed: these tests compare runs of
+/// separate processes to the bit, and auto's load-time timing may choose Winograd in
+/// one and direct in the other where the two are within the timing noise (their
+/// results then differ by rounding). Auto itself is the kernels' and runtime's tests'.
 fn sim() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_imagemanip-sim"))
+    let mut c = Command::new(env!("CARGO_BIN_EXE_imagemanip-sim"));
+    c.env("IMAGEMANIP_CONV", "direct-f16");
+    c
 }
 
 fn tmp(name: &str) -> PathBuf {
