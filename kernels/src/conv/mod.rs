@@ -362,17 +362,15 @@ impl PackedConv {
         Self::pack_inner(isa, spec, weights, (scale, bias), nb, ConvAlgo::DirectF16, isa.step_overhead())
     }
 
-    /// [`pack_with`](Self::pack_with) with the cost model's step cost given (the probe
-    /// that fits it packs its own convs with the table's).
-    pub(crate) fn pack_inner(
+    /// What `pack_inner` refuses: a spec or weights the algorithm cannot take, or
+    /// weights, bias or scale of the wrong length.
+    fn check_inputs(
         isa: Isa,
         spec: &ConvSpec,
         weights: &[f32],
         (scale, bias): (Option<&[f32]>, Option<&[f32]>),
-        nb: Option<usize>,
         algo: ConvAlgo,
-        step_overhead: usize,
-    ) -> Result<Self, KernelError> {
+    ) -> Result<(), KernelError> {
         spec.validate()?;
         if algo == ConvAlgo::Winograd && !Self::winograd_applies(isa, spec) {
             return Err(KernelError::Spec(format!("Winograd F(2x2, 3x3) does not apply to {spec:?}")));
@@ -402,6 +400,23 @@ impl PackedConv {
                 return Err(KernelError::Spec(format!("conv {what} has {} values, expected {oc}", v.len())));
             }
         }
+        Ok(())
+    }
+
+    /// [`pack_with`](Self::pack_with) with the cost model's step cost given (the probe
+    /// that fits it packs its own convs with the table's).
+    pub(crate) fn pack_inner(
+        isa: Isa,
+        spec: &ConvSpec,
+        weights: &[f32],
+        (scale, bias): (Option<&[f32]>, Option<&[f32]>),
+        nb: Option<usize>,
+        algo: ConvAlgo,
+        step_overhead: usize,
+    ) -> Result<Self, KernelError> {
+        Self::check_inputs(isa, spec, weights, (scale, bias), algo)?;
+        let (oc, ic, k) = (spec.out_channels, spec.in_channels(), spec.kernel);
+        let f16 = algo == ConvAlgo::DirectF16;
         let nb = Self::choose_blocks(isa, spec, nb)?;
         let groups = oc.div_ceil(BLOCK) / nb;
         let lanes = nb * BLOCK;
@@ -428,18 +443,7 @@ impl PackedConv {
             per_group = 16 * wino_w.0.div_ceil(BLOCK) * BLOCK * lanes;
         }
         let packed = if f16 {
-            // Packed as f32, then stored as the f16 each value exactly is.
-            let mut packed = AlignedBuf::zeroed_for_weights((groups * per_group).div_ceil(2));
-            let mut group = vec![0.0; per_group];
-            for g in 0..groups {
-                group.iter_mut().for_each(|v| *v = 0.0);
-                pack_group(spec, weights, g, lanes, &src_w, &mut group);
-                let dst = &mut packed.as_mut_f16()[g * per_group..(g + 1) * per_group];
-                for (d, &v) in dst.iter_mut().zip(&group) {
-                    *d = F16::exact(v).unwrap_or_default();
-                }
-            }
-            packed
+            pack_f16_groups(spec, weights, (groups, per_group, lanes), &src_w)
         } else {
             let mut packed = AlignedBuf::zeroed_for_weights(groups * per_group);
             for g in 0..groups {
@@ -951,6 +955,27 @@ fn pack_group(spec: &ConvSpec, weights: &[f32], g: usize, lanes: usize, src_w: &
         }
         ic0 += s.channels;
     }
+}
+
+/// Direct-f16's weights: each group packed as f32 (`pack_group`), then stored as the
+/// f16 each value exactly is (`check_inputs` refused any other), two to an f32 slot.
+fn pack_f16_groups(
+    spec: &ConvSpec,
+    weights: &[f32],
+    (groups, per_group, lanes): (usize, usize, usize),
+    src_w: &[(usize, usize)],
+) -> AlignedBuf {
+    let mut packed = AlignedBuf::zeroed_for_weights((groups * per_group).div_ceil(2));
+    let mut group = vec![0.0; per_group];
+    for g in 0..groups {
+        group.iter_mut().for_each(|v| *v = 0.0);
+        pack_group(spec, weights, g, lanes, src_w, &mut group);
+        let dst = &mut packed.as_mut_f16()[g * per_group..(g + 1) * per_group];
+        for (d, &v) in dst.iter_mut().zip(&group) {
+            *d = F16::exact(v).unwrap_or_default();
+        }
+    }
+    packed
 }
 
 /// The cost model's price of one (input channel, tap) step of an `nw` x `nb` tile: the
