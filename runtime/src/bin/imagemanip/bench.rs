@@ -138,6 +138,10 @@ impl Ort {
         Ok(Ort { child, out })
     }
 
+    fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     /// Its peak RSS (bytes), and the helper ended.
     fn finish(mut self) -> Result<u64, BoxError> {
         let rss: u64 = self.ask("rss")?.parse()?;
@@ -145,6 +149,42 @@ impl Ort {
         let _ = self.child.wait();
         Ok(rss)
     }
+}
+
+/// Busy-waits until no thread of this process but the caller, and none of `helper`'s,
+/// is running (at least 1 ms, at most 1 s: a thread that never parks bounds the wait,
+/// not the bench).
+fn until_quiet(helper: Option<u32>) {
+    let me = own_tid();
+    let t = Instant::now();
+    while t.elapsed().as_millis() < 1000 {
+        let busy = running_threads("self", &me) + helper.map_or(0, |p| running_threads(&p.to_string(), ""));
+        if busy == 0 && t.elapsed().as_micros() >= 1000 {
+            return;
+        }
+        std::hint::spin_loop();
+    }
+}
+
+/// The calling thread's id, as `/proc/self/task` names it.
+fn own_tid() -> String {
+    std::fs::read_link("/proc/thread-self")
+        .ok()
+        .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+        .unwrap_or_default()
+}
+
+/// How many threads of `/proc/<pid>` other than `except` are running (state R).
+fn running_threads(pid: &str, except: &str) -> usize {
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else { return 0 };
+    tasks
+        .flatten()
+        .filter(|t| t.file_name() != except)
+        .filter(|t| {
+            let stat = std::fs::read_to_string(t.path().join("stat")).unwrap_or_default();
+            stat.rfind(')').and_then(|i| stat[i + 1..].trim_start().chars().next()) == Some('R')
+        })
+        .count()
 }
 
 /// The weights to time: `--weights`, or a random initialisation at `hw` made by a child
@@ -352,16 +392,17 @@ fn alternate(
     x: &[f32],
     mut ort: Option<&mut Ort>,
 ) -> Result<Times, BoxError> {
-    // Both thread pools spin for a while after a run (ours 200 us, ONNX Runtime's
-    // longer): back to back, each side's spinning workers would steal the other's
-    // cores. A pause before every timed run lets both park. The pause is a busy wait on
-    // this thread: a sleeping one left the virtual machine's cores idle, and the run
-    // after it was slow (one view at 128x128 on 2 threads: medians 6.6-11 ms, p90
-    // 15-19, against 5.6-6.4 and p90 within 0.6 ms of the median busy waiting).
+    // Both thread pools spin for a while after a run (ours 200 us; ONNX Runtime's
+    // worker 55-60 ms on this machine): back to back, each side's spinning workers
+    // would steal the other's cores (a fixed 30 ms pause left the two-view run after
+    // ONNX Runtime's 5-6 ms slower). So before every timed run, wait until no other
+    // thread of either process is running. The wait is a busy one on this thread: a
+    // sleeping one left the virtual machine's cores idle, and the run after it was
+    // slow (one view at 128x128 on 2 threads: medians 6.6-11 ms against 5.6-6.4).
+    let helper = ort.as_deref().map(Ort::pid);
     let settle = || {
-        let t = Instant::now();
-        while a.vs_ort && t.elapsed().as_millis() < 30 {
-            std::hint::spin_loop();
+        if a.vs_ort {
+            until_quiet(helper);
         }
     };
     let mut times = Times::default();
