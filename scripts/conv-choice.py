@@ -4,7 +4,7 @@
 kernel-bench times a layer alone, its weights hot in the caches; in the network every
 layer's weights come from memory (the packed model is several times the L3), and that
 is what the choice weighs. This runs `imagemanip bench --profile` with `--conv direct`,
-`direct-f16`, `winograd` and `auto` in alternating rounds (the bench's weights are
+`direct-f16`, `winograd`, `winograd4` and `auto` in alternating rounds (the bench's weights are
 stored in f16, as the deployed ones are), takes each conv's median time per algorithm,
 and checks that on every conv more than one algorithm applies to, the algorithm auto
 chose is within 10% of the fastest, and auto's whole network within 5% of the fastest
@@ -19,7 +19,7 @@ import statistics
 import subprocess
 import sys
 
-FORCED = ("direct", "direct-f16", "winograd")
+FORCED = ("direct", "direct-f16", "winograd", "winograd4")
 ALGOS = FORCED + ("auto",)
 
 

@@ -26,9 +26,10 @@ fn kernel_bench_prints_one_json_object_per_shape() {
     }
     let paths = imagemanip_kernels::Isa::available().len();
     // 21 conv shapes + the fused heads direct, and the 13 3x3 stride-1 shapes (9 of
-    // one source, 4 up+cat) with Winograd too, per thread count, per ISA path.
+    // one source, 4 up+cat) with each Winograd tile too, per thread count, per ISA path.
     let algo = |a: &str| rows.iter().filter(|r| r["algo"] == a).count();
-    assert_eq!((algo("direct"), algo("winograd")), (22 * 2 * paths, 13 * 2 * paths), "{text}");
+    let counts = (algo("direct"), algo("winograd"), algo("winograd4"));
+    assert_eq!(counts, (22 * 2 * paths, 13 * 2 * paths, 13 * 2 * paths), "{text}");
     for r in &rows {
         for f in ["name", "shape", "isa", "algo"] {
             assert!(r[f].is_string(), "{f} missing in {r}");

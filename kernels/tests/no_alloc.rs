@@ -21,6 +21,7 @@ fn kernel_calls_allocate_nothing() {
         let up = PackedConv::pack(isa, &up_spec, &w, None).unwrap();
         let wino_spec = ConvSpec::new(64, 64, 3, 1, 1, Act::Relu);
         let wino = PackedConv::pack_with(isa, &wino_spec, &w[..64 * 64 * 9], None, None, ConvAlgo::Winograd).unwrap();
+        let wino4 = PackedConv::pack_with(isa, &wino_spec, &w[..64 * 64 * 9], None, None, ConvAlgo::Winograd4).unwrap();
         let x = Tensor::zeros(Shape::new(64, 32, 32, 1));
         let small = Tensor::zeros(Shape::new(64, 16, 16, 1));
         let skip = Tensor::zeros(Shape::new(32, 32, 32, 1));
@@ -46,6 +47,7 @@ fn kernel_calls_allocate_nothing() {
             k.conv2d(&pool, &plain, &[x.view()], Some(x.view()), y.view_mut()).unwrap();
             k.conv2d(&pool, &up, &[small.view(), skip.view()], None, cat.view_mut().channels(64, 64).unwrap()).unwrap();
             k.conv2d(&pool, &wino, &[x.view()], Some(x.view()), y.view_mut()).unwrap();
+            k.conv2d(&pool, &wino4, &[x.view()], Some(x.view()), y.view_mut()).unwrap();
             k.maxpool3x3s2(&pool, y.view(), pooled.view_mut()).unwrap();
             k.upsample2x(&pool, pooled.view(), y.view_mut()).unwrap();
             k.global_avg_pool(&pool, y.view(), &mut gap).unwrap();

@@ -23,6 +23,14 @@
 //! times at most (the transforms' entries are 0, 1/2 and 1). On a decoder's
 //! [upsampled, skip] pair the upsampled source is direct: its bound on the whole
 //! conv's |w| |x| sum is added, and that sum joins S as an addend of the epilogue.
+//!
+//! F(4x4, 3x3) has the same form with its own matrices (entries up to 5 in B^T, 8 in
+//! A^T, 1/4 .. 1/24 in G, which is what makes S, and so the error, larger): V in two
+//! stages of at most two roundings each (the kernels' factored B^T: a fused
+//! multiply-add into a fused multiply-add, or two into a sum), gamma_4; the output
+//! transform in two stages of at most three (an add, a fused multiply-add, an add),
+//! gamma_6; so |y - exact| <= gamma_(C + 14) S, with 2 u per rounding again for the
+//! portable path's separate multiply and add.
 
 use imagemanip_kernels::reference::{self as r, data, Chw};
 use imagemanip_kernels::simd::F16;
@@ -119,9 +127,10 @@ fn conv_case() -> impl Strategy<Value = ConvCase> {
     })
 }
 
-/// Shapes Winograd F(2x2, 3x3) takes: 3x3 stride 1, one source or a decoder's
-/// [upsampled, skip] pair (the skip by Winograd), odd and even sizes.
-fn winograd_case() -> impl Strategy<Value = ConvCase> {
+/// Shapes Winograd (`algo`: either tile) takes: 3x3 stride 1, one source or a decoder's
+/// [upsampled, skip] pair (the skip by Winograd), odd and even sizes, sizes that are
+/// not multiples of the tile.
+fn winograd_case(algo: ConvAlgo) -> impl Strategy<Value = ConvCase> {
     (
         (1usize..=40, proptest::option::of(1usize..=24)),
         1usize..=40,
@@ -135,7 +144,7 @@ fn winograd_case() -> impl Strategy<Value = ConvCase> {
         0usize..8,
         any::<u64>(),
     )
-        .prop_map(|((ic, up), oc, h, w, residual, act, in_pad_extra, out_pad, off, nb_pick, seed)| ConvCase {
+        .prop_map(move |((ic, up), oc, h, w, residual, act, in_pad_extra, out_pad, off, nb_pick, seed)| ConvCase {
             // With an upsampled source, h and w are its size: the output is twice that.
             sources: up.map_or(vec![(ic, false)], |c0| vec![(c0, true), (ic, false)]),
             oc,
@@ -151,38 +160,85 @@ fn winograd_case() -> impl Strategy<Value = ConvCase> {
             nb_pick,
             nw: None,
             flat: None,
-            algo: ConvAlgo::Winograd,
+            algo,
             seed,
         })
 }
 
-// F(2x2, 3x3)'s matrices (Lavin and Gray 2016, eq. 7): B^T, G, A^T.
-const WINO_BT: [[f64; 4]; 4] =
-    [[1.0, 0.0, -1.0, 0.0], [0.0, 1.0, 1.0, 0.0], [0.0, -1.0, 1.0, 0.0], [0.0, 1.0, 0.0, -1.0]];
-const WINO_G: [[f64; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
-const WINO_AT: [[f64; 4]; 2] = [[1.0, 1.0, 1.0, 0.0], [0.0, 1.0, -1.0, -1.0]];
+/// F(M x M, 3x3)'s matrices B^T (T x T), G (T x 3) and A^T (M x T), T = M + 2 (Lavin
+/// and Gray 2016: eq. 7 for M = 2, section 4.2 for M = 4), written out here rather than
+/// taken from the kernels.
+struct WinoMatrices {
+    m: usize,
+    bt: &'static [&'static [f64]],
+    g: &'static [[f64; 3]],
+    at: &'static [&'static [f64]],
+}
+
+const F2: WinoMatrices = WinoMatrices {
+    m: 2,
+    bt: &[&[1.0, 0.0, -1.0, 0.0], &[0.0, 1.0, 1.0, 0.0], &[0.0, -1.0, 1.0, 0.0], &[0.0, 1.0, 0.0, -1.0]],
+    g: &[[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]],
+    at: &[&[1.0, 1.0, 1.0, 0.0], &[0.0, 1.0, -1.0, -1.0]],
+};
+
+const F4: WinoMatrices = WinoMatrices {
+    m: 4,
+    bt: &[
+        &[4.0, 0.0, -5.0, 0.0, 1.0, 0.0],
+        &[0.0, -4.0, -4.0, 1.0, 1.0, 0.0],
+        &[0.0, 4.0, -4.0, -1.0, 1.0, 0.0],
+        &[0.0, -2.0, -1.0, 2.0, 1.0, 0.0],
+        &[0.0, 2.0, -1.0, -2.0, 1.0, 0.0],
+        &[0.0, 4.0, 0.0, -5.0, 0.0, 1.0],
+    ],
+    g: &[
+        [0.25, 0.0, 0.0],
+        [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+        [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+        [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+        [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
+        [0.0, 0.0, 1.0],
+    ],
+    at: &[
+        &[1.0, 1.0, 1.0, 1.0, 1.0, 0.0],
+        &[0.0, 1.0, -1.0, 2.0, -2.0, 0.0],
+        &[0.0, 1.0, 1.0, 4.0, 4.0, 0.0],
+        &[0.0, 1.0, -1.0, 8.0, -8.0, 1.0],
+    ],
+};
+
+/// The matrices, and the bound's roundings besides the C products' (U 1, V and the
+/// output transform, the epilogue 3), for a Winograd algorithm.
+fn wino_of(algo: ConvAlgo) -> (&'static WinoMatrices, usize) {
+    match algo {
+        ConvAlgo::Winograd4 => (&F4, 1 + 4 + 6 + 3),
+        _ => (&F2, 10),
+    }
+}
 
 /// The absolute sum S of the module's Winograd bound, per output [o][y][x] (without
 /// bias and residual), for a 3x3 pad-1 conv of `x` with OIHW `wts`.
 #[allow(clippy::needless_range_loop)] // index loops read like the matrix products
-fn winograd_bound(x: &Chw, wts: &[f32], oc: usize) -> Vec<f64> {
+fn winograd_bound(f: &WinoMatrices, x: &Chw, wts: &[f32], oc: usize) -> Vec<f64> {
     let (ic, h, w) = (x.c, x.h, x.w);
+    let (m, t) = (f.m, f.m + 2);
     // |G| |g| |G^T| per (o, c), and |B^T| |d| |B| per (c, tile).
-    let gg: Vec<[f64; 16]> = (0..oc * ic)
+    let gg: Vec<Vec<f64>> = (0..oc * ic)
         .map(|oi| {
-            let mut u = [0.0; 16];
-            for (xi, nu) in (0..16).map(|k| (k / 4, k % 4)) {
+            let mut u = vec![0.0; t * t];
+            for (xi, nu) in (0..t * t).map(|k| (k / t, k % t)) {
                 for kh in 0..3 {
                     for kw in 0..3 {
-                        u[xi * 4 + nu] +=
-                            WINO_G[xi][kh].abs() * (wts[oi * 9 + kh * 3 + kw] as f64).abs() * WINO_G[nu][kw].abs();
+                        u[xi * t + nu] +=
+                            f.g[xi][kh].abs() * (wts[oi * 9 + kh * 3 + kw] as f64).abs() * f.g[nu][kw].abs();
                     }
                 }
             }
             u
         })
         .collect();
-    let (th, tw) = (h.div_ceil(2), w.div_ceil(2));
+    let (th, tw) = (h.div_ceil(m), w.div_ceil(m));
     let at = |y: isize, xx: isize, c: usize| {
         if y < 0 || xx < 0 || y >= h as isize || xx >= w as isize {
             0.0
@@ -190,15 +246,15 @@ fn winograd_bound(x: &Chw, wts: &[f32], oc: usize) -> Vec<f64> {
             (x.data[(c * h + y as usize) * w + xx as usize] as f64).abs()
         }
     };
-    let bd: Vec<[f64; 16]> = (0..ic * th * tw)
+    let bd: Vec<Vec<f64>> = (0..ic * th * tw)
         .map(|k| {
             let (c, ty, tx) = (k / (th * tw), (k / tw) % th, k % tw);
-            let mut v = [0.0; 16];
-            for (xi, nu) in (0..16).map(|k| (k / 4, k % 4)) {
-                for p in 0..4 {
-                    for q in 0..4 {
-                        let d = at(2 * ty as isize - 1 + p as isize, 2 * tx as isize - 1 + q as isize, c);
-                        v[xi * 4 + nu] += WINO_BT[xi][p].abs() * d * WINO_BT[nu][q].abs();
+            let mut v = vec![0.0; t * t];
+            for (xi, nu) in (0..t * t).map(|k| (k / t, k % t)) {
+                for p in 0..t {
+                    for q in 0..t {
+                        let d = at((m * ty + p) as isize - 1, (m * tx + q) as isize - 1, c);
+                        v[xi * t + nu] += f.bt[xi][p].abs() * d * f.bt[nu][q].abs();
                     }
                 }
             }
@@ -207,20 +263,20 @@ fn winograd_bound(x: &Chw, wts: &[f32], oc: usize) -> Vec<f64> {
         .collect();
     let mut s = vec![0.0; oc * h * w];
     for o in 0..oc {
-        for (ty, tx) in (0..th * tw).map(|t| (t / tw, t % tw)) {
-            let mut m = [0.0; 16];
+        for (ty, tx) in (0..th * tw).map(|k| (k / tw, k % tw)) {
+            let mut prod = vec![0.0; t * t];
             for c in 0..ic {
                 let (g, v) = (&gg[o * ic + c], &bd[(c * th + ty) * tw + tx]);
-                for k in 0..16 {
-                    m[k] += g[k] * v[k];
+                for k in 0..t * t {
+                    prod[k] += g[k] * v[k];
                 }
             }
-            for (i, j) in [(0, 0), (0, 1), (1, 0), (1, 1)] {
-                let (y, xx) = (2 * ty + i, 2 * tx + j);
+            for (i, j) in (0..m * m).map(|k| (k / m, k % m)) {
+                let (y, xx) = (m * ty + i, m * tx + j);
                 if y < h && xx < w {
                     let mut sum = 0.0;
-                    for k in 0..16 {
-                        sum += WINO_AT[i][k / 4].abs() * m[k] * WINO_AT[j][k % 4].abs();
+                    for k in 0..t * t {
+                        sum += f.at[i][k / t].abs() * prod[k] * f.at[j][k % t].abs();
                     }
                     s[(o * h + y) * w + xx] = sum;
                 }
@@ -316,20 +372,21 @@ fn error_bound(
         ConvAlgo::Direct | ConvAlgo::DirectF16 => {
             mag.iter().map(|&m| (2.0 * (ic * case.k * case.k + 2) as f64 + 8.0, m)).collect()
         }
-        ConvAlgo::Winograd => {
+        ConvAlgo::Winograd | ConvAlgo::Winograd4 => {
             // Winograd computes the last source; an upsampled one before it is direct
             // (its own bound on `mag`), its sums an addend of Winograd's epilogue.
             let (skip, c0) = (ins.last().unwrap(), ic - case.sources.last().unwrap().0);
             let w_skip: Vec<f32> =
                 (0..case.oc).flat_map(|o| wts[(o * ic + c0) * 9..(o * ic + ic) * 9].iter().copied()).collect();
-            let s = winograd_bound(skip, &w_skip, case.oc);
+            let (f, roundings) = wino_of(case.algo);
+            let s = winograd_bound(f, skip, &w_skip, case.oc);
             let (up, plane) = (c0 > 0, skip.h * skip.w);
             let extra = |i: usize| {
                 let partial = if up { mag[i] } else { 0.0 };
                 bias[i / plane].abs() as f64 + res.map_or(0.0, |r| r.data[i].abs() as f64) + partial
             };
             let direct = |i: usize| if up { (2.0 * (c0 * 9 + 2) as f64 + 8.0) * mag[i] } else { 0.0 };
-            let f = 2.0 * (skip.c + 10) as f64 + 8.0;
+            let f = 2.0 * (skip.c + roundings) as f64 + 8.0;
             s.iter().enumerate().map(|(i, &s)| (1.0, f * (s + extra(i)) + direct(i))).collect()
         }
     }
@@ -477,7 +534,15 @@ macro_rules! kernel_suite {
             #[test]
             fn conv2d_winograd_matches_reference() {
                 let Some(isa) = isa("conv2d_winograd_matches_reference") else { return };
-                proptest!(cases(96), |(case in winograd_case())| {
+                proptest!(cases(96), |(case in winograd_case(ConvAlgo::Winograd))| {
+                    run_conv_case(&case, isa)?;
+                });
+            }
+
+            #[test]
+            fn conv2d_winograd4_matches_reference() {
+                let Some(isa) = isa("conv2d_winograd4_matches_reference") else { return };
+                proptest!(cases(96), |(case in winograd_case(ConvAlgo::Winograd4))| {
                     run_conv_case(&case, isa)?;
                 });
             }
@@ -734,7 +799,7 @@ fn check_network_shapes(isa: Isa) {
     // (16x16 output, 768 = 512 upsampled + 256 skip channels), beyond proptest's range;
     // and Winograd on the 3x3 stride-1 shapes of the encoder's ends (512 channels: the
     // fewest tiles per chunk) and of the decoder's last block.
-    let (direct, wino) = (ConvAlgo::Direct, ConvAlgo::Winograd);
+    let (direct, wino, wino4) = (ConvAlgo::Direct, ConvAlgo::Winograd, ConvAlgo::Winograd4);
     for (sources, oc, k, s, h, algo) in [
         (vec![(512, true), (256, false)], 256, 3, 1, 8, direct),
         (vec![(256, false)], 512, 3, 2, 16, direct),
@@ -745,6 +810,11 @@ fn check_network_shapes(isa: Isa) {
         (vec![(16, false)], 16, 3, 1, 66, wino),
         (vec![(512, true), (256, false)], 256, 3, 1, 8, wino),
         (vec![(64, true), (64, false)], 32, 3, 1, 33, wino),
+        (vec![(512, false)], 512, 3, 1, 8, wino4),
+        (vec![(64, false)], 64, 3, 1, 26, wino4),
+        (vec![(16, false)], 16, 3, 1, 66, wino4),
+        (vec![(512, true), (256, false)], 256, 3, 1, 8, wino4),
+        (vec![(64, true), (64, false)], 32, 3, 1, 35, wino4),
     ] {
         let case = ConvCase {
             sources,
@@ -848,6 +918,18 @@ fn check_every_tile(isa: Isa) {
         let case = tile_case(isa, vec![(ic, false)], (nb, nw), 1, (3, w), ConvAlgo::Winograd);
         run_conv_case(&case, isa).unwrap_or_else(|e| panic!("winograd {nb}x{nw}: {e}"));
     }
+    // F(4x4)'s: its buffers hold 113 tiles of one input block (64 Ki floats over 36
+    // products of 16 lanes) and 28 tiles of one output block; with 113 / nw input
+    // blocks, the last partial, a chunk holds nw or a few more tiles, and a row of
+    // 2 chunks + 1 tiles (the last a quarter) takes three. Tiles wider than the
+    // products' buffer allows have no F(4x4) kernel and are not asked for.
+    for &(nb, nw) in PackedConv::tile_menu(isa, false).iter().filter(|&&(nb, nw)| nb * nw <= 28) {
+        let cb = 113 / nw;
+        let chunk = (113 / cb).min(28 / nb) / nw * nw;
+        let (ic, w) = (16 * cb - 4, 4 * (2 * chunk + 1) - 3);
+        let case = tile_case(isa, vec![(ic, false)], (nb, nw), 1, (5, w), ConvAlgo::Winograd4);
+        run_conv_case(&case, isa).unwrap_or_else(|e| panic!("winograd4 {nb}x{nw}: {e}"));
+    }
 }
 
 proptest! {
@@ -917,6 +999,14 @@ fn bad_calls_are_errors_not_panics() {
     assert!(wino(&ConvSpec::new(16, 16, 3, 2, 1, Act::Relu)).is_err(), "Winograd at stride 2");
     let up3 = ConvSpec { sources: vec![SourceSpec { channels: 16, upsample: true }], ..spec.clone() };
     assert!(wino(&up3).is_err(), "Winograd through an upsample");
+    let wino4 = |spec: &ConvSpec| {
+        let n = spec.out_channels * spec.in_channels() * spec.kernel * spec.kernel;
+        PackedConv::pack_with(isa, spec, &vec![0.0; n], None, None, ConvAlgo::Winograd4)
+    };
+    assert!(wino4(&ConvSpec::new(16, 16, 3, 2, 1, Act::Relu)).is_err(), "F(4x4) at stride 2");
+    assert!(wino4(&up3).is_err(), "F(4x4) through an upsample");
+    let pw4 = wino4(&spec).unwrap();
+    assert!(k.conv2d(&pool, &pw4, &[no_pad.view()], None, o.view_mut()).is_err(), "F(4x4) missing border");
     let pw = wino(&spec).unwrap();
     assert!(k.conv2d(&pool, &pw, &[a.view()], None, wrong.view_mut()).is_err(), "Winograd output size");
     assert!(k.conv2d(&pool, &pw, &[no_pad.view()], None, o.view_mut()).is_err(), "Winograd missing border");
@@ -929,6 +1019,8 @@ fn bad_calls_are_errors_not_panics() {
     assert_eq!(ConvChoice::Winograd.resolve(isa, &one_by_one, big), ConvAlgo::Direct);
     assert_eq!(ConvChoice::Auto.resolve(isa, &one_by_one, big), ConvAlgo::Direct);
     assert_eq!(ConvChoice::Winograd.resolve(isa, &spec, (2, 2)), ConvAlgo::Winograd);
+    assert_eq!(ConvChoice::Winograd4.resolve(isa, &spec, (2, 2)), ConvAlgo::Winograd4);
+    assert_eq!(ConvChoice::Winograd4.resolve(isa, &one_by_one, big), ConvAlgo::Direct);
     assert_eq!(ConvChoice::Direct.resolve(isa, &spec, big), ConvAlgo::Direct);
     let timed = ConvChoice::Auto.resolve(isa, &spec, big);
     assert_eq!(ConvChoice::Auto.resolve(isa, &spec, big), timed, "timed once per shape and size");

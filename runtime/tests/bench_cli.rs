@@ -45,6 +45,6 @@ fn bench_reports_stages_memory_and_the_ratio_against_onnx_runtime() {
     for (what, o) in [("--conv", flag), ("IMAGEMANIP_CONV", env)] {
         let err = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "{what}: {err}");
-        assert!(err.contains("\"fast\": expected direct, direct-f16, winograd or auto"), "{what}: {err}");
+        assert!(err.contains("\"fast\": expected direct, direct-f16, winograd, winograd4 or auto"), "{what}: {err}");
     }
 }

@@ -4,8 +4,8 @@
 //! margin between its best and second pixel exceeds the tolerance); X1, n1, every
 //! candidate's pose, encoding and score, the chosen view; the token matches of every
 //! fused level; the contact point, every proposal's critic score, the chosen proposal
-//! and the action's rotation. On every ISA path, with every conv direct and with
-//! Winograd wherever it applies.
+//! and the action's rotation. On every ISA path, with every conv direct, with direct-f16
+//! and with each Winograd tile (F(2x2, 3x3), F(4x4, 3x3)) wherever it applies.
 
 use imagemanip_kernels::{ConvAlgo, ConvChoice, Isa};
 use imagemanip_runtime::geometry::{pose_from_matrix, Intrinsics};
@@ -150,9 +150,9 @@ fn case(dir: &Path, wpath: &Path, f16: bool) -> usize {
     let pose1 = Matrix4::from_row_slice(&pose);
     let frame = Frame::new(&img, fw, fh, 3 * fw).unwrap();
     let frame2 = Frame::new(&img2, fw, fh, 3 * fw).unwrap();
-    let runs = Isa::available()
-        .into_iter()
-        .flat_map(|isa| [ConvChoice::Direct, ConvChoice::DirectF16, ConvChoice::Winograd].map(|c| (isa, c)));
+    let runs = Isa::available().into_iter().flat_map(|isa| {
+        [ConvChoice::Direct, ConvChoice::DirectF16, ConvChoice::Winograd, ConvChoice::Winograd4].map(|c| (isa, c))
+    });
     for (isa, choice) in runs {
         let packed = imagemanip_weights::pack::pack_with(&w, isa, choice).unwrap();
         if choice == ConvChoice::DirectF16 {

@@ -46,7 +46,7 @@ struct Args {
     #[arg(long)]
     flat: Option<bool>,
     /// Algorithms to time on each conv (Winograd where it applies), in the same run.
-    #[arg(long, value_delimiter = ',', default_value = "direct,winograd")]
+    #[arg(long, value_delimiter = ',', default_value = "direct,winograd,winograd4")]
     conv: Vec<ConvAlgo>,
     /// Exit 1 unless every 3x3 conv reaches 70% of peak on 1 thread (best path) and 75%
     /// on the AVX2 path (where measured), 2 threads give 1.8x on the best path's
@@ -401,10 +401,10 @@ fn random_inputs(l: &Layer) -> Vec<Tensor> {
 fn bench_conv(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args) -> Vec<Row> {
     let isa = k.isa();
     let spec = &l.spec;
-    let algos = a.conv.iter().filter(|&&al| match al {
-        ConvAlgo::Direct => true,
-        ConvAlgo::DirectF16 => !spec.has_upsample(),
-        ConvAlgo::Winograd => PackedConv::winograd_applies(isa, spec),
+    let algos = a.conv.iter().filter(|&&al| match al.winograd_tile() {
+        Some(m) => PackedConv::winograd_applies(isa, spec, m),
+        None if al == ConvAlgo::DirectF16 => !spec.has_upsample(),
+        None => true,
     });
     algos.flat_map(|&algo| bench_conv_with(k, pools, l, a, algo)).collect()
 }
@@ -439,7 +439,7 @@ fn pack_forced(
         PackedConv::pack_with(isa, spec, &w, Some(&b), a.nb, algo)
     };
     packed.and_then(|p| if let Some(nw) = a.nw { p.with_tile_width(nw) } else { Ok(p) }).and_then(|p| match a.flat {
-        Some(flat) if algo != ConvAlgo::Winograd && !(flat && spec.has_upsample()) => p.with_flat_tiles(flat),
+        Some(flat) if algo.winograd_tile().is_none() && !(flat && spec.has_upsample()) => p.with_flat_tiles(flat),
         _ => Ok(p),
     })
 }
@@ -468,23 +468,21 @@ fn bench_conv_with(k: &Kernels, pools: &[ThreadPool], l: &Layer, a: &Args, algo:
             .expect("benchmark conv failed");
     });
     let flops = 2.0 * spec.macs(oh, ow) as f64;
-    // Winograd executes 16 products per 2x2 tile (the transforms not counted) on its
-    // source, an upsampled one before it its 4 taps direct.
-    let exec = match algo {
-        ConvAlgo::Direct | ConvAlgo::DirectF16 => 2.0 * spec.executed_macs(oh, ow) as f64,
-        ConvAlgo::Winograd => {
+    // Winograd executes (m + 2)^2 products per m x m tile (the transforms not counted) on
+    // its source, an upsampled one before it its 4 taps direct.
+    let exec = match algo.winograd_tile() {
+        None => 2.0 * spec.executed_macs(oh, ow) as f64,
+        Some(m) => {
             let (last, up) = spec.sources.split_last().expect("a conv has a source");
-            let tiles = oh.div_ceil(2) * ow.div_ceil(2);
+            let tiles = oh.div_ceil(m) * ow.div_ceil(m);
             let up_macs: usize = up.iter().map(|s| oh * ow * s.channels * 4).sum();
-            2.0 * ((16 * tiles * last.channels + up_macs) * spec.out_channels) as f64
+            2.0 * (((m + 2) * (m + 2) * tiles * last.channels + up_macs) * spec.out_channels) as f64
         }
     };
-    // Tile width in pixels (Winograd: in 2x2 tiles); "f": flat tiles.
-    let tiles = |threads: usize| match algo {
-        ConvAlgo::Direct | ConvAlgo::DirectF16 => {
-            packed.direct_tiles(oh, ow, threads).map(|(nw, f)| format!("{nw}{}", if f { "f" } else { "" }))
-        }
-        ConvAlgo::Winograd => packed.tile_width(ow).map(|nw| nw.to_string()),
+    // Tile width in pixels (Winograd: in m x m tiles); "f": flat tiles.
+    let tiles = |threads: usize| match algo.winograd_tile() {
+        None => packed.direct_tiles(oh, ow, threads).map(|(nw, f)| format!("{nw}{}", if f { "f" } else { "" })),
+        Some(_) => packed.tile_width(ow).map(|nw| nw.to_string()),
     };
     pools
         .iter()

@@ -1,6 +1,6 @@
-//! The auto algorithm choice for one layer, measured at load: Winograd where, at the
-//! layer's output size, its time with the weights in the caches plus the read of its
-//! weights from memory beats direct's time.
+//! The auto algorithm choice for one layer, measured at load: the Winograd tile (2x2 or
+//! 4x4) whose time at the layer's output size, with the weights in the caches, plus the
+//! read of its weights from memory beats direct's time and the other tile's.
 //!
 //! Why the read is charged to Winograd alone: in the network every layer's weights come
 //! from memory (the packed model is several times the L3). The direct kernel hides that
@@ -20,27 +20,28 @@ use std::collections::HashMap;
 use std::sync::{Mutex, OnceLock};
 use std::time::Instant;
 
-/// Whether Winograd should beat direct on `spec` with an `out_hw` output on all of this
-/// machine's cores (the deployed pool runs one thread per core). Measured once per path,
-/// shape and size in a process (about 0.25 s for the network at 128x128 or 256x256: 13
-/// distinct shapes); direct where the measurement fails.
-pub(crate) fn winograd_pays(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> bool {
+/// The Winograd tile side that should beat direct (and the other tile) on `spec` with an
+/// `out_hw` output on all of this machine's cores (the deployed pool runs one thread per
+/// core), among those that apply and whose weights fit half the L3; none for direct.
+/// Measured once per path, shape and size in a process (about 0.4 s for the network at
+/// 128x128 or 256x256: 13 distinct shapes); direct where the measurement fails.
+pub(crate) fn winograd_that_pays(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> Option<usize> {
     static SEEN: Memo = OnceLock::new();
     memoized(&SEEN, isa, spec, out_hw, measure)
 }
 
 /// Answers already measured, by path, shape and size.
-type Memo = OnceLock<Mutex<HashMap<String, bool>>>;
+type Memo = OnceLock<Mutex<HashMap<String, Option<usize>>>>;
 
-type Measure = fn(Isa, &ConvSpec, (usize, usize)) -> Result<bool, KernelError>;
+type Measure = fn(Isa, &ConvSpec, (usize, usize)) -> Result<Option<usize>, KernelError>;
 
-fn memoized(seen: &'static Memo, isa: Isa, spec: &ConvSpec, out_hw: (usize, usize), measure: Measure) -> bool {
+fn memoized(seen: &'static Memo, isa: Isa, spec: &ConvSpec, out_hw: (usize, usize), measure: Measure) -> Option<usize> {
     let seen = seen.get_or_init(Default::default);
     let key = format!("{} {spec:?} {out_hw:?}", isa.name());
     if let Some(v) = seen.lock().ok().and_then(|m| m.get(&key).copied()) {
         return v;
     }
-    let v = measure(isa, spec, out_hw).unwrap_or(false);
+    let v = measure(isa, spec, out_hw).unwrap_or(None);
     if let Ok(mut m) = seen.lock() {
         m.insert(key, v);
     }
@@ -51,34 +52,44 @@ fn memoized(seen: &'static Memo, isa: Isa, spec: &ConvSpec, out_hw: (usize, usiz
 const MEASURED_COLUMNS: usize = 256;
 const MEASURED_PAIRS: usize = 1 << 24;
 
-/// Both algorithms on one thread with zero weights and inputs (the values do not change
-/// the time), each the best of 3 alternating rounds of 3 runs after a warm-up, then
-/// [`winograd_wins`] with the read of Winograd's weights at the measured bandwidth.
-fn measure(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> Result<bool, KernelError> {
+/// Direct and each candidate tile on one thread with zero weights and inputs (the values
+/// do not change the time), each the best of 3 alternating rounds of 3 runs after a
+/// warm-up, then [`best_winograd`] with the read of Winograd's weights at the measured
+/// bandwidth.
+fn measure(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> Result<Option<usize>, KernelError> {
+    let tiles: Vec<usize> = super::winograd::TILES
+        .into_iter()
+        .filter(|&m| PackedConv::winograd_applies(isa, spec, m) && super::winograd_fits_l3(spec, m))
+        .collect();
+    if tiles.is_empty() {
+        return Ok(None);
+    }
     let pack = |w: &[f32], algo| PackedConv::pack_with(isa, spec, w, None, None, algo);
-    let [(t_d, _), (t_w, wino)] =
-        time_both(isa, spec, out_hw, |w| Ok([pack(w, ConvAlgo::Direct)?, pack(w, ConvAlgo::Winograd)?]))?;
+    let algos: Vec<ConvAlgo> =
+        std::iter::once(ConvAlgo::Direct).chain(tiles.iter().map(|&m| ConvAlgo::winograd_of(m))).collect();
+    let timed = time_all(isa, spec, out_hw, |w| algos.iter().map(|&a| pack(w, a)).collect())?;
     // Its own weights: an upsampled source's stay direct, read as direct reads them.
-    let read = wino as f64 / memory_bandwidth();
-    Ok(winograd_wins(t_w, t_d, read, crate::cores()))
+    let winos: Vec<(usize, f64, f64)> =
+        tiles.iter().zip(&timed[1..]).map(|(&m, &(t, bytes))| (m, t, bytes as f64 / memory_bandwidth())).collect();
+    Ok(best_winograd(timed[0].0, &winos, crate::cores()))
 }
 
-/// The two packings `pack` makes of zero weights, timed on one thread at the layer's
-/// output size: (seconds, bytes of packed weights) each, the time scaled from a band of
-/// the output to the whole.
-fn time_both(
+/// The packings `pack` makes of zero weights, timed on one thread at the layer's output
+/// size: (seconds, bytes of packed weights) each, the time scaled from a band of the
+/// output to the whole.
+fn time_all(
     isa: Isa,
     spec: &ConvSpec,
     (full_h, full_w): (usize, usize),
-    pack: impl Fn(&[f32]) -> Result<[PackedConv; 2], KernelError>,
-) -> Result<[(f64, usize); 2], KernelError> {
+    pack: impl Fn(&[f32]) -> Result<Vec<PackedConv>, KernelError>,
+) -> Result<Vec<(f64, usize)>, KernelError> {
     // A band of the output stands for it, scaled up (the time is linear in rows): at
     // most 32 rows of at most 256 columns, fewer rows where its pixels times channel
     // pairs would pass 2^24 (a run of about a millisecond), so that a large input or a
-    // wide layer costs no more to plan.
+    // wide layer costs no more to plan; a multiple of 4 rows (whole 4x4 tiles).
     let pairs = spec.in_channels() * spec.out_channels;
     let ow = full_w.min(MEASURED_COLUMNS);
-    let oh = full_h.min((MEASURED_PAIRS / (ow * pairs).max(1)).clamp(2, 32) & !1);
+    let oh = full_h.min((MEASURED_PAIRS / (ow * pairs).max(1)).clamp(4, 32) & !3);
     let scale = (full_h * full_w) as f64 / (oh * ow) as f64;
     let convs = pack(&vec![0.0f32; pairs * spec.kernel * spec.kernel])?;
     // The input that gives an oh x ow output (half of it for an upsampled source).
@@ -104,30 +115,40 @@ fn time_both(
     for c in &convs {
         time(c)?;
     }
-    let mut t = [f64::INFINITY; 2];
+    let mut t = vec![f64::INFINITY; convs.len()];
     for _ in 0..3 {
         for (t, c) in t.iter_mut().zip(&convs) {
             *t = t.min(time(c)?);
         }
     }
-    Ok([0, 1].map(|i| (scale * t[i], convs[i].weight_bytes())))
+    Ok(t.iter().zip(&convs).map(|(t, c)| (scale * t, c.weight_bytes())).collect())
 }
 
-/// The rule: one thread's times `t_w` and `t_d` spread over `cores`, Winograd's weight
-/// read `read` (seconds) charged to it, and ties to direct, the reference path:
-/// Winograd must win by 5%. A NaN anywhere is direct.
-fn winograd_wins(t_w: f64, t_d: f64, read: f64, cores: usize) -> bool {
+/// The rule: one thread's times spread over `cores`, each Winograd tile's weight read
+/// (seconds) charged to it, and ties to the smaller error: a tile must beat direct, and
+/// a larger tile the smaller one, by 5%. `winos` is (tile side, time, read), smallest
+/// tile first. A NaN anywhere loses.
+fn best_winograd(t_d: f64, winos: &[(usize, f64, f64)], cores: usize) -> Option<usize> {
     let n = cores.max(1) as f64;
-    t_w / n + read < 0.95 * t_d / n
+    let mut best: Option<(usize, f64)> = None;
+    let mut bar = t_d / n;
+    for &(m, t, read) in winos {
+        let cost = t / n + read;
+        if cost < 0.95 * bar {
+            best = Some((m, cost));
+            bar = cost;
+        }
+    }
+    best.map(|b| b.0)
 }
 
 #[cfg(test)]
 mod tests {
-    use super::{measure, winograd_wins};
+    use super::{best_winograd, measure};
     use crate::{Act, ConvSpec, Isa, SourceSpec};
 
-    /// Both kinds of conv Winograd takes can be timed (a failed timing is silently
-    /// direct).
+    /// Both kinds of conv Winograd takes can be timed, at both tiles (a failed timing is
+    /// silently direct).
     #[test]
     fn every_kind_of_winograd_conv_is_timed() {
         let src = |channels, upsample| SourceSpec { channels, upsample };
@@ -144,13 +165,25 @@ mod tests {
 
     #[test]
     fn winograd_wins_only_by_five_percent_with_its_read_charged() {
-        assert!(!winograd_wins(1.0, 1.0, 0.0, 2), "a tie is direct");
-        assert!(!winograd_wins(0.96, 1.0, 0.0, 1), "4% is a tie");
-        assert!(winograd_wins(0.5, 1.0, 0.0, 2));
+        let one = |t: f64, read: f64, cores| best_winograd(1.0, &[(2, t, read)], cores) == Some(2);
+        assert!(!one(1.0, 0.0, 2), "a tie is direct");
+        assert!(!one(0.96, 0.0, 1), "4% is a tie");
+        assert!(one(0.5, 0.0, 2));
         // 0.25 + 0.3 against 0.475 per core: the read decides.
-        assert!(!winograd_wins(0.5, 1.0, 0.3, 2), "the read from memory is Winograd's");
-        assert!(winograd_wins(0.5, 1.0, 0.2, 2));
-        assert!(!winograd_wins(f64::NAN, 1.0, 0.0, 2) && !winograd_wins(0.5, 1.0, f64::NAN, 2));
-        assert!(winograd_wins(0.5, 1.0, 0.0, 0), "no core count is one core");
+        assert!(!one(0.5, 0.3, 2), "the read from memory is Winograd's");
+        assert!(one(0.5, 0.2, 2));
+        assert!(!one(f64::NAN, 0.0, 2) && !one(0.5, f64::NAN, 2));
+        assert!(one(0.5, 0.0, 0), "no core count is one core");
+    }
+
+    #[test]
+    fn the_larger_tile_must_beat_the_smaller_by_five_percent() {
+        let pick = |t4: f64, read4: f64| best_winograd(1.0, &[(2, 0.5, 0.0), (4, t4, read4)], 1);
+        assert_eq!(pick(0.49, 0.0), Some(2), "2% is a tie: the smaller error");
+        assert_eq!(pick(0.4, 0.0), Some(4));
+        assert_eq!(pick(0.3, 0.2), Some(2), "its larger weights' read is charged");
+        assert_eq!(pick(f64::NAN, 0.0), Some(2));
+        assert_eq!(best_winograd(1.0, &[(2, 1.2, 0.0), (4, 0.6, 0.0)], 1), Some(4), "F(2x2) losing to direct");
+        assert_eq!(best_winograd(1.0, &[], 1), None);
     }
 }

@@ -118,6 +118,9 @@ pub enum ConvAlgo {
     /// fused upsample already does 4 taps, as many multiplies as Winograd) and writes
     /// its partial sums first.
     Winograd,
+    /// F(4x4, 3x3) on the same convs: 4x fewer multiplies than direct where F(2x2, 3x3)
+    /// does 2.25x, for 36 weights per channel pair against 16 and a larger rounding error.
+    Winograd4,
 }
 
 /// Environment variable that overrides the algorithm choice: `direct`, `winograd`
@@ -131,6 +134,7 @@ pub enum ConvChoice {
     /// Direct, with f16 weights wherever they are exact and the conv has no upsample.
     DirectF16,
     Winograd,
+    Winograd4,
     /// Winograd where it applies, its weights fit half this CPU's L3
     /// ([`winograd_fits_l3`]) and, timed at the layer's output size, it beats direct
     /// with its weights' read from memory charged to it (`choice::winograd_pays`); else
@@ -151,14 +155,16 @@ pub fn input_channels(weights: &[f32], oc: usize, ic: usize, k2: usize, c0: usiz
 /// L3 assumed when the OS does not report one.
 const FALLBACK_L3: usize = 16 << 20;
 
-/// Whether `spec`'s Winograd weights (16 values per channel pair against the direct
-/// 3x3's 9: 16 MiB for a 512 -> 512 conv) fit half the L3. A task reads all of them once
+/// Whether `spec`'s Winograd weights at tile side `m` ((m + 2)^2 values per channel
+/// pair against the direct 3x3's 9: 16 MiB for a 512 -> 512 conv at m = 2) fit half
+/// the L3. A task reads all of them once
 /// per row of output tiles: from memory, they made enc.layer4 (512 channels, 8x8 and
 /// 4x4 maps) 1.1-2.2x slower than direct on a 16 MiB L3, where every layer whose
 /// weights fit ran 1.0-2.2x faster (docs/PERFORMANCE.md).
-pub fn winograd_fits_l3(spec: &ConvSpec) -> bool {
+pub fn winograd_fits_l3(spec: &ConvSpec, m: usize) -> bool {
     let ic = winograd_source(spec).channels;
-    let bytes = 16 * ic.div_ceil(BLOCK) * spec.out_channels.div_ceil(BLOCK) * BLOCK * BLOCK * 4;
+    let bytes =
+        winograd::products_per_tile(m) * ic.div_ceil(BLOCK) * spec.out_channels.div_ceil(BLOCK) * BLOCK * BLOCK * 4;
     bytes <= crate::CpuInfo::get().l3.unwrap_or(FALLBACK_L3) / 2
 }
 
@@ -169,6 +175,25 @@ impl ConvAlgo {
             Self::Direct => "direct",
             Self::DirectF16 => "direct-f16",
             Self::Winograd => "winograd",
+            Self::Winograd4 => "winograd4",
+        }
+    }
+
+    /// Winograd's output tile side (2 or 4), none for direct.
+    pub fn winograd_tile(self) -> Option<usize> {
+        match self {
+            Self::Winograd => Some(2),
+            Self::Winograd4 => Some(4),
+            Self::Direct | Self::DirectF16 => None,
+        }
+    }
+
+    /// The Winograd algorithm of tile side `m`.
+    fn winograd_of(m: usize) -> Self {
+        if m == 4 {
+            Self::Winograd4
+        } else {
+            Self::Winograd
         }
     }
 }
@@ -188,7 +213,8 @@ impl std::str::FromStr for ConvAlgo {
             "direct" => Ok(Self::Direct),
             "direct-f16" => Ok(Self::DirectF16),
             "winograd" => Ok(Self::Winograd),
-            _ => Err(UnknownName { value: s.into(), expected: "direct, direct-f16 or winograd" }),
+            "winograd4" => Ok(Self::Winograd4),
+            _ => Err(UnknownName { value: s.into(), expected: "direct, direct-f16, winograd or winograd4" }),
         }
     }
 }
@@ -198,10 +224,10 @@ impl std::str::FromStr for ConvChoice {
     fn from_str(s: &str) -> Result<Self, UnknownName> {
         match s {
             "auto" => Ok(Self::Auto),
-            _ => s
-                .parse::<ConvAlgo>()
-                .map(Self::from)
-                .map_err(|_| UnknownName { value: s.into(), expected: "direct, direct-f16, winograd or auto" }),
+            _ => s.parse::<ConvAlgo>().map(Self::from).map_err(|_| UnknownName {
+                value: s.into(),
+                expected: "direct, direct-f16, winograd, winograd4 or auto",
+            }),
         }
     }
 }
@@ -212,6 +238,7 @@ impl From<ConvAlgo> for ConvChoice {
             ConvAlgo::Direct => Self::Direct,
             ConvAlgo::DirectF16 => Self::DirectF16,
             ConvAlgo::Winograd => Self::Winograd,
+            ConvAlgo::Winograd4 => Self::Winograd4,
         }
     }
 }
@@ -233,20 +260,24 @@ impl ConvChoice {
 
     /// As [`resolve`](Self::resolve), for weights that f16 holds exactly where
     /// `f16_exact`: direct-f16 only where it applies (no upsampled source). Auto takes
-    /// Winograd where it pays, else direct-f16 wherever it applies: in the network it
-    /// was as fast or faster on every conv on AVX-512 (docs/PERFORMANCE.md).
+    /// the Winograd tile that pays (`choice::winograd_that_pays`), else direct-f16
+    /// wherever it applies: in the network it was as fast or faster on every conv on
+    /// AVX-512 (docs/PERFORMANCE.md).
     pub fn resolve_with(self, isa: Isa, spec: &ConvSpec, out_hw: (usize, usize), f16_exact: bool) -> ConvAlgo {
-        let winograd = PackedConv::winograd_applies(isa, spec);
+        let applies = |m| PackedConv::winograd_applies(isa, spec, m);
         let f16 = f16_exact && !spec.has_upsample();
+        let paying = || choice::winograd_that_pays(isa, spec, out_hw);
         match self {
-            Self::Winograd if winograd => ConvAlgo::Winograd,
+            Self::Winograd if applies(2) => ConvAlgo::Winograd,
+            Self::Winograd4 if applies(4) => ConvAlgo::Winograd4,
             Self::DirectF16 if f16 => ConvAlgo::DirectF16,
-            Self::Auto if winograd && winograd_fits_l3(spec) && choice::winograd_pays(isa, spec, out_hw) => {
-                ConvAlgo::Winograd
-            }
-            // Untimed, so that every process packs the same: a timing near its margin
-            // chose differently in two processes, and their results differed by rounding.
-            Self::Auto if f16 => ConvAlgo::DirectF16,
+            Self::Auto => match paying() {
+                Some(m) => ConvAlgo::winograd_of(m),
+                // Untimed, so that every process packs the same: a timing near its margin
+                // chose differently in two processes, and their results differed by rounding.
+                None if f16 => ConvAlgo::DirectF16,
+                None => ConvAlgo::Direct,
+            },
             _ => ConvAlgo::Direct,
         }
     }
@@ -321,8 +352,8 @@ impl PackedConv {
         Self::pack_with(isa, spec, weights, bias, nb, ConvAlgo::Direct)
     }
 
-    /// Whether [`ConvAlgo::Winograd`] can compute `spec` on `isa`.
-    pub fn winograd_applies(isa: Isa, spec: &ConvSpec) -> bool {
+    /// Whether Winograd of tile side `m` (2 or 4) can compute `spec` on `isa`.
+    pub fn winograd_applies(isa: Isa, spec: &ConvSpec, m: usize) -> bool {
         let s = &spec.sources;
         let sources = match s.len() {
             1 => !s[0].upsample,
@@ -332,7 +363,8 @@ impl PackedConv {
         let cb = winograd_source(spec).channels.div_ceil(BLOCK);
         (spec.kernel, spec.stride, spec.pad) == (3, 1, 1)
             && sources
-            && isa.table().conv_menu.iter().any(|&(nb, nw)| winograd::chunk_tiles(cb, nb, nw).is_some())
+            && winograd::TILES.contains(&m)
+            && isa.table().conv_menu.iter().any(|&(nb, nw)| winograd::chunk_tiles(m, cb, nb, nw).is_some())
     }
 
     /// As [`pack_with_blocks`](Self::pack_with_blocks), for `algo` (an error where
@@ -372,8 +404,8 @@ impl PackedConv {
         algo: ConvAlgo,
     ) -> Result<(), KernelError> {
         spec.validate()?;
-        if algo == ConvAlgo::Winograd && !Self::winograd_applies(isa, spec) {
-            return Err(KernelError::Spec(format!("Winograd F(2x2, 3x3) does not apply to {spec:?}")));
+        if let Some(m) = algo.winograd_tile().filter(|&m| !Self::winograd_applies(isa, spec, m)) {
+            return Err(KernelError::Spec(format!("Winograd F({m}x{m}, 3x3) does not apply to {spec:?}")));
         }
         let f16 = algo == ConvAlgo::DirectF16;
         if f16 && spec.has_upsample() {
@@ -435,12 +467,13 @@ impl PackedConv {
             src_w.push((per_group, dy_stride));
             per_group += len;
         }
-        let (up_part, wino_w) = match algo {
-            ConvAlgo::Winograd => Self::winograd_split(isa, spec, weights, nb, step_overhead)?,
-            ConvAlgo::Direct | ConvAlgo::DirectF16 => (None, (ic, std::borrow::Cow::Borrowed(weights))),
+        let wino = algo.winograd_tile();
+        let (up_part, wino_w) = match wino {
+            Some(_) => Self::winograd_split(isa, spec, weights, nb, step_overhead)?,
+            None => (None, (ic, std::borrow::Cow::Borrowed(weights))),
         };
-        if algo == ConvAlgo::Winograd {
-            per_group = 16 * wino_w.0.div_ceil(BLOCK) * BLOCK * lanes;
+        if let Some(m) = wino {
+            per_group = winograd::products_per_tile(m) * wino_w.0.div_ceil(BLOCK) * BLOCK * lanes;
         }
         let packed = if f16 {
             pack_f16_groups(spec, weights, (groups, per_group, lanes), &src_w)
@@ -448,9 +481,9 @@ impl PackedConv {
             let mut packed = AlignedBuf::zeroed_for_weights(groups * per_group);
             for g in 0..groups {
                 let dst = &mut packed.as_mut_slice()[g * per_group..(g + 1) * per_group];
-                match algo {
-                    ConvAlgo::Winograd => winograd::pack_group(oc, wino_w.0, &wino_w.1, g, lanes, dst),
-                    ConvAlgo::Direct | ConvAlgo::DirectF16 => pack_group(spec, weights, g, lanes, &src_w, dst),
+                match wino {
+                    Some(m) => winograd::pack_group(m, oc, wino_w.0, &wino_w.1, g, lanes, dst),
+                    None => pack_group(spec, weights, g, lanes, &src_w, dst),
                 }
             }
             packed
@@ -537,7 +570,8 @@ impl PackedConv {
             return Err(KernelError::Spec(format!("{} has no {}x{nw} tile", self.isa.name(), self.nb)));
         }
         let cb = winograd_source(&self.spec).channels.div_ceil(BLOCK);
-        if self.algo == ConvAlgo::Winograd && winograd::chunk_tiles(cb, self.nb, nw).is_none() {
+        let wino = self.algo.winograd_tile();
+        if wino.is_some_and(|m| winograd::chunk_tiles(m, cb, self.nb, nw).is_none()) {
             return Err(KernelError::Spec(format!("{nw} Winograd tiles of {cb} channel blocks exceed the buffers")));
         }
         self.forced_nw = Some(nw);
@@ -550,7 +584,7 @@ impl PackedConv {
     pub fn with_flat_tiles(mut self, flat: bool) -> Result<Self, KernelError> {
         let menu = self.isa.table().conv_flat_menu;
         let has = menu.iter().any(|&(b, w)| b == self.nb && self.forced_nw.is_none_or(|f| f == w));
-        if flat && (self.algo == ConvAlgo::Winograd || self.spec.has_upsample() || !has) {
+        if flat && (self.algo.winograd_tile().is_some() || self.spec.has_upsample() || !has) {
             return Err(KernelError::Spec(format!(
                 "{} has no flat {}-block tile for this conv",
                 self.isa.name(),
@@ -606,17 +640,17 @@ impl PackedConv {
         let (r, nb) = (t.regs_per_v, self.nb);
         let cb = winograd_source(&self.spec).channels.div_ceil(BLOCK);
         let parity = self.parity_tiles();
-        let fits = |nw: usize| match self.algo {
-            ConvAlgo::Direct if parity => nw <= ow / 2,
-            ConvAlgo::Direct | ConvAlgo::DirectF16 => nw <= ow,
-            ConvAlgo::Winograd => winograd::chunk_tiles(cb, nb, nw).is_some(),
+        let fits = |nw: usize| match self.algo.winograd_tile() {
+            Some(m) => winograd::chunk_tiles(m, cb, nb, nw).is_some(),
+            None if parity => nw <= ow / 2,
+            None => nw <= ow,
         };
         // Winograd's steps reduce over channels only, not channels and taps, so the
         // accumulators' start and store weigh more per step (fitted on a Zen 2 core:
         // kernel-bench --conv winograd --nw 4 against --nw 6).
-        let (columns, overhead) = match self.algo {
-            ConvAlgo::Direct | ConvAlgo::DirectF16 => (ow, self.step_overhead),
-            ConvAlgo::Winograd => (ow.div_ceil(2), self.step_overhead + 4),
+        let (columns, overhead) = match self.algo.winograd_tile() {
+            None => (ow, self.step_overhead),
+            Some(m) => (ow.div_ceil(m), self.step_overhead + 4),
         };
         menu.iter()
             .filter(|&&(b, nw)| b == nb && fits(nw) && self.forced_nw.is_none_or(|f| f == nw))
@@ -779,7 +813,7 @@ impl crate::Kernels {
             }
             None => (std::ptr::null(), 0, 0),
         };
-        if conv.algo == ConvAlgo::Winograd {
+        if conv.algo.winograd_tile().is_some() {
             let mut out = out;
             let added = match &conv.up_part {
                 // The upsampled source first, with the residual: its sums are what the
@@ -822,8 +856,9 @@ impl crate::Kernels {
         o: OutArgs,
     ) -> Result<(), KernelError> {
         let no_tile = || KernelError::Shape(format!("no {} Winograd tile for {:?}", self.isa().name(), conv.spec));
+        let m = conv.algo.winograd_tile().ok_or_else(no_tile)?;
         let nw = conv.pick_width(o.ow).ok_or_else(no_tile)?;
-        let f = (self.table().wino_fn)(conv.nb, nw).ok_or_else(no_tile)?;
+        let f = (self.table().wino_fn)(conv.nb, nw, m).ok_or_else(no_tile)?;
         let args = winograd::WinoArgs {
             src: src.base,
             src_bs: src.block_stride,
@@ -833,12 +868,12 @@ impl crate::Kernels {
             w: conv.weights.as_slice().as_ptr(),
             group_stride: conv.group_stride,
             groups: conv.groups,
-            chunk: winograd::chunk_tiles(src.cblocks, conv.nb, nw).ok_or_else(no_tile)?,
+            chunk: winograd::chunk_tiles(m, src.cblocks, conv.nb, nw).ok_or_else(no_tile)?,
             o,
         };
         // SAFETY: the views were checked by `conv2d` (a border of 1 on the input, the
-        // residual's shape); tasks write disjoint pairs of output rows.
-        pool.run(o.oh.div_ceil(2), &|tr| unsafe { f(&args, tr) });
+        // residual's shape); tasks write disjoint runs of m output rows.
+        pool.run(o.oh.div_ceil(m), &|tr| unsafe { f(&args, tr) });
         Ok(())
     }
 }

@@ -34,7 +34,8 @@ pub(crate) struct Table {
     /// micro-kernel (f16 only without an upsampled source).
     pub conv_fn: fn(usize, usize, usize, bool, bool, bool) -> Option<ConvRowFn>,
     /// Winograd's micro-kernels, on the (non-upsampling) conv menu.
-    pub wino_fn: fn(usize, usize) -> Option<WinoFn>,
+    /// By (blocks, tiles, tile side).
+    pub wino_fn: fn(usize, usize, usize) -> Option<WinoFn>,
     pub maxpool: TaskFn<crate::pool2d::PoolArgs>,
     pub upsample: TaskFn<crate::pool2d::PoolArgs>,
     pub avgpool: TaskFn<crate::pool2d::PoolArgs>,
@@ -196,13 +197,19 @@ macro_rules! entry_points {
             }
 
             $(#[$attr])?
-            unsafe fn wino_row<const NW: usize, const NB: usize>(a: &crate::conv::winograd::WinoArgs, t: usize) {
-                crate::conv::winograd::tile_row::<$S, NW, NB>(a, t)
+            unsafe fn wino_row<const M: usize, const NW: usize, const NB: usize>(
+                a: &crate::conv::winograd::WinoArgs,
+                t: usize,
+            ) {
+                crate::conv::winograd::tile_row::<$S, M, NW, NB>(a, t)
             }
 
-            fn wino_fn(nb: usize, nw: usize) -> Option<WinoFn> {
-                match (nb, nw) {
-                    $( ($nb, $nw) => Some(wino_row::<$nw, $nb> as WinoFn), )*
+            fn wino_fn(nb: usize, nw: usize, m: usize) -> Option<WinoFn> {
+                match (nb, nw, m) {
+                    $(
+                        ($nb, $nw, 2) => Some(wino_row::<2, $nw, $nb> as WinoFn),
+                        ($nb, $nw, 4) => Some(wino_row::<4, $nw, $nb> as WinoFn),
+                    )*
                     _ => None,
                 }
             }
