@@ -14,6 +14,8 @@ pub struct ProfiledOp {
     pub label: String,
     pub algo: Option<imagemanip_kernels::ConvAlgo>,
     pub flops: f64,
+    /// Its packed weights (each run reads them all once).
+    pub weight_bytes: usize,
     pub seconds: f64,
 }
 
@@ -278,27 +280,34 @@ impl TwoViewPlan {
             let (h, w) = self.hw;
             let flops = 2.0 * (self.model.heads.macs_per_pixel() * h * w) as f64;
             let seconds = t.elapsed().as_secs_f64();
-            out.push(ProfiledOp { label: "heads (depth + affordance)".into(), algo: None, flops, seconds });
+            let weight_bytes = 0;
+            out.push(ProfiledOp {
+                label: "heads (depth + affordance)".into(),
+                algo: None,
+                flops,
+                weight_bytes,
+                seconds,
+            });
             return Ok(());
         }
         let ops = self.ops.clone();
         for (_, op) in ops.iter().filter(|(st, _)| *st == stage) {
             let t = std::time::Instant::now();
-            let (label, algo, flops) = match op {
+            let (label, algo, flops, weight_bytes) = match op {
                 Op::Conv { conv, out: o, .. } => {
                     let sh = self.arena[*o].shape();
                     let packed = self.packed(*conv);
                     let f = 2.0 * packed.spec().macs(sh.h, sh.w) as f64;
-                    let algo = packed.algo();
+                    let (algo, bytes) = (packed.algo(), packed.packed_bytes());
                     self.run_op(op)?;
-                    (self.label(*conv), Some(algo), f)
+                    (self.label(*conv), Some(algo), f, bytes)
                 }
                 Op::MaxPool { .. } => {
                     self.run_op(op)?;
-                    ("encoder.maxpool".to_string(), None, 0.0)
+                    ("encoder.maxpool".to_string(), None, 0.0, 0)
                 }
             };
-            out.push(ProfiledOp { label, algo, flops, seconds: t.elapsed().as_secs_f64() });
+            out.push(ProfiledOp { label, algo, flops, weight_bytes, seconds: t.elapsed().as_secs_f64() });
         }
         Ok(())
     }

@@ -24,7 +24,8 @@ pub struct BenchArgs {
     #[arg(long)]
     isa: Option<String>,
     /// Convolution algorithm: direct, direct-f16 (wherever the weights are f16), winograd
-    /// (wherever it applies) or auto (default: IMAGEMANIP_CONV, else auto).
+    /// or winograd4 (F(2x2, 3x3) or F(4x4, 3x3) wherever it applies) or auto (default:
+    /// IMAGEMANIP_CONV, else auto).
     #[arg(long)]
     conv: Option<ConvChoice>,
     /// Input resolution HxW (multiples of 32).
@@ -303,7 +304,8 @@ fn profile(plan: &mut TwoViewPlan, x: &[f32]) -> Result<Vec<serde_json::Value>, 
             let op = &runs[0][i];
             let ms = median(&runs.iter().map(|r| r[i].seconds * 1e3).collect::<Vec<_>>());
             let algo = op.algo.map(|a| a.name());
-            serde_json::json!({"op": op.label, "algo": algo, "ms": r3(ms), "gflops": r3(op.flops / ms / 1e6)})
+            let mb = op.weight_bytes as f64 / 1e6;
+            serde_json::json!({"op": op.label, "algo": algo, "ms": r3(ms), "gflops": r3(op.flops / ms / 1e6), "weight_mb": r3(mb)})
         })
         .collect())
 }
@@ -344,6 +346,7 @@ pub fn run(a: BenchArgs) -> Result<(), BoxError> {
         imagemanip_weights::pack::pack_with(&w8, isa, choice)?
     };
     let winograd_convs = model.all_convs().filter(|c| c.algo() == ConvAlgo::Winograd).count();
+    let winograd4_convs = model.all_convs().filter(|c| c.algo() == ConvAlgo::Winograd4).count();
     let f16_convs = model.all_convs().filter(|c| c.algo() == ConvAlgo::DirectF16).count();
     let convs = model.all_convs().count();
     let plan = TwoViewPlan::from_packed(model, a.threads)?;
@@ -356,7 +359,7 @@ pub fn run(a: BenchArgs) -> Result<(), BoxError> {
     let (single, two) = (&times.single, &times.two_view);
     let mut report = serde_json::json!({
         "bench": "single_view", "res": format!("{h}x{w}"), "threads": a.threads, "isa": isa.name(), "runs": a.runs,
-        "winograd_convs": winograd_convs, "f16_convs": f16_convs, "convs": convs,
+        "winograd_convs": winograd_convs, "winograd4_convs": winograd4_convs, "f16_convs": f16_convs, "convs": convs,
         "encoder_ms": stats(single[0].clone()), "decoder_ms": stats(single[1].clone()),
         "heads_ms": stats(single[2].clone()), "total_ms": stats(single[3].clone()),
         "arena_bytes": plan.arena_bytes(), "arena_slots": plan.slots(), "packed_weight_bytes": plan.packed_bytes(),
