@@ -130,16 +130,14 @@ fn time_all(
 /// tile first. A NaN anywhere loses.
 fn best_winograd(t_d: f64, winos: &[(usize, f64, f64)], cores: usize) -> Option<usize> {
     let n = cores.max(1) as f64;
-    let mut best: Option<(usize, f64)> = None;
-    let mut bar = t_d / n;
+    let (mut best, mut bar) = (None, t_d / n);
     for &(m, t, read) in winos {
         let cost = t / n + read;
         if cost < 0.95 * bar {
-            best = Some((m, cost));
-            bar = cost;
+            (best, bar) = (Some(m), cost);
         }
     }
-    best.map(|b| b.0)
+    best
 }
 
 #[cfg(test)]

@@ -123,8 +123,9 @@ pub enum ConvAlgo {
     Winograd4,
 }
 
-/// Environment variable that overrides the algorithm choice: `direct`, `winograd`
-/// (wherever it applies) or `auto` (the default: [`ConvChoice::resolve`]).
+/// Environment variable that overrides the algorithm choice: `direct`, `direct-f16`,
+/// `winograd` or `winograd4` (each wherever it applies) or `auto` (the default:
+/// [`ConvChoice::resolve`]).
 pub const CONV_ENV: &str = "IMAGEMANIP_CONV";
 
 /// What picks a layer's [`ConvAlgo`].
@@ -135,10 +136,11 @@ pub enum ConvChoice {
     DirectF16,
     Winograd,
     Winograd4,
-    /// Winograd where it applies, its weights fit half this CPU's L3
-    /// ([`winograd_fits_l3`]) and, timed at the layer's output size, it beats direct
-    /// with its weights' read from memory charged to it (`choice::winograd_pays`); else
-    /// direct-f16 where the weights are exactly f16; else direct.
+    /// The Winograd tile that applies, whose weights fit half this CPU's L3
+    /// ([`winograd_fits_l3`]) and which, timed at the layer's output size, beats direct
+    /// (and F(4x4) F(2x2)) with its weights' read from memory charged to it
+    /// (`choice::winograd_that_pays`); else direct-f16 where the weights are exactly
+    /// f16; else direct.
     Auto,
 }
 
