@@ -30,7 +30,10 @@ pub mod simd;
 pub mod tensor;
 pub mod threads;
 
-pub use conv::{input_channels, ConvAlgo, ConvChoice, ConvSpec, PackedConv, SourceSpec, UnknownName, CONV_ENV};
+pub use conv::{
+    input_channels, up_taps_weights, ConvAlgo, ConvChoice, ConvSpec, PackedConv, PackedUpTaps, SourceSpec, UnknownName,
+    CONV_ENV,
+};
 pub use cpu::CpuInfo;
 pub use head::{HeadAct, HeadWeights, PackedPixelMlp};
 pub use isa::{Isa, ISA_ENV};

@@ -22,9 +22,12 @@ fn kernel_calls_allocate_nothing() {
         let wino_spec = ConvSpec::new(64, 64, 3, 1, 1, Act::Relu);
         let wino = PackedConv::pack_with(isa, &wino_spec, &w[..64 * 64 * 9], None, None, ConvAlgo::Winograd).unwrap();
         let wino4 = PackedConv::pack_with(isa, &wino_spec, &w[..64 * 64 * 9], None, None, ConvAlgo::Winograd4).unwrap();
+        let taps = PackedUpTaps::pack(isa, (64, 32), &w[..32 * 64 * 9], (None, &[0.0; 32]), Act::Relu, false).unwrap();
+        let mut z = Tensor::zeros(Shape::new(taps.z_channels(), 16, 16, 0));
         let x = Tensor::zeros(Shape::new(64, 32, 32, 1));
         let small = Tensor::zeros(Shape::new(64, 16, 16, 1));
         let skip = Tensor::zeros(Shape::new(32, 32, 32, 1));
+        let mut skip_out = Tensor::zeros(Shape::new(32, 32, 32, 1));
         let mut y = Tensor::zeros(Shape::new(64, 32, 32, 1));
         let mut cat = Tensor::zeros(Shape::new(128, 32, 32, 1));
         let mut pooled = Tensor::zeros(Shape::new(64, 16, 16, 1));
@@ -48,6 +51,7 @@ fn kernel_calls_allocate_nothing() {
             k.conv2d(&pool, &up, &[small.view(), skip.view()], None, cat.view_mut().channels(64, 64).unwrap()).unwrap();
             k.conv2d(&pool, &wino, &[x.view()], Some(x.view()), y.view_mut()).unwrap();
             k.conv2d(&pool, &wino4, &[x.view()], Some(x.view()), y.view_mut()).unwrap();
+            k.up_taps(&pool, &taps, small.view(), z.view_mut(), Some(skip.view()), skip_out.view_mut()).unwrap();
             k.maxpool3x3s2(&pool, y.view(), pooled.view_mut()).unwrap();
             k.upsample2x(&pool, pooled.view(), y.view_mut()).unwrap();
             k.global_avg_pool(&pool, y.view(), &mut gap).unwrap();

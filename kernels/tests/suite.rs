@@ -548,6 +548,14 @@ macro_rules! kernel_suite {
             }
 
             #[test]
+            fn up_taps_match_the_conv_of_the_upsampled_source() {
+                let Some(isa) = isa("up_taps_match_the_conv_of_the_upsampled_source") else { return };
+                proptest!(cases(64), |(cup in 1usize..40, oc in 1usize..40, h in 1usize..9, w in 1usize..9, residual in any::<bool>(), act in act_strategy(), f16 in any::<bool>(), seed in any::<u64>())| {
+                    check_up_taps(isa, (cup, oc), (h, w), residual, act, f16, seed)?;
+                });
+            }
+
+            #[test]
             fn maxpool_is_exact() {
                 let Some(isa) = isa("maxpool_is_exact") else { return };
                 proptest!(cases(160), |(c in 1usize..40, h in 1usize..20, w in 1usize..20, pad in 0usize..2, seed in any::<u64>())| {
@@ -646,6 +654,51 @@ fn check_maxpool(isa: Isa, c: usize, h: usize, w: usize, pad: usize, seed: u64) 
     let mut o = Tensor::zeros(Shape::new(c, want.h, want.w, 1));
     Kernels::new(isa).maxpool3x3s2(&ThreadPool::new(2), t.view(), o.view_mut()).unwrap();
     prop_assert_eq!(o.to_chw(), want.data);
+    Ok(())
+}
+
+/// The up taps (1x1 conv of the taps, then the gather) against the reference 3x3 conv of
+/// the materialised upsample, with bias, residual and activation; in f16 with a scale
+/// (weights an f16 holds), or f32. The bound is the direct conv's over the 9 cup taps
+/// plus the gather's 9 adds and the scale's rounding (the module notes' form).
+fn check_up_taps(
+    isa: Isa,
+    (cup, oc): (usize, usize),
+    (h, w): (usize, usize),
+    residual: bool,
+    act: Act,
+    f16: bool,
+    seed: u64,
+) -> Result<(), TestCaseError> {
+    let x = chw(cup, h, w, seed);
+    let mut wts = data(oc * cup * 9, seed ^ 1);
+    if f16 {
+        wts.iter_mut().for_each(|v| *v = f16_nearby(*v));
+    }
+    let bias = data(oc, seed ^ 2);
+    let scale: Option<Vec<f32>> = f16.then(|| data(oc, seed ^ 3).iter().map(|v| 0.5 + v.abs()).collect());
+    let res = residual.then(|| chw(oc, 2 * h, 2 * w, seed ^ 4));
+    // The reference takes the scale in its weights (each product then rounded once more).
+    let eff: Vec<f32> = match &scale {
+        Some(s) => wts.iter().enumerate().map(|(i, v)| v * s[i / (cup * 9)]).collect(),
+        None => wts.clone(),
+    };
+    let (want, mag) = r::conv2d(&r::upsample2x(&x), &eff, Some(&bias), oc, 3, 1, 1, res.as_ref(), act);
+    let t = PackedUpTaps::pack(isa, (cup, oc), &wts, (scale.as_deref(), &bias), act, f16)
+        .map_err(|e| TestCaseError::fail(e.to_string()))?;
+    prop_assert_eq!(t.weights_in_f16(), f16);
+    let xt = Tensor::from_chw(&x.data, cup, h, w, 1).unwrap();
+    let mut z = Tensor::zeros(Shape::new(t.z_channels(), h, w, 0));
+    let mut o = Tensor::zeros(Shape::new(oc, 2 * h, 2 * w, 1));
+    let rt = res.as_ref().map(|r| Tensor::from_chw(&r.data, oc, 2 * h, 2 * w, 1).unwrap());
+    Kernels::new(isa)
+        .up_taps(&ThreadPool::new(2), &t, xt.view(), z.view_mut(), rt.as_ref().map(|r| r.view()), o.view_mut())
+        .map_err(|e| TestCaseError::fail(e.to_string()))?;
+    let f = 2.0 * (9 * cup + 9 + 4) as f64 + 8.0;
+    for (i, (g, wv)) in o.to_chw().iter().zip(&want.data).enumerate() {
+        let bound = f * U * mag[i] + 1e-30;
+        prop_assert!((*g as f64 - *wv as f64).abs() <= bound, "[{i}] {g} vs {wv} (bound {bound:e})");
+    }
     Ok(())
 }
 

@@ -30,8 +30,25 @@ enum Packed {
 /// One step of the plan.
 #[derive(Clone, Debug)]
 enum Op {
-    Conv { conv: Packed, inputs: Vec<usize>, residual: Option<usize>, out: usize },
-    MaxPool { input: usize, out: usize },
+    Conv {
+        conv: Packed,
+        inputs: Vec<usize>,
+        residual: Option<usize>,
+        out: usize,
+    },
+    MaxPool {
+        input: usize,
+        out: usize,
+    },
+    /// A decoder conv1's up taps (by position in `PackedModel::up_taps`): Z in `z`,
+    /// then the gather over the skip's sums in `residual`.
+    UpTaps {
+        taps: usize,
+        input: usize,
+        z: usize,
+        residual: usize,
+        out: usize,
+    },
 }
 
 /// Stages of the plan. View 1 runs Encoder, Decoder, Heads; view 2 runs Encoder2
@@ -181,6 +198,25 @@ fn decoder(
     let net = &model.topology;
     let mut d = levels[4];
     for (i, block) in net.decoder.iter().enumerate() {
+        if let (Some(k), Some(l)) = (model.up_taps.iter().position(|u| u.block == i), block.skip) {
+            // The skip's sums, then the up taps of d with them as residual.
+            let sums = take_out(s, net, sh, block.conv1);
+            ops.push(conv(st, block.conv1, vec![levels[l]], None, sums));
+            let low = s.shapes[d];
+            let z = s.take(Shape::new(model.up_taps[k].taps.z_channels(), low.h, low.w, 0));
+            let a = take_out(s, net, sh, block.conv1);
+            ops.push((st, Op::UpTaps { taps: k, input: d, z, residual: sums, out: a }));
+            s.release(sums);
+            s.release(z);
+            if !levels.contains(&d) {
+                s.release(d);
+            }
+            let b2 = take_out(s, net, sh, block.conv2);
+            ops.push(conv(st, block.conv2, vec![a], None, b2));
+            s.release(a);
+            d = b2;
+            continue;
+        }
         let split = model.skip_sums.iter().position(|k| k.block == i);
         let (inputs, residual) = match (split, block.skip) {
             (Some(k), Some(l)) => {
@@ -306,6 +342,19 @@ impl TwoViewPlan {
                     self.run_op(op)?;
                     ("encoder.maxpool".to_string(), None, 0.0, 0)
                 }
+                Op::UpTaps { taps, out: o, .. } => {
+                    let t = &self.model.up_taps[*taps];
+                    let sh = self.arena[*o].shape();
+                    // Counted as the fused upsample's 3x3 conv, for comparison.
+                    let f = 2.0 * (9 * sh.h * sh.w * t.taps.taps().spec().in_channels() * sh.c) as f64;
+                    let (algo, bytes) = (t.taps.taps().algo(), t.taps.packed_bytes());
+                    let label = format!(
+                        "{} up taps",
+                        self.model.topology.conv(self.model.topology.decoder[t.block].conv1).name
+                    );
+                    self.run_op(op)?;
+                    (label, Some(algo), f, bytes)
+                }
             };
             out.push(ProfiledOp { label, algo, flops, weight_bytes, seconds: t.elapsed().as_secs_f64() });
         }
@@ -323,6 +372,9 @@ impl TwoViewPlan {
     fn label(&self, conv: Packed) -> String {
         let net = &self.model.topology;
         match conv {
+            Packed::Net(id) if self.model.up_taps.iter().any(|u| net.decoder[u.block].conv1 == id) => {
+                format!("{} skip sums", net.conv(id).name)
+            }
             Packed::Net(id) => net.conv(id).name.clone(),
             Packed::SkipSums(k) => {
                 format!("{} skip sums", net.conv(net.decoder[self.model.skip_sums[k].block].conv1).name)
@@ -413,6 +465,17 @@ impl TwoViewPlan {
                 let r = self.k.maxpool3x3s2(&self.pool, self.arena[*input].view(), o.view_mut());
                 self.arena[*out] = o;
                 r
+            }
+            Op::UpTaps { taps, input, z, residual, out } => {
+                let empty = || Tensor::zeros(Shape::new(0, 0, 0, 0));
+                let mut o = std::mem::replace(&mut self.arena[*out], empty());
+                let mut zt = std::mem::replace(&mut self.arena[*z], empty());
+                let (i, r) = (self.arena[*input].view(), self.arena[*residual].view());
+                let t = &self.model.up_taps[*taps].taps;
+                let res = self.k.up_taps(&self.pool, t, i, zt.view_mut(), Some(r), o.view_mut());
+                self.arena[*out] = o;
+                self.arena[*z] = zt;
+                res
             }
         }
     }

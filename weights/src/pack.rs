@@ -9,7 +9,7 @@ use crate::WeightsError;
 use imagemanip_kernels::simd::F16;
 use imagemanip_kernels::{
     input_channels, Act, ConvAlgo, ConvChoice, ConvSpec, HeadWeights, Isa, KernelError, PackedConv, PackedLinear,
-    PackedPixelMlp,
+    PackedPixelMlp, PackedUpTaps,
 };
 
 pub const BN_EPS: f32 = 1e-5;
@@ -50,6 +50,35 @@ pub struct SkipSums {
     pub conv: PackedConv,
 }
 
+/// A decoder block's conv1 whose upsampled source runs as up taps ([`PackedUpTaps`]:
+/// the 9 taps' 1x1 convs at the source's resolution, then a gather with the bias and
+/// activation); its skip's sums (`PackedModel::convs` at the conv1's id, no bias, no
+/// activation) are the gather's residual.
+pub struct UpTaps {
+    /// The decoder block.
+    pub block: usize,
+    pub taps: PackedUpTaps,
+}
+
+/// Decoder conv1s whose upsampled source has at least this many channels take up taps
+/// under auto and direct-f16 (blocks 0 and 1 of the default config): few pixels that
+/// wait on their weights, where the taps read the stored 9 (in f16) instead of 16 f32
+/// sums and multiply 1.8x less (docs/PERFORMANCE.md). Not where the skip is kept from
+/// view 1 (its sums are computed once there already), and not under direct, the
+/// reference path, or a forced Winograd.
+pub const UP_TAPS_MIN_CHANNELS: usize = 256;
+
+/// Whether `conv` (a decoder conv1 whose skip is not kept) takes up taps under `choice`.
+fn takes_up_taps(conv: &Conv, choice: ConvChoice) -> bool {
+    let s = &conv.spec.sources;
+    matches!(choice, ConvChoice::Auto | ConvChoice::DirectF16)
+        && s.len() == 2
+        && s[0].upsample
+        && !s[1].upsample
+        && s[0].channels >= UP_TAPS_MIN_CHANNELS
+        && (conv.spec.kernel, conv.spec.stride, conv.spec.pad) == (3, 1, 1)
+}
+
 /// The whole network, packed for one ISA path.
 pub struct PackedModel {
     pub config: Config,
@@ -59,6 +88,8 @@ pub struct PackedModel {
     /// is packed for its upsampled source only (bias and ReLU, the sums as residual).
     pub convs: Vec<PackedConv>,
     pub skip_sums: Vec<SkipSums>,
+    /// A decoder conv1 with [`UpTaps`] is packed for its skip only, as its sums.
+    pub up_taps: Vec<UpTaps>,
     /// Depth and affordance heads, one pass.
     pub heads: PackedPixelMlp,
     pub view_scorer: [PackedLinear; 3],
@@ -76,6 +107,7 @@ impl PackedModel {
     }
     pub fn packed_bytes(&self) -> usize {
         self.all_convs().map(|c| c.packed_bytes()).sum::<usize>()
+            + self.up_taps.iter().map(|u| u.taps.packed_bytes()).sum::<usize>()
     }
 }
 
@@ -145,20 +177,33 @@ fn pack_spec(
     packed.map_err(kernel(&conv.name))
 }
 
-/// `conv` packed whole, or, where it is a decoder conv1 whose skip is kept from view 1
-/// (`split`), as its upsampled source's conv and the skip's [`SkipSums`].
+/// How a decoder conv1 is split: by its kept skip's [`SkipSums`], or into [`UpTaps`].
+#[derive(Clone, Copy)]
+enum Split {
+    SkipSums(usize),
+    UpTaps(usize),
+}
+
+/// `conv` packed whole, or, where it is a decoder conv1 whose skip is kept from view 1,
+/// as its upsampled source's conv and the skip's [`SkipSums`], or, for up taps, as its
+/// skip's sums and the [`UpTaps`].
+#[allow(clippy::type_complexity)]
 fn pack_conv(
     w: &CheckedWeights,
     conv: &Conv,
-    split: Option<usize>,
+    split: Option<Split>,
     isa: Isa,
     choice: ConvChoice,
-) -> Result<(PackedConv, Option<SkipSums>), WeightsError> {
+) -> Result<(PackedConv, Option<SkipSums>, Option<UpTaps>), WeightsError> {
     let (f, stored) = folded_conv(w, conv)?;
     let scale = f.scale.as_deref();
-    let Some(block) = split else {
-        let cw = ConvWeights { folded: &f.weight, stored, scale, bias: Some(&f.bias) };
-        return Ok((pack_spec(w, conv, &conv.spec, cw, isa, choice)?, None));
+    let block = match split {
+        None => {
+            let cw = ConvWeights { folded: &f.weight, stored, scale, bias: Some(&f.bias) };
+            return Ok((pack_spec(w, conv, &conv.spec, cw, isa, choice)?, None, None));
+        }
+        Some(Split::UpTaps(block)) => return pack_up_taps(w, conv, (&f, stored), block, isa, choice),
+        Some(Split::SkipSums(block)) => block,
     };
     let [up, skip] = conv.spec.sources[..] else {
         return Err(WeightsError::Contract(vec![format!("{}: a split conv has [upsampled, skip] sources", conv.name)]));
@@ -174,7 +219,38 @@ fn pack_conv(
         (part(&f.weight, up.channels, skip.channels), part(stored, up.channels, skip.channels));
     let cw = ConvWeights { folded: &skip_folded, stored: &skip_stored, scale, bias: None };
     let sums = pack_spec(w, conv, &skip_spec, cw, isa, choice)?;
-    Ok((up_conv, Some(SkipSums { block, conv: sums })))
+    Ok((up_conv, Some(SkipSums { block, conv: sums }), None))
+}
+
+/// A decoder conv1 as up taps of its upsampled source (in f16 where its stored weights
+/// all are exactly f16, the BatchNorm's scale then in the gather) and its skip's sums
+/// (no bias, no activation; the algorithm `choice` resolves for them).
+#[allow(clippy::type_complexity)]
+fn pack_up_taps(
+    w: &CheckedWeights,
+    conv: &Conv,
+    (f, stored): (&FoldedConv, &[f32]),
+    block: usize,
+    isa: Isa,
+    choice: ConvChoice,
+) -> Result<(PackedConv, Option<SkipSums>, Option<UpTaps>), WeightsError> {
+    let scale = f.scale.as_deref();
+    let [up, skip] = conv.spec.sources[..] else {
+        return Err(WeightsError::Contract(vec![format!("{}: up taps need [upsampled, skip] sources", conv.name)]));
+    };
+    let (oc, ic, k2) = (conv.spec.out_channels, conv.spec.in_channels(), conv.spec.kernel * conv.spec.kernel);
+    let part = |v: &[f32], c0: usize, n: usize| input_channels(v, oc, ic, k2, c0, n);
+    let (up_folded, up_stored) = (part(&f.weight, 0, up.channels), part(stored, 0, up.channels));
+    let f16 = up_stored.iter().all(|&v| F16::exact(v).is_some());
+    let (up_w, up_scale) = if f16 { (&up_stored, scale) } else { (&up_folded, None) };
+    let taps = PackedUpTaps::pack(isa, (up.channels, oc), up_w, (up_scale, &f.bias), conv.spec.act, f16)
+        .map_err(kernel(&conv.name))?;
+    let skip_spec = ConvSpec { sources: vec![skip], act: Act::None, ..conv.spec.clone() };
+    let (skip_folded, skip_stored) =
+        (part(&f.weight, up.channels, skip.channels), part(stored, up.channels, skip.channels));
+    let cw = ConvWeights { folded: &skip_folded, stored: &skip_stored, scale, bias: None };
+    let sums = pack_spec(w, conv, &skip_spec, cw, isa, choice)?;
+    Ok((sums, None, Some(UpTaps { block, taps })))
 }
 
 fn pack_heads(w: &CheckedWeights, net: &Topology, c: &Config) -> Result<PackedPixelMlp, WeightsError> {
@@ -213,18 +289,24 @@ pub fn pack_with(w: &CheckedWeights, isa: Isa, choice: ConvChoice) -> Result<Pac
     let c = &w.config;
     let net = Topology::of(c);
     let mut convs = Vec::with_capacity(net.convs.len());
-    let mut skip_sums = Vec::new();
+    let (mut skip_sums, mut up_taps) = (Vec::new(), Vec::new());
     for (i, conv) in net.convs.iter().enumerate() {
-        let split = net.decoder.iter().position(|b| b.conv1.index() == i && net.skip_is_kept(b));
-        let (packed, sums) = pack_conv(w, conv, split, isa, choice)?;
+        let block = net.decoder.iter().position(|b| b.conv1.index() == i);
+        let split = block.and_then(|k| match net.skip_is_kept(&net.decoder[k]) {
+            true => Some(Split::SkipSums(k)),
+            false => takes_up_taps(conv, choice).then_some(Split::UpTaps(k)),
+        });
+        let (packed, sums, taps) = pack_conv(w, conv, split, isa, choice)?;
         convs.push(packed);
         skip_sums.extend(sums);
+        up_taps.extend(taps);
     }
     Ok(PackedModel {
         config: c.clone(),
         isa,
         convs,
         skip_sums,
+        up_taps,
         heads: pack_heads(w, &net, c)?,
         view_scorer: pack_linears(w, &net.view_scorer)?,
         actor: pack_linears(w, &net.actor)?,

@@ -12,7 +12,10 @@
 
 mod choice;
 pub(crate) mod kernel;
+pub(crate) mod up_taps;
 pub(crate) mod winograd;
+
+pub use up_taps::{up_taps_weights, PackedUpTaps};
 
 use crate::isa::{ConvRowFn, Isa};
 use crate::simd::F16;

@@ -38,6 +38,7 @@ pub(crate) struct Table {
     pub wino_fn: fn(usize, usize, usize) -> Option<WinoFn>,
     pub maxpool: TaskFn<crate::pool2d::PoolArgs>,
     pub upsample: TaskFn<crate::pool2d::PoolArgs>,
+    pub up_gather: TaskFn<crate::conv::up_taps::GatherArgs>,
     pub avgpool: TaskFn<crate::pool2d::PoolArgs>,
     pub pixel_mlp: TaskFn<crate::head::MlpArgs>,
     pub linear: unsafe fn(&crate::linear::LinearArgs),
@@ -219,6 +220,10 @@ macro_rules! entry_points {
             $(#[$attr])?
             unsafe fn upsample(a: &crate::pool2d::PoolArgs, t: usize) { crate::pool2d::upsample_task::<$S>(a, t) }
             $(#[$attr])?
+            unsafe fn up_gather(a: &crate::conv::up_taps::GatherArgs, t: usize) {
+                crate::conv::up_taps::gather_task::<$S>(a, t)
+            }
+            $(#[$attr])?
             unsafe fn avgpool(a: &crate::pool2d::PoolArgs, t: usize) { crate::pool2d::avgpool_task::<$S>(a, t) }
             $(#[$attr])?
             unsafe fn pixel_mlp(a: &crate::head::MlpArgs, t: usize) { crate::head::pixel_mlp_row::<$S>(a, t) }
@@ -241,6 +246,7 @@ macro_rules! entry_points {
                 wino_fn,
                 maxpool,
                 upsample,
+                up_gather,
                 avgpool,
                 pixel_mlp,
                 linear,
