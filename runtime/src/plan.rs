@@ -198,28 +198,21 @@ fn decoder(
     let net = &model.topology;
     let mut d = levels[4];
     for (i, block) in net.decoder.iter().enumerate() {
-        if let (Some(k), Some(l)) = (model.up_taps.iter().position(|u| u.block == i), block.skip) {
-            // The skip's sums, then the up taps of d with them as residual.
-            let sums = take_out(s, net, sh, block.conv1);
-            ops.push(conv(st, block.conv1, vec![levels[l]], None, sums));
-            let low = s.shapes[d];
-            let z = s.take(Shape::new(model.up_taps[k].taps.z_channels(), low.h, low.w, 0));
-            let a = take_out(s, net, sh, block.conv1);
-            ops.push((st, Op::UpTaps { taps: k, input: d, z, residual: sums, out: a }));
-            s.release(sums);
-            s.release(z);
-            if !levels.contains(&d) {
-                s.release(d);
-            }
-            let b2 = take_out(s, net, sh, block.conv2);
-            ops.push(conv(st, block.conv2, vec![a], None, b2));
-            s.release(a);
-            d = b2;
-            continue;
-        }
+        let a = take_out(s, net, sh, block.conv1);
+        let up_taps = model.up_taps.iter().position(|u| u.block == i);
         let split = model.skip_sums.iter().position(|k| k.block == i);
-        let (inputs, residual) = match (split, block.skip) {
-            (Some(k), Some(l)) => {
+        match (up_taps, split, block.skip) {
+            (Some(k), _, Some(l)) => {
+                // The skip's sums, then the up taps of d with them as residual.
+                let sums = take_out(s, net, sh, block.conv1);
+                ops.push(conv(st, block.conv1, vec![levels[l]], None, sums));
+                let low = s.shapes[d];
+                let z = s.take(Shape::new(model.up_taps[k].taps.z_channels(), low.h, low.w, 0));
+                ops.push((st, Op::UpTaps { taps: k, input: d, z, residual: sums, out: a }));
+                s.release(sums);
+                s.release(z);
+            }
+            (_, Some(k), Some(l)) => {
                 let slot = *sums[k].get_or_insert_with(|| {
                     let slot = take_out(s, net, sh, block.conv1);
                     ops.push((
@@ -228,12 +221,13 @@ fn decoder(
                     ));
                     slot
                 });
-                (vec![d], Some(slot))
+                ops.push(conv(st, block.conv1, vec![d], Some(slot), a));
             }
-            _ => (std::iter::once(d).chain(block.skip.map(|l| levels[l])).collect(), None),
-        };
-        let a = take_out(s, net, sh, block.conv1);
-        ops.push(conv(st, block.conv1, inputs, residual, a));
+            _ => {
+                let inputs = std::iter::once(d).chain(block.skip.map(|l| levels[l])).collect();
+                ops.push(conv(st, block.conv1, inputs, None, a));
+            }
+        }
         if !levels.contains(&d) {
             s.release(d);
         }

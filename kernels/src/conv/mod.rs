@@ -885,12 +885,23 @@ impl crate::Kernels {
 
 /// `out` (checked by `conv2d`) and `conv`'s epilogue as both algorithms' kernels write
 /// them, adding what `res` points at (a block stride and a row stride with it).
-fn out_args(conv: &PackedConv, out: &ViewMut<'_>, (res, res_bs, res_rs): (*const f32, usize, usize)) -> OutArgs {
+fn out_args(conv: &PackedConv, out: &ViewMut<'_>, res: (*const f32, usize, usize)) -> OutArgs {
+    epilogue(out, (&conv.bias, conv.scale.as_ref()), conv.spec.act, res)
+}
+
+/// `out` (checked by the caller) and an epilogue of `bias`, `scale` and `act`, adding
+/// what `res` points at.
+pub(crate) fn epilogue(
+    out: &ViewMut<'_>,
+    (bias, scale): (&AlignedBuf, Option<&AlignedBuf>),
+    act: Act,
+    (res, res_bs, res_rs): (*const f32, usize, usize),
+) -> OutArgs {
     let os = out.shape();
-    let (act, slope) = conv.spec.act.code();
+    let (act, slope) = act.code();
     OutArgs {
-        bias: conv.bias.as_slice().as_ptr(),
-        scale: conv.scale.as_ref().map_or(std::ptr::null(), |s| s.as_slice().as_ptr()),
+        bias: bias.as_slice().as_ptr(),
+        scale: scale.map_or(std::ptr::null(), |s| s.as_slice().as_ptr()),
         // SAFETY: the origin is inside the view's buffer (its shape says so).
         out: unsafe { out.ptr().add(os.origin()) },
         out_bs: os.block_stride(),

@@ -180,8 +180,7 @@ impl crate::Kernels {
             }
         }
         self.conv2d(pool, &t.taps, &[input], None, z.reborrow())?;
-        let (act, slope) = t.act.code();
-        let (res, res_bs, res_rs) = match &residual {
+        let res = match &residual {
             // SAFETY: the origin is inside the view's buffer (its shape says so).
             Some(r) => (unsafe { r.ptr().add(r.shape().origin()) }, r.shape().block_stride(), r.shape().row_stride()),
             None => (std::ptr::null(), 0, 0),
@@ -194,21 +193,7 @@ impl crate::Kernels {
             zh: zs.h,
             zw: zs.w,
             tap_blocks: zs.c / 9 / BLOCK,
-            o: OutArgs {
-                bias: t.bias.as_slice().as_ptr(),
-                scale: t.scale.as_ref().map_or(std::ptr::null(), |s| s.as_slice().as_ptr()),
-                // SAFETY: as above, for the output.
-                out: unsafe { out.ptr().add(os.origin()) },
-                out_bs: os.block_stride(),
-                out_rs: os.row_stride(),
-                res,
-                res_bs,
-                res_rs,
-                oh: os.h,
-                ow: os.w,
-                act,
-                slope,
-            },
+            o: super::epilogue(&out, (&t.bias, t.scale.as_ref()), t.act, res),
         };
         let f = self.table().up_gather;
         // SAFETY: every view was checked above; tasks write disjoint (block, row) pieces.
