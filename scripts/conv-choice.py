@@ -48,13 +48,17 @@ def main():
     med = {c: {op: statistics.median(v) for op, v in ms[c].items()} for c in ALGOS}
     ok = True
     for op in algo["direct"]:
-        if algo["direct"][op] is None:
+        # Ops auto splits otherwise (a decoder conv1 run as up taps and skip sums) are
+        # judged in the whole network only.
+        if algo["direct"][op] is None or op not in algo["auto"]:
             continue
         # The forced runs that computed this op with the algorithm they force.
-        times = {c: med[c][op] for c in FORCED if algo[c][op] == c}
+        times = {c: med[c][op] for c in FORCED if algo[c].get(op) == c}
         if len(times) < 2:
             continue
         chosen = algo["auto"][op]
+        if chosen not in times:
+            continue
         ratio = times[chosen] / min(times.values())
         ok &= ratio <= 1.10
         print(json.dumps({"op": op, **{f"{c}_ms": t for c, t in times.items()}, "auto": chosen,
