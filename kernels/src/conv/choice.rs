@@ -23,8 +23,8 @@ use std::time::Instant;
 /// The Winograd tile side that should beat direct (and the other tile) on `spec` with an
 /// `out_hw` output on all of this machine's cores (the deployed pool runs one thread per
 /// core), among those that apply and whose weights fit half the L3; none for direct.
-/// Measured once per path, shape and size in a process (about 0.4 s for the network at
-/// 128x128 or 256x256: 13 distinct shapes); direct where the measurement fails.
+/// Measured once per path, shape and size in a process (0.2-0.6 s for the network at
+/// 128x128 or 256x256 on Zen 5: 13 distinct shapes); direct where the measurement fails.
 pub(crate) fn winograd_that_pays(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> Option<usize> {
     static SEEN: Memo = OnceLock::new();
     memoized(&SEEN, isa, spec, out_hw, measure)
