@@ -112,6 +112,10 @@ impl PackedPixelMlp {
     pub fn macs_per_pixel(&self) -> usize {
         self.n_heads * self.hidden * (self.f_in + 1)
     }
+    /// Bytes of packed weights and biases.
+    pub fn packed_bytes(&self) -> usize {
+        (self.w1t.len() + self.b1.len() + self.w2.len()) * 4
+    }
 }
 
 pub(crate) struct MlpArgs {

@@ -310,7 +310,7 @@ impl TwoViewPlan {
             let (h, w) = self.hw;
             let flops = 2.0 * (self.model.heads.macs_per_pixel() * h * w) as f64;
             let seconds = t.elapsed().as_secs_f64();
-            let weight_bytes = 0;
+            let weight_bytes = self.model.heads.packed_bytes();
             out.push(ProfiledOp {
                 label: "heads (depth + affordance)".into(),
                 algo: None,

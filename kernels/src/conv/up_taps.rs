@@ -169,7 +169,7 @@ impl crate::Kernels {
         }
         if (os.c, os.h, os.w) != (t.out_channels, 2 * is.h, 2 * is.w) {
             return Err(KernelError::Shape(format!(
-                "up taps of {is:?} make {} x2 channels, output is {os:?}",
+                "up taps of {is:?} make {} channels at twice its size, output is {os:?}",
                 t.out_channels
             )));
         }
