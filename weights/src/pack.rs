@@ -9,7 +9,7 @@ use crate::WeightsError;
 use imagemanip_kernels::simd::F16;
 use imagemanip_kernels::{
     input_channels, Act, ConvAlgo, ConvChoice, ConvSpec, HeadWeights, Isa, KernelError, PackedConv, PackedLinear,
-    PackedPixelMlp, PackedUpTaps,
+    PackedPixelMlp, PackedUpTaps, SourceSpec,
 };
 
 pub const BN_EPS: f32 = 1e-5;
@@ -168,7 +168,7 @@ fn pack_spec(
     choice: ConvChoice,
 ) -> Result<PackedConv, WeightsError> {
     let [h, wd] = w.config.input_hw;
-    let exact = cw.stored.iter().all(|&v| F16::exact(v).is_some());
+    let exact = exactly_f16(cw.stored);
     let algo = choice.resolve_with(isa, spec, (h / conv.out_stride, wd / conv.out_stride), exact);
     let packed = match algo {
         ConvAlgo::DirectF16 => PackedConv::pack_f16(isa, spec, cw.stored, cw.scale, cw.bias, None),
@@ -205,26 +205,50 @@ fn pack_conv(
         Some(Split::UpTaps(block)) => return pack_up_taps(w, conv, (&f, stored), block, isa, choice),
         Some(Split::SkipSums(block)) => block,
     };
+    let parts = split_sources(conv, (&f, stored))?;
+    let up_spec = ConvSpec { sources: vec![parts.up], ..conv.spec.clone() };
+    let cw = ConvWeights { folded: &parts.up_w.0, stored: &parts.up_w.1, scale, bias: Some(&f.bias) };
+    let up_conv = pack_spec(w, conv, &up_spec, cw, isa, choice)?;
+    let sums = pack_skip_sums(w, conv, &parts, scale, isa, choice)?;
+    Ok((up_conv, Some(SkipSums { block, conv: sums }), None))
+}
+
+/// A split decoder conv1's weights by source, (folded, stored) each.
+struct SourceParts {
+    up: SourceSpec,
+    skip: SourceSpec,
+    up_w: (Vec<f32>, Vec<f32>),
+    skip_w: (Vec<f32>, Vec<f32>),
+}
+
+/// `conv`'s [upsampled, skip] sources and their weights (an error for other sources).
+fn split_sources(conv: &Conv, (f, stored): (&FoldedConv, &[f32])) -> Result<SourceParts, WeightsError> {
     let [up, skip] = conv.spec.sources[..] else {
         return Err(WeightsError::Contract(vec![format!("{}: a split conv has [upsampled, skip] sources", conv.name)]));
     };
     let (oc, ic, k2) = (conv.spec.out_channels, conv.spec.in_channels(), conv.spec.kernel * conv.spec.kernel);
-    let part = |v: &[f32], c0: usize, n: usize| input_channels(v, oc, ic, k2, c0, n);
-    let up_spec = ConvSpec { sources: vec![up], ..conv.spec.clone() };
-    let (up_folded, up_stored) = (part(&f.weight, 0, up.channels), part(stored, 0, up.channels));
-    let cw = ConvWeights { folded: &up_folded, stored: &up_stored, scale, bias: Some(&f.bias) };
-    let up_conv = pack_spec(w, conv, &up_spec, cw, isa, choice)?;
-    let skip_spec = ConvSpec { sources: vec![skip], act: Act::None, ..conv.spec.clone() };
-    let (skip_folded, skip_stored) =
-        (part(&f.weight, up.channels, skip.channels), part(stored, up.channels, skip.channels));
-    let cw = ConvWeights { folded: &skip_folded, stored: &skip_stored, scale, bias: None };
-    let sums = pack_spec(w, conv, &skip_spec, cw, isa, choice)?;
-    Ok((up_conv, Some(SkipSums { block, conv: sums }), None))
+    let part =
+        |c0: usize, n: usize| (input_channels(&f.weight, oc, ic, k2, c0, n), input_channels(stored, oc, ic, k2, c0, n));
+    Ok(SourceParts { up, skip, up_w: part(0, up.channels), skip_w: part(up.channels, skip.channels) })
+}
+
+/// The skip's sums of a split conv1: its skip source alone, no bias, no activation, the
+/// BatchNorm's `scale` as any conv takes it, for the algorithm `choice` resolves.
+fn pack_skip_sums(
+    w: &CheckedWeights,
+    conv: &Conv,
+    parts: &SourceParts,
+    scale: Option<&[f32]>,
+    isa: Isa,
+    choice: ConvChoice,
+) -> Result<PackedConv, WeightsError> {
+    let skip_spec = ConvSpec { sources: vec![parts.skip], act: Act::None, ..conv.spec.clone() };
+    let cw = ConvWeights { folded: &parts.skip_w.0, stored: &parts.skip_w.1, scale, bias: None };
+    pack_spec(w, conv, &skip_spec, cw, isa, choice)
 }
 
 /// A decoder conv1 as up taps of its upsampled source (in f16 where its stored weights
-/// all are exactly f16, the BatchNorm's scale then in the gather) and its skip's sums
-/// (no bias, no activation; the algorithm `choice` resolves for them).
+/// all are exactly f16, the BatchNorm's scale then in the gather) and its skip's sums.
 #[allow(clippy::type_complexity)]
 fn pack_up_taps(
     w: &CheckedWeights,
@@ -235,22 +259,19 @@ fn pack_up_taps(
     choice: ConvChoice,
 ) -> Result<(PackedConv, Option<SkipSums>, Option<UpTaps>), WeightsError> {
     let scale = f.scale.as_deref();
-    let [up, skip] = conv.spec.sources[..] else {
-        return Err(WeightsError::Contract(vec![format!("{}: up taps need [upsampled, skip] sources", conv.name)]));
-    };
-    let (oc, ic, k2) = (conv.spec.out_channels, conv.spec.in_channels(), conv.spec.kernel * conv.spec.kernel);
-    let part = |v: &[f32], c0: usize, n: usize| input_channels(v, oc, ic, k2, c0, n);
-    let (up_folded, up_stored) = (part(&f.weight, 0, up.channels), part(stored, 0, up.channels));
-    let f16 = up_stored.iter().all(|&v| F16::exact(v).is_some());
-    let (up_w, up_scale) = if f16 { (&up_stored, scale) } else { (&up_folded, None) };
-    let taps = PackedUpTaps::pack(isa, (up.channels, oc), up_w, (up_scale, &f.bias), conv.spec.act, f16)
-        .map_err(kernel(&conv.name))?;
-    let skip_spec = ConvSpec { sources: vec![skip], act: Act::None, ..conv.spec.clone() };
-    let (skip_folded, skip_stored) =
-        (part(&f.weight, up.channels, skip.channels), part(stored, up.channels, skip.channels));
-    let cw = ConvWeights { folded: &skip_folded, stored: &skip_stored, scale, bias: None };
-    let sums = pack_spec(w, conv, &skip_spec, cw, isa, choice)?;
+    let parts = split_sources(conv, (f, stored))?;
+    let f16 = exactly_f16(&parts.up_w.1);
+    let (up_w, up_scale) = if f16 { (&parts.up_w.1, scale) } else { (&parts.up_w.0, None) };
+    let dims = (parts.up.channels, conv.spec.out_channels);
+    let taps =
+        PackedUpTaps::pack(isa, dims, up_w, (up_scale, &f.bias), conv.spec.act, f16).map_err(kernel(&conv.name))?;
+    let sums = pack_skip_sums(w, conv, &parts, scale, isa, choice)?;
     Ok((sums, None, Some(UpTaps { block, taps })))
+}
+
+/// Whether every value is exactly an f16 (a file stored in f16 gives such weights).
+fn exactly_f16(v: &[f32]) -> bool {
+    v.iter().all(|&x| F16::exact(x).is_some())
 }
 
 fn pack_heads(w: &CheckedWeights, net: &Topology, c: &Config) -> Result<PackedPixelMlp, WeightsError> {

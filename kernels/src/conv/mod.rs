@@ -493,15 +493,8 @@ impl PackedConv {
             }
             packed
         };
-        let per_channel = |v: Option<&[f32]>| {
-            let mut b = AlignedBuf::zeroed(groups * lanes);
-            if let Some(v) = v {
-                b.as_mut_slice()[..oc].copy_from_slice(v);
-            }
-            b
-        };
-        let b = per_channel(bias);
-        let scale = scale.map(|s| per_channel(Some(s)));
+        let b = padded(bias.unwrap_or(&[]), groups * lanes);
+        let scale = scale.map(|s| padded(s, groups * lanes));
         Ok(Self {
             spec: spec.clone(),
             isa,
@@ -1006,6 +999,13 @@ fn pack_group(spec: &ConvSpec, weights: &[f32], g: usize, lanes: usize, src_w: &
         }
         ic0 += s.channels;
     }
+}
+
+/// Per-channel values (bias, scale) in a buffer of `len`, the channels past them zero.
+pub(crate) fn padded(v: &[f32], len: usize) -> AlignedBuf {
+    let mut b = AlignedBuf::zeroed(len);
+    b.as_mut_slice()[..v.len()].copy_from_slice(v);
+    b
 }
 
 /// Direct-f16's weights: each group packed as f32 (`pack_group`), then stored as the

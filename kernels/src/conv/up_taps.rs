@@ -63,6 +63,9 @@ impl PackedUpTaps {
                 bias.len()
             )));
         }
+        if let Some(s) = scale.filter(|s| s.len() != out_channels) {
+            return Err(KernelError::Spec(format!("up taps scale has {} values, expected {out_channels}", s.len())));
+        }
         if scale.is_some() && !f16 {
             return Err(KernelError::Spec("only f16 up taps take a scale (fold it into f32 weights)".into()));
         }
@@ -74,15 +77,8 @@ impl PackedUpTaps {
         } else {
             PackedConv::pack_with(isa, &spec, &w, None, None, ConvAlgo::Direct)?
         };
-        let per_channel = |v: &[f32]| {
-            let mut b = AlignedBuf::zeroed(cp);
-            b.as_mut_slice()[..out_channels].copy_from_slice(v);
-            b
-        };
-        if let Some(s) = scale.filter(|s| s.len() != out_channels) {
-            return Err(KernelError::Spec(format!("up taps scale has {} values, expected {out_channels}", s.len())));
-        }
-        Ok(Self { taps, out_channels, bias: per_channel(bias), scale: scale.map(per_channel), act })
+        let (bias, scale) = (super::padded(bias, cp), scale.map(|s| super::padded(s, cp)));
+        Ok(Self { taps, out_channels, bias, scale, act })
     }
 
     /// The taps' 1x1 conv (its output is Z, 9 channel groups of the output's width).
