@@ -25,11 +25,12 @@ fn kernel_bench_prints_one_json_object_per_shape() {
         assert!(cpu["step_overhead"][isa.name()].is_u64(), "{cpu}");
     }
     let paths = imagemanip_kernels::Isa::available().len();
-    // 21 conv shapes + the fused heads direct, and the 13 3x3 stride-1 shapes (9 of
-    // one source, 4 up+cat) with each Winograd tile too, per thread count, per ISA path.
+    // 21 conv shapes, the 3 fusion convs and the fused heads direct, and the 13 3x3
+    // stride-1 shapes (9 of one source, 4 up+cat) with each Winograd tile too, per
+    // thread count, per ISA path.
     let algo = |a: &str| rows.iter().filter(|r| r["algo"] == a).count();
     let counts = (algo("direct"), algo("winograd"), algo("winograd4"));
-    assert_eq!(counts, (22 * 2 * paths, 13 * 2 * paths, 13 * 2 * paths), "{text}");
+    assert_eq!(counts, (25 * 2 * paths, 13 * 2 * paths, 13 * 2 * paths), "{text}");
     for r in &rows {
         for f in ["name", "shape", "isa", "algo"] {
             assert!(r[f].is_string(), "{f} missing in {r}");

@@ -64,7 +64,8 @@ struct Layer {
     residual: bool,
     /// Output resolution divisor (for the scaling bar).
     stride_level: usize,
-    /// How often the shape occurs in one view's forward pass.
+    /// How often the shape occurs in one view's forward pass (0: the fusion's, which
+    /// run once per two-view decision, in view 2's refinement).
     count: usize,
 }
 
@@ -126,6 +127,18 @@ fn network(h: usize) -> Vec<Layer> {
         });
         v.push(conv(&format!("dec.blocks.{i}.conv2 3x3"), 1, dec[i], dec[i], 3, 1, out_hw, false, 1 << (4 - i)));
         cin = dec[i];
+    }
+    // The token-wise fusion's 1x1 convs over [f1; f2], in view 2's refinement only.
+    for (s, c) in [(8, 128), (16, 256), (32, 512)] {
+        let src = SourceSpec { channels: c, upsample: false };
+        v.push(Layer {
+            name: format!("fusion.s{s} 1x1 [f1;f2]"),
+            spec: ConvSpec { sources: vec![src, src], out_channels: c, kernel: 1, stride: 1, pad: 0, act: Act::None },
+            inputs: vec![(h / s, h / s); 2],
+            residual: false,
+            stride_level: s,
+            count: 0,
+        });
     }
     v
 }
