@@ -41,7 +41,8 @@ impl<'a> Frame<'a> {
     }
 }
 
-/// Per output coordinate: the two input indices and the weight of the second.
+/// Per output coordinate: the two input indices (for columns, the byte offsets of
+/// their pixels) and the weight of the second.
 #[derive(Clone, Copy, Debug, Default)]
 struct Tap {
     i0: usize,
@@ -49,19 +50,20 @@ struct Tap {
     f: f32,
 }
 
-fn taps(out: &mut Vec<Tap>, n_out: usize, n_in: usize) {
+fn taps(out: &mut Vec<Tap>, n_out: usize, n_in: usize, step: usize) {
     out.clear();
     for i in 0..n_out {
         let src = ((i as f64 + 0.5) * (n_in as f64 / n_out as f64) - 0.5).clamp(0.0, (n_in - 1) as f64);
         let i0 = src.floor() as usize;
-        out.push(Tap { i0, i1: (i0 + 1).min(n_in - 1), f: (src - i0 as f64) as f32 });
+        out.push(Tap { i0: step * i0, i1: step * (i0 + 1).min(n_in - 1), f: (src - i0 as f64) as f32 });
     }
 }
 
 pub struct Preprocess {
     hw: (usize, usize),
-    mean: [f32; 3],
-    inv_std: [f32; 3],
+    /// (x / 255 - mean) / std as x * scale + offset, per channel.
+    scale: [f32; 3],
+    offset: [f32; 3],
     src: (usize, usize),
     xs: Vec<Tap>,
     ys: Vec<Tap>,
@@ -71,8 +73,8 @@ impl Preprocess {
     pub fn new(hw: [usize; 2], mean: [f32; 3], std: [f32; 3]) -> Self {
         Self {
             hw: (hw[0], hw[1]),
-            mean,
-            inv_std: std.map(|s| 1.0 / s),
+            scale: std.map(|s| 1.0 / (255.0 * s)),
+            offset: [0, 1, 2].map(|c| -mean[c] / std[c]),
             src: (0, 0),
             xs: Vec::with_capacity(hw[1]),
             ys: Vec::with_capacity(hw[0]),
@@ -99,28 +101,29 @@ impl Preprocess {
         let shape = out.shape();
         assert_eq!((shape.c, shape.h, shape.w), (3, h, w), "the plan's input tensor");
         if self.src != (f.height, f.width) {
-            taps(&mut self.xs, w, f.width);
-            taps(&mut self.ys, h, f.height);
+            taps(&mut self.xs, w, f.width, 3);
+            taps(&mut self.ys, h, f.height, 1);
             self.src = (f.height, f.width);
         }
         struct Out(*mut f32);
         // SAFETY: each task writes its own output row of each channel.
         unsafe impl Sync for Out {}
         let out = Out(out.data_mut().as_mut_ptr());
-        let (xs, ys, mean, inv_std) = (&self.xs, &self.ys, self.mean, self.inv_std);
+        let (xs, ys, scale, offset) = (&self.xs, &self.ys, self.scale, self.offset);
         let row = |y: usize| &f.rgb[y * f.stride..][..3 * f.width];
         pool.run(h, &|oy| {
             let (ty, out) = (ys[oy], &out);
             let (r0, r1) = (row(ty.i0), row(ty.i1));
             // The 3 channels share one channel block: pixel x's are at x * BLOCK + c.
             // SAFETY: row `oy` of the asserted input tensor, which only this task writes.
-            let dst = unsafe { out.0.add(shape.index(0, oy, 0)) };
-            for (ox, tx) in xs.iter().enumerate() {
-                let (a, b) = (3 * tx.i0, 3 * tx.i1);
+            let dst = unsafe { std::slice::from_raw_parts_mut(out.0.add(shape.index(0, oy, 0)), w * BLOCK) };
+            for (px, tx) in dst.chunks_exact_mut(BLOCK).zip(xs) {
+                let (p00, p01) = (&r0[tx.i0..tx.i0 + 3], &r0[tx.i1..tx.i1 + 3]);
+                let (p10, p11) = (&r1[tx.i0..tx.i0 + 3], &r1[tx.i1..tx.i1 + 3]);
                 for c in 0..3 {
-                    let lerp = |r: &[u8]| r[a + c] as f32 * (1.0 - tx.f) + r[b + c] as f32 * tx.f;
-                    let v = (lerp(r0) * (1.0 - ty.f) + lerp(r1) * ty.f) / 255.0;
-                    unsafe { *dst.add(ox * BLOCK + c) = (v - mean[c]) * inv_std[c] };
+                    let lerp = |a: u8, b: u8| a as f32 + tx.f * (b as f32 - a as f32);
+                    let (top, bottom) = (lerp(p00[c], p01[c]), lerp(p10[c], p11[c]));
+                    px[c] = (top + ty.f * (bottom - top)) * scale[c] + offset[c];
                 }
             }
         });

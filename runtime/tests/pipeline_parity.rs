@@ -163,7 +163,6 @@ fn case(dir: &Path, wpath: &Path, f16: bool) -> usize {
         let mut pipe = Pipeline::new(TwoViewPlan::from_packed(packed, 2).unwrap(), 5.0);
         let isa = Named(isa, choice);
         let g = pipe.global_prior(&frame, &k, &pose_from_matrix(&pose1).unwrap()).unwrap();
-        let prior = &pipe.prior;
         let close = |name: &str, got: &[f64], tol: f64| {
             let want = read(&o, name);
             assert_eq!(got.len(), want.len(), "{name}");
@@ -173,6 +172,15 @@ fn case(dir: &Path, wpath: &Path, f16: bool) -> usize {
             assert!(err <= tol * scale, "{}: {name} differs by {err:e} (scale {scale})", isa.name());
         };
         let f64s = |v: &[f32]| v.iter().map(|&x| x as f64).collect::<Vec<_>>();
+        // The resize and the normalisation, held to f32 rounding (the oracle's are f64).
+        let mut input = || {
+            let t = pipe.prior.plan.take_input();
+            let x = f64s(&t.to_chw());
+            pipe.prior.plan.put_input(t);
+            x
+        };
+        close("x1", &input(), 1e-6);
+        let prior = &pipe.prior;
         close("D1", &f64s(prior.plan.depth()), 1e-4);
         close("A1", &f64s(prior.plan.affordance()), 1e-4);
         compared += p1_matches(&o, g.p1, isa) as usize;
@@ -186,6 +194,9 @@ fn case(dir: &Path, wpath: &Path, f16: bool) -> usize {
         assert_eq!(g.best as f64, read(&o, "best_view")[0], "{}: best view", isa.name());
 
         pipe.refine(&frame2, &k, &pose_from_matrix(&pose2).unwrap()).unwrap();
+        let t = pipe.prior.plan.take_input();
+        close("x2", &f64s(&t.to_chw()), 1e-6);
+        pipe.prior.plan.put_input(t);
         let mut fused_tokens = 0;
         for (li, s) in cfg.fusion_strides.iter().enumerate() {
             let want = read(&o, &format!("matches_s{s}"));

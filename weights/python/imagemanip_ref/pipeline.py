@@ -248,6 +248,7 @@ def run_pipeline(config, weights, rgb1, rgb2, K, pose1, pose2, z, max_depth=5.0)
         "proposals": six, "proposal_scores": crit, "best_proposal": np.array([best]),
         "action_point": X, "action_rotation": R, "action_score": np.array([crit[best]]),
         "intrinsics_net": np.array(Kn),
+        "x1": x1, "x2": x2,
     })
     return out
 
