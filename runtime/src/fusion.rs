@@ -16,10 +16,10 @@ pub struct Fusion {
     landing: Vec<u32>,
     /// One vote counter per pool thread (tasks take bands of token rows).
     scratch: Vec<std::sync::Mutex<Votes>>,
-    /// Per column and per row: `Intrinsics::unproject`'s factors (the ray's x and y at
-    /// depth 1), once per call instead of per pixel.
-    ray_u: Vec<f64>,
-    ray_v: Vec<f64>,
+    /// Per column: R_21's first column times the ray's x at depth 1; per row: its
+    /// second column times the ray's y plus its third (`project`).
+    ray_u: Vec<[f64; 3]>,
+    ray_v: Vec<[f64; 3]>,
     /// Per fused level: the match of each view-1 token (-1: none) and its votes.
     pub matches: Vec<Vec<i32>>,
     pub votes: Vec<Vec<u32>>,
@@ -46,8 +46,8 @@ impl Fusion {
                     ))
                 })
                 .collect(),
-            ray_u: vec![0.0; w],
-            ray_v: vec![0.0; h],
+            ray_u: vec![[0.0; 3]; w],
+            ray_v: vec![[0.0; 3]; h],
             matches: strides.iter().map(|&s| vec![-1; tokens(s)]).collect(),
             votes: strides.iter().map(|&s| vec![0; tokens(s)]).collect(),
             gathered: strides.iter().zip(channels).map(|(&s, &c)| Tensor::zeros(shape(s, c))).collect(),
@@ -70,31 +70,29 @@ impl Fusion {
         unsafe impl Sync for Out {}
         let out = Out(self.landing.as_mut_ptr());
         let (r, t) = (*t21.rotation.matrix(), t21.translation.vector);
-        // At depth 1 the factors themselves: `* 1.0` is exact.
+        // R (ray_u, ray_v, 1) d + t = (R_0 ray_u + (R_1 ray_v + R_2)) d + t: a column's
+        // and a row's share once per call, then 3 multiply-adds and 2 divisions a pixel.
         for (u, a) in self.ray_u.iter_mut().enumerate() {
-            *a = k.unproject(0, u, 1.0).x;
+            *a = (r.column(0) * k.unproject(0, u, 1.0).x).into();
         }
         for (v, b) in self.ray_v.iter_mut().enumerate() {
-            *b = k.unproject(v, 0, 1.0).y;
+            *b = (r.column(1) * k.unproject(v, 0, 1.0).y + r.column(2)).into();
         }
-        let (ray_u, ray_v) = (&self.ray_u, &self.ray_v);
+        let (ray_u, ray_v, t) = (&self.ray_u, &self.ray_v, [t.x, t.y, t.z]);
+        let (wf, hf) = (w as f64, h as f64);
         pool.run(h, &|v| {
             let out = &out;
-            for u in 0..w {
-                let d = d1[v * w + u];
-                let mut o = NOWHERE;
-                if d.is_finite() && d < max_depth {
-                    let d = d as f64;
-                    let x2 = r * nalgebra::Vector3::new(ray_u[u] * d, ray_v[v] * d, d) + t;
-                    if x2.z > 0.0 {
-                        let (u2, v2) = k.project(&x2);
-                        if u2 >= 0.0 && u2 < w as f64 && v2 >= 0.0 && v2 < h as f64 {
-                            // Truncation is floor for x >= 0 (f64::floor is a libm call on
-                            // baseline x86-64); the plan's sizes fit 16 bits (`Fusion::new`).
-                            o = ((v2 as u32) << 16) | u2 as u32;
-                        }
-                    }
-                }
+            let (b, d1) = (ray_v[v], &d1[v * w..(v + 1) * w]);
+            for (u, (&d, a)) in d1.iter().zip(ray_u).enumerate() {
+                let valid = d.is_finite() && d < max_depth;
+                let d = d as f64;
+                let x2: [f64; 3] = std::array::from_fn(|i| (a[i] + b[i]) * d + t[i]);
+                let (u2, v2) = k.project(&x2.into());
+                let lands = valid && x2[2] > 0.0 && u2 >= 0.0 && u2 < wf && v2 >= 0.0 && v2 < hf;
+                // Truncation is floor for x >= 0 (f64::floor is a libm call on baseline
+                // x86-64); the plan's sizes fit 16 bits (`Fusion::new`).
+                let o = if lands { ((v2 as u32) << 16) | u2 as u32 } else { NOWHERE };
+                // SAFETY: row `v` of `landing`, which only this task writes.
                 unsafe { *out.0.add(v * w + u) = o };
             }
         });
@@ -116,14 +114,23 @@ impl Fusion {
             let mut votes = scratch[b].lock().unwrap_or_else(|e| e.into_inner());
             for ty in (b * th / bands)..((b + 1) * th / bands) {
                 for tx in 0..tw {
+                    // Neighbours mostly land in one token: count runs, add each once.
+                    let (mut run, mut n) = (NOWHERE, 0);
                     for v in ty * s..(ty + 1) * s {
                         for &l in &landing[v * w + tx * s..v * w + (tx + 1) * s] {
-                            if l != NOWHERE {
-                                // (floor(v2 / s), floor(u2 / s)), exactly as in f64.
-                                votes.add((l >> 16 >> shift) as usize * tw + ((l & 0xffff) >> shift) as usize);
+                            if l == NOWHERE {
+                                continue;
                             }
+                            // (floor(v2 / s), floor(u2 / s)), exactly as in f64.
+                            let t2 = (l >> 16 >> shift) * tw as u32 + ((l & 0xffff) >> shift);
+                            if t2 != run {
+                                votes.add(run, n);
+                                (run, n) = (t2, 0);
+                            }
+                            n += 1;
                         }
                     }
+                    votes.add(run, n);
                     let (best, best_n) = votes.take_most();
                     let t1 = ty * tw + tx;
                     let m = if best_n > 0 && best_n as f64 >= min_votes * (s * s) as f64 { best as i32 } else { -1 };
@@ -198,11 +205,16 @@ impl Votes {
         Self { count: vec![0; tokens], targets: Vec::with_capacity(most_targets) }
     }
 
-    fn add(&mut self, t2: usize) {
+    /// `n` votes for token `t2` (none for `n` = 0, whatever `t2`).
+    fn add(&mut self, t2: u32, n: u32) {
+        if n == 0 {
+            return;
+        }
+        let t2 = t2 as usize;
         if self.count[t2] == 0 {
             self.targets.push(t2);
         }
-        self.count[t2] += 1;
+        self.count[t2] += n;
     }
 
     /// The target with most votes (the lowest one on ties) and its votes, (0, 0) for
@@ -230,13 +242,19 @@ mod tests {
         let mut v = Votes::new(10, 8);
         assert_eq!(v.take_most(), (0, 0), "no votes");
         for t in [7, 3, 7, 3, 9] {
-            v.add(t);
+            v.add(t, 1);
         }
         assert_eq!(v.take_most(), (3, 2), "3 and 7 tie at 2: the lower wins");
         assert!(v.count.iter().all(|&c| c == 0) && v.targets.is_empty(), "the counter is left empty");
         for t in [5, 1, 5, 5, 1, 0, 0] {
-            v.add(t);
+            v.add(t, 1);
         }
         assert_eq!(v.take_most(), (5, 3));
+        v.add(4, 0);
+        assert_eq!(v.take_most(), (0, 0), "no votes are none");
+        v.add(2, 3);
+        v.add(6, 2);
+        v.add(6, 2);
+        assert_eq!(v.take_most(), (6, 4), "runs add up");
     }
 }
