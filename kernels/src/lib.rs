@@ -30,6 +30,7 @@ pub mod simd;
 pub mod tensor;
 pub mod threads;
 
+pub use conv::choice::{auto_costs, AutoCosts, TileCost};
 pub use conv::{
     input_channels, up_taps_weights, ConvAlgo, ConvChoice, ConvSpec, PackedConv, PackedUpTaps, SourceSpec, UnknownName,
     CONV_ENV,

@@ -9,6 +9,7 @@
 //!   without Python by a restricted, bounded pickle machine.
 //! * [`check`]: all problems of a file at once, each naming its tensor.
 //! * [`pack`]: BatchNorm folding and prepacking into the kernels' layouts, once.
+//! * [`budget`]: auto's Winograd weights held within a budget.
 //! * [`primitives`]: a deployment's files, one per primitive, and which serves a task.
 //! * [`init`]: complete random initialisations (He-style, non-trivial BN statistics).
 //!
@@ -19,6 +20,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod atomic;
+pub mod budget;
 pub mod check;
 pub mod checkpoint;
 pub mod config;

@@ -1,6 +1,7 @@
 //! Load-time transforms: fold each BatchNorm into its conv (eps 1e-5), then hand
 //! every layer to the kernels' prepacking, once. The packed model owns its memory.
 
+use crate::budget;
 use crate::check::CheckedWeights;
 use crate::config::Config;
 use crate::file::StoredTensor;
@@ -11,6 +12,7 @@ use imagemanip_kernels::{
     input_channels, Act, ConvAlgo, ConvChoice, ConvSpec, HeadWeights, Isa, KernelError, PackedConv, PackedLinear,
     PackedPixelMlp, PackedUpTaps, SourceSpec,
 };
+use std::collections::HashMap;
 
 pub const BN_EPS: f32 = 1e-5;
 
@@ -165,11 +167,10 @@ fn pack_spec(
     spec: &ConvSpec,
     cw: ConvWeights<'_>,
     isa: Isa,
-    choice: ConvChoice,
+    choice: &Choice,
 ) -> Result<PackedConv, WeightsError> {
-    let [h, wd] = w.config.input_hw;
     let exact = exactly_f16(cw.stored);
-    let algo = choice.resolve_with(isa, spec, (h / conv.out_stride, wd / conv.out_stride), exact);
+    let algo = choice.resolve(isa, spec, out_hw(w, conv), exact);
     let packed = match algo {
         ConvAlgo::DirectF16 => PackedConv::pack_f16(isa, spec, cw.stored, cw.scale, cw.bias, None),
         _ => PackedConv::pack_with(isa, spec, cw.folded, cw.bias, None, algo),
@@ -193,7 +194,7 @@ fn pack_conv(
     conv: &Conv,
     split: Option<Split>,
     isa: Isa,
-    choice: ConvChoice,
+    choice: &Choice,
 ) -> Result<(PackedConv, Option<SkipSums>, Option<UpTaps>), WeightsError> {
     let (f, stored) = folded_conv(w, conv)?;
     let scale = f.scale.as_deref();
@@ -206,30 +207,70 @@ fn pack_conv(
         Some(Split::SkipSums(block)) => block,
     };
     let parts = split_sources(conv, (&f, stored))?;
-    let up_spec = ConvSpec { sources: vec![parts.up], ..conv.spec.clone() };
     let cw = ConvWeights { folded: &parts.up_w.0, stored: &parts.up_w.1, scale, bias: Some(&f.bias) };
-    let up_conv = pack_spec(w, conv, &up_spec, cw, isa, choice)?;
+    let up_conv = pack_spec(w, conv, &parts.specs[0], cw, isa, choice)?;
     let sums = pack_skip_sums(w, conv, &parts, scale, isa, choice)?;
     Ok((up_conv, Some(SkipSums { block, conv: sums }), None))
 }
 
-/// A split decoder conv1's weights by source, (folded, stored) each.
+/// A split decoder conv1's weights by source, (folded, stored) each, and the specs of
+/// its parts ([`split_specs`]).
 struct SourceParts {
     up: SourceSpec,
-    skip: SourceSpec,
+    specs: [ConvSpec; 2],
     up_w: (Vec<f32>, Vec<f32>),
     skip_w: (Vec<f32>, Vec<f32>),
 }
 
 /// `conv`'s [upsampled, skip] sources and their weights (an error for other sources).
 fn split_sources(conv: &Conv, (f, stored): (&FoldedConv, &[f32])) -> Result<SourceParts, WeightsError> {
-    let [up, skip] = conv.spec.sources[..] else {
-        return Err(WeightsError::Contract(vec![format!("{}: a split conv has [upsampled, skip] sources", conv.name)]));
-    };
+    let specs = split_specs(conv)?;
+    let (up, skip) = (conv.spec.sources[0], conv.spec.sources[1]);
     let (oc, ic, k2) = (conv.spec.out_channels, conv.spec.in_channels(), conv.spec.kernel * conv.spec.kernel);
     let part =
         |c0: usize, n: usize| (input_channels(&f.weight, oc, ic, k2, c0, n), input_channels(stored, oc, ic, k2, c0, n));
-    Ok(SourceParts { up, skip, up_w: part(0, up.channels), skip_w: part(up.channels, skip.channels) })
+    Ok(SourceParts { up, specs, up_w: part(0, up.channels), skip_w: part(up.channels, skip.channels) })
+}
+
+/// A split conv's parts: its upsampled source's conv (bias and activation as the
+/// conv's) and its skip's sums (no bias, no activation).
+fn split_specs(conv: &Conv) -> Result<[ConvSpec; 2], WeightsError> {
+    let [up, skip] = conv.spec.sources[..] else {
+        return Err(WeightsError::Contract(vec![format!("{}: a split conv has [upsampled, skip] sources", conv.name)]));
+    };
+    Ok([
+        ConvSpec { sources: vec![up], ..conv.spec.clone() },
+        ConvSpec { sources: vec![skip], act: Act::None, ..conv.spec.clone() },
+    ])
+}
+
+/// The specs the pack resolves an algorithm for in `conv` packed as `split` says.
+fn resolved_specs(conv: &Conv, split: Option<Split>) -> Result<Vec<ConvSpec>, WeightsError> {
+    Ok(match split {
+        None => vec![conv.spec.clone()],
+        Some(Split::SkipSums(_)) => split_specs(conv)?.to_vec(),
+        Some(Split::UpTaps(_)) => vec![split_specs(conv)?[1].clone()],
+    })
+}
+
+/// A conv's output size in the network.
+fn out_hw(w: &CheckedWeights, conv: &Conv) -> (usize, usize) {
+    let [h, wd] = w.config.input_hw;
+    (h / conv.out_stride, wd / conv.out_stride)
+}
+
+/// The algorithm asked for, and under auto the largest Winograd tile each conv shape
+/// may take within [`budget::WINOGRAD_EXTRA_BYTES`].
+struct Choice {
+    asked: ConvChoice,
+    caps: HashMap<String, usize>,
+}
+
+impl Choice {
+    fn resolve(&self, isa: Isa, spec: &ConvSpec, out_hw: (usize, usize), exact: bool) -> ConvAlgo {
+        let cap = self.caps.get(&budget::key(spec, out_hw)).copied().unwrap_or(usize::MAX);
+        self.asked.resolve_within(isa, spec, out_hw, exact, cap)
+    }
 }
 
 /// The skip's sums of a split conv1: its skip source alone, no bias, no activation, the
@@ -240,11 +281,10 @@ fn pack_skip_sums(
     parts: &SourceParts,
     scale: Option<&[f32]>,
     isa: Isa,
-    choice: ConvChoice,
+    choice: &Choice,
 ) -> Result<PackedConv, WeightsError> {
-    let skip_spec = ConvSpec { sources: vec![parts.skip], act: Act::None, ..conv.spec.clone() };
     let cw = ConvWeights { folded: &parts.skip_w.0, stored: &parts.skip_w.1, scale, bias: None };
-    pack_spec(w, conv, &skip_spec, cw, isa, choice)
+    pack_spec(w, conv, &parts.specs[1], cw, isa, choice)
 }
 
 /// A decoder conv1 as up taps of its upsampled source (in f16 where its stored weights
@@ -256,7 +296,7 @@ fn pack_up_taps(
     (f, stored): (&FoldedConv, &[f32]),
     block: usize,
     isa: Isa,
-    choice: ConvChoice,
+    choice: &Choice,
 ) -> Result<(PackedConv, Option<SkipSums>, Option<UpTaps>), WeightsError> {
     let scale = f.scale.as_deref();
     let parts = split_sources(conv, (f, stored))?;
@@ -267,6 +307,19 @@ fn pack_up_taps(
         PackedUpTaps::pack(isa, dims, up_w, (up_scale, &f.bias), conv.spec.act, f16).map_err(kernel(&conv.name))?;
     let sums = pack_skip_sums(w, conv, &parts, scale, isa, choice)?;
     Ok((sums, None, Some(UpTaps { block, taps })))
+}
+
+/// Every conv the pack resolves an algorithm for, in the network's order (a conv's parts
+/// count as exactly f16 where its whole stored weight is).
+fn sites(w: &CheckedWeights, net: &Topology, splits: &[Option<Split>]) -> Result<Vec<budget::Site>, WeightsError> {
+    let mut out = Vec::new();
+    for (conv, &split) in net.convs.iter().zip(splits) {
+        let f16 = exactly_f16(&t(w, &format!("{}.weight", conv.weight))?.data);
+        for spec in resolved_specs(conv, split)? {
+            out.push(budget::Site { spec, out_hw: out_hw(w, conv), f16 });
+        }
+    }
+    Ok(out)
 }
 
 /// Whether every value is exactly an f16 (a file stored in f16 gives such weights).
@@ -307,17 +360,40 @@ pub fn pack(w: &CheckedWeights, isa: Isa) -> Result<PackedModel, WeightsError> {
 
 /// [`pack`] with the algorithm choice given.
 pub fn pack_with(w: &CheckedWeights, isa: Isa, choice: ConvChoice) -> Result<PackedModel, WeightsError> {
+    pack_within(w, isa, choice, budget::WINOGRAD_EXTRA_BYTES)
+}
+
+/// [`pack_with`], auto's Winograd weights adding at most `winograd_extra_bytes` over
+/// direct's ([`budget`]).
+pub fn pack_within(
+    w: &CheckedWeights,
+    isa: Isa,
+    choice: ConvChoice,
+    winograd_extra_bytes: usize,
+) -> Result<PackedModel, WeightsError> {
     let c = &w.config;
     let net = Topology::of(c);
+    let splits: Vec<Option<Split>> = net
+        .convs
+        .iter()
+        .enumerate()
+        .map(|(i, conv)| {
+            let block = net.decoder.iter().position(|b| b.conv1.index() == i);
+            block.and_then(|k| match net.skip_is_kept(&net.decoder[k]) {
+                true => Some(Split::SkipSums(k)),
+                false => takes_up_taps(conv, choice).then_some(Split::UpTaps(k)),
+            })
+        })
+        .collect();
+    let caps = match choice {
+        ConvChoice::Auto => budget::tile_caps(isa, &sites(w, &net, &splits)?, winograd_extra_bytes),
+        _ => HashMap::new(),
+    };
+    let choice = Choice { asked: choice, caps };
     let mut convs = Vec::with_capacity(net.convs.len());
     let (mut skip_sums, mut up_taps) = (Vec::new(), Vec::new());
-    for (i, conv) in net.convs.iter().enumerate() {
-        let block = net.decoder.iter().position(|b| b.conv1.index() == i);
-        let split = block.and_then(|k| match net.skip_is_kept(&net.decoder[k]) {
-            true => Some(Split::SkipSums(k)),
-            false => takes_up_taps(conv, choice).then_some(Split::UpTaps(k)),
-        });
-        let (packed, sums, taps) = pack_conv(w, conv, split, isa, choice)?;
+    for (conv, &split) in net.convs.iter().zip(&splits) {
+        let (packed, sums, taps) = pack_conv(w, conv, split, isa, &choice)?;
         convs.push(packed);
         skip_sums.extend(sums);
         up_taps.extend(taps);

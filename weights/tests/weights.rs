@@ -227,6 +227,37 @@ fn the_whole_model_packs_on_every_path() {
     }
 }
 
+/// Auto's Winograd weights stay within the budget given: none at 0, all of auto's
+/// choice without one, and at half of what that choice adds, at most half.
+#[test]
+fn auto_keeps_its_winograd_weights_within_the_budget() {
+    use imagemanip_kernels::{ConvAlgo, ConvChoice};
+    use imagemanip_weights::pack::{pack_within, PackedModel};
+    let c = small();
+    // Stored in f16 as the bundled weights are: direct-f16 is direct's packing.
+    let p = tmp("budget.safetensors");
+    file::write(&p, &c, false, "test", &init::random(&c, 5), true).unwrap();
+    let w = imagemanip_weights::load(&p, false).unwrap();
+    let winograd = |m: &PackedModel| {
+        m.all_convs().filter(|c| matches!(c.algo(), ConvAlgo::Winograd | ConvAlgo::Winograd4)).count()
+    };
+    for isa in Isa::available() {
+        let free = pack_within(&w, isa, ConvChoice::Auto, usize::MAX).unwrap();
+        let none = pack_within(&w, isa, ConvChoice::Auto, 0).unwrap();
+        assert_eq!(winograd(&none), 0, "{}: a budget of 0 leaves no Winograd conv", isa.name());
+        // Over direct's packing of the same conv (convs and skip sums in one order).
+        let extra = |m: &PackedModel| -> usize {
+            m.all_convs().zip(none.all_convs()).map(|(a, b)| a.packed_bytes().saturating_sub(b.packed_bytes())).sum()
+        };
+        let all = extra(&free);
+        println!("{}: {} Winograd convs add {all} bytes", isa.name(), winograd(&free));
+        if all > 0 {
+            let half = pack_within(&w, isa, ConvChoice::Auto, all / 2).unwrap();
+            assert!(extra(&half) <= all / 2, "{}: {} bytes over a budget of {}", isa.name(), extra(&half), all / 2);
+        }
+    }
+}
+
 /// A small, valid safetensors image for the fuzzer (the parser path is the same).
 fn small_image() -> Vec<u8> {
     let mut t = BTreeMap::new();

@@ -22,28 +22,87 @@ use std::time::Instant;
 
 /// The Winograd tile side that should beat direct (and the other tile) on `spec` with an
 /// `out_hw` output on all of this machine's cores (the deployed pool runs one thread per
-/// core), among those that apply and whose weights fit half the L3; none for direct.
-/// Measured once per path, shape and size in a process (0.2-0.6 s for the network at
-/// 128x128 or 256x256 on Zen 5: 13 distinct shapes); direct where the measurement fails.
-pub(crate) fn winograd_that_pays(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> Option<usize> {
+/// core), among those that apply, whose weights fit half the L3 and whose side is at
+/// most `largest`; none for direct. Measured once per path, shape and size in a process
+/// (0.2-0.6 s for the network at 128x128 or 256x256 on Zen 5: 13 distinct shapes);
+/// direct where the measurement fails.
+pub(crate) fn winograd_that_pays(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize), largest: usize) -> Option<usize> {
+    auto_costs(isa, spec, out_hw).and_then(|c| c.choice(largest))
+}
+
+/// What auto weighs for one conv: direct's time and each applicable tile's, and their
+/// packed weights. Measured once per path, shape and size in a process; none where no
+/// tile applies or the measurement failed.
+pub fn auto_costs(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> Option<AutoCosts> {
     static SEEN: Memo = OnceLock::new();
     memoized(&SEEN, isa, spec, out_hw, measure)
 }
 
+#[derive(Clone, Debug, PartialEq)]
+pub struct AutoCosts {
+    /// Direct's time on one thread (seconds) and its packed weights (f32 bytes).
+    pub direct: (f64, usize),
+    /// The tiles that apply, smallest first.
+    pub tiles: Vec<TileCost>,
+    /// The cores the times are spread over.
+    pub cores: usize,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TileCost {
+    pub side: usize,
+    /// One thread's time (seconds).
+    pub seconds: f64,
+    /// The read of its packed weights from memory (seconds).
+    pub read: f64,
+    pub bytes: usize,
+}
+
+impl AutoCosts {
+    /// The tile auto takes among those of side at most `largest` ([`best_winograd`]);
+    /// none for direct.
+    pub fn choice(&self, largest: usize) -> Option<usize> {
+        let winos: Vec<_> =
+            self.tiles.iter().filter(|t| t.side <= largest).map(|t| (t.side, t.seconds, t.read)).collect();
+        best_winograd(self.direct.0, &winos, self.cores)
+    }
+
+    /// The time the rule expects of tile `side` on all cores, its read charged; direct's
+    /// for none (or a side not measured).
+    pub fn expected(&self, side: Option<usize>) -> f64 {
+        let n = self.cores.max(1) as f64;
+        match self.tiles.iter().find(|t| Some(t.side) == side) {
+            Some(t) => t.seconds / n + t.read,
+            None => self.direct.0 / n,
+        }
+    }
+
+    /// The packed weight bytes of tile `side`; direct's (f32) for none.
+    pub fn bytes(&self, side: Option<usize>) -> usize {
+        self.tiles.iter().find(|t| Some(t.side) == side).map_or(self.direct.1, |t| t.bytes)
+    }
+}
+
 /// Answers already measured, by path, shape and size.
-type Memo = OnceLock<Mutex<HashMap<String, Option<usize>>>>;
+type Memo = OnceLock<Mutex<HashMap<String, Option<AutoCosts>>>>;
 
-type Measure = fn(Isa, &ConvSpec, (usize, usize)) -> Result<Option<usize>, KernelError>;
+type Measure = fn(Isa, &ConvSpec, (usize, usize)) -> Result<Option<AutoCosts>, KernelError>;
 
-fn memoized(seen: &'static Memo, isa: Isa, spec: &ConvSpec, out_hw: (usize, usize), measure: Measure) -> Option<usize> {
+fn memoized(
+    seen: &'static Memo,
+    isa: Isa,
+    spec: &ConvSpec,
+    out_hw: (usize, usize),
+    measure: Measure,
+) -> Option<AutoCosts> {
     let seen = seen.get_or_init(Default::default);
     let key = format!("{} {spec:?} {out_hw:?}", isa.name());
-    if let Some(v) = seen.lock().ok().and_then(|m| m.get(&key).copied()) {
+    if let Some(v) = seen.lock().ok().and_then(|m| m.get(&key).cloned()) {
         return v;
     }
     let v = measure(isa, spec, out_hw).unwrap_or(None);
     if let Ok(mut m) = seen.lock() {
-        m.insert(key, v);
+        m.insert(key, v.clone());
     }
     v
 }
@@ -54,9 +113,9 @@ const MEASURED_PAIRS: usize = 1 << 24;
 
 /// Direct and each candidate tile on one thread with zero weights and inputs (the values
 /// do not change the time), each the best of 3 alternating rounds of 3 runs after a
-/// warm-up, then [`best_winograd`] with the read of Winograd's weights at the measured
-/// bandwidth.
-fn measure(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> Result<Option<usize>, KernelError> {
+/// warm-up, with the read of each tile's weights at the measured bandwidth
+/// ([`best_winograd`] weighs them).
+fn measure(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> Result<Option<AutoCosts>, KernelError> {
     let tiles: Vec<usize> = super::winograd::TILES
         .into_iter()
         .filter(|&m| PackedConv::winograd_applies(isa, spec, m) && super::winograd_fits_l3(spec, m))
@@ -69,9 +128,12 @@ fn measure(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> Result<Option<u
         std::iter::once(ConvAlgo::Direct).chain(tiles.iter().map(|&m| ConvAlgo::winograd_of(m))).collect();
     let timed = time_all(isa, spec, out_hw, |w| algos.iter().map(|&a| pack(w, a)).collect())?;
     // Its own weights: an upsampled source's stay direct, read as direct reads them.
-    let winos: Vec<(usize, f64, f64)> =
-        tiles.iter().zip(&timed[1..]).map(|(&m, &(t, bytes))| (m, t, bytes as f64 / memory_bandwidth())).collect();
-    Ok(best_winograd(timed[0].0, &winos, crate::cores()))
+    let tiles = tiles
+        .iter()
+        .zip(&timed[1..])
+        .map(|(&side, &(seconds, bytes))| TileCost { side, seconds, read: bytes as f64 / memory_bandwidth(), bytes })
+        .collect();
+    Ok(Some(AutoCosts { direct: timed[0], tiles, cores: crate::cores() }))
 }
 
 /// The packings `pack` makes of zero weights, timed on one thread at the layer's output

@@ -10,7 +10,7 @@
 //! F(2x2, 3x3) for 3x3 stride-1 single-source convs ([`ConvAlgo`], chosen per layer at
 //! pack time; `IMAGEMANIP_CONV` overrides the choice).
 
-mod choice;
+pub mod choice;
 pub(crate) mod kernel;
 pub(crate) mod up_taps;
 pub(crate) mod winograd;
@@ -269,9 +269,22 @@ impl ConvChoice {
     /// wherever it applies: in the network it was as fast or faster on every conv on
     /// AVX-512 (docs/PERFORMANCE.md).
     pub fn resolve_with(self, isa: Isa, spec: &ConvSpec, out_hw: (usize, usize), f16_exact: bool) -> ConvAlgo {
+        self.resolve_within(isa, spec, out_hw, f16_exact, usize::MAX)
+    }
+
+    /// As [`resolve_with`](Self::resolve_with), auto taking no Winograd tile of side
+    /// above `largest_tile` (a budget on the packed weights: `weights::pack`).
+    pub fn resolve_within(
+        self,
+        isa: Isa,
+        spec: &ConvSpec,
+        out_hw: (usize, usize),
+        f16_exact: bool,
+        largest_tile: usize,
+    ) -> ConvAlgo {
         let applies = |m| PackedConv::winograd_applies(isa, spec, m);
         let f16 = f16_exact && !spec.has_upsample();
-        let paying = || choice::winograd_that_pays(isa, spec, out_hw);
+        let paying = || choice::winograd_that_pays(isa, spec, out_hw, largest_tile);
         match self {
             Self::Winograd if applies(2) => ConvAlgo::Winograd,
             Self::Winograd4 if applies(4) => ConvAlgo::Winograd4,
