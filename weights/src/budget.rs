@@ -58,7 +58,8 @@ struct ConvShape {
     key: String,
     count: usize,
     costs: AutoCosts,
-    /// Its direct packing's bytes (f16 where it applies).
+    /// Its direct packing's bytes; where f16 applies, half of f32's (the bias and the
+    /// f16 path's scale are not halved, so Winograd's extra is counted a little high).
     direct_bytes: usize,
 }
 

@@ -40,7 +40,7 @@ pub fn auto_costs(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> Option<A
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct AutoCosts {
-    /// Direct's time on one thread (seconds) and its packed weights (f32 bytes).
+    /// Direct's time on one thread (seconds) and its packed bytes (f32 weights).
     pub direct: (f64, usize),
     /// The tiles that apply, smallest first.
     pub tiles: Vec<TileCost>,
@@ -53,8 +53,10 @@ pub struct TileCost {
     pub side: usize,
     /// One thread's time (seconds).
     pub seconds: f64,
-    /// The read of its packed weights from memory (seconds).
+    /// The read of its own packed weights from memory (seconds; an upsampled source's
+    /// stay direct and are read as direct reads them).
     pub read: f64,
+    /// All its packed bytes, an upsampled source's direct part included.
     pub bytes: usize,
 }
 
@@ -77,7 +79,7 @@ impl AutoCosts {
         }
     }
 
-    /// The packed weight bytes of tile `side`; direct's (f32) for none.
+    /// The packed bytes of tile `side`; direct's (f32) for none.
     pub fn bytes(&self, side: Option<usize>) -> usize {
         self.tiles.iter().find(|t| Some(t.side) == side).map_or(self.direct.1, |t| t.bytes)
     }
@@ -127,24 +129,36 @@ fn measure(isa: Isa, spec: &ConvSpec, out_hw: (usize, usize)) -> Result<Option<A
     let algos: Vec<ConvAlgo> =
         std::iter::once(ConvAlgo::Direct).chain(tiles.iter().map(|&m| ConvAlgo::winograd_of(m))).collect();
     let timed = time_all(isa, spec, out_hw, |w| algos.iter().map(|&a| pack(w, a)).collect())?;
-    // Its own weights: an upsampled source's stay direct, read as direct reads them.
     let tiles = tiles
         .iter()
         .zip(&timed[1..])
-        .map(|(&side, &(seconds, bytes))| TileCost { side, seconds, read: bytes as f64 / memory_bandwidth(), bytes })
+        .map(|(&side, t)| TileCost {
+            side,
+            seconds: t.seconds,
+            read: t.own_bytes as f64 / memory_bandwidth(),
+            bytes: t.bytes,
+        })
         .collect();
-    Ok(Some(AutoCosts { direct: timed[0], tiles, cores: crate::cores() }))
+    Ok(Some(AutoCosts { direct: (timed[0].seconds, timed[0].bytes), tiles, cores: crate::cores() }))
+}
+
+/// One packing timed: one thread's seconds at the layer's output size, the bytes of its
+/// own weights (what a call streams; an upsampled source's direct part not counted) and
+/// all its packed bytes.
+struct Timed {
+    seconds: f64,
+    own_bytes: usize,
+    bytes: usize,
 }
 
 /// The packings `pack` makes of zero weights, timed on one thread at the layer's output
-/// size: (seconds, bytes of packed weights) each, the time scaled from a band of the
-/// output to the whole.
+/// size, the time scaled from a band of the output to the whole.
 fn time_all(
     isa: Isa,
     spec: &ConvSpec,
     (full_h, full_w): (usize, usize),
     pack: impl Fn(&[f32]) -> Result<Vec<PackedConv>, KernelError>,
-) -> Result<Vec<(f64, usize)>, KernelError> {
+) -> Result<Vec<Timed>, KernelError> {
     // A band of the output stands for it, scaled up (the time is linear in rows): at
     // most 32 rows of at most 256 columns, fewer rows where its pixels times channel
     // pairs would pass 2^24 (a run of about a millisecond), so that a large input or a
@@ -183,7 +197,10 @@ fn time_all(
             *t = t.min(time(c)?);
         }
     }
-    Ok(t.iter().zip(&convs).map(|(t, c)| (scale * t, c.weight_bytes())).collect())
+    Ok(t.iter()
+        .zip(&convs)
+        .map(|(t, c)| Timed { seconds: scale * t, own_bytes: c.weight_bytes(), bytes: c.packed_bytes() })
+        .collect())
 }
 
 /// The rule: one thread's times spread over `cores`, each Winograd tile's weight read
