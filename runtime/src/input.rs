@@ -81,12 +81,12 @@ impl Preprocess {
         }
     }
 
-    /// Resize and normalise `f` straight into the network's blocked input tensor
     /// The network's input size [h, w].
     pub fn hw(&self) -> [usize; 2] {
         [self.hw.0, self.hw.1]
     }
 
+    /// Resize and normalise `f` straight into the network's blocked input tensor
     /// `out` (3 x input_hw), rows spread over `pool`; returns the intrinsics for the
     /// network's size. (Tables are rebuilt only when the frame size changes; they were
     /// sized for the network's size, so that allocates nothing.)

@@ -11,8 +11,8 @@ use std::collections::HashMap;
 
 /// What Winograd's packed weights may add over direct's (direct-f16 where the weights
 /// are exactly f16), in bytes: with the 256x256 arena (38 MiB) and the load-time copy of
-/// the weights it keeps that process under the 200 MB of issue 17's bar; AVX-512's
-/// choice at 256x256 on Zen 5 adds 27 MiB and is not capped.
+/// the weights it keeps that process under 200 MB (ONNX Runtime's takes 210-240);
+/// AVX-512's choice at 256x256 on Zen 5 adds 27.6 MiB and is not capped.
 pub const WINOGRAD_EXTRA_BYTES: usize = 32 << 20;
 
 /// One conv the pack resolves: its spec, output size and whether its weights are
