@@ -390,7 +390,7 @@ impl TwoViewPlan {
     /// Move the input tensor out (an empty one stands in: no allocation), for a
     /// preprocessing step to write it while the pool is borrowed.
     pub fn take_input(&mut self) -> Tensor {
-        std::mem::replace(&mut self.arena[self.input], Tensor::zeros(Shape::new(0, 0, 0, 0)))
+        taken(&mut self.arena[self.input])
     }
     pub fn put_input(&mut self, t: Tensor) {
         self.arena[self.input] = t;
@@ -444,7 +444,7 @@ impl TwoViewPlan {
         match op {
             Op::Conv { conv, inputs, residual, out } => {
                 // Take the output out of the arena so that inputs can be borrowed.
-                let mut o = std::mem::replace(&mut self.arena[*out], Tensor::zeros(Shape::new(0, 0, 0, 0)));
+                let mut o = taken(&mut self.arena[*out]);
                 let r = {
                     let views: [_; 2] = [self.arena[inputs[0]].view(), self.arena[*inputs.last().unwrap()].view()];
                     let ins = &views[..inputs.len()];
@@ -455,15 +455,13 @@ impl TwoViewPlan {
                 r
             }
             Op::MaxPool { input, out } => {
-                let mut o = std::mem::replace(&mut self.arena[*out], Tensor::zeros(Shape::new(0, 0, 0, 0)));
+                let mut o = taken(&mut self.arena[*out]);
                 let r = self.k.maxpool3x3s2(&self.pool, self.arena[*input].view(), o.view_mut());
                 self.arena[*out] = o;
                 r
             }
             Op::UpTaps { taps, input, z, residual, out } => {
-                let empty = || Tensor::zeros(Shape::new(0, 0, 0, 0));
-                let mut o = std::mem::replace(&mut self.arena[*out], empty());
-                let mut zt = std::mem::replace(&mut self.arena[*z], empty());
+                let (mut o, mut zt) = (taken(&mut self.arena[*out]), taken(&mut self.arena[*z]));
                 let (i, r) = (self.arena[*input].view(), self.arena[*residual].view());
                 let t = &self.model.up_taps[*taps].taps;
                 let res = self.k.up_taps(&self.pool, t, i, zt.view_mut(), Some(r), o.view_mut());
@@ -508,10 +506,10 @@ impl TwoViewPlan {
     /// allocation) so that it can be fused while view 1's levels and the weights are
     /// borrowed.
     pub fn take_level2(&mut self, i: usize) -> Tensor {
-        std::mem::replace(&mut self.arena[self.levels2[i]], Tensor::zeros(Shape::new(0, 0, 0, 0)))
+        taken(&mut self.arena[self.levels2[i]])
     }
     pub fn take_level(&mut self, i: usize) -> Tensor {
-        std::mem::replace(&mut self.arena[self.levels[i]], Tensor::zeros(Shape::new(0, 0, 0, 0)))
+        taken(&mut self.arena[self.levels[i]])
     }
     pub fn put_level(&mut self, i: usize, t: Tensor) {
         self.arena[self.levels[i]] = t;
@@ -519,4 +517,10 @@ impl TwoViewPlan {
     pub fn put_level2(&mut self, i: usize, t: Tensor) {
         self.arena[self.levels2[i]] = t;
     }
+}
+
+/// A slot's tensor moved out, an empty one standing in (no allocation), so that the
+/// arena's other slots can be borrowed while it is written.
+fn taken(slot: &mut Tensor) -> Tensor {
+    std::mem::replace(slot, Tensor::zeros(Shape::new(0, 0, 0, 0)))
 }

@@ -19,7 +19,7 @@ pub use up_taps::{up_taps_weights, PackedUpTaps};
 
 use crate::isa::{ConvRowFn, Isa};
 use crate::simd::F16;
-use crate::tensor::{AlignedBuf, View, ViewMut, BLOCK};
+use crate::tensor::{AlignedBuf, Shape, View, ViewMut, BLOCK};
 use crate::threads::ThreadPool;
 use crate::{Act, KernelError};
 use kernel::{ConvRowArgs, OutArgs, SrcArgs, MAX_SOURCES, MAX_TAPS};
@@ -814,16 +814,7 @@ impl crate::Kernels {
         for (i, (v, s)) in inputs.iter().zip(&spec.sources).enumerate() {
             srcs[i] = source_args(conv, i, v, s, &os)?;
         }
-        let (res, res_bs, res_rs) = match residual {
-            Some(r) => {
-                let rs = r.shape();
-                if (rs.c, rs.h, rs.w) != (os.c, os.h, os.w) {
-                    return Err(KernelError::Shape(format!("residual {rs:?} does not match output {os:?}")));
-                }
-                (unsafe { r.ptr().add(rs.origin()) }, rs.block_stride(), rs.row_stride())
-            }
-            None => (std::ptr::null(), 0, 0),
-        };
+        let (res, res_bs, res_rs) = residual_args(residual.as_ref(), &os)?;
         if conv.algo.winograd_tile().is_some() {
             let mut out = out;
             let added = match &conv.up_part {
@@ -1012,6 +1003,21 @@ fn pack_group(spec: &ConvSpec, weights: &[f32], g: usize, lanes: usize, src_w: &
         }
         ic0 += s.channels;
     }
+}
+
+/// A residual's interior origin and strides (null and 0 for none), checked to match the
+/// output shape `os`.
+pub(crate) fn residual_args(
+    residual: Option<&View<'_>>,
+    os: &Shape,
+) -> Result<(*const f32, usize, usize), KernelError> {
+    let Some(r) = residual else { return Ok((std::ptr::null(), 0, 0)) };
+    let rs = r.shape();
+    if (rs.c, rs.h, rs.w) != (os.c, os.h, os.w) {
+        return Err(KernelError::Shape(format!("residual {rs:?} does not match output {os:?}")));
+    }
+    // SAFETY: the origin is inside the view's buffer (its shape says so).
+    Ok((unsafe { r.ptr().add(rs.origin()) }, rs.block_stride(), rs.row_stride()))
 }
 
 /// Per-channel values (bias, scale) in a buffer of `len`, the channels past them zero.

@@ -169,18 +169,8 @@ impl crate::Kernels {
                 t.out_channels
             )));
         }
-        if let Some(r) = &residual {
-            let rs = r.shape();
-            if (rs.c, rs.h, rs.w) != (os.c, os.h, os.w) {
-                return Err(KernelError::Shape(format!("residual {rs:?} does not match output {os:?}")));
-            }
-        }
+        let res = super::residual_args(residual.as_ref(), &os)?;
         self.conv2d(pool, &t.taps, &[input], None, z.reborrow())?;
-        let res = match &residual {
-            // SAFETY: the origin is inside the view's buffer (its shape says so).
-            Some(r) => (unsafe { r.ptr().add(r.shape().origin()) }, r.shape().block_stride(), r.shape().row_stride()),
-            None => (std::ptr::null(), 0, 0),
-        };
         let a = GatherArgs {
             // SAFETY: as above, for Z.
             z: unsafe { z.ptr().add(zs.origin()) },
