@@ -246,7 +246,7 @@ impl crate::Kernels {
         input: View<'_>,
         outs: &mut [&mut [f32]],
     ) -> Result<(), KernelError> {
-        let s = input.shape();
+        let s = input.shape().blocked("the pixel heads' input")?;
         if s.c != mlp.f_in {
             return Err(KernelError::Shape(format!("pixel head expects {} channels, input has {}", mlp.f_in, s.c)));
         }

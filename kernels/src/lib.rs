@@ -41,7 +41,7 @@ pub use isa::{Isa, ISA_ENV};
 pub use linear::{LinearAct, PackedLinear};
 pub use probe::memory_read_gbps;
 pub use rotation::{rotation_from_6d, rotations_from_6d};
-pub use tensor::{Shape, Tensor, View, ViewMut, BLOCK};
+pub use tensor::{Shape, Tensor, View, ViewMut, BLOCK, COMPACT_LANES};
 pub use threads::ThreadPool;
 
 /// This machine's cores as the OS reports them (1 where it does not): the deployed pool

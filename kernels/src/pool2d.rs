@@ -87,7 +87,7 @@ pub(crate) unsafe fn avgpool_task<S: Simd16>(a: &PoolArgs, cb: usize) {
 impl crate::Kernels {
     /// Max pool 3x3, stride 2, pad 1 (padding never wins: it is -inf, not the zero border).
     pub fn maxpool3x3s2(&self, pool: &ThreadPool, input: View<'_>, out: ViewMut<'_>) -> Result<(), KernelError> {
-        let (i, o) = (input.shape(), out.shape());
+        let (i, o) = (input.shape().blocked("the max pool's input")?, out.shape().blocked("the max pool's output")?);
         let want = ((i.h - 1) / 2 + 1, (i.w - 1) / 2 + 1);
         if i.c != o.c || (o.h, o.w) != want || i.h == 0 || i.w == 0 {
             return Err(KernelError::Shape(format!("maxpool 3x3 s2 p1 maps {i:?} to {want:?}, output is {o:?}")));
@@ -100,7 +100,7 @@ impl crate::Kernels {
 
     /// Nearest-neighbour x2 upsample.
     pub fn upsample2x(&self, pool: &ThreadPool, input: View<'_>, out: ViewMut<'_>) -> Result<(), KernelError> {
-        let (i, o) = (input.shape(), out.shape());
+        let (i, o) = (input.shape().blocked("the upsample's input")?, out.shape().blocked("the upsample's output")?);
         if i.c != o.c || o.h != 2 * i.h || o.w != 2 * i.w {
             return Err(KernelError::Shape(format!("upsample x2 of {i:?} cannot write {o:?}")));
         }
@@ -112,7 +112,7 @@ impl crate::Kernels {
 
     /// Mean over all pixels, per channel, into `out[..c]`.
     pub fn global_avg_pool(&self, pool: &ThreadPool, input: View<'_>, out: &mut [f32]) -> Result<(), KernelError> {
-        let i = input.shape();
+        let i = input.shape().blocked("the average pool's input")?;
         if out.len() < i.c || i.h * i.w == 0 {
             return Err(KernelError::Shape(format!("global average pool of {i:?} into {} values", out.len())));
         }

@@ -9,6 +9,9 @@
 //! Why blocked: the 16 channels of one pixel are one AVX-512 register, every conv
 //! weight load is one aligned vector, and a U-Net concatenation is just a list of
 //! sources (or a channel-block sub-range of a larger buffer), so it costs no copy.
+//!
+//! The one exception is the network's RGB input, stored compact ([`Shape::compact`]:
+//! 4 floats a pixel), since 13 of a block's 16 floats would be zeros.
 
 use crate::KernelError;
 use std::alloc::{alloc_zeroed, dealloc, Layout as AllocLayout};
@@ -129,18 +132,44 @@ pub struct Shape {
     pub h: usize,
     pub w: usize,
     pub pad: usize,
+    /// Floats per pixel of one channel block: [`BLOCK`], or [`COMPACT_LANES`] for a
+    /// [`compact`](Self::compact) tensor.
+    pub lanes: usize,
 }
+
+/// Floats per pixel of a compact tensor ([`Shape::compact`]).
+pub const COMPACT_LANES: usize = 4;
 
 impl Shape {
     pub const fn new(c: usize, h: usize, w: usize, pad: usize) -> Self {
-        Self { c, h, w, pad }
+        Self { c, h, w, pad, lanes: BLOCK }
+    }
+    /// At most 4 channels stored 4 floats a pixel: the network's RGB input, which the
+    /// stem conv reads (as a block it would be 13 zeros of every 16 floats, written by
+    /// the preprocessing and read by the stem: 4 MiB a view at 256x256 against 1).
+    /// Only stride-2 direct convs read it; every other kernel refuses it.
+    pub fn compact(c: usize, h: usize, w: usize, pad: usize) -> Result<Self, KernelError> {
+        if c == 0 || c > COMPACT_LANES {
+            return Err(KernelError::Shape(format!("a compact tensor holds 1 to {COMPACT_LANES} channels, not {c}")));
+        }
+        Ok(Self { c, h, w, pad, lanes: COMPACT_LANES })
+    }
+    /// This shape if it is blocked (16 floats a pixel), else an error naming `what`.
+    pub fn blocked(self, what: &str) -> Result<Self, KernelError> {
+        if self.lanes != BLOCK {
+            return Err(KernelError::Shape(format!(
+                "{what} is compact ({} floats a pixel); this kernel reads and writes blocks of {BLOCK}",
+                self.lanes
+            )));
+        }
+        Ok(self)
     }
     pub const fn blocks(&self) -> usize {
-        self.c.div_ceil(BLOCK)
+        self.c.div_ceil(self.lanes)
     }
     /// Floats per padded row of one block.
     pub const fn row_stride(&self) -> usize {
-        (self.w + 2 * self.pad) * BLOCK
+        (self.w + 2 * self.pad) * self.lanes
     }
     /// Floats per channel block.
     pub const fn block_stride(&self) -> usize {
@@ -155,11 +184,14 @@ impl Shape {
     }
     /// Offset of interior pixel (0, 0) of block 0.
     pub const fn origin(&self) -> usize {
-        self.pad * self.row_stride() + self.pad * BLOCK
+        self.pad * self.row_stride() + self.pad * self.lanes
     }
     /// Offset of channel `c` at interior pixel (y, x).
     pub const fn index(&self, c: usize, y: usize, x: usize) -> usize {
-        (c / BLOCK) * self.block_stride() + (y + self.pad) * self.row_stride() + (x + self.pad) * BLOCK + c % BLOCK
+        (c / self.lanes) * self.block_stride()
+            + (y + self.pad) * self.row_stride()
+            + (x + self.pad) * self.lanes
+            + c % self.lanes
     }
 }
 
@@ -176,6 +208,11 @@ impl Tensor {
     }
     /// From a plain CHW array (the PyTorch layout of one image).
     pub fn from_chw(chw: &[f32], c: usize, h: usize, w: usize, pad: usize) -> Result<Self, KernelError> {
+        Self::from_chw_as(chw, Shape::new(c, h, w, pad))
+    }
+    /// From a plain CHW array, in `shape`'s layout (blocked or compact).
+    pub fn from_chw_as(chw: &[f32], shape: Shape) -> Result<Self, KernelError> {
+        let (c, h, w) = (shape.c, shape.h, shape.w);
         if chw.len() != c * h * w {
             return Err(KernelError::Shape(format!(
                 "CHW data has {} values, expected {c}x{h}x{w} = {}",
@@ -183,7 +220,7 @@ impl Tensor {
                 c * h * w
             )));
         }
-        let mut t = Self::zeros(Shape::new(c, h, w, pad));
+        let mut t = Self::zeros(shape);
         let s = t.shape;
         let d = t.buf.as_mut_slice();
         for ci in 0..c {
@@ -249,10 +286,11 @@ fn check_len(have: usize, shape: Shape) -> Result<(), KernelError> {
 }
 
 fn channel_range(shape: Shape, c0: usize, c: usize) -> Result<(Shape, usize), KernelError> {
-    if !c0.is_multiple_of(BLOCK)
+    let lanes = shape.lanes;
+    if !c0.is_multiple_of(lanes)
         || c == 0
-        || c0 + c > shape.blocks() * BLOCK
-        || (c0 + c).div_ceil(BLOCK) > shape.blocks()
+        || c0 + c > shape.blocks() * lanes
+        || (c0 + c).div_ceil(lanes) > shape.blocks()
     {
         return Err(KernelError::Shape(format!(
             "channel range {c0}..{} is not block-aligned inside {} channels",
@@ -260,7 +298,7 @@ fn channel_range(shape: Shape, c0: usize, c: usize) -> Result<(Shape, usize), Ke
             shape.c
         )));
     }
-    Ok((Shape { c, ..shape }, (c0 / BLOCK) * shape.block_stride()))
+    Ok((Shape { c, ..shape }, (c0 / lanes) * shape.block_stride()))
 }
 
 impl<'a> View<'a> {

@@ -77,6 +77,9 @@ struct ConvCase {
     /// Force flat (or row) tiles instead of the cost model's choice.
     flat: Option<bool>,
     algo: ConvAlgo,
+    /// The one source stored compact (4 floats a pixel, at most 4 channels; stride 2),
+    /// as the network's input is for the stem.
+    compact: bool,
     seed: u64,
 }
 
@@ -87,10 +90,18 @@ fn act_strategy() -> impl Strategy<Value = Act> {
 fn conv_case() -> impl Strategy<Value = ConvCase> {
     // (k, stride): the network's shapes and their stride variants.
     let ks = prop_oneof![Just((3, 1)), Just((3, 2)), Just((1, 1)), Just((1, 2)), Just((7, 2)), Just((3, 1))];
-    (ks, 1usize..=3, any::<bool>()).prop_flat_map(|((k, stride), n_src, up)| {
+    (ks, 1usize..=3, any::<bool>(), any::<bool>()).prop_flat_map(|((k, stride), n_src, up, compact)| {
         // Fused upsample only on 3x3 stride-1 convs, on the first source (the decoder's shape).
         let up = up && k == 3 && stride == 1;
-        let max_c = if k == 7 { 8 } else { 40 };
+        // A compact source: the stem's (one source, stride 2, at most 4 channels).
+        let compact = compact && stride == 2 && n_src == 1;
+        let max_c = if compact {
+            COMPACT_LANES
+        } else if k == 7 {
+            8
+        } else {
+            40
+        };
         (
             proptest::collection::vec(1usize..=max_c, n_src),
             1usize..=70,
@@ -121,6 +132,7 @@ fn conv_case() -> impl Strategy<Value = ConvCase> {
                     nw: None,
                     flat: None,
                     algo: ConvAlgo::Direct,
+                    compact,
                     seed,
                 }
             })
@@ -161,6 +173,7 @@ fn winograd_case(algo: ConvAlgo) -> impl Strategy<Value = ConvCase> {
             nw: None,
             flat: None,
             algo,
+            compact: false,
             seed,
         })
 }
@@ -453,7 +466,12 @@ fn run_conv_case(case: &ConvCase, isa: Isa) -> Result<(), TestCaseError> {
     let tensors: Vec<Tensor> = ins
         .iter()
         .zip(&case.sources)
-        .map(|(x, s)| Tensor::from_chw(&x.data, x.c, x.h, x.w, if s.1 { 1 } else { pad } + case.in_pad_extra).unwrap())
+        .map(|(x, s)| {
+            let pad = if s.1 { 1 } else { pad } + case.in_pad_extra;
+            let shape =
+                if case.compact { Shape::compact(x.c, x.h, x.w, pad).unwrap() } else { Shape::new(x.c, x.h, x.w, pad) };
+            Tensor::from_chw_as(&x.data, shape).unwrap()
+        })
         .collect();
     let views: Vec<View> = tensors.iter().map(|t| t.view()).collect();
     let res_t = res.as_ref().map(|x| Tensor::from_chw(&x.data, x.c, oh, ow, 1).unwrap());
@@ -853,10 +871,14 @@ fn check_network_shapes(isa: Isa) {
     // and Winograd on the 3x3 stride-1 shapes of the encoder's ends (512 channels: the
     // fewest tiles per chunk) and of the decoder's last block.
     let (direct, wino, wino4) = (ConvAlgo::Direct, ConvAlgo::Winograd, ConvAlgo::Winograd4);
+    let f16 = ConvAlgo::DirectF16;
     for (sources, oc, k, s, h, algo) in [
         (vec![(512, true), (256, false)], 256, 3, 1, 8, direct),
         (vec![(256, false)], 512, 3, 2, 16, direct),
         (vec![(3, false)], 64, 7, 2, 32, direct),
+        // The stem on the network's compact input, below.
+        (vec![(3, false)], 64, 7, 2, 40, direct),
+        (vec![(3, false)], 64, 7, 2, 40, f16),
         (vec![(32, true)], 16, 3, 1, 20, direct),
         (vec![(512, false)], 512, 3, 1, 8, wino),
         (vec![(64, false)], 64, 3, 1, 24, wino),
@@ -869,6 +891,7 @@ fn check_network_shapes(isa: Isa) {
         (vec![(512, true), (256, false)], 256, 3, 1, 8, wino4),
         (vec![(64, true), (64, false)], 32, 3, 1, 35, wino4),
     ] {
+        let compact = h == 40;
         let case = ConvCase {
             sources,
             oc,
@@ -885,6 +908,7 @@ fn check_network_shapes(isa: Isa) {
             nw: None,
             flat: None,
             algo,
+            compact,
             seed: 7,
         };
         run_conv_case(&case, isa).unwrap();
@@ -921,6 +945,7 @@ fn tile_case(
         nw: Some(nw),
         flat: None,
         algo,
+        compact: false,
         seed: (nb * 100 + nw) as u64,
     }
 }
@@ -938,6 +963,11 @@ fn check_every_tile(isa: Isa) {
                 for algo in algos {
                     let case = tile_case(isa, sources.clone(), (nb, nw), stride, hw, algo);
                     run_conv_case(&case, isa).unwrap_or_else(|e| panic!("up={up} {nb}x{nw} s{stride} {algo:?}: {e}"));
+                    // Stride 2 has its kernels for the compact input (3 channels, the stem's).
+                    if stride == 2 {
+                        let case = ConvCase { sources: vec![(3, false)], compact: true, ..case };
+                        run_conv_case(&case, isa).unwrap_or_else(|e| panic!("compact {nb}x{nw} {algo:?}: {e}"));
+                    }
                 }
             }
         }
@@ -958,6 +988,11 @@ fn check_every_tile(isa: Isa) {
                     (64 * nb, (oh - 1) * stride + 1, (ow - 1) * stride + 1, Some(true));
                 run_conv_case(&case, isa)
                     .unwrap_or_else(|e| panic!("flat {nb}x{nw} s{stride} {oh}x{ow} {algo:?}: {e}"));
+                if stride == 2 {
+                    let case = ConvCase { sources: vec![(3, false)], compact: true, ..case };
+                    run_conv_case(&case, isa)
+                        .unwrap_or_else(|e| panic!("compact flat {nb}x{nw} {oh}x{ow} {algo:?}: {e}"));
+                }
             }
         }
     }
@@ -1041,6 +1076,25 @@ fn bad_calls_are_errors_not_panics() {
         assert!(Kernels::new(other).conv2d(&pool, &p, &[a.view()], None, o.view_mut()).is_err(), "ISA mismatch");
     }
     assert!(o.view_mut().channels(8, 8).is_err(), "unaligned channel range");
+    // A compact tensor (the network's input) is read by stride-2 direct convs only.
+    assert!(Shape::compact(5, 8, 8, 1).is_err() && Shape::compact(0, 8, 8, 1).is_err(), "compact channels");
+    let rgb = Tensor::zeros(Shape::compact(3, 8, 8, 1).unwrap());
+    let mut rgb_out = Tensor::zeros(Shape::compact(3, 4, 4, 1).unwrap());
+    let s1 = PackedConv::pack(isa, &ConvSpec::new(3, 16, 3, 1, 1, Act::Relu), &[0.0; 432], None).unwrap();
+    assert!(k.conv2d(&pool, &s1, &[rgb.view()], None, o.view_mut()).is_err(), "compact input at stride 1");
+    let s2 = PackedConv::pack(isa, &ConvSpec::new(16, 3, 3, 2, 1, Act::Relu), &[0.0; 432], None).unwrap();
+    let mut small = Tensor::zeros(Shape::new(16, 4, 4, 1));
+    assert!(k.conv2d(&pool, &s2, &[a.view()], None, rgb_out.view_mut()).is_err(), "compact output");
+    let two = ConvSpec {
+        sources: vec![SourceSpec { channels: 3, upsample: false }; 2],
+        ..ConvSpec::new(6, 16, 3, 2, 1, Act::Relu)
+    };
+    let p2 = PackedConv::pack(isa, &two, &[0.0; 864], None).unwrap();
+    let blocked3 = Tensor::zeros(Shape::new(3, 8, 8, 1));
+    assert!(k.conv2d(&pool, &p2, &[rgb.view(), blocked3.view()], None, small.view_mut()).is_err(), "mixed layouts");
+    let mut pooled = Tensor::zeros(Shape::new(3, 4, 4, 1));
+    assert!(k.maxpool3x3s2(&pool, rgb.view(), pooled.view_mut()).is_err(), "compact max pool");
+    assert!(k.global_avg_pool(&pool, rgb.view(), &mut [0.0; 16]).is_err(), "compact average pool");
     assert!(View::new(&[0.0; 10], Shape::new(16, 8, 8, 1)).is_err(), "short buffer");
     // Winograd where it does not apply is refused, not run wrong; on a conv it takes,
     // the same bad calls as the direct path's are refused.

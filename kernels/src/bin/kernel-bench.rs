@@ -392,7 +392,7 @@ fn random_inputs(l: &Layer) -> Vec<Tensor> {
         .zip(&l.inputs)
         .enumerate()
         .map(|(i, (s, &(h, w)))| {
-            let mut t = Tensor::zeros(Shape::new(s.channels, h, w, spec.pad.max(1)));
+            let mut t = Tensor::zeros(spec.source_shape(s, h, w, spec.pad.max(1)));
             let sh = t.shape();
             let r = rand_vec(sh.len(), 10 + i as u64);
             // Fill the interior only: the border must stay zero.

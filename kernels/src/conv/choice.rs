@@ -174,7 +174,7 @@ fn time_all(
     let ins: Vec<Tensor> = spec
         .sources
         .iter()
-        .map(|s| Tensor::zeros(Shape::new(s.channels, size(s.upsample, oh), size(s.upsample, ow), pad.max(1))))
+        .map(|s| Tensor::zeros(spec.source_shape(s, size(s.upsample, oh), size(s.upsample, ow), pad.max(1))))
         .collect();
     let views: Vec<_> = ins.iter().map(|t| t.view()).collect();
     let mut out = Tensor::zeros(Shape::new(spec.out_channels, oh, ow, 1));

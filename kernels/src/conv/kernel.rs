@@ -17,6 +17,9 @@
 //!
 //! Weights are f32, or f16 ([`Weight`]) for convs without an upsampled source whose
 //! stored weights are exactly f16: each weight vector is converted as it is loaded.
+//!
+//! A source pixel is `PIX` floats: a block's 16, or 4 for the compact RGB input that
+//! the stem reads (a constant, so the pixel offsets stay in the addressing).
 
 use crate::simd::{math, Simd16, F16};
 
@@ -170,6 +173,7 @@ pub(crate) unsafe fn conv_row<
     const ST: usize,
     const UP: bool,
     const FLAT: bool,
+    const PIX: usize,
     W: Weight,
 >(
     a: &ConvRowArgs,
@@ -181,7 +185,7 @@ pub(crate) unsafe fn conv_row<
     let rows = r0..(r0 + a.rows_per_task).min(a.o.oh);
     if a.chunk_blocks == usize::MAX {
         let pass = Pass { src: 0..a.n_src, cb: 0..usize::MAX, first: true, last: true, prefetch: 0 };
-        task_tiles::<S, NW, NB, ST, UP, FLAT, W>(a, g, rows, &pass);
+        task_tiles::<S, NW, NB, ST, UP, FLAT, PIX, W>(a, g, rows, &pass);
         return;
     }
     for si in 0..a.n_src {
@@ -196,7 +200,7 @@ pub(crate) unsafe fn conv_row<
                 last: si + 1 == a.n_src && cb1 == n,
                 prefetch: if a.srcs[si].up { 0 } else { (cb1 - cb0) * a.srcs[si].block_weights::<NB>() },
             };
-            task_tiles::<S, NW, NB, ST, UP, FLAT, W>(a, g, rows.clone(), &pass);
+            task_tiles::<S, NW, NB, ST, UP, FLAT, PIX, W>(a, g, rows.clone(), &pass);
             cb0 = cb1;
         }
     }
@@ -245,6 +249,7 @@ unsafe fn task_tiles<
     const ST: usize,
     const UP: bool,
     const FLAT: bool,
+    const PIX: usize,
     W: Weight,
 >(
     a: &ConvRowArgs,
@@ -255,21 +260,21 @@ unsafe fn task_tiles<
     let ow = a.o.ow;
     let mut pf = pass.prefetch;
     if FLAT {
-        run_tiles::<S, NW, NB, ST, UP, FLAT, W>(a, g, pass, &mut pf, rows.start * ow..rows.end * ow, |q| {
+        run_tiles::<S, NW, NB, ST, UP, FLAT, PIX, W>(a, g, pass, &mut pf, rows.start * ow..rows.end * ow, |q| {
             TilePos::flat(q, ow)
         });
     } else if UP && !S::UP_SHARED_BROADCAST {
         // One column parity per tile (`up_source`); an upsampled output is even wide.
         for oh in rows {
             for par in 0..2 {
-                run_tiles::<S, NW, NB, ST, UP, FLAT, W>(a, g, pass, &mut pf, 0..ow / 2, |m| {
+                run_tiles::<S, NW, NB, ST, UP, FLAT, PIX, W>(a, g, pass, &mut pf, 0..ow / 2, |m| {
                     TilePos::parity(oh, m, par)
                 });
             }
         }
     } else {
         for oh in rows {
-            run_tiles::<S, NW, NB, ST, UP, FLAT, W>(a, g, pass, &mut pf, 0..ow, |x| TilePos::row(oh, x));
+            run_tiles::<S, NW, NB, ST, UP, FLAT, PIX, W>(a, g, pass, &mut pf, 0..ow, |x| TilePos::row(oh, x));
         }
     }
 }
@@ -284,6 +289,7 @@ unsafe fn run_tiles<
     const ST: usize,
     const UP: bool,
     const FLAT: bool,
+    const PIX: usize,
     W: Weight,
 >(
     a: &ConvRowArgs,
@@ -296,14 +302,14 @@ unsafe fn run_tiles<
     debug_assert!(run.end >= NW, "a run ending at {} before a tile of {NW}", run.end);
     let mut q = run.start;
     while q + NW <= run.end {
-        tile::<S, NW, NB, ST, UP, FLAT, W>(a, g, &pos(q), 0, pass, std::mem::take(pf));
+        tile::<S, NW, NB, ST, UP, FLAT, PIX, W>(a, g, &pos(q), 0, pass, std::mem::take(pf));
         q += NW;
     }
     if q < run.end {
         // Stores only its new pixels (so neither outputs nor partial sums of the
         // overlap are written twice).
         let from = run.end - NW;
-        tile::<S, NW, NB, ST, UP, FLAT, W>(a, g, &pos(from), q - from, pass, std::mem::take(pf));
+        tile::<S, NW, NB, ST, UP, FLAT, PIX, W>(a, g, &pos(from), q - from, pass, std::mem::take(pf));
     }
 }
 
@@ -332,6 +338,7 @@ unsafe fn tile<
     const ST: usize,
     const UP: bool,
     const FLAT: bool,
+    const PIX: usize,
     W: Weight,
 >(
     a: &ConvRowArgs,
@@ -367,7 +374,7 @@ unsafe fn tile<
         } else {
             // Parity tiles step two pixels.
             let dx = if UP && !S::UP_SHARED_BROADCAST { 2 } else { 1 };
-            normal_source::<S, NW, NB, ST, FLAT, W>(&mut acc, src, wg.add(src.w_off), pos, dx, cb, pf);
+            normal_source::<S, NW, NB, ST, FLAT, PIX, W>(&mut acc, src, wg.add(src.w_off), pos, dx, cb, pf);
         }
     }
     if pass.last {
@@ -384,7 +391,15 @@ unsafe fn tile<
 }
 
 #[inline(always)]
-unsafe fn normal_source<S: Simd16, const NW: usize, const NB: usize, const ST: usize, const FLAT: bool, W: Weight>(
+unsafe fn normal_source<
+    S: Simd16,
+    const NW: usize,
+    const NB: usize,
+    const ST: usize,
+    const FLAT: bool,
+    const PIX: usize,
+    W: Weight,
+>(
     acc: &mut [[S::V; NB]; NW],
     src: &SrcArgs,
     wsrc: *const W,
@@ -397,7 +412,7 @@ unsafe fn normal_source<S: Simd16, const NW: usize, const NB: usize, const ST: u
     // offsets (a pointer per pixel cost the 7x7 stem a sixth of its speed), for flat
     // tiles a pointer each.
     let pix: [*const f32; NW] =
-        std::array::from_fn(|j| src.base.add(pos.y[j] * ST * src.row_stride + pos.x[j] * ST * 16));
+        std::array::from_fn(|j| src.base.add(pos.y[j] * ST * src.row_stride + pos.x[j] * ST * PIX));
     let p0 = pix[0];
     // Packed per block: [tap][ic 16][NB * 16].
     let mut wp = wsrc.add(cbs.start * src.block_weights::<NB>());
@@ -418,7 +433,7 @@ unsafe fn normal_source<S: Simd16, const NW: usize, const NB: usize, const ST: u
                     }
                 }
                 for j in 0..NW {
-                    let x = S::bcast(if FLAT { pix[j].offset(off).add(ic) } else { p.add(j * dx * ST * 16 + ic) });
+                    let x = S::bcast(if FLAT { pix[j].offset(off).add(ic) } else { p.add(j * dx * ST * PIX + ic) });
                     for nb in 0..NB {
                         acc[j][nb] = S::fma(x, w[nb], acc[j][nb]);
                     }

@@ -61,6 +61,15 @@ impl ConvSpec {
     pub fn has_upsample(&self) -> bool {
         self.sources.iter().any(|s| s.upsample)
     }
+    /// The layout the network keeps source `s` in, at `h` x `w` with a border of `pad`:
+    /// compact where the one source of a stride-2 conv has at most 4 channels (the RGB
+    /// input the stem reads), else blocked. What load-time timings and the bench use.
+    pub fn source_shape(&self, s: &SourceSpec, h: usize, w: usize, pad: usize) -> Shape {
+        match Shape::compact(s.channels, h, w, pad) {
+            Ok(c) if self.stride == 2 && self.sources.len() == 1 && !s.upsample => c,
+            _ => Shape::new(s.channels, h, w, pad),
+        }
+    }
     /// Output size for an input (or, with an upsampled source, output-resolution) size.
     pub fn out_hw(&self, h: usize, w: usize) -> (usize, usize) {
         ((h + 2 * self.pad - self.kernel) / self.stride + 1, (w + 2 * self.pad - self.kernel) / self.stride + 1)
@@ -743,12 +752,20 @@ impl PackedConv {
         Self::tile_menu(self.isa, self.algo == ConvAlgo::Direct && self.spec.has_upsample())
     }
 
-    /// The direct tiling at output `oh` x `ow` on `threads`, and its micro-kernel.
-    fn pick(&self, oh: usize, ow: usize, threads: usize) -> Option<(DirectTiling, ConvRowFn)> {
+    /// The direct tiling at output `oh` x `ow` on `threads`, and its micro-kernel for
+    /// sources of `lanes` floats a pixel.
+    fn pick(&self, oh: usize, ow: usize, threads: usize, lanes: usize) -> Option<(DirectTiling, ConvRowFn)> {
         let t = self.direct_tiling(oh, ow, threads)?;
-        let f16 = self.algo == ConvAlgo::DirectF16;
-        (self.isa.table().conv_fn)(self.nb, t.nw, self.spec.stride, self.spec.has_upsample(), t.flat, f16)
-            .map(|f| (t, f))
+        let key = crate::isa::ConvKey {
+            nb: self.nb,
+            nw: t.nw,
+            stride: self.spec.stride,
+            up: self.spec.has_upsample(),
+            flat: t.flat,
+            f16: self.algo == ConvAlgo::DirectF16,
+            lanes,
+        };
+        (self.isa.table().conv_fn)(key).map(|f| (t, f))
     }
 
     /// Bytes of one group's weights for one input channel block (the largest over the
@@ -806,9 +823,14 @@ impl crate::Kernels {
                 inputs.len()
             )));
         }
-        let os = out.shape();
+        let os = out.shape().blocked("the conv's output")?;
         if os.c != spec.out_channels {
             return Err(KernelError::Shape(format!("output has {} channels, conv makes {}", os.c, spec.out_channels)));
+        }
+        // One micro-kernel reads every source: they share their pixel's floats.
+        let lanes = inputs.first().map_or(BLOCK, |v| v.shape().lanes);
+        if inputs.iter().any(|v| v.shape().lanes != lanes) {
+            return Err(KernelError::Shape("a conv's sources are all compact or all blocked".into()));
         }
         let mut srcs = [SrcArgs::NONE; MAX_SOURCES];
         for (i, (v, s)) in inputs.iter().zip(&spec.sources).enumerate() {
@@ -828,7 +850,7 @@ impl crate::Kernels {
             };
             return self.conv2d_winograd(pool, conv, &srcs[inputs.len() - 1], out_args(conv, &out, added));
         }
-        let (tiling, f) = conv.pick(os.h, os.w, pool.threads()).ok_or_else(|| {
+        let (tiling, f) = conv.pick(os.h, os.w, pool.threads(), lanes).ok_or_else(|| {
             KernelError::Shape(format!("no {} tile fits an output of {}x{} pixels", self.isa().name(), os.h, os.w))
         })?;
         let args = ConvRowArgs {
@@ -937,6 +959,11 @@ fn source_args(
     if is.pad < need_pad {
         return Err(KernelError::Shape(format!("input {i} has a border of {}, the conv needs {need_pad}", is.pad)));
     }
+    if is.lanes != BLOCK && (s.upsample || spec.stride != 2 || conv.algo.winograd_tile().is_some()) {
+        return Err(KernelError::Shape(format!(
+            "input {i} is compact: only a stride-2 direct conv of a source not upsampled reads it (the stem)"
+        )));
+    }
     let mut d = SrcArgs::NONE;
     // SAFETY: the origin is inside the view's buffer (its shape says so).
     d.base = unsafe { v.ptr().add(is.origin()) };
@@ -953,7 +980,7 @@ fn source_args(
         for kh in 0..k {
             for kw in 0..k {
                 d.taps[kh * k + kw] = (kh as isize - spec.pad as isize) * is.row_stride() as isize
-                    + (kw as isize - spec.pad as isize) * BLOCK as isize;
+                    + (kw as isize - spec.pad as isize) * is.lanes as isize;
             }
         }
     }
@@ -1012,7 +1039,7 @@ pub(crate) fn residual_args(
     os: &Shape,
 ) -> Result<(*const f32, usize, usize), KernelError> {
     let Some(r) = residual else { return Ok((std::ptr::null(), 0, 0)) };
-    let rs = r.shape();
+    let rs = r.shape().blocked("the residual")?;
     if (rs.c, rs.h, rs.w) != (os.c, os.h, os.w) {
         return Err(KernelError::Shape(format!("residual {rs:?} does not match output {os:?}")));
     }

@@ -156,7 +156,8 @@ impl crate::Kernels {
         residual: Option<View<'_>>,
         out: ViewMut<'_>,
     ) -> Result<(), KernelError> {
-        let (is, zs, os) = (input.shape(), z.shape(), out.shape());
+        let is = input.shape().blocked("the up taps' input")?;
+        let (zs, os) = (z.shape().blocked("the up taps' Z")?, out.shape().blocked("the up taps' output")?);
         if (zs.c, zs.h, zs.w) != (t.z_channels(), is.h, is.w) {
             return Err(KernelError::Shape(format!(
                 "up taps of {is:?} need Z of {} channels there, got {zs:?}",

@@ -15,6 +15,21 @@ pub(crate) type ConvRowFn = unsafe fn(&crate::conv::kernel::ConvRowArgs, usize);
 pub(crate) type WinoFn = unsafe fn(&crate::conv::winograd::WinoArgs, usize);
 pub(crate) type TaskFn<A> = unsafe fn(&A, usize);
 
+/// Which direct micro-kernel a conv call runs.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct ConvKey {
+    /// Channel blocks and pixels per tile.
+    pub nb: usize,
+    pub nw: usize,
+    pub stride: usize,
+    /// An upsampled source (its weights f32).
+    pub up: bool,
+    pub flat: bool,
+    pub f16: bool,
+    /// Floats per source pixel: `BLOCK`, or `COMPACT_LANES` (stride 2, no upsample).
+    pub lanes: usize,
+}
+
 /// Every kernel family of one ISA path.
 pub(crate) struct Table {
     pub regs_per_v: usize,
@@ -30,9 +45,8 @@ pub(crate) struct Table {
     /// loads and loop overhead, fitted to kernel-bench runs; what the start-up probe
     /// starts from (`Isa::step_overhead`).
     pub step_overhead: usize,
-    /// (channel blocks, pixels, stride, upsampled source, flat, f16 weights) ->
-    /// micro-kernel (f16 only without an upsampled source).
-    pub conv_fn: fn(usize, usize, usize, bool, bool, bool) -> Option<ConvRowFn>,
+    /// The direct micro-kernel of a [`ConvKey`], where the path has one.
+    pub conv_fn: fn(ConvKey) -> Option<ConvRowFn>,
     /// Winograd's micro-kernels, on the (non-upsampling) conv menu.
     /// By (blocks, tiles, tile side).
     pub wino_fn: fn(usize, usize, usize) -> Option<WinoFn>,
@@ -163,36 +177,44 @@ macro_rules! entry_points {
             use crate::isa::{ConvRowFn, Table, WinoFn};
 
             $(#[$attr])?
-            unsafe fn conv_row<const NW: usize, const NB: usize, const ST: usize, const UP: bool, const FLAT: bool>(
+            unsafe fn conv_row<const NW: usize, const NB: usize, const ST: usize, const UP: bool, const FLAT: bool, const PIX: usize>(
                 a: &ConvRowArgs,
                 t: usize,
             ) {
-                ck::conv_row::<$S, NW, NB, ST, UP, FLAT, f32>(a, t)
+                ck::conv_row::<$S, NW, NB, ST, UP, FLAT, PIX, f32>(a, t)
             }
 
             $(#[$attr])?
-            unsafe fn conv_row_f16<const NW: usize, const NB: usize, const ST: usize, const FLAT: bool>(
+            unsafe fn conv_row_f16<const NW: usize, const NB: usize, const ST: usize, const FLAT: bool, const PIX: usize>(
                 a: &ConvRowArgs,
                 t: usize,
             ) {
-                ck::conv_row::<$S, NW, NB, ST, false, FLAT, crate::simd::F16>(a, t)
+                ck::conv_row::<$S, NW, NB, ST, false, FLAT, PIX, crate::simd::F16>(a, t)
             }
 
-            fn conv_fn(nb: usize, nw: usize, st: usize, up: bool, flat: bool, f16: bool) -> Option<ConvRowFn> {
-                match (nb, nw, st, up, flat, f16) {
+            // A compact source (4 floats a pixel) is the network's input, which only
+            // the stride-2 stem reads: those kernels alone are instantiated for it.
+            fn conv_fn(k: crate::isa::ConvKey) -> Option<ConvRowFn> {
+                const B: usize = crate::BLOCK;
+                const C: usize = crate::COMPACT_LANES;
+                match (k.nb, k.nw, k.stride, k.up, k.flat, k.f16, k.lanes) {
                     $(
-                        ($nb, $nw, 1, false, false, false) => Some(conv_row::<$nw, $nb, 1, false, false> as ConvRowFn),
-                        ($nb, $nw, 2, false, false, false) => Some(conv_row::<$nw, $nb, 2, false, false> as ConvRowFn),
-                        ($nb, $nw, 1, false, false, true) => Some(conv_row_f16::<$nw, $nb, 1, false> as ConvRowFn),
-                        ($nb, $nw, 2, false, false, true) => Some(conv_row_f16::<$nw, $nb, 2, false> as ConvRowFn),
+                        ($nb, $nw, 1, false, false, false, B) => Some(conv_row::<$nw, $nb, 1, false, false, B> as ConvRowFn),
+                        ($nb, $nw, 2, false, false, false, B) => Some(conv_row::<$nw, $nb, 2, false, false, B> as ConvRowFn),
+                        ($nb, $nw, 1, false, false, true, B) => Some(conv_row_f16::<$nw, $nb, 1, false, B> as ConvRowFn),
+                        ($nb, $nw, 2, false, false, true, B) => Some(conv_row_f16::<$nw, $nb, 2, false, B> as ConvRowFn),
+                        ($nb, $nw, 2, false, false, false, C) => Some(conv_row::<$nw, $nb, 2, false, false, C> as ConvRowFn),
+                        ($nb, $nw, 2, false, false, true, C) => Some(conv_row_f16::<$nw, $nb, 2, false, C> as ConvRowFn),
                     )*
                     $(
-                        ($fnb, $fnw, 1, false, true, false) => Some(conv_row::<$fnw, $fnb, 1, false, true> as ConvRowFn),
-                        ($fnb, $fnw, 2, false, true, false) => Some(conv_row::<$fnw, $fnb, 2, false, true> as ConvRowFn),
-                        ($fnb, $fnw, 1, false, true, true) => Some(conv_row_f16::<$fnw, $fnb, 1, true> as ConvRowFn),
-                        ($fnb, $fnw, 2, false, true, true) => Some(conv_row_f16::<$fnw, $fnb, 2, true> as ConvRowFn),
+                        ($fnb, $fnw, 1, false, true, false, B) => Some(conv_row::<$fnw, $fnb, 1, false, true, B> as ConvRowFn),
+                        ($fnb, $fnw, 2, false, true, false, B) => Some(conv_row::<$fnw, $fnb, 2, false, true, B> as ConvRowFn),
+                        ($fnb, $fnw, 1, false, true, true, B) => Some(conv_row_f16::<$fnw, $fnb, 1, true, B> as ConvRowFn),
+                        ($fnb, $fnw, 2, false, true, true, B) => Some(conv_row_f16::<$fnw, $fnb, 2, true, B> as ConvRowFn),
+                        ($fnb, $fnw, 2, false, true, false, C) => Some(conv_row::<$fnw, $fnb, 2, false, true, C> as ConvRowFn),
+                        ($fnb, $fnw, 2, false, true, true, C) => Some(conv_row_f16::<$fnw, $fnb, 2, true, C> as ConvRowFn),
                     )*
-                    $( ($unb, $unw, 1, true, false, false) => Some(conv_row::<$unw, $unb, 1, true, false> as ConvRowFn), )*
+                    $( ($unb, $unw, 1, true, false, false, B) => Some(conv_row::<$unw, $unb, 1, true, false, B> as ConvRowFn), )*
                     _ => None,
                 }
             }
