@@ -5,7 +5,7 @@
 //! with the resize. Allocation-free: the sample tables are built once per frame size.
 
 use crate::geometry::Intrinsics;
-use imagemanip_kernels::{Tensor, BLOCK};
+use imagemanip_kernels::Tensor;
 
 /// Pixels that cannot be the frame they are said to be.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -59,6 +59,63 @@ fn taps(out: &mut Vec<Tap>, n_out: usize, n_in: usize, step: usize) {
     }
 }
 
+/// One output pixel into `px[..3]` (`px[3]`, the zero lane, stays 0): the rows'
+/// samples blended across (weight `fx` of the second column), then down (`fy`), scaled
+/// and offset; `taps` are (row, byte offset) of the top-left, top-right, bottom-left and
+/// bottom-right pixels. The same operations in the same order on every path, so the
+/// result is the same to the bit.
+#[inline(always)]
+fn bilinear(taps: [(&[u8], usize); 4], fx: f32, fy: f32, scale: [f32; 3], offset: [f32; 3], px: &mut [f32]) {
+    assert!(px.len() >= 4, "a pixel of 3 channels and a zero lane");
+    #[cfg(target_arch = "x86_64")]
+    {
+        // SSE2 (every x86-64 has it): a pixel's 3 channels in one 4-lane vector, the
+        // 4th lane a byte past them times a scale and offset of 0: +0, as it was. One
+        // byte widened at a time, the loop took about 1.5 times as long.
+        use std::arch::x86_64::*;
+        #[inline(always)]
+        unsafe fn sample(row: &[u8], i: usize) -> __m128 {
+            let z = _mm_setzero_si128();
+            let b = _mm_cvtsi32_si128(rgbx(row, i) as i32);
+            _mm_cvtepi32_ps(_mm_unpacklo_epi16(_mm_unpacklo_epi8(b, z), z))
+        }
+        #[inline(always)]
+        unsafe fn lerp(a: __m128, b: __m128, t: __m128) -> __m128 {
+            _mm_add_ps(a, _mm_mul_ps(t, _mm_sub_ps(b, a)))
+        }
+        // SAFETY: SSE2 is part of x86-64; every load is bounds-checked (`rgbx`).
+        unsafe {
+            let (fx, fy) = (_mm_set1_ps(fx), _mm_set1_ps(fy));
+            let top = lerp(sample(taps[0].0, taps[0].1), sample(taps[1].0, taps[1].1), fx);
+            let bottom = lerp(sample(taps[2].0, taps[2].1), sample(taps[3].0, taps[3].1), fx);
+            let (sc, of) =
+                (_mm_setr_ps(scale[0], scale[1], scale[2], 0.0), _mm_setr_ps(offset[0], offset[1], offset[2], 0.0));
+            // SAFETY (the store): `px` holds 4 floats (asserted).
+            _mm_storeu_ps(px.as_mut_ptr(), _mm_add_ps(_mm_mul_ps(lerp(top, bottom, fy), sc), of));
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let [p00, p01, p10, p11] = taps.map(|(row, i)| [row[i], row[i + 1], row[i + 2]]);
+        for c in 0..3 {
+            let lerp = |a: f32, b: f32, t: f32| a + t * (b - a);
+            let (top, bottom) = (lerp(p00[c] as f32, p01[c] as f32, fx), lerp(p10[c] as f32, p11[c] as f32, fx));
+            px[c] = lerp(top, bottom, fy) * scale[c] + offset[c];
+        }
+    }
+}
+
+/// The 4 bytes from `row[i]` as a little-endian u32 (R in the low byte), the 4th 0
+/// where `row` ends after the pixel.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn rgbx(row: &[u8], i: usize) -> u32 {
+    match row.get(i..i + 4) {
+        Some(b) => u32::from_le_bytes([b[0], b[1], b[2], b[3]]),
+        None => u32::from_le_bytes([row[i], row[i + 1], row[i + 2], 0]),
+    }
+}
+
 pub struct Preprocess {
     hw: (usize, usize),
     /// (x / 255 - mean) / std as x * scale + offset, per channel.
@@ -86,7 +143,7 @@ impl Preprocess {
         [self.hw.0, self.hw.1]
     }
 
-    /// Resize and normalise `f` straight into the network's blocked input tensor
+    /// Resize and normalise `f` straight into the network's input tensor
     /// `out` (3 x input_hw), rows spread over `pool`; returns the intrinsics for the
     /// network's size. (Tables are rebuilt only when the frame size changes; they were
     /// sized for the network's size, so that allocates nothing.)
@@ -110,23 +167,64 @@ impl Preprocess {
         unsafe impl Sync for Out {}
         let out = Out(out.data_mut().as_mut_ptr());
         let (xs, ys, scale, offset) = (&self.xs, &self.ys, self.scale, self.offset);
-        let row = |y: usize| &f.rgb[y * f.stride..][..3 * f.width];
+        // From the row's start on: a pixel's 4-byte read may take the next pixel's first.
+        let row = |y: usize| &f.rgb[y * f.stride..];
         pool.run(h, &|oy| {
             let (ty, out) = (ys[oy], &out);
             let (r0, r1) = (row(ty.i0), row(ty.i1));
-            // The 3 channels share one channel block: pixel x's are at x * BLOCK + c.
+            // The 3 channels share one pixel's lanes: pixel x's are at x * lanes + c.
             // SAFETY: row `oy` of the asserted input tensor, which only this task writes.
-            let dst = unsafe { std::slice::from_raw_parts_mut(out.0.add(shape.index(0, oy, 0)), w * BLOCK) };
-            for (px, tx) in dst.chunks_exact_mut(BLOCK).zip(xs) {
-                let (p00, p01) = (&r0[tx.i0..tx.i0 + 3], &r0[tx.i1..tx.i1 + 3]);
-                let (p10, p11) = (&r1[tx.i0..tx.i0 + 3], &r1[tx.i1..tx.i1 + 3]);
-                for c in 0..3 {
-                    let lerp = |a: u8, b: u8| a as f32 + tx.f * (b as f32 - a as f32);
-                    let (top, bottom) = (lerp(p00[c], p01[c]), lerp(p10[c], p11[c]));
-                    px[c] = (top + ty.f * (bottom - top)) * scale[c] + offset[c];
-                }
+            let lanes = shape.lanes;
+            let dst = unsafe { std::slice::from_raw_parts_mut(out.0.add(shape.index(0, oy, 0)), w * lanes) };
+            for (px, tx) in dst.chunks_exact_mut(lanes).zip(xs) {
+                let taps = [(r0, tx.i0), (r0, tx.i1), (r1, tx.i0), (r1, tx.i1)];
+                bilinear(taps, tx.f, ty.f, scale, offset, px);
             }
         });
         k.scaled(w as f64 / f.width as f64, h as f64 / f.height as f64)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use imagemanip_kernels::{Shape, ThreadPool};
+
+    /// Against the resize written out in f64: a frame with row padding, an odd size
+    /// up and down, a frame whose last pixel ends the buffer (the 4-byte read's
+    /// fallback), and the compact tensor's fourth lane left zero.
+    #[test]
+    fn the_resize_matches_the_plain_formula_and_keeps_the_zero_lane() {
+        let pool = ThreadPool::new(2);
+        let (mean, std) = ([0.485, 0.456, 0.406], [0.229, 0.224, 0.225]);
+        for (fw, fh, stride, n) in [(37, 29, 37 * 3 + 5, 16), (7, 5, 21, 16), (64, 48, 192, 24)] {
+            let rgb: Vec<u8> = (0..(fh - 1) * stride + 3 * fw).map(|i| (i * 97 % 251) as u8).collect();
+            let f = Frame::new(&rgb, fw, fh, stride).unwrap();
+            let k = Intrinsics { fx: 10.0, fy: 10.0, cx: 5.0, cy: 5.0 };
+            let mut pre = Preprocess::new([n, n], mean, std);
+            let mut t = Tensor::zeros(Shape::compact(3, n, n, 3).unwrap());
+            pre.run(&f, &k, &pool, &mut t);
+            let src =
+                |o: usize, size: usize| ((o as f64 + 0.5) * size as f64 / n as f64 - 0.5).clamp(0.0, (size - 1) as f64);
+            let s = t.shape();
+            for y in 0..n {
+                for x in 0..n {
+                    let (sy, sx) = (src(y, fh), src(x, fw));
+                    let (y0, x0) = (sy.floor() as usize, sx.floor() as usize);
+                    let (y1, x1) = ((y0 + 1).min(fh - 1), (x0 + 1).min(fw - 1));
+                    for c in 0..3 {
+                        let p = |yy: usize, xx: usize| rgb[yy * stride + 3 * xx + c] as f64;
+                        let (top, bottom) = (
+                            p(y0, x0) + (sx - x0 as f64) * (p(y0, x1) - p(y0, x0)),
+                            p(y1, x0) + (sx - x0 as f64) * (p(y1, x1) - p(y1, x0)),
+                        );
+                        let want = ((top + (sy - y0 as f64) * (bottom - top)) / 255.0 - mean[c] as f64) / std[c] as f64;
+                        let got = t.data()[s.index(c, y, x)] as f64;
+                        assert!((got - want).abs() < 1e-5, "{fw}x{fh} -> {n}: ({c}, {y}, {x}) = {got}, want {want}");
+                    }
+                    assert_eq!(t.data()[s.index(0, y, x) + 3].to_bits(), 0, "the fourth lane stays +0");
+                }
+            }
+        }
     }
 }
