@@ -5,10 +5,13 @@
 # gave the robot; the file with its new view_scorer tensors is checked and put in
 # place. Pushes are scored on long-horizon episodes, where the next view matters.
 # Run again, it resumes its data folder, and skips a file whose scorer is already
-# trained this way. Commit the files afterwards.
+# trained this way (RETRAIN=1 trains it again, on SCENES scenes of the file as it is:
+# the outcomes do not depend on the scorer, which only ranks them). Commit the files
+# afterwards.
 #
 #   ./scripts/train-view-scorer.sh                  # pull, then push, on 2 CPU cores
 #   PRIMITIVES=pull SCENES=400 ./scripts/train-view-scorer.sh
+#   RETRAIN=1 PRIMITIVES=push SCENES=2000 ./scripts/train-view-scorer.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -17,13 +20,15 @@ scenes=${SCENES:-800}
 seed_base=${SEED_BASE:-500000}
 primitives=${PRIMITIVES:-pull push}
 jobs=${JOBS:-2}
+retrain=${RETRAIN:-0}
 
 source scripts/training.sh
 cargo build --release -p imagemanip-sim-tools --bin imagemanip-sim -p imagemanip-runtime --bin imagemanip
 for p in $primitives; do
     target=weights/trained/imagemanip-v1-$image-$p.safetensors
     # Read whole before grep (training.sh says why).
-    if grep -q '^provenance: {"recipe": "weights/python/train_view_scorer.py"' <<<"$(./target/release/imagemanip weights inspect "$target")"; then
+    if [ "$retrain" != 1 ] &&
+        grep -q '^provenance: {"recipe": "weights/python/train_view_scorer.py"' <<<"$(./target/release/imagemanip weights inspect "$target")"; then
         echo "== $p: $target's view scorer is already trained on view outcomes"
         continue
     fi
