@@ -252,8 +252,9 @@ impl TwoViewPlan {
         let mut s = Slots { shapes: Vec::new(), free: Vec::new() };
         let sh = |ch: usize, d: usize| Shape::new(ch, h / d, wd / d, 1);
         let mut ops = Vec::new();
-        // RGB at 4 floats a pixel: the stem reads it, nothing else does.
-        let input = s.take(Shape::compact(3, h, wd, 3).expect("3 channels fit a compact tensor"));
+        // The RGB input in the layout the stem is timed and benchmarked in (compact).
+        let stem = &net.conv(net.stem).spec;
+        let input = s.take(stem.source_shape(&stem.sources[0], h, wd, stem.pad));
         let levels = encoder(&mut s, &mut ops, Stage::Encoder, input, net, &sh);
         let mut sums = vec![None; model.skip_sums.len()];
         let features = decoder(&mut s, &mut ops, Stage::Decoder, levels, &model, &mut sums, &sh);
