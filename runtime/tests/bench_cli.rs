@@ -48,3 +48,25 @@ fn bench_reports_stages_memory_and_the_ratio_against_onnx_runtime() {
         assert!(err.contains("\"fast\": expected direct, direct-f16, winograd, winograd4 or auto"), "{what}: {err}");
     }
 }
+
+/// The two-view run's second view: view 1 shifted (every token of view 1 is seen again)
+/// or the scorer's candidate, a close-up that sees part of view 1.
+#[test]
+fn bench_second_view_is_the_shift_or_the_selected_close_up() {
+    let fused = |view: &str| {
+        let out = Command::new(env!("CARGO_BIN_EXE_imagemanip"))
+            .args(["bench", "--res", "64x64", "--runs", "1", "--json", "--second-view", view])
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{view}: {}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_str(String::from_utf8(out.stdout).unwrap().trim()).unwrap();
+        assert_eq!(v["second_view"], view, "{v}");
+        v["fused_tokens"].as_array().unwrap().iter().map(|n| n.as_u64().unwrap()).collect::<Vec<_>>()
+    };
+    // 64x64: 8x8, 4x4 and 2x2 tokens at strides 8, 16, 32.
+    assert_eq!(fused("shift"), [64, 16, 4]);
+    let close = fused("selected");
+    assert!(close[0] > 0 && close[0] < 64, "the close-up matches part of view 1: {close:?}");
+    let bad = Command::new(env!("CARGO_BIN_EXE_imagemanip")).args(["bench", "--second-view", "far"]).output().unwrap();
+    assert_eq!(bad.status.code(), Some(2));
+}

@@ -202,8 +202,9 @@ fn case(dir: &Path, wpath: &Path, f16: bool) -> usize {
             let want = read(&o, &format!("matches_s{s}"));
             let got: Vec<f64> = pipe.fusion.matches[li].iter().map(|&m| m as f64).collect();
             let differ = got.iter().zip(&want).filter(|(a, b)| a != b).count();
-            fused_tokens += got.iter().filter(|&&m| m >= 0.0).count();
-            println!("{} matches s{s}: {differ} of {} tokens differ", isa.name(), want.len());
+            let fused = got.iter().filter(|&&m| m >= 0.0).count();
+            fused_tokens += fused;
+            println!("{} matches s{s}: {differ} of {} tokens differ, {fused} fused", isa.name(), want.len());
             assert_eq!(differ, 0, "{}: token matches at s{s}", isa.name());
         }
         assert!(fused_tokens > 0, "no token was fused: the test would not test fusion");

@@ -9,7 +9,7 @@ use imagemanip_runtime::geometry::{pose_from_matrix, Intrinsics, Pose};
 use imagemanip_runtime::input::Frame;
 use imagemanip_runtime::pipeline::Pipeline;
 use imagemanip_runtime::plan::{ProfiledOp, Stage, TwoViewPlan};
-use nalgebra::Matrix4;
+use nalgebra::{Matrix4, Rotation3};
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
@@ -46,6 +46,17 @@ pub struct BenchArgs {
     profile: bool,
     #[arg(long)]
     json: bool,
+    /// View 2's pose in the two-view run: view 1's moved 3 cm sideways (`shift`: every
+    /// token matches, the fusion's most work), or the candidate the scorer picks
+    /// (`selected`: a close-up as on the robot, where part of view 1 matches).
+    #[arg(long, value_enum, default_value_t = SecondView::Shift)]
+    second_view: SecondView,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum SecondView {
+    Shift,
+    Selected,
 }
 
 fn stats(mut v: Vec<f64>) -> serde_json::Value {
@@ -229,7 +240,7 @@ struct Scene {
 impl Scene {
     /// Random weights can put the contact pixel where depth underflows to 0 (no normal):
     /// the first of a few seeded scenes the whole pipeline accepts.
-    fn accepted_by(pipe: &mut Pipeline, [h, w]: [usize; 2]) -> Result<Scene, BoxError> {
+    fn accepted_by(pipe: &mut Pipeline, [h, w]: [usize; 2], second: SecondView) -> Result<Scene, BoxError> {
         let cfg = pipe.prior.plan.model().config.clone();
         let k = Intrinsics { fx: 0.9 * w as f64, fy: 0.9 * w as f64, cx: w as f64 / 2.0, cy: h as f64 / 2.0 };
         let pose1 = Matrix4::new(0.0, 0.0, 1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.5, 0.0, 0.0, 0.0, 1.0);
@@ -244,9 +255,17 @@ impl Scene {
         for seed in 0..20 {
             let a: Vec<u8> = (0..w * h * 3).map(|i| (((i + seed * 7777) * 2654435761) >> 9) as u8).collect();
             let b = (0..a.len()).map(|i| a[(i + 12) % a.len()]).collect();
-            let s = Scene { views: [a, b], hw: [h, w], k, poses: [pose1, pose2], z, depth1 };
+            let mut s = Scene { views: [a, b], hw: [h, w], k, poses: [pose1, pose2], z, depth1 };
             if s.run(pipe).is_ok() {
-                return Ok(s);
+                let SecondView::Selected = second else { return Ok(s) };
+                // The prior ran last on view 1: its best candidate, where the arm would go.
+                let c = pipe.candidates().iter().max_by(|a, b| a.score.total_cmp(&b.score)).copied();
+                if let Some(c) = c {
+                    s.poses[1] = Pose::from_parts(c.centre.into(), Rotation3::from_matrix_unchecked(c.rotation));
+                    if s.run(pipe).is_ok() {
+                        return Ok(s);
+                    }
+                }
             }
             (z, depth1) = (s.z, s.depth1);
         }
@@ -353,7 +372,7 @@ pub fn run(a: BenchArgs) -> Result<(), BoxError> {
     let mut ort = if a.vs_ort { Some(Ort::start(a.threads, &path)?) } else { None };
     let x: Vec<f32> = (0..3 * h * w).map(|i| ((i * 2654435761) % 2000) as f32 / 1000.0 - 1.0).collect();
     let mut pipe = Pipeline::new(plan, 5.0);
-    let scene = Scene::accepted_by(&mut pipe, [h, w])?;
+    let scene = Scene::accepted_by(&mut pipe, [h, w], a.second_view)?;
     let times = alternate(&a, &mut pipe, &scene, &x, ort.as_mut())?;
     let plan = &mut pipe.prior.plan;
     let (single, two) = (&times.single, &times.two_view);
@@ -366,6 +385,7 @@ pub fn run(a: BenchArgs) -> Result<(), BoxError> {
         "two_view": {"prior_ms": stats(two[0].clone()), "refine_ms": stats(two[1].clone()),
                      "act_ms": stats(two[2].clone()), "total_ms": stats(two[3].clone())},
         "two_view_over_single": r3(median(&two[3]) / median(&single[3])),
+        "second_view": match a.second_view { SecondView::Shift => "shift", SecondView::Selected => "selected" },
         "fused_tokens": pipe.fusion.matches.iter().map(|m| m.iter().filter(|&&t| t >= 0).count()).collect::<Vec<_>>(),
         "peak_rss_bytes": peak_rss(), "huge_page_bytes": huge_page_bytes(),
     });
