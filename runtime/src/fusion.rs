@@ -5,7 +5,7 @@
 //! others keep f1. All buffers are sized at construction.
 
 use crate::geometry::Intrinsics;
-use imagemanip_kernels::{KernelError, Kernels, PackedConv, Shape, Tensor, ThreadPool, BLOCK};
+use imagemanip_kernels::{KernelError, Kernels, PackedConv, Shape, Tensor, ThreadPool, View, ViewMut, BLOCK};
 
 pub struct Fusion {
     h: usize,
@@ -24,6 +24,11 @@ pub struct Fusion {
     pub matches: Vec<Vec<i32>>,
     pub votes: Vec<Vec<u32>>,
     gathered: Vec<Tensor>,
+    /// Per fused level: f1, f2 and the conv's result of the matched tokens, one row.
+    rows: Vec<[Tensor; 3]>,
+    /// The level being fused: its matched (t1, t2) and its unmatched t1.
+    pairs: Vec<(u32, u32)>,
+    kept: Vec<u32>,
 }
 
 impl Fusion {
@@ -33,6 +38,7 @@ impl Fusion {
     pub fn new(h: usize, w: usize, strides: &[usize], channels: &[usize], threads: usize) -> Self {
         let tokens = |s: usize| (h / s) * (w / s);
         let shape = |s: usize, c: usize| Shape::new(c, h / s, w / s, 1);
+        let most_tokens = strides.iter().map(|&s| tokens(s)).max().unwrap_or(0);
         Self {
             h,
             w,
@@ -40,10 +46,7 @@ impl Fusion {
             scratch: (0..threads.max(1))
                 .map(|_| {
                     // The finest level has the most tokens; a token has at most s * s targets.
-                    std::sync::Mutex::new(Votes::new(
-                        strides.iter().map(|&s| tokens(s)).max().unwrap_or(0),
-                        strides.iter().map(|s| s * s).max().unwrap_or(0),
-                    ))
+                    std::sync::Mutex::new(Votes::new(most_tokens, strides.iter().map(|s| s * s).max().unwrap_or(0)))
                 })
                 .collect(),
             ray_u: vec![[0.0; 3]; w],
@@ -51,6 +54,13 @@ impl Fusion {
             matches: strides.iter().map(|&s| vec![-1; tokens(s)]).collect(),
             votes: strides.iter().map(|&s| vec![0; tokens(s)]).collect(),
             gathered: strides.iter().zip(channels).map(|(&s, &c)| Tensor::zeros(shape(s, c))).collect(),
+            rows: strides
+                .iter()
+                .zip(channels)
+                .map(|(&s, &c)| std::array::from_fn(|_| Tensor::zeros(Shape::new(c, 1, tokens(s), 0))))
+                .collect(),
+            pairs: Vec::with_capacity(most_tokens),
+            kept: Vec::with_capacity(most_tokens),
         }
     }
 
@@ -144,7 +154,9 @@ impl Fusion {
     }
 
     /// Fuse level `li`: `level` holds f2 on entry (view 2's encoder) and the fused
-    /// features on return; `f1` is view 1's.
+    /// features on return; `f1` is view 1's. The conv runs on the matched tokens only,
+    /// gathered into one row (a close-up view matches about 60% of view 1's tokens);
+    /// where all match it reads f1 in place.
     pub fn fuse(
         &mut self,
         li: usize,
@@ -155,39 +167,74 @@ impl Fusion {
         level: &mut Tensor,
     ) -> Result<(), KernelError> {
         let s = f1.shape();
-        let tw = s.w;
-        let m = &self.matches[li];
-        // g2[:, t1] = f2[:, match[t1]] (unmatched: anything, overwritten below).
-        {
-            let g = &mut self.gathered[li];
-            let (gd, ld) = (g.data_mut().as_mut_ptr(), level.data());
-            for cb in 0..s.blocks() {
-                for (t1, &t2) in m.iter().enumerate() {
-                    if t2 < 0 {
-                        continue;
-                    }
-                    let (src, dst) = (
-                        s.index(cb * BLOCK, t2 as usize / tw, t2 as usize % tw),
-                        s.index(cb * BLOCK, t1 / tw, t1 % tw),
-                    );
-                    // SAFETY: both indices are inside tensors of shape `s`.
-                    unsafe { std::ptr::copy_nonoverlapping(ld.as_ptr().add(src), gd.add(dst), BLOCK) };
+        let (pairs, kept) = (&mut self.pairs, &mut self.kept);
+        pairs.clear();
+        kept.clear();
+        let tokens = s.h * s.w;
+        if self.matches[li].len() != tokens || level.shape() != s {
+            let m = self.matches[li].len();
+            return Err(KernelError::Shape(format!(
+                "fusion level {li}: matches for {m} tokens, view 1 has {tokens} (or f2 is not shaped as f1)"
+            )));
+        }
+        for (t1, &t2) in self.matches[li].iter().enumerate() {
+            match u32::try_from(t2) {
+                Ok(t2) if (t2 as usize) < tokens => pairs.push((t1 as u32, t2)),
+                Ok(_) => {
+                    return Err(KernelError::Shape(format!("token {t1} matches {t2}, past the {tokens} of view 2")))
                 }
+                Err(_) => kept.push(t1 as u32),
             }
         }
-        // The fused values go straight into `level` (f2 is read from the gathered copy):
-        // its lines are in cache from view 2's encoder, a buffer of its own was not.
-        k.conv2d(pool, conv, &[f1.view(), self.gathered[li].view()], None, level.view_mut())?;
+        let n = pairs.len();
+        if kept.is_empty() {
+            // g2[:, t1] = f2[:, match[t1]]; the fused values go straight into `level`:
+            // its lines are in cache from view 2's encoder, a buffer of its own was not.
+            let g = &mut self.gathered[li];
+            copy_tokens(pool, n, (level.data(), s), (g.data_mut(), s), &|j| (pairs[j].1, pairs[j].0));
+            return k.conv2d(pool, conv, &[f1.view(), g.view()], None, level.view_mut());
+        }
+        if n > 0 {
+            let row = Shape::new(s.c, 1, n, 0);
+            let [r1, r2, out] = &mut self.rows[li];
+            copy_tokens(pool, n, (f1.data(), s), (r1.data_mut(), row), &|j| (pairs[j].0, j as u32));
+            copy_tokens(pool, n, (level.data(), s), (r2.data_mut(), row), &|j| (pairs[j].1, j as u32));
+            let ins = [View::new(r1.data(), row)?, View::new(r2.data(), row)?];
+            k.conv2d(pool, conv, &ins, None, ViewMut::new(out.data_mut(), row)?)?;
+            copy_tokens(pool, n, (out.data(), row), (level.data_mut(), s), &|j| (j as u32, pairs[j].0));
+        }
         // Unmatched tokens keep f1.
-        let (f1d, ld) = (f1.data(), level.data_mut());
-        for cb in 0..s.blocks() {
-            for (t1, _) in m.iter().enumerate().filter(|(_, &t2)| t2 < 0) {
-                let i = s.index(cb * BLOCK, t1 / tw, t1 % tw);
-                ld[i..i + BLOCK].copy_from_slice(&f1d[i..i + BLOCK]);
-            }
-        }
+        copy_tokens(pool, kept.len(), (f1.data(), s), (level.data_mut(), s), &|j| (kept[j], kept[j]));
         Ok(())
     }
+}
+
+/// For j in 0..n, with `(a, b) = pair(j)`: token b of `dst` takes token a of `src`
+/// (tokens count row-major over a tensor's pixels), a task per channel block.
+fn copy_tokens(
+    pool: &ThreadPool,
+    n: usize,
+    (src, ss): (&[f32], Shape),
+    (dst, ds): (&mut [f32], Shape),
+    pair: &(dyn Fn(usize) -> (u32, u32) + Sync),
+) {
+    let at = |sh: Shape, cb: usize, t: u32| sh.index(cb * BLOCK, t as usize / sh.w, t as usize % sh.w);
+    debug_assert!(ss.blocks() == ds.blocks() && src.len() >= ss.len() && dst.len() >= ds.len());
+    struct Out(*mut f32);
+    // SAFETY: each task writes its own channel block.
+    unsafe impl Sync for Out {}
+    let out = Out(dst.as_mut_ptr());
+    pool.run(ss.blocks(), &|cb| {
+        let out = &out;
+        for j in 0..n {
+            let (a, b) = pair(j);
+            let (from, to) = (at(ss, cb, a), at(ds, cb, b));
+            debug_assert!(a < (ss.h * ss.w) as u32 && b < (ds.h * ds.w) as u32);
+            // SAFETY: tokens of `ss` and `ds` index inside `src` and `dst` (checked
+            // above in debug builds; the callers' tokens come from the matches).
+            unsafe { std::ptr::copy_nonoverlapping(src.as_ptr().add(from), out.0.add(to), BLOCK) };
+        }
+    });
 }
 
 /// A view-1 pixel that lands nowhere in view 2 (no valid depth, behind camera 2 or
@@ -235,7 +282,78 @@ impl Votes {
 
 #[cfg(test)]
 mod tests {
-    use super::Votes;
+    use super::{Fusion, Votes};
+    use imagemanip_kernels::{reference, Act, ConvSpec, Isa, Kernels, PackedConv, SourceSpec, Tensor, ThreadPool};
+
+    /// The fused level against the spec's formula in f64 on every ISA path: matched
+    /// tokens are bias + W [f1; f2[match]], the others f1; with no, one, some and all
+    /// tokens matched (the last reads f1 in place, the others gather a row), 20
+    /// channels (a partial block) and a view-2 token taken twice.
+    #[test]
+    fn matched_tokens_take_the_conv_of_both_views_and_the_others_keep_view_1() {
+        let (h, w, s, c) = (32, 48, 8, 20);
+        let (th, tw) = (h / s, w / s);
+        let tokens = th * tw;
+        let spec = ConvSpec {
+            sources: vec![SourceSpec { channels: c, upsample: false }; 2],
+            out_channels: c,
+            kernel: 1,
+            stride: 1,
+            pad: 0,
+            act: Act::None,
+        };
+        let (weights, bias) = (reference::data(c * 2 * c, 1), reference::data(c, 2));
+        let (f1, f2) = (reference::data(c * tokens, 3), reference::data(c * tokens, 4));
+        // Tokens t and t + 20 both take view 2's (7 t + 3) mod 20.
+        let all: Vec<i32> = (0..tokens).map(|t| ((t * 7 + 3) % 20) as i32).collect();
+        let cases: [(&str, Vec<i32>); 4] = [
+            ("none", vec![-1; tokens]),
+            ("one", (0..tokens).map(|t| if t == 5 { 2 } else { -1 }).collect()),
+            ("some", all.iter().enumerate().map(|(t, &m)| if t % 3 == 0 { -1 } else { m }).collect()),
+            ("all", all.clone()),
+        ];
+        let pool = ThreadPool::new(2);
+        for isa in Isa::available() {
+            let conv = PackedConv::pack(isa, &spec, &weights, Some(&bias)).unwrap();
+            for (name, matches) in &cases {
+                let mut fusion = Fusion::new(h, w, &[s], &[c], 2);
+                fusion.matches[0].copy_from_slice(matches);
+                let view1 = Tensor::from_chw(&f1, c, th, tw, 1).unwrap();
+                let mut level = Tensor::from_chw(&f2, c, th, tw, 1).unwrap();
+                fusion.fuse(0, &Kernels::new(isa), &pool, &conv, &view1, &mut level).unwrap();
+                let got = level.to_chw();
+                for (t, &m) in matches.iter().enumerate() {
+                    for o in 0..c {
+                        let (want, scale) = if m < 0 {
+                            (f1[o * tokens + t] as f64, 1.0)
+                        } else {
+                            let terms = (0..2 * c).map(|i| {
+                                let x = if i < c { f1[i * tokens + t] } else { f2[(i - c) * tokens + m as usize] };
+                                weights[o * 2 * c + i] as f64 * x as f64
+                            });
+                            let (sum, mag) =
+                                terms.fold((bias[o] as f64, bias[o].abs() as f64), |(s, a), v| (s + v, a + v.abs()));
+                            (sum, mag)
+                        };
+                        let err = (got[o * tokens + t] as f64 - want).abs();
+                        assert!(
+                            err <= 1e-6 * scale,
+                            "{} {name}: token {t} channel {o}: {} against {want}",
+                            isa.name(),
+                            got[o * tokens + t]
+                        );
+                    }
+                }
+            }
+            // A match past view 2's tokens is refused, not followed.
+            let mut fusion = Fusion::new(h, w, &[s], &[c], 2);
+            fusion.matches[0][1] = tokens as i32;
+            let view1 = Tensor::from_chw(&f1, c, th, tw, 1).unwrap();
+            let mut level = Tensor::from_chw(&f2, c, th, tw, 1).unwrap();
+            let e = fusion.fuse(0, &Kernels::new(isa), &pool, &conv, &view1, &mut level).unwrap_err();
+            assert!(e.to_string().contains("token 1 matches 24, past the 24"), "{e}");
+        }
+    }
 
     #[test]
     fn most_votes_win_and_ties_go_to_the_lowest_token() {
