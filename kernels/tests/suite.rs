@@ -1076,7 +1076,20 @@ fn bad_calls_are_errors_not_panics() {
         assert!(Kernels::new(other).conv2d(&pool, &p, &[a.view()], None, o.view_mut()).is_err(), "ISA mismatch");
     }
     assert!(o.view_mut().channels(8, 8).is_err(), "unaligned channel range");
-    // A compact tensor (the network's input) is read by stride-2 direct convs only.
+    assert!(View::new(&[0.0; 10], Shape::new(16, 8, 8, 1)).is_err(), "short buffer");
+    assert!(Isa::by_name("sse9").is_err());
+    assert!(rotation_from_6d([0.0; 3], [1.0, 0.0, 0.0]).is_err());
+    assert!(rotation_from_6d([1.0, 0.0, 0.0], [2.0, 0.0, 0.0]).is_err());
+}
+
+/// A compact tensor (the network's input) is read by stride-2 direct convs only.
+#[test]
+fn compact_tensors_are_refused_where_they_are_not_read() {
+    let isa = Isa::best();
+    let k = Kernels::new(isa);
+    let pool = ThreadPool::new(2);
+    let mut o = Tensor::zeros(Shape::new(16, 8, 8, 1));
+    let a = Tensor::zeros(Shape::new(16, 8, 8, 1));
     assert!(Shape::compact(5, 8, 8, 1).is_err() && Shape::compact(0, 8, 8, 1).is_err(), "compact channels");
     let rgb = Tensor::zeros(Shape::compact(3, 8, 8, 1).unwrap());
     let mut rgb_out = Tensor::zeros(Shape::compact(3, 4, 4, 1).unwrap());
@@ -1095,9 +1108,20 @@ fn bad_calls_are_errors_not_panics() {
     let mut pooled = Tensor::zeros(Shape::new(3, 4, 4, 1));
     assert!(k.maxpool3x3s2(&pool, rgb.view(), pooled.view_mut()).is_err(), "compact max pool");
     assert!(k.global_avg_pool(&pool, rgb.view(), &mut [0.0; 16]).is_err(), "compact average pool");
-    assert!(View::new(&[0.0; 10], Shape::new(16, 8, 8, 1)).is_err(), "short buffer");
-    // Winograd where it does not apply is refused, not run wrong; on a conv it takes,
-    // the same bad calls as the direct path's are refused.
+}
+
+/// Winograd where it does not apply is refused, not run wrong; on a conv it takes,
+/// the same bad calls as the direct path's are refused.
+#[test]
+fn winograd_is_refused_where_it_does_not_apply_and_checks_its_calls() {
+    let isa = Isa::best();
+    let k = Kernels::new(isa);
+    let pool = ThreadPool::new(2);
+    let spec = ConvSpec::new(16, 16, 3, 1, 1, Act::Relu);
+    let a = Tensor::zeros(Shape::new(16, 8, 8, 1));
+    let no_pad = Tensor::zeros(Shape::new(16, 8, 8, 0));
+    let mut o = Tensor::zeros(Shape::new(16, 8, 8, 1));
+    let mut wrong = Tensor::zeros(Shape::new(16, 7, 8, 1));
     let wino = |spec: &ConvSpec| {
         let n = spec.out_channels * spec.in_channels() * spec.kernel * spec.kernel;
         PackedConv::pack_with(isa, spec, &vec![0.0; n], None, None, ConvAlgo::Winograd)
@@ -1118,6 +1142,12 @@ fn bad_calls_are_errors_not_panics() {
     assert!(k.conv2d(&pool, &pw, &[a.view()], None, wrong.view_mut()).is_err(), "Winograd output size");
     assert!(k.conv2d(&pool, &pw, &[no_pad.view()], None, o.view_mut()).is_err(), "Winograd missing border");
     assert!(k.conv2d(&pool, &pw, &[a.view()], Some(wrong.view()), o.view_mut()).is_err(), "Winograd residual");
+}
+
+#[test]
+fn the_conv_choice_takes_winograd_only_where_it_applies() {
+    let isa = Isa::best();
+    let spec = ConvSpec::new(16, 16, 3, 1, 1, Act::Relu);
     // The choice: Winograd only where it applies, whatever was asked; auto only where
     // its weights fit half the L3, and then as timed at load (`conv::choice`'s own
     // tests check the rule; which way a timing goes is no unit test's business), once
@@ -1133,9 +1163,6 @@ fn bad_calls_are_errors_not_panics() {
     assert_eq!(ConvChoice::Auto.resolve(isa, &spec, big), timed, "timed once per shape and size");
     let huge = ConvSpec::new(2048, 2048, 3, 1, 1, Act::Relu); // 256 MiB of Winograd weights
     assert_eq!(ConvChoice::Auto.resolve(isa, &huge, big), ConvAlgo::Direct);
-    assert!(Isa::by_name("sse9").is_err());
-    assert!(rotation_from_6d([0.0; 3], [1.0, 0.0, 0.0]).is_err());
-    assert!(rotation_from_6d([1.0, 0.0, 0.0], [2.0, 0.0, 0.0]).is_err());
 }
 
 #[test]
