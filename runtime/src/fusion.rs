@@ -18,8 +18,10 @@ pub struct Fusion {
     scratch: Vec<std::sync::Mutex<Votes>>,
     /// Per column: R_21's first column times the ray's x at depth 1; per row: its
     /// second column times the ray's y plus its third (`project`).
-    ray_u: Vec<[f64; 3]>,
+    ray_u: [Vec<f64>; 3],
     ray_v: Vec<[f64; 3]>,
+    /// Whether the CPU has AVX2 (the projection's rows run 4 pixels a vector there).
+    avx2: bool,
     /// Per fused level: the match of each view-1 token (-1: none) and its votes.
     pub matches: Vec<Vec<i32>>,
     pub votes: Vec<Vec<u32>>,
@@ -49,8 +51,9 @@ impl Fusion {
                     std::sync::Mutex::new(Votes::new(most_tokens, strides.iter().map(|s| s * s).max().unwrap_or(0)))
                 })
                 .collect(),
-            ray_u: vec![[0.0; 3]; w],
+            ray_u: std::array::from_fn(|_| vec![0.0; w]),
             ray_v: vec![[0.0; 3]; h],
+            avx2: cpu_has_avx2(),
             matches: strides.iter().map(|&s| vec![-1; tokens(s)]).collect(),
             votes: strides.iter().map(|&s| vec![0; tokens(s)]).collect(),
             gathered: strides.iter().zip(channels).map(|(&s, &c)| Tensor::zeros(shape(s, c))).collect(),
@@ -82,29 +85,21 @@ impl Fusion {
         let (r, t) = (*t21.rotation.matrix(), t21.translation.vector);
         // R (ray_u, ray_v, 1) d + t = (R_0 ray_u + (R_1 ray_v + R_2)) d + t: a column's
         // and a row's share once per call, then 3 multiply-adds and 2 divisions a pixel.
-        for (u, a) in self.ray_u.iter_mut().enumerate() {
-            *a = (r.column(0) * k.unproject(0, u, 1.0).x).into();
+        for u in 0..w {
+            let a = r.column(0) * k.unproject(0, u, 1.0).x;
+            (0..3).for_each(|i| self.ray_u[i][u] = a[i]);
         }
         for (v, b) in self.ray_v.iter_mut().enumerate() {
             *b = (r.column(1) * k.unproject(v, 0, 1.0).y + r.column(2)).into();
         }
-        let (ray_u, ray_v, t) = (&self.ray_u, &self.ray_v, [t.x, t.y, t.z]);
-        let (wf, hf) = (w as f64, h as f64);
+        let [ax, ay, az] = &self.ray_u;
+        let rows = Landing { a: [ax, ay, az], t: [t.x, t.y, t.z], k: *k, max_depth, size: (w as f64, h as f64) };
+        let (ray_v, avx2) = (&self.ray_v, self.avx2);
         pool.run(h, &|v| {
             let out = &out;
-            let (b, d1) = (ray_v[v], &d1[v * w..(v + 1) * w]);
-            for (u, (&d, a)) in d1.iter().zip(ray_u).enumerate() {
-                let valid = d.is_finite() && d < max_depth;
-                let d = d as f64;
-                let x2: [f64; 3] = std::array::from_fn(|i| (a[i] + b[i]) * d + t[i]);
-                let (u2, v2) = k.project(&x2.into());
-                let lands = valid && x2[2] > 0.0 && u2 >= 0.0 && u2 < wf && v2 >= 0.0 && v2 < hf;
-                // Truncation is floor for x >= 0 (f64::floor is a libm call on baseline
-                // x86-64); the plan's sizes fit 16 bits (`Fusion::new`).
-                let o = if lands { ((v2 as u32) << 16) | u2 as u32 } else { NOWHERE };
-                // SAFETY: row `v` of `landing`, which only this task writes.
-                unsafe { *out.0.add(v * w + u) = o };
-            }
+            // SAFETY: row `v` of `landing`, which only this task writes.
+            let out = unsafe { std::slice::from_raw_parts_mut(out.0.add(v * w), w) };
+            rows.row(ray_v[v], &d1[v * w..(v + 1) * w], out, avx2);
         });
     }
 
@@ -241,6 +236,68 @@ fn copy_tokens(
 /// outside its image).
 const NOWHERE: u32 = u32::MAX;
 
+fn cpu_has_avx2() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    return std::arch::is_x86_feature_detected!("avx2");
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}
+
+/// What `project` computes each pixel's landing from: the columns' share of the ray
+/// rotated into camera 2 (x, y, z apart, so that a row's pixels fill vectors), the
+/// translation, view 2's intrinsics, the valid depths and view 2's size.
+struct Landing<'a> {
+    a: [&'a [f64]; 3],
+    t: [f64; 3],
+    k: Intrinsics,
+    max_depth: f32,
+    size: (f64, f64),
+}
+
+impl Landing<'_> {
+    /// The landings of one row of depths `d1`, `b` the row's share of the ray; on AVX2
+    /// where `avx2` says the CPU has it (the same operations in the same order, 4
+    /// pixels a vector: bit for bit the plain loop's landings).
+    fn row(&self, b: [f64; 3], d1: &[f32], out: &mut [u32], avx2: bool) {
+        #[cfg(target_arch = "x86_64")]
+        if avx2 {
+            // SAFETY: `avx2` is true only where the CPU has AVX2 (`Fusion::new`).
+            return unsafe { self.row_avx2(b, d1, out) };
+        }
+        let _ = avx2;
+        self.row_plain(b, d1, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn row_avx2(&self, b: [f64; 3], d1: &[f32], out: &mut [u32]) {
+        self.row_plain(b, d1, out)
+    }
+
+    /// Branch-free, so that the compiler vectorises it.
+    #[inline(always)]
+    fn row_plain(&self, b: [f64; 3], d1: &[f32], out: &mut [u32]) {
+        let ([ax, ay, az], t, k, (wf, hf)) = (self.a, self.t, &self.k, self.size);
+        let pixels = out.iter_mut().zip(d1).zip(ax.iter().zip(ay).zip(az));
+        for ((o, &d), ((&x, &y), &z)) in pixels {
+            let valid = d.is_finite() & (d < self.max_depth);
+            let d = d as f64;
+            let (x2, y2, z2) = ((x + b[0]) * d + t[0], (y + b[1]) * d + t[1], (z + b[2]) * d + t[2]);
+            // As `Intrinsics::project`.
+            let (u2, v2) = (k.fx * x2 / z2 + k.cx, k.fy * y2 / z2 + k.cy);
+            let lands = valid & (z2 > 0.0) & (u2 >= 0.0) & (u2 < wf) & (v2 >= 0.0) & (v2 < hf);
+            // Truncation is floor for x >= 0 (f64::floor is a libm call on baseline
+            // x86-64); the plan's sizes fit 16 bits (`Fusion::new`). Where the pixel
+            // lands nowhere, 0 is converted instead (`as` would saturate lane by lane).
+            let (u2, v2) = if lands { (u2, v2) } else { (0.0, 0.0) };
+            // SAFETY: 0 <= u2 < w and 0 <= v2 < h, both far inside i32.
+            let (u2, v2): (i32, i32) = unsafe { (u2.to_int_unchecked(), v2.to_int_unchecked()) };
+            let cell = ((v2 as u32) << 16) | u2 as u32;
+            *o = if lands { cell } else { NOWHERE };
+        }
+    }
+}
+
 /// Votes of one view-1 token: a count per view-2 token, and the tokens voted for.
 struct Votes {
     count: Vec<u32>,
@@ -352,6 +409,48 @@ mod tests {
             let mut level = Tensor::from_chw(&f2, c, th, tw, 1).unwrap();
             let e = fusion.fuse(0, &Kernels::new(isa), &pool, &conv, &view1, &mut level).unwrap_err();
             assert!(e.to_string().contains("token 1 matches 24, past the 24"), "{e}");
+        }
+    }
+
+    /// A row's landings on every path against `Intrinsics::project` pixel by pixel, on
+    /// depths that are valid, beyond range, zero, negative, NaN and infinite, with points
+    /// in front of camera 2 and behind it, inside its image and out.
+    #[test]
+    fn a_row_lands_where_the_camera_model_projects_it_on_every_path() {
+        use super::{Landing, NOWHERE};
+        use crate::geometry::Intrinsics;
+        let w = 203;
+        let k = Intrinsics { fx: 150.0, fy: 140.0, cx: 101.5, cy: 60.25 };
+        let (hf, wf) = (120.0, w as f64);
+        let a: [Vec<f64>; 3] =
+            std::array::from_fn(|i| reference::data(w, 10 + i as u64).iter().map(|&v| v as f64 * 0.8).collect());
+        let (b, t) = ([0.05, -0.1, 0.9], [0.02, -0.03, -0.2]);
+        let mut d1: Vec<f32> = reference::data(w, 20).iter().map(|&v| 0.2 + 2.0 * v.abs()).collect();
+        for (i, bad) in [(3, f32::NAN), (7, f32::INFINITY), (11, -0.5), (13, 0.0), (17, 1e30), (19, f32::NEG_INFINITY)]
+        {
+            d1[i] = bad;
+        }
+        let land = Landing { a: [&a[0], &a[1], &a[2]], t, k, max_depth: 1.5, size: (wf, hf) };
+        let want: Vec<u32> = (0..w)
+            .map(|u| {
+                let d = d1[u];
+                let x: [f64; 3] = std::array::from_fn(|i| (a[i][u] + b[i]) * d as f64 + t[i]);
+                let (u2, v2) = k.project(&x.into());
+                let lands =
+                    d.is_finite() && d < 1.5 && x[2] > 0.0 && (0.0..wf).contains(&u2) && (0.0..hf).contains(&v2);
+                if lands {
+                    ((v2 as u32) << 16) | u2 as u32
+                } else {
+                    NOWHERE
+                }
+            })
+            .collect();
+        let landed = want.iter().filter(|&&l| l != NOWHERE).count();
+        assert!(landed > 20 && landed < w - 6, "the row should land in part: {landed} of {w}");
+        for avx2 in [false, true] {
+            let mut got = vec![0; w];
+            land.row(b, &d1, &mut got, avx2 && super::cpu_has_avx2());
+            assert_eq!(got, want, "avx2 {avx2}");
         }
     }
 
