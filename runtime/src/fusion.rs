@@ -211,7 +211,7 @@ fn copy_tokens(
     n: usize,
     (src, ss): (&[f32], Shape),
     (dst, ds): (&mut [f32], Shape),
-    pair: &(dyn Fn(usize) -> (u32, u32) + Sync),
+    pair: &(impl Fn(usize) -> (u32, u32) + Sync),
 ) {
     let at = |sh: Shape, cb: usize, t: u32| sh.index(cb * BLOCK, t as usize / sh.w, t as usize % sh.w);
     debug_assert!(ss.blocks() == ds.blocks() && src.len() >= ss.len() && dst.len() >= ds.len());
