@@ -166,10 +166,16 @@ impl Fusion {
         pairs.clear();
         kept.clear();
         let tokens = s.h * s.w;
-        if self.matches[li].len() != tokens || level.shape() != s {
-            let m = self.matches[li].len();
+        // The buffers of level `li` were sized for this shape: every copy below stays
+        // inside them only if f1, f2 and the matches have it.
+        let Some(made) = self.gathered.get(li).map(Tensor::shape) else {
+            return Err(KernelError::Shape(format!("no fusion level {li}")));
+        };
+        if s != made || level.shape() != made || self.matches[li].len() != tokens {
             return Err(KernelError::Shape(format!(
-                "fusion level {li}: matches for {m} tokens, view 1 has {tokens} (or f2 is not shaped as f1)"
+                "fusion level {li} is {made:?}: f1 is {s:?}, f2 {:?}, matches for {} tokens",
+                level.shape(),
+                self.matches[li].len()
             )));
         }
         for (t1, &t2) in self.matches[li].iter().enumerate() {
@@ -409,6 +415,11 @@ mod tests {
             let mut level = Tensor::from_chw(&f2, c, th, tw, 1).unwrap();
             let e = fusion.fuse(0, &Kernels::new(isa), &pool, &conv, &view1, &mut level).unwrap_err();
             assert!(e.to_string().contains("token 1 matches 24, past the 24"), "{e}");
+            // So is a level of another shape than the one the buffers were made for.
+            let small = Tensor::from_chw(&f1[..c * 4], c, 2, 2, 1).unwrap();
+            let e = fusion.fuse(0, &Kernels::new(isa), &pool, &conv, &small, &mut level).unwrap_err();
+            assert!(e.to_string().contains("fusion level 0 is"), "{e}");
+            assert!(fusion.fuse(1, &Kernels::new(isa), &pool, &conv, &view1, &mut level).is_err(), "no level 1");
         }
     }
 

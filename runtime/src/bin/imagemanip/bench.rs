@@ -258,9 +258,11 @@ impl Scene {
             let mut s = Scene { views: [a, b], hw: [h, w], k, poses: [pose1, pose2], z, depth1 };
             if s.run(pipe).is_ok() {
                 let SecondView::Selected = second else { return Ok(s) };
-                // The prior ran last on view 1: its best candidate, where the arm would go.
-                let c = pipe.candidates().iter().max_by(|a, b| a.score.total_cmp(&b.score)).copied();
-                if let Some(c) = c {
+                // The prior ran last on view 1: its best candidate (the first of the
+                // highest score, as `GlobalPrior::best`), where the arm would go.
+                let cands = pipe.candidates();
+                let best = (0..cands.len()).fold(0, |b, i| if cands[i].score > cands[b].score { i } else { b });
+                if let Some(&c) = cands.get(best) {
                     s.poses[1] = Pose::from_parts(c.centre.into(), Rotation3::from_matrix_unchecked(c.rotation));
                     if s.run(pipe).is_ok() {
                         return Ok(s);
