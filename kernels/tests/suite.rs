@@ -872,13 +872,10 @@ fn check_network_shapes(isa: Isa) {
     // fewest tiles per chunk) and of the decoder's last block.
     let (direct, wino, wino4) = (ConvAlgo::Direct, ConvAlgo::Winograd, ConvAlgo::Winograd4);
     let f16 = ConvAlgo::DirectF16;
-    for (sources, oc, k, s, h, algo) in [
+    let blocked = [
         (vec![(512, true), (256, false)], 256, 3, 1, 8, direct),
         (vec![(256, false)], 512, 3, 2, 16, direct),
         (vec![(3, false)], 64, 7, 2, 32, direct),
-        // The stem on the network's compact input, below.
-        (vec![(3, false)], 64, 7, 2, 40, direct),
-        (vec![(3, false)], 64, 7, 2, 40, f16),
         (vec![(32, true)], 16, 3, 1, 20, direct),
         (vec![(512, false)], 512, 3, 1, 8, wino),
         (vec![(64, false)], 64, 3, 1, 24, wino),
@@ -890,8 +887,11 @@ fn check_network_shapes(isa: Isa) {
         (vec![(16, false)], 16, 3, 1, 66, wino4),
         (vec![(512, true), (256, false)], 256, 3, 1, 8, wino4),
         (vec![(64, true), (64, false)], 32, 3, 1, 35, wino4),
-    ] {
-        let compact = h == 40;
+    ];
+    // The stem on the network's compact input.
+    let compact = [(vec![(3, false)], 64, 7, 2, 40, direct), (vec![(3, false)], 64, 7, 2, 40, f16)];
+    let cases = blocked.into_iter().map(|c| (c, false)).chain(compact.into_iter().map(|c| (c, true)));
+    for ((sources, oc, k, s, h, algo), compact) in cases {
         let case = ConvCase {
             sources,
             oc,
