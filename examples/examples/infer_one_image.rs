@@ -25,7 +25,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let prior = pipe.global_prior(&Frame::new(rgb.as_raw(), w, h, 3 * w)?, &k, &Pose::identity())?;
     let ([mh, mw], (row, col)) = (pipe.input_hw(), prior.p1);
     println!("{image}: {w}x{h}, network {mh}x{mw}");
-    let (a, d) = (pipe.affordance()[row * mw + col], pipe.depth()[row * mw + col]);
+    let (a, d) = (pipe.affordance()[row * mw + col], pipe.depth1()[row * mw + col]);
     println!("p1 = ({row}, {col}): affordance {a:.3}, depth {d:.3} m");
     println!("X1 = {:.3?} m, n1 = {:.3?}", prior.x1.as_slice(), prior.n1.as_slice());
     for (i, c) in pipe.candidates().iter().enumerate() {

@@ -122,9 +122,15 @@ pub(crate) struct MlpArgs {
     inp: *const f32,
     bs: usize,
     rs: usize,
-    w: usize,
     m: *const PackedPixelMlp,
+    /// The heads run, `heads[0]..heads[1]`.
+    heads: [usize; 2],
+    /// The columns run, `cols[0]..cols[1]`; `cols[0]` is a multiple of 16, so the
+    /// groups of 16 pixels are the whole row's.
+    cols: [usize; 2],
+    /// Head h's output of pixel (y, x) is at `outs[h] + y * out_rs + x - cols[0]`.
     outs: [*mut f32; MAX_HEADS],
+    out_rs: usize,
 }
 unsafe impl Sync for MlpArgs {}
 
@@ -134,13 +140,13 @@ pub(crate) unsafe fn pixel_mlp_row<S: Simd16>(a: &MlpArgs, y: usize) {
     let m = &*a.m;
     let slope = S::splat(m.slope);
     let mut x = [S::zero(); MAX_HEAD_IN];
-    let mut x0 = 0;
-    while x0 < a.w {
-        let n = (a.w - x0).min(16);
+    let mut x0 = a.cols[0];
+    while x0 < a.cols[1] {
+        let n = (a.cols[1] - x0).min(16);
         load_pixels::<S>(a, y, x0, n, &mut x);
-        for h in 0..m.n_heads {
+        for h in a.heads[0]..a.heads[1] {
             let v = head::<S>(m, h, &x, slope);
-            let dst = a.outs[h].add(y * a.w + x0);
+            let dst = a.outs[h].add(y * a.out_rs + x0 - a.cols[0]);
             if n == 16 {
                 S::store(dst, v);
             } else {
@@ -246,10 +252,7 @@ impl crate::Kernels {
         input: View<'_>,
         outs: &mut [&mut [f32]],
     ) -> Result<(), KernelError> {
-        let s = input.shape().blocked("the pixel heads' input")?;
-        if s.c != mlp.f_in {
-            return Err(KernelError::Shape(format!("pixel head expects {} channels, input has {}", mlp.f_in, s.c)));
-        }
+        let s = checked_input(mlp, input)?;
         if outs.len() != mlp.n_heads || outs.iter().any(|o| o.len() != s.h * s.w) {
             return Err(KernelError::Shape(format!("pixel head needs {} maps of {}x{}", mlp.n_heads, s.h, s.w)));
         }
@@ -257,16 +260,91 @@ impl crate::Kernels {
         for (p, o) in ptrs.iter_mut().zip(outs.iter_mut()) {
             *p = o.as_mut_ptr();
         }
-        let a = MlpArgs {
-            inp: unsafe { input.ptr().add(s.origin()) },
-            bs: s.block_stride(),
-            rs: s.row_stride(),
-            w: s.w,
-            m: mlp,
-            outs: ptrs,
-        };
+        let a = args(mlp, input, &s, [0, mlp.n_heads], [0, s.w], ptrs, s.w);
         let f = self.table().pixel_mlp;
         pool.run(s.h, &|y| unsafe { f(&a, y) });
         Ok(())
+    }
+
+    /// Head `head` alone over every pixel, into the H x W map `out`: the values
+    /// `pixel_mlp` writes, bit for bit (the same code on the same groups of pixels).
+    pub fn pixel_mlp_head(
+        &self,
+        pool: &ThreadPool,
+        mlp: &PackedPixelMlp,
+        input: View<'_>,
+        head: usize,
+        out: &mut [f32],
+    ) -> Result<(), KernelError> {
+        let s = checked_input(mlp, input)?;
+        checked_head(mlp, head)?;
+        if out.len() != s.h * s.w {
+            return Err(KernelError::Shape(format!("pixel head {head} needs a map of {}x{}", s.h, s.w)));
+        }
+        let mut ptrs = [std::ptr::null_mut(); MAX_HEADS];
+        ptrs[head] = out.as_mut_ptr();
+        let a = args(mlp, input, &s, [head, head + 1], [0, s.w], ptrs, s.w);
+        let f = self.table().pixel_mlp;
+        pool.run(s.h, &|y| unsafe { f(&a, y) });
+        Ok(())
+    }
+
+    /// Head `head` at pixel (y, x) alone, on this thread: the value `pixel_mlp` writes
+    /// there, bit for bit (it runs that pixel's group of 16 of the row).
+    pub fn pixel_mlp_head_at(
+        &self,
+        mlp: &PackedPixelMlp,
+        input: View<'_>,
+        head: usize,
+        (y, x): (usize, usize),
+    ) -> Result<f32, KernelError> {
+        let s = checked_input(mlp, input)?;
+        checked_head(mlp, head)?;
+        if y >= s.h || x >= s.w {
+            return Err(KernelError::Shape(format!("pixel ({y}, {x}) outside the {}x{} input", s.h, s.w)));
+        }
+        let mut group = [0.0f32; 16];
+        let c0 = x / 16 * 16;
+        let mut ptrs = [std::ptr::null_mut(); MAX_HEADS];
+        ptrs[head] = group.as_mut_ptr();
+        let a = args(mlp, input, &s, [head, head + 1], [c0, (c0 + 16).min(s.w)], ptrs, 0);
+        unsafe { (self.table().pixel_mlp)(&a, y) };
+        Ok(group[x - c0])
+    }
+}
+
+fn checked_input(mlp: &PackedPixelMlp, input: View<'_>) -> Result<crate::tensor::Shape, KernelError> {
+    let s = input.shape().blocked("the pixel heads' input")?;
+    if s.c != mlp.f_in {
+        return Err(KernelError::Shape(format!("pixel head expects {} channels, input has {}", mlp.f_in, s.c)));
+    }
+    Ok(s)
+}
+
+fn checked_head(mlp: &PackedPixelMlp, head: usize) -> Result<(), KernelError> {
+    if head >= mlp.n_heads {
+        return Err(KernelError::Shape(format!("pixel head {head} of {} packed", mlp.n_heads)));
+    }
+    Ok(())
+}
+
+fn args(
+    m: &PackedPixelMlp,
+    input: View<'_>,
+    s: &crate::tensor::Shape,
+    heads: [usize; 2],
+    cols: [usize; 2],
+    outs: [*mut f32; MAX_HEADS],
+    out_rs: usize,
+) -> MlpArgs {
+    MlpArgs {
+        inp: unsafe { input.ptr().add(s.origin()) },
+        bs: s.block_stride(),
+        rs: s.row_stride(),
+        m,
+        heads,
+        cols,
+        outs,
+        out_rs,
     }
 }

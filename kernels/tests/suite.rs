@@ -607,6 +607,15 @@ macro_rules! kernel_suite {
             }
 
             #[test]
+            fn pixel_mlp_one_head_or_one_pixel_is_the_full_pass_bit_for_bit() {
+                let Some(isa) = isa("pixel_mlp_one_head_or_one_pixel_is_the_full_pass_bit_for_bit") else { return };
+                proptest!(cases(60), |(f in 1usize..40, hidden in 1usize..70, h in 1usize..5, w in 1usize..40,
+                                        two in any::<bool>(), acts in (0usize..3, 0usize..3), seed in any::<u64>())| {
+                    check_pixel_mlp_parts(isa, PixelMlpCase { f, hidden, h, w, two, acts, seed })?;
+                });
+            }
+
+            #[test]
             fn pixel_mlp_turns_a_non_finite_input_into_nan_never_a_confident_value() {
                 let Some(isa) = isa("pixel_mlp_turns_a_non_finite_input_into_nan_never_a_confident_value") else { return };
                 proptest!(cases(160), |(f in 1usize..20, w in 2usize..20, bad in 0usize..3, seed in any::<u64>())| {
@@ -754,13 +763,13 @@ struct PixelMlpCase {
     seed: u64,
 }
 
-fn check_pixel_mlp(isa: Isa, c: PixelMlpCase) -> Result<(), TestCaseError> {
-    let PixelMlpCase { f, hidden, h, w, two, acts, seed } = c;
-    let x = chw(f, h, w, seed);
+/// The case's input, and (w1, b1, w2, b2, act) per head.
+type PixelMlpSetup = (Chw, Vec<(Vec<f32>, Vec<f32>, Vec<f32>, f32, HeadAct)>);
+
+fn pixel_mlp_setup(c: &PixelMlpCase) -> PixelMlpSetup {
+    let &PixelMlpCase { f, hidden, h, w, two, acts, seed } = c;
     let pick = |a: usize| [HeadAct::Identity, HeadAct::Sigmoid, HeadAct::Softplus][a];
-    // (w1, b1, w2, b2, act) per head.
-    type Head = (Vec<f32>, Vec<f32>, Vec<f32>, f32, HeadAct);
-    let ws: Vec<Head> = (0..if two { 2 } else { 1 })
+    let ws = (0..if two { 2 } else { 1 })
         .map(|i| {
             let act = pick(if i == 0 { acts.0 } else { acts.1 });
             (
@@ -772,6 +781,44 @@ fn check_pixel_mlp(isa: Isa, c: PixelMlpCase) -> Result<(), TestCaseError> {
             )
         })
         .collect();
+    (chw(f, h, w, seed), ws)
+}
+
+/// One head over the map, and one head at one pixel, write what the pass of all the
+/// heads writes, to the bit; a head or a pixel that is not there is an error.
+fn check_pixel_mlp_parts(isa: Isa, c: PixelMlpCase) -> Result<(), TestCaseError> {
+    let (f, hidden, h, w) = (c.f, c.hidden, c.h, c.w);
+    let (x, ws) = pixel_mlp_setup(&c);
+    let heads: Vec<HeadWeights> =
+        ws.iter().map(|(w1, b1, w2, b2, a)| HeadWeights { w1, b1, w2, b2: *b2, act: *a }).collect();
+    let mlp = PackedPixelMlp::pack(f, hidden, 0.01, &heads).unwrap();
+    let t = Tensor::from_chw(&x.data, f, h, w, 1).unwrap();
+    let (k, pool) = (Kernels::new(isa), ThreadPool::new(2));
+    let mut maps: Vec<Vec<f32>> = heads.iter().map(|_| vec![f32::NAN; h * w]).collect();
+    let mut refs: Vec<&mut [f32]> = maps.iter_mut().map(|m| m.as_mut_slice()).collect();
+    k.pixel_mlp(&pool, &mlp, t.view(), &mut refs).unwrap();
+    let bits = |m: &[f32]| m.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+    for (hd, full) in maps.iter().enumerate() {
+        let mut one = vec![f32::NAN; h * w];
+        k.pixel_mlp_head(&pool, &mlp, t.view(), hd, &mut one).unwrap();
+        prop_assert_eq!(bits(&one), bits(full), "head {} alone", hd);
+        for (p, want) in full.iter().enumerate() {
+            let at = k.pixel_mlp_head_at(&mlp, t.view(), hd, (p / w, p % w)).unwrap();
+            prop_assert_eq!(at.to_bits(), want.to_bits(), "head {} at pixel {}", hd, p);
+        }
+    }
+    let n = heads.len();
+    prop_assert!(k.pixel_mlp_head(&pool, &mlp, t.view(), n, &mut vec![0.0; h * w]).is_err());
+    prop_assert!(k.pixel_mlp_head(&pool, &mlp, t.view(), 0, &mut vec![0.0; h * w + 1]).is_err());
+    prop_assert!(k.pixel_mlp_head_at(&mlp, t.view(), n, (0, 0)).is_err());
+    prop_assert!(k.pixel_mlp_head_at(&mlp, t.view(), 0, (h, 0)).is_err());
+    prop_assert!(k.pixel_mlp_head_at(&mlp, t.view(), 0, (0, w)).is_err());
+    Ok(())
+}
+
+fn check_pixel_mlp(isa: Isa, c: PixelMlpCase) -> Result<(), TestCaseError> {
+    let PixelMlpCase { f, hidden, h, w, .. } = c;
+    let (x, ws) = pixel_mlp_setup(&c);
     let heads: Vec<HeadWeights> =
         ws.iter().map(|(w1, b1, w2, b2, a)| HeadWeights { w1, b1, w2, b2: *b2, act: *a }).collect();
     let slope = 0.01;

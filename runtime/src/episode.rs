@@ -65,7 +65,8 @@ pub struct Seen<'a> {
 /// The decision, as the watch sees it (before the arm moves back).
 pub struct Decided<'a> {
     pub view2: &'a Shot<'a>,
-    pub pipe: &'a Pipeline,
+    /// Mutable: D2's map is computed when a watcher asks for it (`Pipeline::depth2`).
+    pub pipe: &'a mut Pipeline,
     pub prior: &'a GlobalPrior,
     pub action: &'a ChosenAction,
     /// The candidate taken; none when view 2 is view 1 again.
@@ -80,7 +81,7 @@ pub trait Watch {
     fn prior(&mut self, _s: &Seen) -> Result<(), WatchError> {
         Ok(())
     }
-    fn decided(&mut self, _d: &Decided) -> Result<(), WatchError> {
+    fn decided(&mut self, _d: &mut Decided) -> Result<(), WatchError> {
         Ok(())
     }
 }
@@ -213,8 +214,8 @@ pub fn act_from<R: EyeInHand>(
             let act = pipe.act(o.seed).map_err(|source| Net { view: 2, source })?;
             stage.decision_latency = (shot.age + handed.elapsed()).as_secs_f64() * 1e3;
             stage.refine_act = ms(t);
-            let d = Decided { view2: shot, pipe, prior, action: &act, view, pose1: &pose1 };
-            watch.decided(&d).map_err(EpisodeError::Watch)?;
+            let mut d = Decided { view2: shot, pipe, prior, action: &act, view, pose1: &pose1 };
+            watch.decided(&mut d).map_err(EpisodeError::Watch)?;
             Ok(act)
         })
         .map_err(Robot)??;
@@ -291,15 +292,18 @@ pub fn record_prior(r: &mut Recording, s: &Seen) -> Result<(), RecordingError> {
     let v = s.view1;
     r.at(v.t);
     r.view(1, &recorded(v, &v.frame.packed_rgb()))?;
-    r.maps(1, s.pipe.input_hw(), s.pipe.depth(), s.pipe.affordance(), s.prior.p1)?;
+    r.maps(1, s.pipe.input_hw(), s.pipe.depth1(), s.pipe.affordance(), s.prior.p1)?;
     r.prior(s.prior)
 }
 
 /// The candidates, view 2, D2, A2 lifted to 3D, and the action, into a recording.
-pub fn record_decision(r: &mut Recording, d: &Decided) -> Result<(), RecordingError> {
-    let (depth, affordance, hw, act) = (d.pipe.depth(), d.pipe.affordance(), d.pipe.input_hw(), d.action);
+pub fn record_decision(r: &mut Recording, d: &mut Decided) -> Result<(), RecordingError> {
+    d.pipe.map_depth2().map_err(RecordingError::Depth2)?;
+    let pipe = &*d.pipe;
+    let (depth, affordance) = (pipe.depth2().map_err(RecordingError::Depth2)?, pipe.affordance());
+    let (hw, act) = (pipe.input_hw(), d.action);
     r.at(d.view2.t);
-    r.candidates(d.pipe.candidates(), &d.prior.k, hw, d.view)?;
+    r.candidates(pipe.candidates(), &d.prior.k, hw, d.view)?;
     r.view(2, &recorded(d.view2, &d.view2.frame.packed_rgb()))?;
     r.maps(2, hw, depth, affordance, act.pixel)?;
     // D2 is a map of view 1 (fusion keeps view 1's tokens).

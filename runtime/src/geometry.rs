@@ -34,10 +34,34 @@ pub fn pose_from_column_major(m: &[f64; 16]) -> Result<Pose, crate::prior::Prior
 /// The camera's pinhole model: the HAL's (one name for one concept).
 pub use imagemanip_hal::camera::Intrinsics;
 
+/// A valid pixel's depth: finite and below `max_depth`.
+pub fn valid_depth(d: f32, max_depth: f32) -> bool {
+    (d < max_depth) & (d > f32::NEG_INFINITY)
+}
+
+/// Row-major argmax of a finite map `a`; ties go to the lowest index. None if empty.
+pub fn argmax(a: &[f32], w: usize) -> Option<(usize, usize)> {
+    const LANES: usize = 16;
+    let mut lane_max = [f32::NEG_INFINITY; LANES];
+    let chunks = a.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for j in 0..LANES {
+            lane_max[j] = if c[j] > lane_max[j] { c[j] } else { lane_max[j] };
+        }
+    }
+    for (j, &ai) in tail.iter().enumerate() {
+        lane_max[j] = if ai > lane_max[j] { ai } else { lane_max[j] };
+    }
+    let m = lane_max.iter().fold(f32::NEG_INFINITY, |x, &y| if y > x { y } else { x });
+    let i = a.iter().position(|&ai| ai == m)?;
+    Some((i / w, i % w))
+}
+
 /// Row-major argmax of `a` over pixels whose depth is finite and below `max_depth`;
 /// ties go to the lowest index. None if no pixel is valid.
 pub fn argmax_valid(a: &[f32], d: &[f32], w: usize, max_depth: f32) -> Option<(usize, usize)> {
-    let valid = |di: f32| (di < max_depth) & (di > f32::NEG_INFINITY);
+    let valid = |di: f32| valid_depth(di, max_depth);
     let n = a.len().min(d.len());
     let (a, d) = (&a[..n], &d[..n]);
     // As the pixel-by-pixel scan decides (best = the first valid pixel, replaced by any
@@ -141,7 +165,26 @@ pub fn candidates(
 
 #[cfg(test)]
 mod tests {
-    use super::argmax_valid;
+    use super::{argmax, argmax_valid};
+
+    #[test]
+    fn argmax_is_the_scan_on_ties_and_odd_sizes() {
+        let mut r = imagemanip_weights::init::SplitMix::new(5);
+        for case in 0..300 {
+            let (h, w) = (1 + case % 11, 1 + (case * 5) % 41);
+            // Few distinct values, so that ties are common; infinities too.
+            let a: Vec<f32> = (0..h * w)
+                .map(|_| match (r.normal() * 3.0).round() as i32 {
+                    4.. => f32::INFINITY,
+                    ..=-4 => f32::NEG_INFINITY,
+                    v => v as f32,
+                })
+                .collect();
+            let zeros = vec![0.0; a.len()];
+            assert_eq!(argmax(&a, w), scan(&a, &zeros, w, 1.0), "case {case}: {h}x{w}");
+        }
+        assert_eq!(argmax(&[], 3), None);
+    }
 
     /// The definition, pixel by pixel.
     fn scan(a: &[f32], d: &[f32], w: usize, max_depth: f32) -> Option<(usize, usize)> {

@@ -36,6 +36,9 @@ pub struct Pipeline {
     dims: (usize, usize, usize, usize),
     has_prior: bool,
     refined: bool,
+    /// The plan's depth map holds all of D2 (a known map, or `map_depth2` computed it);
+    /// otherwise the decision computes D2 at its contact pixel only.
+    d2_map: bool,
     actor_in: Vec<f32>,
     actor_h: Vec<f32>,
     six: Vec<f32>,
@@ -63,6 +66,7 @@ impl Pipeline {
             dims: (n, f, c.z_dim, w),
             has_prior: false,
             refined: false,
+            d2_map: false,
             actor_in: vec![0.0; n * (f + c.z_dim)],
             actor_h: vec![0.0; n * ph],
             six: vec![0.0; n * 6],
@@ -94,7 +98,7 @@ impl Pipeline {
     ) -> Result<GlobalPrior, PriorError> {
         let g = self.prior.global_prior_with_depth(frame, k, pose1, depth)?;
         // View 1's levels stay in their slots (view 2's encoder has its own); D1 is
-        // kept because the heads write D2 over it.
+        // kept because D2 is written over it.
         self.d1.copy_from_slice(self.prior.plan.depth());
         self.pose1 = *pose1;
         self.kn = g.k;
@@ -118,7 +122,8 @@ impl Pipeline {
     }
 
     /// View 2 (`frame`, intrinsics for its size, T_world_camera as measured): token-wise
-    /// fusion with view 1 and the refined D2, A2 (read them from `depth()`/`affordance()`).
+    /// fusion with view 1 and the refined A2 (`affordance()`); D2 is computed where the
+    /// action needs it, and over the map on request (`map_depth2`).
     pub fn refine(&mut self, frame: &Frame<'_>, k: &Intrinsics, pose2: &Pose) -> Result<(), PriorError> {
         self.refine_with_depth(frame, k, pose2, None)
     }
@@ -172,21 +177,69 @@ impl Pipeline {
             r?;
         }
         plan.run_stage(Stage::Decoder2)?;
-        plan.run_stage(Stage::Heads2)?;
+        plan.run_stage(Stage::Affordance2)?;
+        self.d2_map = false;
         if let Some(d) = depth {
             crate::prior::overwrite_depth(plan.depth_mut(), d)?;
+            self.d2_map = true;
         }
         self.pose2 = *pose2;
         self.refined = true;
         Ok(())
     }
 
-    /// D2 after `refine` (D1 before).
-    pub fn depth(&self) -> &[f32] {
-        self.prior.plan.depth()
+    /// D1 after `global_prior` (the known map where one was given).
+    pub fn depth1(&self) -> &[f32] {
+        &self.d1
     }
+
+    /// Compute D2 over the map after `refine` (once; nothing to do where a known map
+    /// was given). The decision itself needs D2 at one pixel, so `refine` leaves it.
+    pub fn map_depth2(&mut self) -> Result<(), PriorError> {
+        if !self.refined {
+            return Err(PriorError::Input("D2 needs refine first".into()));
+        }
+        if !self.d2_map {
+            self.prior.plan.depth2_map()?;
+            self.d2_map = true;
+        }
+        Ok(())
+    }
+
+    /// D2 over the map, once `map_depth2` computed it.
+    pub fn depth2(&self) -> Result<&[f32], PriorError> {
+        if !(self.refined && self.d2_map) {
+            return Err(PriorError::Input("D2's map is computed by map_depth2 after refine".into()));
+        }
+        Ok(self.prior.plan.depth())
+    }
+
+    /// A1 after `global_prior`, A2 after `refine`.
     pub fn affordance(&self) -> &[f32] {
         self.prior.plan.affordance()
+    }
+
+    /// p = argmax of A2 over pixels of valid D2, and D2 there. A2's best pixel is that
+    /// argmax wherever its D2 is valid (no earlier pixel ties it), so D2 is computed at
+    /// that pixel; where it is not, over the map. A non-finite D2 read is a trip, as D1's.
+    fn contact_pixel(&mut self) -> Result<((usize, usize), f32), PriorError> {
+        let (w, max_depth) = (self.dims.3, self.prior.max_depth);
+        let plan = &mut self.prior.plan;
+        crate::prior::finite_map("affordance map A2", plan.affordance())?;
+        if !self.d2_map {
+            let (v, u) = geometry::argmax(plan.affordance(), w).ok_or(PriorError::NoValidPixel(max_depth))?;
+            let d = plan.depth2_at(v, u)?;
+            crate::prior::finite_map("depth map D2", &[d])?;
+            if geometry::valid_depth(d, max_depth) {
+                return Ok(((v, u), d));
+            }
+            plan.depth2_map()?;
+            crate::prior::finite_map("depth map D2", plan.depth())?;
+            self.d2_map = true;
+        }
+        let (d2, a2) = (plan.depth(), plan.affordance());
+        let (v, u) = geometry::argmax_valid(a2, d2, w, max_depth).ok_or(PriorError::NoValidPixel(max_depth))?;
+        Ok(((v, u), d2[v * w + u]))
     }
 
     /// The action from the refined prior, with the actor's noise `z` given
@@ -195,16 +248,13 @@ impl Pipeline {
         if !self.refined {
             return Err(PriorError::Input("act needs refine first".into()));
         }
-        let (n, f, zd, w) = self.dims;
+        let (n, f, zd, _) = self.dims;
         if z.len() != n * zd || !z.iter().all(|v| v.is_finite()) {
             return Err(PriorError::Input(format!("z has {} values, expected {n} x {zd} finite", z.len())));
         }
+        let ((v, u), d) = self.contact_pixel()?;
         let plan = &self.prior.plan;
-        let (d2, a2) = (plan.depth(), plan.affordance());
-        crate::prior::finite_map("affordance map A2", a2)?;
-        let (v, u) = geometry::argmax_valid(a2, d2, w, self.prior.max_depth)
-            .ok_or(PriorError::NoValidPixel(self.prior.max_depth))?;
-        let xc = self.kn.unproject(v, u, d2[v * w + u] as f64);
+        let xc = self.kn.unproject(v, u, d as f64);
         let point = self.pose1.rotation.matrix() * xc + self.pose1.translation.vector;
         features_at(plan.features2(), v, u, &mut self.pix);
         for i in 0..n {

@@ -4,6 +4,7 @@
 //! built. Running it allocates nothing.
 
 use imagemanip_kernels::{Isa, KernelError, Kernels, Shape, Tensor, ThreadPool};
+use imagemanip_weights::pack::{AFFORDANCE_HEAD, DEPTH_HEAD};
 use imagemanip_weights::topology::{ConvId, Topology, ENCODER_CHANNELS};
 use imagemanip_weights::{CheckedWeights, PackedModel};
 
@@ -53,7 +54,8 @@ enum Op {
 
 /// Stages of the plan. View 1 runs Encoder, Decoder, Heads; view 2 runs Encoder2
 /// into its own level slots (view 1's stay intact for fusion), then Decoder2 over
-/// view 1's fine levels and view 2's (fused) coarse ones, then Heads2.
+/// view 1's fine levels and view 2's (fused) coarse ones, then Affordance2: A2 alone,
+/// since the decision needs D2 at one pixel (`depth2_at`; the map: `depth2_map`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Stage {
     Encoder,
@@ -61,7 +63,7 @@ pub enum Stage {
     Heads,
     Encoder2,
     Decoder2,
-    Heads2,
+    Affordance2,
 }
 
 /// The most activation memory a plan may take (33 MiB at 256x256; 1 GiB is about
@@ -306,15 +308,17 @@ impl TwoViewPlan {
     /// Run `stage` timing every op, appended to `out` (which the caller sizes;
     /// profiling is not the hot path).
     pub fn run_stage_profiled(&mut self, stage: Stage, out: &mut Vec<ProfiledOp>) -> Result<(), KernelError> {
-        if matches!(stage, Stage::Heads | Stage::Heads2) {
+        if matches!(stage, Stage::Heads | Stage::Affordance2) {
             let t = std::time::Instant::now();
             self.run_stage(stage)?;
             let (h, w) = self.hw;
-            let flops = 2.0 * (self.model.heads.macs_per_pixel() * h * w) as f64;
+            let heads = &self.model.heads;
+            let share = if stage == Stage::Heads { 1.0 } else { 1.0 / heads.heads() as f64 };
+            let flops = 2.0 * (heads.macs_per_pixel() * h * w) as f64 * share;
             let seconds = t.elapsed().as_secs_f64();
             let weight_bytes = self.model.heads.packed_bytes();
             out.push(ProfiledOp {
-                label: "heads (depth + affordance)".into(),
+                label: if stage == Stage::Heads { "heads (depth + affordance)" } else { "affordance head" }.into(),
                 algo: None,
                 flops,
                 weight_bytes,
@@ -419,19 +423,17 @@ impl TwoViewPlan {
 
     /// Run the ops of `stages` (all: encoder, decoder, heads in order).
     pub fn run_stage(&mut self, stage: Stage) -> Result<(), KernelError> {
-        let heads_on = match stage {
-            Stage::Heads => Some(self.features),
-            Stage::Heads2 => Some(self.features2),
-            Stage::Encoder | Stage::Decoder | Stage::Encoder2 | Stage::Decoder2 => None,
-        };
-        if let Some(f) = heads_on {
-            let t = &self.arena[f];
-            return self.k.pixel_mlp(
-                &self.pool,
-                &self.model.heads,
-                t.view(),
-                &mut [&mut self.depth, &mut self.affordance],
-            );
+        match stage {
+            Stage::Heads => {
+                let t = self.arena[self.features].view();
+                let maps = &mut [&mut self.depth[..], &mut self.affordance[..]];
+                return self.k.pixel_mlp(&self.pool, &self.model.heads, t, maps);
+            }
+            Stage::Affordance2 => {
+                let t = self.arena[self.features2].view();
+                return self.k.pixel_mlp_head(&self.pool, &self.model.heads, t, AFFORDANCE_HEAD, &mut self.affordance);
+            }
+            Stage::Encoder | Stage::Decoder | Stage::Encoder2 | Stage::Decoder2 => {}
         }
         let ops = self.ops.clone(); // a reference count, not an allocation
         for (st, op) in ops.iter() {
@@ -482,6 +484,16 @@ impl TwoViewPlan {
 
     pub fn depth(&self) -> &[f32] {
         &self.depth
+    }
+    /// D2 over the map, into `depth()`, after Affordance2.
+    pub fn depth2_map(&mut self) -> Result<(), KernelError> {
+        let t = self.arena[self.features2].view();
+        self.k.pixel_mlp_head(&self.pool, &self.model.heads, t, DEPTH_HEAD, &mut self.depth)
+    }
+    /// D2 at pixel (v, u) after Affordance2, bit for bit what `depth2_map` writes there.
+    pub fn depth2_at(&self, v: usize, u: usize) -> Result<f32, KernelError> {
+        let t = self.arena[self.features2].view();
+        self.k.pixel_mlp_head_at(&self.model.heads, t, DEPTH_HEAD, (v, u))
     }
     /// The depth map in place: the "ground-truth depth" ablation writes a known map
     /// over the network's.

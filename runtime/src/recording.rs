@@ -31,6 +31,8 @@ use std::path::PathBuf;
 pub enum RecordingError {
     #[error("--rerun: this build has no recording; build with `--features rerun`")]
     NotBuilt,
+    #[error("recording: D2 could not be computed: {0}")]
+    Depth2(#[source] crate::prior::PriorError),
     #[cfg(feature = "rerun")]
     #[error("{path}: {source}")]
     Create { path: PathBuf, source: rerun::RecordingStreamError },

@@ -1,6 +1,6 @@
 //! After the plan and the pipeline are built, forward passes and whole two-view
 //! pipeline runs (global prior, candidates, refine with fusion, act with 100
-//! proposals) allocate and free nothing, on any thread (2 workers). Built with
+//! proposals, D2's map) allocate and free nothing, on any thread (2 workers). Built with
 //! `harness = false`: no libtest threads allocate meanwhile.
 
 mod support;
@@ -50,7 +50,10 @@ fn main() {
         let run = |pipe: &mut Pipeline| {
             pipe.global_prior(&f1, &k, &pose1).unwrap();
             pipe.refine(&f2, &k, &pose2).unwrap();
-            pipe.act_with(&z).unwrap()
+            let act = pipe.act_with(&z).unwrap();
+            // D2's map, as a recording asks for it after the decision.
+            pipe.map_depth2().unwrap();
+            act
         };
         let first = run(&mut pipe);
         let before = alloc_count::count();

@@ -208,10 +208,12 @@ fn case(dir: &Path, wpath: &Path, f16: bool) -> usize {
             assert_eq!(differ, 0, "{}: token matches at s{s}", isa.name());
         }
         assert!(fused_tokens > 0, "no token was fused: the test would not test fusion");
-        close("D2", &f64s(pipe.depth()), 1e-4);
         close("A2", &f64s(pipe.affordance()), 1e-4);
+        // The decision computes D2 at its contact pixel only; X is lifted with it.
         let act = pipe.act_with(&z).unwrap();
         close("X", act.point.as_slice(), 1e-4);
+        pipe.map_depth2().unwrap();
+        close("D2", &f64s(pipe.depth2().unwrap()), 1e-4);
         close("proposal_scores", &f64s(pipe.proposal_scores()), 1e-4);
         let ps = read(&o, "proposal_scores");
         let mut sorted = ps.clone();

@@ -92,7 +92,8 @@ pub struct PackedModel {
     pub skip_sums: Vec<SkipSums>,
     /// A decoder conv1 with [`UpTaps`] is packed for its skip only, as its sums.
     pub up_taps: Vec<UpTaps>,
-    /// Depth and affordance heads, one pass.
+    /// Depth and affordance heads, one pass (head [`DEPTH_HEAD`], then
+    /// [`AFFORDANCE_HEAD`]).
     pub heads: PackedPixelMlp,
     pub view_scorer: [PackedLinear; 3],
     pub actor: [PackedLinear; 2],
@@ -326,6 +327,11 @@ fn sites(w: &CheckedWeights, net: &Topology, splits: &[Option<Split>]) -> Result
 fn exactly_f16(v: &[f32]) -> bool {
     v.iter().all(|&x| F16::exact(x).is_some())
 }
+
+/// The depth head's index in [`PackedModel::heads`].
+pub const DEPTH_HEAD: usize = 0;
+/// The affordance head's index in [`PackedModel::heads`].
+pub const AFFORDANCE_HEAD: usize = 1;
 
 fn pack_heads(w: &CheckedWeights, net: &Topology, c: &Config) -> Result<PackedPixelMlp, WeightsError> {
     let weights = |h: &Head| -> Result<HeadWeights<'_>, WeightsError> {

@@ -211,10 +211,10 @@ struct Sheet<'a> {
 impl Watch for Sheet<'_> {
     fn prior(&mut self, s: &Seen) -> Result<(), WatchError> {
         self.depth1 = s.view1.depth.map(<[f32]>::to_vec).unwrap_or_default();
-        self.absrel_d1 = absrel(s.pipe.depth(), &self.depth1);
+        self.absrel_d1 = absrel(s.pipe.depth1(), &self.depth1);
         if let Some(dir) = self.out {
             let base = network_sized(s.view1, s.pipe.input_hw()[1])?;
-            let maps1 = maps(dir, "1", s.pipe, &base, s.prior.p1)?;
+            let maps1 = maps(dir, "1", (s.pipe, s.pipe.depth1()), &base, s.prior.p1)?;
             self.view1 = Some((base, maps1));
         }
         if let Some(r) = self.rec.as_deref_mut() {
@@ -223,11 +223,12 @@ impl Watch for Sheet<'_> {
         Ok(())
     }
 
-    fn decided(&mut self, d: &Decided) -> Result<(), WatchError> {
+    fn decided(&mut self, d: &mut Decided) -> Result<(), WatchError> {
         // D2 is a map of view 1 (fusion keeps view 1's tokens).
-        self.absrel_d2 = absrel(d.pipe.depth(), &self.depth1);
+        d.pipe.map_depth2()?;
+        self.absrel_d2 = absrel(d.pipe.depth2()?, &self.depth1);
         if let (Some(dir), Some((base1, maps1))) = (self.out, self.view1.take()) {
-            let maps2 = maps(dir, "2", d.pipe, &base1, d.action.pixel)?;
+            let maps2 = maps(dir, "2", (d.pipe, d.pipe.depth2()?), &base1, d.action.pixel)?;
             let view2 = network_sized(d.view2, d.pipe.input_hw()[1])?;
             sheet(dir, *d.pose1, [base1, view2], maps1, maps2, d.action, &d.prior.k)?;
         }
@@ -434,12 +435,12 @@ fn scripted_episode(arm: &mut SimArm, kind: PolicyKind, spec: EpisodeSpec) -> Re
 fn maps(
     dir: &Path,
     n: &str,
-    pipe: &Pipeline,
+    (pipe, depth): (&Pipeline, &[f32]),
     base1: &image::RgbImage,
     p: (usize, usize),
 ) -> Result<[image::RgbImage; 2], ToolError> {
     let [h, w] = pipe.input_hw();
-    let d = imagemanip_runtime::viz::depth_image(pipe.depth(), w, h, p);
+    let d = imagemanip_runtime::viz::depth_image(depth, w, h, p);
     let a = imagemanip_runtime::viz::affordance_image(pipe.affordance(), base1, p);
     imagemanip_runtime::viz::save_png(&d, &dir.join(format!("d{n}.png")))?;
     imagemanip_runtime::viz::save_png(&a, &dir.join(format!("a{n}.png")))?;

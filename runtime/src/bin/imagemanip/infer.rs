@@ -80,9 +80,9 @@ pub fn run(a: InferArgs) -> Result<(), BoxError> {
     let f1 = Frame::new(img1.as_raw(), fw, fh, 3 * fw)?;
     let g = pipe.global_prior(&f1, &k, &pose1)?;
     let small = image::imageops::resize(&img1, w as u32, h as u32, image::imageops::FilterType::Triangle);
-    write_npy(&a.out.join("D1.npy"), h, w, pipe.depth())?;
+    write_npy(&a.out.join("D1.npy"), h, w, pipe.depth1())?;
     write_npy(&a.out.join("A1.npy"), h, w, pipe.affordance())?;
-    depth_png(pipe.depth(), h, w, g.p1, &a.out.join("D1.png"))?;
+    depth_png(pipe.depth1(), h, w, g.p1, &a.out.join("D1.png"))?;
     affordance_png(pipe.affordance(), &small, g.p1, &a.out.join("A1.png"))?;
     let cands: Vec<serde_json::Value> = pipe
         .candidates()
@@ -113,9 +113,10 @@ pub fn run(a: InferArgs) -> Result<(), BoxError> {
         let f2 = Frame::new(img2.as_raw(), fw, fh, 3 * fw)?;
         pipe.refine(&f2, &k, &pose(&a.pose2, "--pose2")?)?;
         let act = pipe.act(a.seed)?;
-        write_npy(&a.out.join("D2.npy"), h, w, pipe.depth())?;
+        pipe.map_depth2()?;
+        write_npy(&a.out.join("D2.npy"), h, w, pipe.depth2()?)?;
         write_npy(&a.out.join("A2.npy"), h, w, pipe.affordance())?;
-        depth_png(pipe.depth(), h, w, act.pixel, &a.out.join("D2.png"))?;
+        depth_png(pipe.depth2()?, h, w, act.pixel, &a.out.join("D2.png"))?;
         affordance_png(pipe.affordance(), &small, act.pixel, &a.out.join("A2.png"))?;
         let j = serde_json::json!({"pixel": [act.pixel.0, act.pixel.1], "point": act.point.as_slice(),
             "rotation_rows": (0..3).map(|r| act.rotation.row(r).iter().copied().collect::<Vec<_>>()).collect::<Vec<_>>(),

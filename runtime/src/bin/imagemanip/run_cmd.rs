@@ -84,8 +84,8 @@ impl Watch for Published {
     }
 
     /// The decision goes out first: the robot does not wait for the recording.
-    fn decided(&mut self, d: &Decided) -> Result<(), WatchError> {
-        let (act, pipe) = (d.action, d.pipe);
+    fn decided(&mut self, d: &mut Decided) -> Result<(), WatchError> {
+        let (act, pipe) = (d.action, &*d.pipe);
         let mut scores = [0.0f32; 9];
         for (s, c) in scores.iter_mut().zip(pipe.candidates()) {
             *s = c.score;
