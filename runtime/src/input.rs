@@ -116,8 +116,56 @@ fn rgbx(row: &[u8], i: usize) -> u32 {
     }
 }
 
+/// Row `dst` of a compact input (4 floats a pixel) from rows `r0`, `r1` (weight `fy`
+/// on `r1`), two pixels a vector: the same operations in the same order as
+/// [`bilinear`], so the same floats. Returns the pixels written, from the left; the
+/// rest (where a sample's fourth byte would pass the frame's end) go to `bilinear`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn row_avx2(
+    (r0, r1): (&[u8], &[u8]),
+    xs: &[Tap],
+    fy: f32,
+    (scale, offset): ([f32; 3], [f32; 3]),
+    dst: &mut [f32],
+) -> usize {
+    use std::arch::x86_64::*;
+    let n = xs.len().min(dst.len() / 4);
+    let pair = |row: &[u8], a: usize, b: usize| {
+        let word = |i: usize| std::ptr::read_unaligned(row.as_ptr().add(i) as *const i32);
+        _mm256_cvtepi32_ps(_mm256_cvtepu8_epi32(_mm_set_epi32(0, 0, word(b), word(a))))
+    };
+    let lerp = |a: __m256, b: __m256, t: __m256| _mm256_add_ps(a, _mm256_mul_ps(t, _mm256_sub_ps(b, a)));
+    let fy = _mm256_set1_ps(fy);
+    let sc = _mm256_setr_ps(scale[0], scale[1], scale[2], 0.0, scale[0], scale[1], scale[2], 0.0);
+    let of = _mm256_setr_ps(offset[0], offset[1], offset[2], 0.0, offset[0], offset[1], offset[2], 0.0);
+    let end = r0.len().min(r1.len());
+    let mut x = 0;
+    // Taps grow with x: the pair's right sample is the furthest read.
+    while x + 2 <= n && xs[x + 1].i1 + 4 <= end {
+        let (a, b) = (xs[x], xs[x + 1]);
+        let fx = _mm256_set_m128(_mm_set1_ps(b.f), _mm_set1_ps(a.f));
+        let top = lerp(pair(r0, a.i0, b.i0), pair(r0, a.i1, b.i1), fx);
+        let bottom = lerp(pair(r1, a.i0, b.i0), pair(r1, a.i1, b.i1), fx);
+        _mm256_storeu_ps(dst.as_mut_ptr().add(4 * x), _mm256_add_ps(_mm256_mul_ps(lerp(top, bottom, fy), sc), of));
+        x += 2;
+    }
+    x
+}
+
+#[cfg(target_arch = "x86_64")]
+fn cpu_has_avx2() -> bool {
+    std::arch::is_x86_feature_detected!("avx2")
+}
+#[cfg(not(target_arch = "x86_64"))]
+fn cpu_has_avx2() -> bool {
+    false
+}
+
 pub struct Preprocess {
     hw: (usize, usize),
+    /// Rows two pixels a vector ([`row_avx2`]), where the CPU has AVX2.
+    avx2: bool,
     /// (x / 255 - mean) / std as x * scale + offset, per channel.
     scale: [f32; 3],
     offset: [f32; 3],
@@ -130,6 +178,7 @@ impl Preprocess {
     pub fn new(hw: [usize; 2], mean: [f32; 3], std: [f32; 3]) -> Self {
         Self {
             hw: (hw[0], hw[1]),
+            avx2: cpu_has_avx2(),
             scale: std.map(|s| 1.0 / (255.0 * s)),
             offset: [0, 1, 2].map(|c| -mean[c] / std[c]),
             src: (0, 0),
@@ -169,6 +218,7 @@ impl Preprocess {
         let (xs, ys, scale, offset) = (&self.xs, &self.ys, self.scale, self.offset);
         // From the row's start on: a pixel's 4-byte read may take the next pixel's first.
         let row = |y: usize| &f.rgb[y * f.stride..];
+        let avx2 = self.avx2 && shape.lanes == 4;
         pool.run(h, &|oy| {
             let (ty, out) = (ys[oy], &out);
             let (r0, r1) = (row(ty.i0), row(ty.i1));
@@ -176,7 +226,15 @@ impl Preprocess {
             // SAFETY: row `oy` of the asserted input tensor, which only this task writes.
             let lanes = shape.lanes;
             let dst = unsafe { std::slice::from_raw_parts_mut(out.0.add(shape.index(0, oy, 0)), w * lanes) };
-            for (px, tx) in dst.chunks_exact_mut(lanes).zip(xs) {
+            let mut done = 0;
+            #[cfg(target_arch = "x86_64")]
+            if avx2 {
+                // SAFETY: `avx2` only where the CPU has it (`Preprocess::new`); it reads
+                // no sample byte past the rows' end.
+                done = unsafe { row_avx2((r0, r1), xs, ty.f, (scale, offset), dst) };
+            }
+            let _ = avx2;
+            for (px, tx) in dst.chunks_exact_mut(lanes).zip(xs).skip(done) {
                 let taps = [(r0, tx.i0), (r0, tx.i1), (r1, tx.i0), (r1, tx.i1)];
                 bilinear(taps, tx.f, ty.f, scale, offset, px);
             }
@@ -193,6 +251,30 @@ mod tests {
     /// Against the resize written out in f64: a frame with row padding, an odd size
     /// up and down, a frame whose last pixel ends the buffer (the 4-byte read's
     /// fallback), and the compact tensor's fourth lane left zero.
+    #[test]
+    fn the_avx2_rows_are_the_sse_rows_bit_for_bit() {
+        let pool = ThreadPool::new(2);
+        let (mean, std) = ([0.485, 0.456, 0.406], [0.229, 0.224, 0.225]);
+        // Down, up and same size; odd widths; a frame that ends at its last pixel's
+        // third byte (no fourth to read) and one with row padding.
+        for (fw, fh, pad, n) in [(37, 29, 0, 16), (7, 5, 2, 17), (64, 48, 0, 24), (128, 128, 0, 128), (9, 9, 0, 31)] {
+            let stride = 3 * fw + pad;
+            let rgb: Vec<u8> = (0..(fh - 1) * stride + 3 * fw).map(|i| (i * 97 % 251) as u8).collect();
+            let f = Frame::new(&rgb, fw, fh, stride).unwrap();
+            let k = Intrinsics { fx: 10.0, fy: 10.0, cx: 5.0, cy: 5.0 };
+            let out = |avx2: bool| {
+                let mut pre = Preprocess::new([n, n + 3], mean, std);
+                pre.avx2 = avx2;
+                let mut t = Tensor::zeros(Shape::compact(3, n, n + 3, 3).unwrap());
+                pre.run(&f, &k, &pool, &mut t);
+                t.data().iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            };
+            if cpu_has_avx2() {
+                assert_eq!(out(true), out(false), "{fw}x{fh} (row padding {pad}) -> {n}x{}", n + 3);
+            }
+        }
+    }
+
     #[test]
     fn the_resize_matches_the_plain_formula_and_keeps_the_zero_lane() {
         let pool = ThreadPool::new(2);
