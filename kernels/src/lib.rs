@@ -38,7 +38,7 @@ pub use conv::{
 pub use cpu::CpuInfo;
 pub use head::{HeadAct, HeadWeights, PackedPixelMlp};
 pub use isa::{Isa, ISA_ENV};
-pub use linear::{LinearAct, PackedLinear};
+pub use linear::{LinearAct, PackedLinear, SplitLinear};
 pub use probe::memory_read_gbps;
 pub use rotation::{rotation_from_6d, rotations_from_6d};
 pub use tensor::{Shape, Tensor, View, ViewMut, BLOCK, COMPACT_LANES};

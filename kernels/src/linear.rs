@@ -69,6 +69,55 @@ impl PackedLinear {
     }
 }
 
+/// A linear layer whose input rows are [shared; own], the first `shared` inputs the
+/// same in every row of a call (a view's features beside each candidate's or
+/// proposal's own): `W x + b = (W_s s + b) + W_o o`, the shared part's product once a
+/// call and each row's own part after it. The FMAs are the whole layer's, in its order
+/// (bias, shared inputs, own inputs), so the result is the whole layer's bit for bit.
+pub struct SplitLinear {
+    /// `W_s s + b`, no activation.
+    shared: PackedLinear,
+    /// `+ W_o o`, then the layer's activation (its packed bias unused).
+    own: PackedLinear,
+}
+
+impl SplitLinear {
+    /// PyTorch layout `w` [out][in], split after input `shared` (0 < shared < in).
+    pub fn pack(
+        in_features: usize,
+        out_features: usize,
+        shared: usize,
+        w: &[f32],
+        b: &[f32],
+        act_: LinearAct,
+    ) -> Result<Self, KernelError> {
+        let (k, n) = (in_features, out_features);
+        if shared == 0 || shared >= k || w.len() != k * n {
+            return Err(KernelError::Spec(format!(
+                "linear {k} -> {n} split after {shared} inputs: weight has {} values (expected {})",
+                w.len(),
+                k * n
+            )));
+        }
+        let cols = |r: std::ops::Range<usize>| -> Vec<f32> {
+            w.chunks_exact(k).flat_map(|row| &row[r.clone()]).copied().collect()
+        };
+        Ok(Self {
+            shared: PackedLinear::pack(shared, n, &cols(0..shared), b, LinearAct::Identity)?,
+            own: PackedLinear::pack(k - shared, n, &cols(shared..k), &vec![0.0; n], act_)?,
+        })
+    }
+    pub fn in_features(&self) -> usize {
+        self.shared.k + self.own.k
+    }
+    pub fn shared_features(&self) -> usize {
+        self.shared.k
+    }
+    pub fn out_features(&self) -> usize {
+        self.own.n
+    }
+}
+
 pub(crate) struct LinearArgs {
     x: *const f32,
     ldx: usize,
@@ -76,6 +125,10 @@ pub(crate) struct LinearArgs {
     y: *mut f32,
     ldy: usize,
     l: *const PackedLinear,
+    /// The accumulators' start, `b_len` floats: the packed bias (padded to whole
+    /// panels) or a split layer's shared part (`n` floats).
+    b: *const f32,
+    b_len: usize,
 }
 
 /// `MR` rows times `NP` panels of 16 outputs from panel `p`: the tile's sizes are
@@ -86,7 +139,14 @@ unsafe fn tile<S: Simd16, const MR: usize, const NP: usize>(a: &LinearArgs, l: &
     let slope = S::splat(l.slope);
     let mut acc = [[S::zero(); NP]; MR];
     for q in 0..NP {
-        let b = S::load(l.b.as_slice().as_ptr().add((p + q) * 16));
+        let col = (p + q) * 16;
+        let b = if col + 16 <= a.b_len {
+            S::load(a.b.add(col))
+        } else {
+            let mut t = [0.0f32; 16];
+            std::ptr::copy_nonoverlapping(a.b.add(col), t.as_mut_ptr(), a.b_len - col);
+            S::load(t.as_ptr())
+        };
         for r in acc.iter_mut() {
             r[q] = b;
         }
@@ -168,7 +228,48 @@ impl crate::Kernels {
                 y.len()
             )));
         }
-        let a = LinearArgs { x: x.as_ptr(), ldx, m, y: y.as_mut_ptr(), ldy, l };
+        let (b, b_len) = (l.b.as_slice().as_ptr(), l.b.len());
+        let a = LinearArgs { x: x.as_ptr(), ldx, m, y: y.as_mut_ptr(), ldy, l, b, b_len };
+        unsafe { (self.table().linear)(&a) };
+        Ok(())
+    }
+
+    /// `y[r] = act(W [s; o[r]] + b)` for `m` rows of own inputs `o` (rows `ldo` apart)
+    /// beside the shared inputs `s`; `scratch` (the layer's outputs) takes the shared
+    /// part. Bit for bit the whole layer's [`linear`](Self::linear) on the joined rows.
+    #[allow(clippy::too_many_arguments)]
+    pub fn split_linear(
+        &self,
+        l: &SplitLinear,
+        s: &[f32],
+        o: &[f32],
+        ldo: usize,
+        m: usize,
+        scratch: &mut [f32],
+        y: &mut [f32],
+        ldy: usize,
+    ) -> Result<(), KernelError> {
+        let n = l.out_features();
+        if s.len() != l.shared.k || scratch.len() != n {
+            return Err(KernelError::Shape(format!(
+                "split linear: {} shared inputs and {} scratch values, expected {} and {n}",
+                s.len(),
+                scratch.len(),
+                l.shared.k
+            )));
+        }
+        self.linear(&l.shared, s, s.len(), 1, scratch, n)?;
+        let fits = |len: usize, ld: usize, w: usize| m == 0 || (ld >= w && len >= (m - 1) * ld + w);
+        if !fits(o.len(), ldo, l.own.k) || !fits(y.len(), ldy, n) {
+            return Err(KernelError::Shape(format!(
+                "split linear {} -> {n} over {m} rows: own inputs {} values (ld {ldo}), y {} (ld {ldy})",
+                l.own.k,
+                o.len(),
+                y.len()
+            )));
+        }
+        let a =
+            LinearArgs { x: o.as_ptr(), ldx: ldo, m, y: y.as_mut_ptr(), ldy, l: &l.own, b: scratch.as_ptr(), b_len: n };
         unsafe { (self.table().linear)(&a) };
         Ok(())
     }

@@ -632,6 +632,14 @@ macro_rules! kernel_suite {
             }
 
             #[test]
+            fn split_linear_is_the_whole_layer_bit_for_bit() {
+                let Some(isa) = isa("split_linear_is_the_whole_layer_bit_for_bit") else { return };
+                proptest!(cases(160), |(m in 1usize..12, shared in 1usize..40, own in 1usize..20, n in 1usize..70, act in 0usize..4, seed in any::<u64>())| {
+                    check_split_linear(isa, m, (shared, own), n, act, seed)?;
+                });
+            }
+
+            #[test]
             fn activations_match() {
                 let Some(isa) = isa("activations_match") else { return };
                 proptest!(cases(160), |(xs in proptest::collection::vec(-100.0f32..100.0, 1..100))| {
@@ -893,6 +901,40 @@ fn check_linear(isa: Isa, m: usize, kin: usize, n: usize, act: usize, seed: u64)
             prop_assert_eq!(y[row * ldy + o], SENTINEL);
         }
     }
+    Ok(())
+}
+
+/// The rows [s; o[r]] through the whole layer, against the split layer on s and o.
+fn check_split_linear(
+    isa: Isa,
+    m: usize,
+    (shared, own): (usize, usize),
+    n: usize,
+    act: usize,
+    seed: u64,
+) -> Result<(), TestCaseError> {
+    let kin = shared + own;
+    let (s, o) = (data(shared, seed), data(m * (own + 2), seed ^ 3));
+    let (w, b) = (data(n * kin, seed ^ 1), data(n, seed ^ 2));
+    let la = [LinearAct::Identity, LinearAct::Relu, LinearAct::Leaky(0.01), LinearAct::Sigmoid][act];
+    let whole = PackedLinear::pack(kin, n, &w, &b, la).unwrap();
+    let split = SplitLinear::pack(kin, n, shared, &w, &b, la).unwrap();
+    prop_assert_eq!((split.in_features(), split.shared_features(), split.out_features()), (kin, shared, n));
+    // Own rows `own + 2` apart, to exercise their stride.
+    let x: Vec<f32> =
+        (0..m).flat_map(|r| s.iter().chain(&o[r * (own + 2)..][..own]).copied().collect::<Vec<_>>()).collect();
+    let k = Kernels::new(isa);
+    let (mut want, mut got, mut scratch) = (vec![SENTINEL; m * n], vec![SENTINEL; m * n], vec![0.0; n]);
+    k.linear(&whole, &x, kin, m, &mut want, n).unwrap();
+    k.split_linear(&split, &s, &o, own + 2, m, &mut scratch, &mut got, n).unwrap();
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    prop_assert_eq!(bits(&got), bits(&want));
+    prop_assert!(k.split_linear(&split, &s[1..], &o, own + 2, m, &mut scratch, &mut got, n).is_err());
+    prop_assert!(k.split_linear(&split, &s, &o, own + 2, m, &mut scratch[1..], &mut got, n).is_err());
+    let short = &o[..(m - 1) * (own + 2) + own - 1];
+    prop_assert!(k.split_linear(&split, &s, short, own + 2, m, &mut scratch, &mut got, n).is_err());
+    prop_assert!(SplitLinear::pack(kin, n, kin, &w, &b, la).is_err());
+    prop_assert!(SplitLinear::pack(kin, n, 0, &w, &b, la).is_err());
     Ok(())
 }
 

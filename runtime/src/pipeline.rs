@@ -32,16 +32,18 @@ pub struct Pipeline {
     pose2: Pose,
     /// View 1's intrinsics at the network's size.
     kn: Intrinsics,
-    /// num_proposals, feature dim F, z_dim, network input width.
-    dims: (usize, usize, usize, usize),
+    /// num_proposals, z_dim, network input width.
+    dims: (usize, usize, usize),
     has_prior: bool,
     refined: bool,
     /// The plan's depth map holds all of D2 (a known map, or `map_depth2` computed it);
     /// otherwise the decision computes D2 at its contact pixel only.
     d2_map: bool,
-    actor_in: Vec<f32>,
+    /// The actor's or critic's first layer's shared part.
+    shared: Vec<f32>,
     actor_h: Vec<f32>,
     six: Vec<f32>,
+    /// The critic's own inputs per proposal: [up, forward].
     critic_in: Vec<f32>,
     critic_h: Vec<f32>,
     scores: Vec<f32>,
@@ -63,14 +65,14 @@ impl Pipeline {
             pose1: Pose::identity(),
             pose2: Pose::identity(),
             kn: Intrinsics { fx: 1.0, fy: 1.0, cx: 0.0, cy: 0.0 },
-            dims: (n, f, c.z_dim, w),
+            dims: (n, c.z_dim, w),
             has_prior: false,
             refined: false,
             d2_map: false,
-            actor_in: vec![0.0; n * (f + c.z_dim)],
+            shared: vec![0.0; ph],
             actor_h: vec![0.0; n * ph],
             six: vec![0.0; n * 6],
-            critic_in: vec![0.0; n * (f + 6)],
+            critic_in: vec![0.0; n * 6],
             critic_h: vec![0.0; n * ph],
             scores: vec![0.0; n],
             z: vec![0.0; n * c.z_dim],
@@ -223,7 +225,7 @@ impl Pipeline {
     /// argmax wherever its D2 is valid (no earlier pixel ties it), so D2 is computed at
     /// that pixel; where it is not, over the map. A non-finite D2 read is a trip, as D1's.
     fn contact_pixel(&mut self) -> Result<((usize, usize), f32), PriorError> {
-        let (w, max_depth) = (self.dims.3, self.prior.max_depth);
+        let (w, max_depth) = (self.dims.2, self.prior.max_depth);
         let plan = &mut self.prior.plan;
         crate::prior::finite_map("affordance map A2", plan.affordance())?;
         if !self.d2_map {
@@ -248,7 +250,7 @@ impl Pipeline {
         if !self.refined {
             return Err(PriorError::Input("act needs refine first".into()));
         }
-        let (n, f, zd, _) = self.dims;
+        let (n, zd, _) = self.dims;
         if z.len() != n * zd || !z.iter().all(|v| v.is_finite()) {
             return Err(PriorError::Input(format!("z has {} values, expected {n} x {zd} finite", z.len())));
         }
@@ -257,26 +259,22 @@ impl Pipeline {
         let xc = self.kn.unproject(v, u, d as f64);
         let point = self.pose1.rotation.matrix() * xc + self.pose1.translation.vector;
         features_at(plan.features2(), v, u, &mut self.pix);
-        for i in 0..n {
-            let row = &mut self.actor_in[i * (f + zd)..(i + 1) * (f + zd)];
-            row[..f].copy_from_slice(&self.pix);
-            row[f..].copy_from_slice(&z[i * zd..(i + 1) * zd]);
-        }
         let k = plan.kernels();
         let m = plan.model();
-        let ([a0, a2l], [c0, c2]) = (&m.actor, &m.critic);
-        k.linear(a0, &self.actor_in, f + zd, n, &mut self.actor_h, a0.out_features())?;
-        k.linear(a2l, &self.actor_h, a0.out_features(), n, &mut self.six, 6)?;
+        let ((a0, a2l), (c0, c2)) = (&m.actor, &m.critic);
+        // The actor's and critic's rows are [f; their own]: f's product once a call.
+        let ph = a0.out_features();
+        k.split_linear(a0, &self.pix, z, zd, n, &mut self.shared, &mut self.actor_h, ph)?;
+        k.linear(a2l, &self.actor_h, ph, n, &mut self.six, 6)?;
         for i in 0..n {
             let s6 = &self.six[i * 6..(i + 1) * 6];
             let [fwd, _, up] = rotation_from_6d([s6[0], s6[1], s6[2]], [s6[3], s6[4], s6[5]])
                 .map_err(|e| PriorError::Input(format!("proposal {i}: {e}")))?;
-            let row = &mut self.critic_in[i * (f + 6)..(i + 1) * (f + 6)];
-            row[..f].copy_from_slice(&self.pix);
-            row[f..f + 3].copy_from_slice(&up);
-            row[f + 3..].copy_from_slice(&fwd);
+            let row = &mut self.critic_in[i * 6..(i + 1) * 6];
+            row[..3].copy_from_slice(&up);
+            row[3..].copy_from_slice(&fwd);
         }
-        k.linear(c0, &self.critic_in, f + 6, n, &mut self.critic_h, c0.out_features())?;
+        k.split_linear(c0, &self.pix, &self.critic_in, 6, n, &mut self.shared, &mut self.critic_h, c0.out_features())?;
         k.linear(c2, &self.critic_h, c0.out_features(), n, &mut self.scores, 1)?;
         let best = (0..n).fold(0, |b, i| if self.scores[i] > self.scores[b] { i } else { b });
         let s6 = &self.six[best * 6..(best + 1) * 6];

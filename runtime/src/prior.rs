@@ -60,6 +60,8 @@ pub struct Prior {
     /// P1 at p1.
     pix: Vec<f32>,
     scorer_in: Vec<f32>,
+    /// The first layer's shared part (the view's features' product).
+    shared: Vec<f32>,
     h1: Vec<f32>,
     h2: Vec<f32>,
     scores: Vec<f32>,
@@ -82,7 +84,7 @@ impl Prior {
     pub fn new(plan: TwoViewPlan, max_depth: f32) -> Self {
         let c = plan.model().config.clone();
         let n = c.view_grid.cells[0] * c.view_grid.cells[1];
-        let width = plan.model().view_scorer[0].in_features();
+        let width = plan.model().view_scorer.0.in_features();
         // The contract fixes this width; the scorer's row layout in `score` follows it.
         debug_assert_eq!(width, ENCODER_CHANNELS[4] + c.feature_dim() + 8);
         Self {
@@ -91,6 +93,7 @@ impl Prior {
             s32_mean: vec![0.0; ENCODER_CHANNELS[4]],
             pix: vec![0.0; c.feature_dim()],
             scorer_in: vec![0.0; n * width],
+            shared: vec![0.0; c.policy_hidden],
             h1: vec![0.0; n * c.policy_hidden],
             h2: vec![0.0; n * (c.policy_hidden / 2)],
             scores: vec![0.0; n],
@@ -146,7 +149,7 @@ impl Prior {
     /// The view scorer's input after a prior, a row per candidate (the scorer's
     /// training data is made of it: `imagemanip-sim view-outcomes`).
     pub fn scorer_input(&self) -> (&[f32], usize) {
-        let width = self.plan.model().view_scorer[0].in_features();
+        let width = self.plan.model().view_scorer.0.in_features();
         (&self.scorer_in[..self.candidates.len() * width], width)
     }
 
@@ -157,7 +160,7 @@ impl Prior {
         k.global_avg_pool(self.plan.pool(), self.plan.level(4).view(), &mut self.s32_mean)?;
         features_at(self.plan.features(), v, u, &mut self.pix);
         let m = self.plan.model();
-        let [l0, l2, l4] = &m.view_scorer;
+        let (l0, [l2, l4]) = &m.view_scorer;
         let width = l0.in_features();
         let (s, f) = (self.s32_mean.len(), self.pix.len());
         for (i, cand) in self.candidates.iter().enumerate() {
@@ -171,7 +174,11 @@ impl Prior {
             }
         }
         let n = self.candidates.len();
-        k.linear(l0, &self.scorer_in, width, n, &mut self.h1, l0.out_features())?;
+        // Every row starts with the same features: their product once (bit for bit the
+        // whole layer's), then each candidate's encoding.
+        let (features, encodings) = self.scorer_in.split_at(l0.shared_features());
+        let h1 = &mut self.h1[..n * l0.out_features()];
+        k.split_linear(l0, features, encodings, width, n, &mut self.shared, h1, l0.out_features())?;
         k.linear(l2, &self.h1, l0.out_features(), n, &mut self.h2, l2.out_features())?;
         k.linear(l4, &self.h2, l2.out_features(), n, &mut self.scores, 1)?;
         for (cand, s) in self.candidates.iter_mut().zip(&self.scores) {

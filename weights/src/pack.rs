@@ -10,7 +10,7 @@ use crate::WeightsError;
 use imagemanip_kernels::simd::F16;
 use imagemanip_kernels::{
     input_channels, Act, ConvAlgo, ConvChoice, ConvSpec, HeadWeights, Isa, KernelError, PackedConv, PackedLinear,
-    PackedPixelMlp, PackedUpTaps, SourceSpec,
+    PackedPixelMlp, PackedUpTaps, SourceSpec, SplitLinear,
 };
 use std::collections::HashMap;
 
@@ -95,9 +95,10 @@ pub struct PackedModel {
     /// Depth and affordance heads, one pass (head [`DEPTH_HEAD`], then
     /// [`AFFORDANCE_HEAD`]).
     pub heads: PackedPixelMlp,
-    pub view_scorer: [PackedLinear; 3],
-    pub actor: [PackedLinear; 2],
-    pub critic: [PackedLinear; 2],
+    /// Each MLP's first layer split at its shared inputs (`Linear::shared_inputs`).
+    pub view_scorer: (SplitLinear, [PackedLinear; 2]),
+    pub actor: (SplitLinear, PackedLinear),
+    pub critic: (SplitLinear, PackedLinear),
 }
 
 impl PackedModel {
@@ -348,13 +349,14 @@ fn pack_heads(w: &CheckedWeights, net: &Topology, c: &Config) -> Result<PackedPi
         .map_err(kernel("heads"))
 }
 
-fn pack_linears<const N: usize>(w: &CheckedWeights, ls: &[Linear; N]) -> Result<[PackedLinear; N], WeightsError> {
-    let mut out = Vec::with_capacity(N);
-    for l in ls {
-        let (wt, b) = (t(w, &format!("{}.weight", l.name))?, t(w, &format!("{}.bias", l.name))?);
-        out.push(PackedLinear::pack(l.inputs, l.outputs, &wt.data, &b.data, l.act).map_err(kernel(&l.name))?);
-    }
-    out.try_into().map_err(|_| WeightsError::Contract(vec![format!("{N} linear layers expected")]))
+fn pack_linear(w: &CheckedWeights, l: &Linear) -> Result<PackedLinear, WeightsError> {
+    let (wt, b) = (t(w, &format!("{}.weight", l.name))?, t(w, &format!("{}.bias", l.name))?);
+    PackedLinear::pack(l.inputs, l.outputs, &wt.data, &b.data, l.act).map_err(kernel(&l.name))
+}
+
+fn pack_split(w: &CheckedWeights, l: &Linear) -> Result<SplitLinear, WeightsError> {
+    let (wt, b) = (t(w, &format!("{}.weight", l.name))?, t(w, &format!("{}.bias", l.name))?);
+    SplitLinear::pack(l.inputs, l.outputs, l.shared_inputs, &wt.data, &b.data, l.act).map_err(kernel(&l.name))
 }
 
 /// Fold and pack every layer of the topology for `isa`, each conv for the algorithm
@@ -411,9 +413,12 @@ pub fn pack_within(
         skip_sums,
         up_taps,
         heads: pack_heads(w, &net, c)?,
-        view_scorer: pack_linears(w, &net.view_scorer)?,
-        actor: pack_linears(w, &net.actor)?,
-        critic: pack_linears(w, &net.critic)?,
+        view_scorer: (
+            pack_split(w, &net.view_scorer[0])?,
+            [pack_linear(w, &net.view_scorer[1])?, pack_linear(w, &net.view_scorer[2])?],
+        ),
+        actor: (pack_split(w, &net.actor[0])?, pack_linear(w, &net.actor[1])?),
+        critic: (pack_split(w, &net.critic[0])?, pack_linear(w, &net.critic[1])?),
         topology: net,
     })
 }

@@ -83,6 +83,9 @@ pub struct Linear {
     pub inputs: usize,
     pub outputs: usize,
     pub act: LinearAct,
+    /// The leading inputs every row of a call shares (the view's features beside each
+    /// candidate's or proposal's own), computed once a call; 0: none.
+    pub shared_inputs: usize,
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -125,14 +128,18 @@ impl Topology {
             b.head("affordance_head", f, c.head_hidden, HeadAct::Sigmoid),
         ];
         let (ph, leaky) = (c.policy_hidden, LinearAct::Leaky(c.leaky_slope));
+        // First layers: [the view's features (shared); the row's own inputs].
+        let first = |l: Linear, shared_inputs| Linear { shared_inputs, ..l };
         let view_scorer = [
-            b.linear("view_scorer.0", ENCODER_CHANNELS[4] + f + 8, ph, leaky),
+            first(b.linear("view_scorer.0", ENCODER_CHANNELS[4] + f + 8, ph, leaky), ENCODER_CHANNELS[4] + f),
             b.linear("view_scorer.2", ph, ph / 2, leaky),
             b.linear("view_scorer.4", ph / 2, 1, LinearAct::Sigmoid),
         ];
         let fusion = b.fusion(c);
-        let actor = [b.linear("actor.0", f + c.z_dim, ph, leaky), b.linear("actor.2", ph, 6, LinearAct::Identity)];
-        let critic = [b.linear("critic.0", f + 6, ph, leaky), b.linear("critic.2", ph, 1, LinearAct::Sigmoid)];
+        let actor =
+            [first(b.linear("actor.0", f + c.z_dim, ph, leaky), f), b.linear("actor.2", ph, 6, LinearAct::Identity)];
+        let critic =
+            [first(b.linear("critic.0", f + 6, ph, leaky), f), b.linear("critic.2", ph, 1, LinearAct::Sigmoid)];
         let Builder { convs, tensors } = b;
         Self { convs, stem, layers, decoder, heads, view_scorer, fusion, actor, critic, tensors }
     }
@@ -217,7 +224,7 @@ impl Builder {
     fn linear(&mut self, name: &str, inputs: usize, outputs: usize, act: LinearAct) -> Linear {
         self.tensor(format!("{name}.weight"), vec![outputs, inputs], Role::Weight);
         self.tensor(format!("{name}.bias"), vec![outputs], Role::Bias);
-        Linear { name: name.to_string(), inputs, outputs, act }
+        Linear { name: name.to_string(), inputs, outputs, act, shared_inputs: 0 }
     }
 
     /// One 1x1 conv per fused level over [view 1's level, view 2's level].

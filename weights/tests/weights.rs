@@ -221,7 +221,10 @@ fn the_whole_model_packs_on_every_path() {
         let m = pack(&w, isa).unwrap();
         // 20 encoder convs (incl. 3 downsamples), 10 decoder convs, 3 fusion convs.
         assert_eq!(m.convs.len(), 20 + 10 + 3, "{}", isa.name());
-        assert_eq!(m.view_scorer.len() + m.actor.len() + m.critic.len(), 7);
+        // The MLPs' first layers split after the view's features (s32 mean, P).
+        let f = c.feature_dim();
+        let firsts = [&m.view_scorer.0, &m.actor.0, &m.critic.0].map(|l| (l.in_features(), l.shared_features()));
+        assert_eq!(firsts, [(512 + f + 8, 512 + f), (f + c.z_dim, f), (f + 6, f)], "{}", isa.name());
         assert_eq!(m.heads.heads(), 2);
         assert!(m.packed_bytes() > 4 * 11_000_000);
     }
