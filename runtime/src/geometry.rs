@@ -39,22 +39,56 @@ pub fn valid_depth(d: f32, max_depth: f32) -> bool {
     (d < max_depth) & (d > f32::NEG_INFINITY)
 }
 
-/// Row-major argmax of a finite map `a`; ties go to the lowest index. None if empty.
-pub fn argmax(a: &[f32], w: usize) -> Option<(usize, usize)> {
-    const LANES: usize = 16;
-    let mut lane_max = [f32::NEG_INFINITY; LANES];
-    let chunks = a.chunks_exact(LANES);
-    let tail = chunks.remainder();
-    for c in chunks {
-        for j in 0..LANES {
-            lane_max[j] = if c[j] > lane_max[j] { c[j] } else { lane_max[j] };
+const LANES: usize = 16;
+
+/// Per lane of 16, the greatest value seen and the chunk of 16 it first appeared in,
+/// so that one pass the compiler vectorizes finds the first index of the maximum (a
+/// pass for the value and a scalar scan for its index took 1 ns a pixel).
+struct LaneMax {
+    max: [f32; LANES],
+    at: [u32; LANES],
+}
+
+impl LaneMax {
+    fn new() -> Self {
+        Self { max: [f32::NEG_INFINITY; LANES], at: [0; LANES] }
+    }
+
+    /// Lane j takes `v[j]` (chunk `chunk`) where `take[j]` and it is greater: a NaN
+    /// never is.
+    #[inline(always)]
+    fn update(&mut self, chunk: u32, v: &[f32], take: impl Fn(usize) -> bool) {
+        for (j, &x) in v.iter().enumerate().take(LANES) {
+            let g = take(j) & (x > self.max[j]);
+            self.max[j] = if g { x } else { self.max[j] };
+            self.at[j] = if g { chunk } else { self.at[j] };
         }
     }
-    for (j, &ai) in tail.iter().enumerate() {
-        lane_max[j] = if ai > lane_max[j] { ai } else { lane_max[j] };
+
+    /// The first index of the greatest value taken; none if nothing beat -inf.
+    fn first(&self) -> Option<usize> {
+        let m = self.max.iter().fold(f32::NEG_INFINITY, |x, &y| if y > x { y } else { x });
+        if m == f32::NEG_INFINITY {
+            return None;
+        }
+        (0..LANES).filter(|&j| self.max[j] == m).map(|j| self.at[j] as usize * LANES + j).min()
     }
-    let m = lane_max.iter().fold(f32::NEG_INFINITY, |x, &y| if y > x { y } else { x });
-    let i = a.iter().position(|&ai| ai == m)?;
+}
+
+/// Row-major argmax of a finite map `a`; ties go to the lowest index. None if empty.
+pub fn argmax(a: &[f32], w: usize) -> Option<(usize, usize)> {
+    if a.is_empty() {
+        return None;
+    }
+    let mut lanes = LaneMax::new();
+    let chunks = a.chunks_exact(LANES);
+    let (tail, full) = (chunks.remainder(), chunks.len() as u32);
+    for (c, v) in chunks.enumerate() {
+        lanes.update(c as u32, v, |_| true);
+    }
+    lanes.update(full, tail, |_| true);
+    // Nothing above -inf: every value is -inf, the first is the argmax.
+    let i = lanes.first().unwrap_or(0);
     Some((i / w, i % w))
 }
 
@@ -65,28 +99,21 @@ pub fn argmax_valid(a: &[f32], d: &[f32], w: usize, max_depth: f32) -> Option<(u
     let n = a.len().min(d.len());
     let (a, d) = (&a[..n], &d[..n]);
     // As the pixel-by-pixel scan decides (best = the first valid pixel, replaced by any
-    // later one of a greater value), in passes the compiler vectorizes: the scan took
-    // 1-2 ns a pixel, twice a decision. A NaN never beats a value, so the scan keeps a
-    // NaN first pixel, else ends on the first pixel of the greatest non-NaN value.
+    // later one of a greater value). A NaN never beats a value, so the scan keeps a NaN
+    // first pixel, else ends on the first pixel of the greatest non-NaN value.
     let first = d.iter().position(|&di| valid(di))?;
     if a[first].is_nan() {
         return Some((first / w, first % w));
     }
-    const LANES: usize = 16;
-    let mut lane_max = [f32::NEG_INFINITY; LANES];
+    let mut lanes = LaneMax::new();
     let (ab, db) = (a.chunks_exact(LANES), d.chunks_exact(LANES));
-    let (at, dt) = (ab.remainder(), db.remainder());
-    for (ab, db) in ab.zip(db) {
-        for j in 0..LANES {
-            // A compare and a select: NaN is never greater.
-            lane_max[j] = if valid(db[j]) & (ab[j] > lane_max[j]) { ab[j] } else { lane_max[j] };
-        }
+    let (at, dt, full) = (ab.remainder(), db.remainder(), ab.len() as u32);
+    for (c, (ab, db)) in ab.zip(db).enumerate() {
+        lanes.update(c as u32, ab, |j| valid(db[j]));
     }
-    for (j, (&ai, &di)) in at.iter().zip(dt).enumerate() {
-        lane_max[j] = if valid(di) && ai > lane_max[j] { ai } else { lane_max[j] };
-    }
-    let m = lane_max.iter().fold(f32::NEG_INFINITY, |x, &y| if y > x { y } else { x });
-    let i = (first..n).find(|&i| valid(d[i]) && a[i] == m)?;
+    lanes.update(full, at, |j| valid(dt[j]));
+    // Nothing valid above -inf: the first valid pixel's value is -inf, and it stays.
+    let i = lanes.first().unwrap_or(first);
     Some((i / w, i % w))
 }
 
