@@ -70,3 +70,31 @@ fn bench_second_view_is_the_shift_or_the_selected_close_up() {
     let bad = Command::new(env!("CARGO_BIN_EXE_imagemanip")).args(["bench", "--second-view", "far"]).output().unwrap();
     assert_eq!(bad.status.code(), Some(2));
 }
+
+/// `--check` judges the bars it names from the numbers it reports, and its exit status
+/// says whether all held (0) or one was missed (1); which way they go is the machine's.
+#[test]
+fn bench_check_judges_its_bars_from_its_own_report() {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let py = std::env::var_os("IMAGEMANIP_PYTHON").map(PathBuf::from).unwrap_or_else(|| root.join(".venv/bin/python"));
+    let out = Command::new(env!("CARGO_BIN_EXE_imagemanip"))
+        .current_dir(&root)
+        .env("IMAGEMANIP_PYTHON", &py)
+        .args(["bench", "--res", "64x64", "--runs", "3", "--vs-ort", "--json", "--check"])
+        .output()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_str(String::from_utf8(out.stdout).unwrap().trim()).unwrap();
+    let bars = v["check"].as_array().unwrap();
+    let names: Vec<&str> = bars.iter().map(|b| b["bar"].as_str().unwrap()).collect();
+    assert_eq!(names, ["two_view_over_single", "ratio_vs_ort", "peak_rss_bytes"]);
+    let reported = [v["two_view_over_single"].as_f64(), v["ratio_vs_ort"].as_f64(), v["peak_rss_bytes"].as_f64()];
+    for ((b, limit), reported) in bars.iter().zip([2.0, 0.60, 200e6]).zip(reported) {
+        let value = b["value"].as_f64().unwrap();
+        // The report rounds the ratios to 3 decimals.
+        assert!((value - reported.unwrap()).abs() <= 5e-4, "{b} against the report's {reported:?}");
+        assert_eq!(b["limit"].as_f64(), Some(limit), "{b}");
+        assert_eq!(b["pass"].as_bool(), Some(value <= limit), "{b}");
+    }
+    let held = bars.iter().all(|b| b["pass"] == true);
+    assert_eq!(out.status.code(), Some(if held { 0 } else { 1 }), "{}", String::from_utf8_lossy(&out.stderr));
+}

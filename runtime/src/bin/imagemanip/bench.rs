@@ -51,6 +51,12 @@ pub struct BenchArgs {
     /// (`selected`: a close-up as on the robot, where part of view 1 matches).
     #[arg(long, value_enum, default_value_t = SecondView::Shift)]
     second_view: SecondView,
+    /// Judge the bars (docs/PERFORMANCE.md): the two-view decision at most 2.0x the
+    /// single view; with `--vs-ort`, the single view at most 0.60x ONNX Runtime's; peak
+    /// RSS at most 200 MB up to 256x256. Each is this process's medians; exit 1 if one
+    /// is missed.
+    #[arg(long)]
+    check: bool,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -341,7 +347,13 @@ struct Times {
     ort: Vec<f64>,
 }
 
-pub fn run(a: BenchArgs) -> Result<(), BoxError> {
+/// One bar of `--check`: `value <= limit`.
+fn bar(name: &str, value: f64, limit: f64) -> serde_json::Value {
+    serde_json::json!({"bar": name, "value": value, "limit": limit, "pass": value <= limit})
+}
+
+/// The bench; with `--check`, whether every bar held (the report says which did not).
+pub fn run(a: BenchArgs) -> Result<bool, BoxError> {
     let (h, w) = a
         .res
         .split_once('x')
@@ -400,12 +412,27 @@ pub fn run(a: BenchArgs) -> Result<(), BoxError> {
         report["ratio_vs_ort"] = r3(median(&single[3]) / median(&times.ort)).into();
     }
     let _ = std::fs::remove_dir_all(&tmp);
+    let mut held = true;
+    if a.check {
+        let mut bars = vec![bar("two_view_over_single", median(&two[3]) / median(&single[3]), 2.0)];
+        if let Some(r) = report["ratio_vs_ort"].as_f64() {
+            bars.push(bar("ratio_vs_ort", r, 0.60));
+        }
+        if h * w <= 256 * 256 {
+            bars.push(bar("peak_rss_bytes", report["peak_rss_bytes"].as_f64().unwrap_or(f64::INFINITY), 200e6));
+        }
+        held = bars.iter().all(|b| b["pass"] == true);
+        for b in bars.iter().filter(|b| b["pass"] == false) {
+            eprintln!("bench --check: {} is {:.4}, above its bar {}", b["bar"], b["value"], b["limit"]);
+        }
+        report["check"] = bars.into();
+    }
     if a.json {
         println!("{report}");
     } else {
         println!("{}", serde_json::to_string_pretty(&report).unwrap_or_default());
     }
-    Ok(())
+    Ok(held)
 }
 
 /// Rounds alternate one single view, one ONNX Runtime run and one two-view pipeline,

@@ -43,7 +43,11 @@ fn main() -> ExitCode {
     let r = match cli.command {
         Command::Robot(c) => robot::run(c),
         Command::Weights(c) => weights_cmd::run(c),
-        Command::Bench(a) => bench::run(a),
+        // `--check` with a bar missed: exit 1, as kernel-bench's.
+        Command::Bench(a) => match bench::run(a) {
+            Ok(false) => return ExitCode::from(1),
+            r => r.map(|_| ()),
+        },
         Command::Infer(a) => infer::run(a),
         Command::Run(a) => run_cmd::run(a),
     };
