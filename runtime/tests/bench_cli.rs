@@ -71,30 +71,36 @@ fn bench_second_view_is_the_shift_or_the_selected_close_up() {
     assert_eq!(bad.status.code(), Some(2));
 }
 
-/// `--check` judges the bars it names from the numbers it reports, and its exit status
-/// says whether all held (0) or one was missed (1); which way they go is the machine's.
+/// `--check` judges the bars it names from the numbers it reports (the two-view bar in
+/// a run without ONNX Runtime, its ratio with it), and its exit status says whether all
+/// held (0) or one was missed (1); which way they go is the machine's.
 #[test]
 fn bench_check_judges_its_bars_from_its_own_report() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let py = std::env::var_os("IMAGEMANIP_PYTHON").map(PathBuf::from).unwrap_or_else(|| root.join(".venv/bin/python"));
-    let out = Command::new(env!("CARGO_BIN_EXE_imagemanip"))
-        .current_dir(&root)
-        .env("IMAGEMANIP_PYTHON", &py)
-        .args(["bench", "--res", "64x64", "--runs", "3", "--vs-ort", "--json", "--check"])
-        .output()
-        .unwrap();
-    let v: serde_json::Value = serde_json::from_str(String::from_utf8(out.stdout).unwrap().trim()).unwrap();
-    let bars = v["check"].as_array().unwrap();
-    let names: Vec<&str> = bars.iter().map(|b| b["bar"].as_str().unwrap()).collect();
-    assert_eq!(names, ["two_view_over_single", "ratio_vs_ort", "peak_rss_bytes"]);
-    let reported = [v["two_view_over_single"].as_f64(), v["ratio_vs_ort"].as_f64(), v["peak_rss_bytes"].as_f64()];
-    for ((b, limit), reported) in bars.iter().zip([2.0, 0.60, 200e6]).zip(reported) {
-        let value = b["value"].as_f64().unwrap();
-        // The report rounds the ratios to 3 decimals.
-        assert!((value - reported.unwrap()).abs() <= 5e-4, "{b} against the report's {reported:?}");
-        assert_eq!(b["limit"].as_f64(), Some(limit), "{b}");
-        assert_eq!(b["pass"].as_bool(), Some(value <= limit), "{b}");
+    for (extra, names, limits) in [
+        (None, ["two_view_over_single", "peak_rss_bytes"], [2.0, 200e6]),
+        (Some("--vs-ort"), ["ratio_vs_ort", "peak_rss_bytes"], [0.60, 200e6]),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_imagemanip"))
+            .current_dir(&root)
+            .env("IMAGEMANIP_PYTHON", &py)
+            .args(["bench", "--res", "64x64", "--runs", "3", "--json", "--check"])
+            .args(extra)
+            .output()
+            .unwrap();
+        let v: serde_json::Value = serde_json::from_str(String::from_utf8(out.stdout).unwrap().trim()).unwrap();
+        let bars = v["check"].as_array().unwrap();
+        assert_eq!(bars.iter().map(|b| b["bar"].as_str().unwrap()).collect::<Vec<_>>(), names, "{extra:?}");
+        for (b, limit) in bars.iter().zip(limits) {
+            let (value, name) = (b["value"].as_f64().unwrap(), b["bar"].as_str().unwrap());
+            // The report rounds the ratios to 3 decimals.
+            let reported = v[name].as_f64().unwrap();
+            assert!((value - reported).abs() <= 5e-4, "{b} against the report's {reported}");
+            assert_eq!(b["limit"].as_f64(), Some(limit), "{b}");
+            assert_eq!(b["pass"].as_bool(), Some(value <= limit), "{b}");
+        }
+        let held = bars.iter().all(|b| b["pass"] == true);
+        assert_eq!(out.status.code(), Some(if held { 0 } else { 1 }), "{}", String::from_utf8_lossy(&out.stderr));
     }
-    let held = bars.iter().all(|b| b["pass"] == true);
-    assert_eq!(out.status.code(), Some(if held { 0 } else { 1 }), "{}", String::from_utf8_lossy(&out.stderr));
 }
