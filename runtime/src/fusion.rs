@@ -211,7 +211,10 @@ impl Fusion {
 }
 
 /// For j in 0..n, with `(a, b) = pair(j)`: token b of `dst` takes token a of `src`
-/// (tokens count row-major over a tensor's pixels), a task per channel block.
+/// (tokens count row-major over a tensor's pixels; every b at most once). Tasks take
+/// runs of j, their tokens' places worked out once for all channel blocks (per block
+/// and token, the divisions cost more than the 64-byte copy), then copied block by
+/// block (the tokens of a block are near each other; the blocks are far apart).
 fn copy_tokens(
     pool: &ThreadPool,
     n: usize,
@@ -219,21 +222,31 @@ fn copy_tokens(
     (dst, ds): (&mut [f32], Shape),
     pair: &(impl Fn(usize) -> (u32, u32) + Sync),
 ) {
-    let at = |sh: Shape, cb: usize, t: u32| sh.index(cb * BLOCK, t as usize / sh.w, t as usize % sh.w);
+    let at = |sh: Shape, t: u32| sh.index(0, t as usize / sh.w, t as usize % sh.w);
     debug_assert!(ss.blocks() == ds.blocks() && src.len() >= ss.len() && dst.len() >= ds.len());
     struct Out(*mut f32);
-    // SAFETY: each task writes its own channel block.
+    // SAFETY: each task writes its own tokens (every b at most once).
     unsafe impl Sync for Out {}
     let out = Out(dst.as_mut_ptr());
-    pool.run(ss.blocks(), &|cb| {
+    let (blocks, (sb, db)) = (ss.blocks(), (ss.block_stride(), ds.block_stride()));
+    const RUN: usize = 64;
+    pool.run(n.div_ceil(RUN), &|task| {
         let out = &out;
-        for j in 0..n {
+        let js = task * RUN..((task + 1) * RUN).min(n);
+        let mut places = [(0usize, 0usize); RUN];
+        for (p, j) in places.iter_mut().zip(js.clone()) {
             let (a, b) = pair(j);
-            let (from, to) = (at(ss, cb, a), at(ds, cb, b));
             debug_assert!(a < (ss.h * ss.w) as u32 && b < (ds.h * ds.w) as u32);
-            // SAFETY: tokens of `ss` and `ds` index inside `src` and `dst` (checked
-            // above in debug builds; the callers' tokens come from the matches).
-            unsafe { std::ptr::copy_nonoverlapping(src.as_ptr().add(from), out.0.add(to), BLOCK) };
+            *p = (at(ss, a), at(ds, b));
+        }
+        for cb in 0..blocks {
+            for &(from, to) in &places[..js.len()] {
+                // SAFETY: tokens of `ss` and `ds` index inside `src` and `dst` (checked
+                // above in debug builds; the callers' tokens come from the matches).
+                unsafe {
+                    std::ptr::copy_nonoverlapping(src.as_ptr().add(from + cb * sb), out.0.add(to + cb * db), BLOCK)
+                };
+            }
         }
     });
 }
