@@ -27,7 +27,8 @@ pub struct Pipeline {
     pub prior: Prior,
     pub fusion: Fusion,
     pre2: Preprocess,
-    d1: Vec<f32>,
+    /// D2's map when computed (D1 stays in the plan's depth map).
+    d2: Vec<f32>,
     pose1: Pose,
     pose2: Pose,
     /// View 1's intrinsics at the network's size.
@@ -61,7 +62,7 @@ impl Pipeline {
         Self {
             fusion: Fusion::new(h, w, &c.fusion_strides, &chans, plan.pool().threads()),
             pre2: Preprocess::new(c.input_hw, c.mean, c.std),
-            d1: vec![0.0; h * w],
+            d2: vec![0.0; h * w],
             pose1: Pose::identity(),
             pose2: Pose::identity(),
             kn: Intrinsics { fx: 1.0, fy: 1.0, cx: 0.0, cy: 0.0 },
@@ -99,9 +100,8 @@ impl Pipeline {
         depth: Option<&[f32]>,
     ) -> Result<GlobalPrior, PriorError> {
         let g = self.prior.global_prior_with_depth(frame, k, pose1, depth)?;
-        // View 1's levels stay in their slots (view 2's encoder has its own); D1 is
-        // kept because D2 is written over it.
-        self.d1.copy_from_slice(self.prior.plan.depth());
+        // View 1's levels stay in their slots (view 2's encoder has its own), and D1 in
+        // the plan's depth map (D2's map has its own).
         self.pose1 = *pose1;
         self.kn = g.k;
         self.has_prior = true;
@@ -155,7 +155,7 @@ impl Pipeline {
         }
         let t21 = pose2.inverse() * self.pose1;
         let max_depth = self.prior.max_depth;
-        self.fusion.project(&self.d1, max_depth, &kn, &t21, self.prior.plan.pool());
+        self.fusion.project(self.prior.plan.depth(), max_depth, &kn, &t21, self.prior.plan.pool());
         let min_votes = self.config().fusion_min_votes;
         let plan = &mut self.prior.plan;
         let levels = plan.model().topology.fusion.len();
@@ -182,7 +182,7 @@ impl Pipeline {
         plan.run_stage(Stage::Affordance2)?;
         self.d2_map = false;
         if let Some(d) = depth {
-            crate::prior::overwrite_depth(plan.depth_mut(), d)?;
+            crate::prior::overwrite_depth(&mut self.d2, d)?;
             self.d2_map = true;
         }
         self.pose2 = *pose2;
@@ -192,7 +192,7 @@ impl Pipeline {
 
     /// D1 after `global_prior` (the known map where one was given).
     pub fn depth1(&self) -> &[f32] {
-        &self.d1
+        self.prior.plan.depth()
     }
 
     /// Compute D2 over the map after `refine` (once; nothing to do where a known map
@@ -202,7 +202,7 @@ impl Pipeline {
             return Err(PriorError::Input("D2 needs refine first".into()));
         }
         if !self.d2_map {
-            self.prior.plan.depth2_map()?;
+            self.prior.plan.depth2_map(&mut self.d2)?;
             self.d2_map = true;
         }
         Ok(())
@@ -213,7 +213,7 @@ impl Pipeline {
         if !(self.refined && self.d2_map) {
             return Err(PriorError::Input("D2's map is computed by map_depth2 after refine".into()));
         }
-        Ok(self.prior.plan.depth())
+        Ok(&self.d2)
     }
 
     /// A1 after `global_prior`, A2 after `refine`.
@@ -235,11 +235,11 @@ impl Pipeline {
             if geometry::valid_depth(d, max_depth) {
                 return Ok(((v, u), d));
             }
-            plan.depth2_map()?;
-            crate::prior::finite_map("depth map D2", plan.depth())?;
+            plan.depth2_map(&mut self.d2)?;
+            crate::prior::finite_map("depth map D2", &self.d2)?;
             self.d2_map = true;
         }
-        let (d2, a2) = (plan.depth(), plan.affordance());
+        let (d2, a2) = (&self.d2, plan.affordance());
         let (v, u) = geometry::argmax_valid(a2, d2, w, max_depth).ok_or(PriorError::NoValidPixel(max_depth))?;
         Ok(((v, u), d2[v * w + u]))
     }

@@ -485,10 +485,10 @@ impl TwoViewPlan {
     pub fn depth(&self) -> &[f32] {
         &self.depth
     }
-    /// D2 over the map, into `depth()`, after Affordance2.
-    pub fn depth2_map(&mut self) -> Result<(), KernelError> {
+    /// D2 over the map, into `out` (H x W), after Affordance2.
+    pub fn depth2_map(&self, out: &mut [f32]) -> Result<(), KernelError> {
         let t = self.arena[self.features2].view();
-        self.k.pixel_mlp_head(&self.pool, &self.model.heads, t, DEPTH_HEAD, &mut self.depth)
+        self.k.pixel_mlp_head(&self.pool, &self.model.heads, t, DEPTH_HEAD, out)
     }
     /// D2 at pixel (v, u) after Affordance2, bit for bit what `depth2_map` writes there.
     pub fn depth2_at(&self, v: usize, u: usize) -> Result<f32, KernelError> {
