@@ -65,7 +65,7 @@ pub struct Seen<'a> {
 /// The decision, as the watch sees it (before the arm moves back).
 pub struct Decided<'a> {
     pub view2: &'a Shot<'a>,
-    /// Mutable: D2's map is computed when a watcher asks for it (`Pipeline::depth2`).
+    /// Mutable: D2's map is computed when a watcher asks for it (`Pipeline::map_depth2`).
     pub pipe: &'a mut Pipeline,
     pub prior: &'a GlobalPrior,
     pub action: &'a ChosenAction,

@@ -252,30 +252,6 @@ mod tests {
     /// up and down, a frame whose last pixel ends the buffer (the 4-byte read's
     /// fallback), and the compact tensor's fourth lane left zero.
     #[test]
-    fn the_avx2_rows_are_the_sse_rows_bit_for_bit() {
-        let pool = ThreadPool::new(2);
-        let (mean, std) = ([0.485, 0.456, 0.406], [0.229, 0.224, 0.225]);
-        // Down, up and same size; odd widths; a frame that ends at its last pixel's
-        // third byte (no fourth to read) and one with row padding.
-        for (fw, fh, pad, n) in [(37, 29, 0, 16), (7, 5, 2, 17), (64, 48, 0, 24), (128, 128, 0, 128), (9, 9, 0, 31)] {
-            let stride = 3 * fw + pad;
-            let rgb: Vec<u8> = (0..(fh - 1) * stride + 3 * fw).map(|i| (i * 97 % 251) as u8).collect();
-            let f = Frame::new(&rgb, fw, fh, stride).unwrap();
-            let k = Intrinsics { fx: 10.0, fy: 10.0, cx: 5.0, cy: 5.0 };
-            let out = |avx2: bool| {
-                let mut pre = Preprocess::new([n, n + 3], mean, std);
-                pre.avx2 = avx2;
-                let mut t = Tensor::zeros(Shape::compact(3, n, n + 3, 3).unwrap());
-                pre.run(&f, &k, &pool, &mut t);
-                t.data().iter().map(|v| v.to_bits()).collect::<Vec<_>>()
-            };
-            if cpu_has_avx2() {
-                assert_eq!(out(true), out(false), "{fw}x{fh} (row padding {pad}) -> {n}x{}", n + 3);
-            }
-        }
-    }
-
-    #[test]
     fn the_resize_matches_the_plain_formula_and_keeps_the_zero_lane() {
         let pool = ThreadPool::new(2);
         let (mean, std) = ([0.485, 0.456, 0.406], [0.229, 0.224, 0.225]);
@@ -306,6 +282,31 @@ mod tests {
                     }
                     assert_eq!(t.data()[s.index(0, y, x) + 3].to_bits(), 0, "the fourth lane stays +0");
                 }
+            }
+        }
+    }
+
+    /// The AVX2 rows against the SSE2 pixels, to the bit.
+    #[test]
+    fn the_avx2_rows_are_the_sse_rows_bit_for_bit() {
+        let pool = ThreadPool::new(2);
+        let (mean, std) = ([0.485, 0.456, 0.406], [0.229, 0.224, 0.225]);
+        // Down, up and same size; odd widths; a frame that ends at its last pixel's
+        // third byte (no fourth to read) and one with row padding.
+        for (fw, fh, pad, n) in [(37, 29, 0, 16), (7, 5, 2, 17), (64, 48, 0, 24), (128, 128, 0, 128), (9, 9, 0, 31)] {
+            let stride = 3 * fw + pad;
+            let rgb: Vec<u8> = (0..(fh - 1) * stride + 3 * fw).map(|i| (i * 97 % 251) as u8).collect();
+            let f = Frame::new(&rgb, fw, fh, stride).unwrap();
+            let k = Intrinsics { fx: 10.0, fy: 10.0, cx: 5.0, cy: 5.0 };
+            let out = |avx2: bool| {
+                let mut pre = Preprocess::new([n, n + 3], mean, std);
+                pre.avx2 = avx2;
+                let mut t = Tensor::zeros(Shape::compact(3, n, n + 3, 3).unwrap());
+                pre.run(&f, &k, &pool, &mut t);
+                t.data().iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+            };
+            if cpu_has_avx2() {
+                assert_eq!(out(true), out(false), "{fw}x{fh} (row padding {pad}) -> {n}x{}", n + 3);
             }
         }
     }

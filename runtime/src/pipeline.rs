@@ -37,8 +37,8 @@ pub struct Pipeline {
     dims: (usize, usize, usize),
     has_prior: bool,
     refined: bool,
-    /// The plan's depth map holds all of D2 (a known map, or `map_depth2` computed it);
-    /// otherwise the decision computes D2 at its contact pixel only.
+    /// `d2` holds all of D2 (a known map, or `map_depth2` computed it); otherwise the
+    /// decision computes D2 at its contact pixel only.
     d2_map: bool,
     /// The actor's or critic's first layer's shared part.
     shared: Vec<f32>,
@@ -226,7 +226,7 @@ impl Pipeline {
     /// that pixel; where it is not, over the map. A non-finite D2 read is a trip, as D1's.
     fn contact_pixel(&mut self) -> Result<((usize, usize), f32), PriorError> {
         let (w, max_depth) = (self.dims.2, self.prior.max_depth);
-        let plan = &mut self.prior.plan;
+        let plan = &self.prior.plan;
         crate::prior::finite_map("affordance map A2", plan.affordance())?;
         if !self.d2_map {
             let (v, u) = geometry::argmax(plan.affordance(), w).ok_or(PriorError::NoValidPixel(max_depth))?;
