@@ -218,17 +218,31 @@ impl crate::Kernels {
         y: &mut [f32],
         ldy: usize,
     ) -> Result<(), KernelError> {
+        self.rows(l, (x, ldx), m, (y, ldy), l.b.as_slice())
+    }
+
+    /// `y[r] = act(W x[r] + init)` for `m` rows, `init` the accumulators' start (the
+    /// packed bias, or a split layer's shared part): the row extents checked here.
+    fn rows(
+        &self,
+        l: &PackedLinear,
+        (x, ldx): (&[f32], usize),
+        m: usize,
+        (y, ldy): (&mut [f32], usize),
+        init: &[f32],
+    ) -> Result<(), KernelError> {
         let fits = |len: usize, ld: usize, w: usize| m == 0 || (ld >= w && len >= (m - 1) * ld + w);
-        if !fits(x.len(), ldx, l.k) || !fits(y.len(), ldy, l.n) {
+        if !fits(x.len(), ldx, l.k) || !fits(y.len(), ldy, l.n) || init.len() < l.n {
             return Err(KernelError::Shape(format!(
-                "linear {} -> {} over {m} rows: x has {} values (ld {ldx}), y has {} (ld {ldy})",
+                "linear {} -> {} over {m} rows: x has {} values (ld {ldx}), y has {} (ld {ldy}), the start {}",
                 l.k,
                 l.n,
                 x.len(),
-                y.len()
+                y.len(),
+                init.len()
             )));
         }
-        let (b, b_len) = (l.b.as_slice().as_ptr(), l.b.len());
+        let (b, b_len) = (init.as_ptr(), init.len());
         let a = LinearArgs { x: x.as_ptr(), ldx, m, y: y.as_mut_ptr(), ldy, l, b, b_len };
         unsafe { (self.table().linear)(&a) };
         Ok(())
@@ -259,18 +273,6 @@ impl crate::Kernels {
             )));
         }
         self.linear(&l.shared, s, s.len(), 1, scratch, n)?;
-        let fits = |len: usize, ld: usize, w: usize| m == 0 || (ld >= w && len >= (m - 1) * ld + w);
-        if !fits(o.len(), ldo, l.own.k) || !fits(y.len(), ldy, n) {
-            return Err(KernelError::Shape(format!(
-                "split linear {} -> {n} over {m} rows: own inputs {} values (ld {ldo}), y {} (ld {ldy})",
-                l.own.k,
-                o.len(),
-                y.len()
-            )));
-        }
-        let a =
-            LinearArgs { x: o.as_ptr(), ldx: ldo, m, y: y.as_mut_ptr(), ldy, l: &l.own, b: scratch.as_ptr(), b_len: n };
-        unsafe { (self.table().linear)(&a) };
-        Ok(())
+        self.rows(&l.own, (o, ldo), m, (y, ldy), scratch)
     }
 }
