@@ -353,6 +353,24 @@ fn bar(name: &str, value: f64, limit: f64) -> serde_json::Value {
     serde_json::json!({"bar": name, "value": value, "limit": limit, "pass": value <= limit})
 }
 
+/// `--check`'s bars on the report (`two_over_one` unrounded), added to it as `check`;
+/// whether all held.
+fn judged(report: &mut serde_json::Value, two_over_one: f64, pixels: usize) -> bool {
+    let mut bars = match report["ratio_vs_ort"].as_f64() {
+        Some(r) => vec![bar("ratio_vs_ort", r, 0.60)],
+        None => vec![bar("two_view_over_single", two_over_one, 2.0)],
+    };
+    if pixels <= 256 * 256 {
+        bars.push(bar("peak_rss_bytes", report["peak_rss_bytes"].as_f64().unwrap_or(f64::INFINITY), 200e6));
+    }
+    for b in bars.iter().filter(|b| b["pass"] == false) {
+        eprintln!("bench --check: {} is {:.4}, above its bar {}", b["bar"], b["value"], b["limit"]);
+    }
+    let held = bars.iter().all(|b| b["pass"] == true);
+    report["check"] = bars.into();
+    held
+}
+
 /// The bench; with `--check`, whether every bar held (the report says which did not).
 pub fn run(a: BenchArgs) -> Result<bool, BoxError> {
     let (h, w) = a
@@ -413,21 +431,7 @@ pub fn run(a: BenchArgs) -> Result<bool, BoxError> {
         report["ratio_vs_ort"] = r3(median(&single[3]) / median(&times.ort)).into();
     }
     let _ = std::fs::remove_dir_all(&tmp);
-    let mut held = true;
-    if a.check {
-        let mut bars = match report["ratio_vs_ort"].as_f64() {
-            Some(r) => vec![bar("ratio_vs_ort", r, 0.60)],
-            None => vec![bar("two_view_over_single", median(&two[3]) / median(&single[3]), 2.0)],
-        };
-        if h * w <= 256 * 256 {
-            bars.push(bar("peak_rss_bytes", report["peak_rss_bytes"].as_f64().unwrap_or(f64::INFINITY), 200e6));
-        }
-        held = bars.iter().all(|b| b["pass"] == true);
-        for b in bars.iter().filter(|b| b["pass"] == false) {
-            eprintln!("bench --check: {} is {:.4}, above its bar {}", b["bar"], b["value"], b["limit"]);
-        }
-        report["check"] = bars.into();
-    }
+    let held = !a.check || judged(&mut report, median(&two[3]) / median(&single[3]), h * w);
     if a.json {
         println!("{report}");
     } else {
