@@ -236,7 +236,11 @@ def outcome_bce(logit, cp, y):
     return F.binary_cross_entropy_with_logits(pl, y.unsqueeze(-1).expand_as(pl), reduction="none").mean(-1)
 
 
-def forward_losses(model, batch, config, gen, match_with_truth, train, view_label="gain"):
+def forward_losses(model, batch, config, gen, match_with_truth, train, view_label="gain", d2_no_worse=0.0):
+    """The objective (docs/TRAINING.md) and its statistics. `d2_no_worse` weighs L_d2g:
+    per real second view, how much D2's error exceeds that of view 1 fused with itself
+    (the runtime's "no next view", detached: the term asks the fusion to use view 2
+    well, never the baseline to get worse)."""
     dev = batch["rgb1"].device
     x1 = normalise(augment(batch["rgb1"], gen) if train else batch["rgb1"].float() / 255.0, config)
     x2 = normalise(augment(batch["rgb2"], gen) if train else batch["rgb2"].float() / 255.0, config)
@@ -293,10 +297,27 @@ def forward_losses(model, batch, config, gen, match_with_truth, train, view_labe
     a2_at = torch.sigmoid(pick(logit_a2, cp)[..., 0]).detach()
     L["s"] = masked_mean((c_prop.mean(-1) - a2_at).pow(2), hasf)
 
-    # View scorer: was view 2 worth it?
-    def without_view2():  # view 1 fused with itself: what the runtime does with no next view
-        same = torch.eye(4, dtype=batch["t21"].dtype, device=dev).expand_as(batch["t21"])
-        return model.affordance_head(refined(model, feats1, feats1, match_depth, batch["K"], same, config))
+    # View 1 fused with itself: what the runtime does with no next view.
+    P2_self = None
+
+    def self_fused():
+        nonlocal P2_self
+        if P2_self is None:
+            same = torch.eye(4, dtype=batch["t21"].dtype, device=dev).expand_as(batch["t21"])
+            P2_self = refined(model, feats1, feats1, match_depth, batch["K"], same, config)
+        return P2_self
+
+    def per_view_error(D):
+        return ((D[:, 0] - gt1).abs() * valid).sum((1, 2)) / valid.sum((1, 2)).clamp(min=1)
+
+    real_view2 = batch["real_view2"].float()
+    if d2_no_worse > 0 or not train:
+        with torch.no_grad():
+            e_self = per_view_error(F.softplus(model.depth_head(self_fused())))
+        L["d2g"] = masked_mean(F.relu(per_view_error(D2) - e_self), real_view2)
+
+    def without_view2():
+        return model.affordance_head(self_fused())
 
     with torch.no_grad():
         good, real = view_worth(view_label, logit_a1, logit_a2, bce, hasf, valid, batch["real_view2"], without_view2, cp, y)
@@ -307,10 +328,15 @@ def forward_losses(model, batch, config, gen, match_with_truth, train, view_labe
     L["v"] = masked_mean(F.binary_cross_entropy_with_logits(v_logit, good, reduction="none"), real.float())
 
     total = (L["a1"] + L["a2"]) + L["r"] + 100.0 * L["s"] + (L["d1"] + L["d2"]) + L["v"] + L["c"]
+    if d2_no_worse > 0:
+        total = total + d2_no_worse * L["d2g"]
     stats = {k: float(v.detach()) if torch.is_tensor(v) else float(v) for k, v in L.items()}
     with torch.no_grad():
         for name, D in (("absrel_d1", D1), ("absrel_d2", D2)):
             stats[name] = float(((D[:, 0] - gt1).abs() / gt1.clamp(min=1e-6))[valid].mean())
+        if not train:  # the issue's depth bar on the held-out scenes: D2 against the self-fused D2
+            D2s = F.softplus(model.depth_head(self_fused()))
+            stats["absrel_d2_self"] = float(((D2s[:, 0] - gt1).abs() / gt1.clamp(min=1e-6))[valid].mean())
         stats["view_good"] = float((good * real).sum() / real.sum().clamp(min=1))
     return total, stats
 
@@ -386,6 +412,7 @@ def to(batch, dev):
 
 
 def evaluate(model, loader, config, dev, view_label):
+    """The held-out losses and statistics; leaves the model in eval mode."""
     model.eval()
     sums, n = {}, 0
     gen = torch.Generator(device=dev).manual_seed(0)
@@ -395,8 +422,32 @@ def evaluate(model, loader, config, dev, view_label):
             for k, v in st.items():
                 sums[k] = sums.get(k, 0.0) + v
             n += 1
-    model.train()
     return {k: v / max(n, 1) for k, v in sums.items()}
+
+
+def trainable_parts(model, only):
+    """The parameters an optimiser gets: all, or those of the named top-level parts
+    (`--train-only fusion,actor,critic`); the rest are frozen (requires_grad off)."""
+    if not only:
+        return list(model.parameters())
+    parts = dict(model.named_children())
+    unknown = [n for n in only if n not in parts]
+    if unknown:
+        raise SystemExit(f"--train-only: no part {unknown} (the model has {', '.join(parts)})")
+    for name, part in parts.items():
+        part.requires_grad_(name in only)
+    return [p for p in model.parameters() if p.requires_grad]
+
+
+def train_mode(model, only):
+    """Training mode for the parts being trained; frozen parts stay in eval mode, so
+    their BatchNorm uses and keeps its running statistics: a frozen part computes what
+    it computes at run time, bit for bit."""
+    model.train()
+    if only:
+        for name, part in model.named_children():
+            if name not in only:
+                part.eval()
 
 
 def load_init(model, path, dev):
@@ -439,6 +490,9 @@ def main():
     ap.add_argument("--view-label", choices=("gain", "paper"), default="gain",
                     help="the view scorer's label (forward_losses: view_worth)")
     ap.add_argument("--truth-match-steps", type=float, default=0.2, help="fraction of steps matching tokens with true depth")
+    ap.add_argument("--train-only", default="", help="comma-separated top-level parts to train (e.g. fusion,actor,critic); the rest frozen")
+    ap.add_argument("--d2-no-worse", type=float, default=0.0,
+                    help="weight of L_d2g: D2 with a real view 2 no worse than view 1 fused with itself (forward_losses)")
     ap.add_argument("--val-frac", type=float, default=0.05)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--log-every", type=int, default=20)
@@ -471,7 +525,9 @@ def main():
 
     config = config_with(input_hw=[args.image, args.image], **({"primitive": args.primitive} if args.primitive else {}))
     model = ImageManipV1(config).to(dev)
-    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=1e-4)
+    only = [n for n in args.train_only.split(",") if n]
+    params = trainable_parts(model, only)
+    opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=1e-4)
     step, elapsed0 = 0, 0.0
     last = os.path.join(args.out, "last.pt")
     if args.export_only and not os.path.exists(last):
@@ -492,7 +548,7 @@ def main():
     log = open(os.path.join(args.out, "losses.jsonl"), "a")
     start = time.time() - elapsed0
     horizon = args.steps
-    model.train()
+    train_mode(model, only)
 
     def save(path):
         torch.save({"model": model.state_dict(), "opt": opt.state_dict(), "step": step,
@@ -513,10 +569,11 @@ def main():
             for g in opt.param_groups:
                 g["lr"] = lr
             truth = step < args.truth_match_steps * horizon
-            loss, st = forward_losses(model, to(batch, dev), config, gen, truth, train=True, view_label=args.view_label)
+            loss, st = forward_losses(model, to(batch, dev), config, gen, truth, train=True, view_label=args.view_label,
+                                      d2_no_worse=args.d2_no_worse)
             opt.zero_grad(set_to_none=True)
             loss.backward()
-            nn.utils.clip_grad_norm_(model.parameters(), 5.0)
+            nn.utils.clip_grad_norm_(params, 5.0)
             opt.step()
             step += 1
             progress.update(step, horizon, time.time() - start, loss.item(), args.minutes * 60)
@@ -527,6 +584,7 @@ def main():
                 print(json.dumps(rec), flush=True)
             if step % args.eval_every == 0:
                 ev = evaluate(model, val_loader, config, dev, args.view_label)
+                train_mode(model, only)
                 rec = {"step": step, "val": ev}
                 log.write(json.dumps(rec) + "\n")
                 log.flush()
@@ -556,6 +614,8 @@ def main():
         "lr": args.lr,
         "seed": args.seed,
         "self_pair": args.self_pair,
+        "train_only": only or "all",
+        "d2_no_worse": args.d2_no_worse,
         "device": str(dev),
         "torch": torch.__version__,
         "wall_s": round(elapsed0 if args.export_only else time.time() - start, 1),

@@ -1,7 +1,8 @@
 """The training recipe against the spec's reference (runs where torch is installed):
 its batched token matching and fusion equal weights/python/imagemanip_ref/pipeline.py,
 the one the runtime is tested against; one optimiser step on collected-like data is
-finite and lowers the loss on that batch."""
+finite and lowers the loss on that batch; training only some parts leaves the others
+bit for bit; the depth term L_d2g counts only where view 2 makes D2 worse."""
 
 import os
 import sys
@@ -30,6 +31,40 @@ def random_pose(rng, around=None):
     T[:3, :3] = np.stack([x, y, z], 1)
     T[:3, 3] = c
     return T
+
+
+def toy_scenes():
+    """A small network and a batch of four collected-like scenes (two interactions each)."""
+    from imagemanip_ref.model import ImageManipV1, config_with
+
+    torch.manual_seed(0)
+    rng = np.random.default_rng(5)
+    cfg = config_with(input_hw=[64, 64], decoder_channels=[32, 16, 16, 8, 8], head_hidden=16, policy_hidden=32, num_proposals=8)
+    model = ImageManipV1(cfg)
+    b, h, w = 4, 64, 64
+    p1 = random_pose(rng)
+    p2 = random_pose(rng, p1[:3, 3] + np.array([0.05, 0.0, 0.05]))
+    labels = np.zeros((b, h, w), np.int64)
+    labels[:, 16:48, 16:48] = 2
+    up = torch.nn.functional.normalize(torch.randn(2 * b, 3), dim=1)
+    fwd = torch.nn.functional.normalize(torch.cross(up, torch.randn(2 * b, 3), dim=1), dim=1)
+    batch = {
+        "rgb1": torch.randint(0, 255, (b, 3, h, w), dtype=torch.uint8),
+        "rgb2": torch.randint(0, 255, (b, 3, h, w), dtype=torch.uint8),
+        "depth1": torch.full((b, h, w), 0.8),
+        "labels1": torch.tensor(labels),
+        "K": torch.tensor([[60.0, 60.0, 32.0, 32.0]] * b, dtype=torch.float64),
+        "t21": torch.tensor(np.stack([np.linalg.inv(p2) @ p1] * b)),
+        # Two interactions per scene; scene 2 has one without a pixel, scene 3 one slot padded.
+        "contact": torch.tensor([[[32, 32], [30, 20]], [[20, 40], [44, 44]], [[-1, -1], [25, 25]], [[40, 20], [0, 0]]]),
+        "success": torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.0, 1.0], [1.0, 0.0]]),
+        "up": up.view(b, 2, 3),
+        "forward": fwd.view(b, 2, 3),
+        "has": torch.tensor([[True, True], [True, True], [True, True], [True, False]]),
+        "encoding": torch.randn(b, 8),
+        "real_view2": torch.tensor([True, True, False, True]),
+    }
+    return cfg, model, batch
 
 
 @unittest.skipIf(torch is None, "torch is not installed: the training recipe is not tested")
@@ -77,35 +112,8 @@ class TrainingRecipe(unittest.TestCase):
 
     def test_a_step_is_finite_and_learns(self):
         import train
-        from imagemanip_ref.model import ImageManipV1, config_with
 
-        torch.manual_seed(0)
-        rng = np.random.default_rng(5)
-        cfg = config_with(input_hw=[64, 64], decoder_channels=[32, 16, 16, 8, 8], head_hidden=16, policy_hidden=32, num_proposals=8)
-        model = ImageManipV1(cfg)
-        b, h, w = 4, 64, 64
-        p1 = random_pose(rng)
-        p2 = random_pose(rng, p1[:3, 3] + np.array([0.05, 0.0, 0.05]))
-        labels = np.zeros((b, h, w), np.int64)
-        labels[:, 16:48, 16:48] = 2
-        up = torch.nn.functional.normalize(torch.randn(2 * b, 3), dim=1)
-        fwd = torch.nn.functional.normalize(torch.cross(up, torch.randn(2 * b, 3), dim=1), dim=1)
-        batch = {
-            "rgb1": torch.randint(0, 255, (b, 3, h, w), dtype=torch.uint8),
-            "rgb2": torch.randint(0, 255, (b, 3, h, w), dtype=torch.uint8),
-            "depth1": torch.full((b, h, w), 0.8),
-            "labels1": torch.tensor(labels),
-            "K": torch.tensor([[60.0, 60.0, 32.0, 32.0]] * b, dtype=torch.float64),
-            "t21": torch.tensor(np.stack([np.linalg.inv(p2) @ p1] * b)),
-            # Two interactions per scene; scene 2 has one without a pixel, scene 3 one slot padded.
-            "contact": torch.tensor([[[32, 32], [30, 20]], [[20, 40], [44, 44]], [[-1, -1], [25, 25]], [[40, 20], [0, 0]]]),
-            "success": torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.0, 1.0], [1.0, 0.0]]),
-            "up": up.view(b, 2, 3),
-            "forward": fwd.view(b, 2, 3),
-            "has": torch.tensor([[True, True], [True, True], [True, True], [True, False]]),
-            "encoding": torch.randn(b, 8),
-            "real_view2": torch.tensor([True, True, False, True]),
-        }
+        cfg, model, batch = toy_scenes()
         # A padded slot counts for nothing, whatever it holds.
         def loss_of(b):
             with torch.no_grad():
@@ -151,6 +159,81 @@ class TrainingRecipe(unittest.TestCase):
         # A scene with no labelled contact teaches the scorer nothing.
         _, real_out = train.view_worth("gain", None, a2, bce, torch.tensor([[1.0, 1.0], [0.0, 0.0]]), None, real, lambda: without, cp, y)
         self.assertEqual(real_out.tolist(), [True, False])
+
+
+    def test_training_only_the_fusion_leaves_every_other_tensor_as_it_was(self):
+        import train
+
+        cfg, model, batch = toy_scenes()
+        before = {k: v.clone() for k, v in model.state_dict().items()}
+        only = ["fusion"]
+        params = train.trainable_parts(model, only)
+        self.assertEqual(len(params), len(list(model.fusion.parameters())))
+        opt = torch.optim.Adam(params, lr=1e-2)
+        train.train_mode(model, only)
+        self.assertTrue(model.fusion.training)
+        self.assertFalse(model.encoder.training or model.decoder.training)
+        gen = torch.Generator().manual_seed(0)
+        for _ in range(3):
+            loss, _ = train.forward_losses(model, batch, cfg, gen, False, train=True, d2_no_worse=1.0)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        after = model.state_dict()
+        for name, v in before.items():
+            if name.startswith("fusion."):
+                self.assertFalse(torch.equal(v, after[name]), name)
+            else:  # weights and BatchNorm's running statistics alike
+                self.assertTrue(torch.equal(v, after[name]), name)
+        with self.assertRaises(SystemExit):
+            train.trainable_parts(model, ["fusion", "decoders"])
+
+    def test_the_depth_term_counts_only_where_view_2_makes_d2_worse(self):
+        import train
+
+        cfg, model, batch = toy_scenes()
+        # BatchNorm on the batch's statistics: with an initialisation's running statistics
+        # the decoder hardly depends on the fused levels and D2 equals the self-fused D2.
+        model.train()
+
+        def stats_of(b):
+            with torch.no_grad():
+                return train.forward_losses(model, b, cfg, torch.Generator().manual_seed(1), False, train=False)[1]
+
+        # View 2 = view 1 at the same pose: D2 is the self-fused D2, the term is 0.
+        same = {**batch, "rgb2": batch["rgb1"], "t21": torch.eye(4, dtype=torch.float64).expand(4, 4, 4),
+                "real_view2": torch.ones(4, dtype=torch.bool)}
+        st = stats_of(same)
+        self.assertEqual(st["d2g"], 0.0)
+        self.assertEqual(st["absrel_d2"], st["absrel_d2_self"])
+        # Another view, 3 cm to the side (so view 1's points at 0.8 m land in it and its
+        # tokens are matched): D2 differs from the self-fused one, the term is the excess
+        # error over the real second views only, never negative.
+        beside = torch.eye(4, dtype=torch.float64).repeat(4, 1, 1)
+        beside[:, 0, 3] = -0.03  # t21 maps camera-1 points into camera 2, moved +3 cm in x
+        batch = {**batch, "t21": beside}
+        st = stats_of(batch)
+        self.assertNotEqual(st["absrel_d2"], st["absrel_d2_self"])
+        # The term by hand: per view, the mean L1 of D2 minus that of the self-fused D2
+        # on pixels with depth, kept where positive, averaged over the real second views.
+        with torch.no_grad():
+            cf = cfg
+            f1 = model.encoder(train.normalise(batch["rgb1"].float() / 255.0, cf))
+            f2 = model.encoder(train.normalise(batch["rgb2"].float() / 255.0, cf))
+            d1 = torch.nn.functional.softplus(model.depth_head(model.decoder(f1)))[:, 0]
+            same_pose = torch.eye(4, dtype=torch.float64).expand(4, 4, 4)
+            gt, valid = batch["depth1"], (batch["depth1"] > 0).float()
+
+            def err(fa, fb, t):
+                d = torch.nn.functional.softplus(model.depth_head(train.refined(model, fa, fb, d1, batch["K"], t, cf)))[:, 0]
+                return ((d - gt).abs() * valid).sum((1, 2)) / valid.sum((1, 2))
+
+            excess = torch.relu(err(f1, f2, batch["t21"]) - err(f1, f1, same_pose))
+            real = batch["real_view2"]
+        self.assertGreater(float(excess[real].max()), 0.0)  # view 2 makes some D2 worse
+        self.assertAlmostEqual(st["d2g"], float(excess[real].mean()), places=5)
+        none_real = stats_of({**batch, "real_view2": torch.zeros(4, dtype=torch.bool)})
+        self.assertEqual(none_real["d2g"], 0.0)
 
 
 if __name__ == "__main__":
