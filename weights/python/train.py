@@ -538,6 +538,11 @@ def main():
         init = load_init(model, args.init, dev)
     if resuming:
         ck = torch.load(last, map_location=dev, weights_only=True)
+        # The optimiser's state is per trained parameter: another part list cannot continue it.
+        was = [n for n in ck.get("args", {}).get("train_only", "").split(",") if n]
+        if was != only:
+            raise SystemExit(f"{last} was trained with --train-only '{','.join(was)}', "
+                             f"not '{args.train_only}': give the same parts, or another --out")
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["opt"])
         step, elapsed0 = ck["step"], ck["elapsed_s"]
