@@ -217,15 +217,14 @@ class TrainingRecipe(unittest.TestCase):
         # The term by hand: per view, the mean L1 of D2 minus that of the self-fused D2
         # on pixels with depth, kept where positive, averaged over the real second views.
         with torch.no_grad():
-            cf = cfg
-            f1 = model.encoder(train.normalise(batch["rgb1"].float() / 255.0, cf))
-            f2 = model.encoder(train.normalise(batch["rgb2"].float() / 255.0, cf))
+            f1 = model.encoder(train.normalise(batch["rgb1"].float() / 255.0, cfg))
+            f2 = model.encoder(train.normalise(batch["rgb2"].float() / 255.0, cfg))
             d1 = torch.nn.functional.softplus(model.depth_head(model.decoder(f1)))[:, 0]
             same_pose = torch.eye(4, dtype=torch.float64).expand(4, 4, 4)
             gt, valid = batch["depth1"], (batch["depth1"] > 0).float()
 
             def err(fa, fb, t):
-                d = torch.nn.functional.softplus(model.depth_head(train.refined(model, fa, fb, d1, batch["K"], t, cf)))[:, 0]
+                d = torch.nn.functional.softplus(model.depth_head(train.refined(model, fa, fb, d1, batch["K"], t, cfg)))[:, 0]
                 return ((d - gt).abs() * valid).sum((1, 2)) / valid.sum((1, 2))
 
             excess = torch.relu(err(f1, f2, batch["t21"]) - err(f1, f1, same_pose))
