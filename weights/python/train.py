@@ -310,11 +310,11 @@ def forward_losses(model, batch, config, gen, match_with_truth, train, view_labe
     def per_view_error(D):
         return ((D[:, 0] - gt1).abs() * valid).sum((1, 2)) / valid.sum((1, 2)).clamp(min=1)
 
-    real_view2 = batch["real_view2"].float()
+    D2_self = None  # what the term and, in evaluation, the depth bar compare D2 with
     if d2_no_worse > 0 or not train:
         with torch.no_grad():
-            e_self = per_view_error(F.softplus(model.depth_head(self_fused())))
-        L["d2g"] = masked_mean(F.relu(per_view_error(D2) - e_self), real_view2)
+            D2_self = F.softplus(model.depth_head(self_fused()))
+        L["d2g"] = masked_mean(F.relu(per_view_error(D2) - per_view_error(D2_self)), batch["real_view2"].float())
 
     def without_view2():
         return model.affordance_head(self_fused())
@@ -332,11 +332,10 @@ def forward_losses(model, batch, config, gen, match_with_truth, train, view_labe
         total = total + d2_no_worse * L["d2g"]
     stats = {k: float(v.detach()) if torch.is_tensor(v) else float(v) for k, v in L.items()}
     with torch.no_grad():
-        for name, D in (("absrel_d1", D1), ("absrel_d2", D2)):
+        # In evaluation also the self-fused D2's: the issue's depth bar on the held-out scenes.
+        depths = (("absrel_d1", D1), ("absrel_d2", D2)) + ((("absrel_d2_self", D2_self),) if not train else ())
+        for name, D in depths:
             stats[name] = float(((D[:, 0] - gt1).abs() / gt1.clamp(min=1e-6))[valid].mean())
-        if not train:  # the issue's depth bar on the held-out scenes: D2 against the self-fused D2
-            D2s = F.softplus(model.depth_head(self_fused()))
-            stats["absrel_d2_self"] = float(((D2s[:, 0] - gt1).abs() / gt1.clamp(min=1e-6))[valid].mean())
         stats["view_good"] = float((good * real).sum() / real.sum().clamp(min=1))
     return total, stats
 
