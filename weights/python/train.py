@@ -236,6 +236,39 @@ def outcome_bce(logit, cp, y):
     return F.binary_cross_entropy_with_logits(pl, y.unsqueeze(-1).expand_as(pl), reduction="none").mean(-1)
 
 
+def per_view_l1(D, gt, valid):
+    """Each view's mean L1 depth error over its pixels with depth, [B]."""
+    return ((D[:, 0] - gt).abs() * valid).sum((1, 2)) / valid.sum((1, 2)).clamp(min=1)
+
+
+def policy_losses(model, P2, logit_a2, batch, cp, has, config, gen):
+    """L_r, L_c and L_s: the actor and the critic on P2 at each labelled contact."""
+    dev = P2.device
+    y, hasf = batch["success"], has.float()
+    # Actor: one of the proposals should match the executed rotation (successes only);
+    # a two-finger hand is the same turned half a turn about its approach axis.
+    f2 = pick(P2, cp)  # [B, K, F]
+    n = config["num_proposals"]
+    z = torch.randn(*f2.shape[:2], n, config["z_dim"], generator=gen, device=dev)
+    f2n = f2.unsqueeze(2).expand(-1, -1, n, -1)
+    six = model.actor(torch.cat([f2n, z], -1))
+    up, fwd = gram_schmidt(six)
+    up_gt, fwd_gt = batch["up"].unsqueeze(2), batch["forward"].unsqueeze(2)
+    du = (up - up_gt).pow(2).sum(-1)
+    dist = du + torch.minimum((fwd - fwd_gt).pow(2).sum(-1), (fwd + fwd_gt).pow(2).sum(-1))  # [B, K, n]
+    pos = (y > 0.5) & has
+    r = dist.min(-1).values[pos].mean() if pos.any() else dist.sum() * 0.0
+
+    # Critic: each executed (p, R) against its outcome (Where2Act), and the paper's L_s:
+    # the mean score over the proposals against the affordance at p.
+    c_exec = model.critic(torch.cat([f2, batch["up"], batch["forward"]], -1))[..., 0]
+    c = masked_mean(F.binary_cross_entropy_with_logits(c_exec, y, reduction="none"), hasf)
+    c_prop = torch.sigmoid(model.critic(torch.cat([f2n, up.detach(), fwd.detach()], -1))[..., 0])
+    a2_at = torch.sigmoid(pick(logit_a2, cp)[..., 0]).detach()
+    s = masked_mean((c_prop.mean(-1) - a2_at).pow(2), hasf)
+    return {"r": r, "c": c, "s": s}
+
+
 def forward_losses(model, batch, config, gen, match_with_truth, train, view_label="gain", d2_no_worse=0.0):
     """The objective (docs/TRAINING.md) and its statistics. `d2_no_worse` weighs L_d2g:
     per real second view, how much D2's error exceeds that of view 1 fused with itself
@@ -275,27 +308,7 @@ def forward_losses(model, batch, config, gen, match_with_truth, train, view_labe
         neg = F.binary_cross_entropy_with_logits(logit[:, 0][fixed], torch.zeros_like(logit[:, 0][fixed])) if fixed.any() else 0.0
         L[name] = masked_mean(bce[name], hasf) + 0.5 * neg
 
-    # Actor: one of the proposals should match the executed rotation (successes only);
-    # a two-finger hand is the same turned half a turn about its approach axis.
-    f2 = pick(P2, cp)  # [B, K, F]
-    n = config["num_proposals"]
-    z = torch.randn(*f2.shape[:2], n, config["z_dim"], generator=gen, device=dev)
-    f2n = f2.unsqueeze(2).expand(-1, -1, n, -1)
-    six = model.actor(torch.cat([f2n, z], -1))
-    up, fwd = gram_schmidt(six)
-    up_gt, fwd_gt = batch["up"].unsqueeze(2), batch["forward"].unsqueeze(2)
-    du = (up - up_gt).pow(2).sum(-1)
-    dist = du + torch.minimum((fwd - fwd_gt).pow(2).sum(-1), (fwd + fwd_gt).pow(2).sum(-1))  # [B, K, n]
-    pos = (y > 0.5) & has
-    L["r"] = dist.min(-1).values[pos].mean() if pos.any() else dist.sum() * 0.0
-
-    # Critic: each executed (p, R) against its outcome (Where2Act), and the paper's L_s:
-    # the mean score over the proposals against the affordance at p.
-    c_exec = model.critic(torch.cat([f2, batch["up"], batch["forward"]], -1))[..., 0]
-    L["c"] = masked_mean(F.binary_cross_entropy_with_logits(c_exec, y, reduction="none"), hasf)
-    c_prop = torch.sigmoid(model.critic(torch.cat([f2n, up.detach(), fwd.detach()], -1))[..., 0])
-    a2_at = torch.sigmoid(pick(logit_a2, cp)[..., 0]).detach()
-    L["s"] = masked_mean((c_prop.mean(-1) - a2_at).pow(2), hasf)
+    L.update(policy_losses(model, P2, logit_a2, batch, cp, has, config, gen))
 
     # View 1 fused with itself: what the runtime does with no next view.
     P2_self = None
@@ -307,14 +320,11 @@ def forward_losses(model, batch, config, gen, match_with_truth, train, view_labe
             P2_self = refined(model, feats1, feats1, match_depth, batch["K"], same, config)
         return P2_self
 
-    def per_view_error(D):
-        return ((D[:, 0] - gt1).abs() * valid).sum((1, 2)) / valid.sum((1, 2)).clamp(min=1)
-
     D2_self = None  # what the term and, in evaluation, the depth bar compare D2 with
     if d2_no_worse > 0 or not train:
         with torch.no_grad():
             D2_self = F.softplus(model.depth_head(self_fused()))
-        L["d2g"] = masked_mean(F.relu(per_view_error(D2) - per_view_error(D2_self)), batch["real_view2"].float())
+        L["d2g"] = masked_mean(F.relu(per_view_l1(D2, gt1, valid) - per_view_l1(D2_self, gt1, valid)), batch["real_view2"].float())
 
     def without_view2():
         return model.affordance_head(self_fused())
