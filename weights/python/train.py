@@ -448,6 +448,24 @@ def trainable_parts(model, only):
     return [p for p in model.parameters() if p.requires_grad]
 
 
+def part_list(text):
+    """`--train-only`'s comma-separated part names; empty: every part."""
+    return [n for n in text.split(",") if n]
+
+
+def resume(last, model, opt, only, dev):
+    """Model and optimiser from the checkpoint `last`; its step, elapsed time and init."""
+    ck = torch.load(last, map_location=dev, weights_only=True)
+    # The optimiser's state is per trained parameter: another part list cannot continue it.
+    was = part_list(ck.get("args", {}).get("train_only", ""))
+    if was != only:
+        raise SystemExit(f"{last} was trained with --train-only '{','.join(was)}', "
+                         f"not '{','.join(only)}': give the same parts, or another --out")
+    model.load_state_dict(ck["model"])
+    opt.load_state_dict(ck["opt"])
+    return ck["step"], ck["elapsed_s"], ck.get("init")
+
+
 def train_mode(model, only):
     """Training mode for the parts being trained; frozen parts stay in eval mode, so
     their BatchNorm uses and keeps its running statistics: a frozen part computes what
@@ -534,7 +552,7 @@ def main():
 
     config = config_with(input_hw=[args.image, args.image], **({"primitive": args.primitive} if args.primitive else {}))
     model = ImageManipV1(config).to(dev)
-    only = [n for n in args.train_only.split(",") if n]
+    only = part_list(args.train_only)
     params = trainable_parts(model, only)
     opt = torch.optim.AdamW(params, lr=args.lr, weight_decay=1e-4)
     step, elapsed0 = 0, 0.0
@@ -546,16 +564,7 @@ def main():
     if args.init and not resuming:
         init = load_init(model, args.init, dev)
     if resuming:
-        ck = torch.load(last, map_location=dev, weights_only=True)
-        # The optimiser's state is per trained parameter: another part list cannot continue it.
-        was = [n for n in ck.get("args", {}).get("train_only", "").split(",") if n]
-        if was != only:
-            raise SystemExit(f"{last} was trained with --train-only '{','.join(was)}', "
-                             f"not '{args.train_only}': give the same parts, or another --out")
-        model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["opt"])
-        step, elapsed0 = ck["step"], ck["elapsed_s"]
-        init = ck.get("init")
+        step, elapsed0, init = resume(last, model, opt, only, dev)
     # The horizon of the cosine schedule: the step bound, or the steps the time allows
     # (re-estimated as training goes).
     gen = torch.Generator(device=dev).manual_seed(args.seed + step)
