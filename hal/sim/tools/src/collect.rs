@@ -8,18 +8,22 @@
 
 use crate::error::ToolError;
 use crate::images;
+use crate::model_policy::{pose, ModelPolicy};
 use crate::records;
 use imagemanip_hal::executor::Action;
 use imagemanip_runtime::geometry::{candidates, normal_at, Candidate};
+use imagemanip_runtime::input::Frame;
 use imagemanip_sim::camera::Capture;
 use imagemanip_sim::episode::{EpisodeResult, EpisodeSpec, SimEpisode};
 use imagemanip_sim::policy;
 use imagemanip_sim::scene::Rng;
 use imagemanip_sim::{Category, Primitive};
+use imagemanip_weights::PrimitiveWeights;
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 use rand::{RngExt, SeedableRng};
-use serde_json::json;
+use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// The layout docs/DATA.md describes: one record per scene, its interactions inside.
 pub const FORMAT: &str = "imagemanip-collect-v2";
@@ -38,6 +42,9 @@ pub struct CollectConfig {
     pub interactions_per_scene: usize,
     /// The tasks scenes are set up for (push or pull at random when both).
     pub tasks: Vec<Primitive>,
+    /// Weights whose global prior places the next view as the runtime does; without,
+    /// it is placed around the first action's true contact point.
+    pub next_view_from: Option<PathBuf>,
 }
 
 fn row_major(t: &[f64; 16]) -> Vec<f64> {
@@ -83,36 +90,55 @@ fn normal(view1: &Capture, action: &Action, pixel: Option<(usize, usize)>) -> Ve
         .unwrap_or(-Vector3::from(action.rotation.column(2)))
 }
 
-/// The next view: one of the 9 cells around the contact point (as the runtime builds
-/// them), the first reachable in a random order. Returns the cells and the cell reached.
-fn next_view(
-    e: &mut SimEpisode,
-    view1: &Capture,
-    action: &Action,
-    n1: &Vector3<f64>,
-    rng: &mut Rng,
-) -> (Vec<Candidate>, Option<usize>) {
+/// The 9 cells around the first action's contact point and view 1's true normal there.
+fn cells_around_contact(view1: &Capture, action: &Action, n1: &Vector3<f64>) -> Vec<Candidate> {
     let mut cands: Vec<Candidate> = Vec::new();
     let grid = imagemanip_weights::config::ViewGrid::default();
     let cam1 = camera(view1);
     candidates(&action.contact, n1, cam1.rotation.to_rotation_matrix().matrix(), &grid, &mut cands);
+    cands
+}
+
+/// The 9 cells as the runtime places them: view 1 through the file's global prior (A1's
+/// best pixel lifted with D1, the normal from D1). At run time view 2 is taken where D1
+/// says the surface is, so what it sees tells how wrong D1 was; cells around the true
+/// contact never show that. Returns the cells and what the prior saw.
+fn cells_of_prior(
+    model: &mut ModelPolicy,
+    task: Primitive,
+    view1: &Capture,
+) -> Result<(Vec<Candidate>, Value), ToolError> {
+    let w = view1.info.width as usize;
+    if model.size != view1.info.width {
+        return Err(ToolError::Input(format!(
+            "{}: input {s}x{s}; the collection renders {w}x{w} (collect with --image {s})",
+            model.weights().describe(),
+            s = model.size
+        )));
+    }
+    let frame = Frame::new(&view1.rgb, w, view1.info.height as usize, 3 * w)?;
+    let pipe = model.pipeline(task)?;
+    let g = pipe.global_prior(&frame, &view1.info.intrinsics, &pose(view1)?)?;
+    let (v, u) = g.p1;
+    let seen = json!({"pixel": [v, u], "x1": g.x1.as_slice(), "n1": g.n1.as_slice(),
+                      "depth_d1": g.x1_camera.z, "depth_true": view1.depth[v * w + u]});
+    Ok((pipe.candidates().to_vec(), seen))
+}
+
+/// The next view: the first of `cands` the arm reaches, in a random order.
+fn reach_one(e: &mut SimEpisode, cands: &[Candidate], rng: &mut Rng) -> Option<usize> {
     let mut order: Vec<usize> = (0..cands.len()).collect();
     for i in (1..order.len()).rev() {
         order.swap(i, rng.random_range(0..=i));
     }
-    let mut cell = None;
-    for &i in &order {
+    order.into_iter().find(|&i| {
         let c = cands[i];
         let pose = Isometry3::from_parts(
             Translation3::from(c.centre),
             UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(c.rotation)),
         );
-        if e.move_camera(&pose).is_ok() {
-            cell = Some(i);
-            break;
-        }
-    }
-    (cands, cell)
+        e.move_camera(&pose).is_ok()
+    })
 }
 
 /// One action on view 1: the oracle's jittered (a fraction `oracle_mix`) or a random
@@ -137,9 +163,10 @@ fn sample_action(
     }
 }
 
-/// One scene: the global view, the next view (around the first action's contact), then
-/// `interactions_per_scene` actions, each from the state the views were taken in.
-pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, ToolError> {
+/// One scene: the global view, the next view (around the first action's contact, or
+/// where `model`'s prior puts it), then `interactions_per_scene` actions, each from the
+/// state the views were taken in.
+pub fn one(cfg: &CollectConfig, model: Option<&mut ModelPolicy>, index: u64) -> Result<Value, ToolError> {
     let seed = cfg.seed_base + index;
     // The salt spells a word; its grouping is the word's.
     #[allow(clippy::unusual_byte_groupings)]
@@ -154,7 +181,14 @@ pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, ToolErr
     let mut actions = vec![sample_action(&e, &view1, task, cfg, &mut rng)?];
     let pixel = project(&view1, &actions[0].0.contact);
     let n1 = normal(&view1, &actions[0].0, pixel);
-    let (cands, cell) = next_view(&mut e, &view1, &actions[0].0, &n1, &mut rng);
+    let (cands, prior) = match model {
+        Some(m) => {
+            let (c, seen) = cells_of_prior(m, task, &view1)?;
+            (c, Some(seen))
+        }
+        None => (cells_around_contact(&view1, &actions[0].0, &n1), None),
+    };
+    let cell = reach_one(&mut e, &cands, &mut rng);
     let view2 = match cell {
         Some(_) => Some(e.capture()?),
         None => None,
@@ -174,7 +208,7 @@ pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, ToolErr
                    "encoding": cands[i].encoding, "pose": row_major(&v2.info.o_t_cam),
                    "rgb": rel("view2.png"), "depth": rel("view2_depth.npy"), "labels": rel("view2_labels.npy")})
         }
-        _ => serde_json::Value::Null,
+        _ => Value::Null,
     };
     let start = e.snapshot();
     let mut interactions = Vec::with_capacity(actions.len());
@@ -198,6 +232,7 @@ pub fn one(cfg: &CollectConfig, index: u64) -> Result<serde_json::Value, ToolErr
         "view1": {"pose": row_major(&view1.info.o_t_cam), "rgb": rel("view1.png"),
                   "depth": rel("view1_depth.npy"), "labels": rel("view1_labels.npy")},
         "view2": view2_json,
+        "next_view_prior": prior,
         "interactions": interactions,
     }))
 }
@@ -210,7 +245,7 @@ fn interaction(
     n1: &Vector3<f64>,
     view2: Option<&Capture>,
     result: &EpisodeResult,
-) -> serde_json::Value {
+) -> Value {
     let rot = action.rotation;
     let column = |c: usize| rot.column(c).iter().copied().collect::<Vec<_>>();
     json!({
@@ -232,8 +267,21 @@ fn interaction(
 /// whose files check out and collects the rest.
 pub fn run(cfg: &CollectConfig) -> Result<Tally, ToolError> {
     std::fs::create_dir_all(&cfg.out).map_err(ToolError::at(&cfg.out))?;
-    let keys = ["format", "seed_base", "categories", "oracle_mix", "image", "interactions_per_scene", "tasks"];
-    records::same_manifest(&cfg.out.join("manifest.json"), &manifest_json(cfg, 0), &keys)?;
+    let keys = [
+        "format",
+        "seed_base",
+        "categories",
+        "oracle_mix",
+        "image",
+        "interactions_per_scene",
+        "tasks",
+        "next_view_from_sha256",
+    ];
+    records::same_manifest(&cfg.out.join("manifest.json"), &manifest_json(cfg, 0)?, &keys)?;
+    let weights = match &cfg.next_view_from {
+        Some(p) => Some(Arc::new(PrimitiveWeights::load(std::slice::from_ref(p))?)),
+        None => None,
+    };
     let path = cfg.out.join("interactions.jsonl");
     let kept = records::resume(&path, "collect", |v| record_problem(&cfg.out, cfg, v))?;
     // Said before the first record, so that a resumed run knows what it continues.
@@ -246,8 +294,8 @@ pub fn run(cfg: &CollectConfig) -> Result<Tally, ToolError> {
         &todo,
         cfg.jobs,
         "collect interactions",
-        || Ok(()),
-        |_, i| one(cfg, i),
+        || weights.as_ref().map(|w| ModelPolicy::sharing(w.clone(), 1)).transpose(),
+        |model, i| one(cfg, model.as_mut(), i),
         |v| {
             tally.scenes += 1;
             tally.add(v);
@@ -265,7 +313,7 @@ pub struct Tally {
 }
 
 impl Tally {
-    fn add(&mut self, scene: &serde_json::Value) {
+    fn add(&mut self, scene: &Value) {
         let all = scene["interactions"].as_array().map_or(&[][..], |a| a.as_slice());
         self.interactions += all.len();
         self.successes += all.iter().filter(|i| i["outcome"]["success"].as_bool() == Some(true)).count();
@@ -274,7 +322,7 @@ impl Tally {
 
 /// Why a record cannot be kept: not of this collection, or its files missing or of
 /// another size than it says.
-fn record_problem(dir: &Path, cfg: &CollectConfig, v: &serde_json::Value) -> Option<String> {
+fn record_problem(dir: &Path, cfg: &CollectConfig, v: &Value) -> Option<String> {
     let Some(index) = v["index"].as_u64() else { return Some("no index".into()) };
     if v["seed"].as_u64() != Some(cfg.seed_base + index) {
         return Some(format!("scene {index}: seed {} is not this collection's", v["seed"]));
@@ -304,15 +352,21 @@ fn record_problem(dir: &Path, cfg: &CollectConfig, v: &serde_json::Value) -> Opt
     None
 }
 
-fn manifest_json(cfg: &CollectConfig, written: usize) -> serde_json::Value {
-    json!({"format": FORMAT, "episodes": written, "seed_base": cfg.seed_base,
+fn manifest_json(cfg: &CollectConfig, written: usize) -> Result<Value, ToolError> {
+    let from = match &cfg.next_view_from {
+        Some(p) => json!({"next_view_from": p.display().to_string(), "next_view_from_sha256": records::sha256_of(p)?}),
+        None => json!({"next_view_from": null, "next_view_from_sha256": null}),
+    };
+    let mut m = json!({"format": FORMAT, "episodes": written, "seed_base": cfg.seed_base,
            "categories": cfg.categories.iter().map(|c| c.name()).collect::<Vec<_>>(),
            "oracle_mix": cfg.oracle_mix, "image": cfg.image, "interactions_per_scene": cfg.interactions_per_scene,
-           "tasks": cfg.tasks.iter().map(|t| t.name()).collect::<Vec<_>>()})
+           "tasks": cfg.tasks.iter().map(|t| t.name()).collect::<Vec<_>>()});
+    m.as_object_mut().unwrap().extend(from.as_object().unwrap().clone());
+    Ok(m)
 }
 
 pub fn manifest(path: &Path, cfg: &CollectConfig, written: usize) -> Result<(), ToolError> {
-    let m = manifest_json(cfg, written);
+    let m = manifest_json(cfg, written)?;
     imagemanip_weights::atomic::write(path, serde_json::to_string_pretty(&m).unwrap().as_bytes())
         .map_err(ToolError::at(path))
 }

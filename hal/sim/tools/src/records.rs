@@ -23,6 +23,13 @@ pub(crate) fn same_manifest(path: &Path, want: &Value, keys: &[&str]) -> Result<
     }
 }
 
+/// A file's SHA-256 in hex: which weights a folder's records came from.
+pub(crate) fn sha256_of(path: &Path) -> Result<String, ToolError> {
+    use sha2::Digest;
+    let bytes = std::fs::read(path).map_err(ToolError::at(path))?;
+    Ok(sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect())
+}
+
 /// The records of an earlier run worth keeping, by index: complete lines (a kill may
 /// have cut the last) that `problem` finds nothing wrong with, the first of each index.
 /// If any were dropped the file is rewritten (whole) without them. Kept lines are

@@ -102,9 +102,7 @@ pub fn run(cfg: &ViewOutcomesConfig, weights: Arc<PrimitiveWeights>) -> Result<T
 }
 
 fn manifest_json(cfg: &ViewOutcomesConfig) -> Result<serde_json::Value, ToolError> {
-    use sha2::Digest;
-    let bytes = std::fs::read(&cfg.weights).map_err(ToolError::at(&cfg.weights))?;
-    let sha = sha2::Sha256::digest(&bytes).iter().map(|b| format!("{b:02x}")).collect::<String>();
+    let sha = records::sha256_of(&cfg.weights)?;
     Ok(json!({"format": FORMAT, "seed_base": cfg.seed_base, "scenes": cfg.scenes,
               "categories": cfg.categories.iter().map(|c| c.name()).collect::<Vec<_>>(),
               "task": cfg.task.name(), "long": cfg.long,

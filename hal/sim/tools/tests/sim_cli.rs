@@ -219,6 +219,64 @@ print("ok")
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// Collection's next view looks at the first action's true contact point, or with
+/// `--next-view-from` at the point the file's prior lifts from D1, as the runtime's
+/// (the grid's cells are 0.40 m from the point they look at).
+#[test]
+fn collect_places_the_next_view_around_the_contact_or_where_the_prior_puts_it() {
+    let dir = tmp("collect-prior");
+    let push = weights_for(&dir, "push", "1");
+    let collect = |out: &Path, extra: &[&std::ffi::OsStr]| {
+        let mut c = sim();
+        c.args(["collect", "--episodes", "4", "--image", "64", "--interactions-per-scene", "2", "--tasks", "push"]);
+        c.args(extra).arg("--out").arg(out).output().unwrap()
+    };
+    let records = |out: &Path| -> Vec<serde_json::Value> {
+        let text = std::fs::read_to_string(out.join("interactions.jsonl")).unwrap();
+        text.lines().map(|l| serde_json::from_str(l).unwrap()).collect()
+    };
+    let v3 = |v: &serde_json::Value| -> [f64; 3] { [0, 1, 2].map(|i| v[i].as_f64().unwrap()) };
+    // The camera's distance from `x` and x's distance from its optical axis.
+    let looks_at = |pose: &serde_json::Value, x: [f64; 3]| -> (f64, f64) {
+        let m: Vec<f64> = pose.as_array().unwrap().iter().map(|a| a.as_f64().unwrap()).collect();
+        let (c, z) = ([m[3], m[7], m[11]], [m[2], m[6], m[10]]);
+        let d: Vec<f64> = (0..3).map(|i| x[i] - c[i]).collect();
+        let along: f64 = (0..3).map(|i| d[i] * z[i]).sum();
+        let off = (0..3).map(|i| (d[i] - along * z[i]).powi(2)).sum::<f64>().sqrt();
+        ((0..3).map(|i| d[i] * d[i]).sum::<f64>().sqrt(), off)
+    };
+    let (truth, prior) = (dir.join("truth"), dir.join("prior"));
+    json_of(&collect(&truth, &[]));
+    json_of(&collect(&prior, &["--next-view-from".as_ref(), push.as_os_str()]));
+    let (mut reached, mut d1_not_truth) = (0, false);
+    for (out, from_prior) in [(&truth, false), (&prior, true)] {
+        for r in records(out) {
+            assert_eq!(r["next_view_prior"].is_null(), !from_prior, "{r}");
+            let Some(pose) = r.get("view2").filter(|v| !v.is_null()).map(|v| &v["pose"]) else { continue };
+            let x =
+                if from_prior { v3(&r["next_view_prior"]["x1"]) } else { v3(&r["interactions"][0]["contact_point"]) };
+            let (dist, off) = looks_at(pose, x);
+            assert!((dist - 0.40).abs() < 0.01 && off < 0.01, "scene {}: {dist} m away, {off} m off axis", r["index"]);
+            if from_prior {
+                let p = &r["next_view_prior"];
+                d1_not_truth |= (p["depth_d1"].as_f64().unwrap() - p["depth_true"].as_f64().unwrap()).abs() > 0.01;
+            }
+            reached += 1;
+        }
+    }
+    assert!(reached >= 4 && d1_not_truth, "{reached} next views reached; D1 at p1 the truth everywhere");
+    // A folder of one placement is not resumed with the other, and the file's size is the image's.
+    let err = |o: std::process::Output| (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned());
+    let (code, msg) = err(collect(&prior, &[]));
+    assert!(code == Some(2) || code == Some(1), "{code:?}");
+    assert!(msg.contains("next_view_from_sha256"), "{msg}");
+    let mut c = sim();
+    c.args(["collect", "--episodes", "1", "--image", "96", "--tasks", "push", "--next-view-from"]).arg(&push);
+    let (code, msg) = err(c.arg("--out").arg(dir.join("96")).output().unwrap());
+    assert!(code.is_some_and(|c| c != 0) && msg.contains("collect with --image 64"), "{code:?} {msg}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn eval_prints_a_row_per_category_and_task_and_one_per_split() {
     let o = sim()

@@ -192,6 +192,10 @@ struct CollectArgs {
     /// The tasks scenes are set up for (default both, push or pull at random).
     #[arg(long, value_parser = parse_task, value_delimiter = ',')]
     tasks: Vec<Primitive>,
+    /// Place the next view as the runtime would: around view 1's best A1 pixel lifted
+    /// with D1 by this weights file (default: around the first action's true contact).
+    #[arg(long)]
+    next_view_from: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -388,8 +392,18 @@ fn eval(a: EvalArgs) -> Result<ExitCode, BoxError> {
 }
 
 fn collect(a: CollectArgs) -> Result<ExitCode, BoxError> {
-    let CollectArgs { out, episodes, seed_base, categories, oracle_mix, jobs, image, interactions_per_scene, tasks } =
-        a;
+    let CollectArgs {
+        out,
+        episodes,
+        seed_base,
+        categories,
+        oracle_mix,
+        jobs,
+        image,
+        interactions_per_scene,
+        tasks,
+        next_view_from,
+    } = a;
     if !(0.0..=1.0).contains(&oracle_mix) {
         return Err(format!("--oracle-mix {oracle_mix} outside 0..=1").into());
     }
@@ -407,6 +421,7 @@ fn collect(a: CollectArgs) -> Result<ExitCode, BoxError> {
         image,
         interactions_per_scene,
         tasks,
+        next_view_from,
     };
     let t = Instant::now();
     let n = collect::run(&cfg)?;
