@@ -42,9 +42,9 @@ pub struct CollectConfig {
     pub interactions_per_scene: usize,
     /// The tasks scenes are set up for (push or pull at random when both).
     pub tasks: Vec<Primitive>,
-    /// Weights whose global prior places the next view as the runtime does; without,
-    /// it is placed around the first action's true contact point.
-    pub next_view_from: Option<PathBuf>,
+    /// Weights (one file per primitive) whose global prior places the next view as the
+    /// runtime does; without, it is placed around the first action's true contact point.
+    pub next_view_from: Vec<PathBuf>,
 }
 
 fn row_major(t: &[f64; 16]) -> Vec<f64> {
@@ -109,13 +109,6 @@ fn cells_of_prior(
     view1: &Capture,
 ) -> Result<(Vec<Candidate>, Value), ToolError> {
     let w = view1.info.width as usize;
-    if model.size != view1.info.width {
-        return Err(ToolError::Input(format!(
-            "{}: input {s}x{s}; the collection renders {w}x{w} (collect with --image {s})",
-            model.weights().describe(),
-            s = model.size
-        )));
-    }
     let frame = Frame::new(&view1.rgb, w, view1.info.height as usize, 3 * w)?;
     let pipe = model.pipeline(task)?;
     let g = pipe.global_prior(&frame, &view1.info.intrinsics, &pose(view1)?)?;
@@ -260,6 +253,25 @@ fn interaction(
     })
 }
 
+/// The files of `--next-view-from`, checked up front (every task served, the input the
+/// image's size), so that no scene is skipped for them; none without.
+fn prior_weights(cfg: &CollectConfig) -> Result<Option<Arc<PrimitiveWeights>>, ToolError> {
+    if cfg.next_view_from.is_empty() {
+        return Ok(None);
+    }
+    let w = PrimitiveWeights::load(&cfg.next_view_from)?;
+    w.check_tasks(&cfg.tasks)?;
+    let [h, wd] = w.input_hw();
+    if [h, wd] != [cfg.image as usize; 2] {
+        return Err(ToolError::Input(format!(
+            "{}: input {h}x{wd}; the collection renders {s}x{s} (collect with --image {h})",
+            w.describe(),
+            s = cfg.image
+        )));
+    }
+    Ok(Some(Arc::new(w)))
+}
+
 /// Collect `episodes` scenes into `out`, `jobs` at a time; returns what the whole
 /// folder holds. Each finished scene's files are written whole first, then its record
 /// is appended to `interactions.jsonl` and synced (write, flush, fsync), so a run
@@ -278,10 +290,7 @@ pub fn run(cfg: &CollectConfig) -> Result<Tally, ToolError> {
         "next_view_from_sha256",
     ];
     records::same_manifest(&cfg.out.join("manifest.json"), &manifest_json(cfg, 0)?, &keys)?;
-    let weights = match &cfg.next_view_from {
-        Some(p) => Some(Arc::new(PrimitiveWeights::load(std::slice::from_ref(p))?)),
-        None => None,
-    };
+    let weights = prior_weights(cfg)?;
     let path = cfg.out.join("interactions.jsonl");
     let kept = records::resume(&path, "collect", |v| record_problem(&cfg.out, cfg, v))?;
     // Said before the first record, so that a resumed run knows what it continues.
@@ -353,9 +362,11 @@ fn record_problem(dir: &Path, cfg: &CollectConfig, v: &Value) -> Option<String> 
 }
 
 fn manifest_json(cfg: &CollectConfig, written: usize) -> Result<Value, ToolError> {
-    let from = match &cfg.next_view_from {
-        Some(p) => json!({"next_view_from": p.display().to_string(), "next_view_from_sha256": records::sha256_of(p)?}),
-        None => json!({"next_view_from": null, "next_view_from_sha256": null}),
+    // Null without, as in folders collected before the option.
+    let from = match &cfg.next_view_from[..] {
+        [] => json!({"next_view_from": null, "next_view_from_sha256": null}),
+        files => json!({"next_view_from": files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+                        "next_view_from_sha256": files.iter().map(|p| records::sha256_of(p)).collect::<Result<Vec<_>, _>>()?}),
     };
     let mut m = json!({"format": FORMAT, "episodes": written, "seed_base": cfg.seed_base,
            "categories": cfg.categories.iter().map(|c| c.name()).collect::<Vec<_>>(),

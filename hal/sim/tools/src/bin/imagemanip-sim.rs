@@ -193,9 +193,10 @@ struct CollectArgs {
     #[arg(long, value_parser = parse_task, value_delimiter = ',')]
     tasks: Vec<Primitive>,
     /// Place the next view as the runtime would: around view 1's best A1 pixel lifted
-    /// with D1 by this weights file (default: around the first action's true contact).
+    /// with D1 by this weights file, repeated one per primitive as --weights (default:
+    /// around the first action's true contact).
     #[arg(long)]
-    next_view_from: Option<PathBuf>,
+    next_view_from: Vec<PathBuf>,
 }
 
 #[derive(Args)]
