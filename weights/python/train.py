@@ -499,6 +499,35 @@ def load_init(model, path, dev):
             "data": ck["args"]["data"], "batch": ck["args"]["batch"]}
 
 
+def provenance_of(args, manifests, train_recs, n_val, step, init, only, dev, wall_s, ev):
+    """What the export says of how it was made: the recipe, the data (where view 2 was
+    placed included), the run's settings and its last validation."""
+    return {
+        "recipe": "weights/python/train.py",
+        "git_commit": git_commit(),
+        "data": [{k: m.get(k) for k in ("dir", "format", "episodes", "seed_base", "categories", "oracle_mix", "image",
+                                    "interactions_per_scene", "tasks", "next_view_from", "next_view_from_sha256")} for m in manifests],
+        "primitive": args.primitive,
+        "view_label": args.view_label,
+        "train_scenes": len(train_recs),
+        "train_interactions": sum(len(r["interactions"]) for r in train_recs),
+        "val_scenes": n_val,
+        "steps": step,
+        "init": init,
+        "batch": args.batch,
+        "lr": args.lr,
+        "seed": args.seed,
+        "self_pair": args.self_pair,
+        "train_only": only or "all",
+        "d2_no_worse": args.d2_no_worse,
+        "device": str(dev),
+        "torch": torch.__version__,
+        "wall_s": round(wall_s, 1),
+        "val": {k: round(v, 4) for k, v in ev.items()},
+        "date": time.strftime("%Y-%m-%d"),
+    }
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--data", nargs="+", required=True, help="collect folders (docs/DATA.md)")
@@ -621,30 +650,8 @@ def main():
     log.write(json.dumps({"step": step, "val": ev, "final": True}) + "\n")
     log.close()
 
-    provenance = {
-        "recipe": "weights/python/train.py",
-        "git_commit": git_commit(),
-        "data": [{k: m.get(k) for k in ("dir", "format", "episodes", "seed_base", "categories", "oracle_mix", "image",
-                                    "interactions_per_scene", "tasks")} for m in manifests],
-        "primitive": args.primitive,
-        "view_label": args.view_label,
-        "train_scenes": len(train_set),
-        "train_interactions": sum(len(r["interactions"]) for r in train_recs),
-        "val_scenes": len(val_set),
-        "steps": step,
-        "init": init,
-        "batch": args.batch,
-        "lr": args.lr,
-        "seed": args.seed,
-        "self_pair": args.self_pair,
-        "train_only": only or "all",
-        "d2_no_worse": args.d2_no_worse,
-        "device": str(dev),
-        "torch": torch.__version__,
-        "wall_s": round(elapsed0 if args.export_only else time.time() - start, 1),
-        "val": {k: round(v, 4) for k, v in ev.items()},
-        "date": time.strftime("%Y-%m-%d"),
-    }
+    wall_s = elapsed0 if args.export_only else time.time() - start
+    provenance = provenance_of(args, manifests, train_recs, len(val_set), step, init, only, dev, wall_s, ev)
     out = args.export or os.path.join(args.out, "imagemanip-v1.safetensors")
     model.eval()
     export_safetensors(model.cpu(), out, trained=True, provenance=json.dumps(provenance), half=True)
