@@ -363,17 +363,18 @@ fn record_problem(dir: &Path, cfg: &CollectConfig, v: &Value) -> Option<String> 
 
 fn manifest_json(cfg: &CollectConfig, written: usize) -> Result<Value, ToolError> {
     // Null without, as in folders collected before the option.
-    let from = match &cfg.next_view_from[..] {
-        [] => json!({"next_view_from": null, "next_view_from_sha256": null}),
-        files => json!({"next_view_from": files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
-                        "next_view_from_sha256": files.iter().map(|p| records::sha256_of(p)).collect::<Result<Vec<_>, _>>()?}),
+    let files = &cfg.next_view_from;
+    let (from, sha) = if files.is_empty() {
+        (Value::Null, Value::Null)
+    } else {
+        let sha = files.iter().map(|p| records::sha256_of(p)).collect::<Result<Vec<_>, _>>()?;
+        (json!(files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>()), json!(sha))
     };
-    let mut m = json!({"format": FORMAT, "episodes": written, "seed_base": cfg.seed_base,
-           "categories": cfg.categories.iter().map(|c| c.name()).collect::<Vec<_>>(),
-           "oracle_mix": cfg.oracle_mix, "image": cfg.image, "interactions_per_scene": cfg.interactions_per_scene,
-           "tasks": cfg.tasks.iter().map(|t| t.name()).collect::<Vec<_>>()});
-    m.as_object_mut().unwrap().extend(from.as_object().unwrap().clone());
-    Ok(m)
+    Ok(json!({"format": FORMAT, "episodes": written, "seed_base": cfg.seed_base,
+              "categories": cfg.categories.iter().map(|c| c.name()).collect::<Vec<_>>(),
+              "oracle_mix": cfg.oracle_mix, "image": cfg.image, "interactions_per_scene": cfg.interactions_per_scene,
+              "tasks": cfg.tasks.iter().map(|t| t.name()).collect::<Vec<_>>(),
+              "next_view_from": from, "next_view_from_sha256": sha}))
 }
 
 pub fn manifest(path: &Path, cfg: &CollectConfig, written: usize) -> Result<(), ToolError> {

@@ -268,16 +268,15 @@ fn collect_places_the_next_view_around_the_contact_or_where_the_prior_puts_it() 
     // A folder of one placement is not resumed with the other, and the file's size is the image's.
     let err = |o: std::process::Output| (o.status.code(), String::from_utf8_lossy(&o.stderr).into_owned());
     let (code, msg) = err(collect(&prior, &[]));
-    assert!(code == Some(2) || code == Some(1), "{code:?}");
-    assert!(msg.contains("next_view_from_sha256"), "{msg}");
+    assert!(code == Some(2) && msg.contains("next_view_from_sha256"), "{code:?} {msg}");
     let mut c = sim();
     c.args(["collect", "--episodes", "1", "--image", "96", "--tasks", "push", "--next-view-from"]).arg(&push);
     let (code, msg) = err(c.arg("--out").arg(dir.join("96")).output().unwrap());
-    assert!(code.is_some_and(|c| c != 0) && msg.contains("collect with --image 64"), "{code:?} {msg}");
+    assert!(code == Some(2) && msg.contains("collect with --image 64"), "{code:?} {msg}");
     let mut c = sim();
     c.args(["collect", "--episodes", "1", "--image", "64", "--tasks", "push,pull", "--next-view-from"]).arg(&push);
     let (code, msg) = err(c.arg("--out").arg(dir.join("pull")).output().unwrap());
-    assert!(code.is_some_and(|c| c != 0) && msg.contains("no weights file serves the pull task"), "{code:?} {msg}");
+    assert!(code == Some(2) && msg.contains("no weights file serves the pull task"), "{code:?} {msg}");
     assert!(!dir.join("pull/interactions.jsonl").exists(), "refused before any scene");
     let _ = std::fs::remove_dir_all(&dir);
 }
