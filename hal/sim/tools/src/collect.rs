@@ -1,7 +1,8 @@
 //! Training data as the paper collects it (docs/DATA.md): per interaction a global
 //! view with ground-truth depth and labels, intrinsics and camera pose, the contact
 //! pixel and the action, its outcome, and a second view from one of the 9 candidate
-//! cells around the contact point, with its pose.
+//! cells around the contact point (or, with `next_view_from`, around the point a
+//! weights file's prior lifts from D1, as at run time), with its pose.
 //!
 //! Actions are random (Where2Act's exploration) with a fraction drawn near the
 //! oracle's (jittered contact and approach), so that successes are not too rare.
