@@ -393,46 +393,34 @@ fn eval(a: EvalArgs) -> Result<ExitCode, BoxError> {
 }
 
 fn collect(a: CollectArgs) -> Result<ExitCode, BoxError> {
-    let CollectArgs {
-        out,
-        episodes,
-        seed_base,
-        categories,
-        oracle_mix,
-        jobs,
-        image,
-        interactions_per_scene,
-        tasks,
-        next_view_from,
-    } = a;
-    if !(0.0..=1.0).contains(&oracle_mix) {
-        return Err(format!("--oracle-mix {oracle_mix} outside 0..=1").into());
+    if !(0.0..=1.0).contains(&a.oracle_mix) {
+        return Err(format!("--oracle-mix {} outside 0..=1", a.oracle_mix).into());
     }
-    let categories = if categories.is_empty() { seen_categories() } else { categories };
+    let categories = if a.categories.is_empty() { seen_categories() } else { a.categories };
     // In one order, each once: the same collection however the list was written.
     let tasks: Vec<Primitive> =
-        [Primitive::Push, Primitive::Pull].into_iter().filter(|t| tasks.is_empty() || tasks.contains(t)).collect();
+        [Primitive::Push, Primitive::Pull].into_iter().filter(|t| a.tasks.is_empty() || a.tasks.contains(t)).collect();
     let cfg = CollectConfig {
-        out: out.clone(),
-        episodes,
-        seed_base,
+        out: a.out,
+        episodes: a.episodes,
+        seed_base: a.seed_base,
         categories,
-        oracle_mix,
-        jobs,
-        image,
-        interactions_per_scene,
+        oracle_mix: a.oracle_mix,
+        jobs: a.jobs,
+        image: a.image,
+        interactions_per_scene: a.interactions_per_scene,
         tasks,
-        next_view_from,
+        next_view_from: a.next_view_from,
     };
     let t = Instant::now();
     let n = collect::run(&cfg)?;
-    collect::manifest(&out.join("manifest.json"), &cfg, n.scenes)?;
+    collect::manifest(&cfg.out.join("manifest.json"), &cfg, n.scenes)?;
     println!(
         "{}",
-        serde_json::json!({"out": out.display().to_string(), "scenes": n.scenes, "interactions": n.interactions,
+        serde_json::json!({"out": cfg.out.display().to_string(), "scenes": n.scenes, "interactions": n.interactions,
                            "successes": n.successes, "seconds": t.elapsed().as_secs_f64()})
     );
-    Ok(if n.scenes as u64 == episodes { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    Ok(if n.scenes as u64 == cfg.episodes { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
 fn view_outcomes(a: ViewOutcomesArgs) -> Result<ExitCode, BoxError> {
