@@ -13,6 +13,9 @@
 //!    (current - previous), at most `lead` ahead of the hand, so a door's arc is
 //!    followed without a model of its hinge; it ends after `long_distance` of path, or
 //!    when the part stops moving or pushes back beyond `stall_force` (at its stop).
+//!
+//! An arm error names the `Phase` it ended: a reflex in the transit is the arm meeting
+//! something on its way, not the contact.
 
 use crate::arm::{Arm, ArmError, Gripper, GripperError, Torques};
 use crate::control::{pose_of, q_dq, CartesianImpedance, JointImpedance, MinJerk};
@@ -158,12 +161,44 @@ pub struct Outcome {
     pub ticks: u64,
 }
 
+/// The part of a motion under way when the arm stopped it: a reflex in the transit to
+/// the pre-contact pose is the arm meeting something on the way, one in the approach or
+/// the primitive is the contact itself.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Phase {
+    /// A free joint move: to the pre-contact pose, or the camera to a view.
+    Transit,
+    /// Along `up` toward contact.
+    Approach,
+    /// The short push or pull after contact.
+    Primitive,
+    /// The long-horizon force-feedback loop after contact.
+    ForceFeedback,
+}
+
+impl Phase {
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Transit => "transit",
+            Phase::Approach => "approach",
+            Phase::Primitive => "primitive",
+            Phase::ForceFeedback => "force-feedback loop",
+        }
+    }
+}
+
+impl std::fmt::Display for Phase {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ExecError {
     #[error("target pose: {0}")]
     Unreachable(#[from] IkError),
-    #[error(transparent)]
-    Arm(#[from] ArmError),
+    #[error("{phase}: {source}")]
+    Arm { phase: Phase, source: ArmError },
     #[error(transparent)]
     Gripper(#[from] GripperError),
     #[error("invalid action: {0}")]
@@ -177,6 +212,11 @@ pub struct Executor {
     /// The nullspace posture of the Cartesian phases: the pre-contact posture of the
     /// action under way (the configured one until the first action).
     q_null: std::cell::Cell<Vector7>,
+}
+
+/// `map_err` for an arm error in `phase`.
+fn during(phase: Phase) -> impl FnOnce(ArmError) -> ExecError {
+    move |source| ExecError::Arm { phase, source }
 }
 
 fn pos(s: &RobotState) -> Vector3<f64> {
@@ -240,7 +280,7 @@ impl Executor {
             return Err(ExecError::Action("contact point not finite or rotation not orthonormal".into()));
         }
         let up: Vector3<f64> = a.rotation.column(2).into();
-        let q_now = q_dq(&arm.read_once()?).0;
+        let q_now = q_dq(&arm.read_once().map_err(during(Phase::Transit))?).0;
         let (rot, q_pre) = self.pre_contact_posture(&r, a.contact - up * self.config.pre_contact, &q_now)?;
         self.q_null.set(q_pre);
         let mut ticks = 0u64;
@@ -248,10 +288,10 @@ impl Executor {
         self.move_to_joints(arm, q_pre, &mut ticks)?;
 
         // Approach until contact or past X.
-        let start = pos(&arm.read_once()?);
+        let start = pos(&arm.read_once().map_err(during(Phase::Approach))?);
         let limit = self.config.pre_contact + self.config.approach_past;
         let mut contact = None;
-        self.cartesian(arm, &mut ticks, |s, t| {
+        self.cartesian(arm, &mut ticks, Phase::Approach, |s, t| {
             let travelled = (pos(s) - start).dot(&up);
             if -force(s).dot(&up) > self.config.contact_force {
                 contact = Some(pos(s));
@@ -281,7 +321,8 @@ impl Executor {
         } else {
             self.straight(arm, &mut ticks, touch, dir, rot, a.primitive)?
         };
-        let end = pos(&arm.read_once()?);
+        let end =
+            pos(&arm.read_once().map_err(during(if a.long { Phase::ForceFeedback } else { Phase::Primitive }))?);
         Ok(Outcome { contact: true, moved: (end - touch).norm(), stop, ticks })
     }
 
@@ -298,7 +339,7 @@ impl Executor {
         let distance = if p == Primitive::Push { self.config.push_distance } else { self.config.pull_distance };
         let speed = self.config.approach_speed;
         let settle = 0.5;
-        let timed_out = self.cartesian(arm, ticks, |_, t| {
+        let timed_out = self.cartesian(arm, ticks, Phase::Primitive, |_, t| {
             if t > distance / speed + settle {
                 return None;
             }
@@ -319,7 +360,7 @@ impl Executor {
         rot: UnitQuaternion<f64>,
     ) -> Result<Stop, ExecError> {
         let c = self.config;
-        let mut prev = pos(&arm.read_once()?);
+        let mut prev = pos(&arm.read_once().map_err(during(Phase::ForceFeedback))?);
         let mut set_point = prev;
         let mut motion = target;
         let mut path = 0.0;
@@ -327,7 +368,7 @@ impl Executor {
         let (mut progress_path, mut progress_t) = (0.0, 0.0);
         let mut stalled = false;
         let mut orientation = rot;
-        let timed_out = self.cartesian(arm, ticks, |s, t| {
+        let timed_out = self.cartesian(arm, ticks, Phase::ForceFeedback, |s, t| {
             let x = pos(s);
             let dt = t - last_t;
             last_t = t;
@@ -372,6 +413,7 @@ impl Executor {
         &self,
         arm: &mut dyn Arm,
         ticks: &mut u64,
+        phase: Phase,
         mut setpoint: impl FnMut(&RobotState, f64) -> Option<Isometry3<f64>>,
     ) -> Result<bool, ExecError> {
         let mut t = 0.0;
@@ -392,7 +434,8 @@ impl Executor {
                 Some(target) => Torques::new(imp.torque(model, &q, &dq, &target).into()),
                 None => hold(),
             }
-        })?;
+        })
+        .map_err(during(phase))?;
         Ok(timed_out)
     }
 
@@ -427,13 +470,13 @@ impl Executor {
 
     /// Free move: IK to `target`, then joint impedance along a min-jerk trajectory.
     pub fn move_to(&self, arm: &mut dyn Arm, target: &Isometry3<f64>, ticks: &mut u64) -> Result<(), ExecError> {
-        let (q0, _) = q_dq(&arm.read_once()?);
+        let (q0, _) = q_dq(&arm.read_once().map_err(during(Phase::Transit))?);
         let q1 = ik::solve_comfortable(&self.model, target, &q0)?;
         self.move_to_joints(arm, q1, ticks)
     }
 
     fn move_to_joints(&self, arm: &mut dyn Arm, q1: Vector7, ticks: &mut u64) -> Result<(), ExecError> {
-        let (q0, _) = q_dq(&arm.read_once()?);
+        let (q0, _) = q_dq(&arm.read_once().map_err(during(Phase::Transit))?);
         let traj = MinJerk::new(q0, q1, self.config.free_speed, 0.5);
         let imp = JointImpedance::libfranka();
         let model = &self.model;
@@ -450,8 +493,8 @@ impl Executor {
             } else {
                 Torques::new(tau.into())
             }
-        })?;
-        Ok(())
+        })
+        .map_err(during(Phase::Transit))
     }
 }
 

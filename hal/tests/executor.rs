@@ -2,16 +2,16 @@
 //! contact detection from the external-force estimate, push, pull, the long-horizon
 //! force-feedback loop, and a miss reported as a miss.
 
-use imagemanip_hal::arm::{Arm, ArmError, Torques};
+use imagemanip_hal::arm::{Arm, ArmError, CollisionThresholds, Torques};
 use imagemanip_hal::control::{LimitGuard, TorqueShaper};
-use imagemanip_hal::executor::{Action, ExecConfig, Executor, Primitive, Stop};
+use imagemanip_hal::executor::{Action, ExecConfig, ExecError, Executor, Phase, Primitive, Stop};
 use imagemanip_hal::ik::{self, IkError, IkOptions};
 use imagemanip_hal::mock::world::Empty;
 use imagemanip_hal::mock::MockArm;
 use imagemanip_hal::model::params::Q_HOME;
 use imagemanip_hal::scenarios::{door, drawer, facing_plus_x};
+use imagemanip_hal::{Errors, RobotMode, RobotState};
 use imagemanip_hal::{Panda, Vector7};
-use imagemanip_hal::{RobotMode, RobotState};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 #[test]
@@ -179,4 +179,73 @@ fn a_runaway_command_trips_a_reflex_and_needs_recovery() {
     assert_eq!(arm.control_torques(&mut |_, _| Torques::finished([0.0; 7])), Err(ArmError::NeedsRecovery));
     arm.automatic_error_recovery().unwrap();
     assert!(arm.control_torques(&mut |_, _| Torques::finished([0.0; 7])).is_ok());
+}
+
+/// The mock arm, with its `fail_at`-th motion (counting from 1) ended by a reflex on
+/// its first tick.
+struct ReflexOnMotion {
+    inner: MockArm<imagemanip_hal::mock::world::Drawer>,
+    motions: usize,
+    fail_at: usize,
+}
+
+impl Arm for ReflexOnMotion {
+    fn read_once(&mut self) -> Result<RobotState, ArmError> {
+        self.inner.read_once()
+    }
+    fn control_torques(
+        &mut self,
+        callback: &mut dyn FnMut(&RobotState, std::time::Duration) -> Torques,
+    ) -> Result<(), ArmError> {
+        self.motions += 1;
+        if self.motions == self.fail_at {
+            let errors = Errors { cartesian_reflex: true, ..Errors::default() };
+            return Err(ArmError::Reflex { errors, what: "contact force z 60.1 N (base frame) beyond 60".into() });
+        }
+        self.inner.control_torques(callback)
+    }
+    fn set_collision_behavior(&mut self, t: CollisionThresholds) -> Result<(), ArmError> {
+        self.inner.set_collision_behavior(t)
+    }
+    fn stop(&mut self) -> Result<(), ArmError> {
+        self.inner.stop()
+    }
+    fn automatic_error_recovery(&mut self) -> Result<(), ArmError> {
+        self.inner.automatic_error_recovery()
+    }
+}
+
+#[test]
+fn a_reflex_names_the_phase_it_ended() {
+    // The motions of a push: the transit to the pre-contact pose, the approach, then
+    // the short push or the long-horizon loop.
+    for (long, fail_at, phase) in [
+        (false, 1, Phase::Transit),
+        (false, 2, Phase::Approach),
+        (false, 3, Phase::Primitive),
+        (true, 3, Phase::ForceFeedback),
+    ] {
+        let mock = MockArm::new(Q_HOME, drawer(0.1));
+        let mut gripper = mock.gripper();
+        let mut arm = ReflexOnMotion { inner: mock, motions: 0, fail_at };
+        let a = Action {
+            contact: Vector3::new(0.8, 0.0, 0.6),
+            rotation: facing_plus_x(),
+            primitive: Primitive::Push,
+            long,
+        };
+        let err = Executor::new(ExecConfig::default()).execute(&mut arm, &mut gripper, &a).unwrap_err();
+        match &err {
+            ExecError::Arm { phase: p, source: ArmError::Reflex { errors, .. } } => {
+                assert_eq!(*p, phase, "{err}");
+                assert!(errors.cartesian_reflex, "{err}");
+            }
+            other => panic!("motion {fail_at}: {other:?}"),
+        }
+        let text = err.to_string();
+        assert!(
+            text.starts_with(&format!("{}: control aborted by the robot: cartesian_reflex", phase.name())),
+            "{text}"
+        );
+    }
 }

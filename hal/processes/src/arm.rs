@@ -593,7 +593,7 @@ impl<B: Backend, G: Gripper> ArmProcess<'_, B, G> {
         // The executor returns its first error, so an abort comes back as the motion's
         // result; the watch's own record covers an executor that would swallow it.
         let abort = match &result {
-            Err(ExecError::Arm(ArmError::Aborted(a))) => Some(a.clone()),
+            Err(ExecError::Arm { source: ArmError::Aborted(a), .. }) => Some(a.clone()),
             _ => sup.watch.abort.clone(),
         };
         if self.runtime.last_beat.elapsed() > self.deadline || self.runtime.died().is_some() {

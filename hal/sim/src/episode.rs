@@ -146,7 +146,7 @@ impl SimEpisode {
         let mut ticks = 0;
         let r = self.executor.move_to(&mut self.arm, &ee, &mut ticks);
         self.steps += ticks;
-        if let Err(ExecError::Arm(_)) = &r {
+        if let Err(ExecError::Arm { .. }) = &r {
             // A reflex stops the move where it is; recover so that the episode goes on.
             let _ = imagemanip_hal::Arm::automatic_error_recovery(&mut self.arm);
         }
@@ -186,7 +186,7 @@ impl SimEpisode {
             Err(e) => {
                 // What stopped the attempt (a reflex, an unreachable pre-contact pose, an
                 // invalid action) makes it a failed one; after a reflex the robot recovers.
-                if let ExecError::Arm(_) = e {
+                if let ExecError::Arm { .. } = e {
                     let _ = imagemanip_hal::Arm::automatic_error_recovery(&mut self.arm);
                 }
                 let w = self.world.borrow();
@@ -196,7 +196,7 @@ impl SimEpisode {
                     contact: w.touching_object(),
                     steps: self.steps,
                     stop: e.to_string(),
-                    robot_abort: matches!(e, ExecError::Arm(imagemanip_hal::ArmError::Reflex { .. })),
+                    robot_abort: matches!(e, ExecError::Arm { source: imagemanip_hal::ArmError::Reflex { .. }, .. }),
                 };
                 return Ok((None, result));
             }
