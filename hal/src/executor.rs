@@ -145,7 +145,7 @@ pub enum Stop {
     /// The grasp closed on nothing.
     GraspFailed,
     /// A phase ran past its timeout.
-    Timeout(&'static str),
+    Timeout(Phase),
     /// The long-horizon loop stopped making progress before its distance: the part is
     /// at its limit or blocked (the hand stops instead of pressing on to a reflex).
     Stalled,
@@ -345,7 +345,7 @@ impl Executor {
             }
             Some(Isometry3::from_parts(Translation3::from(touch + dir * (speed * t).min(distance)), rot))
         })?;
-        Ok(if timed_out { Stop::Timeout("primitive") } else { Stop::Completed })
+        Ok(if timed_out { Stop::Timeout(Phase::Primitive) } else { Stop::Completed })
     }
 
     /// The long-horizon loop: the set-point advances at most `long_speed * dt` along
@@ -401,7 +401,7 @@ impl Executor {
             Some(Isometry3::from_parts(Translation3::from(set_point), orientation))
         })?;
         Ok(match (timed_out, stalled) {
-            (true, _) => Stop::Timeout("force-feedback loop"),
+            (true, _) => Stop::Timeout(Phase::ForceFeedback),
             (false, true) => Stop::Stalled,
             (false, false) => Stop::Completed,
         })
